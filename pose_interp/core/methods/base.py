@@ -1,0 +1,73 @@
+"""
+The interface every interpolation method implements.
+
+``PoseSpline`` (``pose_interp/core/spline.py``) owns validation, time origins, gaps, statuses and
+extrapolation. It splits the samples into *runs* (no bracket longer than ``max_gap_s``) and hands
+each run to one ``Segment`` of the configured method. A segment only ever sees float seconds
+relative to the spline's origin, strictly increasing, positions ``(N, 3)`` and unit quaternions
+``(N, 4)`` already made sign-continuous, and is only asked about times inside its own span.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class Segment:
+    """
+    One method's curve over one run of samples.
+
+    Parameters
+    ----------
+    t_s : numpy.ndarray, shape (N,)
+        Strictly increasing float seconds (relative to the owning spline's origin), ``N >= 1``.
+    p_xyz : numpy.ndarray, shape (N, 3)
+        Positions of the child frame in the parent frame.
+    q_xyzw : numpy.ndarray, shape (N, 4)
+        Unit quaternions ``q_parent_child``, sign-continuous along the run.
+    **options
+        Method options (validated by the method; unknown ones raise ``ConfigError``).
+
+    Notes
+    -----
+    Frames of the derivatives: linear velocity and acceleration are in the parent frame;
+    angular velocity ``omega`` and angular acceleration ``alpha`` are in the child (body) frame,
+    i.e. ``R^T dR/dt = hat(omega)``. ``PoseSpline`` rotates them as its callers ask.
+    """
+
+    #: Name under which the method is registered (``method=`` of ``PoseSpline``).
+    name = 'base'
+    #: Whether the curve passes through every sample.
+    interpolating = True
+
+    def __init__(self, t_s: np.ndarray, p_xyz: np.ndarray, q_xyzw: np.ndarray, **options):
+        raise NotImplementedError
+
+    @property
+    def t_s(self) -> np.ndarray:
+        """Sample times of the run, shape (N,)."""
+        raise NotImplementedError
+
+    def evaluate(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions ``(M, 3)`` and unit quaternions ``(M, 4)`` at times ``(M,)`` in the span."""
+        raise NotImplementedError
+
+    def velocity(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Linear velocity (parent frame) ``(M, 3)`` and angular velocity (body) ``(M, 3)``."""
+        raise NotImplementedError
+
+    def acceleration(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Linear acceleration (parent) ``(M, 3)`` and angular acceleration (body) ``(M, 3)``."""
+        raise NotImplementedError
+
+    def append(self, t_s: float, p_xyz: np.ndarray, q_xyzw: np.ndarray) -> None:
+        """
+        Add one newer sample (``t_s`` greater than the last; ``q`` already sign-continuous).
+
+        Methods with local support update in O(1); global ones re-solve a bounded window.
+        """
+        raise NotImplementedError
+
+    def trim(self, before_s: float) -> None:
+        """Drop what is no longer needed to evaluate at times ``>= before_s``."""
+        raise NotImplementedError

@@ -1,0 +1,230 @@
+"""
+SO(3) and Spin(3) building blocks on raw arrays.
+
+Quaternions are ``(..., 4)`` arrays in ``(x, y, z, w)`` order (Hamilton convention, as in ROS
+messages and scipy); rotation vectors are ``(..., 3)`` arrays (axis times angle, radians).
+``compose(q_a_b, q_b_c)`` gives ``q_a_c``. Conversions to and from matrices go through scipy;
+the small vectorised products are written here because a scipy ``Rotation`` round trip costs more
+than the arithmetic for the shapes the splines use.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from pose_interp.core.errors import InvalidQuaternionError, ShapeError
+
+# A quaternion whose norm is further than this from 1 is refused rather than normalised: it is
+# not a rounding error (4-decimal files are ~1e-4 off) but a corrupt or uninitialised value.
+QUAT_NORM_TOLERANCE = 1e-2
+# Below this angle (rad) exp and log use their Taylor series; the closed forms lose digits there.
+SMALL_ANGLE_RAD = 1e-6
+
+
+def _check_last_axis(a: np.ndarray, n: int, name: str) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim == 0 or a.shape[-1] != n:
+        raise ShapeError(f'{name} must have shape (..., {n}), got {a.shape}')
+    return a
+
+
+def normalize_xyzw(q_xyzw: np.ndarray, *, name: str = 'q_xyzw') -> np.ndarray:
+    """
+    Validate and normalise quaternions.
+
+    Parameters
+    ----------
+    q_xyzw : array_like, shape (..., 4)
+        Quaternions, any sign, norm within ``QUAT_NORM_TOLERANCE`` of one.
+    name : str
+        Name used in error messages.
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 4)
+        Unit quaternions (signs kept).
+
+    Raises
+    ------
+    InvalidQuaternionError
+        On NaN, inf, zero norm or a norm too far from one; the message names the first
+        offending index and value.
+    """
+    q = _check_last_axis(q_xyzw, 4, name)
+    norm = np.linalg.norm(q, axis=-1)
+    bad = ~np.isfinite(norm) | (np.abs(norm - 1.0) > QUAT_NORM_TOLERANCE)
+    if np.any(bad):
+        index = tuple(int(i) for i in np.argwhere(bad)[0])
+        idx = index[0] if len(index) == 1 else index
+        value = q[index] if index else q
+        raise InvalidQuaternionError(
+            f'{name}[{idx}] = {np.array2string(value, precision=6)} is not a unit quaternion '
+            f'(norm {norm[index] if index else norm:.6g}, tolerance {QUAT_NORM_TOLERANCE})')
+    return q / norm[..., None]
+
+
+def xyzw_from_wxyz(q_wxyz: np.ndarray) -> np.ndarray:
+    """Reorder ``(..., 4)`` quaternions from ``(w, x, y, z)`` to ``(x, y, z, w)``."""
+    q = _check_last_axis(q_wxyz, 4, 'q_wxyz')
+    return np.concatenate([q[..., 1:], q[..., :1]], axis=-1)
+
+
+def wxyz_from_xyzw(q_xyzw: np.ndarray) -> np.ndarray:
+    """Reorder ``(..., 4)`` quaternions from ``(x, y, z, w)`` to ``(w, x, y, z)``."""
+    q = _check_last_axis(q_xyzw, 4, 'q_xyzw')
+    return np.concatenate([q[..., 3:], q[..., :3]], axis=-1)
+
+
+def compose(q_a_b: np.ndarray, q_b_c: np.ndarray) -> np.ndarray:
+    """
+    Hamilton product ``q_a_c = q_a_b * q_b_c`` of ``(..., 4)`` xyzw quaternions (broadcasts).
+    """
+    x1, y1, z1, w1 = np.moveaxis(np.asarray(q_a_b, dtype=np.float64), -1, 0)
+    x2, y2, z2, w2 = np.moveaxis(np.asarray(q_b_c, dtype=np.float64), -1, 0)
+    return np.stack([
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+    ], axis=-1)
+
+
+def inverse(q_a_b: np.ndarray) -> np.ndarray:
+    """Inverse (conjugate) of unit ``(..., 4)`` xyzw quaternions: ``q_b_a``."""
+    q = np.array(q_a_b, dtype=np.float64, copy=True)
+    q[..., :3] *= -1.0
+    return q
+
+
+def between(q_w_a: np.ndarray, q_w_b: np.ndarray) -> np.ndarray:
+    """Relative rotation ``q_a_b = inverse(q_w_a) * q_w_b``."""
+    return compose(inverse(q_w_a), q_w_b)
+
+
+def rotate(q_a_b: np.ndarray, v_b: np.ndarray) -> np.ndarray:
+    """
+    Rotate ``(..., 3)`` vectors from frame b into frame a by unit quaternions ``q_a_b``.
+    """
+    q = np.asarray(q_a_b, dtype=np.float64)
+    v = np.asarray(v_b, dtype=np.float64)
+    u = q[..., :3]
+    w = q[..., 3:4]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def exp(rotvec: np.ndarray) -> np.ndarray:
+    """
+    Exponential map: rotation vectors ``(..., 3)`` to unit xyzw quaternions ``(..., 4)``.
+
+    Uses the Taylor series below ``SMALL_ANGLE_RAD``; exact for any angle (no wrap needed).
+    """
+    r = _check_last_axis(rotvec, 3, 'rotvec')
+    angle = np.linalg.norm(r, axis=-1)
+    half = 0.5 * angle
+    small = angle < SMALL_ANGLE_RAD
+    safe = np.where(small, 1.0, angle)
+    # sin(angle/2)/angle, with its series 1/2 - angle^2/48 near zero.
+    scale = np.where(small, 0.5 - angle * angle / 48.0, np.sin(half) / safe)
+    return np.concatenate([r * scale[..., None], np.cos(half)[..., None]], axis=-1)
+
+
+def log(q_xyzw: np.ndarray) -> np.ndarray:
+    """
+    Logarithm map: unit xyzw quaternions ``(..., 4)`` to rotation vectors ``(..., 3)``.
+
+    The sign of ``q`` does not matter; the result has angle in ``[0, pi]``. Stable near the
+    identity (series) and near pi (``atan2`` on the vector norm, not ``acos`` of w).
+    """
+    q = _check_last_axis(q_xyzw, 4, 'q_xyzw')
+    sign = np.where(q[..., 3:4] < 0.0, -1.0, 1.0)
+    v = q[..., :3] * sign
+    w = q[..., 3] * sign[..., 0]
+    s = np.linalg.norm(v, axis=-1)
+    angle = 2.0 * np.arctan2(s, w)
+    small = s < 0.5 * SMALL_ANGLE_RAD
+    safe = np.where(small, 1.0, s)
+    # angle/s, with its series 2/w * (1 + s^2/(3 w^2)) near zero (w ~ 1 there).
+    scale = np.where(small, 2.0 / w * (1.0 + s * s / (3.0 * w * w)), angle / safe)
+    return v * scale[..., None]
+
+
+def angle_between(q_w_a: np.ndarray, q_w_b: np.ndarray) -> np.ndarray:
+    """
+    Geodesic distance (the natural metric on SO(3)) in radians, in ``[0, pi]``; sign-blind.
+    """
+    rel = between(q_w_a, q_w_b)
+    s = np.linalg.norm(rel[..., :3], axis=-1)
+    return 2.0 * np.arctan2(s, np.abs(rel[..., 3]))
+
+
+def slerp(q0_xyzw: np.ndarray, q1_xyzw: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """
+    Spherical linear interpolation along the shortest arc: ``q0 * exp(u * log(q0^-1 q1))``.
+
+    ``u`` broadcasts against the leading axes; ``u = 0`` gives ``q0`` and ``u = 1`` gives ``q1``
+    or ``-q1`` (the same rotation).
+    """
+    u = np.asarray(u, dtype=np.float64)
+    rel = between(q0_xyzw, q1_xyzw)
+    return compose(q0_xyzw, exp(log(rel) * u[..., None]))
+
+
+def make_continuous(q_xyzw: np.ndarray) -> np.ndarray:
+    """
+    Flip signs along axis 0 so that consecutive quaternions have a non-negative dot product.
+
+    Parameters
+    ----------
+    q_xyzw : array_like, shape (N, 4)
+
+    Returns
+    -------
+    numpy.ndarray, shape (N, 4)
+        The same rotations on one sheet of the double cover.
+    """
+    q = np.array(q_xyzw, dtype=np.float64, copy=True)
+    if q.shape[0] < 2:
+        return q
+    dots = np.einsum('ij,ij->i', q[1:], q[:-1])
+    flips = np.cumprod(np.where(dots < 0.0, -1.0, 1.0))
+    q[1:] *= flips[:, None]
+    return q
+
+
+def canonical(q_xyzw: np.ndarray) -> np.ndarray:
+    """Quaternions with ``w >= 0`` (the same rotations)."""
+    q = np.asarray(q_xyzw, dtype=np.float64)
+    return np.where(q[..., 3:4] < 0.0, -q, q)
+
+
+def hat(v: np.ndarray) -> np.ndarray:
+    """Skew-symmetric matrices ``(..., 3, 3)`` with ``hat(a) @ b == cross(a, b)``."""
+    v = _check_last_axis(v, 3, 'v')
+    x, y, z = np.moveaxis(v, -1, 0)
+    zero = np.zeros_like(x)
+    return np.stack([
+        np.stack([zero, -z, y], axis=-1),
+        np.stack([z, zero, -x], axis=-1),
+        np.stack([-y, x, zero], axis=-1),
+    ], axis=-2)
+
+
+def matrix_from_xyzw(q_xyzw: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``(..., 3, 3)`` from xyzw quaternions (through scipy)."""
+    q = _check_last_axis(q_xyzw, 4, 'q_xyzw')
+    flat = Rotation.from_quat(q.reshape(-1, 4)).as_matrix()
+    return flat.reshape(q.shape[:-1] + (3, 3))
+
+
+def xyzw_from_matrix(m: np.ndarray) -> np.ndarray:
+    """
+    Unit xyzw quaternions from ``(..., 3, 3)`` rotation matrices (through scipy, which projects
+    slightly non-orthogonal input onto SO(3)).
+    """
+    m = np.asarray(m, dtype=np.float64)
+    if m.ndim < 2 or m.shape[-2:] != (3, 3):
+        raise ShapeError(f'rotation matrices must have shape (..., 3, 3), got {m.shape}')
+    flat = Rotation.from_matrix(m.reshape(-1, 3, 3)).as_quat()
+    return flat.reshape(m.shape[:-2] + (4,))
