@@ -1,0 +1,754 @@
+"""
+The one configuration of pose_interp: frozen dataclasses, their validation and their defaults.
+
+Every default lives here, once. The node declares its ROS parameters from these dataclasses
+(:func:`parameter_specs` gives name, type, default, range and description of each), the offline
+tool builds the same objects from the same parameter file (:func:`load_parameter_file`), and
+``config/pose_interp.yaml`` uses the same names.
+
+Parameter names (flat, as ROS sees them):
+
+- ``sources`` (string array) names the sources; per source ``N``: ``N.topic``, ``N.type``,
+  ``N.parent_frame``, ``N.child_frame``, ``N.method``, ``N.window_s``, ``N.max_gap_s``,
+  ``N.extrapolation``, ``N.max_extrapolation_s``, ``N.qos``, ``N.qos_depth``,
+  ``N.knot_spacing_r_s``, ``N.knot_spacing_p_s``, ``N.order``.
+- ``outputs`` (string array) names the rate outputs; per output ``O``: ``O.source``,
+  ``O.rate_hz``, ``O.delay_s``, ``O.topic``, ``O.frame_id``, ``O.method``, ``O.publish_twist``,
+  ``O.twist_topic``, ``O.publish_tf``, ``O.tf_child_frame``.
+- ``triggers`` (string array) names the trigger outputs; per trigger ``T``: ``T.source``,
+  ``T.topic``, ``T.type``, ``T.output_topic``, ``T.method``, ``T.queue_size``, ``T.max_wait_s``,
+  ``T.qos``, ``T.qos_depth``.
+- Node level: ``max_stamps``, ``diagnostics_rate_hz``, ``stale_after_s``, ``warn_throttle_s``.
+
+ROS parameters cannot hold ``None``: an optional float (``max_gap_s``, the knot spacings) is
+``0.0`` in a parameter file, meaning "automatic" (the core's own default).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+import math
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+from pose_interp.core.errors import ConfigError
+
+SOURCE_TYPES = ('PoseStamped', 'PoseWithCovarianceStamped', 'Odometry', 'TransformStamped', 'TF')
+METHODS = (
+    'linear', 'shoemake', 'cumulative', 'spline', 'kernel-cubic', 'kernel-quartic', 'smoothing',
+    'se3',
+)
+EXTRAPOLATIONS = ('none', 'hold', 'linear')
+QOS_NAMES = ('reliable', 'best_effort')
+TRIGGER_TYPES = ('Header', 'Image', 'CameraInfo', 'PointCloud2', 'Imu')
+AVERAGE_METHODS = ('quaternion', 'chordal', 'geodesic', 'l1')
+
+# Parameter kinds, as the node maps them onto rcl_interfaces ParameterType.
+KIND_STRING = 'string'
+KIND_DOUBLE = 'double'
+KIND_INTEGER = 'integer'
+KIND_BOOL = 'bool'
+KIND_STRING_ARRAY = 'string_array'
+
+# Upper bounds that keep a typo from allocating the machine away.
+MAX_QUEUE_DEPTH = 100000
+MAX_WINDOW_S = 86400.0
+MAX_RATE_HZ = 10000.0
+MAX_STAMPS_LIMIT = 10_000_000
+
+DEFAULT_NODE_NAME = 'pose_interp'
+
+
+def _meta(kind: str, description: str, *, choices: tuple[str, ...] | None = None,
+          min_value: float | None = None, max_value: float | None = None,
+          min_exclusive: bool = False, optional: bool = False,
+          parameter: bool = True) -> dict[str, Any]:
+    """Metadata of one dataclass field: what its ROS parameter looks like."""
+    return {
+        'kind': kind, 'description': description, 'choices': choices,
+        'min_value': min_value, 'max_value': max_value, 'min_exclusive': min_exclusive,
+        'optional': optional, 'parameter': parameter,
+    }
+
+
+@dataclass(frozen=True)
+class SourceConfig:
+    """
+    One pose source: a topic, its message type, its frames and its interpolation policy.
+
+    Attributes
+    ----------
+    name : str
+        The source's name, used in service requests and parameter names.
+    topic : str
+        Topic to subscribe to (``TF`` sources default to ``/tf`` plus ``/tf_static``).
+    type : str
+        One of :data:`SOURCE_TYPES`.
+    parent_frame, child_frame : str
+        For ``TF`` the transform to follow (both required); for the other types the frame ids to
+        expect (empty: take the first sample's and then hold to them).
+    method : str
+        Interpolation method (one of :data:`METHODS`).
+    window_s : float
+        Samples older than this behind the newest are dropped.
+    max_gap_s : float or None
+        A bracket longer than this is IN_GAP; ``None``: the core's default.
+    extrapolation : str
+        ``none`` | ``hold`` | ``linear``.
+    max_extrapolation_s : float
+        How far beyond the data ``hold`` and ``linear`` may go.
+    qos : str
+        ``reliable`` | ``best_effort``.
+    qos_depth : int
+        Subscription queue depth.
+    knot_spacing_r_s, knot_spacing_p_s : float or None
+        Knot spacings of the ``smoothing`` method; ``None``: chosen from the data.
+    order : int
+        Order of the ``cumulative`` method (3 to 5).
+    """
+
+    name: str = field(metadata=_meta(KIND_STRING, 'source name', parameter=False))
+    topic: str = field(default='', metadata=_meta(
+        KIND_STRING, 'topic to subscribe to (TF sources: empty means /tf and /tf_static)'))
+    type: str = field(default='PoseStamped', metadata=_meta(
+        KIND_STRING, 'message type of the topic', choices=SOURCE_TYPES))
+    parent_frame: str = field(default='', metadata=_meta(
+        KIND_STRING, 'TF: parent frame to follow; others: expected header.frame_id '
+        '(empty: the first sample\'s)'))
+    child_frame: str = field(default='', metadata=_meta(
+        KIND_STRING, 'TF: child frame to follow; others: expected child_frame_id '
+        '(empty: the first sample\'s)'))
+    method: str = field(default='spline', metadata=_meta(
+        KIND_STRING, 'interpolation method', choices=METHODS))
+    window_s: float = field(default=30.0, metadata=_meta(
+        KIND_DOUBLE, 'seconds of samples kept behind the newest', min_value=0.0,
+        min_exclusive=True, max_value=MAX_WINDOW_S))
+    max_gap_s: float | None = field(default=None, metadata=_meta(
+        KIND_DOUBLE, 'a bracket longer than this is IN_GAP (0: 10x the median spacing)',
+        min_value=0.0, min_exclusive=True, optional=True))
+    extrapolation: str = field(default='none', metadata=_meta(
+        KIND_STRING, 'beyond the data: none | hold | linear', choices=EXTRAPOLATIONS))
+    max_extrapolation_s: float = field(default=0.1, metadata=_meta(
+        KIND_DOUBLE, 'how far beyond the data hold/linear may go', min_value=0.0))
+    qos: str = field(default='reliable', metadata=_meta(
+        KIND_STRING, 'subscription reliability', choices=QOS_NAMES))
+    qos_depth: int = field(default=100, metadata=_meta(
+        KIND_INTEGER, 'subscription queue depth', min_value=1, max_value=MAX_QUEUE_DEPTH))
+    knot_spacing_r_s: float | None = field(default=None, metadata=_meta(
+        KIND_DOUBLE, 'smoothing: rotation knot spacing (0: chosen from the data)',
+        min_value=0.0, min_exclusive=True, optional=True))
+    knot_spacing_p_s: float | None = field(default=None, metadata=_meta(
+        KIND_DOUBLE, 'smoothing: position knot spacing (0: chosen from the data)',
+        min_value=0.0, min_exclusive=True, optional=True))
+    order: int = field(default=4, metadata=_meta(
+        KIND_INTEGER, 'cumulative: B-spline order', min_value=3, max_value=5))
+
+    def validate(self) -> SourceConfig:
+        """
+        Check every field; return ``self``.
+
+        Raises
+        ------
+        ConfigError
+            Naming the parameter (``<name>.<field>``) and the value at fault.
+        """
+        _check_name(self.name, 'sources')
+        _validate_fields(self, self.name)
+        if self.type == 'TF':
+            for attr in ('parent_frame', 'child_frame'):
+                if not getattr(self, attr):
+                    raise ConfigError(
+                        f'{self.name}.{attr} is required for a TF source '
+                        f'(got {getattr(self, attr)!r})')
+            if self.parent_frame == self.child_frame:
+                raise ConfigError(
+                    f'{self.name}.parent_frame and {self.name}.child_frame are the same '
+                    f'({self.parent_frame!r})')
+        elif not self.topic:
+            raise ConfigError(f'{self.name}.topic is required for a {self.type} source (got \'\')')
+        return self
+
+    def spline_options(self) -> dict[str, Any]:
+        """
+        Keyword options for ``PoseSpline(t_ns, p, q, method=self.method, **options)``.
+
+        Returns
+        -------
+        dict
+            ``extrapolation``, ``max_extrapolation_s``, ``max_gap_s`` when set, and the method's
+            own options (knot spacings for ``smoothing`` when set, ``order`` for
+            ``cumulative``). Unset optional values are left out so that the core's defaults apply.
+        """
+        options: dict[str, Any] = {
+            'extrapolation': self.extrapolation,
+            'max_extrapolation_s': self.max_extrapolation_s,
+        }
+        if self.max_gap_s is not None:
+            options['max_gap_s'] = self.max_gap_s
+        options.update(method_options(self.method, self))
+        return options
+
+    @property
+    def window_ns(self) -> int:
+        """``window_s`` in integer nanoseconds."""
+        return int(round(self.window_s * 1e9))
+
+    @property
+    def topics(self) -> tuple[str, ...]:
+        """Topics this source subscribes to."""
+        if self.type == 'TF':
+            return (self.topic,) if self.topic else ('/tf', '/tf_static')
+        return (self.topic,)
+
+
+def method_options(method: str, source: SourceConfig) -> dict[str, Any]:
+    """
+    The method-specific keyword options of ``source`` for ``method``.
+
+    Parameters
+    ----------
+    method : str
+        A method name (the source's own, or one asked for in a request).
+    source : SourceConfig
+        Where the option values come from.
+
+    Returns
+    -------
+    dict
+        Only options that ``method`` takes.
+    """
+    options: dict[str, Any] = {}
+    if method == 'smoothing':
+        if source.knot_spacing_r_s is not None:
+            options['knot_spacing_r_s'] = source.knot_spacing_r_s
+        if source.knot_spacing_p_s is not None:
+            options['knot_spacing_p_s'] = source.knot_spacing_p_s
+    elif method == 'cumulative':
+        options['order'] = source.order
+    return options
+
+
+@dataclass(frozen=True)
+class RateOutputConfig:
+    """
+    A pose published at a fixed rate, ``delay_s`` behind the newest sample of its source.
+
+    Attributes
+    ----------
+    name : str
+        Output name (parameter prefix).
+    source : str
+        The source to interpolate.
+    rate_hz : float
+        Publishing rate.
+    delay_s : float
+        How far behind the source's newest sample the published stamp is.
+    topic : str
+        PoseStamped topic; empty: ``~/<name>/pose``.
+    frame_id : str
+        ``header.frame_id`` of what is published; empty: the source's parent frame.
+    method : str
+        Interpolation method; empty: the source's.
+    publish_twist : bool
+        Also publish ``TwistStamped`` (on ``twist_topic``, empty: ``~/<name>/twist``).
+    twist_topic : str
+        See ``publish_twist``.
+    publish_tf : bool
+        Also broadcast the pose on ``/tf`` as ``frame_id`` -> ``tf_child_frame``.
+    tf_child_frame : str
+        Child frame of the broadcast; empty: the source's child frame, else ``<name>``.
+    """
+
+    name: str = field(metadata=_meta(KIND_STRING, 'output name', parameter=False))
+    source: str = field(default='', metadata=_meta(KIND_STRING, 'source to publish'))
+    rate_hz: float = field(default=10.0, metadata=_meta(
+        KIND_DOUBLE, 'publishing rate', min_value=0.0, min_exclusive=True, max_value=MAX_RATE_HZ))
+    delay_s: float = field(default=0.1, metadata=_meta(
+        KIND_DOUBLE, 'published stamp = newest sample stamp - delay_s', min_value=0.0))
+    topic: str = field(default='', metadata=_meta(
+        KIND_STRING, 'PoseStamped topic (empty: ~/<output>/pose)'))
+    frame_id: str = field(default='', metadata=_meta(
+        KIND_STRING, 'header.frame_id (empty: the source\'s parent frame)'))
+    method: str = field(default='', metadata=_meta(
+        KIND_STRING, 'interpolation method (empty: the source\'s)', choices=('',) + METHODS))
+    publish_twist: bool = field(default=False, metadata=_meta(
+        KIND_BOOL, 'also publish TwistStamped'))
+    twist_topic: str = field(default='', metadata=_meta(
+        KIND_STRING, 'TwistStamped topic (empty: ~/<output>/twist)'))
+    publish_tf: bool = field(default=False, metadata=_meta(KIND_BOOL, 'also broadcast on /tf'))
+    tf_child_frame: str = field(default='', metadata=_meta(
+        KIND_STRING, 'child frame of the broadcast (empty: the source\'s child frame)'))
+
+    def validate(self, source_names: Iterable[str] = ()) -> RateOutputConfig:
+        """Check every field (and that ``source`` is configured); return ``self``."""
+        _check_name(self.name, 'outputs')
+        _validate_fields(self, self.name)
+        _check_source_ref(self.name, self.source, source_names)
+        return self
+
+
+@dataclass(frozen=True)
+class TriggerOutputConfig:
+    """
+    A pose published at the stamp of each message on a trigger topic ("the pose at image time").
+
+    Attributes
+    ----------
+    name : str
+        Trigger name (parameter prefix).
+    source : str
+        The source to interpolate.
+    topic : str
+        Trigger topic.
+    type : str
+        Trigger message type (one of :data:`TRIGGER_TYPES`).
+    output_topic : str
+        PoseStamped topic; empty: ``~/<name>/pose``.
+    method : str
+        Interpolation method; empty: the source's.
+    queue_size : int
+        Triggers waiting for the spline to cover them; the oldest is dropped when full.
+    max_wait_s : float
+        A trigger not servable after this long (node clock) is dropped.
+    qos, qos_depth : str, int
+        Subscription QoS of the trigger topic.
+    """
+
+    name: str = field(metadata=_meta(KIND_STRING, 'trigger name', parameter=False))
+    source: str = field(default='', metadata=_meta(KIND_STRING, 'source to interpolate'))
+    topic: str = field(default='', metadata=_meta(KIND_STRING, 'trigger topic'))
+    type: str = field(default='Header', metadata=_meta(
+        KIND_STRING, 'trigger message type', choices=TRIGGER_TYPES))
+    output_topic: str = field(default='', metadata=_meta(
+        KIND_STRING, 'PoseStamped topic (empty: ~/<trigger>/pose)'))
+    method: str = field(default='', metadata=_meta(
+        KIND_STRING, 'interpolation method (empty: the source\'s)', choices=('',) + METHODS))
+    queue_size: int = field(default=100, metadata=_meta(
+        KIND_INTEGER, 'triggers waiting to be served', min_value=1, max_value=MAX_QUEUE_DEPTH))
+    max_wait_s: float = field(default=2.0, metadata=_meta(
+        KIND_DOUBLE, 'a trigger not servable after this long is dropped', min_value=0.0,
+        min_exclusive=True))
+    qos: str = field(default='best_effort', metadata=_meta(
+        KIND_STRING, 'trigger subscription reliability', choices=QOS_NAMES))
+    qos_depth: int = field(default=10, metadata=_meta(
+        KIND_INTEGER, 'trigger subscription queue depth', min_value=1,
+        max_value=MAX_QUEUE_DEPTH))
+
+    def validate(self, source_names: Iterable[str] = ()) -> TriggerOutputConfig:
+        """Check every field (and that ``source`` is configured); return ``self``."""
+        _check_name(self.name, 'triggers')
+        _validate_fields(self, self.name)
+        if not self.topic:
+            raise ConfigError(f'{self.name}.topic is required for a trigger (got \'\')')
+        _check_source_ref(self.name, self.source, source_names)
+        return self
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    """
+    The whole node: its sources, outputs, triggers and node-level limits.
+
+    Attributes
+    ----------
+    sources : tuple of SourceConfig
+    outputs : tuple of RateOutputConfig
+    triggers : tuple of TriggerOutputConfig
+    max_stamps : int
+        Largest number of stamps one GetPose request may hold.
+    diagnostics_rate_hz : float
+        Rate of ``/diagnostics`` (0: off).
+    stale_after_s : float
+        A source whose newest sample is older than this (node clock) is reported WARN.
+    warn_throttle_s : float
+        Minimum seconds between two warnings of the same kind.
+    """
+
+    sources: tuple[SourceConfig, ...] = field(default=(), metadata=_meta(
+        KIND_STRING_ARRAY, 'source names', parameter=False))
+    outputs: tuple[RateOutputConfig, ...] = field(default=(), metadata=_meta(
+        KIND_STRING_ARRAY, 'rate output names', parameter=False))
+    triggers: tuple[TriggerOutputConfig, ...] = field(default=(), metadata=_meta(
+        KIND_STRING_ARRAY, 'trigger output names', parameter=False))
+    max_stamps: int = field(default=100000, metadata=_meta(
+        KIND_INTEGER, 'largest number of stamps in one get_pose request', min_value=1,
+        max_value=MAX_STAMPS_LIMIT))
+    diagnostics_rate_hz: float = field(default=1.0, metadata=_meta(
+        KIND_DOUBLE, 'rate of /diagnostics (0: off)', min_value=0.0, max_value=100.0))
+    stale_after_s: float = field(default=1.0, metadata=_meta(
+        KIND_DOUBLE, 'diagnostics: WARN when the newest sample is older than this',
+        min_value=0.0, min_exclusive=True))
+    warn_throttle_s: float = field(default=5.0, metadata=_meta(
+        KIND_DOUBLE, 'minimum seconds between two warnings of one kind', min_value=0.0))
+
+    def validate(self) -> NodeConfig:
+        """Check every source, output and trigger, and that names are unique; return ``self``."""
+        _validate_fields(self, '')
+        seen: dict[str, str] = {}
+        for group, items in (('sources', self.sources), ('outputs', self.outputs),
+                             ('triggers', self.triggers)):
+            for item in items:
+                if item.name in seen:
+                    raise ConfigError(
+                        f'{group}: name {item.name!r} is used twice (also in {seen[item.name]}); '
+                        'source, output and trigger names share one parameter namespace')
+                seen[item.name] = group
+        names = [s.name for s in self.sources]
+        for source in self.sources:
+            source.validate()
+        for output in self.outputs:
+            output.validate(names)
+        for trigger in self.triggers:
+            trigger.validate(names)
+        return self
+
+    def source(self, name: str) -> SourceConfig:
+        """The source called ``name``; ConfigError listing the configured ones otherwise."""
+        for source in self.sources:
+            if source.name == name:
+                return source
+        raise ConfigError(
+            f'unknown source {name!r}; configured: {", ".join(self.source_names) or "(none)"}')
+
+    @property
+    def source_names(self) -> tuple[str, ...]:
+        """Names of the configured sources, in order."""
+        return tuple(s.name for s in self.sources)
+
+
+# ---------------------------------------------------------------------------------------------
+# Parameter specifications (what the node declares) and building configs from flat parameters.
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """
+    One ROS parameter as the node declares it.
+
+    Attributes
+    ----------
+    name : str
+        Full parameter name (``<prefix>.<field>`` or a node-level name).
+    field_name : str
+        The dataclass field it fills.
+    kind : str
+        ``string`` | ``double`` | ``integer`` | ``bool`` | ``string_array``.
+    default : Any
+        Default as a ROS value (optional floats: ``0.0``).
+    description : str
+        Human text, with the allowed choices appended.
+    choices : tuple of str or None
+    min_value, max_value : float or None
+    min_exclusive : bool
+    optional : bool
+        ``0.0`` means ``None`` (automatic).
+    """
+
+    name: str
+    field_name: str
+    kind: str
+    default: Any
+    description: str
+    choices: tuple[str, ...] | None = None
+    min_value: float | None = None
+    max_value: float | None = None
+    min_exclusive: bool = False
+    optional: bool = False
+
+
+def _specs_of(cls: type, prefix: str) -> list[ParameterSpec]:
+    specs = []
+    for f in fields(cls):
+        meta = f.metadata
+        if not meta.get('parameter', True):
+            continue
+        default = f.default
+        if meta['optional'] and default is None:
+            default = 0.0
+        description = meta['description']
+        if meta['choices']:
+            description += ' (one of: ' + ', '.join(repr(c) for c in meta['choices']) + ')'
+        specs.append(ParameterSpec(
+            name=f'{prefix}.{f.name}' if prefix else f.name, field_name=f.name,
+            kind=meta['kind'], default=default, description=description,
+            choices=meta['choices'], min_value=meta['min_value'], max_value=meta['max_value'],
+            min_exclusive=meta['min_exclusive'], optional=meta['optional']))
+    return specs
+
+
+def node_parameter_specs() -> list[ParameterSpec]:
+    """Node-level parameters (``sources``, ``outputs``, ``triggers``, limits)."""
+    lists = [
+        ParameterSpec('sources', 'sources', KIND_STRING_ARRAY, [], 'names of the pose sources'),
+        ParameterSpec('outputs', 'outputs', KIND_STRING_ARRAY, [], 'names of the rate outputs'),
+        ParameterSpec('triggers', 'triggers', KIND_STRING_ARRAY, [],
+                      'names of the trigger outputs'),
+    ]
+    return lists + _specs_of(NodeConfig, '')
+
+
+def source_parameter_specs(name: str) -> list[ParameterSpec]:
+    """Parameters of the source ``name``."""
+    return _specs_of(SourceConfig, name)
+
+
+def output_parameter_specs(name: str) -> list[ParameterSpec]:
+    """Parameters of the rate output ``name``."""
+    return _specs_of(RateOutputConfig, name)
+
+
+def trigger_parameter_specs(name: str) -> list[ParameterSpec]:
+    """Parameters of the trigger output ``name``."""
+    return _specs_of(TriggerOutputConfig, name)
+
+
+def parameter_specs(source_names: Iterable[str] = (), output_names: Iterable[str] = (),
+                    trigger_names: Iterable[str] = ()) -> list[ParameterSpec]:
+    """Every parameter of a node with these sources, outputs and triggers."""
+    specs = node_parameter_specs()
+    for name in source_names:
+        specs += source_parameter_specs(name)
+    for name in output_names:
+        specs += output_parameter_specs(name)
+    for name in trigger_names:
+        specs += trigger_parameter_specs(name)
+    return specs
+
+
+def check_value(spec: ParameterSpec, value: Any) -> Any:
+    """
+    Check one ROS parameter value against its spec and convert it to the dataclass value.
+
+    Parameters
+    ----------
+    spec : ParameterSpec
+    value : Any
+        As read from a parameter file or a ROS parameter.
+
+    Returns
+    -------
+    Any
+        The field value (optional floats: ``0.0`` becomes ``None``).
+
+    Raises
+    ------
+    ConfigError
+        Naming ``spec.name``, the value and what was expected.
+    """
+    kind = spec.kind
+    if kind == KIND_STRING:
+        if not isinstance(value, str):
+            raise ConfigError(f'{spec.name} must be a string, got {value!r} '
+                              f'({type(value).__name__})')
+    elif kind == KIND_BOOL:
+        if not isinstance(value, bool):
+            raise ConfigError(f'{spec.name} must be a bool, got {value!r} '
+                              f'({type(value).__name__})')
+    elif kind == KIND_INTEGER:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f'{spec.name} must be an integer, got {value!r} '
+                              f'({type(value).__name__})')
+    elif kind == KIND_DOUBLE:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f'{spec.name} must be a number, got {value!r} '
+                              f'({type(value).__name__})')
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f'{spec.name} must be finite, got {value!r}')
+    elif kind == KIND_STRING_ARRAY:
+        if isinstance(value, str) or not all(isinstance(v, str) for v in value):
+            raise ConfigError(f'{spec.name} must be a list of strings, got {value!r}')
+        return tuple(value)
+    if spec.optional and value == 0.0:
+        return None
+    _check_range(spec.name, value, spec.choices, spec.min_value, spec.max_value,
+                 spec.min_exclusive)
+    return value
+
+
+def _check_range(name: str, value: Any, choices, min_value, max_value, min_exclusive) -> None:
+    if choices is not None and value not in choices:
+        raise ConfigError(f'{name} must be one of {", ".join(repr(c) for c in choices)}; '
+                          f'got {value!r}')
+    if min_value is not None:
+        if (value <= min_value) if min_exclusive else (value < min_value):
+            relation = '>' if min_exclusive else '>='
+            raise ConfigError(f'{name} must be {relation} {min_value}, got {value!r}')
+    if max_value is not None and value > max_value:
+        raise ConfigError(f'{name} must be <= {max_value}, got {value!r}')
+
+
+def _validate_fields(obj: Any, prefix: str) -> None:
+    for f in fields(obj):
+        meta = f.metadata
+        if not meta.get('parameter', True):
+            continue
+        value = getattr(obj, f.name)
+        name = f'{prefix}.{f.name}' if prefix else f.name
+        if meta['optional'] and value is None:
+            continue
+        spec = ParameterSpec(name, f.name, meta['kind'], f.default, meta['description'],
+                             meta['choices'], meta['min_value'], meta['max_value'],
+                             meta['min_exclusive'], False)
+        check_value(spec, value)
+
+
+def _check_name(name: Any, group: str) -> None:
+    if not isinstance(name, str) or not name or not name.replace('_', 'a').isalnum() \
+            or name[0].isdigit():
+        raise ConfigError(f'{group}: {name!r} is not a valid name (letters, digits and _, '
+                          'not starting with a digit)')
+
+
+def _check_source_ref(owner: str, source: str, source_names: Iterable[str]) -> None:
+    names = list(source_names)
+    if source not in names:
+        raise ConfigError(f'{owner}.source is {source!r}, which is not a configured source; '
+                          f'configured: {", ".join(names) or "(none)"}')
+
+
+def _build(cls: type, name: str, specs: list[ParameterSpec], params: Mapping[str, Any]):
+    values: dict[str, Any] = {}
+    for spec in specs:
+        if spec.name in params:
+            values[spec.field_name] = check_value(spec, params[spec.name])
+    return cls(name=name, **values)
+
+
+def config_from_parameters(params: Mapping[str, Any]) -> NodeConfig:
+    """
+    Build and validate a :class:`NodeConfig` from flat parameters (``'N.topic': '/x'``, ...).
+
+    Parameters
+    ----------
+    params : mapping
+        Parameter name to value; missing names take their defaults. Names that belong to no
+        configured source, output or trigger are refused (a typo would otherwise be ignored).
+
+    Returns
+    -------
+    NodeConfig
+        Validated.
+
+    Raises
+    ------
+    ConfigError
+        Naming the parameter and value at fault.
+    """
+    node_specs = node_parameter_specs()
+    node_values = {}
+    for spec in node_specs:
+        if spec.name in params:
+            node_values[spec.field_name] = check_value(spec, params[spec.name])
+    source_names = node_values.pop('sources', ())
+    output_names = node_values.pop('outputs', ())
+    trigger_names = node_values.pop('triggers', ())
+    known = {s.name for s in parameter_specs(source_names, output_names, trigger_names)}
+    known.add('use_sim_time')
+    unknown = sorted(k for k in params if k not in known)
+    if unknown:
+        raise ConfigError(f'unknown parameter(s): {", ".join(unknown)} (configured sources: '
+                          f'{", ".join(source_names) or "(none)"}; outputs: '
+                          f'{", ".join(output_names) or "(none)"}; triggers: '
+                          f'{", ".join(trigger_names) or "(none)"})')
+    for group, names in (('sources', source_names), ('outputs', output_names),
+                         ('triggers', trigger_names)):
+        for name in names:
+            _check_name(name, group)
+    sources = tuple(_build(SourceConfig, n, source_parameter_specs(n), params)
+                    for n in source_names)
+    outputs = tuple(_build(RateOutputConfig, n, output_parameter_specs(n), params)
+                    for n in output_names)
+    triggers = tuple(_build(TriggerOutputConfig, n, trigger_parameter_specs(n), params)
+                     for n in trigger_names)
+    return NodeConfig(sources=sources, outputs=outputs, triggers=triggers,
+                      **node_values).validate()
+
+
+def config_to_parameters(config: NodeConfig) -> dict[str, Any]:
+    """
+    Flat ROS parameters of ``config`` (the inverse of :func:`config_from_parameters`).
+
+    Optional floats set to ``None`` come out as ``0.0``.
+    """
+    params: dict[str, Any] = {
+        'sources': [s.name for s in config.sources],
+        'outputs': [o.name for o in config.outputs],
+        'triggers': [t.name for t in config.triggers],
+    }
+    for spec in _specs_of(NodeConfig, ''):
+        params[spec.name] = getattr(config, spec.field_name)
+    for group, spec_fn in ((config.sources, source_parameter_specs),
+                           (config.outputs, output_parameter_specs),
+                           (config.triggers, trigger_parameter_specs)):
+        for item in group:
+            for spec in spec_fn(item.name):
+                value = getattr(item, spec.field_name)
+                params[spec.name] = 0.0 if value is None else value
+    return params
+
+
+def flatten_parameters(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    """
+    Flatten nested YAML mappings into dotted ROS parameter names, as rclpy does.
+
+    ``{'gt': {'topic': '/x'}}`` becomes ``{'gt.topic': '/x'}``.
+    """
+    flat: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f'{prefix}.{key}' if prefix else str(key)
+        if isinstance(value, Mapping):
+            flat.update(flatten_parameters(value, name))
+        else:
+            flat[name] = value
+    return flat
+
+
+def load_parameter_file(path: str | Path, node_name: str = DEFAULT_NODE_NAME) -> NodeConfig:
+    """
+    Read a ROS 2 parameter file (``<node>: ros__parameters: ...``) into a :class:`NodeConfig`.
+
+    Parameters
+    ----------
+    path : str or Path
+        YAML file. Sections for ``/**``, ``node_name`` and ``/node_name`` are merged in that order,
+        as ROS does for a node of that name.
+    node_name : str
+        Which node's section to read.
+
+    Raises
+    ------
+    ConfigError
+        When the file cannot be read, holds no section for the node, or holds a bad value.
+    """
+    import yaml  # only the file loader needs it
+
+    path = Path(path)
+    try:
+        tree = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as err:
+        raise ConfigError(f'cannot read parameter file {str(path)!r}: {err}') from err
+    if not isinstance(tree, Mapping):
+        raise ConfigError(f'parameter file {str(path)!r} does not hold a mapping of node names')
+    params: dict[str, Any] = {}
+    found = False
+    for key in ('/**', node_name, '/' + node_name):
+        section = tree.get(key)
+        if section is None:
+            continue
+        if not isinstance(section, Mapping) or not isinstance(
+                section.get('ros__parameters'), Mapping):
+            raise ConfigError(f'parameter file {str(path)!r}: section {key!r} has no '
+                              'ros__parameters mapping')
+        found = True
+        params.update(flatten_parameters(section['ros__parameters']))
+    if not found:
+        raise ConfigError(f'parameter file {str(path)!r} has no section for node {node_name!r} '
+                          f'(sections: {", ".join(map(str, tree)) or "(none)"})')
+    return config_from_parameters(params)
+
+
+def with_source(config: NodeConfig, source: SourceConfig) -> NodeConfig:
+    """A copy of ``config`` with ``source`` added or replacing the one of the same name."""
+    sources = [s for s in config.sources if s.name != source.name] + [source]
+    return replace(config, sources=tuple(sources)).validate()
