@@ -1,0 +1,429 @@
+"""
+Rotation and pose averaging.
+
+Four rotation means, as in the lecture (Gramkow 2001; Hartley, Aftab and Trumpf 2011):
+
+``quaternion``
+    The dominant eigenvector of ``sum_i w_i q_i q_i^T`` (Markley et al. 2007). Blind to the sign
+    of each ``q_i`` by construction; it minimises the weighted chordal distance on Spin(3).
+``chordal``
+    The weighted mean of the rotation matrices projected back onto SO(3) by an SVD,
+    ``U diag(1, 1, det(U V^T)) V^T``; it minimises the weighted chordal (Frobenius) distance.
+    Because ``|R(p) - R(q)|_F^2 = 8 (1 - (p.q)^2)``, this is the same minimiser as
+    ``quaternion`` (and scipy's ``Rotation.mean``), reached by another route.
+``geodesic``
+    The Karcher mean (the minimiser of the weighted sum of squared geodesic angles), iterated in
+    the tangent space from the chordal mean: ``R <- R exp(sum_i w_i log(R^T R_i) / sum_i w_i)``
+    until the step is below ``GEODESIC_TOLERANCE_RAD`` or ``GEODESIC_MAX_ITERATIONS`` is reached.
+``l1``
+    Robust averaging in two steps. First the L1 mean (the geometric median on SO(3)) by Hartley
+    et al.'s Weiszfeld iteration in the tangent space,
+    ``R <- R exp(sum_i w_i v_i / |v_i| / sum_i w_i / |v_i|)`` with ``v_i = log(R^T R_i)``,
+    started from the medoid of the samples; outliers barely move it. Then the outlier rule: a
+    sample whose geodesic angle from the L1 median exceeds ``OUTLIER_MEDIAN_FACTOR`` times the
+    weighted median of those angles (and ``OUTLIER_MIN_RESIDUAL_RAD``) is flagged. The returned
+    mean is the Karcher mean of the inliers started from the L1 median: the median alone is a
+    noisier estimate than the mean of the inliers (on 20 samples with 0.5 deg noise it sits
+    about 0.07 deg from the L2 means), so without outliers ``l1`` agrees with ``geodesic``.
+
+Iterative methods never stop silently: when the iteration cap is reached, ``average_rotations``
+raises ``ConvergenceError``, unless ``return_stats=True``, in which case the last iterate is
+returned with ``stats.converged = False``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pose_interp.core import so3
+from pose_interp.core.errors import (
+    ConfigError,
+    ConvergenceError,
+    InvalidPositionError,
+    NotEnoughDataError,
+    ShapeError,
+)
+
+METHODS = ('quaternion', 'chordal', 'geodesic', 'l1')
+
+# Karcher iteration: stop when the tangent step is below this angle (rad); 1e-12 rad is far
+# below any sensor's resolution and well above the rounding noise of a log/exp round trip.
+GEODESIC_TOLERANCE_RAD = 1e-12
+GEODESIC_MAX_ITERATIONS = 100
+# Weiszfeld converges linearly (sub-linearly near a sample), so it gets a looser stop and more
+# iterations than the Karcher mean.
+L1_TOLERANCE_RAD = 1e-10
+L1_MAX_ITERATIONS = 500
+# A sample closer than this to the current Weiszfeld iterate is left out of that step (its
+# 1/|v| weight would be unbounded; Hartley et al. do the same).
+WEISZFELD_COINCIDENT_RAD = 1e-12
+WEISZFELD_COINCIDENT_M = 1e-12
+# The L1 start is the medoid among at most this many evenly spaced candidate samples, scored
+# against all samples (O(candidates * N)).
+MEDOID_MAX_CANDIDATES = 64
+# Outlier rule (l1 only): residual > factor * weighted median residual, and > the floor.
+# Residual angles of isotropic Gaussian noise follow a chi distribution with 3 degrees of
+# freedom: its median is 1.54 sigma and its 99.99 % quantile 4.4 sigma, so a factor of 3
+# (4.6 sigma) flags fewer than 1 in 10^4 clean samples.
+OUTLIER_MEDIAN_FACTOR = 3.0
+OUTLIER_MIN_RESIDUAL_RAD = 1e-3
+OUTLIER_MIN_RESIDUAL_M = 1e-3
+
+
+@dataclass(frozen=True, eq=False)
+class RotationAverageStats:
+    """
+    How well a rotation mean represents its samples.
+
+    Attributes
+    ----------
+    dispersion_rad : float
+        Weighted RMS geodesic angle (rad) of the inlier samples from the mean.
+    residuals_rad : numpy.ndarray, shape (N,)
+        Geodesic angle (rad) of every sample from the mean.
+    inlier_mask : numpy.ndarray of bool, shape (N,)
+        False for samples flagged as outliers (``l1`` only; all True for the other methods).
+    iterations : int
+        Iterations of the iterative methods (0 for the closed forms).
+    converged : bool
+        False when an iterative method hit its iteration cap.
+    method : str
+        The averaging method used.
+    """
+
+    dispersion_rad: float
+    residuals_rad: np.ndarray
+    inlier_mask: np.ndarray
+    iterations: int
+    converged: bool
+    method: str
+
+    @property
+    def outliers(self) -> int:
+        """Number of samples flagged as outliers."""
+        return int(np.count_nonzero(~self.inlier_mask))
+
+
+@dataclass(frozen=True, eq=False)
+class PoseAverage:
+    """
+    The average of a set of poses.
+
+    Attributes
+    ----------
+    p_xyz : numpy.ndarray, shape (3,)
+        Mean position (weighted mean; geometric median for ``l1``).
+    q_xyzw : numpy.ndarray, shape (4,)
+        Mean orientation, unit quaternion with ``w >= 0``.
+    covariance : numpy.ndarray, shape (6, 6)
+        Weighted covariance of the inlier samples about the mean, in ROS order
+        ``[x, y, z, rot_x, rot_y, rot_z]`` (m^2, rad^2, m rad). The rotation part is the
+        left-tangent deviation ``log(q_i * q_mean^-1)``, i.e. rotation vectors about the axes of
+        the parent frame (the frame of ``p_xyz``), as ``PoseWithCovariance`` reads it. It is the
+        spread of the samples, not the standard error of the mean (divide by
+        ``samples_used`` for that, when the samples are independent).
+    samples_used : int
+        Samples that entered the covariance (the inliers).
+    outliers : int
+        Samples flagged as outliers (``l1`` only).
+    inlier_mask : numpy.ndarray of bool, shape (N,)
+    dispersion_m : float
+        Weighted RMS distance (m) of the inlier positions from the mean position.
+    dispersion_rad : float
+        Weighted RMS geodesic angle (rad) of the inlier orientations from the mean.
+    method : str
+    """
+
+    p_xyz: np.ndarray
+    q_xyzw: np.ndarray
+    covariance: np.ndarray
+    samples_used: int
+    outliers: int
+    inlier_mask: np.ndarray
+    dispersion_m: float
+    dispersion_rad: float
+    method: str
+
+
+def _check_method(method: str) -> str:
+    if not isinstance(method, str) or method not in METHODS:
+        raise ConfigError(f'unknown averaging method {method!r}; known methods: '
+                          f'{", ".join(METHODS)}')
+    return method
+
+
+def _check_quaternions(q_xyzw) -> np.ndarray:
+    q = np.asarray(q_xyzw, dtype=np.float64)
+    if q.ndim == 1 and q.shape == (4,):
+        q = q[None, :]
+    if q.ndim != 2 or q.shape[1] != 4:
+        raise ShapeError(f'q_xyzw must have shape (N, 4), got {q.shape}')
+    if q.shape[0] == 0:
+        raise NotEnoughDataError('cannot average an empty set of rotations (q_xyzw has 0 rows)')
+    return so3.normalize_xyzw(q, name='q_xyzw')
+
+
+def _check_weights(weights, n: int) -> np.ndarray:
+    if weights is None:
+        return np.full(n, 1.0 / n)
+    w = np.asarray(weights, dtype=np.float64)
+    if w.shape != (n,):
+        raise ShapeError(f'weights must have shape ({n},), got {w.shape}')
+    bad = ~np.isfinite(w) | (w < 0.0)
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        raise ConfigError(f'weights[{i}] = {float(w[i])!r} is not a finite non-negative number')
+    total = float(np.sum(w))
+    if not total > 0.0:
+        raise ConfigError(f'weights sum to {total!r}; at least one must be positive')
+    return w / total
+
+
+def _weighted_median(values: np.ndarray, w: np.ndarray) -> float:
+    order = np.argsort(values, kind='stable')
+    cum = np.cumsum(w[order])
+    return float(values[order][np.searchsorted(cum, 0.5 * cum[-1])])
+
+
+def _quaternion_mean(q: np.ndarray, w: np.ndarray) -> np.ndarray:
+    m = np.einsum('n,ni,nj->ij', w, q, q)
+    _, vectors = np.linalg.eigh(m)
+    return vectors[:, -1]
+
+
+def _chordal_mean(q: np.ndarray, w: np.ndarray) -> np.ndarray:
+    mean_matrix = np.einsum('n,nij->ij', w, so3.matrix_from_xyzw(q))
+    u, _, vt = np.linalg.svd(mean_matrix)
+    d = np.sign(np.linalg.det(u @ vt)) or 1.0
+    return so3.xyzw_from_matrix(u @ np.diag([1.0, 1.0, d]) @ vt)
+
+
+def _karcher_mean(q: np.ndarray, w: np.ndarray, start: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, int, bool]:
+    mean = _chordal_mean(q, w) if start is None else start
+    w = w / np.sum(w)
+    for iteration in range(1, GEODESIC_MAX_ITERATIONS + 1):
+        step = np.einsum('n,ni->i', w, so3.log(so3.between(mean, q)))
+        mean = so3.compose(mean, so3.exp(step))
+        if np.linalg.norm(step) < GEODESIC_TOLERANCE_RAD:
+            return mean, iteration, True
+    return mean, GEODESIC_MAX_ITERATIONS, False
+
+
+def _medoid(q: np.ndarray, w: np.ndarray) -> np.ndarray:
+    n = q.shape[0]
+    candidates = np.unique(np.linspace(0, n - 1, min(n, MEDOID_MAX_CANDIDATES)).astype(int))
+    cost = [np.dot(w, so3.angle_between(q[c], q)) for c in candidates]
+    return q[candidates[int(np.argmin(cost))]]
+
+
+def _l1_mean(q: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, int, bool]:
+    mean = _medoid(q, w)
+    for iteration in range(1, L1_MAX_ITERATIONS + 1):
+        v = so3.log(so3.between(mean, q))
+        dist = np.linalg.norm(v, axis=1)
+        far = (dist > WEISZFELD_COINCIDENT_RAD) & (w > 0.0)
+        if not np.any(far):
+            return mean, iteration, True
+        inv = w[far] / dist[far]
+        step = np.einsum('n,ni->i', inv, v[far]) / np.sum(inv)
+        mean = so3.compose(mean, so3.exp(step))
+        if np.linalg.norm(step) < L1_TOLERANCE_RAD:
+            return mean, iteration, True
+    return mean, L1_MAX_ITERATIONS, False
+
+
+def _geometric_median(p: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, int, bool]:
+    """Weiszfeld's geometric median of points ``(N, 3)``, started from the weighted mean."""
+    median = np.einsum('n,ni->i', w, p)
+    scale = max(1.0, float(np.max(np.abs(p))))
+    for iteration in range(1, L1_MAX_ITERATIONS + 1):
+        d = p - median
+        dist = np.linalg.norm(d, axis=1)
+        far = (dist > WEISZFELD_COINCIDENT_M) & (w > 0.0)
+        if not np.any(far):
+            return median, iteration, True
+        inv = w[far] / dist[far]
+        step = np.einsum('n,ni->i', inv, d[far]) / np.sum(inv)
+        median = median + step
+        if np.linalg.norm(step) < L1_TOLERANCE_RAD * scale:
+            return median, iteration, True
+    return median, L1_MAX_ITERATIONS, False
+
+
+def _outlier_mask(residuals: np.ndarray, w: np.ndarray, floor: float) -> np.ndarray:
+    threshold = max(OUTLIER_MEDIAN_FACTOR * _weighted_median(residuals, w), floor)
+    return residuals <= threshold
+
+
+def average_rotations(q_xyzw, method: str = 'chordal', weights=None, return_stats: bool = False):
+    """
+    Average rotations given as quaternions.
+
+    Parameters
+    ----------
+    q_xyzw : array_like, shape (N, 4)
+        Quaternions ``(x, y, z, w)``, ``N >= 1``; the sign of each is irrelevant, small norm
+        errors are normalised away.
+    method : {'quaternion', 'chordal', 'geodesic', 'l1'}
+        See the module docstring.
+    weights : array_like, shape (N,), optional
+        Non-negative weights, not all zero (normalised internally). Default: equal weights.
+    return_stats : bool
+        Also return a ``RotationAverageStats``.
+
+    Returns
+    -------
+    numpy.ndarray, shape (4,)
+        The mean as a unit quaternion with ``w >= 0``; with ``return_stats`` the pair
+        ``(mean, stats)``.
+
+    Raises
+    ------
+    NotEnoughDataError
+        For an empty input.
+    InvalidQuaternionError
+        For a NaN, infinite or non-unit quaternion (names the index).
+    ConfigError
+        For an unknown method (lists the known ones) or bad weights (names the index).
+    ConvergenceError
+        When ``geodesic`` or ``l1`` hits its iteration cap and ``return_stats`` is False.
+    """
+    method = _check_method(method)
+    q = _check_quaternions(q_xyzw)
+    w = _check_weights(weights, q.shape[0])
+    iterations, converged = 0, True
+    if method == 'quaternion':
+        mean = _quaternion_mean(q, w)
+    elif method == 'chordal':
+        mean = _chordal_mean(q, w)
+    elif method == 'geodesic':
+        mean, iterations, converged = _karcher_mean(q, w)
+    else:
+        median, iterations, converged = _l1_mean(q, w)
+        inliers = _outlier_mask(so3.angle_between(median, q), w, OUTLIER_MIN_RESIDUAL_RAD)
+        mean, refine_iterations, refined = _karcher_mean(q[inliers], w[inliers], median)
+        iterations += refine_iterations
+        converged = converged and refined
+    mean = so3.canonical(mean / np.linalg.norm(mean))
+    if not converged and not return_stats:
+        raise ConvergenceError(
+            f'{method} rotation average did not converge in {iterations} iterations '
+            f'(tolerance {GEODESIC_TOLERANCE_RAD if method == "geodesic" else L1_TOLERANCE_RAD}'
+            f' rad); call with return_stats=True to get the last iterate')
+    if not return_stats:
+        return mean
+    residuals = so3.angle_between(mean, q)
+    if method != 'l1':
+        inliers = np.ones(q.shape[0], dtype=bool)
+    stats = RotationAverageStats(
+        dispersion_rad=_weighted_rms(residuals, w, inliers),
+        residuals_rad=residuals,
+        inlier_mask=inliers,
+        iterations=iterations,
+        converged=converged,
+        method=method,
+    )
+    return mean, stats
+
+
+def _weighted_rms(values: np.ndarray, w: np.ndarray, mask: np.ndarray) -> float:
+    wm = w[mask]
+    total = float(np.sum(wm))
+    if total <= 0.0:
+        return 0.0
+    return float(np.sqrt(np.dot(wm, values[mask] ** 2) / total))
+
+
+def average_poses(*arrays, method: str = 'chordal', weights=None, t_ns=None) -> PoseAverage:
+    """
+    Average poses: translation and rotation averaged separately (R^3 x SO(3)).
+
+    Called as ``average_poses(p_xyz, q_xyzw, method=..., weights=...)``, or in the shared
+    contract's form ``average_poses(t_ns_or_none, p_xyz, q_xyzw, method=..., weights=...)``.
+
+    Parameters
+    ----------
+    *arrays
+        ``(p_xyz, q_xyzw)`` or ``(t_ns_or_none, p_xyz, q_xyzw)``: positions (m) ``(N, 3)``,
+        finite; orientations ``(N, 4)``, sign irrelevant; stamps ``(N,)`` int ns (only checked
+        for length: the average does not depend on time).
+    method : {'quaternion', 'chordal', 'geodesic', 'l1'}
+        Rotation method. Translations are averaged by the weighted mean, except with ``l1``,
+        which takes the weighted geometric median (Weiszfeld) and flags a sample as an outlier
+        when either its rotation or its position residual breaks the module's outlier rule.
+    weights : array_like, shape (N,), optional
+        Non-negative weights, not all zero.
+    t_ns : array_like of int, shape (N,), optional
+        Stamps, as a keyword.
+
+    Returns
+    -------
+    PoseAverage
+
+    Raises
+    ------
+    NotEnoughDataError, InvalidQuaternionError, InvalidPositionError, ShapeError, ConfigError,
+    ConvergenceError
+        As ``average_rotations``, plus non-finite positions (names the index) and mismatched
+        lengths.
+    """
+    if len(arrays) == 2:
+        p_xyz, q_xyzw = arrays
+    elif len(arrays) == 3:
+        if t_ns is not None and arrays[0] is not None:
+            raise ConfigError('t_ns given both positionally and as a keyword')
+        t_ns = arrays[0] if t_ns is None else t_ns
+        p_xyz, q_xyzw = arrays[1:]
+    else:
+        raise ConfigError(f'average_poses takes (p_xyz, q_xyzw) or (t_ns_or_none, p_xyz, '
+                          f'q_xyzw) positionally, got {len(arrays)} arrays')
+    method = _check_method(method)
+    q = _check_quaternions(q_xyzw)
+    p = np.asarray(p_xyz, dtype=np.float64)
+    if p.ndim == 1 and p.shape == (3,):
+        p = p[None, :]
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ShapeError(f'p_xyz must have shape (N, 3), got {p.shape}')
+    n = q.shape[0]
+    if p.shape[0] != n:
+        raise ShapeError(f'p_xyz has {p.shape[0]} rows but q_xyzw has {n}')
+    if t_ns is not None and np.shape(t_ns) != (n,):
+        raise ShapeError(f't_ns must have shape ({n},), got {np.shape(t_ns)}')
+    bad = ~np.all(np.isfinite(p), axis=1)
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        raise InvalidPositionError(f'p_xyz[{i}] = {p[i]} is not finite')
+    w = _check_weights(weights, n)
+    q_mean, rot_stats = average_rotations(q, method=method, weights=w, return_stats=True)
+    if not rot_stats.converged:
+        raise ConvergenceError(
+            f'{method} rotation average did not converge in {rot_stats.iterations} iterations')
+    if method == 'l1':
+        p_mean, iterations, converged = _geometric_median(p, w)
+        if not converged:
+            raise ConvergenceError(
+                f'geometric median of p_xyz did not converge in {iterations} iterations')
+        p_res = np.linalg.norm(p - p_mean, axis=1)
+        inliers = rot_stats.inlier_mask & _outlier_mask(p_res, w, OUTLIER_MIN_RESIDUAL_M)
+    else:
+        p_mean = np.einsum('n,ni->i', w, p)
+        p_res = np.linalg.norm(p - p_mean, axis=1)
+        inliers = np.ones(n, dtype=bool)
+    dev = np.concatenate(
+        [p - p_mean, so3.log(so3.compose(q, so3.inverse(q_mean)))], axis=1)[inliers]
+    wi = w[inliers]
+    covariance = np.einsum('n,ni,nj->ij', wi, dev, dev) / np.sum(wi)
+    return PoseAverage(
+        p_xyz=p_mean,
+        q_xyzw=q_mean,
+        covariance=0.5 * (covariance + covariance.T),
+        samples_used=int(np.count_nonzero(inliers)),
+        outliers=int(np.count_nonzero(~inliers)),
+        inlier_mask=inliers,
+        dispersion_m=_weighted_rms(p_res, w, inliers),
+        dispersion_rad=_weighted_rms(rot_stats.residuals_rad, w, inliers),
+        method=method,
+    )
