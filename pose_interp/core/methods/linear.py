@@ -1,0 +1,148 @@
+"""
+The ``linear`` method: tf2's interpolation (lerp on positions, slerp on rotations).
+
+For a stamp ``t`` in the bracket ``[t_i, t_i+1]`` tf2 uses the ratio
+``r = (t - t_i) / (t_i+1 - t_i)``, ``p = p_i + r (p_i+1 - p_i)`` and
+``q = slerp(q_i, q_i+1, r)`` along the shortest arc. The curve is C0: velocity is constant
+inside a bracket and jumps at every sample; acceleration is zero inside brackets (the impulses at
+the samples are not represented). At a sample stamp the bracket that starts there is used (the
+last sample uses the last bracket), so derivatives are right-continuous.
+"""
+
+from __future__ import annotations
+
+from bisect import bisect_right
+import math
+
+import numpy as np
+
+from pose_interp.core import so3
+from pose_interp.core.errors import ConfigError, NotEnoughDataError
+from pose_interp.core.methods.base import Segment
+
+# Below this sine of the angle between two quaternions slerp falls back to a normalised lerp
+# (the sine ratio is 0/0 there and the lerp is exact to rounding).
+SLERP_LERP_BELOW = 1e-12
+
+
+class LinearSegment(Segment):
+    """
+    Piecewise lerp + slerp between neighbouring samples (tf2 parity).
+
+    Parameters
+    ----------
+    t_s : numpy.ndarray, shape (N,)
+        Strictly increasing float seconds, ``N >= 2``.
+    p_xyz : numpy.ndarray, shape (N, 3)
+    q_xyzw : numpy.ndarray, shape (N, 4)
+        Unit, sign-continuous quaternions ``q_parent_child``.
+    **options
+        None are accepted.
+    """
+
+    name = 'linear'
+    interpolating = True
+
+    def __init__(self, t_s, p_xyz, q_xyzw, **options):
+        if options:
+            raise ConfigError(f'method linear takes no options, got {sorted(options)}')
+        t = np.asarray(t_s, dtype=np.float64)
+        if t.shape[0] < 2:
+            raise NotEnoughDataError(f'method linear needs at least 2 samples, got {t.shape[0]}')
+        self._t = list(map(float, t))
+        self._p = [tuple(map(float, row)) for row in np.asarray(p_xyz, dtype=np.float64)]
+        self._q = [tuple(map(float, row)) for row in np.asarray(q_xyzw, dtype=np.float64)]
+        self._lo = 0
+        self._arrays = None
+
+    # Bracket tables as arrays for the vectorised paths, rebuilt lazily after appends/trims.
+    def _tables(self):
+        if self._arrays is None:
+            t = np.array(self._t[self._lo:])
+            p = np.array(self._p[self._lo:])
+            q = np.array(self._q[self._lo:])
+            h = np.diff(t)
+            rotvec = so3.log(so3.between(q[:-1], q[1:]))
+            self._arrays = (t, p, q, h, rotvec)
+        return self._arrays
+
+    @property
+    def t_s(self) -> np.ndarray:
+        return np.array(self._t[self._lo:])
+
+    def _bracket(self, t, x):
+        i = np.searchsorted(t, x, side='right') - 1
+        return np.clip(i, 0, t.shape[0] - 2)
+
+    def evaluate(self, t_s):
+        t, p, q, h, rotvec = self._tables()
+        x = np.asarray(t_s, dtype=np.float64)
+        i = self._bracket(t, x)
+        r = (x - t[i]) / h[i]
+        pos = p[i] + r[:, None] * (p[i + 1] - p[i])
+        rot = so3.compose(q[i], so3.exp(rotvec[i] * r[:, None]))
+        return pos, rot
+
+    def evaluate_one(self, t_s: float):
+        """Scalar fast path: ``(p (3-tuple), q (4-tuple))`` in pure Python."""
+        t = self._t
+        i = bisect_right(t, t_s, self._lo) - 1
+        if i < self._lo:
+            i = self._lo
+        elif i > len(t) - 2:
+            i = len(t) - 2
+        t0 = t[i]
+        r = (t_s - t0) / (t[i + 1] - t0)
+        p0 = self._p[i]
+        p1 = self._p[i + 1]
+        pos = (p0[0] + r * (p1[0] - p0[0]), p0[1] + r * (p1[1] - p0[1]),
+               p0[2] + r * (p1[2] - p0[2]))
+        return pos, _slerp_tuple(self._q[i], self._q[i + 1], r)
+
+    def velocity(self, t_s):
+        t, p, q, h, rotvec = self._tables()
+        i = self._bracket(t, np.asarray(t_s, dtype=np.float64))
+        return (p[i + 1] - p[i]) / h[i][:, None], rotvec[i] / h[i][:, None]
+
+    def acceleration(self, t_s):
+        n = np.asarray(t_s).shape[0]
+        return np.zeros((n, 3)), np.zeros((n, 3))
+
+    def append(self, t_s, p_xyz, q_xyzw):
+        self._t.append(float(t_s))
+        self._p.append(tuple(map(float, p_xyz)))
+        self._q.append(tuple(map(float, q_xyzw)))
+        self._arrays = None
+
+    def trim(self, before_s):
+        # Keep the sample that opens the bracket holding before_s.
+        k = bisect_right(self._t, before_s, self._lo) - 1
+        k = min(max(k, self._lo), len(self._t) - 2)
+        self._lo = k
+        if self._lo > len(self._t) // 2 and self._lo > 64:
+            del self._t[:self._lo], self._p[:self._lo], self._q[:self._lo]
+            self._lo = 0
+        self._arrays = None
+
+
+def _slerp_tuple(q0, q1, r):
+    """Shortest-arc slerp of two xyzw 4-tuples (pure Python; q1 flipped if the dot is < 0)."""
+    x0, y0, z0, w0 = q0
+    x1, y1, z1, w1 = q1
+    dot = x0 * x1 + y0 * y1 + z0 * z1 + w0 * w1
+    if dot < 0.0:
+        x1, y1, z1, w1, dot = -x1, -y1, -z1, -w1, -dot
+    # sin of the half angle from the norm of the cross terms keeps precision near identity.
+    theta = math.atan2(math.sqrt(max(0.0, 1.0 - dot * dot)), dot)
+    s = math.sin(theta)
+    if s < SLERP_LERP_BELOW:
+        a, b = 1.0 - r, r
+    else:
+        a = math.sin((1.0 - r) * theta) / s
+        b = math.sin(r * theta) / s
+    x = a * x0 + b * x1
+    y = a * y0 + b * y1
+    z = a * z0 + b * z1
+    w = a * w0 + b * w1
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    return (x / n, y / n, z / n, w / n)

@@ -1,0 +1,187 @@
+"""
+Cleaning raw sample arrays before they reach a ``PoseSpline``: sort, deduplicate, drop invalid.
+
+Recordings are not always clean: bag replay can reorder, EuRoC estimates repeat stamps, a file
+may hold a NaN row. ``clean_samples`` makes the arrays acceptable to ``PoseSpline`` and reports
+what it changed, so callers (the node, the offline tool) can log it instead of guessing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pose_interp.core import so3
+from pose_interp.core.errors import (
+    ConfigError, InvalidPositionError, InvalidQuaternionError, NonMonotonicTimeError, ShapeError)
+
+#: What ``clean_samples`` does with repeated stamps: keep the first occurrence, or raise.
+DUPLICATE_POLICIES = ('keep-first', 'error')
+
+#: How a run holding a single sample (isolated by gaps on both sides) behaves in a
+#: ``PoseSpline``: ``'exact'`` gives its pose at exactly its own stamp (status OK) and nothing
+#: around it; ``'drop'`` ignores it (its stamp is IN_GAP, or extrapolated at the ends).
+SINGLE_SAMPLE_RUN_POLICIES = ('exact', 'drop')
+SINGLE_SAMPLE_RUN_DEFAULT = 'exact'
+
+
+@dataclass(frozen=True)
+class CleanReport:
+    """
+    What ``clean_samples`` did. Indices refer to rows of the input arrays.
+
+    Attributes
+    ----------
+    n_in, n_out : int
+        Rows received and rows returned.
+    was_sorted : bool
+        Whether the input stamps were already non-decreasing.
+    duplicate_indices : tuple of int
+        Rows dropped because an earlier row (in input order) had the same stamp.
+    conflicting_duplicate_indices : tuple of int
+        The subset of those whose pose differed from the kept row's.
+    invalid_indices : tuple of int
+        Rows dropped for a non-finite position or an invalid quaternion.
+    """
+
+    n_in: int
+    n_out: int
+    was_sorted: bool
+    duplicate_indices: tuple = field(default_factory=tuple)
+    conflicting_duplicate_indices: tuple = field(default_factory=tuple)
+    invalid_indices: tuple = field(default_factory=tuple)
+
+    @property
+    def changed(self) -> bool:
+        """Whether the output differs from the input in order or rows."""
+        return not self.was_sorted or self.n_out != self.n_in
+
+    def summary(self) -> str:
+        """One line for a log."""
+        return (f'{self.n_in} samples in, {self.n_out} out; sorted={self.was_sorted}, '
+                f'{len(self.duplicate_indices)} duplicate stamps dropped '
+                f'({len(self.conflicting_duplicate_indices)} with a different pose), '
+                f'{len(self.invalid_indices)} invalid rows dropped')
+
+
+@dataclass(frozen=True)
+class CleanSamples:
+    """Cleaned arrays (``t_ns`` int64 strictly increasing, ``p_xyz``, ``q_xyzw``) and a report."""
+
+    t_ns: np.ndarray
+    p_xyz: np.ndarray
+    q_xyzw: np.ndarray
+    report: CleanReport
+
+    def __iter__(self):
+        return iter((self.t_ns, self.p_xyz, self.q_xyzw, self.report))
+
+
+def check_shapes(t_ns, p_xyz, q_xyzw):
+    """
+    Arrays as ``int64 (N,)``, ``float64 (N, 3)``, ``float64 (N, 4)``; ``ShapeError`` otherwise.
+
+    Float stamps are refused (time is integer nanoseconds at every boundary); integral floats
+    would silently lose precision at epoch times.
+    """
+    t = np.asarray(t_ns)
+    if t.ndim != 1:
+        raise ShapeError(f't_ns must have shape (N,), got {t.shape}')
+    if t.size and not np.issubdtype(t.dtype, np.integer):
+        raise ShapeError(f't_ns must be integer nanoseconds, got dtype {t.dtype}')
+    t = t.astype(np.int64)
+    p = np.asarray(p_xyz, dtype=np.float64)
+    q = np.asarray(q_xyzw, dtype=np.float64)
+    n = t.shape[0]
+    if n == 0:
+        p = p.reshape(0, 3) if p.size == 0 else p
+        q = q.reshape(0, 4) if q.size == 0 else q
+    if p.shape != (n, 3):
+        raise ShapeError(f'p_xyz must have shape ({n}, 3) to match t_ns, got {p.shape}')
+    if q.shape != (n, 4):
+        raise ShapeError(f'q_xyzw must have shape ({n}, 4) to match t_ns, got {q.shape}')
+    return t, p, q
+
+
+def invalid_rows(p_xyz: np.ndarray, q_xyzw: np.ndarray) -> np.ndarray:
+    """Boolean mask of rows with a non-finite position or a quaternion ``normalize_xyzw`` refuses."""
+    bad_p = ~np.all(np.isfinite(p_xyz), axis=1)
+    norm = np.linalg.norm(q_xyzw, axis=1)
+    bad_q = ~np.isfinite(norm) | (np.abs(norm - 1.0) > so3.QUAT_NORM_TOLERANCE)
+    return bad_p | bad_q
+
+
+def clean_samples(t_ns, p_xyz, q_xyzw, *, duplicates: str = 'keep-first',
+                  drop_invalid: bool = False) -> CleanSamples:
+    """
+    Sort samples by stamp (stable), drop repeated stamps, optionally drop invalid rows.
+
+    Parameters
+    ----------
+    t_ns : array_like of int, shape (N,)
+        Stamps in integer nanoseconds, any order.
+    p_xyz : array_like, shape (N, 3)
+    q_xyzw : array_like, shape (N, 4)
+    duplicates : {'keep-first', 'error'}
+        ``'keep-first'`` keeps the earliest row in input order for each stamp;
+        ``'error'`` raises ``NonMonotonicTimeError`` naming the rows and the stamp.
+    drop_invalid : bool
+        Drop rows with NaN/inf positions or invalid quaternions (reported); when false such a
+        row raises ``InvalidPositionError`` / ``InvalidQuaternionError`` naming it.
+
+    Returns
+    -------
+    CleanSamples
+        ``t_ns`` strictly increasing int64, ``p_xyz`` float64, ``q_xyzw`` normalised float64
+        (signs as given), and the ``CleanReport``. Unpacks as ``t, p, q, report``.
+    """
+    if duplicates not in DUPLICATE_POLICIES:
+        raise ConfigError(f'duplicates must be one of {DUPLICATE_POLICIES}, got {duplicates!r}')
+    t, p, q = check_shapes(t_ns, p_xyz, q_xyzw)
+    n_in = t.shape[0]
+    index = np.arange(n_in)
+
+    invalid = ()
+    bad = invalid_rows(p, q)
+    if np.any(bad):
+        if not drop_invalid:
+            i = int(np.flatnonzero(bad)[0])
+            if not np.all(np.isfinite(p[i])):
+                raise InvalidPositionError(f'p_xyz[{i}] = {p[i].tolist()} is not finite')
+            raise InvalidQuaternionError(
+                f'q_xyzw[{i}] = {q[i].tolist()} is not a unit quaternion '
+                f'(norm {np.linalg.norm(q[i]):.6g})')
+        invalid = tuple(int(i) for i in index[bad])
+        keep = ~bad
+        t, p, q, index = t[keep], p[keep], q[keep], index[keep]
+
+    was_sorted = bool(np.all(np.diff(t) >= 0))
+    if not was_sorted:
+        order = np.argsort(t, kind='stable')
+        t, p, q, index = t[order], p[order], q[order], index[order]
+
+    dup_idx = ()
+    conflict_idx = ()
+    same = np.flatnonzero(np.diff(t) == 0) + 1 if t.shape[0] > 1 else np.zeros(0, dtype=int)
+    if same.size:
+        if duplicates == 'error':
+            j = int(same[0])
+            raise NonMonotonicTimeError(
+                f'duplicate stamp t_ns = {int(t[j])} at rows {int(index[j - 1])} and '
+                f'{int(index[j])}')
+        # After a stable sort the first row of each equal-stamp group is the earliest in input.
+        first = np.ones(t.shape[0], dtype=bool)
+        first[same] = False
+        group_start = np.maximum.accumulate(np.where(first, np.arange(t.shape[0]), 0))
+        differs = np.any(p[same] != p[group_start[same]], axis=1) | np.any(
+            q[same] != q[group_start[same]], axis=1)
+        dup_idx = tuple(sorted(int(i) for i in index[same]))
+        conflict_idx = tuple(sorted(int(i) for i in index[same][differs]))
+        t, p, q = t[first], p[first], q[first]
+
+    q = so3.normalize_xyzw(q) if q.shape[0] else q
+    report = CleanReport(n_in=n_in, n_out=int(t.shape[0]), was_sorted=was_sorted,
+                         duplicate_indices=dup_idx, conflicting_duplicate_indices=conflict_idx,
+                         invalid_indices=invalid)
+    return CleanSamples(t, p, q, report)

@@ -1,0 +1,717 @@
+"""
+``PoseSpline``: poses at any stamp from timestamped samples, with gaps, statuses and appends.
+
+The class owns everything that is not a method's curve: validation, the time origin, splitting
+the samples into runs at dropouts, per-stamp statuses, extrapolation, derivative frames, appends
+and trims. Each run of two or more samples is handed to one ``Segment`` of the configured method
+(``pose_interp.core.methods``).
+
+Time
+    Stamps are int64 nanoseconds at the interface. Internally a segment sees float seconds
+    relative to ``origin_ns``, the stamp of the first sample the spline ever held (kept through
+    trims, so appends and trims never shift the numerics); float seconds are exact to the
+    nanosecond for 104 days from the origin.
+
+Runs and gaps (``max_gap_s``)
+    A bracket (two consecutive samples) longer than ``max_gap_s`` is a dropout: stamps strictly
+    inside it are ``IN_GAP`` (NaN rows; no pose is invented across it) and each side is its own
+    run with its own curve. When ``max_gap_s`` is not given, it is ``DEFAULT_GAP_FACTOR`` (10)
+    times the median spacing of the first ``GAP_ESTIMATE_SAMPLES`` (64) samples. The threshold
+    is therefore a function of the first 64 samples only: while fewer are held, every append
+    recomputes it and, if it changed, rebuilds the runs (cheap at that size); once 64 samples
+    have been held it is frozen for the life of the spline, trims included. This is what makes a
+    spline built by appends equal one built in one batch from the same samples. With fewer than
+    two samples there is no spacing and no gap.
+
+Single-sample runs (``single_sample_runs``)
+    ``'exact'`` (default): the pose exists at exactly that stamp (status OK) and nowhere around
+    it; ``'drop'``: the sample is ignored (its stamp is IN_GAP, or treated as outside at the
+    ends).
+
+Statuses (``pose_interp.core.status``), per stamp
+    ``OK`` inside a run; ``IN_GAP`` between runs; before the first or after the last sample,
+    ``EXTRAPOLATED`` when the policy allows it within ``max_extrapolation_s`` and ``OUT_OF_RANGE``
+    otherwise; ``NO_DATA`` when the spline holds no sample. Only OK and EXTRAPOLATED stamps get a
+    pose; the others are NaN rows.
+
+Extrapolation (``extrapolation``, ``max_extrapolation_s``)
+    ``'none'`` (default): nothing outside the samples. ``'hold'``: the end sample's pose, zero
+    velocity. ``'linear'``: constant velocity from the curve's end derivatives
+    (``p + v dt``, ``q * exp(omega_body dt)``), zero acceleration. Both only within
+    ``max_extrapolation_s`` (default ``DEFAULT_MAX_EXTRAPOLATION_S`` = 0.1 s) of the end sample.
+
+Derivative frames (``frame=`` of ``velocity``/``acceleration``)
+    For the pose ``q_parent_child``, ``p_parent_child``: ``'parent'`` (default) gives the linear
+    velocity/acceleration of the child origin and the angular velocity/acceleration, all in parent
+    coordinates; ``'child'`` gives the same two vectors expressed in child coordinates
+    (``R^T v``, ``R^T omega`` with ``R^T dR/dt = hat(omega_child)``; the linear acceleration is
+    ``R^T a``, the parent-frame acceleration in child coordinates, not the derivative of the
+    child-frame velocity).
+"""
+
+from __future__ import annotations
+
+from bisect import bisect_right
+import math
+
+import numpy as np
+
+from pose_interp.core import so3
+from pose_interp.core.errors import (
+    ConfigError, InvalidPositionError, InvalidQuaternionError, NonMonotonicTimeError, ShapeError)
+from pose_interp.core.methods import DEFAULT_METHOD, segment_class
+from pose_interp.core.samples import (
+    SINGLE_SAMPLE_RUN_DEFAULT, SINGLE_SAMPLE_RUN_POLICIES, check_shapes)
+from pose_interp.core.status import EXTRAPOLATED, IN_GAP, NO_DATA, OK, OUT_OF_RANGE
+
+#: The default gap threshold is this many times the median sample spacing.
+DEFAULT_GAP_FACTOR = 10.0
+#: The default gap threshold is estimated from (at most) this many first samples, then frozen.
+GAP_ESTIMATE_SAMPLES = 64
+#: Extrapolation policies.
+EXTRAPOLATION_POLICIES = ('none', 'hold', 'linear')
+DEFAULT_EXTRAPOLATION = 'none'
+#: How far (s) past the end samples 'hold' and 'linear' may extrapolate by default.
+DEFAULT_MAX_EXTRAPOLATION_S = 0.1
+#: Derivative frames accepted by ``velocity``/``acceleration``.
+FRAMES = ('parent', 'child')
+#: Appending a batch larger than this fraction of the last run rebuilds that run in one solve
+#: instead of appending sample by sample (same result within the methods' append tolerance).
+BATCH_REBUILD_FRACTION = 0.25
+
+_NS_PER_S = 1_000_000_000
+_SPLINE_OPTIONS = ('max_gap_s', 'extrapolation', 'max_extrapolation_s', 'single_sample_runs')
+_NAN3 = np.full(3, np.nan)
+_NAN4 = np.full(4, np.nan)
+
+
+class _Run:
+    """Samples ``[lo, hi)`` of the buffers (absolute indices) and their segment (None if 1)."""
+
+    __slots__ = ('lo', 'hi', 'seg')
+
+    def __init__(self, lo: int, hi: int, seg):
+        self.lo = lo
+        self.hi = hi
+        self.seg = seg
+
+
+class PoseSpline:
+    """
+    Interpolated poses ``(p_parent_child, q_parent_child)`` at any int64 nanosecond stamp.
+
+    Parameters
+    ----------
+    t_ns : array_like of int, shape (N,)
+        Strictly increasing stamps (int64 nanoseconds). ``N = 0`` gives an empty spline (every
+        stamp NO_DATA) that ``append`` can fill. Use ``pose_interp.core.samples.clean_samples``
+        first for unsorted or duplicated input.
+    p_xyz : array_like, shape (N, 3)
+        Positions of the child frame in the parent frame (m), finite.
+    q_xyzw : array_like, shape (N, 4)
+        Quaternions ``q_parent_child``; any sign, norms within ``so3.QUAT_NORM_TOLERANCE`` of 1
+        (normalised here).
+    method : str
+        An interpolation method (``pose_interp.core.methods.known_methods()``); default
+        ``'spline'``.
+    max_gap_s : float, optional
+        Brackets longer than this are dropouts (see the module notes for the default).
+    extrapolation : {'none', 'hold', 'linear'}
+    max_extrapolation_s : float
+        Default ``DEFAULT_MAX_EXTRAPOLATION_S``.
+    single_sample_runs : {'exact', 'drop'}
+    **method_options
+        Passed to the method's segments (for example ``knot_spacing_r_s``, ``order``).
+
+    Raises
+    ------
+    NonMonotonicTimeError
+        If a stamp is not greater than the previous one (names the index and both stamps).
+    InvalidPositionError, InvalidQuaternionError, ShapeError, ConfigError
+        On bad rows (named by index and value), shapes or options.
+    """
+
+    def __init__(self, t_ns=(), p_xyz=(), q_xyzw=(), method: str = DEFAULT_METHOD, *,
+                 max_gap_s: float | None = None, extrapolation: str = DEFAULT_EXTRAPOLATION,
+                 max_extrapolation_s: float = DEFAULT_MAX_EXTRAPOLATION_S,
+                 single_sample_runs: str = SINGLE_SAMPLE_RUN_DEFAULT, **method_options):
+        self._method = method
+        self._segment_cls = segment_class(method)
+        self._method_options = dict(method_options)
+        if max_gap_s is not None:
+            max_gap_s = _positive_float('max_gap_s', max_gap_s)
+            self._max_gap_ns = int(round(max_gap_s * _NS_PER_S))
+            self._gap_frozen = True
+        else:
+            self._max_gap_ns = None
+            self._gap_frozen = False
+        self._gap_explicit = max_gap_s is not None
+        if extrapolation not in EXTRAPOLATION_POLICIES:
+            raise ConfigError(
+                f'extrapolation must be one of {EXTRAPOLATION_POLICIES}, got {extrapolation!r}')
+        self._extrapolation = extrapolation
+        self._max_extrap_ns = int(round(
+            _nonnegative_float('max_extrapolation_s', max_extrapolation_s) * _NS_PER_S))
+        if single_sample_runs not in SINGLE_SAMPLE_RUN_POLICIES:
+            raise ConfigError(f'single_sample_runs must be one of {SINGLE_SAMPLE_RUN_POLICIES}, '
+                              f'got {single_sample_runs!r}')
+        self._single = single_sample_runs
+
+        t, p, q = check_shapes(t_ns, p_xyz, q_xyzw)
+        _check_increasing(t, 0, None)
+        _check_positions(p, 0)
+        if q.shape[0]:
+            q = so3.make_continuous(so3.normalize_xyzw(q))
+        n = t.shape[0]
+        cap = max(16, 2 * n)
+        self._t = np.zeros(cap, dtype=np.int64)
+        self._p = np.zeros((cap, 3))
+        self._q = np.zeros((cap, 4))
+        self._t[:n], self._p[:n], self._q[:n] = t, p, q
+        self._lo = 0
+        self._hi = n
+        self._n_seen = n
+        self._origin_ns = int(t[0]) if n else None
+        self._last_t = int(t[-1]) if n else None
+        self._last_q = tuple(map(float, q[-1])) if n else None
+        self._runs: list[_Run] = []
+        self._run_start: list[int] = []
+        self._run_end: list[int] = []
+        self._update_gap()
+        self._rebuild()
+
+    # ------------------------------------------------------------------ properties
+
+    @property
+    def method(self) -> str:
+        """The interpolation method's name."""
+        return self._method
+
+    @property
+    def t_ns(self) -> np.ndarray:
+        """Stamps held (int64, copy)."""
+        return self._t[self._lo:self._hi].copy()
+
+    @property
+    def p_xyz(self) -> np.ndarray:
+        """Positions held, shape (N, 3) (copy)."""
+        return self._p[self._lo:self._hi].copy()
+
+    @property
+    def q_xyzw(self) -> np.ndarray:
+        """Normalised, sign-continuous quaternions held, shape (N, 4) (copy)."""
+        return self._q[self._lo:self._hi].copy()
+
+    @property
+    def n_samples(self) -> int:
+        """Number of samples held."""
+        return self._hi - self._lo
+
+    @property
+    def start_ns(self) -> int | None:
+        """Oldest stamp held, or None."""
+        return int(self._t[self._lo]) if self._hi > self._lo else None
+
+    @property
+    def end_ns(self) -> int | None:
+        """Newest stamp held, or None."""
+        return self._last_t if self._hi > self._lo else None
+
+    @property
+    def span_ns(self) -> int:
+        """Newest minus oldest stamp held (0 when fewer than 2)."""
+        return (self._last_t - int(self._t[self._lo])) if self._hi > self._lo else 0
+
+    @property
+    def origin_ns(self) -> int | None:
+        """Stamp of the first sample ever held: the float-seconds origin of the numerics."""
+        return self._origin_ns
+
+    @property
+    def max_gap_s(self) -> float:
+        """The gap threshold in force (inf while fewer than 2 samples set the default)."""
+        return math.inf if self._max_gap_ns is None else self._max_gap_ns / _NS_PER_S
+
+    @property
+    def extrapolation(self) -> str:
+        return self._extrapolation
+
+    @property
+    def max_extrapolation_s(self) -> float:
+        return self._max_extrap_ns / _NS_PER_S
+
+    @property
+    def runs_ns(self) -> list[tuple[int, int]]:
+        """``(first, last)`` stamps of each run (dropped single-sample runs excluded)."""
+        return list(zip(self._run_start, self._run_end))
+
+    def __len__(self) -> int:
+        return self.n_samples
+
+    def __repr__(self) -> str:
+        return (f'PoseSpline(method={self._method!r}, n_samples={self.n_samples}, '
+                f'runs={len(self._runs)}, max_gap_s={self.max_gap_s:.6g})')
+
+    # ------------------------------------------------------------------ building
+
+    def _update_gap(self) -> bool:
+        """Recompute the default gap threshold from the first samples; True if it changed."""
+        if self._gap_frozen:
+            return False
+        n = self._hi - self._lo
+        old = self._max_gap_ns
+        if n >= 2:
+            head = self._t[self._lo:self._lo + min(n, GAP_ESTIMATE_SAMPLES)]
+            med = float(np.median(np.diff(head)))
+            self._max_gap_ns = int(round(DEFAULT_GAP_FACTOR * med))
+        else:
+            self._max_gap_ns = None
+        if self._n_seen >= GAP_ESTIMATE_SAMPLES:
+            self._gap_frozen = True
+        return self._max_gap_ns != old
+
+    def _seconds(self, t_ns):
+        return (np.asarray(t_ns, dtype=np.int64) - self._origin_ns) / _NS_PER_S
+
+    def _make_segment(self, lo: int, hi: int):
+        t_s = self._seconds(self._t[lo:hi])
+        return self._segment_cls(t_s, self._p[lo:hi].copy(), self._q[lo:hi].copy(),
+                                 **self._method_options)
+
+    def _rebuild(self, from_run: int = 0) -> None:
+        """Recompute runs (from run ``from_run`` on) and their segments."""
+        if from_run > 0:
+            del self._runs[from_run:]
+            start = self._runs[-1].hi
+        else:
+            self._runs = []
+            start = self._lo
+        t = self._t[start:self._hi]
+        if t.shape[0]:
+            if self._max_gap_ns is None:
+                cuts = np.zeros(0, dtype=np.int64)
+            else:
+                cuts = np.flatnonzero(np.diff(t) > self._max_gap_ns) + 1
+            bounds = [0, *cuts.tolist(), t.shape[0]]
+            for a, b in zip(bounds[:-1], bounds[1:]):
+                lo, hi = start + a, start + b
+                self._runs.append(_Run(lo, hi, self._make_segment(lo, hi) if hi - lo >= 2
+                                       else None))
+        self._sync_run_lists()
+
+    def _sync_run_lists(self) -> None:
+        runs = [r for r in self._runs if r.seg is not None or self._single == 'exact']
+        self._live = runs
+        self._run_start = [int(self._t[r.lo]) for r in runs]
+        self._run_end = [int(self._t[r.hi - 1]) for r in runs]
+
+    # ------------------------------------------------------------------ append / trim
+
+    def append(self, t_ns, p_xyz, q_xyzw) -> None:
+        """
+        Add newer samples: one (``t_ns`` int, ``p`` (3,), ``q`` (4,)) or a batch (``(K,)``,
+        ``(K, 3)``, ``(K, 4)``), all later than the newest held.
+
+        O(1) amortised per sample for every method (global methods re-solve a bounded window).
+
+        Raises
+        ------
+        NonMonotonicTimeError
+            If a stamp is not later than the previous one; nothing is added then.
+        """
+        if np.ndim(t_ns) == 0:
+            self._append_one(t_ns, p_xyz, q_xyzw)
+            return
+        t, p, q = check_shapes(t_ns, p_xyz, q_xyzw)
+        k = t.shape[0]
+        if k == 0:
+            return
+        base = self._n_seen
+        if self._last_t is not None and int(t[0]) <= self._last_t:
+            raise NonMonotonicTimeError(
+                f't_ns[{base}] = {int(t[0])} is not later than t_ns[{base - 1}] = '
+                f'{self._last_t}')
+        _check_increasing(t, base, None)
+        _check_positions(p, base)
+        q = so3.normalize_xyzw(q, name='q_xyzw')
+        last_run_len = (self._runs[-1].hi - self._runs[-1].lo) if self._runs else 0
+        if k <= 2 or k < BATCH_REBUILD_FRACTION * last_run_len:
+            for i in range(k):
+                self._append_one(int(t[i]), p[i], q[i])
+            return
+        if self._last_q is not None and float(np.dot(self._last_q, q[0])) < 0.0:
+            q = -q
+        q = so3.make_continuous(q)
+        self._store(t, p, q)
+        if self._update_gap() or not self._runs:
+            self._rebuild()
+        else:
+            # Rebuild the last run (it may grow) and everything after it in one solve.
+            self._rebuild(from_run=len(self._runs) - 1)
+
+    def _store(self, t, p, q) -> None:
+        k = t.shape[0]
+        if self._hi + k > self._t.shape[0]:
+            n = self._hi - self._lo
+            cap = max(16, 2 * (n + k))
+            nt = np.zeros(cap, dtype=np.int64)
+            np_ = np.zeros((cap, 3))
+            nq = np.zeros((cap, 4))
+            nt[:n], np_[:n], nq[:n] = (self._t[self._lo:self._hi], self._p[self._lo:self._hi],
+                                       self._q[self._lo:self._hi])
+            shift = self._lo
+            for r in self._runs:
+                r.lo -= shift
+                r.hi -= shift
+            self._t, self._p, self._q = nt, np_, nq
+            self._lo, self._hi = 0, n
+        self._t[self._hi:self._hi + k] = t
+        self._p[self._hi:self._hi + k] = p
+        self._q[self._hi:self._hi + k] = q
+        self._hi += k
+        self._n_seen += k
+        if self._origin_ns is None:
+            self._origin_ns = int(t[0])
+        self._last_t = int(t[-1])
+        self._last_q = tuple(map(float, q[-1]))
+
+    def _append_one(self, t_ns, p_xyz, q_xyzw) -> None:
+        t = int(t_ns)
+        idx = self._n_seen
+        if self._last_t is not None and t <= self._last_t:
+            raise NonMonotonicTimeError(
+                f't_ns[{idx}] = {t} is not later than t_ns[{idx - 1}] = {self._last_t}')
+        try:
+            px, py, pz = (float(v) for v in p_xyz)
+            qx, qy, qz, qw = (float(v) for v in q_xyzw)
+        except (TypeError, ValueError) as err:
+            raise ShapeError(f'append needs p (3,) and q (4,), got {p_xyz!r}, {q_xyzw!r}') from err
+        if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)):
+            raise InvalidPositionError(f'p_xyz[{idx}] = {[px, py, pz]} is not finite')
+        norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        if not math.isfinite(norm) or abs(norm - 1.0) > so3.QUAT_NORM_TOLERANCE:
+            raise InvalidQuaternionError(
+                f'q_xyzw[{idx}] = {[qx, qy, qz, qw]} is not a unit quaternion (norm {norm:.6g}, '
+                f'tolerance {so3.QUAT_NORM_TOLERANCE})')
+        qx, qy, qz, qw = qx / norm, qy / norm, qz / norm, qw / norm
+        lq = self._last_q
+        if lq is not None and lq[0] * qx + lq[1] * qy + lq[2] * qz + lq[3] * qw < 0.0:
+            qx, qy, qz, qw = -qx, -qy, -qz, -qw
+        prev_t = self._last_t
+        if self._hi >= self._t.shape[0]:
+            self._store(np.array([t], dtype=np.int64), np.array([[px, py, pz]]),
+                        np.array([[qx, qy, qz, qw]]))
+        else:
+            h = self._hi
+            self._t[h] = t
+            self._p[h] = (px, py, pz)
+            self._q[h] = (qx, qy, qz, qw)
+            self._hi = h + 1
+            self._n_seen += 1
+            if self._origin_ns is None:
+                self._origin_ns = t
+            self._last_t = t
+            self._last_q = (qx, qy, qz, qw)
+        if self._update_gap() or not self._runs:
+            self._rebuild()
+            return
+        last = self._runs[-1]
+        if self._max_gap_ns is not None and t - prev_t > self._max_gap_ns:
+            self._runs.append(_Run(self._hi - 1, self._hi, None))
+            self._sync_run_lists()
+            return
+        last.hi = self._hi
+        if last.seg is None:
+            last.seg = self._make_segment(last.lo, last.hi)
+            self._sync_run_lists()
+            return
+        last.seg.append((t - self._origin_ns) / _NS_PER_S, np.array([px, py, pz]),
+                        np.array([qx, qy, qz, qw]))
+        if self._live and self._live[-1] is last:
+            self._run_end[-1] = t
+        else:
+            self._sync_run_lists()
+
+    def trim(self, before_ns: int) -> None:
+        """
+        Drop samples no longer needed to evaluate at stamps ``>= before_ns``.
+
+        The newest sample at or before ``before_ns`` is kept (it opens the bracket holding
+        ``before_ns``), so stamps from that sample on evaluate as before; older stamps become
+        out of range. The gap threshold and the time origin do not change.
+        """
+        before = int(before_ns)
+        if self._hi == self._lo or before <= int(self._t[self._lo]):
+            return
+        k = int(np.searchsorted(self._t[self._lo:self._hi], before, side='right')) - 1 + self._lo
+        if k <= self._lo:
+            return
+        while self._runs and self._runs[0].hi <= k:
+            self._runs.pop(0)
+        if self._runs:
+            first = self._runs[0]
+            if first.lo < k:
+                first.lo = k
+                if first.hi - first.lo < 2:
+                    first.seg = None
+                elif first.seg is not None:
+                    first.seg.trim((before - self._origin_ns) / _NS_PER_S)
+        self._lo = k
+        self._sync_run_lists()
+
+    # ------------------------------------------------------------------ queries
+
+    def _classify(self, t: np.ndarray):
+        """Status codes and run index (into ``self._live``; -1 where none) per stamp."""
+        m = t.shape[0]
+        if not self._live:
+            if self._hi > self._lo:
+                return self._outside_status(t), np.full(m, -1)
+            return np.full(m, NO_DATA, dtype=np.int8), np.full(m, -1)
+        starts = np.array(self._run_start, dtype=np.int64)
+        ends = np.array(self._run_end, dtype=np.int64)
+        j = np.searchsorted(starts, t, side='right') - 1
+        jc = np.maximum(j, 0)
+        inside = (j >= 0) & (t <= ends[jc])
+        status = np.where(inside, OK, IN_GAP).astype(np.int8)
+        outside = (t < starts[0]) | (t > ends[-1])
+        if np.any(outside):
+            status[outside] = self._outside_status(t[outside])
+        return status, np.where(inside, j, -1)
+
+    def _outside_status(self, t: np.ndarray) -> np.ndarray:
+        if self._extrapolation == 'none' or not self._live:
+            return np.full(t.shape[0], OUT_OF_RANGE, dtype=np.int8)
+        lo, hi = self._run_start[0], self._run_end[-1]
+        dist = np.where(t < lo, lo - t, t - hi)
+        return np.where(dist <= self._max_extrap_ns, EXTRAPOLATED, OUT_OF_RANGE).astype(np.int8)
+
+    def status(self, t_ns):
+        """
+        Status code per stamp (``pose_interp.core.status``): an int for a scalar stamp, an int8
+        array ``(M,)`` for an array.
+        """
+        scalar = np.ndim(t_ns) == 0
+        t = _stamps(t_ns)
+        s, _ = self._classify(t)
+        return int(s[0]) if scalar else s
+
+    def evaluate(self, t_ns):
+        """
+        Poses at int64 stamps.
+
+        Parameters
+        ----------
+        t_ns : int or array_like of int, shape (M,)
+
+        Returns
+        -------
+        p_xyz, q_xyzw : numpy.ndarray
+            Shapes ``(3,)``, ``(4,)`` for a scalar stamp, ``(M, 3)``, ``(M, 4)`` for an array.
+            Rows whose status is neither OK nor EXTRAPOLATED are NaN.
+        """
+        if np.ndim(t_ns) == 0:
+            return self._evaluate_one(t_ns)
+        t = _stamps(t_ns)
+        p, q, _ = self._evaluate(t)
+        return p, q
+
+    def evaluate_with_status(self, t_ns):
+        """``(p, q, status)`` in one pass (same shapes as ``evaluate`` and ``status``)."""
+        scalar = np.ndim(t_ns) == 0
+        t = _stamps(t_ns)
+        p, q, s = self._evaluate(t)
+        if scalar:
+            return p[0], q[0], int(s[0])
+        return p, q, s
+
+    def _evaluate_one(self, t_ns):
+        # Scalar fast path: pure Python down to the segment, numpy only to wrap the result.
+        try:
+            t = int(t_ns)
+        except (TypeError, ValueError) as err:
+            raise ShapeError(f't_ns must be an integer stamp, got {t_ns!r}') from err
+        starts = self._run_start
+        if starts and starts[0] <= t <= self._run_end[-1]:
+            j = bisect_right(starts, t) - 1
+            if t <= self._run_end[j]:
+                run = self._live[j]
+                if run.seg is None:
+                    return self._p[run.lo].copy(), self._q[run.lo].copy()
+                t_s = (t - self._origin_ns) / _NS_PER_S
+                one = getattr(run.seg, 'evaluate_one', None)
+                if one is not None:
+                    p, q = one(t_s)
+                    return np.array(p), np.array(q)
+                p, q = run.seg.evaluate(np.array([t_s]))
+                return p[0], q[0]
+        p, q, _ = self._evaluate(np.array([t], dtype=np.int64))
+        return p[0], q[0]
+
+    def _evaluate(self, t: np.ndarray):
+        m = t.shape[0]
+        p = np.full((m, 3), np.nan)
+        q = np.full((m, 4), np.nan)
+        status, run = self._classify(t)
+        ok = status == OK
+        if np.any(ok):
+            self._fill(t, ok, run, p, q, 'evaluate')
+        ext = status == EXTRAPOLATED
+        if np.any(ext):
+            self._extrapolate(t, ext, p, q)
+        return p, q, status
+
+    def _fill(self, t, mask, run, out_a, out_b, what):
+        idx = np.flatnonzero(mask)
+        r = run[idx]
+        if len(self._live) == 1:
+            groups = [(0, idx)]
+        else:
+            order = np.argsort(r, kind='stable')
+            idx, r = idx[order], r[order]
+            cuts = np.flatnonzero(np.diff(r)) + 1
+            groups = [(int(rg[0]), g) for rg, g in zip(np.split(r, cuts), np.split(idx, cuts))]
+        for j, g in groups:
+            seg = self._live[j].seg
+            if seg is None:
+                lo = self._live[j].lo
+                if what == 'evaluate':
+                    out_a[g] = self._p[lo]
+                    out_b[g] = self._q[lo]
+                else:
+                    out_a[g] = 0.0
+                    out_b[g] = 0.0
+                continue
+            a, b = getattr(seg, what)(self._seconds(t[g]))
+            out_a[g] = a
+            out_b[g] = b
+
+    def _end_state(self, at_end: bool):
+        """End pose and (v parent, omega body) of the first/last run."""
+        run = self._live[-1] if at_end else self._live[0]
+        i = run.hi - 1 if at_end else run.lo
+        t_end = int(self._t[i])
+        if self._extrapolation == 'linear' and run.seg is not None:
+            v, w = run.seg.velocity(self._seconds(np.array([t_end])))
+            v, w = v[0], w[0]
+        else:
+            v, w = np.zeros(3), np.zeros(3)
+        return t_end, self._p[i], self._q[i], v, w
+
+    def _extrapolate(self, t, mask, p, q):
+        for at_end in (False, True):
+            sel = mask & ((t > self._run_end[-1]) if at_end else (t < self._run_start[0]))
+            if not np.any(sel):
+                continue
+            t_end, p0, q0, v, w = self._end_state(at_end)
+            dt = (t[sel] - t_end) / _NS_PER_S
+            p[sel] = p0 + dt[:, None] * v
+            q[sel] = so3.compose(q0, so3.exp(dt[:, None] * w))
+
+    def _derivative(self, t_ns, frame, what):
+        if frame not in FRAMES:
+            raise ConfigError(f'frame must be one of {FRAMES}, got {frame!r}')
+        scalar = np.ndim(t_ns) == 0
+        t = _stamps(t_ns)
+        m = t.shape[0]
+        lin = np.full((m, 3), np.nan)
+        ang = np.full((m, 3), np.nan)
+        status, run = self._classify(t)
+        ok = status == OK
+        if np.any(ok):
+            self._fill(t, ok, run, lin, ang, what)
+        ext = status == EXTRAPOLATED
+        if np.any(ext):
+            for at_end in (False, True):
+                sel = ext & ((t > self._run_end[-1]) if at_end else (t < self._run_start[0]))
+                if np.any(sel):
+                    _, _, _, v, w = self._end_state(at_end)
+                    if what == 'velocity':
+                        lin[sel], ang[sel] = v, w
+                    else:
+                        lin[sel], ang[sel] = 0.0, 0.0
+        # Segments give linear in parent and angular in body coordinates.
+        live = ok | ext
+        if np.any(live):
+            _, qv, _ = self._evaluate(t[live])
+            if frame == 'parent':
+                ang[live] = so3.rotate(qv, ang[live])
+            else:
+                lin[live] = so3.rotate(so3.inverse(qv), lin[live])
+        if scalar:
+            return lin[0], ang[0]
+        return lin, ang
+
+    def velocity(self, t_ns, frame: str = 'parent'):
+        """
+        Linear velocity ``v`` (m/s) and angular velocity ``omega`` (rad/s) per stamp.
+
+        Parameters
+        ----------
+        t_ns : int or array_like of int, shape (M,)
+        frame : {'parent', 'child'}
+            Coordinates of both vectors (see the module notes); default parent.
+
+        Returns
+        -------
+        v, omega : numpy.ndarray, shape (3,) or (M, 3)
+            NaN rows where there is no pose; zeros under 'hold' extrapolation, the end velocity
+            under 'linear'.
+        """
+        return self._derivative(t_ns, frame, 'velocity')
+
+    def acceleration(self, t_ns, frame: str = 'parent'):
+        """
+        Linear acceleration ``a`` (m/s^2) and angular acceleration ``alpha`` (rad/s^2).
+
+        Same conventions as ``velocity``; zero under extrapolation.
+        """
+        return self._derivative(t_ns, frame, 'acceleration')
+
+
+def _stamps(t_ns) -> np.ndarray:
+    t = np.atleast_1d(np.asarray(t_ns))
+    if t.ndim != 1:
+        raise ShapeError(f't_ns must be a scalar or shape (M,), got {t.shape}')
+    if t.size and not np.issubdtype(t.dtype, np.integer):
+        raise ShapeError(f't_ns must be integer nanoseconds, got dtype {t.dtype}')
+    return t.astype(np.int64, copy=False)
+
+
+def _check_increasing(t: np.ndarray, base: int, prev) -> None:
+    if t.shape[0] < 2:
+        return
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        raise NonMonotonicTimeError(
+            f't_ns[{base + i}] = {int(t[i])} is not later than t_ns[{base + i - 1}] = '
+            f'{int(t[i - 1])} (use pose_interp.core.samples.clean_samples to sort and '
+            f'deduplicate)')
+
+
+def _check_positions(p: np.ndarray, base: int) -> None:
+    finite = np.all(np.isfinite(p), axis=1)
+    if not np.all(finite):
+        i = int(np.flatnonzero(~finite)[0])
+        raise InvalidPositionError(f'p_xyz[{base + i}] = {p[i].tolist()} is not finite')
+
+
+def _positive_float(name: str, value) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f'{name} must be a number, got {value!r}') from err
+    if not math.isfinite(v) or v <= 0.0:
+        raise ConfigError(f'{name} must be positive and finite, got {value!r}')
+    return v
+
+
+def _nonnegative_float(name: str, value) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f'{name} must be a number, got {value!r}') from err
+    if not math.isfinite(v) or v < 0.0:
+        raise ConfigError(f'{name} must be non-negative and finite, got {value!r}')
+    return v
