@@ -67,6 +67,10 @@ class Trajectory:
         Rows dropped because their stamp repeated an earlier row's (``order='sort'``).
     resorted : bool
         The rows were not in stamp order in the file and were sorted.
+    topic, frame_id, child_frame_id : str
+        For poses from a bag: the topic and the frames of its messages (empty for files).
+    static : bool
+        A static transform (from ``/tf_static``): one sample that holds at every time.
     """
 
     t_ns: np.ndarray
@@ -77,6 +81,10 @@ class Trajectory:
     skipped_invalid: int = 0
     dropped_duplicates: int = 0
     resorted: bool = False
+    topic: str = ''
+    frame_id: str = ''
+    child_frame_id: str = ''
+    static: bool = False
 
     def __len__(self) -> int:
         return int(self.t_ns.shape[0])
