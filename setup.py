@@ -1,0 +1,43 @@
+"""Install the ROS 2 package pose_interp (ament_python): the Python package, its data, its tools."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE_NAME = 'pose_interp'
+
+
+def _data_files():
+    # Globbed, so that the package installs before config/ and launch/ hold any file.
+    files = [
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE_NAME]),
+        ('share/' + PACKAGE_NAME, ['package.xml']),
+    ]
+    for folder, pattern in (('config', 'config/*.yaml'), ('launch', 'launch/*.py')):
+        found = sorted(glob(pattern))
+        if found:
+            files.append(('share/' + PACKAGE_NAME + '/' + folder, found))
+    return files
+
+
+setup(
+    name=PACKAGE_NAME,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*', 'benchmarks', 'tools']),
+    data_files=_data_files(),
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='pose_interp maintainers',
+    maintainer_email='pose_interp@example.com',
+    description='Poses at any timestamp from sparse pose sources: SO(3) and R^3 splines, '
+                'served by a ROS 2 Jazzy node and an offline tool.',
+    license='Apache-2.0',
+    python_requires='>=3.10',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+            'pose_interp_node = pose_interp.node:main',
+            'pose-interp = pose_interp.cli.main:main',
+        ],
+    },
+)
