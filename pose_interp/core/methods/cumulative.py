@@ -1,0 +1,320 @@
+"""
+The cumulative form (Kim, Kim and Shin 1995) shared by several methods, and the ``cumulative``
+method itself: a non-uniform B-spline with the samples as control points.
+
+Cumulative form. With basis functions ``B_k`` (any partition of unity) and cumulative weights
+``B~_k = sum_{l >= k} B_l``, a curve over control rotations ``q_k`` and positions ``p_k`` is
+
+    q(t) = q_b * prod_{j=1..K} exp(B~_b+j(t) w_b+j),   w_k = log(q_k-1^-1 q_k),
+    p(t) = p_b + sum_{j=1..K} B~_b+j(t) (p_b+j - p_b+j-1),
+
+where ``b`` is the first control whose basis function is nonzero at ``t``. The derivatives follow
+from the chain rule (``cumulative_rotation``); the curve is C^n where the ``B_k`` are.
+
+``cumulative`` (this module's method) uses the samples themselves as control points of a
+clamped B-spline of order ``order`` (degree ``order - 1``): order 3 is quadratic (C1), order 4 is
+cubic (C2, the default), order 5 is quartic (C3). Interior knots are de Boor's averages of
+``order - 1`` consecutive stamps (Piegl and Tiller eq. 9.8), so each sample's basis function is
+centred near its own stamp; with ``order`` ending knots repeated at the first and last stamps the
+curve starts at the first sample and ends at the last. In between it *approximates*: it misses
+the samples (it stays inside their convex hull in R^3) and is shown to make the difference with
+interpolating methods visible. Runs shorter than ``order`` samples use degree ``N - 1``.
+
+Append is O(1): the knots are computed from at most ``order`` stamps at evaluation time, so a
+new sample changes only the last ``order`` spans; trim drops samples no longer needed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pose_interp.core import so3
+from pose_interp.core.errors import ConfigError, NotEnoughDataError
+from pose_interp.core.methods.base import Segment
+from pose_interp.core.methods.bspline_basis import basis_derivatives, cumulative_from_basis
+
+#: Accepted values of the ``order`` option of ``cumulative`` (order = degree + 1).
+CUMULATIVE_ORDERS = (3, 4, 5)
+#: Default order: cubic B-spline (C2).
+DEFAULT_CUMULATIVE_ORDER = 4
+# Initial capacity of the growable sample store.
+_INITIAL_CAPACITY = 64
+
+
+def check_option_keys(method: str, options: dict, allowed: tuple[str, ...]) -> None:
+    """Raise ``ConfigError`` naming any option the method does not know."""
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        known = ', '.join(allowed) if allowed else 'none'
+        raise ConfigError(
+            f'method {method} does not take option(s) {unknown} '
+            f'(values {[options[k] for k in unknown]}); known: {known}')
+
+
+class SampleStore:
+    """
+    Growable arrays of samples with amortised O(1) append and O(1) prefix trim.
+
+    Keeps ``t`` (N,), ``p`` (N, 3), ``q`` (N, 4) and the rotation increments
+    ``w[k] = log(q[k-1]^-1 q[k])`` (``w[0] = 0``), all as views of capacity-doubled buffers.
+    ``first`` is the global index (counted from the first sample ever held) of row 0.
+    """
+
+    def __init__(self, t_s, p_xyz, q_xyzw):
+        t = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        n = t.shape[0]
+        cap = max(_INITIAL_CAPACITY, 2 * n)
+        self._t = np.empty(cap)
+        self._p = np.empty((cap, 3))
+        self._q = np.empty((cap, 4))
+        self._w = np.zeros((cap, 3))
+        self._lo = 0
+        self._hi = n
+        self.first = 0
+        self._t[:n] = t
+        self._p[:n] = np.asarray(p_xyz, dtype=np.float64).reshape(n, 3)
+        self._q[:n] = np.asarray(q_xyzw, dtype=np.float64).reshape(n, 4)
+        if n > 1:
+            self._w[1:n] = so3.log(so3.between(self._q[:n - 1], self._q[1:n]))
+
+    def __len__(self) -> int:
+        return self._hi - self._lo
+
+    @property
+    def t(self) -> np.ndarray:
+        return self._t[self._lo:self._hi]
+
+    @property
+    def p(self) -> np.ndarray:
+        return self._p[self._lo:self._hi]
+
+    @property
+    def q(self) -> np.ndarray:
+        return self._q[self._lo:self._hi]
+
+    @property
+    def w(self) -> np.ndarray:
+        return self._w[self._lo:self._hi]
+
+    def append(self, t_s: float, p_xyz, q_xyzw) -> None:
+        if self._hi == self._t.shape[0]:
+            self._compact(grow=True)
+        k = self._hi
+        self._t[k] = float(t_s)
+        self._p[k] = np.asarray(p_xyz, dtype=np.float64).reshape(3)
+        self._q[k] = np.asarray(q_xyzw, dtype=np.float64).reshape(4)
+        if k > self._lo:
+            self._w[k] = so3.log(so3.between(self._q[k - 1], self._q[k]))
+        else:
+            self._w[k] = 0.0
+        self._hi = k + 1
+
+    def drop_front(self, count: int) -> None:
+        """Forget the first ``count`` rows (clamped so that at least one row stays)."""
+        count = int(min(max(count, 0), len(self) - 1))
+        self._lo += count
+        self.first += count
+        if self._lo > self._t.shape[0] // 2:
+            self._compact(grow=False)
+
+    def _compact(self, grow: bool) -> None:
+        n = len(self)
+        cap = max(_INITIAL_CAPACITY, 2 * n if grow else self._t.shape[0])
+        for name, width in (('_t', None), ('_p', 3), ('_q', 4), ('_w', 3)):
+            old = getattr(self, name)
+            new = np.zeros((cap,) if width is None else (cap, width))
+            new[:n] = old[self._lo:self._hi]
+            setattr(self, name, new)
+        self._lo = 0
+        self._hi = n
+
+
+def cumulative_rotation(q_base: np.ndarray, incr: np.ndarray, weights: np.ndarray,
+                        n_derivatives: int = 0):
+    """
+    Evaluate the cumulative form on SO(3) and its body-frame derivatives.
+
+    Parameters
+    ----------
+    q_base : numpy.ndarray, shape (M, 4)
+        First active control rotation per query.
+    incr : numpy.ndarray, shape (M, K, 3)
+        Increments ``w_j = log(q_j-1^-1 q_j)`` of the active controls.
+    weights : numpy.ndarray, shape (n_derivatives + 1, M, K)
+        Cumulative weights ``B~_j`` and their first time derivatives.
+    n_derivatives : int
+        0, 1 or 2.
+
+    Returns
+    -------
+    q : numpy.ndarray, shape (M, 4)
+    omega : numpy.ndarray, shape (M, 3) or None
+        Body angular velocity (``R^T dR/dt = hat(omega)``), if ``n_derivatives >= 1``.
+    alpha : numpy.ndarray, shape (M, 3) or None
+        Its time derivative, if ``n_derivatives >= 2``.
+
+    Notes
+    -----
+    With ``A_j = exp(B~_j w_j)`` and ``R_j = R_j-1 A_j``, ``d A_j/dt = A_j hat(B~'_j w_j)`` (the
+    axis is fixed), so ``omega_j = A_j^T omega_j-1 + B~'_j w_j`` and
+    ``alpha_j = A_j^T alpha_j-1 + (A_j^T omega_j-1) x (B~'_j w_j) + B~''_j w_j``.
+    """
+    q = np.array(q_base, dtype=np.float64, copy=True)
+    m = q.shape[0]
+    omega = np.zeros((m, 3)) if n_derivatives >= 1 else None
+    alpha = np.zeros((m, 3)) if n_derivatives >= 2 else None
+    for j in range(incr.shape[1]):
+        a = so3.exp(weights[0, :, j, None] * incr[:, j])
+        q = so3.compose(q, a)
+        if n_derivatives >= 1:
+            a_inv = so3.inverse(a)
+            delta = weights[1, :, j, None] * incr[:, j]
+            rotated = so3.rotate(a_inv, omega)
+            if n_derivatives >= 2:
+                alpha = (so3.rotate(a_inv, alpha) + np.cross(rotated, delta)
+                         + weights[2, :, j, None] * incr[:, j])
+            omega = rotated + delta
+    return q, omega, alpha
+
+
+class CumulativeFormSegment(Segment):
+    """
+    Base of the methods written in cumulative form over a window of ``K + 1`` controls.
+
+    Subclasses set ``self._store`` (a ``SampleStore`` of the control points) and implement
+    ``_window(x, n_derivatives)`` returning the stored index of each query's first active control
+    ``b`` (M,) and the cumulative weights ``(n_derivatives + 1, M, K)`` of controls
+    ``b+1 .. b+K``; controls past the last stored one must get weight zero.
+    """
+
+    def _controls(self, b: np.ndarray, k: int):
+        n = len(self._store)
+        idx = b[:, None] + np.arange(k + 1)[None, :]
+        valid = idx < n
+        idx = np.minimum(idx, n - 1)
+        p = self._store.p[idx]
+        incr_q = self._store.w[idx[:, 1:]] * valid[:, 1:, None]
+        incr_p = (p[:, 1:] - p[:, :-1]) * valid[:, 1:, None]
+        return self._store.q[idx[:, 0]], incr_q, p[:, 0], incr_p
+
+    def _eval(self, t_s, n_derivatives: int):
+        x = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        if len(self._store) == 1:
+            m = x.shape[0]
+            zeros = np.zeros((m, 3))
+            return (np.repeat(self._store.p[:1], m, 0), np.repeat(self._store.q[:1], m, 0),
+                    zeros, zeros, zeros, zeros.copy())
+        b, weights = self._window(x, n_derivatives)
+        q_base, incr_q, p_base, incr_p = self._controls(b, weights.shape[2])
+        q, omega, alpha = cumulative_rotation(q_base, incr_q, weights, n_derivatives)
+        p = p_base + np.einsum('mk,mkc->mc', weights[0], incr_p)
+        v = np.einsum('mk,mkc->mc', weights[1], incr_p) if n_derivatives >= 1 else None
+        a = np.einsum('mk,mkc->mc', weights[2], incr_p) if n_derivatives >= 2 else None
+        return p, q, v, omega, a, alpha
+
+    @property
+    def t_s(self) -> np.ndarray:
+        return self._store.t.copy()
+
+    def evaluate(self, t_s):
+        p, q, *_ = self._eval(t_s, 0)
+        return p, q
+
+    def velocity(self, t_s):
+        _, _, v, omega, _, _ = self._eval(t_s, 1)
+        return v, omega
+
+    def acceleration(self, t_s):
+        _, _, _, _, a, alpha = self._eval(t_s, 2)
+        return a, alpha
+
+    def append(self, t_s, p_xyz, q_xyzw):
+        t = float(t_s)
+        if not t > float(self._store.t[-1]):
+            from pose_interp.core.errors import NonMonotonicTimeError
+            raise NonMonotonicTimeError(
+                f'{self.name}: appended t_s={t!r} is not after the last sample '
+                f't_s={float(self._store.t[-1])!r}')
+        self._store.append(t, p_xyz, q_xyzw)
+
+    #: Samples kept before the span of ``before_s`` on trim (subclasses widen it if needed).
+    _trim_margin = 4
+
+    def trim(self, before_s):
+        t = self._store.t
+        k = int(np.searchsorted(t, float(before_s), side='right')) - 1
+        self._store.drop_front(k - self._trim_margin)
+
+
+class CumulativeSegment(CumulativeFormSegment):
+    """
+    Clamped non-uniform B-spline in cumulative form with the samples as control points.
+
+    Parameters
+    ----------
+    t_s : numpy.ndarray, shape (N,)
+        Strictly increasing float seconds, ``N >= 1``.
+    p_xyz : numpy.ndarray, shape (N, 3)
+    q_xyzw : numpy.ndarray, shape (N, 4)
+        Unit, sign-continuous quaternions.
+    order : int, optional
+        B-spline order 3, 4 or 5 (degree 2, 3, 4; continuity C1, C2, C3). Default 4.
+
+    Notes
+    -----
+    Approximating: the curve passes through the first and the last sample only. Velocity and
+    acceleration are analytic (chain rule of the cumulative form), continuous for order >= 4;
+    for order 3 the acceleration is piecewise (it jumps at the knots).
+    """
+
+    name = 'cumulative'
+    interpolating = False
+
+    def __init__(self, t_s, p_xyz, q_xyzw, **options):
+        check_option_keys(self.name, options, ('order',))
+        order = options.get('order', DEFAULT_CUMULATIVE_ORDER)
+        if isinstance(order, bool) or not isinstance(order, (int, np.integer)) \
+                or int(order) not in CUMULATIVE_ORDERS:
+            raise ConfigError(
+                f'method cumulative: option order={order!r} must be one of {CUMULATIVE_ORDERS} '
+                '(B-spline order = degree + 1: 3 quadratic, 4 cubic, 5 quartic)')
+        self.order = int(order)
+        t = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        if t.shape[0] < 1:
+            raise NotEnoughDataError('method cumulative needs at least 1 sample, got 0')
+        self._store = SampleStore(t, p_xyz, q_xyzw)
+        self._trim_margin = 2 * self.order + 1
+        # The clamped start stays at the first stamp ever held (global index 0), also after trim.
+        self._t_first = float(t[0])
+
+    def _knots(self, gidx: np.ndarray, degree: int) -> np.ndarray:
+        """Knots ``tau`` at global indices ``gidx`` (clamped, interior de Boor averages)."""
+        store = self._store
+        n_global = store.first + len(store)
+        t = store.t
+        interior = (gidx > degree) & (gidx < n_global)
+        start = np.clip(gidx - degree - store.first, 0, len(store) - 1)
+        cols = np.clip(start[..., None] + np.arange(degree)[None, :], 0, len(store) - 1)
+        avg = t[cols].mean(axis=-1)
+        out = np.where(interior, avg, np.where(gidx <= degree, self._t_first, t[-1]))
+        return out
+
+    def _window(self, x, n_derivatives):
+        store = self._store
+        n_global = store.first + len(store)
+        degree = min(self.order - 1, n_global - 1)
+        # Span s (global) with tau_s <= x < tau_s+1. For x in the sample bracket
+        # [t_i, t_i+1) the averaging knots give tau_i+1 <= x < tau_i+d+1, so counting the
+        # candidates tau_i+2 .. tau_i+d that are <= x finds s without touching the others.
+        i = np.clip(np.searchsorted(store.t, x, side='right') - 1, 0, len(store) - 1)
+        gi = i + store.first
+        s = gi + 1
+        for c in range(2, degree + 1):
+            s = s + (self._knots(gi + c, degree) <= x)
+        s = np.clip(s, degree, n_global - 1)
+        cols = s[:, None] - degree + 1 + np.arange(2 * degree)[None, :]
+        local = self._knots(cols, degree)
+        basis = basis_derivatives(local, x, degree, n_derivatives)
+        cum = cumulative_from_basis(basis)[:, :, 1:]
+        b = s - degree - store.first
+        return b, cum

@@ -1,0 +1,184 @@
+"""
+Interpolating kernels in cumulative form: ``kernel-cubic`` (C1) and ``kernel-quartic`` (C2).
+
+On uniform stamps these are the classical convolution kernels with support 4 used in the
+cumulative form (the lecture's "cumulative form for interpolation": weights not in [0, 1]):
+
+- Keys' cubic (a = -1/2): C1, interpolating, reproduces quadratics.
+- The quartic of Ringaby and Forssén (ICCP 2014):
+  ``1 - 3x^2 + 2.5|x|^3 - 0.5x^4`` on ``|x| <= 1``, ``4 - 10|x| + 9x^2 - 3.5|x|^3 + 0.5x^4`` on
+  ``1 <= |x| <= 2``: C2 with the same support, interpolating, reproduces straight lines only.
+
+Real stamps are not uniform, and the kernel evaluated on the sample index (a uniform parameter)
+loses C1 in time and measured 4.7x scipy across dropouts. Both kernels are therefore written in
+the non-uniform form they are the uniform case of. On the bracket ``[t_i, t_i+1]``, with
+``h = t_i+1 - t_i``, ``u = (t - t_i) / h`` and the cubic Hermite basis ``H``:
+
+    x(t) = H(u; x_i, h m_i, x_i+1, h m_i+1)              (cubic)
+    x(t) = H(u; ...) + h (m_i+1 - m_i) u^2 (1 - u)^2     (quartic)
+
+with the tangent ``m_i`` the derivative at ``t_i`` of the parabola through samples
+``i-1, i, i+1`` (at the first and last sample, of the parabola through the first or last three).
+For uniform stamps these are exactly Keys' kernel and the quartic above (a test checks it). The
+quartic term makes the second derivative ``3 x 2 (s_i - s_i-1) / (h_i-1 + h_i)`` from both sides
+of every interior sample (``s`` the chord slopes), hence C2; C1 needs only the shared tangent.
+
+The weights are linear in the samples and sum to one, so they are used in cumulative form on
+SO(3) with increments ``log(q_k-1^-1 q_k)`` (``cumulative.cumulative_rotation``) and as a plain
+weighted sum on R^3. A bracket uses samples ``i-1 .. i+2`` only: append and trim are O(1).
+Velocity and acceleration are analytic. For ``kernel-cubic`` the acceleration is piecewise
+(continuous inside brackets, it jumps at the samples); for ``kernel-quartic`` it is continuous.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pose_interp.core.errors import NotEnoughDataError
+from pose_interp.core.methods.cumulative import (
+    check_option_keys, CumulativeFormSegment, SampleStore)
+
+
+def _tangent_rows(t: np.ndarray, i: np.ndarray):
+    """
+    Coefficients of the tangents ``m_i`` and ``m_i+1`` over samples ``i-1, i, i+1, i+2``.
+
+    Returns two ``(M, 4)`` arrays; columns for samples that do not exist are zero.
+    """
+    n = t.shape[0]
+    m = i.shape[0]
+    has_left = i >= 1
+    has_right = i + 2 <= n - 1
+    t0 = t[i]
+    t1 = t[i + 1]
+    h = t1 - t0
+    hm = np.where(has_left, t0 - t[np.maximum(i - 1, 0)], h)
+    hp = np.where(has_right, t[np.minimum(i + 2, n - 1)] - t1, h)
+    slope = np.zeros((m, 4))
+    slope[:, 1] = -1.0 / h
+    slope[:, 2] = 1.0 / h
+    # Three-point (parabola) derivative at t_i from samples i-1, i, i+1.
+    left = np.zeros((m, 4))
+    left[:, 0] = -h / (hm * (hm + h))
+    left[:, 1] = h / (hm * (hm + h)) - hm / (h * (hm + h))
+    left[:, 2] = hm / (h * (hm + h))
+    # ... and at t_i+1 from samples i, i+1, i+2.
+    right = np.zeros((m, 4))
+    right[:, 1] = -hp / (h * (h + hp))
+    right[:, 2] = hp / (h * (h + hp)) - h / (hp * (h + hp))
+    right[:, 3] = h / (hp * (h + hp))
+    # Ends: the parabola's derivative is linear in t, and the chord slope is its value at the
+    # bracket's midpoint, so m_end = 2 s - m_other.
+    m_i = np.where(has_left[:, None], left,
+                   np.where(has_right[:, None], 2.0 * slope - right, slope))
+    m_i1 = np.where(has_right[:, None], right,
+                    np.where(has_left[:, None], 2.0 * slope - left, slope))
+    return m_i, m_i1, h
+
+
+def hermite_weights(t: np.ndarray, x: np.ndarray, quartic: bool, n_derivatives: int = 2):
+    """
+    Weights of samples ``i-1 .. i+2`` (i the bracket of each query) and their time derivatives.
+
+    Parameters
+    ----------
+    t : numpy.ndarray, shape (N,)
+        Sample times, ``N >= 2``.
+    x : numpy.ndarray, shape (M,)
+        Query times in ``[t_0, t_N-1]``.
+    quartic : bool
+        Add the C2 quartic term.
+    n_derivatives : int
+        Highest derivative returned (0, 1, 2).
+
+    Returns
+    -------
+    i : numpy.ndarray, shape (M,)
+        Bracket index per query.
+    weights : numpy.ndarray, shape (n_derivatives + 1, M, 4)
+        Weights (row 0), d/dt (row 1), d2/dt2 (row 2) of samples ``i-1, i, i+1, i+2``.
+    """
+    n = t.shape[0]
+    i = np.clip(np.searchsorted(t, x, side='right') - 1, 0, n - 2)
+    m_i, m_i1, h = _tangent_rows(t, i)
+    u = (x - t[i]) / h
+    u2 = u * u
+    u3 = u2 * u
+    hh = h[:, None]
+    # Hermite basis h00, h10, h01, h11 and their u-derivatives.
+    basis = [
+        (2 * u3 - 3 * u2 + 1, u3 - 2 * u2 + u, -2 * u3 + 3 * u2, u3 - u2),
+        (6 * u2 - 6 * u, 3 * u2 - 4 * u + 1, -6 * u2 + 6 * u, 3 * u2 - 2 * u),
+        (12 * u - 6, 6 * u - 4, -12 * u + 6, 6 * u - 2),
+    ]
+    # u^2 (1 - u)^2 and its derivatives.
+    bump = [u2 - 2 * u3 + u2 * u2, 2 * u - 6 * u2 + 4 * u3, 2 - 12 * u + 12 * u2]
+    unit1 = np.zeros((1, 4))
+    unit1[0, 1] = 1.0
+    unit2 = np.zeros((1, 4))
+    unit2[0, 2] = 1.0
+    out = np.empty((n_derivatives + 1, x.shape[0], 4))
+    for k in range(n_derivatives + 1):
+        b00, b10, b01, b11 = (c[:, None] for c in basis[k])
+        w = b00 * unit1 + b10 * hh * m_i + b01 * unit2 + b11 * hh * m_i1
+        if quartic:
+            w = w + bump[k][:, None] * hh * (m_i1 - m_i)
+        out[k] = w / hh ** k
+    return i, out
+
+
+class _KernelSegment(CumulativeFormSegment):
+    _quartic = False
+
+    def __init__(self, t_s, p_xyz, q_xyzw, **options):
+        check_option_keys(self.name, options, ())
+        t = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        if t.shape[0] < 1:
+            raise NotEnoughDataError(f'method {self.name} needs at least 1 sample, got 0')
+        self._store = SampleStore(t, p_xyz, q_xyzw)
+
+    def _window(self, x, n_derivatives):
+        i, w = hermite_weights(self._store.t, x, self._quartic, n_derivatives)
+        # At the first bracket sample i-1 does not exist (its weight is zero): shift the window
+        # so that it starts at sample 0; its last column then has weight zero.
+        first = i == 0
+        if np.any(first):
+            w[:, first, :3] = w[:, first, 1:]
+            w[:, first, 3] = 0.0
+        b = np.maximum(i - 1, 0)
+        cum = np.flip(np.cumsum(np.flip(w, axis=-1), axis=-1), axis=-1)[:, :, 1:]
+        return b, cum
+
+
+class KernelCubicSegment(_KernelSegment):
+    """
+    Non-uniform Keys cubic kernel in cumulative form: interpolating, C1, local (support 4).
+
+    Parameters
+    ----------
+    t_s, p_xyz, q_xyzw
+        Samples, ``N >= 1`` (``N = 1`` is a constant pose, ``N = 2`` a straight segment).
+    **options
+        None.
+    """
+
+    name = 'kernel-cubic'
+    interpolating = True
+    _quartic = False
+
+
+class KernelQuarticSegment(_KernelSegment):
+    """
+    Non-uniform quartic (Ringaby-Forssén) kernel in cumulative form: interpolating, C2, local.
+
+    Parameters
+    ----------
+    t_s, p_xyz, q_xyzw
+        Samples, ``N >= 1``.
+    **options
+        None.
+    """
+
+    name = 'kernel-quartic'
+    interpolating = True
+    _quartic = True
