@@ -8,11 +8,11 @@ from scipy.spatial.transform import Rotation
 
 from pose_interp.core import so3
 from pose_interp.core.averaging import (
-    average_poses,
-    average_rotations,
     GEODESIC_MAX_ITERATIONS,
     METHODS,
     PoseAverage,
+    average_poses,
+    average_rotations,
 )
 from pose_interp.core.errors import (
     ConfigError,
@@ -276,7 +276,8 @@ def test_average_poses_covariance():
     np.testing.assert_allclose(cov[:3, :3], np.cov(p.T, bias=True), rtol=1e-9, atol=1e-15)
     # Rotation block: per-axis variance of isotropic noise, RMS angle^2 / 3 each.
     rot_var = np.diag(cov)[3:]
-    assert np.all((0.3 * NOISE_RMS_RAD ** 2 / 3 < rot_var) & (rot_var < 3 * NOISE_RMS_RAD ** 2 / 3))
+    per_axis = NOISE_RMS_RAD ** 2 / 3
+    assert np.all((0.3 * per_axis < rot_var) & (rot_var < 3 * per_axis))
     # Dispersions match the covariance traces.
     assert avg.dispersion_m == pytest.approx(np.sqrt(np.trace(cov[:3, :3])), rel=1e-9)
     assert avg.dispersion_rad == pytest.approx(np.sqrt(np.trace(cov[3:, 3:])), rel=1e-3)
