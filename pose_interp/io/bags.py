@@ -437,7 +437,6 @@ def iter_cdr_messages(path: str | os.PathLike[str], topics: Sequence[str] | None
     TopicError
         A requested topic is absent (the topics present are listed).
     """
-    from rosbags.interfaces import QosDurability
     path = Path(path)
     with open_bag(path) as reader:
         present = _topics(reader)
@@ -447,17 +446,27 @@ def iter_cdr_messages(path: str | os.PathLike[str], topics: Sequence[str] | None
             names = [t.topic for t in present]
         cons = [c for c in reader.connections if c.topic in names]
         ros1_store = None if reader.is2 else _ros1_to_cdr_store(reader)
-        latched = {}
-        for con in cons:
-            qos = getattr(con.ext, 'offered_qos_profiles', None) or []
-            latched[con.id] = con.topic == TF_STATIC_TOPIC or any(
-                q.durability == QosDurability.TRANSIENT_LOCAL for q in qos)
+        latched = {con.id: _is_latched(con) for con in cons}
         for con, t_log, raw in reader.messages(connections=cons):
             if reader.is2:
                 cdr = bytes(raw)
             else:
                 cdr = bytes(ros1_store.ros1_to_cdr(raw, con.msgtype))
             yield RawMessage(con.topic, con.msgtype, int(t_log), cdr, latched[con.id])
+
+
+def _is_latched(con) -> bool:
+    from rosbags.interfaces import QosDurability
+    qos = getattr(con.ext, 'offered_qos_profiles', None) or []
+    ros1_latch = getattr(con.ext, 'latching', 0)
+    return con.topic == TF_STATIC_TOPIC or bool(ros1_latch) or any(
+        q.durability == QosDurability.TRANSIENT_LOCAL for q in qos)
+
+
+def latched_topics(path: str | os.PathLike[str]) -> set[str]:
+    """Topics recorded as latched: ``/tf_static``, transient-local QoS, ROS 1 latching."""
+    with open_bag(path) as reader:
+        return {con.topic for con in reader.connections if _is_latched(con)}
 
 
 def _ros1_to_cdr_store(reader):

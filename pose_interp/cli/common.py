@@ -1,0 +1,177 @@
+"""
+What the commands share: loading poses from files or bags, messages on stderr, progress.
+
+Exit codes: ``EXIT_OK`` (0) everything served, ``EXIT_PARTIAL`` (1) output written but some
+stamps not served, ``EXIT_BAD_INPUT`` (2) bad input or usage, nothing written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+import warnings
+
+from pose_interp.core.errors import ConfigError
+from pose_interp.io.errors import InputFileError
+from pose_interp.io.trajectory_files import FORMATS, Trajectory
+
+PROG = 'pose-interp'
+EXIT_OK = 0
+EXIT_PARTIAL = 1
+EXIT_BAD_INPUT = 2
+# A progress bar is drawn only for runs at least this long (stamps), and only on a terminal.
+PROGRESS_MIN_ITEMS = 200_000
+PROGRESS_MIN_INTERVAL_S = 0.2
+PROGRESS_WIDTH = 30
+
+
+def say(message: str) -> None:
+    """One line on stderr, prefixed with the program name."""
+    print(f'{PROG}: {message}', file=sys.stderr, flush=True)
+
+
+def warn(message: str) -> None:
+    say(f'warning: {message}')
+
+
+def add_input_arguments(parser: argparse.ArgumentParser) -> None:
+    """INPUT and the options that pick a pose source in it."""
+    parser.add_argument('input', metavar='INPUT',
+                        help='TUM or KITTI text, EuRoC CSV, rosbag2 (directory, .mcap, .db3) or '
+                             'ROS 1 .bag')
+    parser.add_argument('--topic', help='bag topic of the poses (default: the only pose topic)')
+    parser.add_argument('--parent', help='TF topics: parent frame of the transform to follow')
+    parser.add_argument('--child', help='TF topics: child frame of the transform to follow')
+    parser.add_argument('--times', metavar='FILE', help='KITTI: the times file (seconds a line)')
+    parser.add_argument('--format', choices=FORMATS,
+                        help='trajectory file format (default: detected)')
+    parser.add_argument('--skip-invalid', action='store_true',
+                        help='drop rows or messages that cannot be a pose (counted on stderr) '
+                             'instead of refusing the input')
+
+
+def load_poses(args: argparse.Namespace) -> Trajectory:
+    """
+    The poses named by the input arguments, with warnings and skipped rows reported on stderr.
+
+    Raises
+    ------
+    InputFileError, TopicError
+        Exit 2 in ``main``.
+    """
+    from pose_interp.io import bags
+    from pose_interp.io.trajectory_files import read_trajectory
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter('always')
+        if bags.is_bag_path(args.input):
+            if args.format or args.times:
+                raise InputFileError(f'{args.input}: --format and --times are for trajectory '
+                                     f'files, not bags')
+            traj = bags.read_bag_poses(args.input, args.topic, parent=args.parent,
+                                       child=args.child, skip_invalid=args.skip_invalid)
+        else:
+            for flag in ('topic', 'parent', 'child'):
+                if getattr(args, flag):
+                    raise InputFileError(f'{args.input}: --{flag} is for bags, not trajectory '
+                                         f'files')
+            traj = read_trajectory(args.input, args.format, args.times,
+                                   skip_invalid=args.skip_invalid)
+    for item in caught:
+        warn(str(item.message))
+    if traj.skipped_invalid:
+        warn(f'{args.input}: skipped {traj.skipped_invalid} invalid rows (--skip-invalid)')
+    return traj
+
+
+def source_config(args: argparse.Namespace):
+    """
+    The ``SourceConfig`` of the run: ``--config``/``--source`` if given, then the flags on top.
+
+    Raises
+    ------
+    ConfigError
+        A bad value (named) or an unknown source.
+    """
+    from pose_interp.config import load_parameter_file, SourceConfig
+
+    if getattr(args, 'config', None):
+        node_config = load_parameter_file(args.config)
+        names = node_config.source_names
+        name = args.source or (names[0] if len(names) == 1 else None)
+        if name is None:
+            raise ConfigError(f'{args.config}: several sources ({", ".join(names)}); choose one '
+                              f'with --source')
+        base = node_config.source(name)
+    else:
+        if getattr(args, 'source', None):
+            raise ConfigError('--source needs --config FILE')
+        base = SourceConfig(name='offline', topic=args.topic or 'input')
+    changes = {}
+    for flag, field in (('method', 'method'), ('max_gap', 'max_gap_s'),
+                        ('extrapolation', 'extrapolation'),
+                        ('max_extrapolation', 'max_extrapolation_s'),
+                        ('knot_spacing_r', 'knot_spacing_r_s'),
+                        ('knot_spacing_p', 'knot_spacing_p_s'), ('order', 'order')):
+        value = getattr(args, flag, None)
+        if value is not None:
+            changes[field] = value
+    return dataclasses.replace(base, **changes).validate()
+
+
+def add_spline_arguments(parser: argparse.ArgumentParser) -> None:
+    """Interpolation options; unset ones come from ``SourceConfig`` (or ``--config``)."""
+    from pose_interp.config import EXTRAPOLATIONS, METHODS
+
+    group = parser.add_argument_group('interpolation (defaults: pose_interp.config.SourceConfig)')
+    group.add_argument('--method', choices=METHODS, help='interpolation method (default: spline)')
+    group.add_argument('--max-gap', type=float, metavar='S',
+                       help='a sample bracket longer than S seconds is a gap (default: 10x the '
+                            'median spacing)')
+    group.add_argument('--extrapolation', choices=EXTRAPOLATIONS,
+                       help='beyond the data (default: none)')
+    group.add_argument('--max-extrapolation', type=float, metavar='S',
+                       help='how far hold/linear may go beyond the data (default: 0.1)')
+    group.add_argument('--knot-spacing-r', type=float, metavar='S',
+                       help='smoothing: rotation knot spacing')
+    group.add_argument('--knot-spacing-p', type=float, metavar='S',
+                       help='smoothing: position knot spacing')
+    group.add_argument('--order', type=int, help='cumulative: B-spline order (3 to 5)')
+    group.add_argument('--config', metavar='YAML',
+                       help='take the source options from a node parameter file')
+    group.add_argument('--source', metavar='NAME', help='the source of --config to use')
+
+
+class Progress:
+    """A one-line progress bar on stderr, drawn only on a terminal and for long runs."""
+
+    def __init__(self, total: int, label: str, stream=None) -> None:
+        self.stream = stream if stream is not None else sys.stderr
+        self.total = max(int(total), 1)
+        self.label = label
+        isatty = getattr(self.stream, 'isatty', None)
+        self.enabled = bool(isatty and isatty()) and total >= PROGRESS_MIN_ITEMS
+        self._last = 0.0
+        self._start = time.monotonic()
+
+    def update(self, done: int) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if now - self._last < PROGRESS_MIN_INTERVAL_S and done < self.total:
+            return
+        self._last = now
+        frac = min(done / self.total, 1.0)
+        filled = int(frac * PROGRESS_WIDTH)
+        bar = '#' * filled + '-' * (PROGRESS_WIDTH - filled)
+        self.stream.write(f'\r{self.label} [{bar}] {done}/{self.total} '
+                          f'({now - self._start:.1f} s)')
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            self.update(self.total)
+            self.stream.write('\n')
+            self.stream.flush()

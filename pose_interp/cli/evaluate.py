@@ -1,0 +1,123 @@
+"""``pose-interp evaluate``: decimate a recording, interpolate it back, tabulate the errors."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+from pose_interp.cli import common
+from pose_interp.io.errors import OutputExistsError
+
+HELP = 'decimate-and-reinterpolate study: errors per method beside lerp+slerp and scipy'
+EPILOG = """\
+examples:
+  pose-interp evaluate V102_groundtruth.csv --every 20
+  pose-interp evaluate fr2_desk_groundtruth.txt --rate 10 --methods linear spline cumulative \\
+      --plot fr2_errors.png
+
+Every K-th sample is kept (or the rate closest to --rate HZ); each method is built from the kept
+samples and scored at the held-out ones (pose_interp.core.evaluation.decimate_study). The linear
+method is tf2's lerp+slerp; scipy is CubicSpline + RotationSpline, always included.
+"""
+DEFAULT_EVERY = 20
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    from pose_interp.config import METHODS
+
+    parser = subparsers.add_parser('evaluate', help=HELP, description=HELP + '.', epilog=EPILOG,
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+    common.add_input_arguments(parser)
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument('--every', type=int, metavar='K',
+                       help=f'keep every K-th sample (default {DEFAULT_EVERY})')
+    group.add_argument('--rate', type=float, metavar='HZ', help='decimate to about HZ')
+    parser.add_argument('--methods', nargs='+', choices=METHODS, default=['linear', 'spline'],
+                        metavar='M', help=f'methods to compare (default: linear spline; '
+                                          f'choices: {", ".join(METHODS)})')
+    parser.add_argument('--plot', metavar='FILE',
+                        help='write a figure: errors over time, and R(t) in log space')
+    parser.add_argument('--force', action='store_true', help='overwrite an existing --plot')
+    parser.add_argument('--json', action='store_true', help='print JSON')
+    parser.set_defaults(run=run)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    from pose_interp.core.evaluation import decimate_study, decimation_split
+
+    if args.plot and Path(args.plot).exists() and not args.force:
+        raise OutputExistsError(f'{args.plot}: exists; pass --force to overwrite')
+    traj = common.load_poses(args)
+    every = args.every if args.every is not None or args.rate is not None else DEFAULT_EVERY
+    results = decimate_study(traj.t_ns, traj.p_xyz, traj.q_xyzw, every=every,
+                             rate_hz=args.rate, methods=args.methods, include_scipy=True)
+    split = decimation_split(traj.t_ns, every=every, rate_hz=args.rate)
+    if args.json:
+        print(json.dumps({
+            'input': str(args.input), 'every': split.every, 'kept': int(split.kept.size),
+            'held_out': int(split.held_out.size), 'excluded': split.excluded,
+            'results': [{
+                'method': r.method, 'rms_translation_m': r.rms_translation_m,
+                'max_translation_m': r.max_translation_m,
+                'rms_rotation_rad': r.rms_rotation_rad, 'max_rotation_rad': r.max_rotation_rad,
+                'evaluated': r.evaluated, 'missing': r.missing} for r in results]}, indent=2))
+    else:
+        print(f'{args.input}: {len(traj)} poses, every {split.every}: {split.kept.size} kept, '
+              f'{split.held_out.size} held out, {split.excluded} excluded (dropouts)')
+        print(f'{"method":<16}{"rms mm":>10}{"max mm":>10}{"rms deg":>10}{"max deg":>10}'
+              f'{"scored":>8}{"missing":>8}')
+        for r in results:
+            print(f'{r.method:<16}{r.rms_translation_m * 1e3:>10.3f}'
+                  f'{r.max_translation_m * 1e3:>10.3f}{math.degrees(r.rms_rotation_rad):>10.4f}'
+                  f'{math.degrees(r.max_rotation_rad):>10.4f}{r.evaluated:>8}{r.missing:>8}')
+    if args.plot:
+        _plot(args.plot, traj, results)
+        common.say(f'{args.plot}: written')
+    return common.EXIT_OK
+
+
+def _plot(path: str, traj, results) -> None:
+    import os
+    import tempfile
+
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from pose_interp.core import so3
+
+    t0 = int(traj.t_ns[0])
+    fig, axes = plt.subplots(3, 1, figsize=(10, 9), sharex=True)
+    for r in results:
+        ts = (r.t_ns - t0) / 1e9
+        axes[0].plot(ts, r.translation_error_m * 1e3, lw=0.7, label=r.method)
+        axes[1].plot(ts, np.degrees(r.rotation_error_rad), lw=0.7, label=r.method)
+    axes[0].set_ylabel('translation error (mm)')
+    axes[1].set_ylabel('rotation error (deg)')
+    axes[0].legend(loc='upper right')
+    q = so3.make_continuous(so3.normalize_xyzw(traj.q_xyzw))
+    rotvec = so3.log(so3.between(q[:1], q))
+    ts = (traj.t_ns - t0) / 1e9
+    for k, axis in enumerate('xyz'):
+        axes[2].plot(ts, rotvec[:, k], lw=0.7, label=f'log(R0^-1 R(t))_{axis}')
+    axes[2].set_ylabel('rotation vector (rad)')
+    axes[2].set_xlabel('time since first sample (s)')
+    axes[2].legend(loc='upper right')
+    fig.tight_layout()
+    folder = os.path.dirname(os.path.abspath(path))
+    suffix = os.path.splitext(path)[1] or '.png'
+    fd, tmp = tempfile.mkstemp(prefix='.plot.', suffix=suffix, dir=folder)
+    os.close(fd)
+    try:
+        fig.savefig(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    finally:
+        plt.close(fig)

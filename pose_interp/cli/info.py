@@ -1,0 +1,102 @@
+"""``pose-interp info``: topics, types, counts, rates and gaps of a bag (or a trajectory file)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from pose_interp.cli import common
+
+HELP = 'topics, types, counts, rates and gaps of a bag or trajectory file'
+EPILOG = """\
+examples:
+  pose-interp info nav2_turtlebot.mcap
+  pose-interp info ROS_example.bag --json
+  pose-interp info V102_groundtruth.csv
+
+Times are the bag's log (receive) times; a gap is a step longer than 5x the topic's median step.
+TF topics also list their transforms (parent -> child, count).
+"""
+NS_PER_S = 1_000_000_000
+GAP_FACTOR = 5.0
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser('info', help=HELP, description=HELP + '.', epilog=EPILOG,
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('input', metavar='BAG', help='rosbag2 (directory, .mcap, .db3), ROS 1 '
+                                                     '.bag, or a TUM/EuRoC/KITTI file')
+    parser.add_argument('--times', metavar='FILE', help='KITTI: the times file')
+    parser.add_argument('--json', action='store_true', help='print JSON')
+    parser.set_defaults(run=run)
+    return parser
+
+
+def _fmt(value, spec: str, none: str = '-') -> str:
+    return none if value is None else format(value, spec)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pose_interp.io import bags
+
+    if not bags.is_bag_path(args.input):
+        return _file_info(args)
+    start, end, topics = bags.bag_summary(args.input)
+    if args.json:
+        print(json.dumps({
+            'path': str(args.input), 'start_ns': start, 'end_ns': end,
+            'duration_s': (end - start) / NS_PER_S,
+            'topics': [{
+                'topic': t.topic, 'type': t.msgtype, 'count': t.count, 'first_ns': t.first_ns,
+                'last_ns': t.last_ns, 'rate_hz': None if t.rate_hz is None else float(t.rate_hz),
+                'median_dt_s': t.median_dt_s, 'gaps': t.gaps, 'max_gap_s': t.max_gap_s,
+                'transforms': [{'parent': a, 'child': b, 'count': n} for a, b, n in t.edges],
+            } for t in topics]}, indent=2))
+        return common.EXIT_OK
+    print(f'bag:      {args.input}')
+    print(f'duration: {(end - start) / NS_PER_S:.3f} s  ({start} .. {end} ns)')
+    print(f'messages: {sum(t.count for t in topics)}')
+    width = max([len(t.topic) for t in topics] + [5])
+    type_width = max([len(t.msgtype) for t in topics] + [4])
+    print(f'{"topic":<{width}}  {"type":<{type_width}}  {"count":>7}  {"rate Hz":>8}  '
+          f'{"median dt s":>11}  {"gaps":>4}  {"max dt s":>8}')
+    for t in topics:
+        print(f'{t.topic:<{width}}  {t.msgtype:<{type_width}}  {t.count:>7}  '
+              f'{_fmt(t.rate_hz, "8.3f"):>8}  {_fmt(t.median_dt_s, "11.4f"):>11}  {t.gaps:>4}  '
+              f'{_fmt(t.max_gap_s, "8.3f"):>8}')
+        for parent, child, n in t.edges:
+            print(f'    {parent} -> {child}  ({n})')
+    return common.EXIT_OK
+
+
+def _file_info(args: argparse.Namespace) -> int:
+    from pose_interp.io.trajectory_files import read_trajectory
+
+    import warnings
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter('always')
+        traj = read_trajectory(args.input, None, args.times, order='sort')
+    for item in caught:
+        common.warn(str(item.message))
+    t = traj.t_ns
+    dt = np.diff(t) / NS_PER_S if t.size > 1 else np.zeros(0)
+    median = float(np.median(dt)) if dt.size else None
+    gaps = int(np.count_nonzero(dt > GAP_FACTOR * median)) if median else 0
+    span = (int(t[-1]) - int(t[0])) / NS_PER_S
+    step = np.linalg.norm(np.diff(traj.p_xyz, axis=0), axis=1)
+    record = {
+        'path': str(args.input), 'format': traj.fmt, 'poses': len(traj),
+        'first_ns': int(t[0]), 'last_ns': int(t[-1]), 'duration_s': span,
+        'rate_hz': (len(traj) - 1) / span if span > 0 else None, 'median_dt_s': median,
+        'gaps': gaps, 'max_gap_s': float(dt.max()) if dt.size else None,
+        'path_length_m': float(step.sum()), 'dropped_duplicates': traj.dropped_duplicates,
+        'resorted': traj.resorted,
+    }
+    if args.json:
+        print(json.dumps(record, indent=2))
+        return common.EXIT_OK
+    for key, value in record.items():
+        print(f'{key + ":":<20}{value}')
+    return common.EXIT_OK

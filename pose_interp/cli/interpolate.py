@@ -1,0 +1,161 @@
+"""``pose-interp interpolate``: poses of one source at given stamps, to TUM text or a bag."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from pose_interp.cli import common
+from pose_interp.io.errors import InputFileError, OutputExistsError
+
+HELP = 'poses at given stamps (--at FILE, --rate HZ or --stamps-topic T)'
+EPILOG = """\
+examples:
+  pose-interp interpolate groundtruth.csv --at camera_stamps.txt -o poses.txt
+  pose-interp interpolate run.mcap --topic /odom --rate 100 -o odom_100hz.txt
+  pose-interp interpolate run.bag --topic groundtruth --stamps-topic /camera/image_raw -o gt.mcap
+  pose-interp interpolate tf.bag --parent odom --child base_footprint --rate 50 -o out_bag/ \\
+      --output-format bag --method linear --max-gap 0.5
+
+--at FILE: one stamp a line; a token with a decimal point or an exponent is seconds, a bare
+integer is nanoseconds (1305031102.160407 and 1305031102160407000 are the same stamp).
+Stamps that get no pose (out of range, in a gap) are left out of the output and counted by
+status on stderr.
+exit status: 0 every stamp served, 1 output written but some stamps not served,
+             2 bad input or usage (nothing written)
+"""
+# Stamps evaluated per call, so that the progress bar moves and memory stays flat.
+CHUNK_STAMPS = 65536
+OUTPUT_FORMATS = ('tum', 'bag')
+DEFAULT_OUTPUT_TOPIC = '/pose_interp/pose'
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser(
+        'interpolate', help=HELP, description=HELP + '.', epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    common.add_input_arguments(parser)
+    parser.add_argument('-o', '--output', required=True, metavar='OUTPUT',
+                        help='TUM text (default), or a bag: a path ending in .mcap, or a '
+                             'directory with --output-format bag')
+    stamps = parser.add_mutually_exclusive_group(required=True)
+    stamps.add_argument('--at', metavar='FILE', help='stamps, one a line')
+    stamps.add_argument('--rate', type=float, metavar='HZ',
+                        help='evenly spaced stamps over the span of the input')
+    stamps.add_argument('--stamps-topic', metavar='T',
+                        help='header stamps of another topic of the same bag')
+    parser.add_argument('--output-format', choices=OUTPUT_FORMATS,
+                        help='default: bag for *.mcap, else tum')
+    parser.add_argument('--output-topic', default=DEFAULT_OUTPUT_TOPIC,
+                        help=f'bag output: topic of the PoseStamped messages '
+                             f'(default {DEFAULT_OUTPUT_TOPIC})')
+    parser.add_argument('--frame-id', help='bag output: header.frame_id (default: the input\'s)')
+    parser.add_argument('--force', action='store_true', help='overwrite an existing output')
+    common.add_spline_arguments(parser)
+    parser.set_defaults(run=run)
+    return parser
+
+
+def output_format(path: Path, asked: str | None) -> str:
+    """``'bag'`` or ``'tum'`` for an output path and an optional ``--output-format``."""
+    if asked is not None:
+        return asked
+    if path.suffix == '.mcap' or (path.is_dir() and (path / 'metadata.yaml').is_file()):
+        return 'bag'
+    return 'tum'
+
+
+def rate_stamps(start_ns: int, end_ns: int, rate_hz: float) -> np.ndarray:
+    """
+    Stamps ``start + round(k * 1e9 / rate_hz)`` ns for every ``k`` that stays within ``end``.
+
+    Raises
+    ------
+    InputFileError
+        ``rate_hz`` is not a positive finite number.
+    """
+    if not np.isfinite(rate_hz) or rate_hz <= 0:
+        raise InputFileError(f'--rate must be a positive number of Hz, got {rate_hz}')
+    step_ns = 1e9 / rate_hz
+    count = int(np.floor((end_ns - start_ns) / step_ns)) + 1
+    offsets = np.round(np.arange(count, dtype=np.float64) * step_ns).astype(np.int64)
+    return start_ns + offsets[offsets <= end_ns - start_ns]
+
+
+def query_stamps(args: argparse.Namespace, traj) -> np.ndarray:
+    from pose_interp.io import bags
+    from pose_interp.io.stamps import read_stamps_file
+
+    if args.at is not None:
+        return read_stamps_file(args.at)
+    if args.rate is not None:
+        return rate_stamps(int(traj.t_ns[0]), int(traj.t_ns[-1]), args.rate)
+    if not bags.is_bag_path(args.input):
+        raise InputFileError(f'{args.input}: --stamps-topic needs a bag input')
+    return bags.read_bag_stamps(args.input, args.stamps_topic)
+
+
+def evaluate(traj, source, t_query: np.ndarray, progress: common.Progress):
+    """Poses and statuses at ``t_query`` (a static transform holds at every stamp)."""
+    from pose_interp.core.spline import PoseSpline
+    from pose_interp.core.status import OK
+
+    n = t_query.shape[0]
+    if traj.static:
+        p = np.repeat(traj.p_xyz[-1:], n, axis=0)
+        q = np.repeat(traj.q_xyzw[-1:], n, axis=0)
+        return p, q, np.full(n, OK, dtype=np.int8)
+    spline = PoseSpline(traj.t_ns, traj.p_xyz, traj.q_xyzw, method=source.method,
+                        **source.spline_options())
+    p = np.empty((n, 3))
+    q = np.empty((n, 4))
+    status = np.empty(n, dtype=np.int8)
+    for start in range(0, n, CHUNK_STAMPS):
+        stop = min(start + CHUNK_STAMPS, n)
+        p[start:stop], q[start:stop], status[start:stop] = spline.evaluate_with_status(
+            t_query[start:stop])
+        progress.update(stop)
+    return p, q, status
+
+
+def status_counts(status: np.ndarray) -> str:
+    from pose_interp.core.status import status_name
+
+    codes, counts = np.unique(status, return_counts=True)
+    return ', '.join(f'{c} {status_name(s)}' for s, c in zip(codes.tolist(), counts.tolist()))
+
+
+def run(args: argparse.Namespace) -> int:
+    from pose_interp.core.status import EXTRAPOLATED, OK
+    from pose_interp.io import bags
+    from pose_interp.io.trajectory_files import write_tum
+
+    out = Path(args.output)
+    fmt = output_format(out, args.output_format)
+    if (out.exists() or out.is_symlink()) and not args.force:
+        raise OutputExistsError(f'{out}: exists; pass --force to overwrite')
+    source = common.source_config(args)
+    if getattr(args, 'config', None):
+        # The parameter file names the topic and frames when the flags do not.
+        if args.topic is None and bags.is_bag_path(args.input):
+            args.topic = source.topic or None
+        if source.type == 'TF':
+            args.parent = args.parent or source.parent_frame
+            args.child = args.child or source.child_frame
+    traj = common.load_poses(args)
+    t_query = query_stamps(args, traj)
+    progress = common.Progress(t_query.shape[0], 'interpolate')
+    p, q, status = evaluate(traj, source, t_query, progress)
+    progress.close()
+    served = (status == OK) | (status == EXTRAPOLATED)
+    if fmt == 'bag':
+        bags.write_pose_bag(out, t_query[served], p[served], q[served], topic=args.output_topic,
+                            frame_id=args.frame_id or traj.frame_id or 'map', force=args.force)
+    else:
+        write_tum(out, t_query[served], p[served], q[served], force=args.force)
+    n_served = int(np.count_nonzero(served))
+    common.say(f'{out}: {n_served} of {t_query.shape[0]} stamps served '
+               f'({status_counts(status)}; {len(traj)} input poses, method {source.method})')
+    return common.EXIT_OK if n_served == t_query.shape[0] else common.EXIT_PARTIAL

@@ -1,0 +1,184 @@
+"""
+``pose-interp play``: publish a bag's messages on their topics with their recorded timing.
+
+There is no ``ros2 bag`` in pip environments; this player is enough to feed a live node. The
+bag's CDR bytes are published as they are (ROS 1 messages are converted to CDR first), so no
+message is rebuilt. With ``--clock``, ``rosgraph_msgs/Clock`` on ``/clock`` carries the bag's log
+time (``ros2 bag play --clock`` does the same), so nodes with ``use_sim_time`` follow the bag.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import time
+
+from pose_interp.cli import common
+from pose_interp.io.errors import InputFileError, TopicError
+
+HELP = 'publish a bag on its topics with the recorded timing (and /clock)'
+EPILOG = """\
+examples:
+  pose-interp play nav2_turtlebot.mcap --clock
+  pose-interp play ROS_example.bag --topics groundtruth ORB-SLAM --rate 10 --clock
+  pose-interp play tf_example --loop
+
+Messages go out on the bag's topic names (a name without a leading '/' is published as is,
+which ROS resolves relative to the node namespace '/'). /tf_static and topics recorded with
+transient-local durability are offered transient-local, so late subscribers still get them.
+"""
+CLOCK_TOPIC = '/clock'
+DEFAULT_QOS_DEPTH = 1000
+DEFAULT_START_DELAY_S = 1.0
+DEFAULT_LINGER_S = 1.0
+# Sleeps longer than this are cut in pieces so Ctrl-C is seen and /clock keeps ticking.
+MAX_SLEEP_S = 0.1
+NS_PER_S = 1_000_000_000
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser('play', help=HELP, description=HELP + '.', epilog=EPILOG,
+                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('input', metavar='BAG', help='rosbag2 (directory, .mcap, .db3) or ROS 1 '
+                                                     '.bag')
+    parser.add_argument('--topics', nargs='+', metavar='T', help='topics to play (default: all)')
+    parser.add_argument('--rate', type=float, default=1.0, metavar='X',
+                        help='speed factor (default 1.0; 2.0 plays twice as fast)')
+    parser.add_argument('--clock', action='store_true',
+                        help=f'publish rosgraph_msgs/Clock on {CLOCK_TOPIC} with the bag time')
+    parser.add_argument('--loop', action='store_true', help='start again at the end (Ctrl-C '
+                                                            'stops)')
+    parser.add_argument('--max-loops', type=int, metavar='N',
+                        help='with --loop: stop after N passes')
+    parser.add_argument('--qos-depth', type=int, default=DEFAULT_QOS_DEPTH, metavar='N',
+                        help=f'publisher history depth (reliable; default {DEFAULT_QOS_DEPTH})')
+    parser.add_argument('--start-delay', type=float, default=DEFAULT_START_DELAY_S, metavar='S',
+                        help='wait S seconds after creating publishers, for discovery '
+                             f'(default {DEFAULT_START_DELAY_S})')
+    parser.add_argument('--linger', type=float, default=DEFAULT_LINGER_S, metavar='S',
+                        help=f'keep the publishers S seconds after the last message, so '
+                             f'reliable delivery completes (default {DEFAULT_LINGER_S})')
+    parser.add_argument('--quiet', action='store_true', help='no summary on stderr')
+    parser.set_defaults(run=run)
+    return parser
+
+
+def message_class(msgtype: str):
+    """The Python class of ``pkg/msg/Name``; TopicError when its package is not installed."""
+    package, _, name = msgtype.split('/')
+    try:
+        return getattr(importlib.import_module(f'{package}.msg'), name)
+    except (ImportError, AttributeError) as err:
+        raise TopicError(f'message type {msgtype} is not installed in this environment '
+                         f'({err})') from err
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    if not args.rate > 0:
+        raise InputFileError(f'--rate must be positive, got {args.rate}')
+    if args.max_loops is not None and args.max_loops < 1:
+        raise InputFileError(f'--max-loops must be at least 1, got {args.max_loops}')
+    if args.qos_depth < 1:
+        raise InputFileError(f'--qos-depth must be at least 1, got {args.qos_depth}')
+    if args.start_delay < 0 or args.linger < 0:
+        raise InputFileError('--start-delay and --linger must not be negative')
+
+
+def run(args: argparse.Namespace) -> int:
+    from pose_interp.io import bags
+
+    _check_args(args)
+    topics = bags.list_topics(args.input)
+    if args.topics:
+        present = {t.topic for t in topics}
+        chosen = []
+        for name in args.topics:
+            alt = name[1:] if name.startswith('/') else '/' + name
+            if name not in present and alt not in present:
+                raise TopicError(f'{args.input}: no topic {name!r}; '
+                                 f'{bags._describe_topics(topics)}')
+            chosen.append(name if name in present else alt)
+        topics = [t for t in topics if t.topic in chosen]
+    classes = {}
+    for info in topics:
+        try:
+            classes[info.topic] = message_class(info.msgtype)
+        except TopicError as err:
+            if args.topics:
+                raise
+            common.warn(f'skipping {info.topic}: {err}')
+    if not classes:
+        raise TopicError(f'{args.input}: no topic to play')
+    clock_cls = None
+    if args.clock:
+        try:
+            clock_cls = getattr(importlib.import_module('rosgraph_msgs.msg'), 'Clock')
+        except (ImportError, AttributeError) as err:
+            raise TopicError('--clock needs rosgraph_msgs, which is not installed in this '
+                             f'environment ({err})') from err
+    return _play(args, classes, clock_cls)
+
+
+def _play(args: argparse.Namespace, classes: dict, clock_cls) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    from pose_interp.io import bags
+
+    rclpy.init(args=None)
+    node = None
+    sent = 0
+    passes = 0
+    try:
+        node = rclpy.create_node('pose_interp_player')
+        latched = bags.latched_topics(args.input)
+        publishers = {}
+        for topic, cls in classes.items():
+            durable = topic in latched
+            qos = QoSProfile(
+                history=HistoryPolicy.KEEP_LAST, depth=args.qos_depth,
+                reliability=ReliabilityPolicy.RELIABLE,
+                durability=(DurabilityPolicy.TRANSIENT_LOCAL if durable
+                            else DurabilityPolicy.VOLATILE))
+            publishers[topic] = node.create_publisher(cls, topic, qos)
+        clock_pub = None
+        if clock_cls is not None:
+            clock_pub = node.create_publisher(clock_cls, CLOCK_TOPIC, QoSProfile(
+                depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        _sleep(args.start_delay)
+        while True:
+            passes += 1
+            start_wall = time.monotonic()
+            first_log = None
+            for message in bags.iter_cdr_messages(args.input, list(classes)):
+                if first_log is None:
+                    first_log = message.log_ns
+                target = start_wall + (message.log_ns - first_log) / NS_PER_S / args.rate
+                _sleep(target - time.monotonic())
+                if clock_pub is not None:
+                    clock = clock_cls()
+                    clock.clock.sec, clock.clock.nanosec = divmod(message.log_ns, NS_PER_S)
+                    clock_pub.publish(clock)
+                publishers[message.topic].publish(message.cdr)
+                sent += 1
+            if not args.loop or (args.max_loops is not None and passes >= args.max_loops):
+                break
+        _sleep(args.linger)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        common.say('interrupted')
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    if not args.quiet:
+        common.say(f'{args.input}: published {sent} messages on {len(classes)} topics in '
+                   f'{passes} pass(es)' + (' with /clock' if clock_cls is not None else ''))
+    return common.EXIT_OK
+
+
+def _sleep(seconds: float) -> None:
+    while seconds > 0:
+        step = min(seconds, MAX_SLEEP_S)
+        time.sleep(step)
+        seconds -= step
