@@ -41,6 +41,7 @@ setup:
 	@flock $(SETUP_LOCK) $(MAKE) --no-print-directory _setup
 
 _setup: $(VENV)/.setup-ok
+	@true
 
 $(VENV)/.stamp-venv:
 	@bash tools/setup.sh venv $(VENV)

@@ -120,7 +120,7 @@ case $step in
         bash "$root/tools/build_interfaces.sh" "$venv" "$root/interfaces/pose_interp_interfaces" \
             "$root/build/interfaces/pose_interp_interfaces" || exit 1
         if tf2_msgs_needs_fallback; then
-            say 'tf2_msgs not importable: building the fallback interfaces/tf2_msgs (TFMessage)'
+            say 'no real tf2_msgs in the venv: building the fallback interfaces/tf2_msgs (TFMessage)'
             bash "$root/tools/build_interfaces.sh" "$venv" "$root/interfaces/tf2_msgs" \
                 "$root/build/interfaces/tf2_msgs" || exit 1
         else
@@ -132,7 +132,8 @@ case $step in
             --no-deps --no-build-isolation -e "$root"
         ;;
     check)
-        (cd / && env -u PYTHONPATH -u AMENT_PREFIX_PATH -u LD_LIBRARY_PATH "$venv/bin/python" -c \
+        (cd / && env -u PYTHONPATH -u AMENT_PREFIX_PATH -u LD_LIBRARY_PATH \
+            -u _ROS_WHEELS_BOOTSTRAP_COMPLETE "$venv/bin/python" -c \
             'import rclpy, pose_interp_interfaces.srv, tf2_msgs.msg, pose_interp') \
             > "$logs/check.log" 2>&1 || die 'the venv cannot import rclpy, pose_interp_interfaces.srv, tf2_msgs.msg, pose_interp' "$logs/check.log"
         for script in pose_interp_node pose-interp; do

@@ -1,0 +1,275 @@
+"""
+What ``make setup`` promises: imports, the services' exact fields, console scripts, package files.
+
+The interface tests need the venv (rclpy and the built interfaces); under another interpreter they
+skip with that reason. The package-file tests run anywhere.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata as metadata
+import importlib.util
+import os
+import re
+from pathlib import Path
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+IFACE_ROOT = REPO_ROOT / 'interfaces' / 'pose_interp_interfaces'
+
+HAVE_RCLPY = importlib.util.find_spec('rclpy') is not None
+needs_venv = pytest.mark.skipif(
+    not HAVE_RCLPY, reason=f'rclpy not importable in {sys.executable}: run in .venv (make setup)')
+
+# The services as issue 2 defines them; other issues rely on these names, types and this order.
+GET_POSE_REQUEST = {
+    'source': 'string',
+    'stamps': 'sequence<builtin_interfaces/Time>',
+    'method': 'string',
+    'with_twist': 'boolean',
+}
+GET_POSE_RESPONSE = {
+    'poses': 'sequence<geometry_msgs/PoseStamped>',
+    'status': 'sequence<uint8>',
+    'twists': 'sequence<geometry_msgs/Twist>',
+    'success': 'boolean',
+    'message': 'string',
+}
+GET_POSE_CONSTANTS = {'OK': 0, 'EXTRAPOLATED': 1, 'OUT_OF_RANGE': 2, 'IN_GAP': 3, 'NO_DATA': 4}
+GET_AVERAGE_REQUEST = {
+    'sources': 'sequence<string>',
+    'start': 'builtin_interfaces/Time',
+    'end': 'builtin_interfaces/Time',
+    'method': 'string',
+}
+GET_AVERAGE_RESPONSE = {
+    'pose': 'geometry_msgs/PoseWithCovarianceStamped',
+    'samples_used': 'uint32',
+    'outliers': 'uint32',
+    'success': 'boolean',
+    'message': 'string',
+}
+# Every rosdep key that issue 2 names for package.xml.
+REQUIRED_DEPENDENCIES = {
+    'rclpy', 'geometry_msgs', 'nav_msgs', 'sensor_msgs', 'std_msgs', 'std_srvs', 'diagnostic_msgs',
+    'builtin_interfaces', 'tf2_msgs', 'pose_interp_interfaces', 'python3-numpy', 'python3-scipy',
+    'python3-rosbags', 'python3-mcap',
+}
+CONSOLE_SCRIPTS = {
+    'pose_interp_node': 'pose_interp.node:main',
+    'pose-interp': 'pose_interp.cli.main:main',
+}
+DEPENDENCY_TAGS = ('depend', 'exec_depend', 'build_depend', 'build_export_depend', 'test_depend',
+                   'buildtool_depend')
+
+
+def _dependencies(package_xml: Path) -> set[str]:
+    root = ET.parse(package_xml).getroot()
+    return {element.text.strip() for tag in DEPENDENCY_TAGS for element in root.iter(tag)}
+
+
+@needs_venv
+def test_ros_imports_work_with_no_environment_variables():
+    # The wheels' bootstrapper re-executes the interpreter with LD_LIBRARY_PATH set and marks the
+    # environment; a fresh user shell has neither, nor any ROS variable.
+    env = {key: value for key, value in os.environ.items()
+           if key not in ('PYTHONPATH', 'AMENT_PREFIX_PATH', 'LD_LIBRARY_PATH', 'CMAKE_PREFIX_PATH',
+                          '_ROS_WHEELS_BOOTSTRAP_COMPLETE')}
+    code = ('import rclpy, pose_interp_interfaces.srv, tf2_msgs.msg, std_srvs.srv, nav_msgs.msg, '
+            'sensor_msgs.msg, diagnostic_msgs.msg, geometry_msgs.msg; print(rclpy.__file__)')
+    result = subprocess.run([sys.executable, '-c', code], env=env, cwd='/', capture_output=True,
+                            text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert Path(result.stdout.strip()).is_relative_to(sys.prefix)
+
+
+@needs_venv
+def test_get_pose_fields_types_and_constants():
+    from pose_interp_interfaces.srv import GetPose
+
+    assert GetPose.Request.get_fields_and_field_types() == GET_POSE_REQUEST
+    assert list(GetPose.Request.get_fields_and_field_types()) == list(GET_POSE_REQUEST)
+    assert list(GetPose.Response.get_fields_and_field_types()) == list(GET_POSE_RESPONSE)
+    assert GetPose.Response.get_fields_and_field_types() == GET_POSE_RESPONSE
+    for name, value in GET_POSE_CONSTANTS.items():
+        assert getattr(GetPose.Response, name) == value, name
+    assert GetPose.Response.IN_GAP == 3
+
+
+@needs_venv
+def test_get_pose_constants_match_core_status_codes():
+    from pose_interp.core import status
+    from pose_interp_interfaces.srv import GetPose
+
+    for name in GET_POSE_CONSTANTS:
+        assert getattr(GetPose.Response, name) == getattr(status, name), name
+
+
+@needs_venv
+def test_get_average_fields_and_types():
+    from pose_interp_interfaces.srv import GetAverage
+
+    assert list(GetAverage.Request.get_fields_and_field_types().items()) == list(
+        GET_AVERAGE_REQUEST.items())
+    assert list(GetAverage.Response.get_fields_and_field_types().items()) == list(
+        GET_AVERAGE_RESPONSE.items())
+
+
+@needs_venv
+def test_tf2_message_type_name_and_fields():
+    from tf2_msgs.msg import TFMessage
+
+    assert TFMessage.get_fields_and_field_types() == {
+        'transforms': 'sequence<geometry_msgs/TransformStamped>'}
+    assert TFMessage.__module__.startswith('tf2_msgs.msg')
+
+
+@needs_venv
+def test_services_round_trip_through_the_built_typesupport():
+    # Serialising goes through the C typesupport libraries that setup built and installed.
+    from builtin_interfaces.msg import Time
+    from geometry_msgs.msg import PoseStamped
+    from pose_interp_interfaces.srv import GetAverage, GetPose
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    request = GetPose.Request(source='vicon', stamps=[Time(sec=5, nanosec=7), Time(sec=1)],
+                              method='', with_twist=True)
+    again = deserialize_message(serialize_message(request), GetPose.Request)
+    assert again.source == 'vicon'
+    assert [(t.sec, t.nanosec) for t in again.stamps] == [(5, 7), (1, 0)]
+    assert again.with_twist is True
+
+    pose = PoseStamped()
+    pose.pose.orientation.w = 1.0
+    response = GetPose.Response(poses=[pose], status=[GetPose.Response.IN_GAP], success=False,
+                                message='in a gap')
+    again = deserialize_message(serialize_message(response), GetPose.Response)
+    assert list(again.status) == [3]
+    assert again.poses[0].pose.orientation.w == 1.0
+    assert again.message == 'in a gap'
+
+    average = GetAverage.Response(samples_used=12, outliers=2, success=True)
+    again = deserialize_message(serialize_message(average), GetAverage.Response)
+    assert (again.samples_used, again.outliers) == (12, 2)
+    assert len(again.pose.pose.covariance) == 36
+
+
+@needs_venv
+def test_installed_service_definitions_are_the_sources():
+    # A stale venv (sources edited, setup not rerun) shows up here.
+    share = Path(sys.prefix) / 'share' / 'pose_interp_interfaces' / 'srv'
+    for name in ('GetPose.srv', 'GetAverage.srv'):
+        assert (share / name).read_text() == (IFACE_ROOT / 'srv' / name).read_text(), name
+
+
+@needs_venv
+def test_console_scripts_are_installed_with_their_entry_points():
+    bin_dir = Path(sys.prefix) / 'bin'
+    installed = {ep.name: ep.value for ep in metadata.entry_points(group='console_scripts')}
+    for name, target in CONSOLE_SCRIPTS.items():
+        script = bin_dir / name
+        assert script.is_file() and os.access(script, os.X_OK), script
+        assert installed.get(name) == target, (name, installed.get(name))
+
+
+def test_package_xml_is_format_3_ament_python_and_names_every_dependency():
+    package_xml = REPO_ROOT / 'package.xml'
+    root = ET.parse(package_xml).getroot()
+    assert root.get('format') == '3'
+    assert root.findtext('name') == 'pose_interp'
+    assert root.findtext('export/build_type') == 'ament_python'
+    missing = REQUIRED_DEPENDENCIES - _dependencies(package_xml)
+    assert not missing, f'package.xml lacks {sorted(missing)}'
+
+
+def test_package_xml_is_valid_for_catkin_pkg():
+    catkin_package = pytest.importorskip('catkin_pkg.package', reason='catkin_pkg not installed')
+    for path in (REPO_ROOT / 'package.xml', IFACE_ROOT / 'package.xml',
+                 REPO_ROOT / 'interfaces' / 'tf2_msgs' / 'package.xml'):
+        package = catkin_package.parse_package(path)
+        assert package.package_format == 3, path
+        package.validate()
+
+
+def test_interface_packages_are_rosidl_packages():
+    for folder, name in ((IFACE_ROOT, 'pose_interp_interfaces'),
+                         (REPO_ROOT / 'interfaces' / 'tf2_msgs', 'tf2_msgs')):
+        root = ET.parse(folder / 'package.xml').getroot()
+        assert root.findtext('name') == name
+        assert root.findtext('export/build_type') == 'ament_cmake'
+        assert root.findtext('member_of_group') == 'rosidl_interface_packages'
+        assert f'project({name})' in (folder / 'CMakeLists.txt').read_text()
+    # In a Jazzy workspace the real tf2_msgs must win: colcon skips the fallback.
+    assert (REPO_ROOT / 'interfaces' / 'tf2_msgs' / 'COLCON_IGNORE').is_file()
+
+
+def test_setup_products_and_ament_files_exist():
+    assert (REPO_ROOT / 'resource' / 'pose_interp').is_file()
+    setup_cfg = (REPO_ROOT / 'setup.cfg').read_text()
+    assert 'script_dir=$base/lib/pose_interp' in setup_cfg
+    assert 'install_scripts=$base/lib/pose_interp' in setup_cfg
+    setup_py = (REPO_ROOT / 'setup.py').read_text()
+    for name, target in CONSOLE_SCRIPTS.items():
+        assert f"'{name} = {target}'" in setup_py, name
+    for pinned in ('constraints.txt', 'constraints-compat.txt'):
+        lines = [line for line in (REPO_ROOT / pinned).read_text().splitlines()
+                 if line and not line.startswith('#')]
+        assert lines and all('==' in line for line in lines), pinned
+    compat = (REPO_ROOT / 'constraints-compat.txt').read_text().splitlines()
+    assert 'numpy==1.26.4' in compat and 'scipy==1.11.4' in compat
+
+
+def test_no_bare_ros_package_is_requested():
+    # A bare ros-<pkg> without an == pin resolves to Kilted and breaks rclpy 7.1.6.
+    for line in (REPO_ROOT / 'tools' / 'requirements.in').read_text().splitlines():
+        requirement = line.split('#')[0].strip()
+        if requirement.startswith('ros-'):
+            assert requirement.startswith('ros-jazzy-') or '==' in requirement, requirement
+
+
+def test_constraints_pin_jazzy_rclpy():
+    pins = dict(line.split('==', 1) for line in
+                (REPO_ROOT / 'constraints.txt').read_text().splitlines()
+                if '==' in line and not line.startswith('#'))
+    assert pins.get('ros-jazzy-rclpy') == '7.1.6'
+    assert pins.get('ros-rclpy') == '7.1.6'
+
+
+def test_setup_python_lookup_rejects_a_missing_interpreter():
+    env = dict(os.environ, PYTHON='/nonexistent/python3')
+    result = subprocess.run(['bash', str(REPO_ROOT / 'tools' / 'setup.sh'), 'python'], env=env,
+                            capture_output=True, text=True, timeout=30)
+    assert result.returncode == 1
+    assert result.stderr.strip().splitlines() == [
+        'error: setup: PYTHON=/nonexistent/python3 does not run, or is older than 3.10']
+
+
+@needs_venv
+def test_interface_build_failure_is_one_line_and_a_log_tail(tmp_path):
+    source = tmp_path / 'broken_interfaces'
+    (source / 'srv').mkdir(parents=True)
+    (source / 'srv' / 'Broken.srv').write_text('no_such_pkg/NoSuchType thing\n---\nbool ok\n')
+    (source / 'CMakeLists.txt').write_text(
+        (IFACE_ROOT / 'CMakeLists.txt').read_text()
+        .replace('pose_interp_interfaces', 'broken_interfaces')
+        .replace('srv/GetPose.srv\n  srv/GetAverage.srv', 'srv/Broken.srv'))
+    (source / 'package.xml').write_text(
+        (IFACE_ROOT / 'package.xml').read_text().replace('pose_interp_interfaces',
+                                                         'broken_interfaces'))
+    build = tmp_path / 'build'
+    result = subprocess.run(
+        ['bash', str(REPO_ROOT / 'tools' / 'build_interfaces.sh'), sys.prefix, str(source),
+         str(build)],
+        env=dict(os.environ, POSE_INTERP_LOG_TAIL='10'), capture_output=True, text=True,
+        timeout=120)
+    assert result.returncode != 0
+    lines = result.stderr.splitlines()
+    assert re.match(r'error: broken_interfaces: cmake (configure|build) failed; full log: ',
+                    lines[0]), lines[0]
+    assert len(lines) <= 11
+    assert (build / 'build.log').stat().st_size > 0
+    assert not (Path(sys.prefix) / 'share' / 'broken_interfaces').exists()
