@@ -228,3 +228,62 @@ def xyzw_from_matrix(m: np.ndarray) -> np.ndarray:
         raise ShapeError(f'rotation matrices must have shape (..., 3, 3), got {m.shape}')
     flat = Rotation.from_matrix(m.reshape(-1, 3, 3)).as_quat()
     return flat.reshape(m.shape[:-2] + (4,))
+
+
+# Below this angle (rad) the Jacobian coefficients use their series (the closed forms cancel).
+JACOBIAN_SERIES_BELOW_RAD = 1e-4
+
+
+def _jacobian_coefficients(theta: np.ndarray):
+    """(1 - cos t)/t^2, (t - sin t)/t^3 and 1/t^2 - (1 + cos t)/(2 t sin t), stable near 0."""
+    t2 = theta * theta
+    small = theta < JACOBIAN_SERIES_BELOW_RAD
+    safe = np.where(small, 1.0, theta)
+    safe2 = safe * safe
+    a = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(safe)) / safe2)
+    b = np.where(small, 1.0 / 6.0 - t2 / 120.0, (safe - np.sin(safe)) / (safe2 * safe))
+    with np.errstate(divide='ignore', invalid='ignore'):
+        c = np.where(small, 1.0 / 12.0 + t2 / 720.0,
+                     1.0 / safe2 - (1.0 + np.cos(safe)) / (2.0 * safe * np.sin(safe)))
+    return a, b, c
+
+
+def right_jacobian(rotvec: np.ndarray) -> np.ndarray:
+    """
+    Right Jacobian ``Jr(phi)`` of SO(3), shape ``(..., 3, 3)``: ``exp(phi + d) ~ exp(phi) exp(Jr d)``.
+    """
+    r = _check_last_axis(rotvec, 3, 'rotvec')
+    a, b, _ = _jacobian_coefficients(np.linalg.norm(r, axis=-1))
+    k = hat(r)
+    eye = np.broadcast_to(np.eye(3), k.shape)
+    return eye - a[..., None, None] * k + b[..., None, None] * (k @ k)
+
+
+def right_jacobian_inv(rotvec: np.ndarray) -> np.ndarray:
+    """
+    Inverse right Jacobian, ``(..., 3, 3)``: ``log(exp(phi) exp(d)) ~ phi + Jr^-1(phi) d``.
+
+    Singular at an angle of ``2 pi``; fine on ``[0, pi]`` where ``log`` returns.
+    """
+    r = _check_last_axis(rotvec, 3, 'rotvec')
+    _, _, c = _jacobian_coefficients(np.linalg.norm(r, axis=-1))
+    k = hat(r)
+    eye = np.broadcast_to(np.eye(3), k.shape)
+    return eye + 0.5 * k + c[..., None, None] * (k @ k)
+
+
+def matrix_from_xyzw_direct(q_xyzw: np.ndarray) -> np.ndarray:
+    """
+    Rotation matrices ``(..., 3, 3)`` of unit xyzw quaternions by the closed form (no scipy
+    round trip; for the small batches of the spline solvers).
+    """
+    q = np.asarray(q_xyzw, dtype=np.float64)
+    x, y, z, w = np.moveaxis(q, -1, 0)
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz = x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    return np.stack([
+        np.stack([1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy)], axis=-1),
+        np.stack([2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx)], axis=-1),
+        np.stack([2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy)], axis=-1),
+    ], axis=-2)

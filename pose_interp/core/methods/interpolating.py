@@ -1,0 +1,643 @@
+"""
+The ``spline`` method (the default): an interpolating cumulative cubic B-spline on SO(3) and an
+interpolating cubic spline on R^3, both C2, both through every sample.
+
+Basis
+    A cubic B-spline with knots at the sample stamps ``t_0 < ... < t_{N-1}`` (non-uniform, de
+    Boor; the end knots repeated four times), so ``N + 2`` control points ``c_0 .. c_{N+1}`` and
+    ``N - 1`` intervals. Interval ``i = [t_i, t_{i+1}]`` touches ``c_i .. c_{i+3}``. Written
+    cumulatively (Kim, Kim & Shin), with ``Bt_j = sum_{l >= j} B_l`` and differences
+    ``d_j = c_j - c_{j-1}`` (``j = 1 .. N+1``), on interval ``i`` with ``u = (t - t_i)/h_i``::
+
+        p(t) = c_i + Bt_{i+1}(u) d_{i+1} + Bt_{i+2}(u) d_{i+2} + Bt_{i+3}(u) d_{i+3}
+        R(t) = R_i exp(Bt_{i+1}(u) w_{i+1}) exp(Bt_{i+2}(u) w_{i+2}) exp(Bt_{i+3}(u) w_{i+3})
+
+    where ``w_j = log(R_{j-1}^T R_j)``. The three cumulative basis functions of every interval are
+    stored as cubic polynomials in ``u`` (computed by the Cox-de Boor recursion and an exact cubic
+    fit), so evaluation and derivatives are Horner steps and the chain rule.
+
+Interpolation (the dual-knot prefilter, made nonlinear on SO(3))
+    The unknowns are the differences ``d_1 .. d_{N+1}`` (``c_0 = p_0``, ``R_0 = q_0``). Rows:
+    one per interval, the relative condition between its two samples,
+    ``p_{i+1} - p_i = (Bt_{i+1}(1) - Bt_{i+1}(0)) d_{i+1} + (Bt_{i+2}(1) - Bt_{i+2}(0)) d_{i+2}
+    + Bt_{i+3}(1) d_{i+3}`` and on SO(3)
+    ``log(D_i^-1 exp(-a2 w_{i+2}) exp((e1 - a1) w_{i+1}) exp(e2 w_{i+2}) exp(e3 w_{i+3})) = 0``
+    (``D_i = q_i^-1 q_{i+1}``, ``a``/``e`` the basis values at ``u = 0``/``1``); plus two end
+    rows, not-a-knot (no jump of the third derivative at ``t_1`` and ``t_{N-2}``), applied to the
+    ``d_j`` and, for rotations, to the ``w_j`` (linear rows, exact for a curve of constant
+    angular acceleration about a fixed axis). Translation is one banded solve; it equals scipy's
+    ``CubicSpline(bc_type='not-a-knot')``. Rotation is Gauss-Newton from ``w = 0`` (whose first
+    step is that linear solve on the relative rotation vectors) with the exact 3x3-block
+    Jacobian (right Jacobians of the factors), banded (8 sub- and super-diagonals); it converges
+    quadratically, typically 3 to 4 steps from zero, 1 to 2 from a warm start.
+
+Evaluation is anchored at the samples: interval ``i`` evaluates
+``q_i exp(-a2 w_{i+2}) exp((Bt_{i+1} - a1) w_{i+1}) exp(Bt_{i+2} w_{i+2}) exp(Bt_{i+3} w_{i+3})``
+(the same curve, with ``R_i`` replaced by what the conditions make it), so every sample is hit
+to rounding (1e-15), whatever the solver's residual, which only appears as a continuity defect
+at the knots of the size of the residual (below 1e-12).
+
+Few samples
+    ``N = 2``: the end rows are ``p'' = p''' = 0`` on the one interval: lerp and slerp at
+    constant speed. ``N = 3``: ``p''' = 0`` on both intervals (one quadratic through the three
+    samples, as scipy's not-a-knot does; on SO(3) the ``w_j`` follow the same rule).
+
+Appends
+    A new sample changes the last three intervals' basis and the end row. Its influence on the
+    control points decays by about ``2 - sqrt(3) = 0.27`` per control point back, so an append
+    re-solves only the last ``APPEND_WINDOW`` (20) differences, with the earlier ones fixed and
+    the relative row of the window's oldest interval dropped (the square system of the window).
+    Measured against a batch build: below 1e-11 on real recordings. With fewer than
+    ``APPEND_WINDOW + 3`` samples an append re-solves everything (exactly the batch result).
+
+Derivatives (chain rule of the cumulative form): ``v = dp/dt`` in the parent frame; with
+``R = A E_1 E_2 E_3``, ``E_k = exp(b_k(t) w_k)``, body angular velocity
+``omega = E_3^T (E_2^T b1' w_1 + b2' w_2) + b3' w_3`` and its derivative, term by term
+``alpha_k = E_k^T alpha_{k-1} - (b_k' w_k) x (E_k^T omega_{k-1}) + b_k'' w_k``.
+"""
+
+from __future__ import annotations
+
+from bisect import bisect_right
+import math
+
+import numpy as np
+from scipy.linalg import solve_banded
+
+from pose_interp.core import so3
+from pose_interp.core.errors import ConfigError, ConvergenceError, NotEnoughDataError
+from pose_interp.core.methods.base import Segment
+
+#: Differences re-solved per append (the rest stay fixed); 20 matched batch builds to 5e-12.
+APPEND_WINDOW = 20
+#: Gauss-Newton stops after a step whose largest component (rad) is below this: the error left
+#: after it is of the order of its square.
+GN_STEP_TOL_RAD = 1e-10
+#: Gauss-Newton steps larger than this (rad) must reduce the largest residual, else are halved
+#: (at most GN_MAX_HALVINGS times).
+GN_CHECK_STEP_RAD = 0.05
+GN_MAX_HALVINGS = 8
+#: Gauss-Newton gives up (ConvergenceError) after this many steps.
+GN_MAX_ITERATIONS = 30
+#: Evaluate at most this many stamps per vectorised chunk (bounds the gathered tables' memory).
+EVAL_CHUNK = 16384
+#: The scalar path caches per-interval tables as Python floats for at most this many intervals.
+PY_CACHE_MAX = 64
+#: ``trim`` compacts the buffers once this many samples (and half the held ones) are dead.
+COMPACT_MIN = 256
+
+# Cubic fit of the cumulative basis from its values at u = 0, 1/3, 2/3, 1.
+_U_FIT = np.array([0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0])
+_VANDER_INV = np.linalg.inv(np.vander(_U_FIT, 4, increasing=True))
+
+
+def cumulative_basis(t: np.ndarray, i0: int, i1: int) -> np.ndarray:
+    """
+    Cumulative cubic B-spline basis on intervals ``i0 .. i1-1`` of clamped knots at ``t``.
+
+    Parameters
+    ----------
+    t : numpy.ndarray, shape (N,)
+        Strictly increasing knot stamps (s), ``N >= 2``; the end knots are taken four times.
+    i0, i1 : int
+        Interval range, ``0 <= i0 < i1 <= N - 1``.
+
+    Returns
+    -------
+    numpy.ndarray, shape (i1 - i0, 3, 4)
+        For interval ``i`` and ``k = 0, 1, 2``, the power coefficients (``u^0 .. u^3``, with
+        ``u = (t - t_i)/h_i``) of ``Bt_{i+1+k}``.
+    """
+    n = t.shape[0]
+    idx = np.arange(i0, i1)
+    # Local knots k[m-2 .. m+3] (m the span index i + 3 in the clamped vector).
+    kn = t[np.clip(idx[:, None] + np.arange(-2, 4)[None, :], 0, n - 1)]
+    h = kn[:, 3] - kn[:, 2]
+    x = kn[:, 2:3] + h[:, None] * _U_FIT[None, :]
+    nb = [np.ones_like(x)]
+    left = [None]
+    right = [None]
+    for j in range(1, 4):
+        left.append(x - kn[:, 3 - j, None])
+        right.append(kn[:, 2 + j, None] - x)
+        saved = np.zeros_like(x)
+        new = []
+        for r in range(j):
+            temp = nb[r] / (right[r + 1] + left[j - r])
+            new.append(saved + right[r + 1] * temp)
+            saved = left[j - r] * temp
+        new.append(saved)
+        nb = new
+    # nb[0..3] = B_i .. B_{i+3} at the fit points; cumulative sums from the top.
+    cum = np.stack([nb[1] + nb[2] + nb[3], nb[2] + nb[3], nb[3]], axis=1)
+    return cum @ _VANDER_INV.T
+
+
+def _quat_exp(r):
+    """exp of rotation vectors ``(..., 3)`` (no validation; series near zero)."""
+    theta = np.sqrt(np.einsum('...i,...i->...', r, r))
+    small = theta < so3.SMALL_ANGLE_RAD
+    safe = np.where(small, 1.0, theta)
+    s = np.where(small, 0.5 - theta * theta / 48.0, np.sin(0.5 * safe) / safe)
+    out = np.empty(r.shape[:-1] + (4,))
+    out[..., :3] = r * s[..., None]
+    out[..., 3] = np.cos(0.5 * theta)
+    return out
+
+
+def _qmul(a, b):
+    """Hamilton product of ``(..., 4)`` xyzw arrays (no validation)."""
+    ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = aw * bx + ax * bw + ay * bz - az * by
+    out[..., 1] = aw * by - ax * bz + ay * bw + az * bx
+    out[..., 2] = aw * bz + ax * by - ay * bx + az * bw
+    out[..., 3] = aw * bw - ax * bx - ay * by - az * bz
+    return out
+
+
+def _rot_t(q, v):
+    """Rotate ``v`` by the inverse of unit quaternions ``q`` (``R(q)^T v``)."""
+    u = -q[..., :3]
+    w = q[..., 3:4]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+class _Rows:
+    """
+    The rows of one (batch or window) system: relative rows of intervals ``rel`` and end rows.
+
+    ``cols`` (R, 4) absolute difference indices (0-based: column ``j - 1`` is ``d_j``), ``coef``
+    (R, 4) linear coefficients; relative rows use slots 0..2 (slot 3 repeats slot 2 with a zero
+    coefficient). ``kind`` is True for relative rows. Rows are ordered for a narrow band.
+    """
+
+    def __init__(self, seg, rel_lo, rel_hi, end_rows, free_lo, free_hi):
+        a = seg._a
+        e = seg._e
+        rel = np.arange(rel_lo, rel_hi)
+        nrel = rel.shape[0]
+        rel_cols = np.stack([rel, rel + 1, rel + 2, rel + 2], axis=1)
+        rel_coef = np.stack([e[rel, 0] - a[rel, 0], e[rel, 1] - a[rel, 1], e[rel, 2],
+                             np.zeros(nrel)], axis=1)
+        cols = [rel_cols]
+        coef = [rel_coef]
+        for c, k in end_rows:
+            cols.append(np.asarray(c)[None, :])
+            coef.append(np.asarray(k)[None, :])
+        cols = np.concatenate(cols)
+        coef = np.concatenate(coef)
+        kind = np.zeros(cols.shape[0], dtype=bool)
+        kind[:nrel] = True
+        # Order rows by the centre of their free columns: block band of width 2 on each side.
+        lo = np.maximum(cols[:, 0], free_lo)
+        hi = np.minimum(cols[:, 3], free_hi - 1)
+        order = np.argsort(lo + hi, kind='stable')
+        self.cols = cols[order]
+        self.coef = coef[order]
+        self.kind = kind[order]
+        self.interval = np.where(self.kind, self.cols[:, 0], -1)
+        self.free_lo = free_lo
+        self.free_hi = free_hi
+        nfree = free_hi - free_lo
+        if self.cols.shape[0] != nfree:
+            raise AssertionError(f'{self.cols.shape[0]} rows for {nfree} unknowns')
+        r = np.arange(self.cols.shape[0])
+        self.free = (self.cols >= free_lo) & (self.cols < free_hi)
+        self.free[:, 3] &= ~self.kind  # the padding slot of relative rows is never a column
+        local = self.cols - free_lo
+        off_lo = np.where(self.free, r[:, None] - local, -10**9).max()
+        off_hi = np.where(self.free, local - r[:, None], -10**9).max()
+        self.lower = max(int(off_lo), 0)
+        self.upper = max(int(off_hi), 0)
+        self.local = local
+        self.rows = r
+
+
+def _banded(rows: _Rows, blocks: np.ndarray, bs: int) -> tuple[np.ndarray, int, int]:
+    """
+    Banded storage of the system whose row r has blocks ``blocks[r, k]`` (bs x bs) at columns
+    ``rows.cols[r, k]``, keeping only free columns.
+    """
+    lower = bs * rows.lower + bs - 1
+    upper = bs * rows.upper + bs - 1
+    n = rows.cols.shape[0] * bs
+    ab = np.zeros((lower + upper + 1, n))
+    ii = np.arange(bs)
+    for k in range(4):
+        sel = rows.free[:, k]
+        if not np.any(sel):
+            continue
+        r = rows.rows[sel]
+        c = rows.local[sel, k]
+        b = blocks[sel, k].reshape(-1, bs, bs)
+        gi = (bs * r)[:, None, None] + ii[None, :, None]
+        gj = (bs * c)[:, None, None] + ii[None, None, :]
+        gi, gj = np.broadcast_arrays(gi, gj)
+        ab[upper + gi - gj, gj] += b
+    return ab, lower, upper
+
+
+class InterpolatingSplineSegment(Segment):
+    """
+    Interpolating C2 cumulative cubic B-spline (SO(3)) plus not-a-knot cubic spline (R^3).
+
+    Parameters
+    ----------
+    t_s : numpy.ndarray, shape (N,)
+        Strictly increasing float seconds, ``N >= 2``.
+    p_xyz : numpy.ndarray, shape (N, 3)
+    q_xyzw : numpy.ndarray, shape (N, 4)
+        Unit, sign-continuous quaternions ``q_parent_child``.
+    **options
+        ``append_window`` (int >= 8, default ``APPEND_WINDOW``).
+    """
+
+    name = 'spline'
+    interpolating = True
+
+    def __init__(self, t_s, p_xyz, q_xyzw, **options):
+        window = options.pop('append_window', APPEND_WINDOW)
+        if options:
+            raise ConfigError(f'method spline takes only append_window, got {sorted(options)}')
+        if not isinstance(window, (int, np.integer)) or window < 8:
+            raise ConfigError(f'append_window must be an int >= 8, got {window!r}')
+        self._window = int(window)
+        t = np.asarray(t_s, dtype=np.float64)
+        n = t.shape[0]
+        if n < 2:
+            raise NotEnoughDataError(f'method spline needs at least 2 samples, got {n}')
+        cap = max(64, 2 * n)
+        self._cap = cap
+        self._n = n
+        self._lo = 0  # first interval still served (trim)
+        self._t = np.zeros(cap)
+        self._p = np.zeros((cap, 3))
+        self._q = np.zeros((cap, 4))
+        self._t[:n] = t
+        self._p[:n] = p_xyz
+        self._q[:n] = q_xyzw
+        self._tl = t.tolist()
+        self._basis = np.zeros((cap, 3, 4))  # per interval
+        self._a = np.zeros((cap, 3))         # basis at u = 0
+        self._e = np.zeros((cap, 3))         # basis at u = 1
+        self._dp = np.zeros((cap + 1, 3))    # translation differences d_1 .. d_{N+1}
+        self._dr = np.zeros((cap + 1, 3))    # rotation differences w_1 .. w_{N+1}
+        self._qb = np.zeros((cap, 4))        # anchored base rotation per interval
+        self._rb = np.zeros((cap, 3, 4))     # rotation basis with Bt_{i+1}(0) removed
+        self._pc = np.zeros((cap, 4, 3))     # translation polynomial per interval (in u)
+        self._py = {}
+        self._set_basis(0, n - 1)
+        self._solve_all()
+        self._tables(0, n - 1)
+
+    # ------------------------------------------------------------------ storage
+
+    def _grow(self):
+        cap = 2 * self._cap
+        for name in ('_t', '_p', '_q', '_basis', '_a', '_e', '_qb', '_rb', '_pc'):
+            old = getattr(self, name)
+            new = np.zeros((cap,) + old.shape[1:])
+            new[:old.shape[0]] = old
+            setattr(self, name, new)
+        for name in ('_dp', '_dr'):
+            old = getattr(self, name)
+            new = np.zeros((cap + 1, 3))
+            new[:old.shape[0]] = old
+            setattr(self, name, new)
+        self._cap = cap
+
+    def _set_basis(self, i0, i1):
+        if i1 <= i0:
+            return
+        b = cumulative_basis(self._t[:self._n], i0, i1)
+        self._basis[i0:i1] = b
+        self._a[i0:i1] = b[:, :, 0]
+        self._e[i0:i1] = b.sum(axis=2)
+
+    def _third(self, i):
+        """Third-derivative coefficients (per unit time cubed) of interval i's basis, shape (3,)."""
+        h = self._t[i + 1] - self._t[i]
+        return 6.0 * self._basis[i, :, 3] / h ** 3
+
+    def _end_rows(self, n, start: bool, end: bool):
+        """End rows (columns, coefficients) for N = n samples."""
+        rows = []
+        if n == 2:
+            b = self._basis[0]
+            rows.append((np.array([0, 1, 2, 2]), np.array([b[0, 2], b[1, 2], b[2, 2], 0.0])))
+            rows.append((np.array([0, 1, 2, 2]), np.array([b[0, 3], b[1, 3], b[2, 3], 0.0])))
+            return rows
+        if n == 3:
+            for i in (0, 1):
+                b = self._basis[i]
+                rows.append((np.array([i, i + 1, i + 2, i + 2]),
+                             np.array([b[0, 3], b[1, 3], b[2, 3], 0.0])))
+            return rows
+        knots = ([1] if start else []) + ([n - 2] if end else [])
+        for k in knots:
+            left = self._third(k - 1)
+            right = self._third(k)
+            hm = 0.5 * (self._t[k + 1] - self._t[k - 1])
+            scale = hm ** 3 / 6.0
+            coef = np.array([-left[0], right[0] - left[1], right[1] - left[2], right[2]]) * scale
+            rows.append((np.arange(k - 1, k + 3), coef))
+        return rows
+
+    # ------------------------------------------------------------------ solves
+
+    def _solve_all(self):
+        n = self._n
+        rows = _Rows(self, 0, n - 1, self._end_rows(n, True, True), 0, n + 1)
+        self._dp[:n + 1] = 0.0
+        self._dr[:n + 1] = 0.0
+        self._solve(rows, n)
+
+    def _solve(self, rows: _Rows, n: int):
+        """Solve translation (one banded step) and rotation (Gauss-Newton) over ``rows``."""
+        f0, f1 = rows.free_lo, rows.free_hi
+        # Translation: residual at the current values, one linear correction.
+        res = self._residual_p(rows)
+        blocks = rows.coef[:, :, None, None]
+        ab, lo, up = _banded(rows, blocks, 1)
+        self._dp[f0:f1] -= solve_banded((lo, up), ab, res, check_finite=False)
+        # Rotation: Gauss-Newton.
+        res, blocks = self._residual_r(rows, jacobian=True)
+        for it in range(GN_MAX_ITERATIONS):
+            ab, lo, up = _banded(rows, blocks, 3)
+            step = solve_banded((lo, up), ab, res.reshape(-1), check_finite=False)
+            step = step.reshape(-1, 3)
+            size = float(np.max(np.abs(step)))
+            if not math.isfinite(size):
+                break
+            if size < GN_STEP_TOL_RAD:
+                self._dr[f0:f1] -= step
+                return it + 1
+            # Large steps are checked (and halved) so the solver cannot jump to another root.
+            start = self._dr[f0:f1].copy()
+            before = float(np.max(np.abs(res)))
+            scale = 1.0
+            for _ in range(GN_MAX_HALVINGS + 1):
+                self._dr[f0:f1] = start - scale * step
+                res, blocks = self._residual_r(rows, jacobian=True)
+                if size * scale < GN_CHECK_STEP_RAD or float(np.max(np.abs(res))) < before:
+                    break
+                scale *= 0.5
+        raise ConvergenceError(
+            f'spline rotation solve did not converge in {GN_MAX_ITERATIONS} Gauss-Newton steps '
+            f'(last step {size:.3g} rad, samples {n}, window columns {f0}..{f1 - 1})')
+
+    def _residual_p(self, rows: _Rows):
+        d = self._dp[rows.cols]  # (R, 4, 3)
+        lin = np.einsum('rk,rkx->rx', rows.coef, d)
+        i = rows.interval[rows.kind]
+        target = np.zeros_like(lin)
+        target[rows.kind] = self._p[i + 1] - self._p[i]
+        return lin - target
+
+    def _residual_r(self, rows: _Rows, jacobian: bool):
+        kind = rows.kind
+        nr = rows.cols.shape[0]
+        res = np.zeros((nr, 3))
+        blocks = np.zeros((nr, 4, 3, 3))
+        # End rows: linear in w.
+        end = ~kind
+        if np.any(end):
+            res[end] = np.einsum('rk,rkx->rx', rows.coef[end], self._dr[rows.cols[end]])
+            blocks[end] = rows.coef[end][:, :, None, None] * np.eye(3)
+        i = rows.interval[kind]
+        a = self._a[i]
+        e = self._e[i]
+        w1 = self._dr[i]
+        w2 = self._dr[i + 1]
+        w3 = self._dr[i + 2]
+        c = np.stack([-a[:, 1], e[:, 0] - a[:, 0], e[:, 1], e[:, 2]], axis=1)  # (R, 4)
+        rv = np.stack([c[:, 0, None] * w2, c[:, 1, None] * w1, c[:, 2, None] * w2,
+                       c[:, 3, None] * w3], axis=1)  # (R, 4, 3)
+        f = _quat_exp(rv)
+        s3 = f[:, 3]
+        s2 = _qmul(f[:, 2], s3)
+        s1 = _qmul(f[:, 1], s2)
+        prod = _qmul(f[:, 0], s1)
+        q0 = self._q[i]
+        q1 = self._q[i + 1]
+        d_inv = _qmul(so3.inverse(q1), q0)  # D^-1 = q1^-1 q0
+        err = so3.log(_qmul(d_inv, prod))
+        res[kind] = err
+        if jacobian:
+            jinv = so3.right_jacobian_inv(err)
+            jr = so3.right_jacobian(rv) * c[:, :, None, None]  # (R, 4, 3, 3)
+            m1 = so3.matrix_from_xyzw_direct(s1)
+            m2 = so3.matrix_from_xyzw_direct(s2)
+            m3 = so3.matrix_from_xyzw_direct(s3)
+            t1 = np.einsum('rba,rbc->rac', m2, jr[:, 1])            # w_{i+1}
+            t2 = (np.einsum('rba,rbc->rac', m1, jr[:, 0])
+                  + np.einsum('rba,rbc->rac', m3, jr[:, 2]))          # w_{i+2}
+            t3 = jr[:, 3]                                             # w_{i+3}
+            jb = np.stack([t1, t2, t3, np.zeros_like(t3)], axis=1)
+            blocks[kind] = np.einsum('rab,rkbc->rkac', jinv, jb)
+        return res, blocks
+
+    # ------------------------------------------------------------------ tables
+
+    def _tables(self, i0, i1):
+        """Evaluation tables of intervals ``i0 .. i1-1`` from the current differences."""
+        if i1 <= i0:
+            return
+        i = np.arange(i0, i1)
+        b = self._basis[i0:i1]
+        # Translation: p_i + sum_k (Bt_k(u) - a_k) d_k, as a cubic in u.
+        d = np.stack([self._dp[i], self._dp[i + 1], self._dp[i + 2]], axis=1)  # (M, 3, 3)
+        pc = np.einsum('mkj,mkx->mjx', b, d)
+        pc[:, 0] = self._p[i0:i1]
+        self._pc[i0:i1] = pc
+        rb = b.copy()
+        rb[:, 0, 0] = 0.0
+        self._rb[i0:i1] = rb
+        self._qb[i0:i1] = _qmul(self._q[i0:i1], _quat_exp(-self._a[i0:i1, 1, None]
+                                                          * self._dr[i + 1]))
+        if len(self._py) > PY_CACHE_MAX:
+            self._py.clear()
+        else:
+            for k in [k for k in self._py if k >= i0]:
+                del self._py[k]
+
+    # ------------------------------------------------------------------ Segment API
+
+    @property
+    def t_s(self) -> np.ndarray:
+        return self._t[self._lo:self._n].copy()
+
+    @property
+    def n_samples(self) -> int:
+        return self._n - self._lo
+
+    def _interval(self, x):
+        t = self._t[self._lo:self._n]
+        i = np.searchsorted(t, x, side='right') - 1 + self._lo
+        return np.clip(i, self._lo, self._n - 2)
+
+    def _state(self, x, order):
+        """Pose (and derivatives up to ``order``) at times ``x`` (M,), chunked."""
+        x = np.asarray(x, dtype=np.float64)
+        m = x.shape[0]
+        p = np.empty((m, 3))
+        q = np.empty((m, 4))
+        v = np.empty((m, 3)) if order >= 1 else None
+        w = np.empty((m, 3)) if order >= 1 else None
+        acc = np.empty((m, 3)) if order >= 2 else None
+        alp = np.empty((m, 3)) if order >= 2 else None
+        for s in range(0, m, EVAL_CHUNK):
+            sl = slice(s, min(m, s + EVAL_CHUNK))
+            out = self._state_chunk(x[sl], order)
+            p[sl], q[sl] = out[0], out[1]
+            if order >= 1:
+                v[sl], w[sl] = out[2], out[3]
+            if order >= 2:
+                acc[sl], alp[sl] = out[4], out[5]
+        return p, q, v, w, acc, alp
+
+    def _state_chunk(self, x, order):
+        i = self._interval(x)
+        t0 = self._t[i]
+        h = self._t[i + 1] - t0
+        u = (x - t0) / h
+        pc = self._pc[i]
+        rb = self._rb[i]
+        dw = np.stack([self._dr[i], self._dr[i + 1], self._dr[i + 2]], axis=1)  # (M, 3, 3)
+        up = np.stack([np.ones_like(u), u, u * u, u * u * u], axis=1)          # (M, 4)
+        p = np.einsum('mj,mjx->mx', up, pc)
+        beta = np.einsum('mkj,mj->mk', rb, up)                                   # (M, 3)
+        f = _quat_exp(beta[:, :, None] * dw)                                     # (M, 3, 4)
+        q = _qmul(_qmul(_qmul(self._qb[i], f[:, 0]), f[:, 1]), f[:, 2])
+        out = [p, q]
+        if order >= 1:
+            ih = 1.0 / h
+            du = np.stack([np.zeros_like(u), np.ones_like(u), 2.0 * u, 3.0 * u * u], axis=1)
+            v = np.einsum('mj,mjx->mx', du, pc) * ih[:, None]
+            bd = np.einsum('mkj,mj->mk', rb, du) * ih[:, None]                   # b'
+            g = bd[:, :, None] * dw                                              # b' w
+            om1 = g[:, 0]
+            om2 = _rot_t(f[:, 1], om1) + g[:, 1]
+            om3 = _rot_t(f[:, 2], om2) + g[:, 2]
+            out += [v, om3]
+            if order >= 2:
+                dd = np.stack([np.zeros_like(u), np.zeros_like(u), 2.0 * np.ones_like(u),
+                               6.0 * u], axis=1)
+                ih2 = (ih * ih)[:, None]
+                a = np.einsum('mj,mjx->mx', dd, pc) * ih2
+                bdd = np.einsum('mkj,mj->mk', rb, dd) * ih2
+                gg = bdd[:, :, None] * dw
+                al1 = gg[:, 0]
+                r1 = _rot_t(f[:, 1], om1)
+                al2 = _rot_t(f[:, 1], al1) - np.cross(g[:, 1], r1) + gg[:, 1]
+                r2 = _rot_t(f[:, 2], om2)
+                al3 = _rot_t(f[:, 2], al2) - np.cross(g[:, 2], r2) + gg[:, 2]
+                out += [a, al3]
+        return out
+
+    def evaluate(self, t_s):
+        p, q, *_ = self._state(t_s, 0)
+        return p, q
+
+    def velocity(self, t_s):
+        _, _, v, w, _, _ = self._state(t_s, 1)
+        return v, w
+
+    def acceleration(self, t_s):
+        *_, a, al = self._state(t_s, 2)
+        return a, al
+
+    def evaluate_one(self, t_s: float):
+        """Scalar fast path: ``(p (3-tuple), q (4-tuple))`` in pure Python."""
+        tl = self._tl
+        i = bisect_right(tl, t_s) - 1
+        if i < self._lo:
+            i = self._lo
+        elif i > self._n - 2:
+            i = self._n - 2
+        c = self._py.get(i)
+        if c is None:
+            c = (tl[i], 1.0 / (tl[i + 1] - tl[i]), self._pc[i].tolist(), self._rb[i].tolist(),
+                 self._dr[i:i + 3].tolist(), self._qb[i].tolist())
+            self._py[i] = c
+        t0, ih, pc, rb, dw, qb = c
+        u = (t_s - t0) * ih
+        u2 = u * u
+        u3 = u2 * u
+        c0, c1, c2, c3 = pc
+        p = (c0[0] + c1[0] * u + c2[0] * u2 + c3[0] * u3,
+             c0[1] + c1[1] * u + c2[1] * u2 + c3[1] * u3,
+             c0[2] + c1[2] * u + c2[2] * u2 + c3[2] * u3)
+        x, y, z, w = qb
+        for k in range(3):
+            bk = rb[k]
+            beta = bk[0] + bk[1] * u + bk[2] * u2 + bk[3] * u3
+            wx, wy, wz = dw[k]
+            rx, ry, rz = beta * wx, beta * wy, beta * wz
+            th = math.sqrt(rx * rx + ry * ry + rz * rz)
+            if th < so3.SMALL_ANGLE_RAD:
+                s = 0.5 - th * th / 48.0
+            else:
+                s = math.sin(0.5 * th) / th
+            bx, by, bz, bw = rx * s, ry * s, rz * s, math.cos(0.5 * th)
+            x, y, z, w = (w * bx + x * bw + y * bz - z * by,
+                          w * by - x * bz + y * bw + z * bx,
+                          w * bz + x * by - y * bx + z * bw,
+                          w * bw - x * bx - y * by - z * bz)
+        return p, (x, y, z, w)
+
+    def append(self, t_s, p_xyz, q_xyzw):
+        n = self._n
+        if n + 1 > self._cap:
+            self._grow()
+        self._t[n] = t_s
+        self._p[n] = p_xyz
+        self._q[n] = q_xyzw
+        self._tl.append(float(t_s))
+        self._n = n = n + 1
+        # Basis of the last three intervals changes (the end knot is no longer clamped).
+        self._set_basis(max(0, n - 4), n - 1)
+        self._dp[n] = self._dp[n - 1]
+        # Start the new rotation difference where the last relative row, linearised, puts it:
+        # a copy of its neighbour can sit in another basin of the nonlinear system.
+        i = n - 2
+        a, e = self._a[i], self._e[i]
+        d = so3.log(so3.between(self._q[i], self._q[i + 1]))
+        guess = d - (e[0] - a[0]) * self._dr[i] - (e[1] - a[1]) * self._dr[i + 1]
+        self._dr[n] = guess / e[2] if e[2] > 0.0 else self._dr[n - 1]
+        first_free = n + 1 - self._window  # 0-based column of d_f
+        if first_free < 4:
+            self._dp[:n + 1] = 0.0
+            self._dr[:n + 1] = 0.0
+            rows = _Rows(self, 0, n - 1, self._end_rows(n, True, True), 0, n + 1)
+            self._solve(rows, n)
+            self._tables(0, n - 1)
+            return
+        rows = _Rows(self, first_free - 1, n - 1, self._end_rows(n, False, True),
+                     first_free, n + 1)
+        self._solve(rows, n)
+        self._tables(max(0, first_free - 2), n - 1)
+
+    def trim(self, before_s):
+        # Keep the bracket holding before_s, and enough history for the append window.
+        k = bisect_right(self._tl, before_s) - 1
+        k = max(self._lo, min(k, self._n - 2, self._n - self._window - 8))
+        self._lo = max(self._lo, k)
+        if self._lo > COMPACT_MIN and self._lo > self._n // 2:
+            self._compact()
+
+    def _compact(self):
+        # Shift every per-sample, per-interval and per-difference table down by lo; all indices
+        # are relative, and the shifted-out intervals' basis is never recomputed.
+        s, n = self._lo, self._n
+        for name in ('_t', '_p', '_q', '_basis', '_a', '_e', '_qb', '_rb', '_pc', '_dp', '_dr'):
+            arr = getattr(self, name)
+            m = n + 1 if name in ('_dp', '_dr') else n
+            arr[:m - s] = arr[s:m].copy()
+        del self._tl[:s]
+        self._py.clear()
+        self._n = n - s
+        self._lo = 0
