@@ -1,0 +1,76 @@
+# Parameters of the pose_interp node (ROS 2 Jazzy parameter file).
+#
+#   ros2 run pose_interp pose_interp_node --ros-args --params-file config/pose_interp.yaml
+#   .venv/bin/pose_interp_node --ros-args --params-file config/pose_interp.yaml   (pip setup)
+#
+# Every name and default comes from pose_interp/config.py (the one source of defaults); the
+# values below that equal a default are written out so that this file documents them.
+# ROS parameters are strictly typed: write doubles with a decimal point (30.0, not 30).
+# Optional doubles (max_gap_s, knot_spacing_*) use 0.0 for "automatic".
+pose_interp:
+  ros__parameters:
+    # Node level.
+    sources: [pose, odom, base]     # names of the pose sources (each has its own block below)
+    outputs: [pose_10hz]            # rate outputs (PoseStamped at a fixed rate)
+    triggers: [camera]              # trigger outputs (the pose at each trigger message's stamp)
+    max_stamps: 100000              # largest number of stamps in one get_pose request
+    diagnostics_rate_hz: 1.0        # /diagnostics rate (0.0: off)
+    stale_after_s: 1.0              # diagnostics WARN when the newest sample is older (x10: ERROR)
+    warn_throttle_s: 5.0            # at most one warning of a kind per this many seconds
+
+    # A geometry_msgs/PoseStamped source (motion capture, a SLAM pose, ...).
+    pose:
+      topic: /pose
+      type: PoseStamped             # PoseStamped | PoseWithCovarianceStamped | Odometry
+                                    # | TransformStamped | TF
+      parent_frame: ''              # expected header.frame_id ('' : the first sample's)
+      child_frame: ''               # expected child_frame_id (types that carry one)
+      method: spline                # linear | shoemake | cumulative | spline | kernel-cubic
+                                    # | kernel-quartic | smoothing | se3
+      window_s: 30.0                # seconds of samples kept behind the newest
+      max_gap_s: 0.0                # longer brackets are IN_GAP (0.0: 10x the median spacing)
+      extrapolation: none           # none | hold | linear
+      max_extrapolation_s: 0.1      # how far hold/linear may go beyond the data
+      qos: reliable                 # reliable | best_effort
+      qos_depth: 100
+
+    # A nav_msgs/Odometry source, smoothed (noisy wheel odometry or SLAM).
+    odom:
+      topic: /odom
+      type: Odometry
+      method: smoothing
+      knot_spacing_r_s: 0.0         # smoothing knot spacing for rotation (0.0: from the data)
+      knot_spacing_p_s: 0.0         # smoothing knot spacing for position (0.0: from the data)
+      qos: best_effort
+
+    # A transform followed on /tf and /tf_static (parent_frame -> child_frame, direct only).
+    base:
+      type: TF
+      topic: ''                     # '' : /tf and /tf_static
+      parent_frame: odom
+      child_frame: base_footprint
+
+    # A rate output: the source 'pose' at 10 Hz, 0.1 s behind its newest sample.
+    pose_10hz:
+      source: pose
+      rate_hz: 10.0
+      delay_s: 0.1
+      topic: ''                     # '' : ~/pose_10hz/pose
+      frame_id: ''                  # '' : the source's parent frame
+      method: ''                    # '' : the source's method
+      publish_twist: false          # also TwistStamped on twist_topic ('' : ~/pose_10hz/twist)
+      twist_topic: ''
+      publish_tf: false             # also broadcast on /tf as frame_id -> tf_child_frame
+      tf_child_frame: ''
+
+    # A trigger output: the pose of 'pose' at the stamp of every CameraInfo.
+    camera:
+      source: pose
+      topic: /camera/camera_info
+      type: CameraInfo              # Header | Image | CameraInfo | PointCloud2 | Imu
+      output_topic: ''              # '' : ~/camera/pose
+      method: ''
+      queue_size: 100               # triggers waiting for the spline to cover them
+      max_wait_s: 2.0               # dropped (and counted) when not servable after this long
+      qos: best_effort
+      qos_depth: 10

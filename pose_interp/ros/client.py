@@ -1,0 +1,137 @@
+"""
+A small client of the node's services, for the demo, the benchmark and the tests.
+
+It waits on futures with an ``executor.spin_once`` loop: in rclpy 7.1.6
+``spin_until_future_complete`` adds a done callback per iteration and measured 14 ms per call
+instead of 0.3 ms (see ``../shared/ROS_ON_PIP.md``).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Iterable, Sequence
+
+import numpy as np
+from pose_interp_interfaces.srv import GetAverage, GetPose
+from std_srvs.srv import Trigger
+
+from pose_interp.ros import conversions as conv
+
+SPIN_STEP_S = 0.005
+
+
+class ServiceTimeoutError(RuntimeError):
+    """A service did not appear, or did not answer, in time."""
+
+
+def wait_for(executor, condition, timeout_s: float, what: str) -> None:
+    """
+    Spin ``executor`` until ``condition()`` is true.
+
+    Raises
+    ------
+    ServiceTimeoutError
+        After ``timeout_s`` seconds, naming ``what``.
+    """
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            raise ServiceTimeoutError(
+                f'timed out after {timeout_s} s waiting for {what() if callable(what) else what}')
+        executor.spin_once(timeout_sec=SPIN_STEP_S)
+
+
+def call(executor, client, request, timeout_s: float = 10.0):
+    """Call a service and spin until its answer (``spin_once`` loop)."""
+    future = client.call_async(request)
+    deadline = time.monotonic() + timeout_s
+    while not future.done():
+        if time.monotonic() > deadline:
+            client.remove_pending_request(future)
+            raise ServiceTimeoutError(f'{client.srv_name} did not answer within {timeout_s} s')
+        executor.spin_once(timeout_sec=SPIN_STEP_S)
+    return future.result()
+
+
+class PoseInterpClient:
+    """
+    Clients of ``<node>/get_pose``, ``<node>/get_average`` and ``<node>/reset``.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The caller's node (added to ``executor``).
+    executor : rclpy.executors.Executor
+    node_name : str
+        Fully qualified name of the pose_interp node.
+    """
+
+    def __init__(self, node, executor, node_name: str = '/pose_interp') -> None:
+        self.node = node
+        self.executor = executor
+        self.get_pose_client = node.create_client(GetPose, f'{node_name}/get_pose')
+        self.get_average_client = node.create_client(GetAverage, f'{node_name}/get_average')
+        self.reset_client = node.create_client(Trigger, f'{node_name}/reset')
+
+    def wait_for_services(self, timeout_s: float = 10.0) -> None:
+        """Spin until the three services are available."""
+        clients = (self.get_pose_client, self.get_average_client, self.reset_client)
+        wait_for(self.executor, lambda: all(c.service_is_ready() for c in clients), timeout_s,
+                 'the pose_interp services')
+
+    def get_pose(self, source: str, t_ns: Iterable[int], method: str = '',
+                 with_twist: bool = False, timeout_s: float = 10.0):
+        """The raw GetPose response for ``t_ns``."""
+        request = GetPose.Request(source=source, method=method, with_twist=with_twist)
+        request.stamps = [conv.ns_to_stamp(int(t)) for t in t_ns]
+        return call(self.executor, self.get_pose_client, request, timeout_s)
+
+    def get_pose_arrays(self, source: str, t_ns: Sequence[int], method: str = '',
+                        timeout_s: float = 10.0):
+        """``(p (M,3), q (M,4), status (M,), response)`` for ``t_ns``."""
+        response = self.get_pose(source, t_ns, method, timeout_s=timeout_s)
+        p = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
+                      for m in response.poses]).reshape(-1, 3)
+        q = np.array([[m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
+                       m.pose.orientation.w] for m in response.poses]).reshape(-1, 4)
+        return p, q, np.asarray(response.status, dtype=np.uint8), response
+
+    def get_average(self, sources: Sequence[str], start_ns: int, end_ns: int,
+                    method: str = '', timeout_s: float = 10.0):
+        """The raw GetAverage response."""
+        request = GetAverage.Request(sources=list(sources), method=method)
+        request.start = conv.ns_to_stamp(start_ns)
+        request.end = conv.ns_to_stamp(end_ns)
+        return call(self.executor, self.get_average_client, request, timeout_s)
+
+    def reset(self, timeout_s: float = 10.0):
+        """The raw Trigger response of ``reset``."""
+        return call(self.executor, self.reset_client, Trigger.Request(), timeout_s)
+
+    def destroy(self) -> None:
+        """Destroy the three clients."""
+        for c in (self.get_pose_client, self.get_average_client, self.reset_client):
+            self.node.destroy_client(c)
+
+
+def publish_poses(executor, publisher, t_ns: Sequence[int], p_xyz: np.ndarray,
+                  q_xyzw: np.ndarray, frame_id: str, chunk: int = 50,
+                  spin_s: float = 0.0) -> None:
+    """
+    Publish PoseStamped samples as fast as the transport takes them, spinning between chunks.
+
+    Parameters
+    ----------
+    executor : Executor
+        Spun for ``spin_s`` after every ``chunk`` messages (lets an in-process node keep up).
+    publisher : Publisher of PoseStamped
+    t_ns, p_xyz, q_xyzw : arrays
+    frame_id : str
+    """
+    for i, t in enumerate(t_ns):
+        publisher.publish(conv.pose_stamped(int(t), frame_id, p_xyz[i], q_xyzw[i]))
+        if chunk and (i + 1) % chunk == 0:
+            end = time.monotonic() + spin_s
+            executor.spin_once(timeout_sec=0.0)
+            while time.monotonic() < end:
+                executor.spin_once(timeout_sec=SPIN_STEP_S)

@@ -1,0 +1,165 @@
+"""
+ROS parameters declared from :mod:`pose_interp.config`, with descriptors, and runtime changes.
+
+The parameter names, types, ranges, defaults and descriptions all come from the config's
+dataclasses (:func:`pose_interp.config.parameter_specs`): nothing is repeated here.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import ParameterType
+from rclpy.parameter import Parameter
+
+from pose_interp.config import (
+    KIND_BOOL,
+    KIND_DOUBLE,
+    KIND_INTEGER,
+    KIND_STRING,
+    KIND_STRING_ARRAY,
+    NodeConfig,
+    ParameterSpec,
+    check_value,
+    config_from_parameters,
+    node_parameter_specs,
+    output_parameter_specs,
+    source_parameter_specs,
+    trigger_parameter_specs,
+)
+from pose_interp.core.errors import ConfigError
+
+_TYPES = {
+    KIND_STRING: ParameterType.PARAMETER_STRING,
+    KIND_DOUBLE: ParameterType.PARAMETER_DOUBLE,
+    KIND_INTEGER: ParameterType.PARAMETER_INTEGER,
+    KIND_BOOL: ParameterType.PARAMETER_BOOL,
+    KIND_STRING_ARRAY: ParameterType.PARAMETER_STRING_ARRAY,
+}
+_TYPE_NAMES = {
+    KIND_STRING: 'a string', KIND_DOUBLE: 'a double (write 30.0, not 30)',
+    KIND_INTEGER: 'an integer', KIND_BOOL: 'a bool', KIND_STRING_ARRAY: 'a string array',
+}
+
+# Fields that may change while the node runs; changing anything else needs a restart (it would
+# mean new subscriptions, publishers or timers).
+RUNTIME_SOURCE_FIELDS = frozenset({
+    'method', 'window_s', 'max_gap_s', 'extrapolation', 'max_extrapolation_s',
+    'knot_spacing_r_s', 'knot_spacing_p_s', 'order',
+})
+RUNTIME_OUTPUT_FIELDS = frozenset({'delay_s', 'method'})
+RUNTIME_TRIGGER_FIELDS = frozenset({'method', 'max_wait_s'})
+RUNTIME_NODE_FIELDS = frozenset({'max_stamps', 'stale_after_s', 'warn_throttle_s'})
+
+
+def descriptor(spec: ParameterSpec) -> ParameterDescriptor:
+    """The ``ParameterDescriptor`` of ``spec``: type, description, range."""
+    desc = ParameterDescriptor(name=spec.name, type=_TYPES[spec.kind],
+                               description=spec.description)
+    if spec.choices:
+        desc.additional_constraints = 'one of: ' + ', '.join(repr(c) for c in spec.choices)
+    if spec.kind == KIND_DOUBLE and (spec.min_value is not None or spec.max_value is not None):
+        low = -sys.float_info.max if spec.min_value is None else float(spec.min_value)
+        high = sys.float_info.max if spec.max_value is None else float(spec.max_value)
+        desc.floating_point_range = [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
+        if spec.min_exclusive:
+            extra = f'> {spec.min_value}' + (' (0 means automatic)' if spec.optional else '')
+            desc.additional_constraints = extra
+    if spec.kind == KIND_INTEGER and (spec.min_value is not None or spec.max_value is not None):
+        low = -(2 ** 63) if spec.min_value is None else int(spec.min_value)
+        high = 2 ** 63 - 1 if spec.max_value is None else int(spec.max_value)
+        desc.integer_range = [IntegerRange(from_value=low, to_value=high, step=1)]
+    return desc
+
+
+def _declare(node, spec: ParameterSpec) -> Any:
+    # An empty list would be declared as a byte array: declare string arrays by type.
+    default = Parameter.Type.STRING_ARRAY if spec.kind == KIND_STRING_ARRAY else spec.default
+    try:
+        param = node.declare_parameter(spec.name, default, descriptor(spec))
+    except Exception as err:  # rclpy raises several unrelated exception types here
+        raise ConfigError(f'parameter {spec.name!r} must be {_TYPE_NAMES[spec.kind]} within '
+                          f'its range: {err}') from err
+    value = param.value
+    if spec.kind == KIND_STRING_ARRAY:
+        value = list(value) if value is not None else []
+    return value
+
+
+def declare_parameters(node) -> NodeConfig:
+    """
+    Declare every parameter of the node, then build and validate its configuration.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        With its parameter overrides (``--params-file``, ``parameter_overrides``).
+
+    Returns
+    -------
+    NodeConfig
+
+    Raises
+    ------
+    ConfigError
+        A wrong type or value, naming the parameter.
+    """
+    values: dict[str, Any] = {}
+    for spec in node_parameter_specs():
+        values[spec.name] = _declare(node, spec)
+    for group, spec_fn in (('sources', source_parameter_specs),
+                           ('outputs', output_parameter_specs),
+                           ('triggers', trigger_parameter_specs)):
+        for name in values[group]:
+            if not isinstance(name, str) or not name:
+                raise ConfigError(f'parameter {group!r} holds an empty name: {values[group]!r}')
+            for spec in spec_fn(name):
+                values[spec.name] = _declare(node, spec)
+    return config_from_parameters(values)
+
+
+def runtime_change_error(config: NodeConfig, name: str, value: Any) -> str:
+    """
+    Why ``name`` may not take ``value`` now, or ``''`` when it may.
+
+    Parameters
+    ----------
+    config : NodeConfig
+        The running configuration.
+    name : str
+        Full parameter name.
+    value : Any
+        The proposed value (a Python value, as ``Parameter.value`` gives).
+    """
+    if name == 'use_sim_time':
+        return ''
+    prefix, _, field_name = name.rpartition('.')
+    if not prefix:
+        specs = {s.name: s for s in node_parameter_specs()}
+        allowed = RUNTIME_NODE_FIELDS
+        field_name = name
+    elif prefix in config.source_names:
+        specs = {s.name: s for s in source_parameter_specs(prefix)}
+        allowed = RUNTIME_SOURCE_FIELDS
+    elif prefix in {o.name for o in config.outputs}:
+        specs = {s.name: s for s in output_parameter_specs(prefix)}
+        allowed = RUNTIME_OUTPUT_FIELDS
+    elif prefix in {t.name for t in config.triggers}:
+        specs = {s.name: s for s in trigger_parameter_specs(prefix)}
+        allowed = RUNTIME_TRIGGER_FIELDS
+    else:
+        return f'{name}: not a parameter of this node'
+    spec = specs.get(name)
+    if spec is None:
+        return f'{name}: not a parameter of this node'
+    if field_name not in allowed:
+        return (f'{name} cannot change while the node runs (it sets up subscriptions, '
+                f'publishers or timers); restart the node. Changeable: '
+                f'{", ".join(sorted(allowed))}')
+    try:
+        check_value(spec, value)
+    except ConfigError as err:
+        return str(err)
+    return ''

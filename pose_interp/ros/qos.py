@@ -1,0 +1,62 @@
+"""
+QoS profiles by name, spelled out (as tf2_ros does) rather than left to defaults.
+"""
+
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from pose_interp.core.errors import ConfigError
+
+# tf2_ros listens to /tf with depth 100 and to /tf_static transient-local with depth 100.
+TF_DEPTH = 100
+TF_STATIC_DEPTH = 100
+SERVICE_DEPTH = 10
+DIAGNOSTICS_DEPTH = 10
+
+_RELIABILITY = {
+    'reliable': ReliabilityPolicy.RELIABLE,
+    'best_effort': ReliabilityPolicy.BEST_EFFORT,
+}
+
+
+def qos_profile(name: str, depth: int) -> QoSProfile:
+    """
+    A keep-last, volatile profile with the named reliability.
+
+    Parameters
+    ----------
+    name : {'reliable', 'best_effort'}
+    depth : int
+        History depth, >= 1.
+
+    Raises
+    ------
+    ConfigError
+        For an unknown name or a depth below 1.
+    """
+    if name not in _RELIABILITY:
+        raise ConfigError(f'unknown QoS name {name!r}; expected one of {", ".join(_RELIABILITY)}')
+    if int(depth) < 1:
+        raise ConfigError(f'QoS depth must be >= 1, got {depth!r}')
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth),
+                      reliability=_RELIABILITY[name], durability=DurabilityPolicy.VOLATILE)
+
+
+def tf_profile() -> QoSProfile:
+    """``/tf``: reliable, volatile, depth 100 (tf2_ros's listener profile)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=TF_DEPTH,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def tf_static_profile() -> QoSProfile:
+    """``/tf_static``: reliable, transient local, so late joiners get the static transforms."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=TF_STATIC_DEPTH,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def publisher_profile(depth: int = 10) -> QoSProfile:
+    """Outputs: reliable, volatile, keep-last ``depth``."""
+    return qos_profile('reliable', depth)

@@ -1,0 +1,449 @@
+"""
+The state of one pose source in the node: held samples, their spline, drops by reason.
+
+No rclpy here: the node's callbacks hand plain numbers to :class:`SourceState`, which validates
+them, keeps them in a bounded window and answers queries through the core's ``PoseSpline``.
+Keeping this free of ROS lets its rules be tested without DDS.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+import math
+from typing import Any
+
+import numpy as np
+
+from pose_interp.config import SourceConfig, method_options
+from pose_interp.core import status as st
+from pose_interp.core.errors import PoseInterpError
+
+# A quaternion whose norm is further than this from 1 is refused as denormalised; the shared
+# recordings store quaternions to 4 decimals (up to 1e-4 off unit length), well inside it.
+QUATERNION_NORM_TOLERANCE = 1e-2
+# A stamp this much older than the newest is a backward jump (bag loop, simulation reset): the
+# source is cleared and restarts from it, as tf2 clears its buffer. Smaller steps back are
+# out-of-order samples and are dropped.
+BACKWARD_JUMP_NS = 1_000_000_000
+# Samples are trimmed in steps: only when the oldest is this fraction of the window past it, so
+# that the core's trim runs rarely.
+TRIM_SLACK_FRACTION = 0.1
+# The core needs at least this many samples to build a spline.
+MIN_SPLINE_SAMPLES = 2
+# Derived splines (another method than the source's) kept per source.
+MAX_DERIVED_SPLINES = 4
+
+DROP_NON_FINITE_POSITION = 'non_finite_position'
+DROP_BAD_QUATERNION = 'bad_quaternion'
+DROP_DUPLICATE_STAMP = 'duplicate_stamp'
+DROP_OUT_OF_ORDER = 'out_of_order'
+DROP_FRAME_MISMATCH = 'frame_mismatch'
+DROP_REJECTED_BY_CORE = 'rejected_by_core'
+DROP_REASONS = (
+    DROP_NON_FINITE_POSITION, DROP_BAD_QUATERNION, DROP_DUPLICATE_STAMP, DROP_OUT_OF_ORDER,
+    DROP_FRAME_MISMATCH, DROP_REJECTED_BY_CORE,
+)
+
+
+def _pose_spline_class():
+    from pose_interp.core.spline import PoseSpline
+    return PoseSpline
+
+
+@dataclass
+class AddResult:
+    """What became of one sample: ``accepted``, a drop ``reason``, or ``cleared`` the source."""
+
+    accepted: bool
+    reason: str = ''
+    cleared: bool = False
+    detail: str = ''
+
+
+@dataclass
+class QueryResult:
+    """Poses at requested stamps: ``p`` (M,3), ``q`` (M,4), ``status`` (M,), twists or None."""
+
+    p: np.ndarray
+    q: np.ndarray
+    status: np.ndarray
+    v: np.ndarray | None = None
+    w: np.ndarray | None = None
+    message: str = ''
+
+
+class _Growable:
+    """An append-only array with a moving start (amortised O(1) append and trim)."""
+
+    def __init__(self, width: int, dtype: Any) -> None:
+        self._width = width
+        self._dtype = dtype
+        self._data = np.empty((64, width) if width else (64,), dtype=dtype)
+        self._start = 0
+        self._end = 0
+
+    def __len__(self) -> int:
+        return self._end - self._start
+
+    def append(self, row: Any) -> None:
+        if self._end == self._data.shape[0]:
+            n = len(self)
+            capacity = max(64, 2 * n)
+            data = np.empty((capacity, self._width) if self._width else (capacity,),
+                            dtype=self._dtype)
+            data[:n] = self._data[self._start:self._end]
+            self._data, self._start, self._end = data, 0, n
+        self._data[self._end] = row
+        self._end += 1
+
+    def drop_front(self, count: int) -> None:
+        self._start += min(count, len(self))
+
+    def view(self) -> np.ndarray:
+        return self._data[self._start:self._end]
+
+    def rebuild(self) -> None:
+        """Drop the splines (the configuration changed); they are rebuilt when next asked."""
+        self._spline = None
+        self._spline_count = 0
+        self._derived.clear()
+        self._version += 1
+
+    def clear(self) -> None:
+        self._start = self._end = 0
+
+
+class SourceState:
+    """
+    Samples of one source, validated, windowed and interpolated.
+
+    Parameters
+    ----------
+    config : SourceConfig
+        The source's configuration (validated).
+    """
+
+    def __init__(self, config: SourceConfig) -> None:
+        self.config = config
+        self.drops: Counter[str] = Counter()
+        self.received = 0
+        self.clears = 0
+        self.core_error = ''
+        self.parent_frame = config.parent_frame
+        self.child_frame = config.child_frame
+        self._t = _Growable(0, np.int64)
+        self._p = _Growable(3, np.float64)
+        self._q = _Growable(4, np.float64)
+        self._static: tuple[int, np.ndarray, np.ndarray] | None = None
+        self._spline = None
+        self._spline_count = 0  # samples of the buffer that the spline holds
+        self._derived: dict[str, tuple[int, int, Any]] = {}
+        self._version = 0
+        self._last_t_ns: int | None = None
+
+    # ----------------------------------------------------------------------------------------
+    # Input
+
+    def add(self, t_ns: int, p: tuple[float, float, float], q: tuple[float, float, float, float],
+            frame_id: str | None = None, child_frame_id: str | None = None) -> AddResult:
+        """
+        Validate one sample and keep it, or say why not.
+
+        Parameters
+        ----------
+        t_ns : int
+            Stamp (ns).
+        p : 3 floats
+            Position (m).
+        q : 4 floats
+            Orientation, (x, y, z, w); normalised here when within tolerance.
+        frame_id, child_frame_id : str or None
+            The message's frames; ``None`` where the message type has none.
+
+        Returns
+        -------
+        AddResult
+        """
+        self.received += 1
+        if not all(math.isfinite(c) for c in p):
+            return self._drop(DROP_NON_FINITE_POSITION, f'position {tuple(p)} at t_ns={t_ns}')
+        if not all(math.isfinite(c) for c in q):
+            return self._drop(DROP_BAD_QUATERNION, f'quaternion {tuple(q)} at t_ns={t_ns}')
+        norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+            return self._drop(DROP_BAD_QUATERNION,
+                              f'quaternion {tuple(q)} has norm {norm:.6g} at t_ns={t_ns}')
+        if frame_id is not None:
+            if not self.parent_frame:
+                self.parent_frame = frame_id
+            elif frame_id != self.parent_frame:
+                return self._drop(DROP_FRAME_MISMATCH,
+                                  f'frame_id {frame_id!r}, expected {self.parent_frame!r}')
+        if child_frame_id is not None:
+            if not self.child_frame:
+                self.child_frame = child_frame_id
+            elif child_frame_id != self.child_frame:
+                return self._drop(DROP_FRAME_MISMATCH,
+                                  f'child_frame_id {child_frame_id!r}, expected '
+                                  f'{self.child_frame!r}')
+        cleared = False
+        last = self._last_t_ns
+        if last is not None:
+            if t_ns == last:
+                return self._drop(DROP_DUPLICATE_STAMP, f'stamp t_ns={t_ns} repeated')
+            if t_ns < last:
+                if last - t_ns < BACKWARD_JUMP_NS:
+                    return self._drop(DROP_OUT_OF_ORDER,
+                                      f'stamp t_ns={t_ns} is {(last - t_ns) * 1e-9:.6f} s older '
+                                      f'than the newest ({last})')
+                self.clear()
+                cleared = True
+        inv = 1.0 / norm
+        self._t.append(t_ns)
+        self._p.append(p)
+        self._q.append((q[0] * inv, q[1] * inv, q[2] * inv, q[3] * inv))
+        self._last_t_ns = t_ns
+        self._version += 1
+        self._trim()
+        detail = f'stamp jumped back to t_ns={t_ns} from {last}' if cleared else ''
+        return AddResult(True, cleared=cleared, detail=detail)
+
+    def set_static(self, t_ns: int, p, q) -> AddResult:
+        """Hold a static transform (from ``/tf_static``): valid at every stamp."""
+        self.received += 1
+        if not all(math.isfinite(c) for c in p):
+            return self._drop(DROP_NON_FINITE_POSITION, f'static position {tuple(p)}')
+        norm = math.sqrt(sum(c * c for c in q)) if all(math.isfinite(c) for c in q) else 0.0
+        if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+            return self._drop(DROP_BAD_QUATERNION, f'static quaternion {tuple(q)}')
+        self._static = (int(t_ns), np.asarray(p, float), np.asarray(q, float) / norm)
+        self._version += 1
+        return AddResult(True)
+
+    def _drop(self, reason: str, detail: str) -> AddResult:
+        self.drops[reason] += 1
+        return AddResult(False, reason=reason, detail=detail)
+
+    def rebuild(self) -> None:
+        """Drop the splines (the configuration changed); they are rebuilt when next asked."""
+        self._spline = None
+        self._spline_count = 0
+        self._derived.clear()
+        self._version += 1
+
+    def clear(self) -> None:
+        """Forget every sample (reset, or a backward jump)."""
+        self._t.clear()
+        self._p.clear()
+        self._q.clear()
+        self._static = None
+        self._spline = None
+        self._spline_count = 0
+        self._derived.clear()
+        self._last_t_ns = None
+        self._version += 1
+        self.clears += 1
+        self.core_error = ''
+
+    # ----------------------------------------------------------------------------------------
+    # State
+
+    def __len__(self) -> int:
+        return len(self._t) + (1 if self._static is not None else 0)
+
+    @property
+    def is_static(self) -> bool:
+        """True when the source holds a static transform."""
+        return self._static is not None and len(self._t) == 0
+
+    @property
+    def newest_ns(self) -> int | None:
+        """Stamp of the newest sample, or None."""
+        return self._last_t_ns
+
+    @property
+    def oldest_ns(self) -> int | None:
+        """Stamp of the oldest held sample, or None."""
+        return int(self._t.view()[0]) if len(self._t) else None
+
+    def window_span_s(self) -> float:
+        """Seconds between the oldest and the newest held sample."""
+        if len(self._t) < 2:
+            return 0.0
+        t = self._t.view()
+        return (int(t[-1]) - int(t[0])) * 1e-9
+
+    def samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Copies of the held samples ``(t_ns, p, q)``."""
+        self._trim()
+        return self._t.view().copy(), self._p.view().copy(), self._q.view().copy()
+
+    def samples_between(self, start_ns: int, end_ns: int):
+        """Held samples with ``start_ns <= t <= end_ns`` (views)."""
+        t = self._t.view()
+        i0 = int(np.searchsorted(t, start_ns, side='left'))
+        i1 = int(np.searchsorted(t, end_ns, side='right'))
+        return t[i0:i1], self._p.view()[i0:i1], self._q.view()[i0:i1]
+
+    # ----------------------------------------------------------------------------------------
+    # Spline upkeep
+
+    def _trim(self) -> None:
+        n = len(self._t)
+        if n < 2:
+            return
+        t = self._t.view()
+        window_ns = self.config.window_ns
+        slack_ns = int(window_ns * TRIM_SLACK_FRACTION)
+        newest = int(t[-1])
+        if int(t[0]) >= newest - window_ns - slack_ns:
+            return
+        cut = int(np.searchsorted(t, newest - window_ns, side='left'))
+        cut = min(cut, n - MIN_SPLINE_SAMPLES)
+        if cut <= 0:
+            return
+        before_ns = int(t[cut])
+        self._t.drop_front(cut)
+        self._p.drop_front(cut)
+        self._q.drop_front(cut)
+        self._derived.clear()
+        if self._spline is not None and self._spline_count - cut >= MIN_SPLINE_SAMPLES:
+            try:
+                self._spline.trim(before_ns)
+                self._spline_count -= cut
+            except PoseInterpError as err:
+                self.core_error = f'trim: {err}'
+                self._spline = None
+                self._spline_count = 0
+        else:
+            # the spline had not caught up with the samples being trimmed: rebuild when asked
+            self._spline = None
+            self._spline_count = 0
+
+    def _options(self, method: str) -> dict[str, Any]:
+        options = self.config.spline_options()
+        for key in ('knot_spacing_r_s', 'knot_spacing_p_s', 'order'):
+            options.pop(key, None)
+        options.update(method_options(method, self.config))
+        return options
+
+    def spline(self, method: str | None = None):
+        """
+        The spline over the held samples (brought up to date), or None with too few samples.
+
+        Parameters
+        ----------
+        method : str or None
+            None: the source's method, kept up to date by appends. Another method: a spline
+            built from the held samples and cached until the next sample.
+
+        Raises
+        ------
+        PoseInterpError
+            When the core refuses to build it.
+        """
+        self._trim()
+        n = len(self._t)
+        if n < MIN_SPLINE_SAMPLES:
+            return None
+        method = method or self.config.method
+        if method != self.config.method:
+            cached = self._derived.get(method)
+            if cached is not None and cached[0] == self._version:
+                return cached[2]
+            spline = _pose_spline_class()(self._t.view().copy(), self._p.view().copy(),
+                                          self._q.view().copy(), method=method,
+                                          **self._options(method))
+            if len(self._derived) >= MAX_DERIVED_SPLINES:
+                self._derived.clear()
+            self._derived[method] = (self._version, n, spline)
+            return spline
+        if self._spline is None:
+            try:
+                self._spline = _pose_spline_class()(
+                    self._t.view().copy(), self._p.view().copy(), self._q.view().copy(),
+                    method=method, **self._options(method))
+            except PoseInterpError as err:
+                self.core_error = f'build: {err}'
+                raise
+            self._spline_count = n
+            self.core_error = ''
+        elif self._spline_count < n:
+            k = self._spline_count
+            try:
+                self._spline.append(self._t.view()[k:].copy(), self._p.view()[k:].copy(),
+                                    self._q.view()[k:].copy())
+            except PoseInterpError as err:
+                # The core refused the new samples: rebuild from the held ones, which were
+                # validated here, rather than leave a spline in an unknown state.
+                self.core_error = f'append: {err}'
+                self._spline = None
+                return self.spline()
+            self._spline_count = n
+        return self._spline
+
+    def query(self, t_ns: np.ndarray, method: str | None = None,
+              with_twist: bool = False) -> QueryResult:
+        """
+        Poses (and twists) at ``t_ns`` with their statuses.
+
+        Rows whose status gives no pose are NaN, never invented.
+
+        Parameters
+        ----------
+        t_ns : numpy.ndarray of int64, shape (M,)
+        method : str or None
+        with_twist : bool
+
+        Returns
+        -------
+        QueryResult
+        """
+        t_ns = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+        m = t_ns.shape[0]
+        if self.is_static:
+            _, p0, q0 = self._static
+            result = QueryResult(np.tile(p0, (m, 1)), np.tile(q0, (m, 1)),
+                                 np.full(m, st.OK, dtype=np.uint8))
+            if with_twist:
+                result.v = np.zeros((m, 3))
+                result.w = np.zeros((m, 3))
+            return result
+        spline = self.spline(method)
+        if spline is None:
+            nan_p = np.full((m, 3), np.nan)
+            nan_q = np.full((m, 4), np.nan)
+            result = QueryResult(nan_p, nan_q, np.full(m, st.NO_DATA, dtype=np.uint8),
+                                 message=f'source {self.config.name!r} holds {len(self._t)} '
+                                 f'sample(s); at least {MIN_SPLINE_SAMPLES} are needed')
+            if with_twist:
+                result.v, result.w = nan_p.copy(), nan_p.copy()
+            return result
+        if m == 0:
+            empty3 = np.empty((0, 3))
+            return QueryResult(empty3, np.empty((0, 4)), np.empty(0, dtype=np.uint8),
+                               empty3 if with_twist else None, empty3 if with_twist else None)
+        p, q = spline.evaluate(t_ns)
+        status = np.asarray(spline.status(t_ns), dtype=np.uint8).reshape(-1)
+        result = QueryResult(np.asarray(p, float).reshape(m, 3),
+                             np.asarray(q, float).reshape(m, 4), status)
+        if with_twist:
+            v, w = spline.velocity(t_ns)
+            result.v = np.asarray(v, float).reshape(m, 3)
+            result.w = np.asarray(w, float).reshape(m, 3)
+        return result
+
+    def covers(self, t_ns: int) -> bool:
+        """True when ``t_ns`` lies within the held samples (so it can be interpolated now)."""
+        if self.is_static:
+            return True
+        return (len(self._t) >= MIN_SPLINE_SAMPLES and self.oldest_ns <= t_ns
+                <= self._last_t_ns)
+
+    def status_text(self) -> str:
+        """One line about the source for messages."""
+        if self.is_static:
+            return f'{self.config.name}: static transform'
+        return (f'{self.config.name}: {len(self._t)} samples over {self.window_span_s():.3f} s, '
+                f'newest t_ns={self._last_t_ns}')
