@@ -25,6 +25,7 @@ geodesic (Karcher), l1 (robust; flags outliers).
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Add this command's parser to ``subparsers``; returns it."""
     from pose_interp.config import AVERAGE_METHODS
 
     parser = subparsers.add_parser('average', help=HELP, description=HELP + '.', epilog=EPILOG,
@@ -51,6 +52,7 @@ def _stamp(flag: str, text: str | None) -> int | None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the command; returns the exit status."""
     from pose_interp.core.averaging import average_poses
 
     start = _stamp('--start', args.start)

@@ -33,6 +33,7 @@ def say(message: str) -> None:
 
 
 def warn(message: str) -> None:
+    """A warning line on stderr."""
     say(f'warning: {message}')
 
 
@@ -95,7 +96,7 @@ def source_config(args: argparse.Namespace):
     ConfigError
         A bad value (named) or an unknown source.
     """
-    from pose_interp.config import load_parameter_file, SourceConfig
+    from pose_interp.config import SourceConfig, load_parameter_file
 
     if getattr(args, 'config', None):
         node_config = load_parameter_file(args.config)
@@ -157,6 +158,7 @@ class Progress:
         self._start = time.monotonic()
 
     def update(self, done: int) -> None:
+        """Redraw for ``done`` items finished (at most every PROGRESS_MIN_INTERVAL_S)."""
         if not self.enabled:
             return
         now = time.monotonic()
@@ -171,6 +173,7 @@ class Progress:
         self.stream.flush()
 
     def close(self) -> None:
+        """Finish the line."""
         if self.enabled:
             self.update(self.total)
             self.stream.write('\n')

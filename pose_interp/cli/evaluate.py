@@ -25,6 +25,7 @@ DEFAULT_EVERY = 20
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Add this command's parser to ``subparsers``; returns it."""
     from pose_interp.config import METHODS
 
     parser = subparsers.add_parser('evaluate', help=HELP, description=HELP + '.', epilog=EPILOG,
@@ -46,6 +47,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the command; returns the exit status."""
     from pose_interp.core.evaluation import decimate_study, decimation_split
 
     if args.plot and Path(args.plot).exists() and not args.force:

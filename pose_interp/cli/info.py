@@ -24,6 +24,7 @@ GAP_FACTOR = 5.0
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Add this command's parser to ``subparsers``; returns it."""
     parser = subparsers.add_parser('info', help=HELP, description=HELP + '.', epilog=EPILOG,
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('input', metavar='BAG', help='rosbag2 (directory, .mcap, .db3), ROS 1 '
@@ -39,6 +40,7 @@ def _fmt(value, spec: str, none: str = '-') -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the command; returns the exit status."""
     from pose_interp.io import bags
 
     if not bags.is_bag_path(args.input):
@@ -72,9 +74,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _file_info(args: argparse.Namespace) -> int:
-    from pose_interp.io.trajectory_files import read_trajectory
-
     import warnings
+
+    from pose_interp.io.trajectory_files import read_trajectory
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter('always')
         traj = read_trajectory(args.input, None, args.times, order='sort')

@@ -33,6 +33,7 @@ DEFAULT_OUTPUT_TOPIC = '/pose_interp/pose'
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Add this command's parser to ``subparsers``; returns it."""
     parser = subparsers.add_parser(
         'interpolate', help=HELP, description=HELP + '.', epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -51,7 +52,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument('--output-topic', default=DEFAULT_OUTPUT_TOPIC,
                         help=f'bag output: topic of the PoseStamped messages '
                              f'(default {DEFAULT_OUTPUT_TOPIC})')
-    parser.add_argument('--frame-id', help='bag output: header.frame_id (default: the input\'s)')
+    parser.add_argument('--frame-id', help="bag output: header.frame_id (default: the input's)")
     parser.add_argument('--force', action='store_true', help='overwrite an existing output')
     common.add_spline_arguments(parser)
     parser.set_defaults(run=run)
@@ -85,6 +86,7 @@ def rate_stamps(start_ns: int, end_ns: int, rate_hz: float) -> np.ndarray:
 
 
 def query_stamps(args: argparse.Namespace, traj) -> np.ndarray:
+    """The stamps asked for: ``--at`` file, ``--rate`` over the input span, ``--stamps-topic``."""
     from pose_interp.io import bags
     from pose_interp.io.stamps import read_stamps_file
 
@@ -121,6 +123,7 @@ def evaluate(traj, source, t_query: np.ndarray, progress: common.Progress):
 
 
 def status_counts(status: np.ndarray) -> str:
+    """``'5 OK, 2 IN_GAP'`` for an array of status codes."""
     from pose_interp.core.status import status_name
 
     codes, counts = np.unique(status, return_counts=True)
@@ -128,6 +131,7 @@ def status_counts(status: np.ndarray) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the command; returns the exit status."""
     from pose_interp.core.status import EXTRAPOLATED, OK
     from pose_interp.io import bags
     from pose_interp.io.trajectory_files import write_tum

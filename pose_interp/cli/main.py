@@ -28,6 +28,7 @@ examples:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``pose-interp`` parser with every command."""
     parser = argparse.ArgumentParser(
         prog=common.PROG, description=DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter)

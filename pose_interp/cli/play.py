@@ -37,6 +37,7 @@ NS_PER_S = 1_000_000_000
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Add this command's parser to ``subparsers``; returns it."""
     parser = subparsers.add_parser('play', help=HELP, description=HELP + '.', epilog=EPILOG,
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('input', metavar='BAG', help='rosbag2 (directory, .mcap, .db3) or ROS 1 '
@@ -55,6 +56,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument('--start-delay', type=float, default=DEFAULT_START_DELAY_S, metavar='S',
                         help='wait S seconds after creating publishers, for discovery '
                              f'(default {DEFAULT_START_DELAY_S})')
+    parser.add_argument('--wait-subscribers', type=float, default=0.0, metavar='S',
+                        help='before playing, wait up to S seconds until every played topic has '
+                             'a subscriber (then --start-delay more)')
     parser.add_argument('--linger', type=float, default=DEFAULT_LINGER_S, metavar='S',
                         help=f'keep the publishers S seconds after the last message, so '
                              f'reliable delivery completes (default {DEFAULT_LINGER_S})')
@@ -80,11 +84,13 @@ def _check_args(args: argparse.Namespace) -> None:
         raise InputFileError(f'--max-loops must be at least 1, got {args.max_loops}')
     if args.qos_depth < 1:
         raise InputFileError(f'--qos-depth must be at least 1, got {args.qos_depth}')
-    if args.start_delay < 0 or args.linger < 0:
-        raise InputFileError('--start-delay and --linger must not be negative')
+    if args.start_delay < 0 or args.linger < 0 or args.wait_subscribers < 0:
+        raise InputFileError('--start-delay, --linger and --wait-subscribers must not be '
+                             'negative')
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the command; returns the exit status."""
     from pose_interp.io import bags
 
     _check_args(args)
@@ -146,6 +152,8 @@ def _play(args: argparse.Namespace, classes: dict, clock_cls) -> int:
         if clock_cls is not None:
             clock_pub = node.create_publisher(clock_cls, CLOCK_TOPIC, QoSProfile(
                 depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        if args.wait_subscribers > 0:
+            _wait_for_subscribers(publishers, args.wait_subscribers)
         _sleep(args.start_delay)
         while True:
             passes += 1
@@ -175,6 +183,18 @@ def _play(args: argparse.Namespace, classes: dict, clock_cls) -> int:
         common.say(f'{args.input}: published {sent} messages on {len(classes)} topics in '
                    f'{passes} pass(es)' + (' with /clock' if clock_cls is not None else ''))
     return common.EXIT_OK
+
+
+def _wait_for_subscribers(publishers: dict, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    waiting = dict(publishers)
+    while waiting and time.monotonic() < deadline:
+        waiting = {t: p for t, p in waiting.items() if p.get_subscription_count() == 0}
+        if waiting:
+            time.sleep(MAX_SLEEP_S / 2)
+    if waiting:
+        common.warn(f'no subscriber after {timeout_s} s on {", ".join(sorted(waiting))}; '
+                    f'playing anyway')
 
 
 def _sleep(seconds: float) -> None:

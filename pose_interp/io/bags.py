@@ -1,6 +1,8 @@
 """
-ROS bags in and out, through rosbags: rosbag2 (a directory with ``metadata.yaml``, a bare
-``.mcap`` or ``.db3``) and ROS 1 ``.bag``.
+ROS bags in and out, through rosbags.
+
+Inputs: rosbag2 (a directory with ``metadata.yaml``, a bare ``.mcap`` or ``.db3``) and ROS 1
+``.bag``.
 
 Poses come from topics of type PoseStamped, PoseWithCovarianceStamped, Odometry,
 TransformStamped and tf2_msgs/TFMessage (one ``parent -> child`` edge, from ``/tf`` or, for a
@@ -30,8 +32,7 @@ import tempfile
 import numpy as np
 
 from pose_interp.io.errors import InputFileError, OutputExistsError, TopicError
-from pose_interp.io.trajectory_files import (
-    _RowChecker, _check_poses, order_rows, Trajectory)
+from pose_interp.io.trajectory_files import Trajectory, _check_poses, _RowChecker, order_rows
 
 POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'
 POSE_COV_STAMPED = 'geometry_msgs/msg/PoseWithCovarianceStamped'
@@ -50,7 +51,7 @@ _CDR_HEADER = struct.Struct('<4xiI')
 
 
 def _typestore():
-    from rosbags.typesys import get_typestore, Stores
+    from rosbags.typesys import Stores, get_typestore
     return get_typestore(Stores.ROS2_JAZZY)
 
 
@@ -476,7 +477,7 @@ def _ros1_to_cdr_store(reader):
     rosbags' ``ros1_to_cdr`` reads the ROS 1 header (with ``seq``) and writes the ROS 2 one when
     the store it runs on has the ROS 2 definition; the reader's store has the ROS 1 one.
     """
-    from rosbags.typesys import get_typestore, Stores
+    from rosbags.typesys import Stores, get_typestore
     store = get_typestore(Stores.EMPTY)
     store.register({**reader.typestore.fielddefs,
                     'std_msgs/msg/Header': _typestore().fielddefs['std_msgs/msg/Header']})

@@ -7,7 +7,7 @@ A float64 holds about 16 significant digits, and an epoch stamp in nanoseconds h
 
 from __future__ import annotations
 
-from decimal import Decimal, InvalidOperation, ROUND_HALF_EVEN
+from decimal import ROUND_HALF_EVEN, Decimal, InvalidOperation
 import os
 import re
 
@@ -78,7 +78,7 @@ def ns_from_stamp_token(text: str) -> int:
 
 
 def seconds_text_from_ns(t_ns: int) -> str:
-    """Exact decimal seconds with 9 decimals from integer nanoseconds (``-1`` -> ``'-0.000000001'``)."""
+    """Exact decimal seconds, 9 decimals, from integer ns (``-1`` -> ``'-0.000000001'``)."""
     t = int(t_ns)
     sign = '-' if t < 0 else ''
     whole, frac = divmod(abs(t), NS_PER_S)

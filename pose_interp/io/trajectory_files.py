@@ -31,7 +31,7 @@ import numpy as np
 from pose_interp.core import so3
 from pose_interp.core.errors import ShapeError
 from pose_interp.io.errors import InputFileError, OutputExistsError, StampOrderWarning
-from pose_interp.io.stamps import ns_from_seconds_text, NS_PER_S, read_stamps_file
+from pose_interp.io.stamps import NS_PER_S, ns_from_seconds_text, read_stamps_file
 
 FORMATS = ('tum', 'euroc', 'kitti')
 ORDERS = ('sort', 'strict', 'keep')
@@ -515,7 +515,7 @@ def read_trajectory(path: str | os.PathLike[str], fmt: str | None = None,
 
 
 def tum_lines(t_ns: np.ndarray, p_xyz: np.ndarray, q_xyzw: np.ndarray) -> list[str]:
-    """TUM rows as text: 9 decimals of seconds exact from ns, floats in shortest round-trip form."""
+    """TUM rows as text: 9 decimals of seconds exact from ns, floats in shortest round trip."""
     t = np.asarray(t_ns, dtype=np.int64)
     whole, frac = np.divmod(np.abs(t), NS_PER_S)
     values = np.concatenate([np.asarray(p_xyz, dtype=np.float64).reshape(-1, 3),
