@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from hypothesis import given, settings
+from hypothesis import strategies as st
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -338,3 +340,34 @@ def test_average_poses_validation_errors():
         average_poses(p, q, method='mean')
     with pytest.raises(ConfigError, match='got 1 arrays'):
         average_poses(p)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2 ** 31 - 1), st.integers(2, 25), st.floats(0.0, 0.5),
+       st.sampled_from(METHODS))
+def test_invariance_property(seed, n, spread, method):
+    # Any set concentrated enough for a unique mean (up to 0.5 rad per axis), any global
+    # rotation on either side, any signs: the mean moves with the rotation and ignores signs.
+    rng = np.random.default_rng(seed)
+    base = Rotation.random(random_state=rng).as_quat()
+    q = so3.compose(base, so3.exp(rng.normal(0.0, spread, (n, 3))))
+    g = Rotation.random(random_state=rng).as_quat()
+    signs = np.where(rng.random(n) < 0.5, -1.0, 1.0)[:, None]
+    mean = average_rotations(q, method=method)
+    assert _angle(average_rotations(q * signs, method=method), mean) < 1e-8
+    assert _angle(average_rotations(so3.compose(g, q), method=method),
+                  so3.compose(g, mean)) < 1e-7
+    assert _angle(average_rotations(so3.compose(q, g), method=method),
+                  so3.compose(mean, g)) < 1e-7
+
+
+def test_l1_reports_non_convergence(monkeypatch):
+    from pose_interp.core import averaging
+    _, q, _ = _noisy_set(2)
+    monkeypatch.setattr(averaging, 'L1_MAX_ITERATIONS', 1)
+    with pytest.raises(ConvergenceError, match='l1 rotation average did not converge'):
+        average_rotations(q, method='l1')
+    _, stats = average_rotations(q, method='l1', return_stats=True)
+    assert not stats.converged
+    with pytest.raises(ConvergenceError):
+        average_poses(np.zeros((q.shape[0], 3)), q, method='l1')

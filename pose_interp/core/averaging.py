@@ -182,9 +182,15 @@ def _check_weights(weights, n: int) -> np.ndarray:
 
 
 def _weighted_median(values: np.ndarray, w: np.ndarray) -> float:
+    """Weighted median; where the cumulative weight hits one half exactly, the midpoint."""
     order = np.argsort(values, kind='stable')
+    v = values[order]
     cum = np.cumsum(w[order])
-    return float(values[order][np.searchsorted(cum, 0.5 * cum[-1])])
+    half = 0.5 * cum[-1]
+    k = int(np.searchsorted(cum, half))
+    if k + 1 < v.shape[0] and abs(cum[k] - half) <= 1e-12 * cum[-1]:
+        return float(0.5 * (v[k] + v[k + 1]))
+    return float(v[k])
 
 
 def _quaternion_mean(q: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -219,16 +225,32 @@ def _medoid(q: np.ndarray, w: np.ndarray) -> np.ndarray:
     return q[candidates[int(np.argmin(cost))]]
 
 
+def _at_median(pull: np.ndarray, w: np.ndarray, far: np.ndarray) -> bool:
+    """
+    Whether the iterate is a minimiser of the weighted sum of distances.
+
+    ``pull`` is the sum of the unit directions (times weights) to the samples away from the
+    iterate. Where the iterate sits on samples of total weight ``w_c``, it is optimal exactly
+    when ``|pull| <= w_c`` (the subgradient condition; Vardi and Zhang 2000). Plain Weiszfeld
+    steps would leave such a point and oscillate, e.g. between the two samples of a pair.
+    """
+    if not np.any(far):
+        return True
+    coincident = float(np.sum(w[~far]))
+    return coincident > 0.0 and float(np.linalg.norm(pull)) <= coincident
+
+
 def _l1_mean(q: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, int, bool]:
     mean = _medoid(q, w)
     for iteration in range(1, L1_MAX_ITERATIONS + 1):
         v = so3.log(so3.between(mean, q))
         dist = np.linalg.norm(v, axis=1)
         far = (dist > WEISZFELD_COINCIDENT_RAD) & (w > 0.0)
-        if not np.any(far):
-            return mean, iteration, True
         inv = w[far] / dist[far]
-        step = np.einsum('n,ni->i', inv, v[far]) / np.sum(inv)
+        pull = np.einsum('n,ni->i', inv, v[far])
+        if _at_median(pull, w, far):
+            return mean, iteration, True
+        step = pull / np.sum(inv)
         mean = so3.compose(mean, so3.exp(step))
         if np.linalg.norm(step) < L1_TOLERANCE_RAD:
             return mean, iteration, True
@@ -243,10 +265,11 @@ def _geometric_median(p: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, int, bo
         d = p - median
         dist = np.linalg.norm(d, axis=1)
         far = (dist > WEISZFELD_COINCIDENT_M) & (w > 0.0)
-        if not np.any(far):
-            return median, iteration, True
         inv = w[far] / dist[far]
-        step = np.einsum('n,ni->i', inv, d[far]) / np.sum(inv)
+        pull = np.einsum('n,ni->i', inv, d[far])
+        if _at_median(pull, w, far):
+            return median, iteration, True
+        step = pull / np.sum(inv)
         median = median + step
         if np.linalg.norm(step) < L1_TOLERANCE_RAD * scale:
             return median, iteration, True
