@@ -1,8 +1,8 @@
 """
 The pose_interp node: sparse pose topics in, poses and averages at any stamp out.
 
-Started as ``ros2 run pose_interp pose_interp_node --ros-args --params-file config/pose_interp.yaml``
-(``.venv/bin/pose_interp_node`` in a pip environment). The node is a thin adapter: it converts
+Started as ``ros2 run pose_interp pose_interp_node --ros-args --params-file <file>`` (or
+``.venv/bin/pose_interp_node`` in a pip environment). The node is a thin adapter: it converts
 messages to numbers, keeps one :class:`~pose_interp.ros.source.SourceState` per configured source
 (which holds a core ``PoseSpline``), and maps the core's answers and errors onto services, topics
 and log lines. No error escapes a callback.
@@ -31,16 +31,21 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped
 import numpy as np
 from pose_interp_interfaces.srv import GetAverage, GetPose
+from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.clock import JumpThreshold
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rcl_interfaces.msg import SetParametersResult
 from std_srvs.srv import Trigger
 
-from pose_interp.config import AVERAGE_METHODS, METHODS, NodeConfig, RateOutputConfig
-from pose_interp.config import TriggerOutputConfig
+from pose_interp.config import (
+    AVERAGE_METHODS,
+    METHODS,
+    NodeConfig,
+    RateOutputConfig,
+    TriggerOutputConfig,
+)
 from pose_interp.core import status as st
 from pose_interp.core.averaging import average_poses
 from pose_interp.core.errors import ConfigError, PoseInterpError
@@ -654,6 +659,11 @@ def main(args=None) -> int:
     except ConfigError as err:
         print(f'pose_interp_node: configuration error: {err}', file=sys.stderr)
         code = 1
+    except Exception:
+        # A signal can shut the context down while the executor builds its wait set (rclpy
+        # 7.1.6 then raises RCLError): that is a normal stop, not a crash.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()

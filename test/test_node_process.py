@@ -1,0 +1,171 @@
+"""
+The node as a separate process, started the way a user starts it.
+
+``.venv/bin/pose_interp_node --ros-args --params-file <file>``; every process is bounded (a
+wait with a timeout, then kill) and runs with the run's ROS_DOMAIN_ID and LOCALHOST discovery
+(inherited from conftest's environment).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy', reason='rclpy is not installed (run make setup)')
+
+from geometry_msgs.msg import PoseStamped  # noqa: E402
+from rclpy.context import Context  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+
+from pose_interp.core import so3  # noqa: E402
+from pose_interp.core import status as st  # noqa: E402
+from pose_interp.ros import conversions as conv  # noqa: E402
+from pose_interp.ros.client import PoseInterpClient, wait_for  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+SHIPPED_YAML = REPO / 'config' / 'pose_interp.yaml'
+NODE_EXE = Path(sys.executable).parent / 'pose_interp_node'
+START_TIMEOUT_S = 20.0
+# A liveness bound, not a speed claim (the issue's 2 s is measured by benchmarks/bench_node.py).
+STOP_TIMEOUT_S = 5.0
+EXPECTED_SERVICES = {
+    '/pose_interp/get_pose': 'pose_interp_interfaces/srv/GetPose',
+    '/pose_interp/get_average': 'pose_interp_interfaces/srv/GetAverage',
+    '/pose_interp/reset': 'std_srvs/srv/Trigger',
+}
+
+
+def start_node(params_file: Path) -> subprocess.Popen:
+    if not NODE_EXE.exists():
+        pytest.skip(f'{NODE_EXE} not installed (run make setup)')
+    return subprocess.Popen(
+        [str(NODE_EXE), '--ros-args', '--params-file', str(params_file)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+
+
+def stop(proc: subprocess.Popen, sig=signal.SIGINT) -> tuple[int, str, str]:
+    """Send ``sig`` and wait (bounded); kill on timeout. Returns (code, stdout, stderr)."""
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        out, err = proc.communicate(timeout=STOP_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate(timeout=STOP_TIMEOUT_S)
+        pytest.fail(f'the node did not stop within {STOP_TIMEOUT_S} s of {sig!r}:\n{err}')
+    return proc.returncode, out, err
+
+
+@pytest.fixture
+def ros():
+    ctx = Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node('pose_interp_process_test', context=ctx)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    yield node, executor
+    executor.shutdown(timeout_sec=1.0)
+    node.destroy_node()
+    rclpy.try_shutdown(context=ctx)
+
+
+def service_types(node) -> dict[str, str]:
+    return {name: types[0] for name, types in node.get_service_names_and_types()}
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_starts_from_the_shipped_yaml_offers_three_services_and_stops_cleanly(ros, sig):
+    node, executor = ros
+    proc = start_node(SHIPPED_YAML)
+    try:
+        client = PoseInterpClient(node, executor)
+        client.wait_for_services(START_TIMEOUT_S)
+        wait_for(executor, lambda: all(service_types(node).get(k) == v
+                                       for k, v in EXPECTED_SERVICES.items()),
+                 START_TIMEOUT_S, lambda: f'service types, got {service_types(node)}')
+        response = client.get_pose('pose', [1])
+        assert response.success and list(response.status) == [st.NO_DATA]
+        assert client.reset().success
+        assert proc.poll() is None
+    finally:
+        code, out, err = stop(proc, sig)
+    assert code == 0, err
+    assert 'Traceback' not in err and 'Traceback' not in out
+
+
+def test_a_bad_parameter_file_refuses_to_start_naming_the_parameter(tmp_path):
+    params = tmp_path / 'bad.yaml'
+    params.write_text('pose_interp:\n  ros__parameters:\n    sources: [gt]\n'
+                      '    gt:\n      topic: /gt\n      window_s: 30\n')
+    proc = start_node(params)
+    try:
+        out, err = proc.communicate(timeout=START_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        pytest.fail('the node with a bad parameter file did not exit')
+    assert proc.returncode == 1
+    assert 'gt.window_s' in err and 'Traceback' not in err
+
+
+def test_fr1_xyz_at_10hz_into_a_node_process_beats_lerp_slerp(ros, tmp_path, shared_data):
+    from pose_interp.io.trajectory_files import read_trajectory
+    node, executor = ros
+    traj = read_trajectory(shared_data / 'tum_rgbd_fr1xyz_fr2desk'
+                           / 'freiburg1_xyz-groundtruth.txt')
+    t_all, p_all, q_all = traj.t_ns, traj.p_xyz, traj.q_xyzw
+    keep = np.zeros(len(t_all), dtype=bool)
+    keep[::10] = True   # 100 Hz ground truth -> 10 Hz
+    t_s, p_s, q_s = t_all[keep], p_all[keep], q_all[keep]
+    params = tmp_path / 'fr1.yaml'
+    params.write_text('pose_interp:\n  ros__parameters:\n    sources: [gt]\n'
+                      '    diagnostics_rate_hz: 0.0\n'
+                      '    gt:\n      topic: /test/fr1_xyz\n      window_s: 120.0\n'
+                      '      qos_depth: 10000\n')
+    proc = start_node(params)
+    try:
+        client = PoseInterpClient(node, executor)
+        client.wait_for_services(START_TIMEOUT_S)
+        pub = node.create_publisher(PoseStamped, '/test/fr1_xyz',
+                                    QoSProfile(depth=10000,
+                                               reliability=ReliabilityPolicy.RELIABLE))
+        wait_for(executor, lambda: pub.get_subscription_count() > 0, START_TIMEOUT_S,
+                 'the node subscribing')
+        for i in range(len(t_s)):
+            pub.publish(conv.pose_stamped(int(t_s[i]), traj_frame(), p_s[i], q_s[i]))
+
+        def last_is_held() -> bool:
+            return list(client.get_pose('gt', [int(t_s[-1])]).status) == [st.OK]
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while not last_is_held():
+            assert time.monotonic() < deadline, 'the node did not receive the samples'
+            executor.spin_once(timeout_sec=0.05)
+        inside = ~keep & (t_all > t_s[0]) & (t_all < t_s[-1])
+        t_eval = t_all[inside]
+        p_n, q_n, status, response = client.get_pose_arrays('gt', t_eval)
+        assert response.success and np.all(status == st.OK), response.message
+        i = np.searchsorted(t_s, t_eval, side='right') - 1
+        u = (t_eval - t_s[i]) / (t_s[i + 1] - t_s[i])
+        p_lin = p_s[i] + u[:, None] * (p_s[i + 1] - p_s[i])
+        q_lin = so3.slerp(q_s[i], q_s[i + 1], u)
+        e_node = np.sqrt(np.mean(np.sum((p_n - p_all[inside]) ** 2, axis=1)))
+        e_lin = np.sqrt(np.mean(np.sum((p_lin - p_all[inside]) ** 2, axis=1)))
+        r_node = np.sqrt(np.mean(so3.angle_between(q_n, q_all[inside]) ** 2))
+        r_lin = np.sqrt(np.mean(so3.angle_between(q_lin, q_all[inside]) ** 2))
+        assert e_node < 0.6 * e_lin, (e_node, e_lin)
+        assert r_node <= r_lin, (r_node, r_lin)
+    finally:
+        code, _, err = stop(proc)
+    assert code == 0, err
+
+
+def traj_frame() -> str:
+    return 'world'
