@@ -214,7 +214,7 @@ def test_nan_message_refused_or_skipped(tmp_path):
 def _bag_with_header_stamps(path: Path, header_ns: list[int]) -> Path:
     """A rosbag2 MCAP whose log times increase while the header stamps are as given."""
     from rosbags.rosbag2 import StoragePlugin, Writer
-    from rosbags.typesys import get_typestore, Stores
+    from rosbags.typesys import Stores, get_typestore
 
     store = get_typestore(Stores.ROS2_JAZZY)
     types = store.types
@@ -277,7 +277,7 @@ def test_rosbag2_dir_with_corrupt_storage(shared_data, tmp_path):
 
 
 def test_cdr_iteration_converts_ros1(shared_data):
-    from rosbags.typesys import get_typestore, Stores
+    from rosbags.typesys import Stores, get_typestore
 
     store = get_typestore(Stores.ROS2_JAZZY)
     ros1 = list(bags.iter_cdr_messages(shared_data / TF_BAG))
