@@ -1,0 +1,159 @@
+"""
+The ``se3`` method (opt-in): the joint SE(3) cumulative construction of Lovegrove, Patron-Perez
+and Sibley (Spline Fusion, BMVC 2013).
+
+The poses ``T_k = (R_k, p_k)`` are the control points of one curve on SE(3):
+
+    T(t) = T_b * prod_{j=1..K} exp(B~_b+j(t) xi_b+j),   xi_k = log(T_k-1^-1 T_k)  (twists),
+
+with the cumulative weights of ``basis``: ``'kernel-cubic'`` (default; the non-uniform Keys
+kernel, so the curve passes through every sample and compares like for like with the split
+methods) or ``'bspline'`` (the clamped non-uniform cubic B-spline with the samples as control
+poses, approximating, as in the paper).
+
+Why split R/p is the default. ``log(T_k-1^-1 T_k)`` couples translation to rotation: its
+translational part is ``V(phi)^-1 R_k-1^T (p_k - p_k-1)``, and ``exp`` of a scaled twist moves
+along a screw. A body that translates along a straight line while it turns is therefore given a
+curved (helical) path between the samples, which it never took; with split R/p any method whose
+weights sum to one keeps such a path straight. The knot density also cannot differ between
+rotation and translation on SE(3). ``test_methods_se3.py`` and
+``benchmarks/plot_se3_artifact.py`` (``docs/img/se3_artifact.png``) show the bend.
+
+Derivatives (body twist ``(v_b, w_b)`` with ``T^-1 dT/dt = hat(v_b, w_b)``): with
+``A_j = exp(B~_j xi_j)``, ``eta = Ad(A_j^-1) zeta_j-1``,
+``zeta_j = eta + B~'_j xi_j`` and ``gamma_j = Ad(A_j^-1) gamma_j-1 + ad(eta) B~'_j xi_j +
+B~''_j xi_j``. Reported: ``v = R v_b`` and ``a = R (w_b x v_b + dv_b/dt)`` in the parent frame,
+``w_b`` and ``dw_b/dt`` in the body frame; all analytic. Continuity is that of the basis (C1 for
+``kernel-cubic``, whose acceleration jumps at the samples; C2 for ``bspline``). Local: append and
+trim are O(1).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pose_interp.core import so3
+from pose_interp.core.errors import ConfigError
+from pose_interp.core.methods.cumulative import (
+    check_option_keys, CumulativeFormSegment, CumulativeSegment)
+from pose_interp.core.methods.kernel import KernelCubicSegment
+
+#: Accepted values of the ``basis`` option.
+SE3_BASES = ('kernel-cubic', 'bspline')
+# Below this rotation angle (rad) the V-matrix coefficients use their series.
+_SERIES_BELOW_RAD = 1e-4
+
+
+def _v_coefficients(theta):
+    small = theta < _SERIES_BELOW_RAD
+    th = np.where(small, 1.0, theta)
+    c1 = np.where(small, 0.5 - theta ** 2 / 24.0, (1.0 - np.cos(th)) / th ** 2)
+    c2 = np.where(small, 1.0 / 6.0 - theta ** 2 / 120.0, (th - np.sin(th)) / th ** 3)
+    return c1, c2
+
+
+def _se3_exp(rho, phi):
+    """Twist ``(rho, phi)`` (..., 3) each -> ``(q (..., 4), t (..., 3))``."""
+    c1, c2 = _v_coefficients(np.linalg.norm(phi, axis=-1))
+    pxr = np.cross(phi, rho)
+    t = rho + c1[..., None] * pxr + c2[..., None] * np.cross(phi, pxr)
+    return so3.exp(phi), t
+
+
+def _se3_log(q, t):
+    """Pose ``(q (..., 4), t (..., 3))`` -> twist ``(rho, phi)``."""
+    phi = so3.log(q)
+    theta = np.linalg.norm(phi, axis=-1)
+    small = theta < _SERIES_BELOW_RAD
+    th = np.where(small, 1.0, theta)
+    c = np.where(small, 1.0 / 12.0 + theta ** 2 / 720.0,
+                 (1.0 - th * np.sin(th) / (2.0 * (1.0 - np.cos(th)))) / th ** 2)
+    pxt = np.cross(phi, t)
+    rho = t - 0.5 * pxt + c[..., None] * np.cross(phi, pxt)
+    return rho, phi
+
+
+def _ad_inv(q, t, v, w):
+    """``Ad(A^-1)`` applied to twists ``(v, w)`` for ``A = (q, t)``."""
+    q_inv = so3.inverse(q)
+    return so3.rotate(q_inv, v - np.cross(t, w)), so3.rotate(q_inv, w)
+
+
+class SE3Segment(CumulativeFormSegment):
+    """
+    Joint SE(3) cumulative curve over the sample poses (opt-in; split R/p is the default).
+
+    Parameters
+    ----------
+    t_s, p_xyz, q_xyzw
+        Samples, ``N >= 1``.
+    basis : str, optional
+        ``'kernel-cubic'`` (default, interpolating, C1) or ``'bspline'`` (cubic B-spline with the
+        samples as control poses, approximating, C2).
+    """
+
+    name = 'se3'
+
+    def __init__(self, t_s, p_xyz, q_xyzw, **options):
+        check_option_keys(self.name, options, ('basis',))
+        basis = options.get('basis', 'kernel-cubic')
+        if basis not in SE3_BASES:
+            raise ConfigError(f'method se3: option basis={basis!r} must be one of {SE3_BASES}')
+        self.basis = basis
+        if basis == 'bspline':
+            self._weights_from = CumulativeSegment(t_s, p_xyz, q_xyzw, order=4)
+        else:
+            self._weights_from = KernelCubicSegment(t_s, p_xyz, q_xyzw)
+        self.interpolating = basis == 'kernel-cubic'
+        self._store = self._weights_from._store
+        self._trim_margin = self._weights_from._trim_margin
+
+    def _window(self, x, n_derivatives):
+        return self._weights_from._window(x, n_derivatives)
+
+    def _eval(self, t_s, n_derivatives: int):
+        x = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        st = self._store
+        n = len(st)
+        if n == 1:
+            return super()._eval(x, n_derivatives)
+        b, weights = self._window(x, n_derivatives)
+        k = weights.shape[2]
+        idx = b[:, None] + np.arange(k + 1)[None, :]
+        valid = (idx < n)[:, 1:, None]
+        idx = np.minimum(idx, n - 1)
+        q_c = st.q[idx]
+        p_c = st.p[idx]
+        rel_q = so3.between(q_c[:, :-1], q_c[:, 1:])
+        rel_t = so3.rotate(so3.inverse(q_c[:, :-1]), p_c[:, 1:] - p_c[:, :-1])
+        rho, phi = _se3_log(rel_q, rel_t)
+        rho = rho * valid
+        phi = phi * valid
+        q = q_c[:, 0].copy()
+        p = p_c[:, 0].copy()
+        m = x.shape[0]
+        zv = np.zeros((m, 3))
+        zw = np.zeros((m, 3))
+        gv = np.zeros((m, 3))
+        gw = np.zeros((m, 3))
+        for j in range(k):
+            wj = weights[0, :, j, None]
+            qa, ta = _se3_exp(wj * rho[:, j], wj * phi[:, j])
+            p = p + so3.rotate(q, ta)
+            q = so3.compose(q, qa)
+            if n_derivatives >= 1:
+                dv = weights[1, :, j, None] * rho[:, j]
+                dw = weights[1, :, j, None] * phi[:, j]
+                ev, ew = _ad_inv(qa, ta, zv, zw)
+                if n_derivatives >= 2:
+                    gv, gw = _ad_inv(qa, ta, gv, gw)
+                    # ad(eta) delta = (w_eta x v_d + v_eta x w_d, w_eta x w_d)
+                    gv = gv + np.cross(ew, dv) + np.cross(ev, dw) \
+                        + weights[2, :, j, None] * rho[:, j]
+                    gw = gw + np.cross(ew, dw) + weights[2, :, j, None] * phi[:, j]
+                zv = ev + dv
+                zw = ew + dw
+        v = so3.rotate(q, zv) if n_derivatives >= 1 else None
+        a = so3.rotate(q, np.cross(zw, zv) + gv) if n_derivatives >= 2 else None
+        return (p, q, v, zw if n_derivatives >= 1 else None, a,
+                gw if n_derivatives >= 2 else None)
