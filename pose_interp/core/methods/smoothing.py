@@ -322,10 +322,15 @@ def _initial_rotations(tau: np.ndarray, t: np.ndarray, q: np.ndarray) -> np.ndar
 
 
 def _solve_positions(tau, c, t_obs, p_obs, n_fixed: int = 0):
-    """Linear least squares for the position controls ``c[n_fixed:]`` (``c`` updated)."""
+    """Linear least squares for the position controls ``c[n_fixed:]``; returns all controls."""
     n_ctrl = c.shape[0]
     base, basis = _basis(tau, t_obs, 0)
     b = basis[0]
+    # Solve for offsets from the mean sample, so that the damping (and directions the few
+    # samples of a short run leave free) pull towards it rather than towards the origin.
+    mean = np.mean(p_obs, axis=0)
+    p_obs = p_obs - mean
+    c = c - mean
     ab = np.zeros((4, n_ctrl))
     _banded_add(ab, base, np.einsum('ki,kj->kij', b, b))
     rhs = np.zeros((n_ctrl, 3))
@@ -353,8 +358,7 @@ def _solve_positions(tau, c, t_obs, p_obs, n_fixed: int = 0):
         ab[3, ~free] = 1.0
         rhs[~free] = c[~free]
     ab[3] += LM_DAMPING * max(float(np.mean(ab[3])), 1e-12)
-    c[:] = solveh_banded(ab, rhs, check_finite=False)
-    return c
+    return solveh_banded(ab, rhs, check_finite=False) + mean
 
 
 def _median_dt(t: np.ndarray) -> float:
@@ -381,8 +385,7 @@ def _fit_rotation(t, q, spacing):
 def _fit_position(t, p, spacing):
     tau = _knot_vector(_knot_stamps(t, spacing), spacing)
     c = np.zeros((_n_controls(tau), 3))
-    _solve_positions(tau, c, t, p)
-    return tau, c
+    return tau, _solve_positions(tau, c, t, p)
 
 
 def choose_spacings(t_s, p_xyz, q_xyzw, grid=None):
@@ -522,7 +525,7 @@ class SmoothingSegment(Segment):
                 _RotationFit(spacing).solve(sub_tau, sub_c, t[k0:], q[k0:], n_fixed,
                                             max_steps=WINDOW_GN_STEPS)
             else:
-                _solve_positions(sub_tau, sub_c, t[k0:], p[k0:], n_fixed)
+                sub_c = _solve_positions(sub_tau, sub_c, t[k0:], p[k0:], n_fixed)
             c_all[j0:] = sub_c
 
     # --- Segment interface ---------------------------------------------------------------
