@@ -88,8 +88,11 @@ def study(tr, decimation, methods, noisy=False):
                 result = ev.decimate_study(tr.t_ns, tr.p_xyz, tr.q_xyzw, **kwargs,
                                            methods=[name] if name != ev.SCIPY else [],
                                            include_scipy=name == ev.SCIPY)
-        except (PoseInterpError, NotImplementedError) as err:
-            failures[name] = f'{type(err).__name__}: {err}'
+        except PoseInterpError as err:
+            failures[name] = f'not available: {type(err).__name__}: {err}'
+            continue
+        except Exception as err:  # noqa: BLE001 - a broken method is reported, not hidden
+            failures[name] = f'FAILED: {type(err).__name__}: {err}'
             continue
         rows.append((result[0], time.perf_counter() - start))
     return rows, failures
@@ -115,7 +118,7 @@ def print_table(title, rows, failures):
               f' | {ratio(r.rms_rotation_rad, sci.rms_rotation_rad) if sci else "-"}'
               f' | {r.missing} | {seconds:.2f} |')
     for name, why in failures.items():
-        print(f'| {name} | not available: {why[:90]} | | | | | | | | | |')
+        print(f'| {name} | {why[:100]} | | | | | | | | | |')
 
 
 def plot_log_space(tr, path: Path):

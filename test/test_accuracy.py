@@ -5,7 +5,8 @@ Gates (issue 3), with the decimate-and-reinterpolate protocol at 10 Hz on EuRoC 
 fr1_xyz: ``spline`` at most 0.6x ``linear`` RMS translation error and no more RMS rotation error,
 and at most 1.1x scipy (``CubicSpline`` + ``RotationSpline``) in both. Noisy protocol (~30 Hz,
 2 mm / 0.2 deg per axis): ``smoothing`` with its self-chosen knot spacings at most 0.75x ``linear``
-in translation and no more in rotation. ``spline`` passes through its samples within 1e-9.
+in translation and no more in rotation (also on TUM fr2_desk). ``spline`` passes through its
+samples within 1e-9 (on fr2_desk too, across its dropouts).
 """
 
 from __future__ import annotations
@@ -30,7 +31,12 @@ from pose_interp.core.errors import (
 RECORDINGS = {
     'euroc_v102': 'euroc_v102/V102_groundtruth.csv',
     'tum_fr1_xyz': 'tum_rgbd_fr1xyz_fr2desk/freiburg1_xyz-groundtruth.txt',
+    'tum_fr2_desk': 'tum_rgbd_fr1xyz_fr2desk/fr2_desk_groundtruth.txt',
 }
+# The 10 Hz gates are stated for these two; the noisy gate holds "on every recording", and
+# fr2_desk adds 185 real dropouts to it.
+CLEAN_GATE_RECORDINGS = ('euroc_v102', 'tum_fr1_xyz')
+NOISY_GATE_RECORDINGS = ('euroc_v102', 'tum_fr1_xyz', 'tum_fr2_desk')
 # Baseline figures of the issue (linear / scipy), measured on a prototype: (mm, deg).
 REFERENCE = {
     'euroc_v102': {'linear': (1.400, 0.154), 'scipy': (0.158, 0.078)},
@@ -227,7 +233,7 @@ def test_method_options_reach_the_method():
 
 # --- the gates on the shared recordings -------------------------------------------------------
 
-@pytest.mark.parametrize('name', sorted(RECORDINGS))
+@pytest.mark.parametrize('name', CLEAN_GATE_RECORDINGS)
 def test_baselines_reproduce_reference(shared_data, name):
     results = _study(str(shared_data / RECORDINGS[name]), ('linear',))
     for method, (mm, deg) in REFERENCE[name].items():
@@ -238,7 +244,7 @@ def test_baselines_reproduce_reference(shared_data, name):
             _describe(r))
 
 
-@pytest.mark.parametrize('name', sorted(RECORDINGS))
+@pytest.mark.parametrize('name', CLEAN_GATE_RECORDINGS)
 def test_spline_accuracy_gates(shared_data, name):
     results = _study(str(shared_data / RECORDINGS[name]), ('linear', 'spline'))
     spline, linear, scipy = results['spline'], results['linear'], results['scipy']
@@ -251,7 +257,7 @@ def test_spline_accuracy_gates(shared_data, name):
     assert spline.rms_rotation_rad <= SPLINE_VS_SCIPY * scipy.rms_rotation_rad, report
 
 
-@pytest.mark.parametrize('name', sorted(RECORDINGS))
+@pytest.mark.parametrize('name', NOISY_GATE_RECORDINGS)
 def test_smoothing_noisy_gate(shared_data, name):
     tr = _recording(shared_data, name)
     results = ev.by_method(ev.noisy_study(tr.t_ns, tr.p_xyz, tr.q_xyzw, seed=NOISE_SEED,
