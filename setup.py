@@ -1,4 +1,4 @@
-"""Install the ROS 2 package pose_interp (ament_python): the Python package, its data, its tools."""
+"""Install the ROS 2 package pose_interp (ament_python): its Python package, data and tools."""
 
 from glob import glob
 
@@ -33,7 +33,6 @@ setup(
                 'served by a ROS 2 Jazzy node and an offline tool.',
     license='Apache-2.0',
     python_requires='>=3.10',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [
             'pose_interp_node = pose_interp.node:main',

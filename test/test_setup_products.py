@@ -10,8 +10,8 @@ from __future__ import annotations
 import importlib.metadata as metadata
 import importlib.util
 import os
-import re
 from pathlib import Path
+import re
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -77,8 +77,8 @@ def test_ros_imports_work_with_no_environment_variables():
     # The wheels' bootstrapper re-executes the interpreter with LD_LIBRARY_PATH set and marks the
     # environment; a fresh user shell has neither, nor any ROS variable.
     env = {key: value for key, value in os.environ.items()
-           if key not in ('PYTHONPATH', 'AMENT_PREFIX_PATH', 'LD_LIBRARY_PATH', 'CMAKE_PREFIX_PATH',
-                          '_ROS_WHEELS_BOOTSTRAP_COMPLETE')}
+           if key not in ('PYTHONPATH', 'AMENT_PREFIX_PATH', 'LD_LIBRARY_PATH',
+                          'CMAKE_PREFIX_PATH', '_ROS_WHEELS_BOOTSTRAP_COMPLETE')}
     code = ('import rclpy, pose_interp_interfaces.srv, tf2_msgs.msg, std_srvs.srv, nav_msgs.msg, '
             'sensor_msgs.msg, diagnostic_msgs.msg, geometry_msgs.msg; print(rclpy.__file__)')
     result = subprocess.run([sys.executable, '-c', code], env=env, cwd='/', capture_output=True,
@@ -102,8 +102,9 @@ def test_get_pose_fields_types_and_constants():
 
 @needs_venv
 def test_get_pose_constants_match_core_status_codes():
-    from pose_interp.core import status
     from pose_interp_interfaces.srv import GetPose
+
+    from pose_interp.core import status
 
     for name in GET_POSE_CONSTANTS:
         assert getattr(GetPose.Response, name) == getattr(status, name), name

@@ -15,6 +15,12 @@ here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
 name=$(basename "$src")
 log_tail_lines=${POSE_INTERP_LOG_TAIL:-25}
 
+# A build folder configured for another source folder or venv (a moved clone) cannot be reused.
+cache=$build/CMakeCache.txt
+if [ -f "$cache" ] && ! { grep -qxF "CMAKE_HOME_DIRECTORY:INTERNAL=$src" "$cache" \
+        && grep -qxF "CMAKE_INSTALL_PREFIX:PATH=$venv" "$cache"; }; then
+    rm -rf "$build"
+fi
 mkdir -p "$build"
 build=$(cd "$build" && pwd)
 log=$build/build.log
