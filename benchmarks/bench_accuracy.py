@@ -3,7 +3,8 @@ Accuracy benchmark: every registered method beside tf2-style linear and scipy, i
 
 For each shared recording it prints the decimate-and-reinterpolate table (RMS and max
 translation and rotation error at the held-out stamps, see ``pose_interp.core.evaluation``), then
-the noisy-protocol table (~30 Hz, 2 mm / 0.2 deg per axis, seeded), and saves two figures:
+the noisy-protocol table (~30 Hz, 2 mm / 0.2 deg per axis, seeded), the fr1_xyz RGBD-SLAM
+estimate's trajectory error raw and smoothed, and saves two figures:
 ``docs/img/rotation_log_space.png`` (R(t) in log space for a window of EuRoC V1_02: samples,
 linear, spline) and ``docs/img/error_over_time.png`` (per-stamp error of linear, spline, scipy).
 
@@ -43,6 +44,7 @@ RECORDINGS = [
     ('KITTI 00', 'kitti_00/KITTI_00_gt.txt', 'kitti_00/KITTI_00_gt_times.txt', ('every', 2)),
 ]
 NOISY_RECORDINGS = ('EuRoC V1_02', 'TUM fr1_xyz', 'TUM fr2_desk')
+SLAM_ESTIMATE = 'tum_rgbd_fr1xyz_fr2desk/freiburg1_xyz-rgbdslam.txt'
 NOISE_SEED = 0
 # Window of the log-space plot (s from the start of EuRoC V1_02): a fast turn.
 LOG_PLOT_RECORDING = 'EuRoC V1_02'
@@ -222,6 +224,35 @@ def plot_error_over_time(rows, t0_ns, path: Path):
     print(f'wrote {path}')
 
 
+def slam_estimate(data: Path, truth) -> None:
+    """
+    The shared RGBD-SLAM estimate of fr1_xyz against its ground truth, raw and smoothed.
+
+    Its error after rigid alignment is drift, which no interpolation or smoothing removes; this
+    is printed to say so, not tuned to.
+    """
+    from pose_interp.core.spline import PoseSpline
+
+    est = load(data, SLAM_ESTIMATE, None)
+    raw = ev.trajectory_error(est.t_ns, est.p_xyz, truth.t_ns, truth.p_xyz, truth.q_xyzw)
+    print(f'\n### TUM fr1_xyz RGBD-SLAM estimate ({len(est.t_ns)} poses, ~30 Hz) against the '
+          f'ground truth, after rigid alignment\n')
+    print('| estimate | ATE RMS (mm) | ATE max (mm) | matched stamps |')
+    print('|---|---:|---:|---:|')
+    print(f'| as recorded | {raw.rms_translation_m * 1e3:.2f} | '
+          f'{raw.max_translation_m * 1e3:.2f} | {raw.matched} |')
+    try:
+        p_s, _ = PoseSpline(est.t_ns, est.p_xyz, est.q_xyzw, method='smoothing').evaluate(
+            est.t_ns)
+    except Exception as err:  # noqa: BLE001 - reported, not hidden
+        print(f'| smoothing | FAILED: {type(err).__name__}: {err} | | |')
+        return
+    ok = np.all(np.isfinite(p_s), axis=1)
+    smooth = ev.trajectory_error(est.t_ns[ok], p_s[ok], truth.t_ns, truth.p_xyz, truth.q_xyzw)
+    print(f'| smoothing (own spacings) | {smooth.rms_translation_m * 1e3:.2f} | '
+          f'{smooth.max_translation_m * 1e3:.2f} | {smooth.matched} |')
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--data', type=Path, default=DEFAULT_DATA)
@@ -252,6 +283,7 @@ def main(argv=None) -> int:
                     f'{ev.NOISY_SIGMA_P_M * 1e3:.0f} mm and '
                     f'{math.degrees(ev.NOISY_SIGMA_R_RAD):.1f} deg per axis, seed {NOISE_SEED}',
                     rows, failures)
+    slam_estimate(args.data, loaded['TUM fr1_xyz'])
     if not args.no_plots:
         plot_log_space(loaded[LOG_PLOT_RECORDING], args.img_dir / 'rotation_log_space.png')
         plot_error_over_time(clean[ERROR_PLOT_RECORDING], loaded[ERROR_PLOT_RECORDING].t_ns[0],

@@ -278,3 +278,31 @@ def test_spline_hits_its_samples(shared_data, name):
                                          'spline')
     assert max_m <= SAMPLE_HIT_TOLERANCE
     assert max_rad <= SAMPLE_HIT_TOLERANCE
+
+
+def test_rigid_alignment_recovers_a_transform(rng):
+    p = rng.normal(size=(50, 3))
+    q = so3.exp(np.array([0.4, -1.2, 2.0]))
+    t = np.array([1.0, -2.0, 0.5])
+    q_fit, t_fit = ev.rigid_alignment(p, so3.rotate(q, p) + t)
+    assert float(so3.angle_between(q_fit, q)) < 1e-12
+    np.testing.assert_allclose(t_fit, t, atol=1e-12)
+    with pytest.raises(NotEnoughDataError, match='at least 3 points'):
+        ev.rigid_alignment(p[:2], p[:2])
+    with pytest.raises(ShapeError):
+        ev.rigid_alignment(p, p[:, :2])
+
+
+def test_trajectory_error_of_a_moved_copy_is_zero():
+    t, p, q = _synthetic(n=300)
+    g = so3.exp(np.array([0.0, 0.3, 0.1]))
+    t_est = t[5:-5:3] + 3_000_000
+    spline_truth = ev.method_poses('linear', t, p, q, t_est)[0]
+    p_est = so3.rotate(g, spline_truth) + np.array([5.0, 0.0, -1.0])
+    err = ev.trajectory_error(t_est, p_est, t, p, q, truth_method='linear')
+    assert err.matched == t_est.shape[0]
+    assert err.rms_translation_m < 1e-9
+    # A bent copy is not: the error is what no rigid motion explains.
+    bent = p_est + np.outer(np.linspace(0.0, 1.0, t_est.shape[0]) ** 2, [0.0, 0.0, 0.01])
+    bent_err = ev.trajectory_error(t_est, bent, t, p, q, truth_method='linear')
+    assert bent_err.rms_translation_m > 1e-4

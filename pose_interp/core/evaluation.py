@@ -457,3 +457,82 @@ def sample_hit_error(t_ns, p_xyz, q_xyzw, method: str = 'spline',
 def by_method(results: list[MethodError]) -> dict[str, MethodError]:
     """Results keyed by method name."""
     return {r.method: r for r in results}
+
+
+@dataclass(frozen=True, eq=False)
+class TrajectoryError:
+    """
+    Absolute trajectory error of an estimate after a rigid alignment to the truth.
+
+    Attributes
+    ----------
+    rms_translation_m, max_translation_m : float
+        Of ``|R p_est + t - p_true|`` after the best rigid (rotation + translation, no scale)
+        alignment of the positions (Kabsch).
+    matched : int
+        Estimate stamps at which the truth had a pose (inside its span, not in its gaps).
+    rotation_xyzw : numpy.ndarray, shape (4,)
+    translation_m : numpy.ndarray, shape (3,)
+        The alignment, mapping estimate positions onto the truth's frame.
+    """
+
+    rms_translation_m: float
+    max_translation_m: float
+    matched: int
+    rotation_xyzw: np.ndarray
+    translation_m: np.ndarray
+
+
+def rigid_alignment(p_from, p_to) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Rotation and translation minimising ``sum |R p_from + t - p_to|^2`` (Kabsch, no scale).
+
+    Parameters
+    ----------
+    p_from, p_to : array_like, shape (N, 3)
+        Matched points, ``N >= 3`` and not collinear.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        ``q_xyzw`` (4,) of ``R``, and ``t`` (3,).
+    """
+    a = np.asarray(p_from, dtype=np.float64)
+    b = np.asarray(p_to, dtype=np.float64)
+    if a.shape != b.shape or a.ndim != 2 or a.shape[1] != 3:
+        raise ShapeError(f'p_from and p_to must both be (N, 3), got {a.shape} and {b.shape}')
+    if a.shape[0] < 3:
+        raise NotEnoughDataError(f'rigid alignment needs at least 3 points, got {a.shape[0]}')
+    ca, cb = a.mean(axis=0), b.mean(axis=0)
+    u, _, vt = np.linalg.svd((b - cb).T @ (a - ca))
+    d = np.sign(np.linalg.det(u @ vt)) or 1.0
+    r = u @ np.diag([1.0, 1.0, d]) @ vt
+    return so3.xyzw_from_matrix(r), cb - r @ ca
+
+
+def trajectory_error(t_est_ns, p_est, t_true_ns, p_true, q_true,
+                     truth_method: str = 'spline') -> TrajectoryError:
+    """
+    Absolute trajectory error of estimated positions against a (denser) ground truth.
+
+    The truth is interpolated at the estimate's stamps with ``PoseSpline(method=truth_method)``
+    (stamps where it has no pose are left out), the estimate is rigidly aligned to it, and the
+    remaining position error is measured.
+    """
+    from pose_interp.core.spline import PoseSpline
+
+    t_est = np.asarray(t_est_ns, dtype=np.int64)
+    p_est = np.asarray(p_est, dtype=np.float64)
+    truth = PoseSpline(np.asarray(t_true_ns, dtype=np.int64), p_true, q_true,
+                       method=truth_method)
+    p_ref, _ = truth.evaluate(t_est)
+    ok = np.all(np.isfinite(p_ref), axis=1)
+    q_align, t_align = rigid_alignment(p_est[ok], p_ref[ok])
+    err = np.linalg.norm(so3.rotate(q_align, p_est[ok]) + t_align - p_ref[ok], axis=1)
+    return TrajectoryError(
+        rms_translation_m=float(np.sqrt(np.mean(err ** 2))),
+        max_translation_m=float(np.max(err)),
+        matched=int(np.count_nonzero(ok)),
+        rotation_xyzw=q_align,
+        translation_m=t_align,
+    )
