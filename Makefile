@@ -55,7 +55,7 @@ $(VENV)/.stamp-interfaces: $(VENV)/.stamp-deps $(IFACE_SRCS) $(IFACE_TOOLS)
 	@bash tools/setup.sh interfaces $(VENV)
 	@touch $@
 
-$(VENV)/.stamp-project: $(VENV)/.stamp-deps $(PROJECT_SRCS)
+$(VENV)/.stamp-project: $(VENV)/.stamp-deps $(PROJECT_SRCS) tools/setup.sh
 	@bash tools/setup.sh project $(VENV)
 	@touch $@
 

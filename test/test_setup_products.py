@@ -177,6 +177,21 @@ def test_console_scripts_are_installed_with_their_entry_points():
         assert installed.get(name) == target, (name, installed.get(name))
 
 
+@needs_venv
+def test_ament_index_finds_the_package_share_in_the_venv():
+    env = dict(os.environ, AMENT_PREFIX_PATH=sys.prefix)
+    code = ('from ament_index_python.packages import get_package_share_directory as share; '
+            "print(share('pose_interp')); print(share('pose_interp_interfaces'))")
+    result = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True,
+                            text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    share, iface_share = (Path(line) for line in result.stdout.split())
+    assert (share / 'package.xml').resolve() == REPO_ROOT / 'package.xml'
+    assert (iface_share / 'srv' / 'GetPose.srv').is_file()
+    if (REPO_ROOT / 'config' / 'pose_interp.yaml').is_file():
+        assert (share / 'config' / 'pose_interp.yaml').is_file()
+
+
 def test_package_xml_is_format_3_ament_python_and_names_every_dependency():
     package_xml = REPO_ROOT / 'package.xml'
     root = ET.parse(package_xml).getroot()

@@ -130,6 +130,14 @@ case $step in
     project)
         pip_install "$venv" "$logs/pip-project.log" 'pose_interp (editable)' \
             --no-deps --no-build-isolation -e "$root"
+        # An editable install leaves out setup.py's data_files. Link them into the venv prefix,
+        # as colcon's --symlink-install would, so that ament_index lookups of pose_interp (with
+        # AMENT_PREFIX_PATH=$venv) find package.xml, config/ and launch/ of this work tree.
+        mkdir -p "$venv/share/ament_index/resource_index/packages" "$venv/share/pose_interp"
+        : > "$venv/share/ament_index/resource_index/packages/pose_interp"
+        for item in package.xml config launch; do
+            ln -sfn "$root/$item" "$venv/share/pose_interp/$item"
+        done
         ;;
     check)
         (cd / && env -u PYTHONPATH -u AMENT_PREFIX_PATH -u LD_LIBRARY_PATH \
