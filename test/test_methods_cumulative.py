@@ -1,5 +1,7 @@
 """
-``cumulative``: the Kim-Kim-Shin B-spline with the samples as control points (approximating).
+``cumulative``: the Kim-Kim-Shin B-spline with the samples as control points.
+
+It approximates: these tests check that it misses the samples and what it keeps.
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """
-Interpolating kernels in cumulative form (``kernel-cubic``, ``kernel-quartic``) and Shoemake's
-quaternion Bezier (``shoemake``): sample hits, continuity by central differences across the
-samples, reproduction properties, the uniform kernels of the issue.
+Interpolating methods: ``kernel-cubic``, ``kernel-quartic``, ``shoemake``, ``se3``.
+
+Sample hits, continuity by central differences across the samples, reproduction properties, the
+uniform kernels of the issue.
 """
 
 from __future__ import annotations
@@ -10,8 +11,11 @@ import numpy as np
 import pytest
 
 from pose_interp.core import so3
-from pose_interp.core.methods.kernel import hermite_weights, KernelCubicSegment
-from pose_interp.core.methods.kernel import KernelQuarticSegment
+from pose_interp.core.methods.kernel import (
+    KernelCubicSegment,
+    KernelQuarticSegment,
+    hermite_weights,
+)
 from pose_interp.core.methods.se3 import SE3Segment
 from pose_interp.core.methods.shoemake import ShoemakeSegment
 

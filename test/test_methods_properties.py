@@ -1,6 +1,8 @@
 """
-Properties every method of the METHODS set shares: derivatives against finite differences,
-append and trim, tiny runs, option validation, and the same results through ``PoseSpline``.
+Properties every method of the METHODS set shares.
+
+Derivatives against finite differences, append and trim, tiny runs, option validation, and the
+same results through ``PoseSpline``.
 """
 
 from __future__ import annotations

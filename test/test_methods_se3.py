@@ -1,5 +1,7 @@
 """
-``se3``: the joint SE(3) construction, and the artifact that makes split R/p the default.
+``se3``: the joint SE(3) construction.
+
+And the artifact that makes split R/p the default.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import pytest
 from pose_interp.core import so3
 from pose_interp.core.methods.cumulative import CumulativeSegment
 from pose_interp.core.methods.kernel import KernelCubicSegment
-from pose_interp.core.methods.se3 import _se3_exp, _se3_log, SE3Segment
+from pose_interp.core.methods.se3 import SE3Segment, _se3_exp, _se3_log
 
 PLOT_SCRIPT = Path(__file__).resolve().parents[1] / 'benchmarks' / 'plot_se3_artifact.py'
 

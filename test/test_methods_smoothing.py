@@ -1,5 +1,7 @@
 """
-``smoothing``: least-squares splines for noisy sources, with spacings chosen by cross-validation.
+``smoothing``: least-squares splines for noisy sources.
+
+Spacings chosen by cross-validation, knots at stamps, online appends.
 """
 
 from __future__ import annotations

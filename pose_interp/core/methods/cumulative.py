@@ -1,6 +1,8 @@
 """
-The cumulative form (Kim, Kim and Shin 1995) shared by several methods, and the ``cumulative``
-method itself: a non-uniform B-spline with the samples as control points.
+The cumulative form shared by several methods, and the ``cumulative`` method.
+
+The form is Kim, Kim and Shin's (1995); ``cumulative`` is a non-uniform B-spline with the samples
+as control points.
 
 Cumulative form. With basis functions ``B_k`` (any partition of unity) and cumulative weights
 ``B~_k = sum_{l >= k} B_l``, a curve over control rotations ``q_k`` and positions ``p_k`` is
@@ -29,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 
 from pose_interp.core import so3
-from pose_interp.core.errors import ConfigError, NotEnoughDataError
+from pose_interp.core.errors import ConfigError, NonMonotonicTimeError, NotEnoughDataError
 from pose_interp.core.methods.base import Segment
 from pose_interp.core.methods.bspline_basis import basis_derivatives, cumulative_from_basis
 
@@ -231,7 +233,6 @@ class CumulativeFormSegment(Segment):
     def append(self, t_s, p_xyz, q_xyzw):
         t = float(t_s)
         if not t > float(self._store.t[-1]):
-            from pose_interp.core.errors import NonMonotonicTimeError
             raise NonMonotonicTimeError(
                 f'{self.name}: appended t_s={t!r} is not after the last sample '
                 f't_s={float(self._store.t[-1])!r}')

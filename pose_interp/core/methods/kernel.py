@@ -36,7 +36,10 @@ import numpy as np
 
 from pose_interp.core.errors import NotEnoughDataError
 from pose_interp.core.methods.cumulative import (
-    check_option_keys, CumulativeFormSegment, SampleStore)
+    CumulativeFormSegment,
+    SampleStore,
+    check_option_keys,
+)
 
 
 def _tangent_rows(t: np.ndarray, i: np.ndarray):

@@ -1,6 +1,7 @@
 """
-The ``se3`` method (opt-in): the joint SE(3) cumulative construction of Lovegrove, Patron-Perez
-and Sibley (Spline Fusion, BMVC 2013).
+The ``se3`` method (opt-in): the joint SE(3) cumulative construction.
+
+After Lovegrove, Patron-Perez and Sibley (Spline Fusion, BMVC 2013).
 
 The poses ``T_k = (R_k, p_k)`` are the control points of one curve on SE(3):
 
@@ -35,7 +36,10 @@ import numpy as np
 from pose_interp.core import so3
 from pose_interp.core.errors import ConfigError
 from pose_interp.core.methods.cumulative import (
-    check_option_keys, CumulativeFormSegment, CumulativeSegment)
+    CumulativeFormSegment,
+    CumulativeSegment,
+    check_option_keys,
+)
 from pose_interp.core.methods.kernel import KernelCubicSegment
 
 #: Accepted values of the ``basis`` option.

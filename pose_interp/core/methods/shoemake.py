@@ -1,6 +1,8 @@
 """
-The ``shoemake`` method: Shoemake's quaternion Bezier curve (recursive slerp, SIGGRAPH 1985)
-on rotations and a C1 cubic Hermite on positions, both with non-uniform tangents.
+The ``shoemake`` method: Shoemake's quaternion Bezier curve and a C1 cubic Hermite.
+
+Recursive slerp (Shoemake, SIGGRAPH 1985) on rotations, a cubic Hermite on positions, both with
+non-uniform tangents.
 
 On the bracket ``[t_i, t_i+1]`` (``h = t_i+1 - t_i``, ``u = (t - t_i) / h``) the rotation is the
 cubic Bezier curve of control rotations
@@ -33,7 +35,7 @@ import numpy as np
 from pose_interp.core import so3
 from pose_interp.core.errors import NonMonotonicTimeError, NotEnoughDataError
 from pose_interp.core.methods.base import Segment
-from pose_interp.core.methods.cumulative import check_option_keys, SampleStore
+from pose_interp.core.methods.cumulative import SampleStore, check_option_keys
 from pose_interp.core.methods.kernel import _tangent_rows, hermite_weights
 
 #: Central-difference step for the angular acceleration, as a fraction of the bracket length.

@@ -34,8 +34,9 @@ fixed) from the samples that touch them (about ``(SMOOTHING_WINDOW_CONTROLS + 3)
 rate`` samples): the positions exactly (a small linear system), the rotations by
 ``WINDOW_GN_STEPS`` Gauss-Newton steps warm-started from the previous solution (one new sample
 moves the optimum little). O(window) per append, independent of the number of samples held;
-measured about 3 to 5 ms per append in plain numpy. A spline built by appends therefore differs slightly from one
-fitted in one batch (the batch fit is global); the difference is far below the noise it removes.
+measured about 3 to 5 ms per append in plain numpy. A spline built by appends therefore differs
+slightly from one fitted in one batch (the batch fit is global); the difference is far below the
+noise it removes.
 
 Derivatives are analytic (chain rule of the cumulative form; the B-spline's derivatives on
 R^3), continuous (C2) in both groups.
@@ -47,12 +48,15 @@ import numpy as np
 from scipy.linalg import solveh_banded
 
 from pose_interp.core import so3
-from pose_interp.core.errors import ConfigError, ConvergenceError, NonMonotonicTimeError
-from pose_interp.core.errors import NotEnoughDataError
+from pose_interp.core.errors import (
+    ConfigError,
+    ConvergenceError,
+    NonMonotonicTimeError,
+    NotEnoughDataError,
+)
 from pose_interp.core.methods.base import Segment
 from pose_interp.core.methods.bspline_basis import basis_derivatives, cumulative_from_basis
-from pose_interp.core.methods.cumulative import (
-    check_option_keys, cumulative_rotation, SampleStore)
+from pose_interp.core.methods.cumulative import SampleStore, check_option_keys, cumulative_rotation
 
 #: Candidate spacings for the cross-validation, as multiples of the median sample interval.
 SPACING_GRID_FACTORS = (1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0)
