@@ -65,15 +65,18 @@ $(VENV)/.setup-ok: $(VENV)/.stamp-interfaces $(VENV)/.stamp-project tools/setup.
 test: setup
 	@bash tools/pytest.sh $(PY) $(TESTS) $(PYTEST_ARGS)
 
+# Demo and benchmarks run in a ROS domain of their own, with discovery kept on this machine.
+ROS_ENV := $(PY) tools/ros_env.py
+
 demo: setup
-	ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST $(PY) -m pose_interp.demo $(if $(DATA),--data $(DATA))
+	$(ROS_ENV) $(PY) -m pose_interp.demo $(if $(DATA),--data '$(DATA)')
 
 bench: setup
 	@shopt -s nullglob; files=(benchmarks/*.py); \
 	if [ $${#files[@]} -eq 0 ]; then echo 'bench: no benchmarks/*.py yet'; exit 0; fi; \
 	for f in "$${files[@]}"; do \
 		echo "== $$f"; \
-		ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST timeout -k 5 600 $(PY) $$f || exit 1; \
+		$(ROS_ENV) timeout -k 5 600 $(PY) $$f || exit 1; \
 	done
 
 lint: setup
