@@ -136,8 +136,12 @@ def test_split_validation():
         ev.decimation_split(t)
     with pytest.raises(ConfigError, match='exactly one'):
         ev.decimation_split(t, every=2, rate_hz=10.0)
-    with pytest.raises(ConfigError, match='every must be an integer >= 1, got 0'):
+    with pytest.raises(ConfigError, match='every must be an integer >= 2, got 0'):
         ev.decimation_split(t, every=0)
+    with pytest.raises(ConfigError, match='nothing is held out'):
+        ev.decimation_split(t, every=1)
+    with pytest.raises(ConfigError, match=r'rate_hz=100.*100 Hz recording'):
+        ev.decimation_split(t, rate_hz=100)
     with pytest.raises(ConfigError, match='rate_hz must be a positive number, got -1'):
         ev.decimation_split(t, rate_hz=-1)
     with pytest.raises(ConfigError, match='dropout_factor'):

@@ -171,7 +171,8 @@ def decimation_split(t_ns, every: int | None = None, rate_hz: float | None = Non
     every : int, optional
         Keep every ``every``-th sample (>= 2). Exactly one of ``every`` and ``rate_hz``.
     rate_hz : float, optional
-        Target rate; ``every`` is derived from the median source spacing.
+        Target rate; ``every`` is derived from the median source spacing, and must come out
+        >= 2 (a rate at or above the source's holds nothing out: ``ConfigError``).
     dropout_factor : float
         A bracket longer than this times the nominal decimated spacing is a dropout (> 1).
 
@@ -196,8 +197,13 @@ def decimation_split(t_ns, every: int | None = None, rate_hz: float | None = Non
             raise ConfigError(f'rate_hz must be a positive number, got {rate_hz!r}')
         every = max(1, int(round(NS_PER_S / (rate_hz * median_ns))))
     if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
-        raise ConfigError(f'every must be an integer >= 1, got {every!r}')
+        raise ConfigError(f'every must be an integer >= 2, got {every!r}')
     every = int(every)
+    if every < 2:
+        source_hz = NS_PER_S / median_ns
+        asked = f' for rate_hz={rate_hz!r}' if rate_hz is not None else ''
+        raise ConfigError(f'decimating by 1{asked} keeps every sample of a {source_hz:.4g} Hz '
+                          f'recording: nothing is held out to score against')
     kept = np.arange(0, t.shape[0], every)
     if kept.shape[0] < MIN_KEPT_SAMPLES:
         raise NotEnoughDataError(f'decimating {t.shape[0]} samples by {every} keeps '
