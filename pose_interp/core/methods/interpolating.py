@@ -62,7 +62,7 @@ from bisect import bisect_right
 import math
 
 import numpy as np
-from scipy.linalg import solve_banded
+from scipy.linalg import lu_factor, lu_solve, solve_banded
 
 from pose_interp.core import so3
 from pose_interp.core.errors import ConfigError, ConvergenceError, NotEnoughDataError
@@ -77,18 +77,25 @@ GN_STEP_TOL_RAD = 1e-10
 #: (at most GN_MAX_HALVINGS times).
 GN_CHECK_STEP_RAD = 0.05
 GN_MAX_HALVINGS = 8
+#: In the append window, after a step larger than this (rad) the Jacobian is recomputed; below
+#: it the factorised one is reused (chord steps contract by about the step size).
+GN_REFRESH_RAD = 1e-4
 #: Gauss-Newton gives up (ConvergenceError) after this many steps.
 GN_MAX_ITERATIONS = 30
 #: Evaluate at most this many stamps per vectorised chunk (bounds the gathered tables' memory).
-EVAL_CHUNK = 16384
-#: The scalar path caches per-interval tables as Python floats for at most this many intervals.
-PY_CACHE_MAX = 64
+EVAL_CHUNK = 8192
+# Rows of the packed per-interval table: t_i, 1/h_i, translation cubic (4 x 3), rotation basis
+# (3 x 4), the three differences (3 x 3), the anchored base rotation (4).
+_C_T0, _C_IH, _C_PC, _C_RB, _C_DW, _C_QB = 0, 1, 2, 14, 26, 35
+_N_COLS = 39
 #: ``trim`` compacts the buffers once this many samples (and half the held ones) are dead.
 COMPACT_MIN = 256
 
 # Cubic fit of the cumulative basis from its values at u = 0, 1/3, 2/3, 1.
 _U_FIT = np.array([0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0])
 _VANDER_INV = np.linalg.inv(np.vander(_U_FIT, 4, increasing=True))
+_VANDER_INV_LIST = _VANDER_INV.tolist()
+_TINY = 1e-300
 
 
 def cumulative_basis(t: np.ndarray, i0: int, i1: int) -> np.ndarray:
@@ -133,15 +140,42 @@ def cumulative_basis(t: np.ndarray, i0: int, i1: int) -> np.ndarray:
     return cum @ _VANDER_INV.T
 
 
+def _basis_one(kn):
+    """
+    ``cumulative_basis`` of one interval in pure Python (the append path), from its six local
+    knots ``k[m-2] .. k[m+3]``; returns a (3, 4) list.
+    """
+    h = kn[3] - kn[2]
+    vals = []
+    for uf in (0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0):
+        x = kn[2] + h * uf
+        left = [0.0, x - kn[2], x - kn[1], x - kn[0]]
+        right = [0.0, kn[3] - x, kn[4] - x, kn[5] - x]
+        nb = [1.0, 0.0, 0.0, 0.0]
+        for j in range(1, 4):
+            saved = 0.0
+            for r in range(j):
+                temp = nb[r] / (right[r + 1] + left[j - r])
+                nb[r] = saved + right[r + 1] * temp
+                saved = left[j - r] * temp
+            nb[j] = saved
+        vals.append((nb[1] + nb[2] + nb[3], nb[2] + nb[3], nb[3]))
+    vi = _VANDER_INV_LIST
+    return [[sum(vi[j][m] * vals[m][k] for m in range(4)) for j in range(4)] for k in range(3)]
+
+
 def _quat_exp(r):
-    """exp of rotation vectors ``(..., 3)`` (no validation; series near zero)."""
+    """
+    exp of rotation vectors ``(..., 3)`` (no validation).
+
+    ``sin(t/2)/t`` has no cancellation for small ``t``; only ``t = 0`` needs care, and there the
+    vector part is zero whatever the factor, so a tiny offset in the denominator is enough.
+    """
     theta = np.sqrt(np.einsum('...i,...i->...', r, r))
-    small = theta < so3.SMALL_ANGLE_RAD
-    safe = np.where(small, 1.0, theta)
-    s = np.where(small, 0.5 - theta * theta / 48.0, np.sin(0.5 * safe) / safe)
     out = np.empty(r.shape[:-1] + (4,))
-    out[..., :3] = r * s[..., None]
-    out[..., 3] = np.cos(0.5 * theta)
+    half = 0.5 * theta
+    np.multiply(r, (np.sin(half) / (theta + _TINY))[..., None], out=out[..., :3])
+    np.cos(half, out=out[..., 3])
     return out
 
 
@@ -163,6 +197,146 @@ def _rot_t(q, v):
     w = q[..., 3:4]
     t = 2.0 * np.cross(u, v)
     return v + w * t + np.cross(u, t)
+
+
+# Structure tensors, so that each product below is one einsum call (the append path runs on
+# a window of ~20 rows, where numpy's per-call overhead, not arithmetic, is the cost).
+_QT = np.zeros((4, 4, 4))  # (a * b)_i = QT[i, j, k] a_j b_k (xyzw Hamilton product)
+for _i, _j, _k, _s in ((0, 3, 0, 1), (0, 0, 3, 1), (0, 1, 2, 1), (0, 2, 1, -1),
+                       (1, 3, 1, 1), (1, 0, 2, -1), (1, 1, 3, 1), (1, 2, 0, 1),
+                       (2, 3, 2, 1), (2, 0, 1, 1), (2, 1, 0, -1), (2, 2, 3, 1),
+                       (3, 3, 3, 1), (3, 0, 0, -1), (3, 1, 1, -1), (3, 2, 2, -1)):
+    _QT[_i, _j, _k] = _s
+_EPS = np.zeros((3, 3, 3))
+for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+    _EPS[_i, _j, _k] = 1.0
+    _EPS[_i, _k, _j] = -1.0
+
+
+def _homogeneous_matrix(q):
+    v, w = q[:3], q[3]
+    hv = -np.einsum('ijk,k->ij', _EPS, v)
+    return (w * w - v @ v) * np.eye(3) + 2.0 * np.outer(v, v) + 2.0 * w * hv
+
+
+_MT = np.zeros((3, 3, 4, 4))  # R(q)_ij = MT[i, j, a, b] q_a q_b for unit q
+for _a in range(4):
+    for _b in range(4):
+        ea, eb = np.eye(4)[_a], np.eye(4)[_b]
+        if _a == _b:
+            _MT[:, :, _a, _a] = _homogeneous_matrix(ea)
+        else:
+            _MT[:, :, _a, _b] = 0.5 * (_homogeneous_matrix(ea + eb) - _homogeneous_matrix(ea)
+                                       - _homogeneous_matrix(eb))
+
+
+_MT16 = _MT.reshape(9, 16).T.copy()
+
+
+def _right_jacobian_fast(rv):
+    """
+    Right Jacobian of rotation vectors ``(..., 3)`` in few numpy calls, for Newton steps.
+
+    ``(1 - cos t)/t^2`` is computed as ``2 sin^2(t/2)/t^2`` (no cancellation);
+    ``(t - sin t)/t^3`` loses relative precision below ~1e-5 rad, where it multiplies ``t^2``
+    and so cannot move the result by more than rounding.
+    """
+    th2 = np.einsum('...i,...i->...', rv, rv)
+    th = np.sqrt(th2)
+    sh = np.sin(0.5 * th) / (th + _TINY)
+    a = 2.0 * sh * sh
+    b = (th - np.sin(th)) / (th2 * th + _TINY)
+    out = (b[..., None, None] * rv[..., :, None]) * rv[..., None, :]
+    ax, ay, az = (a[..., None] * rv).transpose((rv.ndim - 1,) + tuple(range(rv.ndim - 1)))
+    d = 1.0 - b * th2
+    out[..., 0, 0] += d
+    out[..., 1, 1] += d
+    out[..., 2, 2] += d
+    out[..., 0, 1] += az
+    out[..., 1, 0] -= az
+    out[..., 0, 2] -= ay
+    out[..., 2, 0] += ay
+    out[..., 1, 2] += ax
+    out[..., 2, 1] -= ax
+    return out
+
+
+def _qm(a, b):
+    return np.einsum('ijk,...j,...k->...i', _QT, a, b)
+
+
+def _jr_pair(rv, inverse: bool):
+    """Right Jacobian (or its inverse) of rotation vectors ``(..., 3)``, in few numpy calls."""
+    th2 = np.einsum('...i,...i->...', rv, rv)
+    th = np.sqrt(th2)
+    small = th < so3.JACOBIAN_SERIES_BELOW_RAD
+    safe = np.where(small, 1.0, th)
+    hat = -np.einsum('ijk,...k->...ij', _EPS, rv)
+    outer = rv[..., :, None] * rv[..., None, :]
+    if inverse:
+        with np.errstate(divide='ignore', invalid='ignore'):
+            c = np.where(small, 1.0 / 12.0 + th2 / 720.0,
+                         1.0 / (safe * safe) - (1.0 + np.cos(safe)) / (2.0 * safe * np.sin(safe)))
+        diag = 1.0 - c * th2
+        out = 0.5 * hat + c[..., None, None] * outer
+    else:
+        a = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
+        b = np.where(small, 1.0 / 6.0 - th2 / 120.0, (safe - np.sin(safe)) / (safe * safe * safe))
+        diag = 1.0 - b * th2
+        out = b[..., None, None] * outer - a[..., None, None] * hat
+    out[..., 0, 0] += diag
+    out[..., 1, 1] += diag
+    out[..., 2, 2] += diag
+    return out
+
+
+def _relative_rows(c, w, d_inv, jacobian: bool, vector_part: bool = False):
+    """
+    Residuals (and Jacobian blocks) of the SO(3) relative rows.
+
+    Parameters
+    ----------
+    c : (R, 4) factor coefficients ``(-a2, e1 - a1, e2, e3)``
+    w : (R, 4, 3) the differences they multiply ``(w_{i+2}, w_{i+1}, w_{i+2}, w_{i+3})``
+    d_inv : (R, 4) ``q_{i+1}^-1 q_i``
+
+    Returns
+    -------
+    err : (R, 3)
+        ``log(D^-1 F1 F2 F3 F4)``, or with ``vector_part`` twice its vector part (sign of w
+        made positive): the same zeros, no trigonometry, ``log`` to second order.
+    blocks : (R, 3, 3, 3), only with ``jacobian``
+        d err / d (w_{i+1}, w_{i+2}, w_{i+3}).
+    """
+    rv = c[:, :, None] * w
+    f = _quat_exp(rv)
+    s3 = f[:, 3]
+    s2 = _qm(f[:, 2], s3)
+    s1 = _qm(f[:, 1], s2)
+    qe = _qm(d_inv, _qm(f[:, 0], s1))
+    if vector_part:
+        sign = np.where(qe[:, 3:4] < 0.0, -2.0, 2.0)
+        err = qe[:, :3] * sign
+    else:
+        err = so3.log(qe)
+    if not jacobian:
+        return err, None
+    jr = _right_jacobian_fast(rv) * c[:, :, None, None]                 # (R, 4, 3, 3)
+    ss = np.stack([s1, s2, s3], axis=1)                                  # (R, 3, 4)
+    m = ((ss[..., :, None] * ss[..., None, :]).reshape(-1, 3, 16) @ _MT16).reshape(-1, 3, 3, 3)
+    x = np.swapaxes(m, -1, -2) @ jr[:, :3]                               # R(S_k)^T Jr_k
+    jb = np.stack([x[:, 1], x[:, 0] + x[:, 2], jr[:, 3]], axis=1)
+    if vector_part:
+        # d(2 v)/d zeta of Q exp(zeta) is w I + hat(v) (times the sign used above).
+        left = -np.einsum('ijk,rk->rij', _EPS, qe[:, :3])
+        left[:, 0, 0] += qe[:, 3]
+        left[:, 1, 1] += qe[:, 3]
+        left[:, 2, 2] += qe[:, 3]
+        left *= 0.5 * sign[:, :, None]
+    else:
+        left = _jr_pair(err, True)
+    blocks = left[:, None] @ jb
+    return err, blocks
 
 
 class _Rows:
@@ -288,7 +462,9 @@ class InterpolatingSplineSegment(Segment):
         self._qb = np.zeros((cap, 4))        # anchored base rotation per interval
         self._rb = np.zeros((cap, 3, 4))     # rotation basis with Bt_{i+1}(0) removed
         self._pc = np.zeros((cap, 4, 3))     # translation polynomial per interval (in u)
-        self._py = {}
+        self._dinv = np.zeros((cap, 4))      # q_{i+1}^-1 q_i per interval
+        self._dinv[:n - 1] = _qmul(so3.inverse(self._q[1:n]), self._q[:n - 1])
+        self._cols = np.zeros((_N_COLS, cap))  # packed per-interval evaluation table, by column
         self._set_basis(0, n - 1)
         self._solve_all()
         self._tables(0, n - 1)
@@ -297,7 +473,7 @@ class InterpolatingSplineSegment(Segment):
 
     def _grow(self):
         cap = 2 * self._cap
-        for name in ('_t', '_p', '_q', '_basis', '_a', '_e', '_qb', '_rb', '_pc'):
+        for name in ('_t', '_p', '_q', '_basis', '_a', '_e', '_qb', '_rb', '_pc', '_dinv'):
             old = getattr(self, name)
             new = np.zeros((cap,) + old.shape[1:])
             new[:old.shape[0]] = old
@@ -307,6 +483,9 @@ class InterpolatingSplineSegment(Segment):
             new = np.zeros((cap + 1, 3))
             new[:old.shape[0]] = old
             setattr(self, name, new)
+        cols = np.zeros((_N_COLS, cap))
+        cols[:, :self._cols.shape[1]] = self._cols
+        self._cols = cols
         self._cap = cap
 
     def _set_basis(self, i0, i1):
@@ -410,34 +589,12 @@ class InterpolatingSplineSegment(Segment):
         i = rows.interval[kind]
         a = self._a[i]
         e = self._e[i]
-        w1 = self._dr[i]
-        w2 = self._dr[i + 1]
-        w3 = self._dr[i + 2]
-        c = np.stack([-a[:, 1], e[:, 0] - a[:, 0], e[:, 1], e[:, 2]], axis=1)  # (R, 4)
-        rv = np.stack([c[:, 0, None] * w2, c[:, 1, None] * w1, c[:, 2, None] * w2,
-                       c[:, 3, None] * w3], axis=1)  # (R, 4, 3)
-        f = _quat_exp(rv)
-        s3 = f[:, 3]
-        s2 = _qmul(f[:, 2], s3)
-        s1 = _qmul(f[:, 1], s2)
-        prod = _qmul(f[:, 0], s1)
-        q0 = self._q[i]
-        q1 = self._q[i + 1]
-        d_inv = _qmul(so3.inverse(q1), q0)  # D^-1 = q1^-1 q0
-        err = so3.log(_qmul(d_inv, prod))
+        c = np.stack([-a[:, 1], e[:, 0] - a[:, 0], e[:, 1], e[:, 2]], axis=1)
+        w = self._dr[np.stack([i + 1, i, i + 1, i + 2], axis=1)]
+        err, rel_blocks = _relative_rows(c, w, self._dinv[i], jacobian)
         res[kind] = err
         if jacobian:
-            jinv = so3.right_jacobian_inv(err)
-            jr = so3.right_jacobian(rv) * c[:, :, None, None]  # (R, 4, 3, 3)
-            m1 = so3.matrix_from_xyzw_direct(s1)
-            m2 = so3.matrix_from_xyzw_direct(s2)
-            m3 = so3.matrix_from_xyzw_direct(s3)
-            t1 = np.einsum('rba,rbc->rac', m2, jr[:, 1])            # w_{i+1}
-            t2 = (np.einsum('rba,rbc->rac', m1, jr[:, 0])
-                  + np.einsum('rba,rbc->rac', m3, jr[:, 2]))          # w_{i+2}
-            t3 = jr[:, 3]                                             # w_{i+3}
-            jb = np.stack([t1, t2, t3, np.zeros_like(t3)], axis=1)
-            blocks[kind] = np.einsum('rab,rkbc->rkac', jinv, jb)
+            blocks[kind, :3] = rel_blocks
         return res, blocks
 
     # ------------------------------------------------------------------ tables
@@ -456,13 +613,16 @@ class InterpolatingSplineSegment(Segment):
         rb = b.copy()
         rb[:, 0, 0] = 0.0
         self._rb[i0:i1] = rb
-        self._qb[i0:i1] = _qmul(self._q[i0:i1], _quat_exp(-self._a[i0:i1, 1, None]
-                                                          * self._dr[i + 1]))
-        if len(self._py) > PY_CACHE_MAX:
-            self._py.clear()
-        else:
-            for k in [k for k in self._py if k >= i0]:
-                del self._py[k]
+        qb = _qmul(self._q[i0:i1], _quat_exp(-self._a[i0:i1, 1, None] * self._dr[i + 1]))
+        self._qb[i0:i1] = qb
+        cols = self._cols
+        cols[_C_T0, i0:i1] = self._t[i0:i1]
+        cols[_C_IH, i0:i1] = 1.0 / (self._t[i0 + 1:i1 + 1] - self._t[i0:i1])
+        cols[_C_PC:_C_PC + 12, i0:i1] = pc.reshape(-1, 12).T
+        cols[_C_RB:_C_RB + 12, i0:i1] = rb.reshape(-1, 12).T
+        cols[_C_DW:_C_DW + 9, i0:i1] = self._dr[i0:i1 + 2].reshape(-1)[
+            (3 * np.arange(i1 - i0))[:, None] + np.arange(9)].T
+        cols[_C_QB:_C_QB + 4, i0:i1] = qb.T
 
     # ------------------------------------------------------------------ Segment API
 
@@ -498,6 +658,33 @@ class InterpolatingSplineSegment(Segment):
             if order >= 2:
                 acc[sl], alp[sl] = out[4], out[5]
         return p, q, v, w, acc, alp
+
+    def _pose_chunk(self, x):
+        """Poses only, on the packed column table (contiguous component arrays)."""
+        c = np.take(self._cols, self._interval(x), axis=1)
+        u = (x - c[_C_T0]) * c[_C_IH]
+        pc = c[_C_PC:_C_PC + 12]
+        p = np.empty((x.shape[0], 3))
+        for k in range(3):
+            p[:, k] = ((pc[9 + k] * u + pc[6 + k]) * u + pc[3 + k]) * u + pc[k]
+        rb = c[_C_RB:_C_RB + 12]
+        dw = c[_C_DW:_C_DW + 9]
+        qx, qy, qz, qw = c[_C_QB], c[_C_QB + 1], c[_C_QB + 2], c[_C_QB + 3]
+        for k in range(3):
+            beta = ((rb[4 * k + 3] * u + rb[4 * k + 2]) * u + rb[4 * k + 1]) * u + rb[4 * k]
+            rx = beta * dw[3 * k]
+            ry = beta * dw[3 * k + 1]
+            rz = beta * dw[3 * k + 2]
+            th = np.sqrt(rx * rx + ry * ry + rz * rz)
+            half = 0.5 * th
+            sc = np.sin(half) / (th + _TINY)
+            bw = np.cos(half)
+            bx, by, bz = rx * sc, ry * sc, rz * sc
+            qx, qy, qz, qw = (qw * bx + qx * bw + qy * bz - qz * by,
+                              qw * by - qx * bz + qy * bw + qz * bx,
+                              qw * bz + qx * by - qy * bx + qz * bw,
+                              qw * bw - qx * bx - qy * by - qz * bz)
+        return p, np.stack([qx, qy, qz, qw], axis=1)
 
     def _state_chunk(self, x, order):
         i = self._interval(x)
@@ -539,7 +726,15 @@ class InterpolatingSplineSegment(Segment):
         return out
 
     def evaluate(self, t_s):
-        p, q, *_ = self._state(t_s, 0)
+        x = np.asarray(t_s, dtype=np.float64)
+        m = x.shape[0]
+        if m <= EVAL_CHUNK:
+            return self._pose_chunk(x)
+        p = np.empty((m, 3))
+        q = np.empty((m, 4))
+        for s in range(0, m, EVAL_CHUNK):
+            sl = slice(s, min(m, s + EVAL_CHUNK))
+            p[sl], q[sl] = self._pose_chunk(x[sl])
         return p, q
 
     def velocity(self, t_s):
@@ -558,30 +753,18 @@ class InterpolatingSplineSegment(Segment):
             i = self._lo
         elif i > self._n - 2:
             i = self._n - 2
-        c = self._py.get(i)
-        if c is None:
-            c = (tl[i], 1.0 / (tl[i + 1] - tl[i]), self._pc[i].tolist(), self._rb[i].tolist(),
-                 self._dr[i:i + 3].tolist(), self._qb[i].tolist())
-            self._py[i] = c
-        t0, ih, pc, rb, dw, qb = c
+        (t0, ih, p0x, p0y, p0z, p1x, p1y, p1z, p2x, p2y, p2z, p3x, p3y, p3z,
+         a0, a1, a2, a3, b0, b1, b2, b3, c0, c1, c2, c3,
+         w1x, w1y, w1z, w2x, w2y, w2z, w3x, w3y, w3z, x, y, z, w) = self._cols[:, i].tolist()
         u = (t_s - t0) * ih
-        u2 = u * u
-        u3 = u2 * u
-        c0, c1, c2, c3 = pc
-        p = (c0[0] + c1[0] * u + c2[0] * u2 + c3[0] * u3,
-             c0[1] + c1[1] * u + c2[1] * u2 + c3[1] * u3,
-             c0[2] + c1[2] * u + c2[2] * u2 + c3[2] * u3)
-        x, y, z, w = qb
-        for k in range(3):
-            bk = rb[k]
-            beta = bk[0] + bk[1] * u + bk[2] * u2 + bk[3] * u3
-            wx, wy, wz = dw[k]
+        p = (((p3x * u + p2x) * u + p1x) * u + p0x, ((p3y * u + p2y) * u + p1y) * u + p0y,
+             ((p3z * u + p2z) * u + p1z) * u + p0z)
+        for beta, wx, wy, wz in ((((a3 * u + a2) * u + a1) * u + a0, w1x, w1y, w1z),
+                                 (((b3 * u + b2) * u + b1) * u + b0, w2x, w2y, w2z),
+                                 (((c3 * u + c2) * u + c1) * u + c0, w3x, w3y, w3z)):
             rx, ry, rz = beta * wx, beta * wy, beta * wz
             th = math.sqrt(rx * rx + ry * ry + rz * rz)
-            if th < so3.SMALL_ANGLE_RAD:
-                s = 0.5 - th * th / 48.0
-            else:
-                s = math.sin(0.5 * th) / th
+            s = math.sin(0.5 * th) / th if th > 0.0 else 0.5
             bx, by, bz, bw = rx * s, ry * s, rz * s, math.cos(0.5 * th)
             x, y, z, w = (w * bx + x * bw + y * bz - z * by,
                           w * by - x * bz + y * bw + z * bx,
@@ -597,9 +780,15 @@ class InterpolatingSplineSegment(Segment):
         self._p[n] = p_xyz
         self._q[n] = q_xyzw
         self._tl.append(float(t_s))
+        self._dinv[n - 1] = _qmul(so3.inverse(self._q[n]), self._q[n - 1])
         self._n = n = n + 1
         # Basis of the last three intervals changes (the end knot is no longer clamped).
-        self._set_basis(max(0, n - 4), n - 1)
+        tl = self._tl
+        for i in range(max(0, n - 4), n - 1):
+            b = _basis_one([tl[min(max(j, 0), n - 1)] for j in range(i - 2, i + 4)])
+            self._basis[i] = b
+            self._a[i] = [b[0][0], b[1][0], b[2][0]]
+            self._e[i] = [sum(b[0]), sum(b[1]), sum(b[2])]
         self._dp[n] = self._dp[n - 1]
         # Start the new rotation difference where the last relative row, linearised, puts it:
         # a copy of its neighbour can sit in another basin of the nonlinear system.
@@ -616,10 +805,78 @@ class InterpolatingSplineSegment(Segment):
             self._solve(rows, n)
             self._tables(0, n - 1)
             return
-        rows = _Rows(self, first_free - 1, n - 1, self._end_rows(n, False, True),
-                     first_free, n + 1)
-        self._solve(rows, n)
+        self._solve_window(n, first_free)
         self._tables(max(0, first_free - 2), n - 1)
+
+    def _window_layout(self):
+        """Flat indices of the window's dense Jacobian blocks (the layout is fixed by W)."""
+        lay = getattr(self, '_layout', None)
+        if lay is not None:
+            return lay
+        w = self._window
+        r, k, a, b = np.meshgrid(np.arange(w - 1), np.arange(3), np.arange(3), np.arange(3),
+                                 indexing='ij')
+        col = r - 1 + k
+        valid = col >= 0
+        rot_flat = ((3 * r + a) * (3 * w) + 3 * col + b)[valid]
+        r1, k1 = np.meshgrid(np.arange(w - 1), np.arange(3), indexing='ij')
+        col1 = r1 - 1 + k1
+        valid1 = col1 >= 0
+        lin_flat = (r1 * w + col1)[valid1]
+        self._layout = lay = (valid, rot_flat, valid1, lin_flat)
+        return lay
+
+    def _solve_window(self, n, first):
+        """Re-solve the last W differences (columns ``first .. n``), the rest fixed."""
+        w = self._window
+        valid, rot_flat, valid1, lin_flat = self._window_layout()
+        i = np.arange(first - 1, n - 1)  # intervals of the window's relative rows
+        a = self._a[i]
+        e = self._e[i]
+        end = self._end_rows(n, False, True)[0][1]
+        lin = np.stack([e[:, 0] - a[:, 0], e[:, 1] - a[:, 1], e[:, 2]], axis=1)
+        # Translation: one dense solve for the free values.
+        mat = np.zeros((w, w))
+        mat.flat[lin_flat] = lin[valid1]
+        mat[w - 1, w - 4:] = end
+        rhs = np.zeros((w, 3))
+        rhs[:w - 1] = self._p[i + 1] - self._p[i]
+        rhs[0] -= lin[0, 0] * self._dp[first - 1]
+        self._dp[first:n + 1] = np.linalg.solve(mat, rhs)
+        # Rotation: Gauss-Newton; the Jacobian is refreshed only when chord steps stall.
+        c = np.stack([-a[:, 1], e[:, 0] - a[:, 0], e[:, 1], e[:, 2]], axis=1)
+        gather = np.stack([i + 1, i, i + 1, i + 2], axis=1)
+        d_inv = self._dinv[i]
+        # Flat positions of the end row's four diagonal blocks, ordered (block, component).
+        eye_cols = (3 * (w - 1) * 3 * w + 3 * (w - 4) + 3 * np.arange(4)[:, None]
+                    + np.arange(3)[None, :] * (3 * w + 1)).ravel()
+        dr = self._dr
+        lu = None
+        last = math.inf
+        for it in range(GN_MAX_ITERATIONS):
+            fresh = lu is None
+            err, blocks = _relative_rows(c, dr[gather], d_inv, fresh, vector_part=True)
+            res = np.empty((w, 3))
+            res[:w - 1] = err
+            res[w - 1] = end @ dr[n - 3:n + 1]
+            if fresh:
+                jac = np.zeros((3 * w, 3 * w))
+                jac.flat[rot_flat] = blocks[valid]
+                jac.flat[eye_cols] = np.repeat(end, 3)
+                lu = lu_factor(jac, check_finite=False)
+            step = lu_solve(lu, res.reshape(-1), check_finite=False).reshape(w, 3)
+            size = float(np.max(np.abs(step)))
+            if not math.isfinite(size):
+                break
+            dr[first:n + 1] -= step
+            if size < GN_STEP_TOL_RAD:
+                return it + 1
+            if size > GN_REFRESH_RAD or size > 0.5 * last:
+                lu = None  # far from the solution, or the chord step stalled: fresh Jacobian
+            last = size
+        raise ConvergenceError(
+            f'spline rotation append did not converge in {GN_MAX_ITERATIONS} steps (last step '
+            f'{size:.3g} rad, samples {n}, window columns {first}..{n})')
 
     def trim(self, before_s):
         # Keep the bracket holding before_s, and enough history for the append window.
@@ -633,11 +890,12 @@ class InterpolatingSplineSegment(Segment):
         # Shift every per-sample, per-interval and per-difference table down by lo; all indices
         # are relative, and the shifted-out intervals' basis is never recomputed.
         s, n = self._lo, self._n
-        for name in ('_t', '_p', '_q', '_basis', '_a', '_e', '_qb', '_rb', '_pc', '_dp', '_dr'):
+        for name in ('_t', '_p', '_q', '_basis', '_a', '_e', '_qb', '_rb', '_pc', '_dinv', '_dp',
+                     '_dr'):
             arr = getattr(self, name)
             m = n + 1 if name in ('_dp', '_dr') else n
             arr[:m - s] = arr[s:m].copy()
         del self._tl[:s]
-        self._py.clear()
+        self._cols[:, :n - s] = self._cols[:, s:n].copy()
         self._n = n - s
         self._lo = 0
