@@ -66,17 +66,19 @@ def _right_jacobian_inv_apply(phi: np.ndarray, v: np.ndarray) -> np.ndarray:
     return v + 0.5 * pxv + c2[..., None] * np.cross(phi, pxv)
 
 
-def _slerp_moving(a, wa, b, wb, u, du):
+def _slerp_moving(a, wa, b, wb, u, du, with_rate=True):
     """
     ``s = slerp(a, b, u)`` and its body angular velocity when ``a``, ``b``, ``u`` move.
 
     ``wa``, ``wb`` are the body angular velocities of ``a`` and ``b`` (None when constant) and
-    ``du`` the rate of ``u``.
+    ``du`` the rate of ``u``; without ``with_rate`` only ``s`` is computed (rate None).
     """
     d = so3.between(a, b)
     big_l = so3.log(d)
     e = so3.exp(u[:, None] * big_l)
     s = so3.compose(a, e)
+    if not with_rate:
+        return s, None
     rate = du[:, None] * big_l
     omega = np.zeros_like(rate)
     if wa is not None or wb is not None:
@@ -138,13 +140,14 @@ class ShoemakeSegment(Segment):
         q2 = so3.compose(q3, so3.exp(-w_i1 * (h[:, None] / 3.0)))
         u = (x - t[i]) / h
         du = 1.0 / h
-        s01, r01 = _slerp_moving(q0, None, q1, None, u, du)
-        s12, r12 = _slerp_moving(q1, None, q2, None, u, du)
-        s23, r23 = _slerp_moving(q2, None, q3, None, u, du)
-        s012, r012 = _slerp_moving(s01, r01, s12, r12, u, du)
-        s123, r123 = _slerp_moving(s12, r12, s23, r23, u, du)
-        s, r = _slerp_moving(s012, r012, s123, r123, u, du)
-        return s, (r if with_rate else None), i, h
+        k = with_rate
+        s01, r01 = _slerp_moving(q0, None, q1, None, u, du, k)
+        s12, r12 = _slerp_moving(q1, None, q2, None, u, du, k)
+        s23, r23 = _slerp_moving(q2, None, q3, None, u, du, k)
+        s012, r012 = _slerp_moving(s01, r01, s12, r12, u, du, k)
+        s123, r123 = _slerp_moving(s12, r12, s23, r23, u, du, k)
+        s, r = _slerp_moving(s012, r012, s123, r123, u, du, k)
+        return s, r, i, h
 
     def _single(self, n_samples):
         st = self._store

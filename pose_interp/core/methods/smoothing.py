@@ -22,7 +22,8 @@ knot the knot vector continues with the spacing (phantom knots), so the curve co
 
 Spacings chosen from the data: when a spacing is not given, each group picks its own from
 ``SPACING_GRID_FACTORS`` times the median sample interval by 5-fold cross-validation on the
-samples (every fifth sample held out in turn, RMS held-out error). This needs
+samples (every fifth sample held out in turn, RMS held-out error; the grid is walked upwards and
+the walk stops ``CV_PATIENCE`` candidates past both groups' best). This needs
 ``CV_MIN_SAMPLES`` samples; a segment built from fewer (a node that starts from one sample)
 uses ``DEFAULT_SPACING_FACTOR`` times the median interval until appends bring it to
 ``CV_MIN_SAMPLES`` samples, then runs the cross-validation once and refits everything it holds
@@ -59,7 +60,10 @@ from pose_interp.core.methods.bspline_basis import basis_derivatives, cumulative
 from pose_interp.core.methods.cumulative import SampleStore, check_option_keys, cumulative_rotation
 
 #: Candidate spacings for the cross-validation, as multiples of the median sample interval.
-SPACING_GRID_FACTORS = (1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0)
+SPACING_GRID_FACTORS = (1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0)
+#: The search walks the grid upwards and stops once both groups' CV error has risen this many
+#: candidates in a row past their best (the error is unimodal in the spacing in practice).
+CV_PATIENCE = 2
 #: Folds of the cross-validation.
 CV_FOLDS = 5
 #: Samples needed before the spacings are chosen by cross-validation.
@@ -392,6 +396,14 @@ def _fit_position(t, p, spacing):
     return tau, _solve_positions(tau, c, t, p)
 
 
+def _past_best(scores: dict) -> bool:
+    values = [scores[k] for k in sorted(scores)]
+    if len(values) <= CV_PATIENCE:
+        return False
+    best = int(np.argmin(values))
+    return len(values) - 1 - best >= CV_PATIENCE
+
+
 def choose_spacings(t_s, p_xyz, q_xyzw, grid=None):
     """
     Knot spacings for R and p chosen by ``CV_FOLDS``-fold cross-validation over a grid.
@@ -401,7 +413,8 @@ def choose_spacings(t_s, p_xyz, q_xyzw, grid=None):
     t_s, p_xyz, q_xyzw
         Samples (at least ``2 * CV_FOLDS``).
     grid : sequence of float, optional
-        Candidate spacings (s); default ``SPACING_GRID_FACTORS`` times the median interval.
+        Candidate spacings (s); default ``SPACING_GRID_FACTORS`` times the median interval,
+        searched upwards until both errors have risen ``CV_PATIENCE`` times past their best.
 
     Returns
     -------
@@ -416,7 +429,9 @@ def choose_spacings(t_s, p_xyz, q_xyzw, grid=None):
         grid = [f * _median_dt(t) for f in SPACING_GRID_FACTORS]
     fold = np.arange(t.shape[0]) % CV_FOLDS
     scores = {'r': {}, 'p': {}}
-    for spacing in grid:
+    for spacing in sorted(grid):
+        if all(_past_best(scores[g]) for g in ('r', 'p')):
+            break
         err_r = []
         err_p = []
         for f in range(CV_FOLDS):
