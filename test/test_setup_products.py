@@ -11,7 +11,6 @@ import importlib.metadata as metadata
 import importlib.util
 import os
 from pathlib import Path
-import re
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -268,7 +267,8 @@ def test_setup_python_lookup_rejects_a_missing_interpreter():
 def test_interface_build_failure_is_one_line_and_a_log_tail(tmp_path):
     source = tmp_path / 'broken_interfaces'
     (source / 'srv').mkdir(parents=True)
-    (source / 'srv' / 'Broken.srv').write_text('no_such_pkg/NoSuchType thing\n---\nbool ok\n')
+    # An invalid field name fails rosidl's adapter at configure time, before anything compiles.
+    (source / 'srv' / 'Broken.srv').write_text('int32 Bad-Name\n---\nbool ok\n')
     (source / 'CMakeLists.txt').write_text(
         (IFACE_ROOT / 'CMakeLists.txt').read_text()
         .replace('pose_interp_interfaces', 'broken_interfaces')
@@ -284,8 +284,44 @@ def test_interface_build_failure_is_one_line_and_a_log_tail(tmp_path):
         timeout=120)
     assert result.returncode != 0
     lines = result.stderr.splitlines()
-    assert re.match(r'error: broken_interfaces: cmake (configure|build) failed; full log: ',
-                    lines[0]), lines[0]
-    assert len(lines) <= 11
+    assert lines[0].startswith('error: broken_interfaces: cmake configure failed; full log: ')
+    assert lines[1].startswith('  first error: CMake Error')
+    assert len(lines) <= 12
+    assert "'Bad-Name' is an invalid field name" in (build / 'build.log').read_text()
     assert (build / 'build.log').stat().st_size > 0
     assert not (Path(sys.prefix) / 'share' / 'broken_interfaces').exists()
+
+
+def test_pytest_wrapper_treats_no_tests_as_success_and_passes_failures(tmp_path):
+    (tmp_path / 'empty').mkdir()
+    result = subprocess.run(
+        ['bash', str(REPO_ROOT / 'tools' / 'pytest.sh'), sys.executable, '-p', 'no:cacheprovider',
+         str(tmp_path / 'empty')], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert 'no tests were collected (exit 5)' in result.stdout
+
+    failing = tmp_path / 'test_fails.py'
+    failing.write_text('def test_fails():\n    assert 1 == 2\n')
+    result = subprocess.run(
+        ['bash', str(REPO_ROOT / 'tools' / 'pytest.sh'), sys.executable, '-q', '-p',
+         'no:cacheprovider', str(failing)], capture_output=True, text=True, timeout=120,
+        cwd=tmp_path)
+    assert result.returncode == 1
+    assert '1 failed' in result.stdout
+    assert 'error: pytest failed (exit 1)' in result.stderr
+
+
+def test_ros_env_claims_a_domain_keeps_discovery_local_and_passes_the_exit_code():
+    code = ('import os, sys; print(os.environ["ROS_DOMAIN_ID"], '
+            'os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"]); sys.exit(7)')
+    env = {key: value for key, value in os.environ.items()
+           if key not in ('POSE_INTERP_KEEP_DOMAIN', 'ROS_AUTOMATIC_DISCOVERY_RANGE')}
+    result = subprocess.run(
+        [sys.executable, str(REPO_ROOT / 'tools' / 'ros_env.py'), sys.executable, '-c', code],
+        env=env, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 7, result.stderr
+    domain_id, discovery = result.stdout.split()
+    assert 101 <= int(domain_id) <= 232
+    # This session holds its own claim, so the command got another id.
+    assert domain_id != os.environ.get('ROS_DOMAIN_ID')
+    assert discovery == 'LOCALHOST'

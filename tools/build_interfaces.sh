@@ -27,7 +27,10 @@ log=$build/build.log
 : > "$log"
 
 fail() {
+    local first
+    first=$(grep -m 1 -E 'CMake Error|[Ee]rror:' "$log" || true)
     echo "error: $name: $1 failed; full log: $log (last $log_tail_lines lines below)" >&2
+    [ -z "$first" ] || echo "  first error: $first" >&2
     tail -n "$log_tail_lines" "$log" | sed 's/^/    /' >&2
     exit 1
 }
