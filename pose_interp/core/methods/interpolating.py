@@ -77,6 +77,9 @@ GN_STEP_TOL_RAD = 1e-10
 #: (at most GN_MAX_HALVINGS times).
 GN_CHECK_STEP_RAD = 0.05
 GN_MAX_HALVINGS = 8
+#: A fresh-Jacobian step below this (rad) ends the batch solve: the error left is of the order
+#: of its square (the residual's second derivatives are of order one).
+GN_QUADRATIC_STOP_RAD = 1e-7
 #: In the append window, after a step larger than this (rad) the Jacobian is recomputed; below
 #: it the factorised one is reused (chord steps contract by about the step size).
 GN_REFRESH_RAD = 1e-4
@@ -96,6 +99,8 @@ _U_FIT = np.array([0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0])
 _VANDER_INV = np.linalg.inv(np.vander(_U_FIT, 4, increasing=True))
 _VANDER_INV_LIST = _VANDER_INV.tolist()
 _TINY = 1e-300
+# Above this many elements the explicit component product beats the einsum call.
+_QM_EINSUM_MAX = 4096
 
 
 def cumulative_basis(t: np.ndarray, i0: int, i1: int) -> np.ndarray:
@@ -262,6 +267,9 @@ def _right_jacobian_fast(rv):
 
 
 def _qm(a, b):
+    """Hamilton product: one einsum call for small arrays, component arithmetic for large."""
+    if a.size > _QM_EINSUM_MAX or b.size > _QM_EINSUM_MAX:
+        return _qmul(a, b)
     return np.einsum('ijk,...j,...k->...i', _QT, a, b)
 
 
@@ -380,7 +388,8 @@ class _Rows:
             raise AssertionError(f'{self.cols.shape[0]} rows for {nfree} unknowns')
         r = np.arange(self.cols.shape[0])
         self.free = (self.cols >= free_lo) & (self.cols < free_hi)
-        self.free[:, 3] &= ~self.kind  # the padding slot of relative rows is never a column
+        # Slot 3 of relative rows (and of the short end rows of N = 2, 3) is padding.
+        self.free[:, 3] &= self.cols[:, 3] != self.cols[:, 2]
         local = self.cols - free_lo
         off_lo = np.where(self.free, r[:, None] - local, -10**9).max()
         off_hi = np.where(self.free, local - r[:, None], -10**9).max()
@@ -393,24 +402,24 @@ class _Rows:
 def _banded(rows: _Rows, blocks: np.ndarray, bs: int) -> tuple[np.ndarray, int, int]:
     """
     Banded storage of the system whose row r has blocks ``blocks[r, k]`` (bs x bs) at columns
-    ``rows.cols[r, k]``, keeping only free columns.
+    ``rows.cols[r, k]``, keeping only free columns. The scatter indices are cached on ``rows``.
     """
     lower = bs * rows.lower + bs - 1
     upper = bs * rows.upper + bs - 1
     n = rows.cols.shape[0] * bs
-    ab = np.zeros((lower + upper + 1, n))
-    ii = np.arange(bs)
-    for k in range(4):
-        sel = rows.free[:, k]
-        if not np.any(sel):
-            continue
-        r = rows.rows[sel]
-        c = rows.local[sel, k]
-        b = blocks[sel, k].reshape(-1, bs, bs)
-        gi = (bs * r)[:, None, None] + ii[None, :, None]
-        gj = (bs * c)[:, None, None] + ii[None, None, :]
+    cache = rows.__dict__.setdefault('_flat', {})
+    if bs not in cache:
+        ii = np.arange(bs)
+        r = rows.rows[:, None, None, None]
+        c = rows.local[:, :, None, None]
+        gi = bs * r + ii[None, None, :, None]
+        gj = bs * c + ii[None, None, None, :]
         gi, gj = np.broadcast_arrays(gi, gj)
-        ab[upper + gi - gj, gj] += b
+        mask = np.broadcast_to(rows.free[:, :, None, None], gi.shape)
+        cache[bs] = (((upper + gi - gj) * n + gj)[mask], mask)
+    flat, mask = cache[bs]
+    ab = np.zeros((lower + upper + 1, n))
+    ab.flat[flat] = np.broadcast_to(blocks, mask.shape)[mask]
     return ab, lower, upper
 
 
@@ -537,12 +546,17 @@ class InterpolatingSplineSegment(Segment):
     def _solve(self, rows: _Rows, n: int):
         """Solve translation (one banded step) and rotation (Gauss-Newton) over ``rows``."""
         f0, f1 = rows.free_lo, rows.free_hi
-        # Translation: residual at the current values, one linear correction.
-        res = self._residual_p(rows)
-        blocks = rows.coef[:, :, None, None]
-        ab, lo, up = _banded(rows, blocks, 1)
-        self._dp[f0:f1] -= solve_banded((lo, up), ab, res, check_finite=False)
-        # Rotation: Gauss-Newton.
+        # Translation, and the rotation's starting point: the same linear system (the
+        # Jacobian at w = 0), right-hand sides p_{i+1} - p_i and log(q_i^-1 q_{i+1}).
+        ab, lo, up = _banded(rows, rows.coef[:, :, None, None], 1)
+        rhs = np.zeros((rows.cols.shape[0], 6))
+        i = rows.interval[rows.kind]
+        rhs[rows.kind, :3] = self._p[i + 1] - self._p[i]
+        rhs[rows.kind, 3:] = -so3.log(self._dinv[i])
+        sol = solve_banded((lo, up), ab, rhs, check_finite=False)
+        self._dp[f0:f1] = sol[:, :3]
+        self._dr[f0:f1] = sol[:, 3:]
+        # Rotation: Gauss-Newton from there.
         res, blocks = self._residual_r(rows, jacobian=True)
         for it in range(GN_MAX_ITERATIONS):
             ab, lo, up = _banded(rows, blocks, 3)
@@ -551,7 +565,8 @@ class InterpolatingSplineSegment(Segment):
             size = float(np.max(np.abs(step)))
             if not math.isfinite(size):
                 break
-            if size < GN_STEP_TOL_RAD:
+            if size < GN_QUADRATIC_STOP_RAD:
+                # A full Gauss-Newton step this small leaves an error of order its square.
                 self._dr[f0:f1] -= step
                 return it + 1
             # Large steps are checked (and halved) so the solver cannot jump to another root.
