@@ -100,7 +100,12 @@ tf2_msgs_needs_fallback() {
     if [ -f "$share" ] && grep -q 'Minimal fallback of tf2_msgs' "$share"; then
         return 0  # ours: rebuild it (its sources changed, or the venv was refilled)
     fi
-    ! (cd / && "$venv/bin/python" -c 'import tf2_msgs.msg' >/dev/null 2>&1)
+    ! (cd / && clean_env "$venv/bin/python" -c 'import tf2_msgs.msg' >/dev/null 2>&1)
+}
+
+# The venv must work on its own: no sourced ROS setup, no bootstrapper state of a parent process.
+clean_env() {
+    env -u PYTHONPATH -u AMENT_PREFIX_PATH -u LD_LIBRARY_PATH -u _ROS_WHEELS_BOOTSTRAP_COMPLETE "$@"
 }
 
 case $step in
@@ -140,8 +145,7 @@ case $step in
         done
         ;;
     check)
-        (cd / && env -u PYTHONPATH -u AMENT_PREFIX_PATH -u LD_LIBRARY_PATH \
-            -u _ROS_WHEELS_BOOTSTRAP_COMPLETE "$venv/bin/python" -c \
+        (cd / && clean_env "$venv/bin/python" -c \
             'import rclpy, pose_interp_interfaces.srv, tf2_msgs.msg, pose_interp') \
             > "$logs/check.log" 2>&1 || die 'the venv cannot import rclpy, pose_interp_interfaces.srv, tf2_msgs.msg, pose_interp' "$logs/check.log"
         for script in pose_interp_node pose-interp; do
