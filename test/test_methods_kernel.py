@@ -136,3 +136,16 @@ def test_non_uniform_tangents_follow_a_dropout_better_than_index_ones():
     pu, _ = KernelCubicSegment(idx, p, q).evaluate(x_idx)
     err_index = np.max(np.linalg.norm(pu - np.stack([np.sin(x), np.cos(x), x], 1), axis=1))
     assert err_time < 0.5 * err_index
+
+
+@pytest.mark.parametrize('cls', [KernelCubicSegment, KernelQuarticSegment])
+@pytest.mark.parametrize('n', [2, 3, 4, 30])
+def test_scalar_fast_path_equals_the_vector_path(cls, n, rng):
+    t, p, q = _samples(rng, n)
+    seg = cls(t, p, q)
+    x = np.concatenate([t, rng.uniform(t[0], t[-1], 100)])
+    pv, qv = seg.evaluate(x)
+    for k, xk in enumerate(x):
+        p1, q1 = seg.evaluate_one(float(xk))
+        assert np.max(np.abs(np.array(p1) - pv[k])) < 1e-12
+        assert np.max(np.abs(np.array(q1) - qv[k])) < 1e-12

@@ -26,11 +26,14 @@ of every interior sample (``s`` the chord slopes), hence C2; C1 needs only the s
 The weights are linear in the samples and sum to one, so they are used in cumulative form on
 SO(3) with increments ``log(q_k-1^-1 q_k)`` (``cumulative.cumulative_rotation``) and as a plain
 weighted sum on R^3. A bracket uses samples ``i-1 .. i+2`` only: append and trim are O(1).
-Velocity and acceleration are analytic. For ``kernel-cubic`` the acceleration is piecewise
+``evaluate_one`` is a plain-Python scalar path (about 10 us per pose) giving the same values as
+``evaluate`` to rounding. Velocity and acceleration are analytic. For ``kernel-cubic`` the acceleration is piecewise
 (continuous inside brackets, it jumps at the samples); for ``kernel-quartic`` it is continuous.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -130,8 +133,106 @@ def hermite_weights(t: np.ndarray, x: np.ndarray, quartic: bool, n_derivatives: 
     return i, out
 
 
+# Below this angle (rad) the scalar exp uses its series (as so3.exp does).
+_SMALL_ANGLE_RAD = 1e-6
+
+
+def _exp_tuple(x, y, z):
+    angle = math.sqrt(x * x + y * y + z * z)
+    if angle < _SMALL_ANGLE_RAD:
+        k = 0.5 - angle * angle / 48.0
+    else:
+        k = math.sin(0.5 * angle) / angle
+    return (x * k, y * k, z * k, math.cos(0.5 * angle))
+
+
+def _compose_tuple(a, b):
+    x1, y1, z1, w1 = a
+    x2, y2, z2, w2 = b
+    return (w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2)
+
+
+def _weights_one(t, n, i, x, quartic):
+    """Scalar ``hermite_weights``: the four weights of samples ``i-1 .. i+2`` at ``x``."""
+    t0 = t[i]
+    t1 = t[i + 1]
+    h = t1 - t0
+    has_left = i >= 1
+    has_right = i + 2 <= n - 1
+    hm = t0 - t[i - 1] if has_left else h
+    hp = t[i + 2] - t1 if has_right else h
+    slope = (0.0, -1.0 / h, 1.0 / h, 0.0)
+    left = (-h / (hm * (hm + h)), h / (hm * (hm + h)) - hm / (h * (hm + h)),
+            hm / (h * (hm + h)), 0.0)
+    right = (0.0, -hp / (h * (h + hp)), hp / (h * (h + hp)) - h / (hp * (h + hp)),
+             h / (hp * (h + hp)))
+    if has_left:
+        m0 = left
+    elif has_right:
+        m0 = tuple(2.0 * a - b for a, b in zip(slope, right))
+    else:
+        m0 = slope
+    if has_right:
+        m1 = right
+    elif has_left:
+        m1 = tuple(2.0 * a - b for a, b in zip(slope, left))
+    else:
+        m1 = slope
+    u = (x - t0) / h
+    u2 = u * u
+    u3 = u2 * u
+    b00 = 2 * u3 - 3 * u2 + 1
+    b10 = (u3 - 2 * u2 + u) * h
+    b01 = -2 * u3 + 3 * u2
+    b11 = (u3 - u2) * h
+    bump = (u2 - 2 * u3 + u2 * u2) * h if quartic else 0.0
+    w = [b10 * m0[c] + b11 * m1[c] + bump * (m1[c] - m0[c]) for c in range(4)]
+    w[1] += b00
+    w[2] += b01
+    return w
+
+
 class _KernelSegment(CumulativeFormSegment):
     _quartic = False
+
+    def evaluate_one(self, t_s: float):
+        """Scalar fast path: ``(p (3-tuple), q (4-tuple))`` in plain Python, same values."""
+        st = self._store
+        n = len(st)
+        if n == 1:
+            return tuple(st.p[0].tolist()), tuple(st.q[0].tolist())
+        t = st.t
+        x = float(t_s)
+        i = min(max(int(np.searchsorted(t, x, side='right')) - 1, 0), n - 2)
+        lo = max(i - 2, 0)
+        tt = t[lo:i + 3].tolist()
+        w = _weights_one(tt, min(n, lo + len(tt)) - lo, i - lo, x, self._quartic)
+        if i == 0:
+            w = w[1:] + [0.0]
+        b = max(i - 1, 0)
+        hi = min(b + 4, n)
+        pp = st.p[b:hi].tolist()
+        ww = st.w[b:hi].tolist()
+        qq = st.q[b].tolist()
+        px = py = pz = 0.0
+        for c in range(hi - b):
+            px += w[c] * pp[c][0]
+            py += w[c] * pp[c][1]
+            pz += w[c] * pp[c][2]
+        q = tuple(qq)
+        tail = 0.0
+        cum = [0.0] * 4
+        for c in range(3, -1, -1):
+            tail += w[c]
+            cum[c] = tail
+        for j in range(1, hi - b):
+            wx, wy, wz = ww[j]
+            k = cum[j]
+            q = _compose_tuple(q, _exp_tuple(k * wx, k * wy, k * wz))
+        return (px, py, pz), q
 
     def __init__(self, t_s, p_xyz, q_xyzw, **options):
         check_option_keys(self.name, options, ())
