@@ -296,3 +296,29 @@ def test_write_failure_leaves_nothing(tmp_path):
     assert os.listdir(tmp_path) == []
     with pytest.raises(InputFileError, match='does not exist'):
         write_tum(tmp_path / 'no' / 'x.txt', t, np.zeros((2, 3)), np.zeros((2, 4)))
+
+
+def test_vectorised_stamp_parse_agrees_with_scalar(rng):
+    from pose_interp.io.stamps import fast_ns_from_tokens
+
+    digits = '0123456789'
+    tokens = []
+    for _ in range(3000):
+        head = ''.join(rng.choice(list(digits), rng.integers(0, 21)))
+        frac = ''.join(rng.choice(list(digits), rng.integers(0, 12)))
+        sign = rng.choice(['', '-', '+'])
+        dot = rng.choice(['.', '', '.'])
+        extra = rng.choice(['', '', '', 'e3', 'x', ' ', '.1'])
+        tokens.append(f'{sign}{head}{dot}{frac}{extra}')
+    tokens += ['9223372036854775807', '9223372036854775808', '-9223372036854775808', '.', '-']
+    for integer_is_ns, scalar in ((True, ns_from_stamp_token), (False, ns_from_seconds_text)):
+        ns, slow = fast_ns_from_tokens(tokens, integer_is_ns=integer_is_ns)
+        fast = np.setdiff1d(np.arange(len(tokens)), slow)
+        assert fast.size > 500  # the vectorised path did real work
+        for i in fast.tolist():
+            assert ns[i] == scalar(tokens[i]), tokens[i]
+        for i in slow.tolist()[:500]:
+            try:
+                scalar(tokens[i])
+            except ValueError:
+                pass

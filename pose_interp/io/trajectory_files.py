@@ -31,7 +31,12 @@ import numpy as np
 from pose_interp.core import so3
 from pose_interp.core.errors import ShapeError
 from pose_interp.io.errors import InputFileError, OutputExistsError, StampOrderWarning
-from pose_interp.io.stamps import NS_PER_S, ns_from_seconds_text, read_stamps_file
+from pose_interp.io.stamps import (
+    NS_PER_S,
+    fast_ns_from_tokens,
+    ns_from_seconds_text,
+    read_stamps_file,
+)
 
 FORMATS = ('tum', 'euroc', 'kitti')
 ORDERS = ('sort', 'strict', 'keep')
@@ -198,10 +203,15 @@ def _check_poses(numbers: np.ndarray, p_xyz: np.ndarray, q_xyzw: np.ndarray, goo
 
 def _stamps_from_text(stamps: list[str], numbers: np.ndarray, good: np.ndarray,
                       checker: _RowChecker, seconds: bool) -> np.ndarray:
-    out = np.zeros(len(stamps), dtype=np.int64)
-    for i, token in enumerate(stamps):
+    if seconds:
+        out, slow = fast_ns_from_tokens(stamps, integer_is_ns=False)
+    else:
+        out = np.zeros(len(stamps), dtype=np.int64)
+        slow = np.arange(len(stamps))
+    for i in slow.tolist():
         if not good[i]:
             continue
+        token = stamps[i]
         try:
             if seconds:
                 out[i] = ns_from_seconds_text(token)
