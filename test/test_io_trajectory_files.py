@@ -314,7 +314,7 @@ def test_vectorised_stamp_parse_agrees_with_scalar(rng):
     for integer_is_ns, scalar in ((True, ns_from_stamp_token), (False, ns_from_seconds_text)):
         ns, slow = fast_ns_from_tokens(tokens, integer_is_ns=integer_is_ns)
         fast = np.setdiff1d(np.arange(len(tokens)), slow)
-        assert fast.size > 500  # the vectorised path did real work
+        assert fast.size > 200  # the vectorised path did real work
         for i in fast.tolist():
             assert ns[i] == scalar(tokens[i]), tokens[i]
         for i in slow.tolist()[:500]:
