@@ -40,30 +40,16 @@ from pose_interp.core.methods.kernel import _tangent_rows, hermite_weights
 
 #: Central-difference step for the angular acceleration, as a fraction of the bracket length.
 ALPHA_STEP_FRACTION = 1e-4
-# Below this angle (rad) the Jacobian coefficients use their series.
-_SERIES_BELOW_RAD = 1e-4
 
 
 def _right_jacobian_apply(phi: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``J_r(phi) v`` with ``exp(phi + d) = exp(phi) exp(J_r(phi) d)`` to first order."""
-    theta = np.linalg.norm(phi, axis=-1)
-    small = theta < _SERIES_BELOW_RAD
-    th = np.where(small, 1.0, theta)
-    c1 = np.where(small, 0.5 - theta ** 2 / 24.0, (1.0 - np.cos(th)) / th ** 2)
-    c2 = np.where(small, 1.0 / 6.0 - theta ** 2 / 120.0, (th - np.sin(th)) / th ** 3)
-    pxv = np.cross(phi, v)
-    return v - c1[..., None] * pxv + c2[..., None] * np.cross(phi, pxv)
+    return np.einsum('...ij,...j->...i', so3.right_jacobian(phi), v)
 
 
 def _right_jacobian_inv_apply(phi: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``J_r(phi)^-1 v``."""
-    theta = np.linalg.norm(phi, axis=-1)
-    small = theta < _SERIES_BELOW_RAD
-    th = np.where(small, 1.0, theta)
-    c2 = np.where(small, 1.0 / 12.0 + theta ** 2 / 720.0,
-                  1.0 / th ** 2 - (1.0 + np.cos(th)) / (2.0 * th * np.sin(th)))
-    pxv = np.cross(phi, v)
-    return v + 0.5 * pxv + c2[..., None] * np.cross(phi, pxv)
+    return np.einsum('...ij,...j->...i', so3.right_jacobian_inv(phi), v)
 
 
 def _slerp_moving(a, wa, b, wb, u, du, with_rate=True):

@@ -172,20 +172,10 @@ def _banded_add(ab: np.ndarray, first_param: np.ndarray, blocks: np.ndarray) -> 
 
 def _jr_matrices(phi: np.ndarray):
     """Right Jacobian ``J_r``, its inverse, and ``J_l^-1 = J_r^-1(-phi)``, shapes (M, 3, 3)."""
-    theta = np.linalg.norm(phi, axis=-1)
-    small = theta < 1e-4
-    th = np.where(small, 1.0, theta)
-    c1 = np.where(small, 0.5 - theta ** 2 / 24.0, (1.0 - np.cos(th)) / th ** 2)
-    c2 = np.where(small, 1.0 / 6.0 - theta ** 2 / 120.0, (th - np.sin(th)) / th ** 3)
-    c3 = np.where(small, 1.0 / 12.0 + theta ** 2 / 720.0,
-                  1.0 / th ** 2 - (1.0 + np.cos(th)) / (2.0 * th * np.sin(th)))
-    k = so3.hat(phi)
-    k2 = k @ k
-    eye = np.eye(3)
-    jr = eye - c1[..., None, None] * k + c2[..., None, None] * k2
-    jr_inv = eye + 0.5 * k + c3[..., None, None] * k2
-    jl_inv = eye - 0.5 * k + c3[..., None, None] * k2
-    return jr, jr_inv, jl_inv
+    jr_inv = so3.right_jacobian_inv(phi)
+    # J_r^-1(-phi) differs from J_r^-1(phi) only in the sign of the hat(phi) term.
+    jl_inv = jr_inv - so3.hat(phi)
+    return so3.right_jacobian(phi), jr_inv, jl_inv
 
 
 class _RotationFit:
@@ -216,7 +206,7 @@ class _RotationFit:
         if not with_jacobian:
             return res, None
         m = base.shape[0]
-        mats_a = so3.matrix_from_xyzw(a)
+        mats_a = so3.matrix_from_xyzw_direct(a)
         # tail[j] = (A_j+1 ... A_3)^T, tail[3] = I.
         tail = [None] * (_DEGREE + 1)
         tail[_DEGREE] = np.broadcast_to(np.eye(3), (m, 3, 3))
