@@ -1,0 +1,279 @@
+"""PoseSpline: validation, statuses, gaps, extrapolation, shapes, appends, trims, frames."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pose_interp.core import so3
+from pose_interp.core.errors import (
+    ConfigError, InvalidPositionError, InvalidQuaternionError, NonMonotonicTimeError, ShapeError)
+from pose_interp.core.spline import GAP_ESTIMATE_SAMPLES, PoseSpline
+from pose_interp.core.status import EXTRAPOLATED, IN_GAP, NO_DATA, OK, OUT_OF_RANGE
+
+EPOCH_NS = 1_700_000_000_000_000_000
+STEP_NS = 100_000_000
+
+
+def _grid(first_ns, last_ns, count):
+    """Integer stamps from first to last inclusive (float linspace loses ns at epoch times)."""
+    first_ns, last_ns = int(first_ns), int(last_ns)
+    return first_ns + (np.arange(count, dtype=np.int64) * (last_ns - first_ns)) // (count - 1)
+
+
+def _samples(rng, n=60, gap_at=None, gap_ns=3_000_000_000, rot_scale=0.2):
+    t = EPOCH_NS + np.cumsum(rng.integers(STEP_NS - 20_000_000, STEP_NS + 20_000_000, n))
+    if gap_at is not None:
+        t[gap_at:] += gap_ns
+    p = np.cumsum(rng.normal(scale=0.05, size=(n, 3)), axis=0)
+    q = so3.exp(np.cumsum(rng.normal(scale=rot_scale, size=(n, 3)), axis=0))
+    return t.astype(np.int64), p, q
+
+
+@pytest.mark.parametrize('method', ['linear', 'spline'])
+def test_statuses_inside_gap_and_outside(rng, method):
+    t, p, q = _samples(rng, gap_at=30)
+    s = PoseSpline(t, p, q, method=method)
+    assert len(s.runs_ns) == 2
+    stamps = np.array([t[0] - 1, t[0], (t[3] + t[4]) // 2, (t[29] + t[30]) // 2, t[45],
+                       t[-1], t[-1] + 1])
+    status = s.status(stamps)
+    assert status.tolist() == [OUT_OF_RANGE, OK, OK, IN_GAP, OK, OK, OUT_OF_RANGE]
+    pos, rot = s.evaluate(stamps)
+    bad = status != OK
+    assert np.all(np.isnan(pos[bad])) and np.all(np.isnan(rot[bad]))
+    assert np.all(np.isfinite(pos[~bad])) and np.all(np.isfinite(rot[~bad]))
+    v, w = s.velocity(stamps)
+    assert np.all(np.isnan(v[bad])) and np.all(np.isfinite(w[~bad]))
+
+
+def test_empty_spline_is_no_data_and_fills_by_append(rng):
+    s = PoseSpline(method='spline')
+    assert s.n_samples == 0 and s.span_ns == 0
+    assert s.status(123) == NO_DATA
+    pos, rot = s.evaluate(np.array([1, 2], dtype=np.int64))
+    assert pos.shape == (2, 3) and np.all(np.isnan(pos)) and np.all(np.isnan(rot))
+    t, p, q = _samples(rng, n=5)
+    for i in range(5):
+        s.append(t[i], p[i], q[i])
+    assert s.n_samples == 5 and s.status(int(t[2])) == OK
+    assert s.origin_ns == int(t[0]) and s.span_ns == int(t[-1] - t[0])
+
+
+def test_extrapolation_policies(rng):
+    t, p, q = _samples(rng, n=20)
+    dt_ns = 50_000_000
+    after = np.array([t[-1] + dt_ns, t[-1] + 300_000_000], dtype=np.int64)
+    none = PoseSpline(t, p, q, method='linear')
+    assert none.status(after).tolist() == [OUT_OF_RANGE, OUT_OF_RANGE]
+    hold = PoseSpline(t, p, q, method='linear', extrapolation='hold', max_extrapolation_s=0.1)
+    assert hold.status(after).tolist() == [EXTRAPOLATED, OUT_OF_RANGE]
+    pos, rot = hold.evaluate(int(after[0]))
+    np.testing.assert_allclose(pos, p[-1])
+    assert so3.angle_between(rot, q[-1]) < 1e-12
+    v, w = hold.velocity(int(after[0]))
+    np.testing.assert_array_equal(v, 0.0)
+    lin = PoseSpline(t, p, q, method='linear', extrapolation='linear', max_extrapolation_s=0.1)
+    pos, rot = lin.evaluate(int(after[0]))
+    h = (t[-1] - t[-2]) / 1e9
+    v_last = (p[-1] - p[-2]) / h
+    np.testing.assert_allclose(pos, p[-1] + v_last * dt_ns / 1e9, atol=1e-12)
+    w_body = so3.log(so3.between(q[-2], q[-1])) / h
+    expected = so3.compose(q[-1], so3.exp(w_body * dt_ns / 1e9))
+    assert so3.angle_between(rot, expected) < 1e-12
+    before = lin.status(int(t[0]) - dt_ns)
+    assert before == EXTRAPOLATED
+
+
+def test_validation_errors_name_the_values(rng):
+    t, p, q = _samples(rng, n=6)
+    t_bad = t.copy()
+    t_bad[3] = t_bad[2]
+    with pytest.raises(NonMonotonicTimeError, match=rf't_ns\[3\] = {t_bad[3]}.*t_ns\[2\]'):
+        PoseSpline(t_bad, p, q)
+    p_bad = p.copy()
+    p_bad[4, 1] = np.nan
+    with pytest.raises(InvalidPositionError, match=r'p_xyz\[4\]'):
+        PoseSpline(t, p_bad, q)
+    q_bad = q.copy()
+    q_bad[2] = 0.0
+    with pytest.raises(InvalidQuaternionError, match=r'q_xyzw\[2\]'):
+        PoseSpline(t, p, q_bad)
+    with pytest.raises(ShapeError, match='integer nanoseconds'):
+        PoseSpline(t.astype(float), p, q)
+    with pytest.raises(ShapeError, match=r'\(6, 3\)'):
+        PoseSpline(t, p[:, :2], q)
+    with pytest.raises(ConfigError, match='known methods: linear, spline'):
+        PoseSpline(t, p, q, method='cubic-magic')
+    with pytest.raises(ConfigError, match='extrapolation'):
+        PoseSpline(t, p, q, extrapolation='far')
+    with pytest.raises(ConfigError, match='max_gap_s'):
+        PoseSpline(t, p, q, max_gap_s=-1.0)
+    s = PoseSpline(t, p, q, method='linear')
+    with pytest.raises(NonMonotonicTimeError, match=rf'not later than t_ns\[5\] = {t[-1]}'):
+        s.append(int(t[-1]), p[-1], q[-1])
+    assert s.n_samples == 6
+    with pytest.raises(InvalidQuaternionError, match=r'q_xyzw\[6\]'):
+        s.append(int(t[-1]) + 1, p[-1], [0.0, 0.0, 0.0, 2.0])
+    assert s.n_samples == 6
+
+
+@pytest.mark.parametrize('method', ['linear', 'spline'])
+def test_scalar_and_array_shapes(rng, method):
+    t, p, q = _samples(rng, n=10)
+    s = PoseSpline(t, p, q, method=method)
+    stamp = int((t[4] + t[5]) // 2)
+    pos, rot = s.evaluate(stamp)
+    assert pos.shape == (3,) and rot.shape == (4,)
+    pos_a, rot_a = s.evaluate(np.array([stamp]))
+    assert pos_a.shape == (1, 3) and rot_a.shape == (1, 4)
+    np.testing.assert_allclose(pos, pos_a[0], atol=1e-13)
+    np.testing.assert_allclose(rot, rot_a[0], atol=1e-13)
+    assert isinstance(s.status(stamp), int)
+    assert s.status(np.array([stamp])).shape == (1,)
+    for fn in (s.velocity, s.acceleration):
+        lin, ang = fn(stamp)
+        assert lin.shape == (3,) and ang.shape == (3,)
+        lin, ang = fn(np.array([stamp, stamp]))
+        assert lin.shape == (2, 3)
+    # The scalar fast path agrees with the array path off the sample stamps, too.
+    many = _grid(t[0], t[-1], 37)
+    pos_a, rot_a = s.evaluate(many)
+    for k, stamp in enumerate(many):
+        pos, rot = s.evaluate(int(stamp))
+        np.testing.assert_allclose(pos, pos_a[k], atol=1e-12)
+        assert so3.angle_between(rot, rot_a[k]) < 1e-12
+
+
+@pytest.mark.parametrize('method', ['linear', 'spline'])
+def test_append_equals_batch(rng, method):
+    t, p, q = _samples(rng, n=140, gap_at=100)
+    # Give some quaternions the other sign: appends must make them continuous like the batch.
+    q[::7] *= -1.0
+    batch = PoseSpline(t, p, q, method=method)
+    one = PoseSpline(method=method)
+    for i in range(t.shape[0]):
+        one.append(int(t[i]), p[i], q[i])
+    chunks = PoseSpline(t[:30], p[:30], q[:30], method=method)
+    chunks.append(t[30:33], p[30:33], q[30:33])
+    chunks.append(t[33:], p[33:], q[33:])
+    assert one.runs_ns == batch.runs_ns == chunks.runs_ns
+    stamps = _grid(t[0], t[-1], 3001)
+    pb, qb = batch.evaluate(stamps)
+    ok = batch.status(stamps) == OK
+    for other in (one, chunks):
+        po, qo = other.evaluate(stamps)
+        np.testing.assert_array_equal(other.status(stamps), batch.status(stamps))
+        assert np.max(np.abs(po[ok] - pb[ok])) < 1e-9
+        assert np.max(so3.angle_between(qo[ok], qb[ok])) < 1e-9
+        vo, wo = other.velocity(stamps[ok])
+        vb, wb = batch.velocity(stamps[ok])
+        assert np.max(np.abs(wo - wb)) < 1e-6 * max(1.0, np.max(np.abs(wb)))
+
+
+def test_default_gap_threshold_is_frozen_after_the_first_samples(rng):
+    t, p, q = _samples(rng, n=GAP_ESTIMATE_SAMPLES + 40)
+    head = t[:GAP_ESTIMATE_SAMPLES]
+    expected_ns = round(10.0 * float(np.median(np.diff(head))))
+    s = PoseSpline(t, p, q, method='linear')
+    assert s.max_gap_s == pytest.approx(expected_ns / 1e9, abs=1e-9)
+    # Later, sparser samples do not move it: a 2 s bracket is a gap.
+    s.append(int(t[-1]) + 2_000_000_000, p[-1], q[-1])
+    assert s.max_gap_s == pytest.approx(expected_ns / 1e9, abs=1e-9)
+    assert len(s.runs_ns) == 2
+    explicit = PoseSpline(t, p, q, method='linear', max_gap_s=5.0)
+    explicit.append(int(t[-1]) + 2_000_000_000, p[-1], q[-1])
+    assert len(explicit.runs_ns) == 1
+
+
+@pytest.mark.parametrize('method', ['linear', 'spline'])
+def test_trim_keeps_later_poses(rng, method):
+    t, p, q = _samples(rng, n=120)
+    full = PoseSpline(t, p, q, method=method)
+    s = PoseSpline(t, p, q, method=method)
+    cut = int(t[70]) + 5
+    s.trim(cut)
+    assert s.start_ns == int(t[70]) and s.n_samples == 50
+    assert s.status(int(t[69])) == OUT_OF_RANGE
+    stamps = _grid(t[70], t[-1], 501)
+    p1, q1 = s.evaluate(stamps)
+    p0, q0 = full.evaluate(stamps)
+    assert np.max(np.abs(p1 - p0)) < 1e-12
+    assert np.max(so3.angle_between(q1, q0)) < 1e-12
+    # Appends after a trim still match a batch built over everything.
+    t2, p2, q2 = _samples(rng, n=20)
+    t2 = t2 - t2[0] + t[-1] + STEP_NS
+    p2 += p[-1]
+    q2 = so3.compose(q[-1], so3.between(q2[0], q2))
+    for i in range(20):
+        s.append(int(t2[i]), p2[i], q2[i])
+    ref = PoseSpline(np.concatenate([t, t2]), np.concatenate([p, p2]),
+                     np.concatenate([q, q2]), method=method)
+    stamps = _grid(t[80], t2[-1], 501)
+    pa, qa = s.evaluate(stamps)
+    pr, qr = ref.evaluate(stamps)
+    assert np.max(np.abs(pa - pr)) < 1e-9
+    assert np.max(so3.angle_between(qa, qr)) < 1e-9
+
+
+def test_antipodal_inputs_give_the_same_curve(rng):
+    t, p, q = _samples(rng, n=30)
+    flipped = q.copy()
+    flipped[rng.random(30) < 0.5] *= -1.0
+    a = PoseSpline(t, p, q)
+    b = PoseSpline(t, p, flipped)
+    stamps = _grid(t[0], t[-1], 400)
+    assert np.max(so3.angle_between(a.evaluate(stamps)[1], b.evaluate(stamps)[1])) < 1e-12
+
+
+@pytest.mark.parametrize('method', ['linear', 'spline'])
+def test_near_pi_steps(rng, method):
+    # Consecutive samples almost half a turn apart about changing axes.
+    n = 12
+    t = EPOCH_NS + np.arange(n, dtype=np.int64) * STEP_NS
+    axes = rng.normal(size=(n, 3)) * 0.05 + np.array([0.0, 0.0, 1.0])
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    steps = so3.exp(axes * (np.pi - 1e-3))
+    q = np.empty((n, 4))
+    q[0] = [0.0, 0.0, 0.0, 1.0]
+    for i in range(1, n):
+        q[i] = so3.compose(q[i - 1], steps[i])
+    p = np.zeros((n, 3))
+    s = PoseSpline(t, p, q, method=method)
+    _, qk = s.evaluate(t)
+    assert np.max(so3.angle_between(qk, q)) < 1e-9
+    stamps = _grid(t[0], t[-1], 200)
+    _, qs = s.evaluate(stamps)
+    assert np.all(np.isfinite(qs))
+    np.testing.assert_allclose(np.linalg.norm(qs, axis=1), 1.0, atol=1e-12)
+
+
+def test_velocity_frames(rng):
+    t, p, q = _samples(rng, n=30)
+    s = PoseSpline(t, p, q)
+    stamps = _grid(t[2], t[-3], 50)
+    v_par, w_par = s.velocity(stamps)
+    v_ch, w_ch = s.velocity(stamps, frame='child')
+    _, rot = s.evaluate(stamps)
+    np.testing.assert_allclose(so3.rotate(rot, v_ch), v_par, atol=1e-10)
+    np.testing.assert_allclose(so3.rotate(rot, w_ch), w_par, atol=1e-10)
+    a_par, al_par = s.acceleration(stamps)
+    a_ch, al_ch = s.acceleration(stamps, frame='child')
+    np.testing.assert_allclose(so3.rotate(rot, a_ch), a_par, atol=1e-9)
+    np.testing.assert_allclose(so3.rotate(rot, al_ch), al_par, atol=1e-9)
+    with pytest.raises(ConfigError, match='frame'):
+        s.velocity(stamps, frame='world')
+
+
+def test_single_sample_runs(rng):
+    t, p, q = _samples(rng, n=20)
+    t[10:] += 5_000_000_000
+    t[11:] += 5_000_000_000  # sample 10 alone between two gaps
+    exact = PoseSpline(t, p, q, method='linear')
+    assert exact.status(int(t[10])) == OK
+    assert exact.status(int(t[10]) + 1) == IN_GAP
+    np.testing.assert_allclose(exact.evaluate(int(t[10]))[0], p[10])
+    dropped = PoseSpline(t, p, q, method='linear', single_sample_runs='drop')
+    assert dropped.status(int(t[10])) == IN_GAP
+    with pytest.raises(ConfigError, match='single_sample_runs'):
+        PoseSpline(t, p, q, single_sample_runs='keep')
