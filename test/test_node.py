@@ -181,6 +181,11 @@ def test_statuses_at_gaps_outside_and_before_data(make_harness):
     assert np.all(np.isnan(p_n[1])) and np.all(np.isnan(p_n[2]))   # never invented
     assert np.allclose(p_n[3], p[0]) and np.allclose(p_n[4], p2[-1])  # hold
     assert 'IN_GAP: 1' in response.message and 'OUT_OF_RANGE: 2' in response.message
+    # one stamp per call (the node's scalar path) gives the same answers
+    for i, stamp in enumerate(stamps):
+        p_1, _, status_1, _ = h.client.get_pose_arrays('a', [stamp])
+        assert status_1[0] == status[i]
+        assert np.array_equal(p_1[0], p_n[i], equal_nan=True)
 
 
 def test_bad_samples_are_dropped_counted_and_do_not_corrupt(make_harness):
@@ -318,8 +323,9 @@ def test_get_average_over_a_window_and_fusion_at_a_stamp(make_harness, rng):
 
 def test_tf_input_from_the_real_bag(make_harness, shared_data):
     from rosbags.highlevel import AnyReader
-    from rosbags.typesys import get_typestore, Stores
+    from rosbags.typesys import Stores, get_typestore
     from tf2_msgs.msg import TFMessage
+
     from pose_interp.ros.qos import tf_profile, tf_static_profile
 
     typestore = get_typestore(Stores.ROS2_JAZZY)
@@ -372,7 +378,9 @@ def test_tf_input_from_the_real_bag(make_harness, shared_data):
     p_lin, q_lin = lerp_slerp(np.array(t_eval), t_k, np.array([r[3] for r in kept]),
                               np.array([r[4] for r in kept]))
     assert np.max(np.abs(p_n - p_lin)) < 1e-9
+    assert np.max(so3.angle_between(q_n, q_lin)) < 1e-9
     assert rms(np.linalg.norm(p_n - p_true, axis=1)) < 0.01   # metres, planar 10 Hz base
+    assert rms(so3.angle_between(q_n, q_true)) < 0.01         # rad
     assert response.poses[0].header.frame_id == 'odom'
     # the static transform answers at any stamp
     p_l, q_l, status, _ = h.client.get_pose_arrays('link', [0, int(t_eval[3])])
@@ -487,3 +495,18 @@ def test_sim_time_clock_jump_back_clears(make_harness):
     clock_pub.publish(Clock(clock=conv.ns_to_stamp(int(t[0]) - 60 * NS)))
     wait_for(h.executor, lambda: state.clears >= 1, SPIN_TIMEOUT_S, 'the clear on the jump')
     assert len(state) == 0
+
+
+def test_fast_pose_messages_equal_constructed_ones(rng):
+    from rclpy.serialization import serialize_message
+    t_ns = T0_NS + np.sort(rng.integers(0, 10 * NS, 20))
+    p = rng.normal(size=(20, 3))
+    q = so3.exp(rng.normal(size=(20, 3)))
+    fast = conv.poses_stamped(t_ns, 'world', p, q)
+    assert conv._FAST_MESSAGES
+    for i, msg in enumerate(fast):
+        slow = conv._slow_pose_stamped(conv.ns_to_stamp(int(t_ns[i])), 'world',
+                                       list(p[i]) + list(q[i]))
+        assert msg == slow
+        assert serialize_message(msg) == serialize_message(slow)
+        assert conv.stamp_to_ns(msg.header.stamp) == int(t_ns[i])

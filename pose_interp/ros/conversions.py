@@ -11,10 +11,19 @@ from __future__ import annotations
 from typing import Callable
 
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Pose, PoseStamped, PoseWithCovarianceStamped, TransformStamped
-from geometry_msgs.msg import Twist, TwistStamped
+from geometry_msgs.msg import (
+    Point,
+    Pose,
+    PoseStamped,
+    PoseWithCovarianceStamped,
+    Quaternion,
+    TransformStamped,
+    Twist,
+    TwistStamped,
+)
 from nav_msgs.msg import Odometry
 import numpy as np
+from std_msgs.msg import Header
 
 NS_PER_S = 1_000_000_000
 
@@ -102,6 +111,63 @@ def pose_stamped(t_ns: int, frame_id: str, p, q) -> PoseStamped:
     return msg
 
 
+def _slots_are(cls: type, names: tuple[str, ...]) -> bool:
+    return set(names) <= set(getattr(cls, '__slots__', ()))
+
+
+# rosidl's generated classes keep each field ``f`` in a slot ``_f`` (plus ``_check_fields``);
+# filling the slots directly skips the constructors' keyword handling and default
+# sub-messages, about 5x faster for the thousands of poses one GetPose answer may hold. Where
+# the layout differs (another rosidl), the ordinary constructors are used.
+_FAST_MESSAGES = all((
+    _slots_are(Time, ('_sec', '_nanosec', '_check_fields')),
+    _slots_are(Header, ('_stamp', '_frame_id', '_check_fields')),
+    _slots_are(Point, ('_x', '_y', '_z', '_check_fields')),
+    _slots_are(Quaternion, ('_x', '_y', '_z', '_w', '_check_fields')),
+    _slots_are(Pose, ('_position', '_orientation', '_check_fields')),
+    _slots_are(PoseStamped, ('_header', '_pose', '_check_fields')),
+))
+_new = object.__new__
+
+
+def _fast_pose_stamped(stamp: Time, frame_id: str, row: list) -> PoseStamped:
+    point = _new(Point)
+    point._check_fields = False
+    point._x, point._y, point._z = row[0], row[1], row[2]
+    quat = _new(Quaternion)
+    quat._check_fields = False
+    quat._x, quat._y, quat._z, quat._w = row[3], row[4], row[5], row[6]
+    pose = _new(Pose)
+    pose._check_fields = False
+    pose._position, pose._orientation = point, quat
+    header = _new(Header)
+    header._check_fields = False
+    header._stamp, header._frame_id = stamp, frame_id
+    msg = _new(PoseStamped)
+    msg._check_fields = False
+    msg._header, msg._pose = header, pose
+    return msg
+
+
+def _fast_time(t_ns: int) -> Time:
+    sec, nanosec = divmod(t_ns, NS_PER_S)
+    stamp = _new(Time)
+    stamp._check_fields = False
+    stamp._sec, stamp._nanosec = sec, nanosec
+    return stamp
+
+
+def _slow_pose_stamped(stamp: Time, frame_id: str, row: list) -> PoseStamped:
+    msg = PoseStamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    pos = msg.pose.position
+    pos.x, pos.y, pos.z = row[0], row[1], row[2]
+    ori = msg.pose.orientation
+    ori.x, ori.y, ori.z, ori.w = row[3], row[4], row[5], row[6]
+    return msg
+
+
 def poses_stamped(t_ns: np.ndarray, frame_id: str, p: np.ndarray, q: np.ndarray,
                   stamps=None) -> list[PoseStamped]:
     """
@@ -115,20 +181,13 @@ def poses_stamped(t_ns: np.ndarray, frame_id: str, p: np.ndarray, q: np.ndarray,
     stamps : sequence of Time, optional
         The request's own stamps, reused as they are (saves rebuilding them).
     """
-    out = []
-    rows = np.concatenate([p, q], axis=1).tolist()
-    for i, row in enumerate(rows):
-        msg = PoseStamped()
-        header = msg.header
-        header.stamp = stamps[i] if stamps is not None else ns_to_stamp(int(t_ns[i]))
-        header.frame_id = frame_id
-        pose = msg.pose
-        pos = pose.position
-        pos.x, pos.y, pos.z = row[0], row[1], row[2]
-        ori = pose.orientation
-        ori.x, ori.y, ori.z, ori.w = row[3], row[4], row[5], row[6]
-        out.append(msg)
-    return out
+    rows = np.concatenate([np.asarray(p, dtype=np.float64), np.asarray(q, dtype=np.float64)],
+                          axis=1).tolist()
+    build = _fast_pose_stamped if _FAST_MESSAGES else _slow_pose_stamped
+    make_time = _fast_time if _FAST_MESSAGES else ns_to_stamp
+    if stamps is None:
+        stamps = [make_time(t) for t in np.asarray(t_ns, dtype=np.int64).tolist()]
+    return [build(stamps[i], frame_id, row) for i, row in enumerate(rows)]
 
 
 def twist(v, w) -> Twist:

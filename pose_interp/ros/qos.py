@@ -1,6 +1,4 @@
-"""
-QoS profiles by name, spelled out (as tf2_ros does) rather than left to defaults.
-"""
+"""QoS profiles by name, spelled out (as tf2_ros does) rather than left to defaults."""
 
 from __future__ import annotations
 

@@ -31,6 +31,8 @@ BACKWARD_JUMP_NS = 1_000_000_000
 TRIM_SLACK_FRACTION = 0.1
 # The core needs at least this many samples to build a spline.
 MIN_SPLINE_SAMPLES = 2
+# Up to this many stamps, queries take the core's scalar path (one stamp at a time).
+SCALAR_PATH_MAX_STAMPS = 4
 # Derived splines (another method than the source's) kept per source.
 MAX_DERIVED_SPLINES = 4
 
@@ -424,6 +426,24 @@ class SourceState:
             empty3 = np.empty((0, 3))
             return QueryResult(empty3, np.empty((0, 4)), np.empty(0, dtype=np.uint8),
                                empty3 if with_twist else None, empty3 if with_twist else None)
+        if m <= SCALAR_PATH_MAX_STAMPS:
+            # the core's scalar path is much faster than its vectorised one for a few stamps
+            stamps = [int(x) for x in t_ns]
+            rows = [spline.evaluate(x) for x in stamps]
+            p = np.array([r[0] for r in rows], dtype=float).reshape(m, 3)
+            start, end = spline.start_ns, spline.end_ns
+            # a finite pose between the first and last sample is OK by the core's definition;
+            # only the other stamps need the (slower) status call
+            status = np.array([st.OK if start <= x <= end and math.isfinite(p[i, 0])
+                               else spline.status(x) for i, x in enumerate(stamps)],
+                              dtype=np.uint8)
+            result = QueryResult(p, np.array([r[1] for r in rows], dtype=float).reshape(m, 4),
+                                 status)
+            if with_twist:
+                vel = [spline.velocity(x) for x in stamps]
+                result.v = np.array([r[0] for r in vel], dtype=float).reshape(m, 3)
+                result.w = np.array([r[1] for r in vel], dtype=float).reshape(m, 3)
+            return result
         p, q = spline.evaluate(t_ns)
         status = np.asarray(spline.status(t_ns), dtype=np.uint8).reshape(-1)
         result = QueryResult(np.asarray(p, float).reshape(m, 3),
