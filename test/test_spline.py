@@ -7,7 +7,12 @@ import pytest
 
 from pose_interp.core import so3
 from pose_interp.core.errors import (
-    ConfigError, InvalidPositionError, InvalidQuaternionError, NonMonotonicTimeError, ShapeError)
+    ConfigError,
+    InvalidPositionError,
+    InvalidQuaternionError,
+    NonMonotonicTimeError,
+    ShapeError,
+)
 from pose_interp.core.spline import GAP_ESTIMATE_SAMPLES, PoseSpline
 from pose_interp.core.status import EXTRAPOLATED, IN_GAP, NO_DATA, OK, OUT_OF_RANGE
 

@@ -1,4 +1,4 @@
-"""The default ``spline`` method: interpolation, scipy parity, continuity, derivatives, accuracy."""
+"""The default ``spline`` method: interpolation, scipy parity, continuity, derivatives, gates."""
 
 from __future__ import annotations
 

@@ -6,7 +6,11 @@ import numpy as np
 import pytest
 
 from pose_interp.core.errors import (
-    ConfigError, InvalidPositionError, InvalidQuaternionError, NonMonotonicTimeError)
+    ConfigError,
+    InvalidPositionError,
+    InvalidQuaternionError,
+    NonMonotonicTimeError,
+)
 from pose_interp.core.samples import clean_samples
 from pose_interp.core.spline import PoseSpline
 

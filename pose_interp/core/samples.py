@@ -14,7 +14,12 @@ import numpy as np
 
 from pose_interp.core import so3
 from pose_interp.core.errors import (
-    ConfigError, InvalidPositionError, InvalidQuaternionError, NonMonotonicTimeError, ShapeError)
+    ConfigError,
+    InvalidPositionError,
+    InvalidQuaternionError,
+    NonMonotonicTimeError,
+    ShapeError,
+)
 
 #: What ``clean_samples`` does with repeated stamps: keep the first occurrence, or raise.
 DUPLICATE_POLICIES = ('keep-first', 'error')
@@ -105,7 +110,7 @@ def check_shapes(t_ns, p_xyz, q_xyzw):
 
 
 def invalid_rows(p_xyz: np.ndarray, q_xyzw: np.ndarray) -> np.ndarray:
-    """Boolean mask of rows with a non-finite position or a quaternion ``normalize_xyzw`` refuses."""
+    """Mask of rows with a non-finite position or a quaternion ``normalize_xyzw`` refuses."""
     bad_p = ~np.all(np.isfinite(p_xyz), axis=1)
     norm = np.linalg.norm(q_xyzw, axis=1)
     bad_q = ~np.isfinite(norm) | (np.abs(norm - 1.0) > so3.QUAT_NORM_TOLERANCE)

@@ -77,9 +77,7 @@ def wxyz_from_xyzw(q_xyzw: np.ndarray) -> np.ndarray:
 
 
 def compose(q_a_b: np.ndarray, q_b_c: np.ndarray) -> np.ndarray:
-    """
-    Hamilton product ``q_a_c = q_a_b * q_b_c`` of ``(..., 4)`` xyzw quaternions (broadcasts).
-    """
+    """Hamilton product ``q_a_c = q_a_b * q_b_c`` of ``(..., 4)`` xyzw quaternions (broadcasts)."""
     x1, y1, z1, w1 = np.moveaxis(np.asarray(q_a_b, dtype=np.float64), -1, 0)
     x2, y2, z2, w2 = np.moveaxis(np.asarray(q_b_c, dtype=np.float64), -1, 0)
     return np.stack([
@@ -103,9 +101,7 @@ def between(q_w_a: np.ndarray, q_w_b: np.ndarray) -> np.ndarray:
 
 
 def rotate(q_a_b: np.ndarray, v_b: np.ndarray) -> np.ndarray:
-    """
-    Rotate ``(..., 3)`` vectors from frame b into frame a by unit quaternions ``q_a_b``.
-    """
+    """Rotate ``(..., 3)`` vectors from frame b into frame a by unit quaternions ``q_a_b``."""
     q = np.asarray(q_a_b, dtype=np.float64)
     v = np.asarray(v_b, dtype=np.float64)
     u = q[..., :3]
@@ -151,9 +147,7 @@ def log(q_xyzw: np.ndarray) -> np.ndarray:
 
 
 def angle_between(q_w_a: np.ndarray, q_w_b: np.ndarray) -> np.ndarray:
-    """
-    Geodesic distance (the natural metric on SO(3)) in radians, in ``[0, pi]``; sign-blind.
-    """
+    """Geodesic distance (the natural metric on SO(3)) in radians, in ``[0, pi]``; sign-blind."""
     rel = between(q_w_a, q_w_b)
     s = np.linalg.norm(rel[..., :3], axis=-1)
     return 2.0 * np.arctan2(s, np.abs(rel[..., 3]))
@@ -220,8 +214,9 @@ def matrix_from_xyzw(q_xyzw: np.ndarray) -> np.ndarray:
 
 def xyzw_from_matrix(m: np.ndarray) -> np.ndarray:
     """
-    Unit xyzw quaternions from ``(..., 3, 3)`` rotation matrices (through scipy, which projects
-    slightly non-orthogonal input onto SO(3)).
+    Unit xyzw quaternions from ``(..., 3, 3)`` rotation matrices.
+
+    Through scipy, which projects slightly non-orthogonal input onto SO(3).
     """
     m = np.asarray(m, dtype=np.float64)
     if m.ndim < 2 or m.shape[-2:] != (3, 3):
@@ -250,7 +245,9 @@ def _jacobian_coefficients(theta: np.ndarray):
 
 def right_jacobian(rotvec: np.ndarray) -> np.ndarray:
     """
-    Right Jacobian ``Jr(phi)`` of SO(3), shape ``(..., 3, 3)``: ``exp(phi + d) ~ exp(phi) exp(Jr d)``.
+    Right Jacobian ``Jr(phi)`` of SO(3), shape ``(..., 3, 3)``.
+
+    ``exp(phi + d) ~ exp(phi) exp(Jr(phi) d)`` for small ``d``.
     """
     r = _check_last_axis(rotvec, 3, 'rotvec')
     a, b, _ = _jacobian_coefficients(np.linalg.norm(r, axis=-1))
@@ -274,8 +271,9 @@ def right_jacobian_inv(rotvec: np.ndarray) -> np.ndarray:
 
 def matrix_from_xyzw_direct(q_xyzw: np.ndarray) -> np.ndarray:
     """
-    Rotation matrices ``(..., 3, 3)`` of unit xyzw quaternions by the closed form (no scipy
-    round trip; for the small batches of the spline solvers).
+    Rotation matrices ``(..., 3, 3)`` of unit xyzw quaternions by the closed form.
+
+    No scipy round trip; for the small batches of the spline solvers.
     """
     q = np.asarray(q_xyzw, dtype=np.float64)
     x, y, z, w = np.moveaxis(q, -1, 0)

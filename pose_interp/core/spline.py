@@ -58,10 +58,18 @@ import numpy as np
 
 from pose_interp.core import so3
 from pose_interp.core.errors import (
-    ConfigError, InvalidPositionError, InvalidQuaternionError, NonMonotonicTimeError, ShapeError)
+    ConfigError,
+    InvalidPositionError,
+    InvalidQuaternionError,
+    NonMonotonicTimeError,
+    ShapeError,
+)
 from pose_interp.core.methods import DEFAULT_METHOD, segment_class
 from pose_interp.core.samples import (
-    SINGLE_SAMPLE_RUN_DEFAULT, SINGLE_SAMPLE_RUN_POLICIES, check_shapes)
+    SINGLE_SAMPLE_RUN_DEFAULT,
+    SINGLE_SAMPLE_RUN_POLICIES,
+    check_shapes,
+)
 from pose_interp.core.status import EXTRAPOLATED, IN_GAP, NO_DATA, OK, OUT_OF_RANGE
 
 #: The default gap threshold is this many times the median sample spacing.
@@ -309,8 +317,10 @@ class PoseSpline:
 
     def append(self, t_ns, p_xyz, q_xyzw) -> None:
         """
-        Add newer samples: one (``t_ns`` int, ``p`` (3,), ``q`` (4,)) or a batch (``(K,)``,
-        ``(K, 3)``, ``(K, 4)``), all later than the newest held.
+        Add newer samples, all later than the newest held.
+
+        One sample (``t_ns`` int, ``p`` (3,), ``q`` (4,)) or a batch (``(K,)``, ``(K, 3)``,
+        ``(K, 4)``).
 
         O(1) amortised per sample for every method (global methods re-solve a bounded window).
 
@@ -488,8 +498,9 @@ class PoseSpline:
 
     def status(self, t_ns):
         """
-        Status code per stamp (``pose_interp.core.status``): an int for a scalar stamp, an int8
-        array ``(M,)`` for an array.
+        Status code per stamp (``pose_interp.core.status``).
+
+        An int for a scalar stamp, an int8 array ``(M,)`` for an array.
         """
         scalar = np.ndim(t_ns) == 0
         t = _stamps(t_ns)

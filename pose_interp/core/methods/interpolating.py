@@ -1,6 +1,8 @@
 """
-The ``spline`` method (the default): an interpolating cumulative cubic B-spline on SO(3) and an
-interpolating cubic spline on R^3, both C2, both through every sample.
+The ``spline`` method (the default): interpolating C2 splines on SO(3) and on R^3.
+
+An interpolating cumulative cubic B-spline on SO(3) and an interpolating cubic spline on R^3,
+both C2, both through every sample.
 
 Basis
     A cubic B-spline with knots at the sample stamps ``t_0 < ... < t_{N-1}`` (non-uniform, de
@@ -147,8 +149,9 @@ def cumulative_basis(t: np.ndarray, i0: int, i1: int) -> np.ndarray:
 
 def _basis_one(kn):
     """
-    ``cumulative_basis`` of one interval in pure Python (the append path), from its six local
-    knots ``k[m-2] .. k[m+3]``; returns a (3, 4) list.
+    ``cumulative_basis`` of one interval in pure Python (the append path).
+
+    From its six local knots ``k[m-2] .. k[m+3]``; returns a (3, 4) list.
     """
     h = kn[3] - kn[2]
     vals = []
@@ -171,7 +174,7 @@ def _basis_one(kn):
 
 def _quat_exp(r):
     """
-    exp of rotation vectors ``(..., 3)`` (no validation).
+    Exp of rotation vectors ``(..., 3)`` (no validation).
 
     ``sin(t/2)/t`` has no cancellation for small ``t``; only ``t = 0`` needs care, and there the
     vector part is zero whatever the factor, so a tiny offset in the denominator is enough.
@@ -401,8 +404,10 @@ class _Rows:
 
 def _banded(rows: _Rows, blocks: np.ndarray, bs: int) -> tuple[np.ndarray, int, int]:
     """
-    Banded storage of the system whose row r has blocks ``blocks[r, k]`` (bs x bs) at columns
-    ``rows.cols[r, k]``, keeping only free columns. The scatter indices are cached on ``rows``.
+    Banded storage of a block system, free columns only.
+
+    Row r has blocks ``blocks[r, k]`` (bs x bs) at columns ``rows.cols[r, k]``. The scatter
+    indices are cached on ``rows``.
     """
     lower = bs * rows.lower + bs - 1
     upper = bs * rows.upper + bs - 1
@@ -506,7 +511,7 @@ class InterpolatingSplineSegment(Segment):
         self._e[i0:i1] = b.sum(axis=2)
 
     def _third(self, i):
-        """Third-derivative coefficients (per unit time cubed) of interval i's basis, shape (3,)."""
+        """Third derivatives (per unit time cubed) of interval i's basis, shape (3,)."""
         h = self._t[i + 1] - self._t[i]
         return 6.0 * self._basis[i, :, 3] / h ** 3
 
