@@ -43,7 +43,7 @@ BAG_CASES = [
     ('evo_tf_bag/tf_example', '/tf', 'odom', 'base_footprint'),
 ]
 
-BASELINE_SCRIPT = '''\
+BASELINE_SCRIPT = """\
 import sys
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -58,7 +58,7 @@ te = at - t0 / 1e9
 p = CubicSpline(ts, gt[:, 1:4])(te)
 q = RotationSpline(ts, Rotation.from_quat(gt[:, [5, 6, 7, 4]]))(te).as_quat()
 np.savetxt(out, np.column_stack([at, p, q]), fmt='%.9f')
-'''
+"""
 
 
 def data_root() -> Path:
@@ -141,7 +141,7 @@ def bench_interpolate(root: Path, n: int, repeat: int, work: Path) -> None:
 def rosbags_read(path: Path, topic: str, parent: str | None, child: str | None) -> int:
     """The anchor: rosbags' AnyReader loop pulling stamps and the seven pose numbers."""
     from rosbags.highlevel import AnyReader
-    from rosbags.typesys import get_typestore, Stores
+    from rosbags.typesys import Stores, get_typestore
 
     rows = []
     with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
