@@ -149,3 +149,22 @@ def test_scalar_fast_path_equals_the_vector_path(cls, n, rng):
         p1, q1 = seg.evaluate_one(float(xk))
         assert np.max(np.abs(np.array(p1) - pv[k])) < 1e-12
         assert np.max(np.abs(np.array(q1) - qv[k])) < 1e-12
+
+
+def test_shoemake_jacobian_slopes_series_meet_closed_forms_and_match_differences(rng):
+    from pose_interp.core.methods.shoemake import _SERIES_BELOW_RAD, _coefficients, _jacobians
+    below = _coefficients(np.array([_SERIES_BELOW_RAD * (1 - 1e-9)]))
+    above = _coefficients(np.array([_SERIES_BELOW_RAD * (1 + 1e-9)]))
+    for lo, hi in zip(below, above):
+        assert abs(lo[0] - hi[0]) < 1e-11
+    for scale in (1e-3, 0.05, 0.5, 2.5):
+        phi = rng.normal(size=(20, 3))
+        phi *= scale / np.linalg.norm(phi, axis=1, keepdims=True)
+        phi_dot = rng.normal(size=(20, 3))
+        jr, jr_inv, jr_dot, jr_inv_dot = _jacobians(phi, phi_dot)
+        assert np.allclose(jr @ jr_inv, np.eye(3), atol=1e-12)
+        h = 1e-6
+        plus = _jacobians(phi + h * phi_dot)
+        minus = _jacobians(phi - h * phi_dot)
+        assert np.max(np.abs((plus[0] - minus[0]) / (2 * h) - jr_dot)) < 1e-7
+        assert np.max(np.abs((plus[1] - minus[1]) / (2 * h) - jr_inv_dot)) < 1e-7

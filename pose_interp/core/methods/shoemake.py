@@ -21,11 +21,10 @@ brackets; the non-uniform ones measured 1.13x scipy across dropouts.
 Positions use the C1 cubic Hermite with the same three-point tangents (non-uniform
 Catmull-Rom); they coincide with ``kernel-cubic``'s positions.
 
-Derivatives: velocities are analytic (chain rule through each slerp, with the right Jacobian of
-SO(3) and its inverse). The linear acceleration is analytic and piecewise (it jumps at the
-samples: the curve is C1 only). The angular acceleration is the central difference (step
-``ALPHA_STEP_FRACTION`` of the bracket) of the analytic angular velocity, kept inside the
-bracket, so it is also piecewise. Local (samples ``i-1 .. i+2``): append and trim are O(1).
+Derivatives are analytic: the chain rule through each slerp of the construction, with the right
+Jacobian of SO(3), its inverse and their time derivatives (``_slerp_moving``). The curve is C1
+only: both accelerations are piecewise (continuous inside a bracket, they jump at the samples).
+Local (samples ``i-1 .. i+2``): append and trim are O(1).
 """
 
 from __future__ import annotations
@@ -38,43 +37,98 @@ from pose_interp.core.methods.base import Segment
 from pose_interp.core.methods.cumulative import SampleStore, check_option_keys
 from pose_interp.core.methods.kernel import _tangent_rows, hermite_weights
 
-#: Central-difference step for the angular acceleration, as a fraction of the bracket length.
-ALPHA_STEP_FRACTION = 1e-4
+# Below this angle (rad) the Jacobian coefficients and their slopes use their series.
+_SERIES_BELOW_RAD = 0.1
 
 
-def _right_jacobian_apply(phi: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``J_r(phi) v`` with ``exp(phi + d) = exp(phi) exp(J_r(phi) d)`` to first order."""
-    return np.einsum('...ij,...j->...i', so3.right_jacobian(phi), v)
-
-
-def _right_jacobian_inv_apply(phi: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``J_r(phi)^-1 v``."""
-    return np.einsum('...ij,...j->...i', so3.right_jacobian_inv(phi), v)
-
-
-def _slerp_moving(a, wa, b, wb, u, du, with_rate=True):
+def _coefficients(theta):
     """
-    ``s = slerp(a, b, u)`` and its body angular velocity when ``a``, ``b``, ``u`` move.
+    Coefficients of the right Jacobian and its inverse, and their slopes divided by the angle.
 
-    ``wa``, ``wb`` are the body angular velocities of ``a`` and ``b`` (None when constant) and
-    ``du`` the rate of ``u``; without ``with_rate`` only ``s`` is computed (rate None).
+    ``a = (1 - cos)/t^2``, ``b = (t - sin)/t^3``, ``c = 1/t^2 - (1 + cos)/(2 t sin)`` with
+    ``J_r = I - a K + b K^2`` and ``J_r^-1 = I + K/2 + c K^2``, then ``a'/t``, ``b'/t``, ``c'/t``.
+    """
+    small = theta < _SERIES_BELOW_RAD
+    t = np.where(small, 1.0, theta)
+    t2 = theta * theta
+    t4 = t2 * t2
+    sn, cs = np.sin(t), np.cos(t)
+    a = np.where(small, 0.5 - t2 / 24.0 + t4 / 720.0 - t4 * t2 / 40320.0, (1.0 - cs) / t ** 2)
+    b = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t4 / 5040.0 - t4 * t2 / 362880.0,
+                 (t - sn) / t ** 3)
+    c = np.where(small, 1.0 / 12.0 + t2 / 720.0 + t4 / 30240.0 + t4 * t2 / 1209600.0,
+                 1.0 / t ** 2 - (1.0 + cs) / (2.0 * t * sn))
+    da = np.where(small, -1.0 / 12.0 + t2 / 180.0 - t4 / 6720.0 + t4 * t2 / 453600.0,
+                  sn / t ** 3 - 2.0 * (1.0 - cs) / t ** 4)
+    db = np.where(small, -1.0 / 60.0 + t2 / 1260.0 - t4 / 60480.0 + t4 * t2 / 4989600.0,
+                  (1.0 - cs) / t ** 4 - 3.0 * (t - sn) / t ** 5)
+    dc = np.where(small, 1.0 / 360.0 + t2 / 7560.0 + t4 / 201600.0 + t4 * t2 / 5987520.0,
+                  -2.0 / t ** 4 + (t * sn * sn + (1.0 + cs) * (sn + t * cs))
+                  / (2.0 * t ** 3 * sn * sn))
+    return a, b, c, da, db, dc
+
+
+def _jacobians(phi, phi_dot=None):
+    """``J_r(phi)``, ``J_r^-1(phi)`` and, with ``phi_dot``, their time derivatives (M, 3, 3)."""
+    theta = np.linalg.norm(phi, axis=-1)
+    a, b, c, da, db, dc = (x[:, None, None] for x in _coefficients(theta))
+    k = so3.hat(phi)
+    k2 = k @ k
+    eye = np.eye(3)
+    jr = eye - a * k + b * k2
+    jr_inv = eye + 0.5 * k + c * k2
+    if phi_dot is None:
+        return jr, jr_inv, None, None
+    kd = so3.hat(phi_dot)
+    sym = kd @ k + k @ kd
+    # d theta/dt = phi . phi_dot / theta; the slopes above are already divided by theta.
+    rate = np.einsum('mi,mi->m', phi, phi_dot)[:, None, None]
+    jr_dot = -da * rate * k - a * kd + db * rate * k2 + b * sym
+    jr_inv_dot = 0.5 * kd + dc * rate * k2 + c * sym
+    return jr, jr_inv, jr_dot, jr_inv_dot
+
+
+def _mv(m, v):
+    return np.einsum('mij,mj->mi', m, v)
+
+
+def _slerp_moving(a, wa, aa, b, wb, ab, u, du, order):
+    """
+    ``s = slerp(a, b, u) = a exp(u log(a^-1 b))`` with its body rate and its derivative.
+
+    ``wa``, ``aa`` (``wb``, ``ab``) are the body angular velocity and acceleration of ``a``
+    (``b``); ``u`` moves at the constant rate ``du``. ``order`` 0, 1, 2 says how much is computed.
+    With ``d = a^-1 b``, ``L = log d``, ``E = exp(u L)``: ``w_d = w_b - R_d^T w_a``,
+    ``dL/dt = J_r^-1(L) w_d``, ``w_E = J_r(u L) (du L + u dL/dt)``, ``w_s = R_E^T w_a + w_E``, and
+    ``d/dt (A^T v) = A^T dv/dt + (A^T v) x w_A`` for the accelerations.
     """
     d = so3.between(a, b)
     big_l = so3.log(d)
-    e = so3.exp(u[:, None] * big_l)
+    phi = u[:, None] * big_l
+    e = so3.exp(phi)
     s = so3.compose(a, e)
-    if not with_rate:
-        return s, None
-    rate = du[:, None] * big_l
-    omega = np.zeros_like(rate)
-    if wa is not None or wb is not None:
-        wd = (wb if wb is not None else 0.0) - (
-            so3.rotate(so3.inverse(d), wa) if wa is not None else 0.0)
-        rate = rate + u[:, None] * _right_jacobian_inv_apply(big_l, wd)
-        if wa is not None:
-            omega = so3.rotate(so3.inverse(e), wa)
-    omega = omega + _right_jacobian_apply(u[:, None] * big_l, rate)
-    return s, omega
+    if order == 0:
+        return s, None, None
+    d_inv = so3.inverse(d)
+    e_inv = so3.inverse(e)
+    rd_wa = so3.rotate(d_inv, wa)
+    w_d = wb - rd_wa
+    _, jl_inv, _, _ = _jacobians(big_l)
+    l_dot = _mv(jl_inv, w_d)
+    rho = du[:, None] * big_l + u[:, None] * l_dot
+    jr, _, jr_dot, _ = _jacobians(phi, rho if order >= 2 else None)
+    w_e = _mv(jr, rho)
+    re_wa = so3.rotate(e_inv, wa)
+    w_s = re_wa + w_e
+    if order == 1:
+        return s, w_s, None
+    w_d_dot = ab - (so3.rotate(d_inv, aa) + np.cross(rd_wa, w_d))
+    _, jl_inv, _, jl_inv_dot = _jacobians(big_l, l_dot)
+    l_ddot = _mv(jl_inv, w_d_dot) + _mv(jl_inv_dot, w_d)
+    rho_dot = 2.0 * du[:, None] * l_dot + u[:, None] * l_ddot
+    w_e_dot = _mv(jr, rho_dot) + _mv(jr_dot, rho)
+    a_s = so3.rotate(e_inv, aa) + np.cross(re_wa, w_e) + w_e_dot
+    return s, w_s, a_s
 
 
 class ShoemakeSegment(Segment):
@@ -107,7 +161,8 @@ class ShoemakeSegment(Segment):
     def t_s(self) -> np.ndarray:
         return self._store.t.copy()
 
-    def _rotation(self, x, with_rate: bool):
+    def _rotation(self, x, order: int):
+        """Rotation, body rate and its derivative (as far as ``order``) at times ``x``."""
         st = self._store
         t = st.t
         n = t.shape[0]
@@ -126,14 +181,24 @@ class ShoemakeSegment(Segment):
         q2 = so3.compose(q3, so3.exp(-w_i1 * (h[:, None] / 3.0)))
         u = (x - t[i]) / h
         du = 1.0 / h
-        k = with_rate
-        s01, r01 = _slerp_moving(q0, None, q1, None, u, du, k)
-        s12, r12 = _slerp_moving(q1, None, q2, None, u, du, k)
-        s23, r23 = _slerp_moving(q2, None, q3, None, u, du, k)
-        s012, r012 = _slerp_moving(s01, r01, s12, r12, u, du, k)
-        s123, r123 = _slerp_moving(s12, r12, s23, r23, u, du, k)
-        s, r = _slerp_moving(s012, r012, s123, r123, u, du, k)
-        return s, r, i, h
+        zero = np.zeros((x.shape[0], 3))
+        c01 = _slerp_moving(q0, zero, zero, q1, zero, zero, u, du, order)
+        c12 = _slerp_moving(q1, zero, zero, q2, zero, zero, u, du, order)
+        c23 = _slerp_moving(q2, zero, zero, q3, zero, zero, u, du, order)
+        if order == 0:
+            c012 = _slerp_moving(c01[0], None, None, c12[0], None, None, u, du, 0)
+            c123 = _slerp_moving(c12[0], None, None, c23[0], None, None, u, du, 0)
+            return _slerp_moving(c012[0], None, None, c123[0], None, None, u, du, 0)
+        if order == 1:
+            c01 = c01[:2] + (zero,)
+            c12 = c12[:2] + (zero,)
+            c23 = c23[:2] + (zero,)
+        c012 = _slerp_moving(*c01, *c12, u, du, order)
+        c123 = _slerp_moving(*c12, *c23, u, du, order)
+        if order == 1:
+            c012 = c012[:2] + (zero,)
+            c123 = c123[:2] + (zero,)
+        return _slerp_moving(*c012, *c123, u, du, order)
 
     def _single(self, n_samples):
         st = self._store
@@ -153,7 +218,7 @@ class ShoemakeSegment(Segment):
         if len(self._store) == 1:
             p, q, _ = self._single(x.shape[0])
             return p, q
-        q, _, _, _ = self._rotation(x, False)
+        q, _, _ = self._rotation(x, 0)
         return self._positions(x, 0)[0], q
 
     def velocity(self, t_s):
@@ -161,7 +226,7 @@ class ShoemakeSegment(Segment):
         if len(self._store) == 1:
             _, _, z = self._single(x.shape[0])
             return z, z.copy()
-        _, omega, _, _ = self._rotation(x, True)
+        _, omega, _ = self._rotation(x, 1)
         return self._positions(x, 1)[1], omega
 
     def acceleration(self, t_s):
@@ -169,15 +234,7 @@ class ShoemakeSegment(Segment):
         if len(self._store) == 1:
             _, _, z = self._single(x.shape[0])
             return z, z.copy()
-        t = self._store.t
-        _, _, i, h = self._rotation(x, False)
-        step = ALPHA_STEP_FRACTION * h
-        # Stay inside the query's own bracket: the curve is only C1 across samples.
-        lo = np.maximum(x - step, t[i])
-        hi = np.minimum(x + step, t[i + 1])
-        _, w_hi, _, _ = self._rotation(hi, True)
-        _, w_lo, _, _ = self._rotation(lo, True)
-        alpha = (w_hi - w_lo) / (hi - lo)[:, None]
+        _, _, alpha = self._rotation(x, 2)
         return self._positions(x, 2)[2], alpha
 
     def append(self, t_s, p_xyz, q_xyzw):
