@@ -7,6 +7,8 @@ same results through ``PoseSpline``.
 
 from __future__ import annotations
 
+from hypothesis import given, settings
+from hypothesis import strategies as st
 import numpy as np
 import pytest
 
@@ -167,3 +169,33 @@ def test_through_pose_spline_matches_the_segment(method, rng):
         p_hit, q_hit = spline.evaluate(t_ns)
         assert np.max(np.abs(p_hit - p)) < 1e-9
         assert np.max(so3.angle_between(q_hit, q)) < 1e-9
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    spacing=st.lists(st.floats(1e-3, 2.0), min_size=1, max_size=12),
+    steps=st.lists(st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1),
+                             st.floats(0.0, 3.1)), min_size=13, max_size=13),
+    method=st.sampled_from(('shoemake', 'kernel-cubic', 'kernel-quartic', 'se3')),
+)
+def test_interpolating_methods_hit_uneven_samples_and_big_turns(spacing, steps, method):
+    n = len(spacing) + 1
+    t = np.concatenate([[0.0], np.cumsum(spacing)])
+    rotvec = []
+    for x, y, z, angle in steps[:n]:
+        axis = np.array([x, y, z]) + np.array([0.0, 0.0, 1e-3])
+        rotvec.append(axis / np.linalg.norm(axis) * angle)
+    # Each step turns by up to 3.1 rad: the increments log(q_k-1^-1 q_k) stay below pi.
+    q = np.empty((n, 4))
+    q[0] = so3.exp(np.zeros(3))
+    for k in range(1, n):
+        q[k] = so3.compose(q[k - 1], so3.exp(rotvec[k]))
+    q = so3.make_continuous(q)
+    p = np.cumsum(np.array([s[:3] for s in steps[:n]]), axis=0)
+    seg = segment_class(method)(t, p, q)
+    pe, qe = seg.evaluate(t)
+    assert np.max(np.abs(pe - p)) < 1e-9 * (1 + np.max(np.abs(p)))
+    assert np.max(so3.angle_between(qe, q)) < 1e-9
+    x = np.linspace(t[0], t[-1], 50)
+    for arr in (*seg.evaluate(x), *seg.velocity(x), *seg.acceleration(x)):
+        assert np.all(np.isfinite(arr))
