@@ -57,7 +57,8 @@ from pose_interp.ros.source import DROP_REASONS, SourceState
 NODE_NAME = 'pose_interp'
 # A backward jump of the node's clock larger than this clears every source (tf2 does the same).
 CLOCK_JUMP_BACK_S = 1.0
-# Diagnostics levels: a source with no sample for this many stale periods is an ERROR.
+# Diagnostics levels: a source with no sample for stale_after_s is WARN, for this many times
+# that an ERROR.
 ERROR_STALE_FACTOR = 10.0
 TRIGGER_DROP_QUEUE_FULL = 'queue_full'
 TRIGGER_DROP_BEFORE_DATA = 'before_held_samples'
@@ -150,6 +151,8 @@ class PoseInterpNode(Node):
         self.sources: dict[str, SourceState] = {
             s.name: SourceState(s) for s in self.config.sources}
         self._received_at_last_diag = {name: 0 for name in self.sources}
+        self._last_arrival: dict[str, float] = {}
+        self._drops_at_last_diag = {name: 0 for name in self.sources}
         self._last_diag_steady = time.monotonic()
         self._tf_pub = None
         self._tf_routes: dict[tuple[str, str], list[SourceState]] = {}
@@ -266,6 +269,7 @@ class PoseInterpNode(Node):
         if not result.accepted:
             self._report_drop(state, result)
             return
+        self._last_arrival[state.config.name] = time.monotonic()
         if result.cleared:
             self.get_logger().warning(
                 f'source {state.config.name!r}: {result.detail}; cleared the source '
@@ -563,25 +567,37 @@ class PoseInterpNode(Node):
         self._received_at_last_diag[name] = state.received
         rate_hz = received / elapsed_s
         newest = state.newest_ns
+        # the stamp's age (node clock) is reported; the level follows the arrivals (steady
+        # clock), so that a bag played without use_sim_time is not an error
         age_s = (now_ns - newest) * 1e-9 if newest is not None else float('nan')
+        arrival = self._last_arrival.get(name)
+        silent_s = time.monotonic() - arrival if arrival is not None else float('inf')
         stale = self.config.stale_after_s
         if state.is_static:
             level, text = DiagnosticStatus.OK, 'static transform'
         elif len(state) == 0:
-            level, text = DiagnosticStatus.WARN, 'no samples yet'
+            level, text = DiagnosticStatus.WARN, 'no samples held'
         elif state.core_error:
             level, text = DiagnosticStatus.ERROR, f'core error: {state.core_error}'
-        elif age_s > ERROR_STALE_FACTOR * stale:
-            level, text = DiagnosticStatus.ERROR, f'newest sample is {age_s:.1f} s old'
-        elif age_s > stale:
-            level, text = DiagnosticStatus.WARN, f'newest sample is {age_s:.1f} s old'
+        elif silent_s > ERROR_STALE_FACTOR * stale:
+            level, text = DiagnosticStatus.ERROR, f'no sample for {silent_s:.1f} s'
+        elif silent_s > stale:
+            level, text = DiagnosticStatus.WARN, f'no sample for {silent_s:.1f} s'
+        elif received == 0 and elapsed_s > stale:
+            level, text = DiagnosticStatus.WARN, 'no sample since the last report'
         else:
             level, text = DiagnosticStatus.OK, 'receiving'
+        new_drops = sum(state.drops.values()) - self._drops_at_last_diag.get(name, 0)
+        self._drops_at_last_diag[name] = sum(state.drops.values())
+        if new_drops and level == DiagnosticStatus.OK:
+            level = DiagnosticStatus.WARN
+            text = f'{new_drops} sample(s) dropped since the last report'
         values = [
             ('input_rate_hz', f'{rate_hz:.2f}'),
             ('samples_held', str(len(state))),
             ('window_span_s', f'{state.window_span_s():.3f}'),
             ('last_stamp_age_s', f'{age_s:.3f}'),
+            ('seconds_since_last_sample', f'{silent_s:.3f}'),
             ('method', state.config.method),
             ('parent_frame', state.parent_frame),
             ('child_frame', state.child_frame),

@@ -510,3 +510,93 @@ def test_fast_pose_messages_equal_constructed_ones(rng):
         assert msg == slow
         assert serialize_message(msg) == serialize_message(slow)
         assert conv.stamp_to_ns(msg.header.stamp) == int(t_ns[i])
+
+
+def test_diagnostics_levels(make_harness):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    params = {'sources': ['a', 'b'], 'a.topic': '/test/a', 'b.topic': '/test/b',
+              'a.method': 'linear', 'diagnostics_rate_hz': 10.0, 'stale_after_s': 0.3}
+    h = make_harness(params)
+    latest = {}
+
+    def on_diag(msg):
+        for status in msg.status:
+            latest[status.name] = status
+    h.driver.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
+    t, p, q = synthetic(10)
+    h.feed('a', '/test/a', t, p, q)
+    pub = h.publisher('/test/a')
+    pub.publish(conv.pose_stamped(int(t[-1]), 'world', p[-1], q[-1]))   # a duplicate
+
+    def level_of(name, level, words):
+        status = latest.get(f'pose_interp: source {name}')
+        return status is not None and status.level == level and words in status.message
+    wait_for(h.executor, lambda: level_of('a', DiagnosticStatus.WARN, 'dropped'),
+             SPIN_TIMEOUT_S, lambda: f'WARN for the drop, got {latest}')
+    assert level_of('b', DiagnosticStatus.WARN, 'no samples held')
+    wait_for(h.executor, lambda: level_of('a', DiagnosticStatus.ERROR, 'no sample for'),
+             SPIN_TIMEOUT_S, lambda: f'ERROR once silent, got {latest}')
+    values = {kv.key: kv.value for kv in latest['pose_interp: source a'].values}
+    assert values['drops_duplicate_stamp'] == '1' and values['samples_held'] == '10'
+    assert float(values['window_span_s']) == pytest.approx(0.9)
+
+
+def test_real_dropouts_are_in_gap_and_the_rest_beats_lerp_slerp(make_harness, shared_data):
+    import warnings
+
+    from pose_interp.io.trajectory_files import read_trajectory
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore')   # the file repeats one stamp; the reader says so
+        traj = read_trajectory(shared_data / 'tum_rgbd_fr1xyz_fr2desk'
+                               / 'fr2_desk_groundtruth.txt')
+    end = traj.t_ns[0] + 60 * NS
+    n = int(np.searchsorted(traj.t_ns, end))
+    t_all, p_all, q_all = traj.t_ns[:n], traj.p_xyz[:n], traj.q_xyzw[:n]
+    keep = np.zeros(n, dtype=bool)
+    keep[::30] = True                               # ~300 Hz -> ~10 Hz
+    t_s, p_s, q_s = t_all[keep], p_all[keep], q_all[keep]
+    h = make_harness(one_source(max_gap_s=1.0, window_s=120.0, qos_depth=5000))
+    h.feed('a', '/test/a', t_s, p_s, q_s)
+    long = np.flatnonzero(np.diff(t_s) > NS)
+    assert len(long) >= 3                           # the recording's dropouts survive decimation
+    middles = t_s[long] + (t_s[long + 1] - t_s[long]) // 2
+    _, _, status, response = h.client.get_pose_arrays('a', middles)
+    assert list(status) == [st.IN_GAP] * len(long), response.message
+    _, _, status, _ = h.client.get_pose_arrays('a', [int(t_s[0]) - 1, int(t_s[-1]) + 1])
+    assert list(status) == [st.OUT_OF_RANGE, st.OUT_OF_RANGE]
+    # held-out stamps in regular brackets (no sample missing): answered, and better than
+    # lerp+slerp. (Brackets with a short dropout, 0.15 to 1 s, are answered too, but there the
+    # spline measured worse than lerp+slerp on this recording: 5.8 mm against 4.6 mm RMS.)
+    i = np.clip(np.searchsorted(t_s, t_all, side='right') - 1, 0, len(t_s) - 2)
+    bracket_ns = np.diff(t_s)[i]
+    ordinary = ~keep & (t_all > t_s[0]) & (t_all < t_s[-1])
+    ordinary &= bracket_ns < 1.5 * np.median(np.diff(t_s))
+    t_eval = t_all[ordinary]
+    p_n, q_n, status, _ = h.client.get_pose_arrays('a', t_eval)
+    assert np.all(status == st.OK)
+    p_lin, q_lin = lerp_slerp(t_eval, t_s, p_s, q_s)
+    e_node = rms(np.linalg.norm(p_n - p_all[ordinary], axis=1))
+    e_lin = rms(np.linalg.norm(p_lin - p_all[ordinary], axis=1))
+    assert e_node < e_lin, (e_node, e_lin)
+
+
+def test_a_call_during_a_burst_of_samples_gets_a_consistent_answer(make_harness):
+    from pose_interp.core.spline import PoseSpline
+    h = make_harness(one_source(method='linear', qos_depth=5000, window_s=600.0))
+    t, p, q = synthetic(3000, rate_hz=100.0)
+    h.feed('a', '/test/a', t[:100], p[:100], q[:100])
+    probe = (t[:99] + np.diff(t[:100]) // 2).astype(np.int64)
+    ref_p, _ = PoseSpline(t, p, q, method='linear').evaluate(probe)
+    pub = h.publisher('/test/a')
+    state = h.node.sources['a']
+    for i in range(100, len(t)):
+        pub.publish(conv.pose_stamped(int(t[i]), 'world', p[i], q[i]))
+    answers = 0
+    while state.received < len(t):
+        # the executor interleaves these calls with the burst's callbacks
+        p_n, _, status, response = h.client.get_pose_arrays('a', probe)
+        assert response.success and np.all(status == st.OK)
+        assert np.max(np.abs(p_n - ref_p)) < 1e-9
+        answers += 1
+        assert answers < 10000
+    assert answers >= 1 and len(state) == len(t)
