@@ -27,9 +27,15 @@ say() { echo "setup: $*"; }
 die() {
     echo "error: setup: $1" >&2
     if [ -n "${2:-}" ] && [ -f "$2" ]; then
-        echo "       full log: $2 (last $tail_lines lines below)" >&2
-        grep -v "is ignored: it is neither a file nor a directory" "$2" | tail -n "$tail_lines" \
-            | sed 's/^/    /' >&2
+        # pip says why on its ERROR: lines; otherwise show the log's tail.
+        if grep -q '^ERROR: ' "$2"; then
+            echo "       full log: $2 (pip's errors below)" >&2
+            grep '^ERROR: ' "$2" | tail -n "$tail_lines" | cut -c 1-240 | sed 's/^/    /' >&2
+        else
+            echo "       full log: $2 (last $tail_lines lines below)" >&2
+            grep -v "is ignored: it is neither a file nor a directory" "$2" \
+                | tail -n "$tail_lines" | cut -c 1-240 | sed 's/^/    /' >&2
+        fi
     fi
     exit 1
 }
@@ -91,7 +97,8 @@ pip_install() {
     shift 3
     mkdir -p "$(dirname "$log")"
     say "pip: $what (log: ${log#"$root"/})"
-    "$target/bin/python" -m pip install "$@" > "$log" 2>&1 || die "pip install of $what failed" "$log"
+    "$target/bin/python" -m pip install --progress-bar off "$@" > "$log" 2>&1 \
+        || die "pip install of $what failed" "$log"
 }
 
 # tf2_msgs is needed by type name only; build our one-message fallback where no real one exists.
