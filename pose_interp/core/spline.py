@@ -561,6 +561,12 @@ class PoseSpline:
 
     def _evaluate(self, t: np.ndarray):
         m = t.shape[0]
+        if len(self._live) == 1 and m and self._live[0].seg is not None:
+            # Common case: one run holding every stamp; no masks, no scatter.
+            lo_ns, hi_ns = self._run_start[0], self._run_end[0]
+            if int(t.min()) >= lo_ns and int(t.max()) <= hi_ns:
+                p, q = self._live[0].seg.evaluate(self._seconds(t))
+                return p, q, np.zeros(m, dtype=np.int8)
         p = np.full((m, 3), np.nan)
         q = np.full((m, 4), np.nan)
         status, run = self._classify(t)

@@ -82,9 +82,9 @@ GN_MAX_HALVINGS = 8
 #: A fresh-Jacobian step below this (rad) ends the batch solve: the error left is of the order
 #: of its square (the residual's second derivatives are of order one).
 GN_QUADRATIC_STOP_RAD = 1e-7
-#: In the append window, after a step larger than this (rad) the Jacobian is recomputed; below
-#: it the factorised one is reused (chord steps contract by about the step size).
-GN_REFRESH_RAD = 1e-4
+#: The append window's chord iteration stops once the error it leaves, estimated from the
+#: contraction of the last two steps, is below this (rad); batch builds agree to ~1e-11.
+GN_CHORD_STOP = 1e-10
 #: Gauss-Newton gives up (ConvergenceError) after this many steps.
 GN_MAX_ITERATIONS = 30
 #: Evaluate at most this many stamps per vectorised chunk (bounds the gathered tables' memory).
@@ -611,7 +611,7 @@ class InterpolatingSplineSegment(Segment):
         e = self._e[i]
         c = np.stack([-a[:, 1], e[:, 0] - a[:, 0], e[:, 1], e[:, 2]], axis=1)
         w = self._dr[np.stack([i + 1, i, i + 1, i + 2], axis=1)]
-        err, rel_blocks = _relative_rows(c, w, self._dinv[i], jacobian)
+        err, rel_blocks = _relative_rows(c, w, self._dinv[i], jacobian, vector_part=True)
         res[kind] = err
         if jacobian:
             blocks[kind, :3] = rel_blocks
@@ -829,7 +829,7 @@ class InterpolatingSplineSegment(Segment):
         self._tables(max(0, first_free - 2), n - 1)
 
     def _window_layout(self):
-        """Flat indices of the window's dense Jacobian blocks (the layout is fixed by W)."""
+        """Index arrays of the window's dense systems (the layout is fixed by W)."""
         lay = getattr(self, '_layout', None)
         if lay is not None:
             return lay
@@ -843,56 +843,65 @@ class InterpolatingSplineSegment(Segment):
         col1 = r1 - 1 + k1
         valid1 = col1 >= 0
         lin_flat = (r1 * w + col1)[valid1]
-        self._layout = lay = (valid, rot_flat, valid1, lin_flat)
+        # Flat positions of the end row's four diagonal blocks, ordered (block, component).
+        eye_flat = (3 * (w - 1) * 3 * w + 3 * (w - 4) + 3 * np.arange(4)[:, None]
+                    + np.arange(3)[None, :] * (3 * w + 1)).ravel()
+        rel = np.arange(w - 1)
+        gather = np.stack([rel + 1, rel, rel + 1, rel + 2], axis=1)
+        self._layout = lay = (valid, rot_flat, valid1, lin_flat, eye_flat, gather)
         return lay
 
     def _solve_window(self, n, first):
         """Re-solve the last W differences (columns ``first .. n``), the rest fixed."""
         w = self._window
-        valid, rot_flat, valid1, lin_flat = self._window_layout()
-        i = np.arange(first - 1, n - 1)  # intervals of the window's relative rows
-        a = self._a[i]
-        e = self._e[i]
+        valid, rot_flat, valid1, lin_flat, eye_flat, gather0 = self._window_layout()
+        lo, hi = first - 1, n - 1  # intervals of the window's relative rows
+        a = self._a[lo:hi]
+        e = self._e[lo:hi]
         end = self._end_rows(n, False, True)[0][1]
-        lin = np.stack([e[:, 0] - a[:, 0], e[:, 1] - a[:, 1], e[:, 2]], axis=1)
+        lin = e - a
+        lin[:, 2] = e[:, 2]
         # Translation: one dense solve for the free values.
         mat = np.zeros((w, w))
         mat.flat[lin_flat] = lin[valid1]
         mat[w - 1, w - 4:] = end
         rhs = np.zeros((w, 3))
-        rhs[:w - 1] = self._p[i + 1] - self._p[i]
-        rhs[0] -= lin[0, 0] * self._dp[first - 1]
+        rhs[:w - 1] = self._p[lo + 1:hi + 1] - self._p[lo:hi]
+        rhs[0] -= lin[0, 0] * self._dp[lo]
         self._dp[first:n + 1] = np.linalg.solve(mat, rhs)
-        # Rotation: Gauss-Newton; the Jacobian is refreshed only when chord steps stall.
-        c = np.stack([-a[:, 1], e[:, 0] - a[:, 0], e[:, 1], e[:, 2]], axis=1)
-        gather = np.stack([i + 1, i, i + 1, i + 2], axis=1)
-        d_inv = self._dinv[i]
-        # Flat positions of the end row's four diagonal blocks, ordered (block, component).
-        eye_cols = (3 * (w - 1) * 3 * w + 3 * (w - 4) + 3 * np.arange(4)[:, None]
-                    + np.arange(3)[None, :] * (3 * w + 1)).ravel()
+        # Rotation: one fresh Jacobian, then chord steps with its factorisation (they contract
+        # by about the size of the first step); a stalled chord takes a fresh Jacobian.
+        c = np.empty((w - 1, 4))
+        c[:, 0] = -a[:, 1]
+        c[:, 1] = lin[:, 0]
+        c[:, 2:] = e[:, 1:]
+        gather = gather0 + lo
+        d_inv = self._dinv[lo:hi]
+        end3 = np.repeat(end, 3)
         dr = self._dr
         lu = None
         last = math.inf
+        res = np.empty((w, 3))
         for it in range(GN_MAX_ITERATIONS):
             fresh = lu is None
             err, blocks = _relative_rows(c, dr[gather], d_inv, fresh, vector_part=True)
-            res = np.empty((w, 3))
             res[:w - 1] = err
             res[w - 1] = end @ dr[n - 3:n + 1]
             if fresh:
                 jac = np.zeros((3 * w, 3 * w))
                 jac.flat[rot_flat] = blocks[valid]
-                jac.flat[eye_cols] = np.repeat(end, 3)
+                jac.flat[eye_flat] = end3
                 lu = lu_factor(jac, check_finite=False)
-            step = lu_solve(lu, res.reshape(-1), check_finite=False).reshape(w, 3)
-            size = float(np.max(np.abs(step)))
+            step = lu_solve(lu, res.reshape(-1), check_finite=False)
+            size = float(np.abs(step).max())
             if not math.isfinite(size):
                 break
-            dr[first:n + 1] -= step
-            if size < GN_STEP_TOL_RAD:
+            dr[first:n + 1] -= step.reshape(w, 3)
+            # What is left after this step is about size * (size / last) for chord steps.
+            if size < GN_STEP_TOL_RAD or (not fresh and size * size < GN_CHORD_STOP * last):
                 return it + 1
-            if size > GN_REFRESH_RAD or size > 0.5 * last:
-                lu = None  # far from the solution, or the chord step stalled: fresh Jacobian
+            if not fresh and size > 0.5 * last:
+                lu = None
             last = size
         raise ConvergenceError(
             f'spline rotation append did not converge in {GN_MAX_ITERATIONS} steps (last step '

@@ -1,0 +1,177 @@
+#!/usr/bin/env python3
+"""
+Speed of the core ``spline`` method beside scipy, measured in the same run on the same machine.
+
+Prints four comparisons (the issue's speed gates):
+
+1. batch evaluation of 200k stamps: ``PoseSpline.evaluate`` against scipy ``RotationSpline``
+   (and ``RotationSpline`` + ``CubicSpline``, the same work as ours) on EuRoC V1_02;
+2. one pose: ``PoseSpline.evaluate(int)`` against one scipy call of each;
+3. the node's cycle (append one sample, then one pose in the newest bracket) at 1e3 .. 2e4 held
+   samples, beside what scipy must do instead (rebuild both splines);
+4. building from 1e4 samples against building scipy's splines.
+
+Timings are the best (batch, build) or the median (per call) of several repeats; the machine is
+shared, so compare the columns of one run rather than runs. Usage::
+
+    python3 benchmarks/bench_core_speed.py [--data ../shared/data] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+import statistics
+import sys
+import time
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+from scipy.spatial.transform import Rotation, RotationSpline
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pose_interp.core import so3  # noqa: E402
+from pose_interp.core.spline import PoseSpline  # noqa: E402
+
+NS = 1_000_000_000
+
+
+def read_euroc(path: Path):
+    """EuRoC ground truth: ns stamps, positions, quaternions (w first in the file)."""
+    rows = [line.split(',') for line in path.read_text().splitlines()
+            if line.strip() and not line.startswith('#')]
+    t = np.array([int(r[0]) for r in rows], dtype=np.int64)
+    v = np.array([[float(x) for x in r[1:8]] for r in rows])
+    return t, v[:, :3], so3.make_continuous(so3.xyzw_from_wxyz(v[:, 3:7]))
+
+
+def synthetic(n: int, rate_hz: float = 100.0):
+    """Smooth 6-DoF motion (for held-sample counts beyond the recording)."""
+    t = 1_700_000_000 * NS + (np.arange(n) * (NS / rate_hz)).astype(np.int64)
+    s = np.arange(n) / rate_hz
+    p = np.stack([np.sin(0.3 * s), np.cos(0.21 * s), 0.1 * np.sin(0.7 * s)], axis=1)
+    rv = np.stack([0.4 * np.sin(0.5 * s), 0.3 * np.cos(0.37 * s), 0.8 * s], axis=1)
+    q = so3.make_continuous(so3.exp(rv))
+    return t, p, q
+
+
+def best(fn, repeats: int) -> float:
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return min(out)
+
+
+def median_per_call(fn, calls: int) -> float:
+    out = []
+    for _ in range(calls):
+        t0 = time.perf_counter_ns()
+        fn()
+        out.append(time.perf_counter_ns() - t0)
+    return statistics.median(out) / 1e3  # us
+
+
+def scipy_splines(t_ns, p, q):
+    ts = (t_ns - t_ns[0]) / NS
+    return RotationSpline(ts, Rotation.from_quat(q)), CubicSpline(ts, p)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    default_data = Path(os.environ.get(
+        'POSE_INTERP_DATA', Path(__file__).resolve().parents[2] / 'shared' / 'data'))
+    parser.add_argument('--data', type=Path, default=default_data)
+    parser.add_argument('--quick', action='store_true', help='fewer repeats')
+    args = parser.parse_args(argv)
+    reps = 2 if args.quick else 5
+    calls = 300 if args.quick else 2000
+
+    path = args.data / 'euroc_v102' / 'V102_groundtruth.csv'
+    if path.is_file():
+        t, p, q = read_euroc(path)
+        source = f'EuRoC V1_02 ({t.shape[0]} samples)'
+    else:
+        t, p, q = synthetic(16000, 200.0)
+        source = f'synthetic ({t.shape[0]} samples; {path} not found)'
+    print(f'# pose_interp core speed, spline method vs scipy, same run; data: {source}')
+
+    # 1. batch evaluation
+    rng = np.random.default_rng(0)
+    stamps = np.sort(rng.integers(int(t[0]), int(t[-1]), 200_000)).astype(np.int64)
+    ours = PoseSpline(t, p, q, method='spline', max_gap_s=1.0)
+    rs, cs = scipy_splines(t, p, q)
+    xs = (stamps - t[0]) / NS
+    t_ours = best(lambda: ours.evaluate(stamps), reps)
+    t_rot = best(lambda: rs(xs), reps)
+    t_both = best(lambda: (rs(xs), cs(xs)), reps)
+    print('\n## batch evaluation, 200k stamps (best of %d)' % reps)
+    print(f'ours (pose, statuses, NaN rows)     {t_ours * 1e3:8.1f} ms')
+    print(f'scipy RotationSpline                {t_rot * 1e3:8.1f} ms   ours is '
+          f'{t_rot / t_ours:4.2f}x faster (gate >= 2x)')
+    print(f'scipy RotationSpline + CubicSpline  {t_both * 1e3:8.1f} ms   ours is '
+          f'{t_both / t_ours:4.2f}x faster')
+
+    # 2. one pose
+    one = int(stamps[1234])
+    x1 = float(xs[1234])
+    u_ours = median_per_call(lambda: ours.evaluate(one), calls)
+    u_rot = median_per_call(lambda: rs(x1), calls // 4)
+    u_both = median_per_call(lambda: (rs(x1), cs(x1)), calls // 4)
+    print('\n## one pose (median per call)')
+    print(f'ours                                {u_ours:8.2f} us   (gate <= 10 us)')
+    print(f'scipy RotationSpline                {u_rot:8.2f} us   ours is '
+          f'{u_rot / u_ours:4.1f}x faster (gate >= 4x)')
+    print(f'scipy RotationSpline + CubicSpline  {u_both:8.2f} us   ours is '
+          f'{u_both / u_ours:4.1f}x faster')
+
+    # 3. node cycle
+    print('\n## node cycle: append one sample, then one pose in the newest bracket (median)')
+    print(f'{"held":>7} {"ours cycle us":>14} {"ours append us":>15} {"scipy rebuild ms":>17}')
+    cycles = 200 if args.quick else 600
+    for held in (1_000, 5_000, 10_000, 20_000):
+        ts_, ps_, qs_ = synthetic(held + cycles + 1)
+        s = PoseSpline(ts_[:held], ps_[:held], qs_[:held], method='spline')
+        k = [held]
+
+        def cycle():
+            i = k[0]
+            s.append(int(ts_[i]), ps_[i], qs_[i])
+            s.evaluate(int(ts_[i]) - 3_000_000)
+            k[0] = i + 1
+
+        cyc = median_per_call(cycle, cycles)
+        s2 = PoseSpline(ts_[:held], ps_[:held], qs_[:held], method='spline')
+        k2 = [held]
+
+        def append_only():
+            i = k2[0]
+            s2.append(int(ts_[i]), ps_[i], qs_[i])
+            k2[0] = i + 1
+
+        app = median_per_call(append_only, cycles)
+        rebuild = best(lambda: scipy_splines(ts_[:held + 1], ps_[:held + 1], qs_[:held + 1]),
+                       max(2, reps // 2))
+        print(f'{held:7d} {cyc:14.1f} {app:15.1f} {rebuild * 1e3:17.1f}')
+    print('(gate: ours <= 250 us and flat in the held count)')
+
+    # 4. build
+    n_build = 10_000
+    tb, pb, qb = t[:n_build], p[:n_build], q[:n_build]
+    t_build = best(lambda: PoseSpline(tb, pb, qb, method='spline', max_gap_s=1.0), reps)
+    ts_b = (tb - tb[0]) / NS
+    t_srot = best(lambda: RotationSpline(ts_b, Rotation.from_quat(qb)), reps)
+    t_scub = best(lambda: CubicSpline(ts_b, pb), reps)
+    print(f'\n## build from {n_build} samples (best of {reps})')
+    print(f'ours (rotation + translation)       {t_build * 1e3:8.1f} ms')
+    print(f'scipy RotationSpline                {t_srot * 1e3:8.1f} ms   ratio scipy/ours '
+          f'{t_srot / t_build:4.2f} (gate >= 1)')
+    print(f'scipy CubicSpline                   {t_scub * 1e3:8.1f} ms')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
