@@ -600,3 +600,44 @@ def test_a_call_during_a_burst_of_samples_gets_a_consistent_answer(make_harness)
         answers += 1
         assert answers < 10000
     assert answers >= 1 and len(state) == len(t)
+
+
+def test_odometry_covariance_and_transform_sources_check_their_frames(make_harness):
+    from geometry_msgs.msg import PoseWithCovarianceStamped, TransformStamped
+    from nav_msgs.msg import Odometry
+    params = {'sources': ['odom', 'amcl', 'xf'], 'diagnostics_rate_hz': 0.0,
+              'odom.topic': '/test/odom', 'odom.type': 'Odometry', 'odom.method': 'smoothing',
+              'odom.child_frame': 'base_link',
+              'amcl.topic': '/test/amcl', 'amcl.type': 'PoseWithCovarianceStamped',
+              'amcl.parent_frame': 'map', 'amcl.method': 'linear',
+              'xf.topic': '/test/xf', 'xf.type': 'TransformStamped', 'xf.method': 'shoemake'}
+    h = make_harness(params)
+    t, p, q = synthetic(40)
+    pubs = {name: h.publisher(f'/test/{name}', msg_type) for name, msg_type in
+            (('odom', Odometry), ('amcl', PoseWithCovarianceStamped), ('xf', TransformStamped))}
+    for i in range(len(t)):
+        odom = Odometry(child_frame_id='base_link' if i != 7 else 'other')
+        odom.header.stamp = conv.ns_to_stamp(int(t[i]))
+        odom.header.frame_id = 'odom'
+        conv.fill_pose(odom.pose.pose, p[i], q[i])
+        pubs['odom'].publish(odom)
+        amcl = PoseWithCovarianceStamped()
+        amcl.header.stamp = conv.ns_to_stamp(int(t[i]))
+        amcl.header.frame_id = 'map' if i != 9 else 'odom'
+        conv.fill_pose(amcl.pose.pose, p[i], q[i])
+        pubs['amcl'].publish(amcl)
+        pubs['xf'].publish(conv.transform_stamped(int(t[i]), 'odom', 'base_link', p[i], q[i]))
+    for name in pubs:
+        state = h.node.sources[name]
+        wait_for(h.executor, lambda: state.received >= len(t), SPIN_TIMEOUT_S, name)
+    assert h.node.sources['odom'].drops['frame_mismatch'] == 1
+    assert h.node.sources['amcl'].drops['frame_mismatch'] == 1
+    assert len(h.node.sources['xf']) == len(t)
+    t_eval = (t[:-1] + np.diff(t) // 2)[5:30]
+    for name in pubs:
+        p_n, _, status, response = h.client.get_pose_arrays(name, t_eval)
+        assert response.success and np.all(status == st.OK), (name, response.message)
+        s = (t_eval - T0_NS) / NS
+        p_true = np.stack([np.cos(s), np.sin(s), 0.1 * s], axis=1)
+        assert rms(np.linalg.norm(p_n - p_true, axis=1)) < 0.01, name
+    assert response.poses[0].header.frame_id == 'odom'
