@@ -27,8 +27,9 @@ The weights are linear in the samples and sum to one, so they are used in cumula
 SO(3) with increments ``log(q_k-1^-1 q_k)`` (``cumulative.cumulative_rotation``) and as a plain
 weighted sum on R^3. A bracket uses samples ``i-1 .. i+2`` only: append and trim are O(1).
 ``evaluate_one`` is a plain-Python scalar path (about 10 us per pose) giving the same values as
-``evaluate`` to rounding. Velocity and acceleration are analytic. For ``kernel-cubic`` the acceleration is piecewise
-(continuous inside brackets, it jumps at the samples); for ``kernel-quartic`` it is continuous.
+``evaluate`` to rounding. Velocity and acceleration are analytic. For ``kernel-cubic`` the
+acceleration is piecewise (continuous inside brackets, it jumps at the samples); for
+``kernel-quartic`` it is continuous.
 """
 
 from __future__ import annotations
