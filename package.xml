@@ -25,9 +25,10 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <!-- Bags are read and written with rosbags and mcap (no rosbag2 Python API is needed). -->
-  <exec_depend>python3-rosbags</exec_depend>
-  <exec_depend>python3-mcap</exec_depend>
+  <!-- Bags (.db3 and .mcap) are read and written with rosbags; no rosbag2 Python API is needed.
+       The mcap library is used by the tests only, as an independent reader; rosdistro has no
+       rosdep key for it (pip install mcap). -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
 

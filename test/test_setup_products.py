@@ -56,7 +56,7 @@ GET_AVERAGE_RESPONSE = {
 REQUIRED_DEPENDENCIES = {
     'rclpy', 'geometry_msgs', 'nav_msgs', 'sensor_msgs', 'std_msgs', 'std_srvs', 'diagnostic_msgs',
     'builtin_interfaces', 'tf2_msgs', 'pose_interp_interfaces', 'python3-numpy', 'python3-scipy',
-    'python3-rosbags', 'python3-mcap',
+    'python3-rosbags-pip',
 }
 CONSOLE_SCRIPTS = {
     'pose_interp_node': 'pose_interp.node:main',
