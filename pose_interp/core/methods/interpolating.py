@@ -83,8 +83,8 @@ GN_MAX_HALVINGS = 8
 #: of its square (the residual's second derivatives are of order one).
 GN_QUADRATIC_STOP_RAD = 1e-7
 #: The append window's chord iteration stops once the error it leaves, estimated from the
-#: contraction of the last two steps, is below this (rad); batch builds agree to ~1e-11.
-GN_CHORD_STOP = 1e-10
+#: contraction of the last two steps, is below this (rad).
+GN_CHORD_STOP = 1e-13
 #: Gauss-Newton gives up (ConvergenceError) after this many steps.
 GN_MAX_ITERATIONS = 30
 #: Evaluate at most this many stamps per vectorised chunk (bounds the gathered tables' memory).
@@ -421,10 +421,10 @@ def _banded(rows: _Rows, blocks: np.ndarray, bs: int) -> tuple[np.ndarray, int, 
         gj = bs * c + ii[None, None, None, :]
         gi, gj = np.broadcast_arrays(gi, gj)
         mask = np.broadcast_to(rows.free[:, :, None, None], gi.shape)
-        cache[bs] = (((upper + gi - gj) * n + gj)[mask], mask)
-    flat, mask = cache[bs]
+        cache[bs] = (((upper + gi - gj) * n + gj)[mask], np.flatnonzero(mask), mask.shape)
+    flat, take, shape = cache[bs]
     ab = np.zeros((lower + upper + 1, n))
-    ab.flat[flat] = np.broadcast_to(blocks, mask.shape)[mask]
+    ab.flat[flat] = np.broadcast_to(blocks, shape).reshape(-1)[take]
     return ab, lower, upper
 
 
@@ -879,6 +879,12 @@ class InterpolatingSplineSegment(Segment):
         d_inv = self._dinv[lo:hi]
         end3 = np.repeat(end, 3)
         dr = self._dr
+        # Warm start: the previous append's correction, aligned at the end, predicts this one
+        # (the same end-condition change on smooth motion); it only moves the starting point.
+        start = dr[first:n + 1].copy()
+        prev = getattr(self, '_last_correction', None)
+        if prev is not None and prev.shape == start.shape:
+            dr[first:n + 1] += prev
         lu = None
         last = math.inf
         res = np.empty((w, 3))
@@ -899,6 +905,7 @@ class InterpolatingSplineSegment(Segment):
             dr[first:n + 1] -= step.reshape(w, 3)
             # What is left after this step is about size * (size / last) for chord steps.
             if size < GN_STEP_TOL_RAD or (not fresh and size * size < GN_CHORD_STOP * last):
+                self._last_correction = dr[first:n + 1] - start
                 return it + 1
             if not fresh and size > 0.5 * last:
                 lu = None
