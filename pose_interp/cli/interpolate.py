@@ -53,7 +53,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help=f'bag output: topic of the PoseStamped messages '
                              f'(default {DEFAULT_OUTPUT_TOPIC})')
     parser.add_argument('--frame-id', help="bag output: header.frame_id (default: the input's)")
-    parser.add_argument('--force', action='store_true', help='overwrite an existing output')
+    parser.add_argument('--status-out', metavar='FILE',
+                        help='also write every asked stamp with its status code and name '
+                             '(``<seconds> <code> <NAME>`` a line), served or not')
+    parser.add_argument('--force', action='store_true', help='overwrite existing outputs')
     common.add_spline_arguments(parser)
     parser.set_defaults(run=run)
     return parser
@@ -130,6 +133,18 @@ def status_counts(status: np.ndarray) -> str:
     return ', '.join(f'{c} {status_name(s)}' for s, c in zip(codes.tolist(), counts.tolist()))
 
 
+def write_status(path: Path, t_ns: np.ndarray, status: np.ndarray, force: bool) -> None:
+    """Every stamp with its status, atomically (``<seconds> <code> <NAME>`` a line)."""
+    from pose_interp.core.status import status_name
+    from pose_interp.io.stamps import seconds_text_from_ns
+    from pose_interp.io.trajectory_files import atomic_write_text
+
+    names = {int(c): status_name(int(c)) for c in np.unique(status)}
+    lines = (f'{seconds_text_from_ns(t)} {s} {names[s]}\n'
+             for t, s in zip(t_ns.tolist(), status.tolist()))
+    atomic_write_text(path, ['# t status name\n', *lines], force=force)
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the command; returns the exit status."""
     from pose_interp.core.status import EXTRAPOLATED, OK
@@ -138,8 +153,9 @@ def run(args: argparse.Namespace) -> int:
 
     out = Path(args.output)
     fmt = output_format(out, args.output_format)
-    if (out.exists() or out.is_symlink()) and not args.force:
-        raise OutputExistsError(f'{out}: exists; pass --force to overwrite')
+    for path in (out, Path(args.status_out) if args.status_out else None):
+        if path is not None and (path.exists() or path.is_symlink()) and not args.force:
+            raise OutputExistsError(f'{path}: exists; pass --force to overwrite')
     source = common.source_config(args)
     if getattr(args, 'config', None):
         # The parameter file names the topic and frames when the flags do not.
@@ -159,6 +175,8 @@ def run(args: argparse.Namespace) -> int:
                             frame_id=args.frame_id or traj.frame_id or 'map', force=args.force)
     else:
         write_tum(out, t_query[served], p[served], q[served], force=args.force)
+    if args.status_out:
+        write_status(Path(args.status_out), t_query, status, force=args.force)
     n_served = int(np.count_nonzero(served))
     common.say(f'{out}: {n_served} of {t_query.shape[0]} stamps served '
                f'({status_counts(status)}; {len(traj)} input poses, method {source.method})')

@@ -22,6 +22,7 @@ examples:
   pose-interp play nav2_turtlebot.mcap --clock
   pose-interp play ROS_example.bag --topics groundtruth ORB-SLAM --rate 10 --clock
   pose-interp play tf_example --loop
+  pose-interp play ROS_example.bag --remap ORB-SLAM:=orb_slam S-PTAM:=s_ptam --clock
 
 Messages go out on the bag's topic names (a name without a leading '/' is published as is,
 which ROS resolves relative to the node namespace '/'). /tf_static and topics recorded with
@@ -43,6 +44,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument('input', metavar='BAG', help='rosbag2 (directory, .mcap, .db3) or ROS 1 '
                                                      '.bag')
     parser.add_argument('--topics', nargs='+', metavar='T', help='topics to play (default: all)')
+    parser.add_argument('--remap', nargs='+', default=[], metavar='FROM:=TO',
+                        help="publish bag topic FROM on TO (ROS 2 names cannot hold '-', "
+                             'which ROS 1 bags may)')
     parser.add_argument('--rate', type=float, default=1.0, metavar='X',
                         help='speed factor (default 1.0; 2.0 plays twice as fast)')
     parser.add_argument('--clock', action='store_true',
@@ -75,6 +79,17 @@ def message_class(msgtype: str):
     except (ImportError, AttributeError) as err:
         raise TopicError(f'message type {msgtype} is not installed in this environment '
                          f'({err})') from err
+
+
+def parse_remaps(items: list[str]) -> dict[str, str]:
+    """``['a:=b', ...]`` as ``{'a': 'b'}``; InputFileError naming a malformed item."""
+    out = {}
+    for item in items:
+        source, sep, target = item.partition(':=')
+        if not sep or not source or not target:
+            raise InputFileError(f'--remap {item!r}: expected FROM:=TO')
+        out[source] = target
+    return out
 
 
 def _check_args(args: argparse.Namespace) -> None:
@@ -122,11 +137,24 @@ def run(args: argparse.Namespace) -> int:
         except (ImportError, AttributeError) as err:
             raise TopicError('--clock needs rosgraph_msgs, which is not installed in this '
                              f'environment ({err})') from err
-    return _play(args, classes, clock_cls)
+    remaps = parse_remaps(args.remap)
+    unknown = [name for name in remaps if name not in classes and name.lstrip('/') not in
+               {t.lstrip('/') for t in classes}]
+    if unknown:
+        raise TopicError(f'{args.input}: --remap names topics not played: {", ".join(unknown)}')
+    return _play(args, classes, clock_cls, remaps)
 
 
-def _play(args: argparse.Namespace, classes: dict, clock_cls) -> int:
+def _remapped(topic: str, remaps: dict[str, str]) -> str:
+    if topic in remaps:
+        return remaps[topic]
+    alt = topic[1:] if topic.startswith('/') else '/' + topic
+    return remaps.get(alt, topic)
+
+
+def _play(args: argparse.Namespace, classes: dict, clock_cls, remaps: dict[str, str]) -> int:
     import rclpy
+    from rclpy.exceptions import InvalidTopicNameException
     from rclpy.executors import ExternalShutdownException
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -147,7 +175,13 @@ def _play(args: argparse.Namespace, classes: dict, clock_cls) -> int:
                 reliability=ReliabilityPolicy.RELIABLE,
                 durability=(DurabilityPolicy.TRANSIENT_LOCAL if durable
                             else DurabilityPolicy.VOLATILE))
-            publishers[topic] = node.create_publisher(cls, topic, qos)
+            name = _remapped(topic, remaps)
+            try:
+                publishers[topic] = node.create_publisher(cls, name, qos)
+            except InvalidTopicNameException as err:
+                raise TopicError(f'{args.input}: {name!r} is not a valid ROS 2 topic name; '
+                                 f'publish it under another with --remap '
+                                 f'{name}:=NEW_NAME') from err
         clock_pub = None
         if clock_cls is not None:
             clock_pub = node.create_publisher(clock_cls, CLOCK_TOPIC, QoSProfile(

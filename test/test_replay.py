@@ -1,0 +1,245 @@
+"""
+Rosbag replay: real bags played into the running node give the same poses as the offline tool.
+
+Each case starts ``pose_interp_node`` as a user does (``--params-file`` and
+``-p use_sim_time:=true``), plays a shared bag into it with ``pose-interp play --clock``, asks
+``get_pose`` at held-out stamps (between samples, in gaps, outside the data), and runs
+``pose-interp interpolate --status-out`` on the same bag and stamps. Where both say OK the poses
+agree within 1e-9; the statuses agree at every stamp.
+
+Every process is bounded (``timeout`` on each run, kill on the way out) and talks only on
+loopback with the run's ROS_DOMAIN_ID (conftest sets both for the children).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy', reason='rclpy is not installed (run make setup)')
+
+from rclpy.context import Context  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+
+from pose_interp.core import so3  # noqa: E402
+from pose_interp.core import status as st  # noqa: E402
+from pose_interp.io import bags  # noqa: E402
+from pose_interp.io.stamps import ns_from_seconds_text, seconds_text_from_ns  # noqa: E402
+from pose_interp.io.trajectory_files import read_tum  # noqa: E402
+from pose_interp.ros.client import PoseInterpClient  # noqa: E402
+
+BIN = Path(sys.executable).parent
+NODE_EXE = BIN / 'pose_interp_node'
+CLI_EXE = BIN / 'pose-interp'
+POSE_TOLERANCE = 1e-9
+START_TIMEOUT_S = 30.0
+STOP_TIMEOUT_S = 10.0
+# Bag time / wall time of the players: each case plays in about 10 to 20 s.
+PLAY_TIMEOUT_S = 120.0
+# After the player ends, how long the node may take to have the last sample of every source.
+SETTLE_TIMEOUT_S = 30.0
+# Subscription depth of the node in these tests: a bag plays faster than real time, and a
+# reliable reader must never overwrite what it has not handled.
+NODE_QOS_DEPTH = 50000
+PLAYER_QOS_DEPTH = 20000
+WINDOW_S = 86400.0
+# Held-out stamps per source (midpoints of sample brackets and a few outside/in-gap ones).
+HELD_OUT = 400
+
+
+def _yaml_value(value) -> str:
+    if isinstance(value, str):
+        return repr(value)
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def write_params(path: Path, sources: dict[str, dict]) -> Path:
+    lines = ['pose_interp:', '  ros__parameters:',
+             f'    sources: [{", ".join(sources)}]']
+    for name, fields in sources.items():
+        lines.append(f'    {name}:')
+        merged = {'window_s': WINDOW_S, 'qos_depth': NODE_QOS_DEPTH, **fields}
+        for key, value in merged.items():
+            lines.append(f'      {key}: {_yaml_value(value)}')
+    path.write_text('\n'.join(lines) + '\n')
+    return path
+
+
+def held_out_stamps(t_ns: np.ndarray, rng) -> np.ndarray:
+    """Stamps strictly between samples, plus some before, after and in the largest bracket."""
+    mids = t_ns[:-1] + (np.diff(t_ns) * rng.uniform(0.1, 0.9, t_ns.size - 1)).astype(np.int64)
+    pick = np.sort(rng.choice(mids.size, size=min(HELD_OUT, mids.size), replace=False))
+    widest = int(np.argmax(np.diff(t_ns)))
+    extra = [t_ns[0] - 5_000_000_000, t_ns[-1] + 5_000_000_000, t_ns[0], t_ns[-1],
+             (t_ns[widest] + t_ns[widest + 1]) // 2]
+    return np.unique(np.concatenate([mids[pick], np.array(extra, dtype=np.int64)]))
+
+
+class NodeProcess:
+    def __init__(self, params: Path) -> None:
+        if not NODE_EXE.exists():
+            pytest.skip(f'{NODE_EXE} not installed (run make setup)')
+        self.proc = subprocess.Popen(
+            [str(NODE_EXE), '--ros-args', '--params-file', str(params), '-p',
+             'use_sim_time:=true'],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+
+    def stop(self) -> str:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+        try:
+            _, err = self.proc.communicate(timeout=STOP_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            _, err = self.proc.communicate()
+        return err
+
+
+@pytest.fixture
+def ros_client():
+    context = Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('replay_test_client', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    client = PoseInterpClient(node, executor)
+    try:
+        yield client
+    finally:
+        client.destroy()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+def play(bag: Path, topics: list[str], rate: float, extra: list[str]) -> subprocess.CompletedProcess:
+    if not CLI_EXE.exists():
+        pytest.skip(f'{CLI_EXE} not installed (run make setup)')
+    proc = subprocess.run(
+        ['timeout', '-k', '5', str(PLAY_TIMEOUT_S), str(CLI_EXE), 'play', str(bag), '--topics',
+         *topics, '--clock', '--rate', str(rate), '--wait-subscribers', '15', '--start-delay',
+         '0.5', '--qos-depth', str(PLAYER_QOS_DEPTH), *extra],
+        capture_output=True, text=True, timeout=PLAY_TIMEOUT_S + 10)
+    assert proc.returncode == 0, proc.stderr
+    assert 'published' in proc.stderr
+    return proc
+
+
+def offline(bag: Path, stamps: np.ndarray, tmp_path: Path, name: str, read_args: list[str]):
+    at = tmp_path / f'{name}_at.txt'
+    at.write_text(''.join(seconds_text_from_ns(int(t)) + '\n' for t in stamps))
+    out = tmp_path / f'{name}.txt'
+    status_out = tmp_path / f'{name}_status.txt'
+    proc = subprocess.run(
+        ['timeout', '-k', '5', '120', str(CLI_EXE), 'interpolate', str(bag), *read_args, '--at',
+         str(at), '-o', str(out), '--status-out', str(status_out)],
+        capture_output=True, text=True, timeout=130)
+    assert proc.returncode in (0, 1), proc.stderr
+    rows = [line.split() for line in status_out.read_text().splitlines()[1:]]
+    status = np.array([int(r[1]) for r in rows], dtype=np.uint8)
+    assert [ns_from_seconds_text(r[0]) for r in rows] == stamps.tolist()
+    return read_tum(out, order='keep'), status
+
+
+def wait_for_last_sample(client: PoseInterpClient, source: str, last_ns: int) -> None:
+    deadline = time.monotonic() + SETTLE_TIMEOUT_S
+    while True:
+        _, _, status, _ = client.get_pose_arrays(source, [last_ns])
+        if status[0] == st.OK:
+            return
+        if time.monotonic() > deadline:
+            pytest.fail(f'the node never held the last sample of {source} ({last_ns} ns); '
+                        f'status {st.status_name(status[0])}')
+        time.sleep(0.2)
+
+
+def compare(client, source: str, stamps: np.ndarray, offline_traj, offline_status) -> int:
+    p, q, status, response = client.get_pose_arrays(source, stamps)
+    assert response.success or status.size, response.message
+    np.testing.assert_array_equal(
+        status, offline_status,
+        err_msg=f'{source}: node and offline statuses differ ({response.message})')
+    ok = status == st.OK
+    served = (offline_status == st.OK) | (offline_status == st.EXTRAPOLATED)
+    assert offline_traj.t_ns.tolist() == stamps[served].tolist()
+    p_off = np.full((stamps.size, 3), np.nan)
+    q_off = np.full((stamps.size, 4), np.nan)
+    p_off[served], q_off[served] = offline_traj.p_xyz, offline_traj.q_xyzw
+    assert np.abs(p[ok] - p_off[ok]).max() <= POSE_TOLERANCE
+    angle = so3.angle_between(so3.normalize_xyzw(q[ok]), so3.normalize_xyzw(q_off[ok]))
+    assert angle.max() <= POSE_TOLERANCE
+    return int(ok.sum())
+
+
+def run_case(shared_data, tmp_path, rng, client, bag_name, sources, topics, rate,
+             extra_play=()):
+    """``sources``: name -> (node fields, offline read args, bag read kwargs)."""
+    bag = shared_data / bag_name
+    params = write_params(tmp_path / 'params.yaml', {n: s[0] for n, s in sources.items()})
+    truth = {n: bags.read_bag_poses(bag, **s[2]) for n, s in sources.items()}
+    node = NodeProcess(params)
+    try:
+        client.wait_for_services(START_TIMEOUT_S)
+        play(bag, topics, rate, list(extra_play))
+        for name, traj in truth.items():
+            wait_for_last_sample(client, name, int(traj.t_ns[-1]))
+        compared = {}
+        for name, (_, read_args, _) in sources.items():
+            stamps = held_out_stamps(truth[name].t_ns, rng)
+            off_traj, off_status = offline(bag, stamps, tmp_path, name, read_args)
+            compared[name] = compare(client, name, stamps, off_traj, off_status)
+            # Each case must compare many poses, and see something that is not OK too.
+            assert compared[name] >= min(HELD_OUT, truth[name].t_ns.size - 1) // 2
+            assert np.any(off_status != st.OK)
+        return compared
+    finally:
+        err = node.stop()
+        assert 'Traceback' not in err, err
+
+
+def test_replay_nav2_mcap(shared_data, tmp_path, rng, ros_client):
+    sources = {
+        'odom': ({'topic': '/odom', 'type': 'Odometry'}, ['--topic', '/odom'],
+                 {'topic': '/odom'}),
+        'amcl': ({'topic': '/amcl_pose', 'type': 'PoseWithCovarianceStamped'},
+                 ['--topic', '/amcl_pose'], {'topic': '/amcl_pose'}),
+        'map_odom': ({'type': 'TF', 'topic': '', 'parent_frame': 'map', 'child_frame': 'odom'},
+                     ['--parent', 'map', '--child', 'odom'],
+                     {'parent': 'map', 'child': 'odom'}),
+    }
+    run_case(shared_data, tmp_path, rng, ros_client,
+             'nav2_turtlebot_sim_mcap/nav2_turtlebot.mcap', sources,
+             ['/odom', '/amcl_pose', '/tf', '/tf_static'], rate=5.0)
+
+
+def test_replay_three_pose_sources(shared_data, tmp_path, rng, ros_client):
+    # 'ORB-SLAM' and 'S-PTAM' (ROS 1 names) are not valid ROS 2 topic names: the player
+    # publishes them remapped; the offline tool reads the bag's own names.
+    ros2_names = {'groundtruth': 'groundtruth', 'ORB-SLAM': 'orb_slam', 'S-PTAM': 's_ptam'}
+    sources = {
+        ros2: ({'topic': ros2, 'type': 'PoseStamped'}, ['--topic', name], {'topic': name})
+        for name, ros2 in ros2_names.items()
+    }
+    run_case(shared_data, tmp_path, rng, ros_client,
+             'evo_ros_example_bag/derived/ROS_example_mcap', sources, list(ros2_names),
+             rate=50.0, extra_play=['--remap', 'ORB-SLAM:=orb_slam', 'S-PTAM:=s_ptam'])
+
+
+def test_replay_tf_bag(shared_data, tmp_path, rng, ros_client):
+    sources = {
+        'base': ({'type': 'TF', 'topic': '', 'parent_frame': 'odom',
+                  'child_frame': 'base_footprint'},
+                 ['--parent', 'odom', '--child', 'base_footprint'],
+                 {'parent': 'odom', 'child': 'base_footprint'}),
+    }
+    run_case(shared_data, tmp_path, rng, ros_client, 'evo_tf_bag/tf_example', sources,
+             ['/tf', '/tf_static'], rate=5.0)
