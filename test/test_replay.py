@@ -121,7 +121,8 @@ def ros_client():
         rclpy.shutdown(context=context)
 
 
-def play(bag: Path, topics: list[str], rate: float, extra: list[str]) -> subprocess.CompletedProcess:
+def play(bag: Path, topics: list[str], rate: float,
+         extra: list[str]) -> subprocess.CompletedProcess:
     if not CLI_EXE.exists():
         pytest.skip(f'{CLI_EXE} not installed (run make setup)')
     proc = subprocess.run(
