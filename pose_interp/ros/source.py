@@ -306,6 +306,9 @@ class SourceState:
         if cut <= 0:
             return
         before_ns = int(t[cut])
+        if self._spline is not None and self._spline_count < n:
+            # bring the spline up to date first, so that it is trimmed rather than rebuilt
+            self._catch_up()
         self._t.drop_front(cut)
         self._p.drop_front(cut)
         self._q.drop_front(cut)
@@ -371,19 +374,26 @@ class SourceState:
                 raise
             self._spline_count = n
             self.core_error = ''
-        elif self._spline_count < n:
-            k = self._spline_count
-            try:
-                self._spline.append(self._t.view()[k:].copy(), self._p.view()[k:].copy(),
-                                    self._q.view()[k:].copy())
-            except PoseInterpError as err:
-                # The core refused the new samples: rebuild from the held ones, which were
-                # validated here, rather than leave a spline in an unknown state.
-                self.core_error = f'append: {err}'
-                self._spline = None
-                return self.spline()
-            self._spline_count = n
+        elif self._spline_count < n and not self._catch_up():
+            return self.spline()
         return self._spline
+
+    def _catch_up(self) -> bool:
+        """Append the samples the spline does not hold yet; False (spline dropped) on error."""
+        k = self._spline_count
+        n = len(self._t)
+        try:
+            self._spline.append(self._t.view()[k:].copy(), self._p.view()[k:].copy(),
+                                self._q.view()[k:].copy())
+        except PoseInterpError as err:
+            # The core refused the new samples: rebuild from the held ones, which were
+            # validated here, rather than leave a spline in an unknown state.
+            self.core_error = f'append: {err}'
+            self._spline = None
+            self._spline_count = 0
+            return False
+        self._spline_count = n
+        return True
 
     def query(self, t_ns: np.ndarray, method: str | None = None,
               with_twist: bool = False) -> QueryResult:

@@ -1,0 +1,79 @@
+"""The node's per-source state (pose_interp.ros.source), without ROS: rules and windowing."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pose_interp.config import SourceConfig
+from pose_interp.core import so3
+from pose_interp.core import status as st
+from pose_interp.core.spline import PoseSpline
+from pose_interp.ros.source import BACKWARD_JUMP_NS, TRIM_SLACK_FRACTION, SourceState
+
+NS = 1_000_000_000
+
+
+def samples(n, rate_hz=10.0, t0_ns=1_700_000_000 * NS):
+    t = t0_ns + (np.arange(n) * (NS / rate_hz)).astype(np.int64)
+    s = (t - t0_ns) / NS
+    p = np.stack([np.cos(s), np.sin(s), 0.1 * s], axis=1)
+    q = so3.exp(np.stack([0.2 * np.sin(s), 0.1 * s, 0.5 * s], axis=1))
+    return t, p, q
+
+
+def feed(state, t, p, q, frame='world'):
+    for i in range(len(t)):
+        result = state.add(int(t[i]), tuple(p[i]), tuple(q[i]), frame, None)
+        assert result.accepted, result
+
+
+@pytest.mark.parametrize('method', ['linear', 'spline'])
+def test_window_is_kept_and_answers_match_a_batch_over_the_held_samples(method):
+    window_s = 5.0
+    state = SourceState(SourceConfig(name='a', topic='/a', method=method,
+                                     window_s=window_s).validate())
+    t, p, q = samples(400)
+    for k in range(0, 400, 37):   # queries between bursts of samples
+        feed(state, t[k:k + 37], p[k:k + 37], q[k:k + 37])
+        state.query(np.array([int(t[min(k + 36, 399)]) - NS // 20]))
+        span = state.window_span_s()
+        assert span <= window_s * (1 + TRIM_SLACK_FRACTION) + 0.1
+    assert state.window_span_s() >= window_s - 0.1
+    t_h, p_h, q_h = state.samples()
+    assert t_h[-1] == t[-1] and t_h[0] >= t[-1] - int(window_s * 1.2 * NS)
+    probe = (t_h[10:-1] + np.diff(t_h[10:]) // 3).astype(np.int64)
+    result = state.query(probe)
+    assert np.all(result.status == st.OK)
+    ref_p, ref_q = PoseSpline(t_h, p_h, q_h, method=method).evaluate(probe)
+    # linear is local, so exact; the spline's trimmed history differs from a fresh batch only
+    # near the window start, which the probe skips
+    tol = 1e-9 if method == 'linear' else 1e-6
+    assert np.max(np.abs(result.p - ref_p)) < tol
+    assert np.max(so3.angle_between(result.q, ref_q)) < tol
+
+
+def test_rules_for_bad_and_jumping_samples():
+    state = SourceState(SourceConfig(name='a', topic='/a', method='linear').validate())
+    t, p, q = samples(20)
+    feed(state, t, p, q)
+    assert state.add(int(t[-1]), (0, 0, 0), (0, 0, 0, 1), 'world', None).reason == \
+        'duplicate_stamp'
+    assert state.add(int(t[-1]) - BACKWARD_JUMP_NS // 2, (0, 0, 0), (0, 0, 0, 1), 'world',
+                     None).reason == 'out_of_order'
+    assert state.add(int(t[-1]) + 1, (0, 0, 0), (0, 0, 0, 1.02), 'world',
+                     None).reason == 'bad_quaternion'
+    assert state.add(int(t[-1]) + 1, (0, 0, 0), (0, 0, 0, 1.0001), 'world', None).accepted
+    result = state.add(int(t[0]) - 5 * NS, (0, 0, 0), (0, 0, 0, 1), 'world', None)
+    assert result.accepted and result.cleared and len(state) == 1 and state.clears == 1
+    assert list(state.query(np.array([int(t[5])])).status) == [st.NO_DATA]
+
+
+def test_static_transform_answers_everywhere():
+    state = SourceState(SourceConfig(name='s', type='TF', parent_frame='a',
+                                     child_frame='b').validate())
+    assert state.set_static(0, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 2.0)).reason == 'bad_quaternion'
+    assert state.set_static(0, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0)).accepted
+    result = state.query(np.array([-5, 0, 10**18]), with_twist=True)
+    assert list(result.status) == [st.OK] * 3 and np.allclose(result.p, [1, 2, 3])
+    assert np.all(result.v == 0)
