@@ -307,3 +307,55 @@ def test_play_bad_input_exit_2(shared_data):
     assert "no topic '/nope'" in _one_error_line(
         cli('play', shared_data / TF_BAG, '--topics', '/nope'))
     assert 'positive' in _one_error_line(cli('play', shared_data / TF_BAG, '--rate', '0'))
+
+
+def test_status_out_lists_every_stamp(shared_data, tmp_path):
+    src = read_trajectory(shared_data / FR1)
+    t = [src.t_ns[0] - 1, src.t_ns[3] + 7, src.t_ns[-1] + 10**9]
+    out, status = tmp_path / 'o.txt', tmp_path / 's.txt'
+    proc = cli('interpolate', shared_data / FR1, '--at', _stamps_file(tmp_path, t), '-o', out,
+               '--status-out', status)
+    assert proc.returncode == 1
+    rows = [line.split() for line in status.read_text().splitlines()[1:]]
+    assert [r[2] for r in rows] == ['OUT_OF_RANGE', 'OK', 'OUT_OF_RANGE']
+    assert [r[0] for r in rows] == [seconds_text_from_ns(v) for v in t]
+    again = cli('interpolate', shared_data / FR1, '--at', tmp_path / 'at.txt', '-o',
+                tmp_path / 'new.txt', '--status-out', status)
+    assert 'exists' in _one_error_line(again)
+    assert not (tmp_path / 'new.txt').exists()
+
+
+def test_play_invalid_ros2_name_needs_remap(shared_data):
+    pytest.importorskip('rclpy', reason='play needs rclpy')
+    line = _one_error_line(cli('play', shared_data / EVO_BAG, '--start-delay', '0',
+                               '--linger', '0'))
+    assert "'ORB-SLAM' is not a valid ROS 2 topic name" in line and '--remap' in line
+    assert 'FROM:=TO' in _one_error_line(cli('play', shared_data / EVO_BAG, '--remap', 'x'))
+
+
+def test_progress_bar_only_on_a_terminal(shared_data, tmp_path):
+    import pty
+
+    args = [str(_script()), 'interpolate', str(shared_data / EUROC), '--rate', '3000']
+    master, slave = pty.openpty()
+    try:
+        proc = subprocess.run([*args, '-o', str(tmp_path / 'tty.txt')], stdout=subprocess.PIPE,
+                              stderr=slave, timeout=RUN_TIMEOUT_S)
+        os.close(slave)
+        seen = b''
+        while True:
+            try:
+                chunk = os.read(master, 65536)
+            except OSError:
+                break
+            if not chunk:
+                break
+            seen += chunk
+    finally:
+        os.close(master)
+    assert proc.returncode == 0
+    assert b'\rinterpolate [' in seen and b'#' * 30 in seen
+    piped = cli(*args[1:], '-o', tmp_path / 'pipe.txt')
+    assert piped.returncode == 0 and '\r' not in piped.stderr and '[' not in piped.stderr
+    short = cli('interpolate', shared_data / EUROC, '--rate', '10', '-o', tmp_path / 's.txt')
+    assert '\r' not in short.stderr
