@@ -11,6 +11,7 @@ import importlib.metadata as metadata
 import importlib.util
 import os
 from pathlib import Path
+import re
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -325,3 +326,40 @@ def test_ros_env_claims_a_domain_keeps_discovery_local_and_passes_the_exit_code(
     # This session holds its own claim, so the command got another id.
     assert domain_id != os.environ.get('ROS_DOMAIN_ID')
     assert discovery == 'LOCALHOST'
+
+
+def _stale_steps(tree: Path) -> list[str]:
+    """The setup steps that ``make`` would run in ``tree`` (dry run, nothing executed)."""
+    result = subprocess.run(['make', '-n', '--no-print-directory', '_setup'], cwd=tree,
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    return re.findall(r'tools/setup\.sh (\w+)', result.stdout)
+
+
+def test_setup_reruns_only_the_steps_whose_inputs_changed(tmp_path):
+    tree = tmp_path / 'clone'
+    inputs = ['Makefile', 'constraints.txt', 'tools/requirements.in', 'tools/setup.sh',
+              'tools/build_interfaces.sh', 'tools/cmake/strip_foreign_includes.cmake', 'setup.py',
+              'setup.cfg', 'package.xml', 'resource/pose_interp',
+              'interfaces/pose_interp_interfaces/CMakeLists.txt',
+              'interfaces/pose_interp_interfaces/package.xml',
+              'interfaces/pose_interp_interfaces/srv/GetPose.srv']
+    for name in inputs:
+        (tree / name).parent.mkdir(parents=True, exist_ok=True)
+        (tree / name).write_bytes((REPO_ROOT / name).read_bytes())
+        os.utime(tree / name, (1_000_000, 1_000_000))
+    assert _stale_steps(tree) == ['venv', 'deps', 'interfaces', 'project', 'check']
+
+    stamps = ['.stamp-venv', '.stamp-deps', '.stamp-interfaces', '.stamp-project', '.setup-ok']
+    (tree / '.venv').mkdir()
+    for index, stamp in enumerate(stamps):
+        (tree / '.venv' / stamp).touch()
+        os.utime(tree / '.venv' / stamp, (2_000_000 + index, 2_000_000 + index))
+    assert _stale_steps(tree) == []
+
+    os.utime(tree / 'interfaces/pose_interp_interfaces/srv/GetPose.srv', (3_000_000, 3_000_000))
+    assert _stale_steps(tree) == ['interfaces', 'check']
+    os.utime(tree / 'setup.py', (3_000_000, 3_000_000))
+    assert _stale_steps(tree) == ['interfaces', 'project', 'check']
+    os.utime(tree / 'constraints.txt', (3_000_000, 3_000_000))
+    assert _stale_steps(tree) == ['deps', 'interfaces', 'project', 'check']
