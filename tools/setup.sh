@@ -40,9 +40,11 @@ die() {
     exit 1
 }
 
-# True when "$@" runs a Python >= 3.10.
+# True when "$@" runs a Python >= 3.10 that can make a venv with pip (Debian's python3 without
+# python3-venv has no ensurepip).
 runs_py310() {
-    "$@" -c 'import sys; sys.exit(0 if sys.version_info >= (3, 10) else 1)' >/dev/null 2>&1
+    "$@" -c 'import sys, venv, ensurepip; sys.exit(0 if sys.version_info >= (3, 10) else 1)' \
+        >/dev/null 2>&1
 }
 
 find_python() {
@@ -51,7 +53,11 @@ find_python() {
         "$PYTHON" -c 'import sys; print(sys.executable)'
         return
     fi
-    local minor cand ver
+    local minor cand
+    local pyenv_root=${PYENV_ROOT:-${HOME:-/root}/.pyenv}
+    if command -v pyenv >/dev/null 2>&1; then
+        pyenv_root=$(pyenv root)
+    fi
     # 3.12 is Jazzy's own Python (Ubuntu 24.04); the wheels exist for 3.10 to 3.14.
     for minor in 3.12 3.13 3.11 3.14 3.10; do
         cand=python$minor
@@ -59,17 +65,15 @@ find_python() {
             "$cand" -c 'import sys; print(sys.executable)'
             return
         fi
-        # A pyenv shim fails unless that version is selected: look at pyenv's versions directly.
-        if command -v pyenv >/dev/null 2>&1; then
-            for ver in $(pyenv versions --bare 2>/dev/null | grep -E "^${minor//./\\.}\.[0-9]+$" \
-                    | sort -t. -k3,3nr); do
-                cand=$(pyenv root)/versions/$ver/bin/python$minor
-                if runs_py310 "$cand"; then
-                    echo "$cand"
-                    return
-                fi
-            done
-        fi
+        # A pyenv shim fails unless that version is selected, and pyenv may not be on PATH:
+        # look at pyenv's installed versions directly, newest patch release first.
+        for cand in $(ls -d "$pyenv_root"/versions/"$minor".*/bin/python"$minor" 2>/dev/null \
+                | sort -V -r); do
+            if runs_py310 "$cand"; then
+                echo "$cand"
+                return
+            fi
+        done
     done
     if runs_py310 python3; then
         python3 -c 'import sys; print(sys.executable)'
