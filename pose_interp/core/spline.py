@@ -16,10 +16,10 @@ Runs and gaps (``max_gap_s``)
     A bracket (two consecutive samples) longer than ``max_gap_s`` is a dropout: stamps strictly
     inside it are ``IN_GAP`` (NaN rows; no pose is invented across it) and each side is its own
     run with its own curve. When ``max_gap_s`` is not given, it is ``DEFAULT_GAP_FACTOR`` (10)
-    times the median spacing of the first ``GAP_ESTIMATE_SAMPLES`` (64) samples. The threshold
-    is therefore a function of the first 64 samples only: while fewer are held, every append
-    recomputes it and, if it changed, rebuilds the runs (cheap at that size); once 64 samples
-    have been held it is frozen for the life of the spline, trims included. This is what makes a
+    times the median spacing of the first ``GAP_ESTIMATE_SAMPLES`` (64) samples ever held. The
+    threshold is therefore a function of the first 64 samples only: until 64 have been seen,
+    every append recomputes it and, if it changed, rebuilds the runs (cheap at that size); then
+    it is frozen for the life of the spline, trims included. This is what makes a
     spline built by appends equal one built in one batch from the same samples. With fewer than
     two samples there is no spacing and no gap.
 
@@ -179,6 +179,8 @@ class PoseSpline:
         self._lo = 0
         self._hi = n
         self._n_seen = n
+        # The first stamps ever held (trims do not touch them): the default gap threshold's data.
+        self._head_ns = [int(v) for v in t[:GAP_ESTIMATE_SAMPLES]]
         self._origin_ns = int(t[0]) if n else None
         self._last_t = int(t[-1]) if n else None
         self._last_q = tuple(map(float, q[-1])) if n else None
@@ -266,11 +268,9 @@ class PoseSpline:
         """Recompute the default gap threshold from the first samples; True if it changed."""
         if self._gap_frozen:
             return False
-        n = self._hi - self._lo
         old = self._max_gap_ns
-        if n >= 2:
-            head = self._t[self._lo:self._lo + min(n, GAP_ESTIMATE_SAMPLES)]
-            med = float(np.median(np.diff(head)))
+        if len(self._head_ns) >= 2:
+            med = float(np.median(np.diff(np.array(self._head_ns, dtype=np.int64))))
             self._max_gap_ns = int(round(DEFAULT_GAP_FACTOR * med))
         else:
             self._max_gap_ns = None
@@ -380,6 +380,8 @@ class PoseSpline:
         self._q[self._hi:self._hi + k] = q
         self._hi += k
         self._n_seen += k
+        if len(self._head_ns) < GAP_ESTIMATE_SAMPLES:
+            self._head_ns.extend(int(v) for v in t[:GAP_ESTIMATE_SAMPLES - len(self._head_ns)])
         if self._origin_ns is None:
             self._origin_ns = int(t[0])
         self._last_t = int(t[-1])
@@ -418,6 +420,8 @@ class PoseSpline:
             self._q[h] = (qx, qy, qz, qw)
             self._hi = h + 1
             self._n_seen += 1
+            if len(self._head_ns) < GAP_ESTIMATE_SAMPLES:
+                self._head_ns.append(t)
             if self._origin_ns is None:
                 self._origin_ns = t
             self._last_t = t
