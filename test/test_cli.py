@@ -359,3 +359,13 @@ def test_progress_bar_only_on_a_terminal(shared_data, tmp_path):
     assert piped.returncode == 0 and '\r' not in piped.stderr and '[' not in piped.stderr
     short = cli('interpolate', shared_data / EUROC, '--rate', '10', '-o', tmp_path / 's.txt')
     assert '\r' not in short.stderr
+
+
+def test_play_loop_is_bounded(shared_data):
+    pytest.importorskip('rclpy', reason='play needs rclpy')
+    proc = subprocess.run(
+        ['timeout', '-k', '5', '60', str(_script()), 'play', str(shared_data / TF_BAG), '--rate',
+         '100', '--loop', '--max-loops', '2', '--start-delay', '0', '--linger', '0'],
+        capture_output=True, text=True, timeout=70)
+    assert proc.returncode == 0, proc.stderr
+    assert 'published 1036 messages on 2 topics in 2 pass(es)' in proc.stderr

@@ -143,10 +143,11 @@ def _parse_table(path: Path, numbers: list[int], rows: list[list[str]], columns:
                  exact: bool, checker: _RowChecker, stamp_col: int | None,
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
-    Rows with the right column count as floats; returns line numbers, floats, and stamps.
+    Rows with the right column count, as floats.
 
-    ``exact``: the column count must equal ``columns`` (else at least). ``stamp_col``: the column
-    parsed with ``stamp_parser`` semantics is handled by the caller; here it is only kept as text.
+    ``exact``: the column count must equal ``columns`` (else at least). Returns the line numbers,
+    the float values, and ``(stamp tokens, good mask)``: the text of column ``stamp_col`` (kept
+    as text for the exact stamp parsers; empty when None) and which rows parsed.
     """
     keep_numbers: list[int] = []
     keep_rows: list[list[str]] = []
