@@ -119,6 +119,9 @@ def fast_ns_from_tokens(tokens: list[str], *, integer_is_ns: bool,
     ns = np.zeros(n, dtype=np.int64)
     if n == 0:
         return ns, np.zeros(0, dtype=np.intp)
+    if not hasattr(np, 'strings'):
+        # numpy < 2 (Ubuntu 24.04 ships 1.26) has no np.strings ufuncs: all go the scalar way.
+        return ns, np.arange(n)
     raw = np.array(tokens)
     if raw.dtype.kind == 'U':
         try:
