@@ -131,14 +131,16 @@ def fast_ns_from_tokens(tokens: list[str], *, integer_is_ns: bool,
     elif raw.dtype.kind != 'S':
         return ns, np.arange(n)
     neg = np.strings.startswith(raw, b'-')
-    body = np.where(neg, np.strings.slice(raw, 1, None), raw)
+    # lstrip removes every leading '-': '--1' must not pass as '-1' (np.strings.slice would be
+    # exact but needs numpy 2.3).
+    body = np.where(neg, np.strings.lstrip(raw, b'-'), raw)
     head, dot, frac = np.strings.partition(body, b'.')
     head_len = np.strings.str_len(head)
     frac_len = np.strings.str_len(frac)
     has_dot = np.strings.str_len(dot) > 0
     head_ok = np.strings.isdigit(head) | ((head_len == 0) & has_dot & (frac_len > 0))
     frac_ok = np.strings.isdigit(frac) | (frac_len == 0)
-    ok = head_ok & frac_ok & (frac_len <= 9)
+    ok = head_ok & frac_ok & (frac_len <= 9) & ~np.strings.startswith(raw, b'--')
     if integer_is_ns:
         fits = (head_len < len(_INT64_MAX_DIGITS)) | (
             (head_len == len(_INT64_MAX_DIGITS)) & (head <= _INT64_MAX_DIGITS))
