@@ -310,7 +310,8 @@ def test_vectorised_stamp_parse_agrees_with_scalar(rng):
         dot = rng.choice(['.', '', '.'])
         extra = rng.choice(['', '', '', 'e3', 'x', ' ', '.1'])
         tokens.append(f'{sign}{head}{dot}{frac}{extra}')
-    tokens += ['9223372036854775807', '9223372036854775808', '-9223372036854775808', '.', '-']
+    tokens += ['9223372036854775807', '9223372036854775808', '-9223372036854775808', '.', '-',
+               '--1.0', '--5', '-.5', '+-1', '-+1']
     for integer_is_ns, scalar in ((True, ns_from_stamp_token), (False, ns_from_seconds_text)):
         ns, slow = fast_ns_from_tokens(tokens, integer_is_ns=integer_is_ns)
         fast = np.setdiff1d(np.arange(len(tokens)), slow)
