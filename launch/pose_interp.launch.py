@@ -4,7 +4,8 @@ Launch the pose_interp node with the package's parameter file (for ROS 2 Jazzy i
     ros2 launch pose_interp pose_interp.launch.py [params_file:=/path/to/params.yaml]
 """
 
-from __future__ import annotations
+# ruff takes the launch/ folder beside this file for first-party; the imports are in ROS order.
+from __future__ import annotations  # noqa: I001
 
 import os
 

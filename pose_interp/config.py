@@ -114,10 +114,10 @@ class SourceConfig:
         KIND_STRING, 'message type of the topic', choices=SOURCE_TYPES))
     parent_frame: str = field(default='', metadata=_meta(
         KIND_STRING, 'TF: parent frame to follow; others: expected header.frame_id '
-        '(empty: the first sample\'s)'))
+        "(empty: the first sample's)"))
     child_frame: str = field(default='', metadata=_meta(
         KIND_STRING, 'TF: child frame to follow; others: expected child_frame_id '
-        '(empty: the first sample\'s)'))
+        "(empty: the first sample's)"))
     method: str = field(default='spline', metadata=_meta(
         KIND_STRING, 'interpolation method', choices=METHODS))
     window_s: float = field(default=30.0, metadata=_meta(
@@ -165,7 +165,7 @@ class SourceConfig:
                     f'{self.name}.parent_frame and {self.name}.child_frame are the same '
                     f'({self.parent_frame!r})')
         elif not self.topic:
-            raise ConfigError(f'{self.name}.topic is required for a {self.type} source (got \'\')')
+            raise ConfigError(f"{self.name}.topic is required for a {self.type} source (got '')")
         return self
 
     def spline_options(self) -> dict[str, Any]:
@@ -268,16 +268,16 @@ class RateOutputConfig:
     topic: str = field(default='', metadata=_meta(
         KIND_STRING, 'PoseStamped topic (empty: ~/<output>/pose)'))
     frame_id: str = field(default='', metadata=_meta(
-        KIND_STRING, 'header.frame_id (empty: the source\'s parent frame)'))
+        KIND_STRING, "header.frame_id (empty: the source's parent frame)"))
     method: str = field(default='', metadata=_meta(
-        KIND_STRING, 'interpolation method (empty: the source\'s)', choices=('',) + METHODS))
+        KIND_STRING, "interpolation method (empty: the source's)", choices=('',) + METHODS))
     publish_twist: bool = field(default=False, metadata=_meta(
         KIND_BOOL, 'also publish TwistStamped'))
     twist_topic: str = field(default='', metadata=_meta(
         KIND_STRING, 'TwistStamped topic (empty: ~/<output>/twist)'))
     publish_tf: bool = field(default=False, metadata=_meta(KIND_BOOL, 'also broadcast on /tf'))
     tf_child_frame: str = field(default='', metadata=_meta(
-        KIND_STRING, 'child frame of the broadcast (empty: the source\'s child frame)'))
+        KIND_STRING, "child frame of the broadcast (empty: the source's child frame)"))
 
     def validate(self, source_names: Iterable[str] = ()) -> RateOutputConfig:
         """Check every field (and that ``source`` is configured); return ``self``."""
@@ -322,7 +322,7 @@ class TriggerOutputConfig:
     output_topic: str = field(default='', metadata=_meta(
         KIND_STRING, 'PoseStamped topic (empty: ~/<trigger>/pose)'))
     method: str = field(default='', metadata=_meta(
-        KIND_STRING, 'interpolation method (empty: the source\'s)', choices=('',) + METHODS))
+        KIND_STRING, "interpolation method (empty: the source's)", choices=('',) + METHODS))
     queue_size: int = field(default=100, metadata=_meta(
         KIND_INTEGER, 'triggers waiting to be served', min_value=1, max_value=MAX_QUEUE_DEPTH))
     max_wait_s: float = field(default=2.0, metadata=_meta(
@@ -339,7 +339,7 @@ class TriggerOutputConfig:
         _check_name(self.name, 'triggers')
         _validate_fields(self, self.name)
         if not self.topic:
-            raise ConfigError(f'{self.name}.topic is required for a trigger (got \'\')')
+            raise ConfigError(f"{self.name}.topic is required for a trigger (got '')")
         _check_source_ref(self.name, self.source, source_names)
         return self
 
