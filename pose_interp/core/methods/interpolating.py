@@ -254,19 +254,14 @@ def _right_jacobian_fast(rv):
     sh = np.sin(0.5 * th) / (th + _TINY)
     a = 2.0 * sh * sh
     b = (th - np.sin(th)) / (th2 * th + _TINY)
-    out = (b[..., None, None] * rv[..., :, None]) * rv[..., None, :]
-    ax, ay, az = (a[..., None] * rv).transpose((rv.ndim - 1,) + tuple(range(rv.ndim - 1)))
     d = 1.0 - b * th2
-    out[..., 0, 0] += d
-    out[..., 1, 1] += d
-    out[..., 2, 2] += d
-    out[..., 0, 1] += az
-    out[..., 1, 0] -= az
-    out[..., 0, 2] -= ay
-    out[..., 2, 0] += ay
-    out[..., 1, 2] += ax
-    out[..., 2, 1] -= ax
-    return out
+    x, y, z = rv[..., 0], rv[..., 1], rv[..., 2]
+    bx, by, bz = b * x, b * y, b * z
+    ax, ay, az = a * x, a * y, a * z
+    out = np.stack([d + bx * x, bx * y + az, bx * z - ay,
+                    by * x - az, d + by * y, by * z + ax,
+                    bz * x + ay, bz * y - ax, d + bz * z], axis=-1)
+    return out.reshape(rv.shape[:-1] + (3, 3))
 
 
 def _qm(a, b):
