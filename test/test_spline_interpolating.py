@@ -166,3 +166,16 @@ def test_accuracy_on_euroc_at_10_hz(shared_data):
     assert errors['spline'][1] <= errors['linear'][1]
     assert errors['spline'][0] <= 1.1 * scipy_err[0]
     assert errors['spline'][1] <= 1.1 * scipy_err[1]
+
+
+def test_scalar_path_after_appends_matches_array_path(rng):
+    # Appends defer the packed tables; the scalar path must compute its interval itself.
+    t, p, q = _run(rng, 60)
+    seg = InterpolatingSplineSegment(t[:30], p[:30], q[:30])
+    for i in range(30, 60):
+        seg.append(t[i], p[i], q[i])
+        for x in (0.5 * (t[i - 1] + t[i]), 0.3 * t[i - 12] + 0.7 * t[i - 11]):
+            p1, q1 = seg.evaluate_one(x)
+            p2, q2 = seg.evaluate(np.array([x]))
+            np.testing.assert_allclose(p1, p2[0], atol=1e-12)
+            assert so3.angle_between(np.array(q1), q2[0]) < 1e-12

@@ -64,7 +64,8 @@ from bisect import bisect_right
 import math
 
 import numpy as np
-from scipy.linalg import lu_factor, lu_solve, solve_banded
+from scipy.linalg import solve_banded
+from scipy.linalg.lapack import dgesv, dgetrf, dgetrs
 
 from pose_interp.core import so3
 from pose_interp.core.errors import ConfigError, ConvergenceError, NotEnoughDataError
@@ -93,6 +94,7 @@ EVAL_CHUNK = 8192
 # (3 x 4), the three differences (3 x 3), the anchored base rotation (4).
 _C_T0, _C_IH, _C_PC, _C_RB, _C_DW, _C_QB = 0, 1, 2, 14, 26, 35
 _N_COLS = 39
+_CLEAN = 1 << 62
 #: ``trim`` compacts the buffers once this many samples (and half the held ones) are dead.
 COMPACT_MIN = 256
 
@@ -100,6 +102,7 @@ COMPACT_MIN = 256
 _U_FIT = np.array([0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0])
 _VANDER_INV = np.linalg.inv(np.vander(_U_FIT, 4, increasing=True))
 _VANDER_INV_LIST = _VANDER_INV.tolist()
+_U_FIT_LIST = _U_FIT.tolist()
 _TINY = 1e-300
 # Above this many elements the explicit component product beats the einsum call.
 _QM_EINSUM_MAX = 4096
@@ -153,23 +156,33 @@ def _basis_one(kn):
 
     From its six local knots ``k[m-2] .. k[m+3]``; returns a (3, 4) list.
     """
-    h = kn[3] - kn[2]
+    k0, k1, k2, k3, k4, k5 = kn
+    h = k3 - k2
     vals = []
-    for uf in (0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0):
-        x = kn[2] + h * uf
-        left = [0.0, x - kn[2], x - kn[1], x - kn[0]]
-        right = [0.0, kn[3] - x, kn[4] - x, kn[5] - x]
-        nb = [1.0, 0.0, 0.0, 0.0]
-        for j in range(1, 4):
-            saved = 0.0
-            for r in range(j):
-                temp = nb[r] / (right[r + 1] + left[j - r])
-                nb[r] = saved + right[r + 1] * temp
-                saved = left[j - r] * temp
-            nb[j] = saved
-        vals.append((nb[1] + nb[2] + nb[3], nb[2] + nb[3], nb[3]))
+    for uf in _U_FIT_LIST:
+        x = k2 + h * uf
+        l1, l2, l3 = x - k2, x - k1, x - k0
+        r1, r2, r3 = k3 - x, k4 - x, k5 - x
+        # Cox-de Boor (The NURBS Book A2.2), unrolled for degree 3.
+        t = 1.0 / (r1 + l1)
+        n0, n1 = r1 * t, l1 * t
+        t = n0 / (r1 + l2)
+        m0, s_ = r1 * t, l2 * t
+        t = n1 / (r2 + l1)
+        m1, m2 = s_ + r2 * t, l1 * t
+        t = m0 / (r1 + l3)
+        s_ = l3 * t  # (B_i itself is not needed: the cumulative sums start at B_{i+1})
+        t = m1 / (r2 + l2)
+        b1, s_ = s_ + r2 * t, l2 * t
+        t = m2 / (r3 + l1)
+        b2, b3 = s_ + r3 * t, l1 * t
+        vals.append((b1 + b2 + b3, b2 + b3, b3))
     vi = _VANDER_INV_LIST
-    return [[sum(vi[j][m] * vals[m][k] for m in range(4)) for j in range(4)] for k in range(3)]
+    out = []
+    for k in range(3):
+        v0, v1, v2, v3 = vals[0][k], vals[1][k], vals[2][k], vals[3][k]
+        out.append([r[0] * v0 + r[1] * v1 + r[2] * v2 + r[3] * v3 for r in vi])
+    return out
 
 
 def _quat_exp(r):
@@ -474,6 +487,9 @@ class InterpolatingSplineSegment(Segment):
         self._dinv = np.zeros((cap, 4))      # q_{i+1}^-1 q_i per interval
         self._dinv[:n - 1] = _qmul(so3.inverse(self._q[1:n]), self._q[:n - 1])
         self._cols = np.zeros((_N_COLS, cap))  # packed per-interval evaluation table, by column
+        # Intervals from this index on have stale packed tables (appends defer the refresh to
+        # the next vectorised evaluation; the scalar path computes its one interval itself).
+        self._dirty = _CLEAN
         self._set_basis(0, n - 1)
         self._solve_all()
         self._tables(0, n - 1)
@@ -654,8 +670,14 @@ class InterpolatingSplineSegment(Segment):
         i = np.searchsorted(t, x, side='right') - 1 + self._lo
         return np.clip(i, self._lo, self._n - 2)
 
+    def _flush(self):
+        if self._dirty < self._n - 1:
+            self._tables(self._dirty, self._n - 1)
+        self._dirty = _CLEAN
+
     def _state(self, x, order):
         """Pose (and derivatives up to ``order``) at times ``x`` (M,), chunked."""
+        self._flush()
         x = np.asarray(x, dtype=np.float64)
         m = x.shape[0]
         p = np.empty((m, 3))
@@ -741,6 +763,7 @@ class InterpolatingSplineSegment(Segment):
         return out
 
     def evaluate(self, t_s):
+        self._flush()
         x = np.asarray(t_s, dtype=np.float64)
         m = x.shape[0]
         if m <= EVAL_CHUNK:
@@ -770,7 +793,8 @@ class InterpolatingSplineSegment(Segment):
             i = self._n - 2
         (t0, ih, p0x, p0y, p0z, p1x, p1y, p1z, p2x, p2y, p2z, p3x, p3y, p3z,
          a0, a1, a2, a3, b0, b1, b2, b3, c0, c1, c2, c3,
-         w1x, w1y, w1z, w2x, w2y, w2z, w3x, w3y, w3z, x, y, z, w) = self._cols[:, i].tolist()
+         w1x, w1y, w1z, w2x, w2y, w2z, w3x, w3y, w3z, x, y, z, w) = (
+            self._cols[:, i].tolist() if i < self._dirty else self._table_row(i))
         u = (t_s - t0) * ih
         p = (((p3x * u + p2x) * u + p1x) * u + p0x, ((p3y * u + p2y) * u + p1y) * u + p0y,
              ((p3z * u + p2z) * u + p1z) * u + p0z)
@@ -786,6 +810,27 @@ class InterpolatingSplineSegment(Segment):
                           w * bz + x * by - y * bx + z * bw,
                           w * bw - x * bx - y * by - z * bz)
         return p, (x, y, z, w)
+
+    def _table_row(self, i):
+        """The packed table column of interval i, computed in pure Python (see ``_tables``)."""
+        (b0, b1, b2) = self._basis[i].tolist()
+        d0, d1, d2 = self._dp[i:i + 3].tolist()
+        w0, w1, w2 = self._dr[i:i + 3].tolist()
+        row = [self._tl[i], 1.0 / (self._tl[i + 1] - self._tl[i])]
+        row += self._p[i].tolist()
+        for j in (1, 2, 3):
+            row += [b0[j] * d0[c] + b1[j] * d1[c] + b2[j] * d2[c] for c in range(3)]
+        row += [0.0, b0[1], b0[2], b0[3]] + b1 + b2 + w0 + w1 + w2
+        # Base rotation q_i exp(-a2 w_{i+2}).
+        a2 = b1[0]
+        rx, ry, rz = -a2 * w1[0], -a2 * w1[1], -a2 * w1[2]
+        th = math.sqrt(rx * rx + ry * ry + rz * rz)
+        sc = math.sin(0.5 * th) / th if th > 0.0 else 0.5
+        bx, by, bz, bw = rx * sc, ry * sc, rz * sc, math.cos(0.5 * th)
+        x, y, z, w = self._q[i].tolist()
+        row += [w * bx + x * bw + y * bz - z * by, w * by - x * bz + y * bw + z * bx,
+                w * bz + x * by - y * bx + z * bw, w * bw - x * bx - y * by - z * bz]
+        return row
 
     def append(self, t_s, p_xyz, q_xyzw):
         n = self._n
@@ -819,9 +864,10 @@ class InterpolatingSplineSegment(Segment):
             rows = _Rows(self, 0, n - 1, self._end_rows(n, True, True), 0, n + 1)
             self._solve(rows, n)
             self._tables(0, n - 1)
+            self._dirty = _CLEAN
             return
         self._solve_window(n, first_free)
-        self._tables(max(0, first_free - 2), n - 1)
+        self._dirty = min(self._dirty, max(0, first_free - 2))
 
     def _window_layout(self):
         """Index arrays of the window's dense systems (the layout is fixed by W)."""
@@ -863,7 +909,7 @@ class InterpolatingSplineSegment(Segment):
         rhs = np.zeros((w, 3))
         rhs[:w - 1] = self._p[lo + 1:hi + 1] - self._p[lo:hi]
         rhs[0] -= lin[0, 0] * self._dp[lo]
-        self._dp[first:n + 1] = np.linalg.solve(mat, rhs)
+        self._dp[first:n + 1] = dgesv(mat, rhs)[2]
         # Rotation: one fresh Jacobian, then chord steps with its factorisation (they contract
         # by about the size of the first step); a stalled chord takes a fresh Jacobian.
         c = np.empty((w - 1, 4))
@@ -892,8 +938,12 @@ class InterpolatingSplineSegment(Segment):
                 jac = np.zeros((3 * w, 3 * w))
                 jac.flat[rot_flat] = blocks[valid]
                 jac.flat[eye_flat] = end3
-                lu = lu_factor(jac, check_finite=False)
-            step = lu_solve(lu, res.reshape(-1), check_finite=False)
+                lu, piv, info = dgetrf(jac)
+                if info != 0:
+                    raise ConvergenceError(
+                        f'spline append window Jacobian is singular (LAPACK info {info}, '
+                        f'samples {n})')
+            step = dgetrs(lu, piv, res.reshape(-1))[0]
             size = float(np.abs(step).max())
             if not math.isfinite(size):
                 break
@@ -920,6 +970,7 @@ class InterpolatingSplineSegment(Segment):
     def _compact(self):
         # Shift every per-sample, per-interval and per-difference table down by lo; all indices
         # are relative, and the shifted-out intervals' basis is never recomputed.
+        self._flush()
         s, n = self._lo, self._n
         for name in ('_t', '_p', '_q', '_basis', '_a', '_e', '_qb', '_rb', '_pc', '_dinv', '_dp',
                      '_dr'):
