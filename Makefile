@@ -79,8 +79,10 @@ bench: setup
 		$(ROS_ENV) timeout -k 5 600 $(PY) $$f || exit 1; \
 	done
 
+RUFF_ARGS ?=
+
 lint: setup
-	$(PY) -m ruff check .
+	$(PY) -m ruff check $(RUFF_ARGS) .
 
 constraints:
 	@bash tools/constraints.sh
