@@ -23,6 +23,8 @@ from pose_interp.core.methods.base import Segment
 # Below this sine of the angle between two quaternions slerp falls back to a normalised lerp
 # (the sine ratio is 0/0 there and the lerp is exact to rounding).
 SLERP_LERP_BELOW = 1e-12
+# sin(t/2)/t has no cancellation; the offset only keeps t = 0 finite (the vector part is 0 there).
+_TINY = 1e-300
 
 
 class LinearSegment(Segment):
@@ -80,7 +82,17 @@ class LinearSegment(Segment):
         i = self._bracket(t, x)
         r = (x - t[i]) / h[i]
         pos = p[i] + r[:, None] * (p[i + 1] - p[i])
-        rot = so3.compose(q[i], so3.exp(rotvec[i] * r[:, None]))
+        # Component arithmetic (the generic so3 helpers stack and move axes).
+        rv = rotvec[i] * r[:, None]
+        th = np.sqrt(np.einsum('ij,ij->i', rv, rv))
+        sc = np.sin(0.5 * th) / (th + _TINY)
+        bx, by, bz, bw = rv[:, 0] * sc, rv[:, 1] * sc, rv[:, 2] * sc, np.cos(0.5 * th)
+        q0 = q[i]
+        x0, y0, z0, w0 = q0[:, 0], q0[:, 1], q0[:, 2], q0[:, 3]
+        rot = np.stack([w0 * bx + x0 * bw + y0 * bz - z0 * by,
+                        w0 * by - x0 * bz + y0 * bw + z0 * bx,
+                        w0 * bz + x0 * by - y0 * bx + z0 * bw,
+                        w0 * bw - x0 * bx - y0 * by - z0 * bz], axis=1)
         return pos, rot
 
     def evaluate_one(self, t_s: float):
