@@ -113,25 +113,3 @@ class PoseInterpClient:
         for c in (self.get_pose_client, self.get_average_client, self.reset_client):
             self.node.destroy_client(c)
 
-
-def publish_poses(executor, publisher, t_ns: Sequence[int], p_xyz: np.ndarray,
-                  q_xyzw: np.ndarray, frame_id: str, chunk: int = 50,
-                  spin_s: float = 0.0) -> None:
-    """
-    Publish PoseStamped samples as fast as the transport takes them, spinning between chunks.
-
-    Parameters
-    ----------
-    executor : Executor
-        Spun for ``spin_s`` after every ``chunk`` messages (lets an in-process node keep up).
-    publisher : Publisher of PoseStamped
-    t_ns, p_xyz, q_xyzw : arrays
-    frame_id : str
-    """
-    for i, t in enumerate(t_ns):
-        publisher.publish(conv.pose_stamped(int(t), frame_id, p_xyz[i], q_xyzw[i]))
-        if chunk and (i + 1) % chunk == 0:
-            end = time.monotonic() + spin_s
-            executor.spin_once(timeout_sec=0.0)
-            while time.monotonic() < end:
-                executor.spin_once(timeout_sec=SPIN_STEP_S)
