@@ -77,3 +77,15 @@ def test_static_transform_answers_everywhere():
     result = state.query(np.array([-5, 0, 10**18]), with_twist=True)
     assert list(result.status) == [st.OK] * 3 and np.allclose(result.p, [1, 2, 3])
     assert np.all(result.v == 0)
+
+
+def test_stamps_in_any_order_get_the_same_answers(rng):
+    state = SourceState(SourceConfig(name='a', topic='/a').validate())
+    t, p, q = samples(50)
+    feed(state, t, p, q)
+    x = rng.integers(int(t[0]) - NS, int(t[-1]) + NS, 300)
+    order = np.argsort(x)
+    shuffled, in_order = state.query(x), state.query(x[order])
+    assert np.array_equal(shuffled.status[order], in_order.status)
+    assert set(in_order.status.tolist()) == {st.OK, st.OUT_OF_RANGE}
+    assert np.array_equal(shuffled.p[order], in_order.p, equal_nan=True)
