@@ -95,6 +95,7 @@ EVAL_CHUNK = 8192
 # (3 x 4), the three differences (3 x 3), the anchored base rotation (4).
 _C_T0, _C_IH, _C_PC, _C_RB, _C_DW, _C_QB = 0, 1, 2, 14, 26, 35
 _N_COLS = 39
+_DIAG = np.arange(3)
 _CLEAN = 1 << 62
 #: ``trim`` compacts the buffers once this many samples (and half the held ones) are dead.
 COMPACT_MIN = 256
@@ -255,27 +256,29 @@ for _a in range(4):
 _MT16 = _MT.reshape(9, 16).T.copy()
 
 
-def _right_jacobian_fast(rv):
+def _right_jacobian_fast(rv, f=None):
     """
     Right Jacobian of rotation vectors ``(..., 3)`` in few numpy calls, for Newton steps.
 
-    ``(1 - cos t)/t^2`` is computed as ``2 sin^2(t/2)/t^2`` (no cancellation);
-    ``(t - sin t)/t^3`` loses relative precision below ~1e-5 rad, where it multiplies ``t^2``
-    and so cannot move the result by more than rounding.
+    ``Jr = (1 - b t^2) I - a hat(rv) + b rv rv^T`` with ``a = (1 - cos t)/t^2``, computed as
+    ``2 sin^2(t/2)/t^2`` (no cancellation), and ``b = (t - sin t)/t^3``, which loses relative
+    precision below ~1e-5 rad where it multiplies ``t^2`` and so cannot move the result by more
+    than rounding. ``f``, the quaternions ``exp(rv)`` when already computed, supplies
+    ``sin(t/2)`` and ``cos(t/2)``.
     """
     th2 = np.einsum('...i,...i->...', rv, rv)
     th = np.sqrt(th2)
-    sh = np.sin(0.5 * th) / (th + _TINY)
+    if f is None:
+        f = _quat_exp(rv)
+    # |vector part| / t = sin(t/2)/t; sin t = 2 sin(t/2) cos(t/2).
+    sh = np.sqrt(np.einsum('...i,...i->...', f[..., :3], f[..., :3])) / (th + _TINY)
     a = 2.0 * sh * sh
-    b = (th - np.sin(th)) / (th2 * th + _TINY)
-    d = 1.0 - b * th2
-    x, y, z = rv[..., 0], rv[..., 1], rv[..., 2]
-    bx, by, bz = b * x, b * y, b * z
-    ax, ay, az = a * x, a * y, a * z
-    out = np.stack([d + bx * x, bx * y + az, bx * z - ay,
-                    by * x - az, d + by * y, by * z + ax,
-                    bz * x + ay, bz * y - ax, d + bz * z], axis=-1)
-    return out.reshape(rv.shape[:-1] + (3, 3))
+    b = (th - 2.0 * sh * th * f[..., 3]) / (th2 * th + _TINY)
+    out = (b[..., None, None] * rv[..., :, None]) * rv[..., None, :]
+    out += np.einsum('ijk,...k->...ij', _EPS, a[..., None] * rv)   # -a hat(rv)
+    diag = 1.0 - b * th2
+    out[..., _DIAG, _DIAG] += diag[..., None]
+    return out
 
 
 def _qm(a, b):
@@ -341,7 +344,7 @@ def _relative_rows(c, w, d_inv, jacobian: bool, vector_part: bool = False):
         err = so3.log(qe)
     if not jacobian:
         return err, None
-    jr = _right_jacobian_fast(rv) * c[:, :, None, None]                 # (R, 4, 3, 3)
+    jr = _right_jacobian_fast(rv, f) * c[:, :, None, None]                 # (R, 4, 3, 3)
     ss = np.stack([s1, s2, s3], axis=1)                                  # (R, 3, 4)
     m = ((ss[..., :, None] * ss[..., None, :]).reshape(-1, 3, 16) @ _MT16).reshape(-1, 3, 3, 3)
     x = np.swapaxes(m, -1, -2) @ jr[:, :3]                               # R(S_k)^T Jr_k
