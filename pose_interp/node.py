@@ -23,7 +23,9 @@ from __future__ import annotations
 import array
 from collections import Counter, deque
 from dataclasses import replace
+import functools
 import sys
+import threading
 import time
 from typing import Any
 
@@ -35,7 +37,7 @@ from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.clock import JumpThreshold
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
@@ -80,6 +82,15 @@ def _tf_message_type():
         raise ConfigError('TF sources and TF outputs need tf2_msgs, which is not installed '
                           '(make setup builds a fallback into .venv)') from err
     return TFMessage
+
+
+def _locked(method):
+    """Run ``method`` under the node's lock: the services may run in their own thread."""
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        with self._lock:
+            return method(self, *args, **kwargs)
+    return wrapper
 
 
 class _Throttle:
@@ -144,8 +155,10 @@ class PoseInterpNode(Node):
         When a parameter has a wrong type or value (the message names it).
     """
 
-    def __init__(self, node_name: str = NODE_NAME, **kwargs: Any) -> None:
+    def __init__(self, node_name: str = NODE_NAME, *, own_services: bool = True,
+                 **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
+        self._lock = threading.RLock()
         self.config: NodeConfig = declare_parameters(self)
         self._throttle = _Throttle(self.get_logger(), self.config.warn_throttle_s)
         self.sources: dict[str, SourceState] = {
@@ -165,9 +178,8 @@ class PoseInterpNode(Node):
                                                publisher_profile())
         if self.config.diagnostics_rate_hz > 0.0:
             self.create_timer(1.0 / self.config.diagnostics_rate_hz, self._publish_diagnostics)
-        self.create_service(GetPose, '~/get_pose', self._on_get_pose)
-        self.create_service(GetAverage, '~/get_average', self._on_get_average)
-        self.create_service(Trigger, '~/reset', self._on_reset)
+        if own_services:
+            self.serve_on(self)
         self._jump_handler = self.get_clock().create_jump_callback(
             JumpThreshold(min_forward=None, min_backward=Duration(seconds=-CLOCK_JUMP_BACK_S),
                           on_clock_change=True),
@@ -176,6 +188,19 @@ class PoseInterpNode(Node):
         self.get_logger().info(
             f'sources: {", ".join(s.status_text() for s in self.sources.values()) or "(none)"}; '
             f'services {self.get_fully_qualified_name()}/get_pose, get_average, reset')
+
+    def serve_on(self, host: Node) -> None:
+        """
+        Create the three services on ``host``, named under this node (``<node>/get_pose``...).
+
+        ``main`` puts them on a node of their own, spun in its own thread: that wait set holds
+        only the services, which measured faster answers than sharing the executor with every
+        subscription and timer. Every callback takes the node's lock.
+        """
+        prefix = '~' if host is self else self.get_fully_qualified_name()
+        host.create_service(GetPose, f'{prefix}/get_pose', self._on_get_pose)
+        host.create_service(GetAverage, f'{prefix}/get_average', self._on_get_average)
+        host.create_service(Trigger, f'{prefix}/reset', self._on_reset)
 
     # ----------------------------------------------------------------------------------------
     # Set-up
@@ -235,34 +260,36 @@ class PoseInterpNode(Node):
         def callback(msg) -> None:
             try:
                 t_ns, p, q, frame_id, child = reader(msg)
-                self._add_sample(state, t_ns, p, q, frame_id, child)
+                with self._lock:
+                    self._add_sample(state, t_ns, p, q, frame_id, child)
             except Exception as err:  # a callback never lets an error into the executor
                 self._throttle.warn(f'{state.config.name}:error',
                                     f'source {state.config.name!r}: sample refused: {err!r}')
         return callback
 
     def _make_tf_callback(self, static: bool):
-        routes = self._tf_routes
-
         def callback(msg) -> None:
             try:
-                for tf in msg.transforms:
-                    key = (conv.strip_frame(tf.header.frame_id),
-                           conv.strip_frame(tf.child_frame_id))
-                    states = routes.get(key)
-                    if not states:
-                        continue
-                    t_ns, p, q, _, _ = conv.read_transform_stamped(tf)
-                    for state in states:
-                        if static:
-                            result = state.set_static(t_ns, p, q)
-                            if not result.accepted:
-                                self._report_drop(state, result)
-                        else:
-                            self._add_sample(state, t_ns, p, q, None, None)
-            except Exception as err:
+                with self._lock:
+                    self._on_tf(msg, static)
+            except Exception as err:  # a callback never lets an error into the executor
                 self._throttle.warn('tf:error', f'TF message refused: {err!r}')
         return callback
+
+    def _on_tf(self, msg, static: bool) -> None:
+        for tf in msg.transforms:
+            key = (conv.strip_frame(tf.header.frame_id), conv.strip_frame(tf.child_frame_id))
+            states = self._tf_routes.get(key)
+            if not states:
+                continue
+            t_ns, p, q, _, _ = conv.read_transform_stamped(tf)
+            for state in states:
+                if static:
+                    result = state.set_static(t_ns, p, q)
+                    if not result.accepted:
+                        self._report_drop(state, result)
+                else:
+                    self._add_sample(state, t_ns, p, q, None, None)
 
     def _add_sample(self, state: SourceState, t_ns: int, p, q, frame_id, child) -> None:
         result = state.add(t_ns, p, q, frame_id, child)
@@ -288,6 +315,7 @@ class PoseInterpNode(Node):
                             f'source {name!r}: dropped a sample ({result.reason}): '
                             f'{result.detail}')
 
+    @_locked
     def _on_clock_jump(self, jump) -> None:
         try:
             if jump.clock_change is not None and int(jump.clock_change) != 0:
@@ -307,6 +335,7 @@ class PoseInterpNode(Node):
         return (f'unknown source {name!r}; configured: '
                 f'{", ".join(self.sources) or "(none)"}')
 
+    @_locked
     def _on_get_pose(self, request, response):
         try:
             self._get_pose(request, response)
@@ -358,6 +387,7 @@ class PoseInterpNode(Node):
             if result.message:
                 response.message += f'; {result.message}'
 
+    @_locked
     def _on_get_average(self, request, response):
         try:
             self._get_average(request, response)
@@ -435,6 +465,7 @@ class PoseInterpNode(Node):
         if skipped:
             response.message = 'left out: ' + '; '.join(skipped)
 
+    @_locked
     def _on_reset(self, request, response):
         try:
             for state in self.sources.values():
@@ -451,6 +482,7 @@ class PoseInterpNode(Node):
     # ----------------------------------------------------------------------------------------
     # Outputs
 
+    @_locked
     def _publish_output(self, out: _RateOutput) -> None:
         try:
             config = out.config
@@ -485,6 +517,7 @@ class PoseInterpNode(Node):
             self._throttle.warn(f'{out.config.name}:error',
                                 f'output {out.config.name!r} failed: {err!r}')
 
+    @_locked
     def _on_trigger(self, trig: _Trigger, msg) -> None:
         try:
             header = msg if trig.config.type == 'Header' else msg.header
@@ -542,6 +575,7 @@ class PoseInterpNode(Node):
     # ----------------------------------------------------------------------------------------
     # Diagnostics
 
+    @_locked
     def _publish_diagnostics(self) -> None:
         try:
             now_steady = time.monotonic()
@@ -623,6 +657,7 @@ class PoseInterpNode(Node):
     # ----------------------------------------------------------------------------------------
     # Runtime parameter changes
 
+    @_locked
     def _on_set_parameters(self, params) -> SetParametersResult:
         try:
             for param in params:
@@ -662,13 +697,35 @@ class PoseInterpNode(Node):
         self.get_logger().info(f'parameter {name} set to {value!r}')
 
 
+def _spin_services(executor) -> None:
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:
+        if rclpy.ok():  # see main: a stop racing the wait set is not a crash
+            raise
+
+
 def main(args=None) -> int:
     """Run the node until SIGINT/SIGTERM; exit code 1 with one line for a bad configuration."""
     rclpy.init(args=args)
-    node = None
+    node = service_node = service_executor = thread = None
     code = 0
     try:
-        node = PoseInterpNode()
+        node = PoseInterpNode(own_services=False)
+        # not subject to the command line's remappings (a __node:= rename would give both
+        # nodes one name); the services are named under the main node anyway
+        service_node = rclpy.create_node(f'{node.get_name()}_services',
+                                         namespace=node.get_namespace(),
+                                         use_global_arguments=False,
+                                         start_parameter_services=False)
+        node.serve_on(service_node)
+        service_executor = SingleThreadedExecutor()
+        service_executor.add_node(service_node)
+        thread = threading.Thread(target=_spin_services, args=(service_executor,),
+                                  name='pose_interp_services', daemon=True)
+        thread.start()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -681,6 +738,13 @@ def main(args=None) -> int:
         if rclpy.ok():
             raise
     finally:
+        # stop and join the service thread before the shutdown (an occasional abort otherwise)
+        if service_executor is not None:
+            service_executor.shutdown(timeout_sec=1.0)
+        if thread is not None:
+            thread.join(timeout=1.0)
+        if service_node is not None:
+            service_node.destroy_node()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
