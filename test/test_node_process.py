@@ -43,11 +43,11 @@ EXPECTED_SERVICES = {
 }
 
 
-def start_node(params_file: Path) -> subprocess.Popen:
+def start_node(params_file: Path, *ros_args: str) -> subprocess.Popen:
     if not NODE_EXE.exists():
         pytest.skip(f'{NODE_EXE} not installed (run make setup)')
     return subprocess.Popen(
-        [str(NODE_EXE), '--ros-args', '--params-file', str(params_file)],
+        [str(NODE_EXE), '--ros-args', '--params-file', str(params_file), *ros_args],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
 
 
@@ -99,6 +99,24 @@ def test_starts_from_the_shipped_yaml_offers_three_services_and_stops_cleanly(ro
         code, out, err = stop(proc, sig)
     assert code == 0, err
     assert 'Traceback' not in err and 'Traceback' not in out
+
+
+def test_a_renamed_node_offers_its_services_under_its_new_name(ros, tmp_path):
+    node, executor = ros
+    params = tmp_path / 'renamed.yaml'
+    params.write_text('/robot1/left_interp:\n  ros__parameters:\n    sources: [gt]\n'
+                      '    gt:\n      topic: /gt\n')
+    proc = start_node(params, '-r', '__node:=left_interp', '-r', '__ns:=/robot1')
+    try:
+        client = PoseInterpClient(node, executor, node_name='/robot1/left_interp')
+        client.wait_for_services(START_TIMEOUT_S)
+        response = client.get_pose('gt', [1])
+        assert response.success and list(response.status) == [st.NO_DATA]
+        names = {name for name, _ in node.get_node_names_and_namespaces()}
+        assert 'left_interp' in names
+    finally:
+        code, _, err = stop(proc)
+    assert code == 0, err
 
 
 def test_a_bad_parameter_file_refuses_to_start_naming_the_parameter(tmp_path):
