@@ -28,6 +28,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields, replace
 import math
+import re
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
@@ -57,6 +58,14 @@ MAX_RATE_HZ = 10000.0
 MAX_STAMPS_LIMIT = 10_000_000
 
 DEFAULT_NODE_NAME = 'pose_interp'
+
+# A ROS 2 topic name: tokens of letters, digits and underscores that do not start with a digit,
+# joined by '/', optionally absolute ('/') or private ('~/'); no '__', no trailing '/'.
+# Substitutions ('{node}') are not accepted. Checked here so that a bad name is a ConfigError
+# naming the parameter, not rclpy's InvalidTopicNameException at subscription time.
+_TOPIC_TOKEN = r'[A-Za-z_][A-Za-z0-9_]*'
+_TOPIC_NAME_RE = re.compile(
+    rf'^(~(/{_TOPIC_TOKEN})*|/?{_TOPIC_TOKEN}(/{_TOPIC_TOKEN})*)$')
 
 
 def _meta(kind: str, description: str, *, choices: tuple[str, ...] | None = None,
@@ -166,6 +175,7 @@ class SourceConfig:
                     f'({self.parent_frame!r})')
         elif not self.topic:
             raise ConfigError(f"{self.name}.topic is required for a {self.type} source (got '')")
+        _check_topic_names(self, self.name, ('topic',))
         return self
 
     def spline_options(self) -> dict[str, Any]:
@@ -283,6 +293,7 @@ class RateOutputConfig:
         """Check every field (and that ``source`` is configured); return ``self``."""
         _check_name(self.name, 'outputs')
         _validate_fields(self, self.name)
+        _check_topic_names(self, self.name, ('topic', 'twist_topic'))
         _check_source_ref(self.name, self.source, source_names)
         return self
 
@@ -340,6 +351,7 @@ class TriggerOutputConfig:
         _validate_fields(self, self.name)
         if not self.topic:
             raise ConfigError(f"{self.name}.topic is required for a trigger (got '')")
+        _check_topic_names(self, self.name, ('topic', 'output_topic'))
         _check_source_ref(self.name, self.source, source_names)
         return self
 
@@ -591,6 +603,16 @@ def _validate_fields(obj: Any, prefix: str) -> None:
                              meta['choices'], meta['min_value'], meta['max_value'],
                              meta['min_exclusive'], False)
         check_value(spec, value)
+
+
+def _check_topic_names(obj: Any, prefix: str, attrs: tuple[str, ...]) -> None:
+    for attr in attrs:
+        value = getattr(obj, attr)
+        if value and ('__' in value or not _TOPIC_NAME_RE.match(value)):
+            raise ConfigError(
+                f'{prefix}.{attr} = {value!r} is not a valid ROS 2 topic name (tokens of '
+                f"letters, digits and '_' not starting with a digit, joined by '/'; "
+                f"no '__'; a ROS 1 name such as 'ORB-SLAM' needs a remap)")
 
 
 def _check_name(name: Any, group: str) -> None:

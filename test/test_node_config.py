@@ -152,3 +152,14 @@ def test_launch_file_names_the_installed_executable_and_parameter_file():
     assert {'pose_interp_node', 'pose_interp', 'pose_interp.yaml', 'config'} <= strings
     setup_text = (REPO / 'setup.py').read_text()
     assert 'pose_interp_node = pose_interp.node:main' in setup_text
+
+
+@pytest.mark.parametrize('topic', ['ORB-SLAM', '/a//b', '/a/', '1abc', '/a__b', 'a b'])
+def test_invalid_topic_names_are_refused_naming_the_parameter(topic):
+    with pytest.raises(ConfigError, match=r"gt\.topic = .* is not a valid ROS 2 topic name"):
+        cfg.SourceConfig(name='gt', topic=topic, type='PoseStamped').validate()
+
+
+@pytest.mark.parametrize('topic', ['/pose', 'pose', '~/pose', '/robot1/mocap_pose'])
+def test_valid_topic_names_are_accepted(topic):
+    assert cfg.SourceConfig(name='gt', topic=topic, type='PoseStamped').validate().topic == topic

@@ -109,7 +109,9 @@ def source_config(args: argparse.Namespace):
     else:
         if getattr(args, 'source', None):
             raise ConfigError('--source needs --config FILE')
-        base = SourceConfig(name='offline', topic=args.topic or 'input')
+        # Only the interpolation policy is taken from it; the input topic is read by name from
+        # the bag, where ROS 1 names such as 'ORB-SLAM' are valid, so it is not put here.
+        base = SourceConfig(name='offline', topic='input')
     changes = {}
     for flag, field in (('method', 'method'), ('max_gap', 'max_gap_s'),
                         ('extrapolation', 'extrapolation'),
