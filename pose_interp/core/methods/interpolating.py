@@ -65,7 +65,7 @@ import math
 
 import numpy as np
 from scipy.linalg import solve_banded
-from scipy.linalg.lapack import dgesv, dgetrf, dgetrs
+from scipy.linalg.lapack import dgbtrf, dgbtrs, dgesv
 
 from pose_interp.core import so3
 from pose_interp.core.errors import ConfigError, ConvergenceError, NotEnoughDataError
@@ -89,6 +89,17 @@ GN_QUADRATIC_STOP_RAD = 1e-6
 GN_CHORD_STOP = 1e-13
 #: Gauss-Newton gives up (ConvergenceError) after this many steps.
 GN_MAX_ITERATIONS = 30
+#: Forward-difference step (rad) of the append window's Jacobian: a power of two near
+#: sqrt(eps), so ``w + h`` is exact for |w| < 2 and the blocks carry ~1e-8 relative error,
+#: which only sets the chord's contraction (the residual itself is exact).
+WINDOW_FD_STEP_RAD = 2.0 ** -26
+#: Rows of the window whose Jacobian blocks an append recomputes; the older rows reuse the
+#: blocks of earlier appends, whose point has since moved by less than ~1e-4 rad (the
+#: correction decays by 0.27 per difference back), which only slows the chord a little.
+WINDOW_FRESH_ROWS = 5
+# The window Jacobian in LAPACK band storage: lower band 9 (the end row reaches back three
+# blocks), upper band 5 (a relative row reaches one block ahead).
+_WIN_KL, _WIN_KU = 9, 5
 #: Evaluate at most this many stamps per vectorised chunk (bounds the gathered tables' memory).
 EVAL_CHUNK = 8192
 # Rows of the packed per-interval table: t_i, 1/h_i, translation cubic (4 x 3), rotation basis
@@ -362,6 +373,32 @@ def _relative_rows(c, w, d_inv, jacobian: bool, vector_part: bool = False):
     return err, blocks
 
 
+def _vector_rows(c, w, d_inv):
+    """
+    Vector-part residuals of the SO(3) relative rows, for any leading shape.
+
+    ``c`` (R, 4), ``w`` (..., R, 4, 3), ``d_inv`` (R, 4) as in ``_relative_rows``; returns
+    ``2 sign(w) vec(D^-1 F1 F2 F3 F4)``, shape (..., R, 3).
+    """
+    f = _quat_exp(c[:, :, None] * w)
+    s = _qm(f[..., 2, :], f[..., 3, :])
+    s = _qm(f[..., 1, :], s)
+    qe = _qm(d_inv, _qm(f[..., 0, :], s))
+    return qe[..., :3] * np.where(qe[..., 3:] < 0.0, -2.0, 2.0)
+
+
+def _log_py(x, y, z, w):
+    """``so3.log`` of one unit quaternion, in pure Python floats (the append path)."""
+    if w < 0.0:
+        x, y, z, w = -x, -y, -z, -w
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 0.5 * so3.SMALL_ANGLE_RAD:
+        scale = 2.0 / w * (1.0 + s * s / (3.0 * w * w))
+    else:
+        scale = 2.0 * math.atan2(s, w) / s
+    return x * scale, y * scale, z * scale
+
+
 class _Rows:
     """
     The rows of one (batch or window) system: relative rows of intervals ``rel`` and end rows.
@@ -489,6 +526,10 @@ class InterpolatingSplineSegment(Segment):
         self._rb = np.zeros((cap, 3, 4))     # rotation basis with Bt_{i+1}(0) removed
         self._pc = np.zeros((cap, 4, 3))     # translation polynomial per interval (in u)
         self._dinv = np.zeros((cap, 4))      # q_{i+1}^-1 q_i per interval
+        # Jacobian blocks of the relative rows from the latest appends (intervals
+        # _jb_lo .. _jb_hi-1), reused by the next append's window.
+        self._jb = np.zeros((cap, 3, 3, 3))
+        self._jb_lo = self._jb_hi = -1
         self._dinv[:n - 1] = _qmul(so3.inverse(self._q[1:n]), self._q[:n - 1])
         self._cols = np.zeros((_N_COLS, cap))  # packed per-interval evaluation table, by column
         # Intervals from this index on have stale packed tables (appends defer the refresh to
@@ -502,7 +543,8 @@ class InterpolatingSplineSegment(Segment):
 
     def _grow(self):
         cap = 2 * self._cap
-        for name in ('_t', '_p', '_q', '_basis', '_a', '_e', '_qb', '_rb', '_pc', '_dinv'):
+        for name in ('_t', '_p', '_q', '_basis', '_a', '_e', '_qb', '_rb', '_pc', '_dinv',
+                     '_jb'):
             old = getattr(self, name)
             new = np.zeros((cap,) + old.shape[1:])
             new[:old.shape[0]] = old
@@ -844,7 +886,15 @@ class InterpolatingSplineSegment(Segment):
         self._p[n] = p_xyz
         self._q[n] = q_xyzw
         self._tl.append(float(t_s))
-        self._dinv[n - 1] = _qmul(so3.inverse(self._q[n]), self._q[n - 1])
+        # q_n^-1 q_{n-1}, and the log of its inverse, in pure Python (one quaternion each).
+        bx, by, bz, bw = self._q[n - 1].tolist()
+        ax, ay, az, aw = self._q[n].tolist()
+        ax, ay, az = -ax, -ay, -az
+        dix, diy, diz, diw = (aw * bx + ax * bw + ay * bz - az * by,
+                              aw * by - ax * bz + ay * bw + az * bx,
+                              aw * bz + ax * by - ay * bx + az * bw,
+                              aw * bw - ax * bx - ay * by - az * bz)
+        self._dinv[n - 1] = (dix, diy, diz, diw)
         self._n = n = n + 1
         # Basis of the last three intervals changes (the end knot is no longer clamped).
         tl = self._tl
@@ -858,7 +908,7 @@ class InterpolatingSplineSegment(Segment):
         # a copy of its neighbour can sit in another basin of the nonlinear system.
         i = n - 2
         a, e = self._a[i], self._e[i]
-        d = so3.log(so3.between(self._q[i], self._q[i + 1]))
+        d = np.array(_log_py(-dix, -diy, -diz, diw))
         guess = d - (e[0] - a[0]) * self._dr[i] - (e[1] - a[1]) * self._dr[i + 1]
         self._dr[n] = guess / e[2] if e[2] > 0.0 else self._dr[n - 1]
         first_free = n + 1 - self._window  # 0-based column of d_f
@@ -869,12 +919,13 @@ class InterpolatingSplineSegment(Segment):
             self._solve(rows, n)
             self._tables(0, n - 1)
             self._dirty = _CLEAN
+            self._jb_lo = self._jb_hi = -1
             return
         self._solve_window(n, first_free)
         self._dirty = min(self._dirty, max(0, first_free - 2))
 
     def _window_layout(self):
-        """Index arrays of the window's dense systems (the layout is fixed by W)."""
+        """Index arrays of the window's systems (the layout is fixed by W)."""
         lay = getattr(self, '_layout', None)
         if lay is not None:
             return lay
@@ -883,23 +934,42 @@ class InterpolatingSplineSegment(Segment):
                                  indexing='ij')
         col = r - 1 + k
         valid = col >= 0
-        rot_flat = ((3 * r + a) * (3 * w) + 3 * col + b)[valid]
+        # Band storage (LAPACK gb): A[i, j] at ab[kl + ku + i - j, j].
+        n3 = 3 * w
+        row_i = (3 * r + a)[valid]
+        col_j = (3 * col + b)[valid]
+        rot_flat = (_WIN_KL + _WIN_KU + row_i - col_j) * n3 + col_j
         r1, k1 = np.meshgrid(np.arange(w - 1), np.arange(3), indexing='ij')
         col1 = r1 - 1 + k1
         valid1 = col1 >= 0
         lin_flat = (r1 * w + col1)[valid1]
-        # Flat positions of the end row's four diagonal blocks, ordered (block, component).
-        eye_flat = (3 * (w - 1) * 3 * w + 3 * (w - 4) + 3 * np.arange(4)[:, None]
-                    + np.arange(3)[None, :] * (3 * w + 1)).ravel()
+        # The end row's four diagonal blocks, ordered (block, component).
+        end_i = 3 * (w - 1) + np.arange(3)[None, :] + np.zeros((4, 1), dtype=int)
+        end_j = 3 * (w - 4) + 3 * np.arange(4)[:, None] + np.arange(3)[None, :]
+        eye_flat = ((_WIN_KL + _WIN_KU + end_i - end_j) * n3 + end_j).ravel()
         rel = np.arange(w - 1)
         gather = np.stack([rel + 1, rel, rel + 1, rel + 2], axis=1)
-        self._layout = lay = (valid, rot_flat, valid1, lin_flat, eye_flat, gather)
+        # Forward-difference probes: probe 1 + 3 k + b moves component b of the row's k-th
+        # difference, which fills slot 1 (k = 0), slots 0 and 2 (k = 1) or slot 3 (k = 2).
+        probe = np.zeros((10, 1, 4, 3))
+        for kk, slots in ((0, (1,)), (1, (0, 2)), (2, (3,))):
+            for bb in range(3):
+                for sl in slots:
+                    probe[1 + 3 * kk + bb, 0, sl, bb] = WINDOW_FD_STEP_RAD
+        # The partial evaluation: every row once, then the nine probes of the last F rows.
+        nf = WINDOW_FRESH_ROWS
+        part_rows = np.concatenate([rel, np.tile(rel[-nf:], 9)])
+        part_probe = np.concatenate([np.zeros((w - 1, 4, 3)),
+                                     np.repeat(probe[1:, 0], nf, axis=0)])
+        self._layout = lay = (valid, rot_flat, valid1, lin_flat, eye_flat, gather, probe,
+                              part_rows, part_probe)
         return lay
 
     def _solve_window(self, n, first):
         """Re-solve the last W differences (columns ``first .. n``), the rest fixed."""
         w = self._window
-        valid, rot_flat, valid1, lin_flat, eye_flat, gather0 = self._window_layout()
+        (valid, rot_flat, valid1, lin_flat, eye_flat, gather0, probe, part_rows,
+         part_probe) = self._window_layout()
         lo, hi = first - 1, n - 1  # intervals of the window's relative rows
         a = self._a[lo:hi]
         e = self._e[lo:hi]
@@ -914,8 +984,11 @@ class InterpolatingSplineSegment(Segment):
         rhs[:w - 1] = self._p[lo + 1:hi + 1] - self._p[lo:hi]
         rhs[0] -= lin[0, 0] * self._dp[lo]
         self._dp[first:n + 1] = dgesv(mat, rhs)[2]
-        # Rotation: one fresh Jacobian, then chord steps with its factorisation (they contract
-        # by about the size of the first step); a stalled chord takes a fresh Jacobian.
+        # Rotation: Jacobian blocks by forward differences (the probes and the residual in one
+        # vectorised evaluation: on ~20 rows numpy's per-call overhead, not arithmetic, is the
+        # cost), fresh for the last rows and kept from earlier appends for the older ones, band
+        # LU, then chord steps with that factorisation (they contract by about the size of the
+        # first step); a stalled chord takes a fully fresh Jacobian.
         c = np.empty((w - 1, 4))
         c[:, 0] = -a[:, 1]
         c[:, 1] = lin[:, 0]
@@ -933,21 +1006,40 @@ class InterpolatingSplineSegment(Segment):
         lu = None
         last = math.inf
         res = np.empty((w, 3))
+        n3 = 3 * w
+        nf = WINDOW_FRESH_ROWS
+        inv_h = 1.0 / WINDOW_FD_STEP_RAD
+        jb = self._jb
+        partial = self._jb_lo >= 0 and self._jb_lo <= lo and self._jb_hi >= hi - nf
         for it in range(GN_MAX_ITERATIONS):
             fresh = lu is None
-            err, blocks = _relative_rows(c, dr[gather], d_inv, fresh, vector_part=True)
-            res[:w - 1] = err
-            res[w - 1] = end @ dr[n - 3:n + 1]
             if fresh:
-                jac = np.zeros((3 * w, 3 * w))
-                jac.flat[rot_flat] = blocks[valid]
-                jac.flat[eye_flat] = end3
-                lu, piv, info = dgetrf(jac)
+                if partial:
+                    probed = _vector_rows(c[part_rows], dr[gather[part_rows]] + part_probe,
+                                          d_inv[part_rows])
+                    res[:w - 1] = probed[:w - 1]
+                    diff = (probed[w - 1:].reshape(9, nf, 3) - probed[w - 1 - nf:w - 1]) * inv_h
+                    jb[hi - nf:hi] = diff.reshape(3, 3, nf, 3).transpose(2, 0, 3, 1)
+                else:
+                    probed = _vector_rows(c, dr[gather] + probe, d_inv)   # (10, R, 3)
+                    res[:w - 1] = probed[0]
+                    diff = (probed[1:] - probed[0]) * inv_h
+                    jb[lo:hi] = diff.reshape(3, 3, w - 1, 3).transpose(2, 0, 3, 1)
+                    self._jb_lo = lo
+                self._jb_hi = hi
+                partial = False  # a stalled chord refreshes every row
+                ab = np.zeros((2 * _WIN_KL + _WIN_KU + 1, n3))
+                ab.flat[rot_flat] = jb[lo:hi][valid]
+                ab.flat[eye_flat] = end3
+                lu, piv, info = dgbtrf(ab, _WIN_KL, _WIN_KU)
                 if info != 0:
                     raise ConvergenceError(
                         f'spline append window Jacobian is singular (LAPACK info {info}, '
                         f'samples {n})')
-            step = dgetrs(lu, piv, res.reshape(-1))[0]
+            else:
+                res[:w - 1] = _vector_rows(c, dr[gather], d_inv)
+            res[w - 1] = end @ dr[n - 3:n + 1]
+            step = dgbtrs(lu, _WIN_KL, _WIN_KU, res.reshape(-1), piv)[0]
             size = float(np.abs(step).max())
             if not math.isfinite(size):
                 break
@@ -976,12 +1068,17 @@ class InterpolatingSplineSegment(Segment):
         # are relative, and the shifted-out intervals' basis is never recomputed.
         self._flush()
         s, n = self._lo, self._n
-        for name in ('_t', '_p', '_q', '_basis', '_a', '_e', '_qb', '_rb', '_pc', '_dinv', '_dp',
-                     '_dr'):
+        for name in ('_t', '_p', '_q', '_basis', '_a', '_e', '_qb', '_rb', '_pc', '_dinv', '_jb',
+                     '_dp', '_dr'):
             arr = getattr(self, name)
             m = n + 1 if name in ('_dp', '_dr') else n
             arr[:m - s] = arr[s:m].copy()
         del self._tl[:s]
         self._cols[:, :n - s] = self._cols[:, s:n].copy()
+        if self._jb_lo >= s:
+            self._jb_lo -= s
+            self._jb_hi -= s
+        else:
+            self._jb_lo = self._jb_hi = -1
         self._n = n - s
         self._lo = 0
