@@ -96,7 +96,7 @@ WINDOW_FD_STEP_RAD = 2.0 ** -26
 #: Rows of the window whose Jacobian blocks an append recomputes; the older rows reuse the
 #: blocks of earlier appends, whose point has since moved by less than ~1e-4 rad (the
 #: correction decays by 0.27 per difference back), which only slows the chord a little.
-WINDOW_FRESH_ROWS = 5
+WINDOW_FRESH_ROWS = 3
 # The window Jacobian in LAPACK band storage: lower band 9 (the end row reaches back three
 # blocks), upper band 5 (a relative row reaches one block ahead).
 _WIN_KL, _WIN_KU = 9, 5
@@ -373,18 +373,30 @@ def _relative_rows(c, w, d_inv, jacobian: bool, vector_part: bool = False):
     return err, blocks
 
 
-def _vector_rows(c, w, d_inv):
-    """
-    Vector-part residuals of the SO(3) relative rows, for any leading shape.
+# Left-multiplication matrices: L(q) p = q p, with L(q) flattened (i, k) = _QT_LEFT.T q.
+_QT_LEFT = np.ascontiguousarray(_QT.transpose(1, 0, 2).reshape(4, 16))
 
-    ``c`` (R, 4), ``w`` (..., R, 4, 3), ``d_inv`` (R, 4) as in ``_relative_rows``; returns
-    ``2 sign(w) vec(D^-1 F1 F2 F3 F4)``, shape (..., R, 3).
+
+def _left_matrices(q):
+    """``L(q)`` (..., 4, 4) of xyzw quaternions (..., 4), so that ``q p = L(q) @ p``."""
+    return (q @ _QT_LEFT).reshape(q.shape[:-1] + (4, 4))
+
+
+def _vector_rows(c, w, d_left):
+    """
+    Vector-part residuals of the SO(3) relative rows (the append window).
+
+    ``c`` (R, 4) and ``w`` (R, 4, 3) as in ``_relative_rows``, ``d_left`` (R, 4, 4) the left
+    matrices of ``D^-1 = q_{i+1}^-1 q_i``; returns ``2 sign(w) vec(D^-1 F1 F2 F3 F4)``, shape
+    (R, 3). The products are batched 4x4 matrix-vector steps (fewer, cheaper numpy calls than
+    component or einsum products on ~20 to 70 rows).
     """
     f = _quat_exp(c[:, :, None] * w)
-    s = _qm(f[..., 2, :], f[..., 3, :])
-    s = _qm(f[..., 1, :], s)
-    qe = _qm(d_inv, _qm(f[..., 0, :], s))
-    return qe[..., :3] * np.where(qe[..., 3:] < 0.0, -2.0, 2.0)
+    lf = _left_matrices(f[:, :3])
+    v = lf[:, 2] @ f[:, 3, :, None]
+    v = lf[:, 0] @ (lf[:, 1] @ v)
+    qe = (d_left @ v)[:, :, 0]
+    return qe[:, :3] * np.where(qe[:, 3:] < 0.0, -2.0, 2.0)
 
 
 def _log_py(x, y, z, w):
@@ -898,16 +910,19 @@ class InterpolatingSplineSegment(Segment):
         self._n = n = n + 1
         # Basis of the last three intervals changes (the end knot is no longer clamped).
         tl = self._tl
-        for i in range(max(0, n - 4), n - 1):
-            b = _basis_one([tl[min(max(j, 0), n - 1)] for j in range(i - 2, i + 4)])
-            self._basis[i] = b
-            self._a[i] = [b[0][0], b[1][0], b[2][0]]
-            self._e[i] = [sum(b[0]), sum(b[1]), sum(b[2])]
+        i0 = max(0, n - 4)
+        bs = [_basis_one([tl[min(max(j, 0), n - 1)] for j in range(i - 2, i + 4)])
+              for i in range(i0, n - 1)]
+        av = [[b[0][0], b[1][0], b[2][0]] for b in bs]
+        ev = [[sum(b[0]), sum(b[1]), sum(b[2])] for b in bs]
+        self._basis[i0:n - 1] = bs
+        self._a[i0:n - 1] = av
+        self._e[i0:n - 1] = ev
         self._dp[n] = self._dp[n - 1]
         # Start the new rotation difference where the last relative row, linearised, puts it:
         # a copy of its neighbour can sit in another basin of the nonlinear system.
         i = n - 2
-        a, e = self._a[i], self._e[i]
+        a, e = av[-1], ev[-1]
         d = np.array(_log_py(-dix, -diy, -diz, diw))
         guess = d - (e[0] - a[0]) * self._dr[i] - (e[1] - a[1]) * self._dr[i + 1]
         self._dr[n] = guess / e[2] if e[2] > 0.0 else self._dr[n - 1]
@@ -921,7 +936,14 @@ class InterpolatingSplineSegment(Segment):
             self._dirty = _CLEAN
             self._jb_lo = self._jb_hi = -1
             return
-        self._solve_window(n, first_free)
+        # The end row (not-a-knot at t_{n-2}, as ``_end_rows``) from the two new bases.
+        left, right = bs[-2], bs[-1]
+        hm = 0.5 * (tl[n - 1] - tl[n - 3])
+        sl = (hm / (tl[n - 2] - tl[n - 3])) ** 3
+        sr = (hm / (tl[n - 1] - tl[n - 2])) ** 3
+        end = np.array([-left[0][3] * sl, right[0][3] * sr - left[1][3] * sl,
+                        right[1][3] * sr - left[2][3] * sl, right[2][3] * sr])
+        self._solve_window(n, first_free, end)
         self._dirty = min(self._dirty, max(0, first_free - 2))
 
     def _window_layout(self):
@@ -965,7 +987,7 @@ class InterpolatingSplineSegment(Segment):
                               part_rows, part_probe)
         return lay
 
-    def _solve_window(self, n, first):
+    def _solve_window(self, n, first, end):
         """Re-solve the last W differences (columns ``first .. n``), the rest fixed."""
         w = self._window
         (valid, rot_flat, valid1, lin_flat, eye_flat, gather0, probe, part_rows,
@@ -973,7 +995,6 @@ class InterpolatingSplineSegment(Segment):
         lo, hi = first - 1, n - 1  # intervals of the window's relative rows
         a = self._a[lo:hi]
         e = self._e[lo:hi]
-        end = self._end_rows(n, False, True)[0][1]
         lin = e - a
         lin[:, 2] = e[:, 2]
         # Translation: one dense solve for the free values.
@@ -994,7 +1015,7 @@ class InterpolatingSplineSegment(Segment):
         c[:, 1] = lin[:, 0]
         c[:, 2:] = e[:, 1:]
         gather = gather0 + lo
-        d_inv = self._dinv[lo:hi]
+        d_left = _left_matrices(self._dinv[lo:hi])
         end3 = np.repeat(end, 3)
         dr = self._dr
         # Warm start: the previous append's correction, aligned at the end, predicts this one
@@ -1016,12 +1037,14 @@ class InterpolatingSplineSegment(Segment):
             if fresh:
                 if partial:
                     probed = _vector_rows(c[part_rows], dr[gather[part_rows]] + part_probe,
-                                          d_inv[part_rows])
+                                          d_left[part_rows])
                     res[:w - 1] = probed[:w - 1]
                     diff = (probed[w - 1:].reshape(9, nf, 3) - probed[w - 1 - nf:w - 1]) * inv_h
                     jb[hi - nf:hi] = diff.reshape(3, 3, nf, 3).transpose(2, 0, 3, 1)
                 else:
-                    probed = _vector_rows(c, dr[gather] + probe, d_inv)   # (10, R, 3)
+                    probed = _vector_rows(np.tile(c, (10, 1)),
+                                          (dr[gather] + probe).reshape(-1, 4, 3),
+                                          np.tile(d_left, (10, 1, 1))).reshape(10, w - 1, 3)
                     res[:w - 1] = probed[0]
                     diff = (probed[1:] - probed[0]) * inv_h
                     jb[lo:hi] = diff.reshape(3, 3, w - 1, 3).transpose(2, 0, 3, 1)
@@ -1037,7 +1060,7 @@ class InterpolatingSplineSegment(Segment):
                         f'spline append window Jacobian is singular (LAPACK info {info}, '
                         f'samples {n})')
             else:
-                res[:w - 1] = _vector_rows(c, dr[gather], d_inv)
+                res[:w - 1] = _vector_rows(c, dr[gather], d_left)
             res[w - 1] = end @ dr[n - 3:n + 1]
             step = dgbtrs(lu, _WIN_KL, _WIN_KU, res.reshape(-1), piv)[0]
             size = float(np.abs(step).max())
