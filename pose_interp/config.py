@@ -28,8 +28,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields, replace
 import math
-import re
 from pathlib import Path
+import re
 from typing import Any, Iterable, Mapping
 
 from pose_interp.core.errors import ConfigError

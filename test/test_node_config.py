@@ -156,7 +156,7 @@ def test_launch_file_names_the_installed_executable_and_parameter_file():
 
 @pytest.mark.parametrize('topic', ['ORB-SLAM', '/a//b', '/a/', '1abc', '/a__b', 'a b'])
 def test_invalid_topic_names_are_refused_naming_the_parameter(topic):
-    with pytest.raises(ConfigError, match=r"gt\.topic = .* is not a valid ROS 2 topic name"):
+    with pytest.raises(ConfigError, match=r'gt\.topic = .* is not a valid ROS 2 topic name'):
         cfg.SourceConfig(name='gt', topic=topic, type='PoseStamped').validate()
 
 
