@@ -89,6 +89,12 @@ GN_QUADRATIC_STOP_RAD = 1e-6
 GN_CHORD_STOP = 1e-13
 #: Gauss-Newton gives up (ConvergenceError) after this many steps.
 GN_MAX_ITERATIONS = 30
+#: The batch rotation solve first takes chord steps with the factorisation of the linear
+#: system (the Jacobian at w = 0, scalar band); they contract by about the rotation per
+#: interval (measured 0.005 at 200 Hz, 0.05 at 20 Hz). A step that does not shrink by this
+#: ratio, or more than CHORD_MAX_STEPS of them, hands over to Gauss-Newton from the linear start.
+CHORD_MAX_RATIO = 0.2
+CHORD_MAX_STEPS = 12
 #: Forward-difference step (rad) of the append window's Jacobian: a power of two near
 #: sqrt(eps), so ``w + h`` is exact for |w| < 2 and the blocks carry ~1e-8 relative error,
 #: which only sets the chord's contraction (the residual itself is exact).
@@ -623,14 +629,24 @@ class InterpolatingSplineSegment(Segment):
         # Translation, and the rotation's starting point: the same linear system (the
         # Jacobian at w = 0), right-hand sides p_{i+1} - p_i and log(q_i^-1 q_{i+1}).
         ab, lo, up = _banded(rows, rows.coef[:, :, None, None], 1)
-        rhs = np.zeros((rows.cols.shape[0], 6))
+        nr = rows.cols.shape[0]
+        rhs = np.zeros((nr, 6))
         i = rows.interval[rows.kind]
         rhs[rows.kind, :3] = self._p[i + 1] - self._p[i]
         rhs[rows.kind, 3:] = -so3.log(self._dinv[i])
-        sol = solve_banded((lo, up), ab, rhs, check_finite=False)
+        abx = np.zeros((2 * lo + up + 1, nr))
+        abx[lo:] = ab
+        lu, piv, info = dgbtrf(abx, lo, up)
+        if info != 0:
+            raise ConvergenceError(
+                f'spline linear system is singular (LAPACK info {info}, samples {n})')
+        sol = dgbtrs(lu, lo, up, rhs, piv)[0]
         self._dp[f0:f1] = sol[:, :3]
         self._dr[f0:f1] = sol[:, 3:]
-        # Rotation: Gauss-Newton from there.
+        # Rotation: chord steps with that factorisation while they contract fast (high-rate
+        # samples), else Gauss-Newton from the linear start.
+        if self._chord(rows, lu, piv, lo, up):
+            return 0
         res, blocks = self._residual_r(rows, jacobian=True)
         for it in range(GN_MAX_ITERATIONS):
             ab, lo, up = _banded(rows, blocks, 3)
@@ -656,6 +672,59 @@ class InterpolatingSplineSegment(Segment):
         raise ConvergenceError(
             f'spline rotation solve did not converge in {GN_MAX_ITERATIONS} Gauss-Newton steps '
             f'(last step {size:.3g} rad, samples {n}, window columns {f0}..{f1 - 1})')
+
+    def _chord(self, rows: _Rows, lu, piv, lo: int, up: int) -> bool:
+        """Chord iteration on the rotation rows; True if converged (else ``_dr`` is restored)."""
+        f0, f1 = rows.free_lo, rows.free_hi
+        start = self._dr[f0:f1].copy()
+        last = math.inf
+        for _ in range(CHORD_MAX_STEPS):
+            step = dgbtrs(lu, lo, up, self._residual_fast(rows), piv)[0]
+            size = float(np.max(np.abs(step)))
+            if not math.isfinite(size) or size > CHORD_MAX_RATIO * last:
+                break
+            self._dr[f0:f1] -= step
+            # What is left after a step is about size * (size / last).
+            if size < GN_STEP_TOL_RAD or (last < math.inf and size * size < GN_CHORD_STOP * last):
+                return True
+            last = size
+        self._dr[f0:f1] = start
+        return False
+
+    def _residual_fast(self, rows: _Rows):
+        """Vector-part rotation residuals of ``rows`` (no Jacobian), by components."""
+        cache = rows.__dict__.get('_fast')
+        if cache is None:
+            kind = rows.kind
+            i = rows.interval[kind]
+            if i.shape[0] and i[-1] - i[0] != i.shape[0] - 1:
+                raise AssertionError('relative rows are not consecutive intervals')
+            a = self._a[i]
+            e = self._e[i]
+            cc = np.ascontiguousarray(np.stack([-a[:, 1], e[:, 0] - a[:, 0], e[:, 1], e[:, 2]]))
+            dq = np.ascontiguousarray(self._dinv[i].T)
+            end = np.flatnonzero(~kind)
+            cache = rows._fast = (np.flatnonzero(kind), int(i[0]) if i.shape[0] else 0,
+                                  i.shape[0], cc, dq, end, rows.coef[end], rows.cols[end])
+        rel, i0, m, cc, dq, end, end_coef, end_cols = cache
+        res = np.empty((rows.cols.shape[0], 3))
+        dr = self._dr
+        res[end] = np.einsum('rk,rkx->rx', end_coef, dr[end_cols])
+        d = np.ascontiguousarray(dr[i0:i0 + m + 2].T)
+        x, y, z, w = dq
+        for k, off in ((0, 1), (1, 0), (2, 1), (3, 2)):
+            r = cc[k] * d[:, off:off + m]
+            th = np.sqrt(np.einsum('ij,ij->j', r, r))
+            half = 0.5 * th
+            bx, by, bz = r * (np.sin(half) / (th + _TINY))
+            bw = np.cos(half)
+            x, y, z, w = (w * bx + x * bw + y * bz - z * by,
+                          w * by - x * bz + y * bw + z * bx,
+                          w * bz + x * by - y * bx + z * bw,
+                          w * bw - x * bx - y * by - z * bz)
+        sign = np.where(w < 0.0, -2.0, 2.0)
+        res[rel] = np.stack([x * sign, y * sign, z * sign], axis=1)
+        return res
 
     def _residual_p(self, rows: _Rows):
         d = self._dp[rows.cols]  # (R, 4, 3)
