@@ -8,12 +8,9 @@ wait with a timeout, then kill) and runs with the run's ROS_DOMAIN_ID and LOCALH
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 import signal
 import subprocess
-import sys
-import time
 
 import numpy as np
 import pytest
@@ -21,8 +18,7 @@ import pytest
 rclpy = pytest.importorskip('rclpy', reason='rclpy is not installed (run make setup)')
 
 from geometry_msgs.msg import PoseStamped  # noqa: E402
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from helpers import client_node, start_node_process, stop_process, wait_until_held  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from pose_interp.core import so3  # noqa: E402
@@ -32,7 +28,6 @@ from pose_interp.ros.client import PoseInterpClient, wait_for  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED_YAML = REPO / 'config' / 'pose_interp.yaml'
-NODE_EXE = Path(sys.executable).parent / 'pose_interp_node'
 START_TIMEOUT_S = 20.0
 # A liveness bound, not a speed claim (the issue's 2 s is measured by benchmarks/bench_node.py).
 STOP_TIMEOUT_S = 5.0
@@ -43,38 +38,18 @@ EXPECTED_SERVICES = {
 }
 
 
-def start_node(params_file: Path, *ros_args: str) -> subprocess.Popen:
-    if not NODE_EXE.exists():
-        pytest.skip(f'{NODE_EXE} not installed (run make setup)')
-    return subprocess.Popen(
-        [str(NODE_EXE), '--ros-args', '--params-file', str(params_file), *ros_args],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
-
-
 def stop(proc: subprocess.Popen, sig=signal.SIGINT) -> tuple[int, str, str]:
     """Send ``sig`` and wait (bounded); kill on timeout. Returns (code, stdout, stderr)."""
-    if proc.poll() is None:
-        proc.send_signal(sig)
-    try:
-        out, err = proc.communicate(timeout=STOP_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, err = proc.communicate(timeout=STOP_TIMEOUT_S)
+    code, out, err, stopped = stop_process(proc, STOP_TIMEOUT_S, sig)
+    if not stopped:
         pytest.fail(f'the node did not stop within {STOP_TIMEOUT_S} s of {sig!r}:\n{err}')
-    return proc.returncode, out, err
+    return code, out, err
 
 
 @pytest.fixture
 def ros():
-    ctx = Context()
-    rclpy.init(context=ctx)
-    node = rclpy.create_node('pose_interp_process_test', context=ctx)
-    executor = SingleThreadedExecutor(context=ctx)
-    executor.add_node(node)
-    yield node, executor
-    executor.shutdown(timeout_sec=1.0)
-    node.destroy_node()
-    rclpy.try_shutdown(context=ctx)
+    with client_node('pose_interp_process_test') as (node, executor):
+        yield node, executor
 
 
 def service_types(node) -> dict[str, str]:
@@ -84,7 +59,7 @@ def service_types(node) -> dict[str, str]:
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 def test_starts_from_the_shipped_yaml_offers_three_services_and_stops_cleanly(ros, sig):
     node, executor = ros
-    proc = start_node(SHIPPED_YAML)
+    proc = start_node_process(SHIPPED_YAML)
     try:
         client = PoseInterpClient(node, executor)
         client.wait_for_services(START_TIMEOUT_S)
@@ -106,7 +81,7 @@ def test_a_renamed_node_offers_its_services_under_its_new_name(ros, tmp_path):
     params = tmp_path / 'renamed.yaml'
     params.write_text('/robot1/left_interp:\n  ros__parameters:\n    sources: [gt]\n'
                       '    gt:\n      topic: /gt\n')
-    proc = start_node(params, '-r', '__node:=left_interp', '-r', '__ns:=/robot1')
+    proc = start_node_process(params, '-r', '__node:=left_interp', '-r', '__ns:=/robot1')
     try:
         client = PoseInterpClient(node, executor, node_name='/robot1/left_interp')
         client.wait_for_services(START_TIMEOUT_S)
@@ -123,7 +98,7 @@ def test_a_bad_parameter_file_refuses_to_start_naming_the_parameter(tmp_path):
     params = tmp_path / 'bad.yaml'
     params.write_text('pose_interp:\n  ros__parameters:\n    sources: [gt]\n'
                       '    gt:\n      topic: /gt\n      window_s: 30\n')
-    proc = start_node(params)
+    proc = start_node_process(params)
     try:
         out, err = proc.communicate(timeout=START_TIMEOUT_S)
     except subprocess.TimeoutExpired:
@@ -148,7 +123,7 @@ def test_fr1_xyz_at_10hz_into_a_node_process_beats_lerp_slerp(ros, tmp_path, sha
                       '    diagnostics_rate_hz: 0.0\n'
                       '    gt:\n      topic: /test/fr1_xyz\n      window_s: 120.0\n'
                       '      qos_depth: 10000\n')
-    proc = start_node(params)
+    proc = start_node_process(params)
     try:
         client = PoseInterpClient(node, executor)
         client.wait_for_services(START_TIMEOUT_S)
@@ -160,12 +135,7 @@ def test_fr1_xyz_at_10hz_into_a_node_process_beats_lerp_slerp(ros, tmp_path, sha
         for i in range(len(t_s)):
             pub.publish(conv.pose_stamped(int(t_s[i]), traj_frame(), p_s[i], q_s[i]))
 
-        def last_is_held() -> bool:
-            return list(client.get_pose('gt', [int(t_s[-1])]).status) == [st.OK]
-        deadline = time.monotonic() + START_TIMEOUT_S
-        while not last_is_held():
-            assert time.monotonic() < deadline, 'the node did not receive the samples'
-            executor.spin_once(timeout_sec=0.05)
+        wait_until_held(client, 'gt', int(t_s[-1]), START_TIMEOUT_S)
         inside = ~keep & (t_all > t_s[0]) & (t_all < t_s[-1])
         t_eval = t_all[inside]
         p_n, q_n, status, response = client.get_pose_arrays('gt', t_eval)

@@ -13,20 +13,17 @@ loopback with the run's ROS_DOMAIN_ID (conftest sets both for the children).
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
-import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
 
 rclpy = pytest.importorskip('rclpy', reason='rclpy is not installed (run make setup)')
 
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+
+from helpers import client_node, start_node_process, stop_process, wait_until_held  # noqa: E402
 
 from pose_interp.core import so3  # noqa: E402
 from pose_interp.core import status as st  # noqa: E402
@@ -36,7 +33,6 @@ from pose_interp.io.trajectory_files import read_tum  # noqa: E402
 from pose_interp.ros.client import PoseInterpClient  # noqa: E402
 
 BIN = Path(sys.executable).parent
-NODE_EXE = BIN / 'pose_interp_node'
 CLI_EXE = BIN / 'pose-interp'
 POSE_TOLERANCE = 1e-9
 START_TIMEOUT_S = 30.0
@@ -84,41 +80,14 @@ def held_out_stamps(t_ns: np.ndarray, rng) -> np.ndarray:
     return np.unique(np.concatenate([mids[pick], np.array(extra, dtype=np.int64)]))
 
 
-class NodeProcess:
-    def __init__(self, params: Path) -> None:
-        if not NODE_EXE.exists():
-            pytest.skip(f'{NODE_EXE} not installed (run make setup)')
-        self.proc = subprocess.Popen(
-            [str(NODE_EXE), '--ros-args', '--params-file', str(params), '-p',
-             'use_sim_time:=true'],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
-
-    def stop(self) -> str:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-        try:
-            _, err = self.proc.communicate(timeout=STOP_TIMEOUT_S)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            _, err = self.proc.communicate()
-        return err
-
-
 @pytest.fixture
 def ros_client():
-    context = Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node('replay_test_client', context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    client = PoseInterpClient(node, executor)
-    try:
-        yield client
-    finally:
-        client.destroy()
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.shutdown(context=context)
+    with client_node('replay_test_client') as (node, executor):
+        client = PoseInterpClient(node, executor)
+        try:
+            yield client
+        finally:
+            client.destroy()
 
 
 def play(bag: Path, topics: list[str], rate: float,
@@ -151,18 +120,6 @@ def offline(bag: Path, stamps: np.ndarray, tmp_path: Path, name: str, read_args:
     return read_tum(out, order='keep'), status
 
 
-def wait_for_last_sample(client: PoseInterpClient, source: str, last_ns: int) -> None:
-    deadline = time.monotonic() + SETTLE_TIMEOUT_S
-    while True:
-        _, _, status, _ = client.get_pose_arrays(source, [last_ns])
-        if status[0] == st.OK:
-            return
-        if time.monotonic() > deadline:
-            pytest.fail(f'the node never held the last sample of {source} ({last_ns} ns); '
-                        f'status {st.status_name(status[0])}')
-        time.sleep(0.2)
-
-
 def compare(client, source: str, stamps: np.ndarray, offline_traj, offline_status) -> int:
     p, q, status, response = client.get_pose_arrays(source, stamps)
     assert response.success or status.size, response.message
@@ -187,12 +144,12 @@ def run_case(shared_data, tmp_path, rng, client, bag_name, sources, topics, rate
     bag = shared_data / bag_name
     params = write_params(tmp_path / 'params.yaml', {n: s[0] for n, s in sources.items()})
     truth = {n: bags.read_bag_poses(bag, **s[2]) for n, s in sources.items()}
-    node = NodeProcess(params)
+    proc = start_node_process(params, '-p', 'use_sim_time:=true')
     try:
         client.wait_for_services(START_TIMEOUT_S)
         play(bag, topics, rate, list(extra_play))
         for name, traj in truth.items():
-            wait_for_last_sample(client, name, int(traj.t_ns[-1]))
+            wait_until_held(client, name, int(traj.t_ns[-1]), SETTLE_TIMEOUT_S)
         compared = {}
         for name, (_, read_args, _) in sources.items():
             stamps = held_out_stamps(truth[name].t_ns, rng)
@@ -203,7 +160,7 @@ def run_case(shared_data, tmp_path, rng, client, bag_name, sources, topics, rate
             assert np.any(off_status != st.OK)
         return compared
     finally:
-        err = node.stop()
+        _, _, err, _ = stop_process(proc, STOP_TIMEOUT_S)
         assert 'Traceback' not in err, err
 
 

@@ -1,0 +1,102 @@
+"""
+Helpers shared by the tests that run the node as a separate process and talk to it.
+
+rclpy and the client are imported inside the functions, so that a test module can
+``pytest.importorskip('rclpy')`` before anything here needs it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from pose_interp.core import status as st
+
+NODE_EXE = Path(sys.executable).parent / 'pose_interp_node'
+# Pause between two get_pose polls while waiting for a node process to catch up.
+POLL_STEP_S = 0.05
+
+
+def start_node_process(params_file: Path, *ros_args: str) -> subprocess.Popen:
+    """
+    Start ``pose_interp_node --ros-args --params-file <file> [ros_args]`` with piped output.
+
+    The child inherits this run's environment (conftest's ROS_DOMAIN_ID and LOCALHOST
+    discovery). The test is skipped, with the reason, when the executable is not installed.
+    """
+    if not NODE_EXE.exists():
+        pytest.skip(f'{NODE_EXE} not installed (run make setup)')
+    return subprocess.Popen(
+        [str(NODE_EXE), '--ros-args', '--params-file', str(params_file), *ros_args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+
+
+def stop_process(proc: subprocess.Popen, timeout_s: float,
+                 sig=signal.SIGINT) -> tuple[int, str, str, bool]:
+    """
+    Send ``sig`` (unless the process has ended) and wait up to ``timeout_s``; kill after that.
+
+    Returns
+    -------
+    tuple of (int, str, str, bool)
+        Exit code, stdout, stderr, and whether the process stopped by itself in time.
+    """
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate(timeout=timeout_s)
+        return proc.returncode, out, err, False
+    return proc.returncode, out, err, True
+
+
+@contextlib.contextmanager
+def client_node(name: str):
+    """
+    A node and its executor in a private rclpy context, shut down on the way out.
+
+    Yields
+    ------
+    tuple of (rclpy.node.Node, rclpy.executors.SingleThreadedExecutor)
+    """
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+
+    context = Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node(name, context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        yield node, executor
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def wait_until_held(client, source: str, t_ns: int, timeout_s: float) -> None:
+    """
+    Poll ``get_pose(source, [t_ns])`` until it is OK; fail the test after ``timeout_s``.
+
+    For a node in another process, whose subscription may still be draining a burst of samples.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        _, _, status, _ = client.get_pose_arrays(source, [t_ns])
+        if status[0] == st.OK:
+            return
+        if time.monotonic() > deadline:
+            pytest.fail(f'the node never held the last sample of {source} ({t_ns} ns); '
+                        f'status {st.status_name(status[0])}')
+        time.sleep(POLL_STEP_S)
