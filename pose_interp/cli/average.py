@@ -28,8 +28,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add this command's parser to ``subparsers``; returns it."""
     from pose_interp.config import AVERAGE_METHODS
 
-    parser = subparsers.add_parser('average', help=HELP, description=HELP + '.', epilog=EPILOG,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = common.add_command_parser(subparsers, 'average', HELP, EPILOG)
     common.add_input_arguments(parser)
     parser.add_argument('--start', metavar='STAMP', help='first stamp of the window')
     parser.add_argument('--end', metavar='STAMP', help='last stamp of the window')

@@ -37,6 +37,14 @@ def warn(message: str) -> None:
     say(f'warning: {message}')
 
 
+def add_command_parser(subparsers, name: str, help_text: str,
+                       epilog: str) -> argparse.ArgumentParser:
+    """A command's parser: ``help_text`` as help and description, ``epilog`` kept as written."""
+    return subparsers.add_parser(name, help=help_text, description=help_text + '.',
+                                 epilog=epilog,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+
+
 def add_input_arguments(parser: argparse.ArgumentParser) -> None:
     """INPUT and the options that pick a pose source in it."""
     parser.add_argument('input', metavar='INPUT',

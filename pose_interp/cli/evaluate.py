@@ -28,8 +28,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add this command's parser to ``subparsers``; returns it."""
     from pose_interp.config import METHODS
 
-    parser = subparsers.add_parser('evaluate', help=HELP, description=HELP + '.', epilog=EPILOG,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = common.add_command_parser(subparsers, 'evaluate', HELP, EPILOG)
     common.add_input_arguments(parser)
     group = parser.add_mutually_exclusive_group()
     group.add_argument('--every', type=int, metavar='K',

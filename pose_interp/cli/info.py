@@ -25,8 +25,7 @@ GAP_FACTOR = 5.0
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add this command's parser to ``subparsers``; returns it."""
-    parser = subparsers.add_parser('info', help=HELP, description=HELP + '.', epilog=EPILOG,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = common.add_command_parser(subparsers, 'info', HELP, EPILOG)
     parser.add_argument('input', metavar='BAG', help='rosbag2 (directory, .mcap, .db3), ROS 1 '
                                                      '.bag, or a TUM/EuRoC/KITTI file')
     parser.add_argument('--times', metavar='FILE', help='KITTI: the times file')

@@ -34,9 +34,7 @@ DEFAULT_OUTPUT_TOPIC = '/pose_interp/pose'
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add this command's parser to ``subparsers``; returns it."""
-    parser = subparsers.add_parser(
-        'interpolate', help=HELP, description=HELP + '.', epilog=EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = common.add_command_parser(subparsers, 'interpolate', HELP, EPILOG)
     common.add_input_arguments(parser)
     parser.add_argument('-o', '--output', required=True, metavar='OUTPUT',
                         help='TUM text (default), or a bag: a path ending in .mcap, or a '

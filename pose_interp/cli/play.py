@@ -39,8 +39,7 @@ NS_PER_S = 1_000_000_000
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add this command's parser to ``subparsers``; returns it."""
-    parser = subparsers.add_parser('play', help=HELP, description=HELP + '.', epilog=EPILOG,
-                                   formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = common.add_command_parser(subparsers, 'play', HELP, EPILOG)
     parser.add_argument('input', metavar='BAG', help='rosbag2 (directory, .mcap, .db3) or ROS 1 '
                                                      '.bag')
     parser.add_argument('--topics', nargs='+', metavar='T', help='topics to play (default: all)')
