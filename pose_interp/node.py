@@ -93,6 +93,28 @@ def _locked(method):
     return wrapper
 
 
+def _service(label: str):
+    """
+    Make ``fill(self, request, response)`` a service callback that returns the response.
+
+    It runs under the node's lock; an exception becomes a failed response (``internal error:``)
+    and a throttled warning instead of escaping into the executor.
+    """
+    def decorate(fill):
+        @functools.wraps(fill)
+        def callback(self, request, response):
+            with self._lock:
+                try:
+                    fill(self, request, response)
+                except Exception as err:
+                    response.success = False
+                    response.message = f'internal error: {err!r}'
+                    self._throttle.warn(f'{label}:error', f'{label} failed: {err!r}')
+                return response
+        return callback
+    return decorate
+
+
 class _Throttle:
     """At most one log line per key per period; counts what it held back."""
 
@@ -335,17 +357,8 @@ class PoseInterpNode(Node):
         return (f'unknown source {name!r}; configured: '
                 f'{", ".join(self.sources) or "(none)"}')
 
-    @_locked
-    def _on_get_pose(self, request, response):
-        try:
-            self._get_pose(request, response)
-        except Exception as err:
-            response.success = False
-            response.message = f'internal error: {err!r}'
-            self._throttle.warn('get_pose:error', f'get_pose failed: {err!r}')
-        return response
-
-    def _get_pose(self, request, response) -> None:
+    @_service('get_pose')
+    def _on_get_pose(self, request, response) -> None:
         state = self.sources.get(request.source)
         if state is None:
             response.success = False
@@ -387,17 +400,8 @@ class PoseInterpNode(Node):
             if result.message:
                 response.message += f'; {result.message}'
 
-    @_locked
-    def _on_get_average(self, request, response):
-        try:
-            self._get_average(request, response)
-        except Exception as err:
-            response.success = False
-            response.message = f'internal error: {err!r}'
-            self._throttle.warn('get_average:error', f'get_average failed: {err!r}')
-        return response
-
-    def _get_average(self, request, response) -> None:
+    @_service('get_average')
+    def _on_get_average(self, request, response) -> None:
         names = list(request.sources)
         if not names:
             response.success = False
@@ -465,19 +469,14 @@ class PoseInterpNode(Node):
         if skipped:
             response.message = 'left out: ' + '; '.join(skipped)
 
-    @_locked
-    def _on_reset(self, request, response):
-        try:
-            for state in self.sources.values():
-                state.clear()
-            for trig in self._triggers:
-                self._drop_all_pending(trig, TRIGGER_DROP_BEFORE_DATA)
-            response.success = True
-            response.message = f'cleared {len(self.sources)} source(s)'
-        except Exception as err:
-            response.success = False
-            response.message = f'internal error: {err!r}'
-        return response
+    @_service('reset')
+    def _on_reset(self, request, response) -> None:
+        for state in self.sources.values():
+            state.clear()
+        for trig in self._triggers:
+            self._drop_all_pending(trig, TRIGGER_DROP_BEFORE_DATA)
+        response.success = True
+        response.message = f'cleared {len(self.sources)} source(s)'
 
     # ----------------------------------------------------------------------------------------
     # Outputs
