@@ -179,3 +179,51 @@ def test_scalar_path_after_appends_matches_array_path(rng):
             p2, q2 = seg.evaluate(np.array([x]))
             np.testing.assert_allclose(p1, p2[0], atol=1e-12)
             assert so3.angle_between(np.array(q1), q2[0]) < 1e-12
+
+
+def test_batch_chord_steps_reach_the_gauss_newton_solution(rng, monkeypatch):
+    from pose_interp.core.methods import interpolating
+    t, p, q = _run(rng, 300, rot_scale=0.05)
+    calls = []
+    chord = InterpolatingSplineSegment._chord
+
+    def counted(self, *args):
+        calls.append(chord(self, *args))
+        return calls[-1]
+
+    monkeypatch.setattr(InterpolatingSplineSegment, '_chord', counted)
+    fast = InterpolatingSplineSegment(t, p, q)
+    assert calls == [True]  # small rotations per interval: the chord converged
+    monkeypatch.setattr(interpolating, 'CHORD_MAX_STEPS', 0)
+    exact = InterpolatingSplineSegment(t, p, q)
+    assert calls == [True, False]
+    x = np.linspace(t[0], t[-1], 3000)
+    assert np.max(so3.angle_between(fast.evaluate(x)[1], exact.evaluate(x)[1])) < 1e-10
+
+
+def test_append_window_that_diverges_falls_back_to_the_batch_solve(monkeypatch):
+    # Random-walk rotations of up to 1.3 rad between samples throw the window iteration out of
+    # its basin at one append (measured); the append then re-solves the run like a batch.
+    gen = np.random.default_rng(3)
+    n = 400
+    t = np.cumsum(gen.uniform(0.05, 0.15, n))
+    p = np.cumsum(gen.normal(scale=0.1, size=(n, 3)), axis=0)
+    q = so3.make_continuous(so3.exp(np.cumsum(gen.normal(scale=0.4, size=(n, 3)), axis=0)))
+    fallbacks = []
+    everything = InterpolatingSplineSegment._solve_everything
+
+    def counted(self, m):
+        fallbacks.append(m)
+        return everything(self, m)
+
+    seg = InterpolatingSplineSegment(t[:30], p[:30], q[:30])
+    monkeypatch.setattr(InterpolatingSplineSegment, '_solve_everything', counted)
+    for i in range(30, n):
+        seg.append(t[i], p[i], q[i])
+    assert fallbacks  # the case this test is about happened
+    batch = InterpolatingSplineSegment(t, p, q)
+    x = np.linspace(t[0], t[-1], 5000)
+    pa, qa = seg.evaluate(x)
+    pb, qb = batch.evaluate(x)
+    assert np.max(np.abs(pa - pb)) < 1e-9
+    assert np.max(so3.angle_between(qa, qb)) < 1e-9

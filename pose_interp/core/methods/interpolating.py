@@ -84,9 +84,17 @@ GN_MAX_HALVINGS = 8
 #: ``C * step**2`` with C measured at 0.02 to 0.05 on real recordings (10 and 200 Hz), so at
 #: most ~1e-13 rad.
 GN_QUADRATIC_STOP_RAD = 1e-6
-#: The append window's chord iteration stops once the error it leaves, estimated from the
-#: contraction of the last two steps, is below this (rad).
-GN_CHORD_STOP = 1e-13
+#: Chord iterations stop once the error they leave, estimated from the contraction of the last
+#: two steps, is below this (rad). An append's leftover is corrected by the next appends while
+#: its differences stay in the window; measured against batch builds: <= 5e-11 (1e-13 gave the
+#: same figures at one chord step more on 10 Hz recordings).
+GN_CHORD_STOP = 1e-12
+#: An append's chord step that shrinks by less than this takes a fresh Jacobian of every row
+#: (large rotations per interval, where the chord contracts slowly).
+CHORD_REFRESH_RATIO = 0.1
+#: An append window step larger than this (rad) means the window iteration left the basin (a
+#: rotation difference is an angle below pi): the append re-solves the whole run instead.
+WINDOW_DIVERGED_RAD = 2.0 * math.pi
 #: Gauss-Newton gives up (ConvergenceError) after this many steps.
 GN_MAX_ITERATIONS = 30
 #: The batch rotation solve first takes chord steps with the factorisation of the linear
@@ -997,13 +1005,7 @@ class InterpolatingSplineSegment(Segment):
         self._dr[n] = guess / e[2] if e[2] > 0.0 else self._dr[n - 1]
         first_free = n + 1 - self._window  # 0-based column of d_f
         if first_free < 4:
-            self._dp[:n + 1] = 0.0
-            self._dr[:n + 1] = 0.0
-            rows = _Rows(self, 0, n - 1, self._end_rows(n, True, True), 0, n + 1)
-            self._solve(rows, n)
-            self._tables(0, n - 1)
-            self._dirty = _CLEAN
-            self._jb_lo = self._jb_hi = -1
+            self._solve_everything(n)
             return
         # The end row (not-a-knot at t_{n-2}, as ``_end_rows``) from the two new bases.
         left, right = bs[-2], bs[-1]
@@ -1012,8 +1014,25 @@ class InterpolatingSplineSegment(Segment):
         sr = (hm / (tl[n - 1] - tl[n - 2])) ** 3
         end = np.array([-left[0][3] * sl, right[0][3] * sr - left[1][3] * sl,
                         right[1][3] * sr - left[2][3] * sl, right[2][3] * sr])
-        self._solve_window(n, first_free, end)
+        try:
+            self._solve_window(n, first_free, end)
+        except ConvergenceError:
+            # Rotations near pi between samples can throw the window iteration out of its
+            # basin; the batch solve (linear start, checked steps) is the safe fallback.
+            self._solve_everything(n)
+            return
         self._dirty = min(self._dirty, max(0, first_free - 2))
+
+    def _solve_everything(self, n):
+        """Re-solve all ``n`` samples as a batch build would (appends' fallback)."""
+        self._dp[:n + 1] = 0.0
+        self._dr[:n + 1] = 0.0
+        rows = _Rows(self, 0, n - 1, self._end_rows(n, True, True), 0, n + 1)
+        self._solve(rows, n)
+        self._tables(0, n - 1)
+        self._dirty = _CLEAN
+        self._jb_lo = self._jb_hi = -1
+        self._last_correction = None
 
     def _window_layout(self):
         """Index arrays of the window's systems (the layout is fixed by W)."""
@@ -1133,14 +1152,14 @@ class InterpolatingSplineSegment(Segment):
             res[w - 1] = end @ dr[n - 3:n + 1]
             step = dgbtrs(lu, _WIN_KL, _WIN_KU, res.reshape(-1), piv)[0]
             size = float(np.abs(step).max())
-            if not math.isfinite(size):
+            if not size < WINDOW_DIVERGED_RAD:  # also NaN
                 break
             dr[first:n + 1] -= step.reshape(w, 3)
             # What is left after this step is about size * (size / last) for chord steps.
             if size < GN_STEP_TOL_RAD or (not fresh and size * size < GN_CHORD_STOP * last):
                 self._last_correction = dr[first:n + 1] - start
                 return it + 1
-            if not fresh and size > 0.5 * last:
+            if not fresh and size > CHORD_REFRESH_RATIO * last:
                 lu = None
             last = size
         raise ConvergenceError(
