@@ -105,13 +105,6 @@ class _Growable:
     def view(self) -> np.ndarray:
         return self._data[self._start:self._end]
 
-    def rebuild(self) -> None:
-        """Drop the splines (the configuration changed); they are rebuilt when next asked."""
-        self._spline = None
-        self._spline_count = 0
-        self._derived.clear()
-        self._version += 1
-
     def clear(self) -> None:
         self._start = self._end = 0
 
@@ -140,7 +133,7 @@ class SourceState:
         self._static: tuple[int, np.ndarray, np.ndarray] | None = None
         self._spline = None
         self._spline_count = 0  # samples of the buffer that the spline holds
-        self._derived: dict[str, tuple[int, int, Any]] = {}
+        self._derived: dict[str, tuple[int, Any]] = {}  # method -> (version, spline)
         self._version = 0
         self._last_t_ns: int | None = None
 
@@ -229,10 +222,14 @@ class SourceState:
 
     def rebuild(self) -> None:
         """Drop the splines (the configuration changed); they are rebuilt when next asked."""
-        self._spline = None
-        self._spline_count = 0
+        self._drop_spline()
         self._derived.clear()
         self._version += 1
+
+    def _drop_spline(self) -> None:
+        """Forget the source's own spline; it is rebuilt from the held samples when next asked."""
+        self._spline = None
+        self._spline_count = 0
 
     def clear(self) -> None:
         """Forget every sample (reset, or a backward jump)."""
@@ -240,8 +237,7 @@ class SourceState:
         self._p.clear()
         self._q.clear()
         self._static = None
-        self._spline = None
-        self._spline_count = 0
+        self._drop_spline()
         self._derived.clear()
         self._last_t_ns = None
         self._version += 1
@@ -319,12 +315,10 @@ class SourceState:
                 self._spline_count -= cut
             except PoseInterpError as err:
                 self.core_error = f'trim: {err}'
-                self._spline = None
-                self._spline_count = 0
+                self._drop_spline()
         else:
             # the spline had not caught up with the samples being trimmed: rebuild when asked
-            self._spline = None
-            self._spline_count = 0
+            self._drop_spline()
 
     def _options(self, method: str) -> dict[str, Any]:
         options = self.config.spline_options()
@@ -332,6 +326,12 @@ class SourceState:
             options.pop(key, None)
         options.update(method_options(method, self.config))
         return options
+
+    def _build(self, method: str):
+        """A new spline of ``method`` over (copies of) the held samples."""
+        return _pose_spline_class()(self._t.view().copy(), self._p.view().copy(),
+                                    self._q.view().copy(), method=method,
+                                    **self._options(method))
 
     def spline(self, method: str | None = None):
         """
@@ -356,19 +356,15 @@ class SourceState:
         if method != self.config.method:
             cached = self._derived.get(method)
             if cached is not None and cached[0] == self._version:
-                return cached[2]
-            spline = _pose_spline_class()(self._t.view().copy(), self._p.view().copy(),
-                                          self._q.view().copy(), method=method,
-                                          **self._options(method))
+                return cached[1]
+            spline = self._build(method)
             if len(self._derived) >= MAX_DERIVED_SPLINES:
                 self._derived.clear()
-            self._derived[method] = (self._version, n, spline)
+            self._derived[method] = (self._version, spline)
             return spline
         if self._spline is None:
             try:
-                self._spline = _pose_spline_class()(
-                    self._t.view().copy(), self._p.view().copy(), self._q.view().copy(),
-                    method=method, **self._options(method))
+                self._spline = self._build(method)
             except PoseInterpError as err:
                 self.core_error = f'build: {err}'
                 raise
@@ -389,8 +385,7 @@ class SourceState:
             # The core refused the new samples: rebuild from the held ones, which were
             # validated here, rather than leave a spline in an unknown state.
             self.core_error = f'append: {err}'
-            self._spline = None
-            self._spline_count = 0
+            self._drop_spline()
             return False
         self._spline_count = n
         return True
