@@ -111,6 +111,22 @@ class SampleStore:
             self._w[k] = 0.0
         self._hi = k + 1
 
+    def append_after_last(self, method: str, t_s: float, p_xyz, q_xyzw) -> None:
+        """
+        Append one sample of a method's ``append``; it must come after the last one.
+
+        Raises
+        ------
+        NonMonotonicTimeError
+            ``t_s`` is not after the last stamp held (both named, with ``method``).
+        """
+        t = float(t_s)
+        if not t > float(self.t[-1]):
+            raise NonMonotonicTimeError(
+                f'{method}: appended t_s={t!r} is not after the last sample '
+                f't_s={float(self.t[-1])!r}')
+        self.append(t, p_xyz, q_xyzw)
+
     def drop_front(self, count: int) -> None:
         """Forget the first ``count`` rows (clamped so that at least one row stays)."""
         count = int(min(max(count, 0), len(self) - 1))
@@ -231,12 +247,7 @@ class CumulativeFormSegment(Segment):
         return a, alpha
 
     def append(self, t_s, p_xyz, q_xyzw):
-        t = float(t_s)
-        if not t > float(self._store.t[-1]):
-            raise NonMonotonicTimeError(
-                f'{self.name}: appended t_s={t!r} is not after the last sample '
-                f't_s={float(self._store.t[-1])!r}')
-        self._store.append(t, p_xyz, q_xyzw)
+        self._store.append_after_last(self.name, t_s, p_xyz, q_xyzw)
 
     #: Samples kept before the span of ``before_s`` on trim (subclasses widen it if needed).
     _trim_margin = 4

@@ -32,7 +32,7 @@ from __future__ import annotations
 import numpy as np
 
 from pose_interp.core import so3
-from pose_interp.core.errors import NonMonotonicTimeError, NotEnoughDataError
+from pose_interp.core.errors import NotEnoughDataError
 from pose_interp.core.methods.base import Segment
 from pose_interp.core.methods.cumulative import SampleStore, check_option_keys
 from pose_interp.core.methods.kernel import _tangent_rows, hermite_weights
@@ -238,12 +238,7 @@ class ShoemakeSegment(Segment):
         return self._positions(x, 2)[2], alpha
 
     def append(self, t_s, p_xyz, q_xyzw):
-        t = float(t_s)
-        if not t > float(self._store.t[-1]):
-            raise NonMonotonicTimeError(
-                f'shoemake: appended t_s={t!r} is not after the last sample '
-                f't_s={float(self._store.t[-1])!r}')
-        self._store.append(t, p_xyz, q_xyzw)
+        self._store.append_after_last(self.name, t_s, p_xyz, q_xyzw)
 
     def trim(self, before_s):
         k = int(np.searchsorted(self._store.t, float(before_s), side='right')) - 1

@@ -52,7 +52,6 @@ from pose_interp.core import so3
 from pose_interp.core.errors import (
     ConfigError,
     ConvergenceError,
-    NonMonotonicTimeError,
     NotEnoughDataError,
 )
 from pose_interp.core.methods.base import Segment
@@ -569,12 +568,7 @@ class SmoothingSegment(Segment):
         return pos[2], alpha
 
     def append(self, t_s, p_xyz, q_xyzw):
-        t = float(t_s)
-        if not t > float(self._store.t[-1]):
-            raise NonMonotonicTimeError(
-                f'smoothing: appended t_s={t!r} is not after the last sample '
-                f't_s={float(self._store.t[-1])!r}')
-        self._store.append(t, p_xyz, q_xyzw)
+        self._store.append_after_last(self.name, t_s, p_xyz, q_xyzw)
         if not self.spacings_chosen and len(self._store) >= CV_MIN_SAMPLES:
             self._refit_all()
         else:
