@@ -240,40 +240,45 @@ def _at_median(pull: np.ndarray, w: np.ndarray, far: np.ndarray) -> bool:
     return coincident > 0.0 and float(np.linalg.norm(pull)) <= coincident
 
 
-def _l1_mean(q: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, int, bool]:
-    mean = _medoid(q, w)
+def _weiszfeld(start: np.ndarray, w: np.ndarray, residuals, retract, coincident: float,
+               tolerance: float) -> tuple[np.ndarray, int, bool]:
+    """
+    Weiszfeld's iteration for the minimiser of the weighted sum of distances to the samples.
+
+    ``residuals(x)`` gives the (N, 3) tangent vectors from ``x`` to the samples and
+    ``retract(x, step)`` moves ``x`` by a tangent step: on R^3 a difference and a sum, on SO(3)
+    the log and exp of the relative rotation. Samples within ``coincident`` of the iterate pull
+    nothing (``_at_median`` weighs them). Returns (minimiser, iterations, converged).
+    """
+    x = start
     for iteration in range(1, L1_MAX_ITERATIONS + 1):
-        v = so3.log(so3.between(mean, q))
+        v = residuals(x)
         dist = np.linalg.norm(v, axis=1)
-        far = (dist > WEISZFELD_COINCIDENT_RAD) & (w > 0.0)
+        far = (dist > coincident) & (w > 0.0)
         inv = w[far] / dist[far]
         pull = np.einsum('n,ni->i', inv, v[far])
         if _at_median(pull, w, far):
-            return mean, iteration, True
+            return x, iteration, True
         step = pull / np.sum(inv)
-        mean = so3.compose(mean, so3.exp(step))
-        if np.linalg.norm(step) < L1_TOLERANCE_RAD:
-            return mean, iteration, True
-    return mean, L1_MAX_ITERATIONS, False
+        x = retract(x, step)
+        if np.linalg.norm(step) < tolerance:
+            return x, iteration, True
+    return x, L1_MAX_ITERATIONS, False
+
+
+def _l1_mean(q: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, int, bool]:
+    """The rotation minimising the weighted sum of geodesic distances, from the medoid."""
+    return _weiszfeld(_medoid(q, w), w, lambda mean: so3.log(so3.between(mean, q)),
+                      lambda mean, step: so3.compose(mean, so3.exp(step)),
+                      WEISZFELD_COINCIDENT_RAD, L1_TOLERANCE_RAD)
 
 
 def _geometric_median(p: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, int, bool]:
     """Weiszfeld's geometric median of points ``(N, 3)``, started from the weighted mean."""
-    median = np.einsum('n,ni->i', w, p)
     scale = max(1.0, float(np.max(np.abs(p))))
-    for iteration in range(1, L1_MAX_ITERATIONS + 1):
-        d = p - median
-        dist = np.linalg.norm(d, axis=1)
-        far = (dist > WEISZFELD_COINCIDENT_M) & (w > 0.0)
-        inv = w[far] / dist[far]
-        pull = np.einsum('n,ni->i', inv, d[far])
-        if _at_median(pull, w, far):
-            return median, iteration, True
-        step = pull / np.sum(inv)
-        median = median + step
-        if np.linalg.norm(step) < L1_TOLERANCE_RAD * scale:
-            return median, iteration, True
-    return median, L1_MAX_ITERATIONS, False
+    return _weiszfeld(np.einsum('n,ni->i', w, p), w, lambda median: p - median,
+                      lambda median, step: median + step, WEISZFELD_COINCIDENT_M,
+                      L1_TOLERANCE_RAD * scale)
 
 
 def _outlier_mask(residuals: np.ndarray, w: np.ndarray, floor: float) -> np.ndarray:
