@@ -8,7 +8,11 @@ from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation, RotationSpline
 
 from pose_interp.core import so3
-from pose_interp.core.methods.interpolating import InterpolatingSplineSegment, cumulative_basis
+from pose_interp.core.methods.interpolating import (
+    InterpolatingSplineSegment,
+    _basis_one,
+    cumulative_basis,
+)
 from pose_interp.core.methods.linear import LinearSegment
 from pose_interp.core.spline import PoseSpline
 
@@ -34,6 +38,16 @@ def test_cumulative_basis_is_a_partition_of_unity_and_clamped(rng):
     np.testing.assert_allclose(end[:, 1:], start[:, :2], atol=1e-12)
     np.testing.assert_allclose(values[0, 0], 0.0, atol=1e-15)
     np.testing.assert_allclose(values[-1, -1], 1.0, atol=1e-12)
+
+
+@pytest.mark.parametrize('n', [2, 3, 4, 5, 7, 12])
+def test_closed_form_basis_of_one_interval_matches_the_recursion(rng, n):
+    # The append path's closed form against Cox-de Boor, with clamped knots at both ends.
+    t = np.cumsum(rng.uniform(0.01, 1.0, n))
+    ref = cumulative_basis(t, 0, n - 1)
+    for i in range(n - 1):
+        kn = [float(t[min(max(j, 0), n - 1)]) for j in range(i - 2, i + 4)]
+        np.testing.assert_allclose(np.array(_basis_one(kn)), ref[i], rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize('n', [2, 3, 4, 5, 9, 60])

@@ -128,8 +128,6 @@ COMPACT_MIN = 256
 # Cubic fit of the cumulative basis from its values at u = 0, 1/3, 2/3, 1.
 _U_FIT = np.array([0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0])
 _VANDER_INV = np.linalg.inv(np.vander(_U_FIT, 4, increasing=True))
-_VANDER_INV_LIST = _VANDER_INV.tolist()
-_U_FIT_LIST = _U_FIT.tolist()
 _TINY = 1e-300
 # Above this many elements the explicit component product beats the einsum call.
 _QM_EINSUM_MAX = 4096
@@ -179,37 +177,29 @@ def cumulative_basis(t: np.ndarray, i0: int, i1: int) -> np.ndarray:
 
 def _basis_one(kn):
     """
-    ``cumulative_basis`` of one interval in pure Python (the append path).
+    ``cumulative_basis`` of one interval in closed form, pure Python (the append path).
 
-    From its six local knots ``k[m-2] .. k[m+3]``; returns a (3, 4) list.
+    From its six local knots ``k0 .. k5`` (``k[m-2] .. k[m+3]``, interval ``[k2, k3]``, width
+    ``h``); returns a (3, 4) list. With ``x = k2 + h u``, the Cox-de Boor pieces give
+    ``B_i = h^2 (1 - u)^3 / ((k3 - k0)(k3 - k1))``, ``B_{i+3} = h^2 u^3 / ((k4 - k2)(k5 - k2))``
+    and ``B_{i+2} + B_{i+3} = (x - k1)/(k4 - k1) N_{m-1,2} + (x - k2)^2 / ((k4 - k2) h)``, where
+    ``N_{m-1,2} = (x - k1)(k3 - x)/((k3 - k1) h) + (k4 - x)(x - k2)/((k4 - k2) h)``; every
+    denominator spans the interval, so clamped (repeated) end knots need no special case.
     """
     k0, k1, k2, k3, k4, k5 = kn
     h = k3 - k2
-    vals = []
-    for uf in _U_FIT_LIST:
-        x = k2 + h * uf
-        l1, l2, l3 = x - k2, x - k1, x - k0
-        r1, r2, r3 = k3 - x, k4 - x, k5 - x
-        # Cox-de Boor (The NURBS Book A2.2), unrolled for degree 3.
-        t = 1.0 / (r1 + l1)
-        n0, n1 = r1 * t, l1 * t
-        t = n0 / (r1 + l2)
-        m0, s_ = r1 * t, l2 * t
-        t = n1 / (r2 + l1)
-        m1, m2 = s_ + r2 * t, l1 * t
-        t = m0 / (r1 + l3)
-        s_ = l3 * t  # (B_i itself is not needed: the cumulative sums start at B_{i+1})
-        t = m1 / (r2 + l2)
-        b1, s_ = s_ + r2 * t, l2 * t
-        t = m2 / (r3 + l1)
-        b2, b3 = s_ + r3 * t, l1 * t
-        vals.append((b1 + b2 + b3, b2 + b3, b3))
-    vi = _VANDER_INV_LIST
-    out = []
-    for k in range(3):
-        v0, v1, v2, v3 = vals[0][k], vals[1][k], vals[2][k], vals[3][k]
-        out.append([r[0] * v0 + r[1] * v1 + r[2] * v2 + r[3] * v3 for r in vi])
-    return out
+    d1 = k2 - k1
+    a = 1.0 / (k3 - k1)
+    r = h / (k4 - k2)
+    c = h * h * a / (k3 - k0)
+    # N_{m-1,2} = n0 + n1 u + n2 u^2, times (x - k1)/(k4 - k1) = dd (d1 + h u).
+    n0 = a * d1
+    n1 = a * (h - d1) + 1.0
+    n2 = -a * h - r
+    dd = 1.0 / (k4 - k1)
+    return [[1.0 - c, 3.0 * c, -3.0 * c, c],
+            [dd * d1 * n0, dd * (d1 * n1 + h * n0), dd * (d1 * n2 + h * n1) + r, dd * h * n2],
+            [0.0, 0.0, 0.0, r * h / (k5 - k2)]]
 
 
 def _quat_exp(r):
