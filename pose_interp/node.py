@@ -52,7 +52,7 @@ from pose_interp.core import status as st
 from pose_interp.core.averaging import average_poses
 from pose_interp.core.errors import ConfigError, PoseInterpError
 from pose_interp.ros import conversions as conv
-from pose_interp.ros.parameters import declare_parameters, runtime_change_error
+from pose_interp.ros.parameters import check_runtime_change, declare_parameters
 from pose_interp.ros.qos import publisher_profile, qos_profile, tf_profile, tf_static_profile
 from pose_interp.ros.source import DROP_REASONS, SourceState
 
@@ -659,23 +659,23 @@ class PoseInterpNode(Node):
     @_locked
     def _on_set_parameters(self, params) -> SetParametersResult:
         try:
+            changes = []
             for param in params:
-                reason = runtime_change_error(self.config, param.name, param.value)
+                reason, value = check_runtime_change(self.config, param.name, param.value)
                 if reason:
                     return SetParametersResult(successful=False, reason=reason)
-            for param in params:
-                self._apply_parameter(param.name, param.value)
+                changes.append((param.name, value))
+            for name, value in changes:
+                self._apply_parameter(name, value)
             return SetParametersResult(successful=True)
         except Exception as err:
             return SetParametersResult(successful=False, reason=f'internal error: {err!r}')
 
     def _apply_parameter(self, name: str, value: Any) -> None:
+        """Put a checked value (``check_runtime_change``'s) into the running configuration."""
         if name == 'use_sim_time':
             return
         prefix, _, field_name = name.rpartition('.')
-        if isinstance(value, float) and field_name in (
-                'max_gap_s', 'knot_spacing_r_s', 'knot_spacing_p_s') and value == 0.0:
-            value = None
         if not prefix:
             self.config = replace(self.config, **{name: value})
             self._throttle.period_s = self.config.warn_throttle_s

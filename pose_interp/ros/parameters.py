@@ -119,9 +119,9 @@ def declare_parameters(node) -> NodeConfig:
     return config_from_parameters(values)
 
 
-def runtime_change_error(config: NodeConfig, name: str, value: Any) -> str:
+def check_runtime_change(config: NodeConfig, name: str, value: Any) -> tuple[str, Any]:
     """
-    Why ``name`` may not take ``value`` now, or ``''`` when it may.
+    Whether ``name`` may take ``value`` now, and the value as the configuration holds it.
 
     Parameters
     ----------
@@ -131,9 +131,15 @@ def runtime_change_error(config: NodeConfig, name: str, value: Any) -> str:
         Full parameter name.
     value : Any
         The proposed value (a Python value, as ``Parameter.value`` gives).
+
+    Returns
+    -------
+    tuple of (str, Any)
+        Why the change is refused (``''`` when it may be made), and the field value
+        (:func:`pose_interp.config.check_value`: optional floats at ``0.0`` become ``None``).
     """
     if name == 'use_sim_time':
-        return ''
+        return '', value
     prefix, _, field_name = name.rpartition('.')
     if not prefix:
         specs = {s.name: s for s in node_parameter_specs()}
@@ -149,16 +155,15 @@ def runtime_change_error(config: NodeConfig, name: str, value: Any) -> str:
         specs = {s.name: s for s in trigger_parameter_specs(prefix)}
         allowed = RUNTIME_TRIGGER_FIELDS
     else:
-        return f'{name}: not a parameter of this node'
+        return f'{name}: not a parameter of this node', value
     spec = specs.get(name)
     if spec is None:
-        return f'{name}: not a parameter of this node'
+        return f'{name}: not a parameter of this node', value
     if field_name not in allowed:
         return (f'{name} cannot change while the node runs (it sets up subscriptions, '
                 f'publishers or timers); restart the node. Changeable: '
-                f'{", ".join(sorted(allowed))}')
+                f'{", ".join(sorted(allowed))}'), value
     try:
-        check_value(spec, value)
+        return '', check_value(spec, value)
     except ConfigError as err:
-        return str(err)
-    return ''
+        return str(err), value
