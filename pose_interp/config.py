@@ -178,9 +178,14 @@ class SourceConfig:
         _check_topic_names(self, self.name, ('topic',))
         return self
 
-    def spline_options(self) -> dict[str, Any]:
+    def spline_options(self, method: str | None = None) -> dict[str, Any]:
         """
-        Keyword options for ``PoseSpline(t_ns, p, q, method=self.method, **options)``.
+        Keyword options for ``PoseSpline(t_ns, p, q, method=method, **options)``.
+
+        Parameters
+        ----------
+        method : str or None
+            The method the spline is built with; None: the source's own.
 
         Returns
         -------
@@ -195,7 +200,7 @@ class SourceConfig:
         }
         if self.max_gap_s is not None:
             options['max_gap_s'] = self.max_gap_s
-        options.update(method_options(self.method, self))
+        options.update(method_options(method or self.method, self))
         return options
 
     @property

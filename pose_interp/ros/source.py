@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from pose_interp.config import SourceConfig, method_options
+from pose_interp.config import SourceConfig
 from pose_interp.core import status as st
 from pose_interp.core.errors import PoseInterpError
 
@@ -320,18 +320,11 @@ class SourceState:
             # the spline had not caught up with the samples being trimmed: rebuild when asked
             self._drop_spline()
 
-    def _options(self, method: str) -> dict[str, Any]:
-        options = self.config.spline_options()
-        for key in ('knot_spacing_r_s', 'knot_spacing_p_s', 'order'):
-            options.pop(key, None)
-        options.update(method_options(method, self.config))
-        return options
-
     def _build(self, method: str):
         """A new spline of ``method`` over (copies of) the held samples."""
         return _pose_spline_class()(self._t.view().copy(), self._p.view().copy(),
                                     self._q.view().copy(), method=method,
-                                    **self._options(method))
+                                    **self.config.spline_options(method))
 
     def spline(self, method: str | None = None):
         """
