@@ -8,7 +8,8 @@ Prints four comparisons (the issue's speed gates):
    (and ``RotationSpline`` + ``CubicSpline``, the same work as ours) on EuRoC V1_02;
 2. one pose: ``PoseSpline.evaluate(int)`` against one scipy call of each;
 3. the node's cycle (append one sample, then one pose in the newest bracket) at 1e3 .. 2e4 held
-   samples, beside what scipy must do instead (rebuild both splines);
+   samples, beside what scipy must do instead (rebuild both splines), and on the recording
+   decimated to 200, 20 and 10 Hz;
 4. building from 1e4 samples against building scipy's splines.
 
 Timings are the best (batch, build) or the median (per call) of several repeats; the machine is
@@ -157,6 +158,25 @@ def main(argv=None) -> int:
                        max(2, reps // 2))
         print(f'{held:7d} {cyc:14.1f} {app:15.1f} {rebuild * 1e3:17.1f}')
     print('(gate: ours <= 250 us and flat in the held count)')
+    # The same cycle on the recording at lower rates: slower motion per interval converges in
+    # fewer chord steps, so the synthetic 100 Hz rows above are not the worst case.
+    if path.is_file():
+        print(f'{"recording":>18} {"cycles":>7} {"ours cycle us":>14}')
+        for step, label in ((1, '200 Hz'), (10, '20 Hz'), (20, '10 Hz')):
+            tr, pr, qr = t[::step], p[::step], q[::step]
+            held = 200
+            count = min(tr.shape[0] - held, cycles)
+            s = PoseSpline(tr[:held], pr[:held], qr[:held], method='spline')
+            k = [held]
+
+            def cycle_rec():
+                i = k[0]
+                s.append(int(tr[i]), pr[i], qr[i])
+                s.evaluate(int(tr[i]) - 3_000_000)
+                k[0] = i + 1
+
+            print(f'{"EuRoC V1_02 " + label:>18} {count:7d} '
+                  f'{median_per_call(cycle_rec, count):14.1f}')
 
     # 4. build
     n_build = 10_000

@@ -28,16 +28,21 @@ Interpolation (the dual-knot prefilter, made nonlinear on SO(3))
     rows, not-a-knot (no jump of the third derivative at ``t_1`` and ``t_{N-2}``), applied to the
     ``d_j`` and, for rotations, to the ``w_j`` (linear rows, exact for a curve of constant
     angular acceleration about a fixed axis). Translation is one banded solve; it equals scipy's
-    ``CubicSpline(bc_type='not-a-knot')``. Rotation is Gauss-Newton from ``w = 0`` (whose first
-    step is that linear solve on the relative rotation vectors) with the exact 3x3-block
-    Jacobian (right Jacobians of the factors), banded (8 sub- and super-diagonals); it converges
-    quadratically, typically 3 to 4 steps from zero, 1 to 2 from a warm start.
+    ``CubicSpline(bc_type='not-a-knot')``. Rotation starts from that linear solve on the
+    relative rotation vectors (the Jacobian at ``w = 0``) and takes chord steps with the same
+    band factorisation (one LAPACK ``gbtrf``, then ``gbtrs`` per step on a residual computed by
+    contiguous components); they contract by about the rotation per interval (0.005 at 200 Hz,
+    0.05 at 20 Hz), so 3 to 5 steps on high-rate recordings. When a step shrinks by less than
+    ``CHORD_MAX_RATIO`` it falls back to Gauss-Newton from the linear start with the exact
+    3x3-block Jacobian (right Jacobians of the factors), banded (8 sub- and super-diagonals),
+    steps checked and halved; it converges quadratically in 2 to 4 steps.
 
 Evaluation is anchored at the samples: interval ``i`` evaluates
 ``q_i exp(-a2 w_{i+2}) exp((Bt_{i+1} - a1) w_{i+1}) exp(Bt_{i+2} w_{i+2}) exp(Bt_{i+3} w_{i+3})``
-(the same curve, with ``R_i`` replaced by what the conditions make it), so every sample is hit
-to rounding (1e-15), whatever the solver's residual, which only appears as a continuity defect
-at the knots of the size of the residual (below 1e-12).
+(the same curve, with ``R_i`` replaced by what the conditions make it), so every sample but the
+last is hit to rounding (1e-15), whatever the solver's residual, which only appears as a
+continuity defect at the knots (and the last sample's miss) of the size of the residual (below
+1e-12).
 
 Few samples
     ``N = 2``: the end rows are ``p'' = p''' = 0`` on the one interval: lerp and slerp at
@@ -49,8 +54,17 @@ Appends
     control points decays by about ``2 - sqrt(3) = 0.27`` per control point back, so an append
     re-solves only the last ``APPEND_WINDOW`` (20) differences, with the earlier ones fixed and
     the relative row of the window's oldest interval dropped (the square system of the window).
-    Measured against a batch build: below 1e-11 on real recordings. With fewer than
-    ``APPEND_WINDOW + 3`` samples an append re-solves everything (exactly the batch result).
+    Translation is one dense LAPACK solve. Rotation: Jacobian blocks by forward differences,
+    the nine probes of the last ``WINDOW_FRESH_ROWS`` rows and the residual in one vectorised
+    evaluation, the older rows' blocks kept from earlier appends (their point has moved by less
+    than ~1e-4 rad since); band LU; chord steps from a warm start (the previous correction), 2
+    steps on 100-200 Hz motion, 3 to 5 at 10 Hz. On ~20 rows numpy's per-call overhead, not
+    arithmetic, is the cost, so everything is batched into few calls and the per-interval
+    scalar work (basis in closed form, end row, relative rotation) is pure Python. A window
+    iteration that leaves its basin (rotations near pi between samples) falls back to the batch
+    solve. Measured against a batch build: below 1e-11 on real recordings (5e-11 on random
+    0.4 rad steps). With fewer than ``APPEND_WINDOW + 3`` samples an append re-solves
+    everything (exactly the batch result).
 
 Derivatives (chain rule of the cumulative form): ``v = dp/dt`` in the parent frame; with
 ``R = A E_1 E_2 E_3``, ``E_k = exp(b_k(t) w_k)``, body angular velocity
