@@ -1,8 +1,8 @@
 """
-Helpers shared by the tests that run the node as a separate process and talk to it.
+Helpers shared by the node tests: synthetic samples, the node as a separate process, a client.
 
-rclpy and the client are imported inside the functions, so that a test module can
-``pytest.importorskip('rclpy')`` before anything here needs it.
+rclpy is imported inside the functions that need it, so that a test module can
+``pytest.importorskip('rclpy')`` first, and the tests without ROS can use the rest.
 """
 
 from __future__ import annotations
@@ -15,13 +15,26 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
+from pose_interp.core import so3
 from pose_interp.core import status as st
 
+NS_PER_S = 1_000_000_000
+T0_NS = 1_700_000_000 * NS_PER_S  # epoch-sized stamps, as real recordings have
 NODE_EXE = Path(sys.executable).parent / 'pose_interp_node'
 # Pause between two get_pose polls while waiting for a node process to catch up.
 POLL_STEP_S = 0.05
+
+
+def helix_samples(n: int, rate_hz: float = 10.0, t0_ns: int = T0_NS):
+    """``(t_ns, p, q)``: a smooth helix with a turning orientation, sampled at ``rate_hz``."""
+    t_ns = t0_ns + (np.arange(n) * (NS_PER_S / rate_hz)).astype(np.int64)
+    s = (t_ns - t0_ns) / NS_PER_S
+    p = np.stack([np.cos(s), np.sin(s), 0.1 * s], axis=1)
+    q = so3.exp(np.stack([0.2 * np.sin(s), 0.1 * s, 0.5 * s], axis=1))
+    return t_ns, p, q
 
 
 def start_node_process(params_file: Path, *ros_args: str) -> subprocess.Popen:

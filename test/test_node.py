@@ -27,8 +27,9 @@ from pose_interp.node import PoseInterpNode  # noqa: E402
 from pose_interp.ros import conversions as conv  # noqa: E402
 from pose_interp.ros.client import PoseInterpClient, wait_for  # noqa: E402
 
+from helpers import T0_NS, helix_samples  # noqa: E402
+
 NS = 1_000_000_000
-T0_NS = 1_700_000_000 * NS  # epoch-sized stamps, as real recordings have
 SPIN_TIMEOUT_S = 20.0
 
 
@@ -121,15 +122,6 @@ def one_source(name='a', topic='/test/a', **extra) -> dict:
     return params
 
 
-def synthetic(n: int, rate_hz: float = 10.0, t0_ns: int = T0_NS):
-    """A smooth helix with a turning orientation, sampled at ``rate_hz``."""
-    t_ns = t0_ns + (np.arange(n) * (NS / rate_hz)).astype(np.int64)
-    s = (t_ns - t0_ns) / NS
-    p = np.stack([np.cos(s), np.sin(s), 0.1 * s], axis=1)
-    q = so3.exp(np.stack([0.2 * np.sin(s), 0.1 * s, 0.5 * s], axis=1))
-    return t_ns, p, q
-
-
 def test_euroc_at_10hz_over_dds_beats_lerp_slerp(make_harness, shared_data):
     from pose_interp.io.trajectory_files import read_trajectory
     traj = read_trajectory(shared_data / 'euroc_v102' / 'V102_groundtruth.csv')
@@ -168,8 +160,8 @@ def test_statuses_at_gaps_outside_and_before_data(make_harness):
     _, _, status, response = h.client.get_pose_arrays('a', probe)
     assert response.success and list(status) == [st.NO_DATA]
     assert 'sample' in response.message
-    t, p, q = synthetic(21)                      # 0 .. 2 s
-    t2, p2, q2 = synthetic(21, t0_ns=T0_NS + 5 * NS)  # 5 .. 7 s: a 3 s dropout
+    t, p, q = helix_samples(21)                      # 0 .. 2 s
+    t2, p2, q2 = helix_samples(21, t0_ns=T0_NS + 5 * NS)  # 5 .. 7 s: a 3 s dropout
     h.feed('a', '/test/a', np.concatenate([t, t2]), np.concatenate([p, p2]),
            np.concatenate([q, q2]))
     stamps = [T0_NS + NS // 2, T0_NS + 3 * NS, T0_NS - NS, T0_NS - NS // 10,
@@ -191,7 +183,7 @@ def test_statuses_at_gaps_outside_and_before_data(make_harness):
 def test_bad_samples_are_dropped_counted_and_do_not_corrupt(make_harness):
     from pose_interp.core.spline import PoseSpline
     h = make_harness(one_source(method='linear'))
-    t, p, q = synthetic(40)
+    t, p, q = helix_samples(40)
     pub = h.publisher('/test/a')
     nan = float('nan')
     bad = [
@@ -228,12 +220,12 @@ def test_bad_samples_are_dropped_counted_and_do_not_corrupt(make_harness):
 
 def test_backward_jump_of_stamps_clears_the_source(make_harness):
     h = make_harness(one_source(method='linear'))
-    t, p, q = synthetic(30)
+    t, p, q = helix_samples(30)
     h.feed('a', '/test/a', t, p, q)
     state = h.node.sources['a']
     assert len(state) == 30
     # a bag loop: the stamps start again 100 s earlier
-    t2, p2, q2 = synthetic(10, t0_ns=T0_NS - 100 * NS)
+    t2, p2, q2 = helix_samples(10, t0_ns=T0_NS - 100 * NS)
     h.feed('a', '/test/a', t2, p2, q2)
     assert state.clears == 1 and len(state) == 10
     _, _, status, _ = h.client.get_pose_arrays('a', [int(t[10]) + 1, int(t2[3]) + 1])
@@ -242,7 +234,7 @@ def test_backward_jump_of_stamps_clears_the_source(make_harness):
 
 def test_reset_clears_every_source(make_harness):
     h = make_harness(one_source(method='linear'))
-    t, p, q = synthetic(10)
+    t, p, q = helix_samples(10)
     h.feed('a', '/test/a', t, p, q)
     response = h.client.reset()
     assert response.success and '1 source' in response.message
@@ -440,7 +432,7 @@ def test_rate_output_trigger_output_and_diagnostics(make_harness):
                                  lambda m: got['cam'].append(m), 10)
     h.driver.create_subscription(DiagnosticArray, '/diagnostics',
                                  lambda m: got['diag'].append(m), 10)
-    t, p, q = synthetic(30)
+    t, p, q = helix_samples(30)
     h.feed('a', '/test/a', t[:10], p[:10], q[:10])
     cam = h.publisher('/test/cam', Header, depth=10)
     # covered now; covered only after more samples; before the held samples (never servable)
@@ -485,7 +477,7 @@ def test_sim_time_clock_jump_back_clears(make_harness):
     clock_pub = h.driver.create_publisher(Clock, '/clock', 10)
     wait_for(h.executor, lambda: clock_pub.get_subscription_count() > 0, SPIN_TIMEOUT_S,
              '/clock subscriber')
-    t, p, q = synthetic(10)
+    t, p, q = helix_samples(10)
     clock_pub.publish(Clock(clock=conv.ns_to_stamp(int(t[-1]))))
     h.feed('a', '/test/a', t, p, q)
     wait_for(h.executor, lambda: h.node.get_clock().now().nanoseconds == int(t[-1]),
@@ -523,7 +515,7 @@ def test_diagnostics_levels(make_harness):
         for status in msg.status:
             latest[status.name] = status
     h.driver.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
-    t, p, q = synthetic(10)
+    t, p, q = helix_samples(10)
     h.feed('a', '/test/a', t, p, q)
     pub = h.publisher('/test/a')
     pub.publish(conv.pose_stamped(int(t[-1]), 'world', p[-1], q[-1]))   # a duplicate
@@ -583,7 +575,7 @@ def test_real_dropouts_are_in_gap_and_the_rest_beats_lerp_slerp(make_harness, sh
 def test_a_call_during_a_burst_of_samples_gets_a_consistent_answer(make_harness):
     from pose_interp.core.spline import PoseSpline
     h = make_harness(one_source(method='linear', qos_depth=5000, window_s=600.0))
-    t, p, q = synthetic(3000, rate_hz=100.0)
+    t, p, q = helix_samples(3000, rate_hz=100.0)
     h.feed('a', '/test/a', t[:100], p[:100], q[:100])
     probe = (t[:99] + np.diff(t[:100]) // 2).astype(np.int64)
     ref_p, _ = PoseSpline(t, p, q, method='linear').evaluate(probe)
@@ -612,7 +604,7 @@ def test_odometry_covariance_and_transform_sources_check_their_frames(make_harne
               'amcl.parent_frame': 'map', 'amcl.method': 'linear',
               'xf.topic': '/test/xf', 'xf.type': 'TransformStamped', 'xf.method': 'shoemake'}
     h = make_harness(params)
-    t, p, q = synthetic(40)
+    t, p, q = helix_samples(40)
     pubs = {name: h.publisher(f'/test/{name}', msg_type) for name, msg_type in
             (('odom', Odometry), ('amcl', PoseWithCovarianceStamped), ('xf', TransformStamped))}
     for i in range(len(t)):

@@ -18,13 +18,14 @@ import pytest
 rclpy = pytest.importorskip('rclpy', reason='rclpy is not installed (run make setup)')
 
 from geometry_msgs.msg import PoseStamped  # noqa: E402
-from helpers import client_node, start_node_process, stop_process, wait_until_held  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from pose_interp.core import so3  # noqa: E402
 from pose_interp.core import status as st  # noqa: E402
 from pose_interp.ros import conversions as conv  # noqa: E402
 from pose_interp.ros.client import PoseInterpClient, wait_for  # noqa: E402
+
+from helpers import client_node, start_node_process, stop_process, wait_until_held  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED_YAML = REPO / 'config' / 'pose_interp.yaml'

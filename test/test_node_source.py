@@ -11,15 +11,9 @@ from pose_interp.core import status as st
 from pose_interp.core.spline import PoseSpline
 from pose_interp.ros.source import BACKWARD_JUMP_NS, TRIM_SLACK_FRACTION, SourceState
 
+from helpers import helix_samples
+
 NS = 1_000_000_000
-
-
-def samples(n, rate_hz=10.0, t0_ns=1_700_000_000 * NS):
-    t = t0_ns + (np.arange(n) * (NS / rate_hz)).astype(np.int64)
-    s = (t - t0_ns) / NS
-    p = np.stack([np.cos(s), np.sin(s), 0.1 * s], axis=1)
-    q = so3.exp(np.stack([0.2 * np.sin(s), 0.1 * s, 0.5 * s], axis=1))
-    return t, p, q
 
 
 def feed(state, t, p, q, frame='world'):
@@ -33,7 +27,7 @@ def test_window_is_kept_and_answers_match_a_batch_over_the_held_samples(method):
     window_s = 5.0
     state = SourceState(SourceConfig(name='a', topic='/a', method=method,
                                      window_s=window_s).validate())
-    t, p, q = samples(400)
+    t, p, q = helix_samples(400)
     for k in range(0, 400, 37):   # queries between bursts of samples
         feed(state, t[k:k + 37], p[k:k + 37], q[k:k + 37])
         state.query(np.array([int(t[min(k + 36, 399)]) - NS // 20]))
@@ -55,7 +49,7 @@ def test_window_is_kept_and_answers_match_a_batch_over_the_held_samples(method):
 
 def test_rules_for_bad_and_jumping_samples():
     state = SourceState(SourceConfig(name='a', topic='/a', method='linear').validate())
-    t, p, q = samples(20)
+    t, p, q = helix_samples(20)
     feed(state, t, p, q)
     assert state.add(int(t[-1]), (0, 0, 0), (0, 0, 0, 1), 'world', None).reason == \
         'duplicate_stamp'
@@ -81,7 +75,7 @@ def test_static_transform_answers_everywhere():
 
 def test_stamps_in_any_order_get_the_same_answers(rng):
     state = SourceState(SourceConfig(name='a', topic='/a').validate())
-    t, p, q = samples(50)
+    t, p, q = helix_samples(50)
     feed(state, t, p, q)
     x = rng.integers(int(t[0]) - NS, int(t[-1]) + NS, 300)
     order = np.argsort(x)

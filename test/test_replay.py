@@ -23,14 +23,14 @@ import pytest
 rclpy = pytest.importorskip('rclpy', reason='rclpy is not installed (run make setup)')
 
 
-from helpers import client_node, start_node_process, stop_process, wait_until_held  # noqa: E402
-
 from pose_interp.core import so3  # noqa: E402
 from pose_interp.core import status as st  # noqa: E402
 from pose_interp.io import bags  # noqa: E402
 from pose_interp.io.stamps import ns_from_seconds_text, seconds_text_from_ns  # noqa: E402
 from pose_interp.io.trajectory_files import read_tum  # noqa: E402
 from pose_interp.ros.client import PoseInterpClient  # noqa: E402
+
+from helpers import client_node, start_node_process, stop_process, wait_until_held  # noqa: E402
 
 BIN = Path(sys.executable).parent
 CLI_EXE = BIN / 'pose-interp'
