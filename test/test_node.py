@@ -23,6 +23,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from pose_interp.core import so3  # noqa: E402
 from pose_interp.core import status as st  # noqa: E402
 from pose_interp.core.errors import ConfigError  # noqa: E402
+from pose_interp.demo import lerp_slerp  # noqa: E402
 from pose_interp.node import PoseInterpNode  # noqa: E402
 from pose_interp.ros import conversions as conv  # noqa: E402
 from pose_interp.ros.client import PoseInterpClient, wait_for  # noqa: E402
@@ -31,15 +32,6 @@ from helpers import T0_NS, helix_samples  # noqa: E402
 
 NS = 1_000_000_000
 SPIN_TIMEOUT_S = 20.0
-
-
-def lerp_slerp(t_ns, t_s, p_s, q_s):
-    """tf2-style interpolation between the two samples around each stamp."""
-    i = np.clip(np.searchsorted(t_s, t_ns, side='right') - 1, 0, len(t_s) - 2)
-    u = (t_ns - t_s[i]) / (t_s[i + 1] - t_s[i])
-    p = p_s[i] + u[:, None] * (p_s[i + 1] - p_s[i])
-    q = so3.slerp(q_s[i], q_s[i + 1], u)
-    return p, q
 
 
 def rms(x):

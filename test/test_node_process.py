@@ -22,6 +22,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from pose_interp.core import so3  # noqa: E402
 from pose_interp.core import status as st  # noqa: E402
+from pose_interp.demo import lerp_slerp  # noqa: E402
 from pose_interp.ros import conversions as conv  # noqa: E402
 from pose_interp.ros.client import PoseInterpClient, wait_for  # noqa: E402
 
@@ -134,17 +135,14 @@ def test_fr1_xyz_at_10hz_into_a_node_process_beats_lerp_slerp(ros, tmp_path, sha
         wait_for(executor, lambda: pub.get_subscription_count() > 0, START_TIMEOUT_S,
                  'the node subscribing')
         for i in range(len(t_s)):
-            pub.publish(conv.pose_stamped(int(t_s[i]), traj_frame(), p_s[i], q_s[i]))
+            pub.publish(conv.pose_stamped(int(t_s[i]), 'world', p_s[i], q_s[i]))
 
         wait_until_held(client, 'gt', int(t_s[-1]), START_TIMEOUT_S)
         inside = ~keep & (t_all > t_s[0]) & (t_all < t_s[-1])
         t_eval = t_all[inside]
         p_n, q_n, status, response = client.get_pose_arrays('gt', t_eval)
         assert response.success and np.all(status == st.OK), response.message
-        i = np.searchsorted(t_s, t_eval, side='right') - 1
-        u = (t_eval - t_s[i]) / (t_s[i + 1] - t_s[i])
-        p_lin = p_s[i] + u[:, None] * (p_s[i + 1] - p_s[i])
-        q_lin = so3.slerp(q_s[i], q_s[i + 1], u)
+        p_lin, q_lin = lerp_slerp(t_eval, t_s, p_s, q_s)
         e_node = np.sqrt(np.mean(np.sum((p_n - p_all[inside]) ** 2, axis=1)))
         e_lin = np.sqrt(np.mean(np.sum((p_lin - p_all[inside]) ** 2, axis=1)))
         r_node = np.sqrt(np.mean(so3.angle_between(q_n, q_all[inside]) ** 2))
@@ -154,7 +152,3 @@ def test_fr1_xyz_at_10hz_into_a_node_process_beats_lerp_slerp(ros, tmp_path, sha
     finally:
         code, _, err = stop(proc)
     assert code == 0, err
-
-
-def traj_frame() -> str:
-    return 'world'
