@@ -561,6 +561,13 @@ class InterpolatingSplineSegment(Segment):
         self._jb = np.zeros((cap, 3, 3, 3))
         self._jb_lo = self._jb_hi = -1
         self._dinv[:n - 1] = _qmul(so3.inverse(self._q[1:n]), self._q[:n - 1])
+        # Per interval, for the append window: the relative rows' factor coefficients
+        # (-a2, e1 - a1, e2, e3), their linear coefficients (e1 - a1, e2 - a2, e3), and the
+        # left matrix of q_{i+1}^-1 q_i.
+        self._c4 = np.zeros((cap, 4))
+        self._lin = np.zeros((cap, 3))
+        self._dleft = np.zeros((cap, 4, 4))
+        self._dleft[:n - 1] = _left_matrices(self._dinv[:n - 1])
         self._cols = np.zeros((_N_COLS, cap))  # packed per-interval evaluation table, by column
         # Intervals from this index on have stale packed tables (appends defer the refresh to
         # the next vectorised evaluation; the scalar path computes its one interval itself).
@@ -574,7 +581,7 @@ class InterpolatingSplineSegment(Segment):
     def _grow(self):
         cap = 2 * self._cap
         for name in ('_t', '_p', '_q', '_basis', '_a', '_e', '_qb', '_rb', '_pc', '_dinv',
-                     '_jb'):
+                     '_jb', '_c4', '_lin', '_dleft'):
             old = getattr(self, name)
             new = np.zeros((cap,) + old.shape[1:])
             new[:old.shape[0]] = old
@@ -594,8 +601,13 @@ class InterpolatingSplineSegment(Segment):
             return
         b = cumulative_basis(self._t[:self._n], i0, i1)
         self._basis[i0:i1] = b
-        self._a[i0:i1] = b[:, :, 0]
-        self._e[i0:i1] = b.sum(axis=2)
+        a = self._a[i0:i1] = b[:, :, 0]
+        e = self._e[i0:i1] = b.sum(axis=2)
+        self._lin[i0:i1] = e - a
+        self._lin[i0:i1, 2] = e[:, 2]
+        self._c4[i0:i1, 0] = -a[:, 1]
+        self._c4[i0:i1, 1] = e[:, 0] - a[:, 0]
+        self._c4[i0:i1, 2:] = e[:, 1:]
 
     def _third(self, i):
         """Third derivatives (per unit time cubed) of interval i's basis, shape (3,)."""
@@ -988,6 +1000,8 @@ class InterpolatingSplineSegment(Segment):
                               aw * bz + ax * by - ay * bx + az * bw,
                               aw * bw - ax * bx - ay * by - az * bz)
         self._dinv[n - 1] = (dix, diy, diz, diw)
+        self._dleft[n - 1] = ((diw, -diz, diy, dix), (diz, diw, -dix, diy),
+                              (-diy, dix, diw, diz), (-dix, -diy, -diz, diw))
         self._n = n = n + 1
         # Basis of the last three intervals changes (the end knot is no longer clamped).
         tl = self._tl
@@ -999,6 +1013,8 @@ class InterpolatingSplineSegment(Segment):
         self._basis[i0:n - 1] = bs
         self._a[i0:n - 1] = av
         self._e[i0:n - 1] = ev
+        self._c4[i0:n - 1] = [(-a[1], e[0] - a[0], e[1], e[2]) for a, e in zip(av, ev)]
+        self._lin[i0:n - 1] = [(e[0] - a[0], e[1] - a[1], e[2]) for a, e in zip(av, ev)]
         self._dp[n] = self._dp[n - 1]
         # Start the new rotation difference where the last relative row, linearised, puts it:
         # a copy of its neighbour can sit in another basin of the nonlinear system.
@@ -1085,10 +1101,7 @@ class InterpolatingSplineSegment(Segment):
         (valid, rot_flat, valid1, lin_flat, eye_flat, gather0, probe, part_rows,
          part_probe) = self._window_layout()
         lo, hi = first - 1, n - 1  # intervals of the window's relative rows
-        a = self._a[lo:hi]
-        e = self._e[lo:hi]
-        lin = e - a
-        lin[:, 2] = e[:, 2]
+        lin = self._lin[lo:hi]
         # Translation: one dense solve for the free values.
         mat = np.zeros((w, w))
         mat.flat[lin_flat] = lin[valid1]
@@ -1102,12 +1115,9 @@ class InterpolatingSplineSegment(Segment):
         # cost), fresh for the last rows and kept from earlier appends for the older ones, band
         # LU, then chord steps with that factorisation (they contract by about the size of the
         # first step); a stalled chord takes a fully fresh Jacobian.
-        c = np.empty((w - 1, 4))
-        c[:, 0] = -a[:, 1]
-        c[:, 1] = lin[:, 0]
-        c[:, 2:] = e[:, 1:]
+        c = self._c4[lo:hi]
         gather = gather0 + lo
-        d_left = _left_matrices(self._dinv[lo:hi])
+        d_left = self._dleft[lo:hi]
         end3 = np.repeat(end, 3)
         dr = self._dr
         # Warm start: the previous append's correction, aligned at the end, predicts this one
@@ -1184,7 +1194,7 @@ class InterpolatingSplineSegment(Segment):
         self._flush()
         s, n = self._lo, self._n
         for name in ('_t', '_p', '_q', '_basis', '_a', '_e', '_qb', '_rb', '_pc', '_dinv', '_jb',
-                     '_dp', '_dr'):
+                     '_c4', '_lin', '_dleft', '_dp', '_dr'):
             arr = getattr(self, name)
             m = n + 1 if name in ('_dp', '_dr') else n
             arr[:m - s] = arr[s:m].copy()
