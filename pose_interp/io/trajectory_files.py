@@ -35,7 +35,6 @@ from pose_interp.io.stamps import (
     NS_PER_S,
     fast_ns_from_tokens,
     ns_from_seconds_text,
-    read_stamps_file,
 )
 
 FORMATS = ('tum', 'euroc', 'kitti')
@@ -634,8 +633,3 @@ def write_tum(path: str | os.PathLike[str], t_ns: np.ndarray, p_xyz: np.ndarray,
             yield '\n'.join(lines) + '\n'
 
     return atomic_write_text(path, chunks(), force=force)
-
-
-def read_times(path: str | os.PathLike[str]) -> np.ndarray:
-    """Stamps from a text file, one a line (decimal point or exponent: seconds; else ns)."""
-    return read_stamps_file(path)
