@@ -38,6 +38,13 @@ def pytest_configure(config):
     _DOMAIN_LOCK = _ros_env.isolate(os.environ)
 
 
+def pytest_unconfigure(config):
+    # Release the claim at the end of the session (not left to the interpreter's exit, which
+    # warns about an unclosed file).
+    if _DOMAIN_LOCK is not None:
+        _DOMAIN_LOCK.close()
+
+
 def data_root() -> Path:
     """Folder of the shared recordings: ``$POSE_INTERP_DATA`` or ``../shared/data``."""
     return Path(os.environ.get('POSE_INTERP_DATA', REPO_ROOT.parent / 'shared' / 'data'))
