@@ -161,10 +161,7 @@ def _slow_pose_stamped(stamp: Time, frame_id: str, row: list) -> PoseStamped:
     msg = PoseStamped()
     msg.header.stamp = stamp
     msg.header.frame_id = frame_id
-    pos = msg.pose.position
-    pos.x, pos.y, pos.z = row[0], row[1], row[2]
-    ori = msg.pose.orientation
-    ori.x, ori.y, ori.z, ori.w = row[3], row[4], row[5], row[6]
+    fill_pose(msg.pose, row[:3], row[3:])
     return msg
 
 
