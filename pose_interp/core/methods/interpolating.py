@@ -414,7 +414,7 @@ def _vector_rows(c, w, d_left):
     v = lf[:, 2] @ f[:, 3, :, None]
     v = lf[:, 0] @ (lf[:, 1] @ v)
     qe = (d_left @ v)[:, :, 0]
-    return qe[:, :3] * np.where(qe[:, 3:] < 0.0, -2.0, 2.0)
+    return qe[:, :3] * np.copysign(2.0, qe[:, 3:])
 
 
 def _log_py(x, y, z, w):
@@ -1163,7 +1163,7 @@ class InterpolatingSplineSegment(Segment):
                         f'samples {n})')
             else:
                 res[:w - 1] = _vector_rows(c, dr[gather], d_left)
-            res[w - 1] = end @ dr[n - 3:n + 1]
+            np.dot(end, dr[n - 3:n + 1], out=res[w - 1])
             step = dgbtrs(lu, _WIN_KL, _WIN_KU, res.reshape(-1), piv)[0]
             size = float(np.abs(step).max())
             if not size < WINDOW_DIVERGED_RAD:  # also NaN
