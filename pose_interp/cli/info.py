@@ -20,7 +20,6 @@ Times are the bag's log (receive) times; a gap is a step longer than 5x the topi
 TF topics also list their transforms (parent -> child, count).
 """
 NS_PER_S = 1_000_000_000
-GAP_FACTOR = 5.0
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -75,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
 def _file_info(args: argparse.Namespace) -> int:
     import warnings
 
+    from pose_interp.io.bags import stamp_stats
     from pose_interp.io.trajectory_files import read_trajectory
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter('always')
@@ -82,16 +82,13 @@ def _file_info(args: argparse.Namespace) -> int:
     for item in caught:
         common.warn(str(item.message))
     t = traj.t_ns
-    dt = np.diff(t) / NS_PER_S if t.size > 1 else np.zeros(0)
-    median = float(np.median(dt)) if dt.size else None
-    gaps = int(np.count_nonzero(dt > GAP_FACTOR * median)) if median else 0
-    span = (int(t[-1]) - int(t[0])) / NS_PER_S
+    stats = stamp_stats(t)
     step = np.linalg.norm(np.diff(traj.p_xyz, axis=0), axis=1)
     record = {
         'path': str(args.input), 'format': traj.fmt, 'poses': len(traj),
-        'first_ns': int(t[0]), 'last_ns': int(t[-1]), 'duration_s': span,
-        'rate_hz': (len(traj) - 1) / span if span > 0 else None, 'median_dt_s': median,
-        'gaps': gaps, 'max_gap_s': float(dt.max()) if dt.size else None,
+        'first_ns': int(t[0]), 'last_ns': int(t[-1]),
+        'duration_s': (int(t[-1]) - int(t[0])) / NS_PER_S, 'rate_hz': stats.rate_hz,
+        'median_dt_s': stats.median_dt_s, 'gaps': stats.gaps, 'max_gap_s': stats.max_gap_s,
         'path_length_m': float(step.sum()), 'dropped_duplicates': traj.dropped_duplicates,
         'resorted': traj.resorted,
     }

@@ -374,6 +374,32 @@ class TopicSummary:
     edges: tuple[tuple[str, str, int], ...] = ()
 
 
+@dataclasses.dataclass(frozen=True)
+class StampStats:
+    """Rate, median step, gap count and largest step of a run of stamps (None: too few)."""
+
+    rate_hz: float | None
+    median_dt_s: float | None
+    gaps: int
+    max_gap_s: float | None
+
+
+def stamp_stats(t_ns: np.ndarray) -> StampStats:
+    """
+    The :class:`StampStats` of sorted int64 stamps (``info`` prints them for topics and files).
+
+    A gap is a step longer than ``GAP_FACTOR`` times the median step.
+    """
+    t = np.asarray(t_ns, dtype=np.int64)
+    if t.size < 2:
+        return StampStats(None, None, 0, None)
+    dt = np.diff(t) / NS_PER_S
+    span = (int(t[-1]) - int(t[0])) / NS_PER_S
+    median = float(np.median(dt))
+    gaps = int(np.count_nonzero(dt > GAP_FACTOR * median)) if median > 0 else 0
+    return StampStats((t.size - 1) / span if span > 0 else None, median, gaps, float(dt.max()))
+
+
 def bag_summary(path: str | os.PathLike[str]) -> tuple[int, int, list[TopicSummary]]:
     """
     Start, end (ns) and per-topic counts, rates and gaps of a bag; TF topics list their edges.
@@ -398,19 +424,10 @@ def bag_summary(path: str | os.PathLike[str]) -> tuple[int, int, list[TopicSumma
         t = np.sort(np.array(times[info.topic], dtype=np.int64))
         first = int(t[0]) if t.size else None
         last = int(t[-1]) if t.size else None
-        rate = median = max_gap = None
-        gaps = 0
-        if t.size >= 2:
-            dt = np.diff(t) / NS_PER_S
-            span = (t[-1] - t[0]) / NS_PER_S
-            rate = (t.size - 1) / span if span > 0 else None
-            median = float(np.median(dt))
-            big = dt > GAP_FACTOR * median if median > 0 else np.zeros(dt.shape, bool)
-            gaps = int(np.count_nonzero(big))
-            max_gap = float(dt.max())
+        stats = stamp_stats(t)
         tf_edges = tuple((a, b, n) for (a, b), n in sorted(edges.get(info.topic, {}).items()))
-        out.append(TopicSummary(info.topic, info.msgtype, info.count, first, last, rate, median,
-                                gaps, max_gap, tf_edges))
+        out.append(TopicSummary(info.topic, info.msgtype, info.count, first, last, stats.rate_hz,
+                                stats.median_dt_s, stats.gaps, stats.max_gap_s, tf_edges))
     return start, end, out
 
 
