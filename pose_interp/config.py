@@ -26,7 +26,7 @@ ROS parameters cannot hold ``None``: an optional float (``max_gap_s``, the knot 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields
 import math
 from pathlib import Path
 import re
@@ -774,8 +774,3 @@ def load_parameter_file(path: str | Path, node_name: str = DEFAULT_NODE_NAME) ->
                           f'(sections: {", ".join(map(str, tree)) or "(none)"})')
     return config_from_parameters(params)
 
-
-def with_source(config: NodeConfig, source: SourceConfig) -> NodeConfig:
-    """A copy of ``config`` with ``source`` added or replacing the one of the same name."""
-    sources = [s for s in config.sources if s.name != source.name] + [source]
-    return replace(config, sources=tuple(sources)).validate()
