@@ -9,8 +9,8 @@ from pose_interp.core.errors import ConfigError
 # tf2_ros listens to /tf with depth 100 and to /tf_static transient-local with depth 100.
 TF_DEPTH = 100
 TF_STATIC_DEPTH = 100
-SERVICE_DEPTH = 10
-DIAGNOSTICS_DEPTH = 10
+# Outputs (poses, twists, /diagnostics): keep-last depth.
+PUBLISHER_DEPTH = 10
 
 _RELIABILITY = {
     'reliable': ReliabilityPolicy.RELIABLE,
@@ -43,9 +43,7 @@ def qos_profile(name: str, depth: int) -> QoSProfile:
 
 def tf_profile() -> QoSProfile:
     """``/tf``: reliable, volatile, depth 100 (tf2_ros's listener profile)."""
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=TF_DEPTH,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
+    return qos_profile('reliable', TF_DEPTH)
 
 
 def tf_static_profile() -> QoSProfile:
@@ -55,6 +53,6 @@ def tf_static_profile() -> QoSProfile:
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-def publisher_profile(depth: int = 10) -> QoSProfile:
+def publisher_profile(depth: int = PUBLISHER_DEPTH) -> QoSProfile:
     """Outputs: reliable, volatile, keep-last ``depth``."""
     return qos_profile('reliable', depth)
