@@ -24,6 +24,7 @@ from pose_interp.core import status as st
 NS_PER_S = 1_000_000_000
 T0_NS = 1_700_000_000 * NS_PER_S  # epoch-sized stamps, as real recordings have
 NODE_EXE = Path(sys.executable).parent / 'pose_interp_node'
+REPO_ROOT = Path(__file__).resolve().parents[1]
 # Pause between two get_pose polls while waiting for a node process to catch up.
 POLL_STEP_S = 0.05
 
@@ -35,6 +36,22 @@ def helix_samples(n: int, rate_hz: float = 10.0, t0_ns: int = T0_NS):
     p = np.stack([np.cos(s), np.sin(s), 0.1 * s], axis=1)
     q = so3.exp(np.stack([0.2 * np.sin(s), 0.1 * s, 0.5 * s], axis=1))
     return t_ns, p, q
+
+
+def cli_exe() -> Path:
+    """The ``pose-interp`` console script beside this Python or in .venv; skip when absent."""
+    for folder in (Path(sys.executable).parent, REPO_ROOT / '.venv' / 'bin'):
+        if (folder / 'pose-interp').is_file():
+            return folder / 'pose-interp'
+    pytest.skip('the pose-interp console script is not installed (make .venv)')
+
+
+def write_stamps_file(path: Path, t_ns) -> Path:
+    """An ``--at`` file: one stamp a line, in exact decimal seconds."""
+    from pose_interp.io.stamps import seconds_text_from_ns
+
+    path.write_text(''.join(seconds_text_from_ns(int(t)) + '\n' for t in t_ns))
+    return path
 
 
 def start_node_process(params_file: Path, *ros_args: str) -> subprocess.Popen:

@@ -6,7 +6,6 @@ import json
 import os
 from pathlib import Path
 import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -17,7 +16,8 @@ from pose_interp.core.status import EXTRAPOLATED, OK
 from pose_interp.io.stamps import seconds_text_from_ns
 from pose_interp.io.trajectory_files import read_trajectory, read_tum
 
-REPO = Path(__file__).resolve().parents[1]
+from helpers import cli_exe, write_stamps_file
+
 FR1 = 'tum_rgbd_fr1xyz_fr2desk/freiburg1_xyz-groundtruth.txt'
 EUROC = 'euroc_v102/V102_groundtruth.csv'
 NAV2 = 'nav2_turtlebot_sim_mcap/nav2_turtlebot.mcap'
@@ -27,15 +27,8 @@ TF_BAG = 'evo_tf_bag/tf_example.bag'
 RUN_TIMEOUT_S = 120
 
 
-def _script() -> Path:
-    for folder in (Path(sys.executable).parent, REPO / '.venv' / 'bin'):
-        if (folder / 'pose-interp').is_file():
-            return folder / 'pose-interp'
-    pytest.skip('the pose-interp console script is not installed (make .venv)')
-
-
 def cli(*args, cwd=None) -> subprocess.CompletedProcess:
-    return subprocess.run([str(_script()), *map(str, args)], capture_output=True, text=True,
+    return subprocess.run([str(cli_exe()), *map(str, args)], capture_output=True, text=True,
                           timeout=RUN_TIMEOUT_S, cwd=cwd)
 
 
@@ -48,9 +41,7 @@ def _one_error_line(proc: subprocess.CompletedProcess) -> str:
 
 
 def _stamps_file(tmp_path: Path, t_ns, name='at.txt') -> Path:
-    path = tmp_path / name
-    path.write_text(''.join(seconds_text_from_ns(int(t)) + '\n' for t in t_ns))
-    return path
+    return write_stamps_file(tmp_path / name, t_ns)
 
 
 def test_help_lists_commands():
@@ -336,7 +327,7 @@ def test_play_invalid_ros2_name_needs_remap(shared_data):
 def test_progress_bar_only_on_a_terminal(shared_data, tmp_path):
     import pty
 
-    args = [str(_script()), 'interpolate', str(shared_data / EUROC), '--rate', '3000']
+    args = [str(cli_exe()), 'interpolate', str(shared_data / EUROC), '--rate', '3000']
     master, slave = pty.openpty()
     try:
         proc = subprocess.run([*args, '-o', str(tmp_path / 'tty.txt')], stdout=subprocess.PIPE,
@@ -364,7 +355,7 @@ def test_progress_bar_only_on_a_terminal(shared_data, tmp_path):
 def test_play_loop_is_bounded(shared_data):
     pytest.importorskip('rclpy', reason='play needs rclpy')
     proc = subprocess.run(
-        ['timeout', '-k', '5', '60', str(_script()), 'play', str(shared_data / TF_BAG), '--rate',
+        ['timeout', '-k', '5', '60', str(cli_exe()), 'play', str(shared_data / TF_BAG), '--rate',
          '100', '--loop', '--max-loops', '2', '--start-delay', '0', '--linger', '0'],
         capture_output=True, text=True, timeout=70)
     assert proc.returncode == 0, proc.stderr

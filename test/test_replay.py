@@ -15,7 +15,6 @@ from __future__ import annotations
 
 from pathlib import Path
 import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -26,14 +25,19 @@ rclpy = pytest.importorskip('rclpy', reason='rclpy is not installed (run make se
 from pose_interp.core import so3  # noqa: E402
 from pose_interp.core import status as st  # noqa: E402
 from pose_interp.io import bags  # noqa: E402
-from pose_interp.io.stamps import ns_from_seconds_text, seconds_text_from_ns  # noqa: E402
+from pose_interp.io.stamps import ns_from_seconds_text  # noqa: E402
 from pose_interp.io.trajectory_files import read_tum  # noqa: E402
 from pose_interp.ros.client import PoseInterpClient  # noqa: E402
 
-from helpers import client_node, start_node_process, stop_process, wait_until_held  # noqa: E402
+from helpers import (  # noqa: E402
+    cli_exe,
+    client_node,
+    start_node_process,
+    stop_process,
+    wait_until_held,
+    write_stamps_file,
+)
 
-BIN = Path(sys.executable).parent
-CLI_EXE = BIN / 'pose-interp'
 POSE_TOLERANCE = 1e-9
 START_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 10.0
@@ -92,10 +96,8 @@ def ros_client():
 
 def play(bag: Path, topics: list[str], rate: float,
          extra: list[str]) -> subprocess.CompletedProcess:
-    if not CLI_EXE.exists():
-        pytest.skip(f'{CLI_EXE} not installed (run make setup)')
     proc = subprocess.run(
-        ['timeout', '-k', '5', str(PLAY_TIMEOUT_S), str(CLI_EXE), 'play', str(bag), '--topics',
+        ['timeout', '-k', '5', str(PLAY_TIMEOUT_S), str(cli_exe()), 'play', str(bag), '--topics',
          *topics, '--clock', '--rate', str(rate), '--wait-subscribers', '15', '--start-delay',
          '0.5', '--qos-depth', str(PLAYER_QOS_DEPTH), *extra],
         capture_output=True, text=True, timeout=PLAY_TIMEOUT_S + 10)
@@ -105,12 +107,11 @@ def play(bag: Path, topics: list[str], rate: float,
 
 
 def offline(bag: Path, stamps: np.ndarray, tmp_path: Path, name: str, read_args: list[str]):
-    at = tmp_path / f'{name}_at.txt'
-    at.write_text(''.join(seconds_text_from_ns(int(t)) + '\n' for t in stamps))
+    at = write_stamps_file(tmp_path / f'{name}_at.txt', stamps)
     out = tmp_path / f'{name}.txt'
     status_out = tmp_path / f'{name}_status.txt'
     proc = subprocess.run(
-        ['timeout', '-k', '5', '120', str(CLI_EXE), 'interpolate', str(bag), *read_args, '--at',
+        ['timeout', '-k', '5', '120', str(cli_exe()), 'interpolate', str(bag), *read_args, '--at',
          str(at), '-o', str(out), '--status-out', str(status_out)],
         capture_output=True, text=True, timeout=130)
     assert proc.returncode in (0, 1), proc.stderr
