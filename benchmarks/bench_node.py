@@ -1,8 +1,9 @@
 """
 The node's service latency and input rate, between two processes on this machine.
 
-Run: ``.venv/bin/python benchmarks/bench_node.py`` (it claims DDS settings for itself:
-LOCALHOST discovery and ROS_DOMAIN_ID from ``$ROS_DOMAIN_ID`` or 199). Prints, in one run:
+Run: ``.venv/bin/python benchmarks/bench_node.py`` (LOCALHOST discovery; without
+``$ROS_DOMAIN_ID`` it claims a free id the way ``make bench`` and the tests do, through
+tools/ros_env.py). Prints, in one run:
 
 - ``get_pose`` with 1 stamp: p50 / p99 over many calls after a warm-up (targets p50 <= 0.5 ms,
   p99 <= 2 ms), beside two anchors in a separate process measured in the same run, interleaved
@@ -18,6 +19,7 @@ The client waits with an ``executor.spin_once`` loop (rclpy 7.1.6's
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 from pathlib import Path
 import signal
@@ -26,10 +28,23 @@ import sys
 import tempfile
 import time
 
-os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-os.environ.setdefault('ROS_DOMAIN_ID', '199')
+import numpy as np
 
-import numpy as np  # noqa: E402
+
+def _isolate_dds():
+    """Keep DDS local and, unless the caller chose a ROS_DOMAIN_ID, claim one (lock returned)."""
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if 'ROS_DOMAIN_ID' in os.environ:
+        return None
+    spec = importlib.util.spec_from_file_location(
+        'pose_interp_tools_ros_env', Path(__file__).resolve().parents[1] / 'tools' / 'ros_env.py')
+    ros_env = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ros_env)
+    return ros_env.isolate(os.environ)
+
+
+# Before rclpy is imported (in the functions below); held for the life of the process.
+_DOMAIN_LOCK = _isolate_dds()
 
 NS = 1_000_000_000
 T0_NS = 1_700_000_000 * NS
