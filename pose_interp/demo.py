@@ -259,14 +259,9 @@ def main(argv=None) -> int:
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     try:
         return run(args.data)
-    except (PoseInterpError, OSError) as err:
+    except (PoseInterpError, OSError) as err:  # a service timeout too: one line, no traceback
         print(f'pose_interp.demo: {err}', file=sys.stderr)
         return 1
-    except Exception as err:  # a ROS timeout and the like: one line, not a traceback
-        if type(err).__name__ == 'ServiceTimeoutError':
-            print(f'pose_interp.demo: {err}', file=sys.stderr)
-            return 1
-        raise
 
 
 if __name__ == '__main__':

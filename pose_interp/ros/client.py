@@ -15,12 +15,13 @@ import numpy as np
 from pose_interp_interfaces.srv import GetAverage, GetPose
 from std_srvs.srv import Trigger
 
+from pose_interp.core.errors import PoseInterpError
 from pose_interp.ros import conversions as conv
 
 SPIN_STEP_S = 0.005
 
 
-class ServiceTimeoutError(RuntimeError):
+class ServiceTimeoutError(PoseInterpError, RuntimeError):
     """A service did not appear, or did not answer, in time."""
 
 
