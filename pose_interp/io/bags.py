@@ -270,14 +270,16 @@ def _read_tf(reader, path: Path, info: TopicInfo, topics: Sequence[TopicInfo],
     stamps: list[int] = []
     static_rows: list[tuple[float, ...]] = []
     static_stamps: list[int] = []
+    want_parent = None if parent is None else parent.lstrip('/')
+    want_child = None if child is None else child.lstrip('/')
     for con, _, raw in _messages(reader, wanted):
         msg = reader.deserialize(raw, con.msgtype)
         is_static = con.topic == TF_STATIC_TOPIC
         for tf in msg.transforms:
             key = (tf.header.frame_id.lstrip('/'), tf.child_frame_id.lstrip('/'))
             edges[key + (is_static,)] += 1
-            if (parent is not None and key[0] != parent.lstrip('/')) or (
-                    child is not None and key[1] != child.lstrip('/')):
+            if (want_parent is not None and key[0] != want_parent) or (
+                    want_child is not None and key[1] != want_child):
                 continue
             if is_static and con.topic != info.topic:
                 static_rows.append(_transform_row(tf))
@@ -286,8 +288,8 @@ def _read_tf(reader, path: Path, info: TopicInfo, topics: Sequence[TopicInfo],
                 rows.append(_transform_row(tf))
                 stamps.append(_stamp_ns(tf.header.stamp))
     matched = {(e[0], e[1]) for e in edges
-               if (parent is None or e[0] == parent.lstrip('/'))
-               and (child is None or e[1] == child.lstrip('/'))}
+               if (want_parent is None or e[0] == want_parent)
+               and (want_child is None or e[1] == want_child)}
     listing = ', '.join(f'{a} -> {b}{" (static)" if s else ""} ({n})'
                         for (a, b, s), n in sorted(edges.items())) or 'none'
     if len(matched) > 1:
