@@ -33,16 +33,14 @@ import re
 from typing import Any, Iterable, Mapping
 
 from pose_interp.core.errors import ConfigError
+from pose_interp.core.methods import known_methods
 
 SOURCE_TYPES = ('PoseStamped', 'PoseWithCovarianceStamped', 'Odometry', 'TransformStamped', 'TF')
-METHODS = (
-    'linear', 'shoemake', 'cumulative', 'spline', 'kernel-cubic', 'kernel-quartic', 'smoothing',
-    'se3',
-)
+# The core's method registry names them; not a second list.
+METHODS = known_methods()
 EXTRAPOLATIONS = ('none', 'hold', 'linear')
 QOS_NAMES = ('reliable', 'best_effort')
 TRIGGER_TYPES = ('Header', 'Image', 'CameraInfo', 'PointCloud2', 'Imu')
-AVERAGE_METHODS = ('quaternion', 'chordal', 'geodesic', 'l1')
 
 # Parameter kinds, as the node maps them onto rcl_interfaces ParameterType.
 KIND_STRING = 'string'

@@ -41,14 +41,9 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
-from pose_interp.config import (
-    AVERAGE_METHODS,
-    METHODS,
-    NodeConfig,
-    RateOutputConfig,
-    TriggerOutputConfig,
-)
+from pose_interp.config import METHODS, NodeConfig, RateOutputConfig, TriggerOutputConfig
 from pose_interp.core import status as st
+from pose_interp.core.averaging import METHODS as AVERAGE_METHODS
 from pose_interp.core.averaging import average_poses
 from pose_interp.core.errors import ConfigError, PoseInterpError
 from pose_interp.ros import conversions as conv

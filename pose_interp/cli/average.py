@@ -26,7 +26,7 @@ geodesic (Karcher), l1 (robust; flags outliers).
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add this command's parser to ``subparsers``; returns it."""
-    from pose_interp.config import AVERAGE_METHODS
+    from pose_interp.core.averaging import METHODS as AVERAGE_METHODS
 
     parser = common.add_command_parser(subparsers, 'average', HELP, EPILOG)
     common.add_input_arguments(parser)
