@@ -88,12 +88,17 @@ def _locked(method):
     return wrapper
 
 
+class _Refused(Exception):
+    """A request the node answers with ``success = False`` and this message (not a fault)."""
+
+
 def _service(label: str):
     """
     Make ``fill(self, request, response)`` a service callback that returns the response.
 
-    It runs under the node's lock; an exception becomes a failed response (``internal error:``)
-    and a throttled warning instead of escaping into the executor.
+    It runs under the node's lock. ``_Refused`` becomes a failed response with its message; any
+    other exception a failed response (``internal error:``) and a throttled warning, instead of
+    escaping into the executor.
     """
     def decorate(fill):
         @functools.wraps(fill)
@@ -101,6 +106,9 @@ def _service(label: str):
             with self._lock:
                 try:
                     fill(self, request, response)
+                except _Refused as refusal:
+                    response.success = False
+                    response.message = str(refusal)
                 except Exception as err:
                     response.success = False
                     response.message = f'internal error: {err!r}'
@@ -356,29 +364,21 @@ class PoseInterpNode(Node):
     def _on_get_pose(self, request, response) -> None:
         state = self.sources.get(request.source)
         if state is None:
-            response.success = False
-            response.message = self._unknown_source_message(request.source)
-            return
+            raise _Refused(self._unknown_source_message(request.source))
         method = request.method or state.config.method
         if method not in METHODS:
-            response.success = False
-            response.message = (f'unknown method {request.method!r}; available: '
-                                f'{", ".join(METHODS)} (source {state.config.name!r} is '
-                                f'configured with {state.config.method!r})')
-            return
+            raise _Refused(f'unknown method {request.method!r}; available: '
+                           f'{", ".join(METHODS)} (source {state.config.name!r} is '
+                           f'configured with {state.config.method!r})')
         n = len(request.stamps)
         if n > self.config.max_stamps:
-            response.success = False
-            response.message = (f'{n} stamps requested; at most max_stamps='
-                                f'{self.config.max_stamps} per call')
-            return
+            raise _Refused(f'{n} stamps requested; at most max_stamps='
+                           f'{self.config.max_stamps} per call')
         t_ns = conv.stamps_to_ns(request.stamps)
         try:
             result = state.query(t_ns, method, request.with_twist)
         except PoseInterpError as err:
-            response.success = False
-            response.message = f'source {state.config.name!r}: {err}'
-            return
+            raise _Refused(f'source {state.config.name!r}: {err}') from err
         response.poses = conv.poses_stamped(t_ns, state.parent_frame, result.p, result.q,
                                             stamps=request.stamps)
         response.status = array.array('B', result.status.tobytes())
@@ -399,35 +399,25 @@ class PoseInterpNode(Node):
     def _on_get_average(self, request, response) -> None:
         names = list(request.sources)
         if not names:
-            response.success = False
-            response.message = ('no sources given; configured: '
-                                f'{", ".join(self.sources) or "(none)"}')
-            return
+            raise _Refused('no sources given; configured: '
+                           f'{", ".join(self.sources) or "(none)"}')
         for name in names:
             if name not in self.sources:
-                response.success = False
-                response.message = self._unknown_source_message(name)
-                return
+                raise _Refused(self._unknown_source_message(name))
         method = request.method or 'chordal'
         if method not in AVERAGE_METHODS:
-            response.success = False
-            response.message = (f'unknown averaging method {request.method!r}; available: '
-                                f'{", ".join(AVERAGE_METHODS)}')
-            return
+            raise _Refused(f'unknown averaging method {request.method!r}; available: '
+                           f'{", ".join(AVERAGE_METHODS)}')
         start_ns = conv.stamp_to_ns(request.start)
         end_ns = conv.stamp_to_ns(request.end)
         if end_ns < start_ns:
-            response.success = False
-            response.message = f'end ({end_ns} ns) is before start ({start_ns} ns)'
-            return
+            raise _Refused(f'end ({end_ns} ns) is before start ({start_ns} ns)')
         states = [self.sources[n] for n in names]
         frames = {s.parent_frame for s in states}
         if len(frames) > 1:
-            response.success = False
-            response.message = ('the sources have different parent frames: '
-                                + ', '.join(f'{s.config.name}: {s.parent_frame!r}'
-                                            for s in states))
-            return
+            raise _Refused('the sources have different parent frames: '
+                           + ', '.join(f'{s.config.name}: {s.parent_frame!r}'
+                                       for s in states))
         ps, qs, skipped = [], [], []
         if start_ns == end_ns:
             for state in states:
@@ -446,15 +436,11 @@ class PoseInterpNode(Node):
                 else:
                     skipped.append(f'{state.config.name}: no samples in the window')
         if not ps:
-            response.success = False
-            response.message = 'nothing to average (' + '; '.join(skipped) + ')'
-            return
+            raise _Refused('nothing to average (' + '; '.join(skipped) + ')')
         try:
             avg = average_poses(np.concatenate(ps), np.concatenate(qs), method=method)
         except PoseInterpError as err:
-            response.success = False
-            response.message = f'averaging failed: {err}'
-            return
+            raise _Refused(f'averaging failed: {err}') from err
         t_mid = start_ns + (end_ns - start_ns) // 2
         response.pose = conv.pose_with_covariance_stamped(t_mid, frames.pop(), avg.p_xyz,
                                                           avg.q_xyzw, avg.covariance)
