@@ -43,6 +43,7 @@ from std_srvs.srv import Trigger
 
 from pose_interp.config import METHODS, NodeConfig, RateOutputConfig, TriggerOutputConfig
 from pose_interp.core import status as st
+from pose_interp.core.averaging import DEFAULT_METHOD as DEFAULT_AVERAGE_METHOD
 from pose_interp.core.averaging import METHODS as AVERAGE_METHODS
 from pose_interp.core.averaging import average_poses
 from pose_interp.core.errors import ConfigError, PoseInterpError
@@ -404,7 +405,7 @@ class PoseInterpNode(Node):
         for name in names:
             if name not in self.sources:
                 raise _Refused(self._unknown_source_message(name))
-        method = request.method or 'chordal'
+        method = request.method or DEFAULT_AVERAGE_METHOD
         if method not in AVERAGE_METHODS:
             raise _Refused(f'unknown averaging method {request.method!r}; available: '
                            f'{", ".join(AVERAGE_METHODS)}')

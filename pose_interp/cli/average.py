@@ -26,14 +26,14 @@ geodesic (Karcher), l1 (robust; flags outliers).
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add this command's parser to ``subparsers``; returns it."""
-    from pose_interp.core.averaging import METHODS as AVERAGE_METHODS
+    from pose_interp.core.averaging import DEFAULT_METHOD, METHODS
 
     parser = common.add_command_parser(subparsers, 'average', HELP, EPILOG)
     common.add_input_arguments(parser)
     parser.add_argument('--start', metavar='STAMP', help='first stamp of the window')
     parser.add_argument('--end', metavar='STAMP', help='last stamp of the window')
-    parser.add_argument('--method', choices=AVERAGE_METHODS, default='chordal',
-                        help='rotation averaging method (default: chordal)')
+    parser.add_argument('--method', choices=METHODS, default=DEFAULT_METHOD,
+                        help=f'rotation averaging method (default: {DEFAULT_METHOD})')
     parser.add_argument('--json', action='store_true', help='print JSON')
     parser.set_defaults(run=run)
     return parser

@@ -47,6 +47,8 @@ from pose_interp.core.errors import (
 )
 
 METHODS = ('quaternion', 'chordal', 'geodesic', 'l1')
+#: The method used when none is given.
+DEFAULT_METHOD = 'chordal'
 
 # Karcher iteration: stop when the tangent step is below this angle (rad); 1e-12 rad is far
 # below any sensor's resolution and well above the rounding noise of a log/exp round trip.
@@ -286,7 +288,8 @@ def _outlier_mask(residuals: np.ndarray, w: np.ndarray, floor: float) -> np.ndar
     return residuals <= threshold
 
 
-def average_rotations(q_xyzw, method: str = 'chordal', weights=None, return_stats: bool = False):
+def average_rotations(q_xyzw, method: str = DEFAULT_METHOD, weights=None,
+                      return_stats: bool = False):
     """
     Average rotations given as quaternions.
 
@@ -365,7 +368,7 @@ def _weighted_rms(values: np.ndarray, w: np.ndarray, mask: np.ndarray) -> float:
     return float(np.sqrt(np.dot(wm, values[mask] ** 2) / total))
 
 
-def average_poses(*arrays, method: str = 'chordal', weights=None, t_ns=None) -> PoseAverage:
+def average_poses(*arrays, method: str = DEFAULT_METHOD, weights=None, t_ns=None) -> PoseAverage:
     """
     Average poses: translation and rotation averaged separately (R^3 x SO(3)).
 
