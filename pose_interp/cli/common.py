@@ -134,17 +134,21 @@ def source_config(args: argparse.Namespace):
 
 def add_spline_arguments(parser: argparse.ArgumentParser) -> None:
     """Interpolation options; unset ones come from ``SourceConfig`` (or ``--config``)."""
-    from pose_interp.config import EXTRAPOLATIONS, METHODS
+    from pose_interp.config import EXTRAPOLATIONS, METHODS, SourceConfig
 
+    # The help shows SourceConfig's defaults (the values an unset flag leaves).
+    defaults = {f.name: f.default for f in dataclasses.fields(SourceConfig)}
     group = parser.add_argument_group('interpolation (defaults: pose_interp.config.SourceConfig)')
-    group.add_argument('--method', choices=METHODS, help='interpolation method (default: spline)')
+    group.add_argument('--method', choices=METHODS,
+                       help=f'interpolation method (default: {defaults["method"]})')
     group.add_argument('--max-gap', type=float, metavar='S',
                        help='a sample bracket longer than S seconds is a gap (default: 10x the '
                             'median spacing)')
     group.add_argument('--extrapolation', choices=EXTRAPOLATIONS,
-                       help='beyond the data (default: none)')
+                       help=f'beyond the data (default: {defaults["extrapolation"]})')
     group.add_argument('--max-extrapolation', type=float, metavar='S',
-                       help='how far hold/linear may go beyond the data (default: 0.1)')
+                       help='how far hold/linear may go beyond the data (default: '
+                            f'{defaults["max_extrapolation_s"]})')
     group.add_argument('--knot-spacing-r', type=float, metavar='S',
                        help='smoothing: rotation knot spacing')
     group.add_argument('--knot-spacing-p', type=float, metavar='S',
