@@ -282,3 +282,70 @@ def test_single_sample_runs(rng):
     assert dropped.status(int(t[10])) == IN_GAP
     with pytest.raises(ConfigError, match='single_sample_runs'):
         PoseSpline(t, p, q, single_sample_runs='keep')
+
+
+def _bridged_samples(rng, n=60, at=30, extra_ns=500_000_000):
+    """Samples ~0.1 s apart with one 0.6 s bracket: over 3x the spacing, under 10x."""
+    return _samples(rng, n=n, gap_at=at, gap_ns=extra_ns)
+
+
+def test_short_dropout_is_bridged_by_lerp_slerp_and_served_ok(rng):
+    t, p, q = _bridged_samples(rng)
+    s = PoseSpline(t, p, q)
+    assert s.bridge_gap_s < (t[30] - t[29]) / 1e9 < s.max_gap_s
+    inside = _grid(t[29] + 1, t[30] - 1, 9)
+    assert np.all(s.status(inside) == OK)
+    pe, qe = s.evaluate(inside)
+    u = (inside - t[29]) / (t[30] - t[29])
+    p_ref = p[29] + u[:, None] * (p[30] - p[29])
+    q_ref = so3.slerp(q[29], q[30], u)
+    assert np.max(np.abs(pe - p_ref)) < 1e-12
+    assert np.max(so3.angle_between(qe, q_ref)) < 1e-9
+    v, w = s.velocity(inside, frame='child')
+    dt_s = (t[30] - t[29]) / 1e9
+    w_ref = so3.log(so3.between(q[29], q[30])) / dt_s
+    assert np.max(np.abs(w - w_ref)) < 1e-9
+    assert np.max(np.abs(so3.rotate(qe, v) - (p[30] - p[29]) / dt_s)) < 1e-9
+    a, alpha = s.acceleration(inside)
+    assert np.all(a == 0.0) and np.all(alpha == 0.0)
+    # One covered stretch: the bridge joins the curves on its two sides.
+    assert s.runs_ns == [(int(t[0]), int(t[-1]))]
+
+
+def test_bridge_is_continuous_with_the_curves_and_they_still_hit_the_samples(rng):
+    t, p, q = _bridged_samples(rng)
+    s = PoseSpline(t, p, q)
+    pk, qk = s.evaluate(t)
+    assert np.max(np.abs(pk - p)) < 1e-9
+    assert np.max(so3.angle_between(qk, q)) < 1e-9
+    for edge in (int(t[29]), int(t[30])):
+        around = np.array([edge - 1, edge, edge + 1], dtype=np.int64)
+        pa, qa = s.evaluate(around)
+        assert np.max(np.abs(np.diff(pa, axis=0))) < 1e-6
+        assert np.max(so3.angle_between(qa[:-1], qa[1:])) < 1e-6
+
+
+def test_bridging_off_spans_the_bracket_with_the_spline(rng):
+    t, p, q = _bridged_samples(rng)
+    mid = np.array([(int(t[29]) + int(t[30])) // 2], dtype=np.int64)
+    bridged = PoseSpline(t, p, q)
+    spanned = PoseSpline(t, p, q, bridge_gap_s=float('inf'))
+    assert spanned.bridge_gap_s == float('inf')
+    assert spanned.status(mid)[0] == OK
+    assert np.max(np.abs(spanned.evaluate(mid)[0] - bridged.evaluate(mid)[0])) > 1e-4
+    with pytest.raises(ConfigError, match='bridge_gap_s'):
+        PoseSpline(t, p, q, bridge_gap_s=-1.0)
+
+
+def test_bridge_append_equals_batch(rng):
+    t, p, q = _bridged_samples(rng, n=90, at=70)
+    batch = PoseSpline(t, p, q)
+    grown = PoseSpline(t[:3], p[:3], q[:3])
+    for i in range(3, t.shape[0]):
+        grown.append(int(t[i]), p[i], q[i])
+    probe = _grid(t[0], t[-1], 2001)
+    pb, qb, sb = batch.evaluate_with_status(probe)
+    pg, qg, sg = grown.evaluate_with_status(probe)
+    assert np.array_equal(sb, sg) and np.all(sb == OK)
+    assert np.max(np.abs(pb - pg)) < 1e-9
+    assert np.max(so3.angle_between(qb, qg)) < 1e-9

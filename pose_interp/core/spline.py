@@ -23,6 +23,17 @@ Runs and gaps (``max_gap_s``)
     spline built by appends equal one built in one batch from the same samples. With fewer than
     two samples there is no spacing and no gap.
 
+Bridges (``bridge_gap_s``)
+    A bracket longer than ``bridge_gap_s`` but not longer than ``max_gap_s`` (a short dropout)
+    is *bridged*: the curves stop on each side of it and the stamps inside it get lerp + slerp
+    between its two samples (status OK, constant velocity, zero acceleration). A cubic spanning
+    such a bracket is a guess about unseen motion and overshoots: on TUM fr2_desk at 10 Hz,
+    brackets holding 0.15 to 1 s mocap dropouts gave the spline 5.8 mm RMS against lerp+slerp's
+    4.6 mm, enough to make the whole recording worse than lerp+slerp; bridged, it is better
+    (1.00 mm against 1.06 mm). The default is ``DEFAULT_BRIDGE_FACTOR`` (3) times the median
+    spacing, estimated and frozen like the gap threshold; regular sources never reach it.
+    ``bridge_gap_s=math.inf`` turns bridging off.
+
 Single-sample runs (``single_sample_runs``)
     ``'exact'`` (default): the pose exists at exactly that stamp (status OK) and nowhere around
     it; ``'drop'``: the sample is ignored (its stamp is IN_GAP, or treated as outside at the
@@ -74,6 +85,8 @@ from pose_interp.core.status import EXTRAPOLATED, IN_GAP, NO_DATA, OK, OUT_OF_RA
 
 #: The default gap threshold is this many times the median sample spacing.
 DEFAULT_GAP_FACTOR = 10.0
+#: The default bridge threshold is this many times the median sample spacing.
+DEFAULT_BRIDGE_FACTOR = 3.0
 #: The default gap threshold is estimated from (at most) this many first samples, then frozen.
 GAP_ESTIMATE_SAMPLES = 64
 #: Extrapolation policies.
@@ -88,7 +101,8 @@ FRAMES = ('parent', 'child')
 BATCH_REBUILD_FRACTION = 0.25
 
 _NS_PER_S = 1_000_000_000
-_SPLINE_OPTIONS = ('max_gap_s', 'extrapolation', 'max_extrapolation_s', 'single_sample_runs')
+_SPLINE_OPTIONS = ('max_gap_s', 'bridge_gap_s', 'extrapolation', 'max_extrapolation_s',
+                   'single_sample_runs')
 _NAN3 = np.full(3, np.nan)
 _NAN4 = np.full(4, np.nan)
 
@@ -124,6 +138,9 @@ class PoseSpline:
         ``'spline'``.
     max_gap_s : float, optional
         Brackets longer than this are dropouts (see the module notes for the default).
+    bridge_gap_s : float, optional
+        Brackets longer than this (and not dropouts) are bridged by lerp + slerp (module notes);
+        ``math.inf``: never.
     extrapolation : {'none', 'hold', 'linear'}
     max_extrapolation_s : float
         Default ``DEFAULT_MAX_EXTRAPOLATION_S``.
@@ -140,20 +157,24 @@ class PoseSpline:
     """
 
     def __init__(self, t_ns=(), p_xyz=(), q_xyzw=(), method: str = DEFAULT_METHOD, *,
-                 max_gap_s: float | None = None, extrapolation: str = DEFAULT_EXTRAPOLATION,
+                 max_gap_s: float | None = None, bridge_gap_s: float | None = None,
+                 extrapolation: str = DEFAULT_EXTRAPOLATION,
                  max_extrapolation_s: float = DEFAULT_MAX_EXTRAPOLATION_S,
                  single_sample_runs: str = SINGLE_SAMPLE_RUN_DEFAULT, **method_options):
         self._method = method
         self._segment_cls = segment_class(method)
         self._method_options = dict(method_options)
+        self._max_gap_ns = None
+        self._bridge_ns = None
         if max_gap_s is not None:
-            max_gap_s = _positive_float('max_gap_s', max_gap_s)
-            self._max_gap_ns = int(round(max_gap_s * _NS_PER_S))
-            self._gap_frozen = True
-        else:
-            self._max_gap_ns = None
-            self._gap_frozen = False
+            self._max_gap_ns = int(round(_positive_float('max_gap_s', max_gap_s) * _NS_PER_S))
+        if bridge_gap_s is not None:
+            bridge = float(bridge_gap_s) if bridge_gap_s == math.inf else _positive_float(
+                'bridge_gap_s', bridge_gap_s)
+            self._bridge_ns = math.inf if bridge == math.inf else int(round(bridge * _NS_PER_S))
         self._gap_explicit = max_gap_s is not None
+        self._bridge_explicit = bridge_gap_s is not None
+        self._gap_frozen = self._gap_explicit and self._bridge_explicit
         if extrapolation not in EXTRAPOLATION_POLICIES:
             raise ConfigError(
                 f'extrapolation must be one of {EXTRAPOLATION_POLICIES}, got {extrapolation!r}')
@@ -243,6 +264,11 @@ class PoseSpline:
         return math.inf if self._max_gap_ns is None else self._max_gap_ns / _NS_PER_S
 
     @property
+    def bridge_gap_s(self) -> float:
+        """The bridge threshold in force (inf: no bridging)."""
+        return math.inf if self._bridge_ns is None else self._bridge_ns / _NS_PER_S
+
+    @property
     def extrapolation(self) -> str:
         return self._extrapolation
 
@@ -252,8 +278,19 @@ class PoseSpline:
 
     @property
     def runs_ns(self) -> list[tuple[int, int]]:
-        """``(first, last)`` stamps of each run (dropped single-sample runs excluded)."""
-        return list(zip(self._run_start, self._run_end))
+        """
+        ``(first, last)`` stamps of each stretch with a pose throughout.
+
+        The runs, with bridged brackets joining their neighbours (dropped single-sample runs
+        excluded).
+        """
+        spans: list[tuple[int, int]] = []
+        for start, end in zip(self._run_start, self._run_end):
+            if spans and (self._max_gap_ns is None or start - spans[-1][1] <= self._max_gap_ns):
+                spans[-1] = (spans[-1][0], end)
+            else:
+                spans.append((start, end))
+        return spans
 
     def __len__(self) -> int:
         return self.n_samples
@@ -265,18 +302,27 @@ class PoseSpline:
     # ------------------------------------------------------------------ building
 
     def _update_gap(self) -> bool:
-        """Recompute the default gap threshold from the first samples; True if it changed."""
+        """Recompute the default gap and bridge thresholds; True if either changed."""
         if self._gap_frozen:
             return False
-        old = self._max_gap_ns
+        old = (self._max_gap_ns, self._bridge_ns)
+        med = None
         if len(self._head_ns) >= 2:
             med = float(np.median(np.diff(np.array(self._head_ns, dtype=np.int64))))
-            self._max_gap_ns = int(round(DEFAULT_GAP_FACTOR * med))
-        else:
-            self._max_gap_ns = None
+        if not self._gap_explicit:
+            self._max_gap_ns = None if med is None else int(round(DEFAULT_GAP_FACTOR * med))
+        if not self._bridge_explicit:
+            self._bridge_ns = None if med is None else int(round(DEFAULT_BRIDGE_FACTOR * med))
         if self._n_seen >= GAP_ESTIMATE_SAMPLES:
             self._gap_frozen = True
-        return self._max_gap_ns != old
+        return (self._max_gap_ns, self._bridge_ns) != old
+
+    def _cut_ns(self):
+        """Brackets longer than this end a run (a bridge or a dropout); None: no cuts."""
+        gap, bridge = self._max_gap_ns, self._bridge_ns
+        if gap is None:
+            return None if bridge is None or bridge == math.inf else bridge
+        return gap if bridge is None or bridge == math.inf else min(gap, bridge)
 
     def _seconds(self, t_ns):
         return (np.asarray(t_ns, dtype=np.int64) - self._origin_ns) / _NS_PER_S
@@ -296,10 +342,11 @@ class PoseSpline:
             start = self._lo
         t = self._t[start:self._hi]
         if t.shape[0]:
-            if self._max_gap_ns is None:
+            cut_ns = self._cut_ns()
+            if cut_ns is None:
                 cuts = np.zeros(0, dtype=np.int64)
             else:
-                cuts = np.flatnonzero(np.diff(t) > self._max_gap_ns) + 1
+                cuts = np.flatnonzero(np.diff(t) > cut_ns) + 1
             bounds = [0, *cuts.tolist(), t.shape[0]]
             for a, b in zip(bounds[:-1], bounds[1:]):
                 lo, hi = start + a, start + b
@@ -430,7 +477,8 @@ class PoseSpline:
             self._rebuild()
             return
         last = self._runs[-1]
-        if self._max_gap_ns is not None and t - prev_t > self._max_gap_ns:
+        cut_ns = self._cut_ns()
+        if cut_ns is not None and t - prev_t > cut_ns:
             self._runs.append(_Run(self._hi - 1, self._hi, None))
             self._sync_run_lists()
             return
@@ -476,7 +524,12 @@ class PoseSpline:
     # ------------------------------------------------------------------ queries
 
     def _classify(self, t: np.ndarray):
-        """Status codes and run index (into ``self._live``; -1 where none) per stamp."""
+        """
+        Status codes and run index per stamp.
+
+        The index is into ``self._live`` for stamps inside a run, ``-(j + 2)`` for stamps in the
+        bridged bracket after run ``j``, and -1 where there is no pose.
+        """
         m = t.shape[0]
         if not self._live:
             if self._hi > self._lo:
@@ -489,9 +542,18 @@ class PoseSpline:
         inside = (j >= 0) & (t <= ends[jc])
         status = np.where(inside, OK, IN_GAP).astype(np.int8)
         outside = (t < starts[0]) | (t > ends[-1])
+        run = np.where(inside, j, -1)
+        between = ~inside & ~outside
+        if len(self._live) > 1 and np.any(between):
+            span = starts[1:] - ends[:-1]
+            bridged = span <= (self._max_gap_ns if self._max_gap_ns is not None else span.max())
+            jb = np.minimum(jc, len(self._live) - 2)
+            sel = between & bridged[jb]
+            status[sel] = OK
+            run[sel] = -(jb[sel] + 2)
         if np.any(outside):
             status[outside] = self._outside_status(t[outside])
-        return status, np.where(inside, j, -1)
+        return status, run
 
     def _outside_status(self, t: np.ndarray) -> np.ndarray:
         if self._extrapolation == 'none' or not self._live:
@@ -576,14 +638,36 @@ class PoseSpline:
         status, run = self._classify(t)
         ok = status == OK
         if np.any(ok):
-            self._fill(t, ok, run, p, q, 'evaluate')
+            self._fill(t, ok & (run >= 0), run, p, q, 'evaluate')
+            self._fill_bridges(t, ok & (run <= -2), run, p, q, 'evaluate')
         ext = status == EXTRAPOLATED
         if np.any(ext):
             self._extrapolate(t, ext, p, q)
         return p, q, status
 
+    def _fill_bridges(self, t, mask, run, out_a, out_b, what):
+        """Lerp + slerp (or its constant velocity, zero acceleration) in bridged brackets."""
+        if not np.any(mask):
+            return
+        j = -run[mask] - 2
+        a = np.array([self._live[k].hi - 1 for k in j.tolist()])
+        b = np.array([self._live[k + 1].lo for k in j.tolist()])
+        dt_s = (self._t[b] - self._t[a]) / _NS_PER_S
+        if what == 'evaluate':
+            u = (t[mask] - self._t[a]) / (self._t[b] - self._t[a])
+            out_a[mask] = self._p[a] + u[:, None] * (self._p[b] - self._p[a])
+            out_b[mask] = so3.slerp(self._q[a], self._q[b], u)
+        elif what == 'velocity':
+            out_a[mask] = (self._p[b] - self._p[a]) / dt_s[:, None]
+            out_b[mask] = so3.log(so3.between(self._q[a], self._q[b])) / dt_s[:, None]
+        else:
+            out_a[mask] = 0.0
+            out_b[mask] = 0.0
+
     def _fill(self, t, mask, run, out_a, out_b, what):
         idx = np.flatnonzero(mask)
+        if not idx.size:
+            return
         r = run[idx]
         if len(self._live) == 1:
             groups = [(0, idx)]
@@ -640,7 +724,8 @@ class PoseSpline:
         status, run = self._classify(t)
         ok = status == OK
         if np.any(ok):
-            self._fill(t, ok, run, lin, ang, what)
+            self._fill(t, ok & (run >= 0), run, lin, ang, what)
+            self._fill_bridges(t, ok & (run <= -2), run, lin, ang, what)
         ext = status == EXTRAPOLATED
         if np.any(ext):
             for at_end in (False, True):
