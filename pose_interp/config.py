@@ -26,7 +26,7 @@ ROS parameters cannot hold ``None``: an optional float (``max_gap_s``, the knot 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 import math
 from pathlib import Path
 import re
@@ -594,18 +594,12 @@ def _check_range(name: str, value: Any, choices, min_value, max_value, min_exclu
 
 
 def _validate_fields(obj: Any, prefix: str) -> None:
-    for f in fields(obj):
-        meta = f.metadata
-        if not meta.get('parameter', True):
+    for spec in _specs_of(type(obj), prefix):
+        value = getattr(obj, spec.field_name)
+        if spec.optional and value is None:
             continue
-        value = getattr(obj, f.name)
-        name = f'{prefix}.{f.name}' if prefix else f.name
-        if meta['optional'] and value is None:
-            continue
-        spec = ParameterSpec(name, f.name, meta['kind'], f.default, meta['description'],
-                             meta['choices'], meta['min_value'], meta['max_value'],
-                             meta['min_exclusive'], False)
-        check_value(spec, value)
+        # A field holds None for "automatic": there, 0.0 is a value out of range like any other.
+        check_value(replace(spec, optional=False), value)
 
 
 def _check_topic_names(obj: Any, prefix: str, attrs: tuple[str, ...]) -> None:
