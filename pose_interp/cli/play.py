@@ -113,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
         present = {t.topic for t in topics}
         chosen = []
         for name in args.topics:
-            alt = name[1:] if name.startswith('/') else '/' + name
+            alt = _other_spelling(name)
             if name not in present and alt not in present:
                 raise TopicError(f'{args.input}: no topic {name!r}; '
                                  f'{bags._describe_topics(topics)}')
@@ -144,11 +144,15 @@ def run(args: argparse.Namespace) -> int:
     return _play(args, classes, clock_cls, remaps)
 
 
+def _other_spelling(topic: str) -> str:
+    """The topic name with its leading '/' removed, or with one added (both name one topic)."""
+    return topic[1:] if topic.startswith('/') else '/' + topic
+
+
 def _remapped(topic: str, remaps: dict[str, str]) -> str:
     if topic in remaps:
         return remaps[topic]
-    alt = topic[1:] if topic.startswith('/') else '/' + topic
-    return remaps.get(alt, topic)
+    return remaps.get(_other_spelling(topic), topic)
 
 
 def _play(args: argparse.Namespace, classes: dict, clock_cls, remaps: dict[str, str]) -> int:
