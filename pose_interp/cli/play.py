@@ -185,10 +185,12 @@ def _play(args: argparse.Namespace, classes: dict, clock_cls, remaps: dict[str, 
                 raise TopicError(f'{args.input}: {name!r} is not a valid ROS 2 topic name; '
                                  f'publish it under another with --remap '
                                  f'{name}:=NEW_NAME') from err
-        clock_pub = None
+        clock_pub = clock = None
         if clock_cls is not None:
             clock_pub = node.create_publisher(clock_cls, CLOCK_TOPIC, QoSProfile(
                 depth=10, reliability=ReliabilityPolicy.RELIABLE))
+            # One message, refilled for each bag message (publish serialises it at once).
+            clock = clock_cls()
         if args.wait_subscribers > 0:
             _wait_for_subscribers(publishers, args.wait_subscribers)
         _sleep(args.start_delay)
@@ -202,7 +204,6 @@ def _play(args: argparse.Namespace, classes: dict, clock_cls, remaps: dict[str, 
                 target = start_wall + (message.log_ns - first_log) / NS_PER_S / args.rate
                 _sleep(target - time.monotonic())
                 if clock_pub is not None:
-                    clock = clock_cls()
                     clock.clock.sec, clock.clock.nanosec = divmod(message.log_ns, NS_PER_S)
                     clock_pub.publish(clock)
                 publishers[message.topic].publish(message.cdr)
