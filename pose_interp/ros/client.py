@@ -91,10 +91,9 @@ class PoseInterpClient:
                         timeout_s: float = 10.0):
         """``(p (M,3), q (M,4), status (M,), response)`` for ``t_ns``."""
         response = self.get_pose(source, t_ns, method, timeout_s=timeout_s)
-        p = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
-                      for m in response.poses]).reshape(-1, 3)
-        q = np.array([[m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
-                       m.pose.orientation.w] for m in response.poses]).reshape(-1, 4)
+        rows = [conv.pose_tuple(m.pose) for m in response.poses]
+        p = np.array([r[0] for r in rows], dtype=np.float64).reshape(-1, 3)
+        q = np.array([r[1] for r in rows], dtype=np.float64).reshape(-1, 4)
         return p, q, np.asarray(response.status, dtype=np.uint8), response
 
     def get_average(self, sources: Sequence[str], start_ns: int, end_ns: int,

@@ -48,7 +48,8 @@ def stamps_to_ns(stamps) -> np.ndarray:
                        count=len(stamps))
 
 
-def _pose_tuple(pose):
+def pose_tuple(pose: Pose):
+    """``((x, y, z), (qx, qy, qz, qw))`` of a ``geometry_msgs/Pose``."""
     pos = pose.position
     ori = pose.orientation
     return (pos.x, pos.y, pos.z), (ori.x, ori.y, ori.z, ori.w)
@@ -56,19 +57,19 @@ def _pose_tuple(pose):
 
 def read_pose_stamped(msg: PoseStamped) -> Sample:
     """PoseStamped: no child frame."""
-    p, q = _pose_tuple(msg.pose)
+    p, q = pose_tuple(msg.pose)
     return stamp_to_ns(msg.header.stamp), p, q, msg.header.frame_id, None
 
 
 def read_pose_with_covariance_stamped(msg: PoseWithCovarianceStamped) -> Sample:
     """PoseWithCovarianceStamped: no child frame; the covariance is not used."""
-    p, q = _pose_tuple(msg.pose.pose)
+    p, q = pose_tuple(msg.pose.pose)
     return stamp_to_ns(msg.header.stamp), p, q, msg.header.frame_id, None
 
 
 def read_odometry(msg: Odometry) -> Sample:
     """Odometry: the pose part, with ``child_frame_id``."""
-    p, q = _pose_tuple(msg.pose.pose)
+    p, q = pose_tuple(msg.pose.pose)
     return stamp_to_ns(msg.header.stamp), p, q, msg.header.frame_id, msg.child_frame_id
 
 
