@@ -6,7 +6,7 @@
 # Every name and default comes from pose_interp/config.py (the one source of defaults); the
 # values below that equal a default are written out so that this file documents them.
 # ROS parameters are strictly typed: write doubles with a decimal point (30.0, not 30).
-# Optional doubles (max_gap_s, knot_spacing_*) use 0.0 for "automatic".
+# Optional doubles (max_gap_s, bridge_gap_s, knot_spacing_*) use 0.0 for "automatic".
 pose_interp:
   ros__parameters:
     # Node level.
@@ -29,6 +29,8 @@ pose_interp:
                                     # | kernel-quartic | smoothing | se3
       window_s: 30.0                # seconds of samples kept behind the newest
       max_gap_s: 0.0                # longer brackets are IN_GAP (0.0: 10x the median spacing)
+      bridge_gap_s: 0.0             # shorter brackets longer than this get lerp+slerp, not the
+                                    # curve (0.0: 3x the median spacing; >= max_gap_s: never)
       extrapolation: none           # none | hold | linear
       max_extrapolation_s: 0.1      # how far hold/linear may go beyond the data
       qos: reliable                 # reliable | best_effort

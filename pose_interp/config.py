@@ -10,6 +10,7 @@ Parameter names (flat, as ROS sees them):
 
 - ``sources`` (string array) names the sources; per source ``N``: ``N.topic``, ``N.type``,
   ``N.parent_frame``, ``N.child_frame``, ``N.method``, ``N.window_s``, ``N.max_gap_s``,
+  ``N.bridge_gap_s``,
   ``N.extrapolation``, ``N.max_extrapolation_s``, ``N.qos``, ``N.qos_depth``,
   ``N.knot_spacing_r_s``, ``N.knot_spacing_p_s``, ``N.order``.
 - ``outputs`` (string array) names the rate outputs; per output ``O``: ``O.source``,
@@ -20,7 +21,8 @@ Parameter names (flat, as ROS sees them):
   ``T.qos``, ``T.qos_depth``.
 - Node level: ``max_stamps``, ``diagnostics_rate_hz``, ``stale_after_s``, ``warn_throttle_s``.
 
-ROS parameters cannot hold ``None``: an optional float (``max_gap_s``, the knot spacings) is
+ROS parameters cannot hold ``None``: an optional float (``max_gap_s``, ``bridge_gap_s``, the
+knot spacings) is
 ``0.0`` in a parameter file, meaning "automatic" (the core's own default).
 """
 
@@ -100,6 +102,9 @@ class SourceConfig:
         Samples older than this behind the newest are dropped.
     max_gap_s : float or None
         A bracket longer than this is IN_GAP; ``None``: the core's default.
+    bridge_gap_s : float or None
+        A shorter bracket longer than this is bridged by lerp + slerp; ``None``: the core's
+        default (3x the median spacing); ``>= max_gap_s``: never.
     extrapolation : str
         ``none`` | ``hold`` | ``linear``.
     max_extrapolation_s : float
@@ -133,6 +138,10 @@ class SourceConfig:
     max_gap_s: float | None = field(default=None, metadata=_meta(
         KIND_DOUBLE, 'a bracket longer than this is IN_GAP (0: 10x the median spacing)',
         min_value=0.0, min_exclusive=True, optional=True))
+    bridge_gap_s: float | None = field(default=None, metadata=_meta(
+        KIND_DOUBLE, 'a shorter bracket longer than this is bridged by lerp+slerp '
+        '(0: 3x the median spacing; >= max_gap_s: never)',
+        min_value=0.0, min_exclusive=True, optional=True))
     extrapolation: str = field(default='none', metadata=_meta(
         KIND_STRING, 'beyond the data: none | hold | linear', choices=EXTRAPOLATIONS))
     max_extrapolation_s: float = field(default=0.1, metadata=_meta(
@@ -140,7 +149,8 @@ class SourceConfig:
     qos: str = field(default='reliable', metadata=_meta(
         KIND_STRING, 'subscription reliability', choices=QOS_NAMES))
     qos_depth: int = field(default=100, metadata=_meta(
-        KIND_INTEGER, 'subscription queue depth', min_value=1, max_value=MAX_QUEUE_DEPTH))
+        KIND_INTEGER, 'subscription queue depth (TF sources: of /tf, the deepest TF source wins)',
+        min_value=1, max_value=MAX_QUEUE_DEPTH))
     knot_spacing_r_s: float | None = field(default=None, metadata=_meta(
         KIND_DOUBLE, 'smoothing: rotation knot spacing (0: chosen from the data)',
         min_value=0.0, min_exclusive=True, optional=True))
@@ -188,7 +198,8 @@ class SourceConfig:
         Returns
         -------
         dict
-            ``extrapolation``, ``max_extrapolation_s``, ``max_gap_s`` when set, and the method's
+            ``extrapolation``, ``max_extrapolation_s``, ``max_gap_s`` and ``bridge_gap_s`` when
+            set, and the method's
             own options (knot spacings for ``smoothing`` when set, ``order`` for
             ``cumulative``). Unset optional values are left out so that the core's defaults apply.
         """
@@ -198,6 +209,8 @@ class SourceConfig:
         }
         if self.max_gap_s is not None:
             options['max_gap_s'] = self.max_gap_s
+        if self.bridge_gap_s is not None:
+            options['bridge_gap_s'] = self.bridge_gap_s
         options.update(method_options(method or self.method, self))
         return options
 

@@ -242,16 +242,18 @@ class PoseInterpNode(Node):
             self._subscriptions_keep.append(self.create_subscription(
                 msg_type, source.topic, self._make_sample_callback(state, reader),
                 qos_profile(source.qos, source.qos_depth)))
-        tf_topics: dict[str, set[str]] = {}
+        # One subscription per TF topic, as deep as the deepest TF source asks (a bag played
+        # fast into a busy node must not lose transforms behind tf2's usual 100).
+        tf_depths: dict[str, int] = {}
         for source in self.config.sources:
             if source.type == 'TF':
                 for topic in source.topics:
-                    tf_topics.setdefault(topic, set()).add(source.name)
-        if tf_topics:
+                    tf_depths[topic] = max(tf_depths.get(topic, 0), source.qos_depth)
+        if tf_depths:
             tf_type = _tf_message_type()
-            for topic in tf_topics:
+            for topic, depth in tf_depths.items():
                 static = topic.endswith('tf_static')
-                profile = tf_static_profile() if static else tf_profile()
+                profile = tf_static_profile() if static else tf_profile(depth)
                 self._subscriptions_keep.append(self.create_subscription(
                     tf_type, topic, self._make_tf_callback(static), profile))
 

@@ -163,3 +163,12 @@ def test_invalid_topic_names_are_refused_naming_the_parameter(topic):
 @pytest.mark.parametrize('topic', ['/pose', 'pose', '~/pose', '/robot1/mocap_pose'])
 def test_valid_topic_names_are_accepted(topic):
     assert cfg.SourceConfig(name='gt', topic=topic, type='PoseStamped').validate().topic == topic
+
+
+def test_bridge_gap_reaches_the_spline_options_and_zero_means_automatic():
+    params = cfg.flatten_parameters({'sources': ['gt'], 'gt': {'topic': '/gt',
+                                                               'bridge_gap_s': 0.25}})
+    source = cfg.config_from_parameters(params).source('gt')
+    assert source.spline_options()['bridge_gap_s'] == 0.25
+    params['gt.bridge_gap_s'] = 0.0
+    assert 'bridge_gap_s' not in cfg.config_from_parameters(params).source('gt').spline_options()

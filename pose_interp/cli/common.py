@@ -122,6 +122,7 @@ def source_config(args: argparse.Namespace):
         base = SourceConfig(name='offline', topic='input')
     changes = {}
     for flag, field in (('method', 'method'), ('max_gap', 'max_gap_s'),
+                        ('bridge_gap', 'bridge_gap_s'),
                         ('extrapolation', 'extrapolation'),
                         ('max_extrapolation', 'max_extrapolation_s'),
                         ('knot_spacing_r', 'knot_spacing_r_s'),
@@ -144,6 +145,10 @@ def add_spline_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument('--max-gap', type=float, metavar='S',
                        help='a sample bracket longer than S seconds is a gap (default: 10x the '
                             'median spacing)')
+    group.add_argument('--bridge-gap', type=float, metavar='S',
+                       help='a shorter bracket longer than S seconds is bridged by lerp+slerp '
+                            'instead of the curve (default: 3x the median spacing; a value '
+                            '>= --max-gap: never)')
     group.add_argument('--extrapolation', choices=EXTRAPOLATIONS,
                        help=f'beyond the data (default: {defaults["extrapolation"]})')
     group.add_argument('--max-extrapolation', type=float, metavar='S',

@@ -45,7 +45,7 @@ _TYPE_NAMES = {
 # Fields that may change while the node runs; changing anything else needs a restart (it would
 # mean new subscriptions, publishers or timers).
 RUNTIME_SOURCE_FIELDS = frozenset({
-    'method', 'window_s', 'max_gap_s', 'extrapolation', 'max_extrapolation_s',
+    'method', 'window_s', 'max_gap_s', 'bridge_gap_s', 'extrapolation', 'max_extrapolation_s',
     'knot_spacing_r_s', 'knot_spacing_p_s', 'order',
 })
 RUNTIME_OUTPUT_FIELDS = frozenset({'delay_s', 'method'})

@@ -41,9 +41,9 @@ def qos_profile(name: str, depth: int) -> QoSProfile:
                       reliability=_RELIABILITY[name], durability=DurabilityPolicy.VOLATILE)
 
 
-def tf_profile() -> QoSProfile:
-    """``/tf``: reliable, volatile, depth 100 (tf2_ros's listener profile)."""
-    return qos_profile('reliable', TF_DEPTH)
+def tf_profile(depth: int = TF_DEPTH) -> QoSProfile:
+    """``/tf``: reliable, volatile, depth 100 by default (tf2_ros's listener profile)."""
+    return qos_profile('reliable', depth)
 
 
 def tf_static_profile() -> QoSProfile:
