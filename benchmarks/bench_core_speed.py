@@ -10,7 +10,9 @@ Prints four comparisons (the issue's speed gates):
 3. the node's cycle (append one sample, then one pose in the newest bracket) at 1e3 .. 2e4 held
    samples, beside what scipy must do instead (rebuild both splines), and on the recording
    decimated to 200, 20 and 10 Hz;
-4. building from 1e4 samples against building scipy's splines.
+4. building from 1e4 samples against building scipy's splines;
+5. every registered method on the recording decimated to 10 Hz: build, 200k-stamp batch, one
+   pose, and the node's cycle, beside scipy's build, batch and single call.
 
 Timings are the best (batch, build) or the median (per call) of several repeats; the machine is
 shared, so compare the columns of one run rather than runs. Usage::
@@ -34,18 +36,11 @@ from scipy.spatial.transform import Rotation, RotationSpline
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pose_interp.core import so3  # noqa: E402
+from pose_interp.core.methods import known_methods  # noqa: E402
 from pose_interp.core.spline import PoseSpline  # noqa: E402
+from pose_interp.io.trajectory_files import read_euroc  # noqa: E402
 
 NS = 1_000_000_000
-
-
-def read_euroc(path: Path):
-    """EuRoC ground truth: ns stamps, positions, quaternions (w first in the file)."""
-    rows = [line.split(',') for line in path.read_text().splitlines()
-            if line.strip() and not line.startswith('#')]
-    t = np.array([int(r[0]) for r in rows], dtype=np.int64)
-    v = np.array([[float(x) for x in r[1:8]] for r in rows])
-    return t, v[:, :3], so3.make_continuous(so3.xyzw_from_wxyz(v[:, 3:7]))
 
 
 def synthetic(n: int, rate_hz: float = 100.0):
@@ -93,7 +88,8 @@ def main(argv=None) -> int:
 
     path = args.data / 'euroc_v102' / 'V102_groundtruth.csv'
     if path.is_file():
-        t, p, q = read_euroc(path)
+        trajectory = read_euroc(path)
+        t, p, q = trajectory.t_ns, trajectory.p_xyz, so3.make_continuous(trajectory.q_xyzw)
         source = f'EuRoC V1_02 ({t.shape[0]} samples)'
     else:
         t, p, q = synthetic(16000, 200.0)
@@ -190,7 +186,48 @@ def main(argv=None) -> int:
     print(f'scipy RotationSpline                {t_srot * 1e3:8.1f} ms   ratio scipy/ours '
           f'{t_srot / t_build:4.2f} (gate >= 1)')
     print(f'scipy CubicSpline                   {t_scub * 1e3:8.1f} ms')
+
+    methods_table(t, p, q, reps, calls)
     return 0
+
+
+def methods_table(t, p, q, reps: int, calls: int) -> None:
+    """Every method on the recording at 10 Hz, beside scipy, in one table."""
+    step = max(1, int(round(0.1 * NS / float(np.median(np.diff(t))))))
+    td, pd, qd = t[::step], p[::step], q[::step]
+    n = td.shape[0]
+    stamps = np.sort(np.random.default_rng(0).integers(td[0], td[-1], 200_000))
+    one = int(td[n // 2]) + 1_234_567
+    head = n - min(200, n // 4)
+    print(f'\n## every method, {n} samples at ~10 Hz (build: best of {reps}; batch: 200k '
+          f'stamps; one pose: median of {calls}; cycle: append + one pose in the newest bracket, '
+          f'median of {n - head})')
+    print(f'{"method":>16} {"build ms":>10} {"batch ms":>10} {"one pose us":>12} '
+          f'{"cycle us":>10}')
+    for method in known_methods():
+        build_s = best(lambda: PoseSpline(td, pd, qd, method=method), min(reps, 2))
+        spline = PoseSpline(td, pd, qd, method=method)
+        batch_s = best(lambda: spline.evaluate(stamps), min(reps, 2))
+        one_us = median_per_call(lambda: spline.evaluate(one), calls)
+        grown = PoseSpline(td[:head], pd[:head], qd[:head], method=method)
+        cursor = [head]
+
+        def cycle():
+            i = cursor[0]
+            grown.append(int(td[i]), pd[i], qd[i])
+            grown.evaluate(int(td[i]) - 3_000_000)
+            cursor[0] = i + 1
+        cycle_us = median_per_call(cycle, n - head)
+        print(f'{method:>16} {build_s * 1e3:10.2f} {batch_s * 1e3:10.1f} {one_us:12.1f} '
+              f'{cycle_us:10.1f}')
+    build_s = best(lambda: scipy_splines(td, pd, qd), min(reps, 2))
+    rot, cub = scipy_splines(td, pd, qd)
+    rel = (stamps - td[0]) / NS
+    batch_s = best(lambda: (rot(rel), cub(rel)), min(reps, 2))
+    x = (one - int(td[0])) / NS
+    one_us = median_per_call(lambda: (rot(x), cub(x)), calls)
+    print(f'{"scipy":>16} {build_s * 1e3:10.2f} {batch_s * 1e3:10.1f} {one_us:12.1f} '
+          f'{"(rebuild)":>10}')
 
 
 if __name__ == '__main__':
