@@ -89,8 +89,11 @@ def test_a_renamed_node_offers_its_services_under_its_new_name(ros, tmp_path):
         client.wait_for_services(START_TIMEOUT_S)
         response = client.get_pose('gt', [1])
         assert response.success and list(response.status) == [st.NO_DATA]
-        names = {name for name, _ in node.get_node_names_and_namespaces()}
-        assert 'left_interp' in names
+        # The graph (node names) is discovered separately from the services: wait for it.
+        wait_for(executor, lambda: ('left_interp', '/robot1') in set(
+            node.get_node_names_and_namespaces()), START_TIMEOUT_S,
+            lambda: f'node /robot1/left_interp in the graph, got '
+                    f'{node.get_node_names_and_namespaces()}')
     finally:
         code, _, err = stop(proc)
     assert code == 0, err
