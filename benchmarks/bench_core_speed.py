@@ -71,6 +71,27 @@ def median_per_call(fn, calls: int) -> float:
     return statistics.median(out) / 1e3  # us
 
 
+# The cycle's query: one pose this far behind the sample just appended (the newest bracket).
+QUERY_BACK_NS = 3_000_000
+
+
+def appender(spline, t, p, q, start: int, query: bool = True):
+    """
+    A callable that appends the next sample (from index ``start`` on) to ``spline``.
+
+    With ``query`` it then asks for one pose in the newest bracket: the node's cycle.
+    """
+    cursor = [start]
+
+    def step():
+        i = cursor[0]
+        spline.append(int(t[i]), p[i], q[i])
+        if query:
+            spline.evaluate(int(t[i]) - QUERY_BACK_NS)
+        cursor[0] = i + 1
+    return step
+
+
 def scipy_splines(t_ns, p, q):
     ts = (t_ns - t_ns[0]) / NS
     return RotationSpline(ts, Rotation.from_quat(q)), CubicSpline(ts, p)
@@ -132,24 +153,9 @@ def main(argv=None) -> int:
     for held in (1_000, 5_000, 10_000, 20_000):
         ts_, ps_, qs_ = synthetic(held + cycles + 1)
         s = PoseSpline(ts_[:held], ps_[:held], qs_[:held], method='spline')
-        k = [held]
-
-        def cycle():
-            i = k[0]
-            s.append(int(ts_[i]), ps_[i], qs_[i])
-            s.evaluate(int(ts_[i]) - 3_000_000)
-            k[0] = i + 1
-
-        cyc = median_per_call(cycle, cycles)
+        cyc = median_per_call(appender(s, ts_, ps_, qs_, held), cycles)
         s2 = PoseSpline(ts_[:held], ps_[:held], qs_[:held], method='spline')
-        k2 = [held]
-
-        def append_only():
-            i = k2[0]
-            s2.append(int(ts_[i]), ps_[i], qs_[i])
-            k2[0] = i + 1
-
-        app = median_per_call(append_only, cycles)
+        app = median_per_call(appender(s2, ts_, ps_, qs_, held, query=False), cycles)
         rebuild = best(lambda: scipy_splines(ts_[:held + 1], ps_[:held + 1], qs_[:held + 1]),
                        max(2, reps // 2))
         print(f'{held:7d} {cyc:14.1f} {app:15.1f} {rebuild * 1e3:17.1f}')
@@ -163,16 +169,8 @@ def main(argv=None) -> int:
             held = 200
             count = min(tr.shape[0] - held, cycles)
             s = PoseSpline(tr[:held], pr[:held], qr[:held], method='spline')
-            k = [held]
-
-            def cycle_rec():
-                i = k[0]
-                s.append(int(tr[i]), pr[i], qr[i])
-                s.evaluate(int(tr[i]) - 3_000_000)
-                k[0] = i + 1
-
-            print(f'{"EuRoC V1_02 " + label:>18} {count:7d} '
-                  f'{median_per_call(cycle_rec, count):14.1f}')
+            cycle_us = median_per_call(appender(s, tr, pr, qr, held), count)
+            print(f'{"EuRoC V1_02 " + label:>18} {count:7d} {cycle_us:14.1f}')
 
     # 4. build
     n_build = 10_000
@@ -210,14 +208,7 @@ def methods_table(t, p, q, reps: int, calls: int) -> None:
         batch_s = best(lambda: spline.evaluate(stamps), min(reps, 2))
         one_us = median_per_call(lambda: spline.evaluate(one), calls)
         grown = PoseSpline(td[:head], pd[:head], qd[:head], method=method)
-        cursor = [head]
-
-        def cycle():
-            i = cursor[0]
-            grown.append(int(td[i]), pd[i], qd[i])
-            grown.evaluate(int(td[i]) - 3_000_000)
-            cursor[0] = i + 1
-        cycle_us = median_per_call(cycle, n - head)
+        cycle_us = median_per_call(appender(grown, td, pd, qd, head), n - head)
         print(f'{method:>16} {build_s * 1e3:10.2f} {batch_s * 1e3:10.1f} {one_us:12.1f} '
               f'{cycle_us:10.1f}')
     build_s = best(lambda: scipy_splines(td, pd, qd), min(reps, 2))
