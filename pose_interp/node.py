@@ -48,9 +48,10 @@ from pose_interp.core.averaging import METHODS as AVERAGE_METHODS
 from pose_interp.core.averaging import average_poses
 from pose_interp.core.errors import ConfigError, PoseInterpError
 from pose_interp.ros import conversions as conv
+from pose_interp.ros import service_loop
 from pose_interp.ros.parameters import check_runtime_change, declare_parameters
 from pose_interp.ros.qos import publisher_profile, qos_profile, tf_profile, tf_static_profile
-from pose_interp.ros.source import DROP_REASONS, SourceState
+from pose_interp.ros.source import DROP_REASONS, SCALAR_PATH_MAX_STAMPS, SourceState
 
 NODE_NAME = 'pose_interp'
 # A backward jump of the node's clock larger than this clears every source (tf2 does the same).
@@ -377,6 +378,9 @@ class PoseInterpNode(Node):
         if n > self.config.max_stamps:
             raise _Refused(f'{n} stamps requested; at most max_stamps='
                            f'{self.config.max_stamps} per call')
+        if n <= SCALAR_PATH_MAX_STAMPS:
+            self._fill_few_poses(state, method, request, response)
+            return
         t_ns = conv.stamps_to_ns(request.stamps)
         try:
             result = state.query(t_ns, method, request.with_twist)
@@ -390,13 +394,39 @@ class PoseInterpNode(Node):
         response.success = True
         not_ok = result.status != st.OK
         if np.any(not_ok):
-            counts = Counter(st.status_name(c) for c in result.status[not_ok].tolist())
-            held = (f'held samples cover t_ns {state.oldest_ns}..{state.newest_ns}'
-                    if state.newest_ns is not None else 'no samples held')
-            response.message = (', '.join(f'{k}: {v}' for k, v in sorted(counts.items()))
-                                + f' of {n} stamps; {held}')
-            if result.message:
-                response.message += f'; {result.message}'
+            response.message = self._status_message(state, result.status[not_ok].tolist(), n,
+                                                    result.message)
+
+    def _fill_few_poses(self, state: SourceState, method: str, request, response) -> None:
+        """get_pose for a few stamps, in plain Python from the stamps to the messages."""
+        stamps = request.stamps
+        ns = conv.NS_PER_S
+        try:
+            rows, note = state.pose_rows([s.sec * ns + s.nanosec for s in stamps], method,
+                                         request.with_twist)
+        except PoseInterpError as err:
+            raise _Refused(f'source {state.config.name!r}: {err}') from err
+        frame = state.parent_frame
+        response.poses = [conv.pose_stamped_row(stamps[i], frame, row[0], row[1])
+                          for i, row in enumerate(rows)]
+        codes = [row[2] for row in rows]
+        response.status = array.array('B', codes)
+        if request.with_twist:
+            response.twists = [conv.twist(row[3], row[4]) for row in rows]
+        response.success = True
+        if any(code != st.OK for code in codes):
+            response.message = self._status_message(
+                state, [code for code in codes if code != st.OK], len(codes), note)
+
+    @staticmethod
+    def _status_message(state: SourceState, not_ok: list[int], n: int, note: str) -> str:
+        """``'IN_GAP: 2 of 5 stamps; held samples cover ...'`` for the stamps that are not OK."""
+        counts = Counter(st.status_name(c) for c in not_ok)
+        held = (f'held samples cover t_ns {state.oldest_ns}..{state.newest_ns}'
+                if state.newest_ns is not None else 'no samples held')
+        message = (', '.join(f'{k}: {v}' for k, v in sorted(counts.items()))
+                   + f' of {n} stamps; {held}')
+        return f'{message}; {note}' if note else message
 
     @_service('get_average')
     def _on_get_average(self, request, response) -> None:
@@ -680,9 +710,9 @@ class PoseInterpNode(Node):
         self.get_logger().info(f'parameter {name} set to {value!r}')
 
 
-def _spin_services(executor) -> None:
+def _spin_services(spinner) -> None:
     try:
-        executor.spin()
+        spinner.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
@@ -704,8 +734,14 @@ def main(args=None) -> int:
                                          use_global_arguments=False,
                                          start_parameter_services=False)
         node.serve_on(service_node)
-        service_executor = SingleThreadedExecutor()
-        service_executor.add_node(service_node)
+        if service_loop.available():
+            # measured ~0.1 ms a call less than an executor (see pose_interp/ros/service_loop.py)
+            service_executor = service_loop.ServiceLoop(
+                service_node, on_error=lambda name, err: node.get_logger().error(
+                    f'{name}: {err!r}'))
+        else:  # pragma: no cover - an rclpy without the wait-set binding
+            service_executor = SingleThreadedExecutor()
+            service_executor.add_node(service_node)
         thread = threading.Thread(target=_spin_services, args=(service_executor,),
                                   name='pose_interp_services', daemon=True)
         thread.start()

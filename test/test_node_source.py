@@ -83,3 +83,33 @@ def test_stamps_in_any_order_get_the_same_answers(rng):
     assert np.array_equal(shuffled.status[order], in_order.status)
     assert set(in_order.status.tolist()) == {st.OK, st.OUT_OF_RANGE}
     assert np.array_equal(shuffled.p[order], in_order.p, equal_nan=True)
+
+
+@pytest.mark.parametrize('with_twist', [False, True])
+def test_few_stamp_rows_equal_the_vectorised_query(rng, with_twist):
+    """pose_rows (the services' path for a few stamps) against query over more stamps."""
+    state = SourceState(SourceConfig(name='a', topic='/a', extrapolation='linear',
+                                     max_extrapolation_s=0.2).validate())
+    empty_rows, note = state.pose_rows([0, 1], with_twist=with_twist)
+    assert [row[2] for row in empty_rows] == [st.NO_DATA] * 2 and 'holds 0 sample' in note
+    t, p, q = helix_samples(200)
+    t[120:] += 4 * NS                       # a gap the source reports as IN_GAP
+    feed(state, t, p, q)
+    probe = np.concatenate([[t[0] - NS, t[0], (t[119] + t[120]) // 2, t[-1] + NS // 10,
+                             t[-1] + NS], rng.integers(t[0], t[-1], 20)]).astype(np.int64)
+    whole = state.query(probe, with_twist=with_twist)          # > 4 stamps: vectorised
+    rows, note = state.pose_rows(probe.tolist(), with_twist=with_twist)
+    assert note == ''
+    assert [row[2] for row in rows] == whole.status.tolist()
+    assert {st.OK, st.IN_GAP, st.OUT_OF_RANGE, st.EXTRAPOLATED} <= set(whole.status.tolist())
+    np.testing.assert_allclose([row[0] for row in rows], whole.p, atol=1e-9, rtol=0)
+    np.testing.assert_allclose([row[1] for row in rows], whole.q, atol=1e-9, rtol=0)
+    if with_twist:
+        np.testing.assert_allclose([row[3] for row in rows], whole.v, atol=1e-7, rtol=0)
+        np.testing.assert_allclose([row[4] for row in rows], whole.w, atol=1e-7, rtol=0)
+    else:
+        assert all(row[3] is None and row[4] is None for row in rows)
+    for i in range(0, len(probe), 3):   # and query's own short path, through pose_rows
+        short = state.query(probe[i:i + 3], with_twist=with_twist)
+        assert short.status.tolist() == whole.status[i:i + 3].tolist()
+        np.testing.assert_allclose(short.p, whole.p[i:i + 3], atol=1e-9, rtol=0)

@@ -349,3 +349,33 @@ def test_bridge_append_equals_batch(rng):
     assert np.array_equal(sb, sg) and np.all(sb == OK)
     assert np.max(np.abs(pb - pg)) < 1e-9
     assert np.max(so3.angle_between(qb, qg)) < 1e-9
+
+
+@pytest.mark.parametrize('method', ['linear', 'spline', 'shoemake', 'cumulative', 'kernel-cubic',
+                                    'kernel-quartic', 'se3'])
+@pytest.mark.parametrize('extrapolation', ['none', 'hold', 'linear'])
+def test_pose_at_equals_the_vectorised_answer_at_every_kind_of_stamp(rng, method,
+                                                                     extrapolation):
+    t, p, q = _samples(rng, n=40, gap_at=20)          # a 3 s gap: two runs, IN_GAP between
+    t[30:] += 500_000_000                            # a 0.6 s dropout: bridged, OK
+    t[35:] += 5_000_000_000
+    t[36:] += 5_000_000_000                          # sample 35 alone: a single-sample run
+    s = PoseSpline(t, p, q, method=method, extrapolation=extrapolation,
+                   max_extrapolation_s=0.5)
+    stamps = np.concatenate([
+        [t[0] - 1_000_000_000, t[0] - 100_000_000, t[0], t[-1], t[-1] + 100_000_000,
+         t[-1] + 1_000_000_000, (t[19] + t[20]) // 2, (t[29] + t[30]) // 2, t[35], t[35] + 1],
+        rng.integers(t[0], t[-1], 40)]).astype(np.int64)
+    p_all, q_all, s_all = s.evaluate_with_status(stamps)
+    seen = set()
+    for i, stamp in enumerate(stamps.tolist()):
+        p_one, q_one, status = s.pose_at(stamp)
+        assert type(status) is int and status == s_all[i], stamp
+        assert all(type(x) is float for x in p_one + q_one)
+        np.testing.assert_allclose(p_one, p_all[i], atol=1e-12, rtol=0)
+        np.testing.assert_allclose(q_one, q_all[i], atol=1e-12, rtol=0)
+        seen.add(status)
+    assert {OK, IN_GAP} <= seen
+    assert (EXTRAPOLATED if extrapolation != 'none' else OUT_OF_RANGE) in seen
+    with pytest.raises(ShapeError, match='t_ns'):
+        s.pose_at('soon')

@@ -602,8 +602,15 @@ class PoseSpline:
             return p[0], q[0], int(s[0])
         return p, q, s
 
-    def _evaluate_one(self, t_ns):
-        # Scalar fast path: pure Python down to the segment, numpy only to wrap the result.
+    def pose_at(self, t_ns) -> tuple[tuple, tuple, int]:
+        """
+        One pose as plain floats with its status: ``((x, y, z), (qx, qy, qz, qw), status)``.
+
+        The same values as ``evaluate_with_status`` at a scalar stamp, without numpy on the way
+        for a stamp inside a run (for one pose, numpy's per-call overheads cost more than the
+        arithmetic; the node's services answer one stamp through this). NaN where there is no
+        pose.
+        """
         try:
             t = int(t_ns)
         except (TypeError, ValueError) as err:
@@ -614,16 +621,17 @@ class PoseSpline:
             if t <= self._run_end[j]:
                 run = self._live[j]
                 if run.seg is None:
-                    return self._p[run.lo].copy(), self._q[run.lo].copy()
-                t_s = (t - self._origin_ns) / _NS_PER_S
+                    return tuple(self._p[run.lo].tolist()), tuple(self._q[run.lo].tolist()), OK
                 one = getattr(run.seg, 'evaluate_one', None)
                 if one is not None:
-                    p, q = one(t_s)
-                    return np.array(p), np.array(q)
-                p, q = run.seg.evaluate(np.array([t_s]))
-                return p[0], q[0]
-        p, q, _ = self._evaluate(np.array([t], dtype=np.int64))
-        return p[0], q[0]
+                    p, q = one((t - self._origin_ns) / _NS_PER_S)
+                    return tuple(p), tuple(q), OK
+        p, q, s = self._evaluate(np.array([t], dtype=np.int64))
+        return tuple(p[0].tolist()), tuple(q[0].tolist()), int(s[0])
+
+    def _evaluate_one(self, t_ns):
+        p, q, _ = self.pose_at(t_ns)
+        return np.array(p), np.array(q)
 
     def _evaluate(self, t: np.ndarray):
         m = t.shape[0]

@@ -3,16 +3,20 @@ A small client of the node's services, for the demo, the benchmark and the tests
 
 It waits on futures with an ``executor.spin_once`` loop: in rclpy 7.1.6
 ``spin_until_future_complete`` adds a done callback per iteration and measured 14 ms per call
-instead of 0.3 ms (see ``../shared/ROS_ON_PIP.md``).
+instead of 0.3 ms (see ``../shared/ROS_ON_PIP.md``). ``call_direct`` (``PoseInterpClient(...,
+direct=True)``) waits on the one client instead of spinning the executor: faster, with the
+limits its docstring gives.
 """
 
 from __future__ import annotations
 
+from contextlib import ExitStack
 import time
 from typing import Iterable, Sequence
 
 import numpy as np
 from pose_interp_interfaces.srv import GetAverage, GetPose
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from std_srvs.srv import Trigger
 
 from pose_interp.core.errors import PoseInterpError
@@ -54,6 +58,50 @@ def call(executor, client, request, timeout_s: float = 10.0):
     return future.result()
 
 
+def call_direct(client, request, timeout_s: float = 10.0):
+    """
+    Call a service and wait on its client alone, without an executor, until the answer.
+
+    rclpy's executor rebuilds a wait set from every entity of its nodes and runs a task per
+    callback on each spin; waiting on a wait set that holds only this client measured about
+    0.1 ms less per one-stamp get_pose (benchmarks/bench_node.py). The price: the node's other
+    callbacks (subscriptions, timers) do not run while it waits (they run at the caller's next
+    spin), and no other thread may spin the executor of the client's node meanwhile. Answers to
+    this client's other pending requests (``call_async``) are handed to their futures.
+
+    Raises
+    ------
+    ServiceTimeoutError
+        When no answer comes within ``timeout_s``.
+    """
+    future = client.call_async(request)
+    context = client.context
+    wait_set = _rclpy.WaitSet(0, 0, 0, 1, 0, 0, context.handle)
+    deadline = time.monotonic() + timeout_s
+    step_ns = int(SPIN_STEP_S * 1e9)
+    while not future.done():
+        if time.monotonic() > deadline or not context.ok():
+            client.remove_pending_request(future)
+            raise ServiceTimeoutError(f'{client.srv_name} did not answer within {timeout_s} s')
+        with ExitStack() as held:
+            held.enter_context(context.handle)
+            held.enter_context(client.handle)
+            wait_set.clear_entities()
+            wait_set.add_client(client.handle)
+            wait_set.wait(step_ns)
+            if client.handle.pointer not in wait_set.get_ready_entities('client'):
+                continue
+            header, response = client.handle.take_response(client.srv_type.Response)
+        if header is None:
+            continue
+        try:
+            pending = client.get_pending_request(header.request_id.sequence_number)
+        except KeyError:  # a request given up on (timed out, cancelled)
+            continue
+        pending.set_result(response)
+    return future.result()
+
+
 class PoseInterpClient:
     """
     Clients of ``<node>/get_pose``, ``<node>/get_average`` and ``<node>/reset``.
@@ -65,11 +113,15 @@ class PoseInterpClient:
     executor : rclpy.executors.Executor
     node_name : str
         Fully qualified name of the pose_interp node.
+    direct : bool
+        Wait with ``call_direct`` instead of spinning ``executor`` (faster; see its limits).
     """
 
-    def __init__(self, node, executor, node_name: str = '/pose_interp') -> None:
+    def __init__(self, node, executor, node_name: str = '/pose_interp',
+                 direct: bool = False) -> None:
         self.node = node
         self.executor = executor
+        self.direct = direct
         self.get_pose_client = node.create_client(GetPose, f'{node_name}/get_pose')
         self.get_average_client = node.create_client(GetAverage, f'{node_name}/get_average')
         self.reset_client = node.create_client(Trigger, f'{node_name}/reset')
@@ -85,7 +137,7 @@ class PoseInterpClient:
         """The raw GetPose response for ``t_ns``."""
         request = GetPose.Request(source=source, method=method, with_twist=with_twist)
         request.stamps = [conv.ns_to_stamp(int(t)) for t in t_ns]
-        return call(self.executor, self.get_pose_client, request, timeout_s)
+        return self._call(self.get_pose_client, request, timeout_s)
 
     def get_pose_arrays(self, source: str, t_ns: Sequence[int], method: str = '',
                         timeout_s: float = 10.0):
@@ -102,11 +154,16 @@ class PoseInterpClient:
         request = GetAverage.Request(sources=list(sources), method=method)
         request.start = conv.ns_to_stamp(start_ns)
         request.end = conv.ns_to_stamp(end_ns)
-        return call(self.executor, self.get_average_client, request, timeout_s)
+        return self._call(self.get_average_client, request, timeout_s)
 
     def reset(self, timeout_s: float = 10.0):
         """The raw Trigger response of ``reset``."""
-        return call(self.executor, self.reset_client, Trigger.Request(), timeout_s)
+        return self._call(self.reset_client, Trigger.Request(), timeout_s)
+
+    def _call(self, client, request, timeout_s: float):
+        if self.direct:
+            return call_direct(client, request, timeout_s)
+        return call(self.executor, client, request, timeout_s)
 
     def destroy(self) -> None:
         """Destroy the three clients."""

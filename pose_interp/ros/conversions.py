@@ -188,6 +188,12 @@ def poses_stamped(t_ns: np.ndarray, frame_id: str, p: np.ndarray, q: np.ndarray,
     return [build(stamps[i], frame_id, row) for i, row in enumerate(rows)]
 
 
+def pose_stamped_row(stamp: Time, frame_id: str, p: tuple, q: tuple) -> PoseStamped:
+    """One PoseStamped from plain floats ``p`` (3) and ``q`` (4), reusing ``stamp``."""
+    build = _fast_pose_stamped if _FAST_MESSAGES else _slow_pose_stamped
+    return build(stamp, frame_id, (*p, *q))
+
+
 def twist(v, w) -> Twist:
     """A Twist from linear ``v`` (3,) and angular ``w`` (3,)."""
     msg = Twist()

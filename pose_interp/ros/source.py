@@ -426,21 +426,13 @@ class SourceState:
                                empty3 if with_twist else None, empty3 if with_twist else None)
         if m <= SCALAR_PATH_MAX_STAMPS:
             # the core's scalar path is much faster than its vectorised one for a few stamps
-            stamps = [int(x) for x in t_ns]
-            rows = [spline.evaluate(x) for x in stamps]
-            p = np.array([r[0] for r in rows], dtype=float).reshape(m, 3)
-            start, end = spline.start_ns, spline.end_ns
-            # a finite pose between the first and last sample is OK by the core's definition;
-            # only the other stamps need the (slower) status call
-            status = np.array([st.OK if start <= x <= end and math.isfinite(p[i, 0])
-                               else spline.status(x) for i, x in enumerate(stamps)],
-                              dtype=np.uint8)
-            result = QueryResult(p, np.array([r[1] for r in rows], dtype=float).reshape(m, 4),
-                                 status)
+            rows, _ = self.pose_rows([int(x) for x in t_ns], method, with_twist)
+            result = QueryResult(np.array([r[0] for r in rows], dtype=float).reshape(m, 3),
+                                 np.array([r[1] for r in rows], dtype=float).reshape(m, 4),
+                                 np.array([r[2] for r in rows], dtype=np.uint8))
             if with_twist:
-                vel = [spline.velocity(x) for x in stamps]
-                result.v = np.array([r[0] for r in vel], dtype=float).reshape(m, 3)
-                result.w = np.array([r[1] for r in vel], dtype=float).reshape(m, 3)
+                result.v = np.array([r[3] for r in rows], dtype=float).reshape(m, 3)
+                result.w = np.array([r[4] for r in rows], dtype=float).reshape(m, 3)
             return result
         p, q = spline.evaluate(t_ns)
         status = np.asarray(spline.status(t_ns), dtype=np.uint8).reshape(-1)
@@ -451,6 +443,37 @@ class SourceState:
             result.v = np.asarray(v, float).reshape(m, 3)
             result.w = np.asarray(w, float).reshape(m, 3)
         return result
+
+    def pose_rows(self, stamps: list[int], method: str | None = None,
+                  with_twist: bool = False) -> tuple[list[tuple], str]:
+        """
+        ``query`` for a few stamps in plain Python: rows ``(p, q, status, v, w)`` and a message.
+
+        The same values as ``query`` (``v``, ``w`` are None without ``with_twist``). For one
+        stamp the numpy arrays that ``query`` builds and the node then unpacks cost several
+        times the interpolation itself, so the services answer short requests this way.
+        """
+        if self.is_static:
+            _, p0, q0 = self._static
+            p0, q0 = tuple(p0.tolist()), tuple(q0.tolist())
+            zero = (0.0, 0.0, 0.0) if with_twist else None
+            return [(p0, q0, st.OK, zero, zero) for _ in stamps], ''
+        spline = self.spline(method)
+        if spline is None:
+            nan3 = (math.nan,) * 3
+            twist = nan3 if with_twist else None
+            return ([(nan3, (math.nan,) * 4, st.NO_DATA, twist, twist) for _ in stamps],
+                    f'source {self.config.name!r} holds {len(self._t)} sample(s); at least '
+                    f'{MIN_SPLINE_SAMPLES} are needed')
+        rows = []
+        for t in stamps:
+            p, q, status = spline.pose_at(t)
+            v = w = None
+            if with_twist:
+                v, w = spline.velocity(t)
+                v, w = tuple(v.tolist()), tuple(w.tolist())
+            rows.append((p, q, status, v, w))
+        return rows, ''
 
     def covers(self, t_ns: int) -> bool:
         """True when ``t_ns`` lies within the held samples (so it can be interpolated now)."""

@@ -1,0 +1,109 @@
+"""
+A lean loop that serves one node's services from its own thread.
+
+rclpy's ``SingleThreadedExecutor`` rebuilds its wait set from every entity of its nodes and walks
+a generator of handlers and a task per callback on each wake-up; for a service that answers in
+tens of microseconds that bookkeeping is most of the time the request spends in the node
+(measured ~0.1 ms a call on a 2-core machine, between two processes, see
+``benchmarks/bench_node.py``). This loop keeps a wait set sized once for the node's services and
+a stop guard, and per ready service takes the request, runs its callback and sends the response,
+which is all the executor does for a service. rclpy has no public API for this; the loop uses the
+same ``WaitSet`` calls as rclpy's executor (``rclpy.impl.implementation_singleton``). When that
+module is missing or differs, ``available()`` is false and the caller falls back to an executor.
+"""
+
+from __future__ import annotations
+
+from contextlib import ExitStack
+import threading
+
+from rclpy.exceptions import InvalidHandle
+
+try:  # the executor's own binding; absent or different in another rclpy, then not available
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+except ImportError:  # pragma: no cover - depends on the rclpy build
+    _rclpy = None
+
+#: Wake-up period (ns) when no request comes, to notice a shut-down context.
+IDLE_WAIT_NS = 100_000_000
+
+
+def available() -> bool:
+    """True when this rclpy has the wait-set calls the loop needs."""
+    return _rclpy is not None and hasattr(_rclpy, 'WaitSet')
+
+
+class ServiceLoop:
+    """
+    Serve ``node``'s services (those it has when ``spin`` starts) until ``shutdown``.
+
+    The callbacks must not raise (the node's service callbacks turn every error into a failed
+    response); an exception that still escapes one is reported by ``on_error`` and the loop
+    goes on serving.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        A node that is in no executor.
+    on_error : callable, optional
+        Called with the service name and the exception.
+    """
+
+    def __init__(self, node, on_error=None) -> None:
+        self._node = node
+        self._on_error = on_error
+        self._stop = threading.Event()
+        self._guard = node.create_guard_condition(lambda: None)
+
+    def shutdown(self, timeout_sec: float | None = None) -> None:
+        """Ask the loop to return (wakes it at once; ``timeout_sec`` as an executor's, unused)."""
+        self._stop.set()
+        try:
+            self._guard.trigger()
+        except InvalidHandle:
+            pass
+
+    def spin(self) -> None:
+        """Serve until ``shutdown`` or until the node's context is shut down."""
+        context = self._node.context
+        services = list(self._node.services)
+        wait_set = _rclpy.WaitSet(0, 1, 0, 0, len(services), 0, context.handle)
+        while not self._stop.is_set() and context.ok():
+            try:
+                with ExitStack() as held:  # nothing is destroyed while the wait set holds it
+                    held.enter_context(context.handle)
+                    held.enter_context(self._guard.handle)
+                    wait_set.clear_entities()
+                    for srv in services:
+                        held.enter_context(srv.handle)
+                        wait_set.add_service(srv.handle)
+                    wait_set.add_guard_condition(self._guard.handle)
+                    wait_set.wait(IDLE_WAIT_NS)
+                    ready = wait_set.get_ready_entities('service')
+            except InvalidHandle:
+                return  # the node or the context went away
+            if self._stop.is_set():
+                return
+            for srv in services:
+                if srv.handle.pointer in ready:
+                    self._serve_one(srv)
+
+    def _serve_one(self, srv) -> None:
+        try:
+            with srv.handle:
+                taken = srv.handle.service_take_request(srv.srv_type.Request)
+        except InvalidHandle:
+            return
+        if taken is None:
+            return
+        request, header = taken
+        if header is None:
+            return
+        try:
+            response = srv.callback(request, srv.srv_type.Response())
+            srv.send_response(response, header)
+        except InvalidHandle:
+            return
+        except Exception as err:  # a callback never takes the loop down
+            if self._on_error is not None:
+                self._on_error(srv.srv_name, err)
