@@ -50,6 +50,8 @@ def c_client(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp('c_client') / 'get_pose_client'
     run = subprocess.run(['bash', str(C_DIR / 'build.sh'), sys.prefix, str(out)],
                          capture_output=True, text=True, timeout=120)
+    if 'shared libpython not found' in run.stderr:  # e.g. a fallback Python built static
+        pytest.skip(f'the C client cannot be linked here: {run.stderr.strip()}')
     assert run.returncode == 0, f'build.sh failed: {run.stderr}'
     return out
 
