@@ -1,10 +1,12 @@
 #!/usr/bin/env bash
-# Build the rcl GetPose benchmark client against the ROS wheels of a venv.
+# Build one of the rcl GetPose benchmark programs against the ROS wheels of a venv.
 #
-# usage: benchmarks/c_client/build.sh VENV OUT
+# usage: benchmarks/c_client/build.sh VENV OUT [PROGRAM]
 #
-# Compiles get_pose_client.c with $CC (default gcc) into the executable OUT, with every
-# VENV/include/* directory on the include path and the libraries from VENV/lib. The binary
+# PROGRAM is get_pose_client (the default: the client) or trivial_server (the constant-answer
+# server). Compiles PROGRAM.c of this folder with $CC (default gcc) into the executable OUT,
+# with every VENV/include/* directory on the include path and the libraries from VENV/lib;
+# both programs with the same flags and libraries. The binary
 # carries an rpath to VENV/lib and to the wheels' vendored library folders
 # (VENV/lib/python3*/site-packages/ros_*.libs, which hold e.g. the renamed tinyxml2 and lttng-ust
 # that librcl.so needs), so it runs without LD_LIBRARY_PATH. Writes nothing but OUT (and a
@@ -16,14 +18,23 @@ fail() {
     exit 1
 }
 
-if [ "$#" -ne 2 ]; then
-    echo 'usage: benchmarks/c_client/build.sh VENV OUT' >&2
+usage='usage: benchmarks/c_client/build.sh VENV OUT [get_pose_client|trivial_server]'
+if [ "$#" -ne 2 ] && [ "$#" -ne 3 ]; then
+    echo "$usage" >&2
     exit 2
 fi
+program=${3:-get_pose_client}
+case "$program" in
+    get_pose_client | trivial_server) ;;
+    *)
+        echo "build.sh: unknown PROGRAM '$program'; $usage" >&2
+        exit 2
+        ;;
+esac
 [ -d "$1" ] || fail "venv not found: $1"
 venv=$(cd "$1" && pwd -P)
 out=$2
-src=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd -P)/get_pose_client.c
+src=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd -P)/$program.c
 cc=${CC:-gcc}
 out_dir=$(dirname "$out")
 
@@ -33,20 +44,25 @@ command -v "$cc" > /dev/null 2>&1 || fail "no C compiler: '$cc' not found (set C
 [ -d "$venv/include" ] || fail "no include folder in the venv: $venv/include"
 [ -d "$venv/lib" ] || fail "no lib folder in the venv: $venv/lib"
 
-# The headers the client includes, each under VENV/include/<package>/ (the Humble+ layout).
+# The headers the two programs include, each under VENV/include/<package>/ (the Humble+
+# layout). Both programs are built with the same lists, so either builds where the other does.
 for header in rcl/rcl/rcl.h rmw/rmw/types.h rosidl_runtime_c/rosidl_runtime_c/string_functions.h \
+        rosidl_runtime_c/rosidl_runtime_c/primitives_sequence_functions.h \
         builtin_interfaces/builtin_interfaces/msg/time.h \
+        geometry_msgs/geometry_msgs/msg/pose_stamped.h geometry_msgs/geometry_msgs/msg/twist.h \
         pose_interp_interfaces/pose_interp_interfaces/srv/get_pose.h; do
     [ -f "$venv/include/$header" ] || fail "header not found: $venv/include/$header"
 done
 
-# What the client's own code calls: rcl and rcutils (errors), the GetPose C type support
+# What the programs' own code calls: rcl and rcutils (errors), the GetPose C type support
 # (ROSIDL_GET_SRV_TYPE_SUPPORT), its generated init/fini functions, the Time sequence functions
-# and rosidl_runtime_c (strings). The rest (rmw, rmw_fastrtps_cpp, geometry_msgs, std_msgs,
-# service_msgs, Fast DDS) comes in as their dependencies.
+# (client), the PoseStamped and Twist sequence functions (server) and rosidl_runtime_c (strings,
+# the uint8 sequence). The rest (rmw, rmw_fastrtps_cpp, std_msgs, service_msgs, Fast DDS) comes
+# in as their dependencies; geometry_msgs is loaded by the client too, as a dependency of
+# pose_interp_interfaces, so naming it for both changes nothing that the client loads.
 libs=(rcl rcutils
       pose_interp_interfaces__rosidl_typesupport_c pose_interp_interfaces__rosidl_generator_c
-      builtin_interfaces__rosidl_generator_c rosidl_runtime_c)
+      builtin_interfaces__rosidl_generator_c geometry_msgs__rosidl_generator_c rosidl_runtime_c)
 for lib in "${libs[@]}"; do
     [ -f "$venv/lib/lib$lib.so" ] || fail "library not found: $venv/lib/lib$lib.so"
 done
@@ -82,7 +98,7 @@ for dir in "$venv"/lib/python3*/site-packages/ros_*.libs; do
     fi
 done
 
-log=$(mktemp "${TMPDIR:-/tmp}/get_pose_client_build.XXXXXX")
+log=$(mktemp "${TMPDIR:-/tmp}/${program}_build.XXXXXX")
 trap 'rm -f "$log"' EXIT
 if ! "$cc" -std=c11 -D_POSIX_C_SOURCE=200809L -O2 -Wall -Wextra -o "$out" "$src" \
         "${includes[@]}" -L "$venv/lib" "${rpaths[@]}" "${libs[@]/#/-l}" \
