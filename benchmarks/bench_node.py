@@ -5,15 +5,21 @@ Run: ``.venv/bin/python benchmarks/bench_node.py`` (LOCALHOST discovery; without
 ``$ROS_DOMAIN_ID`` it claims a free id the way ``make bench`` and the tests do, through
 tools/ros_env.py). Prints, in one run:
 
-- ``get_pose`` with 1 stamp: p50 / p99 over many calls after a warm-up (targets p50 <= 0.5 ms,
-  p99 <= 2 ms), beside two anchors in a separate process measured in the same run, interleaved
-  in blocks: a trivial ``std_srvs/Trigger`` and a trivial GetPose (a constant pose);
-- ``get_pose`` with 1000 stamps in one call;
+- ``get_pose`` with 1 stamp: p50 / p90 / p99 over many calls after a warm-up (targets p50 <=
+  0.5 ms, p99 <= 2 ms), beside anchors in a separate process, all called in turn, call by call:
+  a trivial ``std_srvs/Trigger`` and a trivial GetPose (a constant pose), through the usual
+  executor-loop client; the node and the trivial GetPose also through ``call_direct``;
+- ``get_pose`` with 1000 stamps in one call, beside the trivial GetPose;
+- the same calls from a C client on rcl (``c_client/``, built into a temporary folder; skipped
+  with the reason when it cannot be built), to the node, to the trivial rclpy GetPose and to a
+  trivial GetPose server in C: what the node costs without a Python client, and the transport's
+  floor;
+- the node's own handling time and rclpy's message conversions around it (in-process);
 - samples published at 1 kHz on one source: how many the node holds (diagnostics) and its drops;
 - the time from SIGINT to the node's exit.
 
-The client waits with an ``executor.spin_once`` loop (rclpy 7.1.6's
-``spin_until_future_complete`` is slow, see ``../shared/ROS_ON_PIP.md``).
+The Python client waits with an ``executor.spin_once`` loop (rclpy 7.1.6's
+``spin_until_future_complete`` is slow, see ``../shared/ROS_ON_PIP.md``) or with ``call_direct``.
 """
 
 from __future__ import annotations
@@ -118,25 +124,35 @@ def percentiles_ms(samples_s) -> tuple[float, float]:
     return float(np.percentile(a, 50)), float(np.percentile(a, 99))
 
 
-def time_calls(executor, client, make_request, calls: int) -> list[float]:
-    from pose_interp.ros.client import call
-    out = []
-    for _ in range(calls):
-        request = make_request()
-        start = time.perf_counter()
+def time_call(executor, client, request, direct: bool = False) -> float:
+    """
+    One call's round trip (s); the request is built before the clock starts.
+
+    ``direct``: wait with ``call_direct`` (on the client alone) instead of an executor loop.
+    """
+    from pose_interp.ros.client import call, call_direct
+    start = time.perf_counter()
+    if direct:
+        response = call_direct(client, request, timeout_s=10.0)
+    else:
         response = call(executor, client, request, timeout_s=10.0)
-        out.append(time.perf_counter() - start)
-        if hasattr(response, 'success') and not response.success:
-            raise RuntimeError(f'{client.srv_name} failed: {response.message}')
-    return out
+    elapsed = time.perf_counter() - start
+    if hasattr(response, 'success') and not response.success:
+        raise RuntimeError(f'{client.srv_name} failed: {response.message}')
+    return elapsed
+
+
+def time_calls(executor, client, make_request, calls: int) -> list[float]:
+    return [time_call(executor, client, make_request()) for _ in range(calls)]
 
 
 def node_side_ms(t_ns, p, q, stamps_1000) -> tuple[float, float, float]:
     """
-    The node's own handling time of get_pose (in-process, no transport).
+    The node's own handling time of get_pose (in-process, no transport), in ms.
 
-    Also the cost of turning a 1000-pose response from bytes into Python messages (what a
-    Python client pays).
+    Also, for the 1000-stamp call, rclpy's message conversions around it: the request from bytes
+    to Python and the response back (in the node), and the response from bytes to Python
+    messages (what a Python client pays).
     """
     from pose_interp_interfaces.srv import GetPose
     import rclpy
@@ -172,18 +188,109 @@ def node_side_ms(t_ns, p, q, stamps_1000) -> tuple[float, float, float]:
             start = time.perf_counter()
             response = node._on_get_pose(many, GetPose.Response())
             times_many.append(time.perf_counter() - start)
+        raw_request = serialize_message(many)
         raw = serialize_message(response)
-        times_de = []
-        for _ in range(10):
-            start = time.perf_counter()
-            deserialize_message(raw, GetPose.Response)
-            times_de.append(time.perf_counter() - start)
         del conv
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
-    return (float(np.median(times_1)) * 1e3, float(np.median(times_many)) * 1e3,
-            float(np.median(times_de)) * 1e3)
+
+    def median_ms(work, repeats=10):
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            work()
+            times.append(time.perf_counter() - start)
+        return float(np.median(times)) * 1e3
+    return {
+        'one': float(np.median(times_1)) * 1e3,
+        'many': float(np.median(times_many)) * 1e3,
+        # what rclpy does in the node around the handling of a 1000-stamp call
+        'request_in': median_ms(lambda: deserialize_message(raw_request, GetPose.Request)),
+        'response_out': median_ms(lambda: serialize_message(response)),
+        # what a Python client then pays to read the answer
+        'response_in': median_ms(lambda: deserialize_message(raw, GetPose.Response)),
+    }
+
+
+C_DIR = Path(__file__).resolve().parent / 'c_client'
+C_ROUNDS = 2
+C_ONE = (300, 2000)      # warm-up, timed calls with 1 stamp
+C_MANY = (20, 100)       # with BATCH_STAMPS stamps
+
+
+def build_c_programs(out_dir: Path) -> tuple[dict[str, Path], list[str]]:
+    """Build the C client (and the C trivial server, when its source is there) into out_dir."""
+    built, notes = {}, []
+    for program in ('get_pose_client', 'trivial_server'):
+        if not (C_DIR / f'{program}.c').exists():
+            continue
+        out = out_dir / program
+        run = subprocess.run(['bash', str(C_DIR / 'build.sh'), sys.prefix, str(out), program],
+                             capture_output=True, text=True, timeout=120)
+        if run.returncode == 0:
+            built[program] = out
+        else:
+            notes.append(f'{program} not built: {run.stderr.strip().splitlines()[-1:]}')
+    return built, notes
+
+
+def run_c_client(exe: Path, service: str, lo: int, hi: int, stamps: int,
+                 calls: tuple[int, int]) -> dict[str, float] | str:
+    """The C client's figures (``p50_ms`` ...), or the reason it gave none."""
+    cmd = ['timeout', '-k', '5', '120', str(exe), service, 'bench', str(lo), str(hi),
+           str(stamps), str(calls[0]), str(calls[1])]
+    run = subprocess.run(cmd, capture_output=True, text=True)
+    if run.returncode != 0:
+        return f'exit {run.returncode}: {run.stderr.strip().splitlines()[-1:]}'
+    fields = dict(kv.split('=') for kv in run.stdout.split())
+    out = {k: float(v) for k, v in fields.items()}
+    if out['ok_statuses'] != out['calls'] * out['stamps']:
+        return f'only {out["ok_statuses"]:.0f} OK statuses of {out["calls"] * out["stamps"]:.0f}'
+    return out
+
+
+C_TRIVIAL_SERVICE = '/bench_c_trivial/get_pose'
+
+
+def start_c_server(built: dict[str, Path]) -> subprocess.Popen | None:
+    """The trivial GetPose server in C, when it was built."""
+    if 'trivial_server' not in built:
+        return None
+    return subprocess.Popen(['timeout', '-k', '5', str(PROCESS_TIMEOUT_S),
+                             str(built['trivial_server']), C_TRIVIAL_SERVICE],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def c_client_table(built: dict[str, Path], with_c_server: bool, lo: int, hi: int) -> list[str]:
+    """
+    get_pose from the C client (no Python on the client side), in rounds.
+
+    Beside the same calls to the trivial rclpy GetPose and, when built, to the trivial GetPose
+    server in C (the transport's floor); in rounds so that all see about the same load.
+    """
+    targets = [('node', '/pose_interp/get_pose'), ('trivial rclpy', '/bench_trivial/get_pose')]
+    if with_c_server:
+        targets.append(('trivial C server', C_TRIVIAL_SERVICE))
+    rows: dict[tuple[str, int], list] = {}
+    for _ in range(C_ROUNDS):
+        for name, service in targets:
+            for stamps, calls in ((1, C_ONE), (BATCH_STAMPS, C_MANY)):
+                rows.setdefault((name, stamps), []).append(
+                    run_c_client(built['get_pose_client'], service, lo, hi, stamps, calls))
+    lines = [f'  C client on rcl, {C_ROUNDS} rounds (p50 / p99 ms per round; '
+             f'{C_ONE[1]} calls of 1 stamp, {C_MANY[1]} of {BATCH_STAMPS}):']
+    for (name, stamps), results in rows.items():
+        text = ', '.join(r if isinstance(r, str) else f'{r["p50_ms"]:.3f} / {r["p99_ms"]:.3f}'
+                         for r in results)
+        lines.append(f'    {name:18s} {stamps:5d} stamp{"s" if stamps > 1 else " "}  {text}')
+    node_one = rows[('node', 1)]
+    if all(isinstance(r, dict) for r in node_one):
+        met = all(r['p50_ms'] <= TARGET_P50_MS and r['p99_ms'] <= TARGET_P99_MS
+                  for r in node_one)
+        lines.append(f'    targets p50 <= {TARGET_P50_MS} ms, p99 <= {TARGET_P99_MS} ms from '
+                     f'the C client, every round: {"met" if met else "NOT met"}')
+    return lines
 
 
 def stop(proc: subprocess.Popen) -> float:
@@ -229,6 +336,8 @@ def main() -> int:
     trig_proc = subprocess.Popen(['timeout', '-k', '5', str(PROCESS_TIMEOUT_S), sys.executable,
                                   __file__, '--serve-trigger'], env=env,
                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    built, c_notes = build_c_programs(Path(tempfile.mkdtemp(prefix='bench_node_c_')))
+    c_server = start_c_server(built)
     rclpy.init()
     node = rclpy.create_node('bench_node_client')
     executor = SingleThreadedExecutor()
@@ -240,6 +349,10 @@ def main() -> int:
         wait_for(executor, trigger.service_is_ready, 30.0, 'the trivial Trigger service')
         trivial_pose = node.create_client(GetPose, '/bench_trivial/get_pose')
         wait_for(executor, trivial_pose.service_is_ready, 30.0, 'the trivial GetPose service')
+        c_pose = None
+        if c_server is not None:
+            c_pose = node.create_client(GetPose, C_TRIVIAL_SERVICE)
+            wait_for(executor, c_pose.service_is_ready, 30.0, 'the trivial C GetPose server')
 
         # the node's own Trigger service (reset), before there is data to clear
         time_calls(executor, client.reset_client, Trigger.Request, WARMUP_CALLS)
@@ -282,17 +395,34 @@ def main() -> int:
             request.stamps = batch_stamps
             return request
 
-        time_calls(executor, client.get_pose_client, one_stamp, WARMUP_CALLS)
-        time_calls(executor, trigger, trigger_request, WARMUP_CALLS)
-        # interleave the two in blocks so that both see the same machine load
-        time_calls(executor, trivial_pose, one_stamp, WARMUP_CALLS)
-        pose_s, trig_s, trivial_s = [], [], []
-        block = 250
-        for _ in range(max(1, args.calls // block)):
-            pose_s += time_calls(executor, client.get_pose_client, one_stamp, block)
-            trig_s += time_calls(executor, trigger, trigger_request, block)
-            trivial_s += time_calls(executor, trivial_pose, one_stamp, block)
-        batch_s = time_calls(executor, client.get_pose_client, batch, BATCH_CALLS)
+        # Every configuration is called in turn, call by call, so that all see the same machine
+        # load (this VM's latency drifts by tens of percent within a minute).
+        rotation = [
+            ('node', client.get_pose_client, one_stamp, False),
+            ('trivial', trivial_pose, one_stamp, False),
+            ('trigger', trigger, trigger_request, False),
+            ('node_direct', client.get_pose_client, one_stamp, True),
+            ('trivial_direct', trivial_pose, one_stamp, True),
+        ]
+        if c_pose is not None:  # what the Python client alone costs
+            rotation.append(('c_server_direct', c_pose, one_stamp, True))
+        timed = {name: [] for name, *_ in rotation}
+        for i in range(WARMUP_CALLS + args.calls):
+            for name, service, make_request, direct in rotation:
+                elapsed = time_call(executor, service, make_request(), direct)
+                if i >= WARMUP_CALLS:
+                    timed[name].append(elapsed)
+        pose_s, trivial_s = timed['node'], timed['trivial']
+        batch_s, trivial_batch_s, c_batch_s = [], [], []
+        for _ in range(BATCH_CALLS):
+            batch_s.append(time_call(executor, client.get_pose_client, batch()))
+            trivial_batch_s.append(time_call(executor, trivial_pose, batch()))
+            if c_pose is not None:
+                c_batch_s.append(time_call(executor, c_pose, batch()))
+
+        c_lines = (c_client_table(built, c_server is not None, lo, hi)
+                   if 'get_pose_client' in built else [])
+        c_lines += [f'  ({note})' for note in c_notes]
 
         # 1 kHz samples on one source, paced
         fast_pub = node.create_publisher(PoseStamped, '/bench/fast',
@@ -335,28 +465,47 @@ def main() -> int:
         rclpy.try_shutdown()
         stop_s = stop(node_proc)
         stop(trig_proc)
+        if c_server is not None:
+            stop(c_server)
         err = node_proc.stderr.read().decode(errors='replace') if node_proc.stderr else ''
-    side_1, side_many, deser = node_side_ms(t_ns, p, q, batch_stamps)
+    side = node_side_ms(t_ns, p, q, batch_stamps)
     p50, p99 = percentiles_ms(pose_s)
-    t50, t99 = percentiles_ms(trig_s)
+    c50, _ = percentiles_ms(trivial_s)
     b50, b99 = percentiles_ms(batch_s)
-    print(f'pose_interp node benchmark ({len(pose_s)} timed calls after {WARMUP_CALLS} warm-up, '
-          'two processes, LOCALHOST)')
-    print(f'  get_pose, 1 stamp        p50 {p50:.3f} ms  p99 {p99:.3f} ms   '
-          f'(targets p50 <= {TARGET_P50_MS} ms, p99 <= {TARGET_P99_MS} ms: '
-          f'{"met" if p50 <= TARGET_P50_MS and p99 <= TARGET_P99_MS else "NOT met"})')
-    print(f'  std_srvs/Trigger (anchor) p50 {t50:.3f} ms  p99 {t99:.3f} ms   '
-          f'(get_pose / Trigger p50: {p50 / t50:.2f}x)')
-    c50, c99 = percentiles_ms(trivial_s)
-    print(f'  trivial GetPose (anchor)  p50 {c50:.3f} ms  p99 {c99:.3f} ms   '
-          f'(constant pose, same interface; node / trivial p50: {p50 / c50:.2f}x)')
+    print(f'pose_interp node benchmark ({len(pose_s)} timed calls of each kind after '
+          f'{WARMUP_CALLS} warm-up, taken in turn; two processes, LOCALHOST)')
+    print('  1 stamp per call (ms)                p50     p90     p99   vs trivial GetPose p50')
+    labels = {
+        'node': 'get_pose, executor-loop client',
+        'trivial': 'trivial GetPose (anchor), same',
+        'trigger': 'std_srvs/Trigger (anchor), same',
+        'node_direct': 'get_pose, call_direct client',
+        'trivial_direct': 'trivial GetPose, call_direct',
+        'c_server_direct': 'trivial C server, call_direct',
+    }
+    for name, label in labels.items():
+        if name not in timed:
+            continue
+        a = np.asarray(timed[name]) * 1e3
+        k50, k90, k99 = (float(np.percentile(a, x)) for x in (50, 90, 99))
+        print(f'  {label:34s} {k50:6.3f}  {k90:6.3f}  {k99:6.3f}   {k50 / c50:.2f}x')
     r50, r99 = percentiles_ms(reset_s)
-    print(f'  node reset (its own Trigger) p50 {r50:.3f} ms  p99 {r99:.3f} ms')
-    print(f'  get_pose, {BATCH_STAMPS} stamps     p50 {b50:.3f} ms  p99 {b99:.3f} ms   '
-          '(target well under 10 ms)')
-    print(f'  node-side handling (in-process, no transport): 1 stamp {side_1:.3f} ms, '
-          f'{BATCH_STAMPS} stamps {side_many:.3f} ms; a Python client turning the '
-          f'{BATCH_STAMPS}-pose answer into messages: {deser:.3f} ms')
+    print(f'  node reset (its own Trigger)       {r50:6.3f}           {r99:6.3f}')
+    met = p50 <= TARGET_P50_MS and p99 <= TARGET_P99_MS
+    print(f'  targets p50 <= {TARGET_P50_MS} ms, p99 <= {TARGET_P99_MS} ms with the Python '
+          f'executor-loop client: {"met" if met else "NOT met"}')
+    tb50, tb99 = percentiles_ms(trivial_batch_s)
+    print(f'  {BATCH_STAMPS} stamps per call, Python client: get_pose p50 {b50:.2f} ms  p99 '
+          f'{b99:.2f} ms; trivial GetPose p50 {tb50:.2f} ms  p99 {tb99:.2f} ms'
+          + (f'; trivial C server p50 {percentiles_ms(c_batch_s)[0]:.2f} ms' if c_batch_s else '')
+          + ' (target well under 10 ms)')
+    for line in c_lines:
+        print(line)
+    print(f'  node-side handling (in-process, no transport): 1 stamp {side["one"]:.3f} ms, '
+          f'{BATCH_STAMPS} stamps {side["many"]:.3f} ms')
+    print(f'  rclpy message conversion for {BATCH_STAMPS} stamps: in the node, request '
+          f'{side["request_in"]:.2f} ms + response {side["response_out"]:.2f} ms; in a Python '
+          f'client, response {side["response_in"]:.2f} ms')
     print(f'  {FAST_SAMPLES} samples at {FAST_RATE_HZ:.0f} Hz (published in {publish_s:.2f} s): '
           f'node holds {held}, drops {dropped} ({"no loss" if held == FAST_SAMPLES else "LOSS"})')
     print(f'  SIGINT to exit: {stop_s:.3f} s, exit code {node_proc.returncode}'

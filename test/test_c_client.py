@@ -25,8 +25,13 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from pose_interp.ros import conversions as conv  # noqa: E402
 from pose_interp.ros.client import PoseInterpClient, wait_for  # noqa: E402
 
-from helpers import client_node, helix_samples, start_node_process, stop_process  # noqa: E402
-from helpers import wait_until_held  # noqa: E402
+from helpers import (  # noqa: E402
+    client_node,
+    helix_samples,
+    start_node_process,
+    stop_process,
+    wait_until_held,
+)
 
 C_DIR = Path(__file__).resolve().parents[1] / 'benchmarks' / 'c_client'
 PARAMS = """pose_interp:

@@ -136,6 +136,8 @@ class SourceState:
         self._derived: dict[str, tuple[int, Any]] = {}  # method -> (version, spline)
         self._version = 0
         self._last_t_ns: int | None = None
+        # (config, stamp): no trim is due until the newest sample passes stamp (under config)
+        self._trim_due: tuple[SourceConfig, int] | None = None
 
     # ----------------------------------------------------------------------------------------
     # Input
@@ -240,6 +242,7 @@ class SourceState:
         self._drop_spline()
         self._derived.clear()
         self._last_t_ns = None
+        self._trim_due = None
         self._version += 1
         self.clears += 1
         self.core_error = ''
@@ -288,6 +291,12 @@ class SourceState:
     # Spline upkeep
 
     def _trim(self) -> None:
+        # Every query comes here first: the common answer (nothing to trim yet) is decided on
+        # plain ints, without touching the arrays.
+        due = self._trim_due
+        newest = self._last_t_ns
+        if newest is None or (due is not None and due[0] is self.config and newest <= due[1]):
+            return
         n = len(self._t)
         if n < 2:
             return
@@ -295,8 +304,11 @@ class SourceState:
         window_ns = self.config.window_ns
         slack_ns = int(window_ns * TRIM_SLACK_FRACTION)
         newest = int(t[-1])
-        if int(t[0]) >= newest - window_ns - slack_ns:
+        oldest = int(t[0])
+        if oldest >= newest - window_ns - slack_ns:
+            self._trim_due = (self.config, oldest + window_ns + slack_ns)
             return
+        self._trim_due = None
         cut = int(np.searchsorted(t, newest - window_ns, side='left'))
         cut = min(cut, n - MIN_SPLINE_SAMPLES)
         if cut <= 0:
