@@ -24,6 +24,7 @@ import array
 from collections import Counter, deque
 from dataclasses import replace
 import functools
+import gc
 import sys
 import threading
 import time
@@ -744,6 +745,10 @@ def main(args=None) -> int:
             service_executor.add_node(service_node)
         thread = threading.Thread(target=_spin_services, args=(service_executor,),
                                   name='pose_interp_services', daemon=True)
+        # Everything made so far (imported modules, the node) lives as long as the process:
+        # frozen, the collector's full passes skip it. Without this, a full pass over the ~60k
+        # start-up objects took 10-20 ms, inside whichever service call triggered it.
+        gc.freeze()
         thread.start()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
