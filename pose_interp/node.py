@@ -724,7 +724,7 @@ def _spin_services(spinner) -> None:
 def main(args=None) -> int:
     """Run the node until SIGINT/SIGTERM; exit code 1 with one line for a bad configuration."""
     rclpy.init(args=args)
-    node = service_node = service_executor = thread = None
+    node = service_node = service_spinner = thread = None
     code = 0
     try:
         node = PoseInterpNode(own_services=False)
@@ -737,17 +737,18 @@ def main(args=None) -> int:
         node.serve_on(service_node)
         if service_loop.available():
             # measured ~0.1 ms a call less than an executor (see pose_interp/ros/service_loop.py)
-            service_executor = service_loop.ServiceLoop(
+            service_spinner = service_loop.ServiceLoop(
                 service_node, on_error=lambda name, err: node.get_logger().error(
                     f'{name}: {err!r}'))
         else:  # pragma: no cover - an rclpy without the wait-set binding
-            service_executor = SingleThreadedExecutor()
-            service_executor.add_node(service_node)
-        thread = threading.Thread(target=_spin_services, args=(service_executor,),
+            service_spinner = SingleThreadedExecutor()
+            service_spinner.add_node(service_node)
+        thread = threading.Thread(target=_spin_services, args=(service_spinner,),
                                   name='pose_interp_services', daemon=True)
         # Everything made so far (imported modules, the node) lives as long as the process:
-        # frozen, the collector's full passes skip it. Without this, a full pass over the ~60k
-        # start-up objects took 10-20 ms, inside whichever service call triggered it.
+        # frozen, the collector's full passes skip it. Without this, full passes over the ~60k
+        # start-up objects took up to 140 ms (measured), inside whichever service call
+        # triggered them.
         gc.freeze()
         thread.start()
         rclpy.spin(node)
@@ -763,8 +764,8 @@ def main(args=None) -> int:
             raise
     finally:
         # stop and join the service thread before the shutdown (an occasional abort otherwise)
-        if service_executor is not None:
-            service_executor.shutdown(timeout_sec=1.0)
+        if service_spinner is not None:
+            service_spinner.shutdown(timeout_sec=1.0)
         if thread is not None:
             thread.join(timeout=1.0)
         if service_node is not None:

@@ -64,7 +64,7 @@ def call_direct(client, request, timeout_s: float = 10.0):
 
     rclpy's executor rebuilds a wait set from every entity of its nodes and runs a task per
     callback on each spin; waiting on a wait set that holds only this client measured about
-    0.1 ms less per one-stamp get_pose (benchmarks/bench_node.py). The price: the node's other
+    0.05 ms less per one-stamp get_pose (benchmarks/bench_node.py). The price: the node's other
     callbacks (subscriptions, timers) do not run while it waits (they run at the caller's next
     spin), and no other thread may spin the executor of the client's node meanwhile. Answers to
     this client's other pending requests (``call_async``) are handed to their futures.
