@@ -31,11 +31,8 @@
 
 #include <builtin_interfaces/msg/time.h>
 #include <pose_interp_interfaces/srv/get_pose.h>
-#include <rcl/discovery_options.h>
-#include <rcl/error_handling.h>
 #include <rcl/graph.h>
 #include <rcl/rcl.h>
-#include <rmw/types.h>
 #include <rosidl_runtime_c/string_functions.h>
 
 #define PROG "get_pose_client"
@@ -54,6 +51,8 @@ enum exit_code
   EXIT_TIMEOUT = 3,
   EXIT_MISMATCH = 4,
 };
+
+#include "bench_rcl.h"
 
 static const char USAGE[] =
   "usage: " PROG " SERVICE SOURCE T_START_NS T_END_NS STAMPS WARMUP CALLS [SEED]\n";
@@ -91,22 +90,6 @@ static bool parse_count(const char * text, size_t * out)
     return false;
   }
   *out = (size_t)value;
-  return true;
-}
-
-static bool parse_uint64(const char * text, uint64_t * out)
-{
-  char * end = NULL;
-  errno = 0;
-  /* strtoull accepts a sign and wraps a negative number around; refuse it instead */
-  if (text[0] == '-' || text[0] == '+') {
-    return false;
-  }
-  unsigned long long value = strtoull(text, &end, 10);
-  if (errno != 0 || end == text || *end != '\0') {
-    return false;
-  }
-  *out = (uint64_t)value;
   return true;
 }
 
@@ -225,48 +208,6 @@ static double percentile_nearest_rank(const double * sorted, size_t n, unsigned 
 }
 
 /* ---- rcl ---- */
-
-static int rcl_failed(const char * what)
-{
-  fprintf(stderr, PROG ": %s failed: %s\n", what, rcl_get_error_string().str);
-  rcl_reset_error();
-  return EXIT_RCL;
-}
-
-/* Prints what rcl_init took from the environment; fails if it is not ROS_DOMAIN_ID. */
-static int report_domain(rcl_context_t * context)
-{
-  size_t domain_id = 0;
-  if (rcl_context_get_domain_id(context, &domain_id) != RCL_RET_OK) {
-    return rcl_failed("rcl_context_get_domain_id");
-  }
-  const rmw_context_t * rmw_context = rcl_context_get_rmw_context(context);
-  const char * range = "?";
-  const char * rmw = "?";
-  if (rmw_context != NULL) {
-    rmw = rmw_context->implementation_identifier;
-    const char * name = rcl_automatic_discovery_range_to_string(
-      rmw_context->options.discovery_options.automatic_discovery_range);
-    if (name != NULL) {
-      range = name;
-    }
-  }
-  const char * env_domain = getenv("ROS_DOMAIN_ID");
-  const char * env_range = getenv("ROS_AUTOMATIC_DISCOVERY_RANGE");
-  fprintf(stderr, PROG ": rcl domain id %zu (ROS_DOMAIN_ID=%s), discovery range %s "
-    "(ROS_AUTOMATIC_DISCOVERY_RANGE=%s), rmw %s\n", domain_id,
-    env_domain ? env_domain : "<unset>", range, env_range ? env_range : "<unset>",
-    rmw);
-  int64_t wanted = 0;
-  if (env_domain != NULL && env_domain[0] != '\0' && parse_int64(env_domain, &wanted) &&
-    (wanted < 0 || (uint64_t)wanted != domain_id))
-  {
-    fprintf(stderr, PROG ": rcl uses domain id %zu, not ROS_DOMAIN_ID=%s\n", domain_id,
-      env_domain);
-    return EXIT_RCL;
-  }
-  return EXIT_OK;
-}
 
 static int wait_for_service(rcl_node_t * node, rcl_client_t * client, const char * service)
 {
@@ -447,51 +388,20 @@ int main(int argc, char ** argv)
     return EXIT_RCL;
   }
 
-  int rc = EXIT_RCL;
-  rcl_allocator_t allocator = rcl_get_default_allocator();
-  rcl_init_options_t init_options = rcl_get_zero_initialized_init_options();
-  rcl_context_t context = rcl_get_zero_initialized_context();
-  rcl_node_t node = rcl_get_zero_initialized_node();
+  bench_rcl_t b;
   rcl_client_t client = rcl_get_zero_initialized_client();
   rcl_wait_set_t wait_set = rcl_get_zero_initialized_wait_set();
-  bool have_options = false, have_context = false, have_node = false, have_client = false;
-  bool have_wait_set = false;
-
-  if (rcl_init_options_init(&init_options, allocator) != RCL_RET_OK) {
-    rc = rcl_failed("rcl_init_options_init");
-    goto cleanup;
-  }
-  have_options = true;
-  /* no argv: our positional arguments are not ROS arguments; the domain id and discovery
-   * range are left at their defaults so that rcl_init reads them from the environment */
-  if (rcl_init(0, NULL, &init_options, &context) != RCL_RET_OK) {
-    rc = rcl_failed("rcl_init");
-    goto cleanup;
-  }
-  have_context = true;
-  rc = report_domain(&context);
+  bool have_client = false, have_wait_set = false;
+  int rc = bench_rcl_start(&b, NODE_NAME);
   if (rc != EXIT_OK) {
     goto cleanup;
   }
-
-  rcl_node_options_t node_options = rcl_node_get_default_options();
-  /* logging is not configured here, so no /rosout publisher either */
-  node_options.enable_rosout = false;
-  if (rcl_node_init(&node, NODE_NAME, "", &context, &node_options) != RCL_RET_OK) {
-    rc = rcl_failed("rcl_node_init");
-    goto cleanup;
-  }
-  have_node = true;
-  /* rcl_node_init keeps a copy */
-  if (rcl_node_options_fini(&node_options) != RCL_RET_OK) {
-    rc = rcl_failed("rcl_node_options_fini");
-    goto cleanup;
-  }
+  rc = EXIT_RCL;
 
   rcl_client_options_t client_options = rcl_client_get_default_options();
   const rosidl_service_type_support_t * type_support =
     ROSIDL_GET_SRV_TYPE_SUPPORT(pose_interp_interfaces, srv, GetPose);
-  if (rcl_client_init(&client, &node, type_support, opt.service, &client_options) !=
+  if (rcl_client_init(&client, &b.node, type_support, opt.service, &client_options) !=
     RCL_RET_OK)
   {
     rc = rcl_failed("rcl_client_init");
@@ -499,13 +409,15 @@ int main(int argc, char ** argv)
   }
   have_client = true;
 
-  if (rcl_wait_set_init(&wait_set, 0, 0, 0, 1, 0, 0, &context, allocator) != RCL_RET_OK) {
+  if (rcl_wait_set_init(&wait_set, 0, 0, 0, 1, 0, 0, &b.context, b.allocator) !=
+    RCL_RET_OK)
+  {
     rc = rcl_failed("rcl_wait_set_init");
     goto cleanup;
   }
   have_wait_set = true;
 
-  rc = wait_for_service(&node, &client, opt.service);
+  rc = wait_for_service(&b.node, &client, opt.service);
   if (rc != EXIT_OK) {
     goto cleanup;
   }
@@ -520,23 +432,10 @@ cleanup:
   if (have_wait_set && rcl_wait_set_fini(&wait_set) != RCL_RET_OK && rc == EXIT_OK) {
     rc = rcl_failed("rcl_wait_set_fini");
   }
-  if (have_client && rcl_client_fini(&client, &node) != RCL_RET_OK && rc == EXIT_OK) {
+  if (have_client && rcl_client_fini(&client, &b.node) != RCL_RET_OK && rc == EXIT_OK) {
     rc = rcl_failed("rcl_client_fini");
   }
-  if (have_node && rcl_node_fini(&node) != RCL_RET_OK && rc == EXIT_OK) {
-    rc = rcl_failed("rcl_node_fini");
-  }
-  if (have_context) {
-    if (rcl_shutdown(&context) != RCL_RET_OK && rc == EXIT_OK) {
-      rc = rcl_failed("rcl_shutdown");
-    }
-    if (rcl_context_fini(&context) != RCL_RET_OK && rc == EXIT_OK) {
-      rc = rcl_failed("rcl_context_fini");
-    }
-  }
-  if (have_options && rcl_init_options_fini(&init_options) != RCL_RET_OK && rc == EXIT_OK) {
-    rc = rcl_failed("rcl_init_options_fini");
-  }
+  rc = bench_rcl_finish(&b, rc);
   free(elapsed_ms);
   return rc;
 }

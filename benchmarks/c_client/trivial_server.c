@@ -34,10 +34,7 @@
 #include <geometry_msgs/msg/pose_stamped.h>
 #include <geometry_msgs/msg/twist.h>
 #include <pose_interp_interfaces/srv/get_pose.h>
-#include <rcl/discovery_options.h>
-#include <rcl/error_handling.h>
 #include <rcl/rcl.h>
-#include <rmw/types.h>
 #include <rosidl_runtime_c/primitives_sequence_functions.h>
 #include <rosidl_runtime_c/string_functions.h>
 
@@ -53,6 +50,8 @@ enum exit_code
   EXIT_RCL = 1,
   EXIT_USAGE = 2,
 };
+
+#include "bench_rcl.h"
 
 static const char USAGE[] = "usage: " PROG " SERVICE\n";
 
@@ -72,68 +71,6 @@ static bool install_stop_handlers(void)
   action.sa_handler = on_stop_signal;
   sigemptyset(&action.sa_mask);
   return sigaction(SIGINT, &action, NULL) == 0 && sigaction(SIGTERM, &action, NULL) == 0;
-}
-
-/* ---- rcl ---- */
-
-static int rcl_failed(const char * what)
-{
-  fprintf(stderr, PROG ": %s failed: %s\n", what, rcl_get_error_string().str);
-  rcl_reset_error();
-  return EXIT_RCL;
-}
-
-static bool parse_domain_id(const char * text, size_t * out)
-{
-  char * end = NULL;
-  errno = 0;
-  if (text[0] == '-' || text[0] == '+') {
-    return false;
-  }
-  unsigned long long value = strtoull(text, &end, 10);
-  if (errno != 0 || end == text || *end != '\0') {
-    return false;
-  }
-  *out = (size_t)value;
-  return true;
-}
-
-/*
- * Prints, in the same words as get_pose_client, what rcl_init took from the environment; fails
- * when the domain id is not the one ROS_DOMAIN_ID names (a client there would never find us).
- */
-static int report_domain(rcl_context_t * context)
-{
-  size_t domain_id = 0;
-  if (rcl_context_get_domain_id(context, &domain_id) != RCL_RET_OK) {
-    return rcl_failed("rcl_context_get_domain_id");
-  }
-  const rmw_context_t * rmw_context = rcl_context_get_rmw_context(context);
-  const char * range = "?";
-  const char * rmw = "?";
-  if (rmw_context != NULL) {
-    rmw = rmw_context->implementation_identifier;
-    const char * name = rcl_automatic_discovery_range_to_string(
-      rmw_context->options.discovery_options.automatic_discovery_range);
-    if (name != NULL) {
-      range = name;
-    }
-  }
-  const char * env_domain = getenv("ROS_DOMAIN_ID");
-  const char * env_range = getenv("ROS_AUTOMATIC_DISCOVERY_RANGE");
-  fprintf(stderr, PROG ": rcl domain id %zu (ROS_DOMAIN_ID=%s), discovery range %s "
-    "(ROS_AUTOMATIC_DISCOVERY_RANGE=%s), rmw %s\n", domain_id,
-    env_domain ? env_domain : "<unset>", range, env_range ? env_range : "<unset>",
-    rmw);
-  size_t wanted = 0;
-  if (env_domain != NULL && env_domain[0] != '\0' &&
-    (!parse_domain_id(env_domain, &wanted) || wanted != domain_id))
-  {
-    fprintf(stderr, PROG ": rcl uses domain id %zu, not ROS_DOMAIN_ID=%s\n", domain_id,
-      env_domain);
-    return EXIT_RCL;
-  }
-  return EXIT_OK;
 }
 
 /* ---- the response ---- */
@@ -296,53 +233,21 @@ int main(int argc, char ** argv)
     return EXIT_RCL;
   }
 
-  int rc = EXIT_RCL;
-  rcl_allocator_t allocator = rcl_get_default_allocator();
-  rcl_init_options_t init_options = rcl_get_zero_initialized_init_options();
-  rcl_context_t context = rcl_get_zero_initialized_context();
-  rcl_node_t node = rcl_get_zero_initialized_node();
+  bench_rcl_t b;
   rcl_service_t service = rcl_get_zero_initialized_service();
   rcl_wait_set_t wait_set = rcl_get_zero_initialized_wait_set();
-  bool have_options = false, have_context = false, have_node = false, have_service = false;
-  bool have_wait_set = false;
-
-  if (rcl_init_options_init(&init_options, allocator) != RCL_RET_OK) {
-    rc = rcl_failed("rcl_init_options_init");
-    goto cleanup;
-  }
-  have_options = true;
-  /* no argv (SERVICE is not a ROS argument); domain id and discovery range left at their
-   * defaults, so rcl_init reads ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE */
-  if (rcl_init(0, NULL, &init_options, &context) != RCL_RET_OK) {
-    rc = rcl_failed("rcl_init");
-    goto cleanup;
-  }
-  have_context = true;
-  rc = report_domain(&context);
+  bool have_service = false, have_wait_set = false;
+  int rc = bench_rcl_start(&b, NODE_NAME);
   if (rc != EXIT_OK) {
     goto cleanup;
   }
   rc = EXIT_RCL;
 
-  rcl_node_options_t node_options = rcl_node_get_default_options();
-  /* logging is not configured here, so no /rosout publisher either */
-  node_options.enable_rosout = false;
-  if (rcl_node_init(&node, NODE_NAME, "", &context, &node_options) != RCL_RET_OK) {
-    rc = rcl_failed("rcl_node_init");
-    goto cleanup;
-  }
-  have_node = true;
-  /* rcl_node_init keeps a copy */
-  if (rcl_node_options_fini(&node_options) != RCL_RET_OK) {
-    rc = rcl_failed("rcl_node_options_fini");
-    goto cleanup;
-  }
-
   /* the default service QoS (reliable, volatile, keep last 10), as rclpy's create_service */
   rcl_service_options_t service_options = rcl_service_get_default_options();
   const rosidl_service_type_support_t * type_support =
     ROSIDL_GET_SRV_TYPE_SUPPORT(pose_interp_interfaces, srv, GetPose);
-  if (rcl_service_init(&service, &node, type_support, service_name, &service_options) !=
+  if (rcl_service_init(&service, &b.node, type_support, service_name, &service_options) !=
     RCL_RET_OK)
   {
     rc = rcl_failed("rcl_service_init");
@@ -350,7 +255,9 @@ int main(int argc, char ** argv)
   }
   have_service = true;
 
-  if (rcl_wait_set_init(&wait_set, 0, 0, 0, 0, 1, 0, &context, allocator) != RCL_RET_OK) {
+  if (rcl_wait_set_init(&wait_set, 0, 0, 0, 0, 1, 0, &b.context, b.allocator) !=
+    RCL_RET_OK)
+  {
     rc = rcl_failed("rcl_wait_set_init");
     goto cleanup;
   }
@@ -363,22 +270,9 @@ cleanup:
   if (have_wait_set && rcl_wait_set_fini(&wait_set) != RCL_RET_OK && rc == EXIT_OK) {
     rc = rcl_failed("rcl_wait_set_fini");
   }
-  if (have_service && rcl_service_fini(&service, &node) != RCL_RET_OK && rc == EXIT_OK) {
+  if (have_service && rcl_service_fini(&service, &b.node) != RCL_RET_OK && rc == EXIT_OK) {
     rc = rcl_failed("rcl_service_fini");
   }
-  if (have_node && rcl_node_fini(&node) != RCL_RET_OK && rc == EXIT_OK) {
-    rc = rcl_failed("rcl_node_fini");
-  }
-  if (have_context) {
-    if (rcl_shutdown(&context) != RCL_RET_OK && rc == EXIT_OK) {
-      rc = rcl_failed("rcl_shutdown");
-    }
-    if (rcl_context_fini(&context) != RCL_RET_OK && rc == EXIT_OK) {
-      rc = rcl_failed("rcl_context_fini");
-    }
-  }
-  if (have_options && rcl_init_options_fini(&init_options) != RCL_RET_OK && rc == EXIT_OK) {
-    rc = rcl_failed("rcl_init_options_fini");
-  }
+  rc = bench_rcl_finish(&b, rc);
   return rc;
 }
