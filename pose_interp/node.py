@@ -51,7 +51,13 @@ from pose_interp.core.errors import ConfigError, PoseInterpError
 from pose_interp.ros import conversions as conv
 from pose_interp.ros import service_loop
 from pose_interp.ros.parameters import check_runtime_change, declare_parameters
-from pose_interp.ros.qos import publisher_profile, qos_profile, tf_profile, tf_static_profile
+from pose_interp.ros.qos import (
+    publisher_profile,
+    qos_profile,
+    service_profile,
+    tf_profile,
+    tf_static_profile,
+)
 from pose_interp.ros.source import DROP_REASONS, SCALAR_PATH_MAX_STAMPS, SourceState
 
 NODE_NAME = 'pose_interp'
@@ -226,9 +232,12 @@ class PoseInterpNode(Node):
         subscription and timer. Every callback takes the node's lock.
         """
         prefix = '~' if host is self else self.get_fully_qualified_name()
-        host.create_service(GetPose, f'{prefix}/get_pose', self._on_get_pose)
-        host.create_service(GetAverage, f'{prefix}/get_average', self._on_get_average)
-        host.create_service(Trigger, f'{prefix}/reset', self._on_reset)
+        profile = service_profile()
+        host.create_service(GetPose, f'{prefix}/get_pose', self._on_get_pose,
+                            qos_profile=profile)
+        host.create_service(GetAverage, f'{prefix}/get_average', self._on_get_average,
+                            qos_profile=profile)
+        host.create_service(Trigger, f'{prefix}/reset', self._on_reset, qos_profile=profile)
 
     # ----------------------------------------------------------------------------------------
     # Set-up

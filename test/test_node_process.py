@@ -18,6 +18,7 @@ import pytest
 rclpy = pytest.importorskip('rclpy', reason='rclpy is not installed (run make setup)')
 
 from geometry_msgs.msg import PoseStamped  # noqa: E402
+from pose_interp_interfaces.srv import GetPose  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from pose_interp.core import so3  # noqa: E402
@@ -33,6 +34,7 @@ SHIPPED_YAML = REPO / 'config' / 'pose_interp.yaml'
 START_TIMEOUT_S = 20.0
 # A liveness bound, not a speed claim (the issue's 2 s is measured by benchmarks/bench_node.py).
 STOP_TIMEOUT_S = 5.0
+BURST_REQUESTS = 40
 EXPECTED_SERVICES = {
     '/pose_interp/get_pose': 'pose_interp_interfaces/srv/GetPose',
     '/pose_interp/get_average': 'pose_interp_interfaces/srv/GetAverage',
@@ -76,6 +78,30 @@ def test_starts_from_the_shipped_yaml_offers_three_services_and_stops_cleanly(ro
         code, out, err = stop(proc, sig)
     assert code == 0, err
     assert 'Traceback' not in err and 'Traceback' not in out
+
+
+def test_a_burst_of_requests_in_flight_is_answered_in_full(ros):
+    """More get_pose requests at once than rclpy's default service queue (10) holds."""
+    node, executor = ros
+    proc = start_node_process(SHIPPED_YAML)
+    try:
+        client = PoseInterpClient(node, executor)
+        client.wait_for_services(START_TIMEOUT_S)
+        requests = []
+        for k in range(BURST_REQUESTS):
+            request = GetPose.Request(source='pose')
+            request.stamps = [conv.ns_to_stamp(k + 1)]
+            requests.append(request)
+        futures = [client.get_pose_client.call_async(r) for r in requests]
+        wait_for(executor, lambda: all(f.done() for f in futures), START_TIMEOUT_S,
+                 lambda: f'{sum(f.done() for f in futures)} of {BURST_REQUESTS} answers')
+        answers = [f.result() for f in futures]
+        assert all(a.success and list(a.status) == [st.NO_DATA] for a in answers)
+        assert [a.poses[0].header.stamp.nanosec for a in answers] == list(
+            range(1, BURST_REQUESTS + 1))
+    finally:
+        code, _, err = stop(proc)
+    assert code == 0, err
 
 
 def test_a_renamed_node_offers_its_services_under_its_new_name(ros, tmp_path):

@@ -18,11 +18,13 @@ from std_srvs.srv import Trigger  # noqa: E402
 
 from pose_interp.ros import service_loop  # noqa: E402
 from pose_interp.ros.client import ServiceTimeoutError, call, call_direct, wait_for  # noqa: E402
+from pose_interp.ros.qos import service_profile  # noqa: E402
 
 from helpers import client_node  # noqa: E402
 
 DISCOVERY_TIMEOUT_S = 20.0
 JOIN_TIMEOUT_S = 5.0
+QUEUED_REQUESTS = 50
 
 
 @pytest.fixture
@@ -43,7 +45,8 @@ def server():
         response.message = f'call {len(calls)}'
         return response
 
-    node.create_service(Trigger, '/service_loop_test/trigger', answer)
+    node.create_service(Trigger, '/service_loop_test/trigger', answer,
+                        qos_profile=service_profile())
     errors = []
     loop = service_loop.ServiceLoop(node, on_error=lambda name, err: errors.append((name, err)))
     thread = threading.Thread(target=loop.spin, name='service-loop-under-test', daemon=True)
@@ -95,3 +98,17 @@ def test_call_direct_hands_other_answers_to_their_futures(server):
         wait_for(executor, earlier.done, 10.0, 'the earlier request')
         assert earlier.result().message == 'call 1'
         assert not client._pending_requests
+
+
+def test_requests_queued_together_are_all_answered_in_order(server):
+    # (more than rclpy's default service queue of 10 holds: the profile is the node's)
+    calls, _, _ = server
+    with client_node('service_loop_test_client3') as (node, executor):
+        client = node.create_client(Trigger, '/service_loop_test/trigger',
+                                    qos_profile=service_profile())
+        wait_for(executor, client.service_is_ready, DISCOVERY_TIMEOUT_S, 'the trigger service')
+        futures = [client.call_async(Trigger.Request()) for _ in range(QUEUED_REQUESTS)]
+        wait_for(executor, lambda: all(f.done() for f in futures), 10.0, 'every answer')
+        assert [f.result().message for f in futures] == [
+            f'call {k}' for k in range(1, QUEUED_REQUESTS + 1)]
+    assert len(calls) == QUEUED_REQUESTS

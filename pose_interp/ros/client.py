@@ -21,6 +21,7 @@ from std_srvs.srv import Trigger
 
 from pose_interp.core.errors import PoseInterpError
 from pose_interp.ros import conversions as conv
+from pose_interp.ros.qos import service_profile
 
 SPIN_STEP_S = 0.005
 
@@ -122,9 +123,12 @@ class PoseInterpClient:
         self.node = node
         self.executor = executor
         self.direct = direct
-        self.get_pose_client = node.create_client(GetPose, f'{node_name}/get_pose')
-        self.get_average_client = node.create_client(GetAverage, f'{node_name}/get_average')
-        self.reset_client = node.create_client(Trigger, f'{node_name}/reset')
+        profile = service_profile()  # answers to many requests in flight are not dropped
+        self.get_pose_client = node.create_client(GetPose, f'{node_name}/get_pose',
+                                                  qos_profile=profile)
+        self.get_average_client = node.create_client(GetAverage, f'{node_name}/get_average',
+                                                     qos_profile=profile)
+        self.reset_client = node.create_client(Trigger, f'{node_name}/reset', qos_profile=profile)
 
     def wait_for_services(self, timeout_s: float = 10.0) -> None:
         """Spin until the three services are available."""

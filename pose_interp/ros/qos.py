@@ -11,6 +11,11 @@ TF_DEPTH = 100
 TF_STATIC_DEPTH = 100
 # Outputs (poses, twists, /diagnostics): keep-last depth.
 PUBLISHER_DEPTH = 10
+# The services' request queue. rclpy's default for services keeps 10: an 11th request that
+# arrives before the first is taken (a burst from several cameras' clients) is dropped by DDS
+# and its client waits for ever (measured: 20 requests sent at once, 10 answered, with an
+# executor as with the node's loop).
+SERVICE_DEPTH = 100
 
 _RELIABILITY = {
     'reliable': ReliabilityPolicy.RELIABLE,
@@ -55,4 +60,9 @@ def tf_static_profile() -> QoSProfile:
 
 def publisher_profile(depth: int = PUBLISHER_DEPTH) -> QoSProfile:
     """Outputs: reliable, volatile, keep-last ``depth``."""
+    return qos_profile('reliable', depth)
+
+
+def service_profile(depth: int = SERVICE_DEPTH) -> QoSProfile:
+    """Services and their clients: rclpy's default (reliable, volatile) with a deeper queue."""
     return qos_profile('reliable', depth)
