@@ -146,7 +146,7 @@ def time_calls(executor, client, make_request, calls: int) -> list[float]:
     return [time_call(executor, client, make_request()) for _ in range(calls)]
 
 
-def node_side_ms(t_ns, p, q, stamps_1000) -> tuple[float, float, float]:
+def node_side_ms(t_ns, p, q, stamps_1000) -> dict[str, float]:
     """
     The node's own handling time of get_pose (in-process, no transport), in ms.
 
@@ -217,6 +217,7 @@ C_DIR = Path(__file__).resolve().parent / 'c_client'
 C_ROUNDS = 2
 C_ONE = (300, 2000)      # warm-up, timed calls with 1 stamp
 C_MANY = (20, 100)       # with BATCH_STAMPS stamps
+C_TRIVIAL_SERVICE = '/bench_c_trivial/get_pose'
 
 
 def build_c_programs(out_dir: Path) -> tuple[dict[str, Path], list[str]]:
@@ -248,9 +249,6 @@ def run_c_client(exe: Path, service: str, lo: int, hi: int, stamps: int,
     if out['ok_statuses'] != out['calls'] * out['stamps']:
         return f'only {out["ok_statuses"]:.0f} OK statuses of {out["calls"] * out["stamps"]:.0f}'
     return out
-
-
-C_TRIVIAL_SERVICE = '/bench_c_trivial/get_pose'
 
 
 def start_c_server(built: dict[str, Path]) -> subprocess.Popen | None:
@@ -352,7 +350,11 @@ def main() -> int:
         c_pose = None
         if c_server is not None:
             c_pose = node.create_client(GetPose, C_TRIVIAL_SERVICE)
-            wait_for(executor, c_pose.service_is_ready, 30.0, 'the trivial C GetPose server')
+            wait_for(executor, lambda: c_pose.service_is_ready() or c_server.poll() is not None,
+                     30.0, 'the trivial C GetPose server')
+            if c_server.poll() is not None:
+                raise RuntimeError(f'the trivial C server stopped ({c_server.returncode}): '
+                                   f'{c_server.stderr.read().strip()}')
 
         # the node's own Trigger service (reset), before there is data to clear
         time_calls(executor, client.reset_client, Trigger.Request, WARMUP_CALLS)
