@@ -101,10 +101,6 @@ FRAMES = ('parent', 'child')
 BATCH_REBUILD_FRACTION = 0.25
 
 _NS_PER_S = 1_000_000_000
-_SPLINE_OPTIONS = ('max_gap_s', 'bridge_gap_s', 'extrapolation', 'max_extrapolation_s',
-                   'single_sample_runs')
-_NAN3 = np.full(3, np.nan)
-_NAN4 = np.full(4, np.nan)
 
 
 class _Run:
@@ -179,15 +175,16 @@ class PoseSpline:
             raise ConfigError(
                 f'extrapolation must be one of {EXTRAPOLATION_POLICIES}, got {extrapolation!r}')
         self._extrapolation = extrapolation
-        self._max_extrap_ns = int(round(
-            _nonnegative_float('max_extrapolation_s', max_extrapolation_s) * _NS_PER_S))
+        max_extrap_s = _positive_float('max_extrapolation_s', max_extrapolation_s,
+                                       allow_zero=True)
+        self._max_extrap_ns = int(round(max_extrap_s * _NS_PER_S))
         if single_sample_runs not in SINGLE_SAMPLE_RUN_POLICIES:
             raise ConfigError(f'single_sample_runs must be one of {SINGLE_SAMPLE_RUN_POLICIES}, '
                               f'got {single_sample_runs!r}')
         self._single = single_sample_runs
 
         t, p, q = check_shapes(t_ns, p_xyz, q_xyzw)
-        _check_increasing(t, 0, None)
+        _check_increasing(t, 0)
         _check_positions(p, 0)
         if q.shape[0]:
             q = so3.make_continuous(so3.normalize_xyzw(q))
@@ -388,7 +385,7 @@ class PoseSpline:
             raise NonMonotonicTimeError(
                 f't_ns[{base}] = {int(t[0])} is not later than t_ns[{base - 1}] = '
                 f'{self._last_t}')
-        _check_increasing(t, base, None)
+        _check_increasing(t, base)
         _check_positions(p, base)
         q = so3.normalize_xyzw(q, name='q_xyzw')
         last_run_len = (self._runs[-1].hi - self._runs[-1].lo) if self._runs else 0
@@ -792,7 +789,7 @@ def _stamps(t_ns) -> np.ndarray:
     return t.astype(np.int64, copy=False)
 
 
-def _check_increasing(t: np.ndarray, base: int, prev) -> None:
+def _check_increasing(t: np.ndarray, base: int) -> None:
     if t.shape[0] < 2:
         return
     bad = np.flatnonzero(np.diff(t) <= 0)
@@ -811,21 +808,12 @@ def _check_positions(p: np.ndarray, base: int) -> None:
         raise InvalidPositionError(f'p_xyz[{base + i}] = {p[i].tolist()} is not finite')
 
 
-def _positive_float(name: str, value) -> float:
+def _positive_float(name: str, value, *, allow_zero: bool = False) -> float:
     try:
         v = float(value)
     except (TypeError, ValueError) as err:
         raise ConfigError(f'{name} must be a number, got {value!r}') from err
-    if not math.isfinite(v) or v <= 0.0:
-        raise ConfigError(f'{name} must be positive and finite, got {value!r}')
-    return v
-
-
-def _nonnegative_float(name: str, value) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as err:
-        raise ConfigError(f'{name} must be a number, got {value!r}') from err
-    if not math.isfinite(v) or v < 0.0:
-        raise ConfigError(f'{name} must be non-negative and finite, got {value!r}')
+    if not math.isfinite(v) or (v < 0.0 if allow_zero else v <= 0.0):
+        kind = 'non-negative' if allow_zero else 'positive'
+        raise ConfigError(f'{name} must be {kind} and finite, got {value!r}')
     return v
