@@ -305,6 +305,11 @@ class RateOutputConfig:
     tf_child_frame: str = field(default='', metadata=_meta(
         KIND_STRING, "child frame of the broadcast (empty: the source's child frame)"))
 
+    @property
+    def delay_ns(self) -> int:
+        """``delay_s`` in integer nanoseconds."""
+        return int(round(self.delay_s * 1e9))
+
     def validate(self, source_names: Iterable[str] = ()) -> RateOutputConfig:
         """Check every field (and that ``source`` is configured); return ``self``."""
         _check_name(self.name, 'outputs')

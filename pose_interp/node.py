@@ -42,7 +42,13 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
-from pose_interp.config import METHODS, NodeConfig, RateOutputConfig, TriggerOutputConfig
+from pose_interp.config import (
+    DEFAULT_NODE_NAME,
+    METHODS,
+    NodeConfig,
+    RateOutputConfig,
+    TriggerOutputConfig,
+)
 from pose_interp.core import status as st
 from pose_interp.core.averaging import DEFAULT_METHOD as DEFAULT_AVERAGE_METHOD
 from pose_interp.core.averaging import METHODS as AVERAGE_METHODS
@@ -60,7 +66,6 @@ from pose_interp.ros.qos import (
 )
 from pose_interp.ros.source import DROP_REASONS, SCALAR_PATH_MAX_STAMPS, SourceState
 
-NODE_NAME = 'pose_interp'
 # A backward jump of the node's clock larger than this clears every source (tf2 does the same).
 CLOCK_JUMP_BACK_S = 1.0
 # Diagnostics levels: a source with no sample for stale_after_s is WARN, for this many times
@@ -189,7 +194,7 @@ class PoseInterpNode(Node):
         When a parameter has a wrong type or value (the message names it).
     """
 
-    def __init__(self, node_name: str = NODE_NAME, *, own_services: bool = True,
+    def __init__(self, node_name: str = DEFAULT_NODE_NAME, *, own_services: bool = True,
                  **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         self._lock = threading.RLock()
@@ -202,6 +207,7 @@ class PoseInterpNode(Node):
         self._drops_at_last_diag = {name: 0 for name in self.sources}
         self._last_diag_steady = time.monotonic()
         self._tf_pub = None
+        self._tf_type = None  # TFMessage, bound with the /tf publisher
         self._tf_routes: dict[tuple[str, str], list[SourceState]] = {}
         self._triggers_by_source: dict[str, list[_Trigger]] = {n: [] for n in self.sources}
         self._subscriptions_keep = []
@@ -276,7 +282,8 @@ class PoseInterpNode(Node):
             twist_pub = self.create_publisher(
                 TwistStamped, output.twist_topic or f'~/{output.name}/twist', publisher_profile())
         if output.publish_tf and self._tf_pub is None:
-            self._tf_pub = self.create_publisher(_tf_message_type(), '/tf', tf_profile())
+            self._tf_type = _tf_message_type()
+            self._tf_pub = self.create_publisher(self._tf_type, '/tf', tf_profile())
         out = _RateOutput(output, pose_pub, twist_pub)
         self.create_timer(1.0 / output.rate_hz, lambda: self._publish_output(out))
         return out
@@ -340,13 +347,13 @@ class PoseInterpNode(Node):
             self.get_logger().warning(
                 f'source {state.config.name!r}: {result.detail}; cleared the source '
                 '(bag loop or simulation reset?)')
-            for trig in self._triggers_by_source.get(state.config.name, ()):
-                self._drop_all_pending(trig, TRIGGER_DROP_BEFORE_DATA)
-        triggers = self._triggers_by_source.get(state.config.name)
-        if triggers:
+        triggers = self._triggers_by_source[state.config.name]
+        if result.cleared:
             for trig in triggers:
-                if trig.pending:
-                    self._serve_trigger(trig)
+                self._drop_all_pending(trig, TRIGGER_DROP_BEFORE_DATA)
+        for trig in triggers:
+            if trig.pending:
+                self._serve_trigger(trig)
 
     def _report_drop(self, state: SourceState, result) -> None:
         name = state.config.name
@@ -410,9 +417,8 @@ class PoseInterpNode(Node):
     def _fill_few_poses(self, state: SourceState, method: str, request, response) -> None:
         """get_pose for a few stamps, in plain Python from the stamps to the messages."""
         stamps = request.stamps
-        ns = conv.NS_PER_S
         try:
-            rows, note = state.pose_rows([s.sec * ns + s.nanosec for s in stamps], method,
+            rows, note = state.pose_rows([conv.stamp_to_ns(s) for s in stamps], method,
                                          request.with_twist)
         except PoseInterpError as err:
             raise _Refused(f'source {state.config.name!r}: {err}') from err
@@ -464,12 +470,13 @@ class PoseInterpNode(Node):
         ps, qs, skipped = [], [], []
         if start_ns == end_ns:
             for state in states:
-                result = state.query(np.array([start_ns], dtype=np.int64))
-                if result.status[0] in (st.OK, st.EXTRAPOLATED):
-                    ps.append(result.p)
-                    qs.append(result.q)
+                rows, _ = state.pose_rows([start_ns])
+                p, q, code, _, _ = rows[0]
+                if code in (st.OK, st.EXTRAPOLATED):
+                    ps.append(np.array([p]))
+                    qs.append(np.array([q]))
                 else:
-                    skipped.append(f'{state.config.name}: {st.status_name(result.status[0])}')
+                    skipped.append(f'{state.config.name}: {st.status_name(code)}')
         else:
             for state in states:
                 _, p, q = state.samples_between(start_ns, end_ns)
@@ -514,25 +521,24 @@ class PoseInterpNode(Node):
             if newest is None:
                 out.skipped['no_data'] += 1
                 return
-            t_ns = newest - int(round(config.delay_s * 1e9))
+            t_ns = newest - config.delay_ns
             if out.last_t_ns is not None and t_ns <= out.last_t_ns:
                 out.skipped['no_new_sample'] += 1
                 return
-            result = state.query(np.array([t_ns], dtype=np.int64), config.method or None,
-                                 with_twist=config.publish_twist)
-            code = int(result.status[0])
+            rows, _ = state.pose_rows([t_ns], config.method or None,
+                                      with_twist=config.publish_twist)
+            p, q, code, v, w = rows[0]
             if code not in (st.OK, st.EXTRAPOLATED):
                 out.skipped[st.status_name(code)] += 1
                 return
             frame = config.frame_id or state.parent_frame
-            out.pose_pub.publish(conv.pose_stamped(t_ns, frame, result.p[0], result.q[0]))
+            out.pose_pub.publish(conv.pose_stamped(t_ns, frame, p, q))
             if out.twist_pub is not None:
-                out.twist_pub.publish(conv.twist_stamped(t_ns, frame, result.v[0], result.w[0]))
+                out.twist_pub.publish(conv.twist_stamped(t_ns, frame, v, w))
             if config.publish_tf and self._tf_pub is not None:
                 child = config.tf_child_frame or state.child_frame or config.name
-                tf_msg = _tf_message_type()()
-                tf_msg.transforms = [conv.transform_stamped(t_ns, frame, child, result.p[0],
-                                                            result.q[0])]
+                tf_msg = self._tf_type()
+                tf_msg.transforms = [conv.transform_stamped(t_ns, frame, child, p, q)]
                 self._tf_pub.publish(tf_msg)
             out.last_t_ns = t_ns
             out.published += 1
@@ -570,11 +576,10 @@ class PoseInterpNode(Node):
         for t_ns, arrived in trig.pending:
             oldest = state.oldest_ns
             if state.covers(t_ns):
-                result = state.query(np.array([t_ns], dtype=np.int64), trig.config.method or None)
-                code = int(result.status[0])
+                rows, _ = state.pose_rows([t_ns], trig.config.method or None)
+                p, q, code, _, _ = rows[0]
                 if code in (st.OK, st.EXTRAPOLATED):
-                    trig.publisher.publish(conv.pose_stamped(t_ns, state.parent_frame,
-                                                             result.p[0], result.q[0]))
+                    trig.publisher.publish(conv.pose_stamped(t_ns, state.parent_frame, p, q))
                     trig.published += 1
                 else:
                     trig.drops[TRIGGER_DROP_NO_POSE] += 1

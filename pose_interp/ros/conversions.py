@@ -103,15 +103,6 @@ def fill_pose(pose: Pose, p, q) -> Pose:
     return pose
 
 
-def pose_stamped(t_ns: int, frame_id: str, p, q) -> PoseStamped:
-    """A PoseStamped at ``t_ns``."""
-    msg = PoseStamped()
-    msg.header.stamp = ns_to_stamp(t_ns)
-    msg.header.frame_id = frame_id
-    fill_pose(msg.pose, p, q)
-    return msg
-
-
 def _slots_are(cls: type, names: tuple[str, ...]) -> bool:
     return set(names) <= set(getattr(cls, '__slots__', ()))
 
@@ -166,6 +157,16 @@ def _slow_pose_stamped(stamp: Time, frame_id: str, row: list) -> PoseStamped:
     return msg
 
 
+_build_pose_stamped = _fast_pose_stamped if _FAST_MESSAGES else _slow_pose_stamped
+_make_time = _fast_time if _FAST_MESSAGES else ns_to_stamp
+
+
+def pose_stamped(t_ns: int, frame_id: str, p, q) -> PoseStamped:
+    """A PoseStamped at ``t_ns`` from position ``p`` (3,) and orientation ``q`` (4,)."""
+    return _build_pose_stamped(_make_time(int(t_ns)), frame_id,
+                               [float(x) for x in (*p[:3], *q[:4])])
+
+
 def poses_stamped(t_ns: np.ndarray, frame_id: str, p: np.ndarray, q: np.ndarray,
                   stamps=None) -> list[PoseStamped]:
     """
@@ -181,17 +182,15 @@ def poses_stamped(t_ns: np.ndarray, frame_id: str, p: np.ndarray, q: np.ndarray,
     """
     rows = np.concatenate([np.asarray(p, dtype=np.float64), np.asarray(q, dtype=np.float64)],
                           axis=1).tolist()
-    build = _fast_pose_stamped if _FAST_MESSAGES else _slow_pose_stamped
-    make_time = _fast_time if _FAST_MESSAGES else ns_to_stamp
     if stamps is None:
-        stamps = [make_time(t) for t in np.asarray(t_ns, dtype=np.int64).tolist()]
+        stamps = [_make_time(t) for t in np.asarray(t_ns, dtype=np.int64).tolist()]
+    build = _build_pose_stamped
     return [build(stamps[i], frame_id, row) for i, row in enumerate(rows)]
 
 
 def pose_stamped_row(stamp: Time, frame_id: str, p: tuple, q: tuple) -> PoseStamped:
     """One PoseStamped from plain floats ``p`` (3) and ``q`` (4), reusing ``stamp``."""
-    build = _fast_pose_stamped if _FAST_MESSAGES else _slow_pose_stamped
-    return build(stamp, frame_id, (*p, *q))
+    return _build_pose_stamped(stamp, frame_id, (*p, *q))
 
 
 def twist(v, w) -> Twist:

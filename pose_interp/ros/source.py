@@ -303,7 +303,6 @@ class SourceState:
         t = self._t.view()
         window_ns = self.config.window_ns
         slack_ns = int(window_ns * TRIM_SLACK_FRACTION)
-        newest = int(t[-1])
         oldest = int(t[0])
         if oldest >= newest - window_ns - slack_ns:
             self._trim_due = (self.config, oldest + window_ns + slack_ns)
@@ -414,6 +413,16 @@ class SourceState:
         """
         t_ns = np.asarray(t_ns, dtype=np.int64).reshape(-1)
         m = t_ns.shape[0]
+        if 0 < m <= SCALAR_PATH_MAX_STAMPS:
+            # the core's scalar path is much faster than its vectorised one for a few stamps
+            rows, note = self.pose_rows(t_ns.tolist(), method, with_twist)
+            result = QueryResult(np.array([r[0] for r in rows], dtype=float).reshape(m, 3),
+                                 np.array([r[1] for r in rows], dtype=float).reshape(m, 4),
+                                 np.array([r[2] for r in rows], dtype=np.uint8), message=note)
+            if with_twist:
+                result.v = np.array([r[3] for r in rows], dtype=float).reshape(m, 3)
+                result.w = np.array([r[4] for r in rows], dtype=float).reshape(m, 3)
+            return result
         if self.is_static:
             _, p0, q0 = self._static
             result = QueryResult(np.tile(p0, (m, 1)), np.tile(q0, (m, 1)),
@@ -436,16 +445,6 @@ class SourceState:
             empty3 = np.empty((0, 3))
             return QueryResult(empty3, np.empty((0, 4)), np.empty(0, dtype=np.uint8),
                                empty3 if with_twist else None, empty3 if with_twist else None)
-        if m <= SCALAR_PATH_MAX_STAMPS:
-            # the core's scalar path is much faster than its vectorised one for a few stamps
-            rows, _ = self.pose_rows([int(x) for x in t_ns], method, with_twist)
-            result = QueryResult(np.array([r[0] for r in rows], dtype=float).reshape(m, 3),
-                                 np.array([r[1] for r in rows], dtype=float).reshape(m, 4),
-                                 np.array([r[2] for r in rows], dtype=np.uint8))
-            if with_twist:
-                result.v = np.array([r[3] for r in rows], dtype=float).reshape(m, 3)
-                result.w = np.array([r[4] for r in rows], dtype=float).reshape(m, 3)
-            return result
         p, q = spline.evaluate(t_ns)
         status = np.asarray(spline.status(t_ns), dtype=np.uint8).reshape(-1)
         result = QueryResult(np.asarray(p, float).reshape(m, 3),
