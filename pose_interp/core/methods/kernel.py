@@ -39,11 +39,13 @@ import math
 import numpy as np
 
 from pose_interp.core.errors import NotEnoughDataError
+from pose_interp.core.methods.bspline_basis import cumulative_from_basis
 from pose_interp.core.methods.cumulative import (
     CumulativeFormSegment,
     SampleStore,
     check_option_keys,
 )
+from pose_interp.core.so3 import SMALL_ANGLE_RAD
 
 
 def _tangent_rows(t: np.ndarray, i: np.ndarray):
@@ -134,13 +136,10 @@ def hermite_weights(t: np.ndarray, x: np.ndarray, quartic: bool, n_derivatives: 
     return i, out
 
 
-# Below this angle (rad) the scalar exp uses its series (as so3.exp does).
-_SMALL_ANGLE_RAD = 1e-6
-
-
 def _exp_tuple(x, y, z):
     angle = math.sqrt(x * x + y * y + z * z)
-    if angle < _SMALL_ANGLE_RAD:
+    # Below SMALL_ANGLE_RAD the scalar exp uses its series, as so3.exp does.
+    if angle < SMALL_ANGLE_RAD:
         k = 0.5 - angle * angle / 48.0
     else:
         k = math.sin(0.5 * angle) / angle
@@ -251,7 +250,7 @@ class _KernelSegment(CumulativeFormSegment):
             w[:, first, :3] = w[:, first, 1:]
             w[:, first, 3] = 0.0
         b = np.maximum(i - 1, 0)
-        cum = np.flip(np.cumsum(np.flip(w, axis=-1), axis=-1), axis=-1)[:, :, 1:]
+        cum = cumulative_from_basis(w)[:, :, 1:]
         return b, cum
 
 

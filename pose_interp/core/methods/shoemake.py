@@ -34,6 +34,7 @@ import numpy as np
 from pose_interp.core import so3
 from pose_interp.core.errors import NotEnoughDataError
 from pose_interp.core.methods.base import Segment
+from pose_interp.core.methods.bspline_basis import cumulative_from_basis
 from pose_interp.core.methods.cumulative import SampleStore, check_option_keys
 from pose_interp.core.methods.kernel import _tangent_rows, hermite_weights
 
@@ -171,8 +172,8 @@ class ShoemakeSegment(Segment):
         # Tangent = sum_j C_j (increment j of the window), C_j the tail sums of the coefficients.
         idx = np.clip(i[:, None] + np.arange(3)[None, :], 0, n - 1)
         incr = st.w[idx]
-        tail_i = np.flip(np.cumsum(np.flip(m_i, 1), 1), 1)[:, 1:]
-        tail_i1 = np.flip(np.cumsum(np.flip(m_i1, 1), 1), 1)[:, 1:]
+        tail_i = cumulative_from_basis(m_i)[:, 1:]
+        tail_i1 = cumulative_from_basis(m_i1)[:, 1:]
         w_i = np.einsum('mj,mjc->mc', tail_i, incr)
         w_i1 = np.einsum('mj,mjc->mc', tail_i1, incr)
         q0 = st.q[i]
