@@ -700,6 +700,13 @@ class PoseInterpNode(Node):
         except Exception as err:
             return SetParametersResult(successful=False, reason=f'internal error: {err!r}')
 
+    def _replace_item(self, group: str, new):
+        """Put ``new`` in place of its namesake in ``self.config.<group>``; returns ``new``."""
+        items = getattr(self.config, group)
+        self.config = replace(self.config, **{group: tuple(
+            new if item.name == new.name else item for item in items)})
+        return new
+
     def _apply_parameter(self, name: str, value: Any) -> None:
         """Put a checked value (``check_runtime_change``'s) into the running configuration."""
         if name == 'use_sim_time':
@@ -710,18 +717,15 @@ class PoseInterpNode(Node):
             self._throttle.period_s = self.config.warn_throttle_s
         elif prefix in self.sources:
             state = self.sources[prefix]
-            new = replace(state.config, **{field_name: value}).validate()
-            self.config = replace(self.config, sources=tuple(
-                new if s.name == prefix else s for s in self.config.sources))
-            state.config = new
+            state.config = self._replace_item(
+                'sources', replace(state.config, **{field_name: value}).validate())
             state.rebuild()
         else:
-            for out in self._outputs:
-                if out.config.name == prefix:
-                    out.config = replace(out.config, **{field_name: value})
-            for trig in self._triggers:
-                if trig.config.name == prefix:
-                    trig.config = replace(trig.config, **{field_name: value})
+            for group, live in (('outputs', self._outputs), ('triggers', self._triggers)):
+                for item in live:
+                    if item.config.name == prefix:
+                        item.config = self._replace_item(
+                            group, replace(item.config, **{field_name: value}))
         self.get_logger().info(f'parameter {name} set to {value!r}')
 
 
