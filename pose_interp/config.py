@@ -644,12 +644,14 @@ def _check_source_ref(owner: str, source: str, source_names: Iterable[str]) -> N
                           f'configured: {", ".join(names) or "(none)"}')
 
 
+def _checked_values(specs: list[ParameterSpec], params: Mapping[str, Any]) -> dict[str, Any]:
+    """Field name to checked value, for the specs that ``params`` sets."""
+    return {spec.field_name: check_value(spec, params[spec.name])
+            for spec in specs if spec.name in params}
+
+
 def _build(cls: type, name: str, specs: list[ParameterSpec], params: Mapping[str, Any]):
-    values: dict[str, Any] = {}
-    for spec in specs:
-        if spec.name in params:
-            values[spec.field_name] = check_value(spec, params[spec.name])
-    return cls(name=name, **values)
+    return cls(name=name, **_checked_values(specs, params))
 
 
 def config_from_parameters(params: Mapping[str, Any]) -> NodeConfig:
@@ -672,11 +674,7 @@ def config_from_parameters(params: Mapping[str, Any]) -> NodeConfig:
     ConfigError
         Naming the parameter and value at fault.
     """
-    node_specs = node_parameter_specs()
-    node_values = {}
-    for spec in node_specs:
-        if spec.name in params:
-            node_values[spec.field_name] = check_value(spec, params[spec.name])
+    node_values = _checked_values(node_parameter_specs(), params)
     source_names = node_values.pop('sources', ())
     output_names = node_values.pop('outputs', ())
     trigger_names = node_values.pop('triggers', ())
