@@ -12,7 +12,7 @@ SETUP_LOCK := build/setup.lock
 # Inputs whose change makes a setup step stale.
 IFACE_SRCS := $(wildcard interfaces/*/CMakeLists.txt interfaces/*/package.xml \
 	interfaces/*/srv/*.srv interfaces/*/msg/*.msg)
-IFACE_TOOLS := tools/build_interfaces.sh tools/cmake/strip_foreign_includes.cmake
+IFACE_TOOLS := tools/setup.sh tools/build_interfaces.sh tools/cmake/strip_foreign_includes.cmake
 PROJECT_SRCS := setup.py setup.cfg package.xml resource/pose_interp \
 	$(wildcard config/*.yaml launch/*.py)
 
