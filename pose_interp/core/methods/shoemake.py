@@ -186,19 +186,9 @@ class ShoemakeSegment(Segment):
         c01 = _slerp_moving(q0, zero, zero, q1, zero, zero, u, du, order)
         c12 = _slerp_moving(q1, zero, zero, q2, zero, zero, u, du, order)
         c23 = _slerp_moving(q2, zero, zero, q3, zero, zero, u, du, order)
-        if order == 0:
-            c012 = _slerp_moving(c01[0], None, None, c12[0], None, None, u, du, 0)
-            c123 = _slerp_moving(c12[0], None, None, c23[0], None, None, u, du, 0)
-            return _slerp_moving(c012[0], None, None, c123[0], None, None, u, du, 0)
-        if order == 1:
-            c01 = c01[:2] + (zero,)
-            c12 = c12[:2] + (zero,)
-            c23 = c23[:2] + (zero,)
+        # _slerp_moving reads the rates only as far as order asks (None and zeros alike).
         c012 = _slerp_moving(*c01, *c12, u, du, order)
         c123 = _slerp_moving(*c12, *c23, u, du, order)
-        if order == 1:
-            c012 = c012[:2] + (zero,)
-            c123 = c123[:2] + (zero,)
         return _slerp_moving(*c012, *c123, u, du, order)
 
     def _single(self, n_samples):
@@ -214,29 +204,23 @@ class ShoemakeSegment(Segment):
         p = st.p[idx]
         return [np.einsum('mk,mkc->mc', w[k], p) for k in range(n_derivatives + 1)]
 
-    def evaluate(self, t_s):
+    def _at(self, t_s, order: int):
+        """Position and rotation derivative ``order`` (0: pose, 1: rates, 2: accelerations)."""
         x = np.asarray(t_s, dtype=np.float64).reshape(-1)
         if len(self._store) == 1:
-            p, q, _ = self._single(x.shape[0])
-            return p, q
-        q, _, _ = self._rotation(x, 0)
-        return self._positions(x, 0)[0], q
+            p, q, z = self._single(x.shape[0])
+            return (p, q) if order == 0 else (z, z.copy())
+        rot = self._rotation(x, order)[order]
+        return self._positions(x, order)[order], rot
+
+    def evaluate(self, t_s):
+        return self._at(t_s, 0)
 
     def velocity(self, t_s):
-        x = np.asarray(t_s, dtype=np.float64).reshape(-1)
-        if len(self._store) == 1:
-            _, _, z = self._single(x.shape[0])
-            return z, z.copy()
-        _, omega, _ = self._rotation(x, 1)
-        return self._positions(x, 1)[1], omega
+        return self._at(t_s, 1)
 
     def acceleration(self, t_s):
-        x = np.asarray(t_s, dtype=np.float64).reshape(-1)
-        if len(self._store) == 1:
-            _, _, z = self._single(x.shape[0])
-            return z, z.copy()
-        _, _, alpha = self._rotation(x, 2)
-        return self._positions(x, 2)[2], alpha
+        return self._at(t_s, 2)
 
     def append(self, t_s, p_xyz, q_xyzw):
         self._store.append_after_last(self.name, t_s, p_xyz, q_xyzw)
