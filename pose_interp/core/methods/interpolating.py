@@ -285,20 +285,18 @@ for _a in range(4):
 _MT16 = _MT.reshape(9, 16).T.copy()
 
 
-def _right_jacobian_fast(rv, f=None):
+def _right_jacobian_fast(rv, f):
     """
     Right Jacobian of rotation vectors ``(..., 3)`` in few numpy calls, for Newton steps.
 
     ``Jr = (1 - b t^2) I - a hat(rv) + b rv rv^T`` with ``a = (1 - cos t)/t^2``, computed as
     ``2 sin^2(t/2)/t^2`` (no cancellation), and ``b = (t - sin t)/t^3``, which loses relative
     precision below ~1e-5 rad where it multiplies ``t^2`` and so cannot move the result by more
-    than rounding. ``f``, the quaternions ``exp(rv)`` when already computed, supplies
+    than rounding. ``f``, the quaternions ``exp(rv)`` (already computed by the caller), supplies
     ``sin(t/2)`` and ``cos(t/2)``.
     """
     th2 = np.einsum('...i,...i->...', rv, rv)
     th = np.sqrt(th2)
-    if f is None:
-        f = _quat_exp(rv)
     # |vector part| / t = sin(t/2)/t; sin t = 2 sin(t/2) cos(t/2).
     sh = np.sqrt(np.einsum('...i,...i->...', f[..., :3], f[..., :3])) / (th + _TINY)
     a = 2.0 * sh * sh
@@ -317,34 +315,9 @@ def _qm(a, b):
     return np.einsum('ijk,...j,...k->...i', _QT, a, b)
 
 
-def _jr_pair(rv, inverse: bool):
-    """Right Jacobian (or its inverse) of rotation vectors ``(..., 3)``, in few numpy calls."""
-    th2 = np.einsum('...i,...i->...', rv, rv)
-    th = np.sqrt(th2)
-    small = th < so3.JACOBIAN_SERIES_BELOW_RAD
-    safe = np.where(small, 1.0, th)
-    hat = -np.einsum('ijk,...k->...ij', _EPS, rv)
-    outer = rv[..., :, None] * rv[..., None, :]
-    if inverse:
-        with np.errstate(divide='ignore', invalid='ignore'):
-            c = np.where(small, 1.0 / 12.0 + th2 / 720.0,
-                         1.0 / (safe * safe) - (1.0 + np.cos(safe)) / (2.0 * safe * np.sin(safe)))
-        diag = 1.0 - c * th2
-        out = 0.5 * hat + c[..., None, None] * outer
-    else:
-        a = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
-        b = np.where(small, 1.0 / 6.0 - th2 / 120.0, (safe - np.sin(safe)) / (safe * safe * safe))
-        diag = 1.0 - b * th2
-        out = b[..., None, None] * outer - a[..., None, None] * hat
-    out[..., 0, 0] += diag
-    out[..., 1, 1] += diag
-    out[..., 2, 2] += diag
-    return out
-
-
-def _relative_rows(c, w, d_inv, jacobian: bool, vector_part: bool = False):
+def _relative_rows(c, w, d_inv):
     """
-    Residuals (and Jacobian blocks) of the SO(3) relative rows.
+    Vector-part residuals and Jacobian blocks of the SO(3) relative rows.
 
     Parameters
     ----------
@@ -355,9 +328,9 @@ def _relative_rows(c, w, d_inv, jacobian: bool, vector_part: bool = False):
     Returns
     -------
     err : (R, 3)
-        ``log(D^-1 F1 F2 F3 F4)``, or with ``vector_part`` twice its vector part (sign of w
-        made positive): the same zeros, no trigonometry, ``log`` to second order.
-    blocks : (R, 3, 3, 3), only with ``jacobian``
+        Twice the vector part of ``D^-1 F1 F2 F3 F4`` (sign of w made positive): the zeros of
+        its ``log``, no trigonometry, ``log`` to second order.
+    blocks : (R, 3, 3, 3)
         d err / d (w_{i+1}, w_{i+2}, w_{i+3}).
     """
     rv = c[:, :, None] * w
@@ -366,27 +339,19 @@ def _relative_rows(c, w, d_inv, jacobian: bool, vector_part: bool = False):
     s2 = _qm(f[:, 2], s3)
     s1 = _qm(f[:, 1], s2)
     qe = _qm(d_inv, _qm(f[:, 0], s1))
-    if vector_part:
-        sign = np.where(qe[:, 3:4] < 0.0, -2.0, 2.0)
-        err = qe[:, :3] * sign
-    else:
-        err = so3.log(qe)
-    if not jacobian:
-        return err, None
+    sign = np.where(qe[:, 3:4] < 0.0, -2.0, 2.0)
+    err = qe[:, :3] * sign
     jr = _right_jacobian_fast(rv, f) * c[:, :, None, None]                 # (R, 4, 3, 3)
     ss = np.stack([s1, s2, s3], axis=1)                                  # (R, 3, 4)
     m = ((ss[..., :, None] * ss[..., None, :]).reshape(-1, 3, 16) @ _MT16).reshape(-1, 3, 3, 3)
     x = np.swapaxes(m, -1, -2) @ jr[:, :3]                               # R(S_k)^T Jr_k
     jb = np.stack([x[:, 1], x[:, 0] + x[:, 2], jr[:, 3]], axis=1)
-    if vector_part:
-        # d(2 v)/d zeta of Q exp(zeta) is w I + hat(v) (times the sign used above).
-        left = -np.einsum('ijk,rk->rij', _EPS, qe[:, :3])
-        left[:, 0, 0] += qe[:, 3]
-        left[:, 1, 1] += qe[:, 3]
-        left[:, 2, 2] += qe[:, 3]
-        left *= 0.5 * sign[:, :, None]
-    else:
-        left = _jr_pair(err, True)
+    # d(2 v)/d zeta of Q exp(zeta) is w I + hat(v) (times the sign used above).
+    left = -np.einsum('ijk,rk->rij', _EPS, qe[:, :3])
+    left[:, 0, 0] += qe[:, 3]
+    left[:, 1, 1] += qe[:, 3]
+    left[:, 2, 2] += qe[:, 3]
+    left *= 0.5 * sign[:, :, None]
     blocks = left[:, None] @ jb
     return err, blocks
 
@@ -671,7 +636,7 @@ class InterpolatingSplineSegment(Segment):
         # samples), else Gauss-Newton from the linear start.
         if self._chord(rows, lu, piv, lo, up):
             return 0
-        res, blocks = self._residual_r(rows, jacobian=True)
+        res, blocks = self._residual_r(rows)
         for it in range(GN_MAX_ITERATIONS):
             ab, lo, up = _banded(rows, blocks, 3)
             step = solve_banded((lo, up), ab, res.reshape(-1), check_finite=False)
@@ -689,7 +654,7 @@ class InterpolatingSplineSegment(Segment):
             scale = 1.0
             for _ in range(GN_MAX_HALVINGS + 1):
                 self._dr[f0:f1] = start - scale * step
-                res, blocks = self._residual_r(rows, jacobian=True)
+                res, blocks = self._residual_r(rows)
                 if size * scale < GN_CHECK_STEP_RAD or float(np.max(np.abs(res))) < before:
                     break
                 scale *= 0.5
@@ -750,15 +715,7 @@ class InterpolatingSplineSegment(Segment):
         res[rel] = np.stack([x * sign, y * sign, z * sign], axis=1)
         return res
 
-    def _residual_p(self, rows: _Rows):
-        d = self._dp[rows.cols]  # (R, 4, 3)
-        lin = np.einsum('rk,rkx->rx', rows.coef, d)
-        i = rows.interval[rows.kind]
-        target = np.zeros_like(lin)
-        target[rows.kind] = self._p[i + 1] - self._p[i]
-        return lin - target
-
-    def _residual_r(self, rows: _Rows, jacobian: bool):
+    def _residual_r(self, rows: _Rows):
         kind = rows.kind
         nr = rows.cols.shape[0]
         res = np.zeros((nr, 3))
@@ -773,10 +730,9 @@ class InterpolatingSplineSegment(Segment):
         e = self._e[i]
         c = np.stack([-a[:, 1], e[:, 0] - a[:, 0], e[:, 1], e[:, 2]], axis=1)
         w = self._dr[np.stack([i + 1, i, i + 1, i + 2], axis=1)]
-        err, rel_blocks = _relative_rows(c, w, self._dinv[i], jacobian, vector_part=True)
+        err, rel_blocks = _relative_rows(c, w, self._dinv[i])
         res[kind] = err
-        if jacobian:
-            blocks[kind, :3] = rel_blocks
+        blocks[kind, :3] = rel_blocks
         return res, blocks
 
     # ------------------------------------------------------------------ tables
@@ -811,10 +767,6 @@ class InterpolatingSplineSegment(Segment):
     @property
     def t_s(self) -> np.ndarray:
         return self._t[self._lo:self._n].copy()
-
-    @property
-    def n_samples(self) -> int:
-        return self._n - self._lo
 
     def _interval(self, x):
         t = self._t[self._lo:self._n]
