@@ -404,13 +404,11 @@ class _Rows:
     """
 
     def __init__(self, seg, rel_lo, rel_hi, end_rows, free_lo, free_hi):
-        a = seg._a
-        e = seg._e
         rel = np.arange(rel_lo, rel_hi)
         nrel = rel.shape[0]
         rel_cols = np.stack([rel, rel + 1, rel + 2, rel + 2], axis=1)
-        rel_coef = np.stack([e[rel, 0] - a[rel, 0], e[rel, 1] - a[rel, 1], e[rel, 2],
-                             np.zeros(nrel)], axis=1)
+        rel_coef = np.zeros((nrel, 4))
+        rel_coef[:, :3] = seg._lin[rel_lo:rel_hi]
         cols = [rel_cols]
         coef = [rel_coef]
         for c, k in end_rows:
@@ -688,9 +686,7 @@ class InterpolatingSplineSegment(Segment):
             i = rows.interval[kind]
             if i.shape[0] and i[-1] - i[0] != i.shape[0] - 1:
                 raise AssertionError('relative rows are not consecutive intervals')
-            a = self._a[i]
-            e = self._e[i]
-            cc = np.ascontiguousarray(np.stack([-a[:, 1], e[:, 0] - a[:, 0], e[:, 1], e[:, 2]]))
+            cc = np.ascontiguousarray(self._c4[i].T)
             dq = np.ascontiguousarray(self._dinv[i].T)
             end = np.flatnonzero(~kind)
             cache = rows._fast = (np.flatnonzero(kind), int(i[0]) if i.shape[0] else 0,
@@ -726,9 +722,7 @@ class InterpolatingSplineSegment(Segment):
             res[end] = np.einsum('rk,rkx->rx', rows.coef[end], self._dr[rows.cols[end]])
             blocks[end] = rows.coef[end][:, :, None, None] * np.eye(3)
         i = rows.interval[kind]
-        a = self._a[i]
-        e = self._e[i]
-        c = np.stack([-a[:, 1], e[:, 0] - a[:, 0], e[:, 1], e[:, 2]], axis=1)
+        c = self._c4[i]
         w = self._dr[np.stack([i + 1, i, i + 1, i + 2], axis=1)]
         err, rel_blocks = _relative_rows(c, w, self._dinv[i])
         res[kind] = err
