@@ -106,11 +106,16 @@ def _read_lines(path: Path) -> list[str]:
         raise InputFileError(f'{path}: cannot read as text: {err}') from err
 
 
-def _data_rows(lines: list[str], sep: str | None) -> tuple[list[int], list[list[str]]]:
-    """Line numbers (1-based) and tokens of the lines that are neither blank nor comments."""
+def _data_rows(lines: list[str], sep: str | None,
+               start: int = 1) -> tuple[list[int], list[list[str]]]:
+    """
+    Line numbers and tokens of the lines that are neither blank nor comments.
+
+    ``start`` is the line number of ``lines[0]`` (1 for a whole file).
+    """
     numbers: list[int] = []
     rows: list[list[str]] = []
-    for number, line in enumerate(lines, start=1):
+    for number, line in enumerate(lines, start=start):
         stripped = line.strip()
         if not stripped or stripped.startswith('#'):
             continue
@@ -316,8 +321,12 @@ def read_tum(path: str | os.PathLike[str], *, skip_invalid: bool = False,
         Unreadable file, no rows, or a bad row (file and line named).
     """
     path = Path(path)
+    return _parse_tum(path, _read_lines(path), skip_invalid, order)
+
+
+def _parse_tum(path: Path, lines: list[str], skip_invalid: bool, order: str) -> Trajectory:
     checker = _RowChecker(path, skip_invalid)
-    numbers, rows = _data_rows(_read_lines(path), None)
+    numbers, rows = _data_rows(lines, None)
     if not rows:
         raise InputFileError(f'{path}: empty, no TUM rows')
     numbers, values, (stamps, good) = _parse_table(
@@ -367,7 +376,10 @@ def read_euroc(path: str | os.PathLike[str], *, skip_invalid: bool = False,
         No EuRoC header, a header whose fifth column is not a w component, or a bad row.
     """
     path = Path(path)
-    lines = _read_lines(path)
+    return _parse_euroc(path, _read_lines(path), skip_invalid, order)
+
+
+def _parse_euroc(path: Path, lines: list[str], skip_invalid: bool, order: str) -> Trajectory:
     header = _euroc_header(lines)
     if header is None:
         raise InputFileError(
@@ -380,8 +392,7 @@ def read_euroc(path: str | os.PathLike[str], *, skip_invalid: bool = False,
             f'{path}:{index + 1}: EuRoC column 5 must be the quaternion w, header says '
             f'{names[4]!r}')
     checker = _RowChecker(path, skip_invalid)
-    numbers, rows = _data_rows(lines[index + 1:], ',')
-    numbers = [n + index + 1 for n in numbers]
+    numbers, rows = _data_rows(lines[index + 1:], ',', start=index + 2)
     if not rows:
         raise InputFileError(f'{path}: EuRoC header but no rows')
     numbers, values, (stamps, good) = _parse_table(
@@ -419,14 +430,25 @@ def read_kitti(path: str | os.PathLike[str], times_path: str | os.PathLike[str] 
         No times file, line counts that differ, a row that is not a rigid transform.
     """
     path = Path(path)
+    times_path, times_lines = _kitti_times(path, times_path)
+    return _parse_kitti(path, _read_lines(path), times_path, times_lines, skip_invalid, order)
+
+
+def _kitti_times(path: Path, times_path: str | os.PathLike[str] | None,
+                 ) -> tuple[Path, list[str]]:
+    """The times file of the KITTI poses ``path`` and its lines."""
     if times_path is None:
         raise InputFileError(f'{path}: KITTI poses carry no stamps; give the times file '
                              f'(times_path / --times)')
     times_path = Path(times_path)
-    times_lines = _read_lines(times_path)
+    return times_path, _read_lines(times_path)
+
+
+def _parse_kitti(path: Path, lines: list[str], times_path: Path, times_lines: list[str],
+                 skip_invalid: bool, order: str) -> Trajectory:
     time_numbers, time_rows = _data_rows(times_lines, None)
     checker = _RowChecker(path, skip_invalid)
-    numbers, rows = _data_rows(_read_lines(path), None)
+    numbers, rows = _data_rows(lines, None)
     if not rows:
         raise InputFileError(f'{path}: empty, no KITTI rows')
     if len(time_rows) != len(rows):
@@ -476,7 +498,10 @@ def detect_format(path: str | os.PathLike[str]) -> str:
         The file is unreadable, empty, or its first data line has an unknown column count.
     """
     path = Path(path)
-    lines = _read_lines(path)
+    return _detect_format(path, _read_lines(path))
+
+
+def _detect_format(path: Path, lines: list[str]) -> str:
     if _euroc_header(lines) is not None:
         return 'euroc'
     numbers, rows = _data_rows(lines[:200], None)
@@ -513,15 +538,21 @@ def read_trajectory(path: str | os.PathLike[str], fmt: str | None = None,
     -------
     Trajectory
     """
-    if fmt is None:
-        fmt = detect_format(path)
-    if fmt == 'tum':
-        return read_tum(path, skip_invalid=skip_invalid, order=order)
-    if fmt == 'euroc':
-        return read_euroc(path, skip_invalid=skip_invalid, order=order)
+    if fmt is not None and fmt not in FORMATS:
+        raise InputFileError(f'{path}: unknown trajectory format {fmt!r}; known: {FORMATS}')
     if fmt == 'kitti':
+        # The times file is asked for, and read, before the poses, as read_kitti does.
         return read_kitti(path, times_path, skip_invalid=skip_invalid, order=order)
-    raise InputFileError(f'{path}: unknown trajectory format {fmt!r}; known: {FORMATS}')
+    path = Path(path)
+    lines = _read_lines(path)
+    if fmt is None:
+        fmt = _detect_format(path, lines)
+    if fmt == 'tum':
+        return _parse_tum(path, lines, skip_invalid, order)
+    if fmt == 'euroc':
+        return _parse_euroc(path, lines, skip_invalid, order)
+    times_path, times_lines = _kitti_times(path, times_path)
+    return _parse_kitti(path, lines, times_path, times_lines, skip_invalid, order)
 
 
 def tum_lines(t_ns: np.ndarray, p_xyz: np.ndarray, q_xyzw: np.ndarray) -> list[str]:
