@@ -192,13 +192,20 @@ class _RotationFit:
         self.spacing = float(spacing)
 
     @staticmethod
-    def _sample_terms(c, base, cum, q_obs, with_jacobian):
-        idx = base[:, None] + np.arange(_DEGREE + 1)[None, :]
-        cc = c[idx]
-        incr = so3.log(so3.between(cc[:, :-1], cc[:, 1:]))
+    def _increment_terms(c):
+        """Control increments ``w_j = log(c_j^-1 c_j+1)`` (n-1, 3), ``J_r^-1`` and ``J_l^-1``."""
+        w = so3.log(so3.between(c[:-1], c[1:]))
+        _, jr_inv, jl_inv = _jr_matrices(w)
+        return w, jr_inv, jl_inv
+
+    @staticmethod
+    def _sample_terms(c, base, cum, q_obs, with_jacobian, incr_terms):
+        w_c, jr_inv_c, jl_inv_c = incr_terms
+        idx = base[:, None] + np.arange(_DEGREE)[None, :]
+        incr = w_c[idx]
         scaled = cum[:, :, None] * incr
         a = so3.exp(scaled)
-        r = cc[:, 0]
+        r = c[base]
         for j in range(_DEGREE):
             r = so3.compose(r, a[:, j])
         res = so3.log(so3.between(r, q_obs))
@@ -213,7 +220,8 @@ class _RotationFit:
             # tail[j] = (A_j A_j+1 ... A_last)^T (0-based A index j).
             tail[j] = tail[j + 1] @ np.swapaxes(mats_a[:, j], 1, 2)
         jr_s, _, _ = _jr_matrices(scaled)
-        _, jr_inv_w, jl_inv_w = _jr_matrices(incr)
+        jr_inv_w = jr_inv_c[idx]
+        jl_inv_w = jl_inv_c[idx]
         _, _, jl_inv_r = _jr_matrices(res)
         de = np.zeros((m, _DEGREE + 1, 3, 3))
         de[:, 0] += tail[0]
@@ -226,10 +234,9 @@ class _RotationFit:
         return res, jac
 
     @staticmethod
-    def _penalty_terms(c, reg_w):
-        incr = so3.log(so3.between(c[:-1], c[1:]))
+    def _penalty_terms(reg_w, incr_terms):
+        incr, jr_inv, jl_inv = incr_terms
         res = reg_w * (incr[1:] - incr[:-1])
-        _, jr_inv, jl_inv = _jr_matrices(incr)
         jac = np.zeros((res.shape[0], 3, 4, 3))
         jac[:, :, 0] = reg_w * jl_inv[:-1]
         jac[:, :, 1] = -reg_w * (jr_inv[:-1] + jl_inv[1:])
@@ -256,12 +263,14 @@ class _RotationFit:
         prev_cost = np.inf
         step = np.zeros(n_par)
         for iteration in range(GN_MAX_ITERATIONS if max_steps is None else max_steps):
-            r_s, j_s = self._sample_terms(c, base, cum, q_obs, True)
+            # The increments and their Jacobians, shared by the sample and penalty terms.
+            incr_terms = self._increment_terms(c)
+            r_s, j_s = self._sample_terms(c, base, cum, q_obs, True, incr_terms)
             blocks_base = [base]
             res = [r_s]
             jacs = [j_s]
             if n_reg:
-                r_p, j_p = self._penalty_terms(c, reg_w)
+                r_p, j_p = self._penalty_terms(reg_w, incr_terms)
                 res.append(r_p)
                 jacs.append(j_p)
                 blocks_base.append(pen_base)
