@@ -194,7 +194,7 @@ class _RotationFit:
     @staticmethod
     def _increment_terms(c):
         """Control increments ``w_j = log(c_j^-1 c_j+1)`` (n-1, 3), ``J_r^-1`` and ``J_l^-1``."""
-        w = so3.log(so3.between(c[:-1], c[1:]))
+        w = _control_increments(c)
         _, jr_inv, jl_inv = _jr_matrices(w)
         return w, jr_inv, jl_inv
 
@@ -394,6 +394,11 @@ def _fit_position(t, p, spacing):
     return tau, _solve_positions(tau, c, t, p)
 
 
+def _control_increments(c: np.ndarray) -> np.ndarray:
+    """Increments ``log(c_j^-1 c_j+1)`` (n-1, 3) of the rotation controls ``c`` (n, 4)."""
+    return so3.log(so3.between(c[:-1], c[1:]))
+
+
 def _past_best(scores: dict) -> bool:
     values = [scores[k] for k in sorted(scores)]
     if len(values) <= CV_PATIENCE:
@@ -440,9 +445,9 @@ def choose_spacings(t_s, p_xyz, q_xyzw, grid=None):
             tau_r, c_r = _fit_rotation(t[train], q[train], spacing)
             tau_p, c_p = _fit_position(t[train], p[train], spacing)
             base, basis = _basis(tau_r, t[test], 0)
-            idx = base[:, None] + np.arange(4)[None, :]
-            incr = so3.log(so3.between(c_r[idx[:, :-1]], c_r[idx[:, 1:]]))
-            r, _, _ = cumulative_rotation(c_r[idx[:, 0]], incr,
+            w_c = _control_increments(c_r)
+            incr = w_c[base[:, None] + np.arange(_DEGREE)[None, :]]
+            r, _, _ = cumulative_rotation(c_r[base], incr,
                                           cumulative_from_basis(basis)[:, :, 1:], 0)
             err_r.append(so3.angle_between(r, q[test]) ** 2)
             base, basis = _basis(tau_p, t[test], 0)
@@ -509,6 +514,8 @@ class SmoothingSegment(Segment):
         tau_r, c_r = _fit_rotation(t, q, self.knot_spacing_r_s)
         tau_p, c_p = _fit_position(t, p, self.knot_spacing_p_s)
         self._tau_r, self._c_r = _Rows(tau_r), _Rows(c_r)
+        # The rotation controls' increments, kept in step with _c_r for evaluation.
+        self._w_r = _Rows(_control_increments(c_r))
         self._tau_p, self._c_p = _Rows(tau_p), _Rows(c_p)
 
     @staticmethod
@@ -544,6 +551,12 @@ class SmoothingSegment(Segment):
             else:
                 sub_c = _solve_positions(sub_tau, sub_c, t[k0:], p[k0:], n_fixed)
             c_all[j0:] = sub_c
+            if group == 'r':
+                # Increments from j0 - 1 on involve a rewritten (or new) control.
+                w_rows = self._w_r
+                k = max(j0 - 1, 0)
+                w_rows.drop_back(len(w_rows) - k)
+                w_rows.extend(_control_increments(c_all[k:]))
 
     # --- Segment interface ---------------------------------------------------------------
     @property
@@ -554,10 +567,9 @@ class SmoothingSegment(Segment):
         x = np.asarray(t_s, dtype=np.float64).reshape(-1)
         tau_r, c_r = self._tau_r.a, self._c_r.a
         base, basis = _basis(tau_r, x, n_derivatives)
-        idx = base[:, None] + np.arange(_DEGREE + 1)[None, :]
-        incr = so3.log(so3.between(c_r[idx[:, :-1]], c_r[idx[:, 1:]]))
+        incr = self._w_r.a[base[:, None] + np.arange(_DEGREE)[None, :]]
         q, omega, alpha = cumulative_rotation(
-            c_r[idx[:, 0]], incr, cumulative_from_basis(basis)[:, :, 1:], n_derivatives)
+            c_r[base], incr, cumulative_from_basis(basis)[:, :, 1:], n_derivatives)
         tau_p, c_p = self._tau_p.a, self._c_p.a
         base, basis = _basis(tau_p, x, n_derivatives)
         cp = c_p[base[:, None] + np.arange(_DEGREE + 1)[None, :]]
@@ -586,7 +598,8 @@ class SmoothingSegment(Segment):
     def trim(self, before_s):
         st = self._store
         # Controls whose support ends before before_s are no longer needed.
-        for tau_rows, c_rows in ((self._tau_r, self._c_r), (self._tau_p, self._c_p)):
+        for tau_rows, c_rows, w_rows in ((self._tau_r, self._c_r, self._w_r),
+                                         (self._tau_p, self._c_p, None)):
             tau = tau_rows.a
             s = int(_spans(tau, np.array([float(before_s)]))[0])
             # Keep the window and its context intact for later appends.
@@ -594,6 +607,8 @@ class SmoothingSegment(Segment):
             drop = max(0, n_keep_from)
             tau_rows.drop_front(drop)
             c_rows.drop_front(drop)
+            if w_rows is not None:
+                w_rows.drop_front(drop)
         first_tau = min(self._tau_r.a[0], self._tau_p.a[0])
         k = int(np.searchsorted(st.t, first_tau, side='left'))
         st.drop_front(k - 1)
