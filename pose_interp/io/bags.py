@@ -32,7 +32,7 @@ import tempfile
 import numpy as np
 
 from pose_interp.io.errors import InputFileError, OutputExistsError, TopicError
-from pose_interp.io.trajectory_files import Trajectory, _check_poses, _RowChecker, order_rows
+from pose_interp.io.trajectory_files import Trajectory, _check_poses, _finish, _RowChecker
 
 POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'
 POSE_COV_STAMPED = 'geometry_msgs/msg/PoseWithCovarianceStamped'
@@ -313,20 +313,15 @@ def _to_trajectory(path: Path, info: TopicInfo, stamps: list[int], rows: list[tu
     if not rows:
         raise TopicError(f'{path}: topic {info.topic!r} has no messages')
     values = np.array(rows, dtype=np.float64).reshape(-1, 7)
-    t_ns = np.array(stamps, dtype=np.int64)
+    p_xyz, q_xyzw = values[:, :3], values[:, 3:]
     numbers = np.arange(1, len(rows) + 1)
-    checker = _RowChecker(Path(f'{path} topic {info.topic} message'), skip_invalid)
-    good = _check_poses(numbers, values[:, :3], values[:, 3:], np.ones(len(rows), bool), checker)
-    t_ns, values = t_ns[good], values[good]
-    if t_ns.shape[0] == 0:
-        raise InputFileError(f'{path}: topic {info.topic!r} has no valid poses')
-    t_ns, (values,), dropped, resorted = order_rows(
-        t_ns, [values], numbers[good], order, f'{path} topic {info.topic} message')
-    return Trajectory(
-        t_ns=np.ascontiguousarray(t_ns), p_xyz=np.ascontiguousarray(values[:, :3]),
-        q_xyzw=np.ascontiguousarray(values[:, 3:]), path=path, fmt=info.msgtype,
-        skipped_invalid=checker.skipped, dropped_duplicates=dropped, resorted=resorted,
-        topic=info.topic, frame_id=frame_id, child_frame_id=child_frame_id, static=static)
+    # Messages are numbered from 1 on the topic: '{bag} topic /pose message:2: ...'.
+    checker = _RowChecker(f'{path} topic {info.topic} message', skip_invalid)
+    good = _check_poses(numbers, p_xyz, q_xyzw, np.ones(len(rows), bool), checker)
+    return _finish(np.array(stamps, dtype=np.int64), p_xyz, q_xyzw, numbers, good, checker,
+                   order, f'{path}: topic {info.topic!r} has no valid poses', path=path,
+                   fmt=info.msgtype, topic=info.topic, frame_id=frame_id,
+                   child_frame_id=child_frame_id, static=static)
 
 
 def read_bag_stamps(path: str | os.PathLike[str], topic: str) -> np.ndarray:

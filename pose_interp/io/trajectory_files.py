@@ -128,23 +128,28 @@ def _data_rows(lines: list[str], sep: str | None,
 
 
 class _RowChecker:
-    """Collects rows that cannot be a pose: refuses at the first, or counts them."""
+    """
+    Collects rows that cannot be a pose: refuses at the first, or counts them.
 
-    def __init__(self, path: Path, skip_invalid: bool) -> None:
-        self.path = path
+    ``source`` names the input in messages (``'{source}:{line}: ...'``): the file, or a bag's
+    topic.
+    """
+
+    def __init__(self, source: str, skip_invalid: bool) -> None:
+        self.source = source
         self.skip_invalid = skip_invalid
         self.skipped = 0
 
     def bad(self, line: int, reason: str) -> None:
         if not self.skip_invalid:
             raise InputFileError(
-                f'{self.path}:{line}: {reason} (pass skip_invalid / --skip-invalid to drop such '
-                f'rows)')
+                f'{self.source}:{line}: {reason} (pass skip_invalid / --skip-invalid to drop '
+                f'such rows)')
         self.skipped += 1
 
 
-def _parse_table(path: Path, numbers: list[int], rows: list[list[str]], columns: int,
-                 exact: bool, checker: _RowChecker, stamp_col: int | None,
+def _parse_table(numbers: list[int], rows: list[list[str]], columns: int, exact: bool,
+                 checker: _RowChecker, stamp_col: int | None,
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
     Rows with the right column count, as floats.
@@ -279,20 +284,30 @@ def order_rows(t_ns: np.ndarray, arrays: list[np.ndarray], numbers: np.ndarray, 
     return t_ns[idx], [a[idx] for a in arrays], dropped, resorted
 
 
-def _finish(path: Path, fmt: str, t_ns: np.ndarray, p_xyz: np.ndarray, q_xyzw: np.ndarray,
-            numbers: np.ndarray, good: np.ndarray, checker: _RowChecker, order: str,
-            ) -> Trajectory:
+def _finish(t_ns: np.ndarray, p_xyz: np.ndarray, q_xyzw: np.ndarray, numbers: np.ndarray,
+            good: np.ndarray, checker: _RowChecker, order: str, empty: str,
+            **metadata) -> Trajectory:
+    """
+    The good rows in the order asked for, as a :class:`Trajectory` (files and bags).
+
+    ``empty`` is the message when no row is good; ``checker.source`` names the input in the
+    stamp-order messages; ``metadata`` (``path``, ``fmt``, ...) goes to the Trajectory as given.
+    """
     t_ns, p_xyz, q_xyzw, numbers = t_ns[good], p_xyz[good], q_xyzw[good], numbers[good]
     if t_ns.shape[0] == 0:
-        raise InputFileError(f'{path}: no valid {fmt} rows in the file')
+        raise InputFileError(empty)
     t_ns, (p_xyz, q_xyzw), dropped, resorted = order_rows(
-        t_ns, [p_xyz, q_xyzw], numbers, order, str(path))
+        t_ns, [p_xyz, q_xyzw], numbers, order, checker.source)
     return Trajectory(
         t_ns=np.ascontiguousarray(t_ns, dtype=np.int64),
         p_xyz=np.ascontiguousarray(p_xyz, dtype=np.float64),
         q_xyzw=np.ascontiguousarray(q_xyzw, dtype=np.float64),
-        path=path, fmt=fmt, skipped_invalid=checker.skipped,
-        dropped_duplicates=dropped, resorted=resorted)
+        skipped_invalid=checker.skipped, dropped_duplicates=dropped, resorted=resorted,
+        **metadata)
+
+
+def _no_valid_rows(path: Path, fmt: str) -> str:
+    return f'{path}: no valid {fmt} rows in the file'
 
 
 def read_tum(path: str | os.PathLike[str], *, skip_invalid: bool = False,
@@ -325,16 +340,17 @@ def read_tum(path: str | os.PathLike[str], *, skip_invalid: bool = False,
 
 
 def _parse_tum(path: Path, lines: list[str], skip_invalid: bool, order: str) -> Trajectory:
-    checker = _RowChecker(path, skip_invalid)
+    checker = _RowChecker(str(path), skip_invalid)
     numbers, rows = _data_rows(lines, None)
     if not rows:
         raise InputFileError(f'{path}: empty, no TUM rows')
     numbers, values, (stamps, good) = _parse_table(
-        path, numbers, rows, TUM_COLUMNS, True, checker, 0)
+        numbers, rows, TUM_COLUMNS, True, checker, 0)
     p_xyz, q_xyzw = values[:, 1:4], values[:, 4:8]
     good = _check_poses(numbers, p_xyz, q_xyzw, good, checker)
     t_ns = _stamps_from_text(stamps, numbers, good, checker, seconds=True)
-    return _finish(path, 'tum', t_ns, p_xyz, q_xyzw, numbers, good, checker, order)
+    return _finish(t_ns, p_xyz, q_xyzw, numbers, good, checker, order,
+                   _no_valid_rows(path, 'tum'), path=path, fmt='tum')
 
 
 def _euroc_header(lines: list[str]) -> tuple[int, list[str]] | None:
@@ -391,17 +407,18 @@ def _parse_euroc(path: Path, lines: list[str], skip_invalid: bool, order: str) -
         raise InputFileError(
             f'{path}:{index + 1}: EuRoC column 5 must be the quaternion w, header says '
             f'{names[4]!r}')
-    checker = _RowChecker(path, skip_invalid)
+    checker = _RowChecker(str(path), skip_invalid)
     numbers, rows = _data_rows(lines[index + 1:], ',', start=index + 2)
     if not rows:
         raise InputFileError(f'{path}: EuRoC header but no rows')
     numbers, values, (stamps, good) = _parse_table(
-        path, numbers, rows, EUROC_MIN_COLUMNS, False, checker, 0)
+        numbers, rows, EUROC_MIN_COLUMNS, False, checker, 0)
     p_xyz = values[:, 1:4]
     q_xyzw = so3.xyzw_from_wxyz(values[:, 4:8])
     good = _check_poses(numbers, p_xyz, q_xyzw, good, checker)
     t_ns = _stamps_from_text(stamps, numbers, good, checker, seconds=False)
-    return _finish(path, 'euroc', t_ns, p_xyz, q_xyzw, numbers, good, checker, order)
+    return _finish(t_ns, p_xyz, q_xyzw, numbers, good, checker, order,
+                   _no_valid_rows(path, 'euroc'), path=path, fmt='euroc')
 
 
 def read_kitti(path: str | os.PathLike[str], times_path: str | os.PathLike[str] | None, *,
@@ -447,7 +464,7 @@ def _kitti_times(path: Path, times_path: str | os.PathLike[str] | None,
 def _parse_kitti(path: Path, lines: list[str], times_path: Path, times_lines: list[str],
                  skip_invalid: bool, order: str) -> Trajectory:
     time_numbers, time_rows = _data_rows(times_lines, None)
-    checker = _RowChecker(path, skip_invalid)
+    checker = _RowChecker(str(path), skip_invalid)
     numbers, rows = _data_rows(lines, None)
     if not rows:
         raise InputFileError(f'{path}: empty, no KITTI rows')
@@ -458,7 +475,7 @@ def _parse_kitti(path: Path, lines: list[str], times_path: Path, times_lines: li
     for n_pose, n_time, trow in zip(numbers, time_numbers, time_rows):
         time_tokens[n_pose] = (n_time, trow[0])
     numbers, values, (_, good) = _parse_table(
-        path, numbers, rows, KITTI_COLUMNS, True, checker, None)
+        numbers, rows, KITTI_COLUMNS, True, checker, None)
     m = values.reshape(-1, 3, 4)
     rot = m[:, :, :3]
     p_xyz = np.ascontiguousarray(m[:, :, 3])
@@ -485,7 +502,8 @@ def _parse_kitti(path: Path, lines: list[str], times_path: Path, times_lines: li
             t_ns[i] = ns_from_seconds_text(token)
         except ValueError as err:
             raise InputFileError(f'{times_path}:{n_time}: {err}') from err
-    return _finish(path, 'kitti', t_ns, p_xyz, q_xyzw, numbers, good, checker, order)
+    return _finish(t_ns, p_xyz, q_xyzw, numbers, good, checker, order,
+                   _no_valid_rows(path, 'kitti'), path=path, fmt='kitti')
 
 
 def detect_format(path: str | os.PathLike[str]) -> str:
