@@ -30,6 +30,7 @@ import numpy as np
 
 from pose_interp.core import so3
 from pose_interp.core.errors import ShapeError
+from pose_interp.core.samples import invalid_rows
 from pose_interp.io.errors import InputFileError, OutputExistsError, StampOrderWarning
 from pose_interp.io.stamps import (
     NS_PER_S,
@@ -197,15 +198,17 @@ def _is_float(token: str) -> bool:
 def _check_poses(numbers: np.ndarray, p_xyz: np.ndarray, q_xyzw: np.ndarray, good: np.ndarray,
                  checker: _RowChecker) -> np.ndarray:
     """Mark rows with non-finite positions or quaternions that cannot be unit; returns mask."""
-    finite_p = np.all(np.isfinite(p_xyz), axis=1)
-    norm = np.linalg.norm(q_xyzw, axis=1)
-    ok_q = np.isfinite(norm) & (np.abs(norm - 1.0) <= so3.QUAT_NORM_TOLERANCE)
-    for i in np.flatnonzero(good & ~(finite_p & ok_q)):
-        if not finite_p[i]:
+    bad = np.flatnonzero(good & invalid_rows(p_xyz, q_xyzw))
+    # The norms again for the bad rows only, for their messages; invalid_rows has already
+    # warned once about any that overflow.
+    with np.errstate(over='ignore'):
+        norm = np.linalg.norm(q_xyzw[bad], axis=1)
+    for i, norm_i in zip(bad.tolist(), norm.tolist()):
+        if not np.all(np.isfinite(p_xyz[i])):
             checker.bad(int(numbers[i]), f'position {p_xyz[i].tolist()} is not finite')
         else:
             checker.bad(int(numbers[i]),
-                        f'quaternion {q_xyzw[i].tolist()} has norm {norm[i]:.6g}, cannot be a '
+                        f'quaternion {q_xyzw[i].tolist()} has norm {norm_i:.6g}, cannot be a '
                         f'rotation (tolerance {so3.QUAT_NORM_TOLERANCE} from 1)')
         good[i] = False
     return good
