@@ -109,6 +109,7 @@ def run(args: argparse.Namespace) -> int:
 
     _check_args(args)
     topics = bags.list_topics(args.input)
+    latched = {t.topic for t in topics if t.latched}
     if args.topics:
         present = {t.topic for t in topics}
         chosen = []
@@ -141,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
                {t.lstrip('/') for t in classes}]
     if unknown:
         raise TopicError(f'{args.input}: --remap names topics not played: {", ".join(unknown)}')
-    return _play(args, classes, clock_cls, remaps)
+    return _play(args, classes, clock_cls, remaps, latched)
 
 
 def _other_spelling(topic: str) -> str:
@@ -155,7 +156,8 @@ def _remapped(topic: str, remaps: dict[str, str]) -> str:
     return remaps.get(_other_spelling(topic), topic)
 
 
-def _play(args: argparse.Namespace, classes: dict, clock_cls, remaps: dict[str, str]) -> int:
+def _play(args: argparse.Namespace, classes: dict, clock_cls, remaps: dict[str, str],
+          latched: set[str]) -> int:
     import rclpy
     from rclpy.exceptions import InvalidTopicNameException
     from rclpy.executors import ExternalShutdownException
@@ -169,7 +171,6 @@ def _play(args: argparse.Namespace, classes: dict, clock_cls, remaps: dict[str, 
     passes = 0
     try:
         node = rclpy.create_node('pose_interp_player')
-        latched = bags.latched_topics(args.input)
         publishers = {}
         for topic, cls in classes.items():
             durable = topic in latched

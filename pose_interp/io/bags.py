@@ -111,11 +111,17 @@ def _one_line(err: BaseException) -> str:
 
 @dataclasses.dataclass(frozen=True)
 class TopicInfo:
-    """One topic of a bag: name, message type, message count."""
+    """
+    One topic of a bag: name, message type, message count, and whether it was latched.
+
+    ``latched`` is True for ``/tf_static`` and for topics recorded with a transient-local QoS
+    (or ROS 1 latching), so a player can offer them the same way.
+    """
 
     topic: str
     msgtype: str
     count: int
+    latched: bool = False
 
 
 def list_topics(path: str | os.PathLike[str]) -> list[TopicInfo]:
@@ -126,9 +132,12 @@ def list_topics(path: str | os.PathLike[str]) -> list[TopicInfo]:
 
 def _topics(reader) -> list[TopicInfo]:
     counts: Counter[tuple[str, str]] = Counter()
+    latched: set[str] = set()
     for con in reader.connections:
         counts[(con.topic, con.msgtype)] += con.msgcount
-    return [TopicInfo(t, m, c) for (t, m), c in sorted(counts.items())]
+        if _is_latched(con):
+            latched.add(con.topic)
+    return [TopicInfo(t, m, c, t in latched) for (t, m), c in sorted(counts.items())]
 
 
 def _describe_topics(topics: Sequence[TopicInfo]) -> str:
@@ -436,16 +445,12 @@ class RawMessage:
     msgtype: str
     log_ns: int
     cdr: bytes
-    latched: bool
 
 
 def iter_cdr_messages(path: str | os.PathLike[str], topics: Sequence[str] | None = None,
                       ) -> Iterator[RawMessage]:
     """
     The messages of a bag in log-time order as CDR bytes (ROS 1 messages are converted).
-
-    ``latched`` is True for ``/tf_static`` and for topics recorded with a transient-local QoS,
-    so a player can offer them the same way.
 
     Raises
     ------
@@ -461,13 +466,12 @@ def iter_cdr_messages(path: str | os.PathLike[str], topics: Sequence[str] | None
             names = [t.topic for t in present]
         cons = [c for c in reader.connections if c.topic in names]
         ros1_store = None if reader.is2 else _ros1_to_cdr_store(reader)
-        latched = {con.id: _is_latched(con) for con in cons}
         for con, t_log, raw in reader.messages(connections=cons):
             if reader.is2:
                 cdr = bytes(raw)
             else:
                 cdr = bytes(ros1_store.ros1_to_cdr(raw, con.msgtype))
-            yield RawMessage(con.topic, con.msgtype, int(t_log), cdr, latched[con.id])
+            yield RawMessage(con.topic, con.msgtype, int(t_log), cdr)
 
 
 def _is_latched(con) -> bool:
@@ -480,8 +484,7 @@ def _is_latched(con) -> bool:
 
 def latched_topics(path: str | os.PathLike[str]) -> set[str]:
     """Topics recorded as latched: ``/tf_static``, transient-local QoS, ROS 1 latching."""
-    with open_bag(path) as reader:
-        return {con.topic for con in reader.connections if _is_latched(con)}
+    return {info.topic for info in list_topics(path) if info.latched}
 
 
 def _ros1_to_cdr_store(reader):
