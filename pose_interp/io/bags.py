@@ -96,7 +96,7 @@ def open_bag(path: str | os.PathLike[str]):
     except (InputFileError, TopicError):
         raise
     except Exception as err:
-        if isinstance(err, (KeyboardInterrupt, MemoryError)):
+        if isinstance(err, MemoryError):
             raise
         raise InputFileError(f'{path}: cannot read the bag: {_one_line(err)}') from err
     finally:
