@@ -8,6 +8,7 @@ stamps not served, ``EXIT_BAD_INPUT`` (2) bad input or usage, nothing written.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import sys
 import time
@@ -35,6 +36,20 @@ def say(message: str) -> None:
 def warn(message: str) -> None:
     """A warning line on stderr."""
     say(f'warning: {message}')
+
+
+@contextlib.contextmanager
+def warnings_reported():
+    """
+    Catch every warning raised in the block and print each as a warning line when it ends.
+
+    When the block raises, the caught warnings are not printed: the error is the message.
+    """
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter('always')
+        yield
+    for item in caught:
+        warn(str(item.message))
 
 
 def add_command_parser(subparsers, name: str, help_text: str,
@@ -73,8 +88,7 @@ def load_poses(args: argparse.Namespace) -> Trajectory:
     from pose_interp.io import bags
     from pose_interp.io.trajectory_files import read_trajectory
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter('always')
+    with warnings_reported():
         if bags.is_bag_path(args.input):
             if args.format or args.times:
                 raise InputFileError(f'{args.input}: --format and --times are for trajectory '
@@ -88,8 +102,6 @@ def load_poses(args: argparse.Namespace) -> Trajectory:
                                          f'files')
             traj = read_trajectory(args.input, args.format, args.times,
                                    skip_invalid=args.skip_invalid)
-    for item in caught:
-        warn(str(item.message))
     if traj.skipped_invalid:
         warn(f'{args.input}: skipped {traj.skipped_invalid} invalid rows (--skip-invalid)')
     return traj

@@ -72,15 +72,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _file_info(args: argparse.Namespace) -> int:
-    import warnings
-
     from pose_interp.io.bags import stamp_stats
     from pose_interp.io.trajectory_files import read_trajectory
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter('always')
-        traj = read_trajectory(args.input, None, args.times, order='sort')
-    for item in caught:
-        common.warn(str(item.message))
+    with common.warnings_reported():
+        traj = read_trajectory(args.input, None, args.times)
     t = traj.t_ns
     stats = stamp_stats(t)
     step = np.linalg.norm(np.diff(traj.p_xyz, axis=0), axis=1)
