@@ -30,6 +30,8 @@ import numpy as np
 from pose_interp.core import so3
 from pose_interp.core import status as st
 from pose_interp.core.errors import PoseInterpError
+from pose_interp.core.evaluation import pose_errors
+from pose_interp.io.stamps import seconds_text_from_ns
 
 NS = 1_000_000_000
 TARGET_RATE_HZ = 10.0
@@ -94,12 +96,6 @@ def lerp_slerp(t_eval, t_s, p_s, q_s):
     return p_s[i] + u[:, None] * (p_s[i + 1] - p_s[i]), so3.slerp(q_s[i], q_s[i + 1], u)
 
 
-def _errors(p, q, p_true, q_true):
-    e_m = np.linalg.norm(p - p_true, axis=1)
-    e_rad = so3.angle_between(q, q_true)
-    return e_m, e_rad
-
-
 def _vec(v) -> str:
     return ' '.join(f'{x:+.4f}' for x in v)
 
@@ -160,10 +156,10 @@ def run(data: Path | None) -> int:
     from geometry_msgs.msg import PoseStamped
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     from pose_interp.ros import conversions as conv
     from pose_interp.ros.client import PoseInterpClient, wait_for
+    from pose_interp.ros.qos import publisher_profile
 
     window_s = (int(t_s[-1]) - int(t_s[0])) / NS + 10.0
     depth = len(t_s) + 10
@@ -182,8 +178,7 @@ def run(data: Path | None) -> int:
     try:
         client = PoseInterpClient(node, executor)
         client.wait_for_services(START_TIMEOUT_S)
-        pub = node.create_publisher(PoseStamped, TOPIC, QoSProfile(
-            depth=depth, reliability=ReliabilityPolicy.RELIABLE))
+        pub = node.create_publisher(PoseStamped, TOPIC, publisher_profile(depth))
         wait_for(executor, lambda: pub.get_subscription_count() > 0, START_TIMEOUT_S,
                  'the node to subscribe')
         start = time.perf_counter()
@@ -226,8 +221,8 @@ def run(data: Path | None) -> int:
         return 1
     p_true, q_true = p_all[held][ok], q_all[held][ok]
     p_lin, q_lin = lerp_slerp(t_eval[ok], t_s, p_s, q_s)
-    e_node_m, e_node_rad = _errors(p_n[ok], q_n[ok], p_true, q_true)
-    e_lin_m, e_lin_rad = _errors(p_lin, q_lin, p_true, q_true)
+    e_node_m, e_node_rad = pose_errors(p_n[ok], q_n[ok], p_true, q_true)
+    e_lin_m, e_lin_rad = pose_errors(p_lin, q_lin, p_true, q_true)
     print()
     print(f'  error at {int(np.count_nonzero(ok))} held-out stamps     RMS mm   max mm   '
           'RMS deg   max deg')
@@ -242,7 +237,7 @@ def run(data: Path | None) -> int:
     print('  a few of the answers (stamp: node position | truth | lerp+slerp, m)')
     for j in np.linspace(0, int(np.count_nonzero(ok)) - 1, 4).astype(int):
         t = int(t_eval[ok][j])
-        print(f'    {t // NS}.{t % NS:09d}: {_vec(p_n[ok][j])} | {_vec(p_true[j])} | '
+        print(f'    {seconds_text_from_ns(t)}: {_vec(p_n[ok][j])} | {_vec(p_true[j])} | '
               f'{_vec(p_lin[j])}')
     return code
 

@@ -161,9 +161,10 @@ def _play(args: argparse.Namespace, classes: dict, clock_cls, remaps: dict[str, 
     import rclpy
     from rclpy.exceptions import InvalidTopicNameException
     from rclpy.executors import ExternalShutdownException
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.qos import DurabilityPolicy
 
     from pose_interp.io import bags
+    from pose_interp.ros.qos import publisher_profile
 
     rclpy.init(args=None)
     node = None
@@ -173,12 +174,11 @@ def _play(args: argparse.Namespace, classes: dict, clock_cls, remaps: dict[str, 
         node = rclpy.create_node('pose_interp_player')
         publishers = {}
         for topic, cls in classes.items():
-            durable = topic in latched
-            qos = QoSProfile(
-                history=HistoryPolicy.KEEP_LAST, depth=args.qos_depth,
-                reliability=ReliabilityPolicy.RELIABLE,
-                durability=(DurabilityPolicy.TRANSIENT_LOCAL if durable
-                            else DurabilityPolicy.VOLATILE))
+            qos = publisher_profile(args.qos_depth)
+            if topic in latched:
+                # No named profile is transient-local at a chosen depth (tf_static_profile is
+                # fixed at 100).
+                qos.durability = DurabilityPolicy.TRANSIENT_LOCAL
             name = _remapped(topic, remaps)
             try:
                 publishers[topic] = node.create_publisher(cls, name, qos)
@@ -188,8 +188,7 @@ def _play(args: argparse.Namespace, classes: dict, clock_cls, remaps: dict[str, 
                                  f'{name}:=NEW_NAME') from err
         clock_pub = clock = None
         if clock_cls is not None:
-            clock_pub = node.create_publisher(clock_cls, CLOCK_TOPIC, QoSProfile(
-                depth=10, reliability=ReliabilityPolicy.RELIABLE))
+            clock_pub = node.create_publisher(clock_cls, CLOCK_TOPIC, publisher_profile())
             # One message, refilled for each bag message (publish serialises it at once).
             clock = clock_cls()
         if args.wait_subscribers > 0:
