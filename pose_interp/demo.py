@@ -31,13 +31,12 @@ from pose_interp.core import so3
 from pose_interp.core import status as st
 from pose_interp.core.errors import PoseInterpError
 from pose_interp.core.evaluation import pose_errors
-from pose_interp.io.stamps import seconds_text_from_ns
+from pose_interp.io.stamps import NS_PER_S, seconds_text_from_ns
 
-NS = 1_000_000_000
 TARGET_RATE_HZ = 10.0
 EMBEDDED_RATE_HZ = 200.0
 EMBEDDED_DURATION_S = 20.0
-EMBEDDED_T0_NS = 1_700_000_000 * NS
+EMBEDDED_T0_NS = 1_700_000_000 * NS_PER_S
 # Bounds that keep the demo short on any file.
 MAX_DURATION_S = 120.0
 MAX_EVAL_STAMPS = 20000
@@ -59,8 +58,8 @@ def embedded_trajectory() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     curve between 10 Hz samples.
     """
     n = int(EMBEDDED_DURATION_S * EMBEDDED_RATE_HZ) + 1
-    t_ns = EMBEDDED_T0_NS + (np.arange(n, dtype=np.int64) * int(NS / EMBEDDED_RATE_HZ))
-    s = (t_ns - EMBEDDED_T0_NS) / NS
+    t_ns = EMBEDDED_T0_NS + (np.arange(n, dtype=np.int64) * int(NS_PER_S / EMBEDDED_RATE_HZ))
+    s = (t_ns - EMBEDDED_T0_NS) / NS_PER_S
     w = 2.0 * np.pi / 10.0           # one figure-eight every 10 s
     # a 1.3 Hz shake on top (a handheld or legged platform): hard for 10 Hz samples
     shake = 0.03 * np.sin(2 * np.pi * 1.3 * s)
@@ -85,7 +84,7 @@ def embedded_trajectory() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def decimation_step(t_ns: np.ndarray) -> int:
     """Keep every k-th sample so that the kept ones come at about 10 Hz."""
-    spacing_s = float(np.median(np.diff(t_ns))) / NS
+    spacing_s = float(np.median(np.diff(t_ns))) / NS_PER_S
     return max(1, int(round(1.0 / (TARGET_RATE_HZ * spacing_s))))
 
 
@@ -128,7 +127,7 @@ def run(data: Path | None) -> int:
         traj = read_trajectory(data)
         t_all, p_all, q_all = traj.t_ns, traj.p_xyz, traj.q_xyzw
         label = f'{data} ({traj.fmt})'
-        end = t_all[0] + int(MAX_DURATION_S * NS)
+        end = t_all[0] + int(MAX_DURATION_S * NS_PER_S)
         if t_all[-1] > end:
             cut = int(np.searchsorted(t_all, end, side='right'))
             t_all, p_all, q_all = t_all[:cut], p_all[:cut], q_all[:cut]
@@ -148,7 +147,7 @@ def run(data: Path | None) -> int:
         held = held[np.linspace(0, len(held) - 1, MAX_EVAL_STAMPS).astype(int)]
     if len(held) == 0:
         raise PoseInterpError(f'{label}: no stamps between the kept samples (step {step})')
-    rate_hz = NS / float(np.median(np.diff(t_s)))
+    rate_hz = NS_PER_S / float(np.median(np.diff(t_s)))
     print(f'pose_interp demo: {label}')
     print(f'  {len(t_s)} of {len(t_all)} poses kept (every {step}th, ~{rate_hz:.1f} Hz), '
           f'published over DDS on {TOPIC}; {len(held)} held-out stamps asked for')
@@ -161,7 +160,7 @@ def run(data: Path | None) -> int:
     from pose_interp.ros.client import PoseInterpClient, wait_for
     from pose_interp.ros.qos import publisher_profile
 
-    window_s = (int(t_s[-1]) - int(t_s[0])) / NS + 10.0
+    window_s = (int(t_s[-1]) - int(t_s[0])) / NS_PER_S + 10.0
     depth = len(t_s) + 10
     params = Path(tempfile.mkdtemp(prefix='pose_interp_demo_')) / 'demo.yaml'
     params.write_text(_params_yaml(window_s, depth))

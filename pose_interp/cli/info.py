@@ -8,6 +8,7 @@ import json
 import numpy as np
 
 from pose_interp.cli import common
+from pose_interp.io.stamps import NS_PER_S
 
 HELP = 'topics, types, counts, rates and gaps of a bag or trajectory file'
 EPILOG = """\
@@ -19,7 +20,6 @@ examples:
 Times are the bag's log (receive) times; a gap is a step longer than 5x the topic's median step.
 TF topics also list their transforms (parent -> child, count).
 """
-NS_PER_S = 1_000_000_000
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:

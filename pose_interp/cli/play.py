@@ -15,6 +15,7 @@ import time
 
 from pose_interp.cli import common
 from pose_interp.io.errors import InputFileError, TopicError
+from pose_interp.io.stamps import NS_PER_S
 
 HELP = 'publish a bag on its topics with the recorded timing (and /clock)'
 EPILOG = """\
@@ -34,7 +35,6 @@ DEFAULT_START_DELAY_S = 1.0
 DEFAULT_LINGER_S = 1.0
 # Sleeps longer than this are cut in pieces so Ctrl-C is seen and /clock keeps ticking.
 MAX_SLEEP_S = 0.1
-NS_PER_S = 1_000_000_000
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:

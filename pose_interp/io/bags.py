@@ -32,6 +32,7 @@ import tempfile
 import numpy as np
 
 from pose_interp.io.errors import InputFileError, OutputExistsError, TopicError
+from pose_interp.io.stamps import NS_PER_S
 from pose_interp.io.trajectory_files import Trajectory, _check_poses, _finish, _RowChecker
 
 POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'
@@ -46,7 +47,6 @@ TF_STATIC_TOPIC = '/tf_static'
 ROSBAG2_VERSION = 8
 # info: a gap is a step between messages longer than this many times the topic's median step.
 GAP_FACTOR = 5.0
-NS_PER_S = 1_000_000_000
 _CDR_HEADER = struct.Struct('<4xiI')
 
 
