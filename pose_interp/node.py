@@ -3,7 +3,7 @@ The pose_interp node: sparse pose topics in, poses and averages at any stamp out
 
 Started as ``ros2 run pose_interp pose_interp_node --ros-args --params-file <file>`` (or
 ``.venv/bin/pose_interp_node`` in a pip environment). The node is a thin adapter: it converts
-messages to numbers, keeps one :class:`~pose_interp.ros.source.SourceState` per configured source
+messages to numbers, keeps one :class:`~pose_interp.store.SourceState` per configured source
 (which holds a core ``PoseSpline``), and maps the core's answers and errors onto services, topics
 and log lines. No error escapes a callback.
 
@@ -64,7 +64,7 @@ from pose_interp.ros.qos import (
     tf_profile,
     tf_static_profile,
 )
-from pose_interp.ros.source import DROP_REASONS, SCALAR_PATH_MAX_STAMPS, SourceState
+from pose_interp.store import DROP_REASONS, SCALAR_PATH_MAX_STAMPS, SourceState
 
 # A backward jump of the node's clock larger than this clears every source (tf2 does the same).
 CLOCK_JUMP_BACK_S = 1.0

@@ -1,4 +1,4 @@
-"""The node's per-source state (pose_interp.ros.source), without ROS: rules and windowing."""
+"""The node's per-source state (pose_interp.store), without ROS: rules and windowing."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pose_interp.config import SourceConfig
 from pose_interp.core import so3
 from pose_interp.core import status as st
 from pose_interp.core.spline import PoseSpline
-from pose_interp.ros.source import BACKWARD_JUMP_NS, TRIM_SLACK_FRACTION, SourceState
+from pose_interp.store import BACKWARD_JUMP_NS, TRIM_SLACK_FRACTION, SourceState
 
 from helpers import helix_samples
 
