@@ -35,7 +35,7 @@ setup(
     python_requires='>=3.10',
     entry_points={
         'console_scripts': [
-            'pose_interp_node = pose_interp.node:main',
+            'pose_interp_node = pose_interp.ros.node:main',
             'pose-interp = pose_interp.cli.main:main',
         ],
     },

@@ -160,8 +160,8 @@ def node_side_ms(t_ns, p, q, stamps_1000) -> dict[str, float]:
     from rclpy.parameter import Parameter
     from rclpy.serialization import deserialize_message, serialize_message
 
-    from pose_interp.node import PoseInterpNode
     from pose_interp.ros import conversions as conv
+    from pose_interp.ros.node import PoseInterpNode
 
     ctx = Context()
     rclpy.init(context=ctx)
@@ -177,16 +177,16 @@ def node_side_ms(t_ns, p, q, stamps_1000) -> dict[str, float]:
         many = GetPose.Request(source='a')
         many.stamps = stamps_1000
         for _ in range(50):
-            node._on_get_pose(one, GetPose.Response())
+            node.pose_services.get_pose(one, GetPose.Response())
         times_1 = []
         for _ in range(2000):
             start = time.perf_counter()
-            node._on_get_pose(one, GetPose.Response())
+            node.pose_services.get_pose(one, GetPose.Response())
             times_1.append(time.perf_counter() - start)
         times_many = []
         for _ in range(30):
             start = time.perf_counter()
-            response = node._on_get_pose(many, GetPose.Response())
+            response = node.pose_services.get_pose(many, GetPose.Response())
             times_many.append(time.perf_counter() - start)
         raw_request = serialize_message(many)
         raw = serialize_message(response)

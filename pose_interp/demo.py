@@ -166,7 +166,7 @@ def run(data: Path | None) -> int:
     params.write_text(_params_yaml(window_s, depth))
     node_exe = Path(sys.executable).parent / 'pose_interp_node'
     command = ([str(node_exe)] if node_exe.exists()
-               else [sys.executable, '-m', 'pose_interp.node'])
+               else [sys.executable, '-m', 'pose_interp.ros.node'])
     proc = subprocess.Popen(command + ['--ros-args', '--params-file', str(params)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     rclpy.init()

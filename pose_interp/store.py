@@ -3,14 +3,17 @@ The state of one pose source in the node: held samples, their spline, drops by r
 
 No rclpy here: the node's callbacks hand plain numbers to :class:`SourceState`, which validates
 them, keeps them in a bounded window and answers queries through the core's ``PoseSpline``.
-Keeping this free of ROS lets its rules be tested without DDS.
+Keeping this free of ROS lets its rules be tested without DDS. :class:`SourceStore` holds
+the node's sources by name; every part of the node asks it, and only it, for poses.
 """
 
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 import math
+import time
 from typing import Any
 
 import numpy as np
@@ -63,16 +66,89 @@ class AddResult:
     detail: str = ''
 
 
-@dataclass
-class QueryResult:
-    """Poses at requested stamps: ``p`` (M,3), ``q`` (M,4), ``status`` (M,), twists or None."""
+def _array_field(index: int, doc: str) -> property:
+    def get(self):
+        return self._array(index)
 
-    p: np.ndarray
-    q: np.ndarray
-    status: np.ndarray
-    v: np.ndarray | None = None
-    w: np.ndarray | None = None
-    message: str = ''
+    def set_(self, value) -> None:
+        self._set_array(index, value)
+    return property(get, set_, doc=doc)
+
+
+class QueryResult:
+    """
+    Poses at requested stamps with their statuses, as arrays and as rows.
+
+    ``p`` (M, 3), ``q`` (M, 4), ``status`` (M,) uint8, twists ``v``, ``w`` (M, 3) or None, and a
+    ``message`` (why stamps got no pose, or ``''``); :meth:`rows` gives the same values per
+    stamp as plain tuples. A result holds the form its path computed (arrays for many stamps,
+    rows for a few, see :meth:`SourceState.query`) and makes the other only when asked: a
+    service that turns each row into a message never builds arrays only to unpack them again.
+    """
+
+    def __init__(self, p: np.ndarray, q: np.ndarray, status: np.ndarray,
+                 v: np.ndarray | None = None, w: np.ndarray | None = None,
+                 message: str = '') -> None:
+        self._arrays: list | None = [p, q, status, v, w]
+        self._rows: list[tuple] | None = None
+        self._with_twist = v is not None and w is not None
+        self.message = message
+
+    @classmethod
+    def from_rows(cls, rows: list[tuple], message: str = '',
+                  with_twist: bool = False) -> QueryResult:
+        """A result from ``(p, q, status, v, w)`` rows (``v``, ``w`` None without twists)."""
+        result = cls.__new__(cls)
+        result._arrays = None
+        result._rows = rows
+        result._with_twist = with_twist
+        result.message = message
+        return result
+
+    p = _array_field(0, 'Positions (M, 3), NaN where the status gives no pose.')
+    q = _array_field(1, 'Orientations (x, y, z, w) (M, 4), NaN where the status gives no pose.')
+    status = _array_field(2, 'Status codes (M,) uint8 (``pose_interp.core.status``).')
+    v = _array_field(3, 'Linear velocities (M, 3), or None without twists.')
+    w = _array_field(4, 'Angular velocities (M, 3), or None without twists.')
+
+    def __len__(self) -> int:
+        return len(self._rows) if self._rows is not None else len(self._arrays[2])
+
+    def rows(self) -> list[tuple]:
+        """Per stamp ``(p, q, status, v, w)``: float tuples, an int; ``v``, ``w`` may be None."""
+        if self._rows is None:
+            p, q, status, v, w = self._arrays
+            twists = (zip(map(tuple, v.tolist()), map(tuple, w.tolist())) if self._with_twist
+                      else ((None, None),) * len(status))
+            self._rows = [(tuple(pi), tuple(qi), code, vi, wi) for pi, qi, code, (vi, wi)
+                          in zip(p.tolist(), q.tolist(), status.tolist(), twists)]
+        return self._rows
+
+    def not_ok(self) -> list[int]:
+        """The status codes other than ``OK``, in stamp order."""
+        if self._rows is not None:
+            return [row[2] for row in self._rows if row[2] != st.OK]
+        status = self._arrays[2]
+        return status[status != st.OK].tolist()
+
+    def _array(self, index: int):
+        if self._arrays is None:
+            rows = self._rows
+            m = len(rows)
+            arrays = [np.array([r[0] for r in rows], dtype=float).reshape(m, 3),
+                      np.array([r[1] for r in rows], dtype=float).reshape(m, 4),
+                      np.array([r[2] for r in rows], dtype=np.uint8), None, None]
+            if self._with_twist:
+                arrays[3] = np.array([r[3] for r in rows], dtype=float).reshape(m, 3)
+                arrays[4] = np.array([r[4] for r in rows], dtype=float).reshape(m, 3)
+            self._arrays = arrays
+        return self._arrays[index]
+
+    def _set_array(self, index: int, value) -> None:
+        self._array(index)  # the arrays become the one form: the rows are made again if asked
+        self._arrays[index] = value
+        self._rows = None
+        self._with_twist = self._arrays[3] is not None and self._arrays[4] is not None
 
 
 class _Growable:
@@ -416,13 +492,7 @@ class SourceState:
         if 0 < m <= SCALAR_PATH_MAX_STAMPS:
             # the core's scalar path is much faster than its vectorised one for a few stamps
             rows, note = self.pose_rows(t_ns.tolist(), method, with_twist)
-            result = QueryResult(np.array([r[0] for r in rows], dtype=float).reshape(m, 3),
-                                 np.array([r[1] for r in rows], dtype=float).reshape(m, 4),
-                                 np.array([r[2] for r in rows], dtype=np.uint8), message=note)
-            if with_twist:
-                result.v = np.array([r[3] for r in rows], dtype=float).reshape(m, 3)
-                result.w = np.array([r[4] for r in rows], dtype=float).reshape(m, 3)
-            return result
+            return QueryResult.from_rows(rows, note, with_twist)
         if self.is_static:
             _, p0, q0 = self._static
             result = QueryResult(np.tile(p0, (m, 1)), np.tile(q0, (m, 1)),
@@ -462,7 +532,7 @@ class SourceState:
 
         The same values as ``query`` (``v``, ``w`` are None without ``with_twist``). For one
         stamp the numpy arrays that ``query`` builds and the node then unpacks cost several
-        times the interpolation itself, so the services answer short requests this way.
+        times the interpolation itself, so ``query`` answers short requests this way.
         """
         if self.is_static:
             _, p0, q0 = self._static
@@ -499,3 +569,89 @@ class SourceState:
             return f'{self.config.name}: static transform'
         return (f'{self.config.name}: {len(self._t)} samples over {self.window_span_s():.3f} s, '
                 f'newest t_ns={self._last_t_ns}')
+
+
+class SourceStore(Mapping[str, SourceState]):
+    """
+    The node's sources by name, one :class:`SourceState` each, and what the node's parts share.
+
+    Samples come in through :meth:`add` (which notes when each source last received one) and
+    poses go out through :meth:`query`; both take the source's name. Like the states, this is
+    plain Python: the ROS parts hold a store and a node, the way tf2's listener holds a buffer.
+
+    Parameters
+    ----------
+    configs : iterable of SourceConfig
+        The sources, validated.
+    """
+
+    def __init__(self, configs: Iterable[SourceConfig]) -> None:
+        self._states: dict[str, SourceState] = {c.name: SourceState(c) for c in configs}
+        self._last_sample_s: dict[str, float] = {}
+
+    def __getitem__(self, name: str) -> SourceState:
+        return self._states[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._states)
+
+    def __len__(self) -> int:
+        return len(self._states)
+
+    def names_text(self) -> str:
+        """The configured names for messages: ``'a, b'`` or ``'(none)'``."""
+        return ', '.join(self._states) or '(none)'
+
+    def unknown_source_message(self, name: str) -> str:
+        """Why ``name`` cannot be served, naming the configured sources."""
+        return f'unknown source {name!r}; configured: {self.names_text()}'
+
+    def add(self, name: str, t_ns: int, p, q, frame_id: str | None = None,
+            child_frame_id: str | None = None) -> AddResult:
+        """:meth:`SourceState.add` on source ``name``, noting the time of a kept sample."""
+        result = self._states[name].add(t_ns, p, q, frame_id, child_frame_id)
+        if result.accepted:
+            self._last_sample_s[name] = time.monotonic()
+        return result
+
+    def seconds_since_sample(self, name: str) -> float:
+        """Steady-clock seconds since source ``name`` last kept a sample (inf: never)."""
+        last = self._last_sample_s.get(name)
+        return time.monotonic() - last if last is not None else math.inf
+
+    def clear(self) -> None:
+        """Forget every sample of every source (reset, or the clock jumped back)."""
+        for state in self._states.values():
+            state.clear()
+
+    def query(self, name: str, t_ns, method: str | None = None,
+              with_twist: bool = False) -> QueryResult:
+        """
+        Poses of source ``name`` at ``t_ns``: :meth:`SourceState.query`, with the message.
+
+        The result's ``message`` is ``''`` when every stamp is ``OK``; otherwise it counts the
+        other statuses and gives the span the held samples cover, e.g. ``'IN_GAP: 2 of 5
+        stamps; held samples cover t_ns 10..20'``, then the state's own note if any.
+
+        Raises
+        ------
+        KeyError
+            For a name that is not configured (see :meth:`unknown_source_message`).
+        PoseInterpError
+            When the core refuses to build the spline.
+        """
+        state = self._states[name]
+        result = state.query(t_ns, method, with_twist)
+        not_ok = result.not_ok()
+        result.message = (_status_message(state, not_ok, len(result), result.message)
+                          if not_ok else '')
+        return result
+
+
+def _status_message(state: SourceState, not_ok: list[int], n: int, note: str) -> str:
+    counts = Counter(st.status_name(c) for c in not_ok)
+    held = (f'held samples cover t_ns {state.oldest_ns}..{state.newest_ns}'
+            if state.newest_ns is not None else 'no samples held')
+    message = (', '.join(f'{k}: {v}' for k, v in sorted(counts.items()))
+               + f' of {n} stamps; {held}')
+    return f'{message}; {note}' if note else message

@@ -24,9 +24,9 @@ from pose_interp.core import so3  # noqa: E402
 from pose_interp.core import status as st  # noqa: E402
 from pose_interp.core.errors import ConfigError  # noqa: E402
 from pose_interp.demo import lerp_slerp  # noqa: E402
-from pose_interp.node import PoseInterpNode  # noqa: E402
 from pose_interp.ros import conversions as conv  # noqa: E402
 from pose_interp.ros.client import PoseInterpClient, wait_for  # noqa: E402
+from pose_interp.ros.node import PoseInterpNode  # noqa: E402
 
 from helpers import T0_NS, helix_samples  # noqa: E402
 
@@ -433,7 +433,7 @@ def test_rate_output_trigger_output_and_diagnostics(make_harness):
         cam.publish(Header(stamp=conv.ns_to_stamp(stamp), frame_id='cam'))
     wait_for(h.executor, lambda: len(got['cam']) >= 1, SPIN_TIMEOUT_S, 'the first trigger pose')
     assert conv.stamp_to_ns(got['cam'][0].header.stamp) == stamps[0]
-    trig = h.node._triggers[0]
+    trig = h.node.triggers.items[0]
     wait_for(h.executor, lambda: trig.drops['before_held_samples'] == 1, SPIN_TIMEOUT_S,
              'the unservable trigger')
     assert len(trig.pending) == 1
@@ -452,8 +452,12 @@ def test_rate_output_trigger_output_and_diagnostics(make_harness):
     # published once per new stamp, in increasing order
     published = [conv.stamp_to_ns(m.header.stamp) for m in got['pose']]
     assert published == sorted(set(published))
-    # diagnostics: one status per source and per trigger
-    wait_for(h.executor, lambda: got['diag'], SPIN_TIMEOUT_S, 'diagnostics')
+    # diagnostics: one status per source and per trigger, in a report made after the feed (a
+    # loaded machine may still deliver one made during it)
+    fed_ns = h.node.get_clock().now().nanoseconds
+    wait_for(h.executor, lambda: got['diag']
+             and conv.stamp_to_ns(got['diag'][-1].header.stamp) > fed_ns, SPIN_TIMEOUT_S,
+             'diagnostics after the feed')
     statuses = {s.name: s for s in got['diag'][-1].status}
     src = statuses['pose_interp: source a']
     values = {kv.key: kv.value for kv in src.values}

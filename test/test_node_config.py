@@ -151,7 +151,7 @@ def test_launch_file_names_the_installed_executable_and_parameter_file():
                and isinstance(n.value, str)}
     assert {'pose_interp_node', 'pose_interp', 'pose_interp.yaml', 'config'} <= strings
     setup_text = (REPO / 'setup.py').read_text()
-    assert 'pose_interp_node = pose_interp.node:main' in setup_text
+    assert 'pose_interp_node = pose_interp.ros.node:main' in setup_text
 
 
 @pytest.mark.parametrize('topic', ['ORB-SLAM', '/a//b', '/a/', '1abc', '/a__b', 'a b'])

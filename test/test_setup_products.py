@@ -60,7 +60,7 @@ REQUIRED_DEPENDENCIES = {
     'python3-rosbags-pip',
 }
 CONSOLE_SCRIPTS = {
-    'pose_interp_node': 'pose_interp.node:main',
+    'pose_interp_node': 'pose_interp.ros.node:main',
     'pose-interp': 'pose_interp.cli.main:main',
 }
 DEPENDENCY_TAGS = ('depend', 'exec_depend', 'build_depend', 'build_export_depend', 'test_depend',

@@ -1,6 +1,7 @@
 """
-The ROS adapter of pose_interp: message conversions, QoS profiles, parameters, source state.
+The ROS adapter of pose_interp: the node and its parts, message conversions, QoS, parameters.
 
-Everything ROS-specific lives here and in ``pose_interp.node``; the math stays in
-``pose_interp.core``.
+Everything that imports rclpy or message packages lives here. The samples each source holds
+are in :mod:`pose_interp.store` (no ROS), the math in :mod:`pose_interp.core`. The node
+(:mod:`pose_interp.ros.node`) assembles the parts; no part imports it.
 """

@@ -2,10 +2,10 @@
 A small client of the node's services, for the demo, the benchmark and the tests.
 
 It waits on futures with an ``executor.spin_once`` loop: in rclpy 7.1.6
-``spin_until_future_complete`` adds a done callback per iteration and measured 14 ms per call
-instead of 0.3 ms (see ``../shared/ROS_ON_PIP.md``). ``call_direct`` (``PoseInterpClient(...,
-direct=True)``) waits on the one client instead of spinning the executor: faster, with the
-limits its docstring gives.
+``spin_until_future_complete`` adds a done callback per iteration, which makes every call many
+times slower (``../shared/ROS_ON_PIP.md`` gives the measured round trips). ``call_direct``
+(``PoseInterpClient(..., direct=True)``) waits on the one client instead of spinning the
+executor: faster, with the limits its docstring gives.
 """
 
 from __future__ import annotations
@@ -64,8 +64,8 @@ def call_direct(client, request, timeout_s: float = 10.0):
     Call a service and wait on its client alone, without an executor, until the answer.
 
     rclpy's executor rebuilds a wait set from every entity of its nodes and runs a task per
-    callback on each spin; waiting on a wait set that holds only this client measured about
-    0.05 ms less per one-stamp get_pose (benchmarks/bench_node.py). The price: the node's other
+    callback on each spin; waiting on a wait set that holds only this client is faster
+    (benchmarks/bench_node.py prints both clients side by side). The price: the node's other
     callbacks (subscriptions, timers) do not run while it waits (they run at the caller's next
     spin), and no other thread may spin the executor of the client's node meanwhile. Answers to
     this client's other pending requests (``call_async``) are handed to their futures.

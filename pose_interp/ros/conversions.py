@@ -25,6 +25,8 @@ from nav_msgs.msg import Odometry
 import numpy as np
 from std_msgs.msg import Header
 
+from pose_interp.core.errors import ConfigError
+
 NS_PER_S = 1_000_000_000
 
 Sample = tuple[int, tuple[float, float, float], tuple[float, float, float, float], str,
@@ -89,6 +91,22 @@ MESSAGE_TYPES: dict[str, tuple[type, Callable]] = {
 }
 
 
+def tf_message_type() -> type:
+    """``tf2_msgs/TFMessage``, for TF sources and TF outputs (tf2_msgs is not on pip).
+
+    Raises
+    ------
+    ConfigError
+        When tf2_msgs is not installed.
+    """
+    try:
+        from tf2_msgs.msg import TFMessage
+    except ImportError as err:
+        raise ConfigError('TF sources and TF outputs need tf2_msgs, which is not installed '
+                          '(make setup builds a fallback into .venv)') from err
+    return TFMessage
+
+
 def strip_frame(frame: str) -> str:
     """Frame id without a leading ``/`` (tf2 ignores it, and so do we)."""
     return frame[1:] if frame.startswith('/') else frame
@@ -109,8 +127,9 @@ def _slots_are(cls: type, names: tuple[str, ...]) -> bool:
 
 # rosidl's generated classes keep each field ``f`` in a slot ``_f`` (plus ``_check_fields``);
 # filling the slots directly skips the constructors' keyword handling and default
-# sub-messages, about 5x faster for the thousands of poses one GetPose answer may hold. Where
-# the layout differs (another rosidl), the ordinary constructors are used.
+# sub-messages, which dominate building the thousands of poses one GetPose answer may hold
+# (benchmarks/bench_node.py times the node's handling of a 1000-stamp call). Where the layout
+# differs (another rosidl), the ordinary constructors are used.
 _FAST_MESSAGES = all((
     _slots_are(Time, ('_sec', '_nanosec', '_check_fields')),
     _slots_are(Header, ('_stamp', '_frame_id', '_check_fields')),

@@ -1,16 +1,27 @@
 """
 ROS parameters declared from :mod:`pose_interp.config`, with descriptors, and runtime changes.
 
+:func:`declare_parameters` builds the node's configuration at start; :class:`RuntimeParameters`
+checks a change made while the node runs (:func:`check_runtime_change`) and puts it into the
+running configuration, the sources, outputs and triggers.
+
 The parameter names, types, ranges, defaults and descriptions all come from the config's
 dataclasses (:func:`pose_interp.config.parameter_specs`): nothing is repeated here.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 import sys
-from typing import Any
+from typing import Any, Sequence
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+    SetParametersResult,
+)
 from rclpy.parameter import Parameter
 
 from pose_interp.config import (
@@ -29,6 +40,7 @@ from pose_interp.config import (
     trigger_parameter_specs,
 )
 from pose_interp.core.errors import ConfigError
+from pose_interp.store import SourceStore
 
 _TYPES = {
     KIND_STRING: ParameterType.PARAMETER_STRING,
@@ -167,3 +179,74 @@ def check_runtime_change(config: NodeConfig, name: str, value: Any) -> tuple[str
         return '', check_value(spec, value)
     except ConfigError as err:
         return str(err), value
+
+
+class RuntimeParameters:
+    """
+    Take parameter changes while the node runs (``add_on_set_parameters_callback``).
+
+    A change set is checked whole first: one refused value refuses them all, with its reason.
+    Accepted values replace the node's configuration; a source's change rebuilds its splines on
+    the next query, an output's or a trigger's applies from its next message.
+
+    Parameters
+    ----------
+    store : SourceStore
+    node : PoseInterpNode
+        Its ``config`` is replaced; gives the lock and the throttle.
+    outputs, triggers : sequences of objects with a ``config``
+        The running rate outputs and triggers, whose ``config`` is replaced.
+    """
+
+    def __init__(self, store: SourceStore, node, *, outputs: Sequence, triggers: Sequence
+                 ) -> None:
+        self._store = store
+        self._node = node
+        self._live = (('outputs', outputs), ('triggers', triggers))
+        node.add_on_set_parameters_callback(self._on_set)
+
+    def _on_set(self, params) -> SetParametersResult:
+        try:
+            with self._node.lock:
+                changes = []
+                for param in params:
+                    reason, value = check_runtime_change(self._node.config, param.name,
+                                                         param.value)
+                    if reason:
+                        return SetParametersResult(successful=False, reason=reason)
+                    changes.append((param.name, value))
+                for name, value in changes:
+                    self._apply(name, value)
+                return SetParametersResult(successful=True)
+        except Exception as err:  # never into the executor: the change is refused instead
+            return SetParametersResult(successful=False, reason=f'internal error: {err!r}')
+
+    def _replace_item(self, group: str, new):
+        """Put ``new`` in place of its namesake in ``node.config.<group>``; returns ``new``."""
+        node = self._node
+        items = getattr(node.config, group)
+        node.config = replace(node.config, **{group: tuple(
+            new if item.name == new.name else item for item in items)})
+        return new
+
+    def _apply(self, name: str, value: Any) -> None:
+        """Put a checked value (``check_runtime_change``'s) into the running configuration."""
+        if name == 'use_sim_time':
+            return
+        node = self._node
+        prefix, _, field_name = name.rpartition('.')
+        if not prefix:
+            node.config = replace(node.config, **{name: value})
+            node.throttle.period_s = node.config.warn_throttle_s
+        elif prefix in self._store:
+            state = self._store[prefix]
+            state.config = self._replace_item(
+                'sources', replace(state.config, **{field_name: value}).validate())
+            state.rebuild()
+        else:
+            for group, live in self._live:
+                for item in live:
+                    if item.config.name == prefix:
+                        item.config = self._replace_item(
+                            group, replace(item.config, **{field_name: value}))
+        node.get_logger().info(f'parameter {name} set to {value!r}')

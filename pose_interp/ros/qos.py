@@ -13,8 +13,8 @@ TF_STATIC_DEPTH = 100
 PUBLISHER_DEPTH = 10
 # The services' request queue. rclpy's default for services keeps 10: an 11th request that
 # arrives before the first is taken (a burst from several cameras' clients) is dropped by DDS
-# and its client waits for ever (measured: 20 requests sent at once, 10 answered, with an
-# executor as with the node's loop).
+# and its client waits for ever, with an executor as with the node's loop
+# (test_node_process.py's burst test sends more than 10 at once).
 SERVICE_DEPTH = 100
 
 _RELIABILITY = {

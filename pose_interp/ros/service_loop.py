@@ -4,12 +4,13 @@ A lean loop that serves one node's services from its own thread.
 rclpy's ``SingleThreadedExecutor`` rebuilds its wait set from every entity of its nodes and walks
 a generator of handlers and a task per callback on each wake-up; for a service that answers in
 tens of microseconds that bookkeeping is most of the time the request spends in the node
-(measured ~0.1 ms a call on a 2-core machine, between two processes, see
-``benchmarks/bench_node.py``). This loop keeps a wait set sized once for the node's services and
+(``benchmarks/bench_node.py`` prints the node's answers beside a trivial GetPose served by an
+executor). This loop keeps a wait set sized once for the node's services and
 a stop guard, and per ready service takes the request, runs its callback and sends the response,
 which is all the executor does for a service. rclpy has no public API for this; the loop uses the
 same ``WaitSet`` calls as rclpy's executor (``rclpy.impl.implementation_singleton``). When that
-module is missing or differs, ``available()`` is false and the caller falls back to an executor.
+module is missing or differs, ``available()`` is false and :class:`ServiceThread` falls back to
+an executor.
 """
 
 from __future__ import annotations
@@ -17,7 +18,9 @@ from __future__ import annotations
 from contextlib import ExitStack
 import threading
 
+import rclpy
 from rclpy.exceptions import InvalidHandle
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
 try:  # the executor's own binding; absent or different in another rclpy, then not available
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -107,3 +110,55 @@ class ServiceLoop:
         except Exception as err:  # a callback never takes the loop down
             if self._on_error is not None:
                 self._on_error(srv.srv_name, err)
+
+
+class ServiceThread:
+    """
+    The node's services on a node of their own, served from a thread of their own.
+
+    That node holds only the services, so a request never waits in line behind the main node's
+    subscriptions and timers, and :class:`ServiceLoop` serves it (an executor where the loop is
+    not available). Every service callback takes the node's lock.
+
+    Parameters
+    ----------
+    node : PoseInterpNode
+        Created with ``own_services=False``; its ``serve_on`` creates the services.
+    """
+
+    def __init__(self, node) -> None:
+        # not subject to the command line's remappings (a __node:= rename would give both
+        # nodes one name); the services are named under the main node anyway
+        self._host = rclpy.create_node(f'{node.get_name()}_services',
+                                       namespace=node.get_namespace(), context=node.context,
+                                       use_global_arguments=False,
+                                       start_parameter_services=False)
+        node.serve_on(self._host)
+        if available():
+            self._spinner = ServiceLoop(self._host, on_error=lambda name, err: (
+                node.get_logger().error(f'{name}: {err!r}')))
+        else:  # pragma: no cover - an rclpy without the wait-set binding
+            self._spinner = SingleThreadedExecutor(context=node.context)
+            self._spinner.add_node(self._host)
+        self._thread = threading.Thread(target=self._spin, name='pose_interp_services',
+                                        daemon=True)
+
+    def start(self) -> None:
+        """Start serving."""
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the loop, join the thread and destroy the services' node (before shutdown)."""
+        self._spinner.shutdown(timeout_sec=1.0)
+        if self._thread.is_alive():
+            self._thread.join(timeout=1.0)
+        self._host.destroy_node()
+
+    def _spin(self) -> None:
+        try:
+            self._spinner.spin()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        except Exception:
+            if self._host.context.ok():  # a stop racing the wait set is not a crash
+                raise

@@ -1,0 +1,123 @@
+"""
+``/diagnostics``: one status per source (rate, held samples, staleness, drops) and per trigger.
+
+A source's level follows its arrivals on the steady clock, so that a bag played without
+``use_sim_time`` is not an error; the age of its newest stamp (node clock) is reported beside.
+"""
+
+from __future__ import annotations
+
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+from pose_interp.ros import conversions as conv
+from pose_interp.ros.callbacks import guarded
+from pose_interp.ros.qos import publisher_profile
+from pose_interp.ros.triggers import Trigger, Triggers
+from pose_interp.store import DROP_REASONS, SourceState, SourceStore
+
+# A source with no sample for stale_after_s is WARN, for this many times that an ERROR.
+ERROR_STALE_FACTOR = 10.0
+
+
+class Diagnostics:
+    """
+    Publish the sources' and triggers' statuses at ``diagnostics_rate_hz`` (0: never).
+
+    Each report also serves or expires the triggers' waiting stamps, which must expire even
+    when no sample arrives.
+
+    Parameters
+    ----------
+    store : SourceStore
+    node : PoseInterpNode
+        Creates the publisher and the timer; gives the configuration, lock and throttle.
+    triggers : Triggers
+    """
+
+    def __init__(self, store: SourceStore, node, triggers: Triggers) -> None:
+        self._store = store
+        self._node = node
+        self._triggers = triggers
+        self._received_at_last = {name: 0 for name in store}
+        self._drops_at_last = {name: 0 for name in store}
+        self._last_steady = time.monotonic()
+        self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', publisher_profile())
+        if node.config.diagnostics_rate_hz > 0.0:
+            node.create_timer(1.0 / node.config.diagnostics_rate_hz,
+                              guarded(node, 'diagnostics:error', 'diagnostics failed',
+                                      self.publish))
+
+    def publish(self) -> None:
+        """One ``DiagnosticArray`` (call under the node's lock)."""
+        now_steady = time.monotonic()
+        elapsed = max(now_steady - self._last_steady, 1e-9)
+        self._last_steady = now_steady
+        now_ns = self._node.get_clock().now().nanoseconds
+        msg = DiagnosticArray()
+        msg.header.stamp = conv.ns_to_stamp(now_ns)
+        for name, state in self._store.items():
+            msg.status.append(self._source_status(name, state, elapsed, now_ns))
+        self._triggers.serve_pending()
+        for trig in self._triggers.items:
+            msg.status.append(self._trigger_status(trig))
+        self._pub.publish(msg)
+
+    def _source_status(self, name: str, state: SourceState, elapsed_s: float,
+                       now_ns: int) -> DiagnosticStatus:
+        received = state.received - self._received_at_last.get(name, 0)
+        self._received_at_last[name] = state.received
+        rate_hz = received / elapsed_s
+        newest = state.newest_ns
+        age_s = (now_ns - newest) * 1e-9 if newest is not None else float('nan')
+        silent_s = self._store.seconds_since_sample(name)
+        stale = self._node.config.stale_after_s
+        if state.is_static:
+            level, text = DiagnosticStatus.OK, 'static transform'
+        elif len(state) == 0:
+            level, text = DiagnosticStatus.WARN, 'no samples held'
+        elif state.core_error:
+            level, text = DiagnosticStatus.ERROR, f'core error: {state.core_error}'
+        elif silent_s > ERROR_STALE_FACTOR * stale:
+            level, text = DiagnosticStatus.ERROR, f'no sample for {silent_s:.1f} s'
+        elif silent_s > stale:
+            level, text = DiagnosticStatus.WARN, f'no sample for {silent_s:.1f} s'
+        elif received == 0 and elapsed_s > stale:
+            level, text = DiagnosticStatus.WARN, 'no sample since the last report'
+        else:
+            level, text = DiagnosticStatus.OK, 'receiving'
+        drops = sum(state.drops.values())
+        new_drops = drops - self._drops_at_last.get(name, 0)
+        self._drops_at_last[name] = drops
+        if new_drops and level == DiagnosticStatus.OK:
+            level = DiagnosticStatus.WARN
+            text = f'{new_drops} sample(s) dropped since the last report'
+        values = [
+            ('input_rate_hz', f'{rate_hz:.2f}'),
+            ('samples_held', str(len(state))),
+            ('window_span_s', f'{state.window_span_s():.3f}'),
+            ('last_stamp_age_s', f'{age_s:.3f}'),
+            ('seconds_since_last_sample', f'{silent_s:.3f}'),
+            ('method', state.config.method),
+            ('parent_frame', state.parent_frame),
+            ('child_frame', state.child_frame),
+            ('clears', str(state.clears)),
+        ] + [(f'drops_{reason}', str(state.drops.get(reason, 0))) for reason in DROP_REASONS]
+        return self._status(level, f'source {name}', text, values)
+
+    def _trigger_status(self, trig: Trigger) -> DiagnosticStatus:
+        drops = sum(trig.drops.values())
+        level = DiagnosticStatus.WARN if drops else DiagnosticStatus.OK
+        values = [('received', str(trig.received)), ('published', str(trig.published)),
+                  ('pending', str(len(trig.pending)))]
+        values += [(f'drops_{k}', str(v)) for k, v in sorted(trig.drops.items())]
+        return self._status(level, f'trigger {trig.config.name}',
+                            f'{trig.published} published, {drops} dropped', values)
+
+    def _status(self, level, what: str, text: str, values) -> DiagnosticStatus:
+        node = self._node
+        return DiagnosticStatus(
+            level=level, name=f'{node.get_name()}: {what}', message=text,
+            hardware_id=node.get_fully_qualified_name(),
+            values=[KeyValue(key=k, value=v) for k, v in values])

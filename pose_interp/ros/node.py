@@ -1,0 +1,140 @@
+"""
+The pose_interp node: sparse pose topics in, poses and averages at any stamp out.
+
+Started as ``ros2 run pose_interp pose_interp_node --ros-args --params-file <file>`` (or
+``.venv/bin/pose_interp_node`` in a pip environment, or ``python -m pose_interp.ros.node``). The
+node is thin: it declares its parameters, keeps a :class:`~pose_interp.store.SourceStore` (one
+``SourceState`` per configured source, each holding a core ``PoseSpline``), and assembles the
+parts that each take the store and the node, as tf2_ros's ``TransformListener(buffer, node)``
+takes a buffer:
+
+- :mod:`~pose_interp.ros.subscriptions`: each source's topic (``TF`` sources: ``/tf`` and
+  ``/tf_static``, routed by frame pair), and backward clock jumps;
+- :mod:`~pose_interp.ros.services`: ``~/get_pose`` (GetPose), ``~/get_average`` (GetAverage),
+  ``~/reset`` (std_srvs/Trigger);
+- :mod:`~pose_interp.ros.outputs`: each rate output's ``PoseStamped`` (``~/<output>/pose``),
+  optional ``TwistStamped`` (``~/<output>/twist``) and ``/tf``;
+- :mod:`~pose_interp.ros.triggers`: each trigger's topic and ``~/<trigger>/pose``;
+- :mod:`~pose_interp.ros.diagnostics`: ``/diagnostics``;
+- :mod:`~pose_interp.ros.parameters`: the declarations and the changes made while running.
+
+``~`` is the node's name, ``/pose_interp`` by default. No error escapes a callback.
+"""
+
+from __future__ import annotations
+
+import gc
+import sys
+import threading
+from typing import Any
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from pose_interp.config import DEFAULT_NODE_NAME, NodeConfig
+from pose_interp.core.errors import ConfigError
+from pose_interp.ros.callbacks import Throttle
+from pose_interp.ros.diagnostics import Diagnostics
+from pose_interp.ros.outputs import RateOutputs
+from pose_interp.ros.parameters import RuntimeParameters, declare_parameters
+from pose_interp.ros.service_loop import ServiceThread
+from pose_interp.ros.services import PoseServices
+from pose_interp.ros.subscriptions import SampleSubscriptions
+from pose_interp.ros.triggers import Triggers
+from pose_interp.store import SourceStore
+
+
+class PoseInterpNode(Node):
+    """
+    The node: its configuration, its sources, and the parts that serve them.
+
+    Parameters
+    ----------
+    node_name : str
+        Defaults to ``pose_interp``.
+    own_services : bool
+        Create the services on this node (``main`` puts them on a node of their own instead).
+    **kwargs
+        Passed to ``rclpy.node.Node`` (``context``, ``parameter_overrides``, ``namespace``, ...).
+
+    Attributes
+    ----------
+    config : NodeConfig
+        The running configuration (runtime parameter changes replace it).
+    sources : SourceStore
+        The sources by name.
+    lock : threading.RLock
+        Taken by every callback that reads or changes the sources (the services may run on
+        another thread).
+    throttle : Throttle
+        Throttled warnings, shared by the parts.
+
+    Raises
+    ------
+    ConfigError
+        When a parameter has a wrong type or value (the message names it).
+    """
+
+    def __init__(self, node_name: str = DEFAULT_NODE_NAME, *, own_services: bool = True,
+                 **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self.lock = threading.RLock()
+        self.config: NodeConfig = declare_parameters(self)
+        self.throttle = Throttle(self.get_logger(), self.config.warn_throttle_s)
+        self.sources = SourceStore(self.config.sources)
+        self.triggers = Triggers(self.sources, self)
+        self.inputs = SampleSubscriptions(self.sources, self,
+                                          on_sample=self.triggers.source_updated)
+        self.outputs = RateOutputs(self.sources, self)
+        self.diagnostics = Diagnostics(self.sources, self, self.triggers)
+        self.pose_services = PoseServices(self.sources, self, on_reset=self.triggers.drop_pending)
+        if own_services:
+            self.pose_services.serve_on(self)
+        self.runtime_parameters = RuntimeParameters(
+            self.sources, self, outputs=self.outputs.items, triggers=self.triggers.items)
+        self.get_logger().info(
+            f'sources: {", ".join(s.status_text() for s in self.sources.values()) or "(none)"}; '
+            f'services {self.get_fully_qualified_name()}/get_pose, get_average, reset')
+
+    def serve_on(self, host: Node) -> None:
+        """Create the three services on ``host``, named under this node (``<node>/get_pose``)."""
+        self.pose_services.serve_on(host)
+
+
+def main(args=None) -> int:
+    """Run the node until SIGINT/SIGTERM; exit code 1 with one line for a bad configuration."""
+    rclpy.init(args=args)
+    node = services = None
+    try:
+        node = PoseInterpNode(own_services=False)
+        # The services on a node of their own, served from their own thread by a wait set that
+        # holds only them: they answer without waiting behind the subscriptions and timers.
+        services = ServiceThread(node)
+        # Everything made so far (imported modules, the node) lives as long as the process:
+        # frozen, the collector's full passes skip it instead of landing inside whichever
+        # service call triggers one (the get_pose tail that benchmarks/bench_node.py prints).
+        gc.freeze()
+        services.start()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ConfigError as err:
+        print(f'pose_interp_node: configuration error: {err}', file=sys.stderr)
+        return 1
+    except Exception:
+        # A signal can shut the context down while the executor builds its wait set (rclpy
+        # 7.1.6 then raises RCLError): that is a normal stop, not a crash.
+        if rclpy.ok():
+            raise
+    finally:
+        if services is not None:
+            services.stop()  # before the shutdown: an occasional abort otherwise
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,197 @@
+"""
+The node's services: ``~/get_pose`` (GetPose), ``~/get_average`` (GetAverage), ``~/reset``.
+
+A callback checks the request, asks the store and turns the answer into the response: a refused
+request is ``success = False`` with a message naming the value at fault, never an exception into
+the executor.
+"""
+
+from __future__ import annotations
+
+import array
+import functools
+from typing import Callable
+
+import numpy as np
+from pose_interp_interfaces.srv import GetAverage, GetPose
+from std_srvs.srv import Trigger
+
+from pose_interp.config import METHODS
+from pose_interp.core import status as st
+from pose_interp.core.averaging import DEFAULT_METHOD as DEFAULT_AVERAGE_METHOD
+from pose_interp.core.averaging import METHODS as AVERAGE_METHODS
+from pose_interp.core.averaging import average_poses
+from pose_interp.core.errors import PoseInterpError
+from pose_interp.ros import conversions as conv
+from pose_interp.ros.qos import service_profile
+from pose_interp.store import SourceState, SourceStore
+
+
+class _Refused(Exception):
+    """
+    A request the node answers with ``success = False`` and this message.
+
+    Not a fault and never raised out of this module: it ends a callback early, and ``_service``
+    turns it into the response.
+    """
+
+
+def _service(label: str):
+    """
+    Make ``fill(self, request, response)`` a service callback that returns the response.
+
+    It runs under the node's lock. ``_Refused`` becomes a failed response with its message; any
+    other exception a failed response (``internal error:``) and a throttled warning, instead of
+    escaping into the executor.
+    """
+    def decorate(fill):
+        @functools.wraps(fill)
+        def callback(self, request, response):
+            node = self._node
+            with node.lock:
+                try:
+                    fill(self, request, response)
+                except _Refused as refusal:
+                    response.success = False
+                    response.message = str(refusal)
+                except Exception as err:
+                    response.success = False
+                    response.message = f'internal error: {err!r}'
+                    node.throttle.warn(f'{label}:error', f'{label} failed: {err!r}')
+                return response
+        return callback
+    return decorate
+
+
+class PoseServices:
+    """
+    ``get_pose``, ``get_average`` and ``reset`` over the store.
+
+    Parameters
+    ----------
+    store : SourceStore
+    node : PoseInterpNode
+        Names the services and gives the configuration (``max_stamps``), lock and throttle.
+    on_reset : callable, optional
+        Called (under the lock) after ``reset`` cleared the sources; the triggers drop their
+        waiting stamps.
+    """
+
+    def __init__(self, store: SourceStore, node, on_reset: Callable[[], None] | None = None
+                 ) -> None:
+        self._store = store
+        self._node = node
+        self._on_reset = on_reset
+
+    def serve_on(self, host) -> None:
+        """
+        Create the three services on ``host``, named under the node (``<node>/get_pose``...).
+
+        ``host`` is the node itself, or the node of their own that ``main`` spins on its own
+        thread (see :class:`pose_interp.ros.service_loop.ServiceThread`).
+        """
+        node = self._node
+        prefix = '~' if host is node else node.get_fully_qualified_name()
+        profile = service_profile()
+        host.create_service(GetPose, f'{prefix}/get_pose', self.get_pose, qos_profile=profile)
+        host.create_service(GetAverage, f'{prefix}/get_average', self.get_average,
+                            qos_profile=profile)
+        host.create_service(Trigger, f'{prefix}/reset', self.reset, qos_profile=profile)
+
+    def _source(self, name: str) -> SourceState:
+        state = self._store.get(name)
+        if state is None:
+            raise _Refused(self._store.unknown_source_message(name))
+        return state
+
+    @_service('get_pose')
+    def get_pose(self, request, response) -> None:
+        """Poses (and twists) at the request's stamps, one status each."""
+        state = self._source(request.source)
+        method = request.method or state.config.method
+        if method not in METHODS:
+            raise _Refused(f'unknown method {request.method!r}; available: '
+                           f'{", ".join(METHODS)} (source {state.config.name!r} is '
+                           f'configured with {state.config.method!r})')
+        stamps = request.stamps
+        max_stamps = self._node.config.max_stamps
+        if len(stamps) > max_stamps:
+            raise _Refused(f'{len(stamps)} stamps requested; at most max_stamps='
+                           f'{max_stamps} per call')
+        try:
+            result = self._store.query(state.config.name, conv.stamps_to_ns(stamps), method,
+                                       request.with_twist)
+        except PoseInterpError as err:
+            raise _Refused(f'source {state.config.name!r}: {err}') from err
+        rows = result.rows()
+        frame = state.parent_frame
+        # the request's own stamps go into the answer as they are
+        response.poses = [conv.pose_stamped_row(stamps[i], frame, row[0], row[1])
+                          for i, row in enumerate(rows)]
+        response.status = array.array('B', [row[2] for row in rows])
+        if request.with_twist:
+            response.twists = [conv.twist(row[3], row[4]) for row in rows]
+        response.success = True
+        response.message = result.message
+
+    @_service('get_average')
+    def get_average(self, request, response) -> None:
+        """The average pose of sources at one stamp, or of their samples in a window."""
+        names = list(request.sources)
+        if not names:
+            raise _Refused('no sources given; configured: '
+                           f'{self._store.names_text()}')
+        states = [self._source(name) for name in names]
+        method = request.method or DEFAULT_AVERAGE_METHOD
+        if method not in AVERAGE_METHODS:
+            raise _Refused(f'unknown averaging method {request.method!r}; available: '
+                           f'{", ".join(AVERAGE_METHODS)}')
+        start_ns = conv.stamp_to_ns(request.start)
+        end_ns = conv.stamp_to_ns(request.end)
+        if end_ns < start_ns:
+            raise _Refused(f'end ({end_ns} ns) is before start ({start_ns} ns)')
+        frames = {s.parent_frame for s in states}
+        if len(frames) > 1:
+            raise _Refused('the sources have different parent frames: '
+                           + ', '.join(f'{s.config.name}: {s.parent_frame!r}'
+                                       for s in states))
+        ps, qs, skipped = [], [], []
+        for state in states:
+            name = state.config.name
+            if start_ns == end_ns:
+                p, q, code, _, _ = self._store.query(name, [start_ns]).rows()[0]
+                if code in (st.OK, st.EXTRAPOLATED):
+                    ps.append(np.array([p]))
+                    qs.append(np.array([q]))
+                else:
+                    skipped.append(f'{name}: {st.status_name(code)}')
+            else:
+                _, p, q = state.samples_between(start_ns, end_ns)
+                if len(p):
+                    ps.append(p)
+                    qs.append(q)
+                else:
+                    skipped.append(f'{name}: no samples in the window')
+        if not ps:
+            raise _Refused('nothing to average (' + '; '.join(skipped) + ')')
+        try:
+            avg = average_poses(np.concatenate(ps), np.concatenate(qs), method=method)
+        except PoseInterpError as err:
+            raise _Refused(f'averaging failed: {err}') from err
+        t_mid = start_ns + (end_ns - start_ns) // 2
+        response.pose = conv.pose_with_covariance_stamped(t_mid, frames.pop(), avg.p_xyz,
+                                                          avg.q_xyzw, avg.covariance)
+        response.samples_used = int(avg.samples_used)
+        response.outliers = int(avg.outliers)
+        response.success = True
+        if skipped:
+            response.message = 'left out: ' + '; '.join(skipped)
+
+    @_service('reset')
+    def reset(self, request, response) -> None:
+        """Forget every sample of every source."""
+        self._store.clear()
+        if self._on_reset is not None:
+            self._on_reset()
+        response.success = True
+        response.message = f'cleared {len(self._store)} source(s)'
