@@ -44,10 +44,14 @@ def ns_to_stamp(t_ns: int) -> Time:
     return Time(sec=sec, nanosec=nanosec)
 
 
-def stamps_to_ns(stamps) -> np.ndarray:
-    """A sequence of ``builtin_interfaces/Time`` to an int64 array (ns)."""
-    return np.fromiter((s.sec * NS_PER_S + s.nanosec for s in stamps), dtype=np.int64,
-                       count=len(stamps))
+def stamps_to_ns(stamps) -> list[int]:
+    """
+    A sequence of ``builtin_interfaces/Time`` to int nanoseconds.
+
+    A list rather than an array: the store answers a few stamps in plain Python, and makes the
+    array itself for many.
+    """
+    return [s.sec * NS_PER_S + s.nanosec for s in stamps]
 
 
 def pose_tuple(pose: Pose):
