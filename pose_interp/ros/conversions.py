@@ -25,6 +25,8 @@ from nav_msgs.msg import Odometry
 import numpy as np
 from std_msgs.msg import Header
 
+from pose_interp.core.errors import ConfigError
+
 NS_PER_S = 1_000_000_000
 
 Sample = tuple[int, tuple[float, float, float], tuple[float, float, float, float], str,
@@ -42,10 +44,14 @@ def ns_to_stamp(t_ns: int) -> Time:
     return Time(sec=sec, nanosec=nanosec)
 
 
-def stamps_to_ns(stamps) -> np.ndarray:
-    """A sequence of ``builtin_interfaces/Time`` to an int64 array (ns)."""
-    return np.fromiter((s.sec * NS_PER_S + s.nanosec for s in stamps), dtype=np.int64,
-                       count=len(stamps))
+def stamps_to_ns(stamps) -> list[int]:
+    """
+    A sequence of ``builtin_interfaces/Time`` to int nanoseconds.
+
+    A list rather than an array: the store answers a few stamps in plain Python, and makes the
+    array itself for many.
+    """
+    return [s.sec * NS_PER_S + s.nanosec for s in stamps]
 
 
 def pose_tuple(pose: Pose):
@@ -89,6 +95,22 @@ MESSAGE_TYPES: dict[str, tuple[type, Callable]] = {
 }
 
 
+def tf_message_type() -> type:
+    """``tf2_msgs/TFMessage``, for TF sources and TF outputs (tf2_msgs is not on pip).
+
+    Raises
+    ------
+    ConfigError
+        When tf2_msgs is not installed.
+    """
+    try:
+        from tf2_msgs.msg import TFMessage
+    except ImportError as err:
+        raise ConfigError('TF sources and TF outputs need tf2_msgs, which is not installed '
+                          '(make setup builds a fallback into .venv)') from err
+    return TFMessage
+
+
 def strip_frame(frame: str) -> str:
     """Frame id without a leading ``/`` (tf2 ignores it, and so do we)."""
     return frame[1:] if frame.startswith('/') else frame
@@ -109,8 +131,9 @@ def _slots_are(cls: type, names: tuple[str, ...]) -> bool:
 
 # rosidl's generated classes keep each field ``f`` in a slot ``_f`` (plus ``_check_fields``);
 # filling the slots directly skips the constructors' keyword handling and default
-# sub-messages, about 5x faster for the thousands of poses one GetPose answer may hold. Where
-# the layout differs (another rosidl), the ordinary constructors are used.
+# sub-messages, which dominate building the thousands of poses one GetPose answer may hold
+# (benchmarks/bench_node.py times the node's handling of a 1000-stamp call). Where the layout
+# differs (another rosidl), the ordinary constructors are used.
 _FAST_MESSAGES = all((
     _slots_are(Time, ('_sec', '_nanosec', '_check_fields')),
     _slots_are(Header, ('_stamp', '_frame_id', '_check_fields')),
