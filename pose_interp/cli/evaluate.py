@@ -7,7 +7,7 @@ import json
 import math
 from pathlib import Path
 
-from pose_interp.cli import common
+from pose_interp.cli import common, offset
 from pose_interp.io.errors import OutputExistsError
 
 HELP = 'decimate-and-reinterpolate study: errors per method beside lerp+slerp and scipy'
@@ -41,6 +41,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help='write a figure: errors over time, and R(t) in log space')
     parser.add_argument('--force', action='store_true', help='overwrite an existing --plot')
     parser.add_argument('--json', action='store_true', help='print JSON')
+    offset.add_offset_arguments(parser, align=True)
     parser.set_defaults(run=run)
     return parser
 
@@ -51,7 +52,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.plot and Path(args.plot).exists() and not args.force:
         raise OutputExistsError(f'{args.plot}: exists; pass --force to overwrite')
+    offset.check_reference_options(args)
     traj = common.load_poses(args)
+    if args.reference:
+        return offset.evaluate_against_reference(args, traj)
     every = args.every if args.every is not None or args.rate is not None else DEFAULT_EVERY
     results = decimate_study(traj.t_ns, traj.p_xyz, traj.q_xyzw, every=every,
                              rate_hz=args.rate, methods=args.methods, include_scipy=True)

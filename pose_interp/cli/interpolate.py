@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pose_interp.cli import common
+from pose_interp.cli import common, offset
 from pose_interp.io.errors import InputFileError, OutputExistsError
 
 HELP = 'poses at given stamps (--at FILE, --rate HZ or --stamps-topic T)'
@@ -56,6 +56,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                              '(``<seconds> <code> <NAME>`` a line), served or not')
     parser.add_argument('--force', action='store_true', help='overwrite existing outputs')
     common.add_spline_arguments(parser)
+    offset.add_offset_arguments(parser)
     parser.set_defaults(run=run)
     return parser
 
@@ -162,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
         if source.type == 'TF':
             args.parent = args.parent or source.parent_frame
             args.child = args.child or source.child_frame
-    traj = common.load_poses(args)
+    traj = offset.apply_time_offset(args, common.load_poses(args))
     t_query = query_stamps(args, traj)
     progress = common.Progress(t_query.shape[0], 'interpolate')
     p, q, status = evaluate(traj, source, t_query, progress)

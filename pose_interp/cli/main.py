@@ -10,10 +10,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from pose_interp.cli import average, common, evaluate, info, interpolate, play
+from pose_interp.cli import average, common, evaluate, info, interpolate, offset, play
 from pose_interp.core.errors import PoseInterpError
 
-COMMANDS = (interpolate, average, evaluate, play, info)
+COMMANDS = (interpolate, average, evaluate, play, info, offset)
 DESCRIPTION = """\
 Poses at any timestamp from trajectory files and ROS bags, with the same core as the
 pose_interp node.
@@ -24,6 +24,7 @@ examples:
   pose-interp average run.bag --topic groundtruth --start 1502792600.0 --end 1502792610.0
   pose-interp evaluate gt.csv --every 20 --methods linear spline --plot errors.png
   pose-interp play run.mcap --clock --rate 2.0
+  pose-interp offset V102_groundtruth.csv V102_vio.txt --json
 """
 
 

@@ -42,3 +42,7 @@ class ShapeError(PoseInterpError, ValueError):
 
 class ConvergenceError(PoseInterpError):
     """An iterative solver did not converge within its iteration budget."""
+
+
+class OffsetNotDeterminedError(PoseInterpError, ValueError):
+    """The data cannot determine a time offset (too little rotation, too short an overlap)."""
