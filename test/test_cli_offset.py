@@ -115,3 +115,11 @@ def test_evaluate_offset_flags_need_a_reference(pair):
     _, other, _ = pair
     proc = cli('evaluate', other, '--time-offset', '0.01')
     assert proc.returncode == 2 and '--reference' in proc.stderr, proc.stderr
+
+
+def test_interpolate_reference_without_estimate_is_refused(pair, tmp_path):
+    ref, other, _ = pair
+    out = tmp_path / 'never.txt'
+    proc = cli('interpolate', other, '--rate', '20', '-o', out, '--reference', ref)
+    assert proc.returncode == 2 and '--estimate-offset' in proc.stderr, proc.stderr
+    assert not out.exists()

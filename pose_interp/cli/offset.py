@@ -154,6 +154,8 @@ def apply_time_offset(args: argparse.Namespace, traj):
     """``traj`` with ``--time-offset``/``--estimate-offset`` applied to its stamps."""
     from pose_interp.core.time_offset import shift_stamps
 
+    if args.reference and not args.estimate_offset:
+        raise ConfigError('--reference is for --estimate-offset in interpolate')
     offset = time_offset(args, traj)
     if offset == 0.0:
         return traj
