@@ -41,6 +41,8 @@ MAX_OFFSET_S = 0.5
 # evo's default --t_max_diff for associating stamps.
 EVO_MAX_DIFF_S = 0.01
 SPEED_SPAN_S = 300.0
+# Where the 5-minute stretch starts (s): the evo ground truth's first minutes hardly turn.
+SPEED_START_S = {'KITTI 00 gt': 0.0, 'evo ROS gt': 200.0}
 # name: (path, reader options); every recording is used whole.
 RECORDINGS = {
     'EuRoC V1_02 gt': ('euroc_v102/V102_groundtruth.csv', {}),
@@ -126,7 +128,8 @@ def speed(data: Path) -> None:
     for name in ('KITTI 00 gt', 'evo ROS gt'):
         path, options = RECORDINGS[name]
         full = load(data, path, options)
-        keep = full.t_ns <= full.start_ns + int(SPEED_SPAN_S * 1e9)
+        first = full.start_ns + int(SPEED_START_S[name] * 1e9)
+        keep = (full.t_ns >= first) & (full.t_ns <= first + int(SPEED_SPAN_S * 1e9))
         ref = PoseSpline(full.t_ns[keep], full.p_xyz[keep], full.q_xyzw[keep])
         copy = shifted_copy(ref, 0.0314, np.random.default_rng(1))
         build_start = time.perf_counter()
@@ -147,8 +150,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[1])
     parser.add_argument('--data', type=Path, default=DEFAULT_DATA)
     parser.add_argument('--quick', action='store_true', help='two offsets per recording')
+    parser.add_argument('--speed-only', action='store_true', help='only the speed table')
     args = parser.parse_args()
-    accuracy(args.data, OFFSETS_S[1::2] if args.quick else OFFSETS_S)
+    if not args.speed_only:
+        accuracy(args.data, OFFSETS_S[1::2] if args.quick else OFFSETS_S)
     speed(args.data)
 
 

@@ -46,10 +46,11 @@ RECORDINGS = {
     'nav2_odom': (('nav2_turtlebot_sim_mcap/nav2_turtlebot.mcap',), {'topic': '/odom'},
                   (0.0, 100.0)),
 }
-# A slow ground robot at 16.7 Hz (0.065 rad/s RMS in its liveliest stretch): a rotation-only
-# estimate has about 0.8 ms sigma there, so the 0.5 ms target is not met on it (see
+# Slow ground robots: the evo ROS example's ground truth at 16.7 Hz (0.065 rad/s RMS in its
+# liveliest stretch) and the evo TF odometry at 10 Hz (51 s in all): a rotation-only estimate
+# has a sigma of about 0.8 ms and 1.4 ms there, so the 0.5 ms target is not met on them (see
 # docs/offset.md); only the 4-sigma check holds.
-TOO_SLOW_FOR_TARGET = {'evo_ros_groundtruth'}
+TOO_SLOW_FOR_TARGET = {'evo_ros_groundtruth', 'evo_tf_bag'}
 _CACHE: dict[str, PoseSpline] = {}
 
 
