@@ -35,12 +35,21 @@ import re
 from typing import Any, Iterable, Mapping
 
 from pose_interp.core.errors import ConfigError
-from pose_interp.core.methods import known_methods
+from pose_interp.core.methods import DEFAULT_METHOD, known_methods
+from pose_interp.core.methods.cumulative import DEFAULT_CUMULATIVE_ORDER
+from pose_interp.core.spline import (
+    DEFAULT_BRIDGE_TEXT,
+    DEFAULT_EXTRAPOLATION,
+    DEFAULT_GAP_TEXT,
+    DEFAULT_MAX_EXTRAPOLATION_S,
+    EXTRAPOLATION_POLICIES,
+)
 
 SOURCE_TYPES = ('PoseStamped', 'PoseWithCovarianceStamped', 'Odometry', 'TransformStamped', 'TF')
 # The core's method registry names them; not a second list.
 METHODS = known_methods()
-EXTRAPOLATIONS = ('none', 'hold', 'linear')
+# The core's policies and defaults, imported: the core is their one home.
+EXTRAPOLATIONS = EXTRAPOLATION_POLICIES
 QOS_NAMES = ('reliable', 'best_effort')
 TRIGGER_TYPES = ('Header', 'Image', 'CameraInfo', 'PointCloud2', 'Imu')
 
@@ -104,7 +113,8 @@ class SourceConfig:
         A bracket longer than this is IN_GAP; ``None``: the core's default.
     bridge_gap_s : float or None
         A shorter bracket longer than this is bridged by lerp + slerp; ``None``: the core's
-        default (3x the median spacing); ``>= max_gap_s``: never.
+        default (``core.spline.DEFAULT_BRIDGE_FACTOR`` times the median spacing);
+        ``>= max_gap_s``: never.
     extrapolation : str
         ``none`` | ``hold`` | ``linear``.
     max_extrapolation_s : float
@@ -130,21 +140,21 @@ class SourceConfig:
     child_frame: str = field(default='', metadata=_meta(
         KIND_STRING, 'TF: child frame to follow; others: expected child_frame_id '
         "(empty: the first sample's)"))
-    method: str = field(default='spline', metadata=_meta(
+    method: str = field(default=DEFAULT_METHOD, metadata=_meta(
         KIND_STRING, 'interpolation method', choices=METHODS))
     window_s: float = field(default=30.0, metadata=_meta(
         KIND_DOUBLE, 'seconds of samples kept behind the newest', min_value=0.0,
         min_exclusive=True, max_value=MAX_WINDOW_S))
     max_gap_s: float | None = field(default=None, metadata=_meta(
-        KIND_DOUBLE, 'a bracket longer than this is IN_GAP (0: 10x the median spacing)',
+        KIND_DOUBLE, f'a bracket longer than this is IN_GAP (0: {DEFAULT_GAP_TEXT})',
         min_value=0.0, min_exclusive=True, optional=True))
     bridge_gap_s: float | None = field(default=None, metadata=_meta(
         KIND_DOUBLE, 'a shorter bracket longer than this is bridged by lerp+slerp '
-        '(0: 3x the median spacing; >= max_gap_s: never)',
+        f'(0: {DEFAULT_BRIDGE_TEXT}; >= max_gap_s: never)',
         min_value=0.0, min_exclusive=True, optional=True))
-    extrapolation: str = field(default='none', metadata=_meta(
+    extrapolation: str = field(default=DEFAULT_EXTRAPOLATION, metadata=_meta(
         KIND_STRING, 'beyond the data: none | hold | linear', choices=EXTRAPOLATIONS))
-    max_extrapolation_s: float = field(default=0.1, metadata=_meta(
+    max_extrapolation_s: float = field(default=DEFAULT_MAX_EXTRAPOLATION_S, metadata=_meta(
         KIND_DOUBLE, 'how far beyond the data hold/linear may go', min_value=0.0))
     qos: str = field(default='reliable', metadata=_meta(
         KIND_STRING, 'subscription reliability', choices=QOS_NAMES))
@@ -157,7 +167,7 @@ class SourceConfig:
     knot_spacing_p_s: float | None = field(default=None, metadata=_meta(
         KIND_DOUBLE, 'smoothing: position knot spacing (0: chosen from the data)',
         min_value=0.0, min_exclusive=True, optional=True))
-    order: int = field(default=4, metadata=_meta(
+    order: int = field(default=DEFAULT_CUMULATIVE_ORDER, metadata=_meta(
         KIND_INTEGER, 'cumulative: B-spline order', min_value=3, max_value=5))
 
     def validate(self) -> SourceConfig:

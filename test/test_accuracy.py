@@ -72,7 +72,7 @@ def _study(path: str, methods: tuple[str, ...]):
                                           rate_hz=ev.STUDY_RATE_HZ, methods=methods))
 
 
-def _describe(r: ev.MethodError) -> str:
+def _describe(r: ev.MethodAccuracy) -> str:
     return (f'{r.method}: {r.rms_translation_m * 1e3:.4f} mm '
             f'{math.degrees(r.rms_rotation_rad):.4f} deg')
 

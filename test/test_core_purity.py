@@ -88,3 +88,33 @@ def test_checker_catches_violations():
                                       'pose_interp.io', 'matplotlib.pyplot'])
     assert sorted(m for m in modules if not _allowed(m)) == sorted(
         ['rclpy', 'rosbags.highlevel', 'pose_interp.io', 'matplotlib.pyplot'])
+
+
+def test_public_api_at_the_top_is_cheap_and_complete():
+    """``import pose_interp`` loads neither rclpy nor numpy; the top names are the core's."""
+    import subprocess
+
+    code = (
+        'import sys, pose_interp\n'
+        'heavy = sorted(m for m in ("rclpy", "numpy", "scipy") if m in sys.modules)\n'
+        'from pose_interp import PoseSpline, average_rotations, average_poses, OK, IN_GAP\n'
+        'from pose_interp import EXTRAPOLATED, OUT_OF_RANGE, NO_DATA, status_name\n'
+        'from pose_interp.core.spline import PoseSpline as S\n'
+        'from pose_interp.core.averaging import average_poses as ap, average_rotations as ar\n'
+        'assert PoseSpline is S and average_poses is ap and average_rotations is ar\n'
+        'assert "rclpy" not in sys.modules\n'
+        'print(heavy, status_name(OK), status_name(IN_GAP))\n'
+    )
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         check=False)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == '[] OK IN_GAP'
+
+
+def test_core_package_lists_what_it_offers():
+    import pose_interp.core as core
+
+    for name in core.__all__:
+        assert getattr(core, name) is not None, name
+    with pytest.raises(AttributeError, match='no_such_name'):
+        core.no_such_name  # noqa: B018

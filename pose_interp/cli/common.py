@@ -2,7 +2,8 @@
 What the commands share: loading poses from files or bags, messages on stderr, progress.
 
 Exit codes: ``EXIT_OK`` (0) everything served, ``EXIT_PARTIAL`` (1) output written but some
-stamps not served, ``EXIT_BAD_INPUT`` (2) bad input or usage, nothing written.
+stamps not served, ``EXIT_BAD_INPUT`` (2) bad input or usage, nothing written; defined once in
+``pose_interp.core.errors`` (the rule: ``docs/errors.md``).
 """
 
 from __future__ import annotations
@@ -14,14 +15,17 @@ import sys
 import time
 import warnings
 
-from pose_interp.core.errors import ConfigError
+from pose_interp.core.errors import (  # noqa: F401  (the commands take them from here)
+    EXIT_BAD_INPUT,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_PARTIAL,
+    ConfigError,
+)
 from pose_interp.io.errors import InputFileError
 from pose_interp.io.trajectory_files import FORMATS, Trajectory
 
 PROG = 'pose-interp'
-EXIT_OK = 0
-EXIT_PARTIAL = 1
-EXIT_BAD_INPUT = 2
 # A progress bar is drawn only for runs at least this long (stamps), and only on a terminal.
 PROGRESS_MIN_ITEMS = 200_000
 PROGRESS_MIN_INTERVAL_S = 0.2
@@ -148,6 +152,7 @@ def source_config(args: argparse.Namespace):
 def add_spline_arguments(parser: argparse.ArgumentParser) -> None:
     """Interpolation options; unset ones come from ``SourceConfig`` (or ``--config``)."""
     from pose_interp.config import EXTRAPOLATIONS, METHODS, SourceConfig
+    from pose_interp.core.spline import DEFAULT_BRIDGE_TEXT, DEFAULT_GAP_TEXT
 
     # The help shows SourceConfig's defaults (the values an unset flag leaves).
     defaults = {f.name: f.default for f in dataclasses.fields(SourceConfig)}
@@ -155,11 +160,11 @@ def add_spline_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument('--method', choices=METHODS,
                        help=f'interpolation method (default: {defaults["method"]})')
     group.add_argument('--max-gap', type=float, metavar='S',
-                       help='a sample bracket longer than S seconds is a gap (default: 10x the '
-                            'median spacing)')
+                       help=f'a sample bracket longer than S seconds is a gap (default: '
+                            f'{DEFAULT_GAP_TEXT})')
     group.add_argument('--bridge-gap', type=float, metavar='S',
                        help='a shorter bracket longer than S seconds is bridged by lerp+slerp '
-                            'instead of the curve (default: 3x the median spacing; a value '
+                            f'instead of the curve (default: {DEFAULT_BRIDGE_TEXT}; a value '
                             '>= --max-gap: never)')
     group.add_argument('--extrapolation', choices=EXTRAPOLATIONS,
                        help=f'beyond the data (default: {defaults["extrapolation"]})')

@@ -2,7 +2,8 @@
 Entry point of the ``pose-interp`` console script.
 
 Known errors (bad input, a missing topic, an output that exists) are one line on stderr and exit
-status 2, never a traceback; an unexpected exception is a bug and keeps its traceback.
+status ``EXIT_BAD_INPUT`` (2), never a traceback; an unexpected exception is a bug and keeps its
+traceback (``docs/errors.md``).
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
         return common.EXIT_BAD_INPUT
     except KeyboardInterrupt:
         common.say('interrupted')
-        return 130
+        return common.EXIT_INTERRUPTED
 
 
 def _one_line(err: BaseException) -> str:

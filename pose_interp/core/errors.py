@@ -1,8 +1,13 @@
 """
 The one error hierarchy of pose_interp.
 
-Every error the core raises is a ``PoseInterpError``. Errors caused by the caller's input also
-subclass ``ValueError`` so that generic handlers keep working. Messages name the offending value.
+Every error the package raises is a ``PoseInterpError``: the core's below, the file and bag
+adapters' in ``pose_interp.io.errors`` (subclasses of these), the node's and the client's in
+``pose_interp.ros``. Errors caused by the caller's input also subclass ``ValueError`` so that
+generic handlers keep working. Messages name the offending value.
+
+The exit statuses below are the one rule for every process the package starts (the
+``pose-interp`` commands and the node; ``docs/errors.md``).
 """
 
 from __future__ import annotations
@@ -42,3 +47,15 @@ class ShapeError(PoseInterpError, ValueError):
 
 class ConvergenceError(PoseInterpError):
     """An iterative solver did not converge within its iteration budget."""
+
+
+#: Exit status: everything asked for was done.
+EXIT_OK = 0
+#: Exit status: the output was written, but some of what was asked could not be served (stamps
+#: out of range or in gaps); the output says which.
+EXIT_PARTIAL = 1
+#: Exit status: bad input, configuration or usage (argparse's own code); one line on stderr,
+#: nothing written.
+EXIT_BAD_INPUT = 2
+#: Exit status: interrupted (SIGINT), as shells report 128 + 2.
+EXIT_INTERRUPTED = 130

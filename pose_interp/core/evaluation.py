@@ -52,8 +52,8 @@ from pose_interp.core.errors import (
     NotEnoughDataError,
     ShapeError,
 )
+from pose_interp.core.samples import NS_PER_S
 
-NS_PER_S = 1_000_000_000
 # A kept-to-kept bracket longer than this many nominal decimated spacings is a dropout.
 DROPOUT_FACTOR = 1.5
 # Name of the scipy CubicSpline + RotationSpline baseline in results.
@@ -69,7 +69,7 @@ MIN_KEPT_SAMPLES = 4
 
 
 @dataclass(frozen=True, eq=False)
-class MethodError:
+class MethodAccuracy:
     """
     Error of one method against the held-out truth.
 
@@ -248,7 +248,7 @@ def pose_errors(p_est, q_est, p_true, q_true) -> tuple[np.ndarray, np.ndarray]:
     return trans, rot
 
 
-def summarize(method: str, t_ns, translation_error_m, rotation_error_rad) -> MethodError:
+def summarize(method: str, t_ns, translation_error_m, rotation_error_rad) -> MethodAccuracy:
     """
     RMS and max of per-stamp errors; rows that are NaN in either count as missing.
 
@@ -260,7 +260,7 @@ def summarize(method: str, t_ns, translation_error_m, rotation_error_rad) -> Met
 
     Returns
     -------
-    MethodError
+    MethodAccuracy
     """
     trans = np.asarray(translation_error_m, dtype=np.float64)
     rot = np.asarray(rotation_error_rad, dtype=np.float64)
@@ -273,7 +273,7 @@ def summarize(method: str, t_ns, translation_error_m, rotation_error_rad) -> Met
     def peak(a):
         return float(np.max(a[ok])) if n else math.nan
 
-    return MethodError(
+    return MethodAccuracy(
         method=method,
         rms_translation_m=rms(trans),
         max_translation_m=peak(trans),
@@ -362,7 +362,7 @@ def _run(t, p_true, q_true, split: Split, p_in, q_in, methods, method_options):
 def decimate_study(t_ns, p_xyz, q_xyzw, every: int | None = None, rate_hz: float | None = None,
                    methods=('linear', 'spline'), include_scipy: bool = True,
                    method_options: dict | None = None,
-                   dropout_factor: float = DROPOUT_FACTOR) -> list[MethodError]:
+                   dropout_factor: float = DROPOUT_FACTOR) -> list[MethodAccuracy]:
     """
     The decimate-and-reinterpolate protocol (see the module docstring).
 
@@ -384,7 +384,7 @@ def decimate_study(t_ns, p_xyz, q_xyzw, every: int | None = None, rate_hz: float
 
     Returns
     -------
-    list of MethodError
+    list of MethodAccuracy
         One per method, in order, the scipy baseline last.
     """
     t, p, q = _check_trajectory(t_ns, p_xyz, q_xyzw)
@@ -424,7 +424,7 @@ def noisy_study(t_ns, p_xyz, q_xyzw, rate_hz: float = NOISY_RATE_HZ,
                 sigma_p_m: float = NOISY_SIGMA_P_M, sigma_r_rad: float = NOISY_SIGMA_R_RAD,
                 seed: int = 0, methods=('linear', 'smoothing'), include_scipy: bool = True,
                 method_options: dict | None = None,
-                dropout_factor: float = DROPOUT_FACTOR) -> list[MethodError]:
+                dropout_factor: float = DROPOUT_FACTOR) -> list[MethodAccuracy]:
     """
     The noisy protocol: decimate, add noise to the kept samples, score against clean truth.
 
@@ -433,7 +433,7 @@ def noisy_study(t_ns, p_xyz, q_xyzw, rate_hz: float = NOISY_RATE_HZ,
 
     Returns
     -------
-    list of MethodError
+    list of MethodAccuracy
     """
     for name, value in (('sigma_p_m', sigma_p_m), ('sigma_r_rad', sigma_r_rad)):
         if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
@@ -460,13 +460,13 @@ def sample_hit_error(t_ns, p_xyz, q_xyzw, method: str = 'spline',
     return float(np.max(trans)), float(np.max(rot))
 
 
-def by_method(results: list[MethodError]) -> dict[str, MethodError]:
+def by_method(results: list[MethodAccuracy]) -> dict[str, MethodAccuracy]:
     """Results keyed by method name."""
     return {r.method: r for r in results}
 
 
 @dataclass(frozen=True, eq=False)
-class TrajectoryError:
+class TrajectoryAccuracy:
     """
     Absolute trajectory error of an estimate after a rigid alignment to the truth.
 
@@ -517,7 +517,7 @@ def rigid_alignment(p_from, p_to) -> tuple[np.ndarray, np.ndarray]:
 
 
 def trajectory_error(t_est_ns, p_est, t_true_ns, p_true, q_true,
-                     truth_method: str = 'spline') -> TrajectoryError:
+                     truth_method: str = 'spline') -> TrajectoryAccuracy:
     """
     Absolute trajectory error of estimated positions against a (denser) ground truth.
 
@@ -535,7 +535,7 @@ def trajectory_error(t_est_ns, p_est, t_true_ns, p_true, q_true,
     ok = np.all(np.isfinite(p_ref), axis=1)
     q_align, t_align = rigid_alignment(p_est[ok], p_ref[ok])
     err = np.linalg.norm(so3.rotate(q_align, p_est[ok]) + t_align - p_ref[ok], axis=1)
-    return TrajectoryError(
+    return TrajectoryAccuracy(
         rms_translation_m=float(np.sqrt(np.mean(err ** 2))),
         max_translation_m=float(np.max(err)),
         matched=int(np.count_nonzero(ok)),

@@ -1,5 +1,10 @@
 """
-Cleaning raw sample arrays before they reach a ``PoseSpline``: sort, deduplicate, drop invalid.
+Samples before they reach a ``PoseSpline``: shapes, validation, sorting, de-duplication, spacing.
+
+The one home of these rules: ``PoseSpline`` (the store the node uses) validates each appended
+sample with ``check_pose``, the file and bag readers (``pose_interp.io``) sort and de-duplicate
+through ``clean_samples``/``order_samples``, and both estimate thresholds from the median spacing
+with ``spacing_threshold_ns``.
 
 Recordings are not always clean: bag replay can reorder, EuRoC estimates repeat stamps, a file
 may hold a NaN row. ``clean_samples`` makes the arrays acceptable to ``PoseSpline`` and reports
@@ -9,6 +14,7 @@ what it changed, so callers (the node, the offline tool) can log it instead of g
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import math
 
 import numpy as np
 
@@ -20,6 +26,9 @@ from pose_interp.core.errors import (
     NonMonotonicTimeError,
     ShapeError,
 )
+
+#: Nanoseconds per second: stamps are int nanoseconds at every boundary.
+NS_PER_S = 1_000_000_000
 
 #: What ``clean_samples`` does with repeated stamps: keep the first occurrence, or raise.
 DUPLICATE_POLICIES = ('keep-first', 'error')
@@ -107,6 +116,76 @@ def check_shapes(t_ns, p_xyz, q_xyzw):
     if q.shape != (n, 4):
         raise ShapeError(f'q_xyzw must have shape ({n}, 4) to match t_ns, got {q.shape}')
     return t, p, q
+
+
+def sorted_unique_index(t_ns) -> np.ndarray:
+    """
+    Row indices that sort ``t_ns`` (stable) keeping the first row, in input order, per stamp.
+
+    The one sorting and de-duplication rule: ``clean_samples`` and the file and bag readers'
+    ``order='sort'`` both keep the earliest row of a repeated stamp.
+    """
+    t = np.asarray(t_ns, dtype=np.int64)
+    idx = np.argsort(t, kind='stable')
+    t_sorted = t[idx]
+    keep = np.ones(t_sorted.shape[0], dtype=bool)
+    keep[1:] = t_sorted[1:] != t_sorted[:-1]
+    return idx[keep]
+
+
+def median_spacing_ns(t_ns) -> float | None:
+    """Median step of increasing stamps (ns, float), or None with fewer than two."""
+    t = np.asarray(t_ns, dtype=np.int64)
+    if t.shape[0] < 2:
+        return None
+    return float(np.median(np.diff(t)))
+
+
+def spacing_threshold_ns(t_ns, factor: float) -> int | None:
+    """
+    ``factor`` times the median step of ``t_ns``, rounded to int ns; None with fewer than two.
+
+    The defaults of ``PoseSpline``'s gap and bridge thresholds are such multiples.
+    """
+    med = median_spacing_ns(t_ns)
+    return None if med is None else int(round(factor * med))
+
+
+def check_pose(p_xyz, q_xyzw, where: str) -> tuple[tuple, tuple]:
+    """
+    Validate one sample in plain Python: finite position, quaternion within tolerance of unit.
+
+    Parameters
+    ----------
+    p_xyz : 3 numbers
+    q_xyzw : 4 numbers
+    where : str
+        Names the sample in error messages (``'p_xyz[12]'`` style prefixes use it).
+
+    Returns
+    -------
+    p, q : tuple of float
+        The position, and the quaternion normalised (signs kept).
+
+    Raises
+    ------
+    ShapeError, InvalidPositionError, InvalidQuaternionError
+        Naming ``where`` and the value (and the norm, with ``so3.QUAT_NORM_TOLERANCE``).
+    """
+    try:
+        px, py, pz = (float(v) for v in p_xyz)
+        qx, qy, qz, qw = (float(v) for v in q_xyzw)
+    except (TypeError, ValueError) as err:
+        raise ShapeError(f'{where}: a sample needs p (3,) and q (4,), got {p_xyz!r}, '
+                         f'{q_xyzw!r}') from err
+    if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)):
+        raise InvalidPositionError(f'p_xyz{where} = {[px, py, pz]} is not finite')
+    norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    if not math.isfinite(norm) or abs(norm - 1.0) > so3.QUAT_NORM_TOLERANCE:
+        raise InvalidQuaternionError(
+            f'q_xyzw{where} = {[qx, qy, qz, qw]} is not a unit quaternion (norm {norm:.6g}, '
+            f'tolerance {so3.QUAT_NORM_TOLERANCE})')
+    return (px, py, pz), (qx / norm, qy / norm, qz / norm, qw / norm)
 
 
 def invalid_rows(p_xyz: np.ndarray, q_xyzw: np.ndarray) -> np.ndarray:

@@ -10,6 +10,8 @@ than the arithmetic for the shapes the splines use.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -285,3 +287,57 @@ def matrix_from_xyzw_direct(q_xyzw: np.ndarray) -> np.ndarray:
         np.stack([2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx)], axis=-1),
         np.stack([2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy)], axis=-1),
     ], axis=-2)
+
+
+# ---------------------------------------------------------------------------------------------
+# Scalar helpers on plain tuples: the same operations for one quaternion at a time. The methods'
+# scalar paths (``Segment.evaluate_one``) use them because numpy's per-call overheads cost more
+# than the arithmetic for one pose (``benchmarks/bench_core_speed.py``, "one pose").
+
+#: Below this sine of the angle between two quaternions ``slerp_tuple`` falls back to a
+#: normalised lerp (the sine ratio is 0/0 there and the lerp is exact to rounding).
+SLERP_LERP_BELOW = 1e-12
+
+
+def exp_tuple(x: float, y: float, z: float) -> tuple[float, float, float, float]:
+    """``exp`` of one rotation vector ``(x, y, z)``: an xyzw 4-tuple."""
+    angle = math.sqrt(x * x + y * y + z * z)
+    # Below SMALL_ANGLE_RAD the scalar exp uses its series, as exp does.
+    if angle < SMALL_ANGLE_RAD:
+        k = 0.5 - angle * angle / 48.0
+    else:
+        k = math.sin(0.5 * angle) / angle
+    return (x * k, y * k, z * k, math.cos(0.5 * angle))
+
+
+def compose_tuple(q_a_b, q_b_c) -> tuple[float, float, float, float]:
+    """``compose`` of two xyzw 4-tuples: ``q_a_c``."""
+    x1, y1, z1, w1 = q_a_b
+    x2, y2, z2, w2 = q_b_c
+    return (w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2)
+
+
+def slerp_tuple(q0_xyzw, q1_xyzw, u: float) -> tuple[float, float, float, float]:
+    """Shortest-arc ``slerp`` of two xyzw 4-tuples (``q1`` flipped if the dot is < 0)."""
+    x0, y0, z0, w0 = q0_xyzw
+    x1, y1, z1, w1 = q1_xyzw
+    dot = x0 * x1 + y0 * y1 + z0 * z1 + w0 * w1
+    if dot < 0.0:
+        x1, y1, z1, w1, dot = -x1, -y1, -z1, -w1, -dot
+    # sin of the half angle from the norm of the cross terms keeps precision near identity.
+    theta = math.atan2(math.sqrt(max(0.0, 1.0 - dot * dot)), dot)
+    s = math.sin(theta)
+    if s < SLERP_LERP_BELOW:
+        a, b = 1.0 - u, u
+    else:
+        a = math.sin((1.0 - u) * theta) / s
+        b = math.sin(u * theta) / s
+    x = a * x0 + b * x1
+    y = a * y0 + b * y1
+    z = a * z0 + b * z1
+    w = a * w0 + b * w1
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    return (x / n, y / n, z / n, w / n)

@@ -27,11 +27,12 @@ Bridges (``bridge_gap_s``)
     A bracket longer than ``bridge_gap_s`` but not longer than ``max_gap_s`` (a short dropout)
     is *bridged*: the curves stop on each side of it and the stamps inside it get lerp + slerp
     between its two samples (status OK, constant velocity, zero acceleration). A cubic spanning
-    such a bracket is a guess about unseen motion and overshoots: on TUM fr2_desk at 10 Hz,
-    brackets holding 0.15 to 1 s mocap dropouts gave the spline 5.8 mm RMS against lerp+slerp's
-    4.6 mm, enough to make the whole recording worse than lerp+slerp; bridged, it is better
-    (1.00 mm against 1.06 mm). The default is ``DEFAULT_BRIDGE_FACTOR`` (3) times the median
-    spacing, estimated and frozen like the gap threshold; regular sources never reach it.
+    such a bracket is a guess about unseen motion and overshoots: on recordings with short mocap
+    dropouts (TUM fr2_desk) it is worse than lerp+slerp in those brackets, enough to make the
+    whole recording worse; bridged, the spline is better than lerp+slerp again
+    (``benchmarks/bench_accuracy.py`` measures both). The default is ``DEFAULT_BRIDGE_FACTOR``
+    (3) times the median spacing, estimated and frozen like the gap threshold; regular sources
+    never reach it.
     ``bridge_gap_s=math.inf`` turns bridging off.
 
 Single-sample runs (``single_sample_runs``)
@@ -71,15 +72,17 @@ from pose_interp.core import so3
 from pose_interp.core.errors import (
     ConfigError,
     InvalidPositionError,
-    InvalidQuaternionError,
     NonMonotonicTimeError,
     ShapeError,
 )
 from pose_interp.core.methods import DEFAULT_METHOD, segment_class
 from pose_interp.core.samples import (
+    NS_PER_S,
     SINGLE_SAMPLE_RUN_DEFAULT,
     SINGLE_SAMPLE_RUN_POLICIES,
+    check_pose,
     check_shapes,
+    spacing_threshold_ns,
 )
 from pose_interp.core.status import EXTRAPOLATED, IN_GAP, NO_DATA, OK, OUT_OF_RANGE
 
@@ -87,6 +90,9 @@ from pose_interp.core.status import EXTRAPOLATED, IN_GAP, NO_DATA, OK, OUT_OF_RA
 DEFAULT_GAP_FACTOR = 10.0
 #: The default bridge threshold is this many times the median sample spacing.
 DEFAULT_BRIDGE_FACTOR = 3.0
+#: How the defaults read in parameter descriptions and help texts.
+DEFAULT_GAP_TEXT = f'{DEFAULT_GAP_FACTOR:g}x the median spacing'
+DEFAULT_BRIDGE_TEXT = f'{DEFAULT_BRIDGE_FACTOR:g}x the median spacing'
 #: The default gap threshold is estimated from (at most) this many first samples, then frozen.
 GAP_ESTIMATE_SAMPLES = 64
 #: Extrapolation policies.
@@ -96,11 +102,11 @@ DEFAULT_EXTRAPOLATION = 'none'
 DEFAULT_MAX_EXTRAPOLATION_S = 0.1
 #: Derivative frames accepted by ``velocity``/``acceleration``.
 FRAMES = ('parent', 'child')
+#: Derivative orders accepted by ``PoseSpline.__call__``: pose, velocity, acceleration.
+ORDERS = (0, 1, 2)
 #: Appending a batch larger than this fraction of the last run rebuilds that run in one solve
 #: instead of appending sample by sample (same result within the methods' append tolerance).
 BATCH_REBUILD_FRACTION = 0.25
-
-_NS_PER_S = 1_000_000_000
 
 
 class _Run:
@@ -163,11 +169,11 @@ class PoseSpline:
         self._max_gap_ns = None
         self._bridge_ns = None
         if max_gap_s is not None:
-            self._max_gap_ns = int(round(_positive_float('max_gap_s', max_gap_s) * _NS_PER_S))
+            self._max_gap_ns = int(round(_positive_float('max_gap_s', max_gap_s) * NS_PER_S))
         if bridge_gap_s is not None:
             bridge = float(bridge_gap_s) if bridge_gap_s == math.inf else _positive_float(
                 'bridge_gap_s', bridge_gap_s)
-            self._bridge_ns = math.inf if bridge == math.inf else int(round(bridge * _NS_PER_S))
+            self._bridge_ns = math.inf if bridge == math.inf else int(round(bridge * NS_PER_S))
         self._gap_explicit = max_gap_s is not None
         self._bridge_explicit = bridge_gap_s is not None
         self._gap_frozen = self._gap_explicit and self._bridge_explicit
@@ -177,7 +183,7 @@ class PoseSpline:
         self._extrapolation = extrapolation
         max_extrap_s = _positive_float('max_extrapolation_s', max_extrapolation_s,
                                        allow_zero=True)
-        self._max_extrap_ns = int(round(max_extrap_s * _NS_PER_S))
+        self._max_extrap_ns = int(round(max_extrap_s * NS_PER_S))
         if single_sample_runs not in SINGLE_SAMPLE_RUN_POLICIES:
             raise ConfigError(f'single_sample_runs must be one of {SINGLE_SAMPLE_RUN_POLICIES}, '
                               f'got {single_sample_runs!r}')
@@ -230,6 +236,20 @@ class PoseSpline:
         """Normalised, sign-continuous quaternions held, shape (N, 4) (copy)."""
         return self._q[self._lo:self._hi].copy()
 
+    def samples(self, start_ns: int | None = None, end_ns: int | None = None):
+        """
+        Copies of the held samples ``(t_ns, p_xyz, q_xyzw)`` with ``start_ns <= t <= end_ns``.
+
+        ``None`` leaves that side open. Quaternions are the normalised, sign-continuous ones the
+        curves use.
+        """
+        t = self._t[self._lo:self._hi]
+        i0 = 0 if start_ns is None else int(np.searchsorted(t, int(start_ns), side='left'))
+        i1 = t.shape[0] if end_ns is None else int(np.searchsorted(t, int(end_ns),
+                                                                    side='right'))
+        lo, hi = self._lo + i0, self._lo + max(i0, i1)
+        return self._t[lo:hi].copy(), self._p[lo:hi].copy(), self._q[lo:hi].copy()
+
     @property
     def n_samples(self) -> int:
         """Number of samples held."""
@@ -258,12 +278,12 @@ class PoseSpline:
     @property
     def max_gap_s(self) -> float:
         """The gap threshold in force (inf while fewer than 2 samples set the default)."""
-        return math.inf if self._max_gap_ns is None else self._max_gap_ns / _NS_PER_S
+        return math.inf if self._max_gap_ns is None else self._max_gap_ns / NS_PER_S
 
     @property
     def bridge_gap_s(self) -> float:
         """The bridge threshold in force (inf: no bridging)."""
-        return math.inf if self._bridge_ns is None else self._bridge_ns / _NS_PER_S
+        return math.inf if self._bridge_ns is None else self._bridge_ns / NS_PER_S
 
     @property
     def extrapolation(self) -> str:
@@ -271,7 +291,7 @@ class PoseSpline:
 
     @property
     def max_extrapolation_s(self) -> float:
-        return self._max_extrap_ns / _NS_PER_S
+        return self._max_extrap_ns / NS_PER_S
 
     @property
     def runs_ns(self) -> list[tuple[int, int]]:
@@ -303,13 +323,10 @@ class PoseSpline:
         if self._gap_frozen:
             return False
         old = (self._max_gap_ns, self._bridge_ns)
-        med = None
-        if len(self._head_ns) >= 2:
-            med = float(np.median(np.diff(np.array(self._head_ns, dtype=np.int64))))
         if not self._gap_explicit:
-            self._max_gap_ns = None if med is None else int(round(DEFAULT_GAP_FACTOR * med))
+            self._max_gap_ns = spacing_threshold_ns(self._head_ns, DEFAULT_GAP_FACTOR)
         if not self._bridge_explicit:
-            self._bridge_ns = None if med is None else int(round(DEFAULT_BRIDGE_FACTOR * med))
+            self._bridge_ns = spacing_threshold_ns(self._head_ns, DEFAULT_BRIDGE_FACTOR)
         if self._n_seen >= GAP_ESTIMATE_SAMPLES:
             self._gap_frozen = True
         return (self._max_gap_ns, self._bridge_ns) != old
@@ -322,7 +339,7 @@ class PoseSpline:
         return gap if bridge is None or bridge == math.inf else min(gap, bridge)
 
     def _seconds(self, t_ns):
-        return (np.asarray(t_ns, dtype=np.int64) - self._origin_ns) / _NS_PER_S
+        return (np.asarray(t_ns, dtype=np.int64) - self._origin_ns) / NS_PER_S
 
     def _make_segment(self, lo: int, hi: int):
         t_s = self._seconds(self._t[lo:hi])
@@ -437,19 +454,7 @@ class PoseSpline:
         if self._last_t is not None and t <= self._last_t:
             raise NonMonotonicTimeError(
                 f't_ns[{idx}] = {t} is not later than t_ns[{idx - 1}] = {self._last_t}')
-        try:
-            px, py, pz = (float(v) for v in p_xyz)
-            qx, qy, qz, qw = (float(v) for v in q_xyzw)
-        except (TypeError, ValueError) as err:
-            raise ShapeError(f'append needs p (3,) and q (4,), got {p_xyz!r}, {q_xyzw!r}') from err
-        if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)):
-            raise InvalidPositionError(f'p_xyz[{idx}] = {[px, py, pz]} is not finite')
-        norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
-        if not math.isfinite(norm) or abs(norm - 1.0) > so3.QUAT_NORM_TOLERANCE:
-            raise InvalidQuaternionError(
-                f'q_xyzw[{idx}] = {[qx, qy, qz, qw]} is not a unit quaternion (norm {norm:.6g}, '
-                f'tolerance {so3.QUAT_NORM_TOLERANCE})')
-        qx, qy, qz, qw = qx / norm, qy / norm, qz / norm, qw / norm
+        (px, py, pz), (qx, qy, qz, qw) = check_pose(p_xyz, q_xyzw, f'[{idx}]')
         lq = self._last_q
         if lq is not None and lq[0] * qx + lq[1] * qy + lq[2] * qz + lq[3] * qw < 0.0:
             qx, qy, qz, qw = -qx, -qy, -qz, -qw
@@ -484,7 +489,7 @@ class PoseSpline:
             last.seg = self._make_segment(last.lo, last.hi)
             self._sync_run_lists()
             return
-        last.seg.append((t - self._origin_ns) / _NS_PER_S, np.array([px, py, pz]),
+        last.seg.append((t - self._origin_ns) / NS_PER_S, np.array([px, py, pz]),
                         np.array([qx, qy, qz, qw]))
         if self._live and self._live[-1] is last:
             self._run_end[-1] = t
@@ -514,7 +519,7 @@ class PoseSpline:
                 if first.hi - first.lo < 2:
                     first.seg = None
                 elif first.seg is not None:
-                    first.seg.trim((before - self._origin_ns) / _NS_PER_S)
+                    first.seg.trim((before - self._origin_ns) / NS_PER_S)
         self._lo = k
         self._sync_run_lists()
 
@@ -570,13 +575,50 @@ class PoseSpline:
         s, _ = self._classify(t)
         return int(s[0]) if scalar else s
 
-    def evaluate(self, t_ns):
+    def __call__(self, t_ns, order: int = 0, *, with_status: bool = False,
+                 frame: str = 'parent'):
         """
-        Poses at int64 stamps.
+        The one way to ask for poses or their derivatives (as scipy's ``RotationSpline``).
 
         Parameters
         ----------
         t_ns : int or array_like of int, shape (M,)
+            Stamps (int64 nanoseconds).
+        order : {0, 1, 2}
+            0: poses ``(p_xyz, q_xyzw)``; 1: velocities ``(v, omega)``; 2: accelerations
+            ``(a, alpha)`` (module notes: derivative frames).
+        with_status : bool
+            Also return the status code(s) as a third item.
+        frame : {'parent', 'child'}
+            Coordinates of the derivatives (orders 1 and 2).
+
+        Returns
+        -------
+        tuple of numpy.ndarray
+            Shapes ``(3,)``, ``(4,)`` (or ``(3,)``, ``(3,)``) for a scalar stamp, ``(M, 3)``,
+            ``(M, 4)`` for an array; then an int (scalar) or int8 ``(M,)`` status when asked.
+            Rows whose status is neither OK nor EXTRAPOLATED are NaN.
+
+        Notes
+        -----
+        A scalar stamp's pose is computed by the segment's ``evaluate_one`` (a plain-Python path
+        where the method has one; the same values to rounding), an array's by ``evaluate``.
+        """
+        if order not in ORDERS:
+            raise ConfigError(f'order must be one of {ORDERS}, got {order!r}')
+        if order == 0:
+            if np.ndim(t_ns) == 0:
+                p, q, s = self._pose_one(t_ns)
+                out = (np.array(p), np.array(q))
+                return (*out, s) if with_status else out
+            p, q, s = self._evaluate(_stamps(t_ns))
+            return (p, q, s) if with_status else (p, q)
+        lin, ang, s = self._derivative(t_ns, frame, order)
+        return (lin, ang, s) if with_status else (lin, ang)
+
+    def evaluate(self, t_ns):
+        """
+        Poses at int64 stamps: ``spline(t_ns)`` (see ``__call__``).
 
         Returns
         -------
@@ -584,30 +626,23 @@ class PoseSpline:
             Shapes ``(3,)``, ``(4,)`` for a scalar stamp, ``(M, 3)``, ``(M, 4)`` for an array.
             Rows whose status is neither OK nor EXTRAPOLATED are NaN.
         """
-        if np.ndim(t_ns) == 0:
-            return self._evaluate_one(t_ns)
-        t = _stamps(t_ns)
-        p, q, _ = self._evaluate(t)
-        return p, q
+        return self(t_ns)
 
     def evaluate_with_status(self, t_ns):
-        """``(p, q, status)`` in one pass (same shapes as ``evaluate`` and ``status``)."""
-        scalar = np.ndim(t_ns) == 0
-        t = _stamps(t_ns)
-        p, q, s = self._evaluate(t)
-        if scalar:
-            return p[0], q[0], int(s[0])
-        return p, q, s
+        """``(p, q, status)`` in one pass: ``spline(t_ns, with_status=True)``."""
+        return self(t_ns, with_status=True)
 
     def pose_at(self, t_ns) -> tuple[tuple, tuple, int]:
         """
         One pose as plain floats with its status: ``((x, y, z), (qx, qy, qz, qw), status)``.
 
-        The same values as ``evaluate_with_status`` at a scalar stamp, without numpy on the way
-        for a stamp inside a run (for one pose, numpy's per-call overheads cost more than the
-        arithmetic; the node's services answer one stamp through this). NaN where there is no
-        pose.
+        The values of ``spline(t_ns, with_status=True)`` at a scalar stamp, as tuples (no numpy
+        on the way for a stamp inside a run). NaN where there is no pose.
         """
+        return self._pose_one(t_ns)
+
+    def _pose_one(self, t_ns) -> tuple[tuple, tuple, int]:
+        """The scalar path: the run's ``Segment.evaluate_one`` for a stamp inside a run."""
         try:
             t = int(t_ns)
         except (TypeError, ValueError) as err:
@@ -619,16 +654,10 @@ class PoseSpline:
                 run = self._live[j]
                 if run.seg is None:
                     return tuple(self._p[run.lo].tolist()), tuple(self._q[run.lo].tolist()), OK
-                one = getattr(run.seg, 'evaluate_one', None)
-                if one is not None:
-                    p, q = one((t - self._origin_ns) / _NS_PER_S)
-                    return tuple(p), tuple(q), OK
+                p, q = run.seg.evaluate_one((t - self._origin_ns) / NS_PER_S)
+                return tuple(p), tuple(q), OK
         p, q, s = self._evaluate(np.array([t], dtype=np.int64))
         return tuple(p[0].tolist()), tuple(q[0].tolist()), int(s[0])
-
-    def _evaluate_one(self, t_ns):
-        p, q, _ = self.pose_at(t_ns)
-        return np.array(p), np.array(q)
 
     def _evaluate(self, t: np.ndarray):
         m = t.shape[0]
@@ -643,33 +672,34 @@ class PoseSpline:
         status, run = self._classify(t)
         ok = status == OK
         if np.any(ok):
-            self._fill(t, ok & (run >= 0), run, p, q, 'evaluate')
-            self._fill_bridges(t, ok & (run <= -2), run, p, q, 'evaluate')
+            self._fill(t, ok & (run >= 0), run, p, q, 0)
+            self._fill_bridges(t, ok & (run <= -2), run, p, q, 0)
         ext = status == EXTRAPOLATED
         if np.any(ext):
             self._extrapolate(t, ext, p, q)
         return p, q, status
 
-    def _fill_bridges(self, t, mask, run, out_a, out_b, what):
+    def _fill_bridges(self, t, mask, run, out_a, out_b, order: int):
         """Lerp + slerp (or its constant velocity, zero acceleration) in bridged brackets."""
         if not np.any(mask):
             return
         j = -run[mask] - 2
         a = np.array([self._live[k].hi - 1 for k in j.tolist()])
         b = np.array([self._live[k + 1].lo for k in j.tolist()])
-        dt_s = (self._t[b] - self._t[a]) / _NS_PER_S
-        if what == 'evaluate':
+        dt_s = (self._t[b] - self._t[a]) / NS_PER_S
+        if order == 0:
             u = (t[mask] - self._t[a]) / (self._t[b] - self._t[a])
             out_a[mask] = self._p[a] + u[:, None] * (self._p[b] - self._p[a])
             out_b[mask] = so3.slerp(self._q[a], self._q[b], u)
-        elif what == 'velocity':
+        elif order == 1:
             out_a[mask] = (self._p[b] - self._p[a]) / dt_s[:, None]
             out_b[mask] = so3.log(so3.between(self._q[a], self._q[b])) / dt_s[:, None]
         else:
             out_a[mask] = 0.0
             out_b[mask] = 0.0
 
-    def _fill(self, t, mask, run, out_a, out_b, what):
+    def _fill(self, t, mask, run, out_a, out_b, order: int):
+        """Order ``order`` of the runs' segments at the stamps of ``mask`` (run index ``run``)."""
         idx = np.flatnonzero(mask)
         if not idx.size:
             return
@@ -677,22 +707,22 @@ class PoseSpline:
         if len(self._live) == 1:
             groups = [(0, idx)]
         else:
-            order = np.argsort(r, kind='stable')
-            idx, r = idx[order], r[order]
+            by_run = np.argsort(r, kind='stable')
+            idx, r = idx[by_run], r[by_run]
             cuts = np.flatnonzero(np.diff(r)) + 1
             groups = [(int(rg[0]), g) for rg, g in zip(np.split(r, cuts), np.split(idx, cuts))]
         for j, g in groups:
             seg = self._live[j].seg
             if seg is None:
                 lo = self._live[j].lo
-                if what == 'evaluate':
+                if order == 0:
                     out_a[g] = self._p[lo]
                     out_b[g] = self._q[lo]
                 else:
                     out_a[g] = 0.0
                     out_b[g] = 0.0
                 continue
-            a, b = getattr(seg, what)(self._seconds(t[g]))
+            a, b = (seg.evaluate, seg.velocity, seg.acceleration)[order](self._seconds(t[g]))
             out_a[g] = a
             out_b[g] = b
 
@@ -714,11 +744,12 @@ class PoseSpline:
             if not np.any(sel):
                 continue
             t_end, p0, q0, v, w = self._end_state(at_end)
-            dt = (t[sel] - t_end) / _NS_PER_S
+            dt = (t[sel] - t_end) / NS_PER_S
             p[sel] = p0 + dt[:, None] * v
             q[sel] = so3.compose(q0, so3.exp(dt[:, None] * w))
 
-    def _derivative(self, t_ns, frame, what):
+    def _derivative(self, t_ns, frame, order: int):
+        """``(linear, angular, status)`` of order 1 or 2, scalar or per stamp."""
         if frame not in FRAMES:
             raise ConfigError(f'frame must be one of {FRAMES}, got {frame!r}')
         scalar = np.ndim(t_ns) == 0
@@ -729,15 +760,15 @@ class PoseSpline:
         status, run = self._classify(t)
         ok = status == OK
         if np.any(ok):
-            self._fill(t, ok & (run >= 0), run, lin, ang, what)
-            self._fill_bridges(t, ok & (run <= -2), run, lin, ang, what)
+            self._fill(t, ok & (run >= 0), run, lin, ang, order)
+            self._fill_bridges(t, ok & (run <= -2), run, lin, ang, order)
         ext = status == EXTRAPOLATED
         if np.any(ext):
             for at_end in (False, True):
                 sel = ext & ((t > self._run_end[-1]) if at_end else (t < self._run_start[0]))
                 if np.any(sel):
                     _, _, _, v, w = self._end_state(at_end)
-                    if what == 'velocity':
+                    if order == 1:
                         lin[sel], ang[sel] = v, w
                     else:
                         lin[sel], ang[sel] = 0.0, 0.0
@@ -750,12 +781,12 @@ class PoseSpline:
             else:
                 lin[live] = so3.rotate(so3.inverse(qv), lin[live])
         if scalar:
-            return lin[0], ang[0]
-        return lin, ang
+            return lin[0], ang[0], int(status[0])
+        return lin, ang, status
 
     def velocity(self, t_ns, frame: str = 'parent'):
         """
-        Linear velocity ``v`` (m/s) and angular velocity ``omega`` (rad/s) per stamp.
+        Linear velocity ``v`` (m/s) and angular velocity ``omega`` (rad/s): ``spline(t_ns, 1)``.
 
         Parameters
         ----------
@@ -769,15 +800,15 @@ class PoseSpline:
             NaN rows where there is no pose; zeros under 'hold' extrapolation, the end velocity
             under 'linear'.
         """
-        return self._derivative(t_ns, frame, 'velocity')
+        return self(t_ns, 1, frame=frame)
 
     def acceleration(self, t_ns, frame: str = 'parent'):
         """
-        Linear acceleration ``a`` (m/s^2) and angular acceleration ``alpha`` (rad/s^2).
+        Linear acceleration ``a`` (m/s^2), angular acceleration ``alpha``: ``spline(t_ns, 2)``.
 
         Same conventions as ``velocity``; zero under extrapolation.
         """
-        return self._derivative(t_ns, frame, 'acceleration')
+        return self(t_ns, 2, frame=frame)
 
 
 def _stamps(t_ns) -> np.ndarray:

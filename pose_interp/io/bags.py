@@ -31,9 +31,10 @@ import tempfile
 
 import numpy as np
 
+from pose_interp.core.errors import ShapeError
+from pose_interp.core.samples import NS_PER_S
 from pose_interp.io.errors import InputFileError, OutputExistsError, TopicError
-from pose_interp.io.stamps import NS_PER_S
-from pose_interp.io.trajectory_files import Trajectory, _check_poses, _finish, _RowChecker
+from pose_interp.io.trajectory_files import RowChecker, Trajectory, check_poses, finish_rows
 
 POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'
 POSE_COV_STAMPED = 'geometry_msgs/msg/PoseWithCovarianceStamped'
@@ -325,9 +326,9 @@ def _to_trajectory(path: Path, info: TopicInfo, stamps: list[int], rows: list[tu
     p_xyz, q_xyzw = values[:, :3], values[:, 3:]
     numbers = np.arange(1, len(rows) + 1)
     # Messages are numbered from 1 on the topic: '{bag} topic /pose message:2: ...'.
-    checker = _RowChecker(f'{path} topic {info.topic} message', skip_invalid)
-    good = _check_poses(numbers, p_xyz, q_xyzw, np.ones(len(rows), bool), checker)
-    return _finish(np.array(stamps, dtype=np.int64), p_xyz, q_xyzw, numbers, good, checker,
+    checker = RowChecker(f'{path} topic {info.topic} message', skip_invalid)
+    good = check_poses(numbers, p_xyz, q_xyzw, np.ones(len(rows), bool), checker)
+    return finish_rows(np.array(stamps, dtype=np.int64), p_xyz, q_xyzw, numbers, good, checker,
                    order, f'{path}: topic {info.topic!r} has no valid poses', path=path,
                    fmt=info.msgtype, topic=info.topic, frame_id=frame_id,
                    child_frame_id=child_frame_id, static=static)
@@ -558,7 +559,7 @@ def write_pose_bag(path: str | os.PathLike[str], t_ns: np.ndarray, p_xyz: np.nda
     p = np.asarray(p_xyz, dtype=np.float64).reshape(-1, 3)
     q = np.asarray(q_xyzw, dtype=np.float64).reshape(-1, 4)
     if t.ndim != 1 or p.shape[0] != t.shape[0] or q.shape[0] != t.shape[0]:
-        raise ValueError(f'stamps {t.shape}, positions {p.shape}, quaternions {q.shape} differ')
+        raise ShapeError(f'stamps {t.shape}, positions {p.shape}, quaternions {q.shape} differ')
     store = _typestore()
     staging = Path(tempfile.mkdtemp(prefix=f'.{path.name}.', suffix='.tmp', dir=folder))
     try:

@@ -1,9 +1,9 @@
 """
 Errors of the file and bag adapters.
 
-They extend the core hierarchy (``pose_interp.core.errors``) so that one ``except
-PoseInterpError`` catches everything the package raises; input errors also subclass
-``ValueError``. Messages name the file, line or topic at fault.
+They extend the core hierarchy (``pose_interp.core.errors``, the root of the package's one
+hierarchy) so that one ``except PoseInterpError`` catches everything the package raises; input
+errors also subclass ``ValueError``. Messages name the file, line or topic at fault.
 """
 
 from __future__ import annotations
@@ -21,6 +21,10 @@ class OutputExistsError(PoseInterpError, FileExistsError):
 
 class TopicError(PoseInterpError, ValueError):
     """A topic is absent from a bag, or its message type cannot give poses or stamps."""
+
+
+class StampError(PoseInterpError, ValueError):
+    """A stamp's text is not a plain decimal number, or lies outside the int64 nanosecond range."""
 
 
 class StampOrderWarning(UserWarning):

@@ -13,9 +13,9 @@ import re
 
 import numpy as np
 
-from pose_interp.io.errors import InputFileError
+from pose_interp.core.samples import NS_PER_S
+from pose_interp.io.errors import InputFileError, StampError
 
-NS_PER_S = 1_000_000_000
 INT64_MIN = -(2**63)
 INT64_MAX = 2**63 - 1
 # Plain ASCII decimal numbers; Python's int() and Decimal() would also take '1_0', 'nan', '٣'.
@@ -40,11 +40,11 @@ def ns_from_seconds_text(text: str) -> int:
 
     Raises
     ------
-    ValueError
+    StampError
         ``text`` is not a finite decimal number, or falls outside the int64 range.
     """
     if _DECIMAL_RE.fullmatch(text) is None:
-        raise ValueError(f'not a decimal number of seconds: {text!r}')
+        raise StampError(f'not a decimal number of seconds: {text!r}')
     head, dot, frac = text.partition('.')
     if 'e' not in text and 'E' not in text and len(frac) <= 9:
         sign = -1 if head.startswith('-') else 1
@@ -54,9 +54,9 @@ def ns_from_seconds_text(text: str) -> int:
         try:
             ns = int((Decimal(text) * _SCALE).to_integral_value(rounding=ROUND_HALF_EVEN))
         except (InvalidOperation, OverflowError) as err:
-            raise ValueError(f'not a decimal number of seconds: {text!r}') from err
+            raise StampError(f'not a decimal number of seconds: {text!r}') from err
     if not INT64_MIN <= ns <= INT64_MAX:
-        raise ValueError(f'stamp {text!r} s is outside the int64 nanosecond range')
+        raise StampError(f'stamp {text!r} s is outside the int64 nanosecond range')
     return ns
 
 
@@ -66,13 +66,13 @@ def ns_from_stamp_token(text: str) -> int:
 
     Raises
     ------
-    ValueError
+    StampError
         ``text`` is neither form, or falls outside the int64 range.
     """
     if _INTEGER_RE.fullmatch(text) is not None:
         ns = int(text)
         if not INT64_MIN <= ns <= INT64_MAX:
-            raise ValueError(f'stamp {text!r} ns is outside the int64 range')
+            raise StampError(f'stamp {text!r} ns is outside the int64 range')
         return ns
     return ns_from_seconds_text(text)
 

@@ -29,11 +29,10 @@ import warnings
 import numpy as np
 
 from pose_interp.core import so3
-from pose_interp.core.errors import ShapeError
-from pose_interp.core.samples import invalid_rows
+from pose_interp.core.errors import ConfigError, ShapeError
+from pose_interp.core.samples import NS_PER_S, invalid_rows, sorted_unique_index
 from pose_interp.io.errors import InputFileError, OutputExistsError, StampOrderWarning
 from pose_interp.io.stamps import (
-    NS_PER_S,
     fast_ns_from_tokens,
     ns_from_seconds_text,
 )
@@ -128,7 +127,7 @@ def _data_rows(lines: list[str], sep: str | None,
     return numbers, rows
 
 
-class _RowChecker:
+class RowChecker:
     """
     Collects rows that cannot be a pose: refuses at the first, or counts them.
 
@@ -150,7 +149,7 @@ class _RowChecker:
 
 
 def _parse_table(numbers: list[int], rows: list[list[str]], columns: int, exact: bool,
-                 checker: _RowChecker, stamp_col: int | None,
+                 checker: RowChecker, stamp_col: int | None,
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
     Rows with the right column count, as floats.
@@ -195,8 +194,8 @@ def _is_float(token: str) -> bool:
     return True
 
 
-def _check_poses(numbers: np.ndarray, p_xyz: np.ndarray, q_xyzw: np.ndarray, good: np.ndarray,
-                 checker: _RowChecker) -> np.ndarray:
+def check_poses(numbers: np.ndarray, p_xyz: np.ndarray, q_xyzw: np.ndarray, good: np.ndarray,
+                checker: RowChecker) -> np.ndarray:
     """Mark rows with non-finite positions or quaternions that cannot be unit; returns mask."""
     bad = np.flatnonzero(good & invalid_rows(p_xyz, q_xyzw))
     # The norms again for the bad rows only, for their messages; invalid_rows has already
@@ -215,7 +214,7 @@ def _check_poses(numbers: np.ndarray, p_xyz: np.ndarray, q_xyzw: np.ndarray, goo
 
 
 def _stamps_from_text(stamps: list[str], numbers: np.ndarray, good: np.ndarray,
-                      checker: _RowChecker, seconds: bool) -> np.ndarray:
+                      checker: RowChecker, seconds: bool) -> np.ndarray:
     if seconds:
         out, slow = fast_ns_from_tokens(stamps, integer_is_ns=False)
     else:
@@ -259,7 +258,7 @@ def order_rows(t_ns: np.ndarray, arrays: list[np.ndarray], numbers: np.ndarray, 
     t_ns, arrays, dropped_duplicates, resorted
     """
     if order not in ORDERS:
-        raise ValueError(f'order must be one of {ORDERS}, got {order!r}')
+        raise ConfigError(f'order must be one of {ORDERS}, got {order!r}')
     if order == 'keep' or t_ns.shape[0] < 2:
         return t_ns, arrays, 0, False
     step = np.diff(t_ns)
@@ -272,12 +271,8 @@ def order_rows(t_ns: np.ndarray, arrays: list[np.ndarray], numbers: np.ndarray, 
             f'{source}:{numbers[first_bad + 1]}: stamp {t_ns[first_bad + 1]} ns {what} the one '
             f'before ({t_ns[first_bad]} ns); stamps must be strictly increasing')
     resorted = bool(np.any(step < 0))
-    idx = np.argsort(t_ns, kind='stable')
-    t_sorted = t_ns[idx]
-    keep = np.ones(t_sorted.shape[0], dtype=bool)
-    keep[1:] = t_sorted[1:] != t_sorted[:-1]
-    dropped = int(np.count_nonzero(~keep))
-    idx = idx[keep]
+    idx = sorted_unique_index(t_ns)
+    dropped = t_ns.shape[0] - idx.shape[0]
     parts = []
     if resorted:
         parts.append(f'rows not in stamp order (first at {numbers[first_bad + 1]}) were sorted')
@@ -287,9 +282,9 @@ def order_rows(t_ns: np.ndarray, arrays: list[np.ndarray], numbers: np.ndarray, 
     return t_ns[idx], [a[idx] for a in arrays], dropped, resorted
 
 
-def _finish(t_ns: np.ndarray, p_xyz: np.ndarray, q_xyzw: np.ndarray, numbers: np.ndarray,
-            good: np.ndarray, checker: _RowChecker, order: str, empty: str,
-            **metadata) -> Trajectory:
+def finish_rows(t_ns: np.ndarray, p_xyz: np.ndarray, q_xyzw: np.ndarray, numbers: np.ndarray,
+                good: np.ndarray, checker: RowChecker, order: str, empty: str,
+                **metadata) -> Trajectory:
     """
     The good rows in the order asked for, as a :class:`Trajectory` (files and bags).
 
@@ -343,16 +338,16 @@ def read_tum(path: str | os.PathLike[str], *, skip_invalid: bool = False,
 
 
 def _parse_tum(path: Path, lines: list[str], skip_invalid: bool, order: str) -> Trajectory:
-    checker = _RowChecker(str(path), skip_invalid)
+    checker = RowChecker(str(path), skip_invalid)
     numbers, rows = _data_rows(lines, None)
     if not rows:
         raise InputFileError(f'{path}: empty, no TUM rows')
     numbers, values, (stamps, good) = _parse_table(
         numbers, rows, TUM_COLUMNS, True, checker, 0)
     p_xyz, q_xyzw = values[:, 1:4], values[:, 4:8]
-    good = _check_poses(numbers, p_xyz, q_xyzw, good, checker)
+    good = check_poses(numbers, p_xyz, q_xyzw, good, checker)
     t_ns = _stamps_from_text(stamps, numbers, good, checker, seconds=True)
-    return _finish(t_ns, p_xyz, q_xyzw, numbers, good, checker, order,
+    return finish_rows(t_ns, p_xyz, q_xyzw, numbers, good, checker, order,
                    _no_valid_rows(path, 'tum'), path=path, fmt='tum')
 
 
@@ -410,7 +405,7 @@ def _parse_euroc(path: Path, lines: list[str], skip_invalid: bool, order: str) -
         raise InputFileError(
             f'{path}:{index + 1}: EuRoC column 5 must be the quaternion w, header says '
             f'{names[4]!r}')
-    checker = _RowChecker(str(path), skip_invalid)
+    checker = RowChecker(str(path), skip_invalid)
     numbers, rows = _data_rows(lines[index + 1:], ',', start=index + 2)
     if not rows:
         raise InputFileError(f'{path}: EuRoC header but no rows')
@@ -418,9 +413,9 @@ def _parse_euroc(path: Path, lines: list[str], skip_invalid: bool, order: str) -
         numbers, rows, EUROC_MIN_COLUMNS, False, checker, 0)
     p_xyz = values[:, 1:4]
     q_xyzw = so3.xyzw_from_wxyz(values[:, 4:8])
-    good = _check_poses(numbers, p_xyz, q_xyzw, good, checker)
+    good = check_poses(numbers, p_xyz, q_xyzw, good, checker)
     t_ns = _stamps_from_text(stamps, numbers, good, checker, seconds=False)
-    return _finish(t_ns, p_xyz, q_xyzw, numbers, good, checker, order,
+    return finish_rows(t_ns, p_xyz, q_xyzw, numbers, good, checker, order,
                    _no_valid_rows(path, 'euroc'), path=path, fmt='euroc')
 
 
@@ -467,7 +462,7 @@ def _kitti_times(path: Path, times_path: str | os.PathLike[str] | None,
 def _parse_kitti(path: Path, lines: list[str], times_path: Path, times_lines: list[str],
                  skip_invalid: bool, order: str) -> Trajectory:
     time_numbers, time_rows = _data_rows(times_lines, None)
-    checker = _RowChecker(str(path), skip_invalid)
+    checker = RowChecker(str(path), skip_invalid)
     numbers, rows = _data_rows(lines, None)
     if not rows:
         raise InputFileError(f'{path}: empty, no KITTI rows')
@@ -505,7 +500,7 @@ def _parse_kitti(path: Path, lines: list[str], times_path: Path, times_lines: li
             t_ns[i] = ns_from_seconds_text(token)
         except ValueError as err:
             raise InputFileError(f'{times_path}:{n_time}: {err}') from err
-    return _finish(t_ns, p_xyz, q_xyzw, numbers, good, checker, order,
+    return finish_rows(t_ns, p_xyz, q_xyzw, numbers, good, checker, order,
                    _no_valid_rows(path, 'kitti'), path=path, fmt='kitti')
 
 

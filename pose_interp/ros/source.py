@@ -1,8 +1,9 @@
 """
-The state of one pose source in the node: held samples, their spline, drops by reason.
+The state of one pose source in the node: its ``PoseSpline`` (the sample store), drops by reason.
 
-No rclpy here: the node's callbacks hand plain numbers to :class:`SourceState`, which validates
-them, keeps them in a bounded window and answers queries through the core's ``PoseSpline``.
+No rclpy here: the node's callbacks hand plain numbers to :class:`SourceState`, which applies the
+node's rules (frames, duplicate and out-of-order stamps, backward jumps, the window) and keeps
+the samples in the core's ``PoseSpline``, which validates and stores them and answers queries.
 Keeping this free of ROS lets its rules be tested without DDS.
 """
 
@@ -17,11 +18,14 @@ import numpy as np
 
 from pose_interp.config import SourceConfig
 from pose_interp.core import status as st
-from pose_interp.core.errors import PoseInterpError
+from pose_interp.core.errors import (
+    InvalidPositionError,
+    InvalidQuaternionError,
+    PoseInterpError,
+    ShapeError,
+)
+from pose_interp.core.samples import NS_PER_S, check_pose
 
-# A quaternion whose norm is further than this from 1 is refused as denormalised; the shared
-# recordings store quaternions to 4 decimals (up to 1e-4 off unit length), well inside it.
-QUATERNION_NORM_TOLERANCE = 1e-2
 # A stamp this much older than the newest is a backward jump (bag loop, simulation reset): the
 # source is cleared and restarts from it, as tf2 clears its buffer. Smaller steps back are
 # out-of-order samples and are dropped.
@@ -31,7 +35,8 @@ BACKWARD_JUMP_NS = 1_000_000_000
 TRIM_SLACK_FRACTION = 0.1
 # The core needs at least this many samples to build a spline.
 MIN_SPLINE_SAMPLES = 2
-# Up to this many stamps, queries take the core's scalar path (one stamp at a time).
+# The node's own choice of path for short requests (``node.py`` imports it); the core answers a
+# scalar stamp on its scalar path by itself, so nothing here branches on it.
 SCALAR_PATH_MAX_STAMPS = 4
 # Derived splines (another method than the source's) kept per source.
 MAX_DERIVED_SPLINES = 4
@@ -75,40 +80,6 @@ class QueryResult:
     message: str = ''
 
 
-class _Growable:
-    """An append-only array with a moving start (amortised O(1) append and trim)."""
-
-    def __init__(self, width: int, dtype: Any) -> None:
-        self._width = width
-        self._dtype = dtype
-        self._data = np.empty((64, width) if width else (64,), dtype=dtype)
-        self._start = 0
-        self._end = 0
-
-    def __len__(self) -> int:
-        return self._end - self._start
-
-    def append(self, row: Any) -> None:
-        if self._end == self._data.shape[0]:
-            n = len(self)
-            capacity = max(64, 2 * n)
-            data = np.empty((capacity, self._width) if self._width else (capacity,),
-                            dtype=self._dtype)
-            data[:n] = self._data[self._start:self._end]
-            self._data, self._start, self._end = data, 0, n
-        self._data[self._end] = row
-        self._end += 1
-
-    def drop_front(self, count: int) -> None:
-        self._start += min(count, len(self))
-
-    def view(self) -> np.ndarray:
-        return self._data[self._start:self._end]
-
-    def clear(self) -> None:
-        self._start = self._end = 0
-
-
 class SourceState:
     """
     Samples of one source, validated, windowed and interpolated.
@@ -127,17 +98,16 @@ class SourceState:
         self.core_error = ''
         self.parent_frame = config.parent_frame
         self.child_frame = config.child_frame
-        self._t = _Growable(0, np.int64)
-        self._p = _Growable(3, np.float64)
-        self._q = _Growable(4, np.float64)
         self._static: tuple[int, np.ndarray, np.ndarray] | None = None
-        self._spline = None
-        self._spline_count = 0  # samples of the buffer that the spline holds
+        # The store: every held sample, validated, and the source's own curve over them.
+        self._spline = self._new_spline()
         self._derived: dict[str, tuple[int, Any]] = {}  # method -> (version, spline)
         self._version = 0
-        self._last_t_ns: int | None = None
-        # (config, stamp): no trim is due until the newest sample passes stamp (under config)
-        self._trim_due: tuple[SourceConfig, int] | None = None
+
+    def _new_spline(self, t_ns=(), p_xyz=(), q_xyzw=(), method: str | None = None):
+        method = method or self.config.method
+        return _pose_spline_class()(t_ns, p_xyz, q_xyzw, method=method,
+                                    **self.config.spline_options(method))
 
     # ----------------------------------------------------------------------------------------
     # Input
@@ -154,7 +124,7 @@ class SourceState:
         p : 3 floats
             Position (m).
         q : 4 floats
-            Orientation, (x, y, z, w); normalised here when within tolerance.
+            Orientation, (x, y, z, w); normalised by the core when within its tolerance.
         frame_id, child_frame_id : str or None
             The message's frames; ``None`` where the message type has none.
 
@@ -163,14 +133,9 @@ class SourceState:
         AddResult
         """
         self.received += 1
-        if not all(math.isfinite(c) for c in p):
-            return self._drop(DROP_NON_FINITE_POSITION, f'position {tuple(p)} at t_ns={t_ns}')
-        if not all(math.isfinite(c) for c in q):
-            return self._drop(DROP_BAD_QUATERNION, f'quaternion {tuple(q)} at t_ns={t_ns}')
-        norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-        if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
-            return self._drop(DROP_BAD_QUATERNION,
-                              f'quaternion {tuple(q)} has norm {norm:.6g} at t_ns={t_ns}')
+        bad = self._bad_values(t_ns, p, q, '')
+        if bad is not None:
+            return bad
         if frame_id is not None:
             if not self.parent_frame:
                 self.parent_frame = frame_id
@@ -185,36 +150,46 @@ class SourceState:
                                   f'child_frame_id {child_frame_id!r}, expected '
                                   f'{self.child_frame!r}')
         cleared = False
-        last = self._last_t_ns
+        last = self._spline.end_ns
         if last is not None:
             if t_ns == last:
                 return self._drop(DROP_DUPLICATE_STAMP, f'stamp t_ns={t_ns} repeated')
             if t_ns < last:
                 if last - t_ns < BACKWARD_JUMP_NS:
                     return self._drop(DROP_OUT_OF_ORDER,
-                                      f'stamp t_ns={t_ns} is {(last - t_ns) * 1e-9:.6f} s older '
-                                      f'than the newest ({last})')
+                                      f'stamp t_ns={t_ns} is {(last - t_ns) / NS_PER_S:.6f} s '
+                                      f'older than the newest ({last})')
                 self.clear()
                 cleared = True
-        inv = 1.0 / norm
-        self._t.append(t_ns)
-        self._p.append(p)
-        self._q.append((q[0] * inv, q[1] * inv, q[2] * inv, q[3] * inv))
-        self._last_t_ns = t_ns
+        try:
+            self._spline.append(int(t_ns), p, q)
+        except PoseInterpError as err:
+            self.core_error = f'append: {err}'
+            return self._drop(DROP_REJECTED_BY_CORE, f'the core refused t_ns={t_ns}: {err}')
         self._version += 1
         self._trim()
         detail = f'stamp jumped back to t_ns={t_ns} from {last}' if cleared else ''
         return AddResult(True, cleared=cleared, detail=detail)
 
+    def _bad_values(self, t_ns, p, q, what: str) -> AddResult | None:
+        """The drop of a sample whose values the core would refuse (``samples.check_pose``)."""
+        try:
+            check_pose(p, q, f' at t_ns={t_ns}')
+        except InvalidPositionError:
+            return self._drop(DROP_NON_FINITE_POSITION, f'{what}position {tuple(p)} at '
+                              f't_ns={t_ns}')
+        except (InvalidQuaternionError, ShapeError) as err:
+            return self._drop(DROP_BAD_QUATERNION, f'{what}quaternion {tuple(q)}: {err}')
+        return None
+
     def set_static(self, t_ns: int, p, q) -> AddResult:
         """Hold a static transform (from ``/tf_static``): valid at every stamp."""
         self.received += 1
-        if not all(math.isfinite(c) for c in p):
-            return self._drop(DROP_NON_FINITE_POSITION, f'static position {tuple(p)}')
-        norm = math.sqrt(sum(c * c for c in q)) if all(math.isfinite(c) for c in q) else 0.0
-        if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
-            return self._drop(DROP_BAD_QUATERNION, f'static quaternion {tuple(q)}')
-        self._static = (int(t_ns), np.asarray(p, float), np.asarray(q, float) / norm)
+        bad = self._bad_values(t_ns, p, q, 'static ')
+        if bad is not None:
+            return bad
+        p_ok, q_ok = check_pose(p, q, '')
+        self._static = (int(t_ns), np.array(p_ok), np.array(q_ok))
         self._version += 1
         return AddResult(True)
 
@@ -223,26 +198,23 @@ class SourceState:
         return AddResult(False, reason=reason, detail=detail)
 
     def rebuild(self) -> None:
-        """Drop the splines (the configuration changed); they are rebuilt when next asked."""
-        self._drop_spline()
+        """Rebuild the spline over the held samples (the configuration changed)."""
+        t, p, q = self._spline.samples()
+        try:
+            self._spline = self._new_spline(t, p, q)
+            self.core_error = ''
+        except PoseInterpError as err:
+            # Keep serving from the old curve rather than lose the samples; say why.
+            self.core_error = f'build: {err}'
         self._derived.clear()
         self._version += 1
-
-    def _drop_spline(self) -> None:
-        """Forget the source's own spline; it is rebuilt from the held samples when next asked."""
-        self._spline = None
-        self._spline_count = 0
+        self._trim()
 
     def clear(self) -> None:
         """Forget every sample (reset, or a backward jump)."""
-        self._t.clear()
-        self._p.clear()
-        self._q.clear()
+        self._spline = self._new_spline()
         self._static = None
-        self._drop_spline()
         self._derived.clear()
-        self._last_t_ns = None
-        self._trim_due = None
         self._version += 1
         self.clears += 1
         self.core_error = ''
@@ -251,148 +223,95 @@ class SourceState:
     # State
 
     def __len__(self) -> int:
-        return len(self._t) + (1 if self._static is not None else 0)
+        return self._spline.n_samples + (1 if self._static is not None else 0)
 
     @property
     def is_static(self) -> bool:
         """True when the source holds a static transform."""
-        return self._static is not None and len(self._t) == 0
+        return self._static is not None and self._spline.n_samples == 0
 
     @property
     def newest_ns(self) -> int | None:
         """Stamp of the newest sample, or None."""
-        return self._last_t_ns
+        return self._spline.end_ns
 
     @property
     def oldest_ns(self) -> int | None:
         """Stamp of the oldest held sample, or None."""
-        return int(self._t.view()[0]) if len(self._t) else None
+        return self._spline.start_ns
 
     def window_span_s(self) -> float:
         """Seconds between the oldest and the newest held sample."""
-        if len(self._t) < 2:
-            return 0.0
-        t = self._t.view()
-        return (int(t[-1]) - int(t[0])) * 1e-9
+        return self._spline.span_ns / NS_PER_S
 
     def samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Copies of the held samples ``(t_ns, p, q)``."""
-        self._trim()
-        return self._t.view().copy(), self._p.view().copy(), self._q.view().copy()
+        """Copies of the held samples ``(t_ns, p, q)`` (quaternions sign-continuous)."""
+        return self._spline.samples()
 
     def samples_between(self, start_ns: int, end_ns: int):
-        """Held samples with ``start_ns <= t <= end_ns`` (views)."""
-        t = self._t.view()
-        i0 = int(np.searchsorted(t, start_ns, side='left'))
-        i1 = int(np.searchsorted(t, end_ns, side='right'))
-        return t[i0:i1], self._p.view()[i0:i1], self._q.view()[i0:i1]
+        """Copies of the held samples with ``start_ns <= t <= end_ns``."""
+        return self._spline.samples(start_ns, end_ns)
 
     # ----------------------------------------------------------------------------------------
     # Spline upkeep
 
     def _trim(self) -> None:
-        # Every query comes here first: the common answer (nothing to trim yet) is decided on
-        # plain ints, without touching the arrays.
-        due = self._trim_due
-        newest = self._last_t_ns
-        if newest is None or (due is not None and due[0] is self.config and newest <= due[1]):
+        """Drop samples older than the window (in steps of ``TRIM_SLACK_FRACTION``)."""
+        spline = self._spline
+        n = spline.n_samples
+        if n <= MIN_SPLINE_SAMPLES:
             return
-        n = len(self._t)
-        if n < 2:
-            return
-        t = self._t.view()
+        newest, oldest = spline.end_ns, spline.start_ns
         window_ns = self.config.window_ns
         slack_ns = int(window_ns * TRIM_SLACK_FRACTION)
-        oldest = int(t[0])
         if oldest >= newest - window_ns - slack_ns:
-            self._trim_due = (self.config, oldest + window_ns + slack_ns)
             return
-        self._trim_due = None
-        cut = int(np.searchsorted(t, newest - window_ns, side='left'))
-        cut = min(cut, n - MIN_SPLINE_SAMPLES)
-        if cut <= 0:
-            return
-        before_ns = int(t[cut])
-        if self._spline is not None and self._spline_count < n:
-            # bring the spline up to date first, so that it is trimmed rather than rebuilt
-            self._catch_up()
-        self._t.drop_front(cut)
-        self._p.drop_front(cut)
-        self._q.drop_front(cut)
+        # Keep the first sample inside the window, and at least MIN_SPLINE_SAMPLES.
+        t, _, _ = spline.samples(newest - window_ns)
+        keep_from = int(t[0]) if t.shape[0] >= MIN_SPLINE_SAMPLES else None
+        if keep_from is None:
+            t, _, _ = spline.samples()
+            keep_from = int(t[-MIN_SPLINE_SAMPLES])
+        try:
+            spline.trim(keep_from)
+        except PoseInterpError as err:
+            self.core_error = f'trim: {err}'
+            t, p, q = spline.samples(keep_from)
+            self._spline = self._new_spline(t, p, q)
         self._derived.clear()
-        if self._spline is not None and self._spline_count - cut >= MIN_SPLINE_SAMPLES:
-            try:
-                self._spline.trim(before_ns)
-                self._spline_count -= cut
-            except PoseInterpError as err:
-                self.core_error = f'trim: {err}'
-                self._drop_spline()
-        else:
-            # the spline had not caught up with the samples being trimmed: rebuild when asked
-            self._drop_spline()
-
-    def _build(self, method: str):
-        """A new spline of ``method`` over (copies of) the held samples."""
-        return _pose_spline_class()(self._t.view().copy(), self._p.view().copy(),
-                                    self._q.view().copy(), method=method,
-                                    **self.config.spline_options(method))
 
     def spline(self, method: str | None = None):
         """
-        The spline over the held samples (brought up to date), or None with too few samples.
+        The spline over the held samples, or None with too few samples.
 
         Parameters
         ----------
         method : str or None
-            None: the source's method, kept up to date by appends. Another method: a spline
-            built from the held samples and cached until the next sample.
+            None: the source's method, the store itself. Another method: a spline built from the
+            held samples and cached until the next sample.
 
         Raises
         ------
         PoseInterpError
             When the core refuses to build it.
         """
-        self._trim()
-        n = len(self._t)
-        if n < MIN_SPLINE_SAMPLES:
+        if self._spline.n_samples < MIN_SPLINE_SAMPLES:
             return None
         method = method or self.config.method
-        if method != self.config.method:
-            cached = self._derived.get(method)
-            if cached is not None and cached[0] == self._version:
-                return cached[1]
-            spline = self._build(method)
-            if len(self._derived) >= MAX_DERIVED_SPLINES:
-                self._derived.clear()
-            self._derived[method] = (self._version, spline)
-            return spline
-        if self._spline is None:
-            try:
-                self._spline = self._build(method)
-            except PoseInterpError as err:
-                self.core_error = f'build: {err}'
-                raise
-            self._spline_count = n
-            self.core_error = ''
-        elif self._spline_count < n and not self._catch_up():
-            return self.spline()
-        return self._spline
+        if method == self._spline.method:
+            return self._spline
+        cached = self._derived.get(method)
+        if cached is not None and cached[0] == self._version:
+            return cached[1]
+        spline = self._new_spline(*self._spline.samples(), method=method)
+        if len(self._derived) >= MAX_DERIVED_SPLINES:
+            self._derived.clear()
+        self._derived[method] = (self._version, spline)
+        return spline
 
-    def _catch_up(self) -> bool:
-        """Append the samples the spline does not hold yet; False (spline dropped) on error."""
-        k = self._spline_count
-        n = len(self._t)
-        try:
-            self._spline.append(self._t.view()[k:].copy(), self._p.view()[k:].copy(),
-                                self._q.view()[k:].copy())
-        except PoseInterpError as err:
-            # The core refused the new samples: rebuild from the held ones, which were
-            # validated here, rather than leave a spline in an unknown state.
-            self.core_error = f'append: {err}'
-            self._drop_spline()
-            return False
-        self._spline_count = n
-        return True
+    def _no_data_message(self) -> str:
+        return (f'source {self.config.name!r} holds {self._spline.n_samples} sample(s); at '
+                f'least {MIN_SPLINE_SAMPLES} are needed')
 
     def query(self, t_ns: np.ndarray, method: str | None = None,
               with_twist: bool = False) -> QueryResult:
@@ -413,16 +332,6 @@ class SourceState:
         """
         t_ns = np.asarray(t_ns, dtype=np.int64).reshape(-1)
         m = t_ns.shape[0]
-        if 0 < m <= SCALAR_PATH_MAX_STAMPS:
-            # the core's scalar path is much faster than its vectorised one for a few stamps
-            rows, note = self.pose_rows(t_ns.tolist(), method, with_twist)
-            result = QueryResult(np.array([r[0] for r in rows], dtype=float).reshape(m, 3),
-                                 np.array([r[1] for r in rows], dtype=float).reshape(m, 4),
-                                 np.array([r[2] for r in rows], dtype=np.uint8), message=note)
-            if with_twist:
-                result.v = np.array([r[3] for r in rows], dtype=float).reshape(m, 3)
-                result.w = np.array([r[4] for r in rows], dtype=float).reshape(m, 3)
-            return result
         if self.is_static:
             _, p0, q0 = self._static
             result = QueryResult(np.tile(p0, (m, 1)), np.tile(q0, (m, 1)),
@@ -436,33 +345,23 @@ class SourceState:
             nan_p = np.full((m, 3), np.nan)
             nan_q = np.full((m, 4), np.nan)
             result = QueryResult(nan_p, nan_q, np.full(m, st.NO_DATA, dtype=np.uint8),
-                                 message=f'source {self.config.name!r} holds {len(self._t)} '
-                                 f'sample(s); at least {MIN_SPLINE_SAMPLES} are needed')
+                                 message=self._no_data_message())
             if with_twist:
                 result.v, result.w = nan_p.copy(), nan_p.copy()
             return result
-        if m == 0:
-            empty3 = np.empty((0, 3))
-            return QueryResult(empty3, np.empty((0, 4)), np.empty(0, dtype=np.uint8),
-                               empty3 if with_twist else None, empty3 if with_twist else None)
-        p, q = spline.evaluate(t_ns)
-        status = np.asarray(spline.status(t_ns), dtype=np.uint8).reshape(-1)
-        result = QueryResult(np.asarray(p, float).reshape(m, 3),
-                             np.asarray(q, float).reshape(m, 4), status)
+        p, q, status = spline(t_ns, with_status=True)
+        result = QueryResult(p, q, status.astype(np.uint8))
         if with_twist:
-            v, w = spline.velocity(t_ns)
-            result.v = np.asarray(v, float).reshape(m, 3)
-            result.w = np.asarray(w, float).reshape(m, 3)
+            result.v, result.w = spline(t_ns, 1)
         return result
 
     def pose_rows(self, stamps: list[int], method: str | None = None,
                   with_twist: bool = False) -> tuple[list[tuple], str]:
         """
-        ``query`` for a few stamps in plain Python: rows ``(p, q, status, v, w)`` and a message.
+        ``query`` as plain-Python rows ``(p, q, status, v, w)`` and a message, one per stamp.
 
-        The same values as ``query`` (``v``, ``w`` are None without ``with_twist``). For one
-        stamp the numpy arrays that ``query`` builds and the node then unpacks cost several
-        times the interpolation itself, so the services answer short requests this way.
+        Each stamp is asked of the core as a scalar (``PoseSpline.pose_at``), so the core's
+        scalar path answers it; ``v``, ``w`` are None without ``with_twist``.
         """
         if self.is_static:
             _, p0, q0 = self._static
@@ -474,14 +373,13 @@ class SourceState:
             nan3 = (math.nan,) * 3
             twist = nan3 if with_twist else None
             return ([(nan3, (math.nan,) * 4, st.NO_DATA, twist, twist) for _ in stamps],
-                    f'source {self.config.name!r} holds {len(self._t)} sample(s); at least '
-                    f'{MIN_SPLINE_SAMPLES} are needed')
+                    self._no_data_message())
         rows = []
         for t in stamps:
             p, q, status = spline.pose_at(t)
             v = w = None
             if with_twist:
-                v, w = spline.velocity(t)
+                v, w = spline(int(t), 1)
                 v, w = tuple(v.tolist()), tuple(w.tolist())
             rows.append((p, q, status, v, w))
         return rows, ''
@@ -490,12 +388,13 @@ class SourceState:
         """True when ``t_ns`` lies within the held samples (so it can be interpolated now)."""
         if self.is_static:
             return True
-        return (len(self._t) >= MIN_SPLINE_SAMPLES and self.oldest_ns <= t_ns
-                <= self._last_t_ns)
+        spline = self._spline
+        return (spline.n_samples >= MIN_SPLINE_SAMPLES and spline.start_ns <= t_ns
+                <= spline.end_ns)
 
     def status_text(self) -> str:
         """One line about the source for messages."""
         if self.is_static:
             return f'{self.config.name}: static transform'
-        return (f'{self.config.name}: {len(self._t)} samples over {self.window_span_s():.3f} s, '
-                f'newest t_ns={self._last_t_ns}')
+        return (f'{self.config.name}: {self._spline.n_samples} samples over '
+                f'{self.window_span_s():.3f} s, newest t_ns={self._spline.end_ns}')

@@ -52,6 +52,17 @@ class Segment:
         """Positions ``(M, 3)`` and unit quaternions ``(M, 4)`` at times ``(M,)`` in the span."""
         raise NotImplementedError
 
+    def evaluate_one(self, t_s: float) -> tuple[tuple, tuple]:
+        """
+        One pose at a float time in the span: ``(p (3-tuple), q (4-tuple))``.
+
+        ``PoseSpline`` answers a scalar stamp through this. The default goes through
+        ``evaluate``; a method may override it with a plain-Python path (for one pose numpy's
+        per-call overheads cost more than the arithmetic) that gives the same values to rounding.
+        """
+        p, q = self.evaluate(np.array([t_s], dtype=np.float64))
+        return tuple(p[0].tolist()), tuple(q[0].tolist())
+
     def velocity(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Linear velocity (parent frame) ``(M, 3)`` and angular velocity (body) ``(M, 3)``."""
         raise NotImplementedError

@@ -26,18 +26,17 @@ of every interior sample (``s`` the chord slopes), hence C2; C1 needs only the s
 The weights are linear in the samples and sum to one, so they are used in cumulative form on
 SO(3) with increments ``log(q_k-1^-1 q_k)`` (``cumulative.cumulative_rotation``) and as a plain
 weighted sum on R^3. A bracket uses samples ``i-1 .. i+2`` only: append and trim are O(1).
-``evaluate_one`` is a plain-Python scalar path (about 10 us per pose) giving the same values as
-``evaluate`` to rounding. Velocity and acceleration are analytic. For ``kernel-cubic`` the
-acceleration is piecewise (continuous inside brackets, it jumps at the samples); for
-``kernel-quartic`` it is continuous.
+``evaluate_one`` is a plain-Python scalar path (faster than ``evaluate`` for one pose; see
+``benchmarks/bench_core_speed.py``) giving the same values as ``evaluate`` to rounding. Velocity
+and acceleration are analytic. For ``kernel-cubic`` the acceleration is piecewise (continuous
+inside brackets, it jumps at the samples); for ``kernel-quartic`` it is continuous.
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from pose_interp.core import so3
 from pose_interp.core.errors import NotEnoughDataError
 from pose_interp.core.methods.bspline_basis import cumulative_from_basis
 from pose_interp.core.methods.cumulative import (
@@ -45,10 +44,9 @@ from pose_interp.core.methods.cumulative import (
     SampleStore,
     check_option_keys,
 )
-from pose_interp.core.so3 import SMALL_ANGLE_RAD
 
 
-def _tangent_rows(t: np.ndarray, i: np.ndarray):
+def tangent_rows(t: np.ndarray, i: np.ndarray):
     """
     Coefficients of the tangents ``m_i`` and ``m_i+1`` over samples ``i-1, i, i+1, i+2``.
 
@@ -109,7 +107,7 @@ def hermite_weights(t: np.ndarray, x: np.ndarray, quartic: bool, n_derivatives: 
     """
     n = t.shape[0]
     i = np.clip(np.searchsorted(t, x, side='right') - 1, 0, n - 2)
-    m_i, m_i1, h = _tangent_rows(t, i)
+    m_i, m_i1, h = tangent_rows(t, i)
     u = (x - t[i]) / h
     u2 = u * u
     u3 = u2 * u
@@ -134,25 +132,6 @@ def hermite_weights(t: np.ndarray, x: np.ndarray, quartic: bool, n_derivatives: 
             w = w + bump[k][:, None] * hh * (m_i1 - m_i)
         out[k] = w / hh ** k
     return i, out
-
-
-def _exp_tuple(x, y, z):
-    angle = math.sqrt(x * x + y * y + z * z)
-    # Below SMALL_ANGLE_RAD the scalar exp uses its series, as so3.exp does.
-    if angle < SMALL_ANGLE_RAD:
-        k = 0.5 - angle * angle / 48.0
-    else:
-        k = math.sin(0.5 * angle) / angle
-    return (x * k, y * k, z * k, math.cos(0.5 * angle))
-
-
-def _compose_tuple(a, b):
-    x1, y1, z1, w1 = a
-    x2, y2, z2, w2 = b
-    return (w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2)
 
 
 def _weights_one(t, n, i, x, quartic):
@@ -231,7 +210,7 @@ class _KernelSegment(CumulativeFormSegment):
         for j in range(1, hi - b):
             wx, wy, wz = ww[j]
             k = cum[j]
-            q = _compose_tuple(q, _exp_tuple(k * wx, k * wy, k * wz))
+            q = so3.compose_tuple(q, so3.exp_tuple(k * wx, k * wy, k * wz))
         return (px, py, pz), q
 
     def __init__(self, t_s, p_xyz, q_xyzw, **options):

@@ -12,7 +12,6 @@ last sample uses the last bracket), so derivatives are right-continuous.
 from __future__ import annotations
 
 from bisect import bisect_right
-import math
 
 import numpy as np
 
@@ -20,9 +19,6 @@ from pose_interp.core import so3
 from pose_interp.core.errors import ConfigError, NotEnoughDataError
 from pose_interp.core.methods.base import Segment
 
-# Below this sine of the angle between two quaternions slerp falls back to a normalised lerp
-# (the sine ratio is 0/0 there and the lerp is exact to rounding).
-SLERP_LERP_BELOW = 1e-12
 # sin(t/2)/t has no cancellation; the offset only keeps t = 0 finite (the vector part is 0 there).
 _TINY = 1e-300
 
@@ -109,7 +105,7 @@ class LinearSegment(Segment):
         p1 = self._p[i + 1]
         pos = (p0[0] + r * (p1[0] - p0[0]), p0[1] + r * (p1[1] - p0[1]),
                p0[2] + r * (p1[2] - p0[2]))
-        return pos, _slerp_tuple(self._q[i], self._q[i + 1], r)
+        return pos, so3.slerp_tuple(self._q[i], self._q[i + 1], r)
 
     def velocity(self, t_s):
         t, p, q, h, rotvec = self._tables()
@@ -136,25 +132,3 @@ class LinearSegment(Segment):
             self._lo = 0
         self._arrays = None
 
-
-def _slerp_tuple(q0, q1, r):
-    """Shortest-arc slerp of two xyzw 4-tuples (pure Python; q1 flipped if the dot is < 0)."""
-    x0, y0, z0, w0 = q0
-    x1, y1, z1, w1 = q1
-    dot = x0 * x1 + y0 * y1 + z0 * z1 + w0 * w1
-    if dot < 0.0:
-        x1, y1, z1, w1, dot = -x1, -y1, -z1, -w1, -dot
-    # sin of the half angle from the norm of the cross terms keeps precision near identity.
-    theta = math.atan2(math.sqrt(max(0.0, 1.0 - dot * dot)), dot)
-    s = math.sin(theta)
-    if s < SLERP_LERP_BELOW:
-        a, b = 1.0 - r, r
-    else:
-        a = math.sin((1.0 - r) * theta) / s
-        b = math.sin(r * theta) / s
-    x = a * x0 + b * x1
-    y = a * y0 + b * y1
-    z = a * z0 + b * z1
-    w = a * w0 + b * w1
-    n = math.sqrt(x * x + y * y + z * z + w * w)
-    return (x / n, y / n, z / n, w / n)

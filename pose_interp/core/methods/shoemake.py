@@ -36,7 +36,7 @@ from pose_interp.core.errors import NotEnoughDataError
 from pose_interp.core.methods.base import Segment
 from pose_interp.core.methods.bspline_basis import cumulative_from_basis
 from pose_interp.core.methods.cumulative import SampleStore, check_option_keys
-from pose_interp.core.methods.kernel import _tangent_rows, hermite_weights
+from pose_interp.core.methods.kernel import hermite_weights, tangent_rows
 
 # Below this angle (rad) the Jacobian coefficients and their slopes use their series.
 _SERIES_BELOW_RAD = 0.1
@@ -168,7 +168,7 @@ class ShoemakeSegment(Segment):
         t = st.t
         n = t.shape[0]
         i = np.clip(np.searchsorted(t, x, side='right') - 1, 0, n - 2)
-        m_i, m_i1, h = _tangent_rows(t, i)
+        m_i, m_i1, h = tangent_rows(t, i)
         # Tangent = sum_j C_j (increment j of the window), C_j the tail sums of the coefficients.
         idx = np.clip(i[:, None] + np.arange(3)[None, :], 0, n - 1)
         incr = st.w[idx]
