@@ -92,6 +92,92 @@ class CleanSamples:
         return iter((self.t_ns, self.p_xyz, self.q_xyzw, self.report))
 
 
+class SampleBuffer:
+    """
+    Growable columns of rows with a moving start: amortised O(1) append, O(1) prefix drop.
+
+    The one buffer type of the core: ``PoseSpline`` keeps its samples in one, and the
+    cumulative-form methods' ``SampleStore`` is one with a column of rotation increments.
+
+    Parameters
+    ----------
+    columns : dict
+        ``name -> (row shape, dtype)``, e.g. ``{'t': ((), np.int64), 'p': ((3,), np.float64)}``.
+    capacity : int
+        Rows allocated at first (at least ``min_capacity``).
+    min_capacity : int
+        Smallest allocation.
+
+    Notes
+    -----
+    Rows ``lo .. hi - 1`` of ``arrays[name]`` hold the data; indices are absolute until the rows
+    move to the front, which only ``reserve`` (and so ``extend``) or ``compact`` do, and they
+    return how far the rows moved so that callers holding indices can shift them.
+    """
+
+    def __init__(self, columns: dict, capacity: int = 0, min_capacity: int = 16) -> None:
+        self._columns = dict(columns)
+        self._min_capacity = int(min_capacity)
+        cap = max(self._min_capacity, int(capacity))
+        self.arrays = {name: np.zeros((cap, *shape), dtype=dtype)
+                       for name, (shape, dtype) in self._columns.items()}
+        self.lo = 0
+        self.hi = 0
+
+    def __len__(self) -> int:
+        return self.hi - self.lo
+
+    @property
+    def capacity(self) -> int:
+        return next(iter(self.arrays.values())).shape[0]
+
+    def view(self, name: str) -> np.ndarray:
+        """The held rows of one column (a view)."""
+        return self.arrays[name][self.lo:self.hi]
+
+    def _move(self, capacity: int) -> int:
+        n = len(self)
+        for name, (shape, dtype) in self._columns.items():
+            new = np.zeros((capacity, *shape), dtype=dtype)
+            new[:n] = self.arrays[name][self.lo:self.hi]
+            self.arrays[name] = new
+        shift = self.lo
+        self.lo, self.hi = 0, n
+        return shift
+
+    def reserve(self, count: int) -> int:
+        """Room for ``count`` more rows (doubling); returns how far the rows moved (or 0)."""
+        if self.hi + count <= self.capacity:
+            return 0
+        return self._move(max(self._min_capacity, 2 * (len(self) + count)))
+
+    def compact(self) -> int:
+        """Move the rows to the front, keeping the capacity; returns how far they moved."""
+        return self._move(self.capacity) if self.lo else 0
+
+    def extend(self, **rows) -> int:
+        """Append rows (one array per column, same length); returns ``reserve``'s shift."""
+        count = len(next(iter(rows.values())))
+        shift = self.reserve(count)
+        for name, values in rows.items():
+            self.arrays[name][self.hi:self.hi + count] = values
+        self.hi += count
+        return shift
+
+    def append(self, **row) -> int:
+        """Append one row (one value per column); returns ``reserve``'s shift."""
+        shift = self.reserve(1)
+        h = self.hi
+        for name, value in row.items():
+            self.arrays[name][h] = value
+        self.hi = h + 1
+        return shift
+
+    def drop_front(self, count: int) -> None:
+        """Forget the first ``count`` rows (clamped to the rows held)."""
+        self.lo += min(max(int(count), 0), len(self))
+
+
 def check_shapes(t_ns, p_xyz, q_xyzw):
     """
     Arrays as ``int64 (N,)``, ``float64 (N, 3)``, ``float64 (N, 4)``; ``ShapeError`` otherwise.

@@ -80,6 +80,7 @@ from pose_interp.core.samples import (
     NS_PER_S,
     SINGLE_SAMPLE_RUN_DEFAULT,
     SINGLE_SAMPLE_RUN_POLICIES,
+    SampleBuffer,
     check_pose,
     check_shapes,
     spacing_threshold_ns,
@@ -107,6 +108,10 @@ ORDERS = (0, 1, 2)
 #: Appending a batch larger than this fraction of the last run rebuilds that run in one solve
 #: instead of appending sample by sample (same result within the methods' append tolerance).
 BATCH_REBUILD_FRACTION = 0.25
+
+
+# The columns of a spline's sample buffer.
+_SAMPLE_COLUMNS = {'t': ((), np.int64), 'p': ((3,), np.float64), 'q': ((4,), np.float64)}
 
 
 class _Run:
@@ -195,13 +200,8 @@ class PoseSpline:
         if q.shape[0]:
             q = so3.make_continuous(so3.normalize_xyzw(q))
         n = t.shape[0]
-        cap = max(16, 2 * n)
-        self._t = np.zeros(cap, dtype=np.int64)
-        self._p = np.zeros((cap, 3))
-        self._q = np.zeros((cap, 4))
-        self._t[:n], self._p[:n], self._q[:n] = t, p, q
-        self._lo = 0
-        self._hi = n
+        self._buf = SampleBuffer(_SAMPLE_COLUMNS, capacity=2 * n)
+        self._buf.extend(t=t, p=p, q=q)
         self._n_seen = n
         # The first stamps ever held (trims do not touch them): the default gap threshold's data.
         self._head_ns = [int(v) for v in t[:GAP_ESTIMATE_SAMPLES]]
@@ -215,6 +215,27 @@ class PoseSpline:
         self._rebuild()
 
     # ------------------------------------------------------------------ properties
+
+    # The sample buffer's columns and bounds (absolute row indices; runs hold such indices).
+    @property
+    def _t(self) -> np.ndarray:
+        return self._buf.arrays['t']
+
+    @property
+    def _p(self) -> np.ndarray:
+        return self._buf.arrays['p']
+
+    @property
+    def _q(self) -> np.ndarray:
+        return self._buf.arrays['q']
+
+    @property
+    def _lo(self) -> int:
+        return self._buf.lo
+
+    @property
+    def _hi(self) -> int:
+        return self._buf.hi
 
     @property
     def method(self) -> str:
@@ -420,26 +441,16 @@ class PoseSpline:
             # Rebuild the last run (it may grow) and everything after it in one solve.
             self._rebuild(from_run=len(self._runs) - 1)
 
-    def _store(self, t, p, q) -> None:
-        k = t.shape[0]
-        if self._hi + k > self._t.shape[0]:
-            n = self._hi - self._lo
-            cap = max(16, 2 * (n + k))
-            nt = np.zeros(cap, dtype=np.int64)
-            np_ = np.zeros((cap, 3))
-            nq = np.zeros((cap, 4))
-            nt[:n], np_[:n], nq[:n] = (self._t[self._lo:self._hi], self._p[self._lo:self._hi],
-                                       self._q[self._lo:self._hi])
-            shift = self._lo
+    def _shift_runs(self, shift: int) -> None:
+        """The buffer moved its rows ``shift`` to the front: move the runs' indices with them."""
+        if shift:
             for r in self._runs:
                 r.lo -= shift
                 r.hi -= shift
-            self._t, self._p, self._q = nt, np_, nq
-            self._lo, self._hi = 0, n
-        self._t[self._hi:self._hi + k] = t
-        self._p[self._hi:self._hi + k] = p
-        self._q[self._hi:self._hi + k] = q
-        self._hi += k
+
+    def _store(self, t, p, q) -> None:
+        k = t.shape[0]
+        self._shift_runs(self._buf.extend(t=t, p=p, q=q))
         self._n_seen += k
         if len(self._head_ns) < GAP_ESTIMATE_SAMPLES:
             self._head_ns.extend(int(v) for v in t[:GAP_ESTIMATE_SAMPLES - len(self._head_ns)])
@@ -459,22 +470,14 @@ class PoseSpline:
         if lq is not None and lq[0] * qx + lq[1] * qy + lq[2] * qz + lq[3] * qw < 0.0:
             qx, qy, qz, qw = -qx, -qy, -qz, -qw
         prev_t = self._last_t
-        if self._hi >= self._t.shape[0]:
-            self._store(np.array([t], dtype=np.int64), np.array([[px, py, pz]]),
-                        np.array([[qx, qy, qz, qw]]))
-        else:
-            h = self._hi
-            self._t[h] = t
-            self._p[h] = (px, py, pz)
-            self._q[h] = (qx, qy, qz, qw)
-            self._hi = h + 1
-            self._n_seen += 1
-            if len(self._head_ns) < GAP_ESTIMATE_SAMPLES:
-                self._head_ns.append(t)
-            if self._origin_ns is None:
-                self._origin_ns = t
-            self._last_t = t
-            self._last_q = (qx, qy, qz, qw)
+        self._shift_runs(self._buf.append(t=t, p=(px, py, pz), q=(qx, qy, qz, qw)))
+        self._n_seen += 1
+        if len(self._head_ns) < GAP_ESTIMATE_SAMPLES:
+            self._head_ns.append(t)
+        if self._origin_ns is None:
+            self._origin_ns = t
+        self._last_t = t
+        self._last_q = (qx, qy, qz, qw)
         if self._update_gap() or not self._runs:
             self._rebuild()
             return
@@ -520,7 +523,7 @@ class PoseSpline:
                     first.seg = None
                 elif first.seg is not None:
                     first.seg.trim((before - self._origin_ns) / NS_PER_S)
-        self._lo = k
+        self._buf.drop_front(k - self._lo)
         self._sync_run_lists()
 
     # ------------------------------------------------------------------ queries

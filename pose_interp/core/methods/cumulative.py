@@ -34,13 +34,17 @@ from pose_interp.core import so3
 from pose_interp.core.errors import ConfigError, NonMonotonicTimeError, NotEnoughDataError
 from pose_interp.core.methods.base import Segment
 from pose_interp.core.methods.bspline_basis import basis_derivatives, cumulative_from_basis
+from pose_interp.core.samples import SampleBuffer
 
 #: Accepted values of the ``order`` option of ``cumulative`` (order = degree + 1).
 CUMULATIVE_ORDERS = (3, 4, 5)
 #: Default order: cubic B-spline (C2).
 DEFAULT_CUMULATIVE_ORDER = 4
-# Initial capacity of the growable sample store.
+# Initial capacity of the sample store.
 _INITIAL_CAPACITY = 64
+# The columns of the sample store: stamps (s), positions, quaternions, rotation increments.
+_STORE_COLUMNS = {'t': ((), np.float64), 'p': ((3,), np.float64), 'q': ((4,), np.float64),
+                  'w': ((3,), np.float64)}
 
 
 def check_option_keys(method: str, options: dict, allowed: tuple[str, ...]) -> None:
@@ -55,61 +59,51 @@ def check_option_keys(method: str, options: dict, allowed: tuple[str, ...]) -> N
 
 class SampleStore:
     """
-    Growable arrays of samples with amortised O(1) append and O(1) prefix trim.
+    The samples of a cumulative-form segment, in the core's ``SampleBuffer``.
 
     Keeps ``t`` (N,), ``p`` (N, 3), ``q`` (N, 4) and the rotation increments
-    ``w[k] = log(q[k-1]^-1 q[k])`` (``w[0] = 0``), all as views of capacity-doubled buffers.
+    ``w[k] = log(q[k-1]^-1 q[k])`` (``w[0] = 0``), all as views of the buffer.
     ``first`` is the global index (counted from the first sample ever held) of row 0.
     """
 
     def __init__(self, t_s, p_xyz, q_xyzw):
         t = np.asarray(t_s, dtype=np.float64).reshape(-1)
         n = t.shape[0]
-        cap = max(_INITIAL_CAPACITY, 2 * n)
-        self._t = np.empty(cap)
-        self._p = np.empty((cap, 3))
-        self._q = np.empty((cap, 4))
-        self._w = np.zeros((cap, 3))
-        self._lo = 0
-        self._hi = n
-        self.first = 0
-        self._t[:n] = t
-        self._p[:n] = np.asarray(p_xyz, dtype=np.float64).reshape(n, 3)
-        self._q[:n] = np.asarray(q_xyzw, dtype=np.float64).reshape(n, 4)
+        self._buf = SampleBuffer(_STORE_COLUMNS, capacity=2 * n, min_capacity=_INITIAL_CAPACITY)
+        w = np.zeros((n, 3))
+        q = np.asarray(q_xyzw, dtype=np.float64).reshape(n, 4)
         if n > 1:
-            self._w[1:n] = so3.log(so3.between(self._q[:n - 1], self._q[1:n]))
+            w[1:n] = so3.log(so3.between(q[:n - 1], q[1:n]))
+        self._buf.extend(t=t, p=np.asarray(p_xyz, dtype=np.float64).reshape(n, 3), q=q, w=w)
+        self.first = 0
 
     def __len__(self) -> int:
-        return self._hi - self._lo
+        return len(self._buf)
 
     @property
     def t(self) -> np.ndarray:
-        return self._t[self._lo:self._hi]
+        return self._buf.view('t')
 
     @property
     def p(self) -> np.ndarray:
-        return self._p[self._lo:self._hi]
+        return self._buf.view('p')
 
     @property
     def q(self) -> np.ndarray:
-        return self._q[self._lo:self._hi]
+        return self._buf.view('q')
 
     @property
     def w(self) -> np.ndarray:
-        return self._w[self._lo:self._hi]
+        return self._buf.view('w')
 
     def append(self, t_s: float, p_xyz, q_xyzw) -> None:
-        if self._hi == self._t.shape[0]:
-            self._compact(grow=True)
-        k = self._hi
-        self._t[k] = float(t_s)
-        self._p[k] = np.asarray(p_xyz, dtype=np.float64).reshape(3)
-        self._q[k] = np.asarray(q_xyzw, dtype=np.float64).reshape(4)
-        if k > self._lo:
-            self._w[k] = so3.log(so3.between(self._q[k - 1], self._q[k]))
+        buf = self._buf
+        q = np.asarray(q_xyzw, dtype=np.float64).reshape(4)
+        if len(buf):
+            w = so3.log(so3.between(buf.arrays['q'][buf.hi - 1], q))
         else:
-            self._w[k] = 0.0
-        self._hi = k + 1
+            w = 0.0
+        buf.append(t=float(t_s), p=np.asarray(p_xyz, dtype=np.float64).reshape(3), q=q, w=w)
 
     def append_after_last(self, method: str, t_s: float, p_xyz, q_xyzw) -> None:
         """
@@ -130,21 +124,10 @@ class SampleStore:
     def drop_front(self, count: int) -> None:
         """Forget the first ``count`` rows (clamped so that at least one row stays)."""
         count = int(min(max(count, 0), len(self) - 1))
-        self._lo += count
+        self._buf.drop_front(count)
         self.first += count
-        if self._lo > self._t.shape[0] // 2:
-            self._compact(grow=False)
-
-    def _compact(self, grow: bool) -> None:
-        n = len(self)
-        cap = max(_INITIAL_CAPACITY, 2 * n if grow else self._t.shape[0])
-        for name, width in (('_t', None), ('_p', 3), ('_q', 4), ('_w', 3)):
-            old = getattr(self, name)
-            new = np.zeros((cap,) if width is None else (cap, width))
-            new[:n] = old[self._lo:self._hi]
-            setattr(self, name, new)
-        self._lo = 0
-        self._hi = n
+        if self._buf.lo > self._buf.capacity // 2:
+            self._buf.compact()
 
 
 def cumulative_rotation(q_base: np.ndarray, incr: np.ndarray, weights: np.ndarray,
