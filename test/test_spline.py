@@ -379,3 +379,67 @@ def test_pose_at_equals_the_vectorised_answer_at_every_kind_of_stamp(rng, method
     assert (EXTRAPOLATED if extrapolation != 'none' else OUT_OF_RANGE) in seen
     with pytest.raises(ShapeError, match='t_ns'):
         s.pose_at('soon')
+
+
+@pytest.mark.parametrize('method', ['linear', 'spline', 'shoemake', 'kernel-cubic', 'se3'])
+def test_call_is_the_one_entry_point_and_the_wrappers_agree(rng, method):
+    """``spline(t, order, with_status=...)`` gives what evaluate/velocity/... give, bit for bit."""
+    t, p, q = _samples(rng, gap_at=30)
+    s = PoseSpline(t, p, q, method=method, extrapolation='linear')
+    stamps = np.concatenate([[t[0] - 5_000_000, (t[29] + t[30]) // 2, t[-1] + 5_000_000],
+                             _grid(t[0], t[-1], 41)])
+    p0, q0, s0 = s(stamps, with_status=True)
+    for got, want in zip(s.evaluate_with_status(stamps), (p0, q0, s0)):
+        assert np.array_equal(got, want, equal_nan=True)
+    for got, want in zip(s.evaluate(stamps), s(stamps)):
+        assert np.array_equal(got, want, equal_nan=True)
+    assert np.array_equal(s.status(stamps), s0)
+    for order, wrapper in ((1, s.velocity), (2, s.acceleration)):
+        for frame in ('parent', 'child'):
+            lin, ang, st_d = s(stamps, order, with_status=True, frame=frame)
+            assert np.array_equal(st_d, s0)
+            for got, want in zip(wrapper(stamps, frame=frame), (lin, ang)):
+                assert np.array_equal(got, want, equal_nan=True)
+    # a scalar stamp takes the scalar path: pose_at's tuples, the same values as the arrays
+    for x in stamps[::7].tolist():
+        ps, qs, ss = s(x, with_status=True)
+        pt, qt, st_t = s.pose_at(x)
+        assert ss == st_t and np.array_equal(ps, pt, equal_nan=True)
+        assert np.array_equal(qs, qt, equal_nan=True)
+        i = int(np.flatnonzero(stamps == x)[0])
+        np.testing.assert_allclose(ps, p0[i], atol=1e-12, rtol=0)
+        np.testing.assert_allclose(qs, q0[i], atol=1e-12, rtol=0)
+    with pytest.raises(ConfigError, match='order must be one of'):
+        s(stamps, 3)
+
+
+def test_segment_default_scalar_path_goes_through_evaluate(rng):
+    """A method without its own ``evaluate_one`` answers a scalar through its ``evaluate``."""
+    from pose_interp.core.methods import segment_class
+    from pose_interp.core.methods.base import Segment
+
+    cls = segment_class('shoemake')
+    assert cls.evaluate_one is Segment.evaluate_one
+    t, p, q = _samples(rng)
+    seg = cls((t - t[0]) / 1e9, p, q)
+    for x in np.linspace(0.0, (t[-1] - t[0]) / 1e9, 9):
+        p1, q1 = seg.evaluate_one(float(x))
+        p2, q2 = seg.evaluate(np.array([x]))
+        assert p1 == tuple(p2[0].tolist()) and q1 == tuple(q2[0].tolist())
+
+
+def test_samples_between_and_the_buffer_across_growth_and_trims(rng):
+    """The spline as a store: appends past the buffer's capacity and trims keep every row."""
+    t, p, q = _samples(rng, n=300)
+    s = PoseSpline(t[:3], p[:3], q[:3], method='linear')
+    for i in range(3, 300):
+        s.append(int(t[i]), p[i], q[i])
+        if i % 50 == 0:
+            s.trim(int(t[i - 40]))
+    held_t, held_p, held_q = s.samples()
+    first = int(np.flatnonzero(t == held_t[0])[0])
+    assert np.array_equal(held_t, t[first:]) and np.array_equal(held_p, p[first:])
+    assert np.allclose(np.abs(np.sum(held_q * q[first:], axis=1)), 1.0)
+    part_t, _, _ = s.samples(int(t[first + 5]), int(t[first + 9]))
+    assert np.array_equal(part_t, t[first + 5:first + 10])
+    assert s.samples(int(t[-1]) + 1)[0].shape == (0,)

@@ -52,10 +52,14 @@ def _recordings(root: Path):
         ('euroc_v102_est', lambda: read_trajectory(root / 'euroc_v102/V102.txt')),
         ('kitti_00', lambda: read_trajectory(root / 'kitti_00/KITTI_00_gt.txt', 'kitti',
                                              root / 'kitti_00/KITTI_00_gt_times.txt')),
-        ('evo_ros_bag', lambda: read_bag_poses(root / 'evo_ros_example_bag/ROS_example.bag')),
-        ('evo_tf_bag', lambda: read_bag_poses(root / 'evo_tf_bag/tf_example')),
+        ('evo_ros_bag', lambda: read_bag_poses(root / 'evo_ros_example_bag/ROS_example.bag',
+                                               'groundtruth')),
+        ('evo_ros_mcap', lambda: read_bag_poses(
+            root / 'evo_ros_example_bag/derived/ROS_example_mcap', 'S-PTAM')),
+        ('evo_tf_bag', lambda: read_bag_poses(root / 'evo_tf_bag/tf_example', parent='odom',
+                                              child='base_footprint')),
         ('nav2_mcap', lambda: read_bag_poses(
-            root / 'nav2_turtlebot_sim_mcap/nav2_turtlebot.mcap')),
+            root / 'nav2_turtlebot_sim_mcap/nav2_turtlebot.mcap', '/odom')),
     ]
     for name, load in files:
         try:
@@ -78,21 +82,14 @@ def _one_recording(out: dict, name: str, traj, methods) -> None:
     t = np.asarray(traj.t_ns, dtype=np.int64)[:MAX_SAMPLES]
     p = np.asarray(traj.p_xyz)[:MAX_SAMPLES]
     q = np.asarray(traj.q_xyzw)[:MAX_SAMPLES]
-    kept = slice(0, None, 2)
-    out[f'{name}/samples_t'] = t[kept]
+    out[f'{name}/samples_t'] = t[::2]
     reach = int(EXTRAPOLATION_S * 1e9)
     for method in methods:
         key = f'{name}/{method}'
         cap = METHOD_MAX_SAMPLES.get(method)
-        if cap is not None:
-            tk, pk, qk = t[:cap:2], p[:cap:2], q[:cap:2]
-            held = t[1:cap:2]
-            scalar = held[np.linspace(0, held.size - 1, SCALAR_STAMPS).astype(int)]
-        else:
-            tk, pk, qk = t[kept], p[kept], q[kept]
-        if cap is None:
-            held = t[1::2]
-            scalar = held[np.linspace(0, held.size - 1, SCALAR_STAMPS).astype(int)]
+        tk, pk, qk = t[:cap:2], p[:cap:2], q[:cap:2]
+        held = t[1:cap:2]
+        scalar = held[np.linspace(0, held.size - 1, SCALAR_STAMPS).astype(int)]
         outside = np.concatenate([
             tk[0] - np.linspace(1, reach, EXTRAPOLATION_STAMPS).astype(np.int64),
             tk[-1] + np.linspace(1, reach, EXTRAPOLATION_STAMPS).astype(np.int64)])
