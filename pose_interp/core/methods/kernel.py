@@ -10,7 +10,8 @@ cumulative form (the lecture's "cumulative form for interpolation": weights not 
   ``1 <= |x| <= 2``: C2 with the same support, interpolating, reproduces straight lines only.
 
 Real stamps are not uniform, and the kernel evaluated on the sample index (a uniform parameter)
-loses C1 in time and measured 4.7x scipy across dropouts. Both kernels are therefore written in
+loses C1 in time and is several times worse than scipy's spline across dropouts
+(``benchmarks/bench_accuracy.py``). Both kernels are therefore written in
 the non-uniform form they are the uniform case of. On the bracket ``[t_i, t_i+1]``, with
 ``h = t_i+1 - t_i``, ``u = (t - t_i) / h`` and the cubic Hermite basis ``H``:
 

@@ -16,7 +16,8 @@ of sample ``i``. The tangents are non-uniform: ``w_i`` is the derivative of the 
 the rotation increments of samples ``i-1, i, i+1`` weighted by the real spacings (the same
 three-point rule as the positions; at the ends the parabola through the first or last three).
 With the uniform, index-based tangents of the original paper the curve overshoots across uneven
-brackets; the non-uniform ones measured 1.13x scipy across dropouts.
+brackets; the non-uniform ones stay close to scipy's spline across dropouts
+(``benchmarks/bench_accuracy.py`` measures both).
 
 Positions use the C1 cubic Hermite with the same three-point tangents (non-uniform
 Catmull-Rom); they coincide with ``kernel-cubic``'s positions.
