@@ -323,3 +323,21 @@ def test_vectorised_stamp_parse_agrees_with_scalar(rng):
                 scalar(tokens[i])
             except ValueError:
                 pass
+
+
+@pytest.mark.parametrize('text', ['abc', '1_0', 'nan', '1e30', '-1e30'])
+def test_bad_stamp_text_is_a_project_error_naming_it(text):
+    from pose_interp.core.errors import PoseInterpError
+    from pose_interp.io.errors import StampError
+
+    with pytest.raises(StampError, match=repr(text).replace('+', r'\+')) as info:
+        ns_from_stamp_token(text)
+    assert isinstance(info.value, PoseInterpError) and isinstance(info.value, ValueError)
+
+
+def test_an_unknown_order_policy_is_a_config_error():
+    from pose_interp.core.errors import ConfigError
+    from pose_interp.io.trajectory_files import order_rows
+
+    with pytest.raises(ConfigError, match="'shuffle'"):
+        order_rows(np.array([2, 1], dtype=np.int64), [], np.array([1, 2]), 'shuffle', 'x')
