@@ -16,7 +16,8 @@ of sample ``i``. The tangents are non-uniform: ``w_i`` is the derivative of the 
 the rotation increments of samples ``i-1, i, i+1`` weighted by the real spacings (the same
 three-point rule as the positions; at the ends the parabola through the first or last three).
 With the uniform, index-based tangents of the original paper the curve overshoots across uneven
-brackets; the non-uniform ones measured 1.13x scipy across dropouts.
+brackets; the non-uniform ones stay close to scipy's spline across dropouts
+(``benchmarks/bench_accuracy.py`` measures both).
 
 Positions use the C1 cubic Hermite with the same three-point tangents (non-uniform
 Catmull-Rom); they coincide with ``kernel-cubic``'s positions.
@@ -36,7 +37,7 @@ from pose_interp.core.errors import NotEnoughDataError
 from pose_interp.core.methods.base import Segment
 from pose_interp.core.methods.bspline_basis import cumulative_from_basis
 from pose_interp.core.methods.cumulative import SampleStore, check_option_keys
-from pose_interp.core.methods.kernel import _tangent_rows, hermite_weights
+from pose_interp.core.methods.kernel import hermite_weights, tangent_rows
 
 # Below this angle (rad) the Jacobian coefficients and their slopes use their series.
 _SERIES_BELOW_RAD = 0.1
@@ -168,7 +169,7 @@ class ShoemakeSegment(Segment):
         t = st.t
         n = t.shape[0]
         i = np.clip(np.searchsorted(t, x, side='right') - 1, 0, n - 2)
-        m_i, m_i1, h = _tangent_rows(t, i)
+        m_i, m_i1, h = tangent_rows(t, i)
         # Tangent = sum_j C_j (increment j of the window), C_j the tail sums of the coefficients.
         idx = np.clip(i[:, None] + np.arange(3)[None, :], 0, n - 1)
         incr = st.w[idx]
