@@ -54,10 +54,15 @@ DEFAULT_METHOD = 'chordal'
 # below any sensor's resolution and well above the rounding noise of a log/exp round trip.
 GEODESIC_TOLERANCE_RAD = 1e-12
 GEODESIC_MAX_ITERATIONS = 100
-# Weiszfeld converges linearly (sub-linearly near a sample), so it gets a looser stop and more
-# iterations than the Karcher mean.
-L1_TOLERANCE_RAD = 1e-10
+# Iteration budget of the L1 minimiser (Newton safeguarded by Weiszfeld, see _l1_minimise); it
+# needs a handful of iterations on the cases in test_averaging, the cap is a guard.
 L1_MAX_ITERATIONS = 500
+# The L1 minimiser stops when the smallest subgradient of the (unit-weight) cost is below this;
+# a unit direction to a sample is computed to about 1e-16 relative, so 1e-12 leaves room for
+# the rounding of a sum of many of them.
+L1_GRADIENT_TOLERANCE = 1e-12
+# Newton step, then this many halvings of it, before the Weiszfeld step is taken instead.
+L1_NEWTON_BACKTRACKS = 4
 # A sample closer than this to the current Weiszfeld iterate is left out of that step (its
 # 1/|v| weight would be unbounded; Hartley et al. do the same).
 WEISZFELD_COINCIDENT_RAD = 1e-12
@@ -72,6 +77,12 @@ MEDOID_MAX_CANDIDATES = 64
 OUTLIER_MEDIAN_FACTOR = 3.0
 OUTLIER_MIN_RESIDUAL_RAD = 1e-3
 OUTLIER_MIN_RESIDUAL_M = 1e-3
+# With stamps, the residuals of the outlier rule are taken about a polynomial in time of at most
+# this degree (a moving body; see _trend_residuals), one term per this many samples, refitted on
+# the first pass's inliers this many times in all.
+OUTLIER_TREND_DEGREE = 2
+OUTLIER_TREND_SAMPLES_PER_TERM = 3
+OUTLIER_TREND_PASSES = 2
 
 
 @dataclass(frozen=True, eq=False)
@@ -242,45 +253,109 @@ def _at_median(pull: np.ndarray, w: np.ndarray, far: np.ndarray) -> bool:
     return coincident > 0.0 and float(np.linalg.norm(pull)) <= coincident
 
 
-def _weiszfeld(start: np.ndarray, w: np.ndarray, residuals, retract, coincident: float,
-               tolerance: float) -> tuple[np.ndarray, int, bool]:
+class _L1Problem:
     """
-    Weiszfeld's iteration for the minimiser of the weighted sum of distances to the samples.
+    The weighted sum of distances ``f(x) = sum_i w_i |v_i(x)|`` and its first two derivatives.
 
     ``residuals(x)`` gives the (N, 3) tangent vectors from ``x`` to the samples and
     ``retract(x, step)`` moves ``x`` by a tangent step: on R^3 a difference and a sum, on SO(3)
-    the log and exp of the relative rotation. Samples within ``coincident`` of the iterate pull
-    nothing (``_at_median`` weighs them). Returns (minimiser, iterations, converged).
+    the log and exp of the relative rotation. Samples within ``coincident`` of a point pull
+    nothing there (``_at_median`` weighs them).
+    """
+
+    def __init__(self, samples, w, residuals, retract, coincident: float):
+        self.samples, self.w = samples, w
+        self.residuals, self.retract, self.coincident = residuals, retract, coincident
+
+    def at(self, x):
+        """(cost, pull, sum of 1/d weights, Hessian, far mask, distances) at ``x``."""
+        v = self.residuals(x)
+        dist = np.linalg.norm(v, axis=1)
+        far = (dist > self.coincident) & (self.w > 0.0)
+        inv = self.w[far] / dist[far]
+        u = v[far] / dist[far, None]
+        pull = np.einsum('n,ni->i', inv, v[far])
+        # Hessian of sum_i w_i |x - x_i| (flat; on SO(3) the curvature terms are dropped, which
+        # only changes the rate near the solution, not the solution).
+        hess = np.sum(inv) * np.eye(3) - np.einsum('n,ni,nj->ij', inv, u, u)
+        return float(np.dot(self.w, dist)), pull, float(np.sum(inv)), hess, far, dist
+
+    def cost(self, x) -> float:
+        return float(np.dot(self.w, np.linalg.norm(self.residuals(x), axis=1)))
+
+
+def _l1_minimise(problem: _L1Problem, start) -> tuple[np.ndarray, int, bool]:
+    """
+    Minimiser of ``problem``'s weighted sum of distances: Newton steps safeguarded by Weiszfeld.
+
+    Plain Weiszfeld (a majorise-minimise step of curvature ``sum_i w_i / d_i``) stalls where the
+    cost is nearly flat, which is the normal case for a moving body: samples along a smooth path
+    leave the median free along the path, and the iteration crawls at a linear rate near 1. Each
+    iteration here therefore tries the Newton step of the exact Hessian first (with backtracking)
+    and falls back to the Vardi-Zhang-modified Weiszfeld step, which always lowers the cost.
+    Before every step the sample nearest the iterate is tested as the minimiser (the subgradient
+    condition of ``_at_median``), since Weiszfeld only approaches a median that sits on a sample
+    sub-linearly. Converged: the iterate or a sample meets the optimality condition, the
+    smallest subgradient is below ``L1_GRADIENT_TOLERANCE`` (weights sum to 1, so it is
+    dimensionless), or no step lowers the cost any more (rounding level).
     """
     x = start
+    cost, pull, inv_sum, hess, far, dist = problem.at(x)
     for iteration in range(1, L1_MAX_ITERATIONS + 1):
-        v = residuals(x)
-        dist = np.linalg.norm(v, axis=1)
-        far = (dist > coincident) & (w > 0.0)
-        inv = w[far] / dist[far]
-        pull = np.einsum('n,ni->i', inv, v[far])
-        if _at_median(pull, w, far):
+        if _at_median(pull, problem.w, far):
             return x, iteration, True
-        step = pull / np.sum(inv)
-        x = retract(x, step)
-        if np.linalg.norm(step) < tolerance:
+        k = int(np.argmin(np.where(far, dist, np.inf)))
+        sample = problem.samples[k]
+        s_cost, s_pull, s_inv, s_hess, s_far, s_dist = problem.at(sample)
+        if _at_median(s_pull, problem.w, s_far):
+            return sample, iteration, True
+        if s_cost < cost:
+            x, cost, pull, inv_sum, hess, far, dist = (sample, s_cost, s_pull, s_inv, s_hess,
+                                                        s_far, s_dist)
+        coincident = float(np.sum(problem.w[~far]))
+        pull_norm = float(np.linalg.norm(pull))
+        if pull_norm - coincident <= L1_GRADIENT_TOLERANCE:
             return x, iteration, True
+        candidates = []
+        if coincident == 0.0:
+            try:
+                newton = np.linalg.solve(hess, pull)
+            except np.linalg.LinAlgError:
+                newton = None
+            if newton is not None and np.all(np.isfinite(newton)) and np.dot(newton, pull) > 0:
+                candidates += [newton * 0.5 ** j for j in range(L1_NEWTON_BACKTRACKS)]
+        # Vardi-Zhang: on a sample of weight w_c, the Weiszfeld step shrinks by (1 - w_c/|pull|).
+        candidates.append(pull / inv_sum * (1.0 - coincident / pull_norm))
+        for step in candidates:
+            trial = problem.retract(x, step)
+            trial_cost = problem.cost(trial)
+            if trial_cost < cost:
+                x = trial
+                break
+        else:
+            return x, iteration, True
+        cost, pull, inv_sum, hess, far, dist = problem.at(x)
     return x, L1_MAX_ITERATIONS, False
 
 
 def _l1_mean(q: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, int, bool]:
     """The rotation minimising the weighted sum of geodesic distances, from the medoid."""
-    return _weiszfeld(_medoid(q, w), w, lambda mean: so3.log(so3.between(mean, q)),
-                      lambda mean, step: so3.compose(mean, so3.exp(step)),
-                      WEISZFELD_COINCIDENT_RAD, L1_TOLERANCE_RAD)
+    problem = _L1Problem(q, w, lambda mean: so3.log(so3.between(mean, q)),
+                         lambda mean, step: so3.compose(mean, so3.exp(step)),
+                         WEISZFELD_COINCIDENT_RAD)
+    return _l1_minimise(problem, _medoid(q, w))
 
 
 def _geometric_median(p: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, int, bool]:
-    """Weiszfeld's geometric median of points ``(N, 3)``, started from the weighted mean."""
-    scale = max(1.0, float(np.max(np.abs(p))))
-    return _weiszfeld(np.einsum('n,ni->i', w, p), w, lambda median: p - median,
-                      lambda median, step: median + step, WEISZFELD_COINCIDENT_M,
-                      L1_TOLERANCE_RAD * scale)
+    """Geometric median of points ``(N, 3)``, started from the weighted mean."""
+    # Work relative to the weighted mean: far from the origin (a car's UTM coordinates) the
+    # differences would otherwise lose digits.
+    origin = np.einsum('n,ni->i', w, p)
+    local = p - origin
+    problem = _L1Problem(local, w, lambda median: local - median,
+                         lambda median, step: median + step, WEISZFELD_COINCIDENT_M)
+    median, iterations, converged = _l1_minimise(problem, np.zeros(3))
+    return median + origin, iterations, converged
 
 
 def _outlier_mask(residuals: np.ndarray, w: np.ndarray, floor: float) -> np.ndarray:
@@ -288,8 +363,48 @@ def _outlier_mask(residuals: np.ndarray, w: np.ndarray, floor: float) -> np.ndar
     return residuals <= threshold
 
 
+def _stamps_s(t_ns, n: int) -> np.ndarray | None:
+    if t_ns is None:
+        return None
+    t = np.asarray(t_ns)
+    if t.shape != (n,):
+        raise ShapeError(f't_ns must have shape ({n},), got {t.shape}')
+    if n and not np.issubdtype(t.dtype, np.integer):
+        raise ShapeError(f't_ns must be integer nanoseconds, got dtype {t.dtype}')
+    return (t.astype(np.int64) - int(np.min(t))).astype(np.float64) * 1e-9 if n else None
+
+
+def _trend_residuals(v: np.ndarray, t_s: np.ndarray | None, w: np.ndarray,
+                     floor: float) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Outlier mask and residual norms of tangent vectors ``v`` (N, 3) about their motion.
+
+    Without stamps the residual is ``|v_i|`` (the distance from the median; a body held still).
+    With stamps it is the distance from a weighted least-squares polynomial in time of degree
+    up to ``OUTLIER_TREND_DEGREE`` (lower for few samples, so that residuals stay free), fitted
+    on all samples and then again on the inliers of the first pass: a moving body's samples
+    are far from their median by the motion, not by error.
+    """
+    n = v.shape[0]
+    res = np.linalg.norm(v, axis=1)
+    mask = _outlier_mask(res, w, floor)
+    if t_s is None:
+        return mask, res
+    degree = min(OUTLIER_TREND_DEGREE, (n - 1) // OUTLIER_TREND_SAMPLES_PER_TERM)
+    span = float(np.max(t_s) - np.min(t_s))
+    x = (t_s - 0.5 * (np.max(t_s) + np.min(t_s))) / (0.5 * span if span > 0.0 else 1.0)
+    basis = np.vander(x, degree + 1)
+    keep = np.ones(n, dtype=bool)
+    for _ in range(OUTLIER_TREND_PASSES):
+        sw = np.sqrt(w * keep)
+        coef = np.linalg.lstsq(basis * sw[:, None], v * sw[:, None], rcond=None)[0]
+        res = np.linalg.norm(v - basis @ coef, axis=1)
+        keep = _outlier_mask(res, w, floor)
+    return keep, res
+
+
 def average_rotations(q_xyzw, method: str = DEFAULT_METHOD, weights=None,
-                      return_stats: bool = False):
+                      return_stats: bool = False, *, t_ns=None):
     """
     Average rotations given as quaternions.
 
@@ -304,6 +419,9 @@ def average_rotations(q_xyzw, method: str = DEFAULT_METHOD, weights=None,
         Non-negative weights, not all zero (normalised internally). Default: equal weights.
     return_stats : bool
         Also return a ``RotationAverageStats``.
+    t_ns : array_like of int, shape (N,), optional
+        Stamps. Only ``l1`` uses them: its outlier rule then measures residuals about the
+        motion over the window (see ``_trend_residuals``), not about the median.
 
     Returns
     -------
@@ -325,6 +443,7 @@ def average_rotations(q_xyzw, method: str = DEFAULT_METHOD, weights=None,
     method = _check_method(method)
     q = _check_quaternions(q_xyzw)
     w = _check_weights(weights, q.shape[0])
+    t_s = _stamps_s(t_ns, q.shape[0])
     iterations, converged = 0, True
     if method == 'quaternion':
         mean = _quaternion_mean(q, w)
@@ -334,16 +453,18 @@ def average_rotations(q_xyzw, method: str = DEFAULT_METHOD, weights=None,
         mean, iterations, converged = _karcher_mean(q, w)
     else:
         median, iterations, converged = _l1_mean(q, w)
-        inliers = _outlier_mask(so3.angle_between(median, q), w, OUTLIER_MIN_RESIDUAL_RAD)
+        inliers, _ = _trend_residuals(so3.log(so3.between(median, q)), t_s, w,
+                                      OUTLIER_MIN_RESIDUAL_RAD)
         mean, refine_iterations, refined = _karcher_mean(q[inliers], w[inliers], median)
         iterations += refine_iterations
         converged = converged and refined
     mean = so3.canonical(mean / np.linalg.norm(mean))
     if not converged and not return_stats:
+        tolerance = (f'{GEODESIC_TOLERANCE_RAD} rad' if method == 'geodesic'
+                     else f'{L1_GRADIENT_TOLERANCE} on the subgradient')
         raise ConvergenceError(
             f'{method} rotation average did not converge in {iterations} iterations '
-            f'(tolerance {GEODESIC_TOLERANCE_RAD if method == "geodesic" else L1_TOLERANCE_RAD}'
-            f' rad); call with return_stats=True to get the last iterate')
+            f'(tolerance {tolerance}); call with return_stats=True to get the last iterate')
     if not return_stats:
         return mean
     residuals = so3.angle_between(mean, q)
@@ -421,14 +542,14 @@ def average_poses(*arrays, method: str = DEFAULT_METHOD, weights=None, t_ns=None
     n = q.shape[0]
     if p.shape[0] != n:
         raise ShapeError(f'p_xyz has {p.shape[0]} rows but q_xyzw has {n}')
-    if t_ns is not None and np.shape(t_ns) != (n,):
-        raise ShapeError(f't_ns must have shape ({n},), got {np.shape(t_ns)}')
+    t_s = _stamps_s(t_ns, n)
     bad = ~np.all(np.isfinite(p), axis=1)
     if np.any(bad):
         i = int(np.argmax(bad))
         raise InvalidPositionError(f'p_xyz[{i}] = {p[i]} is not finite')
     w = _check_weights(weights, n)
-    q_mean, rot_stats = average_rotations(q, method=method, weights=w, return_stats=True)
+    q_mean, rot_stats = average_rotations(q, method=method, weights=w, return_stats=True,
+                                          t_ns=t_ns)
     if not rot_stats.converged:
         raise ConvergenceError(
             f'{method} rotation average did not converge in {rot_stats.iterations} iterations')
@@ -438,7 +559,8 @@ def average_poses(*arrays, method: str = DEFAULT_METHOD, weights=None, t_ns=None
             raise ConvergenceError(
                 f'geometric median of p_xyz did not converge in {iterations} iterations')
         p_res = np.linalg.norm(p - p_mean, axis=1)
-        inliers = rot_stats.inlier_mask & _outlier_mask(p_res, w, OUTLIER_MIN_RESIDUAL_M)
+        p_inliers, _ = _trend_residuals(p - p_mean, t_s, w, OUTLIER_MIN_RESIDUAL_M)
+        inliers = rot_stats.inlier_mask & p_inliers
     else:
         p_mean = np.einsum('n,ni->i', w, p)
         p_res = np.linalg.norm(p - p_mean, axis=1)
