@@ -1,6 +1,8 @@
 """
-Averaging over windows of a moving body: ``l1`` converges on every window, and its outlier
-rule measures residuals about the motion when stamps are given (issue 9).
+Averaging over windows of a moving body (issue 9).
+
+``l1`` converges on every window, and its outlier rule measures residuals about the motion when
+stamps are given.
 """
 
 from __future__ import annotations
