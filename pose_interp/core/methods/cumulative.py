@@ -22,6 +22,15 @@ curve starts at the first sample and ends at the last. In between it *approximat
 the samples (it stays inside their convex hull in R^3) and is shown to make the difference with
 interpolating methods visible. Runs shorter than ``order`` samples use degree ``N - 1``.
 
+End conditions (kept, bounded): a clamped B-spline whose controls are the samples starts with
+the velocity of its first control leg over the first knot span, which is shorter than the
+samples' spacing: on uniform samples the velocity at both ends is ``2 d / (d + 1)`` times the
+true one (d the degree: 4/3, 3/2, 8/5), and on a straight line the curve runs ahead of the line
+near the start and lags it near the end by less than half a sample interval of travel, within
+the first and last ``2 d`` intervals; elsewhere a uniformly sampled line is exact. The newest
+samples are therefore where ``cumulative`` is least accurate; ``spline`` has no such end
+effect. ``test/test_numerics_bounds.py`` checks these bounds.
+
 Append is O(1): the knots are computed from at most ``order`` stamps at evaluation time, so a
 new sample changes only the last ``order`` spans; trim drops samples no longer needed.
 """

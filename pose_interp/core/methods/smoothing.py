@@ -14,6 +14,11 @@ spacing (options ``knot_spacing_r_s`` and ``knot_spacing_p_s``, seconds):
 
 Both add a weak penalty ``SMOOTHING_REGULARIZATION`` on second differences of the controls (of
 the rotation increments on SO(3)) so that a knot interval holding few samples stays determined.
+The differences are divided by the gaps between the controls' Greville abscissae (rates, not
+index differences), so a straight line, and a rotation at a constant rate about a fixed axis,
+cost nothing on the non-uniform greedy knots; the position solve is damped towards the samples'
+least-squares line, not towards their mean. Both curves are then reproduced to rounding (the
+test in ``test/test_numerics_bounds.py``, from two samples 100 ns apart up).
 
 Knots are placed at sample stamps, greedily one spacing apart (the first at the first stamp, each
 next one at the first stamp at least one spacing after it): never inside a dropout (runs are split
@@ -234,13 +239,16 @@ class _RotationFit:
         return res, jac
 
     @staticmethod
-    def _penalty_terms(reg_w, incr_terms):
+    def _penalty_terms(reg_w, incr_terms, rate):
+        # rate[j] = spacing / (Greville gap of increment j): the penalty is on differences of
+        # the angular rates, so a constant-rate rotation on non-uniform knots costs nothing.
         incr, jr_inv, jl_inv = incr_terms
-        res = reg_w * (incr[1:] - incr[:-1])
+        r0, r1 = rate[:-1, None], rate[1:, None]
+        res = reg_w * (r1 * incr[1:] - r0 * incr[:-1])
         jac = np.zeros((res.shape[0], 3, 4, 3))
-        jac[:, :, 0] = reg_w * jl_inv[:-1]
-        jac[:, :, 1] = -reg_w * (jr_inv[:-1] + jl_inv[1:])
-        jac[:, :, 2] = reg_w * jr_inv[1:]
+        jac[:, :, 0] = reg_w * r0[:, :, None] * jl_inv[:-1]
+        jac[:, :, 1] = -reg_w * (r0[:, :, None] * jr_inv[:-1] + r1[:, :, None] * jl_inv[1:])
+        jac[:, :, 2] = reg_w * r1[:, :, None] * jr_inv[1:]
         return res, jac
 
     def solve(self, tau, c, t_obs, q_obs, n_fixed: int = 0, max_steps: int | None = None):
@@ -257,6 +265,7 @@ class _RotationFit:
         reg_w = np.sqrt(SMOOTHING_REGULARIZATION * max(1, t_obs.shape[0]) / max(1, n_ctrl))
         n_reg = max(0, n_ctrl - 2)
         pen_base = np.arange(n_reg)
+        rate = self.spacing / np.diff(_greville(tau))
         n_par = 3 * n_ctrl
         free = np.arange(n_ctrl) >= n_fixed
         fixed_par = np.repeat(~free, 3)
@@ -270,7 +279,7 @@ class _RotationFit:
             res = [r_s]
             jacs = [j_s]
             if n_reg:
-                r_p, j_p = self._penalty_terms(reg_w, incr_terms)
+                r_p, j_p = self._penalty_terms(reg_w, incr_terms, rate)
                 res.append(r_p)
                 jacs.append(j_p)
                 blocks_base.append(pen_base)
@@ -327,28 +336,58 @@ def _initial_rotations(tau: np.ndarray, t: np.ndarray, q: np.ndarray) -> np.ndar
     return so3.make_continuous(so3.slerp(q[i], q[i + 1], u))
 
 
-def _solve_positions(tau, c, t_obs, p_obs, n_fixed: int = 0):
+def _greville(tau: np.ndarray) -> np.ndarray:
+    """Greville abscissae of the controls: a line's controls sit on the line at these stamps."""
+    n_ctrl = _n_controls(tau)
+    cols = np.arange(n_ctrl)[:, None] + 1 + np.arange(_DEGREE)[None, :]
+    return tau[cols].mean(axis=1)
+
+
+def second_difference_rows(tau: np.ndarray, spacing: float) -> np.ndarray:
+    """
+    Weights ``(n_ctrl - 2, 3)`` of the second divided differences of the controls.
+
+    Row ``j`` combines controls ``j, j+1, j+2`` as ``spacing * ((c2 - c1) / h2 - (c1 - c0) / h1)``
+    with ``h`` the gaps between their Greville abscissae: ``[1, -2, 1]`` on uniform knots, and
+    zero on the controls of a straight line on any knots (the greedy knots are not uniform, and
+    plain index differences there pulled a straight line off itself).
+    """
+    g = _greville(tau)
+    h = np.diff(g)
+    h1, h2 = h[:-1], h[1:]
+    return spacing * np.stack([1.0 / h1, -(1.0 / h1 + 1.0 / h2), 1.0 / h2], axis=1)
+
+
+def _line_fit(t_obs: np.ndarray, p_obs: np.ndarray):
+    """Least-squares straight line ``a + b t`` through the samples (constant for one stamp)."""
+    t0 = float(np.mean(t_obs))
+    x = t_obs - t0
+    a = np.mean(p_obs, axis=0)
+    sxx = float(np.dot(x, x))
+    b = (x @ (p_obs - a)) / sxx if sxx > 0.0 else np.zeros(3)
+    return lambda t: a + (np.asarray(t)[..., None] - t0) * b
+
+
+def _solve_positions(tau, c, t_obs, p_obs, spacing: float, n_fixed: int = 0):
     """Linear least squares for the position controls ``c[n_fixed:]``; returns all controls."""
     n_ctrl = c.shape[0]
     base, basis = _basis(tau, t_obs, 0)
     b = basis[0]
-    # Solve for offsets from the mean sample, so that the damping (and directions the few
-    # samples of a short run leave free) pull towards it rather than towards the origin.
-    mean = np.mean(p_obs, axis=0)
-    p_obs = p_obs - mean
-    c = c - mean
+    # Solve for offsets from the samples' least-squares line (controls at the Greville
+    # abscissae), so that the damping, and directions the few samples of a short run leave
+    # free, pull towards that line rather than towards a point: a straight line stays exact.
+    line = _line_fit(t_obs, p_obs)(_greville(tau))
+    p_obs = p_obs - np.einsum('ki,kic->kc', b, line[base[:, None] + np.arange(4)[None, :]])
+    c = c - line
     ab = np.zeros((4, n_ctrl))
     _banded_add(ab, base, np.einsum('ki,kj->kij', b, b))
     rhs = np.zeros((n_ctrl, 3))
     np.add.at(rhs, base[:, None] + np.arange(4)[None, :], b[:, :, None] * p_obs[:, None, :])
     if n_ctrl >= 3:
         lam = SMOOTHING_REGULARIZATION * max(1, t_obs.shape[0]) / max(1, n_ctrl)
-        d2 = np.array([1.0, -2.0, 1.0])
-        blocks = np.repeat((lam * np.outer(d2, d2))[None], n_ctrl - 2, 0)
+        d2 = second_difference_rows(tau, spacing)
         # Only 3x3 blocks: pad into the 4-wide band at offsets j.
-        pad = np.zeros((n_ctrl - 2, 3, 3))
-        pad[:] = blocks
-        _banded_add(ab[1:], np.arange(n_ctrl - 2), pad)
+        _banded_add(ab[1:], np.arange(n_ctrl - 2), lam * d2[:, :, None] * d2[:, None, :])
     free = np.arange(n_ctrl) >= n_fixed
     if n_fixed:
         # Move the fixed controls' contribution to the right-hand side, then decouple them.
@@ -364,7 +403,7 @@ def _solve_positions(tau, c, t_obs, p_obs, n_fixed: int = 0):
         ab[3, ~free] = 1.0
         rhs[~free] = c[~free]
     ab[3] += LM_DAMPING * max(float(np.mean(ab[3])), 1e-12)
-    return solveh_banded(ab, rhs, check_finite=False) + mean
+    return solveh_banded(ab, rhs, check_finite=False) + line
 
 
 def _median_dt(t: np.ndarray) -> float:
@@ -391,7 +430,7 @@ def _fit_rotation(t, q, spacing):
 def _fit_position(t, p, spacing):
     tau = _knot_vector(_knot_stamps(t, spacing), spacing)
     c = np.zeros((_n_controls(tau), 3))
-    return tau, _solve_positions(tau, c, t, p)
+    return tau, _solve_positions(tau, c, t, p, spacing)
 
 
 def _control_increments(c: np.ndarray) -> np.ndarray:
@@ -549,7 +588,7 @@ class SmoothingSegment(Segment):
                 _RotationFit(spacing).solve(sub_tau, sub_c, t[k0:], q[k0:], n_fixed,
                                             max_steps=WINDOW_GN_STEPS)
             else:
-                sub_c = _solve_positions(sub_tau, sub_c, t[k0:], p[k0:], n_fixed)
+                sub_c = _solve_positions(sub_tau, sub_c, t[k0:], p[k0:], spacing, n_fixed)
             c_all[j0:] = sub_c
             if group == 'r':
                 # Increments from j0 - 1 on involve a rewritten (or new) control.
