@@ -22,12 +22,17 @@ examples:
 --at FILE: one stamp a line; a token with a decimal point or an exponent is seconds, a bare
 integer is nanoseconds (1305031102.160407 and 1305031102160407000 are the same stamp).
 Stamps that get no pose (out of range, in a gap) are left out of the output and counted by
-status on stderr.
+status on stderr. --rate is refused (exit 2) above 1e9 Hz or beyond 50,000,000 stamps.
 exit status: 0 every stamp served, 1 output written but some stamps not served,
              2 bad input or usage (nothing written)
 """
 # Stamps evaluated per call, so that the progress bar moves and memory stays flat.
 CHUNK_STAMPS = 65536
+#: --rate makes at most this many stamps (the stamps, poses and statuses alone take about
+#: 80 bytes each in memory, 4 GB here; a longer output is a mistyped rate or wants --at).
+MAX_RATE_STAMPS = 50_000_000
+#: --rate above this would make stamps closer than 1 ns (time is integer nanoseconds).
+MAX_RATE_HZ = 1e9
 OUTPUT_FORMATS = ('tum', 'bag')
 DEFAULT_OUTPUT_TOPIC = '/pose_interp/pose'
 
@@ -76,12 +81,21 @@ def rate_stamps(start_ns: int, end_ns: int, rate_hz: float) -> np.ndarray:
     Raises
     ------
     InputFileError
-        ``rate_hz`` is not a positive finite number.
+        ``rate_hz`` is not a positive finite number, is above ``MAX_RATE_HZ``, or makes more
+        than ``MAX_RATE_STAMPS`` stamps.
     """
     if not np.isfinite(rate_hz) or rate_hz <= 0:
         raise InputFileError(f'--rate must be a positive number of Hz, got {rate_hz}')
+    if rate_hz > MAX_RATE_HZ:
+        raise InputFileError(f'--rate {rate_hz:g} Hz is above {MAX_RATE_HZ:g} Hz: stamps are '
+                             'integer nanoseconds')
     step_ns = 1e9 / rate_hz
     count = int(np.floor((end_ns - start_ns) / step_ns)) + 1
+    if count > MAX_RATE_STAMPS:
+        raise InputFileError(
+            f'--rate {rate_hz:g} Hz over the input span of {(end_ns - start_ns) / 1e9:.9g} s '
+            f'makes {count} stamps, more than {MAX_RATE_STAMPS}; lower the rate or give '
+            '--at FILE')
     offsets = np.round(np.arange(count, dtype=np.float64) * step_ns).astype(np.int64)
     return start_ns + offsets[offsets <= end_ns - start_ns]
 

@@ -32,6 +32,7 @@ import tempfile
 import numpy as np
 
 from pose_interp.io.errors import InputFileError, OutputExistsError, TopicError
+from pose_interp.io.staging import STAGING_SUFFIX, remove_stale_staging, staging_prefix
 from pose_interp.io.stamps import NS_PER_S
 from pose_interp.io.trajectory_files import Trajectory, _check_poses, _finish, _RowChecker
 
@@ -560,7 +561,9 @@ def write_pose_bag(path: str | os.PathLike[str], t_ns: np.ndarray, p_xyz: np.nda
     if t.ndim != 1 or p.shape[0] != t.shape[0] or q.shape[0] != t.shape[0]:
         raise ValueError(f'stamps {t.shape}, positions {p.shape}, quaternions {q.shape} differ')
     store = _typestore()
-    staging = Path(tempfile.mkdtemp(prefix=f'.{path.name}.', suffix='.tmp', dir=folder))
+    remove_stale_staging(path)
+    staging = Path(tempfile.mkdtemp(prefix=staging_prefix(path), suffix=STAGING_SUFFIX,
+                                    dir=folder))
     try:
         bag_dir = staging / (path.stem if path.suffix == '.mcap' else path.name)
         with Writer(bag_dir, version=ROSBAG2_VERSION,

@@ -31,6 +31,7 @@ import numpy as np
 from pose_interp.core import so3
 from pose_interp.core.errors import ShapeError
 from pose_interp.core.samples import invalid_rows
+from pose_interp.io import staging
 from pose_interp.io.errors import InputFileError, OutputExistsError, StampOrderWarning
 from pose_interp.io.stamps import (
     NS_PER_S,
@@ -595,7 +596,8 @@ def atomic_write_text(path: str | os.PathLike[str], chunks, *, force: bool = Fal
     Write text to ``path`` through a temporary file in the same folder and ``os.replace``.
 
     ``chunks`` is an iterable of strings. Nothing is left at ``path`` (nor a temporary file) when
-    writing fails; an existing ``path`` is kept unless ``force``.
+    writing fails; an existing ``path`` is kept unless ``force``. Staging files of ``path`` left
+    by a killed writer are removed first (``pose_interp.io.staging``).
 
     Raises
     ------
@@ -612,8 +614,10 @@ def atomic_write_text(path: str | os.PathLike[str], chunks, *, force: bool = Fal
     folder = path.parent if str(path.parent) else Path('.')
     if not folder.is_dir():
         raise InputFileError(f'{path}: folder {folder} does not exist')
+    staging.remove_stale_staging(path)
     try:
-        fd, tmp_name = tempfile.mkstemp(prefix=f'.{path.name}.', suffix='.tmp', dir=folder)
+        fd, tmp_name = tempfile.mkstemp(prefix=staging.staging_prefix(path),
+                                        suffix=staging.STAGING_SUFFIX, dir=folder)
     except OSError as err:
         raise InputFileError(f'{path}: cannot write in {folder}: {err}') from err
     tmp = Path(tmp_name)
