@@ -102,19 +102,22 @@ def test_cumulative_end_lag_bound(order):
     assert np.max(err[middle]) < 1e-12
 
 
-def test_spline_knot_defect_bound():
+@pytest.mark.parametrize('step_rad', [0.003, 0.03, 0.1])
+def test_spline_knot_defect_bound(step_rad):
     # The value jump at interior samples: left limit (the previous interval's end) against the
-    # sample. 300 seeded random runs; the figure and its distribution are in docs/trust.md.
+    # sample, on 100 seeded random runs per rotation step size (per-axis sigma of a random
+    # walk); the figures are in docs/trust.md. The defect is the relative-row residual the
+    # rotation solve leaves, largest in the chord regime (about 0.05 rad per interval).
     rng = np.random.default_rng(7)
     from pose_interp.core.methods.interpolating import InterpolatingSplineSegment
 
     worst = []
-    for _ in range(300):
+    for _ in range(100):
         n = int(rng.integers(4, 40))
         t = np.cumsum(rng.uniform(0.005, 0.1, n))
         t -= t[0]
         q = so3.make_continuous(Rotation.from_rotvec(
-            np.cumsum(rng.normal(0.0, 0.1, (n, 3)), axis=0)).as_quat())
+            np.cumsum(rng.normal(0.0, step_rad, (n, 3)), axis=0)).as_quat())
         seg = InterpolatingSplineSegment(t, rng.normal(size=(n, 3)), q)
         _, q_left = seg.evaluate(np.nextafter(t[1:-1], -np.inf))
         _, q_knot = seg.evaluate(t[1:-1])
