@@ -100,34 +100,34 @@ def _check_bag(path: Path) -> None:
     _read_only_project_errors(lambda: bags.bag_summary(path))
 
 
+DAMAGE = {'cut': st.floats(0.0, 1.0), 'edits': st.lists(
+    st.tuples(st.floats(0.0, 1.0), st.binary(min_size=1, max_size=8)), max_size=4)}
+
+
+def _check_damaged(original: bytes, name: str, cut: float, edits) -> None:
+    """Overwrite bytes at ``edits`` and truncate at ``cut`` (fractions), then read it."""
+    data = bytearray(original)
+    for where, patch in edits:
+        at = int(where * (len(data) - 1))
+        data[at:at + len(patch)] = patch
+    data = data[:max(0, int(cut * len(data)))] if cut < 1.0 else data
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / name
+        path.write_bytes(bytes(data))
+        _check_bag(path)
+
+
 @BAG_FUZZ
-@given(cut=st.floats(0.0, 1.0), edits=st.lists(
-    st.tuples(st.floats(0.0, 1.0), st.binary(min_size=1, max_size=8)), max_size=4))
+@given(**DAMAGE)
 def test_bag_readers_raise_only_project_errors_on_damaged_mcap(small_bag, cut, edits):
-    data = bytearray(small_bag.read_bytes())
-    for where, patch in edits:
-        at = int(where * (len(data) - 1))
-        data[at:at + len(patch)] = patch
-    data = data[:max(0, int(cut * len(data)))] if cut < 1.0 else data
-    with tempfile.TemporaryDirectory() as folder:
-        path = Path(folder) / 'damaged.mcap'
-        path.write_bytes(bytes(data))
-        _check_bag(path)
+    _check_damaged(small_bag.read_bytes(), 'damaged.mcap', cut, edits)
 
 
 @BAG_FUZZ
-@given(cut=st.floats(0.0, 1.0), edits=st.lists(
-    st.tuples(st.floats(0.0, 1.0), st.binary(min_size=1, max_size=8)), max_size=4))
+@given(**DAMAGE)
 def test_bag_readers_raise_only_project_errors_on_damaged_ros1_bag(shared_data, cut, edits):
-    data = bytearray((shared_data / 'evo_tf_bag/tf_example.bag').read_bytes())
-    for where, patch in edits:
-        at = int(where * (len(data) - 1))
-        data[at:at + len(patch)] = patch
-    data = data[:max(0, int(cut * len(data)))] if cut < 1.0 else data
-    with tempfile.TemporaryDirectory() as folder:
-        path = Path(folder) / 'damaged.bag'
-        path.write_bytes(bytes(data))
-        _check_bag(path)
+    _check_damaged((shared_data / 'evo_tf_bag/tf_example.bag').read_bytes(), 'damaged.bag',
+                   cut, edits)
 
 
 @BAG_FUZZ
