@@ -371,7 +371,14 @@ def _stamps_s(t_ns, n: int) -> np.ndarray | None:
         raise ShapeError(f't_ns must have shape ({n},), got {t.shape}')
     if n and not np.issubdtype(t.dtype, np.integer):
         raise ShapeError(f't_ns must be integer nanoseconds, got dtype {t.dtype}')
-    return (t.astype(np.int64) - int(np.min(t))).astype(np.float64) * 1e-9 if n else None
+    if not n:
+        return None
+    t = t.astype(np.int64)
+    # Differences from the earliest stamp, exact even across the whole int64 range (they wrap
+    # in int64 but are correct as uint64).
+    with np.errstate(over='ignore'):
+        offsets = (t - np.min(t)).view(np.uint64)
+    return offsets.astype(np.float64) * 1e-9
 
 
 def _trend_residuals(v: np.ndarray, t_s: np.ndarray | None, w: np.ndarray,
