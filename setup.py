@@ -2,7 +2,7 @@
 
 from glob import glob
 
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 PACKAGE_NAME = 'pose_interp'
 
@@ -20,13 +20,24 @@ def _data_files():
     return files
 
 
+# The spline method's compiled state and kernels (docs/speed.md): plain C on the C API of Python
+# only (no numpy headers), so one build serves every numpy version; no -ffast-math (the results
+# are held to 1e-12 of the numpy reference).
+SPLINE_EXTENSION = Extension(
+    'pose_interp.core._ext._spline',
+    sources=['pose_interp/core/_ext/spline.c'],
+    extra_compile_args=['-O2'],
+)
+
+
 setup(
     name=PACKAGE_NAME,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*', 'benchmarks', 'tools']),
     data_files=_data_files(),
+    ext_modules=[SPLINE_EXTENSION],
     install_requires=['setuptools'],
-    zip_safe=True,
+    zip_safe=False,
     maintainer='pose_interp maintainers',
     maintainer_email='pose_interp@example.com',
     description='Poses at any timestamp from sparse pose sources: SO(3) and R^3 splines, '

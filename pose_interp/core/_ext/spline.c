@@ -1,0 +1,1263 @@
+/*
+ * Compiled state and kernels of the ``spline`` method (pose_interp/core/methods/interpolating.py
+ * documents the method; interpolating_reference.py is its plain numpy reference).
+ *
+ * One ``State`` holds a run's samples (stamps, positions, quaternions) and the solved
+ * differences (translation d_j, rotation w_j), 14 doubles per sample: the per-interval basis,
+ * relative rotations and evaluation tables are recomputed from the knots when needed instead of
+ * stored (they cost a few dozen flops; storing them cost 1.2 KB per interval). It builds (band LU
+ * of the linear system, then chord steps on the rotation rows), appends (the window solve: forward
+ * difference Jacobian blocks, band LU, warm-started chord steps), trims and compacts, and
+ * evaluates poses and derivatives. Only the C API of Python is used (the buffer protocol for
+ * arrays), so one build serves every numpy version.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* The solver's constants; interpolating.py re-exports them (their reasons are documented there). */
+#define GN_STEP_TOL_RAD 1e-12
+#define GN_CHORD_STOP 1e-14
+#define CHORD_REFRESH_RATIO 0.1
+#define WINDOW_DIVERGED_RAD (2.0 * 3.14159265358979323846)
+#define GN_MAX_ITERATIONS 30
+#define CHORD_MAX_RATIO 0.2
+#define CHORD_MAX_STEPS 12
+#define WINDOW_FD_STEP_RAD (1.0 / 67108864.0) /* 2^-26 */
+#define WINDOW_FRESH_ROWS 3
+#define SMALL_ANGLE_RAD 1e-6
+#define COMPACT_MIN 256
+/* Samples kept before the first served interval: its basis reads the two knots before it. */
+#define KEEP_BEFORE 3
+#define WIN_KL 9
+#define WIN_KU 5
+#define TINY 1e-300
+
+/* Result codes of build and append (interpolating.py names them). */
+enum { DONE_WINDOW = 0, DONE_BATCH = 1, NEEDS_GN = 2, SINGULAR = 3, WINDOW_FAILED = 4 };
+
+/* ------------------------------------------------------------------ scalar helpers */
+
+static inline void qmul(const double *a, const double *b, double *o)
+{
+    double ax = a[0], ay = a[1], az = a[2], aw = a[3];
+    double bx = b[0], by = b[1], bz = b[2], bw = b[3];
+    o[0] = aw * bx + ax * bw + ay * bz - az * by;
+    o[1] = aw * by - ax * bz + ay * bw + az * bx;
+    o[2] = aw * bz + ax * by - ay * bx + az * bw;
+    o[3] = aw * bw - ax * bx - ay * by - az * bz;
+}
+
+/* exp of the rotation vector s * r: sin(t/2)/t has no cancellation; t = 0 needs only TINY. */
+static inline void qexp_scaled(double s, const double *r, double *o)
+{
+    double x = s * r[0], y = s * r[1], z = s * r[2];
+    double th = sqrt(x * x + y * y + z * z);
+    double half = 0.5 * th;
+    double sc = sin(half) / (th + TINY);
+    o[0] = x * sc;
+    o[1] = y * sc;
+    o[2] = z * sc;
+    o[3] = cos(half);
+}
+
+/* so3.log of one unit quaternion (series near the identity, atan2 elsewhere). */
+static inline void qlog(double x, double y, double z, double w, double *o)
+{
+    if (w < 0.0) {
+        x = -x; y = -y; z = -z; w = -w;
+    }
+    double s = sqrt(x * x + y * y + z * z);
+    double scale;
+    if (s < 0.5 * SMALL_ANGLE_RAD)
+        scale = 2.0 / w * (1.0 + s * s / (3.0 * w * w));
+    else
+        scale = 2.0 * atan2(s, w) / s;
+    o[0] = x * scale;
+    o[1] = y * scale;
+    o[2] = z * scale;
+}
+
+/* R(q)^T v for a unit quaternion q. */
+static inline void rot_t(const double *q, const double *v, double *o)
+{
+    double ux = -q[0], uy = -q[1], uz = -q[2], w = q[3];
+    double tx = 2.0 * (uy * v[2] - uz * v[1]);
+    double ty = 2.0 * (uz * v[0] - ux * v[2]);
+    double tz = 2.0 * (ux * v[1] - uy * v[0]);
+    o[0] = v[0] + w * tx + (uy * tz - uz * ty);
+    o[1] = v[1] + w * ty + (uz * tx - ux * tz);
+    o[2] = v[2] + w * tz + (ux * ty - uy * tx);
+}
+
+static inline void cross(const double *a, const double *b, double *o)
+{
+    o[0] = a[1] * b[2] - a[2] * b[1];
+    o[1] = a[2] * b[0] - a[0] * b[2];
+    o[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+/*
+ * Cumulative basis of interval i (knots t[0..n), the end knots clamped), closed form: b[4k + j]
+ * is the u^j coefficient of Bt_{i+1+k} (see _basis_one's derivation in the reference).
+ */
+static void basis_one(const double *t, Py_ssize_t n, Py_ssize_t i, double *b)
+{
+    double k[6];
+    for (int j = 0; j < 6; j++) {
+        Py_ssize_t m = i - 2 + j;
+        if (m < 0) m = 0;
+        if (m > n - 1) m = n - 1;
+        k[j] = t[m];
+    }
+    double h = k[3] - k[2];
+    double d1 = k[2] - k[1];
+    double a = 1.0 / (k[3] - k[1]);
+    double r = h / (k[4] - k[2]);
+    double c = h * h * a / (k[3] - k[0]);
+    double n0 = a * d1;
+    double n1 = a * (h - d1) + 1.0;
+    double n2 = -a * h - r;
+    double dd = 1.0 / (k[4] - k[1]);
+    b[0] = 1.0 - c; b[1] = 3.0 * c; b[2] = -3.0 * c; b[3] = c;
+    b[4] = dd * d1 * n0;
+    b[5] = dd * (d1 * n1 + h * n0);
+    b[6] = dd * (d1 * n2 + h * n1) + r;
+    b[7] = dd * h * n2;
+    b[8] = 0.0; b[9] = 0.0; b[10] = 0.0;
+    b[11] = r * h / (k[5] - k[2]);
+}
+
+/* Factor coefficients (-a2, e1 - a1, e2, e3) and linear coefficients (e1 - a1, e2 - a2, e3). */
+static void row_coefficients(const double *b, double *c4, double *lin)
+{
+    double a0 = b[0], a1 = b[4];
+    double e0 = b[0] + b[1] + b[2] + b[3];
+    double e1 = b[4] + b[5] + b[6] + b[7];
+    double e2 = b[8] + b[9] + b[10] + b[11];
+    if (c4) {
+        c4[0] = -a1; c4[1] = e0 - a0; c4[2] = e1; c4[3] = e2;
+    }
+    if (lin) {
+        lin[0] = e0 - a0; lin[1] = e1 - a1; lin[2] = e2;
+    }
+}
+
+/* q_{i+1}^-1 q_i */
+static inline void dinv_of(const double *q, Py_ssize_t i, double *o)
+{
+    double c[4] = {-q[4 * (i + 1)], -q[4 * (i + 1) + 1], -q[4 * (i + 1) + 2], q[4 * (i + 1) + 3]};
+    qmul(c, q + 4 * i, o);
+}
+
+/*
+ * Twice the vector part (sign of w made positive) of D^-1 F1 F2 F3 F4, F_k = exp(c_k w_k), with
+ * w = (w_{i+2}, w_{i+1}, w_{i+2}, w_{i+3}): the residual of one relative rotation row.
+ */
+static inline void rel_residual(const double *c4, const double *wa, const double *wb,
+                                const double *wc, const double *dinv, double *out)
+{
+    double f[4], x[4], y[4];
+    memcpy(x, dinv, sizeof x);
+    qexp_scaled(c4[0], wb, f); qmul(x, f, y);
+    qexp_scaled(c4[1], wa, f); qmul(y, f, x);
+    qexp_scaled(c4[2], wb, f); qmul(x, f, y);
+    qexp_scaled(c4[3], wc, f); qmul(y, f, x);
+    double sg = x[3] < 0.0 ? -2.0 : 2.0;
+    out[0] = x[0] * sg;
+    out[1] = x[1] * sg;
+    out[2] = x[2] * sg;
+}
+
+/* ------------------------------------------------------------------ band LU (as LAPACK gbtrf) */
+
+/*
+ * Row r stores columns r - kl .. r + kl + ku (width 2 kl + ku + 1): the band plus the fill of
+ * partial pivoting. Multipliers stay where they were computed; the solve interleaves the swaps.
+ */
+#define BAND(ab, wd, kl, r, c) ((ab)[(r) * (wd) + ((c) - (r) + (kl))])
+
+static int band_lu(double *ab, Py_ssize_t n, int kl, int ku, Py_ssize_t *piv)
+{
+    int wd = 2 * kl + ku + 1;
+    for (Py_ssize_t k = 0; k < n; k++) {
+        Py_ssize_t last = k + kl < n - 1 ? k + kl : n - 1;
+        Py_ssize_t p = k;
+        double best = fabs(BAND(ab, wd, kl, k, k));
+        for (Py_ssize_t r = k + 1; r <= last; r++) {
+            double v = fabs(BAND(ab, wd, kl, r, k));
+            if (v > best) {
+                best = v;
+                p = r;
+            }
+        }
+        piv[k] = p;
+        if (best == 0.0)
+            return (int)(k + 1);
+        Py_ssize_t cend = k + kl + ku < n - 1 ? k + kl + ku : n - 1;
+        if (p != k) {
+            for (Py_ssize_t c = k; c <= cend; c++) {
+                double tmp = BAND(ab, wd, kl, k, c);
+                BAND(ab, wd, kl, k, c) = BAND(ab, wd, kl, p, c);
+                BAND(ab, wd, kl, p, c) = tmp;
+            }
+        }
+        double inv = 1.0 / BAND(ab, wd, kl, k, k);
+        for (Py_ssize_t r = k + 1; r <= last; r++) {
+            double l = BAND(ab, wd, kl, r, k) * inv;
+            BAND(ab, wd, kl, r, k) = l;
+            if (l != 0.0)
+                for (Py_ssize_t c = k + 1; c <= cend; c++)
+                    BAND(ab, wd, kl, r, c) -= l * BAND(ab, wd, kl, k, c);
+        }
+    }
+    return 0;
+}
+
+/* Solve in place for nrhs right-hand sides stored row by row (b[r * nrhs + j]). */
+static void band_solve(const double *ab, Py_ssize_t n, int kl, int ku, const Py_ssize_t *piv,
+                       double *b, int nrhs)
+{
+    int wd = 2 * kl + ku + 1;
+    for (Py_ssize_t k = 0; k < n; k++) {
+        Py_ssize_t p = piv[k];
+        if (p != k)
+            for (int j = 0; j < nrhs; j++) {
+                double tmp = b[k * nrhs + j];
+                b[k * nrhs + j] = b[p * nrhs + j];
+                b[p * nrhs + j] = tmp;
+            }
+        Py_ssize_t last = k + kl < n - 1 ? k + kl : n - 1;
+        for (Py_ssize_t r = k + 1; r <= last; r++) {
+            double l = BAND(ab, wd, kl, r, k);
+            if (l != 0.0)
+                for (int j = 0; j < nrhs; j++)
+                    b[r * nrhs + j] -= l * b[k * nrhs + j];
+        }
+    }
+    for (Py_ssize_t k = n - 1; k >= 0; k--) {
+        Py_ssize_t cend = k + kl + ku < n - 1 ? k + kl + ku : n - 1;
+        double inv = 1.0 / BAND(ab, wd, kl, k, k);
+        for (int j = 0; j < nrhs; j++) {
+            double s = b[k * nrhs + j];
+            for (Py_ssize_t c = k + 1; c <= cend; c++)
+                s -= BAND(ab, wd, kl, k, c) * b[c * nrhs + j];
+            b[k * nrhs + j] = s * inv;
+        }
+    }
+}
+
+/* Dense LU with partial pivoting (as LAPACK gesv), n x n row-major, nrhs columns in b. */
+static int dense_solve(double *a, Py_ssize_t n, double *b, int nrhs)
+{
+    for (Py_ssize_t k = 0; k < n; k++) {
+        Py_ssize_t p = k;
+        double best = fabs(a[k * n + k]);
+        for (Py_ssize_t r = k + 1; r < n; r++)
+            if (fabs(a[r * n + k]) > best) {
+                best = fabs(a[r * n + k]);
+                p = r;
+            }
+        if (best == 0.0)
+            return (int)(k + 1);
+        if (p != k) {
+            for (Py_ssize_t c = 0; c < n; c++) {
+                double tmp = a[k * n + c];
+                a[k * n + c] = a[p * n + c];
+                a[p * n + c] = tmp;
+            }
+            for (int j = 0; j < nrhs; j++) {
+                double tmp = b[k * nrhs + j];
+                b[k * nrhs + j] = b[p * nrhs + j];
+                b[p * nrhs + j] = tmp;
+            }
+        }
+        double inv = 1.0 / a[k * n + k];
+        for (Py_ssize_t r = k + 1; r < n; r++) {
+            double l = a[r * n + k] * inv;
+            if (l == 0.0)
+                continue;
+            for (Py_ssize_t c = k + 1; c < n; c++)
+                a[r * n + c] -= l * a[k * n + c];
+            for (int j = 0; j < nrhs; j++)
+                b[r * nrhs + j] -= l * b[k * nrhs + j];
+        }
+    }
+    for (Py_ssize_t k = n - 1; k >= 0; k--) {
+        double inv = 1.0 / a[k * n + k];
+        for (int j = 0; j < nrhs; j++) {
+            double s = b[k * nrhs + j];
+            for (Py_ssize_t c = k + 1; c < n; c++)
+                s -= a[k * n + c] * b[c * nrhs + j];
+            b[k * nrhs + j] = s * inv;
+        }
+    }
+    return 0;
+}
+
+/* ------------------------------------------------------------------ the state */
+
+typedef struct {
+    PyObject_HEAD
+    Py_ssize_t cap;  /* rows allocated per sample array */
+    Py_ssize_t n;    /* samples stored */
+    Py_ssize_t lo;   /* first interval served (trim) */
+    Py_ssize_t w;    /* append window (differences re-solved per append) */
+    double *t, *p, *q, *dp, *dr; /* cap, 3 cap, 4 cap, 3 (cap + 1), 3 (cap + 1) */
+    /* The append window: Jacobian blocks of the latest appends' rows (a ring indexed by
+     * (interval + jb_off) % rw, intervals jb_lo .. jb_hi - 1), the previous correction. */
+    double *jb;
+    Py_ssize_t rw, jb_off, jb_lo, jb_hi;
+    double *lastc;
+    int has_lastc;
+    double *work;    /* window scratch */
+    Py_ssize_t *ipiv;
+} State;
+
+static void state_free_arrays(State *s)
+{
+    free(s->t); free(s->p); free(s->q); free(s->dp); free(s->dr);
+    free(s->jb); free(s->lastc); free(s->work); free(s->ipiv);
+    s->t = s->p = s->q = s->dp = s->dr = s->jb = s->lastc = s->work = NULL;
+    s->ipiv = NULL;
+}
+
+static int resize(State *s, Py_ssize_t cap)
+{
+    double *t = realloc(s->t, sizeof(double) * cap);
+    if (t) s->t = t;
+    double *p = realloc(s->p, sizeof(double) * 3 * cap);
+    if (p) s->p = p;
+    double *q = realloc(s->q, sizeof(double) * 4 * cap);
+    if (q) s->q = q;
+    double *dp = realloc(s->dp, sizeof(double) * 3 * (cap + 1));
+    if (dp) s->dp = dp;
+    double *dr = realloc(s->dr, sizeof(double) * 3 * (cap + 1));
+    if (dr) s->dr = dr;
+    if (!t || !p || !q || !dp || !dr) {
+        PyErr_NoMemory();
+        return -1;
+    }
+    s->cap = cap;
+    return 0;
+}
+
+/* Window scratch layout (doubles). */
+#define W_BAND(w) (3 * (w) * (2 * WIN_KL + WIN_KU + 1))
+static Py_ssize_t work_size(Py_ssize_t w)
+{
+    /* band, res, start, c4, lin, dinv, dense mat, rhs, probe residuals */
+    return W_BAND(w) + 3 * w + 3 * w + 4 * w + 3 * w + 4 * w + w * w + 3 * w + 3 * 10 * w;
+}
+
+/* ------------------------------------------------------------------ batch solve */
+
+/*
+ * Solve every difference of samples 0 .. n-1: translation and the rotation's linear start in
+ * one band LU, then chord steps on the rotation rows. Returns DONE_BATCH, NEEDS_GN (dr holds the
+ * linear start) or SINGULAR; -1 with an exception set on allocation failure.
+ */
+static int solve_batch(State *s, int chord_steps)
+{
+    Py_ssize_t n = s->n, nu = n + 1;
+    const double *t = s->t, *p = s->p, *q = s->q;
+    double *dp = s->dp, *dr = s->dr;
+    const int kl = 2, ku = 2, wd = 2 * kl + ku + 1;
+    Py_ssize_t nrel = n - 1;
+    /* per row: first column, 4 coefficients, interval (-1 for end rows) */
+    Py_ssize_t *col = malloc(sizeof(Py_ssize_t) * nu * 2);
+    double *coef = malloc(sizeof(double) * nu * 4);
+    double *ab = calloc((size_t)nu * wd, sizeof(double));
+    double *rhs = malloc(sizeof(double) * nu * 6);
+    double *c4 = malloc(sizeof(double) * (nrel > 0 ? nrel : 1) * 4);
+    double *dq = malloc(sizeof(double) * (nrel > 0 ? nrel : 1) * 4);
+    double *res = malloc(sizeof(double) * nu * 3);
+    double *start = malloc(sizeof(double) * nu * 3);
+    Py_ssize_t *piv = malloc(sizeof(Py_ssize_t) * nu);
+    int code = DONE_BATCH;
+    if (!col || !coef || !ab || !rhs || !c4 || !dq || !res || !start || !piv) {
+        PyErr_NoMemory();
+        code = -1;
+        goto done;
+    }
+    Py_ssize_t *interval = col + nu;
+    double b[12], bl[12];
+    /* Row order: by the centre of the free columns (a band of 2 each side), as the reference. */
+    Py_ssize_t r = 0;
+    for (Py_ssize_t i = 0; i < nrel; i++) {
+        basis_one(t, n, i, b);
+        double lin[3];
+        row_coefficients(b, c4 + 4 * i, lin);
+        dinv_of(q, i, dq + 4 * i);
+        (void)lin;
+    }
+#define REL_ROW(i_) do { \
+        basis_one(t, n, (i_), b); \
+        double lin_[3]; \
+        row_coefficients(b, NULL, lin_); \
+        col[r] = (i_); interval[r] = (i_); \
+        coef[4 * r] = lin_[0]; coef[4 * r + 1] = lin_[1]; coef[4 * r + 2] = lin_[2]; \
+        coef[4 * r + 3] = 0.0; r++; } while (0)
+#define END_ROW(c_, k0, k1, k2, k3) do { \
+        col[r] = (c_); interval[r] = -1; \
+        coef[4 * r] = (k0); coef[4 * r + 1] = (k1); coef[4 * r + 2] = (k2); \
+        coef[4 * r + 3] = (k3); r++; } while (0)
+    if (n == 2) {
+        basis_one(t, n, 0, b);
+        REL_ROW(0);
+        END_ROW(0, b[2], b[6], b[10], 0.0);
+        END_ROW(0, b[3], b[7], b[11], 0.0);
+    } else if (n == 3) {
+        REL_ROW(0);
+        basis_one(t, n, 0, b);
+        END_ROW(0, b[3], b[7], b[11], 0.0);
+        REL_ROW(1);
+        basis_one(t, n, 1, b);
+        END_ROW(1, b[3], b[7], b[11], 0.0);
+    } else {
+        for (int e = 0; e < 2; e++) {
+            Py_ssize_t k = e == 0 ? 1 : n - 2;
+            if (e == 0)
+                REL_ROW(0);
+            else
+                for (Py_ssize_t i = 1; i <= n - 3; i++)
+                    REL_ROW(i);
+            basis_one(t, n, k - 1, bl);
+            basis_one(t, n, k, b);
+            double hl = t[k] - t[k - 1], hr = t[k + 1] - t[k];
+            double l0 = 6.0 * bl[3] / (hl * hl * hl), l1 = 6.0 * bl[7] / (hl * hl * hl);
+            double l2 = 6.0 * bl[11] / (hl * hl * hl);
+            double r0 = 6.0 * b[3] / (hr * hr * hr), r1 = 6.0 * b[7] / (hr * hr * hr);
+            double r2 = 6.0 * b[11] / (hr * hr * hr);
+            double hm = 0.5 * (t[k + 1] - t[k - 1]);
+            double sc = hm * hm * hm / 6.0;
+            END_ROW(k - 1, -l0 * sc, (r0 - l1) * sc, (r1 - l2) * sc, r2 * sc);
+        }
+        REL_ROW(n - 2);
+    }
+#undef REL_ROW
+#undef END_ROW
+    for (Py_ssize_t rr = 0; rr < nu; rr++) {
+        for (int k = 0; k < 4; k++) {
+            Py_ssize_t c = col[rr] + k;
+            if (c > n || coef[4 * rr + k] == 0.0)
+                continue;
+            if (c - rr > ku || rr - c > kl) {
+                PyErr_SetString(PyExc_AssertionError, "spline row outside the band");
+                code = -1;
+                goto done;
+            }
+            BAND(ab, wd, kl, rr, c) += coef[4 * rr + k];
+        }
+        double *x = rhs + 6 * rr;
+        Py_ssize_t i = interval[rr];
+        if (i >= 0) {
+            for (int c = 0; c < 3; c++)
+                x[c] = p[3 * (i + 1) + c] - p[3 * i + c];
+            const double *d = dq + 4 * i;
+            qlog(-d[0], -d[1], -d[2], d[3], x + 3);
+        } else {
+            memset(x, 0, sizeof(double) * 6);
+        }
+    }
+    if (band_lu(ab, nu, kl, ku, piv) != 0) {
+        code = SINGULAR;
+        goto done;
+    }
+    band_solve(ab, nu, kl, ku, piv, rhs, 6);
+    for (Py_ssize_t j = 0; j < nu; j++)
+        for (int c = 0; c < 3; c++) {
+            dp[3 * j + c] = rhs[6 * j + c];
+            dr[3 * j + c] = rhs[6 * j + 3 + c];
+        }
+    memcpy(start, dr, sizeof(double) * 3 * nu);
+    /* Chord steps with the linear factorisation while they contract fast. */
+    double last = INFINITY;
+    code = NEEDS_GN;
+    for (int it = 0; it < chord_steps; it++) {
+        for (Py_ssize_t rr = 0; rr < nu; rr++) {
+            double *o = res + 3 * rr;
+            Py_ssize_t i = interval[rr];
+            if (i >= 0) {
+                rel_residual(c4 + 4 * i, dr + 3 * i, dr + 3 * (i + 1), dr + 3 * (i + 2),
+                             dq + 4 * i, o);
+            } else {
+                o[0] = o[1] = o[2] = 0.0;
+                for (int k = 0; k < 4; k++) {
+                    Py_ssize_t c = col[rr] + k;
+                    double cf = coef[4 * rr + k];
+                    if (c > n || cf == 0.0)
+                        continue;
+                    o[0] += cf * dr[3 * c];
+                    o[1] += cf * dr[3 * c + 1];
+                    o[2] += cf * dr[3 * c + 2];
+                }
+            }
+        }
+        band_solve(ab, nu, kl, ku, piv, res, 3);
+        double size = 0.0;
+        int finite = 1;
+        for (Py_ssize_t j = 0; j < 3 * nu; j++) {
+            double a = fabs(res[j]);
+            if (!isfinite(a)) {
+                finite = 0;
+                break;
+            }
+            if (a > size)
+                size = a;
+        }
+        if (!finite || size > CHORD_MAX_RATIO * last)
+            break;
+        for (Py_ssize_t j = 0; j < 3 * nu; j++)
+            dr[j] -= res[j];
+        if (size < GN_STEP_TOL_RAD || (last < INFINITY && size * size < GN_CHORD_STOP * last)) {
+            code = DONE_BATCH;
+            break;
+        }
+        last = size;
+    }
+    if (code == NEEDS_GN)
+        memcpy(dr, start, sizeof(double) * 3 * nu);
+done:
+    free(col); free(coef); free(ab); free(rhs); free(c4); free(dq); free(res); free(start);
+    free(piv);
+    return code;
+}
+
+/* ------------------------------------------------------------------ the append window */
+
+static inline double *jb_block(State *s, Py_ssize_t i)
+{
+    return s->jb + 27 * ((i + s->jb_off) % s->rw);
+}
+
+/*
+ * Re-solve the last W differences (columns first .. n) with the earlier ones fixed: the square
+ * system of the window's relative rows and the end row. Returns 0, or WINDOW_FAILED (singular
+ * Jacobian, a step out of the basin, no convergence): the caller re-solves the whole run.
+ */
+static int solve_window(State *s, Py_ssize_t first, const double *end)
+{
+    Py_ssize_t n = s->n - 1;  /* index of the newest difference column is s->n */
+    Py_ssize_t w = s->w, ncol = s->n;  /* columns first .. ncol */
+    Py_ssize_t lo = first - 1, hi = s->n - 1;  /* intervals of the relative rows */
+    (void)n;
+    double *work = s->work;
+    double *ab = work;
+    double *res = ab + W_BAND(w);
+    double *start = res + 3 * w;
+    double *c4 = start + 3 * w;
+    double *lin = c4 + 4 * w;
+    double *dq = lin + 3 * w;
+    double *mat = dq + 4 * w;
+    double *rhs = mat + w * w;
+    double *probed = rhs + 3 * w;
+    const double *t = s->t, *p = s->p, *q = s->q;
+    double *dp = s->dp, *dr = s->dr;
+    double b[12];
+    for (Py_ssize_t r = 0; r < w - 1; r++) {
+        basis_one(t, s->n, lo + r, b);
+        row_coefficients(b, c4 + 4 * r, lin + 3 * r);
+        dinv_of(q, lo + r, dq + 4 * r);
+    }
+    /* Translation: one dense solve for the free values. */
+    memset(mat, 0, sizeof(double) * w * w);
+    memset(rhs, 0, sizeof(double) * 3 * w);
+    for (Py_ssize_t r = 0; r < w - 1; r++) {
+        for (int k = 0; k < 3; k++) {
+            Py_ssize_t c = r - 1 + k;
+            if (c >= 0)
+                mat[r * w + c] = lin[3 * r + k];
+        }
+        for (int c = 0; c < 3; c++)
+            rhs[3 * r + c] = p[3 * (lo + r + 1) + c] - p[3 * (lo + r) + c];
+    }
+    for (int c = 0; c < 3; c++)
+        rhs[c] -= lin[0] * dp[3 * lo + c];
+    for (int k = 0; k < 4; k++)
+        mat[(w - 1) * w + w - 4 + k] = end[k];
+    if (dense_solve(mat, w, rhs, 3) != 0)
+        return WINDOW_FAILED;
+    memcpy(dp + 3 * first, rhs, sizeof(double) * 3 * w);
+    /* Rotation: forward-difference Jacobian blocks (fresh for the last rows, kept from earlier
+     * appends for the older ones), band LU, warm-started chord steps; a stalled chord takes a
+     * fully fresh Jacobian. */
+    memcpy(start, dr + 3 * first, sizeof(double) * 3 * w);
+    if (s->has_lastc)
+        for (Py_ssize_t j = 0; j < 3 * w; j++)
+            dr[3 * first + j] += s->lastc[j];
+    const Py_ssize_t nf = WINDOW_FRESH_ROWS;
+    const double fd = WINDOW_FD_STEP_RAD, inv_h = 1.0 / WINDOW_FD_STEP_RAD;
+    const Py_ssize_t n3 = 3 * w;
+    const int kl = WIN_KL, ku = WIN_KU, wd = 2 * WIN_KL + WIN_KU + 1;
+    int have_lu = 0;
+    double last = INFINITY, size = 0.0;
+    int partial = s->jb_lo >= 0 && s->jb_lo <= lo && s->jb_hi >= hi - nf;
+    for (int it = 0; it < GN_MAX_ITERATIONS; it++) {
+        int fresh = !have_lu;
+        for (Py_ssize_t r = 0; r < w - 1; r++) {
+            Py_ssize_t i = lo + r;
+            rel_residual(c4 + 4 * r, dr + 3 * i, dr + 3 * (i + 1), dr + 3 * (i + 2), dq + 4 * r,
+                         res + 3 * r);
+        }
+        if (fresh) {
+            Py_ssize_t r0 = partial ? w - 1 - nf : 0;
+            for (Py_ssize_t r = r0; r < w - 1; r++) {
+                Py_ssize_t i = lo + r;
+                double *blk = jb_block(s, i);
+                double wa[3], wb[3], wc[3];
+                for (int kk = 0; kk < 3; kk++)
+                    for (int bb = 0; bb < 3; bb++) {
+                        memcpy(wa, dr + 3 * i, sizeof wa);
+                        memcpy(wb, dr + 3 * (i + 1), sizeof wb);
+                        memcpy(wc, dr + 3 * (i + 2), sizeof wc);
+                        if (kk == 0) wa[bb] += fd;
+                        else if (kk == 1) wb[bb] += fd;
+                        else wc[bb] += fd;
+                        double o[3];
+                        rel_residual(c4 + 4 * r, wa, wb, wc, dq + 4 * r, o);
+                        for (int a = 0; a < 3; a++)
+                            blk[kk * 9 + a * 3 + bb] = (o[a] - res[3 * r + a]) * inv_h;
+                    }
+            }
+            if (!partial)
+                s->jb_lo = lo;
+            s->jb_hi = hi;
+            partial = 0;
+            memset(ab, 0, sizeof(double) * W_BAND(w));
+            for (Py_ssize_t r = 0; r < w - 1; r++) {
+                const double *blk = jb_block(s, lo + r);
+                for (int kk = 0; kk < 3; kk++) {
+                    Py_ssize_t cb = r - 1 + kk;
+                    if (cb < 0)
+                        continue;
+                    for (int a = 0; a < 3; a++)
+                        for (int bb = 0; bb < 3; bb++)
+                            BAND(ab, wd, kl, 3 * r + a, 3 * cb + bb) = blk[kk * 9 + a * 3 + bb];
+                }
+            }
+            for (int k = 0; k < 4; k++)
+                for (int c = 0; c < 3; c++)
+                    BAND(ab, wd, kl, 3 * (w - 1) + c, 3 * (w - 4 + k) + c) = end[k];
+            if (band_lu(ab, n3, kl, ku, s->ipiv) != 0)
+                return WINDOW_FAILED;
+            have_lu = 1;
+        }
+        for (int c = 0; c < 3; c++) {
+            double v = 0.0;
+            for (int k = 0; k < 4; k++)
+                v += end[k] * dr[3 * (ncol - 3 + k) + c];
+            res[3 * (w - 1) + c] = v;
+        }
+        band_solve(ab, n3, kl, ku, s->ipiv, res, 1);
+        size = 0.0;
+        int finite = 1;
+        for (Py_ssize_t j = 0; j < n3; j++) {
+            double a = fabs(res[j]);
+            if (isnan(a) || isinf(a)) {
+                finite = 0;
+                break;
+            }
+            if (a > size)
+                size = a;
+        }
+        if (!finite || !(size < WINDOW_DIVERGED_RAD))
+            return WINDOW_FAILED;
+        for (Py_ssize_t j = 0; j < n3; j++)
+            dr[3 * first + j] -= res[j];
+        if (size < GN_STEP_TOL_RAD || (!fresh && size * size < GN_CHORD_STOP * last)) {
+            for (Py_ssize_t j = 0; j < n3; j++)
+                s->lastc[j] = dr[3 * first + j] - start[j];
+            s->has_lastc = 1;
+            return 0;
+        }
+        if (!fresh && size > CHORD_REFRESH_RATIO * last)
+            have_lu = 0;
+        last = size;
+    }
+    (void)probed;
+    return WINDOW_FAILED;
+}
+
+static void reset_window(State *s)
+{
+    s->jb_lo = s->jb_hi = -1;
+    s->has_lastc = 0;
+}
+
+/* Re-solve everything (a batch build of the stored samples); the window's memory is reset. */
+static int resolve_all(State *s, int chord_steps)
+{
+    memset(s->dp, 0, sizeof(double) * 3 * (s->n + 1));
+    memset(s->dr, 0, sizeof(double) * 3 * (s->n + 1));
+    reset_window(s);
+    return solve_batch(s, chord_steps);
+}
+
+/* Shift every array down so that KEEP_BEFORE samples precede the first served interval. */
+static int compact(State *s)
+{
+    Py_ssize_t sh = s->lo - KEEP_BEFORE;
+    if (sh <= 0)
+        return 0;
+    Py_ssize_t m = s->n - sh;
+    memmove(s->t, s->t + sh, sizeof(double) * m);
+    memmove(s->p, s->p + 3 * sh, sizeof(double) * 3 * m);
+    memmove(s->q, s->q + 4 * sh, sizeof(double) * 4 * m);
+    memmove(s->dp, s->dp + 3 * sh, sizeof(double) * 3 * (m + 1));
+    memmove(s->dr, s->dr + 3 * sh, sizeof(double) * 3 * (m + 1));
+    if (s->jb_lo >= sh) {
+        s->jb_lo -= sh;
+        s->jb_hi -= sh;
+        s->jb_off = (s->jb_off + sh) % s->rw;
+    } else {
+        s->jb_lo = s->jb_hi = -1;
+    }
+    s->n = m;
+    s->lo -= sh;
+    /* Give back what a burst of growth left over: capacity stays near 1.25 x the samples kept. */
+    Py_ssize_t want = m + m / 4 + 64;
+    if (s->cap > want + want / 4)
+        return resize(s, want);
+    return 0;
+}
+
+/* ------------------------------------------------------------------ Python API */
+
+static int get_doubles(PyObject *obj, Py_buffer *view, Py_ssize_t count, const char *what,
+                       int writable)
+{
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, view, flags) < 0)
+        return -1;
+    if (view->itemsize != 8 || !view->format || strcmp(view->format, "d") != 0) {
+        PyErr_Format(PyExc_TypeError, "%s must be a float64 buffer", what);
+        PyBuffer_Release(view);
+        return -1;
+    }
+    if (count >= 0 && view->len != (Py_ssize_t)(count * 8)) {
+        PyErr_Format(PyExc_ValueError, "%s must hold %zd float64 values, got %zd", what, count,
+                     view->len / 8);
+        PyBuffer_Release(view);
+        return -1;
+    }
+    return 0;
+}
+
+static int State_init(State *self, PyObject *args, PyObject *kwds)
+{
+    PyObject *ot, *op, *oq;
+    Py_ssize_t w;
+    static char *kwlist[] = {"t_s", "p_xyz", "q_xyzw", "window", NULL};
+    if (!PyArg_ParseTupleAndKeywords(args, kwds, "OOOn", kwlist, &ot, &op, &oq, &w))
+        return -1;
+    if (w < 8) {
+        PyErr_Format(PyExc_ValueError, "window must be >= 8, got %zd", w);
+        return -1;
+    }
+    Py_buffer bt, bp, bq;
+    if (get_doubles(ot, &bt, -1, "t_s", 0) < 0)
+        return -1;
+    Py_ssize_t n = bt.len / 8;
+    if (n < 2) {
+        PyBuffer_Release(&bt);
+        PyErr_Format(PyExc_ValueError, "at least 2 samples needed, got %zd", n);
+        return -1;
+    }
+    if (get_doubles(op, &bp, 3 * n, "p_xyz", 0) < 0) {
+        PyBuffer_Release(&bt);
+        return -1;
+    }
+    if (get_doubles(oq, &bq, 4 * n, "q_xyzw", 0) < 0) {
+        PyBuffer_Release(&bt);
+        PyBuffer_Release(&bp);
+        return -1;
+    }
+    state_free_arrays(self);
+    self->w = w;
+    self->n = n;
+    self->lo = 0;
+    self->rw = w + 16;
+    self->jb_off = 0;
+    reset_window(self);
+    int ok = resize(self, n + n / 4 + 64) == 0;
+    if (ok) {
+        self->jb = malloc(sizeof(double) * 27 * self->rw);
+        self->lastc = malloc(sizeof(double) * 3 * w);
+        self->work = malloc(sizeof(double) * work_size(w));
+        self->ipiv = malloc(sizeof(Py_ssize_t) * 3 * w);
+        ok = self->jb && self->lastc && self->work && self->ipiv;
+        if (!ok)
+            PyErr_NoMemory();
+    }
+    if (ok) {
+        memcpy(self->t, bt.buf, 8 * n);
+        memcpy(self->p, bp.buf, 24 * n);
+        memcpy(self->q, bq.buf, 32 * n);
+    }
+    PyBuffer_Release(&bt);
+    PyBuffer_Release(&bp);
+    PyBuffer_Release(&bq);
+    return ok ? 0 : -1;
+}
+
+static PyObject *State_build(State *self, PyObject *args)
+{
+    int steps = CHORD_MAX_STEPS;
+    if (!PyArg_ParseTuple(args, "|i", &steps))
+        return NULL;
+    int code = resolve_all(self, steps);
+    if (code < 0)
+        return NULL;
+    return PyLong_FromLong(code);
+}
+
+static void State_dealloc(State *self)
+{
+    state_free_arrays(self);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static int read_vec(PyObject *obj, double *out, int k, const char *what)
+{
+    Py_buffer v;
+    if (PyObject_CheckBuffer(obj) && PyObject_GetBuffer(obj, &v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) == 0) {
+        int good = v.itemsize == 8 && v.format && strcmp(v.format, "d") == 0 && v.len == 8 * k;
+        if (good)
+            memcpy(out, v.buf, 8 * k);
+        PyBuffer_Release(&v);
+        if (good)
+            return 0;
+    }
+    PyErr_Clear();
+    PyObject *seq = PySequence_Fast(obj, what);
+    if (!seq)
+        return -1;
+    if (PySequence_Fast_GET_SIZE(seq) != k) {
+        PyErr_Format(PyExc_ValueError, "%s must have %d values", what, k);
+        Py_DECREF(seq);
+        return -1;
+    }
+    for (int j = 0; j < k; j++) {
+        out[j] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, j));
+        if (out[j] == -1.0 && PyErr_Occurred()) {
+            Py_DECREF(seq);
+            return -1;
+        }
+    }
+    Py_DECREF(seq);
+    return 0;
+}
+
+/* append(t, p (3,), q (4,)) -> result code (the caller checked order and continuity). */
+static PyObject *State_append(State *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 3) {
+        PyErr_SetString(PyExc_TypeError, "append(t_s, p_xyz, q_xyzw)");
+        return NULL;
+    }
+    double ts = PyFloat_AsDouble(args[0]);
+    if (ts == -1.0 && PyErr_Occurred())
+        return NULL;
+    double pv[3], qv[4];
+    if (read_vec(args[1], pv, 3, "p_xyz") < 0 || read_vec(args[2], qv, 4, "q_xyzw") < 0)
+        return NULL;
+    State *s = self;
+    if (s->n + 1 > s->cap) {
+        Py_ssize_t dead = s->lo - KEEP_BEFORE;
+        if (dead >= 16 && dead >= (s->n - s->lo) / 8) {
+            if (compact(s) < 0)
+                return NULL;
+        }
+        if (s->n + 1 > s->cap && resize(s, s->cap + s->cap / 4 + 32) < 0)
+            return NULL;
+    }
+    Py_ssize_t n = s->n;
+    s->t[n] = ts;
+    memcpy(s->p + 3 * n, pv, sizeof pv);
+    memcpy(s->q + 4 * n, qv, sizeof qv);
+    s->n = n = n + 1;
+    const double *t = s->t;
+    /* Start the new translation difference from its neighbour and the rotation one where the
+     * last relative row, linearised, puts it: a copy of its neighbour can sit in another basin. */
+    for (int c = 0; c < 3; c++)
+        s->dp[3 * n + c] = s->dp[3 * (n - 1) + c];
+    double b[12], bl[12];
+    Py_ssize_t i = n - 2;
+    basis_one(t, n, i, b);
+    double a0 = b[0], a1 = b[4];
+    double e0 = b[0] + b[1] + b[2] + b[3], e1 = b[4] + b[5] + b[6] + b[7];
+    double e2 = b[8] + b[9] + b[10] + b[11];
+    double di[4], d[3];
+    dinv_of(s->q, i, di);
+    qlog(-di[0], -di[1], -di[2], di[3], d);
+    for (int c = 0; c < 3; c++) {
+        double guess = d[c] - (e0 - a0) * s->dr[3 * i + c] - (e1 - a1) * s->dr[3 * (i + 1) + c];
+        s->dr[3 * n + c] = e2 > 0.0 ? guess / e2 : s->dr[3 * (n - 1) + c];
+    }
+    Py_ssize_t first = n + 1 - s->w;
+    int code;
+    if (first < 4) {
+        code = resolve_all(s, CHORD_MAX_STEPS);
+    } else {
+        /* The end row (not-a-knot at t_{n-2}) from the two newest bases. */
+        basis_one(t, n, n - 3, bl);
+        double hm = 0.5 * (t[n - 1] - t[n - 3]);
+        double sl = hm / (t[n - 2] - t[n - 3]), sr = hm / (t[n - 1] - t[n - 2]);
+        sl = sl * sl * sl;
+        sr = sr * sr * sr;
+        double end[4] = {-bl[3] * sl, b[3] * sr - bl[7] * sl, b[7] * sr - bl[11] * sl,
+                         b[11] * sr};
+        code = solve_window(s, first, end);
+        if (code == WINDOW_FAILED)
+            code = resolve_all(s, CHORD_MAX_STEPS);
+    }
+    if (code < 0)
+        return NULL;
+    return PyLong_FromLong(code);
+}
+
+static inline Py_ssize_t find_interval(const State *s, double x)
+{
+    /* bisect_right over t[lo .. n) minus one, clamped to [lo, n - 2] */
+    Py_ssize_t a = s->lo, b = s->n;
+    while (a < b) {
+        Py_ssize_t m = (a + b) >> 1;
+        if (x < s->t[m])
+            b = m;
+        else
+            a = m + 1;
+    }
+    Py_ssize_t i = a - 1;
+    if (i < s->lo) i = s->lo;
+    if (i > s->n - 2) i = s->n - 2;
+    return i;
+}
+
+typedef struct {
+    Py_ssize_t i;
+    double t0, h, ih, pc[12], rb[12], qb[4], dw[9];
+} Interval;
+
+static void load_interval(const State *s, Py_ssize_t i, Interval *iv)
+{
+    double b[12];
+    basis_one(s->t, s->n, i, b);
+    iv->i = i;
+    iv->t0 = s->t[i];
+    iv->h = s->t[i + 1] - s->t[i];
+    iv->ih = 1.0 / iv->h;
+    const double *dp = s->dp + 3 * i;
+    for (int j = 0; j < 4; j++)
+        for (int c = 0; c < 3; c++)
+            iv->pc[3 * j + c] = b[j] * dp[c] + b[4 + j] * dp[3 + c] + b[8 + j] * dp[6 + c];
+    for (int c = 0; c < 3; c++)
+        iv->pc[c] = s->p[3 * i + c];
+    memcpy(iv->rb, b, sizeof b);
+    iv->rb[0] = 0.0;
+    memcpy(iv->dw, s->dr + 3 * i, sizeof iv->dw);
+    double f[4];
+    qexp_scaled(-b[4], s->dr + 3 * (i + 1), f);
+    qmul(s->q + 4 * i, f, iv->qb);
+}
+
+/* Pose (and derivatives up to order) at x on interval iv; outputs may be NULL. */
+static void eval_at(const Interval *iv, double x, int order, double *p, double *q, double *v,
+                    double *om, double *acc, double *alp)
+{
+    double u = (x - iv->t0) * iv->ih;
+    const double *pc = iv->pc, *rb = iv->rb, *dw = iv->dw;
+    for (int c = 0; c < 3; c++)
+        p[c] = ((pc[9 + c] * u + pc[6 + c]) * u + pc[3 + c]) * u + pc[c];
+    double f[3][4], cur[4], tmp[4];
+    memcpy(cur, iv->qb, sizeof cur);
+    for (int k = 0; k < 3; k++) {
+        double beta = ((rb[4 * k + 3] * u + rb[4 * k + 2]) * u + rb[4 * k + 1]) * u + rb[4 * k];
+        qexp_scaled(beta, dw + 3 * k, f[k]);
+        qmul(cur, f[k], tmp);
+        memcpy(cur, tmp, sizeof cur);
+    }
+    memcpy(q, cur, sizeof cur);
+    if (order < 1)
+        return;
+    double ih = iv->ih;
+    double du[4] = {0.0, 1.0, 2.0 * u, 3.0 * u * u};
+    for (int c = 0; c < 3; c++)
+        v[c] = (du[1] * pc[3 + c] + du[2] * pc[6 + c] + du[3] * pc[9 + c]) * ih;
+    double g[3][3];
+    for (int k = 0; k < 3; k++) {
+        double bd = (rb[4 * k + 1] * du[1] + rb[4 * k + 2] * du[2] + rb[4 * k + 3] * du[3]) * ih;
+        for (int c = 0; c < 3; c++)
+            g[k][c] = bd * dw[3 * k + c];
+    }
+    double om1[3] = {g[0][0], g[0][1], g[0][2]}, om2[3], om3[3], r1[3], r2[3];
+    rot_t(f[1], om1, r1);
+    for (int c = 0; c < 3; c++)
+        om2[c] = r1[c] + g[1][c];
+    rot_t(f[2], om2, r2);
+    for (int c = 0; c < 3; c++)
+        om3[c] = r2[c] + g[2][c];
+    memcpy(om, om3, sizeof om3);
+    if (order < 2)
+        return;
+    double dd[4] = {0.0, 0.0, 2.0, 6.0 * u};
+    double ih2 = ih * ih;
+    for (int c = 0; c < 3; c++)
+        acc[c] = (dd[2] * pc[6 + c] + dd[3] * pc[9 + c]) * ih2;
+    double gg[3][3];
+    for (int k = 0; k < 3; k++) {
+        double bdd = (rb[4 * k + 2] * dd[2] + rb[4 * k + 3] * dd[3]) * ih2;
+        for (int c = 0; c < 3; c++)
+            gg[k][c] = bdd * dw[3 * k + c];
+    }
+    double al2[3], al3[3], x1[3], x2[3];
+    rot_t(f[1], gg[0], x1);
+    cross(g[1], r1, x2);
+    for (int c = 0; c < 3; c++)
+        al2[c] = x1[c] - x2[c] + gg[1][c];
+    rot_t(f[2], al2, x1);
+    cross(g[2], r2, x2);
+    for (int c = 0; c < 3; c++)
+        al3[c] = x1[c] - x2[c] + gg[2][c];
+    memcpy(alp, al3, sizeof al3);
+}
+
+/* one(t_s) -> ((x, y, z), (qx, qy, qz, qw)) */
+static PyObject *State_one(State *self, PyObject *arg)
+{
+    double x = PyFloat_AsDouble(arg);
+    if (x == -1.0 && PyErr_Occurred())
+        return NULL;
+    Interval iv;
+    load_interval(self, find_interval(self, x), &iv);
+    double p[3], q[4];
+    eval_at(&iv, x, 0, p, q, NULL, NULL, NULL, NULL);
+    return Py_BuildValue("((ddd)(dddd))", p[0], p[1], p[2], q[0], q[1], q[2], q[3]);
+}
+
+/* evaluate(x, order, p, q, v, w, a, alpha): fills the given float64 outputs (None: skipped). */
+static PyObject *State_evaluate(State *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 8) {
+        PyErr_SetString(PyExc_TypeError, "evaluate(x, order, p, q, v, w, a, alpha)");
+        return NULL;
+    }
+    long order = PyLong_AsLong(args[1]);
+    if (order == -1 && PyErr_Occurred())
+        return NULL;
+    if (order < 0 || order > 2) {
+        PyErr_Format(PyExc_ValueError, "order must be 0, 1 or 2, got %ld", order);
+        return NULL;
+    }
+    Py_buffer bx, outs[6];
+    int have[6] = {0, 0, 0, 0, 0, 0};
+    if (get_doubles(args[0], &bx, -1, "x", 0) < 0)
+        return NULL;
+    Py_ssize_t m = bx.len / 8;
+    static const int width[6] = {3, 4, 3, 3, 3, 3};
+    int need = order == 0 ? 2 : (order == 1 ? 4 : 6);
+    PyObject *result = NULL;
+    for (int k = 0; k < need; k++) {
+        if (args[2 + k] == Py_None) {
+            PyErr_SetString(PyExc_ValueError, "an output needed by this order is None");
+            goto done;
+        }
+        if (get_doubles(args[2 + k], &outs[k], width[k] * m, "output", 1) < 0)
+            goto done;
+        have[k] = 1;
+    }
+    {
+        const double *x = bx.buf;
+        double *o[6] = {NULL, NULL, NULL, NULL, NULL, NULL};
+        for (int k = 0; k < need; k++)
+            o[k] = outs[k].buf;
+        Interval iv;
+        iv.i = -1;
+        /* The GIL stays held: an append from another thread may move the arrays. */
+        for (Py_ssize_t j = 0; j < m; j++) {
+            double xj = x[j];
+            /* Sorted stamps stay in one interval for a while: test it before searching. */
+            int inside = iv.i >= 0 && (xj >= iv.t0 || iv.i == self->lo)
+                         && (xj < self->t[iv.i + 1] || iv.i == self->n - 2);
+            if (!inside) {
+                Py_ssize_t i = find_interval(self, xj);
+                if (i != iv.i)
+                    load_interval(self, i, &iv);
+            }
+            eval_at(&iv, xj, (int)order, o[0] + 3 * j, o[1] + 4 * j,
+                    o[2] ? o[2] + 3 * j : NULL, o[3] ? o[3] + 3 * j : NULL,
+                    o[4] ? o[4] + 3 * j : NULL, o[5] ? o[5] + 3 * j : NULL);
+        }
+    }
+    Py_INCREF(Py_None);
+    result = Py_None;
+done:
+    PyBuffer_Release(&bx);
+    for (int k = 0; k < 6; k++)
+        if (have[k])
+            PyBuffer_Release(&outs[k]);
+    return result;
+}
+
+/* trim(before_s): keep the bracket holding before_s and the append window's history. */
+static PyObject *State_trim(State *self, PyObject *arg)
+{
+    double before = PyFloat_AsDouble(arg);
+    if (before == -1.0 && PyErr_Occurred())
+        return NULL;
+    State *s = self;
+    Py_ssize_t a = s->lo, b = s->n;
+    while (a < b) {
+        Py_ssize_t m = (a + b) >> 1;
+        if (before < s->t[m])
+            b = m;
+        else
+            a = m + 1;
+    }
+    Py_ssize_t k = a - 1;
+    Py_ssize_t cap_k = s->n - 2 < s->n - s->w - 8 ? s->n - 2 : s->n - s->w - 8;
+    if (k > cap_k) k = cap_k;
+    if (k < s->lo) k = s->lo;
+    s->lo = k;
+    Py_ssize_t dead = s->lo - KEEP_BEFORE;
+    Py_ssize_t held = s->n - s->lo;
+    if (dead >= COMPACT_MIN / 4 && dead >= held / 4 && compact(s) < 0)
+        return NULL;
+    Py_RETURN_NONE;
+}
+
+/* read(which, start, out): copy rows start .. of 't', 'p', 'q', 'dp' or 'dr' into out. */
+static PyObject *State_read(State *self, PyObject *args)
+{
+    const char *which;
+    Py_ssize_t start;
+    PyObject *out;
+    if (!PyArg_ParseTuple(args, "snO", &which, &start, &out))
+        return NULL;
+    double *src;
+    int width;
+    Py_ssize_t rows;
+    if (!strcmp(which, "t")) { src = self->t; width = 1; rows = self->n; }
+    else if (!strcmp(which, "p")) { src = self->p; width = 3; rows = self->n; }
+    else if (!strcmp(which, "q")) { src = self->q; width = 4; rows = self->n; }
+    else if (!strcmp(which, "dp")) { src = self->dp; width = 3; rows = self->n + 1; }
+    else if (!strcmp(which, "dr")) { src = self->dr; width = 3; rows = self->n + 1; }
+    else {
+        PyErr_Format(PyExc_ValueError, "unknown array %s", which);
+        return NULL;
+    }
+    Py_buffer v;
+    if (get_doubles(out, &v, -1, "out", 1) < 0)
+        return NULL;
+    Py_ssize_t count = v.len / 8 / width;
+    if (start < 0 || start + count > rows || count * width * 8 != v.len) {
+        PyBuffer_Release(&v);
+        PyErr_Format(PyExc_ValueError, "rows %zd..%zd of %s are outside 0..%zd", start,
+                     start + count, which, rows);
+        return NULL;
+    }
+    memcpy(v.buf, src + width * start, v.len);
+    PyBuffer_Release(&v);
+    Py_RETURN_NONE;
+}
+
+/* write_dr(values): set every rotation difference (n + 1 rows), e.g. from Gauss-Newton. */
+static PyObject *State_write_dr(State *self, PyObject *arg)
+{
+    Py_buffer v;
+    if (get_doubles(arg, &v, 3 * (self->n + 1), "dr", 0) < 0)
+        return NULL;
+    memcpy(self->dr, v.buf, v.len);
+    PyBuffer_Release(&v);
+    reset_window(self);
+    Py_RETURN_NONE;
+}
+
+static PyObject *State_get_n(State *self, void *Py_UNUSED(c)) { return PyLong_FromSsize_t(self->n); }
+static PyObject *State_get_lo(State *self, void *Py_UNUSED(c)) { return PyLong_FromSsize_t(self->lo); }
+static PyObject *State_get_nbytes(State *self, void *Py_UNUSED(c))
+{
+    Py_ssize_t per = 8 * (1 + 3 + 4) * self->cap + 8 * 6 * (self->cap + 1);
+    Py_ssize_t fixed = 8 * (27 * self->rw + 3 * self->w + work_size(self->w))
+                       + sizeof(Py_ssize_t) * 3 * self->w + sizeof(State);
+    return PyLong_FromSsize_t(per + fixed);
+}
+
+static PyObject *State_first_time(State *self, void *Py_UNUSED(c))
+{
+    return PyFloat_FromDouble(self->t[self->lo]);
+}
+
+static PyMethodDef State_methods[] = {
+    {"build", (PyCFunction)State_build, METH_VARARGS,
+     "build([chord_steps]): solve every difference; result code."},
+    {"append", (PyCFunction)(void (*)(void))State_append, METH_FASTCALL,
+     "append(t_s, p_xyz, q_xyzw) -> result code."},
+    {"one", (PyCFunction)State_one, METH_O, "one(t_s) -> ((x, y, z), (qx, qy, qz, qw))."},
+    {"evaluate", (PyCFunction)(void (*)(void))State_evaluate, METH_FASTCALL,
+     "evaluate(x, order, p, q, v, w, a, alpha): fill the outputs."},
+    {"trim", (PyCFunction)State_trim, METH_O, "trim(before_s)."},
+    {"read", (PyCFunction)State_read, METH_VARARGS, "read(which, start, out)."},
+    {"write_dr", (PyCFunction)State_write_dr, METH_O, "write_dr(values)."},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyGetSetDef State_getset[] = {
+    {"n", (getter)State_get_n, NULL, "samples stored", NULL},
+    {"lo", (getter)State_get_lo, NULL, "first interval served", NULL},
+    {"nbytes", (getter)State_get_nbytes, NULL, "bytes allocated", NULL},
+    {"first_t", (getter)State_first_time, NULL, "stamp of the first served sample", NULL},
+    {NULL, NULL, NULL, NULL, NULL},
+};
+
+static PyTypeObject StateType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "pose_interp.core._ext._spline.State",
+    .tp_basicsize = sizeof(State),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "State(t_s, p_xyz, q_xyzw, window): one run of the spline method.",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)State_init,
+    .tp_dealloc = (destructor)State_dealloc,
+    .tp_methods = State_methods,
+    .tp_getset = State_getset,
+};
+
+static struct PyModuleDef spline_module = {
+    PyModuleDef_HEAD_INIT, "_spline",
+    "Compiled state and kernels of the spline method (see pose_interp/core/_ext/spline.c).",
+    -1, NULL,
+};
+
+PyMODINIT_FUNC PyInit__spline(void)
+{
+    if (PyType_Ready(&StateType) < 0)
+        return NULL;
+    PyObject *m = PyModule_Create(&spline_module);
+    if (!m)
+        return NULL;
+    Py_INCREF(&StateType);
+    if (PyModule_AddObject(m, "State", (PyObject *)&StateType) < 0) {
+        Py_DECREF(&StateType);
+        Py_DECREF(m);
+        return NULL;
+    }
+    PyModule_AddObject(m, "GN_STEP_TOL_RAD", PyFloat_FromDouble(GN_STEP_TOL_RAD));
+    PyModule_AddObject(m, "GN_CHORD_STOP", PyFloat_FromDouble(GN_CHORD_STOP));
+    PyModule_AddObject(m, "CHORD_REFRESH_RATIO", PyFloat_FromDouble(CHORD_REFRESH_RATIO));
+    PyModule_AddObject(m, "WINDOW_DIVERGED_RAD", PyFloat_FromDouble(WINDOW_DIVERGED_RAD));
+    PyModule_AddObject(m, "GN_MAX_ITERATIONS", PyLong_FromLong(GN_MAX_ITERATIONS));
+    PyModule_AddObject(m, "CHORD_MAX_RATIO", PyFloat_FromDouble(CHORD_MAX_RATIO));
+    PyModule_AddObject(m, "CHORD_MAX_STEPS", PyLong_FromLong(CHORD_MAX_STEPS));
+    PyModule_AddObject(m, "WINDOW_FD_STEP_RAD", PyFloat_FromDouble(WINDOW_FD_STEP_RAD));
+    PyModule_AddObject(m, "WINDOW_FRESH_ROWS", PyLong_FromLong(WINDOW_FRESH_ROWS));
+    PyModule_AddObject(m, "COMPACT_MIN", PyLong_FromLong(COMPACT_MIN));
+    PyModule_AddObject(m, "DONE_WINDOW", PyLong_FromLong(DONE_WINDOW));
+    PyModule_AddObject(m, "DONE_BATCH", PyLong_FromLong(DONE_BATCH));
+    PyModule_AddObject(m, "NEEDS_GN", PyLong_FromLong(NEEDS_GN));
+    PyModule_AddObject(m, "SINGULAR", PyLong_FromLong(SINGULAR));
+    return m;
+}
