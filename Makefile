@@ -14,7 +14,7 @@ IFACE_SRCS := $(wildcard interfaces/*/CMakeLists.txt interfaces/*/package.xml \
 	interfaces/*/srv/*.srv interfaces/*/msg/*.msg)
 IFACE_TOOLS := tools/setup.sh tools/build_interfaces.sh tools/cmake/strip_foreign_includes.cmake
 PROJECT_SRCS := setup.py setup.cfg package.xml resource/pose_interp \
-	$(wildcard config/*.yaml launch/*.py)
+	$(wildcard config/*.yaml launch/*.py) $(wildcard pose_interp/core/_ext/*.c)
 
 # The core tests (no rclpy) that also run under Ubuntu 24.04's numpy 1.26.4 / scipy 1.11.4.
 CORE_TESTS = $(wildcard test/test_so3.py test/test_spline*.py test/test_methods_*.py \
@@ -91,6 +91,7 @@ $(COMPAT_VENV)/.setup-ok: constraints-compat.txt tools/requirements-compat.in
 	@bash tools/setup.sh compat $(COMPAT_VENV)
 
 core-compat: $(COMPAT_VENV)/.setup-ok
+	@bash tools/setup.sh ext $(COMPAT_VENV)
 	@if [ -z "$(strip $(CORE_TESTS))" ]; then echo 'core-compat: no core test files yet'; exit 0; fi; \
 	echo "core-compat: $$($(COMPAT_VENV)/bin/python -c 'import numpy, scipy; print("numpy", numpy.__version__, "scipy", scipy.__version__)'): $(CORE_TESTS)"; \
 	PYTHONPATH=$(CURDIR) bash tools/pytest.sh $(COMPAT_VENV)/bin/python -p no:cacheprovider \

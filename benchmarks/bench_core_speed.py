@@ -1,39 +1,47 @@
 #!/usr/bin/env python3
 """
-Speed of the core ``spline`` method beside scipy, measured in the same run on the same machine.
+Speed of the core ``spline`` method beside scipy (and today's code), measured in the same run.
 
-Prints four comparisons (the issue's speed gates):
+Prints the issue's speed targets, each beside its anchor measured in the same run:
 
-1. batch evaluation of 200k stamps: ``PoseSpline.evaluate`` against scipy ``RotationSpline``
-   (and ``RotationSpline`` + ``CubicSpline``, the same work as ours) on EuRoC V1_02;
-2. one pose: ``PoseSpline.evaluate(int)`` against one scipy call of each;
-3. the node's cycle (append one sample, then one pose in the newest bracket) at 1e3 .. 2e4 held
-   samples, beside what scipy must do instead (rebuild both splines), and on the recording
-   decimated to 200, 20 and 10 Hz;
-4. building from 1e4 samples against building scipy's splines;
-5. every registered method on the recording decimated to 10 Hz: build, 200k-stamp batch, one
-   pose, and the node's cycle, beside scipy's build, batch and single call.
+1. the node's cycle (append one sample, then one pose at a scalar stamp in the newest bracket)
+   at 1e3 and 2e4 held samples, on smooth 100 Hz motion and on rough motion (random-walk
+   rotation of 0.05 rad per 0.1 s step, stamps jittered +-5 ms, position steps of 2 cm), with
+   the pose asked as a scalar and as a 1-element array; target median <= 50 us, flat, and the
+   array query <= 2x the scalar one;
+2. building from 1e4 samples against scipy ``RotationSpline`` + ``CubicSpline`` (target >= 3x);
+3. batch evaluation of 2e5 stamps against the same pair (target >= 5x), on EuRoC V1_02;
+4. one pose at a scalar stamp (target <= 3 us);
+5. every registered method on the recording decimated to 10 Hz.
 
-Timings are the best (batch, build) or the median (per call) of several repeats; the machine is
-shared, so compare the columns of one run rather than runs. Usage::
+With ``--before REF`` (a git ref, e.g. ``main``) sections 1 to 4 are also measured on that
+revision's code (extracted with ``git archive`` into a temporary folder and run in a child
+process), so that "before" and "after" come from the same run. Timings are the best (batch,
+build) or the median (per call) of several repeats; the machine may be shared, so compare the
+columns of one run rather than runs. Usage::
 
-    python3 benchmarks/bench_core_speed.py [--data ../shared/data] [--quick]
+    python3 benchmarks/bench_core_speed.py [--data ../shared/data] [--quick] [--before main]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 from pathlib import Path
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation, RotationSpline
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+# The tree whose pose_interp is measured (this one, or an extracted revision for --before).
+TREE = Path(os.environ.get('POSE_INTERP_BENCH_TREE', Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(TREE))
 
 from pose_interp.core import so3  # noqa: E402
 from pose_interp.core.methods import known_methods  # noqa: E402
@@ -75,26 +83,163 @@ def median_per_call(fn, calls: int) -> float:
 QUERY_BACK_NS = 3_000_000
 
 
-def appender(spline, t, p, q, start: int, query: bool = True):
+def appender(spline, t, p, q, start: int, query: str | None = 'scalar'):
     """
     A callable that appends the next sample (from index ``start`` on) to ``spline``.
 
-    With ``query`` it then asks for one pose in the newest bracket: the node's cycle.
+    With ``query`` ('scalar' or 'array') it then asks for one pose in the newest bracket, as a
+    scalar stamp or a 1-element array: the node's cycle.
     """
     cursor = [start]
 
     def step():
         i = cursor[0]
         spline.append(int(t[i]), p[i], q[i])
-        if query:
+        if query == 'scalar':
             spline.evaluate(int(t[i]) - QUERY_BACK_NS)
+        elif query == 'array':
+            spline.evaluate(np.array([int(t[i]) - QUERY_BACK_NS]))
         cursor[0] = i + 1
     return step
+
+
+def rough(n: int, seed: int = 0):
+    """Random-walk rotation 0.05 rad per 0.1 s step, stamps jittered +-5 ms, 2 cm steps."""
+    rng = np.random.default_rng(seed)
+    t = (1_700_000_000 * NS + np.arange(n) * (NS // 10)
+         + rng.integers(-5_000_000, 5_000_001, n)).astype(np.int64)
+    step = rng.normal(size=(n, 3))
+    step *= 0.05 / np.linalg.norm(step, axis=1, keepdims=True)
+    q = np.empty((n, 4))
+    q[0] = (0.0, 0.0, 0.0, 1.0)
+    for i in range(1, n):
+        q[i] = so3.compose(q[i - 1], so3.exp(step[i]))
+    p = np.cumsum(rng.normal(scale=0.02 / np.sqrt(3.0), size=(n, 3)), axis=0)
+    return t, p, q
 
 
 def scipy_splines(t_ns, p, q):
     ts = (t_ns - t_ns[0]) / NS
     return RotationSpline(ts, Rotation.from_quat(q)), CubicSpline(ts, p)
+
+
+def load(data: Path):
+    path = data / 'euroc_v102' / 'V102_groundtruth.csv'
+    if path.is_file():
+        trajectory = read_euroc(path)
+        t, p, q = trajectory.t_ns, trajectory.p_xyz, so3.make_continuous(trajectory.q_xyzw)
+        return t, p, q, f'EuRoC V1_02 ({t.shape[0]} samples)'
+    t, p, q = synthetic(16000, 200.0)
+    return t, p, q, f'synthetic ({t.shape[0]} samples; {path} not found)'
+
+
+HELD = (1_000, 20_000)
+
+
+def measure(data: Path, quick: bool) -> dict:
+    """Sections 1 to 4 on the tree in sys.path: our figures and scipy's, in one dict."""
+    reps = 2 if quick else 5
+    calls = 300 if quick else 2000
+    cycles = 200 if quick else 600
+    t, p, q, source = load(data)
+    out = {'source': source}
+    for case in ('smooth', 'rough'):
+        for held in HELD:
+            gen = synthetic if case == 'smooth' else rough
+            ts_, ps_, qs_ = gen(held + cycles + 1)
+            for query in ('scalar', 'array'):
+                s = PoseSpline(ts_[:held], ps_[:held], qs_[:held], method='spline')
+                out[f'cycle {case} {held} {query}'] = median_per_call(
+                    appender(s, ts_, ps_, qs_, held, query), cycles)
+            out[f'rebuild scipy {case} {held}'] = best(
+                lambda: scipy_splines(ts_[:held + 1], ps_[:held + 1], qs_[:held + 1]),
+                max(2, reps // 2))
+    n_build = 10_000
+    tb, pb, qb = t[:n_build], p[:n_build], q[:n_build]
+    out['build'] = best(lambda: PoseSpline(tb, pb, qb, method='spline', max_gap_s=1.0), reps)
+    out['build scipy'] = best(lambda: scipy_splines(tb, pb, qb), reps)
+    rng = np.random.default_rng(0)
+    stamps = np.sort(rng.integers(int(t[0]), int(t[-1]), 200_000)).astype(np.int64)
+    ours = PoseSpline(t, p, q, method='spline', max_gap_s=1.0)
+    rs, cs = scipy_splines(t, p, q)
+    xs = (stamps - t[0]) / NS
+    out['batch'] = best(lambda: ours.evaluate(stamps), reps)
+    out['batch scipy'] = best(lambda: (rs(xs), cs(xs)), reps)
+    one = int(stamps[1234])
+    x1 = float(xs[1234])
+    out['one'] = median_per_call(lambda: ours.evaluate(one), calls)
+    out['one scipy'] = median_per_call(lambda: (rs(x1), cs(x1)), calls // 4)
+    return out
+
+
+def measure_before(ref: str, data: Path, quick: bool) -> dict | None:
+    """``measure`` on revision ``ref`` of this repository, in a child process."""
+    repo = Path(__file__).resolve().parents[1]
+    with tempfile.TemporaryDirectory(prefix='bench-before-') as tmp:
+        archive = subprocess.run(['git', '-C', str(repo), 'archive', ref], capture_output=True)
+        if archive.returncode != 0:
+            print(f'(--before {ref}: git archive failed: {archive.stderr.decode().strip()})')
+            return None
+        subprocess.run(['tar', '-x', '-C', tmp], input=archive.stdout, check=True)
+        env = dict(os.environ, POSE_INTERP_BENCH_TREE=tmp)
+        cmd = [sys.executable, str(Path(__file__).resolve()), '--data', str(data), '--json']
+        if quick:
+            cmd.append('--quick')
+        run = subprocess.run(cmd, env=env, capture_output=True, text=True)
+        if run.returncode != 0:
+            print(f'(--before {ref}: the child failed: {run.stderr.strip()[-400:]})')
+            return None
+        return json.loads(run.stdout.strip().splitlines()[-1])
+
+
+def verdict(ok: bool) -> str:
+    return 'met' if ok else 'NOT MET'
+
+
+def report(now: dict, before: dict | None, ref: str) -> None:
+    def was(key, scale=1.0, fmt='{:10.1f}'):
+        if before is None or key not in before:
+            return ' ' * 10
+        return fmt.format(before[key] * scale)
+
+    label = f'before ({ref})' if before else ''
+    print(f"# pose_interp core speed, spline method vs scipy, same run; data: {now['source']}")
+    print('\n## 1. node cycle: append one sample, then one pose in the newest bracket '
+          '(median us)')
+    print(f'{"case":>7} {"held":>6} {"query":>7} {"ours":>9} {label:>14} {"scipy rebuild":>14}')
+    worst = 0.0
+    flat = True
+    array_ratio = 0.0
+    for case in ('smooth', 'rough'):
+        for held in HELD:
+            for query in ('scalar', 'array'):
+                key = f'cycle {case} {held} {query}'
+                rebuild = now[f'rebuild scipy {case} {held}'] * 1e6
+                print(f'{case:>7} {held:6d} {query:>7} {now[key]:9.1f} {was(key):>14} '
+                      f'{rebuild:12.0f} us')
+                if query == 'scalar':
+                    worst = max(worst, now[key])
+            array_ratio = max(array_ratio, *(
+                now[f'cycle {case} {h} array'] / now[f'cycle {case} {h} scalar'] for h in HELD))
+            lo, hi = (now[f'cycle {case} {h} scalar'] for h in HELD)
+            flat = flat and hi <= 1.5 * lo
+    print(f'target: median <= 50 us, flat (2e4 within 1.5x of 1e3): worst {worst:.1f} us, '
+          f'{"flat" if flat else "not flat"} -> {verdict(worst <= 50.0 and flat)}')
+    print(f'target: 1-element array <= 2x scalar: worst {array_ratio:.2f}x -> '
+          f'{verdict(array_ratio <= 2.0)}')
+    ratio = now['build scipy'] / now['build']
+    print('\n## 2. build from 10000 samples (best, ms)')
+    print(f'ours {now["build"] * 1e3:9.2f}   {label} {was("build", 1e3, "{:.2f}")}   scipy '
+          f'RotationSpline + CubicSpline {now["build scipy"] * 1e3:9.2f}   scipy/ours '
+          f'{ratio:.2f}x (target >= 3x) -> {verdict(ratio >= 3.0)}')
+    ratio = now['batch scipy'] / now['batch']
+    print('\n## 3. batch evaluation of 200000 stamps (best, ms)')
+    print(f'ours {now["batch"] * 1e3:9.2f}   {label} {was("batch", 1e3, "{:.2f}")}   scipy '
+          f'RotationSpline + CubicSpline {now["batch scipy"] * 1e3:9.2f}   scipy/ours '
+          f'{ratio:.2f}x (target >= 5x) -> {verdict(ratio >= 5.0)}')
+    print('\n## 4. one pose at a scalar stamp (median, us)')
+    print(f'ours {now["one"]:7.2f}   {label} {was("one", 1.0, "{:.2f}")}   scipy pair '
+          f'{now["one scipy"]:7.2f}   (target <= 3 us) -> {verdict(now["one"] <= 3.0)}')
 
 
 def main(argv=None) -> int:
@@ -103,88 +248,19 @@ def main(argv=None) -> int:
         'POSE_INTERP_DATA', Path(__file__).resolve().parents[2] / 'shared' / 'data'))
     parser.add_argument('--data', type=Path, default=default_data)
     parser.add_argument('--quick', action='store_true', help='fewer repeats')
+    parser.add_argument('--before', metavar='REF', default=None,
+                        help='also measure this git revision (e.g. main) in the same run')
+    parser.add_argument('--json', action='store_true', help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.json:
+        print(json.dumps(measure(args.data, args.quick)))
+        return 0
+    before = measure_before(args.before, args.data, args.quick) if args.before else None
+    now = measure(args.data, args.quick)
+    report(now, before, args.before or '')
+    t, p, q, _ = load(args.data)
     reps = 2 if args.quick else 5
     calls = 300 if args.quick else 2000
-
-    path = args.data / 'euroc_v102' / 'V102_groundtruth.csv'
-    if path.is_file():
-        trajectory = read_euroc(path)
-        t, p, q = trajectory.t_ns, trajectory.p_xyz, so3.make_continuous(trajectory.q_xyzw)
-        source = f'EuRoC V1_02 ({t.shape[0]} samples)'
-    else:
-        t, p, q = synthetic(16000, 200.0)
-        source = f'synthetic ({t.shape[0]} samples; {path} not found)'
-    print(f'# pose_interp core speed, spline method vs scipy, same run; data: {source}')
-
-    # 1. batch evaluation
-    rng = np.random.default_rng(0)
-    stamps = np.sort(rng.integers(int(t[0]), int(t[-1]), 200_000)).astype(np.int64)
-    ours = PoseSpline(t, p, q, method='spline', max_gap_s=1.0)
-    rs, cs = scipy_splines(t, p, q)
-    xs = (stamps - t[0]) / NS
-    t_ours = best(lambda: ours.evaluate(stamps), reps)
-    t_rot = best(lambda: rs(xs), reps)
-    t_both = best(lambda: (rs(xs), cs(xs)), reps)
-    print('\n## batch evaluation, 200k stamps (best of %d)' % reps)
-    print(f'ours (pose, statuses, NaN rows)     {t_ours * 1e3:8.1f} ms')
-    print(f'scipy RotationSpline                {t_rot * 1e3:8.1f} ms   ours is '
-          f'{t_rot / t_ours:4.2f}x faster (gate >= 2x)')
-    print(f'scipy RotationSpline + CubicSpline  {t_both * 1e3:8.1f} ms   ours is '
-          f'{t_both / t_ours:4.2f}x faster')
-
-    # 2. one pose
-    one = int(stamps[1234])
-    x1 = float(xs[1234])
-    u_ours = median_per_call(lambda: ours.evaluate(one), calls)
-    u_rot = median_per_call(lambda: rs(x1), calls // 4)
-    u_both = median_per_call(lambda: (rs(x1), cs(x1)), calls // 4)
-    print('\n## one pose (median per call)')
-    print(f'ours                                {u_ours:8.2f} us   (gate <= 10 us)')
-    print(f'scipy RotationSpline                {u_rot:8.2f} us   ours is '
-          f'{u_rot / u_ours:4.1f}x faster (gate >= 4x)')
-    print(f'scipy RotationSpline + CubicSpline  {u_both:8.2f} us   ours is '
-          f'{u_both / u_ours:4.1f}x faster')
-
-    # 3. node cycle
-    print('\n## node cycle: append one sample, then one pose in the newest bracket (median)')
-    print(f'{"held":>7} {"ours cycle us":>14} {"ours append us":>15} {"scipy rebuild ms":>17}')
-    cycles = 200 if args.quick else 600
-    for held in (1_000, 5_000, 10_000, 20_000):
-        ts_, ps_, qs_ = synthetic(held + cycles + 1)
-        s = PoseSpline(ts_[:held], ps_[:held], qs_[:held], method='spline')
-        cyc = median_per_call(appender(s, ts_, ps_, qs_, held), cycles)
-        s2 = PoseSpline(ts_[:held], ps_[:held], qs_[:held], method='spline')
-        app = median_per_call(appender(s2, ts_, ps_, qs_, held, query=False), cycles)
-        rebuild = best(lambda: scipy_splines(ts_[:held + 1], ps_[:held + 1], qs_[:held + 1]),
-                       max(2, reps // 2))
-        print(f'{held:7d} {cyc:14.1f} {app:15.1f} {rebuild * 1e3:17.1f}')
-    print('(gate: ours <= 250 us and flat in the held count)')
-    # The same cycle on the recording at lower rates: slower motion per interval converges in
-    # fewer chord steps, so the synthetic 100 Hz rows above are not the worst case.
-    if path.is_file():
-        print(f'{"recording":>18} {"cycles":>7} {"ours cycle us":>14}')
-        for step, label in ((1, '200 Hz'), (10, '20 Hz'), (20, '10 Hz')):
-            tr, pr, qr = t[::step], p[::step], q[::step]
-            held = 200
-            count = min(tr.shape[0] - held, cycles)
-            s = PoseSpline(tr[:held], pr[:held], qr[:held], method='spline')
-            cycle_us = median_per_call(appender(s, tr, pr, qr, held), count)
-            print(f'{"EuRoC V1_02 " + label:>18} {count:7d} {cycle_us:14.1f}')
-
-    # 4. build
-    n_build = 10_000
-    tb, pb, qb = t[:n_build], p[:n_build], q[:n_build]
-    t_build = best(lambda: PoseSpline(tb, pb, qb, method='spline', max_gap_s=1.0), reps)
-    ts_b = (tb - tb[0]) / NS
-    t_srot = best(lambda: RotationSpline(ts_b, Rotation.from_quat(qb)), reps)
-    t_scub = best(lambda: CubicSpline(ts_b, pb), reps)
-    print(f'\n## build from {n_build} samples (best of {reps})')
-    print(f'ours (rotation + translation)       {t_build * 1e3:8.1f} ms')
-    print(f'scipy RotationSpline                {t_srot * 1e3:8.1f} ms   ratio scipy/ours '
-          f'{t_srot / t_build:4.2f} (gate >= 1)')
-    print(f'scipy CubicSpline                   {t_scub * 1e3:8.1f} ms')
-
     methods_table(t, p, q, reps, calls)
     return 0
 

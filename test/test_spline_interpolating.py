@@ -8,11 +8,8 @@ from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation, RotationSpline
 
 from pose_interp.core import so3
-from pose_interp.core.methods.interpolating import (
-    InterpolatingSplineSegment,
-    _basis_one,
-    cumulative_basis,
-)
+from pose_interp.core.methods.interpolating import InterpolatingSplineSegment
+from pose_interp.core.methods.interpolating_reference import basis_one, cumulative_basis
 from pose_interp.core.methods.linear import LinearSegment
 from pose_interp.core.spline import PoseSpline
 
@@ -47,7 +44,7 @@ def test_closed_form_basis_of_one_interval_matches_the_recursion(rng, n):
     ref = cumulative_basis(t, 0, n - 1)
     for i in range(n - 1):
         kn = [float(t[min(max(j, 0), n - 1)]) for j in range(i - 2, i + 4)]
-        np.testing.assert_allclose(np.array(_basis_one(kn)), ref[i], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.array(basis_one(kn)), ref[i], rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize('n', [2, 3, 4, 5, 9, 60])
@@ -195,27 +192,16 @@ def test_scalar_path_after_appends_matches_array_path(rng):
             assert so3.angle_between(np.array(q1), q2[0]) < 1e-12
 
 
-def test_batch_chord_steps_reach_the_gauss_newton_solution(rng, monkeypatch):
-    from pose_interp.core.methods import interpolating
+def test_batch_chord_steps_reach_the_gauss_newton_solution(rng):
     t, p, q = _run(rng, 300, rot_scale=0.05)
-    calls = []
-    chord = InterpolatingSplineSegment._chord
-
-    def counted(self, *args):
-        calls.append(chord(self, *args))
-        return calls[-1]
-
-    monkeypatch.setattr(InterpolatingSplineSegment, '_chord', counted)
     fast = InterpolatingSplineSegment(t, p, q)
-    assert calls == [True]  # small rotations per interval: the chord converged
-    monkeypatch.setattr(interpolating, 'CHORD_MAX_STEPS', 0)
-    exact = InterpolatingSplineSegment(t, p, q)
-    assert calls == [True, False]
+    # No chord step allowed: the build hands the rotation to the reference's Newton solve.
+    exact = InterpolatingSplineSegment(t, p, q, _chord_steps=0)
     x = np.linspace(t[0], t[-1], 3000)
     assert np.max(so3.angle_between(fast.evaluate(x)[1], exact.evaluate(x)[1])) < 1e-10
 
 
-def test_append_window_that_diverges_falls_back_to_the_batch_solve(monkeypatch):
+def test_append_window_that_diverges_falls_back_to_the_batch_solve():
     # Random-walk rotations of up to 1.3 rad between samples throw the window iteration out of
     # its basin at one append (measured); the append then re-solves the run like a batch.
     gen = np.random.default_rng(3)
@@ -223,18 +209,10 @@ def test_append_window_that_diverges_falls_back_to_the_batch_solve(monkeypatch):
     t = np.cumsum(gen.uniform(0.05, 0.15, n))
     p = np.cumsum(gen.normal(scale=0.1, size=(n, 3)), axis=0)
     q = so3.make_continuous(so3.exp(np.cumsum(gen.normal(scale=0.4, size=(n, 3)), axis=0)))
-    fallbacks = []
-    everything = InterpolatingSplineSegment._solve_everything
-
-    def counted(self, m):
-        fallbacks.append(m)
-        return everything(self, m)
-
     seg = InterpolatingSplineSegment(t[:30], p[:30], q[:30])
-    monkeypatch.setattr(InterpolatingSplineSegment, '_solve_everything', counted)
     for i in range(30, n):
         seg.append(t[i], p[i], q[i])
-    assert fallbacks  # the case this test is about happened
+    assert seg.batch_resolves  # the case this test is about happened
     batch = InterpolatingSplineSegment(t, p, q)
     x = np.linspace(t[0], t[-1], 5000)
     pa, qa = seg.evaluate(x)

@@ -11,6 +11,8 @@
 #   project      pip install -e . (console scripts pose_interp_node and pose-interp)
 #   check        import rclpy and the interfaces with no variables set, then stamp VENV/.setup-ok
 #   compat       create and fill the core-compat venv (numpy 1.26.4, scipy 1.11.4)
+#   ext          build the compiled kernels (pose_interp/core/_ext) in place with VENV's Python
+#                when their sources are newer than the build (core-compat imports the work tree)
 #
 # Every step logs to VENV/logs/; a failing step prints one line naming it and the log's tail.
 set -euo pipefail
@@ -172,7 +174,28 @@ case $step in
             -c "$root/constraints-compat.txt" -r "$root/tools/requirements-compat.in"
         touch "$venv/.setup-ok"
         ;;
+    ext)
+        # setup.py builds the C kernels; `pip install -e` (the project step) does the same for
+        # .venv. Rebuilt only when a source is newer than the module it makes.
+        stale=no
+        for src in "$root"/pose_interp/core/_ext/*.c "$root/setup.py"; do
+            found=no
+            for so in "$root"/pose_interp/core/_ext/_*.so; do
+                [ -e "$so" ] || continue
+                found=yes
+                [ "$src" -nt "$so" ] && stale=yes
+            done
+            [ $found = no ] && stale=yes
+        done
+        if [ $stale = yes ]; then
+            mkdir -p "$venv/logs"
+            say "building the compiled kernels in place (log: ${venv#"$root"/}/logs/build-ext.log)"
+            (cd "$root" && "$venv/bin/python" setup.py build_ext --inplace \
+                --build-temp "$root/build/ext-temp") > "$venv/logs/build-ext.log" 2>&1 \
+                || die 'building pose_interp/core/_ext failed (a C compiler and the Python headers are needed)' "$venv/logs/build-ext.log"
+        fi
+        ;;
     *)
-        die "unknown step '$step' (python, venv, deps, interfaces, project, check, compat)"
+        die "unknown step '$step' (python, venv, deps, interfaces, project, check, compat, ext)"
         ;;
 esac

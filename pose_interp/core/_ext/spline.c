@@ -22,6 +22,8 @@
 #define GN_STEP_TOL_RAD 1e-12
 #define GN_CHORD_STOP 1e-14
 #define CHORD_REFRESH_RATIO 0.1
+/* Below this step (rad) a slow chord step is rounding noise, not a stale Jacobian. */
+#define CHORD_REFRESH_MIN_RAD 1e-9
 #define WINDOW_DIVERGED_RAD (2.0 * 3.14159265358979323846)
 #define GN_MAX_ITERATIONS 30
 #define CHORD_MAX_RATIO 0.2
@@ -674,7 +676,7 @@ static int solve_window(State *s, Py_ssize_t first, const double *end)
             s->has_lastc = 1;
             return 0;
         }
-        if (!fresh && size > CHORD_REFRESH_RATIO * last)
+        if (!fresh && size > CHORD_REFRESH_RATIO * last && size > CHORD_REFRESH_MIN_RAD)
             have_lu = 0;
         last = size;
     }
@@ -1248,6 +1250,7 @@ PyMODINIT_FUNC PyInit__spline(void)
     PyModule_AddObject(m, "GN_STEP_TOL_RAD", PyFloat_FromDouble(GN_STEP_TOL_RAD));
     PyModule_AddObject(m, "GN_CHORD_STOP", PyFloat_FromDouble(GN_CHORD_STOP));
     PyModule_AddObject(m, "CHORD_REFRESH_RATIO", PyFloat_FromDouble(CHORD_REFRESH_RATIO));
+    PyModule_AddObject(m, "CHORD_REFRESH_MIN_RAD", PyFloat_FromDouble(CHORD_REFRESH_MIN_RAD));
     PyModule_AddObject(m, "WINDOW_DIVERGED_RAD", PyFloat_FromDouble(WINDOW_DIVERGED_RAD));
     PyModule_AddObject(m, "GN_MAX_ITERATIONS", PyLong_FromLong(GN_MAX_ITERATIONS));
     PyModule_AddObject(m, "CHORD_MAX_RATIO", PyFloat_FromDouble(CHORD_MAX_RATIO));

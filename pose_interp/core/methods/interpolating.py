@@ -83,7 +83,6 @@ import numpy as np
 
 from pose_interp.core._ext import _spline
 from pose_interp.core.errors import ConfigError, ConvergenceError, NotEnoughDataError
-from pose_interp.core.methods import interpolating_reference as reference
 from pose_interp.core.methods.base import Segment
 
 #: Differences re-solved per append (the rest stay fixed); 20 matched batch builds to 5e-12.
@@ -114,8 +113,6 @@ COMPACT_MIN = _spline.COMPACT_MIN
 # Result codes of ``State.build`` and ``State.append``.
 _DONE_WINDOW, _DONE_BATCH, _NEEDS_GN, _SINGULAR = (
     _spline.DONE_WINDOW, _spline.DONE_BATCH, _spline.NEEDS_GN, _spline.SINGULAR)
-
-cumulative_basis = reference.cumulative_basis
 
 
 class InterpolatingSplineSegment(Segment):
@@ -167,6 +164,8 @@ class InterpolatingSplineSegment(Segment):
                 f'spline linear system is singular (samples {state.n})')
         if code != _NEEDS_GN:
             return
+        # The reference (and scipy.sparse) is imported only here: node start-up does not pay it.
+        from pose_interp.core.methods.interpolating_reference import solve_rotation
         n = state.n
         t = np.empty(n)
         q = np.empty((n, 4))
@@ -174,7 +173,7 @@ class InterpolatingSplineSegment(Segment):
         state.read('t', 0, t)
         state.read('q', 0, q)
         state.read('dr', 0, dr)
-        state.write_dr(reference.solve_rotation(t, q, dr))
+        state.write_dr(solve_rotation(t, q, dr))
 
     # ------------------------------------------------------------------ Segment API
 
