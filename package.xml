@@ -13,6 +13,12 @@
 
   <depend>pose_interp_interfaces</depend>
 
+  <!-- setup.py compiles the spline method's C kernels (pose_interp/core/_ext/spline.c, the C API
+       of Python only, no numpy headers): the Python headers and setuptools are needed to build,
+       and a C compiler (gcc, which a ROS build machine has from build-essential). -->
+  <buildtool_depend>python3-setuptools</buildtool_depend>
+  <build_depend>python3-dev</build_depend>
+
   <exec_depend>rclpy</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>

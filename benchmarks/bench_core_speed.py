@@ -12,7 +12,10 @@ Prints the issue's speed targets, each beside its anchor measured in the same ru
 2. building from 1e4 samples against scipy ``RotationSpline`` + ``CubicSpline`` (target >= 3x);
 3. batch evaluation of 2e5 stamps against the same pair (target >= 5x), on EuRoC V1_02;
 4. one pose at a scalar stamp (target <= 3 us);
-5. every registered method on the recording decimated to 10 Hz.
+5. memory over a long feed: one source at 200 Hz through a 30 s window (the node's default),
+   appended and trimmed as the node does: the spline segment's bytes per held sample, beside
+   the 64 bytes of a sample (stamp, position, quaternion) and the process's RSS growth;
+6. every registered method on the recording decimated to 10 Hz.
 
 With ``--before REF`` (a git ref, e.g. ``main``) sections 1 to 4 are also measured on that
 revision's code (extracted with ``git archive`` into a temporary folder and run in a child
@@ -169,6 +172,7 @@ def measure(data: Path, quick: bool) -> dict:
     x1 = float(xs[1234])
     out['one'] = median_per_call(lambda: ours.evaluate(one), calls)
     out['one scipy'] = median_per_call(lambda: (rs(x1), cs(x1)), calls // 4)
+    out.update(measure_memory(120.0 if quick else 600.0))
     return out
 
 
@@ -192,6 +196,46 @@ def measure_before(ref: str, data: Path, quick: bool) -> dict | None:
         return json.loads(run.stdout.strip().splitlines()[-1])
 
 
+def segment_bytes(seg) -> int:
+    """Bytes a segment holds: its own count, else the numpy arrays and lists it keeps."""
+    if hasattr(seg, 'nbytes'):
+        return int(seg.nbytes)
+    total = 0
+    for value in vars(seg).values():
+        if isinstance(value, np.ndarray):
+            total += value.nbytes
+        elif isinstance(value, list):
+            total += 8 * len(value) + sum(24 for v in value if isinstance(v, float))
+    return total
+
+
+def rss_bytes() -> int:
+    with open('/proc/self/statm') as f:
+        return int(f.read().split()[1]) * os.sysconf('SC_PAGE_SIZE')
+
+
+def measure_memory(feed_s: float) -> dict:
+    """A PoseSpline fed at 200 Hz through a 30 s window, trimmed every 0.5 s."""
+    rate, window_s = 200, 30.0
+    n = int(rate * feed_s)
+    s = np.arange(n) / rate
+    t_ns = 1_700_000_000 * NS + (s * NS).astype(np.int64)
+    p = np.stack([np.sin(0.3 * s), np.cos(0.2 * s), 0.1 * np.sin(0.7 * s)], axis=1)
+    q = so3.make_continuous(so3.exp(np.stack([0.4 * np.sin(0.5 * s), 0.3 * np.cos(0.4 * s),
+                                              0.8 * s], axis=1)))
+    spline = PoseSpline(t_ns[:100], p[:100], q[:100], method='spline')
+    rss0 = rss_bytes()
+    samples = []
+    for i in range(100, n):
+        spline.append(int(t_ns[i]), p[i], q[i])
+        if i % (rate // 2) == 0:
+            spline.trim(int(t_ns[i] - window_s * NS))
+        if i % (rate * 30) == 0:
+            seg = spline._runs[0].seg
+            samples.append((i / rate, segment_bytes(seg), spline.n_samples, rss_bytes() - rss0))
+    return {'memory': samples}
+
+
 def verdict(ok: bool) -> str:
     return 'met' if ok else 'NOT MET'
 
@@ -204,6 +248,8 @@ def report(now: dict, before: dict | None, ref: str) -> None:
 
     label = f'before ({ref})' if before else ''
     print(f"# pose_interp core speed, spline method vs scipy, same run; data: {now['source']}")
+    print('# load average at the end (1, 5, 15 min): %.2f %.2f %.2f on %d CPUs'
+          % (*os.getloadavg(), os.cpu_count()))
     print('\n## 1. node cycle: append one sample, then one pose in the newest bracket '
           '(median us)')
     print(f'{"case":>7} {"held":>6} {"query":>7} {"ours":>9} {label:>14} {"scipy rebuild":>14}')
@@ -240,6 +286,15 @@ def report(now: dict, before: dict | None, ref: str) -> None:
     print('\n## 4. one pose at a scalar stamp (median, us)')
     print(f'ours {now["one"]:7.2f}   {label} {was("one", 1.0, "{:.2f}")}   scipy pair '
           f'{now["one scipy"]:7.2f}   (target <= 3 us) -> {verdict(now["one"] <= 3.0)}')
+    print('\n## 5. memory: one source at 200 Hz, 30 s window, appended and trimmed')
+    print(f'{"fed s":>6} {"held":>6} {"segment B/sample":>17} {label + " B/sample":>22} '
+          f'{"x 64 B sample":>14} {"RSS growth MiB":>15}')
+    old = {row[0]: row for row in before['memory']} if before and 'memory' in before else {}
+    for fed, nbytes, held, rss in now['memory']:
+        prev = old.get(fed)
+        prev_txt = f'{prev[1] / prev[2]:22.0f}' if prev else ' ' * 22
+        print(f'{fed:6.0f} {held:6d} {nbytes / held:17.0f} {prev_txt} {nbytes / held / 64:14.2f} '
+              f'{rss / 2 ** 20:15.1f}')
 
 
 def main(argv=None) -> int:
