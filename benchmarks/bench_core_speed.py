@@ -231,7 +231,7 @@ def measure_memory(feed_s: float) -> dict:
         if i % (rate // 2) == 0:
             spline.trim(int(t_ns[i] - window_s * NS))
         if i % (rate * 30) == 0:
-            seg = spline._runs[0].seg
+            seg = next(r.seg for r in spline._runs if r.seg is not None)
             samples.append((i / rate, segment_bytes(seg), spline.n_samples, rss_bytes() - rss0))
     return {'memory': samples}
 

@@ -10,7 +10,6 @@ import pytest
 from pose_interp.core import so3
 from pose_interp.core.methods.interpolating import APPEND_WINDOW, InterpolatingSplineSegment
 from pose_interp.core.methods.interpolating_reference import ReferenceSpline
-from pose_interp.core.spline import PoseSpline
 
 #: Poses (m, rad) of the compiled path against the reference.
 POSE_TOL = 1e-12
@@ -132,28 +131,27 @@ def test_one_element_array_equals_scalar_path(rng):
 
 
 def test_memory_follows_the_samples_held_over_a_long_feed():
-    # 200 Hz for 10 minutes through a 30 s window (the node's default), trimmed as the node
-    # does: the compiled state stays near 1.25 x the bytes its samples need (14 doubles each).
+    # 200 Hz for 10 minutes through a 30 s window (the node's default), trimmed every 0.5 s as
+    # a source is: the compiled state stays near 1.25 x the bytes its samples need (14 doubles
+    # each) plus its fixed window scratch, and stops growing once the window is full.
     rate, window_s = 200, 30.0
     n_total = rate * 600
     s = np.arange(n_total) / rate
-    t_ns = 1_700_000_000_000_000_000 + (s * 1e9).astype(np.int64)
     p = np.stack([np.sin(0.3 * s), np.cos(0.2 * s), 0.1 * s], axis=1)
     q = so3.make_continuous(so3.exp(np.stack([0.4 * np.sin(0.5 * s), 0.3 * np.cos(0.4 * s),
                                               0.8 * s], axis=1)))
-    spline = PoseSpline(t_ns[:100], p[:100], q[:100])
+    seg = InterpolatingSplineSegment(s[:100], p[:100], q[:100])
+    fixed = seg.nbytes - 14 * 8 * (100 + 100 // 4 + 64)
     seen = []
     for i in range(100, n_total):
-        spline.append(int(t_ns[i]), p[i], q[i])
-        if i % 500 == 0:
-            spline.trim(int(t_ns[i] - window_s * 1e9))
-            seg = spline._runs[0].seg
-            seen.append((seg.nbytes, spline.n_samples))
+        seg.append(float(s[i]), p[i], q[i])
+        if i % (rate // 2) == 0:
+            seg.trim(float(s[i]) - window_s)
+            seen.append((seg.nbytes, seg.t_s.shape[0]))
     held = rate * window_s
-    per_sample = 14 * 8
-    fixed = seen[0][0] - 1.25 * per_sample * seen[0][1]
     late = seen[len(seen) // 2:]
+    assert all(abs(n - held) <= APPEND_WINDOW + rate for _, n in late)
     worst = max(nbytes for nbytes, _ in late)
-    assert worst < 1.5 * per_sample * held + max(fixed, 0) + 65536
-    # Flat: the second half of the feed never allocates more than the first half did.
-    assert worst <= max(nbytes for nbytes, _ in seen[:len(seen) // 2]) * 1.01
+    assert worst - fixed < 1.5 * 14 * 8 * held
+    # Flat: the second half of the feed never holds more than the first half did.
+    assert worst <= max(nbytes for nbytes, _ in seen[:len(seen) // 2])

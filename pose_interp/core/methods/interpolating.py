@@ -198,7 +198,10 @@ class InterpolatingSplineSegment(Segment):
         return outs
 
     def evaluate(self, t_s):
-        p, q = self._eval(t_s, 0)
+        x = np.ascontiguousarray(t_s, dtype=np.float64)
+        p = np.empty((x.shape[0], 3))
+        q = np.empty((x.shape[0], 4))
+        self._state.evaluate(x, 0, p, q, None, None, None, None)
         return p, q
 
     def velocity(self, t_s):
