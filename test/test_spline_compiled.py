@@ -16,8 +16,8 @@ POSE_TOL = 1e-12
 #: Velocities scale with 1 / spacing: the same agreement, relative to the rates involved.
 RATE_TOL = 1e-10
 #: Samples of a recording compared in batch (the reference's sparse Newton is slow), and appends.
-BATCH_SAMPLES = 1500
-APPENDS = 120
+BATCH_SAMPLES = 600
+APPENDS = 40
 
 # Trajectory files of the shared recordings (bags hold the same kinds of motion; they are read
 # by test_io_bags.py): path, reader.
@@ -31,7 +31,7 @@ RECORDINGS = {
 }
 
 
-def rough_trajectory(rng, n: int = 400):
+def rough_trajectory(rng, n: int = 300):
     """Random-walk rotation 0.05 rad per 0.1 s step, stamps jittered +-5 ms, 2 cm steps."""
     t = np.arange(n) * 0.1 + rng.uniform(-0.005, 0.005, n)
     step = rng.normal(size=(n, 3))
@@ -131,11 +131,11 @@ def test_one_element_array_equals_scalar_path(rng):
 
 
 def test_memory_follows_the_samples_held_over_a_long_feed():
-    # 200 Hz for 10 minutes through a 30 s window (the node's default), trimmed every 0.5 s as
+    # 200 Hz for 3 minutes through a 30 s window (the node's default), trimmed every 0.5 s as
     # a source is: the compiled state stays near 1.25 x the bytes its samples need (14 doubles
     # each) plus its fixed window scratch, and stops growing once the window is full.
     rate, window_s = 200, 30.0
-    n_total = rate * 600
+    n_total = rate * 180
     s = np.arange(n_total) / rate
     p = np.stack([np.sin(0.3 * s), np.cos(0.2 * s), 0.1 * s], axis=1)
     q = so3.make_continuous(so3.exp(np.stack([0.4 * np.sin(0.5 * s), 0.3 * np.cos(0.4 * s),

@@ -240,15 +240,18 @@ def solve_rotation(t: np.ndarray, q_xyzw: np.ndarray, dr0: np.ndarray) -> np.nda
 
     def jacobian(dr):
         diff, _ = _colour_jacobian(residual, dr, 0)
-        rows, cc, vals = [], [], []
-        for r in range(cols.shape[0]):
-            for c in sorted(set(cols[r].tolist())):
-                colour = c % 4
-                for comp in range(3):
-                    rows += [3 * r, 3 * r + 1, 3 * r + 2]
-                    cc += [3 * c + comp] * 3
-                    vals += diff[3 * colour + comp, r].tolist()
-        mat = csc_matrix((vals, (rows, cc)), shape=(3 * cols.shape[0], 3 * n_cols))
+        # Block (row r, column c, component b) is diff[3 * (c % 4) + b, r]; relative rows
+        # repeat their last column in slot 3 with a zero coefficient, which is skipped.
+        r, slot = np.nonzero((coef != 0.0) | (np.arange(4) < 3))
+        c = cols[r, slot]
+        keep = (slot < 3) | (c != cols[r, 2])
+        r, c = r[keep], c[keep]
+        rows = 3 * r[:, None, None] + np.arange(3)[None, :, None]          # (K, 3 a, 1)
+        cc = 3 * c[:, None, None] + np.arange(3)[None, None, :]            # (K, 1, 3 b)
+        vals = diff[3 * (c % 4)[:, None] + np.arange(3)[None, :], r[:, None]]  # (K, 3 b, 3 a)
+        rows, cc = np.broadcast_arrays(rows, cc)
+        mat = csc_matrix((np.swapaxes(vals, 1, 2).ravel(), (rows.ravel(), cc.ravel())),
+                         shape=(3 * cols.shape[0], 3 * n_cols))
         return splu(mat).solve
 
     return _newton(residual, jacobian, np.asarray(dr0, dtype=np.float64),
