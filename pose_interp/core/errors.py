@@ -42,3 +42,23 @@ class ShapeError(PoseInterpError, ValueError):
 
 class ConvergenceError(PoseInterpError):
     """An iterative solver did not converge within its iteration budget."""
+
+
+class FrameError(PoseInterpError, ValueError):
+    """A frame tree cannot hold an edge, or cannot answer a lookup between two frames."""
+
+
+class UnknownFrameError(FrameError):
+    """A frame named in a lookup is in no edge of the tree."""
+
+
+class DisconnectedFramesError(FrameError):
+    """Two frames are in different trees: no chain of edges joins them."""
+
+
+class FrameParentConflictError(FrameError):
+    """An edge would give a frame a second parent (tf2 keeps one parent per frame)."""
+
+
+class FrameCycleError(FrameError):
+    """An edge would close a cycle (a frame would be its own ancestor)."""
