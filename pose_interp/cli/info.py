@@ -18,7 +18,8 @@ examples:
   pose-interp info V102_groundtruth.csv
 
 Times are the bag's log (receive) times; a gap is a step longer than 5x the topic's median step.
-TF topics also list their transforms (parent -> child, count).
+TF topics also list their transforms (parent -> child, count), and the TF tree follows: each
+frame under its parent, static or dynamic, with the rate of its header stamps.
 """
 
 
@@ -39,11 +40,12 @@ def _fmt(value, spec: str, none: str = '-') -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run the command; returns the exit status."""
-    from pose_interp.io import bags
+    from pose_interp.io import bags, tf_tree
 
     if not bags.is_bag_path(args.input):
         return _file_info(args)
     start, end, topics = bags.bag_summary(args.input)
+    tree = _tf_tree(args.input, topics)
     if args.json:
         print(json.dumps({
             'path': str(args.input), 'start_ns': start, 'end_ns': end,
@@ -53,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
                 'last_ns': t.last_ns, 'rate_hz': None if t.rate_hz is None else float(t.rate_hz),
                 'median_dt_s': t.median_dt_s, 'gaps': t.gaps, 'max_gap_s': t.max_gap_s,
                 'transforms': [{'parent': a, 'child': b, 'count': n} for a, b, n in t.edges],
-            } for t in topics]}, indent=2))
+            } for t in topics],
+            **({} if tree is None else {'tf_tree': tf_tree.tree_records(tree)})}, indent=2))
         return common.EXIT_OK
     print(f'bag:      {args.input}')
     print(f'duration: {(end - start) / NS_PER_S:.3f} s  ({start} .. {end} ns)')
@@ -68,7 +71,19 @@ def run(args: argparse.Namespace) -> int:
               f'{_fmt(t.max_gap_s, "8.3f"):>8}')
         for parent, child, n in t.edges:
             print(f'    {parent} -> {child}  ({n})')
+    if tree is not None:
+        print('\n'.join(tf_tree.tree_lines(tree)))
     return common.EXIT_OK
+
+
+def _tf_tree(path, topics):
+    """The bag's TF tree (frames, parents, static or dynamic, rates), or None without TF."""
+    from pose_interp.io import tf_tree
+
+    if not tf_tree.has_tf(topics):
+        return None
+    with common.warnings_reported():
+        return tf_tree.read_tf_tree(path)
 
 
 def _file_info(args: argparse.Namespace) -> int:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pose_interp.cli import common
+from pose_interp.cli import common, tf_chain
 from pose_interp.io.errors import InputFileError, OutputExistsError
 
 HELP = 'poses at given stamps (--at FILE, --rate HZ or --stamps-topic T)'
@@ -18,6 +18,11 @@ examples:
   pose-interp interpolate run.bag --topic groundtruth --stamps-topic /camera/image_raw -o gt.mcap
   pose-interp interpolate tf.bag --parent odom --child base_footprint --rate 50 -o out_bag/ \\
       --output-format bag --method linear --max-gap 0.5
+  pose-interp interpolate nav2.mcap --parent map --child base_footprint --rate 20 -o chain.txt \\
+      --tf-edge-method 'map->odom:linear'
+
+--parent A --child B on a bag follow the TF tree from A to B (/tf and /tf_static), through
+their common ancestor, as tf2's lookupTransform(A, B): the output is the pose of B in A.
 
 --at FILE: one stamp a line; a token with a decimal point or an exponent is seconds, a bare
 integer is nanoseconds (1305031102.160407 and 1305031102160407000 are the same stamp).
@@ -56,6 +61,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                              '(``<seconds> <code> <NAME>`` a line), served or not')
     parser.add_argument('--force', action='store_true', help='overwrite existing outputs')
     common.add_spline_arguments(parser)
+    tf_chain.add_arguments(parser)
     parser.set_defaults(run=run)
     return parser
 
@@ -162,11 +168,19 @@ def run(args: argparse.Namespace) -> int:
         if source.type == 'TF':
             args.parent = args.parent or source.parent_frame
             args.child = args.child or source.child_frame
-    traj = common.load_poses(args)
+    # --parent/--child over a bag's TF follow the tree (tf_chain); the rest reads one source.
+    chain = tf_chain.load(args, source) if tf_chain.applies(args) else None
+    traj = chain if chain is not None else common.load_poses(args)
     t_query = query_stamps(args, traj)
     progress = common.Progress(t_query.shape[0], 'interpolate')
-    p, q, status = evaluate(traj, source, t_query, progress)
+    if chain is not None:
+        p, q, status = chain.evaluate(t_query, CHUNK_STAMPS, progress)
+    else:
+        p, q, status = evaluate(traj, source, t_query, progress)
     progress.close()
+    if chain is not None and chain.limits_text():
+        common.say(f'{chain.frame_id} -> {chain.child_frame_id}: stamps not OK by the edge '
+                   f'that limited them: {chain.limits_text()}')
     served = (status == OK) | (status == EXTRAPOLATED)
     if fmt == 'bag':
         bags.write_pose_bag(out, t_query[served], p[served], q[served], topic=args.output_topic,
