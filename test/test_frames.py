@@ -376,3 +376,23 @@ def test_twist_nan_where_no_pose(smooth_tree):
     got = g.lookup('map', 'camera', [T0_NS - S, T0_NS + 2 * S], with_twist=True)
     assert got.status[0] == OUT_OF_RANGE
     assert np.all(np.isnan(got.v_xyz[0])) and np.all(np.isfinite(got.v_xyz[1]))
+
+
+@pytest.mark.parametrize('extrapolation', ['none', 'hold', 'linear'])
+def test_few_stamp_path_equals_the_array_path(rng, extrapolation):
+    """Up to SCALAR_LOOKUP_MAX_STAMPS stamps take the plain-float path; the answers agree."""
+    from pose_interp.core.frames import SCALAR_LOOKUP_MAX_STAMPS
+
+    g = _two_edge_graph(rng, extrapolation=extrapolation)
+    t = T0_NS + np.array([7 * S + 123, 2 * S, 12 * S, 20 * S, 10 * S + S // 4, 4 * S + S // 3])
+    assert t.shape[0] <= SCALAR_LOOKUP_MAX_STAMPS
+    for target, source in (('a', 'c'), ('c', 'a'), ('b', 'a')):
+        few = g.lookup(target, source, t)
+        many = g.lookup(target, source, np.tile(t, 3))
+        assert len(many) > SCALAR_LOOKUP_MAX_STAMPS
+        n = t.shape[0]
+        np.testing.assert_array_equal(few.status, many.status[:n])
+        np.testing.assert_array_equal(few.limiting, many.limiting[:n])
+        np.testing.assert_allclose(few.p_xyz, many.p_xyz[:n], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(few.q_xyzw, many.q_xyzw[:n], rtol=0, atol=1e-12)
+        assert [few.message(i) for i in range(n)] == [many.message(i) for i in range(n)]

@@ -60,6 +60,10 @@ from pose_interp.core.status import EXTRAPOLATED, IN_GAP, NO_DATA, OK, OUT_OF_RA
 STATUS_RANK = {OK: 0, EXTRAPOLATED: 1, OUT_OF_RANGE: 2, IN_GAP: 2, NO_DATA: 3}
 #: How ``edge_name`` joins the two frames in messages; ``parse_edge_name`` accepts it too.
 EDGE_ARROW = '->'
+#: ``lookup`` answers up to this many stamps (without the twist) one by one on the plain-float
+#: path of ``pose_at``: for a few stamps numpy's per-call overhead costs more than the arithmetic
+#: (``benchmarks/bench_frames.py``).
+SCALAR_LOOKUP_MAX_STAMPS = 8
 #: Error messages list at most this many known frames.
 LISTED_FRAMES = 12
 
@@ -156,6 +160,29 @@ def _invert(p, q):
     qi = (-q[0], -q[1], -q[2], q[3])
     r = _rotate(qi, p)
     return (-r[0], -r[1], -r[2]), qi
+
+
+def _pose_one(steps, t: int):
+    """``(p, q, status, k)`` at one stamp in plain floats; ``k``: the limiting step or -1."""
+    p, q = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)
+    worst, worst_rank, worst_k = OK, 0, -1
+    for k, step in enumerate(steps):
+        edge = step.edge
+        if edge.static:
+            ps, qs = edge.p_xyz, edge.q_xyzw
+        else:
+            ps, qs, s = edge.spline.pose_at(t)
+            rank = STATUS_RANK[s]
+            if rank > worst_rank:
+                worst, worst_rank, worst_k = s, rank, k
+        if step.inverted:
+            ps, qs = _invert(ps, qs)
+        r = _rotate(q, ps)
+        p = (p[0] + r[0], p[1] + r[1], p[2] + r[2])
+        q = _qmul(q, qs)
+    if worst_k >= 0 and worst != EXTRAPOLATED:
+        p, q = (math.nan,) * 3, (math.nan,) * 4
+    return p, q, worst, worst_k
 
 
 # ---------------------------------------------------------------------------- names
@@ -672,6 +699,8 @@ class FrameGraph:
         steps = self.chain(target_frame, source_frame)
         t = _stamps(t_ns)
         m = t.shape[0]
+        if m <= SCALAR_LOOKUP_MAX_STAMPS and not with_twist:
+            return self._lookup_few(target_frame, source_frame, steps, t)
         p = np.zeros((m, 3))
         q = np.zeros((m, 4))
         q[:, 3] = 1.0
@@ -715,6 +744,17 @@ class FrameGraph:
         return FrameLookup(frame_name(target_frame), frame_name(source_frame), steps, t, p, q,
                            status, limiting, v, w)
 
+    def _lookup_few(self, target_frame, source_frame, steps, t) -> FrameLookup:
+        """``lookup`` stamp by stamp on the plain-float path (same values, fewer numpy calls)."""
+        rows = [_pose_one(steps, stamp) for stamp in t.tolist()]
+        m = len(rows)
+        return FrameLookup(
+            frame_name(target_frame), frame_name(source_frame), steps, t,
+            np.array([r[0] for r in rows], dtype=np.float64).reshape(m, 3),
+            np.array([r[1] for r in rows], dtype=np.float64).reshape(m, 4),
+            np.array([r[2] for r in rows], dtype=np.int8),
+            np.array([r[3] for r in rows], dtype=np.intp))
+
     def pose_at(self, target_frame: str, source_frame: str, t_ns):
         """
         One stamp's lookup as plain floats: ``((x, y, z), (qx, qy, qz, qw), status, message)``.
@@ -728,29 +768,12 @@ class FrameGraph:
             t = int(t_ns)
         except (TypeError, ValueError) as err:
             raise ShapeError(f't_ns must be an integer stamp, got {t_ns!r}') from err
-        p, q = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)
-        worst, worst_rank, worst_edge = OK, 0, None
-        for step in steps:
-            edge = step.edge
-            if edge.static:
-                ps, qs, s = edge.p_xyz, edge.q_xyzw, OK
-            else:
-                ps, qs, s = edge.spline.pose_at(t)
-                rank = STATUS_RANK[s]
-                if rank > worst_rank:
-                    worst, worst_rank, worst_edge = s, rank, edge
-            if step.inverted:
-                ps, qs = _invert(ps, qs)
-            r = _rotate(q, ps)
-            p = (p[0] + r[0], p[1] + r[1], p[2] + r[2])
-            q = _qmul(q, qs)
-        if worst_edge is None:
-            return p, q, OK, ''
+        p, q, status, k = _pose_one(steps, t)
+        if k < 0:
+            return p, q, status, ''
         message = (f'{frame_name(target_frame)} <- {frame_name(source_frame)}: '
-                   f'{worst_edge.explain(worst, t)}')
-        if worst != EXTRAPOLATED:
-            p, q = (math.nan,) * 3, (math.nan,) * 4
-        return p, q, worst, message
+                   f'{steps[k].edge.explain(status, t)}')
+        return p, q, status, message
 
     def describe(self) -> str:
         """The tree as indented text, one frame a line (``frame  (static)`` or the spline)."""
