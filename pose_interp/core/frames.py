@@ -134,31 +134,11 @@ def invert_twists(p_a_b, q_a_b, v_a_b, w_a_b):
     return v, w
 
 
-# Plain-Python versions for one stamp (numpy's per-call overhead dwarfs 4-vector arithmetic).
-
-def _qmul(a, b):
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return (aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz)
-
-
-def _rotate(q, v):
-    ux, uy, uz, w = q
-    vx, vy, vz = v
-    tx = 2.0 * (uy * vz - uz * vy)
-    ty = 2.0 * (uz * vx - ux * vz)
-    tz = 2.0 * (ux * vy - uy * vx)
-    return (vx + w * tx + uy * tz - uz * ty,
-            vy + w * ty + uz * tx - ux * tz,
-            vz + w * tz + ux * ty - uy * tx)
-
+# Plain-float steps for one stamp (numpy's per-call overhead dwarfs 4-vector arithmetic).
 
 def _invert(p, q):
     qi = (-q[0], -q[1], -q[2], q[3])
-    r = _rotate(qi, p)
+    r = so3.rotate_tuple(qi, p)
     return (-r[0], -r[1], -r[2]), qi
 
 
@@ -177,9 +157,9 @@ def _pose_one(steps, t: int):
                 worst, worst_rank, worst_k = s, rank, k
         if step.inverted:
             ps, qs = _invert(ps, qs)
-        r = _rotate(q, ps)
+        r = so3.rotate_tuple(q, ps)
         p = (p[0] + r[0], p[1] + r[1], p[2] + r[2])
-        q = _qmul(q, qs)
+        q = so3.compose_tuple(q, qs)
     if worst_k >= 0 and worst != EXTRAPOLATED:
         p, q = (math.nan,) * 3, (math.nan,) * 4
     return p, q, worst, worst_k

@@ -88,6 +88,33 @@ def compose(q_a_b: np.ndarray, q_b_c: np.ndarray) -> np.ndarray:
     ], axis=-1)
 
 
+def compose_tuple(q_a_b, q_b_c) -> tuple[float, float, float, float]:
+    """
+    ``compose`` of one pair of xyzw 4-tuples in plain floats.
+
+    For one pose, numpy's per-call overhead costs more than the arithmetic; the scalar paths
+    of the methods and of ``frames`` use this.
+    """
+    x1, y1, z1, w1 = q_a_b
+    x2, y2, z2, w2 = q_b_c
+    return (w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2)
+
+
+def rotate_tuple(q_a_b, v_b) -> tuple[float, float, float]:
+    """``rotate`` of one 3-tuple by one unit xyzw 4-tuple in plain floats."""
+    ux, uy, uz, w = q_a_b
+    vx, vy, vz = v_b
+    tx = 2.0 * (uy * vz - uz * vy)
+    ty = 2.0 * (uz * vx - ux * vz)
+    tz = 2.0 * (ux * vy - uy * vx)
+    return (vx + w * tx + uy * tz - uz * ty,
+            vy + w * ty + uz * tx - ux * tz,
+            vz + w * tz + ux * ty - uy * tx)
+
+
 def inverse(q_a_b: np.ndarray) -> np.ndarray:
     """Inverse (conjugate) of unit ``(..., 4)`` xyzw quaternions: ``q_b_a``."""
     q = np.array(q_a_b, dtype=np.float64, copy=True)

@@ -45,7 +45,7 @@ from pose_interp.core.methods.cumulative import (
     SampleStore,
     check_option_keys,
 )
-from pose_interp.core.so3 import SMALL_ANGLE_RAD
+from pose_interp.core.so3 import SMALL_ANGLE_RAD, compose_tuple
 
 
 def _tangent_rows(t: np.ndarray, i: np.ndarray):
@@ -146,15 +146,6 @@ def _exp_tuple(x, y, z):
     return (x * k, y * k, z * k, math.cos(0.5 * angle))
 
 
-def _compose_tuple(a, b):
-    x1, y1, z1, w1 = a
-    x2, y2, z2, w2 = b
-    return (w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2)
-
-
 def _weights_one(t, n, i, x, quartic):
     """Scalar ``hermite_weights``: the four weights of samples ``i-1 .. i+2`` at ``x``."""
     t0 = t[i]
@@ -231,7 +222,7 @@ class _KernelSegment(CumulativeFormSegment):
         for j in range(1, hi - b):
             wx, wy, wz = ww[j]
             k = cum[j]
-            q = _compose_tuple(q, _exp_tuple(k * wx, k * wy, k * wz))
+            q = compose_tuple(q, _exp_tuple(k * wx, k * wy, k * wz))
         return (px, py, pz), q
 
     def __init__(self, t_s, p_xyz, q_xyzw, **options):
