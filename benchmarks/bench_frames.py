@@ -37,6 +37,7 @@ from pose_interp.io.tf_tree import read_tf_tree  # noqa: E402
 NAV2 = 'nav2_turtlebot_sim_mcap/nav2_turtlebot.mcap'
 CHAIN = ('map', 'left_wheel')
 DENSE_HZ = 1000.0
+TWIST_MIN_CALLS = 100
 NS = 1_000_000_000
 
 
@@ -54,7 +55,8 @@ def per_call_us(fn, stamps: list[int], calls: int) -> float:
 
 def speed(tree, calls: int, rng) -> None:
     print('1. one stamp through map -> odom -> base_link -> left_wheel (3 dynamic edges)')
-    print(f'   median of {calls} calls, us per stamp')
+    print(f'   median of {calls} calls ({max(TWIST_MIN_CALLS, calls // 40)} with the twist), '
+          f'us per stamp')
     print(f'   {"method":<8} {"3 x PoseSpline.pose_at":>23} {"FrameGraph.pose_at":>19} '
           f'{"lookup (1 stamp)":>17} {"lookup + twist":>15} {"pose_at overhead":>17}')
     for method in ('linear', 'spline'):
@@ -79,8 +81,10 @@ def speed(tree, calls: int, rng) -> None:
 
         one = per_call_us(singles, stamps, calls)
         chain = per_call_us(lambda t: graph.pose_at(*CHAIN, t), stamps, calls)
-        arr = per_call_us(lambda t: graph.lookup(*CHAIN, t), stamps, calls // 4)
-        tw = per_call_us(lambda t: graph.lookup(*CHAIN, t, with_twist=True), stamps, calls // 4)
+        arr = per_call_us(lambda t: graph.lookup(*CHAIN, t), stamps, calls)
+        # The twist takes the array path (velocities are vectorised only): fewer calls.
+        tw = per_call_us(lambda t: graph.lookup(*CHAIN, t, with_twist=True), stamps,
+                         max(TWIST_MIN_CALLS, calls // 40))
         print(f'   {method:<8} {one:>23.1f} {chain:>19.1f} {arr:>17.1f} {tw:>15.1f} '
               f'{chain - one:>+17.1f}')
 
@@ -117,7 +121,7 @@ def staircase(tree) -> None:
     dev = np.linalg.norm(ps[ok] - pl[ok], axis=1)
     out = _segment_distance(ps[ok], held_p[i], held_p[i + 1])
     ang = np.degrees(so3.angle_between(qs[ok], ql[ok]))
-    print(f'   at {DENSE_HZ:.0f} Hz over the edge\'s {(t_s[-1] - t_s[0]) / NS:.1f} s '
+    print(f"   at {DENSE_HZ:.0f} Hz over the edge's {(t_s[-1] - t_s[0]) / NS:.1f} s "
           f'({int(ok.sum())} stamps where both give a pose):')
     print(f'   {"":<44} {"max":>8} {"p99":>8} {"mean":>8}')
     for label, x, unit in (('spline - linear, position (mm)', 1e3 * dev, 'mm'),
