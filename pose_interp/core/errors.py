@@ -63,3 +63,23 @@ EXIT_PARTIAL = 1
 EXIT_BAD_INPUT = 2
 #: Exit status: interrupted (SIGINT), as shells report 128 + 2.
 EXIT_INTERRUPTED = 130
+
+
+class FrameError(PoseInterpError, ValueError):
+    """A frame tree cannot hold an edge, or cannot answer a lookup between two frames."""
+
+
+class UnknownFrameError(FrameError):
+    """A frame named in a lookup is in no edge of the tree."""
+
+
+class DisconnectedFramesError(FrameError):
+    """Two frames are in different trees: no chain of edges joins them."""
+
+
+class FrameParentConflictError(FrameError):
+    """An edge would give a frame a second parent (tf2 keeps one parent per frame)."""
+
+
+class FrameCycleError(FrameError):
+    """An edge would close a cycle (a frame would be its own ancestor)."""

@@ -320,6 +320,18 @@ def compose_tuple(q_a_b, q_b_c) -> tuple[float, float, float, float]:
             w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2)
 
 
+def rotate_tuple(q_a_b, v_b) -> tuple[float, float, float]:
+    """``rotate`` of one 3-tuple by one unit xyzw 4-tuple in plain floats."""
+    ux, uy, uz, w = q_a_b
+    vx, vy, vz = v_b
+    tx = 2.0 * (uy * vz - uz * vy)
+    ty = 2.0 * (uz * vx - ux * vz)
+    tz = 2.0 * (ux * vy - uy * vx)
+    return (vx + w * tx + uy * tz - uz * ty,
+            vy + w * ty + uz * tx - ux * tz,
+            vz + w * tz + ux * ty - uy * tx)
+
+
 def slerp_tuple(q0_xyzw, q1_xyzw, u: float) -> tuple[float, float, float, float]:
     """Shortest-arc ``slerp`` of two xyzw 4-tuples (``q1`` flipped if the dot is < 0)."""
     x0, y0, z0, w0 = q0_xyzw
