@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import os
 from pathlib import Path
+import shutil
 import signal
 import subprocess
 import sys
@@ -208,6 +209,8 @@ def run(data: Path | None) -> int:
         rclpy.try_shutdown()
         node_code = _stop(proc)
         stderr = proc.stderr.read() if proc.stderr else ''
+        # The node has read its parameter file by now; nothing of the run stays in /tmp.
+        shutil.rmtree(params.parent, ignore_errors=True)
     if node_code != 0 or 'Traceback' in stderr:
         print(f'  the node exited with code {node_code}:\n{stderr}', file=sys.stderr)
         code = 1

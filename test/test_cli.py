@@ -345,7 +345,7 @@ def test_progress_bar_only_on_a_terminal(shared_data, tmp_path):
     finally:
         os.close(master)
     assert proc.returncode == 0
-    assert b'\rinterpolate [' in seen and b'#' * 30 in seen
+    assert b'\rinterpolate: ' in seen and b'100%' in seen  # tqdm: pose_interp.cli.progress
     piped = cli(*args[1:], '-o', tmp_path / 'pipe.txt')
     assert piped.returncode == 0 and '\r' not in piped.stderr and '[' not in piped.stderr
     short = cli('interpolate', shared_data / EUROC, '--rate', '10', '-o', tmp_path / 's.txt')

@@ -11,9 +11,9 @@ import argparse
 import contextlib
 import dataclasses
 import sys
-import time
 import warnings
 
+from pose_interp.cli import progress as _progress
 from pose_interp.core.errors import ConfigError
 from pose_interp.io.errors import InputFileError
 from pose_interp.io.trajectory_files import FORMATS, Trajectory
@@ -22,10 +22,6 @@ PROG = 'pose-interp'
 EXIT_OK = 0
 EXIT_PARTIAL = 1
 EXIT_BAD_INPUT = 2
-# A progress bar is drawn only for runs at least this long (stamps), and only on a terminal.
-PROGRESS_MIN_ITEMS = 200_000
-PROGRESS_MIN_INTERVAL_S = 0.2
-PROGRESS_WIDTH = 30
 
 
 def say(message: str) -> None:
@@ -60,11 +56,12 @@ def add_command_parser(subparsers, name: str, help_text: str,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
 
 
-def add_input_arguments(parser: argparse.ArgumentParser) -> None:
-    """INPUT and the options that pick a pose source in it."""
-    parser.add_argument('input', metavar='INPUT',
+def add_input_arguments(parser: argparse.ArgumentParser, many: bool = False) -> None:
+    """INPUT (or, with ``many``, INPUT...: see pose_interp.cli.batch) and its source options."""
+    parser.add_argument('input', metavar='INPUT', nargs='+' if many else None,
                         help='TUM or KITTI text, EuRoC CSV, rosbag2 (directory, .mcap, .db3) or '
-                             'ROS 1 .bag')
+                             'ROS 1 .bag' + ('; several, globs or folders of them: one output '
+                                             'each in -o DIR' if many else ''))
     parser.add_argument('--topic', help='bag topic of the poses (default: the only pose topic)')
     parser.add_argument('--parent', help='TF topics: parent frame of the transform to follow')
     parser.add_argument('--child', help='TF topics: child frame of the transform to follow')
@@ -176,36 +173,5 @@ def add_spline_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument('--source', metavar='NAME', help='the source of --config to use')
 
 
-class Progress:
-    """A one-line progress bar on stderr, drawn only on a terminal and for long runs."""
-
-    def __init__(self, total: int, label: str, stream=None) -> None:
-        self.stream = stream if stream is not None else sys.stderr
-        self.total = max(int(total), 1)
-        self.label = label
-        isatty = getattr(self.stream, 'isatty', None)
-        self.enabled = bool(isatty and isatty()) and total >= PROGRESS_MIN_ITEMS
-        self._last = 0.0
-        self._start = time.monotonic()
-
-    def update(self, done: int) -> None:
-        """Redraw for ``done`` items finished (at most every PROGRESS_MIN_INTERVAL_S)."""
-        if not self.enabled:
-            return
-        now = time.monotonic()
-        if now - self._last < PROGRESS_MIN_INTERVAL_S and done < self.total:
-            return
-        self._last = now
-        frac = min(done / self.total, 1.0)
-        filled = int(frac * PROGRESS_WIDTH)
-        bar = '#' * filled + '-' * (PROGRESS_WIDTH - filled)
-        self.stream.write(f'\r{self.label} [{bar}] {done}/{self.total} '
-                          f'({now - self._start:.1f} s)')
-        self.stream.flush()
-
-    def close(self) -> None:
-        """Finish the line."""
-        if self.enabled:
-            self.update(self.total)
-            self.stream.write('\n')
-            self.stream.flush()
+# The bar itself lives in pose_interp.cli.progress (tqdm); the name stays here for the commands.
+Progress = _progress.Progress

@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 
-from pose_interp.cli import common
+from pose_interp.cli import batch, common, progress
 from pose_interp.io.stamps import NS_PER_S
 
 HELP = 'topics, types, counts, rates and gaps of a bag or trajectory file'
@@ -25,12 +25,21 @@ TF topics also list their transforms (parent -> child, count).
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add this command's parser to ``subparsers``; returns it."""
     parser = common.add_command_parser(subparsers, 'info', HELP, EPILOG)
-    parser.add_argument('input', metavar='BAG', help='rosbag2 (directory, .mcap, .db3), ROS 1 '
-                                                     '.bag, or a TUM/EuRoC/KITTI file')
+    parser.add_argument('input', metavar='BAG', nargs='+',
+                        help='rosbag2 (directory, .mcap, .db3), ROS 1 .bag, or a TUM/EuRoC/KITTI '
+                             'file; several, globs or folders of them')
     parser.add_argument('--times', metavar='FILE', help='KITTI: the times file')
-    parser.add_argument('--json', action='store_true', help='print JSON')
-    parser.set_defaults(run=run)
+    parser.add_argument('--json', action='store_true', help='print JSON (several inputs: a list)')
+    batch.add_arguments(parser)
+    progress.add_arguments(parser)
+    parser.set_defaults(run=run, many=True)
     return parser
+
+
+# Text output of a trajectory file's floats, at the precision the bag table shows (JSON keeps
+# every digit).
+_FILE_FORMATS = {'duration_s': '.3f', 'rate_hz': '.3f', 'median_dt_s': '.4f',
+                 'max_gap_s': '.3f', 'path_length_m': '.3f'}
 
 
 def _fmt(value, spec: str, none: str = '-') -> str:
@@ -91,5 +100,6 @@ def _file_info(args: argparse.Namespace) -> int:
         print(json.dumps(record, indent=2))
         return common.EXIT_OK
     for key, value in record.items():
-        print(f'{key + ":":<20}{value}')
+        spec = _FILE_FORMATS.get(key)
+        print(f'{key + ":":<20}{_fmt(value, spec) if spec else value}')
     return common.EXIT_OK

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pose_interp.cli import common
+from pose_interp.cli import batch, common, progress
+from pose_interp.io.at_units import AT_UNITS
 from pose_interp.io.errors import InputFileError, OutputExistsError
 
 HELP = 'poses at given stamps (--at FILE, --rate HZ or --stamps-topic T)'
@@ -18,13 +19,19 @@ examples:
   pose-interp interpolate run.bag --topic groundtruth --stamps-topic /camera/image_raw -o gt.mcap
   pose-interp interpolate tf.bag --parent odom --child base_footprint --rate 50 -o out_bag/ \\
       --output-format bag --method linear --max-gap 0.5
+  pose-interp interpolate fleet/*.mcap --topic /odom --rate 100 -o poses/ --jobs 2
 
 --at FILE: one stamp a line; a token with a decimal point or an exponent is seconds, a bare
-integer is nanoseconds (1305031102.160407 and 1305031102160407000 are the same stamp).
+integer is nanoseconds (1305031102.160407 and 1305031102160407000 are the same stamp), unless
+nanoseconds miss the input's time range and another unit fits: then it refuses, naming the
+--at-unit {s,ms,us} to pass.
 Stamps that get no pose (out of range, in a gap) are left out of the output and counted by
 status on stderr.
-exit status: 0 every stamp served, 1 output written but some stamps not served,
-             2 bad input or usage (nothing written)
+Several inputs (paths, globs, folders; a rosbag2 folder is one input) write one output each
+into -o DIR; --jobs N runs them on a local Dask cluster (docs/fleet.md).
+exit status: 0 every stamp served (or, with --allow-partial, at least one),
+             1 output written but some stamps not served,
+             2 bad input or usage (nothing written); several inputs: the worst of theirs
 """
 # Stamps evaluated per call, so that the progress bar moves and memory stays flat.
 CHUNK_STAMPS = 65536
@@ -35,12 +42,16 @@ DEFAULT_OUTPUT_TOPIC = '/pose_interp/pose'
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add this command's parser to ``subparsers``; returns it."""
     parser = common.add_command_parser(subparsers, 'interpolate', HELP, EPILOG)
-    common.add_input_arguments(parser)
+    common.add_input_arguments(parser, many=True)
     parser.add_argument('-o', '--output', required=True, metavar='OUTPUT',
                         help='TUM text (default), or a bag: a path ending in .mcap, or a '
-                             'directory with --output-format bag')
+                             'directory with --output-format bag; with several inputs a folder '
+                             '(made if missing) of <input name>.txt (or .mcap)')
     stamps = parser.add_mutually_exclusive_group(required=True)
     stamps.add_argument('--at', metavar='FILE', help='stamps, one a line')
+    parser.add_argument('--at-unit', choices=AT_UNITS, default='auto',
+                        help='unit of the --at stamps (default auto: decimal text is seconds, '
+                             "integers nanoseconds unless that misses the input's time range)")
     stamps.add_argument('--rate', type=float, metavar='HZ',
                         help='evenly spaced stamps over the span of the input')
     stamps.add_argument('--stamps-topic', metavar='T',
@@ -55,8 +66,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help='also write every asked stamp with its status code and name '
                              '(``<seconds> <code> <NAME>`` a line), served or not')
     parser.add_argument('--force', action='store_true', help='overwrite existing outputs')
+    parser.add_argument('--allow-partial', action='store_true',
+                        help='exit 0 when at least one stamp was served (the status file and '
+                             'the summary still say which were not)')
     common.add_spline_arguments(parser)
-    parser.set_defaults(run=run)
+    batch.add_arguments(parser)
+    progress.add_arguments(parser)
+    parser.set_defaults(run=run, many=True)
     return parser
 
 
@@ -89,10 +105,10 @@ def rate_stamps(start_ns: int, end_ns: int, rate_hz: float) -> np.ndarray:
 def query_stamps(args: argparse.Namespace, traj) -> np.ndarray:
     """The stamps asked for: ``--at`` file, ``--rate`` over the input span, ``--stamps-topic``."""
     from pose_interp.io import bags
-    from pose_interp.io.stamps import read_stamps_file
+    from pose_interp.io.at_units import read_at_file
 
     if args.at is not None:
-        return read_stamps_file(args.at)
+        return read_at_file(args.at, getattr(args, 'at_unit', 'auto'), traj.t_ns)
     if args.rate is not None:
         return rate_stamps(int(traj.t_ns[0]), int(traj.t_ns[-1]), args.rate)
     if not bags.is_bag_path(args.input):
@@ -164,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
             args.child = args.child or source.child_frame
     traj = common.load_poses(args)
     t_query = query_stamps(args, traj)
-    progress = common.Progress(t_query.shape[0], 'interpolate')
+    progress = common.Progress(t_query.shape[0], 'interpolate', args=args)
     p, q, status = evaluate(traj, source, t_query, progress)
     progress.close()
     served = (status == OK) | (status == EXTRAPOLATED)
@@ -178,4 +194,7 @@ def run(args: argparse.Namespace) -> int:
     n_served = int(np.count_nonzero(served))
     common.say(f'{out}: {n_served} of {t_query.shape[0]} stamps served '
                f'({status_counts(status)}; {len(traj)} input poses, method {source.method})')
-    return common.EXIT_OK if n_served == t_query.shape[0] else common.EXIT_PARTIAL
+    args.served = (n_served, int(t_query.shape[0]))
+    if n_served == t_query.shape[0] or (args.allow_partial and n_served > 0):
+        return common.EXIT_OK
+    return common.EXIT_PARTIAL

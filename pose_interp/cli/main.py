@@ -10,10 +10,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from pose_interp.cli import average, common, evaluate, info, interpolate, play
+from pose_interp.cli import average, batch, call, common, evaluate, info, interpolate, play
 from pose_interp.core.errors import PoseInterpError
 
-COMMANDS = (interpolate, average, evaluate, play, info)
+COMMANDS = (interpolate, average, evaluate, play, info, call)
 DESCRIPTION = """\
 Poses at any timestamp from trajectory files and ROS bags, with the same core as the
 pose_interp node.
@@ -24,6 +24,8 @@ examples:
   pose-interp average run.bag --topic groundtruth --start 1502792600.0 --end 1502792610.0
   pose-interp evaluate gt.csv --every 20 --methods linear spline --plot errors.png
   pose-interp play run.mcap --clock --rate 2.0
+  pose-interp interpolate bags/*.mcap --topic /odom --rate 100 -o poses/ --jobs 2
+  pose-interp call get_pose --source odom --at 1502792600.5 --json
 """
 
 
@@ -45,7 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return args.run(args)
+        # interpolate, evaluate and info take many inputs (pose_interp.cli.batch).
+        return batch.dispatch(args) if getattr(args, 'many', False) else args.run(args)
     except (PoseInterpError, OSError) as err:
         if isinstance(err, BrokenPipeError):
             return common.EXIT_OK

@@ -13,7 +13,7 @@ import argparse
 import importlib
 import time
 
-from pose_interp.cli import common
+from pose_interp.cli import common, progress
 from pose_interp.io.errors import InputFileError, TopicError
 from pose_interp.io.stamps import NS_PER_S
 
@@ -21,7 +21,8 @@ HELP = 'publish a bag on its topics with the recorded timing (and /clock)'
 EPILOG = """\
 examples:
   pose-interp play nav2_turtlebot.mcap --clock
-  pose-interp play ROS_example.bag --topics groundtruth ORB-SLAM --rate 10 --clock
+  pose-interp play ROS_example.bag --topics groundtruth ORB-SLAM --remap ORB-SLAM:=orb_slam \
+      --rate 10 --clock
   pose-interp play tf_example --loop
   pose-interp play ROS_example.bag --remap ORB-SLAM:=orb_slam S-PTAM:=s_ptam --clock
 
@@ -65,7 +66,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument('--linger', type=float, default=DEFAULT_LINGER_S, metavar='S',
                         help=f'keep the publishers S seconds after the last message, so '
                              f'reliable delivery completes (default {DEFAULT_LINGER_S})')
-    parser.add_argument('--quiet', action='store_true', help='no summary on stderr')
+    parser.add_argument('--quiet', action='store_true', help='no summary or progress bar on '
+                                                             'stderr')
+    progress.add_arguments(parser, quiet=False)
     parser.set_defaults(run=run)
     return parser
 
@@ -142,6 +145,7 @@ def run(args: argparse.Namespace) -> int:
                {t.lstrip('/') for t in classes}]
     if unknown:
         raise TopicError(f'{args.input}: --remap names topics not played: {", ".join(unknown)}')
+    args.messages_per_pass = sum(t.count for t in topics if t.topic in classes)
     return _play(args, classes, clock_cls, remaps, latched)
 
 
@@ -166,7 +170,9 @@ def _play(args: argparse.Namespace, classes: dict, clock_cls, remaps: dict[str, 
     from pose_interp.io import bags
     from pose_interp.ros.qos import publisher_profile
 
-    rclpy.init(args=None)
+    # Not args=None: rclpy would then parse sys.argv, where --remap's FROM:=TO items look like
+    # (deprecated) ROS remapping rules and would be applied by rcl as well.
+    rclpy.init(args=[common.PROG])
     node = None
     sent = 0
     passes = 0
@@ -198,6 +204,8 @@ def _play(args: argparse.Namespace, classes: dict, clock_cls, remaps: dict[str, 
             passes += 1
             start_wall = time.monotonic()
             first_log = None
+            bar = common.Progress(getattr(args, 'messages_per_pass', 0), f'play pass {passes}',
+                                  args=args, unit='msg', min_items=1)
             for message in bags.iter_cdr_messages(args.input, list(classes)):
                 if first_log is None:
                     first_log = message.log_ns
@@ -208,6 +216,8 @@ def _play(args: argparse.Namespace, classes: dict, clock_cls, remaps: dict[str, 
                     clock_pub.publish(clock)
                 publishers[message.topic].publish(message.cdr)
                 sent += 1
+                bar.update(bar.done + 1)
+            bar.close()
             if not args.loop or (args.max_loops is not None and passes >= args.max_loops):
                 break
         _sleep(args.linger)
