@@ -54,6 +54,28 @@ def write_stamps_file(path: Path, t_ns) -> Path:
     return path
 
 
+def run_on_a_terminal(args, timeout_s: float) -> tuple[int, bytes]:
+    """Run ``args`` with stderr on a pseudo-terminal; returns (exit code, what it drew there)."""
+    import pty
+
+    master, slave = pty.openpty()
+    try:
+        proc = subprocess.run(args, stdout=subprocess.PIPE, stderr=slave, timeout=timeout_s)
+        os.close(slave)
+        seen = b''
+        while True:
+            try:
+                chunk = os.read(master, 65536)
+            except OSError:  # EIO once the child side is closed and drained
+                break
+            if not chunk:
+                break
+            seen += chunk
+    finally:
+        os.close(master)
+    return proc.returncode, seen
+
+
 def start_node_process(params_file: Path, *ros_args: str) -> subprocess.Popen:
     """
     Start ``pose_interp_node --ros-args --params-file <file> [ros_args]`` with piped output.

@@ -16,7 +16,7 @@ from pose_interp.core.status import EXTRAPOLATED, OK
 from pose_interp.io.stamps import seconds_text_from_ns
 from pose_interp.io.trajectory_files import read_trajectory, read_tum
 
-from helpers import cli_exe, write_stamps_file
+from helpers import cli_exe, run_on_a_terminal, write_stamps_file
 
 FR1 = 'tum_rgbd_fr1xyz_fr2desk/freiburg1_xyz-groundtruth.txt'
 EUROC = 'euroc_v102/V102_groundtruth.csv'
@@ -325,26 +325,9 @@ def test_play_invalid_ros2_name_needs_remap(shared_data):
 
 
 def test_progress_bar_only_on_a_terminal(shared_data, tmp_path):
-    import pty
-
     args = [str(cli_exe()), 'interpolate', str(shared_data / EUROC), '--rate', '3000']
-    master, slave = pty.openpty()
-    try:
-        proc = subprocess.run([*args, '-o', str(tmp_path / 'tty.txt')], stdout=subprocess.PIPE,
-                              stderr=slave, timeout=RUN_TIMEOUT_S)
-        os.close(slave)
-        seen = b''
-        while True:
-            try:
-                chunk = os.read(master, 65536)
-            except OSError:
-                break
-            if not chunk:
-                break
-            seen += chunk
-    finally:
-        os.close(master)
-    assert proc.returncode == 0
+    code, seen = run_on_a_terminal([*args, '-o', str(tmp_path / 'tty.txt')], RUN_TIMEOUT_S)
+    assert code == 0
     assert b'\rinterpolate: ' in seen and b'100%' in seen  # tqdm: pose_interp.cli.progress
     piped = cli(*args[1:], '-o', tmp_path / 'pipe.txt')
     assert piped.returncode == 0 and '\r' not in piped.stderr and '[' not in piped.stderr

@@ -107,7 +107,10 @@ def test_serial_batch_equals_single_runs_and_keeps_outputs(shared_data, tmp_path
     for name, stem in (('fr1_gt.txt', 'fr1_gt'), ('evo_rosbag2', 'evo_rosbag2'),
                        ('evo.bag', 'evo')):
         single = tmp_path / f'{stem}.single.txt'
-        one = cli('interpolate', fleet / name, *RUN_ARGS, '-o', single)
+        # One input: bag options on a file are refused, as before; a batch applies them to
+        # the bags only.
+        args = RUN_ARGS if stem.startswith('evo') else ('--rate', '20', '--allow-partial')
+        one = cli('interpolate', fleet / name, *args, '-o', single)
         assert one.returncode == 0, one.stderr
         assert (out / f'{stem}.txt').read_bytes() == single.read_bytes()
     assert '3 inputs:' in proc.stderr and 'partial' in proc.stderr  # the evo gaps

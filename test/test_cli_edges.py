@@ -23,7 +23,7 @@ from pose_interp.io.at_units import read_at_file
 from pose_interp.io.errors import InputFileError
 from pose_interp.io.trajectory_files import read_trajectory, read_tum
 
-from helpers import cli_exe, write_stamps_file
+from helpers import cli_exe, run_on_a_terminal, write_stamps_file
 
 FR1 = 'tum_rgbd_fr1xyz_fr2desk/freiburg1_xyz-groundtruth.txt'
 EUROC = 'euroc_v102/V102_groundtruth.csv'
@@ -52,11 +52,15 @@ def test_at_unit_auto_refuses_integers_in_another_unit(shared_data, tmp_path, un
     proc = cli('interpolate', shared_data / FR1, '--at', at, '-o', tmp_path / 'auto.txt')
     assert proc.returncode == 2 and f'--at-unit {unit}' in proc.stderr
     assert not (tmp_path / 'auto.txt').exists()
+    # Whole seconds round some stamps out of the recording: partial is expected there.
     ok = cli('interpolate', shared_data / FR1, '--at', at, '--at-unit', unit, '-o',
-             tmp_path / 'unit.txt')
+             tmp_path / 'unit.txt', '--allow-partial')
     assert ok.returncode == 0, ok.stderr
-    served = read_tum(tmp_path / 'unit.txt')
-    np.testing.assert_array_equal(served.t_ns, values * (10**9 // per_s))
+    asked = values * (10**9 // per_s)
+    inside = asked[(asked >= src.t_ns[0]) & (asked <= src.t_ns[-1])]
+    served = read_tum(tmp_path / 'unit.txt', order='keep').t_ns
+    assert served.size > 0.9 * asked.size  # not read as nanoseconds: almost all served
+    assert np.all(np.isin(served, inside))  # at exactly the stamps asked, in that unit
 
 
 def test_at_unit_auto_keeps_real_nanoseconds_and_decimal_seconds(shared_data, tmp_path):
@@ -107,7 +111,7 @@ def test_plot_mode_follows_umask_like_other_outputs(shared_data, tmp_path):
     plot, out = tmp_path / 'errors.png', tmp_path / 'out.txt'
     ev = cli('evaluate', shared_data / FR1, '--plot', plot, preexec_fn=lambda: os.umask(0o022))
     assert ev.returncode == 0, ev.stderr
-    it = cli('interpolate', shared_data / FR1, '--rate', '5', '-o', out,
+    it = cli('interpolate', shared_data / FR1, '--rate', '5', '--allow-partial', '-o', out,
              preexec_fn=lambda: os.umask(0o022))
     assert it.returncode == 0, it.stderr
     assert stat.S_IMODE(plot.stat().st_mode) == stat.S_IMODE(out.stat().st_mode) == 0o644
@@ -153,38 +157,18 @@ def test_equal_curves_stay_visible_and_rotvec_breaks_at_wrap():
     assert same_t.shape == (2,) and not np.any(np.isnan(same_rv))
 
 
-def _on_a_terminal(args) -> tuple[int, bytes]:
-    import pty
-
-    master, slave = pty.openpty()
-    try:
-        proc = subprocess.run(args, stdout=subprocess.PIPE, stderr=slave, timeout=RUN_TIMEOUT_S)
-        os.close(slave)
-        seen = b''
-        while True:
-            try:
-                chunk = os.read(master, 65536)
-            except OSError:
-                break
-            if not chunk:
-                break
-            seen += chunk
-    finally:
-        os.close(master)
-    return proc.returncode, seen
-
-
 def test_progress_on_terminal_forced_and_quiet(shared_data, tmp_path):
     args = [str(cli_exe()), 'interpolate', str(shared_data / EUROC), '--rate', '3000']
-    code, seen = _on_a_terminal([*args, '-o', str(tmp_path / 'tty.txt')])
+    code, seen = run_on_a_terminal([*args, '-o', str(tmp_path / 'tty.txt')], RUN_TIMEOUT_S)
     assert code == 0
     assert b'interpolate: 100%' in seen and b'stamp/s' in seen
-    code, seen = _on_a_terminal([*args, '-o', str(tmp_path / 'quiet.txt'), '--quiet'])
+    code, seen = run_on_a_terminal([*args, '-o', str(tmp_path / 'quiet.txt'), '--quiet'],
+                                   RUN_TIMEOUT_S)
     assert code == 0 and b'100%' not in seen
     forced = cli(*args[1:], '-o', tmp_path / 'forced.txt', '--progress')
     assert forced.returncode == 0 and 'interpolate: 100%' in forced.stderr
     # A multi-input run draws one bar over the inputs.
     many = cli('interpolate', shared_data / FR1, shared_data / EUROC, '--rate', '5', '-o',
-               tmp_path / 'many', '--progress')
+               tmp_path / 'many', '--progress', '--allow-partial')
     assert many.returncode == 0, many.stderr
     assert 'interpolate: 100%' in many.stderr and '2/2' in many.stderr

@@ -20,6 +20,8 @@ import sys
 # before a bar would tell anything.
 PROGRESS_MIN_ITEMS = 200_000
 PROGRESS_MIN_INTERVAL_S = 0.2
+# Counts from this size are shown as 65.5k/251k; below it as they are (3/16 inputs).
+UNIT_SCALE_FROM = 10_000
 
 
 def add_arguments(parser: argparse.ArgumentParser, *, quiet: bool = True) -> None:
@@ -58,11 +60,17 @@ class Progress:
                               min_items)
         self._bar = None
         if self.enabled:
+            import shutil
+
             from tqdm import tqdm
 
-            self._bar = tqdm(total=self.total, desc=label, unit=unit, unit_scale=True,
+            # A terminal that reports no size (a bare pty, `script`, some CI consoles) gives
+            # tqdm 0 rows, and it then hides every bar as off-screen: fall back to 80x24.
+            size = shutil.get_terminal_size((80, 24))
+            self._bar = tqdm(total=self.total, desc=label, unit=unit,
+                             unit_scale=self.total >= UNIT_SCALE_FROM,
                              file=self.stream, mininterval=PROGRESS_MIN_INTERVAL_S,
-                             dynamic_ncols=True, leave=True)
+                             ncols=size.columns, nrows=size.lines, leave=True)
 
     @property
     def done(self) -> int:
