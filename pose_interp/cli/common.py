@@ -13,7 +13,6 @@ import dataclasses
 import sys
 import warnings
 
-from pose_interp.cli import progress as _progress
 from pose_interp.core.errors import ConfigError
 from pose_interp.io.errors import InputFileError
 from pose_interp.io.trajectory_files import FORMATS, Trajectory
@@ -22,6 +21,10 @@ PROG = 'pose-interp'
 EXIT_OK = 0
 EXIT_PARTIAL = 1
 EXIT_BAD_INPUT = 2
+# A progress bar is drawn only for runs at least this long (stamps), and only on a terminal.
+PROGRESS_MIN_ITEMS = 200_000
+PROGRESS_MIN_INTERVAL_S = 0.2
+PROGRESS_WIDTH = 30
 
 
 def say(message: str) -> None:
@@ -173,5 +176,6 @@ def add_spline_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument('--source', metavar='NAME', help='the source of --config to use')
 
 
-# The bar itself lives in pose_interp.cli.progress (tqdm); the name stays here for the commands.
-Progress = _progress.Progress
+# The bar itself lives in pose_interp.cli.progress (tqdm, with the thresholds it uses); the name
+# stays here for the commands. Imported last: progress needs nothing from this module.
+from pose_interp.cli.progress import Progress  # noqa: E402,F401
