@@ -98,17 +98,23 @@ def main() -> int:
             start = time.perf_counter()
             for path in inputs:
                 stem = path.name if path.is_dir() else path.stem
-                timed(['interpolate', str(path), *rate, *COMMON, '-o',
+                # One input: --topic only for the bags (a batch applies it to those alone).
+                common = COMMON if path.suffix in ('.bag', '.mcap') or path.is_dir() else (
+                    COMMON[2:])
+                timed(['interpolate', str(path), *rate, *common, '-o',
                        str(out_loop / f'{stem}.txt')])
             loop.append(time.perf_counter() - start)
             serial.append(timed(['interpolate', str(fleet), *rate, *COMMON, '-o',
                                  str(tmp / f'serial{r}')]))
             jobs2.append(timed(['interpolate', str(fleet), *rate, *COMMON, '-o',
                                 str(tmp / f'jobs{r}'), '--jobs', '2']))
-            same = outputs(out_loop) == outputs(tmp / f'serial{r}') == outputs(tmp / f'jobs{r}')
-            if not same:
-                raise SystemExit('bench_fleet: outputs differ between the loop, serial and '
-                                 '--jobs 2')
+            runs = {'loop': outputs(out_loop), 'serial': outputs(tmp / f'serial{r}'),
+                    '--jobs 2': outputs(tmp / f'jobs{r}')}
+            differ = sorted({name for got in runs.values() for name in got
+                             if len({run.get(name) for run in runs.values()}) > 1})
+            if differ:
+                raise SystemExit(f'bench_fleet: outputs differ between the loop, serial and '
+                                 f'--jobs 2: {", ".join(differ)}')
         speedup = min(serial) / min(jobs2)
         print('\n1. 16 inputs, outputs identical in all three')
         print(f'   loop of 16 processes (today)   {best(loop)}')
