@@ -19,7 +19,8 @@ Parameter names (flat, as ROS sees them):
 - ``triggers`` (string array) names the trigger outputs; per trigger ``T``: ``T.source``,
   ``T.topic``, ``T.type``, ``T.output_topic``, ``T.method``, ``T.queue_size``, ``T.max_wait_s``,
   ``T.qos``, ``T.qos_depth``.
-- Node level: ``max_stamps``, ``diagnostics_rate_hz``, ``stale_after_s``, ``warn_throttle_s``.
+- Node level: ``max_stamps``, ``diagnostics_rate_hz``, ``stale_after_s``, ``warn_throttle_s``,
+  ``tf_method``, ``tf_edge_methods``.
 
 ROS parameters cannot hold ``None``: an optional float (``max_gap_s``, ``bridge_gap_s``, the
 knot spacings) is
@@ -35,6 +36,7 @@ import re
 from typing import Any, Iterable, Mapping
 
 from pose_interp.core.errors import ConfigError
+from pose_interp.core.frames import parse_edge_methods
 from pose_interp.core.methods import DEFAULT_METHOD, known_methods
 from pose_interp.core.methods.cumulative import DEFAULT_CUMULATIVE_ORDER
 from pose_interp.core.spline import (
@@ -45,7 +47,10 @@ from pose_interp.core.spline import (
     EXTRAPOLATION_POLICIES,
 )
 
-SOURCE_TYPES = ('PoseStamped', 'PoseWithCovarianceStamped', 'Odometry', 'TransformStamped', 'TF')
+SOURCE_TYPES = ('PoseStamped', 'PoseWithCovarianceStamped', 'Odometry', 'TransformStamped', 'TF',
+                'chain')
+# Sources that are views of a frame chain (pose_interp.frame_views), not a topic of their own.
+VIEW_SOURCE_TYPES = ('TF', 'chain')
 # The core's method registry names them; not a second list.
 METHODS = known_methods()
 # The core's policies and defaults, imported: the core is their one home.
@@ -99,14 +104,19 @@ class SourceConfig:
     name : str
         The source's name, used in service requests and parameter names.
     topic : str
-        Topic to subscribe to (``TF`` sources default to ``/tf`` plus ``/tf_static``).
+        Topic to subscribe to (``TF`` sources default to ``/tf`` plus ``/tf_static``; ``chain``
+        sources have none).
     type : str
         One of :data:`SOURCE_TYPES`.
     parent_frame, child_frame : str
-        For ``TF`` the transform to follow (both required); for the other types the frame ids to
-        expect (empty: take the first sample's and then hold to them).
+        For ``TF`` and ``chain`` the two frames to connect (both required): the source is the
+        pose of ``child_frame`` in ``parent_frame`` through the tree; for the other types the
+        frame ids to expect (empty: take the first sample's and then hold to them), and with
+        both set the source is an edge that ``chain`` sources can follow.
     method : str
-        Interpolation method (one of :data:`METHODS`).
+        Interpolation method (one of :data:`METHODS`). ``TF`` and ``chain`` sources interpolate
+        each edge with its own method (``NodeConfig.tf_method``), so theirs must stay the
+        default.
     window_s : float
         Samples older than this behind the newest are dropped.
     max_gap_s : float or None
@@ -135,11 +145,11 @@ class SourceConfig:
     type: str = field(default='PoseStamped', metadata=_meta(
         KIND_STRING, 'message type of the topic', choices=SOURCE_TYPES))
     parent_frame: str = field(default='', metadata=_meta(
-        KIND_STRING, 'TF: parent frame to follow; others: expected header.frame_id '
-        "(empty: the first sample's)"))
+        KIND_STRING, 'TF/chain: the frame the pose is in; others: expected header.frame_id '
+        "(empty: the first sample's; needed to join a chain)"))
     child_frame: str = field(default='', metadata=_meta(
-        KIND_STRING, 'TF: child frame to follow; others: expected child_frame_id '
-        "(empty: the first sample's)"))
+        KIND_STRING, 'TF/chain: the frame whose pose it is; others: expected child_frame_id '
+        "(empty: the first sample's; needed to join a chain)"))
     method: str = field(default=DEFAULT_METHOD, metadata=_meta(
         KIND_STRING, 'interpolation method', choices=METHODS))
     window_s: float = field(default=30.0, metadata=_meta(
@@ -181,16 +191,26 @@ class SourceConfig:
         """
         _check_name(self.name, 'sources')
         _validate_fields(self, self.name)
-        if self.type == 'TF':
+        if self.type in VIEW_SOURCE_TYPES:
             for attr in ('parent_frame', 'child_frame'):
-                if not getattr(self, attr):
+                if not getattr(self, attr).lstrip('/'):
                     raise ConfigError(
-                        f'{self.name}.{attr} is required for a TF source '
+                        f'{self.name}.{attr} is required for a {self.type} source '
                         f'(got {getattr(self, attr)!r})')
-            if self.parent_frame == self.child_frame:
+            if self.parent_frame.lstrip('/') == self.child_frame.lstrip('/'):
                 raise ConfigError(
                     f'{self.name}.parent_frame and {self.name}.child_frame are the same '
                     f'({self.parent_frame!r})')
+            if self.type == 'chain' and self.topic:
+                raise ConfigError(f'{self.name}.topic must be empty for a chain source (it '
+                                  f'follows the configured sources and /tf; got {self.topic!r})')
+            if self.method != DEFAULT_METHOD:
+                raise ConfigError(
+                    f'{self.name}.method = {self.method!r} has no effect on a {self.type} '
+                    f'source: each edge of its chain has its own method (TF edges: tf_method, '
+                    f"or tf_edge_methods such as ['odom->base_link:{self.method}']; a configured "
+                    f"source's edge: that source's method); leave {self.name}.method at "
+                    f'{DEFAULT_METHOD!r}')
         elif not self.topic:
             raise ConfigError(f"{self.name}.topic is required for a {self.type} source (got '')")
         _check_topic_names(self, self.name, ('topic',))
@@ -234,6 +254,8 @@ class SourceConfig:
         """Topics this source subscribes to."""
         if self.type == 'TF':
             return (self.topic,) if self.topic else ('/tf', '/tf_static')
+        if self.type == 'chain':
+            return ()
         return (self.topic,)
 
 
@@ -405,6 +427,11 @@ class NodeConfig:
         A source whose newest sample is older than this (node clock) is reported WARN.
     warn_throttle_s : float
         Minimum seconds between two warnings of the same kind.
+    tf_method : str
+        Interpolation method of every dynamic ``/tf`` edge that ``tf_edge_methods`` does not name.
+    tf_edge_methods : tuple of str
+        ``parent->child:method`` items, one edge each (``map->odom:linear``: a localiser's
+        staircase, on which a spline overshoots).
     """
 
     sources: tuple[SourceConfig, ...] = field(default=(), metadata=_meta(
@@ -423,6 +450,10 @@ class NodeConfig:
         min_value=0.0, min_exclusive=True))
     warn_throttle_s: float = field(default=5.0, metadata=_meta(
         KIND_DOUBLE, 'minimum seconds between two warnings of one kind', min_value=0.0))
+    tf_method: str = field(default=DEFAULT_METHOD, metadata=_meta(
+        KIND_STRING, 'interpolation method of the /tf edges', choices=METHODS))
+    tf_edge_methods: tuple[str, ...] = field(default=(), metadata=_meta(
+        KIND_STRING_ARRAY, "per-edge methods 'parent->child:method' (e.g. 'map->odom:linear')"))
 
     def validate(self) -> NodeConfig:
         """Check every source, output and trigger, and that names are unique; return ``self``."""
@@ -439,6 +470,21 @@ class NodeConfig:
         names = [s.name for s in self.sources]
         for source in self.sources:
             source.validate()
+        try:
+            parse_edge_methods(self.tf_edge_methods)
+        except ConfigError as err:
+            raise ConfigError(f'tf_edge_methods: {err}') from err
+        chains = [s.name for s in self.sources if s.type == 'chain']
+        for source in self.sources:
+            if chains and source.type not in VIEW_SOURCE_TYPES and (
+                    bool(source.parent_frame) != bool(source.child_frame)):
+                have, missing = (('parent_frame', 'child_frame') if source.parent_frame
+                                 else ('child_frame', 'parent_frame'))
+                raise ConfigError(
+                    f'{source.name}.{missing} is empty but {source.name}.{have} is '
+                    f'{getattr(source, have)!r}: a source is an edge of the chains '
+                    f'({", ".join(chains)}) only with both frames; set {source.name}.{missing} '
+                    f'or clear {source.name}.{have}')
         for output in self.outputs:
             output.validate(names)
         for trigger in self.triggers:
@@ -722,7 +768,8 @@ def config_to_parameters(config: NodeConfig) -> dict[str, Any]:
         'triggers': [t.name for t in config.triggers],
     }
     for spec in _specs_of(NodeConfig, ''):
-        params[spec.name] = getattr(config, spec.field_name)
+        value = getattr(config, spec.field_name)
+        params[spec.name] = list(value) if spec.kind == KIND_STRING_ARRAY else value
     for group, spec_fn in ((config.sources, source_parameter_specs),
                            (config.outputs, output_parameter_specs),
                            (config.triggers, trigger_parameter_specs)):

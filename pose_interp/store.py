@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from pose_interp.config import SourceConfig
+from pose_interp.config import VIEW_SOURCE_TYPES, SourceConfig
 from pose_interp.core import status as st
 from pose_interp.core.errors import (
     InvalidPositionError,
@@ -320,6 +320,11 @@ class SourceState:
         """Seconds between the oldest and the newest held sample."""
         return self._spline.span_ns / NS_PER_S
 
+    @property
+    def curve(self):
+        """The store's own ``PoseSpline`` (any number of samples): what a frame graph holds."""
+        return self._spline
+
     def samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Copies of the held samples ``(t_ns, p, q)`` (quaternions sign-continuous)."""
         return self._spline.samples()
@@ -495,10 +500,31 @@ class SourceStore(Mapping[str, SourceState]):
     ----------
     configs : iterable of SourceConfig
         The sources, validated.
+    views : callable, optional
+        ``views(configs, states)`` builds what answers the ``TF`` and ``chain`` sources (the
+        node passes :func:`pose_interp.frame_views.views_factory`); ``states`` are the topic
+        sources' states. Required when such sources are configured.
+
+    Attributes
+    ----------
+    frames : FrameViews or None
+        The TF tree and the ``TF`` and ``chain`` sources, which are views of frame chains
+        (:mod:`pose_interp.frame_views`); their entries here are its ``ViewState``.
     """
 
-    def __init__(self, configs: Iterable[SourceConfig]) -> None:
-        self._states: dict[str, SourceState] = {c.name: SourceState(c) for c in configs}
+    def __init__(self, configs: Iterable[SourceConfig], views=None) -> None:
+        configs = tuple(configs)
+        self._states: dict[str, Any] = {c.name: SourceState(c) for c in configs
+                                        if c.type not in VIEW_SOURCE_TYPES}
+        self.frames = None
+        if views is not None:
+            self.frames = views(configs, dict(self._states))
+            # in configuration order
+            views_by_name = self.frames.views
+            self._states = {c.name: views_by_name[c.name] if c.name in views_by_name
+                            else self._states[c.name] for c in configs}
+        elif len(self._states) < len(configs):
+            raise ValueError('TF and chain sources need the views argument (frame_views)')
         self._last_sample_s: dict[str, float] = {}
 
     def __getitem__(self, name: str) -> SourceState:
@@ -528,6 +554,9 @@ class SourceStore(Mapping[str, SourceState]):
 
     def seconds_since_sample(self, name: str) -> float:
         """Steady-clock seconds since source ``name`` last kept a sample (inf: never)."""
+        view = self.frames.views.get(name) if self.frames is not None else None
+        if view is not None:
+            return view.seconds_since_sample(self)
         last = self._last_sample_s.get(name)
         return time.monotonic() - last if last is not None else math.inf
 
@@ -535,6 +564,8 @@ class SourceStore(Mapping[str, SourceState]):
         """Forget every sample of every source (reset, or the clock jumped back)."""
         for state in self._states.values():
             state.clear()
+        if self.frames is not None:
+            self.frames.clear()
 
     def query(self, name: str, t_ns, method: str | None = None,
               with_twist: bool = False) -> QueryResult:
@@ -550,10 +581,13 @@ class SourceStore(Mapping[str, SourceState]):
         KeyError
             For a name that is not configured (see :meth:`unknown_source_message`).
         PoseInterpError
-            When the core refuses to build the spline.
+            When the core refuses to build the spline; for a ``TF`` or ``chain`` source, a
+            ``FrameError`` (unknown or disconnected frames, two parents, a cycle).
         """
         state = self._states[name]
         result = state.query(t_ns, method, with_twist)
+        if self.frames is not None and name in self.frames.views:
+            return result  # a view's message names the edges that limited it
         not_ok = result.not_ok()
         result.message = (_status_message(state, not_ok, len(result), result.message)
                           if not_ok else '')

@@ -328,7 +328,7 @@ def test_tf_input_from_the_real_bag(make_harness, shared_data):
                 (statics if conn.topic == '/tf_static' else samples).append(row)
     assert samples and statics
     params = {'sources': ['base', 'link'], 'base.type': 'TF', 'base.parent_frame': 'odom',
-              'base.child_frame': 'base_footprint', 'base.method': 'linear',
+              'base.child_frame': 'base_footprint', 'tf_method': 'linear',
               'base.window_s': 120.0,
               'link.type': 'TF', 'link.parent_frame': statics[0][1],
               'link.child_frame': statics[0][2], 'diagnostics_rate_hz': 0.0}

@@ -1,5 +1,9 @@
 """
-``/diagnostics``: one status per source (rate, held samples, staleness, drops) and per trigger.
+``/diagnostics``: one status per source, per TF edge that a source needs, and per trigger.
+
+A source's status gives its rate, held samples, staleness and drops; a ``TF`` or ``chain``
+source's also names its chain's edges (``edges``). A TF edge's (``tf edge map -> odom``) gives its
+method, samples, drops and the sources using it.
 
 A source's level follows its arrivals on the steady clock, so that a bag played without
 ``use_sim_time`` is not an error; the age of its newest stamp (node clock) is reported beside.
@@ -7,10 +11,12 @@ A source's level follows its arrivals on the steady clock, so that a bag played 
 
 from __future__ import annotations
 
+from collections import Counter
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
+from pose_interp.frame_views import TfEdge
 from pose_interp.ros import conversions as conv
 from pose_interp.ros.callbacks import guarded
 from pose_interp.ros.qos import publisher_profile
@@ -59,6 +65,8 @@ class Diagnostics:
         msg.header.stamp = conv.ns_to_stamp(now_ns)
         for name, state in self._store.items():
             msg.status.append(self._source_status(name, state, elapsed, now_ns))
+        for edge in self._store.frames.kept_edges():
+            msg.status.append(self._edge_status(edge))
         self._triggers.serve_pending()
         for trig in self._triggers.items:
             msg.status.append(self._trigger_status(trig))
@@ -104,7 +112,28 @@ class Diagnostics:
             ('child_frame', state.child_frame),
             ('clears', str(state.clears)),
         ] + [(f'drops_{reason}', str(state.drops.get(reason, 0))) for reason in DROP_REASONS]
+        if name in self._store.frames.views:
+            values.append(('edges', state.edges_text()))
         return self._status(level, f'source {name}', text, values)
+
+    def _edge_status(self, edge: TfEdge) -> DiagnosticStatus:
+        state = edge.state
+        drops = Counter(edge.drops)
+        if state is not None:
+            drops.update(state.drops)
+        level = DiagnosticStatus.WARN if drops else DiagnosticStatus.OK
+        if state is not None and state.core_error:
+            level = DiagnosticStatus.ERROR
+        values = [
+            ('static', str(edge.static).lower()),
+            ('method', 'static' if edge.static else state.config.method),
+            ('received', str(edge.received)),
+            ('samples_held', '1' if edge.static else str(state.curve.n_samples)),
+            ('window_span_s', '0.000' if edge.static else f'{state.window_span_s():.3f}'),
+            ('newest_ns', str(edge.static_stamp_ns if edge.static else state.newest_ns)),
+            ('used_by', ', '.join(edge.users)),
+        ] + [(f'drops_{k}', str(v)) for k, v in sorted(drops.items())]
+        return self._status(level, f'tf edge {edge.name}', edge.describe(), values)
 
     def _trigger_status(self, trig: Trigger) -> DiagnosticStatus:
         drops = sum(trig.drops.values())

@@ -8,8 +8,9 @@ node is thin: it declares its parameters, keeps a :class:`~pose_interp.store.Sou
 parts that each take the store and the node, as tf2_ros's ``TransformListener(buffer, node)``
 takes a buffer:
 
-- :mod:`~pose_interp.ros.subscriptions`: each source's topic (``TF`` sources: ``/tf`` and
-  ``/tf_static``, routed by frame pair), and backward clock jumps;
+- :mod:`~pose_interp.ros.subscriptions`: each source's topic (``TF`` sources, and ``chain``
+  sources that need TF edges: ``/tf`` and ``/tf_static`` into the TF tree of
+  :mod:`~pose_interp.frame_views`), and backward clock jumps;
 - :mod:`~pose_interp.ros.services`: ``~/get_pose`` (GetPose), ``~/get_average`` (GetAverage),
   ``~/reset`` (std_srvs/Trigger);
 - :mod:`~pose_interp.ros.outputs`: each rate output's ``PoseStamped`` (``~/<output>/pose``),
@@ -34,6 +35,7 @@ from rclpy.node import Node
 
 from pose_interp.config import DEFAULT_NODE_NAME, NodeConfig
 from pose_interp.core.errors import ConfigError
+from pose_interp.frame_views import views_factory
 from pose_interp.ros.callbacks import Throttle
 from pose_interp.ros.diagnostics import Diagnostics
 from pose_interp.ros.outputs import RateOutputs
@@ -82,7 +84,8 @@ class PoseInterpNode(Node):
         self.lock = threading.RLock()
         self.config: NodeConfig = declare_parameters(self)
         self.throttle = Throttle(self.get_logger(), self.config.warn_throttle_s)
-        self.sources = SourceStore(self.config.sources)
+        self.sources = SourceStore(self.config.sources, views=views_factory(
+            self.config.tf_method, self.config.tf_edge_methods))
         self.triggers = Triggers(self.sources, self)
         self.inputs = SampleSubscriptions(self.sources, self,
                                           on_sample=self.triggers.source_updated)

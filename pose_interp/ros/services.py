@@ -159,14 +159,22 @@ class PoseServices:
         for state in states:
             name = state.config.name
             if start_ns == end_ns:
-                p, q, code, _, _ = self._store.query(name, [start_ns]).rows()[0]
+                try:
+                    p, q, code, _, _ = self._store.query(name, [start_ns]).rows()[0]
+                except PoseInterpError as err:  # a chain that does not resolve, say
+                    skipped.append(f'{name}: {err}')
+                    continue
                 if code in (st.OK, st.EXTRAPOLATED):
                     ps.append(np.array([p]))
                     qs.append(np.array([q]))
                 else:
                     skipped.append(f'{name}: {st.status_name(code)}')
             else:
-                _, p, q = state.samples_between(start_ns, end_ns)
+                try:
+                    _, p, q = state.samples_between(start_ns, end_ns)
+                except PoseInterpError as err:
+                    skipped.append(f'{name}: {err}')
+                    continue
                 if len(p):
                     ps.append(p)
                     qs.append(q)

@@ -1,5 +1,5 @@
 """
-The sources' inputs: pose topics, ``/tf`` and ``/tf_static`` routed by frame pair, clock jumps.
+The sources' inputs: pose topics, ``/tf`` and ``/tf_static`` into the TF tree, clock jumps.
 
 Each message is read into plain numbers (:mod:`pose_interp.ros.conversions`) and handed to the
 store, which keeps or drops the sample; a drop is counted there and logged here (throttled). A
@@ -13,6 +13,8 @@ from typing import Callable
 from rclpy.clock import JumpThreshold
 from rclpy.duration import Duration
 
+from pose_interp.config import VIEW_SOURCE_TYPES
+from pose_interp.core.errors import FrameError
 from pose_interp.ros import conversions as conv
 from pose_interp.ros.callbacks import guarded
 from pose_interp.ros.qos import qos_profile, tf_profile, tf_static_profile
@@ -42,23 +44,20 @@ class SampleSubscriptions:
         self._store = store
         self._node = node
         self._on_sample = on_sample
-        self._tf_routes: dict[tuple[str, str], list[SourceState]] = {}
+        self._frames = store.frames
         self._subscriptions = []
-        tf_depths: dict[str, int] = {}
+        # TF and chain sources: the topics of the one TF tree, each as deep as its deepest user
+        tf_depths = store.frames.tf_topics
         for source in node.config.sources:
-            state = store[source.name]
-            if source.type == 'TF':
-                key = (conv.strip_frame(source.parent_frame), conv.strip_frame(source.child_frame))
-                self._tf_routes.setdefault(key, []).append(state)
-                for topic in source.topics:
-                    tf_depths[topic] = max(tf_depths.get(topic, 0), source.qos_depth)
+            if source.type in VIEW_SOURCE_TYPES:
                 continue
+            state = store[source.name]
             msg_type, reader = conv.MESSAGE_TYPES[source.type]
             self._subscriptions.append(node.create_subscription(
                 msg_type, source.topic, self._sample_callback(state, reader),
                 qos_profile(source.qos, source.qos_depth)))
-        # One subscription per TF topic, as deep as the deepest TF source asks (a bag played
-        # fast into a busy node must not lose transforms behind tf2's usual 100).
+        # One subscription per TF topic, as deep as the deepest TF or chain source asks (a bag
+        # played fast into a busy node must not lose transforms behind tf2's usual 100).
         if tf_depths:
             tf_type = conv.tf_message_type()
             for topic, depth in tf_depths.items():
@@ -85,18 +84,27 @@ class SampleSubscriptions:
 
     def _on_tf(self, msg, static: bool) -> None:
         for tf in msg.transforms:
-            key = (conv.strip_frame(tf.header.frame_id), conv.strip_frame(tf.child_frame_id))
-            states = self._tf_routes.get(key)
-            if not states:
-                continue
             t_ns, p, q, _, _ = conv.read_transform_stamped(tf)
-            for state in states:
-                if static:
-                    result = state.set_static(t_ns, p, q)
-                    if not result.accepted:
-                        self._report_drop(state, result)
-                else:
-                    self._add(state, t_ns, p, q, None, None)
+            try:
+                edge, result, views = self._frames.add_tf(tf.header.frame_id, tf.child_frame_id,
+                                                          t_ns, p, q, static)
+            except FrameError as err:  # an empty frame name: this transform only
+                self._node.throttle.warn('tf:frame', f'TF transform refused: {err}')
+                continue
+            if not result.accepted:
+                what = edge.name if edge is not None else (
+                    f'{tf.header.frame_id} -> {tf.child_frame_id}')
+                self._node.throttle.warn(f'tf:{what}:{result.reason}',
+                                         f'TF edge {what}: dropped a transform '
+                                         f'({result.reason}): {result.detail}')
+                continue
+            if result.cleared:
+                self._node.get_logger().warning(
+                    f'TF edge {edge.name}: {result.detail}; cleared the edge '
+                    '(bag loop or simulation reset?)')
+            if self._on_sample is not None:
+                for name in views:
+                    self._on_sample(name, result.cleared)
 
     def _add(self, state: SourceState, t_ns: int, p, q, frame_id, child) -> None:
         name = state.config.name
@@ -110,6 +118,8 @@ class SampleSubscriptions:
                 '(bag loop or simulation reset?)')
         if self._on_sample is not None:
             self._on_sample(name, result.cleared)
+            for view in self._frames.views_using_source(name):
+                self._on_sample(view, result.cleared)
 
     def _report_drop(self, state: SourceState, result: AddResult) -> None:
         name = state.config.name
