@@ -107,7 +107,7 @@ class Diagnostics:
             ('window_span_s', f'{state.window_span_s():.3f}'),
             ('last_stamp_age_s', f'{age_s:.3f}'),
             ('seconds_since_last_sample', f'{silent_s:.3f}'),
-            ('method', state.config.method),
+            ('method', 'per edge' if name in self._store.frames.views else state.config.method),
             ('parent_frame', state.parent_frame),
             ('child_frame', state.child_frame),
             ('clears', str(state.clears)),

@@ -119,8 +119,9 @@ class PoseServices:
             raise _Refused(f'{len(stamps)} stamps requested; at most max_stamps='
                            f'{max_stamps} per call')
         try:
-            result = self._store.query(state.config.name, conv.stamps_to_ns(stamps), method,
-                                       request.with_twist)
+            # no method asked: the source's own (a TF or chain source: each edge's own)
+            result = self._store.query(state.config.name, conv.stamps_to_ns(stamps),
+                                       request.method or None, request.with_twist)
         except PoseInterpError as err:
             raise _Refused(f'source {state.config.name!r}: {err}') from err
         rows = result.rows()
