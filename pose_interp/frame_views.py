@@ -45,7 +45,7 @@ import numpy as np
 
 from pose_interp.config import SourceConfig
 from pose_interp.core import status as st
-from pose_interp.core.errors import FrameError, PoseInterpError
+from pose_interp.core.errors import FrameError, FrameParentConflictError, PoseInterpError
 from pose_interp.core.frames import FrameGraph, edge_name, frame_name, parse_edge_methods
 from pose_interp.core.samples import NS_PER_S, check_pose
 from pose_interp.core.spline import PoseSpline
@@ -55,7 +55,7 @@ VIEW_TYPES = ('TF', 'chain')
 # Raw samples kept of a dynamic TF edge that no source needs (yet): enough to bridge the moment
 # between its first sample and the arrival of the edges that put it on a source's chain.
 TF_PENDING_SAMPLES = 64
-DROP_STATIC_EDGE = 'static_edge'
+DROP_ALSO_STATIC = 'also_static'
 DROP_TREE_CONFLICT = 'tree_conflict'
 TF_TOPICS = ('/tf', '/tf_static')
 
@@ -127,8 +127,9 @@ class ViewState:
             for frame in (step.edge.parent, step.edge.child):
                 if frame in refused:
                     cls, text = refused[frame]
-                    raise cls(f'{self.config.type} {self.parent_frame} -> {self.child_frame} '
-                              f'passes through frame {frame!r}, and {text}')
+                    raise cls(f'{self.config.type} {self.parent_frame} -> {self.child_frame}: '
+                              f'{text}; the node does not choose, so no chain passes through '
+                              f'frame {frame!r}')
         return graph, steps
 
     def _steps_or_none(self):
@@ -353,8 +354,13 @@ class TfTree:
                     self.graph.set_dynamic(parent, child, edge.placeholder)
             except FrameError as err:
                 self.refused_count += 1
-                self.refused.setdefault(child, (type(err), f'/tf refused the edge {edge.name}: '
-                                                           f'{err}'))
+                if isinstance(err, FrameParentConflictError):
+                    text = (f'frame {child!r} has two parents on /tf: '
+                            f'{self.graph.parent_of(child)!r} (kept) and {parent!r} (the edge '
+                            f'{edge.name}, refused)')
+                else:
+                    text = f'/tf refused the edge {edge.name}: {err}'
+                self.refused.setdefault(child, (type(err), text))
                 return None, AddResult(False, DROP_TREE_CONFLICT, detail=str(err)), False
             except PoseInterpError as err:
                 return None, AddResult(False, 'bad_transform', detail=str(err)), False
@@ -366,23 +372,26 @@ class TfTree:
                 return edge, AddResult(True), changed
         edge.received += 1
         if static:
+            if not edge.static:
+                # As offline (io.tf_tree): an edge seen on /tf is dynamic, whatever
+                # /tf_static also says about it.
+                edge.drops[DROP_ALSO_STATIC] += 1
+                return edge, AddResult(False, DROP_ALSO_STATIC,
+                                       detail=f'edge {edge.name} is dynamic (/tf); its '
+                                              f'/tf_static transform at t_ns={t_ns} is '
+                                              f'ignored'), changed
             try:
                 p_ok, q_ok = check_pose(p, q, f' on edge {edge.name}')
             except PoseInterpError as err:
                 edge.drops['bad_transform'] += 1
                 return edge, AddResult(False, 'bad_transform', detail=str(err)), changed
             self.graph.set_static(parent, child, p_ok, q_ok, stamp_ns=t_ns)
-            if not edge.static:
-                edge.static, edge.state = True, None
-                edge.pending.clear()
-                changed = True
             edge.static_stamp_ns = int(t_ns)
             return edge, AddResult(True), changed
         if edge.static:
-            edge.drops[DROP_STATIC_EDGE] += 1
-            return edge, AddResult(False, DROP_STATIC_EDGE,
-                                   detail=f'edge {edge.name} is static (/tf_static); its /tf '
-                                          f'sample at t_ns={t_ns} is ignored'), changed
+            edge.static, edge.static_stamp_ns = False, None
+            self.graph.set_dynamic(parent, child, edge.placeholder)
+            changed = True
         if edge.state is None:
             edge.pending.append((int(t_ns), tuple(p), tuple(q)))
             return edge, AddResult(True), changed
@@ -494,10 +503,12 @@ class FrameViews:
                 graph.set_dynamic(parent, child, state.curve)
                 given[child] = what
             except FrameError as err:
-                refused.setdefault(child, (type(err), f'{what} is left out of the chains: {err}'
-                                           f' (the frame is also given by {given.get(child)})'
-                                           if child in given else
-                                           f'{what} is left out of the chains: {err}'))
+                if child in given:
+                    text = (f'frame {child!r} has two parents: {graph.parent_of(child)!r} '
+                            f'({given[child]}) and {parent!r} ({what})')
+                else:
+                    text = f'{what} is left out of the chains: {err}'
+                refused.setdefault(child, (type(err), text))
         if tf:
             for edge in self.tf.graph.edges:
                 have = graph.parent_of(edge.child) if edge.child in graph else None
@@ -510,10 +521,13 @@ class FrameViews:
                     else:
                         graph.set_dynamic(edge.parent, edge.child, edge.spline)
                 except FrameError as err:
-                    by = given.get(edge.child, 'another /tf edge')
-                    refused.setdefault(edge.child, (type(err), f'the /tf edge {edge.name} is left '
-                                                               f'out of the chains: {err} (given '
-                                                               f'by {by})'))
+                    if isinstance(err, FrameParentConflictError):
+                        text = (f'frame {edge.child!r} has two parents: '
+                                f'{graph.parent_of(edge.child)!r} '
+                                f'({given.get(edge.child, "/tf")}) and {edge.parent!r} (/tf)')
+                    else:
+                        text = f'the /tf edge {edge.name} is left out of the chains: {err}'
+                    refused.setdefault(edge.child, (type(err), text))
             for child, item in self.tf.refused.items():
                 refused.setdefault(child, item)
         return graph, refused
