@@ -10,13 +10,22 @@
 pose_interp:
   ros__parameters:
     # Node level.
-    sources: [pose, odom, base]     # names of the pose sources (each has its own block below)
+    sources: [pose, odom, base, camera_in_map]  # names of the pose sources (a block each below)
     outputs: [pose_10hz]            # rate outputs (PoseStamped at a fixed rate)
     triggers: [camera]              # trigger outputs (the pose at each trigger message's stamp)
     max_stamps: 100000              # largest number of stamps in one get_pose request
     diagnostics_rate_hz: 1.0        # /diagnostics rate (0.0: off)
     stale_after_s: 1.0              # diagnostics WARN when the newest sample is older (x10: ERROR)
     warn_throttle_s: 5.0            # at most one warning of a kind per this many seconds
+    # TF edges (what TF and chain sources follow): each dynamic /tf edge is interpolated with
+    # tf_method unless tf_edge_methods names it ('parent->child:method').
+    tf_method: spline
+    # A localiser's map -> odom (AMCL, SLAM) is a staircase: the same value republished at
+    # ~10 Hz, then a jump when it corrects. A spline through a staircase rings around each jump
+    # and invents motion between equal samples (measured on the shared nav2 bag: up to 36 mm
+    # from lerp, 33 mm outside the bracket's two samples; docs/frames.md); linear never leaves
+    # the bracket and is what tf2 gives.
+    tf_edge_methods: ['map->odom:linear']
 
     # A geometry_msgs/PoseStamped source (motion capture, a SLAM pose, ...).
     pose:
@@ -24,7 +33,8 @@ pose_interp:
       type: PoseStamped             # PoseStamped | PoseWithCovarianceStamped | Odometry
                                     # | TransformStamped | TF
       parent_frame: ''              # expected header.frame_id ('' : the first sample's)
-      child_frame: ''               # expected child_frame_id (types that carry one)
+      child_frame: ''               # expected child_frame_id (types that carry one); with both
+                                    # frames set the source is an edge that chain sources follow
       method: spline                # linear | shoemake | cumulative | spline | kernel-cubic
                                     # | kernel-quartic | smoothing | se3
       window_s: 30.0                # seconds of samples kept behind the newest
@@ -45,12 +55,25 @@ pose_interp:
       knot_spacing_p_s: 0.0         # smoothing knot spacing for position (0.0: from the data)
       qos: best_effort
 
-    # A transform followed on /tf and /tf_static (parent_frame -> child_frame, direct only).
+    # The pose of child_frame in parent_frame through the /tf + /tf_static tree: any two
+    # connected frames (here odom -> base_link on /tf, then the static base_link ->
+    # base_footprint). The node keeps each TF edge once, for every source that needs it; an edge's
+    # window counts from its own newest sample. Its method is tf_method / tf_edge_methods, so a
+    # TF source's own method stays at the default.
     base:
       type: TF
       topic: ''                     # '' : /tf and /tf_static
       parent_frame: odom
       child_frame: base_footprint
+      window_s: 30.0                # the window of the TF edges it needs (the longest user wins)
+
+    # A chain of the configured sources' edges (each topic source with both frames set is the
+    # edge parent_frame -> child_frame) and the TF edges: the camera in the map at any stamp.
+    # No topic; it subscribes to /tf and /tf_static when the configured edges do not connect it.
+    camera_in_map:
+      type: chain
+      parent_frame: map
+      child_frame: camera_link
 
     # A rate output: the source 'pose' at 10 Hz, 0.1 s behind its newest sample.
     pose_10hz:

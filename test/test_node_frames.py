@@ -25,15 +25,15 @@ rclpy = pytest.importorskip('rclpy', reason='rclpy is not installed (run make se
 
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
+from rclpy.context import Context  # noqa: E402
 from std_msgs.msg import Header  # noqa: E402
-from test_node import SPIN_TIMEOUT_S, context, make_harness  # noqa: E402,F401,F811
-from test_replay import (  # noqa: E402,F401,F811
+from test_node import SPIN_TIMEOUT_S, Harness  # noqa: E402
+from test_replay import (  # noqa: E402
     START_TIMEOUT_S,
     STOP_TIMEOUT_S,
     compare,
     offline,
     play,
-    ros_client,
     write_params,
 )
 
@@ -41,10 +41,16 @@ from pose_interp.core import status as st  # noqa: E402
 from pose_interp.core.errors import ConfigError  # noqa: E402
 from pose_interp.io.tf_tree import read_tf_tree  # noqa: E402
 from pose_interp.ros import conversions as conv  # noqa: E402
-from pose_interp.ros.client import wait_for  # noqa: E402
+from pose_interp.ros.client import PoseInterpClient, wait_for  # noqa: E402
 from pose_interp.ros.qos import publisher_profile, tf_profile, tf_static_profile  # noqa: E402
 
-from helpers import T0_NS, helix_samples, start_node_process, stop_process  # noqa: E402
+from helpers import (  # noqa: E402
+    T0_NS,
+    client_node,
+    helix_samples,
+    start_node_process,
+    stop_process,
+)
 
 NAV2_BAG = Path('nav2_turtlebot_sim_mcap') / 'nav2_turtlebot.mcap'
 NS = 1_000_000_000
@@ -53,6 +59,34 @@ CHAIN_TOLERANCE = 1e-9
 # Held-out stamps per replayed chain.
 HELD_OUT = 300
 SETTLE_TIMEOUT_S = 30.0
+
+
+# ------------------------------------------------------------------------------- fixtures
+
+@pytest.fixture
+def make_harness():
+    """In-process node and driver (``test_node.Harness``) in a private context."""
+    context = Context()
+    rclpy.init(context=context)
+    made = []
+
+    def make(params: dict) -> Harness:
+        made.append(Harness(context, params))
+        return made[-1]
+    yield make
+    for h in made:
+        h.close()
+    rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture
+def ros_client():
+    with client_node('frames_test_client') as (node, executor):
+        client = PoseInterpClient(node, executor)
+        try:
+            yield client
+        finally:
+            client.destroy()
 
 
 # ------------------------------------------------------------------------------- helpers
@@ -376,3 +410,86 @@ def test_bad_chain_parameters_are_config_errors_naming_them(extra, named):
     params.update(extra)
     with pytest.raises(ConfigError, match=named.replace('.', r'\.')):
         config_from_parameters(params)
+
+
+# ------------------------------------------------------------------------------- the tree
+
+def test_tf_sources_share_edges_diagnostics_name_them_and_reset_keeps_static(make_harness):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.parameter import Parameter
+    from tf2_msgs.msg import TFMessage
+
+    params = {
+        'sources': ['foot', 'robot'],
+        'foot.type': 'TF', 'foot.parent_frame': 'odom', 'foot.child_frame': 'base_footprint',
+        'robot.type': 'TF', 'robot.parent_frame': 'map', 'robot.child_frame': 'base_link',
+        'robot.window_s': 90.0,
+        'tf_edge_methods': ['map->odom:linear'], 'diagnostics_rate_hz': 0.0,
+    }
+    h = make_harness(params)
+    pub = h.driver.create_publisher(TFMessage, '/tf', tf_profile())
+    static = h.driver.create_publisher(TFMessage, '/tf_static', tf_static_profile())
+    wait_for(h.executor, lambda: pub.get_subscription_count() > 0
+             and static.get_subscription_count() > 0, SPIN_TIMEOUT_S, 'TF subscribers')
+    t_ns, p, q = helix_samples(30, rate_hz=10.0)
+    # map -> odom first: no source needs it until odom -> base_link arrives (kept pending)
+    for i in range(30):
+        pub.publish(TFMessage(transforms=[
+            conv.transform_stamped(int(t_ns[i]), 'map', 'odom', 0.1 * p[i], q[i]),
+            conv.transform_stamped(int(t_ns[i]) + 1000, 'base_link', 'wheel', p[i], q[i])]))
+    tree = h.node.sources.frames.tf
+    wait_for(h.executor, lambda: ('map', 'odom') in tree.edges
+             and tree.edges[('map', 'odom')].received >= 30, SPIN_TIMEOUT_S, 'map -> odom')
+    for i in range(30):
+        pub.publish(TFMessage(transforms=[
+            conv.transform_stamped(int(t_ns[i]) + 5_000_000, 'odom', 'base_link', p[i], q[i])]))
+    static.publish(TFMessage(transforms=[conv.transform_stamped(
+        T0_NS, 'base_link', 'base_footprint', (0.0, 0.0, -0.01), (0.0, 0.0, 0.0, 1.0))]))
+    wait_for(h.executor, lambda: tree.edges.get(('odom', 'base_link')) is not None
+             and tree.edges[('odom', 'base_link')].received >= 30
+             and ('base_link', 'base_footprint') in tree.edges, SPIN_TIMEOUT_S, 'the tree')
+    edges = tree.edges
+    shared = edges[('odom', 'base_link')]
+    # one spline for odom -> base_link, used by both; the wheel is known but not kept
+    assert shared.users == ['foot', 'robot'] and shared.state.curve.n_samples == 30
+    assert shared.state.config.window_s == 90.0 and shared.state.config.method == 'spline'
+    assert edges[('map', 'odom')].state.config.method == 'linear'
+    assert edges[('map', 'odom')].state.curve.n_samples == 30   # the pending tail kept them
+    assert edges[('base_link', 'wheel')].state is None
+    assert edges[('base_link', 'wheel')].users == []
+    t_mid = int(t_ns[10]) + 20_000_000
+    _, _, status, response = h.client.get_pose_arrays('robot', [t_mid])
+    assert response.success and status[0] == st.OK, response.message
+
+    got = []
+    h.driver.create_subscription(DiagnosticArray, '/diagnostics', got.append,
+                                 publisher_profile())
+    wait_for(h.executor, lambda: h.node.diagnostics._pub.get_subscription_count() > 0,
+             SPIN_TIMEOUT_S, 'a /diagnostics subscriber')
+    with h.node.lock:
+        h.node.diagnostics.publish()
+    wait_for(h.executor, lambda: got, SPIN_TIMEOUT_S, 'diagnostics')
+    by_name = {s.name.split(': ', 1)[1]: {kv.key: kv.value for kv in s.values}
+               for s in got[0].status}
+    assert by_name['source foot']['edges'] == (
+        'odom -> base_link (spline), base_link -> base_footprint (static)')
+    assert 'map -> odom (linear)' in by_name['source robot']['edges']
+    assert by_name['tf edge odom -> base_link']['used_by'] == 'foot, robot'
+    assert by_name['tf edge map -> odom']['method'] == 'linear'
+    assert by_name['tf edge base_link -> base_footprint']['static'] == 'true'
+    assert 'tf edge base_link -> wheel' not in by_name
+
+    # a TF source has no method of its own: a runtime change is refused with the reason
+    result = h.node.set_parameters([Parameter('foot.method', value='linear')])[0]
+    assert not result.successful and 'tf_method' in result.reason
+    # a window change reaches the edges the source owns
+    assert h.node.set_parameters([Parameter('robot.window_s', value=120.0)])[0].successful
+    assert shared.state.config.window_s == 120.0
+
+    # reset: the dynamic edges are cleared, the static one stays (latched, it would not return)
+    assert h.client.reset().success
+    _, _, status, _ = h.client.get_pose_arrays('foot', [t_mid])
+    assert status[0] == st.NO_DATA
+    assert h.node.sources['robot'].newest_ns is None
+    assert edges[('base_link', 'base_footprint')].static
+    assert ('base_link', 'base_footprint') in {(e.parent, e.child) for e in tree.graph.edges}

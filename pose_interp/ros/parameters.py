@@ -30,6 +30,7 @@ from pose_interp.config import (
     KIND_INTEGER,
     KIND_STRING,
     KIND_STRING_ARRAY,
+    VIEW_SOURCE_TYPES,
     NodeConfig,
     ParameterSpec,
     check_value,
@@ -171,6 +172,11 @@ def check_runtime_change(config: NodeConfig, name: str, value: Any) -> tuple[str
     spec = specs.get(name)
     if spec is None:
         return f'{name}: not a parameter of this node', value
+    if field_name == 'method' and prefix in config.source_names and \
+            config.source(prefix).type in VIEW_SOURCE_TYPES:
+        return (f'{name}: a {config.source(prefix).type} source has no method of its own (each '
+                f'edge of its chain has one: tf_method, tf_edge_methods, or the configured '
+                f"source's); ask get_pose for a method to use it on every edge"), value
     if field_name not in allowed:
         return (f'{name} cannot change while the node runs (it sets up subscriptions, '
                 f'publishers or timers); restart the node. Changeable: '
