@@ -135,8 +135,6 @@ def run_unit(args: argparse.Namespace) -> UnitResult:
     Module-level so that Dask ships it by reference; the namespace carries ``run`` (a module
     function, pickled by reference too).
     """
-    from pose_interp.cli.main import _one_line
-
     result = UnitResult(input=str(args.input), output=str(getattr(args, 'output', '') or ''))
     start = time.perf_counter()
     with _captured() as (out, err):
@@ -144,10 +142,10 @@ def run_unit(args: argparse.Namespace) -> UnitResult:
             result.code = args.run(args)
         except (PoseInterpError, OSError) as exc:
             result.code = common.EXIT_BAD_INPUT
-            result.error = _one_line(exc)
+            result.error = common.one_line(exc)
         except Exception as exc:  # a bug: reported with its traceback, the other inputs go on
             result.code = EXIT_INTERNAL
-            result.error = f'internal error: {type(exc).__name__}: {_one_line(exc)}'
+            result.error = f'internal error: {type(exc).__name__}: {common.one_line(exc)}'
             traceback.print_exc(file=err)
     result.seconds = time.perf_counter() - start
     result.stdout, result.stderr = out.getvalue(), err.getvalue()

@@ -20,6 +20,7 @@ from pose_interp.core.errors import (  # noqa: F401  (the commands take them fro
     EXIT_OK,
     EXIT_PARTIAL,
     ConfigError,
+    PoseInterpError,
 )
 from pose_interp.io.errors import InputFileError
 from pose_interp.io.trajectory_files import FORMATS, Trajectory
@@ -34,6 +35,16 @@ PROGRESS_WIDTH = 30
 def say(message: str) -> None:
     """One line on stderr, prefixed with the program name."""
     print(f'{PROG}: {message}', file=sys.stderr, flush=True)
+
+
+def one_line(err: BaseException) -> str:
+    """An error as the one line the tool prints: whitespace folded, an OSError with its path."""
+    text = ' '.join(str(err).split())
+    if isinstance(err, OSError) and not isinstance(err, PoseInterpError):
+        name = f' {err.filename}' if err.filename else ''
+        return f'{name.strip()}: {err.strerror or text}' if name else text
+    return text
+
 
 
 def warn(message: str) -> None:

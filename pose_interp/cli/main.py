@@ -12,7 +12,15 @@ import argparse
 import sys
 
 from pose_interp.cli import (
-    average, batch, call, common, evaluate, info, interpolate, offset, play,
+    average,
+    batch,
+    call,
+    common,
+    evaluate,
+    info,
+    interpolate,
+    offset,
+    play,
 )
 from pose_interp.core.errors import PoseInterpError
 
@@ -56,19 +64,11 @@ def main(argv: list[str] | None = None) -> int:
     except (PoseInterpError, OSError) as err:
         if isinstance(err, BrokenPipeError):
             return common.EXIT_OK
-        common.say(f'error: {_one_line(err)}')
+        common.say(f'error: {common.one_line(err)}')
         return common.EXIT_BAD_INPUT
     except KeyboardInterrupt:
         common.say('interrupted')
         return common.EXIT_INTERRUPTED
-
-
-def _one_line(err: BaseException) -> str:
-    text = ' '.join(str(err).split())
-    if isinstance(err, OSError) and not isinstance(err, PoseInterpError):
-        name = f' {err.filename}' if err.filename else ''
-        return f'{name.strip()}: {err.strerror or text}' if name else text
-    return text
 
 
 if __name__ == '__main__':
