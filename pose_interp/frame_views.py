@@ -49,7 +49,13 @@ from pose_interp.core.errors import FrameError, FrameParentConflictError, PoseIn
 from pose_interp.core.frames import FrameGraph, edge_name, frame_name, parse_edge_methods
 from pose_interp.core.samples import NS_PER_S, check_pose
 from pose_interp.core.spline import PoseSpline
-from pose_interp.store import MIN_SPLINE_SAMPLES, AddResult, QueryResult, SourceState
+from pose_interp.store import (
+    MIN_SPLINE_SAMPLES,
+    SCALAR_PATH_MAX_STAMPS,
+    AddResult,
+    QueryResult,
+    SourceState,
+)
 
 VIEW_TYPES = ('TF', 'chain')
 # Raw samples kept of a dynamic TF edge that no source needs (yet): enough to bridge the moment
@@ -73,6 +79,7 @@ class TfEdge:
         self.pending: deque = deque(maxlen=TF_PENDING_SAMPLES)
         # What the graph holds for a dynamic edge nobody needs: a spline with no sample.
         self.placeholder = PoseSpline((), (), ())
+        self.in_graph = None  # the spline the graph holds for it, once kept
         self.received = 0
         self.drops: Counter[str] = Counter()
         self.last_sample_s: float | None = None
@@ -281,6 +288,12 @@ class ViewState:
         if method:
             graph = self._views.graph_with_method(steps, method)
         t = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+        if 0 < t.shape[0] <= SCALAR_PATH_MAX_STAMPS and not with_twist:
+            # the plain-float path, as SourceState.query takes for a few stamps
+            rows = [graph.pose_at(self.parent_frame, self.child_frame, stamp)[:3] + (None, None)
+                    for stamp in t.tolist()]
+            if all(row[2] == st.OK for row in rows):
+                return QueryResult.from_rows(rows)
         found = graph.lookup(self.parent_frame, self.child_frame, t, with_twist=with_twist)
         result = QueryResult(found.p_xyz, found.q_xyzw, found.status.astype(np.uint8),
                              found.v_xyz, found.omega_xyz)
@@ -316,6 +329,7 @@ class TfTree:
         self.edges: dict[tuple[str, str], TfEdge] = {}
         self.refused: dict[str, tuple[type, str]] = {}
         self.refused_count = 0
+        self._kept: list[TfEdge] = []  # the edges with samples, which ``sync`` looks after
         self.tf_method = tf_method
         self.edge_methods = edge_methods
 
@@ -324,11 +338,10 @@ class TfTree:
 
     def sync(self) -> None:
         """Point the graph at each kept edge's current spline (a clear or rebuild makes one)."""
-        for edge in self.edges.values():
-            if edge.static or edge.state is None:
-                continue
-            if self.graph.edge(edge.parent, edge.child).spline is not edge.state.curve:
+        for edge in self._kept:
+            if edge.state is not None and edge.in_graph is not edge.state.curve:
                 self.graph.set_dynamic(edge.parent, edge.child, edge.state.curve)
+                edge.in_graph = edge.state.curve
 
     def add(self, parent: str, child: str, t_ns: int, p, q, static: bool):
         """
@@ -391,6 +404,7 @@ class TfTree:
         if edge.static:
             edge.static, edge.static_stamp_ns = False, None
             self.graph.set_dynamic(parent, child, edge.placeholder)
+            edge.in_graph = None
             changed = True
         if edge.state is None:
             edge.pending.append((int(t_ns), tuple(p), tuple(q)))
@@ -408,6 +422,8 @@ class TfTree:
                 edge.last_sample_s = time.monotonic()
         edge.pending.clear()
         self.graph.set_dynamic(edge.parent, edge.child, edge.state.curve)
+        edge.in_graph = edge.state.curve
+        self._kept.append(edge)
 
     def clear(self) -> None:
         """Forget every dynamic edge's samples; static edges stay (as in tf2)."""

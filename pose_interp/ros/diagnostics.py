@@ -81,8 +81,11 @@ class Diagnostics:
         age_s = (now_ns - newest) * 1e-9 if newest is not None else float('nan')
         silent_s = self._store.seconds_since_sample(name)
         stale = self._node.config.stale_after_s
+        view = name in self._store.frames.views
         if state.is_static:
             level, text = DiagnosticStatus.OK, 'static transform'
+        elif view and not state.edges():
+            level, text = DiagnosticStatus.WARN, f'chain {state.edges_text()}'
         elif len(state) == 0:
             level, text = DiagnosticStatus.WARN, 'no samples held'
         elif state.core_error:
@@ -107,12 +110,12 @@ class Diagnostics:
             ('window_span_s', f'{state.window_span_s():.3f}'),
             ('last_stamp_age_s', f'{age_s:.3f}'),
             ('seconds_since_last_sample', f'{silent_s:.3f}'),
-            ('method', 'per edge' if name in self._store.frames.views else state.config.method),
+            ('method', 'per edge' if view else state.config.method),
             ('parent_frame', state.parent_frame),
             ('child_frame', state.child_frame),
             ('clears', str(state.clears)),
         ] + [(f'drops_{reason}', str(state.drops.get(reason, 0))) for reason in DROP_REASONS]
-        if name in self._store.frames.views:
+        if view:
             values.append(('edges', state.edges_text()))
         return self._status(level, f'source {name}', text, values)
 
