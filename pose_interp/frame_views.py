@@ -425,6 +425,13 @@ class TfTree:
         edge.in_graph = edge.state.curve
         self._kept.append(edge)
 
+    def release(self, edge: TfEdge) -> None:
+        """Stop keeping ``edge``'s samples (no source needs it any more)."""
+        edge.state = None
+        edge.in_graph = None
+        self.graph.set_dynamic(edge.parent, edge.child, edge.placeholder)
+        self._kept.remove(edge)
+
     def clear(self) -> None:
         """Forget every dynamic edge's samples; static edges stay (as in tf2)."""
         for edge in self.edges.values():
@@ -625,7 +632,11 @@ class FrameViews:
             view.tf_needed = tuple(keys)
         for key, edge in self.tf.edges.items():
             edge.users = [v.config.name for v in users.get(key, ())]
-            if edge.static or key not in users:
+            if edge.static:
+                continue
+            if key not in users:
+                if edge.state is not None:  # needed only while the tree was filling in
+                    self.tf.release(edge)
                 continue
             config = self._edge_config(key, users[key])
             if edge.state is None:
