@@ -24,9 +24,12 @@ LAUNCH_FILE = REPO / 'launch' / 'pose_interp.launch.py'
 def test_shipped_parameter_file_loads_and_covers_every_parameter():
     import yaml
     config = cfg.load_parameter_file(SHIPPED_YAML)
-    assert config.source_names == ('pose', 'odom', 'base')
+    assert config.source_names == ('pose', 'odom', 'base', 'camera_in_map')
     assert config.source('base').type == 'TF' and config.source('base').topics == (
         '/tf', '/tf_static')
+    assert config.source('camera_in_map').type == 'chain'
+    assert config.source('camera_in_map').topics == ()
+    assert config.tf_method == 'spline' and config.tf_edge_methods == ('map->odom:linear',)
     assert config.source('odom').method == 'smoothing'
     section = yaml.safe_load(SHIPPED_YAML.read_text())['pose_interp']['ros__parameters']
     flat = cfg.flatten_parameters(section)
