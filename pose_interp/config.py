@@ -204,13 +204,6 @@ class SourceConfig:
             if self.type == 'chain' and self.topic:
                 raise ConfigError(f'{self.name}.topic must be empty for a chain source (it '
                                   f'follows the configured sources and /tf; got {self.topic!r})')
-            if self.method != DEFAULT_METHOD:
-                raise ConfigError(
-                    f'{self.name}.method = {self.method!r} has no effect on a {self.type} '
-                    f'source: each edge of its chain has its own method (TF edges: tf_method, '
-                    f"or tf_edge_methods such as ['odom->base_link:{self.method}']; a configured "
-                    f"source's edge: that source's method); leave {self.name}.method at "
-                    f'{DEFAULT_METHOD!r}')
         elif not self.topic:
             raise ConfigError(f"{self.name}.topic is required for a {self.type} source (got '')")
         _check_topic_names(self, self.name, ('topic',))
@@ -474,6 +467,16 @@ class NodeConfig:
             parse_edge_methods(self.tf_edge_methods)
         except ConfigError as err:
             raise ConfigError(f'tf_edge_methods: {err}') from err
+        for source in self.sources:
+            # In the node (not offline, where --method sets a TF chain's edges) a view has no
+            # method of its own: say where it goes instead of ignoring it.
+            if source.type in VIEW_SOURCE_TYPES and source.method != DEFAULT_METHOD:
+                raise ConfigError(
+                    f'{source.name}.method = {source.method!r} has no effect on a {source.type} '
+                    f'source: each edge of its chain has its own method (TF edges: tf_method, '
+                    f"or tf_edge_methods such as ['odom->base_link:{source.method}']; a "
+                    f"configured source's edge: that source's method); leave "
+                    f'{source.name}.method at {DEFAULT_METHOD!r}')
         chains = [s.name for s in self.sources if s.type == 'chain']
         for source in self.sources:
             if chains and source.type not in VIEW_SOURCE_TYPES and (

@@ -493,3 +493,36 @@ def test_tf_sources_share_edges_diagnostics_name_them_and_reset_keeps_static(mak
     assert h.node.sources['robot'].newest_ns is None
     assert edges[('base_link', 'base_footprint')].static
     assert ('base_link', 'base_footprint') in {(e.parent, e.child) for e in tree.graph.edges}
+
+
+def test_offline_config_of_a_tf_source_takes_the_node_edge_methods(shared_data, tmp_path):
+    import subprocess
+
+    from helpers import cli_exe
+
+    bag = shared_data / NAV2_BAG
+    params = tmp_path / 'params.yaml'
+    params.write_text('pose_interp:\n  ros__parameters:\n    sources: [robot, cam]\n'
+                      "    tf_edge_methods: ['map->odom:linear']\n"
+                      '    robot: {type: TF, parent_frame: map, child_frame: base_link}\n'
+                      '    cam: {type: chain, parent_frame: map, child_frame: base_link}\n')
+
+    def run(*args):
+        return subprocess.run(['timeout', '-k', '5', '120', str(cli_exe()), 'interpolate',
+                               str(bag), '--rate', '5', *map(str, args)],
+                              capture_output=True, text=True, timeout=130)
+
+    from_file = run('--config', params, '--source', 'robot', '-o', tmp_path / 'file.txt')
+    by_flags = run('--parent', 'map', '--child', 'base_link', '--tf-edge-method',
+                   'map->odom:linear', '-o', tmp_path / 'flags.txt')
+    spline = run('--parent', 'map', '--child', 'base_link', '-o', tmp_path / 'spline.txt')
+    assert from_file.returncode == by_flags.returncode == spline.returncode == 1  # gaps
+    assert (tmp_path / 'file.txt').read_text() == (tmp_path / 'flags.txt').read_text()
+    assert (tmp_path / 'file.txt').read_text() != (tmp_path / 'spline.txt').read_text()
+    # a flag overrides the file's method for its edge
+    flag = run('--config', params, '--source', 'robot', '--tf-edge-method', 'map->odom:spline',
+               '-o', tmp_path / 'flag.txt')
+    assert flag.returncode == 1, flag.stderr
+    assert (tmp_path / 'flag.txt').read_text() == (tmp_path / 'spline.txt').read_text()
+    chain = run('--config', params, '--source', 'cam', '-o', tmp_path / 'cam.txt')
+    assert chain.returncode == 2 and "'cam' is a chain" in chain.stderr, chain.stderr

@@ -197,9 +197,14 @@ def run(args: argparse.Namespace) -> int:
         # The parameter file names the topic and frames when the flags do not.
         if args.topic is None and bags.is_bag_path(args.input):
             args.topic = source.topic or None
+        if source.type == 'chain':
+            raise ConfigError(f'{args.config}: source {source.name!r} is a chain over the '
+                              f'sources of a running node; offline, follow a bag through its '
+                              f'TF tree with --parent and --child')
         if source.type == 'TF':
             args.parent = args.parent or source.parent_frame
             args.child = args.child or source.child_frame
+            source = tf_chain.node_edge_methods(args, source)
     # --parent/--child over a bag's TF follow the tree (tf_chain); the rest reads one source.
     chain = tf_chain.load(args, source) if tf_chain.applies(args) else None
     if chain is not None and (args.time_offset is not None or args.estimate_offset):

@@ -27,6 +27,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "localiser's staircase)")
 
 
+def node_edge_methods(args: argparse.Namespace, source):
+    """
+    A ``--config`` TF source with the node's edge methods, as the node interpolates its edges.
+
+    Without ``--method`` the edges take the file's ``tf_method``; its ``tf_edge_methods`` come
+    before ``--tf-edge-method``, which overrides them edge by edge.
+    """
+    import dataclasses
+
+    from pose_interp.config import load_parameter_file
+    from pose_interp.core.frames import parse_edge_name
+
+    node_config = load_parameter_file(args.config)
+    if args.method is None:
+        source = dataclasses.replace(source, method=node_config.tf_method)
+    flags = list(getattr(args, 'tf_edge_method', None) or [])
+    given = {parse_edge_name(item.rpartition(':')[0]) for item in flags if ':' in item}
+    from_file = [item for item in node_config.tf_edge_methods
+                 if parse_edge_name(item.rpartition(':')[0]) not in given]
+    args.tf_edge_method = from_file + flags
+    return source
+
+
 def applies(args: argparse.Namespace) -> bool:
     """Whether the run is a TF frame query: a bag, ``--parent`` and ``--child``, TF topic."""
     from pose_interp.io import bags
