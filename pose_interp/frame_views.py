@@ -132,8 +132,12 @@ class ViewState:
                                                           self.child_frame))) from err
         for step in steps:
             for frame in (step.edge.parent, step.edge.child):
-                if frame in refused:
-                    cls, text = refused[frame]
+                entry = refused.get(frame)
+                # a second parent matters where the chain uses the frame's (kept) parent edge;
+                # a cycle wherever the chain touches one of its frames
+                if entry is not None and (entry[0] is not FrameParentConflictError
+                                          or frame == step.edge.child):
+                    cls, text = entry
                     raise cls(f'{self.config.type} {self.parent_frame} -> {self.child_frame}: '
                               f'{text}; the node does not choose, so no chain passes through '
                               f'frame {frame!r}')
@@ -373,7 +377,7 @@ class TfTree:
                             f'{edge.name}, refused)')
                 else:
                     text = f'/tf refused the edge {edge.name}: {err}'
-                self.refused.setdefault(child, (type(err), text))
+                _remember(self.refused, self.graph, parent, child, err, text)
                 return None, AddResult(False, DROP_TREE_CONFLICT, detail=str(err)), False
             except PoseInterpError as err:
                 return None, AddResult(False, 'bad_transform', detail=str(err)), False
@@ -438,6 +442,21 @@ class TfTree:
             edge.pending.clear()
             if edge.state is not None:
                 edge.state.clear()
+
+
+def _remember(refused: dict, graph: FrameGraph, parent: str, child: str, err: FrameError,
+              text: str) -> None:
+    """Note a refused edge under the frames it concerns: the child, or every frame of a cycle."""
+    frames = [child]
+    if not isinstance(err, FrameParentConflictError) and parent in graph:
+        frame = parent  # the cycle: from the edge's parent up to its child
+        while frame != child and frame not in frames:
+            frames.append(frame)
+            frame = graph.parent_of(frame)
+            if frame is None:
+                break
+    for frame in frames:
+        refused.setdefault(frame, (type(err), text))
 
 
 def _needed(graph: FrameGraph, a: str, b: str):
@@ -531,7 +550,7 @@ class FrameViews:
                             f'({given[child]}) and {parent!r} ({what})')
                 else:
                     text = f'{what} is left out of the chains: {err}'
-                refused.setdefault(child, (type(err), text))
+                _remember(refused, graph, parent, child, err, text)
         if tf:
             for edge in self.tf.graph.edges:
                 have = graph.parent_of(edge.child) if edge.child in graph else None
@@ -550,7 +569,7 @@ class FrameViews:
                                 f'({given.get(edge.child, "/tf")}) and {edge.parent!r} (/tf)')
                     else:
                         text = f'the /tf edge {edge.name} is left out of the chains: {err}'
-                    refused.setdefault(edge.child, (type(err), text))
+                    _remember(refused, graph, edge.parent, edge.child, err, text)
             for child, item in self.tf.refused.items():
                 refused.setdefault(child, item)
         return graph, refused

@@ -333,13 +333,16 @@ def test_frame_errors_are_answers_naming_the_frames_and_the_node_keeps_serving(m
         'apart.type': 'TF', 'apart.parent_frame': 'a', 'apart.child_frame': 'd',
         'twice.type': 'TF', 'twice.parent_frame': 'a', 'twice.child_frame': 'k',
         'loop.type': 'TF', 'loop.parent_frame': 'x', 'loop.child_frame': 'z',
+        'inloop.type': 'TF', 'inloop.parent_frame': 'y', 'inloop.child_frame': 'z',
+        'below.type': 'TF', 'below.parent_frame': 'k', 'below.child_frame': 'kk',
         'diagnostics_rate_hz': 0.0,
     }
+    params['sources'] += ['inloop', 'below']
     h = make_harness(params)
     pub = h.driver.create_publisher(TFMessage, '/tf', tf_profile())
     wait_for(h.executor, lambda: pub.get_subscription_count() > 0, SPIN_TIMEOUT_S, '/tf')
     edges = [('a', 'b'), ('c', 'd'), ('a', 'k'), ('other', 'k'), ('x', 'y'), ('y', 'z'),
-             ('z', 'x')]
+             ('z', 'x'), ('k', 'kk')]
     t_ns, p, q = helix_samples(10)
     for i in range(10):
         pub.publish(TFMessage(transforms=[conv.transform_stamped(int(t_ns[i]), a, b, p[i], q[i])
@@ -361,6 +364,11 @@ def test_frame_errors_are_answers_naming_the_frames_and_the_node_keeps_serving(m
         message
     success, message = answer('loop')
     assert not success and 'cycle' in message and 'x -> y -> z -> x' in message, message
+    success, message = answer('inloop')   # any frame of the cycle
+    assert not success and 'x -> y -> z -> x' in message, message
+    # below the frame with two parents nothing is ambiguous: k -> kk answers
+    _, _, status, response = h.client.get_pose_arrays('below', [t_mid])
+    assert response.success and status[0] == st.OK, response.message
     # the node keeps serving: the good source answers, and so does get_average without it
     p_ok, _, status, response = h.client.get_pose_arrays('ok', [t_mid])
     assert response.success and status[0] == st.OK, response.message
