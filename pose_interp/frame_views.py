@@ -227,8 +227,8 @@ class ViewState:
 
     @property
     def clears(self) -> int:
-        return sum((p.state.clears if isinstance(p, TfEdge) and p.state is not None
-                    else getattr(p, 'clears', 0)) for p in self._parts())
+        states = [p.state if isinstance(p, TfEdge) else p for p in self._parts()]
+        return sum(s.clears for s in states if s is not None)
 
     @property
     def core_error(self) -> str:
@@ -259,10 +259,12 @@ class ViewState:
             _, steps = self._steps()
         except FrameError as err:
             return f'(not resolved: {err})'
-        return ', '.join(
-            ('static' if s.edge.static else s.edge.spline.method).join(
-                (f'{s.edge.name} (', ')')) + (' inverted' if s.inverted else '')
-            for s in steps) or '(same frame)'
+        parts = []
+        for step in steps:
+            kind = 'static' if step.edge.static else step.edge.spline.method
+            walked = ' inverted' if step.inverted else ''
+            parts.append(f'{step.edge.name} ({kind}){walked}')
+        return ', '.join(parts)
 
     def status_text(self) -> str:
         what = 'TF chain' if self.config.type == 'TF' else 'chain'
