@@ -68,14 +68,16 @@ def make_harness():
     """In-process node and driver (``test_node.Harness``) in a private context."""
     context = Context()
     rclpy.init(context=context)
-    made = []
+    made, closed = [], []
 
     def make(params: dict) -> Harness:
         made.append(Harness(context, params))
         return made[-1]
+    make.close = lambda h: (h.close(), closed.append(h))
     yield make
     for h in made:
-        h.close()
+        if h not in closed:
+            h.close()
     rclpy.try_shutdown(context=context)
 
 
@@ -534,3 +536,31 @@ def test_offline_config_of_a_tf_source_takes_the_node_edge_methods(shared_data, 
     assert (tmp_path / 'flag.txt').read_text() == (tmp_path / 'spline.txt').read_text()
     chain = run('--config', params, '--source', 'cam', '-o', tmp_path / 'cam.txt')
     assert chain.returncode == 2 and "'cam' is a chain" in chain.stderr, chain.stderr
+
+
+def test_a_chain_subscribes_to_tf_only_when_it_needs_it(make_harness, rng):
+    from tf2_msgs.msg import TFMessage
+
+    # configured edges connect map -> base_link: no TF subscription at all
+    params = chain_params()
+    params['sources'] = ['loc', 'odo', 'cam']
+    h = make_harness({**params, 'cam.child_frame': 'base_link'})
+    assert h.node.sources.frames.tf_topics == {}
+    assert h.node.count_subscribers('/tf') == 0 and h.node.count_subscribers('/tf_static') == 0
+    make_harness.close(h)
+    # the camera needs the static base_link -> camera: the chain subscribes, with no TF source
+    h = make_harness(params)
+    assert set(h.node.sources.frames.tf_topics) == {'/tf', '/tf_static'}
+    static = h.driver.create_publisher(TFMessage, '/tf_static', tf_static_profile())
+    wait_for(h.executor, lambda: static.get_subscription_count() > 0, SPIN_TIMEOUT_S,
+             'the chain subscribing to /tf_static')
+    static.publish(TFMessage(transforms=[conv.transform_stamped(T0_NS, 'base_link', 'camera',
+                                                                P_MOUNT, Q_MOUNT)]))
+    t_ns, p, q = helix_samples(10)
+    h.feed('loc', '/frames_test/loc', t_ns, p, q, frame_id='map')
+    wait_for(h.executor, lambda: ('base_link', 'camera') in h.node.sources.frames.tf.edges,
+             SPIN_TIMEOUT_S, 'the static edge')
+    response = h.client.get_pose('cam', [int(t_ns[3])])
+    # the odometry has no sample yet: the chain resolves and names the edge it waits for
+    assert response.success and list(response.status) == [st.NO_DATA], response.message
+    assert 'edge odom -> base_link' in response.message, response.message
