@@ -8,11 +8,11 @@ subscriptions would (``FrameViews.add_tf``), and ``/odom`` to an Odometry source
 and sample pays on top of the transport. Printed side by side, one run:
 
 1. input: microseconds per transform into the TF tree against per sample into a topic source;
-2. queries, 1 and 100 stamps (``SourceStore.query``): the Odometry source (the anchor), the TF
-   source ``odom -> base_link`` (one edge), ``odom -> base_footprint`` (one dynamic edge and a
-   static one), ``map -> left_wheel`` (three dynamic edges), and a ``chain`` source
-   ``map -> base_footprint`` over a configured ``map -> odom`` source, the Odometry source and
-   the static edge.
+2. queries, 1 and 100 stamps, and 1 with the twist (``SourceStore.query``): the Odometry source
+   (the anchor), the TF source ``odom -> base_link`` (one edge), ``odom -> base_footprint`` (one
+   dynamic edge and a static one), ``map -> left_wheel`` (three dynamic edges), and a ``chain``
+   source ``map -> base_footprint`` over a configured ``map -> odom`` source, the Odometry
+   source and the static edge.
 
 Medians of many calls; the machine may be shared, so compare the columns of one run. Usage::
 
@@ -114,20 +114,24 @@ def main() -> int:
     hi = min(store[name].newest_ns for name, _ in ROWS)
     rng = np.random.default_rng(7)
     stamps = np.sort(rng.integers(lo, hi, 1000))
-    print(f'2. SourceStore.query, median us per call over {args.calls} calls (100 stamps: '
-          f'{max(args.calls // 10, 50)} calls)')
-    print(f'   {"source":<42} {"1 stamp":>9} {"x anchor":>9} {"100 stamps":>11} {"x anchor":>9}')
+    print(f'2. SourceStore.query, median us per call over {args.calls} calls (100 stamps and '
+          f'the twist: {max(args.calls // 10, 50)} calls)')
+    print(f'   {"source":<42} {"1 stamp":>9} {"x anchor":>9} {"100 stamps":>11} {"x anchor":>9}'
+          f' {"1 + twist":>10} {"x anchor":>9}')
     anchor = None
+    few = max(args.calls // 10, 50)
     for name, label in ROWS:
         one = median_us(lambda k: store.query(name, [int(stamps[k % 1000])]), args.calls)
         many = median_us(lambda k: store.query(name, stamps[(k % 9) * 100:(k % 9) * 100 + 100]),
-                         max(args.calls // 10, 50))
+                         few)
+        twist = median_us(lambda k: store.query(name, [int(stamps[k % 1000])], with_twist=True),
+                          few)
         result = store.query(name, stamps[:100])
         ok = int(np.sum(result.status == 0))
         if anchor is None:
-            anchor = (one, many)
+            anchor = (one, many, twist)
         print(f'   {label:<42} {one:9.1f} {one / anchor[0]:9.2f} {many:11.1f} '
-              f'{many / anchor[1]:9.2f}   ({ok}/100 OK)')
+              f'{many / anchor[1]:9.2f} {twist:10.1f} {twist / anchor[2]:9.2f}   ({ok}/100 OK)')
     return 0
 
 
