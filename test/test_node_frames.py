@@ -271,7 +271,17 @@ def test_a_chain_of_configured_sources_equals_its_answers_composed(make_harness,
     assert angle_rad(q_l, q_ref).max() <= CHAIN_TOLERANCE
     assert np.abs(p_l - p_c[:inside.size]).max() > 1e-6   # linear is not the spline
 
-    # the inverse chain, as a second source would be: the same pose inverted
+    # the chain's twist (composed, parent frame): central differences of its own poses
+    t_tw = inside[10:13]
+    response = h.client.get_pose('cam', t_tw, with_twist=True)
+    assert response.success and len(response.twists) == 3, response.message
+    v = np.array([[tw.linear.x, tw.linear.y, tw.linear.z] for tw in response.twists])
+    step_ns = 1_000_000
+    p_plus, _, _, _ = h.client.get_pose_arrays('cam', t_tw + step_ns)
+    p_minus, _, _, _ = h.client.get_pose_arrays('cam', t_tw - step_ns)
+    v_fd = (p_plus - p_minus) / (2 * step_ns / NS)
+    assert np.abs(v - v_fd).max() < 1e-3 * max(1.0, np.abs(v).max()), (v, v_fd)
+
     state = h.node.sources['cam']
     assert len(state.edges()) == 3 and 'base_link -> camera (static)' in state.edges_text()
     assert state.covers(int(inside[0])) and not state.covers(int(hi + NS))
@@ -435,8 +445,14 @@ def test_tf_sources_share_edges_diagnostics_name_them_and_reset_keeps_static(mak
         'robot.type': 'TF', 'robot.parent_frame': 'map', 'robot.child_frame': 'base_link',
         'robot.window_s': 90.0,
         'tf_edge_methods': ['map->odom:linear'], 'diagnostics_rate_hz': 0.0,
+        'triggers': ['shot'], 'shot.source': 'robot', 'shot.topic': '/frames_test/shot',
+        'shot.output_topic': '/frames_test/shot_pose', 'shot.qos': 'reliable',
+        'shot.max_wait_s': 60.0,
     }
     h = make_harness(params)
+    shots = []
+    h.driver.create_subscription(PoseStamped, '/frames_test/shot_pose', shots.append,
+                                 publisher_profile())
     pub = h.driver.create_publisher(TFMessage, '/tf', tf_profile())
     static = h.driver.create_publisher(TFMessage, '/tf_static', tf_static_profile())
     wait_for(h.executor, lambda: pub.get_subscription_count() > 0
@@ -450,6 +466,12 @@ def test_tf_sources_share_edges_diagnostics_name_them_and_reset_keeps_static(mak
     tree = h.node.sources.frames.tf
     wait_for(h.executor, lambda: ('map', 'odom') in tree.edges
              and tree.edges[('map', 'odom')].received >= 30, SPIN_TIMEOUT_S, 'map -> odom')
+    # a trigger on the chain waits until odom -> base_link arrives: a TF sample serves it
+    t_shot = int(t_ns[12]) + 30_000_000
+    h.publisher('/frames_test/shot', Header).publish(Header(stamp=conv.ns_to_stamp(t_shot)))
+    trig = h.node.triggers.items[0]
+    wait_for(h.executor, lambda: trig.received == 1, SPIN_TIMEOUT_S, 'the trigger')
+    assert trig.pending and not shots
     for i in range(30):
         pub.publish(TFMessage(transforms=[
             conv.transform_stamped(int(t_ns[i]) + 5_000_000, 'odom', 'base_link', p[i], q[i])]))
@@ -470,6 +492,10 @@ def test_tf_sources_share_edges_diagnostics_name_them_and_reset_keeps_static(mak
     t_mid = int(t_ns[10]) + 20_000_000
     _, _, status, response = h.client.get_pose_arrays('robot', [t_mid])
     assert response.success and status[0] == st.OK, response.message
+    wait_for(h.executor, lambda: shots, SPIN_TIMEOUT_S, 'the trigger pose')
+    p_shot, _, _, _ = h.client.get_pose_arrays('robot', [t_shot])
+    assert conv.stamp_to_ns(shots[0].header.stamp) == t_shot and shots[0].header.frame_id == 'map'
+    assert np.allclose(conv.pose_tuple(shots[0].pose)[0], p_shot[0], atol=1e-12)
 
     got = []
     h.driver.create_subscription(DiagnosticArray, '/diagnostics', got.append,
