@@ -10,6 +10,9 @@ tools/ros_env.py). Prints, in one run:
   a trivial ``std_srvs/Trigger`` and a trivial GetPose (a constant pose), through the usual
   executor-loop client; the node and the trivial GetPose also through ``call_direct``;
 - ``get_pose`` with 1000 stamps in one call, beside the trivial GetPose;
+- the packed ``get_poses`` with 1000 and 100000 stamps (targets p50 <= 2 ms and <= 100 ms round
+  trip), timed end to end through ``PoseInterpClient.get_poses`` (stamps packed from an int64
+  array, answer unpacked into numpy arrays), called in turn with ``get_pose`` at the same stamps;
 - the same calls from a C client on rcl (``c_client/``, built into a temporary folder; skipped
   with the reason when it cannot be built), to the node, to the trivial rclpy GetPose and to a
   trivial GetPose server in C: what the node costs without a Python client, and the transport's
@@ -62,6 +65,9 @@ FAST_RATE_HZ = 1000.0
 FAST_SAMPLES = 5000
 PROCESS_TIMEOUT_S = 120
 TARGET_P50_MS = 0.5
+# get_poses: (stamps, warm-up calls, timed calls per client, get_pose calls at the same stamps)
+PACKED_RUNS = ((BATCH_STAMPS, 20, 200, BATCH_CALLS), (100_000, 2, 20, 3))
+PACKED_TARGET_MS = {BATCH_STAMPS: 2.0, 100_000: 100.0}
 TARGET_P99_MS = 2.0
 ANCHOR_NOTE = ('anchor measured on this machine type (ROS_ON_PIP.md): custom service 0.28 ms '
                'p50 / 0.7-2.7 ms p99, Trigger 0.21 / 0.68 ms')
@@ -146,15 +152,16 @@ def time_calls(executor, client, make_request, calls: int) -> list[float]:
     return [time_call(executor, client, make_request()) for _ in range(calls)]
 
 
-def node_side_ms(t_ns, p, q, stamps_1000) -> dict[str, float]:
+def node_side_ms(t_ns, p, q, stamps_1000, packed_stamps) -> dict[str, float]:
     """
-    The node's own handling time of get_pose (in-process, no transport), in ms.
+    The node's own handling time of get_pose and get_poses (in-process, no transport), in ms.
 
     Also, for the 1000-stamp call, rclpy's message conversions around it: the request from bytes
     to Python and the response back (in the node), and the response from bytes to Python
-    messages (what a Python client pays).
+    messages (what a Python client pays); for get_poses the same at each of ``packed_stamps``
+    (stamp count -> int64 stamps).
     """
-    from pose_interp_interfaces.srv import GetPose
+    from pose_interp_interfaces.srv import GetPose, GetPoses
     import rclpy
     from rclpy.context import Context
     from rclpy.parameter import Parameter
@@ -190,6 +197,17 @@ def node_side_ms(t_ns, p, q, stamps_1000) -> dict[str, float]:
             times_many.append(time.perf_counter() - start)
         raw_request = serialize_message(many)
         raw = serialize_message(response)
+        packed = {}
+        for m, stamps in packed_stamps.items():
+            request = GetPoses.Request(source='a', stamps_ns=conv.int64_sequence(stamps))
+            times = []
+            for _ in range(5 if m > BATCH_STAMPS else 30):
+                start = time.perf_counter()
+                answer = node.pose_services.get_poses(request, GetPoses.Response())
+                times.append(time.perf_counter() - start)
+            if not answer.success:
+                raise RuntimeError(f'get_poses in-process failed: {answer.message}')
+            packed[m] = (float(np.median(times)) * 1e3, serialize_message(request), answer)
         del conv
     finally:
         node.destroy_node()
@@ -202,7 +220,15 @@ def node_side_ms(t_ns, p, q, stamps_1000) -> dict[str, float]:
             work()
             times.append(time.perf_counter() - start)
         return float(np.median(times)) * 1e3
-    return {
+    out = {}
+    for m, (handling_ms, raw_packed_request, answer) in packed.items():
+        raw_answer = serialize_message(answer)
+        out[f'packed_{m}'] = (
+            handling_ms,
+            median_ms(lambda: deserialize_message(raw_packed_request, GetPoses.Request)),
+            median_ms(lambda: serialize_message(answer)),
+            median_ms(lambda: deserialize_message(raw_answer, GetPoses.Response)))
+    return out | {
         'one': float(np.median(times_1)) * 1e3,
         'many': float(np.median(times_many)) * 1e3,
         # what rclpy does in the node around the handling of a 1000-stamp call
@@ -211,6 +237,53 @@ def node_side_ms(t_ns, p, q, stamps_1000) -> dict[str, float]:
         # what a Python client then pays to read the answer
         'response_in': median_ms(lambda: deserialize_message(raw, GetPose.Response)),
     }
+
+
+def time_packed(client, t_ns: np.ndarray) -> float:
+    """One ``get_poses`` round trip (s) through the client, packing and unpacking included."""
+    start = time.perf_counter()
+    answer = client.get_poses('bench', t_ns, timeout_s=30.0)
+    elapsed = time.perf_counter() - start
+    if not answer.response.success or not np.all(answer.status == 0):
+        raise RuntimeError(f'get_poses failed: {answer.response.message}')
+    return elapsed
+
+
+def packed_runs(executor, client, direct_client, rng, lo: int, hi: int):
+    """
+    get_poses beside get_pose at the same stamps, call by call, per ``PACKED_RUNS`` entry.
+
+    Returns ``{stamps: (executor-loop times, call_direct times, get_pose times, largest
+    difference of the two services' positions and orientations)}`` and the stamps used.
+    """
+    from pose_interp_interfaces.srv import GetPose
+
+    from pose_interp.ros import conversions as conv
+    from pose_interp.ros.client import call
+
+    results, used = {}, {}
+    for m, warmup, calls, pose_calls in PACKED_RUNS:
+        t = np.sort(rng.integers(lo, hi, m))
+        used[m] = t
+        for _ in range(warmup):
+            time_packed(client, t)
+            time_packed(direct_client, t)
+        request = GetPose.Request(source='bench')
+        request.stamps = [conv.ns_to_stamp(x) for x in t.tolist()]
+        loop_s, direct_s, pose_s = [], [], []
+        for i in range(calls):
+            loop_s.append(time_packed(client, t))
+            direct_s.append(time_packed(direct_client, t))
+            if i < pose_calls:
+                pose_s.append(time_call(executor, client.get_pose_client, request))
+        # the two services agree (the tests hold them to 1e-12)
+        packed = client.get_poses('bench', t, timeout_s=30.0)
+        poses = call(executor, client.get_pose_client, request, 60.0).poses
+        rows = [conv.pose_tuple(msg.pose) for msg in poses]
+        diff = max(float(np.max(np.abs(packed.p - np.array([r[0] for r in rows])))),
+                   float(np.max(np.abs(packed.q - np.array([r[1] for r in rows])))))
+        results[m] = (loop_s, direct_s, pose_s, diff)
+    return results, used
 
 
 C_DIR = Path(__file__).resolve().parent / 'c_client'
@@ -422,6 +495,10 @@ def main() -> int:
             if c_pose is not None:
                 c_batch_s.append(time_call(executor, c_pose, batch()))
 
+        direct_client = PoseInterpClient(node, executor, direct=True)
+        direct_client.wait_for_services(30.0)
+        packed, packed_stamps = packed_runs(executor, client, direct_client, rng, lo, hi)
+
         c_lines = (c_client_table(built, c_server is not None, lo, hi)
                    if 'get_pose_client' in built else [])
         c_lines += [f'  ({note})' for note in c_notes]
@@ -470,7 +547,7 @@ def main() -> int:
         if c_server is not None:
             stop(c_server)
         err = node_proc.stderr.read().decode(errors='replace') if node_proc.stderr else ''
-    side = node_side_ms(t_ns, p, q, batch_stamps)
+    side = node_side_ms(t_ns, p, q, batch_stamps, packed_stamps)
     p50, p99 = percentiles_ms(pose_s)
     c50, _ = percentiles_ms(trivial_s)
     b50, b99 = percentiles_ms(batch_s)
@@ -501,6 +578,21 @@ def main() -> int:
           f'{b99:.2f} ms; trivial GetPose p50 {tb50:.2f} ms  p99 {tb99:.2f} ms'
           + (f'; trivial C server p50 {percentiles_ms(c_batch_s)[0]:.2f} ms' if c_batch_s else '')
           + ' (target well under 10 ms)')
+    print('  get_poses (packed arrays), Python client, end to end (ms)   p50      p99   '
+          'get_pose p50 at the same stamps')
+    for m, (loop_s, direct_s, pose_s, diff) in packed.items():
+        target = PACKED_TARGET_MS[m]
+        l50, l99 = percentiles_ms(loop_s)
+        d50, d99 = percentiles_ms(direct_s)
+        g50, _ = percentiles_ms(pose_s)
+        print(f'    {m:6d} stamps, executor-loop client ({len(loop_s):3d} calls) {l50:8.2f} '
+              f'{l99:8.2f}   {g50:8.2f} ({len(pose_s)} calls, {g50 / l50:.0f}x)')
+        print(f'    {m:6d} stamps, call_direct client   ({len(direct_s):3d} calls) {d50:8.2f} '
+              f'{d99:8.2f}')
+        print(f'    {m:6d} stamps: target p50 <= {target:g} ms: executor-loop client '
+              f'{"met" if l50 <= target else "NOT met"}, call_direct '
+              f'{"met" if d50 <= target else "NOT met"}; largest |get_poses - get_pose| '
+              f'{diff:.1e}')
     for line in c_lines:
         print(line)
     print(f'  node-side handling (in-process, no transport): 1 stamp {side["one"]:.3f} ms, '
@@ -508,6 +600,11 @@ def main() -> int:
     print(f'  rclpy message conversion for {BATCH_STAMPS} stamps: in the node, request '
           f'{side["request_in"]:.2f} ms + response {side["response_out"]:.2f} ms; in a Python '
           f'client, response {side["response_in"]:.2f} ms')
+    for m in packed_stamps:
+        handling, req_in, resp_out, resp_in = side[f'packed_{m}']
+        print(f'  get_poses {m} stamps, in-process: handling {handling:.2f} ms; rclpy '
+              f'conversions: request in {req_in:.3f} ms, response out {resp_out:.3f} ms, '
+              f'response in (client) {resp_in:.3f} ms')
     print(f'  {FAST_SAMPLES} samples at {FAST_RATE_HZ:.0f} Hz (published in {publish_s:.2f} s): '
           f'node holds {held}, drops {dropped} ({"no loss" if held == FAST_SAMPLES else "LOSS"})')
     print(f'  SIGINT to exit: {stop_s:.3f} s, exit code {node_proc.returncode}'

@@ -35,6 +35,9 @@ pose_interp:
       max_extrapolation_s: 0.1      # how far hold/linear may go beyond the data
       qos: reliable                 # reliable | best_effort
       qos_depth: 100
+      time_offset_s: 0.0            # added to every sample's stamp: sample stamp + offset = the
+                                    # node's clock (pose-interp offset's offset_s, this source as
+                                    # OTHER); changeable at run time, held samples move with it
 
     # A nav_msgs/Odometry source, smoothed (noisy wheel odometry or SLAM).
     odom:

@@ -12,7 +12,7 @@ Parameter names (flat, as ROS sees them):
   ``N.parent_frame``, ``N.child_frame``, ``N.method``, ``N.window_s``, ``N.max_gap_s``,
   ``N.bridge_gap_s``,
   ``N.extrapolation``, ``N.max_extrapolation_s``, ``N.qos``, ``N.qos_depth``,
-  ``N.knot_spacing_r_s``, ``N.knot_spacing_p_s``, ``N.order``.
+  ``N.knot_spacing_r_s``, ``N.knot_spacing_p_s``, ``N.order``, ``N.time_offset_s``.
 - ``outputs`` (string array) names the rate outputs; per output ``O``: ``O.source``,
   ``O.rate_hz``, ``O.delay_s``, ``O.topic``, ``O.frame_id``, ``O.method``, ``O.publish_twist``,
   ``O.twist_topic``, ``O.publish_tf``, ``O.tf_child_frame``.
@@ -56,6 +56,9 @@ MAX_QUEUE_DEPTH = 100000
 MAX_WINDOW_S = 86400.0
 MAX_RATE_HZ = 10000.0
 MAX_STAMPS_LIMIT = 10_000_000
+# A source's time offset stays within this, so that shifted stamps still fit a ROS Time (int32
+# seconds) and int64 nanoseconds; it spans a boot clock against the epoch.
+MAX_TIME_OFFSET_S = 2.0e9
 
 DEFAULT_NODE_NAME = 'pose_interp'
 
@@ -117,6 +120,10 @@ class SourceConfig:
         Knot spacings of the ``smoothing`` method; ``None``: chosen from the data.
     order : int
         Order of the ``cumulative`` method (3 to 5).
+    time_offset_s : float
+        Added to every sample's stamp to put it on the node's clock: the sample's stamp +
+        ``time_offset_s`` = the node's time (the sign of ``pose-interp offset``'s
+        ``offset_s``, with this source as OTHER and the node's clock as REF).
     """
 
     name: str = field(metadata=_meta(KIND_STRING, 'source name', parameter=False))
@@ -159,6 +166,9 @@ class SourceConfig:
         min_value=0.0, min_exclusive=True, optional=True))
     order: int = field(default=4, metadata=_meta(
         KIND_INTEGER, 'cumulative: B-spline order', min_value=3, max_value=5))
+    time_offset_s: float = field(default=0.0, metadata=_meta(
+        KIND_DOUBLE, "added to each sample's stamp: sample stamp + offset = the node's clock",
+        min_value=-MAX_TIME_OFFSET_S, max_value=MAX_TIME_OFFSET_S))
 
     def validate(self) -> SourceConfig:
         """
@@ -218,6 +228,11 @@ class SourceConfig:
     def window_ns(self) -> int:
         """``window_s`` in integer nanoseconds."""
         return int(round(self.window_s * 1e9))
+
+    @property
+    def time_offset_ns(self) -> int:
+        """``time_offset_s`` in integer nanoseconds."""
+        return int(round(self.time_offset_s * 1e9))
 
     @property
     def topics(self) -> tuple[str, ...]:

@@ -189,14 +189,18 @@ class SourceState:
     """
     Samples of one source, validated, windowed and interpolated.
 
+    Every stamp it holds, takes and answers is on the node's clock: a sample's own stamp plus
+    the source's ``time_offset_s`` (added in :meth:`add`).
+
     Parameters
     ----------
     config : SourceConfig
-        The source's configuration (validated).
+        The source's configuration (validated). Change it with :meth:`reconfigure`.
     """
 
     def __init__(self, config: SourceConfig) -> None:
         self.config = config
+        self._offset_ns = config.time_offset_ns
         self.drops: Counter[str] = Counter()
         self.received = 0
         self.clears = 0
@@ -226,7 +230,8 @@ class SourceState:
         Parameters
         ----------
         t_ns : int
-            Stamp (ns).
+            The sample's own stamp (ns); held at ``t_ns`` + the source's time offset, and named
+            so (on the node's clock) in the drop details below.
         p : 3 floats
             Position (m).
         q : 4 floats
@@ -239,6 +244,7 @@ class SourceState:
         AddResult
         """
         self.received += 1
+        t_ns += self._offset_ns
         if not all(math.isfinite(c) for c in p):
             return self._drop(DROP_NON_FINITE_POSITION, f'position {tuple(p)} at t_ns={t_ns}')
         if not all(math.isfinite(c) for c in q):
@@ -297,6 +303,33 @@ class SourceState:
     def _drop(self, reason: str, detail: str) -> AddResult:
         self.drops[reason] += 1
         return AddResult(False, reason=reason, detail=detail)
+
+    def reconfigure(self, config: SourceConfig) -> int:
+        """
+        Take a changed configuration (validated); the splines are rebuilt when next asked.
+
+        A changed ``time_offset_s`` moves every held sample by the change, so that the window
+        stays on the node's clock and the samples still to come line up with the held ones
+        (clearing instead would leave the source without data for a window's length).
+
+        Returns
+        -------
+        int
+            How many held samples moved (0 when the offset did not change).
+        """
+        delta_ns = config.time_offset_ns - self._offset_ns
+        self.config = config
+        self._offset_ns = config.time_offset_ns
+        moved = 0
+        if delta_ns:
+            held = self._t.view()
+            held += delta_ns
+            moved = len(held)
+            if self._last_t_ns is not None:
+                self._last_t_ns += delta_ns
+            self._trim_due = None
+        self.rebuild()
+        return moved
 
     def rebuild(self) -> None:
         """Drop the splines (the configuration changed); they are rebuilt when next asked."""

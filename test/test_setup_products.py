@@ -53,6 +53,23 @@ GET_AVERAGE_RESPONSE = {
     'success': 'boolean',
     'message': 'string',
 }
+# The packed service as issue 11 defines it.
+GET_POSES_REQUEST = {
+    'source': 'string',
+    'stamps_ns': 'sequence<int64>',
+    'method': 'string',
+    'with_twist': 'boolean',
+}
+GET_POSES_RESPONSE = {
+    'frame_id': 'string',
+    'positions': 'sequence<double>',
+    'orientations': 'sequence<double>',
+    'status': 'sequence<uint8>',
+    'linear': 'sequence<double>',
+    'angular': 'sequence<double>',
+    'success': 'boolean',
+    'message': 'string',
+}
 # Every rosdep key that issue 2 names for package.xml.
 REQUIRED_DEPENDENCIES = {
     'rclpy', 'geometry_msgs', 'nav_msgs', 'sensor_msgs', 'std_msgs', 'std_srvs', 'diagnostic_msgs',
@@ -121,6 +138,16 @@ def test_get_average_fields_and_types():
 
 
 @needs_venv
+def test_get_poses_fields_and_types():
+    from pose_interp_interfaces.srv import GetPoses
+
+    assert list(GetPoses.Request.get_fields_and_field_types().items()) == list(
+        GET_POSES_REQUEST.items())
+    assert list(GetPoses.Response.get_fields_and_field_types().items()) == list(
+        GET_POSES_RESPONSE.items())
+
+
+@needs_venv
 def test_tf2_message_type_name_and_fields():
     from tf2_msgs.msg import TFMessage
 
@@ -163,7 +190,7 @@ def test_services_round_trip_through_the_built_typesupport():
 def test_installed_service_definitions_are_the_sources():
     # A stale venv (sources edited, setup not rerun) shows up here.
     share = Path(sys.prefix) / 'share' / 'pose_interp_interfaces' / 'srv'
-    for name in ('GetPose.srv', 'GetAverage.srv'):
+    for name in ('GetPose.srv', 'GetAverage.srv', 'GetPoses.srv'):
         assert (share / name).read_text() == (IFACE_ROOT / 'srv' / name).read_text(), name
 
 
@@ -273,7 +300,7 @@ def test_interface_build_failure_is_one_line_and_a_log_tail(tmp_path):
     (source / 'CMakeLists.txt').write_text(
         (IFACE_ROOT / 'CMakeLists.txt').read_text()
         .replace('pose_interp_interfaces', 'broken_interfaces')
-        .replace('srv/GetPose.srv\n  srv/GetAverage.srv', 'srv/Broken.srv'))
+        .replace('srv/GetPose.srv\n  srv/GetAverage.srv\n  srv/GetPoses.srv', 'srv/Broken.srv'))
     (source / 'package.xml').write_text(
         (IFACE_ROOT / 'package.xml').read_text().replace('pose_interp_interfaces',
                                                          'broken_interfaces'))
@@ -343,7 +370,8 @@ def test_setup_reruns_only_the_steps_whose_inputs_changed(tmp_path):
               'setup.cfg', 'package.xml', 'resource/pose_interp',
               'interfaces/pose_interp_interfaces/CMakeLists.txt',
               'interfaces/pose_interp_interfaces/package.xml',
-              'interfaces/pose_interp_interfaces/srv/GetPose.srv']
+              'interfaces/pose_interp_interfaces/srv/GetPose.srv',
+              'interfaces/pose_interp_interfaces/srv/GetPoses.srv']
     for name in inputs:
         (tree / name).parent.mkdir(parents=True, exist_ok=True)
         (tree / name).write_bytes((REPO_ROOT / name).read_bytes())
@@ -357,6 +385,8 @@ def test_setup_reruns_only_the_steps_whose_inputs_changed(tmp_path):
         os.utime(tree / '.venv' / stamp, (2_000_000 + index, 2_000_000 + index))
     assert _stale_steps(tree) == []
 
+    os.utime(tree / 'interfaces/pose_interp_interfaces/srv/GetPoses.srv', (3_000_000, 3_000_000))
+    assert _stale_steps(tree) == ['interfaces', 'check']
     os.utime(tree / 'interfaces/pose_interp_interfaces/srv/GetPose.srv', (3_000_000, 3_000_000))
     assert _stale_steps(tree) == ['interfaces', 'check']
     os.utime(tree / 'setup.py', (3_000_000, 3_000_000))

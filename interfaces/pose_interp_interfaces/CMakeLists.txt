@@ -9,6 +9,7 @@ find_package(geometry_msgs REQUIRED)
 rosidl_generate_interfaces(${PROJECT_NAME}
   srv/GetPose.srv
   srv/GetAverage.srv
+  srv/GetPoses.srv
   DEPENDENCIES builtin_interfaces geometry_msgs
 )
 

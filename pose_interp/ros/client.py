@@ -12,10 +12,10 @@ from __future__ import annotations
 
 from contextlib import ExitStack
 import time
-from typing import Iterable, Sequence
+from typing import Iterable, NamedTuple, Sequence
 
 import numpy as np
-from pose_interp_interfaces.srv import GetAverage, GetPose
+from pose_interp_interfaces.srv import GetAverage, GetPose, GetPoses
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from std_srvs.srv import Trigger
 
@@ -103,9 +103,28 @@ def call_direct(client, request, timeout_s: float = 10.0):
     return future.result()
 
 
+class PackedPoses(NamedTuple):
+    """
+    A ``get_poses`` answer as numpy arrays (read-only views of the response's fields).
+
+    ``p`` (M, 3), ``q`` (M, 4) (x, y, z, w), NaN where the status gives no pose; ``status``
+    (M,) uint8 (``pose_interp.core.status``); ``v``, ``w`` (M, 3) in the parent frame
+    (``response.frame_id``), or None without ``with_twist``; ``response`` the GetPoses
+    response itself (``success``, ``message``, ``frame_id``). A refused request
+    (``response.success`` false) has M = 0.
+    """
+
+    p: np.ndarray
+    q: np.ndarray
+    status: np.ndarray
+    v: np.ndarray | None
+    w: np.ndarray | None
+    response: object
+
+
 class PoseInterpClient:
     """
-    Clients of ``<node>/get_pose``, ``<node>/get_average`` and ``<node>/reset``.
+    Clients of ``<node>/get_pose``, ``get_poses``, ``get_average`` and ``reset``.
 
     Parameters
     ----------
@@ -126,13 +145,20 @@ class PoseInterpClient:
         profile = service_profile()  # answers to many requests in flight are not dropped
         self.get_pose_client = node.create_client(GetPose, f'{node_name}/get_pose',
                                                   qos_profile=profile)
+        self.get_poses_client = node.create_client(GetPoses, f'{node_name}/get_poses',
+                                                   qos_profile=profile)
         self.get_average_client = node.create_client(GetAverage, f'{node_name}/get_average',
                                                      qos_profile=profile)
         self.reset_client = node.create_client(Trigger, f'{node_name}/reset', qos_profile=profile)
 
+    @property
+    def _clients(self) -> tuple:
+        return (self.get_pose_client, self.get_poses_client, self.get_average_client,
+                self.reset_client)
+
     def wait_for_services(self, timeout_s: float = 10.0) -> None:
-        """Spin until the three services are available."""
-        clients = (self.get_pose_client, self.get_average_client, self.reset_client)
+        """Spin until the four services are available."""
+        clients = self._clients
         wait_for(self.executor, lambda: all(c.service_is_ready() for c in clients), timeout_s,
                  'the pose_interp services')
 
@@ -152,6 +178,38 @@ class PoseInterpClient:
         q = np.array([r[1] for r in rows], dtype=np.float64).reshape(-1, 4)
         return p, q, np.asarray(response.status, dtype=np.uint8), response
 
+    def get_poses(self, source: str, t_ns, method: str = '', with_twist: bool = False,
+                  timeout_s: float = 10.0) -> PackedPoses:
+        """
+        Poses at ``t_ns`` from the packed service ``get_poses``, as numpy arrays.
+
+        Parameters
+        ----------
+        source : str
+        t_ns : array_like of int, shape (M,)
+            Stamps (ns), any order; sent as they are (an int64 array is not copied per element).
+        method : str
+            Empty: the source's configured method.
+        with_twist : bool
+            Also the linear and angular velocities.
+        timeout_s : float
+
+        Returns
+        -------
+        PackedPoses
+            ``(p, q, status, v, w, response)``; check ``response.success``.
+        """
+        request = GetPoses.Request(source=source, method=method, with_twist=with_twist)
+        request.stamps_ns = conv.int64_sequence(t_ns)
+        response = self._call(self.get_poses_client, request, timeout_s)
+        status = conv.uint8_values(response.status)
+        v = w = None
+        if with_twist:
+            v = conv.float64_rows(response.linear, 3)
+            w = conv.float64_rows(response.angular, 3)
+        return PackedPoses(conv.float64_rows(response.positions, 3),
+                           conv.float64_rows(response.orientations, 4), status, v, w, response)
+
     def get_average(self, sources: Sequence[str], start_ns: int, end_ns: int,
                     method: str = '', timeout_s: float = 10.0):
         """The raw GetAverage response."""
@@ -170,7 +228,7 @@ class PoseInterpClient:
         return call(self.executor, client, request, timeout_s)
 
     def destroy(self) -> None:
-        """Destroy the three clients."""
-        for c in (self.get_pose_client, self.get_average_client, self.reset_client):
+        """Destroy the four clients."""
+        for c in self._clients:
             self.node.destroy_client(c)
 

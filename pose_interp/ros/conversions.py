@@ -8,6 +8,7 @@ numpy allocations. Writers build messages from arrays.
 
 from __future__ import annotations
 
+import array
 from typing import Callable
 
 from builtin_interfaces.msg import Time
@@ -52,6 +53,52 @@ def stamps_to_ns(stamps) -> list[int]:
     array itself for many.
     """
     return [s.sec * NS_PER_S + s.nanosec for s in stamps]
+
+
+def _packed(typecode: str, dtype, values) -> array.array:
+    # rclpy takes an array.array of the field's typecode as it is; any other sequence it checks
+    # and converts element by element, in Python (benchmarks/bench_node.py times both services).
+    out = array.array(typecode)
+    flat = np.ascontiguousarray(values, dtype=dtype).reshape(-1)
+    if flat.size:
+        out.frombytes(memoryview(flat).cast('B'))
+    return out
+
+
+def int64_sequence(values) -> array.array:
+    """Ints (any shape, flattened in C order) for an ``int64[]`` field."""
+    return _packed('q', np.int64, values)
+
+
+def float64_sequence(values: np.ndarray) -> array.array:
+    """An array of any shape, flattened in C order, for a ``float64[]`` field."""
+    return _packed('d', np.float64, values)
+
+
+def uint8_sequence(values: np.ndarray) -> array.array:
+    """An array of any shape, flattened in C order, for a ``uint8[]`` field."""
+    return _packed('B', np.uint8, values)
+
+
+def _unpacked(typecode: str, dtype, values) -> np.ndarray:
+    if isinstance(values, array.array) and values.typecode == typecode:
+        return np.frombuffer(values, dtype=dtype)  # a view: no per-element work
+    return np.asarray(values, dtype=dtype).reshape(-1)
+
+
+def int64_values(values) -> np.ndarray:
+    """An ``int64[]`` field (``array.array('q')`` in rclpy) as an (M,) int64 array, uncopied."""
+    return _unpacked('q', np.int64, values)
+
+
+def float64_rows(values, width: int) -> np.ndarray:
+    """A ``float64[]`` field as an (M, ``width``) array (a read-only view when packed)."""
+    return _unpacked('d', np.float64, values).reshape(-1, width)
+
+
+def uint8_values(values) -> np.ndarray:
+    """A ``uint8[]`` field as an (M,) uint8 array (a read-only view when packed)."""
+    return _unpacked('B', np.uint8, values)
 
 
 def pose_tuple(pose: Pose):

@@ -58,7 +58,7 @@ _TYPE_NAMES = {
 # mean new subscriptions, publishers or timers).
 RUNTIME_SOURCE_FIELDS = frozenset({
     'method', 'window_s', 'max_gap_s', 'bridge_gap_s', 'extrapolation', 'max_extrapolation_s',
-    'knot_spacing_r_s', 'knot_spacing_p_s', 'order',
+    'knot_spacing_r_s', 'knot_spacing_p_s', 'order', 'time_offset_s',
 })
 RUNTIME_OUTPUT_FIELDS = frozenset({'delay_s', 'method'})
 RUNTIME_TRIGGER_FIELDS = frozenset({'method', 'max_wait_s'})
@@ -187,7 +187,8 @@ class RuntimeParameters:
 
     A change set is checked whole first: one refused value refuses them all, with its reason.
     Accepted values replace the node's configuration; a source's change rebuilds its splines on
-    the next query, an output's or a trigger's applies from its next message.
+    the next query (a new ``time_offset_s`` first moves its held samples by the change, see
+    :meth:`SourceState.reconfigure`), an output's or a trigger's applies from its next message.
 
     Parameters
     ----------
@@ -240,9 +241,11 @@ class RuntimeParameters:
             node.throttle.period_s = node.config.warn_throttle_s
         elif prefix in self._store:
             state = self._store[prefix]
-            state.config = self._replace_item(
-                'sources', replace(state.config, **{field_name: value}).validate())
-            state.rebuild()
+            moved = state.reconfigure(self._replace_item(
+                'sources', replace(state.config, **{field_name: value}).validate()))
+            if moved:
+                node.get_logger().info(f'source {prefix!r}: moved its {moved} held samples '
+                                       f'to the new time offset')
         else:
             for group, live in self._live:
                 for item in live:

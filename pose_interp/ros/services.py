@@ -1,5 +1,6 @@
 """
-The node's services: ``~/get_pose`` (GetPose), ``~/get_average`` (GetAverage), ``~/reset``.
+The node's services: ``~/get_pose`` (GetPose), ``~/get_poses`` (GetPoses, the same answer as
+flat arrays), ``~/get_average`` (GetAverage), ``~/reset``.
 
 A callback checks the request, asks the store and turns the answer into the response: a refused
 request is ``success = False`` with a message naming the value at fault, never an exception into
@@ -13,7 +14,7 @@ import functools
 from typing import Callable
 
 import numpy as np
-from pose_interp_interfaces.srv import GetAverage, GetPose
+from pose_interp_interfaces.srv import GetAverage, GetPose, GetPoses
 from std_srvs.srv import Trigger
 
 from pose_interp.config import METHODS
@@ -65,7 +66,7 @@ def _service(label: str):
 
 class PoseServices:
     """
-    ``get_pose``, ``get_average`` and ``reset`` over the store.
+    ``get_pose``, ``get_poses``, ``get_average`` and ``reset`` over the store.
 
     Parameters
     ----------
@@ -85,7 +86,7 @@ class PoseServices:
 
     def serve_on(self, host) -> None:
         """
-        Create the three services on ``host``, named under the node (``<node>/get_pose``...).
+        Create the four services on ``host``, named under the node (``<node>/get_pose``...).
 
         ``host`` is the node itself, or the node of their own that ``main`` spins on its own
         thread (see :class:`pose_interp.ros.service_loop.ServiceThread`).
@@ -94,6 +95,7 @@ class PoseServices:
         prefix = '~' if host is node else node.get_fully_qualified_name()
         profile = service_profile()
         host.create_service(GetPose, f'{prefix}/get_pose', self.get_pose, qos_profile=profile)
+        host.create_service(GetPoses, f'{prefix}/get_poses', self.get_poses, qos_profile=profile)
         host.create_service(GetAverage, f'{prefix}/get_average', self.get_average,
                             qos_profile=profile)
         host.create_service(Trigger, f'{prefix}/reset', self.reset, qos_profile=profile)
@@ -104,25 +106,34 @@ class PoseServices:
             raise _Refused(self._store.unknown_source_message(name))
         return state
 
-    @_service('get_pose')
-    def get_pose(self, request, response) -> None:
-        """Poses (and twists) at the request's stamps, one status each."""
+    def _query(self, request, t_ns):
+        """
+        The one path of ``get_pose`` and ``get_poses``: check the request, ask the store.
+
+        Refuses an unknown source or method and more than ``max_stamps`` stamps, naming the
+        value at fault; returns the source's state and the store's :class:`QueryResult`.
+        """
         state = self._source(request.source)
         method = request.method or state.config.method
         if method not in METHODS:
             raise _Refused(f'unknown method {request.method!r}; available: '
                            f'{", ".join(METHODS)} (source {state.config.name!r} is '
                            f'configured with {state.config.method!r})')
-        stamps = request.stamps
         max_stamps = self._node.config.max_stamps
-        if len(stamps) > max_stamps:
-            raise _Refused(f'{len(stamps)} stamps requested; at most max_stamps='
+        if len(t_ns) > max_stamps:
+            raise _Refused(f'{len(t_ns)} stamps requested; at most max_stamps='
                            f'{max_stamps} per call')
         try:
-            result = self._store.query(state.config.name, conv.stamps_to_ns(stamps), method,
-                                       request.with_twist)
+            result = self._store.query(state.config.name, t_ns, method, request.with_twist)
         except PoseInterpError as err:
             raise _Refused(f'source {state.config.name!r}: {err}') from err
+        return state, result
+
+    @_service('get_pose')
+    def get_pose(self, request, response) -> None:
+        """Poses (and twists) at the request's stamps, one status each."""
+        stamps = request.stamps
+        state, result = self._query(request, conv.stamps_to_ns(stamps))
         rows = result.rows()
         frame = state.parent_frame
         # the request's own stamps go into the answer as they are
@@ -131,6 +142,20 @@ class PoseServices:
         response.status = array.array('B', [row[2] for row in rows])
         if request.with_twist:
             response.twists = [conv.twist(row[3], row[4]) for row in rows]
+        response.success = True
+        response.message = result.message
+
+    @_service('get_poses')
+    def get_poses(self, request, response) -> None:
+        """``get_pose`` packed: the same answer as flat arrays (GetPoses)."""
+        state, result = self._query(request, conv.int64_values(request.stamps_ns))
+        response.frame_id = state.parent_frame
+        response.positions = conv.float64_sequence(result.p)
+        response.orientations = conv.float64_sequence(result.q)
+        response.status = conv.uint8_sequence(result.status)
+        if request.with_twist:
+            response.linear = conv.float64_sequence(result.v)
+            response.angular = conv.float64_sequence(result.w)
         response.success = True
         response.message = result.message
 
