@@ -7,7 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pose_interp.cli import common, offset
+from pose_interp.cli import batch, common, offset, progress, tf_chain
+from pose_interp.core.errors import ConfigError
+from pose_interp.io.at_units import AT_UNITS
 from pose_interp.io.errors import InputFileError, OutputExistsError
 
 HELP = 'poses at given stamps (--at FILE, --rate HZ or --stamps-topic T)'
@@ -18,16 +20,32 @@ examples:
   pose-interp interpolate run.bag --topic groundtruth --stamps-topic /camera/image_raw -o gt.mcap
   pose-interp interpolate tf.bag --parent odom --child base_footprint --rate 50 -o out_bag/ \\
       --output-format bag --method linear --max-gap 0.5
+  pose-interp interpolate nav2.mcap --parent map --child base_footprint --rate 20 -o chain.txt \\
+      --tf-edge-method 'map->odom:linear'
+  pose-interp interpolate fleet/*.mcap --topic /odom --rate 100 -o poses/ --jobs 2
+
+--parent A --child B on a bag follow the TF tree from A to B (/tf and /tf_static), through
+their common ancestor, as tf2's lookupTransform(A, B): the output is the pose of B in A.
 
 --at FILE: one stamp a line; a token with a decimal point or an exponent is seconds, a bare
-integer is nanoseconds (1305031102.160407 and 1305031102160407000 are the same stamp).
+integer is nanoseconds (1305031102.160407 and 1305031102160407000 are the same stamp), unless
+nanoseconds miss the input's time range and another unit fits: then it refuses, naming the
+--at-unit {s,ms,us} to pass.
 Stamps that get no pose (out of range, in a gap) are left out of the output and counted by
-status on stderr.
-exit status: 0 every stamp served, 1 output written but some stamps not served,
-             2 bad input or usage (nothing written)
+status on stderr. --rate is refused (exit 2) above 1e9 Hz or beyond 50,000,000 stamps.
+Several inputs (paths, globs, folders; a rosbag2 folder is one input) write one output each
+into -o DIR; --jobs N runs them on a local Dask cluster (docs/fleet.md).
+exit status: 0 every stamp served (or, with --allow-partial, at least one),
+             1 output written but some stamps not served,
+             2 bad input or usage (nothing written); several inputs: the worst of theirs
 """
 # Stamps evaluated per call, so that the progress bar moves and memory stays flat.
 CHUNK_STAMPS = 65536
+#: --rate makes at most this many stamps (the stamps, poses and statuses alone take about
+#: 80 bytes each in memory, 4 GB here; a longer output is a mistyped rate or wants --at).
+MAX_RATE_STAMPS = 50_000_000
+#: --rate above this would make stamps closer than 1 ns (time is integer nanoseconds).
+MAX_RATE_HZ = 1e9
 OUTPUT_FORMATS = ('tum', 'bag')
 DEFAULT_OUTPUT_TOPIC = '/pose_interp/pose'
 
@@ -35,12 +53,16 @@ DEFAULT_OUTPUT_TOPIC = '/pose_interp/pose'
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add this command's parser to ``subparsers``; returns it."""
     parser = common.add_command_parser(subparsers, 'interpolate', HELP, EPILOG)
-    common.add_input_arguments(parser)
+    common.add_input_arguments(parser, many=True)
     parser.add_argument('-o', '--output', required=True, metavar='OUTPUT',
                         help='TUM text (default), or a bag: a path ending in .mcap, or a '
-                             'directory with --output-format bag')
+                             'directory with --output-format bag; with several inputs a folder '
+                             '(made if missing) of <input name>.txt (or .mcap)')
     stamps = parser.add_mutually_exclusive_group(required=True)
     stamps.add_argument('--at', metavar='FILE', help='stamps, one a line')
+    parser.add_argument('--at-unit', choices=AT_UNITS, default='auto',
+                        help='unit of the --at stamps (default auto: decimal text is seconds, '
+                             "integers nanoseconds unless that misses the input's time range)")
     stamps.add_argument('--rate', type=float, metavar='HZ',
                         help='evenly spaced stamps over the span of the input')
     stamps.add_argument('--stamps-topic', metavar='T',
@@ -55,9 +77,15 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help='also write every asked stamp with its status code and name '
                              '(``<seconds> <code> <NAME>`` a line), served or not')
     parser.add_argument('--force', action='store_true', help='overwrite existing outputs')
+    parser.add_argument('--allow-partial', action='store_true',
+                        help='exit 0 when at least one stamp was served (the status file and '
+                             'the summary still say which were not)')
     common.add_spline_arguments(parser)
     offset.add_offset_arguments(parser)
-    parser.set_defaults(run=run)
+    tf_chain.add_arguments(parser)
+    batch.add_arguments(parser)
+    progress.add_arguments(parser)
+    parser.set_defaults(run=run, many=True)
     return parser
 
 
@@ -77,12 +105,21 @@ def rate_stamps(start_ns: int, end_ns: int, rate_hz: float) -> np.ndarray:
     Raises
     ------
     InputFileError
-        ``rate_hz`` is not a positive finite number.
+        ``rate_hz`` is not a positive finite number, is above ``MAX_RATE_HZ``, or makes more
+        than ``MAX_RATE_STAMPS`` stamps.
     """
     if not np.isfinite(rate_hz) or rate_hz <= 0:
         raise InputFileError(f'--rate must be a positive number of Hz, got {rate_hz}')
+    if rate_hz > MAX_RATE_HZ:
+        raise InputFileError(f'--rate {rate_hz:g} Hz is above {MAX_RATE_HZ:g} Hz: stamps are '
+                             'integer nanoseconds')
     step_ns = 1e9 / rate_hz
     count = int(np.floor((end_ns - start_ns) / step_ns)) + 1
+    if count > MAX_RATE_STAMPS:
+        raise InputFileError(
+            f'--rate {rate_hz:g} Hz over the input span of {(end_ns - start_ns) / 1e9:.9g} s '
+            f'makes {count} stamps, more than {MAX_RATE_STAMPS}; lower the rate or give '
+            '--at FILE')
     offsets = np.round(np.arange(count, dtype=np.float64) * step_ns).astype(np.int64)
     return start_ns + offsets[offsets <= end_ns - start_ns]
 
@@ -90,10 +127,10 @@ def rate_stamps(start_ns: int, end_ns: int, rate_hz: float) -> np.ndarray:
 def query_stamps(args: argparse.Namespace, traj) -> np.ndarray:
     """The stamps asked for: ``--at`` file, ``--rate`` over the input span, ``--stamps-topic``."""
     from pose_interp.io import bags
-    from pose_interp.io.stamps import read_stamps_file
+    from pose_interp.io.at_units import read_at_file
 
     if args.at is not None:
-        return read_stamps_file(args.at)
+        return read_at_file(args.at, getattr(args, 'at_unit', 'auto'), traj.t_ns)
     if args.rate is not None:
         return rate_stamps(int(traj.t_ns[0]), int(traj.t_ns[-1]), args.rate)
     if not bags.is_bag_path(args.input):
@@ -163,11 +200,22 @@ def run(args: argparse.Namespace) -> int:
         if source.type == 'TF':
             args.parent = args.parent or source.parent_frame
             args.child = args.child or source.child_frame
-    traj = offset.apply_time_offset(args, common.load_poses(args))
+    # --parent/--child over a bag's TF follow the tree (tf_chain); the rest reads one source.
+    chain = tf_chain.load(args, source) if tf_chain.applies(args) else None
+    if chain is not None and (args.time_offset is not None or args.estimate_offset):
+        raise ConfigError('--time-offset/--estimate-offset apply to one source; a TF chain '
+                          f'({args.parent} -> {args.child}) has one clock per edge')
+    traj = chain if chain is not None else offset.apply_time_offset(args, common.load_poses(args))
     t_query = query_stamps(args, traj)
-    progress = common.Progress(t_query.shape[0], 'interpolate')
-    p, q, status = evaluate(traj, source, t_query, progress)
+    progress = common.Progress(t_query.shape[0], 'interpolate', args=args)
+    if chain is not None:
+        p, q, status = chain.evaluate(t_query, CHUNK_STAMPS, progress)
+    else:
+        p, q, status = evaluate(traj, source, t_query, progress)
     progress.close()
+    if chain is not None and chain.limits_text():
+        common.say(f'{chain.frame_id} -> {chain.child_frame_id}: stamps not OK by the edge '
+                   f'that limited them: {chain.limits_text()}')
     served = (status == OK) | (status == EXTRAPOLATED)
     if fmt == 'bag':
         bags.write_pose_bag(out, t_query[served], p[served], q[served], topic=args.output_topic,
@@ -179,4 +227,7 @@ def run(args: argparse.Namespace) -> int:
     n_served = int(np.count_nonzero(served))
     common.say(f'{out}: {n_served} of {t_query.shape[0]} stamps served '
                f'({status_counts(status)}; {len(traj)} input poses, method {source.method})')
-    return common.EXIT_OK if n_served == t_query.shape[0] else common.EXIT_PARTIAL
+    args.served = (n_served, int(t_query.shape[0]))
+    if n_served == t_query.shape[0] or (args.allow_partial and n_served > 0):
+        return common.EXIT_OK
+    return common.EXIT_PARTIAL

@@ -2,7 +2,8 @@
 Entry point of the ``pose-interp`` console script.
 
 Known errors (bad input, a missing topic, an output that exists) are one line on stderr and exit
-status 2, never a traceback; an unexpected exception is a bug and keeps its traceback.
+status ``EXIT_BAD_INPUT`` (2), never a traceback; an unexpected exception is a bug and keeps its
+traceback (``docs/errors.md``).
 """
 
 from __future__ import annotations
@@ -10,10 +11,12 @@ from __future__ import annotations
 import argparse
 import sys
 
-from pose_interp.cli import average, common, evaluate, info, interpolate, offset, play
+from pose_interp.cli import (
+    average, batch, call, common, evaluate, info, interpolate, offset, play,
+)
 from pose_interp.core.errors import PoseInterpError
 
-COMMANDS = (interpolate, average, evaluate, play, info, offset)
+COMMANDS = (interpolate, average, evaluate, play, info, offset, call)
 DESCRIPTION = """\
 Poses at any timestamp from trajectory files and ROS bags, with the same core as the
 pose_interp node.
@@ -25,6 +28,8 @@ examples:
   pose-interp evaluate gt.csv --every 20 --methods linear spline --plot errors.png
   pose-interp play run.mcap --clock --rate 2.0
   pose-interp offset V102_groundtruth.csv V102_vio.txt --json
+  pose-interp interpolate bags/*.mcap --topic /odom --rate 100 -o poses/ --jobs 2
+  pose-interp call get_pose --source odom --at 1502792600.5 --json
 """
 
 
@@ -46,7 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return args.run(args)
+        # interpolate, evaluate and info take many inputs (pose_interp.cli.batch).
+        return batch.dispatch(args) if getattr(args, 'many', False) else args.run(args)
     except (PoseInterpError, OSError) as err:
         if isinstance(err, BrokenPipeError):
             return common.EXIT_OK
@@ -54,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         return common.EXIT_BAD_INPUT
     except KeyboardInterrupt:
         common.say('interrupted')
-        return 130
+        return common.EXIT_INTERRUPTED
 
 
 def _one_line(err: BaseException) -> str:
