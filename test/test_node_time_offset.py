@@ -168,14 +168,49 @@ def test_get_pose_outputs_and_triggers_use_the_shifted_clock(make_harness):
     np.testing.assert_allclose([pos.x, pos.y, pos.z], p[20], rtol=0, atol=1e-9)
 
 
+def test_a_source_on_a_late_clock_corrected_gives_the_poses_of_the_true_one(make_harness,
+                                                                            shared_data):
+    from pose_interp.io.trajectory_files import read_trajectory
+    traj = read_trajectory(shared_data / 'euroc_v102' / 'V102_groundtruth.csv')
+    keep = slice(0, 4000, 20)  # 20 s of the 200 Hz ground truth at 10 Hz
+    t_s, p_s, q_s = traj.t_ns[keep], traj.p_xyz[keep], traj.q_xyzw[keep]
+    params = {'sources': ['ref', 'late'], 'diagnostics_rate_hz': 0.0,
+              'ref.topic': '/test/ref', 'ref.window_s': 60.0,
+              'late.topic': '/test/late', 'late.window_s': 60.0,
+              'late.time_offset_s': OFFSET_S}
+    h = make_harness(params)
+    # the same motion, stamped by a clock OFFSET_S behind the node's
+    h.feed('ref', '/test/ref', t_s, p_s, q_s)
+    h.feed('late', '/test/late', t_s - OFFSET_NS, p_s, q_s)
+    t_eval = traj.t_ns[(traj.t_ns > t_s[0]) & (traj.t_ns < t_s[-1])]
+    ref = h.client.get_poses('ref', t_eval, with_twist=True)
+    late = h.client.get_poses('late', t_eval, with_twist=True)
+    assert np.all(ref.status == st.OK) and np.all(late.status == st.OK)
+    for a, b in ((late.p, ref.p), (late.q, ref.q), (late.v, ref.v), (late.w, ref.w)):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+    # uncorrected (the offset set back to 0), the late source is off by the offset's motion
+    result = h.node.set_parameters([Parameter('late.time_offset_s', value=0.0)])[0]
+    assert result.successful, result.reason
+    late = h.client.get_poses('late', t_eval[t_eval < t_s[-1] - OFFSET_NS])
+    ref = h.client.get_poses('ref', t_eval[t_eval < t_s[-1] - OFFSET_NS])
+    assert np.max(np.linalg.norm(late.p - ref.p, axis=1)) > 0.05
+
+
 def test_a_runtime_change_moves_the_held_samples(make_harness):
     h = make_harness(one_source(time_offset_s=OFFSET_S))
     t_ns, p, q = helix_samples(60)
     h.feed('a', '/test/a', t_ns[:30], p[:30], q[:30])
+    # an integer is refused by rclpy's own type check (its reason names the types only)
     refused = h.node.set_parameters([Parameter('a.time_offset_s', value=1)])[0]
-    assert not refused.successful and 'a.time_offset_s' in refused.reason
-    refused = h.node.set_parameters([Parameter('a.time_offset_s', value=3.0e9)])[0]
-    assert not refused.successful and 'a.time_offset_s' in refused.reason
+    assert not refused.successful and 'DOUBLE' in refused.reason
+    # past the bound or not finite: refused by the descriptor's range, naming the parameter
+    for bad in (3.0e9, -3.0e9, float('nan'), float('inf')):
+        refused = h.node.set_parameters([Parameter('a.time_offset_s', value=bad)])[0]
+        assert not refused.successful, bad
+        assert 'a.time_offset_s out of range' in refused.reason, refused.reason
+        assert f'value: {bad}' in refused.reason, refused.reason
+    # nothing moved on a refusal
+    assert h.node.sources['a'].newest_ns == int(t_ns[29]) + OFFSET_NS
     new_ns = -125_000_000
     result = h.node.set_parameters([Parameter('a.time_offset_s', value=new_ns * 1e-9)])[0]
     assert result.successful, result.reason

@@ -95,7 +95,7 @@ class PoseInterpNode(Node):
             self.sources, self, outputs=self.outputs.items, triggers=self.triggers.items)
         self.get_logger().info(
             f'sources: {", ".join(s.status_text() for s in self.sources.values()) or "(none)"}; '
-            f'services {self.get_fully_qualified_name()}/get_pose, get_average, reset')
+            f'services {self.get_fully_qualified_name()}/get_pose, get_poses, get_average, reset')
 
     def serve_on(self, host: Node) -> None:
         """Create the three services on ``host``, named under this node (``<node>/get_pose``)."""
