@@ -120,6 +120,37 @@ def test_get_pose_json_and_table_match_the_client(fed_node):
     assert float(row[2]) == pytest.approx(p[0, 0], abs=1e-4)
 
 
+def test_get_poses_prints_what_get_pose_prints(fed_node):
+    t_ns, client = fed_node
+    asked = [int(t_ns[3]) + 12_345, int(t_ns[20]) + 50_000_000, int(t_ns[-1]) + 10**10]
+    tokens = [seconds_text_from_ns(asked[0]), seconds_text_from_ns(asked[1]), str(asked[2])]
+    answers = {}
+    for op in ('get_pose', 'get_poses'):
+        proc = call(op, '--source', 'pose', '--at', *tokens, '--twist', '--json', '--timeout',
+                    CALL_TIMEOUT_S)
+        assert proc.returncode == 1, proc.stderr  # the last stamp is past the data
+        answers[op] = json.loads(proc.stdout)
+    packed, single = answers['get_poses'], answers['get_pose']
+    assert packed['service'] == '/pose_interp/get_poses'
+    assert packed['message'] == single['message'] and 'OUT_OF_RANGE: 1' in packed['message']
+    assert [r['t_ns'] for r in packed['poses']] == asked
+    direct = client.get_poses('pose', asked, with_twist=True)
+    assert [r['status'] for r in packed['poses']] == direct.status.tolist()
+    for key in ('stamp', 'status', 'status_name', 'frame_id'):
+        assert [r[key] for r in packed['poses']] == [r[key] for r in single['poses']], key
+    for key in ('position_m', 'orientation_xyzw', 'linear_mps', 'angular_radps'):
+        np.testing.assert_allclose([r[key] for r in packed['poses']],
+                                   [r[key] for r in single['poses']], rtol=0, atol=1e-12,
+                                   equal_nan=True)
+    np.testing.assert_array_equal([r['position_m'] for r in packed['poses']], direct.p)
+    table = call('get_poses', '--source', 'pose', '--at', tokens[0], '--timeout',
+                 CALL_TIMEOUT_S)
+    assert table.returncode == 0, table.stderr
+    row = table.stdout.splitlines()[1].split()
+    assert row[0] == tokens[0] and row[1] == 'OK'
+    assert float(row[2]) == pytest.approx(direct.p[0, 0], abs=1e-4)
+
+
 def test_unknown_source_get_average_get_poses_and_reset(fed_node):
     t_ns, client = fed_node
     line = _one_error_line(call('get_pose', '--source', 'nope', '--at', '1.5', '--timeout',
@@ -135,10 +166,9 @@ def test_unknown_source_get_average_get_poses_and_reset(fed_node):
     assert record['position_m'] == pytest.approx(
         [direct.pose.pose.pose.position.x, direct.pose.pose.pose.position.y,
          direct.pose.pose.pose.position.z], abs=0.0)
-    # The packed service is not offered by this node: one clear line.
-    line = _one_error_line(call('get_poses', '--source', 'pose', '--at', start, '--timeout',
-                                CALL_TIMEOUT_S), 3)
-    assert line.endswith('the node has no get_poses service')
+    line = _one_error_line(call('get_poses', '--source', 'nope', '--at', start, '--timeout',
+                                CALL_TIMEOUT_S), 2)
+    assert '/pose_interp/get_poses' in line and "unknown source 'nope'" in line
     reset = call('reset', '--timeout', CALL_TIMEOUT_S)
     assert reset.returncode == 0, reset.stderr
     assert client.get_pose('pose', [int(t_ns[5])]).status.tolist() == [st.NO_DATA]

@@ -18,6 +18,7 @@ from geometry_msgs.msg import PoseStamped  # noqa: E402
 from pose_interp_interfaces.srv import GetPose, GetPoses  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from test_node import Harness, one_source  # noqa: E402
 
 from pose_interp.core import status as st  # noqa: E402
 from pose_interp.core.spline import PoseSpline  # noqa: E402
@@ -33,7 +34,6 @@ from helpers import (  # noqa: E402
     stop_process,
     wait_until_held,
 )
-from test_node import Harness, one_source  # noqa: E402
 
 TOLERANCE = 1e-12
 START_TIMEOUT_S = 20.0

@@ -101,6 +101,7 @@ from rclpy.context import Context  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from std_msgs.msg import Header  # noqa: E402
+from test_node import Harness, one_source  # noqa: E402
 
 from pose_interp.ros import conversions as conv  # noqa: E402
 from pose_interp.ros.client import PoseInterpClient, call, wait_for  # noqa: E402
@@ -111,7 +112,6 @@ from helpers import (  # noqa: E402
     stop_process,
     wait_until_held,
 )
-from test_node import Harness, one_source  # noqa: E402
 
 SPIN_TIMEOUT_S = 20.0
 

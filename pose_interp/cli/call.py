@@ -7,9 +7,9 @@ The pip setup has no ``ros2 service call``; this command calls the node's servic
 node is bounded (``--timeout``): no node is one line and exit status 3.
 
 Each service is one :class:`Operation` in ``OPERATIONS``: its service name, how to build its
-request from the arguments and how to show its answer. ``get_poses`` (a packed variant of
-``get_pose``) has an entry but no builder yet: until the node offers it and a builder is filled
-in, the command refuses with one line.
+request from the arguments and how to show its answer. ``get_poses`` (the packed variant of
+``get_pose``, docs/packed-service.md) prints the same table and JSON as ``get_pose``; a node that
+does not offer it (an older one) is refused with one line.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ EPILOG = """\
 examples:
   pose-interp call get_pose --source odom --at 1502792600.5 1502792600.6
   pose-interp call get_pose --source odom --at 1502792600500000000 --json
+  pose-interp call get_poses --source odom --at 1502792600.5 1502792600.6 --twist
   pose-interp call get_average --source odom --at 1502792600.0 1502792601.0 --method l1
   pose-interp call reset
   ROS_DOMAIN_ID=7 pose-interp call get_pose --source pose --at 12.5 --node /robot1/pose_interp
@@ -57,15 +58,15 @@ class Operation:
         Name under the node (``get_pose``).
     client : callable
         ``(PoseInterpClient, args) -> rclpy client``.
-    request : callable or None
-        ``(args) -> request``; None: not callable by this version (refused with one line).
+    request : callable
+        ``(args) -> request``.
     show : callable
         ``(args, response) -> exit status``, printing the answer.
     """
 
     service: str
     client: Callable
-    request: Callable | None
+    request: Callable
     show: Callable
 
 
@@ -80,7 +81,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help='stamps (get_average: one stamp, or START END)')
     parser.add_argument('--method', default='',
                         help="interpolation or averaging method (default: the node's)")
-    parser.add_argument('--twist', action='store_true', help='get_pose: also ask for velocities')
+    parser.add_argument('--twist', action='store_true',
+                        help='get_pose, get_poses: also ask for velocities')
     parser.add_argument('--node', default=DEFAULT_NODE,
                         help=f'fully qualified node name (default {DEFAULT_NODE})')
     parser.add_argument('--timeout', type=float, default=DEFAULT_TIMEOUT_S, metavar='S',
@@ -161,8 +163,8 @@ def run(args: argparse.Namespace) -> int:
                        f'{args.timeout} s ({_domain_text()})')
             return EXIT_UNAVAILABLE
         service = operation.client(client, args)
-        if service is None or operation.request is None:
-            common.say(f'error: {_missing(args, node)}')
+        if service is None:
+            common.say(f'error: the node has no {args.operation} service')
             return EXIT_UNAVAILABLE
         try:
             wait_for(executor, service.service_is_ready,
@@ -182,19 +184,9 @@ def run(args: argparse.Namespace) -> int:
         rclpy.try_shutdown(context=context)
 
 
-def _missing(args: argparse.Namespace, node) -> str:
-    name = f'{args.node}/{args.operation}'
-    offered = {n for n, _ in node.get_service_names_and_types()}
-    if name not in offered:
-        return f'the node has no {args.operation} service'
-    return (f'the node offers {name}, but this pose-interp cannot call it yet (no request '
-            f'builder for {args.operation})')
-
-
 def _get_poses_client(client, args: argparse.Namespace):
-    """A client of ``<node>/get_poses`` when the node offers it and its type is installed."""
+    """The client of ``<node>/get_poses``, or None when the node does not offer it."""
     from pose_interp.ros.client import ServiceTimeoutError, wait_for
-    from pose_interp.ros.qos import service_profile
 
     name = f'{args.node}/get_poses'
 
@@ -205,12 +197,7 @@ def _get_poses_client(client, args: argparse.Namespace):
         wait_for(client.executor, offered, SERVICE_GRACE_S, name)
     except ServiceTimeoutError:  # absent after the grace: the caller says so
         return None
-    import pose_interp_interfaces.srv as srv
-
-    srv_type = getattr(srv, 'GetPoses', None)
-    if srv_type is None:
-        return None
-    return client.node.create_client(srv_type, name, qos_profile=service_profile())
+    return client.get_poses_client
 
 
 def _get_pose_request(args: argparse.Namespace):
@@ -221,6 +208,17 @@ def _get_pose_request(args: argparse.Namespace):
     request = GetPose.Request(source=args.source[0], method=args.method,
                               with_twist=args.twist)
     request.stamps = [conv.ns_to_stamp(t) for t in _stamps(args)]
+    return request
+
+
+def _get_poses_request(args: argparse.Namespace):
+    from pose_interp_interfaces.srv import GetPoses
+
+    from pose_interp.ros import conversions as conv
+
+    request = GetPoses.Request(source=args.source[0], method=args.method,
+                               with_twist=args.twist)
+    request.stamps_ns = conv.int64_sequence(_stamps(args))
     return request
 
 
@@ -247,36 +245,60 @@ def _refused(args: argparse.Namespace, response) -> int:
     return common.EXIT_BAD_INPUT
 
 
-def _pose_fields(t_ns: int, frame_id: str, pose) -> dict:
+def _pose_fields(t_ns: int, frame_id: str, p, q) -> dict:
     from pose_interp.io.stamps import seconds_text_from_ns
-    from pose_interp.ros import conversions as conv
 
-    p, q = conv.pose_tuple(pose)
     return {'stamp': seconds_text_from_ns(t_ns), 't_ns': t_ns, 'frame_id': frame_id,
             'position_m': [float(v) for v in p], 'orientation_xyzw': [float(v) for v in q]}
 
 
-def _pose_record(t_ns: int, status: int, msg) -> dict:
+def _pose_record(t_ns: int, status: int, frame_id: str, p, q) -> dict:
     from pose_interp.core.status import status_name
 
-    record = _pose_fields(t_ns, msg.header.frame_id, msg.pose)
+    record = _pose_fields(t_ns, frame_id, p, q)
     record.update({'status': status, 'status_name': status_name(status)})
     return record
 
 
 def _show_get_pose(args: argparse.Namespace, response) -> int:
-    from pose_interp.core.status import EXTRAPOLATED, OK
+    from pose_interp.ros import conversions as conv
 
     if not response.success:
         return _refused(args, response)
     t = _stamps(args)
-    rows = [_pose_record(ti, int(s), m) for ti, s, m in zip(t, response.status, response.poses)]
+    rows = [_pose_record(ti, int(s), m.header.frame_id, *conv.pose_tuple(m.pose))
+            for ti, s, m in zip(t, response.status, response.poses)]
     for row, twist in zip(rows, response.twists):
         row['linear_mps'] = [twist.linear.x, twist.linear.y, twist.linear.z]
         row['angular_radps'] = [twist.angular.x, twist.angular.y, twist.angular.z]
+    return _show_poses(args, rows, response.message)
+
+
+def _show_get_poses(args: argparse.Namespace, response) -> int:
+    from pose_interp.ros import conversions as conv
+
+    if not response.success:
+        return _refused(args, response)
+    t = _stamps(args)
+    p = conv.float64_rows(response.positions, 3).tolist()
+    q = conv.float64_rows(response.orientations, 4).tolist()
+    rows = [_pose_record(ti, int(s), response.frame_id, pi, qi)
+            for ti, s, pi, qi in zip(t, conv.uint8_values(response.status).tolist(), p, q)]
+    if args.twist:
+        v = conv.float64_rows(response.linear, 3).tolist()
+        w = conv.float64_rows(response.angular, 3).tolist()
+        for row, vi, wi in zip(rows, v, w):
+            row['linear_mps'], row['angular_radps'] = vi, wi
+    return _show_poses(args, rows, response.message)
+
+
+def _show_poses(args: argparse.Namespace, rows: list[dict], message: str) -> int:
+    """Print ``get_pose``'s or ``get_poses``' rows (the same form for both); the exit status."""
+    from pose_interp.core.status import EXTRAPOLATED, OK
+
     if args.json:
-        print(json.dumps({'service': f'{args.node}/get_pose', 'source': args.source[0],
-                          'message': response.message, 'poses': rows}, indent=2))
+        print(json.dumps({'service': f'{args.node}/{args.operation}', 'source': args.source[0],
+                          'message': message, 'poses': rows}, indent=2))
     else:
         print(f'{"stamp":<21} {"status":<12} {"x":>11} {"y":>11} {"z":>11} {"qx":>9} {"qy":>9} '
               f'{"qz":>9} {"qw":>9}')
@@ -285,8 +307,8 @@ def _show_get_pose(args: argparse.Namespace, response) -> int:
             qx, qy, qz, qw = row['orientation_xyzw']
             print(f'{row["stamp"]:<21} {row["status_name"]:<12} {x:>11.4f} {y:>11.4f} '
                   f'{z:>11.4f} {qx:>9.5f} {qy:>9.5f} {qz:>9.5f} {qw:>9.5f}')
-        if response.message:
-            common.say(f'{args.node}/get_pose: {response.message}')
+        if message:
+            common.say(f'{args.node}/{args.operation}: {message}')
     served = all(r['status'] in (OK, EXTRAPOLATED) for r in rows)
     return common.EXIT_OK if served else common.EXIT_PARTIAL
 
@@ -295,9 +317,11 @@ def _show_get_average(args: argparse.Namespace, response) -> int:
     if not response.success:
         return _refused(args, response)
     from pose_interp.io.stamps import seconds_text_from_ns
+    from pose_interp.ros import conversions as conv
 
     t = _stamps(args)
-    record = _pose_fields(t[0], response.pose.header.frame_id, response.pose.pose.pose)
+    record = _pose_fields(t[0], response.pose.header.frame_id,
+                          *conv.pose_tuple(response.pose.pose.pose))
     record.update({'end': seconds_text_from_ns(t[-1]),
                    'sources': list(args.source), 'samples_used': int(response.samples_used),
                    'outliers': int(response.outliers),
@@ -327,8 +351,8 @@ def _show_reset(args: argparse.Namespace, response) -> int:
 OPERATIONS = {
     'get_pose': Operation('get_pose', lambda c, a: c.get_pose_client, _get_pose_request,
                           _show_get_pose),
-    # The packed service: fill in its request builder and printer when the node offers it.
-    'get_poses': Operation('get_poses', _get_poses_client, None, _show_get_pose),
+    'get_poses': Operation('get_poses', _get_poses_client, _get_poses_request,
+                           _show_get_poses),
     'get_average': Operation('get_average', lambda c, a: c.get_average_client,
                              _get_average_request, _show_get_average),
     'reset': Operation('reset', lambda c, a: c.reset_client, _reset_request, _show_reset),

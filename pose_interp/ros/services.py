@@ -1,6 +1,8 @@
 """
-The node's services: ``~/get_pose`` (GetPose), ``~/get_poses`` (GetPoses, the same answer as
-flat arrays), ``~/get_average`` (GetAverage), ``~/reset``.
+The node's services: ``~/get_pose``, ``~/get_poses``, ``~/get_average``, ``~/reset``.
+
+``get_pose`` is GetPose, ``get_poses`` GetPoses (the same answer as flat arrays),
+``get_average`` GetAverage, ``reset`` std_srvs/Trigger.
 
 A callback checks the request, asks the store and turns the answer into the response: a refused
 request is ``success = False`` with a message naming the value at fault, never an exception into
