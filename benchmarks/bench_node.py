@@ -397,6 +397,7 @@ def main() -> int:
     from pose_interp.ros import conversions as conv
     from pose_interp.ros.client import PoseInterpClient, wait_for
 
+    load_start = os.getloadavg()
     node_exe = Path(sys.executable).parent / 'pose_interp_node'
     params = Path(tempfile.mkdtemp(prefix='bench_node_')) / 'bench.yaml'
     params.write_text(PARAMS)
@@ -553,6 +554,10 @@ def main() -> int:
     b50, b99 = percentiles_ms(batch_s)
     print(f'pose_interp node benchmark ({len(pose_s)} timed calls of each kind after '
           f'{WARMUP_CALLS} warm-up, taken in turn; two processes, LOCALHOST)')
+    # the machine is shared: ratios within this run are what to read
+    print('  load average (1, 5, 15 min) at start ' + ' '.join(f'{x:.2f}' for x in load_start)
+          + ', at end ' + ' '.join(f'{x:.2f}' for x in os.getloadavg())
+          + f' ({os.cpu_count()} cores)')
     print('  1 stamp per call (ms)                p50     p90     p99   vs trivial GetPose p50')
     labels = {
         'node': 'get_pose, executor-loop client',
