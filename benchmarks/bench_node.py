@@ -63,7 +63,8 @@ BATCH_CALLS = 50
 BATCH_STAMPS = 1000
 FAST_RATE_HZ = 1000.0
 FAST_SAMPLES = 5000
-PROCESS_TIMEOUT_S = 120
+# the whole run is bounded by this; the 100000-stamp get_pose calls alone take ~20 s loaded
+PROCESS_TIMEOUT_S = 300
 TARGET_P50_MS = 0.5
 # get_poses: (stamps, warm-up calls, timed calls per client, get_pose calls at the same stamps)
 PACKED_RUNS = ((BATCH_STAMPS, 20, 200, BATCH_CALLS), (100_000, 2, 20, 3))
