@@ -44,15 +44,21 @@ SCALAR_PATH_MAX_STAMPS = 4
 # Derived splines (another method than the source's) kept per source.
 MAX_DERIVED_SPLINES = 4
 
+# Every stamp the node holds fits a builtin_interfaces/Time (int32 seconds), which its outputs
+# carry: only a source's time offset can take a message's stamp outside.
+MIN_STAMP_NS = -(2**31) * NS_PER_S
+MAX_STAMP_NS = 2**31 * NS_PER_S - 1
+
 DROP_NON_FINITE_POSITION = 'non_finite_position'
 DROP_BAD_QUATERNION = 'bad_quaternion'
 DROP_DUPLICATE_STAMP = 'duplicate_stamp'
 DROP_OUT_OF_ORDER = 'out_of_order'
 DROP_FRAME_MISMATCH = 'frame_mismatch'
 DROP_REJECTED_BY_CORE = 'rejected_by_core'
+DROP_STAMP_OUT_OF_RANGE = 'stamp_out_of_range'
 DROP_REASONS = (
     DROP_NON_FINITE_POSITION, DROP_BAD_QUATERNION, DROP_DUPLICATE_STAMP, DROP_OUT_OF_ORDER,
-    DROP_FRAME_MISMATCH, DROP_REJECTED_BY_CORE,
+    DROP_FRAME_MISMATCH, DROP_REJECTED_BY_CORE, DROP_STAMP_OUT_OF_RANGE,
 )
 
 
@@ -215,6 +221,11 @@ class SourceState:
         """
         self.received += 1
         t_ns += self._offset_ns
+        if not MIN_STAMP_NS <= t_ns <= MAX_STAMP_NS:
+            return self._drop(DROP_STAMP_OUT_OF_RANGE,
+                              f'stamp t_ns={t_ns} (its own {t_ns - self._offset_ns} + '
+                              f'{self.config.name}.time_offset_s={self.config.time_offset_s!r}) '
+                              f'does not fit a ROS Time')
         bad = self._bad_values(t_ns, p, q, '')
         if bad is not None:
             return bad
@@ -278,6 +289,21 @@ class SourceState:
     def _drop(self, reason: str, detail: str) -> AddResult:
         self.drops[reason] += 1
         return AddResult(False, reason=reason, detail=detail)
+
+    def time_offset_problem(self, time_offset_ns: int) -> str:
+        """
+        Why the held samples cannot move to a new time offset, or ``''`` when they can.
+
+        They cannot when a moved stamp would not fit a ROS Time (the node's outputs carry them).
+        """
+        if self._spline.n_samples == 0:
+            return ''
+        delta_ns = time_offset_ns - self._offset_ns
+        lo, hi = self.oldest_ns + delta_ns, self.newest_ns + delta_ns
+        if MIN_STAMP_NS <= lo and hi <= MAX_STAMP_NS:
+            return ''
+        return (f'{self.config.name}.time_offset_s={time_offset_ns / NS_PER_S!r} would move the '
+                f'held samples to t_ns {lo}..{hi}, which does not fit a ROS Time')
 
     def reconfigure(self, config: SourceConfig) -> int:
         """

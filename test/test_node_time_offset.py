@@ -18,7 +18,12 @@ from pose_interp.config import SourceConfig
 from pose_interp.core import status as st
 from pose_interp.core.errors import ConfigError
 from pose_interp.core.spline import PoseSpline
-from pose_interp.store import DROP_OUT_OF_ORDER, SourceState
+from pose_interp.store import (
+    DROP_OUT_OF_ORDER,
+    DROP_STAMP_OUT_OF_RANGE,
+    MAX_STAMP_NS,
+    SourceState,
+)
 
 from helpers import NS_PER_S, helix_samples
 
@@ -89,6 +94,23 @@ def test_the_offset_is_a_bounded_double_naming_the_parameter():
         SourceConfig(name='a', topic='/a', time_offset_s=float('nan')).validate()
     # a boot clock against the epoch is within the bound
     assert SourceConfig(name='a', topic='/a', time_offset_s=-1.7e9).validate()
+
+
+def test_a_stamp_the_offset_takes_past_a_ros_time_is_dropped_and_named():
+    t_ns, p, q = helix_samples(10)   # epoch stamps: + 1e9 s is past int32 seconds
+    config = SourceConfig(name='a', topic='/a', time_offset_s=1.0e9).validate()
+    state = SourceState(config)
+    result = state.add(int(t_ns[0]), tuple(p[0]), tuple(q[0]), 'world', None)
+    assert not result.accepted and result.reason == DROP_STAMP_OUT_OF_RANGE
+    assert 'a.time_offset_s=1000000000.0' in result.detail and 'ROS Time' in result.detail
+    assert state.drops[DROP_STAMP_OUT_OF_RANGE] == 1 and len(state) == 0
+    # the samples held cannot be moved there either: the change is refused before it applies
+    state = filled(SourceConfig(name='a', topic='/a').validate(), t_ns, p, q)
+    assert state.time_offset_problem(OFFSET_NS) == ''
+    problem = state.time_offset_problem(10**18)
+    assert problem.startswith('a.time_offset_s=1000000000.0 would move the held samples')
+    assert str(int(t_ns[-1]) + 10**18) in problem
+    assert int(t_ns[-1]) + 10**18 > MAX_STAMP_NS
 
 
 # ---------------------------------------------------------------------------------------------
@@ -209,6 +231,10 @@ def test_a_runtime_change_moves_the_held_samples(make_harness):
         assert not refused.successful, bad
         assert 'a.time_offset_s out of range' in refused.reason, refused.reason
         assert f'value: {bad}' in refused.reason, refused.reason
+    # within the bound, but the held epoch samples would leave a ROS Time: refused, named
+    refused = h.node.set_parameters([Parameter('a.time_offset_s', value=1.0e9)])[0]
+    assert not refused.successful
+    assert 'a.time_offset_s=1000000000.0 would move the held samples' in refused.reason
     # nothing moved on a refusal
     assert h.node.sources['a'].newest_ns == int(t_ns[29]) + OFFSET_NS
     new_ns = -125_000_000

@@ -213,6 +213,8 @@ class RuntimeParameters:
                 for param in params:
                     reason, value = check_runtime_change(self._node.config, param.name,
                                                          param.value)
+                    if not reason:
+                        reason = self._time_offset_problem(param.name, value)
                     if reason:
                         return SetParametersResult(successful=False, reason=reason)
                     changes.append((param.name, value))
@@ -221,6 +223,13 @@ class RuntimeParameters:
                 return SetParametersResult(successful=True)
         except Exception as err:  # never into the executor: the change is refused instead
             return SetParametersResult(successful=False, reason=f'internal error: {err!r}')
+
+    def _time_offset_problem(self, name: str, value: Any) -> str:
+        """Why a source's new ``time_offset_s`` cannot move its held samples (or ``''``)."""
+        prefix, _, field_name = name.rpartition('.')
+        if field_name != 'time_offset_s' or prefix not in self._store:
+            return ''
+        return self._store[prefix].time_offset_problem(int(round(value * 1e9)))
 
     def _replace_item(self, group: str, new):
         """Put ``new`` in place of its namesake in ``node.config.<group>``; returns ``new``."""
