@@ -291,3 +291,22 @@ def test_the_node_process_takes_the_offset_from_its_file_and_over_dds(tmp_path):
     assert stopped and code == 0, err
     assert 'Traceback' not in err
     assert "source 'gt': moved its 50 held samples to the new time offset" in err
+
+
+@pytest.mark.parametrize('value', ['.nan', '3.0e9'])
+def test_the_node_process_refuses_a_bad_offset_naming_it(tmp_path, value):
+    import subprocess
+    params = tmp_path / 'bad_offset.yaml'
+    params.write_text('pose_interp:\n  ros__parameters:\n    sources: [gt]\n'
+                      f'    gt:\n      topic: /test/bad_offset\n      time_offset_s: {value}\n')
+    proc = start_node_process(params)
+    try:
+        _, err = proc.communicate(timeout=START_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        pytest.fail('the node with a bad time_offset_s did not exit')
+    assert proc.returncode == 1, err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and 'gt.time_offset_s' in lines[0], err
+    assert 'Traceback' not in err
