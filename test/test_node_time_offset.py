@@ -310,3 +310,40 @@ def test_the_node_process_refuses_a_bad_offset_naming_it(tmp_path, value):
     lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1 and 'gt.time_offset_s' in lines[0], err
     assert 'Traceback' not in err
+
+
+def test_offline_interpolate_applies_the_config_offset_as_the_node_does(make_harness, tmp_path,
+                                                                        shared_data):
+    import subprocess
+
+    from pose_interp.io.trajectory_files import read_trajectory, read_tum, write_tum
+
+    from helpers import cli_exe
+    traj = read_trajectory(shared_data / 'tum_rgbd_fr1xyz_fr2desk'
+                           / 'freiburg1_xyz-groundtruth.txt')
+    t_s, p_s, q_s = traj.t_ns[:1000:10], traj.p_xyz[:1000:10], traj.q_xyzw[:1000:10]
+    source = write_tum(tmp_path / 'source.txt', t_s, p_s, q_s)
+    params = tmp_path / 'offset.yaml'
+    params.write_text('pose_interp:\n  ros__parameters:\n    sources: [gt]\n'
+                      '    gt:\n      topic: /test/a\n      window_s: 120.0\n'
+                      f'      time_offset_s: {OFFSET_S!r}\n')
+
+    def interpolate(out, *extra):
+        proc = subprocess.run([str(cli_exe()), 'interpolate', str(source), '--config',
+                               str(params), '--rate', '40', '-o', str(out), *extra],
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        return read_tum(out)
+    offline = interpolate(tmp_path / 'config.txt')
+    assert offline.t_ns[0] == int(t_s[0]) + OFFSET_NS  # on the node's clock
+    # an explicit flag replaces the file's offset
+    flagged = interpolate(tmp_path / 'flag.txt', '--time-offset', '0')
+    assert flagged.t_ns[0] == int(t_s[0])
+    # the node with the same file's values, fed the same samples over DDS
+    h = make_harness(one_source(window_s=120.0, time_offset_s=OFFSET_S))
+    h.feed('a', '/test/a', t_s, p_s, q_s)
+    packed = h.client.get_poses('a', offline.t_ns)
+    assert np.all(packed.status == st.OK), packed.response.message
+    np.testing.assert_allclose(packed.p, offline.p_xyz, rtol=0, atol=1e-12)
+    sign = np.sign(np.sum(packed.q * offline.q_xyzw, axis=1))[:, None]
+    np.testing.assert_allclose(packed.q * sign, offline.q_xyzw, rtol=0, atol=1e-12)

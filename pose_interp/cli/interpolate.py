@@ -205,6 +205,14 @@ def run(args: argparse.Namespace) -> int:
     if chain is not None and (args.time_offset is not None or args.estimate_offset):
         raise ConfigError('--time-offset/--estimate-offset apply to one source; a TF chain '
                           f'({args.parent} -> {args.child}) has one clock per edge')
+    if source.time_offset_s and args.time_offset is None and not args.estimate_offset:
+        # The node puts this source's stamps on its clock with it: so does the offline run (a
+        # --time-offset or --estimate-offset flag replaces it).
+        if chain is not None:
+            raise ConfigError(f'{args.config}: {source.name}.time_offset_s='
+                              f'{source.time_offset_s!r} applies to one source; a TF chain '
+                              f'({args.parent} -> {args.child}) has one clock per edge')
+        args.time_offset = source.time_offset_s
     traj = chain if chain is not None else offset.apply_time_offset(args, common.load_poses(args))
     t_query = query_stamps(args, traj)
     progress = common.Progress(t_query.shape[0], 'interpolate', args=args)
