@@ -250,6 +250,37 @@ def test_a_runtime_change_moves_the_held_samples(make_harness):
     np.testing.assert_allclose(p_node, p[2:58], rtol=0, atol=1e-9)
 
 
+def test_a_rate_output_never_goes_back_when_the_offset_decreases(make_harness):
+    params = one_source(time_offset_s=OFFSET_S)
+    params.update({'outputs': ['out'], 'out.source': 'a', 'out.rate_hz': 100.0,
+                   'out.delay_s': 0.1})
+    h = make_harness(params)
+    got = []
+    h.driver.create_subscription(PoseStamped, '/pose_interp/out/pose', got.append, 100)
+    t_ns, p, q = helix_samples(40)
+    h.feed('a', '/test/a', t_ns, p, q)
+    first = int(t_ns[-1]) + OFFSET_NS - NS_PER_S // 10
+    wait_for(h.executor, lambda: got and conv.stamp_to_ns(got[-1].header.stamp) == first,
+             SPIN_TIMEOUT_S, 'the rate output at the newest shifted sample')
+    out = h.node.outputs.items[0]
+    skipped = out.skipped['no_new_sample']
+    assert h.node.set_parameters([Parameter('a.time_offset_s', value=0.0)])[0].successful
+    wait_for(h.executor, lambda: out.skipped['no_new_sample'] > skipped + 5, SPIN_TIMEOUT_S,
+             'the output skipping')
+    stamps = [conv.stamp_to_ns(m.header.stamp) for m in got]
+    assert stamps == sorted(set(stamps)) and stamps[-1] == first
+    # samples past the last published stamp (on the new clock) publish again
+    t_more = int(t_ns[-1]) + np.arange(1, 60, dtype=np.int64) * (t_ns[1] - t_ns[0])
+    more_p = np.repeat(p[-1:], len(t_more), axis=0)
+    more_q = np.repeat(q[-1:], len(t_more), axis=0)
+    h.feed('a', '/test/a', t_more, more_p, more_q)
+    last = int(t_more[-1]) - NS_PER_S // 10
+    wait_for(h.executor, lambda: conv.stamp_to_ns(got[-1].header.stamp) == last,
+             SPIN_TIMEOUT_S, 'the rate output at the newest sample on the new clock')
+    stamps = [conv.stamp_to_ns(m.header.stamp) for m in got]
+    assert stamps == sorted(set(stamps))
+
+
 def test_the_node_process_takes_the_offset_from_its_file_and_over_dds(tmp_path):
     from rcl_interfaces.srv import SetParameters
     t_ns, p, q = helix_samples(50)
