@@ -277,6 +277,16 @@ class ViewState:
         """Its configuration changed: the TF edges it owns take the new options."""
         self._views.reconfigure()
 
+    def reconfigure(self, config: SourceConfig) -> int:
+        """Take a changed configuration (validated); returns 0 (no samples of its own move)."""
+        self.config = config
+        self.rebuild()
+        return 0
+
+    def time_offset_problem(self, time_offset_ns: int) -> str:
+        """A view has no clock of its own (each edge has its own): never a change to check."""
+        return ''
+
     # ---------------------------------------------------------------- queries
 
     def query(self, t_ns, method: str | None = None, with_twist: bool = False) -> QueryResult:
@@ -668,8 +678,9 @@ class FrameViews:
 
     def _edge_config(self, key, users: list[ViewState]) -> SourceConfig:
         owner = users[0].config
+        # A TF edge is on the clock of its own header stamps: no source's time offset applies.
         return replace(owner, name=edge_name(*key), method=self.tf.method_of(key),
-                       window_s=max(v.config.window_s for v in users))
+                       window_s=max(v.config.window_s for v in users), time_offset_s=0.0)
 
     def reconfigure(self) -> None:
         """A view's options changed: every kept edge takes its owners' options again."""

@@ -412,6 +412,7 @@ def test_configured_sources_with_two_parents_refuse_the_chain_through_them(make_
     ({'c.topic': '/x'}, 'c.topic'),
     ({'odo.child_frame': ''}, 'odo.child_frame'),
     ({'mount.method': 'linear'}, 'mount.method'),
+    ({'c.time_offset_s': 0.5}, 'c.time_offset_s'),
     ({'c.child_frame': ''}, 'c.child_frame'),
     ({'tf_edge_methods': ['map-odom:linear']}, 'map-odom'),
     ({'tf_edge_methods': ['map->odom:cubic-ish']}, 'cubic-ish'),
@@ -518,6 +519,8 @@ def test_tf_sources_share_edges_diagnostics_name_them_and_reset_keeps_static(mak
     # a TF source has no method of its own: a runtime change is refused with the reason
     result = h.node.set_parameters([Parameter('foot.method', value='linear')])[0]
     assert not result.successful and 'tf_method' in result.reason
+    result = h.node.set_parameters([Parameter('foot.time_offset_s', value=0.5)])[0]
+    assert not result.successful and 'no clock of its own' in result.reason
     # a window change reaches the edges the source owns
     assert h.node.set_parameters([Parameter('robot.window_s', value=120.0)])[0].successful
     assert shared.state.config.window_s == 120.0

@@ -59,7 +59,7 @@ _TYPE_NAMES = {
 # mean new subscriptions, publishers or timers).
 RUNTIME_SOURCE_FIELDS = frozenset({
     'method', 'window_s', 'max_gap_s', 'bridge_gap_s', 'extrapolation', 'max_extrapolation_s',
-    'knot_spacing_r_s', 'knot_spacing_p_s', 'order',
+    'knot_spacing_r_s', 'knot_spacing_p_s', 'order', 'time_offset_s',
 })
 RUNTIME_OUTPUT_FIELDS = frozenset({'delay_s', 'method'})
 RUNTIME_TRIGGER_FIELDS = frozenset({'method', 'max_wait_s'})
@@ -172,11 +172,15 @@ def check_runtime_change(config: NodeConfig, name: str, value: Any) -> tuple[str
     spec = specs.get(name)
     if spec is None:
         return f'{name}: not a parameter of this node', value
-    if field_name == 'method' and prefix in config.source_names and \
+    if field_name in ('method', 'time_offset_s') and prefix in config.source_names and \
             config.source(prefix).type in VIEW_SOURCE_TYPES:
-        return (f'{name}: a {config.source(prefix).type} source has no method of its own (each '
-                f'edge of its chain has one: tf_method, tf_edge_methods, or the configured '
-                f"source's); ask get_pose for a method to use it on every edge"), value
+        kind = config.source(prefix).type
+        if field_name == 'method':
+            return (f'{name}: a {kind} source has no method of its own (each edge of its chain '
+                    f"has one: tf_method, tf_edge_methods, or the configured source's); ask "
+                    f'get_pose for a method to use it on every edge'), value
+        return (f'{name}: a {kind} source has no clock of its own (a configured source on its '
+                f'chain takes its own time_offset_s)'), value
     if field_name not in allowed:
         return (f'{name} cannot change while the node runs (it sets up subscriptions, '
                 f'publishers or timers); restart the node. Changeable: '
@@ -193,7 +197,8 @@ class RuntimeParameters:
 
     A change set is checked whole first: one refused value refuses them all, with its reason.
     Accepted values replace the node's configuration; a source's change rebuilds its splines on
-    the next query, an output's or a trigger's applies from its next message.
+    the next query (a new ``time_offset_s`` first moves its held samples by the change, see
+    :meth:`SourceState.reconfigure`), an output's or a trigger's applies from its next message.
 
     Parameters
     ----------
@@ -218,6 +223,8 @@ class RuntimeParameters:
                 for param in params:
                     reason, value = check_runtime_change(self._node.config, param.name,
                                                          param.value)
+                    if not reason:
+                        reason = self._time_offset_problem(param.name, value)
                     if reason:
                         return SetParametersResult(successful=False, reason=reason)
                     changes.append((param.name, value))
@@ -226,6 +233,13 @@ class RuntimeParameters:
                 return SetParametersResult(successful=True)
         except Exception as err:  # never into the executor: the change is refused instead
             return SetParametersResult(successful=False, reason=f'internal error: {err!r}')
+
+    def _time_offset_problem(self, name: str, value: Any) -> str:
+        """Why a source's new ``time_offset_s`` cannot move its held samples (or ``''``)."""
+        prefix, _, field_name = name.rpartition('.')
+        if field_name != 'time_offset_s' or prefix not in self._store:
+            return ''
+        return self._store[prefix].time_offset_problem(int(round(value * 1e9)))
 
     def _replace_item(self, group: str, new):
         """Put ``new`` in place of its namesake in ``node.config.<group>``; returns ``new``."""
@@ -246,9 +260,11 @@ class RuntimeParameters:
             node.throttle.period_s = node.config.warn_throttle_s
         elif prefix in self._store:
             state = self._store[prefix]
-            state.config = self._replace_item(
-                'sources', replace(state.config, **{field_name: value}).validate())
-            state.rebuild()
+            moved = state.reconfigure(self._replace_item(
+                'sources', replace(state.config, **{field_name: value}).validate()))
+            if moved:
+                node.get_logger().info(f'source {prefix!r}: moved its {moved} held samples '
+                                       f'to the new time offset')
         else:
             for group, live in self._live:
                 for item in live:
