@@ -271,6 +271,12 @@ def test_a_chain_of_configured_sources_equals_its_answers_composed(make_harness,
     assert angle_rad(q_l, q_ref).max() <= CHAIN_TOLERANCE
     assert np.abs(p_l - p_c[:inside.size]).max() > 1e-6   # linear is not the spline
 
+    # the packed service answers a chain the same way
+    packed = h.client.get_poses('cam', stamps)
+    assert packed.response.success, packed.response.message
+    np.testing.assert_array_equal(packed.status, s_c)
+    assert np.abs(packed.p[ok] - p_c[ok]).max() == 0.0
+
     # the chain's twist (composed, parent frame): central differences of its own poses
     t_tw = inside[10:13]
     response = h.client.get_pose('cam', t_tw, with_twist=True)
