@@ -172,6 +172,9 @@ def measure(data: Path, quick: bool) -> dict:
     x1 = float(xs[1234])
     out['one'] = median_per_call(lambda: ours.evaluate(one), calls)
     out['one scipy'] = median_per_call(lambda: (rs(x1), cs(x1)), calls // 4)
+    # A twist for one stamp (get_pose with_twist): velocities exist on the array path only.
+    out['velocity'] = median_per_call(lambda: ours(one, 1), calls)
+    out['velocity scipy'] = median_per_call(lambda: (rs(x1, 1), cs(x1, 1)), calls // 4)
     out.update(measure_memory(120.0 if quick else 600.0))
     return out
 
@@ -286,6 +289,9 @@ def report(now: dict, before: dict | None, ref: str) -> None:
     print('\n## 4. one pose at a scalar stamp (median, us)')
     print(f'ours {now["one"]:7.2f}   {label} {was("one", 1.0, "{:.2f}")}   scipy pair '
           f'{now["one scipy"]:7.2f}   (target <= 3 us) -> {verdict(now["one"] <= 3.0)}')
+    print('\n## 4b. velocity (linear and angular) at one scalar stamp (median, us; no target)')
+    print(f'ours {now["velocity"]:7.2f}   {label} {was("velocity", 1.0, "{:.2f}")}   scipy pair '
+          f'{now["velocity scipy"]:7.2f}')
     print('\n## 5. memory: one source at 200 Hz, 30 s window, appended and trimmed')
     print(f'{"fed s":>6} {"held":>6} {"segment B/sample":>17} {label + " B/sample":>22} '
           f'{"x 64 B sample":>14} {"RSS growth MiB":>15}')

@@ -111,7 +111,7 @@ def compose_twists(p_a_b, q_a_b, v_a_b, w_a_b, p_b_c, v_b_c, w_b_c):
         In a coordinates.
     """
     r = so3.rotate(q_a_b, p_b_c)
-    v = np.asarray(v_a_b, dtype=np.float64) + np.cross(w_a_b, r) + so3.rotate(q_a_b, v_b_c)
+    v = np.asarray(v_a_b, dtype=np.float64) + so3.cross(w_a_b, r) + so3.rotate(q_a_b, v_b_c)
     w = np.asarray(w_a_b, dtype=np.float64) + so3.rotate(q_a_b, w_b_c)
     return v, w
 
@@ -130,7 +130,7 @@ def invert_twists(p_a_b, q_a_b, v_a_b, w_a_b):
     """
     p_b_a, q_b_a = invert_poses(p_a_b, q_a_b)
     w = -so3.rotate(q_b_a, w_a_b)
-    v = np.cross(w, p_b_a) - so3.rotate(q_b_a, v_a_b)
+    v = so3.cross(w, p_b_a) - so3.rotate(q_b_a, v_a_b)
     return v, w
 
 

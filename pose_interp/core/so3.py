@@ -102,14 +102,29 @@ def between(q_w_a: np.ndarray, q_w_b: np.ndarray) -> np.ndarray:
     return compose(inverse(q_w_a), q_w_b)
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """
+    Cross products of ``(..., 3)`` vectors (broadcast), as ``numpy.cross`` computes them.
+
+    The same products and differences, so the same bits; ``numpy.cross`` spends most of a
+    call on a few vectors in axis handling (``benchmarks/bench_core_speed.py``, "velocity").
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack(np.broadcast_arrays(ay * bz - az * by, az * bx - ax * bz,
+                                        ax * by - ay * bx), axis=-1)
+
+
 def rotate(q_a_b: np.ndarray, v_b: np.ndarray) -> np.ndarray:
     """Rotate ``(..., 3)`` vectors from frame b into frame a by unit quaternions ``q_a_b``."""
     q = np.asarray(q_a_b, dtype=np.float64)
     v = np.asarray(v_b, dtype=np.float64)
     u = q[..., :3]
     w = q[..., 3:4]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    t = 2.0 * cross(u, v)
+    return v + w * t + cross(u, t)
 
 
 def exp(rotvec: np.ndarray) -> np.ndarray:

@@ -758,6 +758,12 @@ class PoseSpline:
         scalar = np.ndim(t_ns) == 0
         t = _stamps(t_ns)
         m = t.shape[0]
+        common = self._derivative_in_one_run(t, frame, order)
+        if common is not None:
+            lin, ang = common
+            if scalar:
+                return lin[0], ang[0], OK
+            return lin, ang, np.zeros(m, dtype=np.int8)
         lin = np.full((m, 3), np.nan)
         ang = np.full((m, 3), np.nan)
         status, run = self._classify(t)
@@ -786,6 +792,28 @@ class PoseSpline:
         if scalar:
             return lin[0], ang[0], int(status[0])
         return lin, ang, status
+
+    def _derivative_in_one_run(self, t, frame, order: int):
+        """
+        ``_derivative``'s common case, or None: one run holding every stamp.
+
+        The same segment calls as the general path, without its masks and scatters, which cost
+        most of a one-stamp twist (``benchmarks/bench_core_speed.py``, "velocity").
+        """
+        if len(self._live) != 1 or not t.shape[0] or self._live[0].seg is None:
+            return None
+        if int(t.min()) < self._run_start[0] or int(t.max()) > self._run_end[0]:
+            return None
+        seg = self._live[0].seg
+        x = self._seconds(t)
+        lin, ang = seg.velocity(x) if order == 1 else seg.acceleration(x)
+        _, qv = seg.evaluate(x)
+        # Segments give linear in parent and angular in body coordinates.
+        if frame == 'parent':
+            ang = so3.rotate(qv, ang)
+        else:
+            lin = so3.rotate(so3.inverse(qv), lin)
+        return lin, ang
 
     def velocity(self, t_ns, frame: str = 'parent'):
         """

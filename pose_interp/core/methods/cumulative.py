@@ -181,7 +181,7 @@ def cumulative_rotation(q_base: np.ndarray, incr: np.ndarray, weights: np.ndarra
             delta = weights[1, :, j, None] * incr[:, j]
             rotated = so3.rotate(a_inv, omega)
             if n_derivatives >= 2:
-                alpha = (so3.rotate(a_inv, alpha) + np.cross(rotated, delta)
+                alpha = (so3.rotate(a_inv, alpha) + so3.cross(rotated, delta)
                          + weights[2, :, j, None] * incr[:, j])
             omega = rotated + delta
     return q, omega, alpha

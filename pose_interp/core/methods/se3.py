@@ -59,8 +59,8 @@ def _v_coefficients(theta):
 def _se3_exp(rho, phi):
     """Twist ``(rho, phi)`` (..., 3) each -> ``(q (..., 4), t (..., 3))``."""
     c1, c2 = _v_coefficients(np.linalg.norm(phi, axis=-1))
-    pxr = np.cross(phi, rho)
-    t = rho + c1[..., None] * pxr + c2[..., None] * np.cross(phi, pxr)
+    pxr = so3.cross(phi, rho)
+    t = rho + c1[..., None] * pxr + c2[..., None] * so3.cross(phi, pxr)
     return so3.exp(phi), t
 
 
@@ -72,15 +72,15 @@ def _se3_log(q, t):
     th = np.where(small, 1.0, theta)
     c = np.where(small, 1.0 / 12.0 + theta ** 2 / 720.0,
                  (1.0 - th * np.sin(th) / (2.0 * (1.0 - np.cos(th)))) / th ** 2)
-    pxt = np.cross(phi, t)
-    rho = t - 0.5 * pxt + c[..., None] * np.cross(phi, pxt)
+    pxt = so3.cross(phi, t)
+    rho = t - 0.5 * pxt + c[..., None] * so3.cross(phi, pxt)
     return rho, phi
 
 
 def _ad_inv(q, t, v, w):
     """``Ad(A^-1)`` applied to twists ``(v, w)`` for ``A = (q, t)``."""
     q_inv = so3.inverse(q)
-    return so3.rotate(q_inv, v - np.cross(t, w)), so3.rotate(q_inv, w)
+    return so3.rotate(q_inv, v - so3.cross(t, w)), so3.rotate(q_inv, w)
 
 
 class SE3Segment(CumulativeFormSegment):
@@ -152,12 +152,12 @@ class SE3Segment(CumulativeFormSegment):
                 if n_derivatives >= 2:
                     gv, gw = _ad_inv(qa, ta, gv, gw)
                     # ad(eta) delta = (w_eta x v_d + v_eta x w_d, w_eta x w_d)
-                    gv = gv + np.cross(ew, dv) + np.cross(ev, dw) \
+                    gv = gv + so3.cross(ew, dv) + so3.cross(ev, dw) \
                         + weights[2, :, j, None] * rho[:, j]
-                    gw = gw + np.cross(ew, dw) + weights[2, :, j, None] * phi[:, j]
+                    gw = gw + so3.cross(ew, dw) + weights[2, :, j, None] * phi[:, j]
                 zv = ev + dv
                 zw = ew + dw
         v = so3.rotate(q, zv) if n_derivatives >= 1 else None
-        a = so3.rotate(q, np.cross(zw, zv) + gv) if n_derivatives >= 2 else None
+        a = so3.rotate(q, so3.cross(zw, zv) + gv) if n_derivatives >= 2 else None
         return (p, q, v, zw if n_derivatives >= 1 else None, a,
                 gw if n_derivatives >= 2 else None)
