@@ -17,6 +17,9 @@ pose_interp:
     diagnostics_rate_hz: 1.0        # /diagnostics rate (0.0: off)
     stale_after_s: 1.0              # diagnostics WARN when the newest sample is older (x10: ERROR)
     warn_throttle_s: 5.0            # at most one warning of a kind per this many seconds
+    max_ahead_s: 1.0                # drop samples stamped further ahead of the clock (0: off)
+    max_position_m: 1.0e+8          # drop samples with a coordinate beyond this (m)
+    max_request_s: 5.0              # refuse a get_pose still being evaluated after this (s)
 
     # A geometry_msgs/PoseStamped source (motion capture, a SLAM pose, ...).
     pose:

@@ -36,6 +36,7 @@ from typing import Any, Iterable, Mapping
 
 from pose_interp.core.errors import ConfigError
 from pose_interp.core.methods import known_methods
+from pose_interp.time_policy import DEFAULT_MAX_AHEAD_S, DEFAULT_MAX_POSITION_M
 
 SOURCE_TYPES = ('PoseStamped', 'PoseWithCovarianceStamped', 'Odometry', 'TransformStamped', 'TF')
 # The core's method registry names them; not a second list.
@@ -56,6 +57,9 @@ MAX_QUEUE_DEPTH = 100000
 MAX_WINDOW_S = 86400.0
 MAX_RATE_HZ = 10000.0
 MAX_STAMPS_LIMIT = 10_000_000
+# A get_pose request is refused when its evaluation takes longer (seconds): the lock is let go
+# between chunks anyway, so this bounds the service thread's time, not the samples' wait.
+DEFAULT_MAX_REQUEST_S = 5.0
 
 DEFAULT_NODE_NAME = 'pose_interp'
 
@@ -395,6 +399,12 @@ class NodeConfig:
         A source whose newest sample is older than this (node clock) is reported WARN.
     warn_throttle_s : float
         Minimum seconds between two warnings of the same kind.
+    max_ahead_s : float
+        A sample stamped further ahead of the node's clock is dropped (0: no check).
+    max_position_m : float
+        A sample with a position coordinate beyond this is dropped.
+    max_request_s : float
+        A get_pose request still being evaluated after this long is refused.
     """
 
     sources: tuple[SourceConfig, ...] = field(default=(), metadata=_meta(
@@ -413,6 +423,15 @@ class NodeConfig:
         min_value=0.0, min_exclusive=True))
     warn_throttle_s: float = field(default=5.0, metadata=_meta(
         KIND_DOUBLE, 'minimum seconds between two warnings of one kind', min_value=0.0))
+    max_ahead_s: float = field(default=DEFAULT_MAX_AHEAD_S, metadata=_meta(
+        KIND_DOUBLE, 'drop a sample stamped further than this ahead of the node clock '
+        '(0: no check, for stamps from another clock)', min_value=0.0))
+    max_position_m: float = field(default=DEFAULT_MAX_POSITION_M, metadata=_meta(
+        KIND_DOUBLE, 'drop a sample with a position coordinate beyond this (m)',
+        min_value=0.0, min_exclusive=True))
+    max_request_s: float = field(default=DEFAULT_MAX_REQUEST_S, metadata=_meta(
+        KIND_DOUBLE, 'refuse a get_pose request still unanswered after this many seconds',
+        min_value=0.0, min_exclusive=True))
 
     def validate(self) -> NodeConfig:
         """Check every source, output and trigger, and that names are unique; return ``self``."""

@@ -21,14 +21,14 @@ import numpy as np
 from pose_interp.config import SourceConfig
 from pose_interp.core import status as st
 from pose_interp.core.errors import PoseInterpError
+from pose_interp import time_policy as tp
 
 # A quaternion whose norm is further than this from 1 is refused as denormalised; the shared
 # recordings store quaternions to 4 decimals (up to 1e-4 off unit length), well inside it.
 QUATERNION_NORM_TOLERANCE = 1e-2
-# A stamp this much older than the newest is a backward jump (bag loop, simulation reset): the
-# source is cleared and restarts from it, as tf2 clears its buffer. Smaller steps back are
-# out-of-order samples and are dropped.
-BACKWARD_JUMP_NS = 1_000_000_000
+# A step back larger than this may start a restart run (pose_interp.time_policy decides);
+# smaller steps back are out-of-order samples and are dropped.
+BACKWARD_JUMP_NS = tp.RESTART_JUMP_NS
 # Samples are trimmed in steps: only when the oldest is this fraction of the window past it, so
 # that the core's trim runs rarely.
 TRIM_SLACK_FRACTION = 0.1
@@ -42,12 +42,12 @@ MAX_DERIVED_SPLINES = 4
 DROP_NON_FINITE_POSITION = 'non_finite_position'
 DROP_BAD_QUATERNION = 'bad_quaternion'
 DROP_DUPLICATE_STAMP = 'duplicate_stamp'
-DROP_OUT_OF_ORDER = 'out_of_order'
+DROP_OUT_OF_ORDER = tp.DROP_OUT_OF_ORDER
 DROP_FRAME_MISMATCH = 'frame_mismatch'
 DROP_REJECTED_BY_CORE = 'rejected_by_core'
 DROP_REASONS = (
     DROP_NON_FINITE_POSITION, DROP_BAD_QUATERNION, DROP_DUPLICATE_STAMP, DROP_OUT_OF_ORDER,
-    DROP_FRAME_MISMATCH, DROP_REJECTED_BY_CORE,
+    DROP_FRAME_MISMATCH, DROP_REJECTED_BY_CORE, *tp.POLICY_DROP_REASONS,
 )
 
 
@@ -58,12 +58,20 @@ def _pose_spline_class():
 
 @dataclass
 class AddResult:
-    """What became of one sample: ``accepted``, a drop ``reason``, or ``cleared`` the source."""
+    """
+    What became of one sample: ``accepted``, a drop ``reason``, or ``cleared`` the source.
+
+    ``held``: kept aside by the stamp policy until the next samples say what it was (neither
+    kept nor counted yet). ``kept``: how many samples were kept (a held one can be kept with
+    this one).
+    """
 
     accepted: bool
     reason: str = ''
     cleared: bool = False
     detail: str = ''
+    held: bool = False
+    kept: int = 1
 
 
 def _array_field(index: int, doc: str) -> property:
@@ -193,10 +201,14 @@ class SourceState:
     ----------
     config : SourceConfig
         The source's configuration (validated).
+    limits : SampleLimits, optional
+        The node's bounds on stamps and positions (:mod:`pose_interp.time_policy`).
     """
 
-    def __init__(self, config: SourceConfig) -> None:
+    def __init__(self, config: SourceConfig, limits: tp.SampleLimits | None = None) -> None:
         self.config = config
+        self.limits = limits or tp.SampleLimits()
+        self.policy = tp.StampPolicy()
         self.drops: Counter[str] = Counter()
         self.received = 0
         self.clears = 0
@@ -219,7 +231,8 @@ class SourceState:
     # Input
 
     def add(self, t_ns: int, p: tuple[float, float, float], q: tuple[float, float, float, float],
-            frame_id: str | None = None, child_frame_id: str | None = None) -> AddResult:
+            frame_id: str | None = None, child_frame_id: str | None = None,
+            now_ns: int = 0) -> AddResult:
         """
         Validate one sample and keep it, or say why not.
 
@@ -233,6 +246,8 @@ class SourceState:
             Orientation, (x, y, z, w); normalised here when within tolerance.
         frame_id, child_frame_id : str or None
             The message's frames; ``None`` where the message type has none.
+        now_ns : int
+            The node's clock, for the ahead-of-clock check (0: unknown, not checked).
 
         Returns
         -------
@@ -260,18 +275,46 @@ class SourceState:
                 return self._drop(DROP_FRAME_MISMATCH,
                                   f'child_frame_id {child_frame_id!r}, expected '
                                   f'{self.child_frame!r}')
-        cleared = False
+        verdict = self.policy.admit(t_ns, p, q, self._last_t_ns, self.config.window_ns,
+                                    now_ns, self.limits)
+        return self._apply(verdict, t_ns, p, q, norm)
+
+    def _apply(self, verdict, t_ns: int, p, q, norm: float) -> AddResult:
+        """Carry out the stamp policy's verdict (:mod:`pose_interp.time_policy`)."""
+        for reason, _ in verdict.late_drops:
+            self.drops[reason] += 1
+        action = verdict.action
+        if action == tp.DROP:
+            return self._drop(verdict.reason, verdict.detail)
+        if action == tp.HOLD:
+            return AddResult(False, held=True)
+        if action == tp.RESTART:
+            last = self._last_t_ns
+            self.clear(forget_frames=False)
+            for t, pi, qi in verdict.samples:
+                self._keep(t, pi, qi)
+            return AddResult(True, cleared=True, kept=len(verdict.samples),
+                             detail=f'{verdict.detail}; newest was {last}')
+        if action == tp.KEEP_ALL:
+            for t, pi, qi in verdict.samples:
+                self._keep(t, pi, qi)
+            return AddResult(True, kept=len(verdict.samples))
         last = self._last_t_ns
         if last is not None:
             if t_ns == last:
                 return self._drop(DROP_DUPLICATE_STAMP, f'stamp t_ns={t_ns} repeated')
             if t_ns < last:
-                if last - t_ns < BACKWARD_JUMP_NS:
-                    return self._drop(DROP_OUT_OF_ORDER,
-                                      f'stamp t_ns={t_ns} is {(last - t_ns) * 1e-9:.6f} s older '
-                                      f'than the newest ({last})')
-                self.clear()
-                cleared = True
+                reason = (tp.DROP_TOO_OLD if last - t_ns > self.config.window_ns
+                          else DROP_OUT_OF_ORDER)
+                return self._drop(reason, f'stamp t_ns={t_ns} is {(last - t_ns) * 1e-9:.6f} s '
+                                  f'older than the newest ({last})')
+        self._keep(t_ns, p, q, norm)
+        return AddResult(True)
+
+    def _keep(self, t_ns: int, p, q, norm: float | None = None) -> None:
+        """Append one checked sample (``q`` normalised here) and trim the window."""
+        if norm is None:
+            norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
         inv = 1.0 / norm
         self._t.append(t_ns)
         self._p.append(p)
@@ -279,8 +322,6 @@ class SourceState:
         self._last_t_ns = t_ns
         self._version += 1
         self._trim()
-        detail = f'stamp jumped back to t_ns={t_ns} from {last}' if cleared else ''
-        return AddResult(True, cleared=cleared, detail=detail)
 
     def set_static(self, t_ns: int, p, q) -> AddResult:
         """Hold a static transform (from ``/tf_static``): valid at every stamp."""
@@ -309,8 +350,17 @@ class SourceState:
         self._spline = None
         self._spline_count = 0
 
-    def clear(self) -> None:
-        """Forget every sample (reset, or a backward jump)."""
+    def clear(self, forget_frames: bool = True) -> None:
+        """
+        Forget every sample (reset, a clock jump back, a restart run), held ones included.
+
+        ``forget_frames``: also forget the frames learned from the messages, so that the next
+        bag may come in other frames (a restart run of the same stream keeps them).
+        """
+        if forget_frames:
+            self.parent_frame = self.config.parent_frame
+            self.child_frame = self.config.child_frame
+        self.policy.reset()
         self._t.clear()
         self._p.clear()
         self._q.clear()
@@ -585,8 +635,10 @@ class SourceStore(Mapping[str, SourceState]):
         The sources, validated.
     """
 
-    def __init__(self, configs: Iterable[SourceConfig]) -> None:
-        self._states: dict[str, SourceState] = {c.name: SourceState(c) for c in configs}
+    def __init__(self, configs: Iterable[SourceConfig],
+                 limits: tp.SampleLimits | None = None) -> None:
+        self._states: dict[str, SourceState] = {c.name: SourceState(c, limits)
+                                                for c in configs}
         self._last_sample_s: dict[str, float] = {}
 
     def __getitem__(self, name: str) -> SourceState:
@@ -607,9 +659,9 @@ class SourceStore(Mapping[str, SourceState]):
         return f'unknown source {name!r}; configured: {self.names_text()}'
 
     def add(self, name: str, t_ns: int, p, q, frame_id: str | None = None,
-            child_frame_id: str | None = None) -> AddResult:
+            child_frame_id: str | None = None, now_ns: int = 0) -> AddResult:
         """:meth:`SourceState.add` on source ``name``, noting the time of a kept sample."""
-        result = self._states[name].add(t_ns, p, q, frame_id, child_frame_id)
+        result = self._states[name].add(t_ns, p, q, frame_id, child_frame_id, now_ns)
         if result.accepted:
             self._last_sample_s[name] = time.monotonic()
         return result
@@ -623,6 +675,12 @@ class SourceStore(Mapping[str, SourceState]):
         """Forget every sample of every source (reset, or the clock jumped back)."""
         for state in self._states.values():
             state.clear()
+        self._last_sample_s.clear()
+
+    def set_limits(self, limits: tp.SampleLimits) -> None:
+        """Give every source the node's bounds on stamps and positions."""
+        for state in self._states.values():
+            state.limits = limits
 
     def query(self, name: str, t_ns, method: str | None = None,
               with_twist: bool = False) -> QueryResult:

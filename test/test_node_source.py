@@ -10,6 +10,7 @@ from pose_interp.core import so3
 from pose_interp.core import status as st
 from pose_interp.core.spline import PoseSpline
 from pose_interp.store import BACKWARD_JUMP_NS, TRIM_SLACK_FRACTION, SourceState
+from pose_interp.time_policy import RESTART_RUN_SAMPLES
 
 from helpers import helix_samples
 
@@ -19,7 +20,8 @@ NS = 1_000_000_000
 def feed(state, t, p, q, frame='world'):
     for i in range(len(t)):
         result = state.add(int(t[i]), tuple(p[i]), tuple(q[i]), frame, None)
-        assert result.accepted, result
+        # the first sample after a gap of more than a second waits for the next one
+        assert result.accepted or result.held, result
 
 
 @pytest.mark.parametrize('method', ['linear', 'spline'])
@@ -58,9 +60,14 @@ def test_rules_for_bad_and_jumping_samples():
     assert state.add(int(t[-1]) + 1, (0, 0, 0), (0, 0, 0, 1.02), 'world',
                      None).reason == 'bad_quaternion'
     assert state.add(int(t[-1]) + 1, (0, 0, 0), (0, 0, 0, 1.0001), 'world', None).accepted
-    result = state.add(int(t[0]) - 5 * NS, (0, 0, 0), (0, 0, 0, 1), 'world', None)
-    assert result.accepted and result.cleared and len(state) == 1 and state.clears == 1
-    assert list(state.query(np.array([int(t[5])])).status) == [st.NO_DATA]
+    # one stamp far back is held, not a clear; a run of them restarting earlier (a bag loop) is
+    for k in range(RESTART_RUN_SAMPLES - 1):
+        assert state.add(int(t[0]) - 5 * NS + k, (0, 0, 0), (0, 0, 0, 1), 'world', None).held
+    assert state.clears == 0 and len(state) == 21
+    result = state.add(int(t[0]) - 5 * NS + 9, (0, 0, 0), (0, 0, 0, 1), 'world', None)
+    assert result.accepted and result.cleared and state.clears == 1
+    assert len(state) == RESTART_RUN_SAMPLES
+    assert list(state.query(np.array([int(t[5])])).status) != [st.OK]
 
 
 def test_static_transform_answers_everywhere():

@@ -19,6 +19,8 @@ from pose_interp.store import DROP_REASONS, SourceState, SourceStore
 
 # A source with no sample for stale_after_s is WARN, for this many times that an ERROR.
 ERROR_STALE_FACTOR = 10.0
+# Lost samples since the last report beyond this fraction of those published: ERROR (saturated).
+LOST_ERROR_FRACTION = 0.01
 
 
 class Diagnostics:
@@ -34,12 +36,20 @@ class Diagnostics:
     node : PoseInterpNode
         Creates the publisher and the timer; gives the configuration, lock and throttle.
     triggers : Triggers
+    lost : mapping of source name to LostCounter, optional
+        The samples that never reached a callback (``SampleSubscriptions.lost``).
+    outputs : list of RateOutput, optional
+        The rate outputs, whose published and skipped ticks are reported.
     """
 
-    def __init__(self, store: SourceStore, node, triggers: Triggers) -> None:
+    def __init__(self, store: SourceStore, node, triggers: Triggers, lost=None,
+                 outputs=()) -> None:
         self._store = store
         self._node = node
         self._triggers = triggers
+        self._lost = lost or {}
+        self._lost_at_last = {name: 0 for name in store}
+        self._outputs = outputs
         self._received_at_last = {name: 0 for name in store}
         self._drops_at_last = {name: 0 for name in store}
         self._last_steady = time.monotonic()
@@ -62,6 +72,8 @@ class Diagnostics:
         self._triggers.serve_pending()
         for trig in self._triggers.items:
             msg.status.append(self._trigger_status(trig))
+        for out in self._outputs:
+            msg.status.append(self._output_status(out))
         self._pub.publish(msg)
 
     def _source_status(self, name: str, state: SourceState, elapsed_s: float,
@@ -93,7 +105,22 @@ class Diagnostics:
         if new_drops and level == DiagnosticStatus.OK:
             level = DiagnosticStatus.WARN
             text = f'{new_drops} sample(s) dropped since the last report'
+        counter = self._lost.get(name)
+        lost = counter.lost if counter is not None else 0
+        new_lost = lost - self._lost_at_last.get(name, 0)
+        self._lost_at_last[name] = lost
+        if new_lost > LOST_ERROR_FRACTION * (new_lost + received):
+            level = DiagnosticStatus.ERROR
+            text = (f'saturated: {new_lost} of {new_lost + received} sample(s) lost before the '
+                    'callback since the last report')
+        elif new_lost and level < DiagnosticStatus.WARN:
+            level = DiagnosticStatus.WARN
+            text = f'{new_lost} sample(s) lost before the callback since the last report'
         values = [
+            ('lost', str(lost)),
+            ('lost_method', counter.method if counter is not None else 'none'),
+            ('lost_event', str(counter.lost_event if counter is not None else 0)),
+            ('held_back', str(state.policy.held)),
             ('input_rate_hz', f'{rate_hz:.2f}'),
             ('samples_held', str(len(state))),
             ('window_span_s', f'{state.window_span_s():.3f}'),
@@ -114,6 +141,13 @@ class Diagnostics:
         values += [(f'drops_{k}', str(v)) for k, v in sorted(trig.drops.items())]
         return self._status(level, f'trigger {trig.config.name}',
                             f'{trig.published} published, {drops} dropped', values)
+
+    def _output_status(self, out) -> DiagnosticStatus:
+        values = [('published', str(out.published))]
+        values += [(f'skipped_{k}', str(v)) for k, v in sorted(out.skipped.items())]
+        return self._status(DiagnosticStatus.OK, f'output {out.config.name}',
+                            f'{out.published} published, {sum(out.skipped.values())} ticks '
+                            'skipped', values)
 
     def _status(self, level, what: str, text: str, values) -> DiagnosticStatus:
         node = self._node

@@ -24,6 +24,7 @@ takes a buffer:
 from __future__ import annotations
 
 import gc
+import os
 import sys
 import threading
 from typing import Any
@@ -43,6 +44,7 @@ from pose_interp.ros.services import PoseServices
 from pose_interp.ros.subscriptions import SampleSubscriptions
 from pose_interp.ros.triggers import Triggers
 from pose_interp.store import SourceStore
+from pose_interp.time_policy import SampleLimits
 
 
 class PoseInterpNode(Node):
@@ -82,13 +84,14 @@ class PoseInterpNode(Node):
         self.lock = threading.RLock()
         self.config: NodeConfig = declare_parameters(self)
         self.throttle = Throttle(self.get_logger(), self.config.warn_throttle_s)
-        self.sources = SourceStore(self.config.sources)
+        self.sources = SourceStore(self.config.sources, SampleLimits.of(self.config))
         self.triggers = Triggers(self.sources, self)
         self.inputs = SampleSubscriptions(self.sources, self,
                                           on_sample=self.triggers.source_updated)
         self.outputs = RateOutputs(self.sources, self)
-        self.diagnostics = Diagnostics(self.sources, self, self.triggers)
-        self.pose_services = PoseServices(self.sources, self, on_reset=self.triggers.drop_pending)
+        self.diagnostics = Diagnostics(self.sources, self, self.triggers, lost=self.inputs.lost,
+                                       outputs=self.outputs.items)
+        self.pose_services = PoseServices(self.sources, self, on_reset=self._on_reset)
         if own_services:
             self.pose_services.serve_on(self)
         self.runtime_parameters = RuntimeParameters(
@@ -96,15 +99,40 @@ class PoseInterpNode(Node):
         self.get_logger().info(
             f'sources: {", ".join(s.status_text() for s in self.sources.values()) or "(none)"}; '
             f'services {self.get_fully_qualified_name()}/get_pose, get_average, reset')
+        if not len(self.sources):
+            self.get_logger().warning(
+                'no sources configured: the node serves nothing (set the "sources" parameter '
+                'in a --params-file, see config/pose_interp.yaml)')
+
+    def _on_reset(self) -> None:
+        """After ``reset`` cleared the sources: triggers, outputs and counting start afresh."""
+        self.triggers.drop_pending()
+        self.outputs.reset()
+        self.inputs.reset_accounting()
 
     def serve_on(self, host: Node) -> None:
         """Create the three services on ``host``, named under this node (``<node>/get_pose``)."""
         self.pose_services.serve_on(host)
 
 
+def missing_params_files(argv) -> list[str]:
+    """The ``--params-file`` paths on a command line that name no readable file."""
+    argv = list(argv)
+    return [path for flag, path in zip(argv, argv[1:])
+            if flag == '--params-file' and not os.path.isfile(path)]
+
+
 def main(args=None) -> int:
     """Run the node until SIGINT/SIGTERM; exit code 1 with one line for a bad configuration."""
-    rclpy.init(args=args)
+    missing = missing_params_files(sys.argv if args is None else args)
+    if missing:
+        print(f'pose_interp_node: --params-file {missing[0]!r}: no such file', file=sys.stderr)
+        return 1
+    try:
+        rclpy.init(args=args)
+    except RuntimeError as err:  # rcl's RCLError for a command line it refuses: one line
+        print(f'pose_interp_node: cannot start: {str(err).splitlines()[0]}', file=sys.stderr)
+        return 1
     node = services = None
     try:
         node = PoseInterpNode(own_services=False)

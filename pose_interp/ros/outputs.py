@@ -27,6 +27,7 @@ class RateOutput:
         self.pose_pub = pose_pub
         self.twist_pub = twist_pub
         self.last_t_ns: int | None = None
+        self.clears_seen = 0  # the source's clears when last published
         self.published = 0
         self.skipped: Counter[str] = Counter()
 
@@ -49,6 +50,11 @@ class RateOutputs:
         self._tf_pub = None
         self._tf_type = None  # TFMessage, bound with the /tf publisher
         self.items: list[RateOutput] = [self._add(o) for o in node.config.outputs]
+
+    def reset(self) -> None:
+        """A fresh start (reset, or a source cleared): the next tick publishes whatever is new."""
+        for out in self.items:
+            out.last_t_ns = None
 
     def _add(self, config: RateOutputConfig) -> RateOutput:
         node = self._node
@@ -75,6 +81,9 @@ class RateOutputs:
             out.skipped['no_data'] += 1
             return
         t_ns = newest - config.delay_ns
+        if out.last_t_ns is not None and state.clears != out.clears_seen:
+            out.last_t_ns = None  # the source restarted (bag loop, clock jump): start over
+        out.clears_seen = state.clears
         if out.last_t_ns is not None and t_ns <= out.last_t_ns:
             out.skipped['no_new_sample'] += 1
             return

@@ -9,6 +9,7 @@ the executor.
 from __future__ import annotations
 
 import array
+import contextlib
 import functools
 from typing import Callable
 
@@ -24,6 +25,7 @@ from pose_interp.core.averaging import average_poses
 from pose_interp.core.errors import PoseInterpError
 from pose_interp.ros import conversions as conv
 from pose_interp.ros.qos import service_profile
+from pose_interp.serving import query_in_chunks
 from pose_interp.store import SourceState, SourceStore
 
 
@@ -36,11 +38,12 @@ class _Refused(Exception):
     """
 
 
-def _service(label: str):
+def _service(label: str, locked: bool = True):
     """
     Make ``fill(self, request, response)`` a service callback that returns the response.
 
-    It runs under the node's lock. ``_Refused`` becomes a failed response with its message; any
+    It runs under the node's lock (``locked=False``: ``fill`` takes it itself, for the parts of
+    its work that touch the sources). ``_Refused`` becomes a failed response with its message; any
     other exception a failed response (``internal error:``) and a throttled warning, instead of
     escaping into the executor.
     """
@@ -48,7 +51,7 @@ def _service(label: str):
         @functools.wraps(fill)
         def callback(self, request, response):
             node = self._node
-            with node.lock:
+            with node.lock if locked else contextlib.nullcontext():
                 try:
                     fill(self, request, response)
                 except _Refused as refusal:
@@ -82,6 +85,7 @@ class PoseServices:
         self._store = store
         self._node = node
         self._on_reset = on_reset
+        self._client_count: Callable[[], int] | None = None
 
     def serve_on(self, host) -> None:
         """
@@ -94,6 +98,8 @@ class PoseServices:
         prefix = '~' if host is node else node.get_fully_qualified_name()
         profile = service_profile()
         host.create_service(GetPose, f'{prefix}/get_pose', self.get_pose, qos_profile=profile)
+        name = f'{node.get_fully_qualified_name()}/get_pose'
+        self._client_count = lambda: host.count_clients(name)
         host.create_service(GetAverage, f'{prefix}/get_average', self.get_average,
                             qos_profile=profile)
         host.create_service(Trigger, f'{prefix}/reset', self.reset, qos_profile=profile)
@@ -104,9 +110,20 @@ class PoseServices:
             raise _Refused(self._store.unknown_source_message(name))
         return state
 
-    @_service('get_pose')
+    def _client_gone(self) -> bool:
+        # The graph knows whether any client of the service is left, not which one sent this
+        # request: work stops only when none is left.
+        count = self._client_count
+        return count is not None and count() == 0
+
+    @_service('get_pose', locked=False)
     def get_pose(self, request, response) -> None:
-        """Poses (and twists) at the request's stamps, one status each."""
+        """
+        Poses (and twists) at the request's stamps, one status each.
+
+        Evaluated in chunks (:mod:`pose_interp.serving`): the lock is let go between chunks, so
+        samples keep coming in during a large request; refused after ``max_request_s``.
+        """
         state = self._source(request.source)
         method = request.method or state.config.method
         if method not in METHODS:
@@ -119,8 +136,10 @@ class PoseServices:
             raise _Refused(f'{len(stamps)} stamps requested; at most max_stamps='
                            f'{max_stamps} per call')
         try:
-            result = self._store.query(state.config.name, conv.stamps_to_ns(stamps), method,
-                                       request.with_twist)
+            result = query_in_chunks(self._store, self._node.lock, state.config.name,
+                                     conv.stamps_to_ns(stamps), method, request.with_twist,
+                                     max_s=self._node.config.max_request_s,
+                                     client_gone=self._client_gone)
         except PoseInterpError as err:
             raise _Refused(f'source {state.config.name!r}: {err}') from err
         rows = result.rows()
@@ -150,12 +169,16 @@ class PoseServices:
         end_ns = conv.stamp_to_ns(request.end)
         if end_ns < start_ns:
             raise _Refused(f'end ({end_ns} ns) is before start ({start_ns} ns)')
+        skipped = [f'{s.config.name}: no samples' for s in states if len(s) == 0]
+        states = [s for s in states if len(s)]
+        if not states:
+            raise _Refused('nothing to average (' + '; '.join(skipped) + ')')
         frames = {s.parent_frame for s in states}
         if len(frames) > 1:
             raise _Refused('the sources have different parent frames: '
                            + ', '.join(f'{s.config.name}: {s.parent_frame!r}'
                                        for s in states))
-        ps, qs, skipped = [], [], []
+        ps, qs = [], []
         for state in states:
             name = state.config.name
             if start_ns == end_ns:

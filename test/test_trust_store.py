@@ -1,0 +1,182 @@
+"""
+The stamp and position policy of a source (issue 9), without ROS: tf2's rules and the cases it
+misses (bag loops, publisher restarts, one bad stamp), and a reset that is a fresh start.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pose_interp.config import SourceConfig
+from pose_interp.core import status as st
+from pose_interp.ros.accounting import LostCounter, METHOD_RATE, METHOD_SEQUENCE
+from pose_interp.serving import ClientGoneError, query_in_chunks, RequestTimeoutError
+from pose_interp.store import SourceState, SourceStore
+from pose_interp import time_policy as tp
+
+from helpers import helix_samples, NS_PER_S, T0_NS
+
+Q1 = (0.0, 0.0, 0.0, 1.0)
+RATE_HZ = 100.0
+STEP_NS = int(NS_PER_S / RATE_HZ)
+
+
+def fed(n=200, window_s=30.0, limits=None, t0_ns=T0_NS):
+    state = SourceState(SourceConfig(name='a', topic='/a', window_s=window_s).validate(),
+                        limits)
+    t, p, q = helix_samples(n, RATE_HZ, t0_ns)
+    for ti, pi, qi in zip(t.tolist(), p.tolist(), q.tolist()):
+        assert state.add(ti, pi, qi, 'world').accepted
+    return state, t, p, q
+
+
+def snapshot(state):
+    t, p, q = state.samples()
+    return t.tolist(), p.tolist(), dict(state.drops), state.clears
+
+
+@pytest.mark.parametrize('stamp, reason', [
+    (0, tp.DROP_BAD_STAMP), (-5, tp.DROP_BAD_STAMP),
+    (T0_NS - 40 * NS_PER_S, tp.DROP_TOO_OLD),
+])
+def test_a_zero_negative_or_too_old_stamp_is_dropped_and_counted_not_a_clear(stamp, reason):
+    state, t, _, _ = fed()
+    held = len(state)
+    result = state.add(stamp, (0, 0, 0), Q1, 'world')
+    if result.held:  # an old stamp waits for the stream to say it was alone
+        result = state.add(int(t[-1]) + STEP_NS, (0, 0, 0), Q1, 'world')
+        assert result.accepted
+        held += 1
+    else:
+        assert not result.accepted and result.reason == reason
+    assert state.drops[reason] == 1
+    assert state.clears == 0 and len(state) == held
+
+
+def test_a_stamp_ahead_of_the_clock_is_dropped_and_the_check_can_be_turned_off():
+    state, t, _, _ = fed()
+    now = int(t[-1])
+    result = state.add(now + 2 * NS_PER_S, (0, 0, 0), Q1, 'world', now_ns=now)
+    assert not result.accepted and result.reason == tp.DROP_AHEAD_OF_CLOCK
+    assert str(2.0) in result.detail or '2.000' in result.detail
+    off, t, _, _ = fed(limits=tp.SampleLimits(max_ahead_ns=0))
+    result = off.add(int(t[-1]) + STEP_NS, (0, 0, 0), Q1, 'world', now_ns=int(t[0]))
+    assert result.accepted
+
+
+def test_an_absurd_position_is_dropped_with_the_bound_named():
+    state, t, _, _ = fed(limits=tp.SampleLimits(max_position_m=1e3))
+    result = state.add(int(t[-1]) + STEP_NS, (1e200, 0, 0), Q1, 'world')
+    assert not result.accepted and result.reason == tp.DROP_ABSURD_POSITION
+    assert 'max_position_m=1000' in result.detail
+    assert state.add(int(t[-1]) + STEP_NS, (999.0, 0, 0), Q1, 'world').accepted
+
+
+@pytest.mark.parametrize('jump_s', [10.0, 2_147_483_647.0 - T0_NS / NS_PER_S + 1e9])
+def test_a_lone_sample_far_ahead_is_dropped_when_the_stream_does_not_continue_it(jump_s):
+    state, t, p, q = fed()
+    before = snapshot(state)
+    bad = int(t[-1]) + int(jump_s * NS_PER_S)
+    assert state.add(bad, (0, 0, 0), Q1, 'world').held
+    assert snapshot(state) == before  # held back: neither served nor counted yet
+    nxt = int(t[-1]) + STEP_NS
+    assert state.add(nxt, tuple(p[-1]), tuple(q[-1]), 'world').accepted
+    assert state.drops[tp.DROP_JUMP_AHEAD] == 1 and state.clears == 0
+    assert state.newest_ns == nxt
+    assert state.query(np.array([int(t[100])] * 5)).status.tolist() == [st.OK] * 5
+
+
+def test_a_publisher_restarted_two_seconds_later_is_accepted():
+    state, t, _, _ = fed()
+    resume = int(t[-1]) + 2 * NS_PER_S
+    assert state.add(resume, (0, 0, 0), Q1, 'world').held
+    result = state.add(resume + STEP_NS, (0, 0, 0), Q1, 'world')
+    assert result.accepted and result.kept == 2
+    assert state.newest_ns == resume + STEP_NS and sum(state.drops.values()) == 0
+
+
+@pytest.mark.parametrize('loop_s', [2.0, 25.0])
+def test_a_coherent_run_restarting_earlier_clears_the_source_a_bag_loop(loop_s):
+    n = int(loop_s * RATE_HZ)
+    state, t, p, q = fed(n)
+    results = [state.add(int(ti), tuple(pi), tuple(qi), 'world')
+               for ti, pi, qi in zip(t[:10], p[:10], q[:10])]
+    assert [r.held for r in results[:tp.RESTART_RUN_SAMPLES - 1]] == [True] * 4
+    cleared = results[tp.RESTART_RUN_SAMPLES - 1]
+    assert cleared.accepted and cleared.cleared and cleared.kept == tp.RESTART_RUN_SAMPLES
+    assert all(r.accepted for r in results[tp.RESTART_RUN_SAMPLES:])
+    assert state.clears == 1 and len(state) == 10 and sum(state.drops.values()) == 0
+    rows = state.query(t[2:8]).p
+    np.testing.assert_allclose(rows, p[2:8], atol=1e-9)
+
+
+def test_a_few_late_samples_far_back_do_not_clear_when_the_stream_goes_on():
+    state, t, _, _ = fed()
+    for k in range(3):
+        assert state.add(int(t[10 + k]) + 1, (0, 0, 0), Q1, 'world').held
+    assert state.add(int(t[-1]) + STEP_NS, (0, 0, 0), Q1, 'world').accepted
+    assert state.clears == 0 and state.drops[tp.DROP_OUT_OF_ORDER] == 3
+
+
+def test_reset_forgets_learned_frames_so_a_second_bag_in_another_frame_is_served():
+    state, t, p, q = fed()
+    assert not state.add(int(t[-1]) + STEP_NS, (0, 0, 0), Q1, 'map').accepted
+    state.clear()
+    for ti, pi, qi in zip(t[:5].tolist(), p[:5].tolist(), q[:5].tolist()):
+        assert state.add(ti, pi, qi, 'map').accepted
+    assert state.parent_frame == 'map'
+
+
+def test_a_refused_sample_leaves_the_state_as_it_was():
+    state, t, _, _ = fed()
+    before = snapshot(state)
+    for stamp, p in ((0, (0, 0, 0)), (int(t[-1]) + STEP_NS, (2e8, 0, 0))):
+        state.add(stamp, p, Q1, 'world')
+    after = snapshot(state)
+    assert after[:2] == before[:2] and after[3] == before[3]
+
+
+def test_lost_samples_from_sequence_numbers_per_publisher_and_from_the_rate():
+    counter = LostCounter()
+    gid_a = {'data': [1] * 16}
+    gid_b = {'data': [2] * 16}
+    seqs = [1, 2, 3, 7, 8, 10]  # 3 then 1 lost
+    for k, s in enumerate(seqs):
+        counter.on_message({'publication_sequence_number': s, 'publisher_gid': gid_a}, k)
+        counter.on_message({'publication_sequence_number': s, 'publisher_gid': gid_b}, k)
+    assert counter.lost == 8 and counter.method == METHOD_SEQUENCE
+    # no GID, two publishers interleaving their numbers: the rate's estimate, said so
+    rate = LostCounter()
+    t = T0_NS
+    for k in range(50):
+        t += STEP_NS * (4 if k == 30 else 1)  # 3 samples missing once
+        rate.on_message({'publication_sequence_number': (k % 2) * 100 + k}, t)
+    assert rate.method == METHOD_RATE and rate.lost == 3
+
+
+def test_a_large_query_lets_go_of_the_lock_between_chunks_and_stops_when_told():
+    store = SourceStore([SourceConfig(name='a', topic='/a').validate()])
+    t, p, q = helix_samples(300, RATE_HZ)
+    for ti, pi, qi in zip(t.tolist(), p.tolist(), q.tolist()):
+        store.add('a', ti, pi, qi, 'world')
+    stamps = np.linspace(t[0], t[-1] + NS_PER_S, 5000).astype(np.int64).tolist()
+
+    class CountingLock:
+        holds = 0
+
+        def __enter__(self):
+            CountingLock.holds += 1
+
+        def __exit__(self, *exc):
+            return False
+    whole = store.query('a', stamps)
+    chunked = query_in_chunks(store, CountingLock(), 'a', stamps, chunk=1000)
+    assert CountingLock.holds >= 5
+    np.testing.assert_array_equal(chunked.status, whole.status)
+    np.testing.assert_allclose(chunked.p, whole.p)
+    assert chunked.message.split(';')[0] == whole.message.split(';')[0]
+    with pytest.raises(ClientGoneError):
+        query_in_chunks(store, CountingLock(), 'a', stamps, chunk=1000, client_gone=lambda: True)
+    with pytest.raises(RequestTimeoutError, match='max_request_s=0'):
+        query_in_chunks(store, CountingLock(), 'a', stamps, chunk=1000, max_s=0.0)
