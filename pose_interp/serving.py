@@ -19,7 +19,7 @@ from typing import Callable
 import numpy as np
 
 from pose_interp.core.errors import PoseInterpError
-from pose_interp.store import QueryResult, SourceStore, _status_message
+from pose_interp.store import QueryResult, SourceStore, status_message
 
 # Stamps evaluated under one hold of the lock.
 CHUNK_STAMPS = 2000
@@ -91,5 +91,5 @@ def query_in_chunks(store: SourceStore, lock, name: str, t_ns, method: str | Non
     not_ok = result.not_ok()
     if not_ok:
         with lock:
-            result.message = _status_message(store[name], not_ok, m, '')
+            result.message = status_message(store[name], not_ok, m, '')
     return result

@@ -1,6 +1,8 @@
 """
-The stamp and position policy of a source (issue 9), without ROS: tf2's rules and the cases it
-misses (bag loops, publisher restarts, one bad stamp), and a reset that is a fresh start.
+The stamp and position policy of a source (issue 9), without ROS.
+
+tf2's rules and the cases it misses (bag loops, publisher restarts, one bad stamp), and a reset
+that is a fresh start.
 """
 
 from __future__ import annotations
@@ -8,14 +10,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from pose_interp import time_policy as tp
 from pose_interp.config import SourceConfig
 from pose_interp.core import status as st
-from pose_interp.ros.accounting import LostCounter, METHOD_RATE, METHOD_SEQUENCE
-from pose_interp.serving import ClientGoneError, query_in_chunks, RequestTimeoutError
+from pose_interp.ros.accounting import METHOD_RATE, METHOD_SEQUENCE, LostCounter
+from pose_interp.serving import ClientGoneError, RequestTimeoutError, query_in_chunks
 from pose_interp.store import SourceState, SourceStore
-from pose_interp import time_policy as tp
 
-from helpers import helix_samples, NS_PER_S, T0_NS
+from helpers import NS_PER_S, T0_NS, helix_samples
 
 Q1 = (0.0, 0.0, 0.0, 1.0)
 RATE_HZ = 100.0

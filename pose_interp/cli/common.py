@@ -2,7 +2,8 @@
 What the commands share: loading poses from files or bags, messages on stderr, progress.
 
 Exit codes: ``EXIT_OK`` (0) everything served, ``EXIT_PARTIAL`` (1) output written but some
-stamps not served, ``EXIT_BAD_INPUT`` (2) bad input or usage, nothing written.
+stamps not served, ``EXIT_BAD_INPUT`` (2) bad input or usage, nothing written; defined once in
+``pose_interp.core.errors`` (the rule: ``docs/errors.md``).
 """
 
 from __future__ import annotations
@@ -11,17 +12,19 @@ import argparse
 import contextlib
 import dataclasses
 import sys
-import time
 import warnings
 
-from pose_interp.core.errors import ConfigError
+from pose_interp.core.errors import (  # noqa: F401  (the commands take them from here)
+    EXIT_BAD_INPUT,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_PARTIAL,
+    ConfigError,
+)
 from pose_interp.io.errors import InputFileError
 from pose_interp.io.trajectory_files import FORMATS, Trajectory
 
 PROG = 'pose-interp'
-EXIT_OK = 0
-EXIT_PARTIAL = 1
-EXIT_BAD_INPUT = 2
 # A progress bar is drawn only for runs at least this long (stamps), and only on a terminal.
 PROGRESS_MIN_ITEMS = 200_000
 PROGRESS_MIN_INTERVAL_S = 0.2
@@ -60,11 +63,12 @@ def add_command_parser(subparsers, name: str, help_text: str,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
 
 
-def add_input_arguments(parser: argparse.ArgumentParser) -> None:
-    """INPUT and the options that pick a pose source in it."""
-    parser.add_argument('input', metavar='INPUT',
+def add_input_arguments(parser: argparse.ArgumentParser, many: bool = False) -> None:
+    """INPUT (or, with ``many``, INPUT...: see pose_interp.cli.batch) and its source options."""
+    parser.add_argument('input', metavar='INPUT', nargs='+' if many else None,
                         help='TUM or KITTI text, EuRoC CSV, rosbag2 (directory, .mcap, .db3) or '
-                             'ROS 1 .bag')
+                             'ROS 1 .bag' + ('; several, globs or folders of them: one output '
+                                             'each in -o DIR' if many else ''))
     parser.add_argument('--topic', help='bag topic of the poses (default: the only pose topic)')
     parser.add_argument('--parent', help='TF topics: parent frame of the transform to follow')
     parser.add_argument('--child', help='TF topics: child frame of the transform to follow')
@@ -148,6 +152,7 @@ def source_config(args: argparse.Namespace):
 def add_spline_arguments(parser: argparse.ArgumentParser) -> None:
     """Interpolation options; unset ones come from ``SourceConfig`` (or ``--config``)."""
     from pose_interp.config import EXTRAPOLATIONS, METHODS, SourceConfig
+    from pose_interp.core.spline import DEFAULT_BRIDGE_TEXT, DEFAULT_GAP_TEXT
 
     # The help shows SourceConfig's defaults (the values an unset flag leaves).
     defaults = {f.name: f.default for f in dataclasses.fields(SourceConfig)}
@@ -155,11 +160,11 @@ def add_spline_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument('--method', choices=METHODS,
                        help=f'interpolation method (default: {defaults["method"]})')
     group.add_argument('--max-gap', type=float, metavar='S',
-                       help='a sample bracket longer than S seconds is a gap (default: 10x the '
-                            'median spacing)')
+                       help=f'a sample bracket longer than S seconds is a gap (default: '
+                            f'{DEFAULT_GAP_TEXT})')
     group.add_argument('--bridge-gap', type=float, metavar='S',
                        help='a shorter bracket longer than S seconds is bridged by lerp+slerp '
-                            'instead of the curve (default: 3x the median spacing; a value '
+                            f'instead of the curve (default: {DEFAULT_BRIDGE_TEXT}; a value '
                             '>= --max-gap: never)')
     group.add_argument('--extrapolation', choices=EXTRAPOLATIONS,
                        help=f'beyond the data (default: {defaults["extrapolation"]})')
@@ -176,36 +181,6 @@ def add_spline_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument('--source', metavar='NAME', help='the source of --config to use')
 
 
-class Progress:
-    """A one-line progress bar on stderr, drawn only on a terminal and for long runs."""
-
-    def __init__(self, total: int, label: str, stream=None) -> None:
-        self.stream = stream if stream is not None else sys.stderr
-        self.total = max(int(total), 1)
-        self.label = label
-        isatty = getattr(self.stream, 'isatty', None)
-        self.enabled = bool(isatty and isatty()) and total >= PROGRESS_MIN_ITEMS
-        self._last = 0.0
-        self._start = time.monotonic()
-
-    def update(self, done: int) -> None:
-        """Redraw for ``done`` items finished (at most every PROGRESS_MIN_INTERVAL_S)."""
-        if not self.enabled:
-            return
-        now = time.monotonic()
-        if now - self._last < PROGRESS_MIN_INTERVAL_S and done < self.total:
-            return
-        self._last = now
-        frac = min(done / self.total, 1.0)
-        filled = int(frac * PROGRESS_WIDTH)
-        bar = '#' * filled + '-' * (PROGRESS_WIDTH - filled)
-        self.stream.write(f'\r{self.label} [{bar}] {done}/{self.total} '
-                          f'({now - self._start:.1f} s)')
-        self.stream.flush()
-
-    def close(self) -> None:
-        """Finish the line."""
-        if self.enabled:
-            self.update(self.total)
-            self.stream.write('\n')
-            self.stream.flush()
+# The bar itself lives in pose_interp.cli.progress (tqdm, with the thresholds it uses); the name
+# stays here for the commands. Imported last: progress needs nothing from this module.
+from pose_interp.cli.progress import Progress  # noqa: E402,F401
