@@ -127,7 +127,7 @@ def stream(t0_ns: int, n: int, frame: str = 'world', step_ns: int = STEP_NS):
 # Lost samples
 
 
-@pytest.mark.parametrize('qos', ['reliable', 'sensor_data'])
+@pytest.mark.parametrize('qos', ['reliable', 'best_effort'])
 def test_samples_overwritten_in_the_queue_are_counted_lost_in_diagnostics_and_the_log(
         make_harness, qos):
     params = {'sources': ['a'], 'a.topic': '/trust/lost', 'a.method': 'linear',
@@ -140,8 +140,11 @@ def test_samples_overwritten_in_the_queue_are_counted_lost_in_diagnostics_and_th
     state = h.node.sources['a']
     counter = h.node.inputs.lost['a']
     msgs = stream(T0_NS, 400)
-    # The node does not spin while these go out: its reader keeps the last 5 of them.
-    for t, p, q, frame in msgs:
+    # The first message of a publisher is the count's baseline (a subscriber that joins late
+    # cannot tell what it missed before); then the node does not spin while the rest go out,
+    # and its reader keeps the last 5 of them.
+    feed_and_wait(h, 'a', '/trust/lost', msgs[:1])
+    for t, p, q, frame in msgs[1:]:
         publish(pub, t, p, q, frame)
     wait_for(h.executor, lambda: state.received + counter.lost >= len(msgs), SPIN_TIMEOUT_S,
              lambda: f'every sample held or counted ({state.received} + {counter.lost})')
@@ -166,7 +169,7 @@ def test_samples_overwritten_in_the_queue_are_counted_lost_in_diagnostics_and_th
     assert "source 'a'" in line and 'sequence_numbers' in line
 
 
-def test_two_publishers_on_one_topic_are_counted_apart_by_their_ids(context):
+def test_two_publishers_on_one_topic_are_told_apart_by_their_number_streams(context):
     h = Harness(context, {'sources': ['a'], 'a.topic': '/trust/two', 'a.qos_depth': 5,
                           'a.window_s': 600.0, 'diagnostics_rate_hz': 0.0})
     other = rclpy.create_node('pose_interp_test_other', context=context)
@@ -181,12 +184,15 @@ def test_two_publishers_on_one_topic_are_counted_apart_by_their_ids(context):
         counter = h.node.inputs.lost['a']
         # two interleaved streams of one source: their stamps interleave too (even / odd)
         msgs = stream(T0_NS, 400, step_ns=STEP_NS // 2)
-        for k, (t, p, q, frame) in enumerate(msgs):
+        for k, (t, p, q, frame) in enumerate(msgs[:2]):  # each publisher's baseline
+            publish(pub_a if k % 2 else pub_b, t, p, q, frame)
+        wait_for(h.executor, lambda: state.received >= 2, SPIN_TIMEOUT_S, 'the baselines')
+        for k, (t, p, q, frame) in enumerate(msgs[2:]):
             publish(pub_a if k % 2 else pub_b, t, p, q, frame)
         wait_for(h.executor, lambda: state.received + counter.lost >= len(msgs),
                  SPIN_TIMEOUT_S, 'every sample held or counted')
         h.spin_for(0.5)
-        assert counter.method == 'sequence_numbers'
+        assert counter.method == 'sequence_numbers_interleaved' and counter.streams == 2
         assert state.received + counter.lost == len(msgs)
     finally:
         h.close()

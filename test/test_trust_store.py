@@ -13,7 +13,13 @@ import pytest
 from pose_interp import time_policy as tp
 from pose_interp.config import SourceConfig
 from pose_interp.core import status as st
-from pose_interp.ros.accounting import METHOD_RATE, METHOD_SEQUENCE, LostCounter
+from pose_interp.ros.accounting import (
+    METHOD_INTERLEAVED,
+    METHOD_RATE,
+    METHOD_SEQUENCE,
+    STREAM_IDLE_MESSAGES,
+    LostCounter,
+)
 from pose_interp.serving import ClientGoneError, RequestTimeoutError, query_in_chunks
 from pose_interp.store import SourceState, SourceStore
 
@@ -139,21 +145,34 @@ def test_a_refused_sample_leaves_the_state_as_it_was():
     assert after[:2] == before[:2] and after[3] == before[3]
 
 
-def test_lost_samples_from_sequence_numbers_per_publisher_and_from_the_rate():
+def test_lost_samples_from_sequence_numbers_one_publisher_several_and_from_the_rate():
     counter = LostCounter()
-    gid_a = {'data': [1] * 16}
-    gid_b = {'data': [2] * 16}
-    seqs = [1, 2, 3, 7, 8, 10]  # 3 then 1 lost
-    for k, s in enumerate(seqs):
-        counter.on_message({'publication_sequence_number': s, 'publisher_gid': gid_a}, k)
-        counter.on_message({'publication_sequence_number': s, 'publisher_gid': gid_b}, k)
-    assert counter.lost == 8 and counter.method == METHOD_SEQUENCE
-    # no GID, two publishers interleaving their numbers: the rate's estimate, said so
+    for k, s in enumerate([1, 2, 3, 7, 8, 10]):  # 3 then 1 lost
+        counter.on_message({'publication_sequence_number': s}, k)
+    assert counter.lost == 4 and counter.method == METHOD_SEQUENCE
+    # two publishers interleaving their numbers (no GID in the info): told apart as streams
+    two = LostCounter()
+    a = [1, 2, 3, 7, 8, 10]
+    b = [1, 2, 5, 6, 7, 9]
+    for k, (sa, sb) in enumerate(zip(a, b)):
+        two.on_message({'publication_sequence_number': sa}, k)
+        two.on_message({'publication_sequence_number': sb}, k)
+    assert two.method == METHOD_INTERLEAVED and two.streams == 2
+    assert two.lost == 4 + 3
+    # a publisher restarted: its numbers start again; the old stream ends after a while
+    restarted = LostCounter()
+    for s in range(1, 50):
+        restarted.on_message({'publication_sequence_number': s}, s)
+    for s in range(1, 2 * STREAM_IDLE_MESSAGES):
+        restarted.on_message({'publication_sequence_number': s}, s)
+    assert restarted.lost == 0 and restarted.streams == 1
+    assert restarted.method == METHOD_SEQUENCE
+    # no sequence numbers from the middleware: the rate's estimate, said so
     rate = LostCounter()
     t = T0_NS
     for k in range(50):
         t += STEP_NS * (4 if k == 30 else 1)  # 3 samples missing once
-        rate.on_message({'publication_sequence_number': (k % 2) * 100 + k}, t)
+        rate.on_message({'publication_sequence_number': 0}, t)
     assert rate.method == METHOD_RATE and rate.lost == 3
 
 

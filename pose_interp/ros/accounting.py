@@ -4,20 +4,28 @@ Samples that never reached a callback: counted per source from sequence numbers 
 rclpy (7.1.6) hands a subscription callback that takes ``(msg, info)`` the middleware's message
 info. Its ``publication_sequence_number`` grows by one per message of a publisher (Fast DDS on
 these wheels), so a step of more than one shows exactly how many of that publisher's messages
-were lost, in the middleware's queue or on the way; the numbers are kept per publisher GID. When
-the info has no usable publisher GID and the numbers interleave (several publishers on one
-topic), the count falls back to an estimate from the source's own stamp spacing, and says so
-(:attr:`LostCounter.method`). The subscription's message-lost event, where the middleware
-raises it, adds its own count (``lost_event``); it is reported beside, not added in, since it may
+were lost, in the middleware's queue or on the way. The info names no publisher (no GID in this
+rclpy), so several publishers on one topic interleave their numbers: each number is then given
+to the stream (one per publisher, as far as can be told) whose last number is the largest below
+it, a new stream when there is none. With one publisher that is exact (``sequence_numbers``);
+with several it is an estimate (``sequence_numbers_interleaved``): a loss may be charged to the
+wrong publisher, but the total is exact whenever every publisher's newest message arrives. When
+the middleware gives no sequence numbers (0), the count falls back to an estimate from the
+source's own stamp spacing (``rate_estimate``). The subscription's message-lost event, where
+the middleware raises it, is counted beside (``lost_event``), not added in, since it may
 describe the same messages.
+
+The first message of a stream is its baseline: a subscriber that joins a publisher late cannot
+tell what it was never sent from what it lost, so nothing before it is counted.
 """
 
 from __future__ import annotations
 
-from collections import OrderedDict
-
-# Publishers remembered per source (a restarted publisher comes back with a new GID).
-MAX_PUBLISHERS = 64
+# Streams remembered per source (a restarted publisher starts a new one; the oldest goes).
+MAX_STREAMS = 64
+# A stream not continued for this many messages of its source has ended: forgotten, so that a
+# restarted publisher leaves one stream (and the exact method) again.
+STREAM_IDLE_MESSAGES = 1000
 # A stamp step this many times the usual one counts as a gap in the rate estimate.
 GAP_FACTOR = 1.5
 # Weight of a new normal step in the usual step (exponential average).
@@ -27,19 +35,8 @@ MAX_ESTIMATE_GAP_NS = 1_000_000_000
 
 METHOD_NONE = 'none'
 METHOD_SEQUENCE = 'sequence_numbers'
+METHOD_INTERLEAVED = 'sequence_numbers_interleaved'
 METHOD_RATE = 'rate_estimate'
-
-
-def _gid_key(info) -> bytes | None:
-    gid = info.get('publisher_gid') if isinstance(info, dict) else None
-    if gid is None:
-        return None
-    data = gid.get('data') if isinstance(gid, dict) else gid
-    try:
-        key = bytes(data)
-    except (TypeError, ValueError):
-        return None
-    return key if any(key) else None
 
 
 class LostCounter:
@@ -49,17 +46,21 @@ class LostCounter:
         self.lost = 0
         self.lost_event = 0
         self.method = METHOD_NONE
-        self._seq: OrderedDict[bytes | None, int] = OrderedDict()
-        self._interleaved = False
+        self._streams: list[list[int]] = []  # [last number, message index when continued]
+        self._messages = 0
         self._last_t_ns: int | None = None
         self._step_ns = 0.0
 
     def reset(self) -> None:
-        """Forget the publishers and the rate (a reset is a fresh start); keep the totals."""
-        self._seq.clear()
-        self._interleaved = False
+        """Forget the streams and the rate (a reset is a fresh start); keep the totals."""
+        self._streams.clear()
         self._last_t_ns = None
         self._step_ns = 0.0
+
+    @property
+    def streams(self) -> int:
+        """The publishers' streams told apart and still going."""
+        return len(self._streams)
 
     def on_message(self, info, t_ns: int) -> int:
         """
@@ -68,33 +69,37 @@ class LostCounter:
         Parameters
         ----------
         info : dict or None
-            rclpy's message info (``publication_sequence_number``, ``publisher_gid``).
+            rclpy's message info (``publication_sequence_number``).
         t_ns : int
             The message's stamp, for the rate estimate.
         """
-        found = 0
+        self._messages += 1
         seq = info.get('publication_sequence_number') if isinstance(info, dict) else None
-        if seq and not self._interleaved:
-            key = _gid_key(info)
-            last = self._seq.get(key)
-            if last is not None and seq <= last and key is None:
-                # no GID to tell publishers apart and the numbers went back: interleaved
-                self._interleaved = True
-                self._seq.clear()
-            else:
-                if last is not None and seq > last + 1:
-                    found = seq - last - 1
-                self._seq[key] = max(seq, last or 0)
-                self._seq.move_to_end(key)
-                if len(self._seq) > MAX_PUBLISHERS:
-                    self._seq.popitem(last=False)
-                self.method = METHOD_SEQUENCE
-        if self._interleaved or not seq:
+        if seq:
+            found = self._on_sequence(int(seq))
+            self.method = METHOD_INTERLEAVED if len(self._streams) > 1 else METHOD_SEQUENCE
+        else:
             found = self._estimate(t_ns)
             self.method = METHOD_RATE
-        elif self._last_t_ns is None or t_ns > self._last_t_ns:
-            self._last_t_ns = t_ns
         self.lost += found
+        return found
+
+    def _on_sequence(self, seq: int) -> int:
+        now = self._messages
+        # a stream not continued for a while has ended (a publisher gone or restarted)
+        self._streams = [s for s in self._streams if now - s[1] <= STREAM_IDLE_MESSAGES]
+        best = None
+        for stream in self._streams:
+            # the largest number below; of equal ones, the stream continued last
+            if stream[0] < seq and (best is None or stream > best):
+                best = stream
+        if best is None:  # below every stream: another (or a restarted) publisher
+            self._streams.append([seq, now])
+            if len(self._streams) > MAX_STREAMS:
+                self._streams.remove(min(self._streams, key=lambda s: s[1]))
+            return 0
+        found = seq - best[0] - 1
+        best[0], best[1] = seq, now
         return found
 
     def _estimate(self, t_ns: int) -> int:
