@@ -276,7 +276,7 @@ def wait_until_ok(client, source: str, t_ns: int) -> None:
 
 def output_params() -> dict:
     return {'sources': ['a'], 'a.topic': '/trust/a', 'a.method': 'linear',
-            'outputs': ['out'], 'out.source': 'a', 'out.rate_hz': 50.0,
+            'outputs': ['out'], 'out.source': 'a', 'out.rate_hz': 50.0, 'out.delay_s': 0.0,
             'diagnostics_rate_hz': 5.0}
 
 

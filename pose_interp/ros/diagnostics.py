@@ -21,6 +21,8 @@ from pose_interp.store import DROP_REASONS, SourceState, SourceStore
 ERROR_STALE_FACTOR = 10.0
 # Lost samples since the last report beyond this fraction of those published: ERROR (saturated).
 LOST_ERROR_FRACTION = 0.01
+# A rate output's ticks skipped for these reasons are reported even at 0 (statuses besides).
+OUTPUT_SKIP_REASONS = ('no_data', 'no_new_sample')
 
 
 class Diagnostics:
@@ -144,7 +146,9 @@ class Diagnostics:
 
     def _output_status(self, out) -> DiagnosticStatus:
         values = [('published', str(out.published))]
-        values += [(f'skipped_{k}', str(v)) for k, v in sorted(out.skipped.items())]
+        # the usual reasons always, so that a monitor finds the keys; statuses as they occur
+        skipped = {reason: 0 for reason in OUTPUT_SKIP_REASONS} | dict(out.skipped)
+        values += [(f'skipped_{k}', str(v)) for k, v in sorted(skipped.items())]
         return self._status(DiagnosticStatus.OK, f'output {out.config.name}',
                             f'{out.published} published, {sum(out.skipped.values())} ticks '
                             'skipped', values)
