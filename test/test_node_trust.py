@@ -629,15 +629,15 @@ def test_catalogue_a_missing_params_file_is_one_line_and_exit_1(tmp_path):
 
 def test_catalogue_a_node_without_sources_says_so_at_warn(tmp_path):
     params = tmp_path / 'params.yaml'
-    params.write_text('pose_interp:\n  ros__parameters:\n    diagnostics_rate_hz: 0.0\n')
-    proc = start_node_process(params)
-    time.sleep(0.2)
-    deadline = time.monotonic() + SPIN_TIMEOUT_S
-    with client_node('pose_interp_trust_nosources') as (node, executor):
-        client = PoseInterpClient(node, executor)
-        client.wait_for_services(SPIN_TIMEOUT_S)
-    assert time.monotonic() < deadline + SPIN_TIMEOUT_S
-    code, out, err, _ = stop_process(proc, 20.0)
+    params.write_text('/**:\n  ros__parameters:\n    diagnostics_rate_hz: 0.0\n')
+    # its own name: the catalogue's in-process node offers /pose_interp/... too
+    proc = start_node_process(params, '-r', '__node:=pose_interp_nosources')
+    try:
+        with client_node('pose_interp_trust_nosources') as (node, executor):
+            client = PoseInterpClient(node, executor, '/pose_interp_nosources')
+            client.wait_for_services(SPIN_TIMEOUT_S)
+    finally:
+        code, out, err, _ = stop_process(proc, 20.0)
     text = out + err
     assert re.search(r'WARN.*no sources configured', text), text
 
