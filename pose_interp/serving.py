@@ -23,6 +23,18 @@ from pose_interp.store import QueryResult, SourceStore, status_message
 
 # Stamps evaluated under one hold of the lock.
 CHUNK_STAMPS = 2000
+# Rows of a response built between two pauses (ros/services.py).
+RESPONSE_CHUNK = 500
+# The pause (s): the lock alone is not enough, since the samples' callbacks run on another thread
+# of the same interpreter and need the GIL for every step of a message. A thread that computes
+# without pause lets them in only every switch interval (5 ms) per step; measured over DDS, a
+# 100k-stamp request at 500 Hz of samples lost about a tenth of them from a 50-deep queue.
+YIELD_S = 0.0005
+
+
+def yield_to_callbacks() -> None:
+    """Give the GIL to the samples' thread for a moment (between chunks of a large request)."""
+    time.sleep(YIELD_S)
 
 
 class RequestTimeoutError(PoseInterpError):
@@ -81,6 +93,7 @@ def query_in_chunks(store: SourceStore, lock, name: str, t_ns, method: str | Non
                     f'max_request_s={max_s:g}; ask for fewer stamps per call')
             if client_gone is not None and client_gone():
                 raise ClientGoneError(f'the client left after {i0} of {m} stamps')
+            yield_to_callbacks()
         with lock:
             parts.append(store.query(name, stamps[i0:i0 + chunk], method, with_twist))
     result = QueryResult(np.concatenate([r.p for r in parts]),

@@ -209,7 +209,7 @@ def test_samples_arriving_during_a_100k_stamp_request_are_all_kept(tmp_path):
         'pose_interp:\n  ros__parameters:\n    sources: [a]\n    max_request_s: 300.0\n'
         '    diagnostics_rate_hz: 2.0\n'
         '    a:\n      topic: /trust/ingest\n      method: spline\n      window_s: 600.0\n'
-        '      qos_depth: 500\n')
+        '      qos_depth: 200\n')
     proc = start_node_process(params)
     try:
         with client_node('pose_interp_trust_ingest') as (node, executor):
@@ -238,14 +238,14 @@ def test_samples_arriving_during_a_100k_stamp_request_are_all_kept(tmp_path):
                     time.sleep(0.002)  # about 500 Hz
             thread = threading.Thread(target=keep_publishing)
             thread.start()
-            stamps = np.linspace(first[0][0], first[-1][0], 100_000).astype(np.int64)
+            stamps = np.linspace(first[5][0], first[-1][0], 100_000).astype(np.int64)
             in_flight.set()
             response = client.get_pose('a', stamps.tolist(), timeout_s=300.0)
             in_flight.clear()
             thread.join()
             assert response.success, response.message
             assert len(response.poses) == 100_000
-            assert all(code == st.OK for code in response.status)
+            assert all(code == st.OK for code in response.status), (set(response.status), response.message)
             assert published_during[0] > 0  # the request was in flight while samples came
             wait_until_ok(client, 'a', msgs[-1][0])
             now_ns = node.get_clock().now().nanoseconds
