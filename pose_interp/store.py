@@ -373,6 +373,11 @@ class SourceState:
         """Stamp of the oldest held sample, or None."""
         return self._spline.start_ns
 
+    @property
+    def nbytes(self) -> int:
+        """Bytes the source holds: its store (buffer capacity and segments), derived splines."""
+        return self._spline.nbytes + sum(spline.nbytes for _, spline in self._derived.values())
+
     def window_span_s(self) -> float:
         """Seconds between the oldest and the newest held sample."""
         return self._spline.span_ns / NS_PER_S

@@ -13,6 +13,7 @@ import pytest
 from pose_interp import time_policy as tp
 from pose_interp.config import SourceConfig
 from pose_interp.core import status as st
+from pose_interp.core.samples import BUFFER_SLACK
 from pose_interp.ros.accounting import (
     METHOD_INTERLEAVED,
     METHOD_RATE,
@@ -21,7 +22,7 @@ from pose_interp.ros.accounting import (
     LostCounter,
 )
 from pose_interp.serving import ClientGoneError, RequestTimeoutError, query_in_chunks
-from pose_interp.store import SourceState, SourceStore
+from pose_interp.store import TRIM_SLACK_FRACTION, SourceState, SourceStore
 
 from helpers import NS_PER_S, T0_NS, helix_samples
 
@@ -201,3 +202,32 @@ def test_a_large_query_lets_go_of_the_lock_between_chunks_and_stops_when_told():
         query_in_chunks(store, CountingLock(), 'a', stamps, chunk=1000, client_gone=lambda: True)
     with pytest.raises(RequestTimeoutError, match='max_request_s=0'):
         query_in_chunks(store, CountingLock(), 'a', stamps, chunk=1000, max_s=0.0)
+
+
+@pytest.mark.parametrize('method', ['spline', 'linear'])
+def test_memory_of_a_source_is_bounded_by_its_window_over_a_long_feed(method):
+    # 500 Hz through a 5 s window for 60 s (12 windows), one sample at a time as the node adds
+    rate_hz, window_s, feed_s = 500.0, 5.0, 60.0
+    state = SourceState(SourceConfig(name='a', topic='/a', window_s=window_s,
+                                     method=method).validate())
+    n = int(rate_hz * feed_s)
+    t, p, q = helix_samples(n, rate_hz)
+    t, p, q = t.tolist(), p.tolist(), q.tolist()
+    most_held = int(window_s * rate_hz * (1 + TRIM_SLACK_FRACTION)) + 2
+    per_window = int(window_s * rate_hz)
+    ratios = []
+    for i in range(n):
+        assert state.add(t[i], p[i], q[i], 'world').accepted
+        if (i + 1) % per_window == 0:
+            held = len(state)
+            capacity = state.spline().capacity
+            assert held <= most_held
+            assert capacity <= (1 + BUFFER_SLACK) * most_held + 1
+            ratios.append(state.nbytes / (held * 64))
+    steady = ratios[2:]
+    # flat: the last windows hold no more than the third did (beyond the trim's own swing)
+    assert max(steady) <= 1.15 * steady[0], ratios
+    if method == 'spline':
+        # the node's default: buffer <= 1.25x, the compiled segment ~2.2x and its fixed window
+        # scratch (~16 KB, 0.1x of this small window's 2500 samples): not the issue's ~1.5x
+        assert max(steady) < 4.0, ratios

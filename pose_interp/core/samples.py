@@ -92,6 +92,11 @@ class CleanSamples:
         return iter((self.t_ns, self.p_xyz, self.q_xyzw, self.report))
 
 
+# Room a buffer allocates beyond its rows when it moves them (a fraction of the rows): a source
+# holds at most 1 + this times the bytes of its samples (issue 9; doubling held up to 2x).
+BUFFER_SLACK = 0.25
+
+
 class SampleBuffer:
     """
     Growable columns of rows with a moving start: amortised O(1) append, O(1) prefix drop.
@@ -146,10 +151,17 @@ class SampleBuffer:
         return shift
 
     def reserve(self, count: int) -> int:
-        """Room for ``count`` more rows (doubling); returns how far the rows moved (or 0)."""
+        """
+        Room for ``count`` more rows; returns how far the rows moved (or 0).
+
+        A move allocates the rows needed plus :data:`BUFFER_SLACK` of them: a window that
+        slides (append at the end, drop at the front) then holds at most that much more than
+        its rows, and each row is copied about ``1 / BUFFER_SLACK`` times (amortised O(1)).
+        """
         if self.hi + count <= self.capacity:
             return 0
-        return self._move(max(self._min_capacity, 2 * (len(self) + count)))
+        needed = len(self) + count
+        return self._move(max(self._min_capacity, needed + int(needed * BUFFER_SLACK)))
 
     def compact(self) -> int:
         """Move the rows to the front, keeping the capacity; returns how far they moved."""

@@ -272,6 +272,17 @@ class PoseSpline:
         return self._t[lo:hi].copy(), self._p[lo:hi].copy(), self._q[lo:hi].copy()
 
     @property
+    def nbytes(self) -> int:
+        """Bytes held: the sample buffer at its whole capacity, and the runs' segments."""
+        total = sum(a.nbytes for a in self._buf.arrays.values())
+        return total + sum(r.seg.nbytes for r in self._runs if r.seg is not None)
+
+    @property
+    def capacity(self) -> int:
+        """Rows the sample buffer has room for (held ones included)."""
+        return self._buf.capacity
+
+    @property
     def n_samples(self) -> int:
         """Number of samples held."""
         return self._hi - self._lo

@@ -125,6 +125,7 @@ class Diagnostics:
             ('held_back', str(state.policy.held)),
             ('input_rate_hz', f'{rate_hz:.2f}'),
             ('samples_held', str(len(state))),
+            ('bytes_held', str(state.nbytes)),
             ('window_span_s', f'{state.window_span_s():.3f}'),
             ('last_stamp_age_s', f'{age_s:.3f}'),
             ('seconds_since_last_sample', f'{silent_s:.3f}'),

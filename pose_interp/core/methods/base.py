@@ -10,7 +10,25 @@ relative to the spline's origin, strictly increasing, positions ``(N, 3)`` and u
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
+
+
+def _held_bytes(value) -> int:
+    if isinstance(value, np.ndarray):
+        return value.nbytes
+    if isinstance(value, tuple):
+        return sum(_held_bytes(v) for v in value)
+    if isinstance(value, list):
+        if not value:
+            return sys.getsizeof(value)
+        first = value[0]
+        row = sys.getsizeof(first)
+        if isinstance(first, tuple):
+            row += sum(sys.getsizeof(x) for x in first)
+        return sys.getsizeof(value) + len(value) * row
+    return 0
 
 
 class Segment:
@@ -51,6 +69,16 @@ class Segment:
     def evaluate(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Positions ``(M, 3)`` and unit quaternions ``(M, 4)`` at times ``(M,)`` in the span."""
         raise NotImplementedError
+
+    @property
+    def nbytes(self) -> int:
+        """
+        Bytes the segment keeps: its numpy arrays, and its lists of floats or of float tuples.
+
+        A list is estimated from its first item (the segments' lists hold rows of one shape),
+        so that asking costs the same for any number of samples.
+        """
+        return sum(_held_bytes(v) for v in vars(self).values())
 
     def evaluate_one(self, t_s: float) -> tuple[tuple, tuple]:
         """
