@@ -245,7 +245,7 @@ def test_samples_arriving_during_a_100k_stamp_request_are_all_kept(tmp_path):
             thread.join()
             assert response.success, response.message
             assert len(response.poses) == 100_000
-            assert all(code == st.OK for code in response.status), (set(response.status), response.message)
+            assert all(code == st.OK for code in response.status), response.message
             assert published_during[0] > 0  # the request was in flight while samples came
             wait_until_ok(client, 'a', msgs[-1][0])
             now_ns = node.get_clock().now().nanoseconds
@@ -356,6 +356,57 @@ def test_a_clock_jump_back_logs_its_size_and_clears(make_harness):
     line = next(line for line in log if 'cleared every source' in line)
     assert 'the clock jumped back (-60.000 s)' in line, line
     assert 'changed type' not in line
+
+
+def test_pose_interp_play_loop_into_a_node_process_clears_once_per_pass_and_keeps_serving(
+        tmp_path):
+    import subprocess
+
+    from pose_interp.io.bags import write_pose_bag
+
+    from helpers import cli_exe
+    # a short bag (3 s at 50 Hz), played twice: the second pass restarts 3 s earlier
+    t, p, q = helix_samples(150, 50.0)
+    bag = write_pose_bag(tmp_path / 'loop.mcap', t, p, q, topic='/loop/pose', frame_id='map')
+    params = tmp_path / 'params.yaml'
+    params.write_text(
+        'pose_interp:\n  ros__parameters:\n    sources: [a]\n    diagnostics_rate_hz: 2.0\n'
+        '    a:\n      topic: /loop/pose\n      method: linear\n      window_s: 600.0\n'
+        '      qos_depth: 5000\n')
+    proc = start_node_process(params)
+    try:
+        with client_node('pose_interp_trust_loop') as (node, executor):
+            client = PoseInterpClient(node, executor)
+            client.wait_for_services(SPIN_TIMEOUT_S)
+            got = []
+            node.create_subscription(DiagnosticArray, '/diagnostics', got.append, 10)
+            run = subprocess.run(
+                ['timeout', '-k', '5', '120', str(cli_exe()), 'play', str(bag), '--loop',
+                 '--max-loops', '2', '--rate', '2', '--wait-subscribers', '20',
+                 '--start-delay', '0.5', '--quiet'],
+                capture_output=True, text=True, timeout=130)
+            assert run.returncode == 0, run.stderr
+            wait_until_ok(client, 'a', int(t[-1]))
+            now_ns = node.get_clock().now().nanoseconds
+
+            def settled():
+                if not got or conv.stamp_to_ns(got[-1].header.stamp) <= now_ns:
+                    return False
+                values = {kv.key: kv.value for s in got[-1].status
+                          if s.name.endswith('source a') for kv in s.values}
+                return values.get('samples_held') == str(len(t))
+            wait_for(executor, settled, SPIN_TIMEOUT_S, lambda: f'150 held, got {got[-1:]}')
+            values = {kv.key: kv.value for s in got[-1].status if s.name.endswith('source a')
+                      for kv in s.values}
+            assert values['clears'] == '1' and values['lost'] == '0'
+            assert sum(int(v) for k, v in values.items() if k.startswith('drops_')) == 0
+            mids = (t[:-1] + np.diff(t) // 2)[::10]
+            p_n, _, status, _ = client.get_pose_arrays('a', mids.tolist())
+            assert list(status) == [st.OK] * len(mids)
+            p_ref = (p[:-1] + p[1:])[::10] / 2  # linear, at the middle of each bracket
+            assert np.max(np.abs(p_n - p_ref)) < 1e-9
+    finally:
+        stop_process(proc, 20.0)
 
 
 # ---------------------------------------------------------------------------------------------
