@@ -21,6 +21,8 @@ from pose_interp.core.methods.base import Segment
 
 # sin(t/2)/t has no cancellation; the offset only keeps t = 0 finite (the vector part is 0 there).
 _TINY = 1e-300
+# The lists are compacted when more than 1 / this of their rows are trimmed (see trim).
+LIST_COMPACT_DIVISOR = 8
 
 
 class LinearSegment(Segment):
@@ -127,7 +129,10 @@ class LinearSegment(Segment):
         k = bisect_right(self._t, before_s, self._lo) - 1
         k = min(max(k, self._lo), len(self._t) - 2)
         self._lo = k
-        if self._lo > len(self._t) // 2 and self._lo > 64:
+        # Compact once an eighth is dead (each compaction drops at least that many rows, so
+        # amortised O(1)): the lists of float tuples cost ~5x a sample's 64 bytes, and at
+        # half dead they held up to 2x the window (issue 9).
+        if self._lo > len(self._t) // LIST_COMPACT_DIVISOR and self._lo > 64:
             del self._t[:self._lo], self._p[:self._lo], self._q[:self._lo]
             self._lo = 0
         self._arrays = None
