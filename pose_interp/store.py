@@ -241,8 +241,11 @@ class SourceState:
                                   f'child_frame_id {child_frame_id!r}, expected '
                                   f'{self.child_frame!r}')
         t_ns = int(t_ns)
-        verdict = self.policy.admit(t_ns, p, q, self._spline.end_ns, self.config.window_ns,
-                                    now_ns, self.limits)
+        spline = self._spline
+        n = spline.n_samples
+        step_ns = spline.span_ns // (n - 1) if n > 1 else 0
+        verdict = self.policy.admit(t_ns, p, q, spline.end_ns, self.config.window_ns, now_ns,
+                                    self.limits, step_ns)
         return self._apply(verdict, t_ns, p, q)
 
     def _apply(self, verdict: tp.Verdict, t_ns: int, p, q) -> AddResult:

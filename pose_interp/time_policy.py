@@ -9,7 +9,8 @@ by bags played with and without ``/clock`` and by publishers that restart:
 - a stamp ahead of the node's clock by more than ``max_ahead_s`` is dropped
   (``ahead_of_clock``); ``max_ahead_s = 0`` turns the check off, for stamps from another clock;
 - a position beyond ``max_position_m`` on any axis is dropped (``absurd_position``);
-- a sample more than :data:`FORWARD_JUMP_NS` ahead of the newest is held back until the next
+- a sample more than :data:`FORWARD_JUMP_NS` (or :data:`FORWARD_JUMP_STEPS` of the source's
+  usual spacing, for a slow source) ahead of the newest is held back until the next
   sample says what it was: continued (a publisher restarted after a pause), both are kept; not
   continued (one bad stamp, as when stamps and clock are not comparable), it is dropped
   (``jump_ahead``);
@@ -29,6 +30,8 @@ from dataclasses import dataclass, field
 NS_PER_S = 1_000_000_000
 # A forward step larger than this is held back until the next sample confirms it.
 FORWARD_JUMP_NS = NS_PER_S
+# ... or larger than this many of the source's usual steps (a 0.5 Hz source is not held back).
+FORWARD_JUMP_STEPS = 10
 # A step back larger than this may be a restart (bag loop); smaller ones are out of order.
 RESTART_JUMP_NS = NS_PER_S
 # Samples in a row, restarting earlier, that clear the source and become its history.
@@ -101,7 +104,7 @@ class StampPolicy:
         return len(self._run) + (self._ahead is not None)
 
     def admit(self, t_ns: int, p, q, newest_ns: int | None, window_ns: int, now_ns: int,
-              limits: SampleLimits) -> Verdict:
+              limits: SampleLimits, step_ns: int = 0) -> Verdict:
         """
         Decide about one sample whose values were already checked (finite, unit quaternion).
 
@@ -118,6 +121,8 @@ class StampPolicy:
         now_ns : int
             The node's clock (0 or less: unknown, no ahead-of-clock check).
         limits : SampleLimits
+        step_ns : int
+            The source's usual spacing of samples (0: unknown).
         """
         if t_ns <= 0:
             return Verdict(DROP, DROP_BAD_STAMP, f'stamp t_ns={t_ns} is not positive')
@@ -134,7 +139,7 @@ class StampPolicy:
         sample = (t_ns, p, q)
         if t_ns > newest_ns:
             late = self._give_up_run(newest_ns, window_ns)
-            if t_ns - newest_ns > FORWARD_JUMP_NS:
+            if t_ns - newest_ns > max(FORWARD_JUMP_NS, FORWARD_JUMP_STEPS * step_ns):
                 ahead = self._ahead
                 if ahead is not None and t_ns > ahead[0]:
                     self._ahead = None  # continued: a resume after a pause

@@ -231,3 +231,17 @@ def test_memory_of_a_source_is_bounded_by_its_window_over_a_long_feed(method):
         # the node's default: buffer <= 1.25x, the compiled segment ~2.2x and its fixed window
         # scratch (~16 KB, 0.1x of this small window's 2500 samples): not the issue's ~1.5x
         assert max(steady) < 4.0, ratios
+
+
+def test_a_slow_source_is_not_held_back_by_the_jump_rule():
+    # 0.5 Hz: every step is 2 s, more than the 1 s jump bound, but the usual step for it
+    state = SourceState(SourceConfig(name='a', topic='/a', window_s=600.0).validate())
+    t, p, q = helix_samples(20, 0.5)
+    results = [state.add(ti, pi, qi, 'world') for ti, pi, qi in
+               zip(t.tolist(), p.tolist(), q.tolist())]
+    # the second sample has no spacing to go by yet: held until the third continues it
+    assert results[1].held and results[2].kept == 2
+    assert all(r.accepted and not r.held for r in results[3:])
+    assert len(state) == 20 and sum(state.drops.values()) == 0
+    # and a lone jump of 10 usual steps and more is still held
+    assert state.add(int(t[-1]) + 25 * NS_PER_S, (0, 0, 0), Q1, 'world').held
