@@ -199,6 +199,36 @@ def test_two_publishers_on_one_topic_are_told_apart_by_their_number_streams(cont
         other.destroy_node()
 
 
+def test_transforms_lost_on_tf_are_counted_for_every_source_on_it(make_harness):
+    from pose_interp.ros.qos import tf_profile
+    tf_type = conv.tf_message_type()
+    params = {'sources': ['base', 'arm'], 'diagnostics_rate_hz': 0.0,
+              'base.type': 'TF', 'base.parent_frame': 'odom', 'base.child_frame': 'base_link',
+              'base.qos_depth': 5,
+              'arm.type': 'TF', 'arm.parent_frame': 'base_link', 'arm.child_frame': 'arm',
+              'arm.qos_depth': 5}
+    h = make_harness(params)
+    pub = h.driver.create_publisher(tf_type, '/tf', tf_profile(5000))
+    wait_for(h.executor, lambda: pub.get_subscription_count() > 0, SPIN_TIMEOUT_S,
+             'a /tf subscriber')
+    msgs = stream(T0_NS, 300)
+
+    def tf_msg(t, p, q):
+        return tf_type(transforms=[conv.transform_stamped(t, 'odom', 'base_link', p, q),
+                                   conv.transform_stamped(t, 'base_link', 'arm', p, q)])
+    base, arm = h.node.sources['base'], h.node.sources['arm']
+    pub.publish(tf_msg(*msgs[0][:3]))
+    wait_for(h.executor, lambda: base.received >= 1, SPIN_TIMEOUT_S, 'the baseline')
+    for t, p, q, _ in msgs[1:]:
+        pub.publish(tf_msg(t, p, q))
+    lost = h.node.inputs.lost
+    wait_for(h.executor, lambda: base.received + lost['base'].lost >= len(msgs),
+             SPIN_TIMEOUT_S, 'every transform held or counted')
+    assert lost['base'].lost > 0 and lost['base'].method == 'sequence_numbers'
+    for state, name in ((base, 'base'), (arm, 'arm')):
+        assert state.received + lost[name].lost == len(msgs)
+
+
 # ---------------------------------------------------------------------------------------------
 # Serving does not starve ingest (the node as a process: its services have their own thread)
 
