@@ -10,10 +10,10 @@ by bags played with and without ``/clock`` and by publishers that restart:
   (``ahead_of_clock``); ``max_ahead_s = 0`` turns the check off, for stamps from another clock;
 - a position beyond ``max_position_m`` on any axis is dropped (``absurd_position``);
 - a sample more than :data:`FORWARD_JUMP_NS` (or :data:`FORWARD_JUMP_STEPS` of the source's
-  usual spacing, for a slow source) ahead of the newest is held back until the next
-  sample says what it was: continued (a publisher restarted after a pause), both are kept; not
-  continued (one bad stamp, as when stamps and clock are not comparable), it is dropped
-  (``jump_ahead``);
+  usual spacing, for a slow source) ahead of the newest is held back until the next samples
+  say what it was: continued by :data:`RESUME_RUN_SAMPLES` in a row (a publisher restarted
+  after a pause), all are kept; the old stream going on instead (one or two bad stamps, as when
+  stamps and clock are not comparable), they are dropped (``jump_ahead``);
 - a sample more than :data:`RESTART_JUMP_NS` older than the newest starts a run: when
   :data:`RESTART_RUN_SAMPLES` samples in a row continue it (a bag loop, also a short one), the
   source is cleared and restarts from the run; when the old stream goes on instead, the run's
@@ -32,6 +32,9 @@ NS_PER_S = 1_000_000_000
 FORWARD_JUMP_NS = NS_PER_S
 # ... or larger than this many of the source's usual steps (a 0.5 Hz source is not held back).
 FORWARD_JUMP_STEPS = 10
+# Samples in a row, ahead by such a jump, that are taken as a resume (a publisher restarted
+# after a pause); fewer, followed by the old stream, are dropped (one or two bad stamps).
+RESUME_RUN_SAMPLES = 3
 # A step back larger than this may be a restart (bag loop); smaller ones are out of order.
 RESTART_JUMP_NS = NS_PER_S
 # Samples in a row, restarting earlier, that clear the source and become its history.
@@ -90,18 +93,18 @@ class StampPolicy:
     """The held samples of one source (a lone jump ahead, a restart run) and the rules."""
 
     def __init__(self) -> None:
-        self._ahead: tuple | None = None
+        self._ahead: list[tuple] = []
         self._run: list[tuple] = []
 
     def reset(self) -> None:
         """Forget what is held (the source was cleared)."""
-        self._ahead = None
+        self._ahead = []
         self._run = []
 
     @property
     def held(self) -> int:
         """Samples held back, neither kept nor counted yet."""
-        return len(self._run) + (self._ahead is not None)
+        return len(self._run) + len(self._ahead)
 
     def admit(self, t_ns: int, p, q, newest_ns: int | None, window_ns: int, now_ns: int,
               limits: SampleLimits, step_ns: int = 0) -> Verdict:
@@ -139,21 +142,23 @@ class StampPolicy:
         sample = (t_ns, p, q)
         if t_ns > newest_ns:
             late = self._give_up_run(newest_ns, window_ns)
-            if t_ns - newest_ns > max(FORWARD_JUMP_NS, FORWARD_JUMP_STEPS * step_ns):
-                ahead = self._ahead
-                if ahead is not None and t_ns > ahead[0]:
-                    self._ahead = None  # continued: a resume after a pause
-                    return Verdict(KEEP_ALL, samples=[ahead, sample], late_drops=late)
-                if ahead is not None and t_ns == ahead[0]:
+            ahead = self._ahead
+            if ahead:
+                last = ahead[-1][0]
+                if t_ns > last:  # the run ahead goes on
+                    ahead.append(sample)
+                    if len(ahead) < RESUME_RUN_SAMPLES:
+                        return Verdict(HOLD, late_drops=late)
+                    self._ahead = []  # a resume after a pause: all kept
+                    return Verdict(KEEP_ALL, samples=ahead, late_drops=late)
+                if t_ns == last:
                     return Verdict(DROP, 'duplicate_stamp', f'stamp t_ns={t_ns} repeated',
                                    late_drops=late)
-                if ahead is not None:
-                    late.append(self._jump_drop(ahead, newest_ns))
-                self._ahead = sample
+                late += [self._jump_drop(a, newest_ns) for a in ahead]
+                self._ahead = []
+            if t_ns - newest_ns > max(FORWARD_JUMP_NS, FORWARD_JUMP_STEPS * step_ns):
+                self._ahead = [sample]
                 return Verdict(HOLD, late_drops=late)
-            if self._ahead is not None:
-                late.append(self._jump_drop(self._ahead, newest_ns))
-                self._ahead = None
             return Verdict(PASS, late_drops=late)
         run = self._run
         if run and t_ns > run[-1][0]:
@@ -166,9 +171,7 @@ class StampPolicy:
             return Verdict(PASS)
         if len(run) < RESTART_RUN_SAMPLES:
             return Verdict(HOLD)
-        late = []
-        if self._ahead is not None:
-            late.append(self._jump_drop(self._ahead, newest_ns))
+        late = [self._jump_drop(a, newest_ns) for a in self._ahead]
         samples = run
         self.reset()
         return Verdict(RESTART, samples=samples, late_drops=late,

@@ -514,9 +514,13 @@ SAMPLE_CASES = [
                lambda b, now: one(now + 2 * NS_PER_S), {'ahead_of_clock': 1}),
     SampleCase('stamp_newest_plus_10s', 'held, then dropped: jump_ahead (not continued)',
                lambda b, now: one(newest(b) + 10 * NS_PER_S), {'jump_ahead': 1}),
-    SampleCase('two_stamps_far_ahead', 'taken as a resume; the real stream then returns as a '
-               'restart run and clears the source (5 samples)',
+    SampleCase('two_stamps_far_ahead', 'held, then dropped: jump_ahead x2 (not a resume)',
                lambda b, now: one(newest(b) + 10 * NS_PER_S) + one(newest(b) + 11 * NS_PER_S),
+               {'jump_ahead': 2}),
+    SampleCase('three_stamps_far_ahead', 'taken as a resume (3 in a row); the real stream '
+               'returns as a restart run and clears the source (5 samples)',
+               lambda b, now: [(newest(b) + (10 + k) * NS_PER_S, (0.0, 0.0, 0.0), Q1, 'world')
+                               for k in range(tp.RESUME_RUN_SAMPLES)],
                kept=-BASE_SAMPLES, clears=1, after=tp.RESTART_RUN_SAMPLES, intact=False),
     SampleCase('duplicate_stamp', 'dropped: duplicate_stamp',
                lambda b, now: one(newest(b), (9.0, 9.0, 9.0)), {'duplicate_stamp': 1}),
@@ -574,8 +578,6 @@ def test_catalogue_sample(catalogue_node, case):
     assert len(state) == BASE_SAMPLES
     start = newest(base) + int(case.after_from_s * NS_PER_S)
     after = stream(start, case.after) if case.after else []
-    if case.id == 'two_stamps_far_ahead':  # the real stream goes on
-        after = stream(newest(base) + STEP_NS, case.after)
     now = h.node.get_clock().now().nanoseconds  # the feed may have taken seconds
     feed_and_wait(h, case.id, topic, case.bad(base, now) + after)
     drops = {k: v for k, v in state.drops.items() if v}

@@ -99,10 +99,22 @@ def test_a_lone_sample_far_ahead_is_dropped_when_the_stream_does_not_continue_it
 def test_a_publisher_restarted_two_seconds_later_is_accepted():
     state, t, _, _ = fed()
     resume = int(t[-1]) + 2 * NS_PER_S
-    assert state.add(resume, (0, 0, 0), Q1, 'world').held
-    result = state.add(resume + STEP_NS, (0, 0, 0), Q1, 'world')
-    assert result.accepted and result.kept == 2
-    assert state.newest_ns == resume + STEP_NS and sum(state.drops.values()) == 0
+    for k in range(tp.RESUME_RUN_SAMPLES - 1):
+        assert state.add(resume + k * STEP_NS, (0, 0, 0), Q1, 'world').held
+    last = resume + (tp.RESUME_RUN_SAMPLES - 1) * STEP_NS
+    result = state.add(last, (0, 0, 0), Q1, 'world')
+    assert result.accepted and result.kept == tp.RESUME_RUN_SAMPLES
+    assert state.newest_ns == last and sum(state.drops.values()) == 0
+
+
+def test_two_bad_stamps_far_ahead_in_a_row_are_dropped_when_the_stream_goes_on():
+    state, t, _, _ = fed()
+    before = snapshot(state)
+    for jump_s in (10, 11):
+        assert state.add(int(t[-1]) + jump_s * NS_PER_S, (0, 0, 0), Q1, 'world').held
+    assert state.add(int(t[-1]) + STEP_NS, (0, 0, 0), Q1, 'world').accepted
+    assert state.drops[tp.DROP_JUMP_AHEAD] == 2 and state.clears == 0
+    assert snapshot(state)[0][:-1] == before[0]
 
 
 @pytest.mark.parametrize('loop_s', [2.0, 25.0])
@@ -239,9 +251,10 @@ def test_a_slow_source_is_not_held_back_by_the_jump_rule():
     t, p, q = helix_samples(20, 0.5)
     results = [state.add(ti, pi, qi, 'world') for ti, pi, qi in
                zip(t.tolist(), p.tolist(), q.tolist())]
-    # the second sample has no spacing to go by yet: held until the third continues it
-    assert results[1].held and results[2].kept == 2
-    assert all(r.accepted and not r.held for r in results[3:])
+    # the second sample has no spacing to go by yet: held until a run of them continues it
+    n = tp.RESUME_RUN_SAMPLES
+    assert all(r.held for r in results[1:n]) and results[n].kept == n
+    assert all(r.accepted and not r.held for r in results[n + 1:])
     assert len(state) == 20 and sum(state.drops.values()) == 0
     # and a lone jump of 10 usual steps and more is still held
     assert state.add(int(t[-1]) + 25 * NS_PER_S, (0, 0, 0), Q1, 'world').held
