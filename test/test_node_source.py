@@ -20,7 +20,7 @@ NS = 1_000_000_000
 def feed(state, t, p, q, frame='world'):
     for i in range(len(t)):
         result = state.add(int(t[i]), tuple(p[i]), tuple(q[i]), frame, None)
-        # the first sample after a gap of more than a second waits for the next one
+        # samples after a gap of more than a second wait for a run of them (a resume)
         assert result.accepted or result.held, result
 
 
