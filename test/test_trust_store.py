@@ -82,11 +82,11 @@ def test_an_absurd_position_is_dropped_with_the_bound_named():
     assert state.add(int(t[-1]) + STEP_NS, (999.0, 0, 0), Q1, 'world').accepted
 
 
-@pytest.mark.parametrize('jump_s', [10.0, 2_147_483_647.0 - T0_NS / NS_PER_S + 1e9])
-def test_a_lone_sample_far_ahead_is_dropped_when_the_stream_does_not_continue_it(jump_s):
+@pytest.mark.parametrize('bad_s', [None, 2 ** 31 - 1], ids=['newest_plus_10s', 'int32_max'])
+def test_a_lone_sample_far_ahead_is_dropped_when_the_stream_does_not_continue_it(bad_s):
     state, t, p, q = fed()
     before = snapshot(state)
-    bad = int(t[-1]) + int(jump_s * NS_PER_S)
+    bad = int(t[-1]) + 10 * NS_PER_S if bad_s is None else bad_s * NS_PER_S
     assert state.add(bad, (0, 0, 0), Q1, 'world').held
     assert snapshot(state) == before  # held back: neither served nor counted yet
     nxt = int(t[-1]) + STEP_NS

@@ -98,7 +98,7 @@ class PoseInterpNode(Node):
             self.sources, self, outputs=self.outputs.items, triggers=self.triggers.items)
         self.get_logger().info(
             f'sources: {", ".join(s.status_text() for s in self.sources.values()) or "(none)"}; '
-            f'services {self.get_fully_qualified_name()}/get_pose, get_average, reset')
+            f'services {self.get_fully_qualified_name()}/get_pose, get_poses, get_average, reset')
         if not len(self.sources):
             self.get_logger().warning(
                 'no sources configured: the node serves nothing (set the "sources" parameter '
