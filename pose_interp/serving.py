@@ -101,6 +101,11 @@ def query_in_chunks(store: SourceStore, lock, name: str, t_ns, method: str | Non
                          np.concatenate([r.status for r in parts]),
                          np.concatenate([r.v for r in parts]) if with_twist else None,
                          np.concatenate([r.w for r in parts]) if with_twist else None)
+    frames = store.frames
+    if frames is not None and name in frames.views:
+        # a view's message names the edges that limited it: the first chunk's that says so
+        result.message = next((r.message for r in parts if r.message), '')
+        return result
     not_ok = result.not_ok()
     if not_ok:
         with lock:

@@ -1,5 +1,5 @@
 """
-The sources' inputs: pose topics, ``/tf`` and ``/tf_static`` routed by frame pair, clock jumps.
+The sources' inputs: pose topics, ``/tf`` and ``/tf_static`` into the TF tree, clock jumps.
 
 Each message is read into plain numbers (:mod:`pose_interp.ros.conversions`) and handed to the
 store, which keeps or drops the sample; a drop is counted there and logged here (throttled). A
@@ -14,6 +14,8 @@ from rclpy.clock import ClockChange, JumpThreshold
 from rclpy.duration import Duration
 from rclpy.event_handler import SubscriptionEventCallbacks
 
+from pose_interp.config import VIEW_SOURCE_TYPES
+from pose_interp.core.errors import FrameError
 from pose_interp.ros import conversions as conv
 from pose_interp.ros.accounting import LostCounter
 from pose_interp.ros.callbacks import guarded
@@ -58,95 +60,109 @@ class SampleSubscriptions:
         self._store = store
         self._node = node
         self._on_sample = on_sample
-        self._tf_routes: dict[tuple[str, str], list[SourceState]] = {}
+        self._frames = store.frames
         self._subscriptions = []
-        #: per source, the samples that never reached a callback (see ros/accounting.py)
-        self.lost: dict[str, LostCounter] = {name: LostCounter() for name in store}
-        self._tf_lost: dict[str, list[LostCounter]] = {}
-        tf_depths: dict[str, int] = {}
+        # TF and chain sources: the topics of the one TF tree, each as deep as its deepest user
+        tf_depths = store.frames.tf_topics
+        #: the messages lost on each dynamic TF topic (see ros/accounting.py)
+        self.tf_lost: dict[str, LostCounter] = {
+            topic: LostCounter() for topic in tf_depths if not topic.endswith('tf_static')}
+        #: per source, the samples that never reached a callback; a TF or chain source shows
+        #: its first dynamic TF topic's
+        self.lost: dict[str, LostCounter] = {}
         for source in node.config.sources:
-            state = store[source.name]
-            if source.type == 'TF':
-                key = (conv.strip_frame(source.parent_frame), conv.strip_frame(source.child_frame))
-                self._tf_routes.setdefault(key, []).append(state)
-                for topic in source.topics:
-                    tf_depths[topic] = max(tf_depths.get(topic, 0), source.qos_depth)
-                    self._tf_lost.setdefault(topic, []).append(self.lost[source.name])
+            if source.type in VIEW_SOURCE_TYPES:
+                topics = source.topics if source.type == 'TF' else ('/tf',)
+                counter = next((self.tf_lost[t] for t in topics if t in self.tf_lost), None)
+                if counter is not None:
+                    self.lost[source.name] = counter
                 continue
+            state = store[source.name]
+            counter = self.lost[source.name] = LostCounter()
             msg_type, reader = conv.MESSAGE_TYPES[source.type]
             self._subscriptions.append(node.create_subscription(
-                msg_type, source.topic, self._sample_callback(state, reader),
+                msg_type, source.topic, self._sample_callback(state, reader, counter),
                 qos_profile(source.qos, source.qos_depth),
-                event_callbacks=self._lost_events([self.lost[source.name]])))
-        # One subscription per TF topic, as deep as the deepest TF source asks (a bag played
-        # fast into a busy node must not lose transforms behind tf2's usual 100).
+                event_callbacks=self._lost_events(counter)))
+        # One subscription per TF topic, as deep as the deepest TF or chain source asks (a bag
+        # played fast into a busy node must not lose transforms behind tf2's usual 100).
         if tf_depths:
             tf_type = conv.tf_message_type()
             for topic, depth in tf_depths.items():
                 static = topic.endswith('tf_static')
                 profile = tf_static_profile() if static else tf_profile(depth)
-                counters = self._tf_lost.get(topic, [])
+                counter = self.tf_lost.get(topic)
                 self._subscriptions.append(node.create_subscription(
                     tf_type, topic, guarded(node, 'tf:error', 'TF message refused',
-                                            lambda msg, info, s=static, c=counters:
+                                            lambda msg, info, s=static, c=counter:
                                             self._on_tf(msg, s, info, c)),
-                    profile, event_callbacks=self._lost_events(counters)))
+                    profile, event_callbacks=self._lost_events(counter)))
         self._jump_handler = node.get_clock().create_jump_callback(
             JumpThreshold(min_forward=None, min_backward=Duration(seconds=-CLOCK_JUMP_BACK_S),
                           on_clock_change=True),
             post_callback=guarded(node, 'jump:error', 'clock jump handling failed',
                                   self._on_clock_jump))
 
-    def _lost_events(self, counters: list[LostCounter]) -> SubscriptionEventCallbacks:
+    def _lost_events(self, counter: LostCounter | None) -> SubscriptionEventCallbacks:
+        if counter is None:
+            return SubscriptionEventCallbacks()
+
         def on_lost(event) -> None:
             with self._node.lock:
-                for counter in counters:
-                    counter.on_lost_event(event.total_count_change)
+                counter.on_lost_event(event.total_count_change)
         return SubscriptionEventCallbacks(message_lost=guarded(
             self._node, 'lost:error', 'message-lost event failed', on_lost, locked=False))
 
     def reset_accounting(self) -> None:
         """A fresh start of the lost-sample counting (call under the lock, on reset)."""
-        for counter in self.lost.values():
+        for counter in [*self.lost.values(), *self.tf_lost.values()]:
             counter.reset()
 
     def _count_lost(self, name: str, counter: LostCounter, info, t_ns: int) -> None:
-        found = counter.on_message(info, t_ns)
-        if found:
+        if counter.on_message(info, t_ns):
             self._node.throttle.warn(
-                f'{name}:lost', f'source {name!r}: {counter.lost} sample(s) lost before the '
-                f'callback so far ({counter.method}); the node or the network cannot keep up')
+                f'{name}:lost', f'{name}: {counter.lost} sample(s) lost before the callback so '
+                f'far ({counter.method}); the node or the network cannot keep up')
 
-    def _sample_callback(self, state: SourceState, reader):
+    def _sample_callback(self, state: SourceState, reader, counter: LostCounter):
         name = state.config.name
-        counter = self.lost[name]
+        what = f'source {name!r}'
 
         def read_and_add(msg, info) -> None:
             t_ns, p, q, frame_id, child = reader(msg)  # outside the lock: no shared state
             with self._node.lock:
-                self._count_lost(name, counter, info, t_ns)
+                self._count_lost(what, counter, info, t_ns)
                 self._add(state, t_ns, p, q, frame_id, child)
-        return guarded(self._node, f'{name}:error', f'source {name!r}: sample refused',
+        return guarded(self._node, f'{name}:error', f'{what}: sample refused',
                        read_and_add, locked=False)
 
-    def _on_tf(self, msg, static: bool, info=None, counters=()) -> None:
-        if not static and counters and msg.transforms:
-            t_ns = conv.stamp_to_ns(msg.transforms[0].header.stamp)
-            for counter in counters:
-                counter.on_message(info, t_ns)
+    def _on_tf(self, msg, static: bool, info=None, counter: LostCounter | None = None) -> None:
+        if counter is not None and msg.transforms:
+            self._count_lost('TF', counter, info, conv.stamp_to_ns(msg.transforms[0].header.stamp))
         for tf in msg.transforms:
-            key = (conv.strip_frame(tf.header.frame_id), conv.strip_frame(tf.child_frame_id))
-            states = self._tf_routes.get(key)
-            if not states:
-                continue
             t_ns, p, q, _, _ = conv.read_transform_stamped(tf)
-            for state in states:
-                if static:
-                    result = state.set_static(t_ns, p, q)
-                    if not result.accepted:
-                        self._report_drop(state, result)
-                else:
-                    self._add(state, t_ns, p, q, None, None)
+            try:
+                edge, result, views = self._frames.add_tf(tf.header.frame_id, tf.child_frame_id,
+                                                          t_ns, p, q, static)
+            except FrameError as err:  # an empty frame name: this transform only
+                self._node.throttle.warn('tf:frame', f'TF transform refused: {err}')
+                continue
+            if result.held:  # the edge's stamp policy waits for the next transforms
+                continue
+            if not result.accepted:
+                what = edge.name if edge is not None else (
+                    f'{tf.header.frame_id} -> {tf.child_frame_id}')
+                self._node.throttle.warn(f'tf:{what}:{result.reason}',
+                                         f'TF edge {what}: dropped a transform '
+                                         f'({result.reason}): {result.detail}')
+                continue
+            if result.cleared:
+                self._node.get_logger().warning(
+                    f'TF edge {edge.name}: {result.detail}; cleared the edge '
+                    '(bag loop or simulation reset?)')
+            if self._on_sample is not None:
+                for name in views:
+                    self._on_sample(name, result.cleared)
 
     def _add(self, state: SourceState, t_ns: int, p, q, frame_id, child) -> None:
         name = state.config.name
@@ -162,6 +178,8 @@ class SampleSubscriptions:
                 '(bag loop or simulation reset?)')
         if self._on_sample is not None:
             self._on_sample(name, result.cleared)
+            for view in self._frames.views_using_source(name):
+                self._on_sample(view, result.cleared)
 
     def _report_drop(self, state: SourceState, result: AddResult) -> None:
         name = state.config.name
