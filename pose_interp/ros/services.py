@@ -201,8 +201,11 @@ class PoseServices:
         end_ns = conv.stamp_to_ns(request.end)
         if end_ns < start_ns:
             raise _Refused(f'end ({end_ns} ns) is before start ({start_ns} ns)')
-        skipped = [f'{s.config.name}: no samples' for s in states if len(s) == 0]
-        states = [s for s in states if len(s)]
+        # a topic source without samples says so (a TF or chain source names its frames below)
+        views = self._store.frames.views if self._store.frames is not None else {}
+        empty = [s for s in states if len(s) == 0 and s.config.name not in views]
+        skipped = [f'{s.config.name}: no samples' for s in empty]
+        states = [s for s in states if s not in empty]
         if not states:
             raise _Refused('nothing to average (' + '; '.join(skipped) + ')')
         frames = {s.parent_frame for s in states}
