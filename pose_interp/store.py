@@ -28,11 +28,11 @@ from pose_interp.core.errors import (
     ShapeError,
 )
 from pose_interp.core.samples import NS_PER_S, check_pose
+import pose_interp.time_policy as tp
 
-# A stamp this much older than the newest is a backward jump (bag loop, simulation reset): the
-# source is cleared and restarts from it, as tf2 clears its buffer. Smaller steps back are
-# out-of-order samples and are dropped.
-BACKWARD_JUMP_NS = 1_000_000_000
+# A step back larger than this may start a restart run (pose_interp.time_policy decides);
+# smaller steps back are out-of-order samples and are dropped.
+BACKWARD_JUMP_NS = tp.RESTART_JUMP_NS
 # Samples are trimmed in steps: only when the oldest is this fraction of the window past it, so
 # that the core's trim runs rarely.
 TRIM_SLACK_FRACTION = 0.1
@@ -52,13 +52,14 @@ MAX_STAMP_NS = 2**31 * NS_PER_S - 1
 DROP_NON_FINITE_POSITION = 'non_finite_position'
 DROP_BAD_QUATERNION = 'bad_quaternion'
 DROP_DUPLICATE_STAMP = 'duplicate_stamp'
-DROP_OUT_OF_ORDER = 'out_of_order'
+DROP_OUT_OF_ORDER = tp.DROP_OUT_OF_ORDER
 DROP_FRAME_MISMATCH = 'frame_mismatch'
 DROP_REJECTED_BY_CORE = 'rejected_by_core'
 DROP_STAMP_OUT_OF_RANGE = 'stamp_out_of_range'
 DROP_REASONS = (
     DROP_NON_FINITE_POSITION, DROP_BAD_QUATERNION, DROP_DUPLICATE_STAMP, DROP_OUT_OF_ORDER,
     DROP_FRAME_MISMATCH, DROP_REJECTED_BY_CORE, DROP_STAMP_OUT_OF_RANGE,
+    *tp.POLICY_DROP_REASONS,
 )
 
 
@@ -69,12 +70,20 @@ def _pose_spline_class():
 
 @dataclass
 class AddResult:
-    """What became of one sample: ``accepted``, a drop ``reason``, or ``cleared`` the source."""
+    """
+    What became of one sample: ``accepted``, a drop ``reason``, or ``cleared`` the source.
+
+    ``held``: kept aside by the stamp policy until the next samples say what it was (neither
+    kept nor counted yet). ``kept``: how many samples were kept (a held one can be kept with
+    this one).
+    """
 
     accepted: bool
     reason: str = ''
     cleared: bool = False
     detail: str = ''
+    held: bool = False
+    kept: int = 1
 
 
 def _array_field(index: int, doc: str) -> property:
@@ -173,10 +182,14 @@ class SourceState:
     ----------
     config : SourceConfig
         The source's configuration (validated). Change it with :meth:`reconfigure`.
+    limits : SampleLimits, optional
+        The node's bounds on stamps and positions (:mod:`pose_interp.time_policy`).
     """
 
-    def __init__(self, config: SourceConfig) -> None:
+    def __init__(self, config: SourceConfig, limits: tp.SampleLimits | None = None) -> None:
         self.config = config
+        self.limits = limits or tp.SampleLimits()
+        self.policy = tp.StampPolicy()
         self._offset_ns = config.time_offset_ns
         self.drops: Counter[str] = Counter()
         self.received = 0
@@ -199,9 +212,10 @@ class SourceState:
     # Input
 
     def add(self, t_ns: int, p: tuple[float, float, float], q: tuple[float, float, float, float],
-            frame_id: str | None = None, child_frame_id: str | None = None) -> AddResult:
+            frame_id: str | None = None, child_frame_id: str | None = None,
+            now_ns: int = 0) -> AddResult:
         """
-        Validate one sample and keep it, or say why not.
+        Validate one sample and keep it, or say why not (:mod:`pose_interp.time_policy`).
 
         Parameters
         ----------
@@ -214,6 +228,8 @@ class SourceState:
             Orientation, (x, y, z, w); normalised by the core when within its tolerance.
         frame_id, child_frame_id : str or None
             The message's frames; ``None`` where the message type has none.
+        now_ns : int
+            The node's clock, for the ahead-of-clock check (0: unknown, not checked).
 
         Returns
         -------
@@ -242,18 +258,55 @@ class SourceState:
                 return self._drop(DROP_FRAME_MISMATCH,
                                   f'child_frame_id {child_frame_id!r}, expected '
                                   f'{self.child_frame!r}')
-        cleared = False
+        t_ns = int(t_ns)
+        spline = self._spline
+        n = spline.n_samples
+        step_ns = spline.span_ns // (n - 1) if n > 1 else 0
+        verdict = self.policy.admit(t_ns, p, q, spline.end_ns, self.config.window_ns, now_ns,
+                                    self.limits, step_ns)
+        return self._apply(verdict, t_ns, p, q)
+
+    def _apply(self, verdict: tp.Verdict, t_ns: int, p, q) -> AddResult:
+        """Carry out the stamp policy's verdict (:mod:`pose_interp.time_policy`)."""
+        for reason, _ in verdict.late_drops:
+            self.drops[reason] += 1
+        action = verdict.action
+        if action == tp.DROP:
+            return self._drop(verdict.reason, verdict.detail)
+        if action == tp.HOLD:
+            return AddResult(False, held=True)
+        if action in (tp.RESTART, tp.KEEP_ALL):
+            last = self._spline.end_ns
+            if action == tp.RESTART:
+                self.clear(forget_frames=False)
+            kept = 0
+            refused = None
+            for t, pi, qi in verdict.samples:
+                drop = self._keep(t, pi, qi)
+                if drop is None:
+                    kept += 1
+                else:
+                    refused = drop
+            if not kept:
+                return refused
+            if action == tp.KEEP_ALL:
+                return AddResult(True, kept=kept)
+            return AddResult(True, cleared=True, kept=kept,
+                             detail=f'{verdict.detail}; newest was {last}')
         last = self._spline.end_ns
         if last is not None:
             if t_ns == last:
                 return self._drop(DROP_DUPLICATE_STAMP, f'stamp t_ns={t_ns} repeated')
             if t_ns < last:
-                if last - t_ns < BACKWARD_JUMP_NS:
-                    return self._drop(DROP_OUT_OF_ORDER,
-                                      f'stamp t_ns={t_ns} is {(last - t_ns) / NS_PER_S:.6f} s '
-                                      f'older than the newest ({last})')
-                self.clear()
-                cleared = True
+                reason = (tp.DROP_TOO_OLD if last - t_ns > self.config.window_ns
+                          else DROP_OUT_OF_ORDER)
+                return self._drop(reason, f'stamp t_ns={t_ns} is {(last - t_ns) / NS_PER_S:.6f}'
+                                  f' s older than the newest ({last})')
+        refused = self._keep(t_ns, p, q)
+        return refused if refused is not None else AddResult(True)
+
+    def _keep(self, t_ns: int, p, q) -> AddResult | None:
+        """Append one checked sample to the store and trim the window; the drop if refused."""
         try:
             self._spline.append(int(t_ns), p, q)
         except PoseInterpError as err:
@@ -261,8 +314,7 @@ class SourceState:
             return self._drop(DROP_REJECTED_BY_CORE, f'the core refused t_ns={t_ns}: {err}')
         self._version += 1
         self._trim()
-        detail = f'stamp jumped back to t_ns={t_ns} from {last}' if cleared else ''
-        return AddResult(True, cleared=cleared, detail=detail)
+        return None
 
     def _bad_values(self, t_ns, p, q, what: str) -> AddResult | None:
         """The drop of a sample whose values the core would refuse (``samples.check_pose``)."""
@@ -321,6 +373,8 @@ class SourceState:
         delta_ns = config.time_offset_ns - self._offset_ns
         self.config = config
         self._offset_ns = config.time_offset_ns
+        if delta_ns:
+            self.policy.reset()  # samples held back are on the old clock: let them go
         self.rebuild(delta_ns)
         # 0 as well when the move failed and the samples were dropped (``core_error`` says so)
         return self._spline.n_samples if delta_ns else 0
@@ -341,7 +395,7 @@ class SourceState:
         except PoseInterpError as err:
             if shift_ns:
                 # The old curve is on the old clock: serving it would answer at wrong stamps.
-                self.clear()
+                self.clear(forget_frames=False)
                 self.core_error = (f'build: {err}; the {t.shape[0]} held samples could not be '
                                    f'moved to the new time offset and were dropped')
             else:
@@ -351,8 +405,17 @@ class SourceState:
         self._version += 1
         self._trim()
 
-    def clear(self) -> None:
-        """Forget every sample (reset, or a backward jump)."""
+    def clear(self, forget_frames: bool = True) -> None:
+        """
+        Forget every sample (reset, a clock jump back, a restart run), held ones included.
+
+        ``forget_frames``: also forget the frames learned from the messages, so that the next
+        bag may come in other frames (a restart run of the same stream keeps them).
+        """
+        if forget_frames:
+            self.parent_frame = self.config.parent_frame
+            self.child_frame = self.config.child_frame
+        self.policy.reset()
         self._spline = self._new_spline()
         self._static = None
         self._derived.clear()
@@ -380,6 +443,11 @@ class SourceState:
     def oldest_ns(self) -> int | None:
         """Stamp of the oldest held sample, or None."""
         return self._spline.start_ns
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes the source holds: its store (buffer capacity and segments), derived splines."""
+        return self._spline.nbytes + sum(spline.nbytes for _, spline in self._derived.values())
 
     def window_span_s(self) -> float:
         """Seconds between the oldest and the newest held sample."""
@@ -569,6 +637,9 @@ class SourceStore(Mapping[str, SourceState]):
         ``views(configs, states)`` builds what answers the ``TF`` and ``chain`` sources (the
         node passes :func:`pose_interp.frame_views.views_factory`); ``states`` are the topic
         sources' states. Required when such sources are configured.
+    limits : SampleLimits, optional
+        The node's bounds on stamps and positions, for every topic source (TF edges keep the
+        defaults: :mod:`pose_interp.time_policy`).
 
     Attributes
     ----------
@@ -577,9 +648,10 @@ class SourceStore(Mapping[str, SourceState]):
         (:mod:`pose_interp.frame_views`); their entries here are its ``ViewState``.
     """
 
-    def __init__(self, configs: Iterable[SourceConfig], views=None) -> None:
+    def __init__(self, configs: Iterable[SourceConfig], views=None,
+                 limits: tp.SampleLimits | None = None) -> None:
         configs = tuple(configs)
-        self._states: dict[str, Any] = {c.name: SourceState(c) for c in configs
+        self._states: dict[str, Any] = {c.name: SourceState(c, limits) for c in configs
                                         if c.type not in VIEW_SOURCE_TYPES}
         self.frames = None
         if views is not None:
@@ -610,9 +682,9 @@ class SourceStore(Mapping[str, SourceState]):
         return f'unknown source {name!r}; configured: {self.names_text()}'
 
     def add(self, name: str, t_ns: int, p, q, frame_id: str | None = None,
-            child_frame_id: str | None = None) -> AddResult:
+            child_frame_id: str | None = None, now_ns: int = 0) -> AddResult:
         """:meth:`SourceState.add` on source ``name``, noting the time of a kept sample."""
-        result = self._states[name].add(t_ns, p, q, frame_id, child_frame_id)
+        result = self._states[name].add(t_ns, p, q, frame_id, child_frame_id, now_ns)
         if result.accepted:
             self._last_sample_s[name] = time.monotonic()
         return result
@@ -629,8 +701,15 @@ class SourceStore(Mapping[str, SourceState]):
         """Forget every sample of every source (reset, or the clock jumped back)."""
         for state in self._states.values():
             state.clear()
+        self._last_sample_s.clear()
         if self.frames is not None:
             self.frames.clear()
+
+    def set_limits(self, limits: tp.SampleLimits) -> None:
+        """Give every topic source the node's bounds on stamps and positions."""
+        for state in self._states.values():
+            if isinstance(state, SourceState):
+                state.limits = limits
 
     def query(self, name: str, t_ns, method: str | None = None,
               with_twist: bool = False) -> QueryResult:
@@ -654,12 +733,13 @@ class SourceStore(Mapping[str, SourceState]):
         if self.frames is not None and name in self.frames.views:
             return result  # a view's message names the edges that limited it
         not_ok = result.not_ok()
-        result.message = (_status_message(state, not_ok, len(result), result.message)
+        result.message = (status_message(state, not_ok, len(result), result.message)
                           if not_ok else '')
         return result
 
 
-def _status_message(state: SourceState, not_ok: list[int], n: int, note: str) -> str:
+def status_message(state: SourceState, not_ok: list[int], n: int, note: str) -> str:
+    """Count the ``not_ok`` statuses of ``n`` stamps and give the span ``state`` holds."""
     counts = Counter(st.status_name(c) for c in not_ok)
     held = (f'held samples cover t_ns {state.oldest_ns}..{state.newest_ns}'
             if state.newest_ns is not None else 'no samples held')

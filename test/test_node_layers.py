@@ -5,7 +5,8 @@ The node's layers point one way, read from the source files (no import is run).
 up.
 
 Layers, top down: ``pose_interp.ros.node`` > the other ``pose_interp.ros`` modules >
-``pose_interp.store`` > ``pose_interp.config`` > ``pose_interp.core``.
+``pose_interp.serving`` > ``pose_interp.store`` > ``pose_interp.config`` >
+``pose_interp.time_policy`` > ``pose_interp.core``.
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ def _package_files(folder: str = '') -> list[Path]:
 
 
 def test_the_store_imports_no_ros_and_nothing_above_it():
-    allowed_own = ('pose_interp.core', 'pose_interp.config')
+    allowed_own = ('pose_interp.core', 'pose_interp.config', 'pose_interp.time_policy')
     for module in _imports(PACKAGE / 'store.py'):
         top = module.split('.')[0]
         if top in sys.stdlib_module_names or top in ('__future__', 'numpy'):
@@ -77,7 +78,7 @@ def test_core_and_io_import_neither_ros_nor_the_node_side(folder):
 
 def test_ros_parts_use_no_private_name_of_another_module():
     bad = []
-    for path in [*_package_files('ros'), PACKAGE / 'store.py']:
+    for path in [*_package_files('ros'), PACKAGE / 'store.py', PACKAGE / 'serving.py']:
         for node in ast.walk(ast.parse(path.read_text(encoding='utf-8'))):
             if isinstance(node, ast.ImportFrom) and (node.module or '').startswith('pose_interp'):
                 bad += [f'{path.name}: {node.module}.{a.name}' for a in node.names

@@ -25,6 +25,10 @@ from pose_interp.store import DROP_REASONS, SourceState, SourceStore
 
 # A source with no sample for stale_after_s is WARN, for this many times that an ERROR.
 ERROR_STALE_FACTOR = 10.0
+# Lost samples since the last report beyond this fraction of those published: ERROR (saturated).
+LOST_ERROR_FRACTION = 0.01
+# A rate output's ticks skipped for these reasons are reported even at 0 (statuses besides).
+OUTPUT_SKIP_REASONS = ('no_data', 'no_new_sample')
 
 
 class Diagnostics:
@@ -40,12 +44,20 @@ class Diagnostics:
     node : PoseInterpNode
         Creates the publisher and the timer; gives the configuration, lock and throttle.
     triggers : Triggers
+    lost : mapping of source name to LostCounter, optional
+        The samples that never reached a callback (``SampleSubscriptions.lost``).
+    outputs : list of RateOutput, optional
+        The rate outputs, whose published and skipped ticks are reported.
     """
 
-    def __init__(self, store: SourceStore, node, triggers: Triggers) -> None:
+    def __init__(self, store: SourceStore, node, triggers: Triggers, lost=None,
+                 outputs=()) -> None:
         self._store = store
         self._node = node
         self._triggers = triggers
+        self._lost = lost or {}
+        self._lost_at_last = {name: 0 for name in store}
+        self._outputs = outputs
         self._received_at_last = {name: 0 for name in store}
         self._drops_at_last = {name: 0 for name in store}
         self._last_steady = time.monotonic()
@@ -70,6 +82,8 @@ class Diagnostics:
         self._triggers.serve_pending()
         for trig in self._triggers.items:
             msg.status.append(self._trigger_status(trig))
+        for out in self._outputs:
+            msg.status.append(self._output_status(out))
         self._pub.publish(msg)
 
     def _source_status(self, name: str, state: SourceState, elapsed_s: float,
@@ -104,9 +118,26 @@ class Diagnostics:
         if new_drops and level == DiagnosticStatus.OK:
             level = DiagnosticStatus.WARN
             text = f'{new_drops} sample(s) dropped since the last report'
+        counter = self._lost.get(name)
+        lost = counter.lost if counter is not None else 0
+        new_lost = lost - self._lost_at_last.get(name, 0)
+        self._lost_at_last[name] = lost
+        if new_lost > LOST_ERROR_FRACTION * (new_lost + received):
+            level = DiagnosticStatus.ERROR
+            text = (f'saturated: {new_lost} of {new_lost + received} sample(s) lost before the '
+                    'callback since the last report')
+        elif new_lost and level < DiagnosticStatus.WARN:
+            level = DiagnosticStatus.WARN
+            text = f'{new_lost} sample(s) lost before the callback since the last report'
         values = [
+            ('lost', str(lost)),
+            ('lost_method', counter.method if counter is not None else 'none'),
+            ('lost_event', str(counter.lost_event if counter is not None else 0)),
+            # a TF or chain source's samples are its edges' (their own statuses)
+            ('held_back', str(state.policy.held if not view else 0)),
             ('input_rate_hz', f'{rate_hz:.2f}'),
             ('samples_held', str(len(state))),
+            ('bytes_held', str(state.nbytes if not view else 0)),
             ('window_span_s', f'{state.window_span_s():.3f}'),
             ('last_stamp_age_s', f'{age_s:.3f}'),
             ('seconds_since_last_sample', f'{silent_s:.3f}'),
@@ -146,6 +177,15 @@ class Diagnostics:
         values += [(f'drops_{k}', str(v)) for k, v in sorted(trig.drops.items())]
         return self._status(level, f'trigger {trig.config.name}',
                             f'{trig.published} published, {drops} dropped', values)
+
+    def _output_status(self, out) -> DiagnosticStatus:
+        values = [('published', str(out.published))]
+        # the usual reasons always, so that a monitor finds the keys; statuses as they occur
+        skipped = {reason: 0 for reason in OUTPUT_SKIP_REASONS} | dict(out.skipped)
+        values += [(f'skipped_{k}', str(v)) for k, v in sorted(skipped.items())]
+        return self._status(DiagnosticStatus.OK, f'output {out.config.name}',
+                            f'{out.published} published, {sum(out.skipped.values())} ticks '
+                            'skipped', values)
 
     def _status(self, level, what: str, text: str, values) -> DiagnosticStatus:
         node = self._node

@@ -42,6 +42,7 @@ from pose_interp.config import (
 )
 from pose_interp.core.errors import ConfigError
 from pose_interp.store import SourceStore
+from pose_interp.time_policy import SampleLimits
 
 _TYPES = {
     KIND_STRING: ParameterType.PARAMETER_STRING,
@@ -63,7 +64,8 @@ RUNTIME_SOURCE_FIELDS = frozenset({
 })
 RUNTIME_OUTPUT_FIELDS = frozenset({'delay_s', 'method'})
 RUNTIME_TRIGGER_FIELDS = frozenset({'method', 'max_wait_s'})
-RUNTIME_NODE_FIELDS = frozenset({'max_stamps', 'stale_after_s', 'warn_throttle_s'})
+RUNTIME_NODE_FIELDS = frozenset({'max_stamps', 'stale_after_s', 'warn_throttle_s',
+                                 'max_ahead_s', 'max_position_m', 'max_request_s'})
 
 
 def descriptor(spec: ParameterSpec) -> ParameterDescriptor:
@@ -258,6 +260,7 @@ class RuntimeParameters:
         if not prefix:
             node.config = replace(node.config, **{name: value})
             node.throttle.period_s = node.config.warn_throttle_s
+            self._store.set_limits(SampleLimits.of(node.config))
         elif prefix in self._store:
             state = self._store[prefix]
             moved = state.reconfigure(self._replace_item(

@@ -12,6 +12,7 @@ the executor.
 from __future__ import annotations
 
 import array
+import contextlib
 import functools
 from typing import Callable
 
@@ -27,6 +28,7 @@ from pose_interp.core.averaging import average_poses
 from pose_interp.core.errors import PoseInterpError
 from pose_interp.ros import conversions as conv
 from pose_interp.ros.qos import service_profile
+from pose_interp.serving import RESPONSE_CHUNK, query_in_chunks, yield_to_callbacks
 from pose_interp.store import SourceState, SourceStore
 
 
@@ -39,11 +41,12 @@ class _Refused(Exception):
     """
 
 
-def _service(label: str):
+def _service(label: str, locked: bool = True):
     """
     Make ``fill(self, request, response)`` a service callback that returns the response.
 
-    It runs under the node's lock. ``_Refused`` becomes a failed response with its message; any
+    It runs under the node's lock (``locked=False``: ``fill`` takes it itself, for the parts of
+    its work that touch the sources). ``_Refused`` becomes a failed response with its message; any
     other exception a failed response (``internal error:``) and a throttled warning, instead of
     escaping into the executor.
     """
@@ -51,7 +54,7 @@ def _service(label: str):
         @functools.wraps(fill)
         def callback(self, request, response):
             node = self._node
-            with node.lock:
+            with node.lock if locked else contextlib.nullcontext():
                 try:
                     fill(self, request, response)
                 except _Refused as refusal:
@@ -85,6 +88,7 @@ class PoseServices:
         self._store = store
         self._node = node
         self._on_reset = on_reset
+        self._client_count: Callable[[], int] | None = None
 
     def serve_on(self, host) -> None:
         """
@@ -98,6 +102,8 @@ class PoseServices:
         profile = service_profile()
         host.create_service(GetPose, f'{prefix}/get_pose', self.get_pose, qos_profile=profile)
         host.create_service(GetPoses, f'{prefix}/get_poses', self.get_poses, qos_profile=profile)
+        names = [f'{node.get_fully_qualified_name()}/{s}' for s in ('get_pose', 'get_poses')]
+        self._client_count = lambda: sum(host.count_clients(name) for name in names)
         host.create_service(GetAverage, f'{prefix}/get_average', self.get_average,
                             qos_profile=profile)
         host.create_service(Trigger, f'{prefix}/reset', self.reset, qos_profile=profile)
@@ -108,12 +114,20 @@ class PoseServices:
             raise _Refused(self._store.unknown_source_message(name))
         return state
 
+    def _client_gone(self) -> bool:
+        # The graph knows whether any client of the services is left, not which one sent this
+        # request: work stops only when none is left.
+        count = self._client_count
+        return count is not None and count() == 0
+
     def _query(self, request, t_ns):
         """
         The one path of ``get_pose`` and ``get_poses``: check the request, ask the store.
 
         Refuses an unknown source or method and more than ``max_stamps`` stamps, naming the
         value at fault; returns the source's state and the store's :class:`QueryResult`.
+        Evaluated in chunks (:mod:`pose_interp.serving`): the lock is let go between chunks, so
+        samples keep coming in during a large request; refused after ``max_request_s``.
         """
         state = self._source(request.source)
         method = request.method or state.config.method
@@ -127,29 +141,37 @@ class PoseServices:
                            f'{max_stamps} per call')
         try:
             # no method asked: the source's own (a TF or chain source: each edge's own)
-            result = self._store.query(state.config.name, t_ns, request.method or None,
-                                       request.with_twist)
+            result = query_in_chunks(self._store, self._node.lock, state.config.name, t_ns,
+                                     request.method or None, request.with_twist,
+                                     max_s=self._node.config.max_request_s,
+                                     client_gone=self._client_gone)
         except PoseInterpError as err:
             raise _Refused(f'source {state.config.name!r}: {err}') from err
         return state, result
 
-    @_service('get_pose')
+    @_service('get_pose', locked=False)
     def get_pose(self, request, response) -> None:
         """Poses (and twists) at the request's stamps, one status each."""
         stamps = request.stamps
         state, result = self._query(request, conv.stamps_to_ns(stamps))
         rows = result.rows()
         frame = state.parent_frame
-        # the request's own stamps go into the answer as they are
-        response.poses = [conv.pose_stamped_row(stamps[i], frame, row[0], row[1])
-                          for i, row in enumerate(rows)]
+        # the request's own stamps go into the answer as they are; built in chunks with a pause
+        # between them, as the samples' thread needs the GIL too (see pose_interp.serving)
+        poses = []
+        for i0 in range(0, len(rows), RESPONSE_CHUNK):
+            if i0:
+                yield_to_callbacks()
+            poses += [conv.pose_stamped_row(stamps[i], frame, row[0], row[1])
+                      for i, row in enumerate(rows[i0:i0 + RESPONSE_CHUNK], i0)]
+        response.poses = poses
         response.status = array.array('B', [row[2] for row in rows])
         if request.with_twist:
             response.twists = [conv.twist(row[3], row[4]) for row in rows]
         response.success = True
         response.message = result.message
 
-    @_service('get_poses')
+    @_service('get_poses', locked=False)
     def get_poses(self, request, response) -> None:
         """``get_pose`` packed: the same answer as flat arrays (GetPoses)."""
         state, result = self._query(request, conv.int64_values(request.stamps_ns))
@@ -179,12 +201,19 @@ class PoseServices:
         end_ns = conv.stamp_to_ns(request.end)
         if end_ns < start_ns:
             raise _Refused(f'end ({end_ns} ns) is before start ({start_ns} ns)')
+        # a topic source without samples says so (a TF or chain source names its frames below)
+        views = self._store.frames.views if self._store.frames is not None else {}
+        empty = [s for s in states if len(s) == 0 and s.config.name not in views]
+        skipped = [f'{s.config.name}: no samples' for s in empty]
+        states = [s for s in states if s not in empty]
+        if not states:
+            raise _Refused('nothing to average (' + '; '.join(skipped) + ')')
         frames = {s.parent_frame for s in states}
         if len(frames) > 1:
             raise _Refused('the sources have different parent frames: '
                            + ', '.join(f'{s.config.name}: {s.parent_frame!r}'
                                        for s in states))
-        ps, qs, skipped = [], [], []
+        ps, qs = [], []
         for state in states:
             name = state.config.name
             if start_ns == end_ns:

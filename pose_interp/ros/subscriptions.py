@@ -10,18 +10,34 @@ from __future__ import annotations
 
 from typing import Callable
 
-from rclpy.clock import JumpThreshold
+from rclpy.clock import ClockChange, JumpThreshold
 from rclpy.duration import Duration
+from rclpy.event_handler import SubscriptionEventCallbacks
 
 from pose_interp.config import VIEW_SOURCE_TYPES
 from pose_interp.core.errors import FrameError
 from pose_interp.ros import conversions as conv
+from pose_interp.ros.accounting import LostCounter
 from pose_interp.ros.callbacks import guarded
 from pose_interp.ros.qos import qos_profile, tf_profile, tf_static_profile
 from pose_interp.store import AddResult, SourceState, SourceStore
 
 # A backward jump of the node's clock larger than this clears every source (tf2 does the same).
 CLOCK_JUMP_BACK_S = 1.0
+
+
+def clock_jump_text(clock_change, delta_ns: int) -> str:
+    """
+    Why the sources are cleared, from a jump's ``clock_change`` and its size.
+
+    ``ROS_TIME_NO_CHANGE`` (1) and ``SYSTEM_TIME_NO_CHANGE`` (4) are plain jumps;
+    ``ROS_TIME_ACTIVATED`` (2) and ``ROS_TIME_DEACTIVATED`` (3) switch the clock's source.
+    """
+    size = f'{delta_ns * 1e-9:+.3f} s'
+    if clock_change is not None and int(clock_change) in (
+            int(ClockChange.ROS_TIME_ACTIVATED), int(ClockChange.ROS_TIME_DEACTIVATED)):
+        return f'the clock changed type ({ClockChange(int(clock_change)).name}, jump {size})'
+    return f'the clock jumped back ({size})'
 
 
 class SampleSubscriptions:
@@ -48,14 +64,26 @@ class SampleSubscriptions:
         self._subscriptions = []
         # TF and chain sources: the topics of the one TF tree, each as deep as its deepest user
         tf_depths = store.frames.tf_topics
+        #: the messages lost on each dynamic TF topic (see ros/accounting.py)
+        self.tf_lost: dict[str, LostCounter] = {
+            topic: LostCounter() for topic in tf_depths if not topic.endswith('tf_static')}
+        #: per source, the samples that never reached a callback; a TF or chain source shows
+        #: its first dynamic TF topic's
+        self.lost: dict[str, LostCounter] = {}
         for source in node.config.sources:
             if source.type in VIEW_SOURCE_TYPES:
+                topics = source.topics if source.type == 'TF' else ('/tf',)
+                counter = next((self.tf_lost[t] for t in topics if t in self.tf_lost), None)
+                if counter is not None:
+                    self.lost[source.name] = counter
                 continue
             state = store[source.name]
+            counter = self.lost[source.name] = LostCounter()
             msg_type, reader = conv.MESSAGE_TYPES[source.type]
             self._subscriptions.append(node.create_subscription(
-                msg_type, source.topic, self._sample_callback(state, reader),
-                qos_profile(source.qos, source.qos_depth)))
+                msg_type, source.topic, self._sample_callback(state, reader, counter),
+                qos_profile(source.qos, source.qos_depth),
+                event_callbacks=self._lost_events(counter)))
         # One subscription per TF topic, as deep as the deepest TF or chain source asks (a bag
         # played fast into a busy node must not lose transforms behind tf2's usual 100).
         if tf_depths:
@@ -63,26 +91,54 @@ class SampleSubscriptions:
             for topic, depth in tf_depths.items():
                 static = topic.endswith('tf_static')
                 profile = tf_static_profile() if static else tf_profile(depth)
+                counter = self.tf_lost.get(topic)
                 self._subscriptions.append(node.create_subscription(
                     tf_type, topic, guarded(node, 'tf:error', 'TF message refused',
-                                            lambda msg, s=static: self._on_tf(msg, s)),
-                    profile))
+                                            lambda msg, info, s=static, c=counter:
+                                            self._on_tf(msg, s, info, c)),
+                    profile, event_callbacks=self._lost_events(counter)))
         self._jump_handler = node.get_clock().create_jump_callback(
             JumpThreshold(min_forward=None, min_backward=Duration(seconds=-CLOCK_JUMP_BACK_S),
                           on_clock_change=True),
             post_callback=guarded(node, 'jump:error', 'clock jump handling failed',
                                   self._on_clock_jump))
 
-    def _sample_callback(self, state: SourceState, reader):
-        def read_and_add(msg) -> None:
+    def _lost_events(self, counter: LostCounter | None) -> SubscriptionEventCallbacks:
+        if counter is None:
+            return SubscriptionEventCallbacks()
+
+        def on_lost(event) -> None:
+            with self._node.lock:
+                counter.on_lost_event(event.total_count_change)
+        return SubscriptionEventCallbacks(message_lost=guarded(
+            self._node, 'lost:error', 'message-lost event failed', on_lost, locked=False))
+
+    def reset_accounting(self) -> None:
+        """A fresh start of the lost-sample counting (call under the lock, on reset)."""
+        for counter in [*self.lost.values(), *self.tf_lost.values()]:
+            counter.reset()
+
+    def _count_lost(self, name: str, counter: LostCounter, info, t_ns: int) -> None:
+        if counter.on_message(info, t_ns):
+            self._node.throttle.warn(
+                f'{name}:lost', f'{name}: {counter.lost} sample(s) lost before the callback so '
+                f'far ({counter.method}); the node or the network cannot keep up')
+
+    def _sample_callback(self, state: SourceState, reader, counter: LostCounter):
+        name = state.config.name
+        what = f'source {name!r}'
+
+        def read_and_add(msg, info) -> None:
             t_ns, p, q, frame_id, child = reader(msg)  # outside the lock: no shared state
             with self._node.lock:
+                self._count_lost(what, counter, info, t_ns)
                 self._add(state, t_ns, p, q, frame_id, child)
-        name = state.config.name
-        return guarded(self._node, f'{name}:error', f'source {name!r}: sample refused',
+        return guarded(self._node, f'{name}:error', f'{what}: sample refused',
                        read_and_add, locked=False)
 
-    def _on_tf(self, msg, static: bool) -> None:
+    def _on_tf(self, msg, static: bool, info=None, counter: LostCounter | None = None) -> None:
+        if counter is not None and msg.transforms:
+            self._count_lost('TF', counter, info, conv.stamp_to_ns(msg.transforms[0].header.stamp))
         for tf in msg.transforms:
             t_ns, p, q, _, _ = conv.read_transform_stamped(tf)
             try:
@@ -90,6 +146,8 @@ class SampleSubscriptions:
                                                           t_ns, p, q, static)
             except FrameError as err:  # an empty frame name: this transform only
                 self._node.throttle.warn('tf:frame', f'TF transform refused: {err}')
+                continue
+            if result.held:  # the edge's stamp policy waits for the next transforms
                 continue
             if not result.accepted:
                 what = edge.name if edge is not None else (
@@ -108,9 +166,11 @@ class SampleSubscriptions:
 
     def _add(self, state: SourceState, t_ns: int, p, q, frame_id, child) -> None:
         name = state.config.name
-        result = self._store.add(name, t_ns, p, q, frame_id, child)
+        result = self._store.add(name, t_ns, p, q, frame_id, child,
+                                 self._node.get_clock().now().nanoseconds)
         if not result.accepted:
-            self._report_drop(state, result)
+            if not result.held:
+                self._report_drop(state, result)
             return
         if result.cleared:
             self._node.get_logger().warning(
@@ -128,9 +188,6 @@ class SampleSubscriptions:
                                  f'{result.detail}')
 
     def _on_clock_jump(self, jump) -> None:
-        if jump.clock_change is not None and int(jump.clock_change) != 0:
-            reason = 'the clock changed type (use_sim_time switched?)'
-        else:
-            reason = f'the clock jumped back by {-jump.delta.nanoseconds * 1e-9:.3f} s'
+        reason = clock_jump_text(jump.clock_change, jump.delta.nanoseconds)
         self._store.clear()
         self._node.get_logger().warning(f'{reason}: cleared every source')
