@@ -52,14 +52,18 @@ BEHIND_NS = 200_000_000
 RESTART_PAUSE_S = 1.5
 BIG_STAMPS = 100_000
 HELD_SAMPLES = 3000
+# The samples are published in one burst: the node's queue holds them all (a keep-last queue
+# shorter than a burst loses its oldest, reliable or not).
+BURST_DEPTH = 2 * HELD_SAMPLES
 
 
-def _params(tmp_path: Path, name: str, topic: str, window_s: float = 60.0) -> Path:
+def _params(tmp_path: Path, name: str, topic: str, window_s: float = 60.0,
+            qos_depth: int = 1000) -> Path:
     path = tmp_path / f'{name}.yaml'
     path.write_text('pose_interp:\n  ros__parameters:\n'
                     f'    sources: [{name}]\n    diagnostics_rate_hz: 1.0\n'
                     f'    {name}:\n      topic: {topic}\n      window_s: {window_s}\n'
-                    '      qos_depth: 1000\n')
+                    f'      qos_depth: {qos_depth}\n')
     return path
 
 
@@ -200,7 +204,8 @@ def _publish_held(node, executor, client, topic: str, source: str):
 def test_a_client_killed_mid_call_leaves_the_node_serving_the_next(ros, tmp_path):
     node, executor = ros
     topic = '/fault/big'
-    proc = start_node_process(_params(tmp_path, 'big', topic, window_s=120.0))
+    proc = start_node_process(_params(tmp_path, 'big', topic, window_s=120.0,
+                                      qos_depth=BURST_DEPTH))
     big = None
     try:
         client = PoseInterpClient(node, executor)
@@ -229,7 +234,7 @@ def test_a_client_killed_mid_call_leaves_the_node_serving_the_next(ros, tmp_path
 def test_the_node_killed_with_sigkill_serves_again_after_a_restart(ros, tmp_path):
     node, executor = ros
     topic = '/fault/node_killed'
-    params = _params(tmp_path, 'gt', topic)
+    params = _params(tmp_path, 'gt', topic, qos_depth=BURST_DEPTH)
     proc = start_node_process(params)
     try:
         client = PoseInterpClient(node, executor)

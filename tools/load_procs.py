@@ -35,6 +35,8 @@ PACE_SLEEP_S = 0.0005
 # At most this many samples per topic in one catch-up burst (a publisher that fell behind).
 MAX_BURST = 50
 EXIT_NO_MATCH = 3
+# bigcall spins this long after sending before it says '# sent'.
+BIGCALL_SPIN_S = 0.3
 # The anchor reports its counts at this rate.
 ANCHOR_REPORT_HZ = 1.0
 
@@ -257,10 +259,13 @@ def bigcall(args) -> int:
     request = GetPose.Request(source=args.sources)
     step = max(1, (args.to_ns - args.from_ns) // max(1, args.stamps))
     request.stamps = [conv.ns_to_stamp(args.from_ns + k * step) for k in range(args.stamps)]
-    service.call_async(request)
-    # The request is handed to DDS on call_async; spinning delivers its remaining fragments.
-    executor.spin_once(timeout_sec=0.1)
-    print('# sent', flush=True)
+    future = service.call_async(request)
+    # Spin a little before saying so, so that every fragment of the request has gone out and
+    # the node is at work on it when the caller kills this process.
+    end = time.monotonic() + BIGCALL_SPIN_S
+    while time.monotonic() < end and not future.done():
+        executor.spin_once(timeout_sec=0.05)
+    print('# sent' if not future.done() else '# answered', flush=True)
     while True:
         executor.spin_once(timeout_sec=0.1)
 
