@@ -137,6 +137,23 @@ class Proc:
             return float('nan')
         return (int(fields[11]) + int(fields[12])) / CLK_TCK
 
+    def threads_cpu_s(self) -> dict[int, tuple[str, float]]:
+        """CPU seconds of each thread of the program so far: ``{tid: (name, seconds)}``."""
+        out = {}
+        try:
+            tids = os.listdir(f'/proc/{self.pid}/task')
+        except (OSError, TypeError):
+            return out
+        for tid in tids:
+            try:
+                comm = Path(f'/proc/{self.pid}/task/{tid}/comm').read_text().strip()
+                fields = Path(f'/proc/{self.pid}/task/{tid}/stat').read_text().rsplit(')', 1)[
+                    1].split()
+            except OSError:
+                continue
+            out[int(tid)] = (comm, (int(fields[11]) + int(fields[12])) / CLK_TCK)
+        return out
+
     def rss_mib(self) -> float:
         try:
             for line in Path(f'/proc/{self.pid}/status').read_text().splitlines():
@@ -260,7 +277,9 @@ def tally(reports, published: int, covers_run: bool) -> dict:
                                               for _, r in reports for s in r.values()) else None
     how = 'received'
     if received is None and covers_run and held is not None:
-        received, how = held + (dropped or 0), 'held+dropped'
+        # Samples a time policy keeps back (``held_back``, where there is one) were received too.
+        received = held + (dropped or 0) + (_sum_key(last, 'held_back') or 0)
+        how = 'held+dropped'
     elif received is None and estimate is not None:
         received, how = round(estimate), '~rate'
     unaccounted = None if received is None else published - received - (lost or 0)
@@ -282,6 +301,13 @@ def _node_yaml(path: Path, topics: list[str], window_s: float) -> None:
 def _cpu_pct(procs: list[Proc], before: list[float], after: list[float], wall_s: float) -> float:
     del procs
     return 100.0 * sum(b - a for a, b in zip(before, after)) / wall_s
+
+
+def _top_threads(before, after, wall_s: float, top: int = 3) -> list[tuple[str, float]]:
+    """The busiest threads of the target over the load: ``[(name, % of a core)]``."""
+    shares = [(name, 100.0 * (cpu - before.get(tid, (name, 0.0))[1]) / wall_s)
+              for tid, (name, cpu) in after.items()]
+    return sorted(shares, key=lambda x: -x[1])[:top]
 
 
 def run(scn: Scenario, target: str, monitor: Monitor, work: Path, run_id: int,
@@ -332,6 +358,7 @@ def run(scn: Scenario, target: str, monitor: Monitor, work: Path, run_id: int,
         load_start = os.getloadavg()[0]
         watched = [tgt, *pubs, *clients]
         cpu0 = [p.cpu_s() for p in watched]
+        threads0 = tgt.threads_cpu_s()
         rss_series = []
         mid_at = start_at + scn.duration_s / 2
         rss_mid = float('nan')
@@ -346,6 +373,7 @@ def run(scn: Scenario, target: str, monitor: Monitor, work: Path, run_id: int,
             if rss_every_s:
                 rss_series.append((t - start_at, tgt.rss_mib()))
         cpu1 = [p.cpu_s() for p in watched]
+        threads1 = tgt.threads_cpu_s()
         load_end = os.getloadavg()[0]
         wall_s = scn.duration_s
         # The publishers end after their samples are acked (or ACK_WAIT_S).
@@ -377,6 +405,7 @@ def run(scn: Scenario, target: str, monitor: Monitor, work: Path, run_id: int,
             'scenario': scn.key, 'target': target, 'published': published,
             'achieved_hz': achieved, 'rss': (rss_start, rss_mid, rss_end),
             'rss_series': rss_series,
+            'threads': _top_threads(threads0, threads1, scn.duration_s),
             'cpu_target': _cpu_pct([tgt], cpu0[:1], cpu1[:1], wall_s),
             'cpu_pubs': _cpu_pct(pubs, cpu0[1:1 + len(pubs)], cpu1[1:1 + len(pubs)], wall_s),
             'cpu_client': (_cpu_pct(clients, cpu0[1 + len(pubs):], cpu1[1 + len(pubs):], wall_s)
@@ -424,6 +453,7 @@ def print_run(fig: dict) -> None:
     print(f'         CPU % of a core: target {fig["cpu_target"]:.0f}, publishers '
           f'{fig["cpu_pubs"]:.0f}' + (f', client {fig["cpu_client"]:.0f}'
                                       if fig['cpu_client'] is not None else '')
+          + ' (threads: ' + ', '.join(f'{n} {c:.0f}' for n, c in fig['threads']) + ')'
           + f'; RSS MiB start {rss[0]:.0f} mid {rss[1]:.0f} end {rss[2]:.0f}; drained '
           f'{fig["drain_s"]:.1f} s after the end; load {fig["load"][0]:.2f} -> '
           f'{fig["load"][1]:.2f}' + calls)
