@@ -12,7 +12,8 @@ rclpy node with one callback per topic that only counts (``tools/load_procs.py a
 what the node loses beyond rclpy's own ceiling shows. The publishers and the client are separate
 processes (``tools/load_procs.py publish`` / ``client``), stamped with the wall clock.
 
-- (a) 10 sources x 200 Hz + 200 get_pose calls/s (1 stamp, 50 ms behind now) for 60 s;
+- (a) 10 sources x 200 Hz + 200 get_pose calls/s (1 stamp, 50 ms behind now, a call at every
+  tick whether or not the one before was answered) for 60 s;
 - (b) 10 sources x 1 kHz for 20 s (two publisher processes);
 - (c) one source, the rate stepped up (1, 2, 4, 8, 16 kHz) until a step loses samples.
 
@@ -442,7 +443,8 @@ def print_run(fig: dict) -> None:
     calls = ''
     if c:
         calls = (f'; get_pose p50 {c.get("p50_ms", float("nan")):.2f} ms p99 '
-                 f'{c.get("p99_ms", float("nan")):.2f} ms ({c.get("answered", 0)} answered, '
+                 f'{c.get("p99_ms", float("nan")):.2f} ms ({c.get("calls", 0)} calls, '
+                 f'{c.get("answered", 0)} answered, '
                  f'{c.get("timeouts", 0)} timeouts; statuses {_statuses(c.get("statuses", {}))})')
     est = fig['estimate']
     print(f'  {fig["target"]:6s} published {fig["published"]:7d} (at {fig["achieved_hz"]:.0f} Hz'

@@ -5,7 +5,8 @@ usage: python tools/load_procs.py ROLE [OPTIONS]   (ROLE: publish, client, ancho
 
 - ``publish``: PoseStamped on each of ``--topics`` at ``--rate`` Hz (reliable), stamped with the
   wall clock, as a motion-capture driver does; waits for a subscriber on every topic first.
-- ``client``: ``get_pose`` calls (1 stamp, just behind the wall clock) at ``--rate`` calls/s.
+- ``client``: ``get_pose`` calls (1 stamp, just behind the wall clock) at ``--rate`` calls/s,
+  open loop (a call at every tick, answered or not).
 - ``anchor``: the benchmark's anchor, a trivial rclpy node: one callback per topic that only
   counts, its counts on ``/diagnostics`` (key ``received``), and a GetPose that answers a constant.
 - ``bigcall``: sends one large ``get_pose`` and waits for ever (a test kills it mid-call).
@@ -135,7 +136,7 @@ def client(args) -> int:
     from rclpy.executors import SingleThreadedExecutor
 
     from pose_interp.ros import conversions as conv
-    from pose_interp.ros.client import ServiceTimeoutError, call, wait_for
+    from pose_interp.ros.client import SPIN_STEP_S, wait_for
     from pose_interp.ros.qos import service_profile
 
     sources = [s for s in args.sources.split(',') if s]
@@ -148,6 +149,22 @@ def client(args) -> int:
     behind_ns = int(args.behind_s * NS_PER_S)
     latencies_s, statuses, timeouts, failures = [], {}, 0, 0
     period_s = 1.0 / args.rate
+    # Open loop: a call goes out at every tick whether or not the ones before were answered
+    # (a caller on a timer does this), so the offered rate does not sag when answers are slow.
+    pending = {}
+
+    def answered(future):
+        nonlocal failures
+        t0 = pending.pop(id(future), None)
+        if t0 is None or future.cancelled():
+            return
+        latencies_s.append(time.perf_counter() - t0)
+        response = future.result()
+        if not response.success:
+            failures += 1
+        for code in response.status:
+            statuses[int(code)] = statuses.get(int(code), 0) + 1
+    futures = []
     late_s = _wait_until(args.start_at)
     print('# calling', flush=True)
     start = time.perf_counter()
@@ -156,23 +173,24 @@ def client(args) -> int:
         now = time.perf_counter()
         if now - start >= args.duration:
             break
-        if now < start + n * period_s:
-            time.sleep(min(PACE_SLEEP_S, start + n * period_s - now))
+        due = start + n * period_s
+        if now < due:
+            executor.spin_once(timeout_sec=min(PACE_SLEEP_S, due - now))
             continue
         request = GetPose.Request(source=sources[n % len(sources)])
         request.stamps = [conv.ns_to_stamp(time.time_ns() - behind_ns)]
         n += 1
-        t0 = time.perf_counter()
-        try:
-            response = call(executor, service, request, timeout_s=args.call_timeout_s)
-        except ServiceTimeoutError:
+        future = service.call_async(request)
+        pending[id(future)] = time.perf_counter()
+        future.add_done_callback(answered)
+        futures.append(future)
+    deadline = time.monotonic() + args.call_timeout_s
+    while pending and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=SPIN_STEP_S)
+    for future in futures:
+        if not future.done():
+            service.remove_pending_request(future)
             timeouts += 1
-            continue
-        latencies_s.append(time.perf_counter() - t0)
-        if not response.success:
-            failures += 1
-        for code in response.status:
-            statuses[int(code)] = statuses.get(int(code), 0) + 1
     elapsed = time.perf_counter() - start
     ms = sorted(x * 1e3 for x in latencies_s)
 
