@@ -44,15 +44,21 @@ SCALAR_PATH_MAX_STAMPS = 4
 # Derived splines (another method than the source's) kept per source.
 MAX_DERIVED_SPLINES = 4
 
+# Every stamp the node holds fits a builtin_interfaces/Time (int32 seconds), which its outputs
+# carry: only a source's time offset can take a message's stamp outside.
+MIN_STAMP_NS = -(2**31) * NS_PER_S
+MAX_STAMP_NS = 2**31 * NS_PER_S - 1
+
 DROP_NON_FINITE_POSITION = 'non_finite_position'
 DROP_BAD_QUATERNION = 'bad_quaternion'
 DROP_DUPLICATE_STAMP = 'duplicate_stamp'
 DROP_OUT_OF_ORDER = 'out_of_order'
 DROP_FRAME_MISMATCH = 'frame_mismatch'
 DROP_REJECTED_BY_CORE = 'rejected_by_core'
+DROP_STAMP_OUT_OF_RANGE = 'stamp_out_of_range'
 DROP_REASONS = (
     DROP_NON_FINITE_POSITION, DROP_BAD_QUATERNION, DROP_DUPLICATE_STAMP, DROP_OUT_OF_ORDER,
-    DROP_FRAME_MISMATCH, DROP_REJECTED_BY_CORE,
+    DROP_FRAME_MISMATCH, DROP_REJECTED_BY_CORE, DROP_STAMP_OUT_OF_RANGE,
 )
 
 
@@ -160,14 +166,18 @@ class SourceState:
     """
     Samples of one source, validated, windowed and interpolated.
 
+    Every stamp it holds, takes and answers is on the node's clock: a sample's own stamp plus
+    the source's ``time_offset_s`` (added in :meth:`add`).
+
     Parameters
     ----------
     config : SourceConfig
-        The source's configuration (validated).
+        The source's configuration (validated). Change it with :meth:`reconfigure`.
     """
 
     def __init__(self, config: SourceConfig) -> None:
         self.config = config
+        self._offset_ns = config.time_offset_ns
         self.drops: Counter[str] = Counter()
         self.received = 0
         self.clears = 0
@@ -196,7 +206,8 @@ class SourceState:
         Parameters
         ----------
         t_ns : int
-            Stamp (ns).
+            The sample's own stamp (ns); held at ``t_ns`` + the source's time offset, and named
+            so (on the node's clock) in the drop details below.
         p : 3 floats
             Position (m).
         q : 4 floats
@@ -209,6 +220,12 @@ class SourceState:
         AddResult
         """
         self.received += 1
+        t_ns += self._offset_ns
+        if not MIN_STAMP_NS <= t_ns <= MAX_STAMP_NS:
+            return self._drop(DROP_STAMP_OUT_OF_RANGE,
+                              f'stamp t_ns={t_ns} (its own {t_ns - self._offset_ns} + '
+                              f'{self.config.name}.time_offset_s={self.config.time_offset_s!r}) '
+                              f'does not fit a ROS Time')
         bad = self._bad_values(t_ns, p, q, '')
         if bad is not None:
             return bad
@@ -273,15 +290,63 @@ class SourceState:
         self.drops[reason] += 1
         return AddResult(False, reason=reason, detail=detail)
 
-    def rebuild(self) -> None:
-        """Rebuild the spline over the held samples (the configuration changed)."""
+    def time_offset_problem(self, time_offset_ns: int) -> str:
+        """
+        Why the held samples cannot move to a new time offset, or ``''`` when they can.
+
+        They cannot when a moved stamp would not fit a ROS Time (the node's outputs carry them).
+        """
+        if self._spline.n_samples == 0:
+            return ''
+        delta_ns = time_offset_ns - self._offset_ns
+        lo, hi = self.oldest_ns + delta_ns, self.newest_ns + delta_ns
+        if MIN_STAMP_NS <= lo and hi <= MAX_STAMP_NS:
+            return ''
+        return (f'{self.config.name}.time_offset_s={time_offset_ns / NS_PER_S!r} would move the '
+                f'held samples to t_ns {lo}..{hi}, which does not fit a ROS Time')
+
+    def reconfigure(self, config: SourceConfig) -> int:
+        """
+        Take a changed configuration (validated) and rebuild the spline over the held samples.
+
+        A changed ``time_offset_s`` moves every held sample by the change, so that the window
+        stays on the node's clock and the samples still to come line up with the held ones
+        (clearing instead would leave the source without data for a window's length).
+
+        Returns
+        -------
+        int
+            How many held samples moved (0 when the offset did not change).
+        """
+        delta_ns = config.time_offset_ns - self._offset_ns
+        self.config = config
+        self._offset_ns = config.time_offset_ns
+        self.rebuild(delta_ns)
+        # 0 as well when the move failed and the samples were dropped (``core_error`` says so)
+        return self._spline.n_samples if delta_ns else 0
+
+    def rebuild(self, shift_ns: int = 0) -> None:
+        """
+        Rebuild the spline over the held samples (the configuration changed).
+
+        Parameters
+        ----------
+        shift_ns : int
+            Added to every held stamp first (a changed time offset).
+        """
         t, p, q = self._spline.samples()
         try:
-            self._spline = self._new_spline(t, p, q)
+            self._spline = self._new_spline(t + shift_ns, p, q)
             self.core_error = ''
         except PoseInterpError as err:
-            # Keep serving from the old curve rather than lose the samples; say why.
-            self.core_error = f'build: {err}'
+            if shift_ns:
+                # The old curve is on the old clock: serving it would answer at wrong stamps.
+                self.clear()
+                self.core_error = (f'build: {err}; the {t.shape[0]} held samples could not be '
+                                   f'moved to the new time offset and were dropped')
+            else:
+                # Keep serving from the old curve rather than lose the samples; say why.
+                self.core_error = f'build: {err}'
         self._derived.clear()
         self._version += 1
         self._trim()
