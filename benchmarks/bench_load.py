@@ -90,6 +90,7 @@ class Scenario:
     calls_hz: float = 0.0
     window_s: float = DEFAULT_WINDOW_S
     publishers: int = 1
+    depth: int = QOS_DEPTH
 
 
 class Proc:
@@ -288,14 +289,14 @@ def tally(reports, published: int, covers_run: bool) -> dict:
             'unaccounted': unaccounted, 'estimate': estimate}
 
 
-def _node_yaml(path: Path, topics: list[str], window_s: float) -> None:
+def _node_yaml(path: Path, topics: list[str], window_s: float, depth: int) -> None:
     names = [f's{i}' for i in range(len(topics))]
     lines = [f'{NODE_NAME}:', '  ros__parameters:', f'    sources: [{", ".join(names)}]',
              '    outputs: []', '    triggers: []', '    diagnostics_rate_hz: 1.0']
     for name, topic in zip(names, topics):
         lines += [f'    {name}:', f'      topic: {topic}', '      type: PoseStamped',
                   f'      window_s: {window_s:.1f}', '      qos: reliable',
-                  f'      qos_depth: {QOS_DEPTH}']
+                  f'      qos_depth: {depth}']
     path.write_text('\n'.join(lines) + '\n')
 
 
@@ -319,13 +320,13 @@ def run(scn: Scenario, target: str, monitor: Monitor, work: Path, run_id: int,
     limit_s = scn.duration_s + START_MARGIN_S + START_TIMEOUT_S + 2 * SETTLE_TIMEOUT_S
     if target == 'node':
         params = work / f'run{run_id}.yaml'
-        _node_yaml(params, topics, scn.window_s)
+        _node_yaml(params, topics, scn.window_s, scn.depth)
         prefix = NODE_NAME
         tgt = Proc('node', [str(NODE_EXE), '--ros-args', '--params-file', str(params)], limit_s)
     else:
         prefix = ANCHOR_NAME
         tgt = Proc('anchor', [py, str(PROCS), 'anchor', '--name', ANCHOR_NAME, '--topics',
-                              ','.join(topics), '--depth', str(QOS_DEPTH),
+                              ','.join(topics), '--depth', str(scn.depth),
                               '--max-s', str(limit_s)], limit_s)
     others: list[Proc] = []
     try:
@@ -341,7 +342,7 @@ def run(scn: Scenario, target: str, monitor: Monitor, work: Path, run_id: int,
         groups = [topics[k::scn.publishers] for k in range(scn.publishers)]
         pubs = [Proc(f'pub{k}', [py, str(PROCS), 'publish', '--name', f'load_pub{k}',
                                  '--topics', ','.join(g), '--rate', str(scn.rate_hz),
-                                 '--duration', str(scn.duration_s), '--depth', str(QOS_DEPTH),
+                                 '--duration', str(scn.duration_s), '--depth', str(scn.depth),
                                  '--start-at', f'{start_at:.3f}', '--max-s', str(limit_s)],
                      limit_s) for k, g in enumerate(groups)]
         others += pubs
@@ -467,6 +468,9 @@ def main() -> int:
     parser.add_argument('--soak-minutes', type=float, default=0.0,
                         help='run scenario (a) this long against the node only')
     parser.add_argument('--only', default='abc', help='scenarios to run (default abc)')
+    parser.add_argument('--qos-depth', type=int, default=QOS_DEPTH,
+                        help=f'keep-last depth of every publisher and subscription '
+                             f'(default {QOS_DEPTH})')
     parser.add_argument('--no-anchor', action='store_true', help='skip the anchor runs')
     args = parser.parse_args()
     if not NODE_EXE.exists():
@@ -478,13 +482,13 @@ def main() -> int:
     run_id = 0
     targets = ('node',) if args.no_anchor else ('node', 'anchor')
     print(f'pose_interp load benchmark ({"quick" if args.quick else "full"}; reliable QoS, '
-          f'depth {QOS_DEPTH}, LOCALHOST; {os.cpu_count()} cores; load average '
+          f'depth {args.qos_depth}, LOCALHOST; {os.cpu_count()} cores; load average '
           f'{" ".join(f"{x:.2f}" for x in os.getloadavg())} at the start)', flush=True)
     try:
         if args.soak_minutes > 0:
             scn = Scenario('soak', f'soak: 10 x 200 Hz + 200 get_pose/s for '
                            f'{args.soak_minutes:g} min', 10, 200.0, 60.0 * args.soak_minutes,
-                           calls_hz=200.0)
+                           calls_hz=200.0, depth=args.qos_depth)
             print(scn.label, flush=True)
             fig = run(scn, 'node', monitor, work, run_id, rss_every_s=SOAK_RSS_EVERY_S)
             print_run(fig)
@@ -496,10 +500,10 @@ def main() -> int:
         if 'a' in args.only:
             scenarios.append(Scenario('a', f'(a) 10 x 200 Hz + 200 get_pose/s, {d_a:g} s, '
                                       f'window {DEFAULT_WINDOW_S:g} s', 10, 200.0, d_a,
-                                      calls_hz=200.0))
+                                      calls_hz=200.0, depth=args.qos_depth))
         if 'b' in args.only:
             scenarios.append(Scenario('b', f'(b) 10 x 1 kHz, {d_b:g} s, two publishers', 10,
-                                      1000.0, d_b, publishers=2))
+                                      1000.0, d_b, publishers=2, depth=args.qos_depth))
         for scn in scenarios:
             print(scn.label, flush=True)
             for target in targets:
@@ -513,7 +517,8 @@ def main() -> int:
                 held_hz = None
                 for rate in STEP_RATES_HZ:
                     run_id += 1
-                    scn = Scenario(f'c{rate:.0f}', '', 1, rate, d_c, window_s=60.0)
+                    scn = Scenario(f'c{rate:.0f}', '', 1, rate, d_c, window_s=60.0,
+                                   depth=args.qos_depth)
                     fig = run(scn, target, monitor, work, run_id)
                     print(f'  {rate / 1000:g} kHz:', end='')
                     print_run(fig)
