@@ -30,6 +30,7 @@ from pose_interp.config import (
     KIND_INTEGER,
     KIND_STRING,
     KIND_STRING_ARRAY,
+    VIEW_SOURCE_TYPES,
     NodeConfig,
     ParameterSpec,
     check_value,
@@ -171,6 +172,15 @@ def check_runtime_change(config: NodeConfig, name: str, value: Any) -> tuple[str
     spec = specs.get(name)
     if spec is None:
         return f'{name}: not a parameter of this node', value
+    if field_name in ('method', 'time_offset_s') and prefix in config.source_names and \
+            config.source(prefix).type in VIEW_SOURCE_TYPES:
+        kind = config.source(prefix).type
+        if field_name == 'method':
+            return (f'{name}: a {kind} source has no method of its own (each edge of its chain '
+                    f"has one: tf_method, tf_edge_methods, or the configured source's); ask "
+                    f'get_pose for a method to use it on every edge'), value
+        return (f'{name}: a {kind} source has no clock of its own (a configured source on its '
+                f'chain takes its own time_offset_s)'), value
     if field_name not in allowed:
         return (f'{name} cannot change while the node runs (it sets up subscriptions, '
                 f'publishers or timers); restart the node. Changeable: '
