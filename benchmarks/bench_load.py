@@ -96,11 +96,12 @@ class Scenario:
 class Proc:
     """A child process under ``timeout -k 5``, its stdout lines collected by a thread."""
 
-    def __init__(self, label: str, argv: list[str], limit_s: float) -> None:
+    def __init__(self, label: str, argv: list[str], limit_s: float,
+                 env: dict[str, str] | None = None, cwd: Path | None = None) -> None:
         self.label = label
         self.popen = subprocess.Popen(
             ['timeout', '-k', '5', str(int(limit_s)), *argv], stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+            stderr=subprocess.PIPE, text=True, env={**os.environ, **(env or {})}, cwd=cwd)
         self.lines: list[str] = []
         self.err: list[str] = []
         threading.Thread(target=self._read, args=(self.popen.stdout, self.lines),
@@ -289,10 +290,13 @@ def tally(reports, published: int, covers_run: bool) -> dict:
             'unaccounted': unaccounted, 'estimate': estimate}
 
 
-def _node_yaml(path: Path, topics: list[str], window_s: float, depth: int) -> None:
+def _node_yaml(path: Path, topics: list[str], window_s: float, depth: int,
+               executor: str | None = None) -> None:
     names = [f's{i}' for i in range(len(topics))]
     lines = [f'{NODE_NAME}:', '  ros__parameters:', f'    sources: [{", ".join(names)}]',
              '    outputs: []', '    triggers: []', '    diagnostics_rate_hz: 1.0']
+    if executor:
+        lines.append(f'    executor: {executor}')
     for name, topic in zip(names, topics):
         lines += [f'    {name}:', f'      topic: {topic}', '      type: PoseStamped',
                   f'      window_s: {window_s:.1f}', '      qos: reliable',
@@ -313,16 +317,31 @@ def _top_threads(before, after, wall_s: float, top: int = 3) -> list[tuple[str, 
 
 
 def run(scn: Scenario, target: str, monitor: Monitor, work: Path, run_id: int,
-        rss_every_s: float = 0.0) -> dict:
-    """One scenario against ``target`` ('node' or 'anchor'); returns its figures."""
+        rss_every_s: float = 0.0, baseline: Path | None = None) -> dict:
+    """
+    One scenario against ``target``; returns its figures.
+
+    ``target``: 'node', 'anchor', or 'baseline' (the node of the checkout at ``baseline``, run
+    with ``python -m pose_interp.ros.node`` and that checkout first on ``PYTHONPATH``, for a
+    before / after in one run), or 'node:<executor>' (the node with its ``executor`` parameter
+    set to ``<executor>``).
+    """
     py = sys.executable
     topics = [f'/load/r{run_id}/s{i}' for i in range(scn.sources)]
     limit_s = scn.duration_s + START_MARGIN_S + START_TIMEOUT_S + 2 * SETTLE_TIMEOUT_S
-    if target == 'node':
+    if target.startswith('node'):
+        params = work / f'run{run_id}.yaml'
+        _node_yaml(params, topics, scn.window_s, scn.depth, target.partition(':')[2] or None)
+        prefix = NODE_NAME
+        tgt = Proc('node', [str(NODE_EXE), '--ros-args', '--params-file', str(params)], limit_s)
+    elif target == 'baseline':
         params = work / f'run{run_id}.yaml'
         _node_yaml(params, topics, scn.window_s, scn.depth)
         prefix = NODE_NAME
-        tgt = Proc('node', [str(NODE_EXE), '--ros-args', '--params-file', str(params)], limit_s)
+        tgt = Proc('baseline', [py, '-m', 'pose_interp.ros.node', '--ros-args', '--params-file',
+                                str(params)], limit_s, cwd=baseline,  # `-m`: the cwd first on sys.path
+                   env={'PYTHONPATH': os.pathsep.join(
+                       [str(baseline), os.environ.get('PYTHONPATH', '')]).rstrip(os.pathsep)})
     else:
         prefix = ANCHOR_NAME
         tgt = Proc('anchor', [py, str(PROCS), 'anchor', '--name', ANCHOR_NAME, '--topics',
@@ -422,7 +441,7 @@ def run(scn: Scenario, target: str, monitor: Monitor, work: Path, run_id: int,
         for p in others:
             p.stop()
         code = tgt.stop()
-        if code not in (0, -signal.SIGINT, 130) and target == 'node':
+        if code not in (0, -signal.SIGINT, 130) and target != 'anchor':
             print(f'  (the node exited with {code}: {" | ".join(tgt.err[-3:])})')
 
 
@@ -472,6 +491,12 @@ def main() -> int:
                         help=f'keep-last depth of every publisher and subscription '
                              f'(default {QOS_DEPTH})')
     parser.add_argument('--no-anchor', action='store_true', help='skip the anchor runs')
+    parser.add_argument('--executors', default='',
+                        help="comma-separated values of the node's executor parameter (events, "
+                             'single): the node runs once with each (default: its default)')
+    parser.add_argument('--baseline', type=Path, default=None,
+                        help='a checkout of another commit (git worktree or git archive): its '
+                             'node runs too, first, for a before / after in one run')
     args = parser.parse_args()
     if not NODE_EXE.exists():
         print(f'error: {NODE_EXE} not installed (run make setup)', file=sys.stderr)
@@ -480,7 +505,14 @@ def main() -> int:
     work = Path(tempfile.mkdtemp(prefix='bench_load_'))
     monitor = Monitor()
     run_id = 0
-    targets = ('node',) if args.no_anchor else ('node', 'anchor')
+    nodes = tuple(f'node:{e}' for e in args.executors.split(',') if e) or ('node',)
+    targets = nodes if args.no_anchor else (*nodes, 'anchor')
+    if args.baseline is not None:
+        if not (args.baseline / 'pose_interp' / 'ros' / 'node.py').is_file():
+            print(f'error: --baseline {str(args.baseline)!r}: no pose_interp/ros/node.py there',
+                  file=sys.stderr)
+            return 2
+        targets = ('baseline', *targets)
     print(f'pose_interp load benchmark ({"quick" if args.quick else "full"}; reliable QoS, '
           f'depth {args.qos_depth}, LOCALHOST; {os.cpu_count()} cores; load average '
           f'{" ".join(f"{x:.2f}" for x in os.getloadavg())} at the start)', flush=True)
@@ -508,7 +540,8 @@ def main() -> int:
             print(scn.label, flush=True)
             for target in targets:
                 run_id += 1
-                results[(scn.key, target)] = fig = run(scn, target, monitor, work, run_id)
+                results[(scn.key, target)] = fig = run(scn, target, monitor, work, run_id,
+                                                       baseline=args.baseline)
                 print_run(fig)
                 sys.stdout.flush()
         if 'c' in args.only:
@@ -519,7 +552,7 @@ def main() -> int:
                     run_id += 1
                     scn = Scenario(f'c{rate:.0f}', '', 1, rate, d_c, window_s=60.0,
                                    depth=args.qos_depth)
-                    fig = run(scn, target, monitor, work, run_id)
+                    fig = run(scn, target, monitor, work, run_id, baseline=args.baseline)
                     print(f'  {rate / 1000:g} kHz:', end='')
                     print_run(fig)
                     sys.stdout.flush()
@@ -535,7 +568,7 @@ def main() -> int:
                 results[('c', target)] = held_hz
                 print(f'  {target}: highest rate held without loss: '
                       f'{_n(held_hz, "{:.0f} Hz")}', flush=True)
-        a = results.get(('a', 'node'))
+        a = results.get(('a', nodes[0]))
         if a is not None:
             cpu_met = a['cpu_target'] < TARGET_NODE_CPU_PCT
             lost_met = a['unaccounted'] == 0 and not a['lost']

@@ -422,7 +422,8 @@ class PoseSpline:
         NonMonotonicTimeError
             If a stamp is not later than the previous one; nothing is added then.
         """
-        if np.ndim(t_ns) == 0:
+        # a plain int first: the node's per-sample path (np.ndim costs more than the check)
+        if type(t_ns) is int or np.ndim(t_ns) == 0:
             self._append_one(t_ns, p_xyz, q_xyzw)
             return
         t, p, q = check_shapes(t_ns, p_xyz, q_xyzw)
