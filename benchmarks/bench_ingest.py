@@ -9,8 +9,9 @@ ROS domain of its own as in tools/ros_env.py). Prints, in one run, microseconds 
   node's clock, a 30 s window that fills and then trims), beside its parts: the message reader
   alone, and a callback that only counts (the anchor of ``tools/load_procs.py``);
 - **delivered**: samples published in bursts on 10 topics by a publisher node and taken by the
-  node under the executor it runs with (``spin_once`` until every sample arrived), beside the
-  same with a counting node: rclpy's take, deserialisation and wait set included.
+  node under the SingleThreadedExecutor it runs with (``spin_once`` until every sample
+  arrived), beside the same with a counting node, and the counting node under rclpy's
+  EventsExecutor: rclpy's take, deserialisation and wait set included.
 
 The figures are medians of ``--repeats`` passes; the machine is shared, so read the ratios.
 """
@@ -42,11 +43,12 @@ _DOMAIN_LOCK = _isolate_dds()
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 import rclpy  # noqa: E402
 from rclpy.context import Context  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from pose_interp.ros import conversions as conv  # noqa: E402
-from pose_interp.ros.node import PoseInterpNode, is_events_executor, make_executor  # noqa: E402
+from pose_interp.ros.node import PoseInterpNode  # noqa: E402
 
 SOURCES = 10
 RATE_HZ = 200.0
@@ -54,6 +56,14 @@ WINDOW_S = 30.0
 NS_PER_S = 1_000_000_000
 BURST = 500
 DELIVERY_TIMEOUT_S = 60.0
+
+
+def make_executor(kind: str, context: Context):
+    """``'single'``: the SingleThreadedExecutor the node spins with; ``'events'``: rclpy's."""
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
 
 
 def _params(prefix: str) -> list[Parameter]:
@@ -146,13 +156,13 @@ class _Counter:
         self.count += 1
 
 
-def bench_delivery(context: Context, kind: str, executor_kind: str, repeats: int) -> float:
+def bench_delivery(context: Context, kind: str, executor_kind: str,
+                   repeats: int) -> float:
     """Microseconds per sample delivered through an executor, bursts of BURST a topic."""
     prefix = f'dl_{kind}_{executor_kind}'
     if kind == 'node':
         node = PoseInterpNode(context=context, parameter_overrides=[
-            *_params(prefix), Parameter('executor', value=executor_kind),
-            Parameter('max_ahead_s', value=0.0)])  # the bursts run ahead of the clock
+            *_params(prefix), Parameter('max_ahead_s', value=0.0)])  # the bursts run ahead of the clock
         target = node
 
         def taken() -> int:
@@ -164,8 +174,6 @@ def bench_delivery(context: Context, kind: str, executor_kind: str, repeats: int
         def taken() -> int:
             return counter.count
     executor = make_executor(executor_kind, context)
-    if kind == 'node':
-        node.inputs.take_message_info(not is_events_executor(executor))
     executor.add_node(target)
     pub_node = rclpy.create_node('ingest_pub', context=context)
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
@@ -219,11 +227,13 @@ def main() -> int:
         print(f'  node callback {cb["callback"]:7.2f}   reader alone {cb["reader"]:6.2f}   '
               f'counting callback {cb["counting"]:6.2f}')
         print(f'delivered through an executor, us per sample (bursts of {BURST} a topic):')
-        for executor_kind in ('single', 'events'):
-            node_us = bench_delivery(context, 'node', executor_kind, args.repeats)
-            anchor_us = bench_delivery(context, 'anchor', executor_kind, args.repeats)
-            print(f'  {executor_kind:>6}: node {node_us:7.2f}   counting node {anchor_us:7.2f}'
-                  f'   node - counting {node_us - anchor_us:7.2f}')
+        # the node's sample callbacks take message info, which the EventsExecutor does not give
+        node_us = bench_delivery(context, 'node', 'single', args.repeats)
+        anchor_us = bench_delivery(context, 'anchor', 'single', args.repeats)
+        events_us = bench_delivery(context, 'anchor', 'events', args.repeats)
+        print(f'  SingleThreadedExecutor: node {node_us:7.2f}   counting node {anchor_us:7.2f}'
+              f'   node - counting {node_us - anchor_us:7.2f}')
+        print(f'  EventsExecutor (spin_once): counting node {events_us:7.2f}')
         print(f'load average {" ".join(f"{x:.2f}" for x in os.getloadavg())} at the end')
     finally:
         rclpy.try_shutdown(context=context)

@@ -290,13 +290,10 @@ def tally(reports, published: int, covers_run: bool) -> dict:
             'unaccounted': unaccounted, 'estimate': estimate}
 
 
-def _node_yaml(path: Path, topics: list[str], window_s: float, depth: int,
-               executor: str | None = None) -> None:
+def _node_yaml(path: Path, topics: list[str], window_s: float, depth: int) -> None:
     names = [f's{i}' for i in range(len(topics))]
     lines = [f'{NODE_NAME}:', '  ros__parameters:', f'    sources: [{", ".join(names)}]',
              '    outputs: []', '    triggers: []', '    diagnostics_rate_hz: 1.0']
-    if executor:
-        lines.append(f'    executor: {executor}')
     for name, topic in zip(names, topics):
         lines += [f'    {name}:', f'      topic: {topic}', '      type: PoseStamped',
                   f'      window_s: {window_s:.1f}', '      qos: reliable',
@@ -323,15 +320,14 @@ def run(scn: Scenario, target: str, monitor: Monitor, work: Path, run_id: int,
 
     ``target``: 'node', 'anchor', or 'baseline' (the node of the checkout at ``baseline``, run
     with ``python -m pose_interp.ros.node`` and that checkout first on ``PYTHONPATH``, for a
-    before / after in one run), or 'node:<executor>' (the node with its ``executor`` parameter
-    set to ``<executor>``).
+    before / after in one run).
     """
     py = sys.executable
     topics = [f'/load/r{run_id}/s{i}' for i in range(scn.sources)]
     limit_s = scn.duration_s + START_MARGIN_S + START_TIMEOUT_S + 2 * SETTLE_TIMEOUT_S
-    if target.startswith('node'):
+    if target == 'node':
         params = work / f'run{run_id}.yaml'
-        _node_yaml(params, topics, scn.window_s, scn.depth, target.partition(':')[2] or None)
+        _node_yaml(params, topics, scn.window_s, scn.depth)
         prefix = NODE_NAME
         tgt = Proc('node', [str(NODE_EXE), '--ros-args', '--params-file', str(params)], limit_s)
     elif target == 'baseline':
@@ -339,7 +335,7 @@ def run(scn: Scenario, target: str, monitor: Monitor, work: Path, run_id: int,
         _node_yaml(params, topics, scn.window_s, scn.depth)
         prefix = NODE_NAME
         tgt = Proc('baseline', [py, '-m', 'pose_interp.ros.node', '--ros-args', '--params-file',
-                                str(params)], limit_s, cwd=baseline,  # `-m`: the cwd first on sys.path
+                                str(params)], limit_s, cwd=baseline,  # -m: cwd is on sys.path
                    env={'PYTHONPATH': os.pathsep.join(
                        [str(baseline), os.environ.get('PYTHONPATH', '')]).rstrip(os.pathsep)})
     else:
@@ -491,9 +487,6 @@ def main() -> int:
                         help=f'keep-last depth of every publisher and subscription '
                              f'(default {QOS_DEPTH})')
     parser.add_argument('--no-anchor', action='store_true', help='skip the anchor runs')
-    parser.add_argument('--executors', default='',
-                        help="comma-separated values of the node's executor parameter (events, "
-                             'single): the node runs once with each (default: its default)')
     parser.add_argument('--baseline', type=Path, default=None,
                         help='a checkout of another commit (git worktree or git archive): its '
                              'node runs too, first, for a before / after in one run')
@@ -505,7 +498,7 @@ def main() -> int:
     work = Path(tempfile.mkdtemp(prefix='bench_load_'))
     monitor = Monitor()
     run_id = 0
-    nodes = tuple(f'node:{e}' for e in args.executors.split(',') if e) or ('node',)
+    nodes = ('node',)
     targets = nodes if args.no_anchor else (*nodes, 'anchor')
     if args.baseline is not None:
         if not (args.baseline / 'pose_interp' / 'ros' / 'node.py').is_file():

@@ -29,9 +29,6 @@ pose_interp:
     # from lerp, 33 mm outside the bracket's two samples; docs/frames.md); linear never leaves
     # the bracket and is what tf2 gives.
     tf_edge_methods: ['map->odom:linear']
-    # What spins the subscriptions and timers (read at start): events (rclpy's EventsExecutor,
-    # about a third of the per-sample cost, docs/load.md) | single (SingleThreadedExecutor).
-    executor: events
 
     # A geometry_msgs/PoseStamped source (motion capture, a SLAM pose, ...).
     pose:

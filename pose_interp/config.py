@@ -20,7 +20,7 @@ Parameter names (flat, as ROS sees them):
   ``T.topic``, ``T.type``, ``T.output_topic``, ``T.method``, ``T.queue_size``, ``T.max_wait_s``,
   ``T.qos``, ``T.qos_depth``.
 - Node level: ``max_stamps``, ``diagnostics_rate_hz``, ``stale_after_s``, ``warn_throttle_s``,
-  ``tf_method``, ``tf_edge_methods``, ``executor``.
+  ``tf_method``, ``tf_edge_methods``.
 
 ROS parameters cannot hold ``None``: an optional float (``max_gap_s``, ``bridge_gap_s``, the
 knot spacings) is
@@ -54,10 +54,6 @@ SOURCE_TYPES = ('PoseStamped', 'PoseWithCovarianceStamped', 'Odometry', 'Transfo
 VIEW_SOURCE_TYPES = ('TF', 'chain')
 # The core's method registry names them; not a second list.
 METHODS = known_methods()
-# How the node's subscriptions and timers are spun: rclpy's EventsExecutor ('events', rclpy's
-# experimental C++ executor: a fraction of the per-message cost, docs/load.md), or the
-# SingleThreadedExecutor ('single', the fallback).
-EXECUTORS = ('events', 'single')
 # The core's policies and defaults, imported: the core is their one home.
 EXTRAPOLATIONS = EXTRAPOLATION_POLICIES
 QOS_NAMES = ('reliable', 'best_effort')
@@ -454,9 +450,6 @@ class NodeConfig:
     tf_edge_methods : tuple of str
         ``parent->child:method`` items, one edge each (``map->odom:linear``: a localiser's
         staircase, on which a spline overshoots).
-    executor : str
-        What spins the subscriptions and timers: ``'events'`` (rclpy's EventsExecutor, where
-        this rclpy has one) or ``'single'`` (the SingleThreadedExecutor). Read at start only.
     """
 
     sources: tuple[SourceConfig, ...] = field(default=(), metadata=_meta(
@@ -488,9 +481,6 @@ class NodeConfig:
         KIND_STRING, 'interpolation method of the /tf edges', choices=METHODS))
     tf_edge_methods: tuple[str, ...] = field(default=(), metadata=_meta(
         KIND_STRING_ARRAY, "per-edge methods 'parent->child:method' (e.g. 'map->odom:linear')"))
-    executor: str = field(default='events', metadata=_meta(
-        KIND_STRING, "what spins subscriptions and timers: 'events' (rclpy's EventsExecutor) or "
-        "'single' (SingleThreadedExecutor); read at start", choices=EXECUTORS))
 
     def validate(self) -> NodeConfig:
         """Check every source, output and trigger, and that names are unique; return ``self``."""

@@ -31,7 +31,7 @@ import threading
 from typing import Any
 
 import rclpy
-from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from pose_interp.config import DEFAULT_NODE_NAME, NodeConfig
@@ -119,47 +119,6 @@ class PoseInterpNode(Node):
         self.pose_services.serve_on(host)
 
 
-# The EventsExecutor is spun in steps of at most this (s): how soon a shutdown is noticed.
-EVENTS_SPIN_ONCE_S = 0.1
-
-
-def make_executor(kind: str, context=None) -> Executor:
-    """
-    The executor that spins the node's subscriptions and timers (``executor`` parameter).
-
-    ``'events'``: rclpy's EventsExecutor (``rclpy.experimental``, C++): it takes each message and
-    calls the callback without rebuilding a wait set per wake-up (docs/load.md has the cost per
-    sample beside the SingleThreadedExecutor's). It hands the callback no message info, so lost
-    samples are then counted from the stamps' spacing (``rate_estimate``) instead of the
-    publishers' sequence numbers. ``'single'``, or an rclpy without it: the
-    SingleThreadedExecutor.
-    """
-    if kind == 'events':
-        try:
-            from rclpy.experimental import EventsExecutor
-        except ImportError:  # pragma: no cover - an rclpy before 7.1
-            pass
-        else:
-            return EventsExecutor(context=context)
-    return SingleThreadedExecutor(context=context)
-
-
-def is_events_executor(executor) -> bool:
-    """True for rclpy's EventsExecutor (a C++ object, not an ``rclpy.executors.Executor``)."""
-    return not isinstance(executor, Executor)
-
-
-def spin(executor, context) -> None:
-    """Spin ``executor`` until ``context`` is shut down."""
-    if not is_events_executor(executor):
-        executor.spin()
-        return
-    # The EventsExecutor's spin() fires no timers and does not return on shutdown with these
-    # wheels (rclpy 7.1.x); spin_once does both.
-    while context.ok():
-        executor.spin_once(timeout_sec=EVENTS_SPIN_ONCE_S)
-
-
 def missing_params_files(argv) -> list[str]:
     """The ``--params-file`` paths on a command line that name no readable file."""
     argv = list(argv)
@@ -178,24 +137,18 @@ def main(args=None) -> int:
     except RuntimeError as err:  # rcl's RCLError for a command line it refuses: one line
         print(f'pose_interp_node: cannot start: {str(err).splitlines()[0]}', file=sys.stderr)
         return 1
-    node = services = executor = None
+    node = services = None
     try:
         node = PoseInterpNode(own_services=False)
-        executor = make_executor(node.config.executor, node.context)
-        events = is_events_executor(executor)
-        node.inputs.take_message_info(not events)
         # The services on a node of their own, served from their own thread by a wait set that
         # holds only them: they answer without waiting behind the subscriptions and timers.
-        # The EventsExecutor keeps the GIL while it waits, which starves such a thread: there
-        # the services' node is spun by the executor with the rest.
-        services = ServiceThread(node, executor if events else None)
+        services = ServiceThread(node)
         # Everything made so far (imported modules, the node) lives as long as the process:
         # frozen, the collector's full passes skip it instead of landing inside whichever
         # service call triggers one (the get_pose tail that benchmarks/bench_node.py prints).
         gc.freeze()
         services.start()
-        executor.add_node(node)
-        spin(executor, node.context)
+        rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ConfigError as err:
@@ -209,8 +162,6 @@ def main(args=None) -> int:
     finally:
         if services is not None:
             services.stop()  # before the shutdown: an occasional abort otherwise
-        if executor is not None:
-            executor.shutdown()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

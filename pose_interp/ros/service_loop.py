@@ -124,13 +124,9 @@ class ServiceThread:
     ----------
     node : PoseInterpNode
         Created with ``own_services=False``; its ``serve_on`` creates the services.
-    executor : rclpy executor, optional
-        Serve the services' node from this executor instead of a thread (rclpy's
-        EventsExecutor: its ``spin`` keeps the GIL while it waits, so a second Python thread
-        that waits on a wait set is starved and the services never answer).
     """
 
-    def __init__(self, node, executor=None) -> None:
+    def __init__(self, node) -> None:
         # not subject to the command line's remappings (a __node:= rename would give both
         # nodes one name); the services are named under the main node anyway
         self._host = rclpy.create_node(f'{node.get_name()}_services',
@@ -138,11 +134,6 @@ class ServiceThread:
                                        use_global_arguments=False,
                                        start_parameter_services=False)
         node.serve_on(self._host)
-        self._thread = None
-        if executor is not None:
-            self._spinner = None
-            executor.add_node(self._host)
-            return
         if available():
             self._spinner = ServiceLoop(self._host, on_error=lambda name, err: (
                 node.get_logger().error(f'{name}: {err!r}')))
@@ -153,16 +144,14 @@ class ServiceThread:
                                         daemon=True)
 
     def start(self) -> None:
-        """Start serving (from the executor given: when it spins)."""
-        if self._thread is not None:
-            self._thread.start()
+        """Start serving."""
+        self._thread.start()
 
     def stop(self) -> None:
         """Stop the loop, join the thread and destroy the services' node (before shutdown)."""
-        if self._thread is not None:
-            self._spinner.shutdown(timeout_sec=1.0)
-            if self._thread.is_alive():
-                self._thread.join(timeout=1.0)
+        self._spinner.shutdown(timeout_sec=1.0)
+        if self._thread.is_alive():
+            self._thread.join(timeout=1.0)
         self._host.destroy_node()
 
     def _spin(self) -> None:

@@ -58,8 +58,6 @@ class SampleSubscriptions:
     def __init__(self, store: SourceStore, node,
                  on_sample: Callable[[str, bool], None] | None = None) -> None:
         self._store = store
-        # (subscription, state, reader, counter) of each topic source
-        self._sample_subscriptions = []
         self._node = node
         self._on_sample = on_sample
         self._frames = store.frames
@@ -82,12 +80,10 @@ class SampleSubscriptions:
             state = store[source.name]
             counter = self.lost[source.name] = LostCounter()
             msg_type, reader = conv.MESSAGE_TYPES[source.type]
-            sub = node.create_subscription(
+            self._subscriptions.append(node.create_subscription(
                 msg_type, source.topic, self._sample_callback(state, reader, counter),
                 qos_profile(source.qos, source.qos_depth),
-                event_callbacks=self._lost_events(counter))
-            self._subscriptions.append(sub)
-            self._sample_subscriptions.append((sub, state, reader, counter))
+                event_callbacks=self._lost_events(counter)))
         # One subscription per TF topic, as deep as the deepest TF or chain source asks (a bag
         # played fast into a busy node must not lose transforms behind tf2's usual 100).
         if tf_depths:
@@ -128,20 +124,7 @@ class SampleSubscriptions:
                 f'{name}:lost', f'{name}: {counter.lost} sample(s) lost before the callback so '
                 f'far ({counter.method}); the node or the network cannot keep up')
 
-    def take_message_info(self, wanted: bool) -> None:
-        """
-        Give the topic sources callbacks that take rclpy's message info, or not.
-
-        With it (the default), lost samples are counted exactly from the publishers' sequence
-        numbers. rclpy's EventsExecutor hands no message info and fails on a callback that
-        takes it: under it, the callbacks take the message only, and the lost samples are
-        counted from the stamps' spacing (``rate_estimate``). Call before spinning.
-        """
-        for sub, state, reader, counter in self._sample_subscriptions:
-            sub.callback = self._sample_callback(state, reader, counter, wanted)
-
-    def _sample_callback(self, state: SourceState, reader, counter: LostCounter,
-                         message_info: bool = True):
+    def _sample_callback(self, state: SourceState, reader, counter: LostCounter):
         name = state.config.name
         what = f'source {name!r}'
 
@@ -150,12 +133,8 @@ class SampleSubscriptions:
             with self._node.lock:
                 self._count_lost(what, counter, info, t_ns)
                 self._add(state, t_ns, p, q, frame_id, child)
-
-        # rclpy passes the message info to a callback whose signature takes two arguments
-        def read_and_add_no_info(msg) -> None:
-            read_and_add(msg, None)
         return guarded(self._node, f'{name}:error', f'{what}: sample refused',
-                       read_and_add if message_info else read_and_add_no_info, locked=False)
+                       read_and_add, locked=False)
 
     def _on_tf(self, msg, static: bool, info=None, counter: LostCounter | None = None) -> None:
         if counter is not None and msg.transforms:
