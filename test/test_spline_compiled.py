@@ -8,7 +8,11 @@ import numpy as np
 import pytest
 
 from pose_interp.core import so3
-from pose_interp.core.methods.interpolating import APPEND_WINDOW, InterpolatingSplineSegment
+from pose_interp.core.methods.interpolating import (
+    APPEND_WINDOW,
+    InterpolatingSplineSegment,
+    SLACK_DIV,
+)
 from pose_interp.core.methods.interpolating_reference import ReferenceSpline
 
 #: Poses (m, rad) of the compiled path against the reference.
@@ -132,7 +136,7 @@ def test_one_element_array_equals_scalar_path(rng):
 
 def test_memory_follows_the_samples_held_over_a_long_feed():
     # 200 Hz for 3 minutes through a 30 s window (the node's default), trimmed every 0.5 s as
-    # a source is: the compiled state stays near 1.25 x the bytes its samples need (14 doubles
+    # a source is: the compiled state stays near 1.06 x the bytes its samples need (14 doubles
     # each) plus its fixed window scratch, and stops growing once the window is full.
     rate, window_s = 200, 30.0
     n_total = rate * 180
@@ -141,7 +145,7 @@ def test_memory_follows_the_samples_held_over_a_long_feed():
     q = so3.make_continuous(so3.exp(np.stack([0.4 * np.sin(0.5 * s), 0.3 * np.cos(0.4 * s),
                                               0.8 * s], axis=1)))
     seg = InterpolatingSplineSegment(s[:100], p[:100], q[:100])
-    fixed = seg.nbytes - 14 * 8 * (100 + 100 // 4 + 64)
+    fixed = seg.nbytes - 14 * 8 * (100 + 100 // SLACK_DIV + 64)
     seen = []
     for i in range(100, n_total):
         seg.append(float(s[i]), p[i], q[i])

@@ -93,8 +93,9 @@ class CleanSamples:
 
 
 # Room a buffer allocates beyond its rows when it moves them (a fraction of the rows): a source
-# holds at most 1 + this times the bytes of its samples (issue 9; doubling held up to 2x).
-BUFFER_SLACK = 0.25
+# holds at most 1 + this times the bytes of its samples (issue 9; doubling held up to 2x, a
+# quarter 1.25x). Each row is copied about 1 / this (16) times over its life: 1 KB a sample.
+BUFFER_SLACK = 0.0625
 
 
 class SampleBuffer:

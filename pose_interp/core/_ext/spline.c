@@ -32,6 +32,11 @@
 #define WINDOW_FRESH_ROWS 3
 #define SMALL_ANGLE_RAD 1e-6
 #define COMPACT_MIN 256
+/* Room kept beyond the samples, as a divisor of them: capacity grows and shrinks by 1/SLACK_DIV
+ * and trimmed rows are compacted away once they reach 1/SLACK_DIV of the held ones, so a sliding
+ * window holds at most about (1 + 2 / SLACK_DIV) times its rows (issue 9; 4 held up to 1.5x).
+ * Each row is then moved about SLACK_DIV times over its life (a memmove of 112 bytes each). */
+#define SLACK_DIV 16
 /* Samples kept before the first served interval: its basis reads the two knots before it. */
 #define KEEP_BEFORE 3
 #define WIN_KL 9
@@ -317,6 +322,13 @@ typedef struct {
     int has_lastc;
     double *work;    /* window scratch */
     Py_ssize_t *ipiv;
+    /* The compaction schedule of SLACK_DIV 4 (the one the results were checked with), kept as
+     * counters: its compactions dropped the window's kept Jacobian blocks, which changes the
+     * next solves in the last bits, so they still drop them at the same samples while the
+     * arrays compact on the tighter schedule. Absolute rows (counted from the build): base
+     * compacted away, vbase what the old schedule would have compacted away, vcap its
+     * capacity; jb_lo_abs is jb_lo as an absolute row. */
+    Py_ssize_t base, vbase, vcap, jb_lo_abs;
 } State;
 
 static void state_free_arrays(State *s)
@@ -625,8 +637,10 @@ static int solve_window(State *s, Py_ssize_t first, const double *end)
                             blk[kk * 9 + a * 3 + bb] = (o[a] - res[3 * r + a]) * inv_h;
                     }
             }
-            if (!partial)
+            if (!partial) {
                 s->jb_lo = lo;
+                s->jb_lo_abs = lo + s->base;
+            }
             s->jb_hi = hi;
             partial = 0;
             memset(ab, 0, sizeof(double) * W_BAND(w));
@@ -687,7 +701,23 @@ static int solve_window(State *s, Py_ssize_t first, const double *end)
 static void reset_window(State *s)
 {
     s->jb_lo = s->jb_hi = -1;
+    s->jb_lo_abs = -1;
     s->has_lastc = 0;
+}
+
+/* The old schedule's compaction: drop the kept Jacobian blocks where it did. */
+static void old_compact(State *s)
+{
+    Py_ssize_t cut = s->base + s->lo - KEEP_BEFORE;
+    if (cut <= s->vbase)
+        return;
+    if (s->jb_lo >= 0 && s->jb_lo_abs < cut)
+        s->jb_lo = s->jb_hi = s->jb_lo_abs = -1;
+    s->vbase = cut;
+    Py_ssize_t m = s->base + s->n - cut;
+    Py_ssize_t want = m + m / 4 + 64;
+    if (s->vcap > want + want / 4)
+        s->vcap = want;
 }
 
 /* Re-solve everything (a batch build of the stored samples); the window's memory is reset. */
@@ -711,18 +741,20 @@ static int compact(State *s)
     memmove(s->q, s->q + 4 * sh, sizeof(double) * 4 * m);
     memmove(s->dp, s->dp + 3 * sh, sizeof(double) * 3 * (m + 1));
     memmove(s->dr, s->dr + 3 * sh, sizeof(double) * 3 * (m + 1));
-    if (s->jb_lo >= sh) {
-        s->jb_lo -= sh;
+    /* The blocks the next windows read (their intervals are past lo) stay; jb_lo only has to
+     * stay at or before them, as it was. */
+    if (s->jb_lo >= 0) {
+        s->jb_lo = s->jb_lo > sh ? s->jb_lo - sh : 0;
         s->jb_hi -= sh;
         s->jb_off = (s->jb_off + sh) % s->rw;
-    } else {
-        s->jb_lo = s->jb_hi = -1;
     }
+    s->base += sh;
     s->n = m;
     s->lo -= sh;
-    /* Give back what a burst of growth left over: capacity stays near 1.25 x the samples kept. */
-    Py_ssize_t want = m + m / 4 + 64;
-    if (s->cap > want + want / 4)
+    /* Give back what a burst of growth left over: capacity stays near (1 + 1 / SLACK_DIV) x the
+     * samples kept. */
+    Py_ssize_t want = m + m / SLACK_DIV + 64;
+    if (s->cap > want + want / SLACK_DIV)
         return resize(s, want);
     return 0;
 }
@@ -785,7 +817,9 @@ static int State_init(State *self, PyObject *args, PyObject *kwds)
     self->rw = w + 16;
     self->jb_off = 0;
     reset_window(self);
-    int ok = resize(self, n + n / 4 + 64) == 0;
+    self->base = self->vbase = 0;
+    self->vcap = n + n / 4 + 64;
+    int ok = resize(self, n + n / SLACK_DIV + 64) == 0;
     if (ok) {
         self->jb = malloc(sizeof(double) * 27 * self->rw);
         self->lastc = malloc(sizeof(double) * 3 * w);
@@ -868,13 +902,20 @@ static PyObject *State_append(State *self, PyObject *const *args, Py_ssize_t nar
     if (read_vec(args[1], pv, 3, "p_xyz") < 0 || read_vec(args[2], qv, 4, "q_xyzw") < 0)
         return NULL;
     State *s = self;
+    if (s->base + s->n + 1 - s->vbase > s->vcap) {
+        Py_ssize_t vdead = s->base + s->lo - KEEP_BEFORE - s->vbase;
+        if (vdead >= 16 && vdead >= (s->n - s->lo) / 8)
+            old_compact(s);
+        if (s->base + s->n + 1 - s->vbase > s->vcap)
+            s->vcap = s->vcap + s->vcap / 4 + 32;
+    }
     if (s->n + 1 > s->cap) {
         Py_ssize_t dead = s->lo - KEEP_BEFORE;
-        if (dead >= 16 && dead >= (s->n - s->lo) / 8) {
+        if (dead >= 16 && dead >= (s->n - s->lo) / (2 * SLACK_DIV)) {
             if (compact(s) < 0)
                 return NULL;
         }
-        if (s->n + 1 > s->cap && resize(s, s->cap + s->cap / 4 + 32) < 0)
+        if (s->n + 1 > s->cap && resize(s, s->cap + s->cap / SLACK_DIV + 32) < 0)
             return NULL;
     }
     Py_ssize_t n = s->n;
@@ -1126,7 +1167,10 @@ static PyObject *State_trim(State *self, PyObject *arg)
     s->lo = k;
     Py_ssize_t dead = s->lo - KEEP_BEFORE;
     Py_ssize_t held = s->n - s->lo;
-    if (dead >= COMPACT_MIN / 4 && dead >= held / 4 && compact(s) < 0)
+    Py_ssize_t vdead = s->base + dead - s->vbase;
+    if (vdead >= COMPACT_MIN / 4 && vdead >= held / 4)
+        old_compact(s);
+    if (dead >= COMPACT_MIN / 4 && dead >= held / SLACK_DIV && compact(s) < 0)
         return NULL;
     Py_RETURN_NONE;
 }
@@ -1258,6 +1302,7 @@ PyMODINIT_FUNC PyInit__spline(void)
     PyModule_AddObject(m, "WINDOW_FD_STEP_RAD", PyFloat_FromDouble(WINDOW_FD_STEP_RAD));
     PyModule_AddObject(m, "WINDOW_FRESH_ROWS", PyLong_FromLong(WINDOW_FRESH_ROWS));
     PyModule_AddObject(m, "COMPACT_MIN", PyLong_FromLong(COMPACT_MIN));
+    PyModule_AddObject(m, "SLACK_DIV", PyLong_FromLong(SLACK_DIV));
     PyModule_AddObject(m, "DONE_WINDOW", PyLong_FromLong(DONE_WINDOW));
     PyModule_AddObject(m, "DONE_BATCH", PyLong_FromLong(DONE_BATCH));
     PyModule_AddObject(m, "NEEDS_GN", PyLong_FromLong(NEEDS_GN));

@@ -106,9 +106,11 @@ CHORD_MAX_RATIO = _spline.CHORD_MAX_RATIO
 CHORD_MAX_STEPS = _spline.CHORD_MAX_STEPS
 WINDOW_FD_STEP_RAD = _spline.WINDOW_FD_STEP_RAD
 WINDOW_FRESH_ROWS = _spline.WINDOW_FRESH_ROWS
-#: ``trim`` compacts the state once the dead samples reach a quarter of the held ones (and at
-#: least a quarter of this many), so memory stays near 1.25 times the samples held.
+#: ``trim`` compacts the state once the dead samples reach ``1 / SLACK_DIV`` of the held ones
+#: (and at least a quarter of ``COMPACT_MIN``), and its arrays grow and shrink by that fraction,
+#: so memory stays near ``1 + 1 / SLACK_DIV`` (1.06) times the 112 bytes a sample needs.
 COMPACT_MIN = _spline.COMPACT_MIN
+SLACK_DIV = _spline.SLACK_DIV
 
 # Result codes of ``State.build`` and ``State.append``.
 _DONE_WINDOW, _DONE_BATCH, _NEEDS_GN, _SINGULAR = (
