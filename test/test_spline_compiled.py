@@ -156,6 +156,6 @@ def test_memory_follows_the_samples_held_over_a_long_feed():
     late = seen[len(seen) // 2:]
     assert all(abs(n - held) <= APPEND_WINDOW + rate for _, n in late)
     worst = max(nbytes for nbytes, _ in late)
-    assert worst - fixed < 1.5 * 14 * 8 * held
+    assert worst - fixed < 1.1 * 14 * 8 * held  # 1.04 measured (1.22 with a quarter of slack)
     # Flat: the second half of the feed never holds more than the first half did.
     assert worst <= max(nbytes for nbytes, _ in seen[:len(seen) // 2])

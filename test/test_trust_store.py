@@ -240,9 +240,10 @@ def test_memory_of_a_source_is_bounded_by_its_window_over_a_long_feed(method):
     # flat: the last windows hold no more than the third did (beyond the trim's own swing)
     assert max(steady) <= 1.15 * steady[0], ratios
     if method == 'spline':
-        # the node's default: buffer <= 1.25x, the compiled segment ~2.2x and its fixed window
-        # scratch (~16 KB, 0.1x of this small window's 2500 samples): not the issue's ~1.5x
-        assert max(steady) < 4.0, ratios
+        # the node's default: buffer <= 1.06x, the compiled segment ~1.8x and its fixed window
+        # scratch (~16 KB, 0.1x of this small window's 2500 samples): 3.0 to 3.1 measured (3.5
+        # with a quarter of slack), not the issue's ~1.5x
+        assert max(steady) < 3.3, ratios
 
 
 def test_a_slow_source_is_not_held_back_by_the_jump_rule():
