@@ -10,8 +10,8 @@ import pytest
 from pose_interp.core import so3
 from pose_interp.core.methods.interpolating import (
     APPEND_WINDOW,
-    InterpolatingSplineSegment,
     SLACK_DIV,
+    InterpolatingSplineSegment,
 )
 from pose_interp.core.methods.interpolating_reference import ReferenceSpline
 
