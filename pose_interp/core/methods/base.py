@@ -10,6 +10,7 @@ relative to the spline's origin, strictly increasing, positions ``(N, 3)`` and u
 
 from __future__ import annotations
 
+from array import array
 import sys
 
 import numpy as np
@@ -18,6 +19,8 @@ import numpy as np
 def _held_bytes(value) -> int:
     if isinstance(value, np.ndarray):
         return value.nbytes
+    if isinstance(value, array):
+        return sys.getsizeof(value)  # its allocation, slack included
     if isinstance(value, tuple):
         return sum(_held_bytes(v) for v in value)
     if isinstance(value, list):
@@ -73,7 +76,7 @@ class Segment:
     @property
     def nbytes(self) -> int:
         """
-        Bytes the segment keeps: its numpy arrays, and its lists of floats or of float tuples.
+        Bytes the segment keeps: numpy and ``array`` arrays, lists of floats or float tuples.
 
         A list is estimated from its first item (the segments' lists hold rows of one shape),
         so that asking costs the same for any number of samples.

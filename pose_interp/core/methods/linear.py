@@ -11,6 +11,7 @@ last sample uses the last bracket), so derivatives are right-continuous.
 
 from __future__ import annotations
 
+from array import array
 from bisect import bisect_right
 
 import numpy as np
@@ -21,7 +22,7 @@ from pose_interp.core.methods.base import Segment
 
 # sin(t/2)/t has no cancellation; the offset only keeps t = 0 finite (the vector part is 0 there).
 _TINY = 1e-300
-# The lists are compacted when more than 1 / this of their rows are trimmed (see trim).
+# The arrays are compacted when more than 1 / this of their rows are trimmed (see trim).
 LIST_COMPACT_DIVISOR = 8
 
 
@@ -49,18 +50,22 @@ class LinearSegment(Segment):
         t = np.asarray(t_s, dtype=np.float64)
         if t.shape[0] < 2:
             raise NotEnoughDataError(f'method linear needs at least 2 samples, got {t.shape[0]}')
-        self._t = list(map(float, t))
-        self._p = [tuple(map(float, row)) for row in np.asarray(p_xyz, dtype=np.float64)]
-        self._q = [tuple(map(float, row)) for row in np.asarray(q_xyzw, dtype=np.float64)]
+        # Flat ``array('d')`` columns (8 bytes a number, an append's slack about 1/16): the
+        # scalar path bisects and indexes them as it did lists of float tuples, at about a
+        # sixth of their bytes (issue 9), and the vectorised path views them without a copy.
+        self._t = array('d', t.tobytes())
+        self._p = array('d', np.ascontiguousarray(p_xyz, dtype=np.float64).tobytes())
+        self._q = array('d', np.ascontiguousarray(q_xyzw, dtype=np.float64).tobytes())
         self._lo = 0
         self._arrays = None
 
     # Bracket tables as arrays for the vectorised paths, rebuilt lazily after appends/trims.
     def _tables(self):
         if self._arrays is None:
-            t = np.array(self._t[self._lo:])
-            p = np.array(self._p[self._lo:])
-            q = np.array(self._q[self._lo:])
+            lo = self._lo
+            t = np.frombuffer(self._t, dtype=np.float64)[lo:].copy()
+            p = np.frombuffer(self._p, dtype=np.float64).reshape(-1, 3)[lo:].copy()
+            q = np.frombuffer(self._q, dtype=np.float64).reshape(-1, 4)[lo:].copy()
             h = np.diff(t)
             rotvec = so3.log(so3.between(q[:-1], q[1:]))
             self._arrays = (t, p, q, h, rotvec)
@@ -68,7 +73,7 @@ class LinearSegment(Segment):
 
     @property
     def t_s(self) -> np.ndarray:
-        return np.array(self._t[self._lo:])
+        return np.frombuffer(self._t, dtype=np.float64)[self._lo:].copy()
 
     def _bracket(self, t, x):
         i = np.searchsorted(t, x, side='right') - 1
@@ -103,11 +108,11 @@ class LinearSegment(Segment):
             i = len(t) - 2
         t0 = t[i]
         r = (t_s - t0) / (t[i + 1] - t0)
-        p0 = self._p[i]
-        p1 = self._p[i + 1]
-        pos = (p0[0] + r * (p1[0] - p0[0]), p0[1] + r * (p1[1] - p0[1]),
-               p0[2] + r * (p1[2] - p0[2]))
-        return pos, so3.slerp_tuple(self._q[i], self._q[i + 1], r)
+        # One slice per column (cheaper than indexing the numbers one by one).
+        x0, y0, z0, x1, y1, z1 = self._p[3 * i:3 * i + 6]
+        pos = (x0 + r * (x1 - x0), y0 + r * (y1 - y0), z0 + r * (z1 - z0))
+        q = self._q[4 * i:4 * i + 8].tolist()
+        return pos, so3.slerp_tuple(q[:4], q[4:], r)
 
     def velocity(self, t_s):
         t, p, q, h, rotvec = self._tables()
@@ -120,8 +125,8 @@ class LinearSegment(Segment):
 
     def append(self, t_s, p_xyz, q_xyzw):
         self._t.append(float(t_s))
-        self._p.append(tuple(map(float, p_xyz)))
-        self._q.append(tuple(map(float, q_xyzw)))
+        self._p.extend(map(float, p_xyz))
+        self._q.extend(map(float, q_xyzw))
         self._arrays = None
 
     def trim(self, before_s):
@@ -130,10 +135,10 @@ class LinearSegment(Segment):
         k = min(max(k, self._lo), len(self._t) - 2)
         self._lo = k
         # Compact once an eighth is dead (each compaction drops at least that many rows, so
-        # amortised O(1)): the lists of float tuples cost ~5x a sample's 64 bytes, and at
-        # half dead they held up to 2x the window (issue 9).
+        # amortised O(1)): at half dead they held up to 2x the window (issue 9).
         if self._lo > len(self._t) // LIST_COMPACT_DIVISOR and self._lo > 64:
-            del self._t[:self._lo], self._p[:self._lo], self._q[:self._lo]
+            k = self._lo
+            del self._t[:k], self._p[:3 * k], self._q[:4 * k]
             self._lo = 0
         self._arrays = None
 
