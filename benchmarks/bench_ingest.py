@@ -161,8 +161,9 @@ def bench_delivery(context: Context, kind: str, executor_kind: str,
     """Microseconds per sample delivered through an executor, bursts of BURST a topic."""
     prefix = f'dl_{kind}_{executor_kind}'
     if kind == 'node':
+        # the bursts' stamps run ahead of the clock
         node = PoseInterpNode(context=context, parameter_overrides=[
-            *_params(prefix), Parameter('max_ahead_s', value=0.0)])  # the bursts run ahead of the clock
+            *_params(prefix), Parameter('max_ahead_s', value=0.0)])
         target = node
 
         def taken() -> int:
