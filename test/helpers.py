@@ -137,18 +137,59 @@ def client_node(name: str):
         rclpy.try_shutdown(context=context)
 
 
-def wait_until_held(client, source: str, t_ns: int, timeout_s: float) -> None:
+def diagnostics_by_source(client, clock_ns: int | None, timeout_s: float) -> dict:
+    """
+    One ``/diagnostics`` report of the node, as ``{source: {key: value}}`` (``{}`` if none came).
+
+    A node on ``use_sim_time`` runs its diagnostics timer on ``/clock``, which stops with the
+    player: with ``clock_ns`` this publishes ``/clock`` a second further each step (no sample
+    comes any more, so nothing else changes) until a report arrives. For failure messages.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rosgraph_msgs.msg import Clock
+
+    from pose_interp.ros.conversions import ns_to_stamp
+
+    node, executor = client.node, client.executor
+    got = []
+    sub = node.create_subscription(DiagnosticArray, '/diagnostics', got.append, 10)
+    pub = node.create_publisher(Clock, '/clock', 10) if clock_ns is not None else None
+    try:
+        deadline = time.monotonic() + timeout_s
+        step = 0
+        while not got and time.monotonic() < deadline:
+            if pub is not None:
+                step += 1
+                pub.publish(Clock(clock=ns_to_stamp(clock_ns + step * NS_PER_S)))
+            end = time.monotonic() + 0.2
+            while not got and time.monotonic() < end:
+                executor.spin_once(timeout_sec=POLL_STEP_S)
+    finally:
+        node.destroy_subscription(sub)
+        if pub is not None:
+            node.destroy_publisher(pub)
+    if not got:
+        return {}
+    prefix = 'source '
+    return {s.name.split(': ', 1)[1][len(prefix):]: {kv.key: kv.value for kv in s.values}
+            for s in got[-1].status if s.name.split(': ', 1)[-1].startswith(prefix)}
+
+
+def wait_until_held(client, source: str, t_ns: int, timeout_s: float, explain=None) -> None:
     """
     Poll ``get_pose(source, [t_ns])`` until it is OK; fail the test after ``timeout_s``.
 
     For a node in another process, whose subscription may still be draining a burst of samples.
+    ``explain``: called on failure, its text (the node's counters, the player's output) is
+    added to the failure message.
     """
     deadline = time.monotonic() + timeout_s
     while True:
-        _, _, status, _ = client.get_pose_arrays(source, [t_ns])
+        _, _, status, response = client.get_pose_arrays(source, [t_ns])
         if status[0] == st.OK:
             return
         if time.monotonic() > deadline:
+            why = explain() if explain is not None else ''
             pytest.fail(f'the node never held the last sample of {source} ({t_ns} ns); '
-                        f'status {st.status_name(status[0])}')
+                        f'status {st.status_name(status[0])} ({response.message}){why}')
         time.sleep(POLL_STEP_S)

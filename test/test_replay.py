@@ -32,6 +32,7 @@ from pose_interp.ros.client import PoseInterpClient  # noqa: E402
 from helpers import (  # noqa: E402
     cli_exe,
     client_node,
+    diagnostics_by_source,
     start_node_process,
     stop_process,
     wait_until_held,
@@ -45,6 +46,8 @@ STOP_TIMEOUT_S = 10.0
 PLAY_TIMEOUT_S = 120.0
 # After the player ends, how long the node may take to have the last sample of every source.
 SETTLE_TIMEOUT_S = 30.0
+# On failure: how long to wait for a /diagnostics report (the counters in the message).
+DIAGNOSTICS_TIMEOUT_S = 10.0
 # Subscription depth of the node in these tests: a bag plays faster than real time, and a
 # reliable reader must never overwrite what it has not handled.
 NODE_QOS_DEPTH = 50000
@@ -139,6 +142,25 @@ def compare(client, source: str, stamps: np.ndarray, offline_traj, offline_statu
     return int(ok.sum())
 
 
+# The /diagnostics keys that say where samples went (docs/trust-node.md).
+REPORT_KEYS = ('samples_held', 'held_back', 'lost', 'lost_method', 'lost_event', 'clears')
+
+
+def failure_report(client, proc, player, end_ns: int) -> str:
+    """What the node counted per source, the player's summary and the node's log, as text."""
+    report = diagnostics_by_source(client, end_ns, DIAGNOSTICS_TIMEOUT_S)
+    lines = []
+    for name, values in report.items():
+        drops = {k: v for k, v in values.items() if k.startswith('drops_') and v != '0'}
+        lines.append(f'  {name}: ' + ', '.join(f'{k}={values.get(k)}' for k in REPORT_KEYS)
+                     + f', drops {drops or "none"}')
+    _, _, err, _ = stop_process(proc, STOP_TIMEOUT_S)
+    proc.stopped_stderr = err  # the case's own stop finds the process ended
+    return ('\nnode /diagnostics: ' + ('\n' + '\n'.join(lines) if lines else 'no report')
+            + f'\nplayer: {player.stderr.strip()[-2000:]}'
+            + f'\nnode log: {err.strip()[-4000:]}')
+
+
 def run_case(shared_data, tmp_path, rng, client, bag_name, sources, topics, rate,
              extra_play=()):
     """``sources``: name -> (node fields, offline read args, bag read kwargs)."""
@@ -148,9 +170,13 @@ def run_case(shared_data, tmp_path, rng, client, bag_name, sources, topics, rate
     proc = start_node_process(params, '-p', 'use_sim_time:=true')
     try:
         client.wait_for_services(START_TIMEOUT_S)
-        play(bag, topics, rate, list(extra_play))
+        player = play(bag, topics, rate, list(extra_play))
+        end_ns = max(int(traj.t_ns[-1]) for traj in truth.values())
+
+        def explain() -> str:
+            return failure_report(client, proc, player, end_ns)
         for name, traj in truth.items():
-            wait_until_held(client, name, int(traj.t_ns[-1]), SETTLE_TIMEOUT_S)
+            wait_until_held(client, name, int(traj.t_ns[-1]), SETTLE_TIMEOUT_S, explain)
         compared = {}
         for name, (_, read_args, _) in sources.items():
             stamps = held_out_stamps(truth[name].t_ns, rng)
@@ -161,7 +187,9 @@ def run_case(shared_data, tmp_path, rng, client, bag_name, sources, topics, rate
             assert np.any(off_status != st.OK)
         return compared
     finally:
-        _, _, err, _ = stop_process(proc, STOP_TIMEOUT_S)
+        err = getattr(proc, 'stopped_stderr', None)
+        if err is None:
+            _, _, err, _ = stop_process(proc, STOP_TIMEOUT_S)
         assert 'Traceback' not in err, err
 
 

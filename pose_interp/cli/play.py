@@ -34,6 +34,11 @@ CLOCK_TOPIC = '/clock'
 DEFAULT_QOS_DEPTH = 1000
 DEFAULT_START_DELAY_S = 1.0
 DEFAULT_LINGER_S = 1.0
+# Bound on the wait, after the last message, until every reliable subscriber has acknowledged
+# everything: a subscriber slower than the bag keeps part of it in the publishers' history,
+# which is gone once the player exits (and, lost after the last message it got, is not even
+# counted as lost by that subscriber).
+DEFAULT_ACK_TIMEOUT_S = 30.0
 # Sleeps longer than this are cut in pieces so Ctrl-C is seen and /clock keeps ticking.
 MAX_SLEEP_S = 0.1
 
@@ -63,9 +68,15 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument('--wait-subscribers', type=float, default=0.0, metavar='S',
                         help='before playing, wait up to S seconds until every played topic has '
                              'a subscriber (then --start-delay more)')
+    parser.add_argument('--ack-timeout', type=float, default=DEFAULT_ACK_TIMEOUT_S,
+                        metavar='S',
+                        help='after the last message, wait up to S seconds until every reliable '
+                             'subscriber has acknowledged every message (a slow subscriber '
+                             'would lose the rest when the player exits; warns if not; '
+                             f'default {DEFAULT_ACK_TIMEOUT_S:g})')
     parser.add_argument('--linger', type=float, default=DEFAULT_LINGER_S, metavar='S',
-                        help=f'keep the publishers S seconds after the last message, so '
-                             f'reliable delivery completes (default {DEFAULT_LINGER_S})')
+                        help=f'then keep the publishers S seconds more (best-effort subscribers '
+                             f'have no acknowledgements; default {DEFAULT_LINGER_S})')
     parser.add_argument('--quiet', action='store_true', help='no summary or progress bar on '
                                                              'stderr')
     progress.add_arguments(parser, quiet=False)
@@ -101,9 +112,10 @@ def _check_args(args: argparse.Namespace) -> None:
         raise InputFileError(f'--max-loops must be at least 1, got {args.max_loops}')
     if args.qos_depth < 1:
         raise InputFileError(f'--qos-depth must be at least 1, got {args.qos_depth}')
-    if args.start_delay < 0 or args.linger < 0 or args.wait_subscribers < 0:
-        raise InputFileError('--start-delay, --linger and --wait-subscribers must not be '
-                             'negative')
+    if (args.start_delay < 0 or args.linger < 0 or args.wait_subscribers < 0
+            or args.ack_timeout < 0):
+        raise InputFileError('--start-delay, --linger, --wait-subscribers and --ack-timeout must '
+                             'not be negative')
 
 
 def run(args: argparse.Namespace) -> int:
@@ -176,6 +188,7 @@ def _play(args: argparse.Namespace, classes: dict, clock_cls, remaps: dict[str, 
     node = None
     sent = 0
     passes = 0
+    acked = ''
     try:
         node = rclpy.create_node('pose_interp_player')
         publishers = {}
@@ -220,6 +233,7 @@ def _play(args: argparse.Namespace, classes: dict, clock_cls, remaps: dict[str, 
             bar.close()
             if not args.loop or (args.max_loops is not None and passes >= args.max_loops):
                 break
+        acked = _wait_for_acks(publishers, args.ack_timeout, remaps)
         _sleep(args.linger)
     except (KeyboardInterrupt, ExternalShutdownException):
         common.say('interrupted')
@@ -229,7 +243,8 @@ def _play(args: argparse.Namespace, classes: dict, clock_cls, remaps: dict[str, 
         rclpy.try_shutdown()
     if not args.quiet:
         common.say(f'{args.input}: published {sent} messages on {len(classes)} topics in '
-                   f'{passes} pass(es)' + (' with /clock' if clock_cls is not None else ''))
+                   f'{passes} pass(es)' + (' with /clock' if clock_cls is not None else '')
+                   + acked)
     return common.EXIT_OK
 
 
@@ -243,6 +258,34 @@ def _wait_for_subscribers(publishers: dict, timeout_s: float) -> None:
     if waiting:
         common.warn(f'no subscriber after {timeout_s} s on {", ".join(sorted(waiting))}; '
                     f'playing anyway')
+
+
+def _wait_for_acks(publishers: dict, timeout_s: float, remaps: dict[str, str]) -> str:
+    """
+    Wait until the reliable subscribers acknowledged everything, up to ``timeout_s``.
+
+    Returns the summary's note (``'; acknowledged after 2.3 s'``, ``''`` when nothing had to
+    wait); warns, naming the topics, when the time ran out.
+    """
+    from rclpy.duration import Duration
+
+    start = time.monotonic()
+    deadline = start + timeout_s
+    step = Duration(nanoseconds=int(MAX_SLEEP_S * NS_PER_S))
+    waiting = dict(publishers)
+    while True:
+        # In steps, so that Ctrl-C is seen (rclpy's wait does not return for it).
+        waiting = {t: p for t, p in waiting.items() if not p.wait_for_all_acked(
+            step if time.monotonic() < deadline else Duration(nanoseconds=0))}
+        if not waiting or time.monotonic() >= deadline:
+            break
+    waited_s = time.monotonic() - start
+    if waiting:
+        names = ', '.join(sorted(_remapped(t, remaps) for t in waiting))
+        common.warn(f'not every message was acknowledged by the subscribers of {names} within '
+                    f'--ack-timeout {timeout_s:g} s; what they did not get is lost')
+        return '; not all acknowledged'
+    return f'; acknowledged after {waited_s:.1f} s' if waited_s >= MAX_SLEEP_S else ''
 
 
 def _sleep(seconds: float) -> None:
