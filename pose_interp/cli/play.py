@@ -39,7 +39,8 @@ DEFAULT_LINGER_S = 1.0
 # which is gone once the player exits (and, lost after the last message it got, is not even
 # counted as lost by that subscriber).
 DEFAULT_ACK_TIMEOUT_S = 30.0
-# Sleeps longer than this are cut in pieces so Ctrl-C is seen and /clock keeps ticking.
+# Sleeps longer than this are cut in pieces so Ctrl-C is seen (and, after the last message,
+# the last /clock is repeated at this period).
 MAX_SLEEP_S = 0.1
 
 
@@ -233,8 +234,12 @@ def _play(args: argparse.Namespace, classes: dict, clock_cls, remaps: dict[str, 
             bar.close()
             if not args.loop or (args.max_loops is not None and passes >= args.max_loops):
                 break
-        acked = _wait_for_acks(publishers, args.ack_timeout, remaps)
-        _sleep(args.linger)
+        # The last /clock again while waiting: rclpy's /clock subscription is best effort and
+        # one deep, so a subscriber that lost the last ones (a busy node) would keep a clock
+        # short of the bag's end for good, and take the last samples as ahead of the clock.
+        tick = None if clock_pub is None else (lambda: clock_pub.publish(clock))
+        acked = _wait_for_acks(publishers, args.ack_timeout, remaps, tick)
+        _sleep(args.linger, tick)
     except (KeyboardInterrupt, ExternalShutdownException):
         common.say('interrupted')
     finally:
@@ -260,12 +265,13 @@ def _wait_for_subscribers(publishers: dict, timeout_s: float) -> None:
                     f'playing anyway')
 
 
-def _wait_for_acks(publishers: dict, timeout_s: float, remaps: dict[str, str]) -> str:
+def _wait_for_acks(publishers: dict, timeout_s: float, remaps: dict[str, str],
+                   tick=None) -> str:
     """
     Wait until the reliable subscribers acknowledged everything, up to ``timeout_s``.
 
     Returns the summary's note (``'; acknowledged after 2.3 s'``, ``''`` when nothing had to
-    wait); warns, naming the topics, when the time ran out.
+    wait); warns, naming the topics, when the time ran out. ``tick`` is called every step.
     """
     from rclpy.duration import Duration
 
@@ -274,6 +280,8 @@ def _wait_for_acks(publishers: dict, timeout_s: float, remaps: dict[str, str]) -
     step = Duration(nanoseconds=int(MAX_SLEEP_S * NS_PER_S))
     waiting = dict(publishers)
     while True:
+        if tick is not None:
+            tick()
         # In steps, so that Ctrl-C is seen (rclpy's wait does not return for it).
         waiting = {t: p for t, p in waiting.items() if not p.wait_for_all_acked(
             step if time.monotonic() < deadline else Duration(nanoseconds=0))}
@@ -288,8 +296,10 @@ def _wait_for_acks(publishers: dict, timeout_s: float, remaps: dict[str, str]) -
     return f'; acknowledged after {waited_s:.1f} s' if waited_s >= MAX_SLEEP_S else ''
 
 
-def _sleep(seconds: float) -> None:
+def _sleep(seconds: float, tick=None) -> None:
     while seconds > 0:
+        if tick is not None:
+            tick()
         step = min(seconds, MAX_SLEEP_S)
         time.sleep(step)
         seconds -= step
