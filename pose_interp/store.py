@@ -193,6 +193,8 @@ class SourceState:
         self._offset_ns = config.time_offset_ns
         self.drops: Counter[str] = Counter()
         self.received = 0
+        #: steady-clock time of the last sample that reached :meth:`add` (held ones too)
+        self.arrived_s = -math.inf
         self.clears = 0
         self.core_error = ''
         self.parent_frame = config.parent_frame
@@ -236,6 +238,7 @@ class SourceState:
         AddResult
         """
         self.received += 1
+        self.arrived_s = time.monotonic()
         t_ns += self._offset_ns
         if not MIN_STAMP_NS <= t_ns <= MAX_STAMP_NS:
             return self._drop(DROP_STAMP_OUT_OF_RANGE,
@@ -304,6 +307,20 @@ class SourceState:
                                   f' s older than the newest ({last})')
         refused = self._keep(t_ns, p, q)
         return refused if refused is not None else AddResult(True)
+
+    def settle_held(self) -> int:
+        """
+        Settle the samples held back when none came after them (:meth:`StampPolicy.settle`).
+
+        Returns
+        -------
+        int
+            How many were kept (the rest are counted as drops).
+        """
+        verdict = self.policy.settle(self._spline.end_ns, self.config.window_ns)
+        for reason, _ in verdict.late_drops:
+            self.drops[reason] += 1
+        return sum(self._keep(t, p, q) is None for t, p, q in verdict.samples)
 
     def _keep(self, t_ns: int, p, q) -> AddResult | None:
         """Append one checked sample to the store and trim the window; the drop if refused."""
@@ -696,6 +713,27 @@ class SourceStore(Mapping[str, SourceState]):
             return view.seconds_since_sample(self)
         last = self._last_sample_s.get(name)
         return time.monotonic() - last if last is not None else math.inf
+
+    def settle_quiet(self, quiet_s: float = tp.SETTLE_AFTER_S,
+                     now_s: float | None = None) -> list[tuple[str, int]]:
+        """
+        Settle the held-back samples of every topic source silent for ``quiet_s`` (steady s).
+
+        Returns
+        -------
+        list of (str, int)
+            The sources that kept samples so, and how many each.
+        """
+        now_s = time.monotonic() if now_s is None else now_s
+        kept = []
+        for name, state in self._states.items():
+            if (isinstance(state, SourceState) and state.policy.held
+                    and now_s - state.arrived_s >= quiet_s):
+                n = state.settle_held()
+                if n:
+                    self._last_sample_s[name] = now_s
+                    kept.append((name, n))
+        return kept
 
     def clear(self) -> None:
         """Forget every sample of every source (reset, or the clock jumped back)."""

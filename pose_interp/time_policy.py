@@ -17,7 +17,10 @@ by bags played with and without ``/clock`` and by publishers that restart:
 - a sample more than :data:`RESTART_JUMP_NS` older than the newest starts a run: when
   :data:`RESTART_RUN_SAMPLES` samples in a row continue it (a bag loop, also a short one), the
   source is cleared and restarts from the run; when the old stream goes on instead, the run's
-  samples are dropped (``too_old`` when older than the window, else ``out_of_order``).
+  samples are dropped (``too_old`` when older than the window, else ``out_of_order``);
+- a source silent for :data:`SETTLE_AFTER_S` with samples still held (:meth:`StampPolicy.settle`)
+  keeps the ones held ahead (nothing contradicted them) and drops a restart run as above, so
+  that the end of a stream is never held back for good.
 
 Smaller steps back are out-of-order samples, dropped by :class:`pose_interp.store.SourceState`
 as before. Plain Python, no ROS: the store asks :meth:`StampPolicy.admit` about each sample.
@@ -39,6 +42,11 @@ RESUME_RUN_SAMPLES = 3
 RESTART_JUMP_NS = NS_PER_S
 # Samples in a row, restarting earlier, that clear the source and become its history.
 RESTART_RUN_SAMPLES = 5
+# A source silent this long (steady clock, s) settles what it holds back: nothing came to
+# contradict a jump ahead (the end of a stream after a pause, or a bag's end), so it is kept;
+# a restart run that no further samples continued is dropped. Longer than two steps of a
+# 1 Hz source, whose next sample would have said what the held one was.
+SETTLE_AFTER_S = 2.0
 # Defaults of the node parameters max_ahead_s and max_position_m (config.NodeConfig).
 DEFAULT_MAX_AHEAD_S = 1.0
 DEFAULT_MAX_POSITION_M = 1e8
@@ -178,6 +186,17 @@ class StampPolicy:
                        detail=f'{len(samples)} samples in a row restarted at t_ns='
                        f'{samples[0][0]}, {(newest_ns - samples[0][0]) / NS_PER_S:.3f} s '
                        f'before the newest ({newest_ns})')
+
+    def settle(self, newest_ns: int | None, window_ns: int) -> Verdict:
+        """
+        What to do with the held samples when no sample came after them (the source is quiet).
+
+        Those held ahead are kept (``KEEP_ALL``, in order): the next samples would have said
+        they were bad stamps, and none came. A held restart run is given up (``late_drops``).
+        """
+        late = self._give_up_run(newest_ns, window_ns) if newest_ns is not None else []
+        ahead, self._ahead = self._ahead, []
+        return Verdict(KEEP_ALL if ahead else PASS, samples=ahead, late_drops=late)
 
     def _give_up_run(self, newest_ns: int, window_ns: int) -> list[tuple[str, str]]:
         run, self._run = self._run, []

@@ -363,6 +363,26 @@ def test_a_bag_loop_clears_keeps_serving_and_the_output_publishes_the_second_pas
              lambda: f'the restart log line, got {log}')
 
 
+def test_the_last_samples_after_a_pause_are_served_once_the_stream_is_quiet(make_harness):
+    # use_sim_time and no /clock, as after a player stopped: only a steady clock goes on.
+    h = make_harness({'sources': ['a'], 'a.topic': '/trust/end', 'a.method': 'linear',
+                      'use_sim_time': True, 'diagnostics_rate_hz': 0.0})
+    log = rosout(h)
+    base = stream(T0_NS, BASE_SAMPLES)
+    tail = stream(base[-1][0] + 3 * NS_PER_S, tp.RESUME_RUN_SAMPLES - 1)
+    feed_and_wait(h, 'a', '/trust/end', base + tail)
+    state = h.node.sources['a']
+    assert state.policy.held == len(tail) and state.newest_ns == base[-1][0]
+    wait_for(h.executor, lambda: state.newest_ns == tail[-1][0], SPIN_TIMEOUT_S,
+             'the held samples kept')
+    _, _, status, _ = h.client.get_pose_arrays('a', [t for t, _, _, _ in tail])
+    assert list(status) == [st.OK] * len(tail)
+    assert state.policy.held == 0 and sum(state.drops.values()) == 0
+    assert len(state) == BASE_SAMPLES + len(tail)
+    wait_for(h.executor, lambda: any('kept 2 sample(s) held back' in m for m in log),
+             SPIN_TIMEOUT_S, 'the log line')
+
+
 def test_a_clock_jump_back_logs_its_size_and_clears(make_harness):
     from rosgraph_msgs.msg import Clock
     params = {'sources': ['a'], 'a.topic': '/trust/a', 'a.method': 'linear',

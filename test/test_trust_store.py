@@ -132,6 +132,39 @@ def test_a_coherent_run_restarting_earlier_clears_the_source_a_bag_loop(loop_s):
     np.testing.assert_allclose(rows, p[2:8], atol=1e-9)
 
 
+@pytest.mark.parametrize('tail', [1, 2])
+def test_a_stream_ending_with_samples_after_a_pause_keeps_them_once_it_is_quiet(tail):
+    store = SourceStore([SourceConfig(name='a', topic='/a', window_s=30.0).validate()])
+    state = store['a']
+    t, p, q = helix_samples(200, RATE_HZ, T0_NS)
+    for ti, pi, qi in zip(t.tolist(), p.tolist(), q.tolist()):
+        store.add('a', ti, tuple(pi), tuple(qi), 'world')
+    after = [int(t[-1]) + 2 * NS_PER_S + k * STEP_NS for k in range(tail)]
+    for ti in after:  # fewer than RESUME_RUN_SAMPLES: held, as a lone bad stamp would be
+        assert store.add('a', ti, (0, 0, 0), Q1, 'world').held
+    arrived = state.arrived_s
+    assert store.settle_quiet(tp.SETTLE_AFTER_S, arrived + tp.SETTLE_AFTER_S / 2) == []
+    assert state.policy.held == tail and state.newest_ns == int(t[-1])
+    assert store.settle_quiet(tp.SETTLE_AFTER_S, arrived + tp.SETTLE_AFTER_S) == [('a', tail)]
+    assert state.policy.held == 0 and state.newest_ns == after[-1]
+    assert sum(state.drops.values()) == 0 and len(state) == 200 + tail
+    assert state.query(np.array(after)).status.tolist() == [st.OK] * tail
+    assert store.settle_quiet(tp.SETTLE_AFTER_S, arrived + 10.0) == []  # nothing left to do
+
+
+def test_a_restart_run_left_alone_at_the_end_is_dropped_and_counted_once_quiet():
+    store = SourceStore([SourceConfig(name='a', topic='/a', window_s=30.0).validate()])
+    state = store['a']
+    t, p, q = helix_samples(300, RATE_HZ, T0_NS)
+    for ti, pi, qi in zip(t.tolist(), p.tolist(), q.tolist()):
+        store.add('a', ti, tuple(pi), tuple(qi), 'world')
+    for k in range(2):
+        assert store.add('a', int(t[10 + k]) + 1, (0, 0, 0), Q1, 'world').held
+    assert store.settle_quiet(tp.SETTLE_AFTER_S, state.arrived_s + tp.SETTLE_AFTER_S) == []
+    assert state.policy.held == 0 and state.drops[tp.DROP_OUT_OF_ORDER] == 2
+    assert state.clears == 0 and state.newest_ns == int(t[-1]) and len(state) == 300
+
+
 def test_a_few_late_samples_far_back_do_not_clear_when_the_stream_goes_on():
     state, t, _, _ = fed()
     for k in range(3):

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Callable
 
-from rclpy.clock import ClockChange, JumpThreshold
+from rclpy.clock import Clock, ClockChange, ClockType, JumpThreshold
 from rclpy.duration import Duration
 from rclpy.event_handler import SubscriptionEventCallbacks
 
@@ -21,9 +21,13 @@ from pose_interp.ros.accounting import LostCounter
 from pose_interp.ros.callbacks import guarded
 from pose_interp.ros.qos import qos_profile, tf_profile, tf_static_profile
 from pose_interp.store import AddResult, SourceState, SourceStore
+from pose_interp.time_policy import SETTLE_AFTER_S
 
 # A backward jump of the node's clock larger than this clears every source (tf2 does the same).
 CLOCK_JUMP_BACK_S = 1.0
+# How often the sources' held-back samples are looked at (steady clock: a node on use_sim_time
+# has no clock once the player stops, which is when a stream's last samples wait).
+SETTLE_CHECK_S = SETTLE_AFTER_S / 4
 
 
 def clock_jump_text(clock_change, delta_ns: int) -> str:
@@ -97,6 +101,10 @@ class SampleSubscriptions:
                                             lambda msg, info, s=static, c=counter:
                                             self._on_tf(msg, s, info, c)),
                     profile, event_callbacks=self._lost_events(counter)))
+        self._settle_timer = node.create_timer(
+            SETTLE_CHECK_S, guarded(node, 'settle:error', 'settling held samples failed',
+                                    self._settle_quiet),
+            clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._jump_handler = node.get_clock().create_jump_callback(
             JumpThreshold(min_forward=None, min_backward=Duration(seconds=-CLOCK_JUMP_BACK_S),
                           on_clock_change=True),
@@ -180,6 +188,16 @@ class SampleSubscriptions:
             self._on_sample(name, result.cleared)
             for view in self._frames.views_using_source(name):
                 self._on_sample(view, result.cleared)
+
+    def _settle_quiet(self) -> None:
+        for name, kept in self._store.settle_quiet():
+            self._node.get_logger().info(
+                f'source {name!r}: kept {kept} sample(s) held back after a jump ahead: nothing '
+                f'came after them for {SETTLE_AFTER_S:g} s (the end of a stream?)')
+            if self._on_sample is not None:
+                self._on_sample(name, False)
+                for view in self._frames.views_using_source(name):
+                    self._on_sample(view, False)
 
     def _report_drop(self, state: SourceState, result: AddResult) -> None:
         name = state.config.name
