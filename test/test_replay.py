@@ -42,10 +42,16 @@ from helpers import (  # noqa: E402
 POSE_TOLERANCE = 1e-9
 START_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 10.0
-# Bag time / wall time of the players: each case plays in about 10 to 20 s.
-PLAY_TIMEOUT_S = 120.0
-# After the player ends, how long the node may take to have the last sample of every source.
-SETTLE_TIMEOUT_S = 30.0
+# Bag time / wall time of the players: each case plays in about 10 to 20 s. A node process on a
+# loaded machine (load average 9 to 11 on 2 cores) takes its samples more slowly than the bag
+# plays them: the player then waits, after its last message, until the node has acknowledged
+# everything (measured 13.7 s to more than 30 s), since what it has not is lost when the player
+# exits. Generous bounds: they cost nothing when the node keeps up.
+ACK_TIMEOUT_S = 180.0
+PLAY_TIMEOUT_S = ACK_TIMEOUT_S + 120.0
+# After the player ends, how long the node may take to have the last sample of every source
+# (what it acknowledged may still wait in its subscription queue).
+SETTLE_TIMEOUT_S = 120.0
 # On failure: how long to wait for a /diagnostics report (the counters in the message).
 DIAGNOSTICS_TIMEOUT_S = 10.0
 # Subscription depth of the node in these tests: a bag plays faster than real time, and a
@@ -102,7 +108,8 @@ def play(bag: Path, topics: list[str], rate: float,
     proc = subprocess.run(
         ['timeout', '-k', '5', str(PLAY_TIMEOUT_S), str(cli_exe()), 'play', str(bag), '--topics',
          *topics, '--clock', '--rate', str(rate), '--wait-subscribers', '15', '--start-delay',
-         '0.5', '--qos-depth', str(PLAYER_QOS_DEPTH), *extra],
+         '0.5', '--qos-depth', str(PLAYER_QOS_DEPTH), '--ack-timeout', str(ACK_TIMEOUT_S),
+         *extra],
         capture_output=True, text=True, timeout=PLAY_TIMEOUT_S + 10)
     assert proc.returncode == 0, proc.stderr
     assert 'published' in proc.stderr
@@ -175,6 +182,9 @@ def run_case(shared_data, tmp_path, rng, client, bag_name, sources, topics, rate
 
         def explain() -> str:
             return failure_report(client, proc, player, end_ns)
+        if 'not all acknowledged' in player.stderr:
+            pytest.fail('the node did not take the whole bag before the player ended'
+                        + explain())
         for name, traj in truth.items():
             wait_until_held(client, name, int(traj.t_ns[-1]), SETTLE_TIMEOUT_S, explain)
         compared = {}
