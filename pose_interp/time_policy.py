@@ -44,9 +44,10 @@ RESTART_JUMP_NS = NS_PER_S
 RESTART_RUN_SAMPLES = 5
 # A source silent this long (steady clock, s) settles what it holds back: nothing came to
 # contradict a jump ahead (the end of a stream after a pause, or a bag's end), so it is kept;
-# a restart run that no further samples continued is dropped. Longer than two steps of a
-# 1 Hz source, whose next sample would have said what the held one was.
-SETTLE_AFTER_S = 2.0
+# a restart run that no further samples continued is dropped. Longer than the steps of any
+# source above 0.2 Hz, whose next sample would have said what the held one was, and than a
+# loaded machine's pauses between the callbacks of one burst.
+SETTLE_AFTER_S = 5.0
 # Defaults of the node parameters max_ahead_s and max_position_m (config.NodeConfig).
 DEFAULT_MAX_AHEAD_S = 1.0
 DEFAULT_MAX_POSITION_M = 1e8

@@ -178,6 +178,7 @@ def run_case(shared_data, tmp_path, rng, client, bag_name, sources, topics, rate
     try:
         client.wait_for_services(START_TIMEOUT_S)
         player = play(bag, topics, rate, list(extra_play))
+        print(player.stderr)  # how long the node took to acknowledge the bag (pytest -rP)
         end_ns = max(int(traj.t_ns[-1]) for traj in truth.values())
 
         def explain() -> str:
