@@ -63,3 +63,32 @@ def shared_data() -> Path:
 def rng() -> np.random.Generator:
     """A seeded generator, so that every random test is reproducible."""
     return np.random.default_rng(20261212)
+
+
+# The in-process node tests (test_node*.py) share these: a context of their own per test, and
+# node harnesses (test_node.Harness) closed after it. Imports are deferred so that the core
+# tests run where rclpy is missing.
+@pytest.fixture
+def context():
+    rclpy = pytest.importorskip('rclpy', reason='rclpy is not installed (run make setup)')
+    from rclpy.context import Context
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+@pytest.fixture
+def make_harness(context):
+    from test_node import Harness
+
+    made = []
+
+    def make(params: dict) -> Harness:
+        h = Harness(context, params)
+        made.append(h)
+        return h
+    yield make
+    for h in made:
+        h.close()

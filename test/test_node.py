@@ -87,27 +87,6 @@ class Harness:
         self.node.destroy_node()
 
 
-@pytest.fixture
-def context():
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
-@pytest.fixture
-def make_harness(context):
-    made = []
-
-    def make(params: dict) -> Harness:
-        h = Harness(context, params)
-        made.append(h)
-        return h
-    yield make
-    for h in made:
-        h.close()
-
-
 def one_source(name='a', topic='/test/a', **extra) -> dict:
     params = {'sources': [name], f'{name}.topic': topic, 'diagnostics_rate_hz': 0.0}
     params.update({f'{name}.{k}': v for k, v in extra.items()})

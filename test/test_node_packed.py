@@ -16,9 +16,8 @@ rclpy = pytest.importorskip('rclpy', reason='rclpy is not installed (run make se
 
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from pose_interp_interfaces.srv import GetPose, GetPoses  # noqa: E402
-from rclpy.context import Context  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
-from test_node import Harness, one_source  # noqa: E402
+from test_node import one_source  # noqa: E402
 
 from pose_interp.core import status as st  # noqa: E402
 from pose_interp.core.spline import PoseSpline  # noqa: E402
@@ -38,27 +37,6 @@ from helpers import (  # noqa: E402
 TOLERANCE = 1e-12
 START_TIMEOUT_S = 20.0
 STOP_TIMEOUT_S = 5.0
-
-
-@pytest.fixture
-def context():
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
-@pytest.fixture
-def make_harness(context):
-    made = []
-
-    def make(params: dict) -> Harness:
-        h = Harness(context, params)
-        made.append(h)
-        return h
-    yield make
-    for h in made:
-        h.close()
 
 
 def pose_answer(client: PoseInterpClient, source: str, t_ns, method: str = '',

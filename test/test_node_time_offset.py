@@ -119,11 +119,10 @@ def test_a_stamp_the_offset_takes_past_a_ros_time_is_dropped_and_named():
 rclpy = pytest.importorskip('rclpy', reason='rclpy is not installed (run make setup)')
 
 from geometry_msgs.msg import PoseStamped  # noqa: E402
-from rclpy.context import Context  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from std_msgs.msg import Header  # noqa: E402
-from test_node import Harness, one_source  # noqa: E402
+from test_node import one_source  # noqa: E402
 
 from pose_interp.ros import conversions as conv  # noqa: E402
 from pose_interp.ros.client import PoseInterpClient, call, wait_for  # noqa: E402
@@ -136,27 +135,6 @@ from helpers import (  # noqa: E402
 )
 
 SPIN_TIMEOUT_S = 20.0
-
-
-@pytest.fixture
-def context():
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
-@pytest.fixture
-def make_harness(context):
-    made = []
-
-    def make(params: dict) -> Harness:
-        h = Harness(context, params)
-        made.append(h)
-        return h
-    yield make
-    for h in made:
-        h.close()
 
 
 def test_get_pose_outputs_and_triggers_use_the_shifted_clock(make_harness):

@@ -53,27 +53,6 @@ WINDOW_S = 30.0
 INT32_MAX = 2 ** 31 - 1
 
 
-@pytest.fixture
-def context():
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
-@pytest.fixture
-def make_harness(context):
-    made = []
-
-    def make(params: dict) -> Harness:
-        h = Harness(context, params)
-        made.append(h)
-        return h
-    yield make
-    for h in made:
-        h.close()
-
-
 def rosout(h: Harness) -> list[str]:
     """The node's log lines, as they arrive on /rosout (the list fills while spinning)."""
     lines: list[str] = []
