@@ -73,7 +73,7 @@ demo: setup
 	$(ROS_ENV) $(PY) -m pose_interp.demo $(if $(DATA),--data '$(DATA)')
 
 bench: setup
-	@shopt -s nullglob; files=(benchmarks/*.py); \
+	@shopt -s nullglob; files=(benchmarks/[!_]*.py); \
 	if [ $${#files[@]} -eq 0 ]; then echo 'bench: no benchmarks/*.py yet'; exit 0; fi; \
 	for f in "$${files[@]}"; do \
 		echo "== $$f"; \

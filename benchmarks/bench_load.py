@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import dataclass
-import importlib.util
 import json
 import os
 from pathlib import Path
@@ -40,21 +39,10 @@ import tempfile
 import threading
 import time
 
-
-def _isolate_dds():
-    """Keep DDS local and, unless the caller chose a ROS_DOMAIN_ID, claim one (lock returned)."""
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    if 'ROS_DOMAIN_ID' in os.environ:
-        return None
-    spec = importlib.util.spec_from_file_location(
-        'pose_interp_tools_ros_env', Path(__file__).resolve().parents[1] / 'tools' / 'ros_env.py')
-    ros_env = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(ros_env)
-    return ros_env.isolate(os.environ)
-
+from _dds import isolate_dds  # noqa: E402  (benchmarks/_dds.py)
 
 # Before rclpy is imported (in main); held for the life of the process.
-_DOMAIN_LOCK = _isolate_dds()
+_DOMAIN_LOCK = isolate_dds()
 
 REPO = Path(__file__).resolve().parents[1]
 PROCS = REPO / 'tools' / 'load_procs.py'

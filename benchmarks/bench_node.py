@@ -28,7 +28,6 @@ The Python client waits with an ``executor.spin_once`` loop (rclpy 7.1.6's
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import os
 from pathlib import Path
 import signal
@@ -37,23 +36,11 @@ import sys
 import tempfile
 import time
 
+from _dds import isolate_dds  # noqa: E402  (benchmarks/_dds.py)
 import numpy as np
 
-
-def _isolate_dds():
-    """Keep DDS local and, unless the caller chose a ROS_DOMAIN_ID, claim one (lock returned)."""
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    if 'ROS_DOMAIN_ID' in os.environ:
-        return None
-    spec = importlib.util.spec_from_file_location(
-        'pose_interp_tools_ros_env', Path(__file__).resolve().parents[1] / 'tools' / 'ros_env.py')
-    ros_env = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(ros_env)
-    return ros_env.isolate(os.environ)
-
-
 # Before rclpy is imported (in the functions below); held for the life of the process.
-_DOMAIN_LOCK = _isolate_dds()
+_DOMAIN_LOCK = isolate_dds()
 
 NS = 1_000_000_000
 T0_NS = 1_700_000_000 * NS
