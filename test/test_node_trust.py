@@ -53,27 +53,6 @@ WINDOW_S = 30.0
 INT32_MAX = 2 ** 31 - 1
 
 
-@pytest.fixture
-def context():
-    ctx = Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
-
-
-@pytest.fixture
-def make_harness(context):
-    made = []
-
-    def make(params: dict) -> Harness:
-        h = Harness(context, params)
-        made.append(h)
-        return h
-    yield make
-    for h in made:
-        h.close()
-
-
 def rosout(h: Harness) -> list[str]:
     """The node's log lines, as they arrive on /rosout (the list fills while spinning)."""
     lines: list[str] = []
@@ -361,6 +340,26 @@ def test_a_bag_loop_clears_keeps_serving_and_the_output_publishes_the_second_pas
     np.testing.assert_allclose(p, [bag[10][1], bag[30][1]], atol=1e-9)
     wait_for(h.executor, lambda: any('restarted' in line for line in log), SPIN_TIMEOUT_S,
              lambda: f'the restart log line, got {log}')
+
+
+def test_the_last_samples_after_a_pause_are_served_once_the_stream_is_quiet(make_harness):
+    # use_sim_time and no /clock, as after a player stopped: only a steady clock goes on.
+    h = make_harness({'sources': ['a'], 'a.topic': '/trust/end', 'a.method': 'linear',
+                      'use_sim_time': True, 'diagnostics_rate_hz': 0.0})
+    log = rosout(h)
+    base = stream(T0_NS, BASE_SAMPLES)
+    tail = stream(base[-1][0] + 3 * NS_PER_S, tp.RESUME_RUN_SAMPLES - 1)
+    feed_and_wait(h, 'a', '/trust/end', base + tail)
+    state = h.node.sources['a']
+    assert state.policy.held == len(tail) and state.newest_ns == base[-1][0]
+    wait_for(h.executor, lambda: state.newest_ns == tail[-1][0], SPIN_TIMEOUT_S,
+             'the held samples kept')
+    _, _, status, _ = h.client.get_pose_arrays('a', [t for t, _, _, _ in tail])
+    assert list(status) == [st.OK] * len(tail)
+    assert state.policy.held == 0 and sum(state.drops.values()) == 0
+    assert len(state) == BASE_SAMPLES + len(tail)
+    wait_for(h.executor, lambda: any('kept 2 sample(s) held back' in m for m in log),
+             SPIN_TIMEOUT_S, 'the log line')
 
 
 def test_a_clock_jump_back_logs_its_size_and_clears(make_harness):
