@@ -19,26 +19,15 @@ The figures are medians of ``--repeats`` passes; the machine is shared, so read 
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import os
-from pathlib import Path
 import statistics
 import sys
 import time
 
+from _dds import isolate_dds  # noqa: E402  (benchmarks/_dds.py)
 
-def _isolate_dds():
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    if 'ROS_DOMAIN_ID' in os.environ:
-        return None
-    spec = importlib.util.spec_from_file_location(
-        'pose_interp_tools_ros_env', Path(__file__).resolve().parents[1] / 'tools' / 'ros_env.py')
-    ros_env = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(ros_env)
-    return ros_env.isolate(os.environ)
-
-
-_DOMAIN_LOCK = _isolate_dds()
+# Before rclpy is imported; held for the life of the process.
+_DOMAIN_LOCK = isolate_dds()
 
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 import rclpy  # noqa: E402
