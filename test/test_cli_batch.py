@@ -68,6 +68,10 @@ def test_discovery_folder_glob_and_rosbag2_folder(shared_data, tmp_path):
     # A glob is a batch even when it matches one input; duplicates go.
     one = expand_inputs([str(fleet / '*.csv'), str(fleet / 'euroc_gt.csv')])
     assert one.batch and [p.name for p in one.paths] == ['euroc_gt.csv']
+    # Two links to one file are two inputs (two outputs), not a duplicate.
+    (tmp_path / 'second.csv').symlink_to(fleet / 'euroc_gt.csv')
+    two = expand_inputs([fleet / 'euroc_gt.csv', tmp_path / 'second.csv'])
+    assert [p.name for p in two.paths] == ['euroc_gt.csv', 'second.csv']
     with pytest.raises(InputFileError, match=r'\*\.db3: no input matches'):
         expand_inputs([str(fleet / '*.db3')])
     (tmp_path / 'empty').mkdir()

@@ -92,9 +92,11 @@ def expand_inputs(items: Sequence[str | os.PathLike[str]]) -> Inputs:
             paths.extend(_folder_inputs(path))
         else:
             paths.append(path)
-    unique: dict[Path, Path] = {}
+    # The same path named twice is one input. Two names of one file (links) are two inputs:
+    # each writes its own output, named after it.
+    unique: dict[str, Path] = {}
     for path in paths:
-        unique.setdefault(path.resolve() if path.exists() else path.absolute(), path)
+        unique.setdefault(os.path.normpath(path.absolute()), path)
     return Inputs(tuple(unique.values()), batch)
 
 
