@@ -188,6 +188,13 @@ def measure_before(ref: str, data: Path, quick: bool) -> dict | None:
             print(f'(--before {ref}: git archive failed: {archive.stderr.decode().strip()})')
             return None
         subprocess.run(['tar', '-x', '-C', tmp], input=archive.stdout, check=True)
+        if (Path(tmp) / 'pose_interp' / 'core' / '_ext').is_dir():
+            # git archive holds the C source, not the built module: build it in place.
+            built = subprocess.run([sys.executable, 'setup.py', 'build_ext', '--inplace'],
+                                   cwd=tmp, capture_output=True, text=True)
+            if built.returncode != 0:
+                print(f'(--before {ref}: build_ext failed: {built.stderr.strip()[-400:]})')
+                return None
         env = dict(os.environ, POSE_INTERP_BENCH_TREE=tmp)
         cmd = [sys.executable, str(Path(__file__).resolve()), '--data', str(data), '--json']
         if quick:
