@@ -114,11 +114,19 @@ class PoseServices:
             raise _Refused(self._store.unknown_source_message(name))
         return state
 
-    def _client_gone(self) -> bool:
-        # The graph knows whether any client of the services is left, not which one sent this
-        # request: work stops only when none is left.
+    def _client_watch(self):
+        """
+        A ``client_gone`` test for one request, or None when it cannot be known.
+
+        The graph knows whether any client of the services is left, not which one sent this
+        request: work stops only when none is left. The graph may not show a client yet when its
+        first request arrives (discovery info comes on its own topic), and a direct call has no
+        client at all: a request that starts with none seen is never taken for abandoned.
+        """
         count = self._client_count
-        return count is not None and count() == 0
+        if count is None or count() == 0:
+            return None
+        return lambda: count() == 0
 
     def _query(self, request, t_ns):
         """
@@ -144,7 +152,7 @@ class PoseServices:
             result = query_in_chunks(self._store, self._node.lock, state.config.name, t_ns,
                                      request.method or None, request.with_twist,
                                      max_s=self._node.config.max_request_s,
-                                     client_gone=self._client_gone)
+                                     client_gone=self._client_watch())
         except PoseInterpError as err:
             raise _Refused(f'source {state.config.name!r}: {err}') from err
         return state, result
