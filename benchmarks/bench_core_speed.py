@@ -173,7 +173,8 @@ def measure(data: Path, quick: bool) -> dict:
     out['one'] = median_per_call(lambda: ours.evaluate(one), calls)
     out['one scipy'] = median_per_call(lambda: (rs(x1), cs(x1)), calls // 4)
     # A twist for one stamp (get_pose with_twist): velocities exist on the array path only.
-    out['velocity'] = median_per_call(lambda: ours(one, 1), calls)
+    # velocity(): the name older trees have too (--before), the same as ours(one, 1)
+    out['velocity'] = median_per_call(lambda: ours.velocity(one), calls)
     out['velocity scipy'] = median_per_call(lambda: (rs(x1, 1), cs(x1, 1)), calls // 4)
     out.update(measure_memory(120.0 if quick else 600.0))
     return out
