@@ -121,12 +121,20 @@ class PoseServices:
         The graph knows whether any client of the services is left, not which one sent this
         request: work stops only when none is left. The graph may not show a client yet when its
         first request arrives (discovery info comes on its own topic), and a direct call has no
-        client at all: a request that starts with none seen is never taken for abandoned.
+        client at all: only a request that has seen a client at an earlier check stops when
+        none is left. The graph is asked between chunks only, never for a one-chunk request.
         """
         count = self._client_count
-        if count is None or count() == 0:
+        if count is None:
             return None
-        return lambda: count() == 0
+        seen = False
+
+        def gone() -> bool:
+            nonlocal seen
+            clients = count()
+            seen = seen or clients > 0
+            return seen and clients == 0
+        return gone
 
     def _query(self, request, t_ns):
         """
