@@ -127,6 +127,8 @@ class SampleBuffer:
         cap = max(self._min_capacity, int(capacity))
         self.arrays = {name: np.zeros((cap, *shape), dtype=dtype)
                        for name, (shape, dtype) in self._columns.items()}
+        # kept as a field: reserve() asks it on every append, the node's per-sample path
+        self._cap = cap
         self.lo = 0
         self.hi = 0
 
@@ -135,7 +137,7 @@ class SampleBuffer:
 
     @property
     def capacity(self) -> int:
-        return next(iter(self.arrays.values())).shape[0]
+        return self._cap
 
     def view(self, name: str) -> np.ndarray:
         """The held rows of one column (a view)."""
@@ -147,6 +149,7 @@ class SampleBuffer:
             new = np.zeros((capacity, *shape), dtype=dtype)
             new[:n] = self.arrays[name][self.lo:self.hi]
             self.arrays[name] = new
+        self._cap = capacity
         shift = self.lo
         self.lo, self.hi = 0, n
         return shift
@@ -159,7 +162,7 @@ class SampleBuffer:
         slides (append at the end, drop at the front) then holds at most that much more than
         its rows, and each row is copied about ``1 / BUFFER_SLACK`` times (amortised O(1)).
         """
-        if self.hi + count <= self.capacity:
+        if self.hi + count <= self._cap:
             return 0
         needed = len(self) + count
         return self._move(max(self._min_capacity, needed + int(needed * BUFFER_SLACK)))
@@ -272,8 +275,16 @@ def check_pose(p_xyz, q_xyzw, where: str) -> tuple[tuple, tuple]:
         Naming ``where`` and the value (and the norm, with ``so3.QUAT_NORM_TOLERANCE``).
     """
     try:
-        px, py, pz = (float(v) for v in p_xyz)
-        qx, qy, qz, qw = (float(v) for v in q_xyzw)
+        # A numpy row becomes Python floats in one call (iterating it makes numpy scalars: 4 us
+        # a sample where this costs 1)
+        if type(p_xyz) is np.ndarray:
+            p_xyz = p_xyz.tolist()
+        if type(q_xyzw) is np.ndarray:
+            q_xyzw = q_xyzw.tolist()
+        px, py, pz = p_xyz
+        qx, qy, qz, qw = q_xyzw
+        px, py, pz = float(px), float(py), float(pz)
+        qx, qy, qz, qw = float(qx), float(qy), float(qz), float(qw)
     except (TypeError, ValueError) as err:
         raise ShapeError(f'{where}: a sample needs p (3,) and q (4,), got {p_xyz!r}, '
                          f'{q_xyzw!r}') from err

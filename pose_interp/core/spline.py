@@ -504,8 +504,7 @@ class PoseSpline:
             last.seg = self._make_segment(last.lo, last.hi)
             self._sync_run_lists()
             return
-        last.seg.append((t - self._origin_ns) / NS_PER_S, np.array([px, py, pz]),
-                        np.array([qx, qy, qz, qw]))
+        last.seg.append((t - self._origin_ns) / NS_PER_S, (px, py, pz), (qx, qy, qz, qw))
         if self._live and self._live[-1] is last:
             self._run_end[-1] = t
         else:
@@ -622,7 +621,8 @@ class PoseSpline:
         if order not in ORDERS:
             raise ConfigError(f'order must be one of {ORDERS}, got {order!r}')
         if order == 0:
-            if np.ndim(t_ns) == 0:
+            # a plain int first: np.ndim alone costs 1.5 us, half the one-pose budget
+            if type(t_ns) is int or np.ndim(t_ns) == 0:
                 p, q, s = self._pose_one(t_ns)
                 out = (np.array(p), np.array(q))
                 return (*out, s) if with_status else out

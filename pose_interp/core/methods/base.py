@@ -102,9 +102,12 @@ class Segment:
         """Linear acceleration (parent) ``(M, 3)`` and angular acceleration (body) ``(M, 3)``."""
         raise NotImplementedError
 
-    def append(self, t_s: float, p_xyz: np.ndarray, q_xyzw: np.ndarray) -> None:
+    def append(self, t_s: float, p_xyz, q_xyzw) -> None:
         """
         Add one newer sample (``t_s`` greater than the last; ``q`` already sign-continuous).
+
+        ``p_xyz`` and ``q_xyzw`` are 3 and 4 floats, as tuples or arrays (``PoseSpline`` passes
+        tuples: building arrays cost the node's cycle about 1 us).
 
         Methods with local support update in O(1); global ones re-solve a bounded window.
         """
