@@ -30,11 +30,25 @@ RESPONSE_CHUNK = 500
 # without pause lets them in only every switch interval (5 ms) per step; measured over DDS, a
 # 100k-stamp request at 500 Hz of samples lost about a tenth of them from a 50-deep queue.
 YIELD_S = 0.0005
+# Serving work (s) between two pauses. A pause after every chunk (every 0.4 ms of work) gave the
+# samples' thread more than half the time and cost a 100k-stamp get_poses 25 of its 45 ms in the
+# node; one every 2 ms still gives it a fifth (a sample takes 0.05-0.2 ms) at a tenth the cost.
+YIELD_EVERY_S = 0.002
 
 
-def yield_to_callbacks() -> None:
-    """Give the GIL to the samples' thread for a moment (between chunks of a large request)."""
-    time.sleep(YIELD_S)
+class Pacer:
+    """Pauses a long piece of serving work now and then, so that samples get the GIL."""
+
+    def __init__(self, every_s: float = YIELD_EVERY_S) -> None:
+        self._every_s = every_s
+        self._last = time.monotonic()
+
+    def tick(self) -> None:
+        """Between two steps of the work: pause ``YIELD_S`` if ``every_s`` passed since the last."""
+        now = time.monotonic()
+        if now - self._last >= self._every_s:
+            time.sleep(YIELD_S)
+            self._last = time.monotonic()
 
 
 class RequestTimeoutError(PoseInterpError):
@@ -83,6 +97,7 @@ def query_in_chunks(store: SourceStore, lock, name: str, t_ns, method: str | Non
             return store.query(name, t_ns, method, with_twist)
     stamps = np.asarray(t_ns, dtype=np.int64)
     start = time.monotonic()
+    pacer = Pacer()
     parts = []
     for i0 in range(0, m, chunk):
         if i0:
@@ -93,7 +108,7 @@ def query_in_chunks(store: SourceStore, lock, name: str, t_ns, method: str | Non
                     f'max_request_s={max_s:g}; ask for fewer stamps per call')
             if client_gone is not None and client_gone():
                 raise ClientGoneError(f'the client left after {i0} of {m} stamps')
-            yield_to_callbacks()
+            pacer.tick()
         with lock:
             parts.append(store.query(name, stamps[i0:i0 + chunk], method, with_twist))
     result = QueryResult(np.concatenate([r.p for r in parts]),

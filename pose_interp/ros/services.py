@@ -28,7 +28,7 @@ from pose_interp.core.averaging import average_poses
 from pose_interp.core.errors import PoseInterpError
 from pose_interp.ros import conversions as conv
 from pose_interp.ros.qos import service_profile
-from pose_interp.serving import RESPONSE_CHUNK, query_in_chunks, yield_to_callbacks
+from pose_interp.serving import RESPONSE_CHUNK, Pacer, query_in_chunks
 from pose_interp.store import SourceState, SourceStore
 
 
@@ -173,11 +173,12 @@ class PoseServices:
         rows = result.rows()
         frame = state.parent_frame
         # the request's own stamps go into the answer as they are; built in chunks with a pause
-        # between them, as the samples' thread needs the GIL too (see pose_interp.serving)
+        # now and then, as the samples' thread needs the GIL too (see pose_interp.serving)
         poses = []
+        pacer = Pacer()
         for i0 in range(0, len(rows), RESPONSE_CHUNK):
             if i0:
-                yield_to_callbacks()
+                pacer.tick()
             poses += [conv.pose_stamped_row(stamps[i], frame, row[0], row[1])
                       for i, row in enumerate(rows[i0:i0 + RESPONSE_CHUNK], i0)]
         response.poses = poses
