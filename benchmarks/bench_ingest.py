@@ -8,6 +8,10 @@ ROS domain of its own as in tools/ros_env.py). Prints, in one run, microseconds 
   called directly over scenario (a)'s stream (10 PoseStamped sources x 200 Hz, stamps on the
   node's clock, a 30 s window that fills and then trims), beside its parts: the message reader
   alone, and a callback that only counts (the anchor of ``tools/load_procs.py``);
+- **read**: one serialized message of each pose type turned into the node's sample: by
+  ``rclpy.serialization.deserialize_message`` and the object reader (what rclpy's take does
+  when a subscription is not raw), by rosbags' ``deserialize_cdr``, and by ``ros/cdr.py``
+  (what the node does: its subscriptions take bytes);
 - **delivered**: samples published in bursts on 10 topics by a publisher node and taken by the
   node under the SingleThreadedExecutor it runs with (``spin_once`` until every sample
   arrived), beside the same with a counting node, and the counting node under rclpy's
@@ -134,12 +138,12 @@ def bench_callback(context: Context, seconds: float, repeats: int) -> dict[str, 
 
 
 class _Counter:
-    def __init__(self, context: Context, prefix: str) -> None:
+    def __init__(self, context: Context, prefix: str, raw: bool = False) -> None:
         self.node = rclpy.create_node('ingest_anchor', context=context)
         self.count = 0
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self.subs = [self.node.create_subscription(PoseStamped, f'/{prefix}/s{i}', self._take,
-                                                   qos) for i in range(SOURCES)]
+                                                   qos, raw=raw) for i in range(SOURCES)]
 
     def _take(self, msg) -> None:
         self.count += 1
@@ -148,7 +152,7 @@ class _Counter:
 def bench_delivery(context: Context, kind: str, executor_kind: str,
                    repeats: int) -> float:
     """Microseconds per sample delivered through an executor, bursts of BURST a topic."""
-    prefix = f'dl_{kind}_{executor_kind}'
+    prefix = f'dl_{kind.replace("-", "_")}_{executor_kind}'
     if kind == 'node':
         # the bursts' stamps run ahead of the clock
         node = PoseInterpNode(context=context, parameter_overrides=[
@@ -158,7 +162,7 @@ def bench_delivery(context: Context, kind: str, executor_kind: str,
         def taken() -> int:
             return sum(state.received for state in node.sources.values())
     else:
-        counter = _Counter(context, prefix)
+        counter = _Counter(context, prefix, raw=kind == 'anchor-raw')
         target = counter.node
 
         def taken() -> int:
@@ -200,6 +204,37 @@ def bench_delivery(context: Context, kind: str, executor_kind: str,
         target.destroy_node()
 
 
+def bench_read(calls: int) -> list[tuple[str, float, float, float]]:
+    """Microseconds to read one serialized message per type: rclpy, rosbags, ros/cdr.py."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from rosbags.typesys import Stores, get_typestore
+
+    from pose_interp.ros import cdr
+    store = get_typestore(Stores.ROS2_JAZZY)
+
+    def us(fn) -> float:
+        best = float('inf')
+        for _ in range(3):
+            start = time.perf_counter()
+            for _ in range(calls):
+                fn()
+            best = min(best, (time.perf_counter() - start) / calls)
+        return best * 1e6
+    rows = []
+    for name, (msg_type, reader) in conv.MESSAGE_TYPES.items():
+        msg = msg_type()
+        msg.header.frame_id = 'map'
+        if hasattr(msg, 'child_frame_id'):
+            msg.child_frame_id = 'base_link'
+        data = serialize_message(msg)
+        fast = cdr.RAW_MESSAGE_TYPES[name][1]
+        package = 'nav_msgs' if name == 'Odometry' else 'geometry_msgs'
+        rows.append((name, us(lambda: reader(deserialize_message(data, msg_type))),
+                     us(lambda: store.deserialize_cdr(data, f'{package}/msg/{name}')),
+                     us(lambda: fast(data))))
+    return rows
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--seconds', type=float, default=40.0,
@@ -216,13 +251,20 @@ def main() -> int:
               f'{RATE_HZ:g} Hz, window {WINDOW_S:g} s):')
         print(f'  node callback {cb["callback"]:7.2f}   reader alone {cb["reader"]:6.2f}   '
               f'counting callback {cb["counting"]:6.2f}')
+        print('read one serialized message into a sample, us (best of 3 x 20000):')
+        print(f'  {"type":<26} {"rclpy + reader":>15} {"rosbags":>9} {"ros/cdr.py":>11}')
+        for name, slow, rosbags_us, ours in bench_read(20_000):
+            print(f'  {name:<26} {slow:15.2f} {rosbags_us:9.2f} {ours:11.2f}')
         print(f'delivered through an executor, us per sample (bursts of {BURST} a topic):')
         # the node's sample callbacks take message info, which the EventsExecutor does not give
         node_us = bench_delivery(context, 'node', 'single', args.repeats)
         anchor_us = bench_delivery(context, 'anchor', 'single', args.repeats)
+        raw_us = bench_delivery(context, 'anchor-raw', 'single', args.repeats)
         events_us = bench_delivery(context, 'anchor', 'events', args.repeats)
         print(f'  SingleThreadedExecutor: node {node_us:7.2f}   counting node {anchor_us:7.2f}'
               f'   node - counting {node_us - anchor_us:7.2f}')
+        print(f'  SingleThreadedExecutor: counting node taking bytes (raw=True, as the node does) '
+              f'{raw_us:7.2f}')
         print(f'  EventsExecutor (spin_once): counting node {events_us:7.2f}')
         print(f'load average {" ".join(f"{x:.2f}" for x in os.getloadavg())} at the end')
     finally:

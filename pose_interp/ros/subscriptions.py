@@ -19,6 +19,7 @@ from pose_interp.core.errors import FrameError
 from pose_interp.ros import conversions as conv
 from pose_interp.ros.accounting import LostCounter
 from pose_interp.ros.callbacks import guarded
+from pose_interp.ros.cdr import RAW_MESSAGE_TYPES, read_tf_message
 from pose_interp.ros.qos import qos_profile, tf_profile, tf_static_profile
 from pose_interp.store import AddResult, SourceState, SourceStore
 from pose_interp.time_policy import SETTLE_AFTER_S
@@ -83,11 +84,13 @@ class SampleSubscriptions:
                 continue
             state = store[source.name]
             counter = self.lost[source.name] = LostCounter()
-            msg_type, reader = conv.MESSAGE_TYPES[source.type]
+            # taken as bytes and read by ros/cdr.py: rclpy's own conversion to message objects
+            # cost about as much as everything else the node does with a sample
+            msg_type, reader = RAW_MESSAGE_TYPES[source.type]
             self._subscriptions.append(node.create_subscription(
                 msg_type, source.topic, self._sample_callback(state, reader, counter),
                 qos_profile(source.qos, source.qos_depth),
-                event_callbacks=self._lost_events(counter)))
+                event_callbacks=self._lost_events(counter), raw=True))
         # One subscription per TF topic, as deep as the deepest TF or chain source asks (a bag
         # played fast into a busy node must not lose transforms behind tf2's usual 100).
         if tf_depths:
@@ -100,7 +103,7 @@ class SampleSubscriptions:
                     tf_type, topic, guarded(node, 'tf:error', 'TF message refused',
                                             lambda msg, info, s=static, c=counter:
                                             self._on_tf(msg, s, info, c)),
-                    profile, event_callbacks=self._lost_events(counter)))
+                    profile, event_callbacks=self._lost_events(counter), raw=True))
         self._settle_timer = node.create_timer(
             SETTLE_CHECK_S, guarded(node, 'settle:error', 'settling held samples failed',
                                     self._settle_quiet),
@@ -145,21 +148,19 @@ class SampleSubscriptions:
                        read_and_add, locked=False)
 
     def _on_tf(self, msg, static: bool, info=None, counter: LostCounter | None = None) -> None:
-        if counter is not None and msg.transforms:
-            self._count_lost('TF', counter, info, conv.stamp_to_ns(msg.transforms[0].header.stamp))
-        for tf in msg.transforms:
-            t_ns, p, q, _, _ = conv.read_transform_stamped(tf)
+        transforms = read_tf_message(msg)  # bytes (the subscription is raw) or a TFMessage
+        if counter is not None and transforms:
+            self._count_lost('TF', counter, info, transforms[0][0])
+        for t_ns, p, q, parent, child in transforms:
             try:
-                edge, result, views = self._frames.add_tf(tf.header.frame_id, tf.child_frame_id,
-                                                          t_ns, p, q, static)
+                edge, result, views = self._frames.add_tf(parent, child, t_ns, p, q, static)
             except FrameError as err:  # an empty frame name: this transform only
                 self._node.throttle.warn('tf:frame', f'TF transform refused: {err}')
                 continue
             if result.held:  # the edge's stamp policy waits for the next transforms
                 continue
             if not result.accepted:
-                what = edge.name if edge is not None else (
-                    f'{tf.header.frame_id} -> {tf.child_frame_id}')
+                what = edge.name if edge is not None else f'{parent} -> {child}'
                 self._node.throttle.warn(f'tf:{what}:{result.reason}',
                                          f'TF edge {what}: dropped a transform '
                                          f'({result.reason}): {result.detail}')

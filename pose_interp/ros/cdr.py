@@ -1,0 +1,131 @@
+"""
+The pose of a serialized message, read straight from its CDR bytes.
+
+rclpy turns every message it takes into Python objects, field by field: for a ``PoseStamped``
+that costs about as much as the rest of the node's work on the sample (benchmarks/bench_ingest.py
+measured 92 us a sample delivered against 49 us for the same subscription taking bytes). The
+node therefore subscribes to its pose sources with ``raw=True`` and reads the few fields it uses
+here: the stamp, ``frame_id``, the child frame where the type has one, and seven doubles; the
+same for each transform of a ``tf2_msgs/TFMessage`` on the TF topics.
+
+The layouts are the OMG CDR (XCDR1) ones that the ROS 2 middlewares use: a 4-byte encapsulation
+header (``00 01``: little-endian, ``00 00``: big-endian), then the fields in order, each aligned
+to its own size counted from the end of that header; a string is a uint32 length (its NUL
+included) and the bytes. Anything else (another encapsulation, a truncated or malformed buffer)
+goes through ``rclpy.serialization.deserialize_message`` and the object reader, so a message this
+module cannot read is read the slow way, never wrongly or not at all.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import Callable
+
+from rclpy.serialization import deserialize_message
+
+from pose_interp.ros import conversions as conv
+
+_ENDIAN = {b'\x00\x01': '<', b'\x00\x00': '>'}
+_STAMP = {e: struct.Struct(e + 'iII') for e in '<>'}  # sec, nanosec, len(frame_id)
+_UINT32 = {e: struct.Struct(e + 'I') for e in '<>'}
+_SEVEN = {e: struct.Struct(e + '7d') for e in '<>'}
+_HEADER = 4
+_NS_PER_S = 1_000_000_000
+# what a buffer this module cannot read raises (KeyError: another encapsulation)
+_CANNOT_READ = (KeyError, IndexError, ValueError, struct.error)
+
+
+def _string(buf: bytes, at: int, size: int) -> str:
+    """The ``size`` bytes at ``at`` (NUL included) as text."""
+    if size < 1 or buf[at + size - 1] != 0:
+        raise ValueError('a CDR string must end with NUL')
+    return buf[at:at + size - 1].decode()
+
+
+def _align8(offset: int) -> int:
+    """``offset`` (counted from the buffer's start) moved to the next multiple of 8 of the body."""
+    return _HEADER + ((offset - _HEADER + 7) & ~7)
+
+
+def _sample(buf: bytes, at: int, endian: str, child: bool):
+    """The stamped pose whose header starts at ``at``; ``(sample, offset after it)``."""
+    at = _HEADER + ((at - _HEADER + 3) & ~3)
+    sec, nanosec, size = _STAMP[endian].unpack_from(buf, at)
+    at += 12
+    frame_id = _string(buf, at, size)
+    at += size
+    child_frame_id = None
+    if child:
+        at = _HEADER + ((at - _HEADER + 3) & ~3)
+        (size,) = _UINT32[endian].unpack_from(buf, at)
+        child_frame_id = _string(buf, at + 4, size)
+        at += 4 + size
+    at = _align8(at)
+    px, py, pz, qx, qy, qz, qw = _SEVEN[endian].unpack_from(buf, at)
+    sample = (sec * _NS_PER_S + nanosec, (px, py, pz), (qx, qy, qz, qw), frame_id,
+              child_frame_id)
+    return sample, at + 56
+
+
+def _read(buf: bytes, child: bool):
+    return _sample(buf, _HEADER, _ENDIAN[buf[:2]], child)[0]
+
+
+def raw_reader(msg_type: type, reader: Callable, child: bool) -> Callable:
+    """
+    A reader of ``msg_type`` that takes the serialized bytes (or, as well, a message object).
+
+    Parameters
+    ----------
+    msg_type : type
+        The message class, for the slow way.
+    reader : callable
+        The object reader of :mod:`pose_interp.ros.conversions` (``read_pose_stamped``...).
+    child : bool
+        The type has a ``child_frame_id`` string after its header (Odometry, TransformStamped).
+
+    Returns
+    -------
+    callable
+        ``msg -> (t_ns, p, q, frame_id, child_frame_id)``, as ``reader``.
+    """
+    def read(msg):
+        if not isinstance(msg, bytes):
+            return reader(msg)
+        try:
+            return _read(msg, child)
+        except _CANNOT_READ:
+            return reader(deserialize_message(msg, msg_type))
+    return read
+
+
+def read_tf_message(msg) -> list:
+    """
+    The transforms of a ``tf2_msgs/TFMessage``, serialized or as an object.
+
+    Returns
+    -------
+    list of tuple
+        ``(t_ns, p, q, frame_id, child_frame_id)`` per transform, in the message's order.
+    """
+    if not isinstance(msg, bytes):
+        return [conv.read_transform_stamped(tf) for tf in msg.transforms]
+    try:
+        endian = _ENDIAN[msg[:2]]
+        (count,) = _UINT32[endian].unpack_from(msg, _HEADER)
+        at = _HEADER + 4
+        out = []
+        for _ in range(count):
+            sample, at = _sample(msg, at, endian, True)
+            out.append(sample)
+        return out
+    except _CANNOT_READ:
+        return read_tf_message(deserialize_message(msg, conv.tf_message_type()))
+
+
+#: ``type`` parameter -> (message class, reader of its serialized bytes), as
+#: ``conversions.MESSAGE_TYPES``; PoseWithCovarianceStamped and Odometry start their
+#: ``PoseWithCovariance`` with the pose, so the same seven doubles are read.
+RAW_MESSAGE_TYPES: dict[str, tuple[type, Callable]] = {
+    name: (msg_type, raw_reader(msg_type, reader, name in ('Odometry', 'TransformStamped')))
+    for name, (msg_type, reader) in conv.MESSAGE_TYPES.items()}

@@ -1,0 +1,102 @@
+"""
+The node reads its pose sources from their serialized bytes (pose_interp/ros/cdr.py).
+
+Every reader is held to rclpy's own serializer and to the object readers of
+``ros/conversions.py`` on random messages of its type; buffers it cannot read go the slow way.
+"""
+
+from __future__ import annotations
+
+import random
+
+import pytest
+
+pytest.importorskip('rclpy', reason='rclpy is not installed (run make setup)')
+
+from geometry_msgs.msg import PoseStamped  # noqa: E402
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+
+from pose_interp.ros import cdr  # noqa: E402
+from pose_interp.ros import conversions as conv  # noqa: E402
+
+FRAME_CHARS = 'ab_/0é'  # a two-byte UTF-8 character moves the alignment of what follows
+
+
+def random_message(type_name: str, rng: random.Random):
+    msg_type, _ = conv.MESSAGE_TYPES[type_name]
+    msg = msg_type()
+    msg.header.stamp.sec = rng.randint(-2 ** 31, 2 ** 31 - 1)
+    msg.header.stamp.nanosec = rng.randint(0, 999_999_999)
+    msg.header.frame_id = ''.join(rng.choice(FRAME_CHARS) for _ in range(rng.randint(0, 17)))
+    if hasattr(msg, 'child_frame_id'):
+        msg.child_frame_id = ''.join(rng.choice(FRAME_CHARS) for _ in range(rng.randint(0, 9)))
+    values = [rng.uniform(-1e6, 1e6) for _ in range(7)]
+    if type_name == 'TransformStamped':
+        pos, ori = msg.transform.translation, msg.transform.rotation
+    else:
+        pose = msg.pose if type_name == 'PoseStamped' else msg.pose.pose
+        pos, ori = pose.position, pose.orientation
+    pos.x, pos.y, pos.z = values[:3]
+    ori.x, ori.y, ori.z, ori.w = values[3:]
+    if type_name == 'Odometry':  # fields after the pose must not leak into it
+        msg.twist.twist.linear.x = 99.0
+        msg.pose.covariance[0] = -7.0
+    return msg
+
+
+@pytest.mark.parametrize('type_name', sorted(conv.MESSAGE_TYPES))
+def test_bytes_read_as_the_message_objects_are(type_name):
+    rng = random.Random(type_name)
+    _, object_reader = conv.MESSAGE_TYPES[type_name]
+    _, raw_reader = cdr.RAW_MESSAGE_TYPES[type_name]
+    for _ in range(300):
+        msg = random_message(type_name, rng)
+        data = serialize_message(msg)
+        assert isinstance(data, bytes)
+        assert raw_reader(data) == object_reader(msg)
+        assert raw_reader(msg) == object_reader(msg)  # objects too (callbacks called directly)
+
+
+def _outcome(fn, data):
+    try:
+        return fn(data)
+    except Exception as err:  # noqa: BLE001 (the kind of failure is what is compared)
+        return type(err)
+
+
+def test_a_buffer_it_cannot_read_goes_through_rclpy():
+    msg = random_message('PoseStamped', random.Random(0))
+    data = serialize_message(msg)
+    _, read = cdr.RAW_MESSAGE_TYPES['PoseStamped']
+
+    def slow(buf):
+        return conv.read_pose_stamped(deserialize_message(buf, PoseStamped))
+    end = 4 + 12 + len(msg.header.frame_id.encode())  # the frame_id's NUL
+    no_nul = bytearray(data)
+    no_nul[end] = ord('x')
+    cases = {
+        # another encapsulation id (XCDR2): this module does not know its alignment rules
+        'xcdr2': b'\x00\x07' + data[2:],
+        'truncated': data[:40],
+        'no NUL': bytes(no_nul),
+        'length past the end': data[:12] + (10 ** 6).to_bytes(4, 'little') + data[16:],
+    }
+    for name, buf in cases.items():
+        assert _outcome(read, buf) == _outcome(slow, buf), name
+    assert _outcome(read, data[:40]) is not None
+    assert not isinstance(_outcome(read, data[:40]), tuple)  # an error, not a made-up pose
+
+
+@pytest.mark.parametrize('count', [0, 1, 2, 7])
+def test_a_tf_message_reads_as_its_transforms(count):
+    rng = random.Random(count)
+    tf_type = conv.tf_message_type()
+    msg = tf_type()
+    msg.transforms = [random_message('TransformStamped', rng) for _ in range(count)]
+    data = serialize_message(msg)
+    expected = [conv.read_transform_stamped(tf) for tf in msg.transforms]
+    assert cdr.read_tf_message(data) == expected
+    assert cdr.read_tf_message(msg) == expected
+    if count:  # a cut message is read by rclpy, which refuses it
+        with pytest.raises(Exception, match='deserialize'):
+            cdr.read_tf_message(data[:-9])
