@@ -44,7 +44,7 @@ class Pacer:
         self._last = time.monotonic()
 
     def tick(self) -> None:
-        """Between two steps of the work: pause ``YIELD_S`` if ``every_s`` passed since the last."""
+        """Between two steps of the work: pause for ``YIELD_S`` once ``every_s`` have passed."""
         now = time.monotonic()
         if now - self._last >= self._every_s:
             time.sleep(YIELD_S)

@@ -15,7 +15,7 @@ from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 import math
 import time
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -215,7 +215,7 @@ class SourceState:
 
     def add(self, t_ns: int, p: tuple[float, float, float], q: tuple[float, float, float, float],
             frame_id: str | None = None, child_frame_id: str | None = None,
-            now_ns: int = 0) -> AddResult:
+            now_ns: int = 0, clock: Callable[[], int] | None = None) -> AddResult:
         """
         Validate one sample and keep it, or say why not (:mod:`pose_interp.time_policy`).
 
@@ -231,7 +231,10 @@ class SourceState:
         frame_id, child_frame_id : str or None
             The message's frames; ``None`` where the message type has none.
         now_ns : int
-            The node's clock, for the ahead-of-clock check (0: unknown, not checked).
+            The node's clock, for the ahead-of-clock check (0: unknown, not checked); with
+            ``clock``, a recent reading of it, no later than the clock now.
+        clock : callable, optional
+            Reads the clock afresh; asked only when the sample looks ahead of ``now_ns``.
 
         Returns
         -------
@@ -266,7 +269,7 @@ class SourceState:
         n = spline.n_samples
         step_ns = spline.span_ns // (n - 1) if n > 1 else 0
         verdict = self.policy.admit(t_ns, p, q, spline.end_ns, self.config.window_ns, now_ns,
-                                    self.limits, step_ns)
+                                    self.limits, step_ns, clock)
         return self._apply(verdict, t_ns, p, q)
 
     def _apply(self, verdict: tp.Verdict, t_ns: int, p, q) -> AddResult:
@@ -699,9 +702,10 @@ class SourceStore(Mapping[str, SourceState]):
         return f'unknown source {name!r}; configured: {self.names_text()}'
 
     def add(self, name: str, t_ns: int, p, q, frame_id: str | None = None,
-            child_frame_id: str | None = None, now_ns: int = 0) -> AddResult:
+            child_frame_id: str | None = None, now_ns: int = 0,
+            clock: Callable[[], int] | None = None) -> AddResult:
         """:meth:`SourceState.add` on source ``name``, noting the time of a kept sample."""
-        result = self._states[name].add(t_ns, p, q, frame_id, child_frame_id, now_ns)
+        result = self._states[name].add(t_ns, p, q, frame_id, child_frame_id, now_ns, clock)
         if result.accepted:
             self._last_sample_s[name] = time.monotonic()
         return result

@@ -29,6 +29,7 @@ as before. Plain Python, no ROS: the store asks :meth:`StampPolicy.admit` about 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Callable
 
 NS_PER_S = 1_000_000_000
 # A forward step larger than this is held back until the next sample confirms it.
@@ -116,7 +117,8 @@ class StampPolicy:
         return len(self._run) + len(self._ahead)
 
     def admit(self, t_ns: int, p, q, newest_ns: int | None, window_ns: int, now_ns: int,
-              limits: SampleLimits, step_ns: int = 0) -> Verdict:
+              limits: SampleLimits, step_ns: int = 0,
+              clock: Callable[[], int] | None = None) -> Verdict:
         """
         Decide about one sample whose values were already checked (finite, unit quaternion).
 
@@ -131,10 +133,15 @@ class StampPolicy:
         window_ns : int
             The source's window.
         now_ns : int
-            The node's clock (0 or less: unknown, no ahead-of-clock check).
+            The node's clock (0 or less: unknown, no ahead-of-clock check); with ``clock``, a
+            recent reading of it (no later than the clock now).
         limits : SampleLimits
         step_ns : int
             The source's usual spacing of samples (0: unknown).
+        clock : callable, optional
+            A fresh reading of the clock, asked only when the stamp looks ahead of ``now_ns``
+            (the node reads its clock for 4 us: once every few milliseconds is enough to let
+            the samples that are not near the bound through).
         """
         if t_ns <= 0:
             return Verdict(DROP, DROP_BAD_STAMP, f'stamp t_ns={t_ns} is not positive')
@@ -142,6 +149,9 @@ class StampPolicy:
         if abs(p[0]) > bound or abs(p[1]) > bound or abs(p[2]) > bound:
             return Verdict(DROP, DROP_ABSURD_POSITION,
                            f'position {tuple(p)} beyond max_position_m={bound:g} at t_ns={t_ns}')
+        if limits.max_ahead_ns > 0 and now_ns > 0 and t_ns > now_ns + limits.max_ahead_ns:
+            if clock is not None:
+                now_ns = clock()
         if limits.max_ahead_ns > 0 and now_ns > 0 and t_ns > now_ns + limits.max_ahead_ns:
             return Verdict(DROP, DROP_AHEAD_OF_CLOCK,
                            f'stamp t_ns={t_ns} is {(t_ns - now_ns) / NS_PER_S:.3f} s ahead of '

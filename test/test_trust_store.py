@@ -74,6 +74,25 @@ def test_a_stamp_ahead_of_the_clock_is_dropped_and_the_check_can_be_turned_off()
     assert result.accepted
 
 
+def test_a_stale_clock_reading_is_confirmed_by_a_fresh_one_before_a_drop():
+    # the node passes a reading of its clock up to 5 ms old and a way to read it afresh
+    state, t, _, _ = fed()
+    stale = int(t[-1]) - 3 * NS_PER_S
+    fresh = int(t[-1])
+    reads = []
+
+    def clock():
+        reads.append(1)
+        return fresh
+    near = state.add(int(t[-1]) + STEP_NS, (0, 0, 0), Q1, 'world', now_ns=stale, clock=clock)
+    assert near.accepted and len(reads) == 1  # ahead of the stale reading, not of the clock
+    state.add(int(t[-1]) + 2 * STEP_NS, (0, 0, 0), Q1, 'world', now_ns=fresh, clock=clock)
+    assert len(reads) == 1  # not ahead of the reading: the clock is not read
+    far = state.add(fresh + 2 * NS_PER_S, (0, 0, 0), Q1, 'world', now_ns=stale, clock=clock)
+    assert not far.accepted and far.reason == tp.DROP_AHEAD_OF_CLOCK
+    assert '2.000' in far.detail  # measured against the fresh reading, not the stale one
+
+
 def test_an_absurd_position_is_dropped_with_the_bound_named():
     state, t, _, _ = fed(limits=tp.SampleLimits(max_position_m=1e3))
     result = state.add(int(t[-1]) + STEP_NS, (1e200, 0, 0), Q1, 'world')

@@ -41,6 +41,7 @@ from pose_interp.ros.callbacks import Throttle
 from pose_interp.ros.diagnostics import Diagnostics
 from pose_interp.ros.outputs import RateOutputs
 from pose_interp.ros.parameters import RuntimeParameters, declare_parameters
+from pose_interp.ros.sample_loop import SampleThread
 from pose_interp.ros.service_loop import ServiceThread
 from pose_interp.ros.services import PoseServices
 from pose_interp.ros.subscriptions import SampleSubscriptions
@@ -59,6 +60,9 @@ class PoseInterpNode(Node):
         Defaults to ``pose_interp``.
     own_services : bool
         Create the services on this node (``main`` puts them on a node of their own instead).
+    own_samples : bool
+        Create the sources' subscriptions on this node (``main`` puts them on a node of their
+        own, taken by :class:`~pose_interp.ros.sample_loop.SampleThread`, instead).
     **kwargs
         Passed to ``rclpy.node.Node`` (``context``, ``parameter_overrides``, ``namespace``, ...).
 
@@ -81,7 +85,7 @@ class PoseInterpNode(Node):
     """
 
     def __init__(self, node_name: str = DEFAULT_NODE_NAME, *, own_services: bool = True,
-                 **kwargs: Any) -> None:
+                 own_samples: bool = True, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         self.lock = threading.RLock()
         self.config: NodeConfig = declare_parameters(self)
@@ -91,7 +95,8 @@ class PoseInterpNode(Node):
             limits=SampleLimits.of(self.config))
         self.triggers = Triggers(self.sources, self)
         self.inputs = SampleSubscriptions(self.sources, self,
-                                          on_sample=self.triggers.source_updated)
+                                          on_sample=self.triggers.source_updated,
+                                          subscribe=own_samples)
         self.outputs = RateOutputs(self.sources, self)
         self.diagnostics = Diagnostics(self.sources, self, self.triggers, lost=self.inputs.lost,
                                        outputs=self.outputs.items)
@@ -137,16 +142,20 @@ def main(args=None) -> int:
     except RuntimeError as err:  # rcl's RCLError for a command line it refuses: one line
         print(f'pose_interp_node: cannot start: {str(err).splitlines()[0]}', file=sys.stderr)
         return 1
-    node = services = None
+    node = services = samples = None
     try:
-        node = PoseInterpNode(own_services=False)
+        node = PoseInterpNode(own_services=False, own_samples=False)
         # The services on a node of their own, served from their own thread by a wait set that
         # holds only them: they answer without waiting behind the subscriptions and timers.
         services = ServiceThread(node)
+        # The same for the sources' subscriptions: a wake-up per sample costs only them, not
+        # a rebuild of the executor's wait set from every entity of the node.
+        samples = SampleThread(node)
         # Everything made so far (imported modules, the node) lives as long as the process:
         # frozen, the collector's full passes skip it instead of landing inside whichever
         # service call triggers one (the get_pose tail that benchmarks/bench_node.py prints).
         gc.freeze()
+        samples.start()
         services.start()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -160,6 +169,8 @@ def main(args=None) -> int:
         if rclpy.ok():
             raise
     finally:
+        if samples is not None:
+            samples.stop()  # before the shutdown, as the services
         if services is not None:
             services.stop()  # before the shutdown: an occasional abort otherwise
         if node is not None:

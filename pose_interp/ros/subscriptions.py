@@ -8,6 +8,8 @@ backward jump of the node's clock clears every source, as tf2 clears its buffer.
 
 from __future__ import annotations
 
+import math
+import time
 from typing import Callable
 
 from rclpy.clock import Clock, ClockChange, ClockType, JumpThreshold
@@ -29,6 +31,12 @@ CLOCK_JUMP_BACK_S = 1.0
 # How often the sources' held-back samples are looked at (steady clock: a node on use_sim_time
 # has no clock once the player stops, which is when a stream's last samples wait).
 SETTLE_CHECK_S = SETTLE_AFTER_S / 4
+# A reading of the node's clock serves the ahead-of-clock check of the samples of this long
+# (steady s): reading it costs 4 us a sample. Its only use is as a lower bound (a sample that
+# looks ahead of it is checked again against a fresh reading), which it stays unless the clock
+# steps back: a step of more than CLOCK_JUMP_BACK_S clears the sources and the reading; a
+# smaller one within those 5 ms lets through a sample that far beyond max_ahead_s at most.
+CLOCK_REUSE_S = 0.005
 
 
 def clock_jump_text(clock_change, delta_ns: int) -> str:
@@ -61,17 +69,19 @@ class SampleSubscriptions:
     """
 
     def __init__(self, store: SourceStore, node,
-                 on_sample: Callable[[str, bool], None] | None = None) -> None:
+                 on_sample: Callable[[str, bool], None] | None = None, *,
+                 subscribe: bool = True) -> None:
         self._store = store
         self._node = node
         self._on_sample = on_sample
         self._frames = store.frames
         self._subscriptions = []
-        # TF and chain sources: the topics of the one TF tree, each as deep as its deepest user
-        tf_depths = store.frames.tf_topics
+        self._clock_read_ns = 0
+        self._clock_read_at = -math.inf
         #: the messages lost on each dynamic TF topic (see ros/accounting.py)
         self.tf_lost: dict[str, LostCounter] = {
-            topic: LostCounter() for topic in tf_depths if not topic.endswith('tf_static')}
+            topic: LostCounter() for topic in store.frames.tf_topics
+            if not topic.endswith('tf_static')}
         #: per source, the samples that never reached a callback; a TF or chain source shows
         #: its first dynamic TF topic's
         self.lost: dict[str, LostCounter] = {}
@@ -82,28 +92,9 @@ class SampleSubscriptions:
                 if counter is not None:
                     self.lost[source.name] = counter
                 continue
-            state = store[source.name]
-            counter = self.lost[source.name] = LostCounter()
-            # taken as bytes and read by ros/cdr.py: rclpy's own conversion to message objects
-            # cost about as much as everything else the node does with a sample
-            msg_type, reader = RAW_MESSAGE_TYPES[source.type]
-            self._subscriptions.append(node.create_subscription(
-                msg_type, source.topic, self._sample_callback(state, reader, counter),
-                qos_profile(source.qos, source.qos_depth),
-                event_callbacks=self._lost_events(counter), raw=True))
-        # One subscription per TF topic, as deep as the deepest TF or chain source asks (a bag
-        # played fast into a busy node must not lose transforms behind tf2's usual 100).
-        if tf_depths:
-            tf_type = conv.tf_message_type()
-            for topic, depth in tf_depths.items():
-                static = topic.endswith('tf_static')
-                profile = tf_static_profile() if static else tf_profile(depth)
-                counter = self.tf_lost.get(topic)
-                self._subscriptions.append(node.create_subscription(
-                    tf_type, topic, guarded(node, 'tf:error', 'TF message refused',
-                                            lambda msg, info, s=static, c=counter:
-                                            self._on_tf(msg, s, info, c)),
-                    profile, event_callbacks=self._lost_events(counter), raw=True))
+            self.lost[source.name] = LostCounter()
+        if subscribe:
+            self.subscribe_on(node)
         self._settle_timer = node.create_timer(
             SETTLE_CHECK_S, guarded(node, 'settle:error', 'settling held samples failed',
                                     self._settle_quiet),
@@ -113,6 +104,42 @@ class SampleSubscriptions:
                           on_clock_change=True),
             post_callback=guarded(node, 'jump:error', 'clock jump handling failed',
                                   self._on_clock_jump))
+
+    def subscribe_on(self, host) -> None:
+        """
+        Create the sources' subscriptions on ``host``, once.
+
+        ``host`` is this node or the node of :class:`~pose_interp.ros.sample_loop.SampleThread`.
+        Topics are resolved by this node, so its remappings and namespace hold on any host.
+        """
+        node = self._node
+        resolve = (lambda topic: topic) if host is node else node.resolve_topic_name
+        for source in node.config.sources:
+            if source.type in VIEW_SOURCE_TYPES:
+                continue
+            state = self._store[source.name]
+            counter = self.lost[source.name]
+            # taken as bytes and read by ros/cdr.py: rclpy's own conversion to message objects
+            # cost about as much as everything else the node does with a sample
+            msg_type, reader = RAW_MESSAGE_TYPES[source.type]
+            self._subscriptions.append(host.create_subscription(
+                msg_type, resolve(source.topic), self._sample_callback(state, reader, counter),
+                qos_profile(source.qos, source.qos_depth),
+                event_callbacks=self._lost_events(counter), raw=True))
+        # One subscription per TF topic, as deep as the deepest TF or chain source asks (a bag
+        # played fast into a busy node must not lose transforms behind tf2's usual 100).
+        tf_depths = self._store.frames.tf_topics
+        if tf_depths:
+            tf_type = conv.tf_message_type()
+            for topic, depth in tf_depths.items():
+                static = topic.endswith('tf_static')
+                profile = tf_static_profile() if static else tf_profile(depth)
+                counter = self.tf_lost.get(topic)
+                self._subscriptions.append(host.create_subscription(
+                    tf_type, resolve(topic), guarded(node, 'tf:error', 'TF message refused',
+                                                     lambda msg, info, s=static, c=counter:
+                                                     self._on_tf(msg, s, info, c)),
+                    profile, event_callbacks=self._lost_events(counter), raw=True))
 
     def _lost_events(self, counter: LostCounter | None) -> SubscriptionEventCallbacks:
         if counter is None:
@@ -173,10 +200,22 @@ class SampleSubscriptions:
                 for name in views:
                     self._on_sample(name, result.cleared)
 
+    def _clock_ns(self) -> int:
+        return self._node.get_clock().now().nanoseconds
+
+    def _recent_clock_ns(self) -> int:
+        """The node's clock as read at most ``CLOCK_REUSE_S`` ago (steady time)."""
+        mono = time.monotonic()
+        if mono - self._clock_read_at > CLOCK_REUSE_S:
+            self._clock_read_ns = self._clock_ns()
+            self._clock_read_at = mono
+        return self._clock_read_ns
+
     def _add(self, state: SourceState, t_ns: int, p, q, frame_id, child) -> None:
         name = state.config.name
-        result = self._store.add(name, t_ns, p, q, frame_id, child,
-                                 self._node.get_clock().now().nanoseconds)
+        # the ahead-of-clock check gets a recent reading and reads afresh before it drops
+        result = self._store.add(name, t_ns, p, q, frame_id, child, self._recent_clock_ns(),
+                                 self._clock_ns)
         if not result.accepted:
             if not result.held:
                 self._report_drop(state, result)
@@ -207,6 +246,7 @@ class SampleSubscriptions:
                                  f'{result.detail}')
 
     def _on_clock_jump(self, jump) -> None:
+        self._clock_read_at = -math.inf
         reason = clock_jump_text(jump.clock_change, jump.delta.nanoseconds)
         self._store.clear()
         self._node.get_logger().warning(f'{reason}: cleared every source')

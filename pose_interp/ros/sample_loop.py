@@ -1,0 +1,182 @@
+"""
+A lean loop that takes the sources' samples from a thread of their own.
+
+Under a motion-capture load (10 sources x 200 Hz, samples spread in time) nearly every sample
+wakes the executor on its own, and rclpy's ``SingleThreadedExecutor`` pays per wake-up for its
+whole node: it rebuilds the wait set from every entity (the parameter services, timers, guards and
+each subscription's event handler), then walks a generator and a task per callback;
+``benchmarks/bench_load.py`` measured the node's executor thread at about 365 us of CPU per
+sample against 140 us when samples come in bursts. This loop keeps a wait set of the sample
+subscriptions, their message-lost event handlers and a stop guard only, and per ready
+subscription takes what it holds (up to ``TAKES_PER_WAKE`` messages) and calls the callback,
+which is all the executor does for a subscription. Like :mod:`~pose_interp.ros.service_loop` it
+uses the executor's own ``WaitSet`` binding; without it, :class:`SampleThread` uses an executor.
+"""
+
+from __future__ import annotations
+
+from contextlib import ExitStack
+import threading
+import time
+
+import rclpy
+from rclpy.event_handler import EventHandler
+from rclpy.exceptions import InvalidHandle
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+from pose_interp.ros.service_loop import IDLE_WAIT_NS, _rclpy, available
+
+#: Messages taken from one subscription per wake-up before the others get their turn.
+TAKES_PER_WAKE = 32
+#: The message-lost events join the wait set at most this often (s): adding them cost a seventh
+#: of the loop's time when it was done on every wake-up (a py-spy profile under scenario (a)),
+#: and an event waits in the middleware until taken, so it is only seen up to this much later.
+EVENT_CHECK_S = IDLE_WAIT_NS / 1e9
+
+
+class SampleLoop:
+    """
+    Take the messages of ``node``'s subscriptions (those it has when ``spin`` starts).
+
+    Every subscription's callback takes ``(msg, info)`` (the node's sample callbacks do: the
+    lost-sample counting needs the message info) and must not raise; an exception that still
+    escapes one is reported by ``on_error`` and the loop goes on.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        A node that is in no executor and holds only subscriptions (and their event handlers).
+    on_error : callable, optional
+        Called with the topic name and the exception.
+    """
+
+    def __init__(self, node, on_error=None) -> None:
+        self._node = node
+        self._on_error = on_error
+        self._stop = threading.Event()
+        self._guard = node.create_guard_condition(lambda: None)
+
+    def shutdown(self, timeout_sec: float | None = None) -> None:
+        """Ask the loop to return (wakes it at once; ``timeout_sec`` as an executor's, unused)."""
+        self._stop.set()
+        try:
+            self._guard.trigger()
+        except InvalidHandle:
+            pass
+
+    def spin(self) -> None:
+        """Take samples until ``shutdown`` or until the node's context is shut down."""
+        context = self._node.context
+        subs = list(self._node.subscriptions)
+        events = [w for w in self._node.waitables if isinstance(w, EventHandler)]
+        wait_set = _rclpy.WaitSet(len(subs), 1, 0, 0, 0, len(events), context.handle)
+        try:
+            # held for the loop's life (one enter per entity, not per wake-up): nothing here is
+            # destroyed before the loop has returned (SampleThread.stop joins it first)
+            with ExitStack() as held:
+                held.enter_context(context.handle)
+                held.enter_context(self._guard.handle)
+                for sub in subs:
+                    held.enter_context(sub.handle)
+                for event in events:
+                    held.enter_context(event)
+                sub_handles = [sub.handle for sub in subs]
+                pointers = [(sub, handle.pointer) for sub, handle in zip(subs, sub_handles)]
+                guard = self._guard.handle
+                events_due = 0.0
+                while not self._stop.is_set() and context.ok():
+                    wait_set.clear_entities()
+                    for handle in sub_handles:
+                        wait_set.add_subscription(handle)
+                    now = time.monotonic()
+                    check_events = events and now >= events_due
+                    if check_events:
+                        events_due = now + EVENT_CHECK_S
+                        for event in events:
+                            event.add_to_wait_set(wait_set)
+                    wait_set.add_guard_condition(guard)
+                    wait_set.wait(IDLE_WAIT_NS)  # EVENT_CHECK_S at most: events are not late
+                    if self._stop.is_set():
+                        return
+                    if check_events:
+                        for event in events:
+                            if event.is_ready(wait_set):
+                                self._event(event)
+                    ready = wait_set.get_ready_entities('subscription')
+                    for sub, pointer in pointers:
+                        if pointer in ready:
+                            self._take(sub)
+        except InvalidHandle:
+            return  # the node or the context went away
+
+    def _event(self, event) -> None:
+        data = event.take_data()
+        if data:
+            try:
+                event.callback(data)
+            except Exception as err:  # a callback never takes the loop down
+                self._report('event', err)
+
+    def _take(self, sub) -> None:
+        handle = sub.handle
+        for _ in range(TAKES_PER_WAKE):
+            taken = handle.take_message(sub.msg_type, sub.raw)
+            if taken is None:
+                return
+            try:
+                sub.callback(*taken)
+            except Exception as err:  # a callback never takes the loop down
+                self._report(sub.topic_name, err)
+
+    def _report(self, what: str, err: Exception) -> None:
+        if self._on_error is not None:
+            self._on_error(what, err)
+
+
+class SampleThread:
+    """
+    The sources' subscriptions on a node of their own, taken from a thread of their own.
+
+    Parameters
+    ----------
+    node : PoseInterpNode
+        Created with ``own_samples=False``; its ``inputs.subscribe_on`` creates the
+        subscriptions (their topics resolved, and so remapped, by ``node``).
+    """
+
+    def __init__(self, node) -> None:
+        # not subject to the command line's remappings (a __node:= rename would give both nodes
+        # one name); node resolves the topics, so a remapped topic is still followed
+        self._host = rclpy.create_node(f'{node.get_name()}_samples',
+                                       namespace=node.get_namespace(), context=node.context,
+                                       use_global_arguments=False,
+                                       start_parameter_services=False)
+        node.inputs.subscribe_on(self._host)
+        if available():
+            self._spinner = SampleLoop(self._host, on_error=lambda what, err: (
+                node.get_logger().error(f'{what}: {err!r}')))
+        else:  # pragma: no cover - an rclpy without the wait-set binding
+            self._spinner = SingleThreadedExecutor(context=node.context)
+            self._spinner.add_node(self._host)
+        self._thread = threading.Thread(target=self._spin, name='pose_interp_samples',
+                                        daemon=True)
+
+    def start(self) -> None:
+        """Start taking samples."""
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the loop, join the thread and destroy the samples' node (before shutdown)."""
+        self._spinner.shutdown(timeout_sec=1.0)
+        if self._thread.is_alive():
+            self._thread.join(timeout=1.0)
+        self._host.destroy_node()
+
+    def _spin(self) -> None:
+        try:
+            self._spinner.spin()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        except Exception:
+            if self._host.context.ok():  # a stop racing the wait set is not a crash
+                raise
