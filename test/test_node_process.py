@@ -125,6 +125,36 @@ def test_a_renamed_node_offers_its_services_under_its_new_name(ros, tmp_path):
     assert code == 0, err
 
 
+def test_a_remapped_source_topic_is_followed_by_the_samples_own_node(ros, tmp_path):
+    # main() subscribes on a node of its own (ros/sample_loop.py); the node's namespace and the
+    # command line's remappings must still decide the topic
+    node, executor = ros
+    params = tmp_path / 'remapped.yaml'
+    params.write_text('/robot2/pose_interp:\n  ros__parameters:\n    sources: [gt]\n'
+                      '    gt:\n      topic: mocap/pose\n')
+    proc = start_node_process(params, '-r', '__ns:=/robot2', '-r',
+                              'mocap/pose:=/remapped/pose')
+    try:
+        client = PoseInterpClient(node, executor, node_name='/robot2/pose_interp')
+        client.wait_for_services(START_TIMEOUT_S)
+        pub = node.create_publisher(PoseStamped, '/remapped/pose',
+                                    QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
+        wait_for(executor, lambda: pub.get_subscription_count() > 0, START_TIMEOUT_S,
+                 'the node subscribed to /remapped/pose')
+        wait_for(executor, lambda: ('pose_interp_samples', '/robot2') in set(
+            node.get_node_names_and_namespaces()), START_TIMEOUT_S, 'the samples node')
+        t0 = 1_700_000_000 * 10 ** 9
+        for i in range(20):
+            pub.publish(conv.pose_stamped(t0 + i * 10 ** 8, 'world', (0.1 * i, 0.0, 0.0),
+                                          (0.0, 0.0, 0.0, 1.0)))
+        wait_until_held(client, 'gt', t0 + 19 * 10 ** 8, START_TIMEOUT_S)
+        p, _, status, _ = client.get_pose_arrays('gt', [t0 + 15 * 10 ** 8 + 5 * 10 ** 7])
+        assert status[0] == st.OK and abs(p[0][0] - 1.55) < 1e-9
+    finally:
+        code, _, err = stop(proc)
+    assert code == 0, err
+
+
 def test_a_bad_parameter_file_refuses_to_start_naming_the_parameter(tmp_path):
     params = tmp_path / 'bad.yaml'
     params.write_text('pose_interp:\n  ros__parameters:\n    sources: [gt]\n'

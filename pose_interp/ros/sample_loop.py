@@ -24,7 +24,7 @@ from rclpy.event_handler import EventHandler
 from rclpy.exceptions import InvalidHandle
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-from pose_interp.ros.service_loop import IDLE_WAIT_NS, _rclpy, available
+from pose_interp.ros.service_loop import IDLE_WAIT_NS, available, new_wait_set
 
 #: Messages taken from one subscription per wake-up before the others get their turn.
 TAKES_PER_WAKE = 32
@@ -69,7 +69,7 @@ class SampleLoop:
         context = self._node.context
         subs = list(self._node.subscriptions)
         events = [w for w in self._node.waitables if isinstance(w, EventHandler)]
-        wait_set = _rclpy.WaitSet(len(subs), 1, 0, 0, 0, len(events), context.handle)
+        wait_set = new_wait_set(len(subs), 1, 0, len(events), context)
         try:
             # held for the loop's life (one enter per entity, not per wake-up): nothing here is
             # destroyed before the loop has returned (SampleThread.stop joins it first)

@@ -36,6 +36,11 @@ def available() -> bool:
     return _rclpy is not None and hasattr(_rclpy, 'WaitSet')
 
 
+def new_wait_set(subscriptions: int, guards: int, services: int, events: int, context):
+    """An rcl wait set of that many entities (no timers or clients), from rclpy's binding."""
+    return _rclpy.WaitSet(subscriptions, guards, 0, 0, services, events, context.handle)
+
+
 class ServiceLoop:
     """
     Serve ``node``'s services (those it has when ``spin`` starts) until ``shutdown``.
@@ -70,7 +75,7 @@ class ServiceLoop:
         """Serve until ``shutdown`` or until the node's context is shut down."""
         context = self._node.context
         services = list(self._node.services)
-        wait_set = _rclpy.WaitSet(0, 1, 0, 0, len(services), 0, context.handle)
+        wait_set = new_wait_set(0, 1, len(services), 0, context)
         while not self._stop.is_set() and context.ok():
             try:
                 with ExitStack() as held:  # nothing is destroyed while the wait set holds it
