@@ -602,6 +602,8 @@ def main() -> int:
           f'node holds {held}, drops {dropped} ({"no loss" if held == FAST_SAMPLES else "LOSS"})')
     print(f'  SIGINT to exit: {stop_s:.3f} s, exit code {node_proc.returncode}'
           + ('' if 'Traceback' not in err else ' (TRACEBACK on stderr)'))
+    if 'Traceback' in err:
+        print('    ' + '\n    '.join(err[err.index('Traceback'):].splitlines()[-12:]))
     print(f'  {ANCHOR_NOTE}')
     return 0
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import gc
 import os
+import signal
 import sys
 import threading
 from typing import Any
@@ -169,6 +170,11 @@ def main(args=None) -> int:
         if rclpy.ok():
             raise
     finally:
+        # A SIGINT's Python handler can run late, after the executor returned on the context
+        # shutdown that rclpy's own handler made first: it would raise KeyboardInterrupt in the
+        # middle of the joins below (bench_node saw an exit by SIGINT, -2, with a traceback).
+        # The node is stopping anyway: from here on SIGINT is ignored.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         if samples is not None:
             samples.stop()  # before the shutdown, as the services
         if services is not None:
