@@ -20,7 +20,7 @@ from rclpy.context import Context  # noqa: E402
 from rclpy.event_handler import SubscriptionEventCallbacks  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 
-from pose_interp.ros import sample_loop  # noqa: E402
+from pose_interp.ros import sample_loop, service_loop  # noqa: E402
 from pose_interp.ros.cdr import RAW_MESSAGE_TYPES  # noqa: E402
 from pose_interp.ros.client import wait_for  # noqa: E402
 
@@ -74,7 +74,7 @@ def taker():
 
 
 def test_the_loop_takes_every_sample_in_order_and_survives_a_raising_callback(taker):
-    assert sample_loop.available()
+    assert service_loop.available()
     thread, got, infos, errors, threads = taker
     with client_node('sample_loop_test_pub') as (node, executor):
         pubs = [node.create_publisher(PoseStamped, f'/sample_loop_test/s{k}', QOS)

@@ -16,15 +16,12 @@ uses the executor's own ``WaitSet`` binding; without it, :class:`SampleThread` u
 from __future__ import annotations
 
 from contextlib import ExitStack
-import threading
 import time
 
-import rclpy
 from rclpy.event_handler import EventHandler
 from rclpy.exceptions import InvalidHandle
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-from pose_interp.ros.service_loop import IDLE_WAIT_NS, available, new_wait_set
+from pose_interp.ros.service_loop import IDLE_WAIT_NS, LeanLoop, LoopThread, new_wait_set
 
 #: Messages taken from one subscription per wake-up before the others get their turn.
 TAKES_PER_WAKE = 32
@@ -34,7 +31,7 @@ TAKES_PER_WAKE = 32
 EVENT_CHECK_S = IDLE_WAIT_NS / 1e9
 
 
-class SampleLoop:
+class SampleLoop(LeanLoop):
     """
     Take the messages of ``node``'s subscriptions (those it has when ``spin`` starts).
 
@@ -49,20 +46,6 @@ class SampleLoop:
     on_error : callable, optional
         Called with the topic name and the exception.
     """
-
-    def __init__(self, node, on_error=None) -> None:
-        self._node = node
-        self._on_error = on_error
-        self._stop = threading.Event()
-        self._guard = node.create_guard_condition(lambda: None)
-
-    def shutdown(self, timeout_sec: float | None = None) -> None:
-        """Ask the loop to return (wakes it at once; ``timeout_sec`` as an executor's, unused)."""
-        self._stop.set()
-        try:
-            self._guard.trigger()
-        except InvalidHandle:
-            pass
 
     def spin(self) -> None:
         """Take samples until ``shutdown`` or until the node's context is shut down."""
@@ -133,7 +116,7 @@ class SampleLoop:
             self._on_error(what, err)
 
 
-class SampleThread:
+class SampleThread(LoopThread):
     """
     The sources' subscriptions on a node of their own, taken from a thread of their own.
 
@@ -145,38 +128,4 @@ class SampleThread:
     """
 
     def __init__(self, node) -> None:
-        # not subject to the command line's remappings (a __node:= rename would give both nodes
-        # one name); node resolves the topics, so a remapped topic is still followed
-        self._host = rclpy.create_node(f'{node.get_name()}_samples',
-                                       namespace=node.get_namespace(), context=node.context,
-                                       use_global_arguments=False,
-                                       start_parameter_services=False)
-        node.inputs.subscribe_on(self._host)
-        if available():
-            self._spinner = SampleLoop(self._host, on_error=lambda what, err: (
-                node.get_logger().error(f'{what}: {err!r}')))
-        else:  # pragma: no cover - an rclpy without the wait-set binding
-            self._spinner = SingleThreadedExecutor(context=node.context)
-            self._spinner.add_node(self._host)
-        self._thread = threading.Thread(target=self._spin, name='pose_interp_samples',
-                                        daemon=True)
-
-    def start(self) -> None:
-        """Start taking samples."""
-        self._thread.start()
-
-    def stop(self) -> None:
-        """Stop the loop, join the thread and destroy the samples' node (before shutdown)."""
-        self._spinner.shutdown(timeout_sec=1.0)
-        if self._thread.is_alive():
-            self._thread.join(timeout=1.0)
-        self._host.destroy_node()
-
-    def _spin(self) -> None:
-        try:
-            self._spinner.spin()
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        except Exception:
-            if self._host.context.ok():  # a stop racing the wait set is not a crash
-                raise
+        super().__init__(node, 'samples', node.inputs.subscribe_on, SampleLoop)

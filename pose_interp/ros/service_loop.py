@@ -11,6 +11,9 @@ which is all the executor does for a service. rclpy has no public API for this; 
 same ``WaitSet`` calls as rclpy's executor (``rclpy.impl.implementation_singleton``). When that
 module is missing or differs, ``available()`` is false and :class:`ServiceThread` falls back to
 an executor.
+
+:class:`LeanLoop` and :class:`LoopThread` are what this loop shares with the samples' loop
+(:mod:`~pose_interp.ros.sample_loop`): the stop, and a host node spun from a thread of its own.
 """
 
 from __future__ import annotations
@@ -41,20 +44,16 @@ def new_wait_set(subscriptions: int, guards: int, services: int, events: int, co
     return _rclpy.WaitSet(subscriptions, guards, 0, 0, services, events, context.handle)
 
 
-class ServiceLoop:
+class LeanLoop:
     """
-    Serve ``node``'s services (those it has when ``spin`` starts) until ``shutdown``.
-
-    The callbacks must not raise (the node's service callbacks turn every error into a failed
-    response); an exception that still escapes one is reported by ``on_error`` and the loop
-    goes on serving.
+    What the lean loops share: the node they spin, an error report, and a stop that wakes them.
 
     Parameters
     ----------
     node : rclpy.node.Node
         A node that is in no executor.
     on_error : callable, optional
-        Called with the service name and the exception.
+        Called with what failed (a service or topic name) and the exception.
     """
 
     def __init__(self, node, on_error=None) -> None:
@@ -70,6 +69,23 @@ class ServiceLoop:
             self._guard.trigger()
         except InvalidHandle:
             pass
+
+
+class ServiceLoop(LeanLoop):
+    """
+    Serve ``node``'s services (those it has when ``spin`` starts) until ``shutdown``.
+
+    The callbacks must not raise (the node's service callbacks turn every error into a failed
+    response); an exception that still escapes one is reported by ``on_error`` and the loop
+    goes on serving.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        A node that is in no executor.
+    on_error : callable, optional
+        Called with the service name and the exception.
+    """
 
     def spin(self) -> None:
         """Serve until ``shutdown`` or until the node's context is shut down."""
@@ -117,7 +133,62 @@ class ServiceLoop:
                 self._on_error(srv.srv_name, err)
 
 
-class ServiceThread:
+class LoopThread:
+    """
+    Some of a node's entities on a node of their own (the host), spun from a thread of their own.
+
+    Parameters
+    ----------
+    node : PoseInterpNode
+        The node the host serves; names it (``<node>_<suffix>``, in the node's namespace).
+    suffix : str
+        The host's name after the node's.
+    populate : callable
+        ``populate(host)`` creates the entities on the host.
+    loop : type
+        The lean loop that spins the host (``ServiceLoop``, ``SampleLoop``); an executor where
+        the wait-set binding is not available.
+    """
+
+    def __init__(self, node, suffix: str, populate, loop) -> None:
+        # not subject to the command line's remappings (a __node:= rename would give both
+        # nodes one name); the node names and resolves what the host offers
+        self._host = rclpy.create_node(f'{node.get_name()}_{suffix}',
+                                       namespace=node.get_namespace(), context=node.context,
+                                       use_global_arguments=False,
+                                       start_parameter_services=False)
+        populate(self._host)
+        if available():
+            self._spinner = loop(self._host, on_error=lambda name, err: (
+                node.get_logger().error(f'{name}: {err!r}')))
+        else:  # pragma: no cover - an rclpy without the wait-set binding
+            self._spinner = SingleThreadedExecutor(context=node.context)
+            self._spinner.add_node(self._host)
+        self._thread = threading.Thread(target=self._spin, name=f'pose_interp_{suffix}',
+                                        daemon=True)
+
+    def start(self) -> None:
+        """Start spinning."""
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the loop, join the thread and destroy the host (before shutdown)."""
+        self._spinner.shutdown(timeout_sec=1.0)
+        if self._thread.is_alive():
+            self._thread.join(timeout=1.0)
+        self._host.destroy_node()
+
+    def _spin(self) -> None:
+        try:
+            self._spinner.spin()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        except Exception:
+            if self._host.context.ok():  # a stop racing the wait set is not a crash
+                raise
+
+
+class ServiceThread(LoopThread):
     """
     The node's services on a node of their own, served from a thread of their own.
 
@@ -132,38 +203,4 @@ class ServiceThread:
     """
 
     def __init__(self, node) -> None:
-        # not subject to the command line's remappings (a __node:= rename would give both
-        # nodes one name); the services are named under the main node anyway
-        self._host = rclpy.create_node(f'{node.get_name()}_services',
-                                       namespace=node.get_namespace(), context=node.context,
-                                       use_global_arguments=False,
-                                       start_parameter_services=False)
-        node.serve_on(self._host)
-        if available():
-            self._spinner = ServiceLoop(self._host, on_error=lambda name, err: (
-                node.get_logger().error(f'{name}: {err!r}')))
-        else:  # pragma: no cover - an rclpy without the wait-set binding
-            self._spinner = SingleThreadedExecutor(context=node.context)
-            self._spinner.add_node(self._host)
-        self._thread = threading.Thread(target=self._spin, name='pose_interp_services',
-                                        daemon=True)
-
-    def start(self) -> None:
-        """Start serving."""
-        self._thread.start()
-
-    def stop(self) -> None:
-        """Stop the loop, join the thread and destroy the services' node (before shutdown)."""
-        self._spinner.shutdown(timeout_sec=1.0)
-        if self._thread.is_alive():
-            self._thread.join(timeout=1.0)
-        self._host.destroy_node()
-
-    def _spin(self) -> None:
-        try:
-            self._spinner.spin()
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        except Exception:
-            if self._host.context.ok():  # a stop racing the wait set is not a crash
-                raise
+        super().__init__(node, 'services', node.serve_on, ServiceLoop)
