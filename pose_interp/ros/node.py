@@ -149,14 +149,21 @@ def main(args=None) -> int:
         # The services on a node of their own, served from their own thread by a wait set that
         # holds only them: they answer without waiting behind the subscriptions and timers.
         services = ServiceThread(node)
-        # The same for the sources' subscriptions: a wake-up per sample costs only them, not
-        # a rebuild of the executor's wait set from every entity of the node.
-        samples = SampleThread(node)
+        if node.get_parameter('use_sim_time').value:
+            # On simulated time the samples stay with /clock, on the executor: taken on a thread
+            # of their own, a bag played at 50x got ahead of the clock the executor had read
+            # by more than max_ahead_s (test_replay: 13 samples dropped as ahead_of_clock).
+            node.inputs.subscribe_on(node)
+        else:
+            # The same for the sources' subscriptions: a wake-up per sample costs only them,
+            # not a rebuild of the executor's wait set from every entity of the node.
+            samples = SampleThread(node)
         # Everything made so far (imported modules, the node) lives as long as the process:
         # frozen, the collector's full passes skip it instead of landing inside whichever
         # service call triggers one (the get_pose tail that benchmarks/bench_node.py prints).
         gc.freeze()
-        samples.start()
+        if samples is not None:
+            samples.start()
         services.start()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
