@@ -152,7 +152,7 @@ class _Counter:
 def bench_delivery(context: Context, kind: str, executor_kind: str,
                    repeats: int) -> float:
     """Microseconds per sample delivered through an executor, bursts of BURST a topic."""
-    prefix = f'dl_{kind.replace("-", "_")}_{executor_kind}'
+    prefix = f'dl_{kind}_{executor_kind}'
     if kind == 'node':
         # the bursts' stamps run ahead of the clock
         node = PoseInterpNode(context=context, parameter_overrides=[
@@ -162,7 +162,7 @@ def bench_delivery(context: Context, kind: str, executor_kind: str,
         def taken() -> int:
             return sum(state.received for state in node.sources.values())
     else:
-        counter = _Counter(context, prefix, raw=kind == 'anchor-raw')
+        counter = _Counter(context, prefix, raw=kind == 'anchor_raw')
         target = counter.node
 
         def taken() -> int:
@@ -259,7 +259,7 @@ def main() -> int:
         # the node's sample callbacks take message info, which the EventsExecutor does not give
         node_us = bench_delivery(context, 'node', 'single', args.repeats)
         anchor_us = bench_delivery(context, 'anchor', 'single', args.repeats)
-        raw_us = bench_delivery(context, 'anchor-raw', 'single', args.repeats)
+        raw_us = bench_delivery(context, 'anchor_raw', 'single', args.repeats)
         events_us = bench_delivery(context, 'anchor', 'events', args.repeats)
         print(f'  SingleThreadedExecutor: node {node_us:7.2f}   counting node {anchor_us:7.2f}'
               f'   node - counting {node_us - anchor_us:7.2f}')

@@ -2,8 +2,9 @@
 The node's lean sample loop (pose_interp/ros/sample_loop.py), over real DDS in one process.
 
 Subscriptions on a node of their own are taken by ``SampleLoop`` in a thread; a publisher node
-in another context feeds them. The node as a process (``main``) runs it for every pose source:
-test_node_process.py, test_node_trust.py and test_replay.py go through it.
+in another context feeds them. The node as a process (``main``) runs it for every pose source
+on wall-clock time: test_node_process.py and test_node_trust.py go through it (test_replay.py
+runs on simulated time, where the samples stay on the executor beside ``/clock``).
 """
 
 from __future__ import annotations

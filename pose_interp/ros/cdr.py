@@ -42,25 +42,25 @@ def _string(buf: bytes, at: int, size: int) -> str:
     return buf[at:at + size - 1].decode()
 
 
-def _align8(offset: int) -> int:
-    """``offset`` (counted from the buffer's start) moved to the next multiple of 8 of the body."""
-    return _HEADER + ((offset - _HEADER + 7) & ~7)
+def _align(offset: int, size: int) -> int:
+    """``offset`` (from the buffer's start) moved to the next multiple of ``size`` of the body."""
+    return _HEADER + ((offset - _HEADER + size - 1) & -size)
 
 
 def _sample(buf: bytes, at: int, endian: str, child: bool):
     """The stamped pose whose header starts at ``at``; ``(sample, offset after it)``."""
-    at = _HEADER + ((at - _HEADER + 3) & ~3)
+    at = _align(at, 4)
     sec, nanosec, size = _STAMP[endian].unpack_from(buf, at)
     at += 12
     frame_id = _string(buf, at, size)
     at += size
     child_frame_id = None
     if child:
-        at = _HEADER + ((at - _HEADER + 3) & ~3)
+        at = _align(at, 4)
         (size,) = _UINT32[endian].unpack_from(buf, at)
         child_frame_id = _string(buf, at + 4, size)
         at += 4 + size
-    at = _align8(at)
+    at = _align(at, 8)
     px, py, pz, qx, qy, qz, qw = _SEVEN[endian].unpack_from(buf, at)
     sample = (sec * _NS_PER_S + nanosec, (px, py, pz), (qx, qy, qz, qw), frame_id,
               child_frame_id)
