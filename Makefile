@@ -24,7 +24,7 @@ CORE_TESTS = $(wildcard test/test_so3.py test/test_spline*.py test/test_methods_
 TESTS ?= test
 PYTEST_ARGS ?= -q -rs
 
-.PHONY: help setup _setup test demo bench lint constraints core-compat clean
+.PHONY: help setup _setup test demo bench lint constraints core-compat colcon-check clean
 
 help:
 	@echo 'make setup        build .venv: Jazzy wheels, pinned deps, interfaces, pose_interp -e'
@@ -33,6 +33,7 @@ help:
 	@echo 'make bench        run every benchmarks/*.py'
 	@echo 'make lint         ruff (99 columns, single quotes)'
 	@echo 'make core-compat  core tests under numpy 1.26.4 / scipy 1.11.4 (.venv-compat)'
+	@echo 'make colcon-check build a colcon workspace against .venv and run the installed node'
 	@echo 'make constraints  re-resolve tools/requirements*.in and rewrite constraints*.txt'
 	@echo 'make clean        remove .venv, .venv-compat and build/'
 
@@ -97,6 +98,10 @@ core-compat: $(COMPAT_VENV)/.setup-ok
 	echo "core-compat: $$($(COMPAT_VENV)/bin/python -c 'import numpy, scipy; print("numpy", numpy.__version__, "scipy", scipy.__version__)'): $(CORE_TESTS)"; \
 	PYTHONPATH=$(CURDIR) bash tools/pytest.sh $(COMPAT_VENV)/bin/python -p no:cacheprovider \
 		$(CORE_TESTS) $(PYTEST_ARGS)
+
+# A Jazzy workspace: colcon builds this checkout and the installed node answers (docs/node.md).
+colcon-check: setup
+	@bash tools/colcon_check.sh
 
 clean:
 	rm -rf $(VENV) $(COMPAT_VENV) build

@@ -30,10 +30,11 @@ knot spacings) is
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields, replace
+import difflib
 import math
 from pathlib import Path
 import re
-from typing import Any, Iterable, Mapping
+from typing import Any, Callable, Iterable, Mapping
 
 from pose_interp.core.errors import ConfigError
 from pose_interp.core.frames import parse_edge_methods
@@ -684,6 +685,11 @@ def check_value(spec: ParameterSpec, value: Any) -> Any:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f'{spec.name} must be a number, got {value!r} '
                               f'({type(value).__name__})')
+        if isinstance(value, int):
+            # rclpy refuses an integer for a double parameter (the node would not start), so a
+            # parameter file is judged the same way here: the tool and the node agree on it.
+            raise ConfigError(f'{spec.name} must be a double: write {float(value)!r}, not '
+                              f'{value!r} (the node refuses an integer for a double parameter)')
         value = float(value)
         if not math.isfinite(value):
             raise ConfigError(f'{spec.name} must be finite, got {value!r}')
@@ -743,6 +749,54 @@ def _check_source_ref(owner: str, source: str, source_names: Iterable[str]) -> N
                           f'configured: {", ".join(names) or "(none)"}')
 
 
+#: Parameters that rclpy or rcl may hold for any node; never judged as ours.
+ROS_OWN_PARAMETERS = frozenset({'use_sim_time', 'start_type_description_service'})
+#: Prefixes of parameters that ROS itself reads (QoS overrides of publishers and subscriptions).
+ROS_OWN_PREFIXES = ('qos_overrides.',)
+
+
+def nearest_parameter(name: str, known: Iterable[str]) -> str | None:
+    """The known parameter name closest to ``name`` (a likely misspelling of it), or None."""
+    matches = difflib.get_close_matches(name, sorted(known), n=1, cutoff=0.6)
+    return matches[0] if matches else None
+
+
+def judge_unknown_parameters(names: Iterable[str], known: Iterable[str],
+                             blocks: Iterable[str]) -> tuple[list[str], list[str]]:
+    """
+    The unknown parameter names among ``names``: which to refuse and which to warn about.
+
+    One rule for the node (its overrides, after declaring) and the tool (``--config``): a name
+    inside the block of a configured source, output or trigger (``odom.methd`` with ``odom``
+    configured) can only be meant for this node, so it is refused; any other unknown name may
+    belong to another node sharing the file's ``/**`` section, so it is only warned about.
+    ROS's own parameters (``use_sim_time``, ``qos_overrides.*``) are never judged.
+
+    Returns
+    -------
+    tuple of (list of str, list of str)
+        Refused and warned names, each as ``"key (did you mean 'nearest'?)"`` where a known name
+        is close.
+    """
+    known = set(known) | ROS_OWN_PARAMETERS
+    blocks = set(blocks)
+    refused: list[str] = []
+    warned: list[str] = []
+    for name in sorted(names):
+        if name in known or name.startswith(ROS_OWN_PREFIXES):
+            continue
+        near = nearest_parameter(name, known)
+        text = name if near is None else f'{name} (did you mean {near!r}?)'
+        (refused if name.partition('.')[0] in blocks else warned).append(text)
+    return refused, warned
+
+
+def unknown_parameters_warning(warned: list[str]) -> str:
+    """The one line a node or the tool prints for unknown names outside its own blocks."""
+    return (f'ignoring unknown parameter(s): {"; ".join(warned)} (not a parameter of '
+            'pose_interp; meant for another node?)')
+
+
 def _checked_values(specs: list[ParameterSpec], params: Mapping[str, Any]) -> dict[str, Any]:
     """Field name to checked value, for the specs that ``params`` sets."""
     return {spec.field_name: check_value(spec, params[spec.name])
@@ -753,15 +807,20 @@ def _build(cls: type, name: str, specs: list[ParameterSpec], params: Mapping[str
     return cls(name=name, **_checked_values(specs, params))
 
 
-def config_from_parameters(params: Mapping[str, Any]) -> NodeConfig:
+def config_from_parameters(params: Mapping[str, Any],
+                           warn: Callable[[str], None] | None = None) -> NodeConfig:
     """
     Build and validate a :class:`NodeConfig` from flat parameters (``'N.topic': '/x'``, ...).
 
     Parameters
     ----------
     params : mapping
-        Parameter name to value; missing names take their defaults. Names that belong to no
-        configured source, output or trigger are refused (a typo would otherwise be ignored).
+        Parameter name to value; missing names take their defaults. Unknown names are judged
+        by :func:`judge_unknown_parameters`, as the node judges its overrides: one inside a
+        configured source's, output's or trigger's block is refused, any other is passed to
+        ``warn`` (one line naming each key and the nearest known name).
+    warn : callable, optional
+        Takes the warning line; ``None`` drops it.
 
     Returns
     -------
@@ -778,13 +837,15 @@ def config_from_parameters(params: Mapping[str, Any]) -> NodeConfig:
     output_names = node_values.pop('outputs', ())
     trigger_names = node_values.pop('triggers', ())
     known = {s.name for s in parameter_specs(source_names, output_names, trigger_names)}
-    known.add('use_sim_time')
-    unknown = sorted(k for k in params if k not in known)
-    if unknown:
-        raise ConfigError(f'unknown parameter(s): {", ".join(unknown)} (configured sources: '
+    refused, warned = judge_unknown_parameters(
+        params, known, (*source_names, *output_names, *trigger_names))
+    if refused:
+        raise ConfigError(f'unknown parameter(s): {"; ".join(refused)} (configured sources: '
                           f'{", ".join(source_names) or "(none)"}; outputs: '
                           f'{", ".join(output_names) or "(none)"}; triggers: '
                           f'{", ".join(trigger_names) or "(none)"})')
+    if warned and warn is not None:
+        warn(unknown_parameters_warning(warned))
     for group, names in (('sources', source_names), ('outputs', output_names),
                          ('triggers', trigger_names)):
         for name in names:
@@ -839,7 +900,8 @@ def flatten_parameters(tree: Mapping[str, Any], prefix: str = '') -> dict[str, A
     return flat
 
 
-def load_parameter_file(path: str | Path, node_name: str = DEFAULT_NODE_NAME) -> NodeConfig:
+def load_parameter_file(path: str | Path, node_name: str = DEFAULT_NODE_NAME,
+                        warn: Callable[[str], None] | None = None) -> NodeConfig:
     """
     Read a ROS 2 parameter file (``<node>: ros__parameters: ...``) into a :class:`NodeConfig`.
 
@@ -850,6 +912,9 @@ def load_parameter_file(path: str | Path, node_name: str = DEFAULT_NODE_NAME) ->
         as ROS does for a node of that name.
     node_name : str
         Which node's section to read.
+    warn : callable, optional
+        Takes the line about unknown names outside the node's own blocks (see
+        :func:`config_from_parameters`).
 
     Raises
     ------
@@ -880,5 +945,5 @@ def load_parameter_file(path: str | Path, node_name: str = DEFAULT_NODE_NAME) ->
     if not found:
         raise ConfigError(f'parameter file {str(path)!r} has no section for node {node_name!r} '
                           f'(sections: {", ".join(map(str, tree)) or "(none)"})')
-    return config_from_parameters(params)
+    return config_from_parameters(params, warn)
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 import signal
 import subprocess
+import time
 
 import numpy as np
 import pytest
@@ -26,12 +27,13 @@ from pose_interp.core import status as st  # noqa: E402
 from pose_interp.demo import lerp_slerp  # noqa: E402
 from pose_interp.ros import conversions as conv  # noqa: E402
 from pose_interp.ros.client import PoseInterpClient, wait_for  # noqa: E402
+from pose_interp.ros.name_guard import REFUSE_WITHIN_S  # noqa: E402
 
 from helpers import client_node, start_node_process, stop_process, wait_until_held  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED_YAML = REPO / 'config' / 'pose_interp.yaml'
-START_TIMEOUT_S = 20.0
+START_TIMEOUT_S = 30.0
 # A liveness bound, not a speed claim (the issue's 2 s is measured by benchmarks/bench_node.py).
 STOP_TIMEOUT_S = 5.0
 BURST_REQUESTS = 40
@@ -211,3 +213,113 @@ def test_fr1_xyz_at_10hz_into_a_node_process_beats_lerp_slerp(ros, tmp_path, sha
     finally:
         code, _, err = stop(proc)
     assert code == 0, err
+
+
+def test_a_second_node_of_the_same_name_refuses_to_start_and_the_first_keeps_serving(ros):
+    """Two nodes of one name would answer get_pose in turn: the newcomer exits 1, one line."""
+    node, executor = ros
+    first = start_node_process(SHIPPED_YAML)
+    second = None
+    try:
+        client = PoseInterpClient(node, executor)
+        client.wait_for_services(START_TIMEOUT_S)
+        second = start_node_process(SHIPPED_YAML)
+        try:
+            _, err2 = second.communicate(timeout=START_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            second.kill()
+            _, err2 = second.communicate(timeout=STOP_TIMEOUT_S)
+            pytest.fail(f'the second node of the same name kept running:\n{err2}')
+        assert second.returncode == 1, err2
+        assert "another node named '/pose_interp' is already running" in err2
+        assert 'Traceback' not in err2
+        assert first.poll() is None
+        assert client.get_pose('pose', [1]).success
+    finally:
+        code, _, err = stop(first)
+    assert code == 0, err
+    assert "another node named '/pose_interp' started" in err   # the first one warned
+
+
+def test_a_node_under_another_name_beside_it_starts(ros):
+    node, executor = ros
+    first = start_node_process(SHIPPED_YAML)
+    second = None
+    try:
+        PoseInterpClient(node, executor).wait_for_services(START_TIMEOUT_S)
+        second = start_node_process(SHIPPED_YAML, '-r', '__node:=other_interp')
+        PoseInterpClient(node, executor, node_name='/other_interp').wait_for_services(
+            START_TIMEOUT_S)
+        # past the newcomer window, both still run: only a namesake is refused
+        deadline = time.monotonic() + REFUSE_WITHIN_S + 1.0  # no namesake: the window closes
+        while time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        assert second.poll() is None and first.poll() is None
+    finally:
+        if second is not None:
+            code2, _, err2 = stop(second)
+            assert code2 == 0, err2
+        code, _, err = stop(first)
+    assert code == 0, err
+
+
+def _yaml_with(tmp_path: Path, old: str, new: str) -> Path:
+    text = SHIPPED_YAML.read_text()
+    assert old in text, old
+    path = tmp_path / 'edited.yaml'
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+def test_a_misspelled_key_in_a_sources_block_is_refused_by_node_and_tool_alike(tmp_path):
+    from pose_interp.config import load_parameter_file
+    from pose_interp.core.errors import ConfigError
+
+    params = _yaml_with(tmp_path, '      method: smoothing', '      methd: linear')
+    proc = start_node_process(params)
+    try:
+        _, err = proc.communicate(timeout=START_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate(timeout=STOP_TIMEOUT_S)
+        pytest.fail(f'the node started with odom.methd:\n{err}')
+    assert proc.returncode == 1, err
+    assert "odom.methd (did you mean 'odom.method'?)" in err and 'Traceback' not in err
+    with pytest.raises(ConfigError, match=r"odom\.methd \(did you mean 'odom\.method'\?\)"):
+        load_parameter_file(params)
+
+
+def test_an_integer_for_a_double_is_refused_by_node_and_tool_alike(tmp_path):
+    from pose_interp.config import load_parameter_file
+    from pose_interp.core.errors import ConfigError
+
+    text = SHIPPED_YAML.read_text()
+    old = next(line for line in text.splitlines() if line.strip().startswith('window_s:'))
+    params = _yaml_with(tmp_path, old, old.split(':')[0] + ': 30')
+    proc = start_node_process(params)
+    try:
+        _, err = proc.communicate(timeout=START_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate(timeout=STOP_TIMEOUT_S)
+        pytest.fail(f'the node started with an integer window_s:\n{err}')
+    assert proc.returncode == 1 and 'window_s' in err, err
+    with pytest.raises(ConfigError, match=r'window_s must be a double: write 30\.0, not 30'):
+        load_parameter_file(params)
+
+
+def test_an_unknown_top_level_key_is_warned_about_by_node_and_tool_alike(ros, tmp_path):
+    from pose_interp.config import load_parameter_file
+
+    node, executor = ros
+    params = _yaml_with(tmp_path, '    max_stamps:', '    max_stampz: 5\n    max_stamps:')
+    warned = []
+    load_parameter_file(params, warn=warned.append)
+    assert len(warned) == 1 and "max_stampz (did you mean 'max_stamps'?)" in warned[0]
+    proc = start_node_process(params)
+    try:
+        PoseInterpClient(node, executor).wait_for_services(START_TIMEOUT_S)
+    finally:
+        code, out, err = stop(proc)
+    assert code == 0, err
+    assert "max_stampz (did you mean 'max_stamps'?)" in out + err

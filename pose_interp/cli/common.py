@@ -134,7 +134,7 @@ def source_config(args: argparse.Namespace):
     from pose_interp.config import SourceConfig, load_parameter_file
 
     if getattr(args, 'config', None):
-        node_config = load_parameter_file(args.config)
+        node_config = load_parameter_file(args.config, warn=warn)
         names = node_config.source_names
         name = args.source or (names[0] if len(names) == 1 else None)
         if name is None:

@@ -39,7 +39,7 @@ def node_edge_methods(args: argparse.Namespace, source):
     from pose_interp.config import load_parameter_file
     from pose_interp.core.frames import parse_edge_name
 
-    node_config = load_parameter_file(args.config)
+    node_config = load_parameter_file(args.config, warn=common.warn)
     if args.method is None:
         source = dataclasses.replace(source, method=node_config.tf_method)
     flags = list(getattr(args, 'tf_edge_method', None) or [])

@@ -40,6 +40,7 @@ from pose_interp.core.errors import ConfigError
 from pose_interp.frame_views import views_factory
 from pose_interp.ros.callbacks import Throttle
 from pose_interp.ros.diagnostics import Diagnostics
+from pose_interp.ros.name_guard import NameGuard
 from pose_interp.ros.outputs import RateOutputs
 from pose_interp.ros.parameters import RuntimeParameters, declare_parameters
 from pose_interp.ros.sample_loop import SampleThread
@@ -146,6 +147,8 @@ def main(args=None) -> int:
     node = services = samples = None
     try:
         node = PoseInterpNode(own_services=False, own_samples=False)
+        # A second node of this name would answer every other call (ros/name_guard.py).
+        NameGuard(node)
         # The services on a node of their own, served from their own thread by a wait set that
         # holds only them: they answer without waiting behind the subscriptions and timers.
         services = ServiceThread(node)

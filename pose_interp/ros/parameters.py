@@ -35,10 +35,12 @@ from pose_interp.config import (
     ParameterSpec,
     check_value,
     config_from_parameters,
+    judge_unknown_parameters,
     node_parameter_specs,
     output_parameter_specs,
     source_parameter_specs,
     trigger_parameter_specs,
+    unknown_parameters_warning,
 )
 from pose_interp.core.errors import ConfigError
 from pose_interp.store import SourceStore
@@ -131,7 +133,32 @@ def declare_parameters(node) -> NodeConfig:
                 raise ConfigError(f'parameter {group!r} holds an empty name: {values[group]!r}')
             for spec in spec_fn(name):
                 values[spec.name] = _declare(node, spec)
-    return config_from_parameters(values)
+    config = config_from_parameters(values)
+    _judge_overrides(node, config)
+    return config
+
+
+def _judge_overrides(node, config: NodeConfig) -> None:
+    """
+    Refuse or warn about overrides the node never declared (``--params-file``, ``-p``).
+
+    rclpy ignores them without a word, so a misspelled ``odom.methd`` would leave the source on
+    its default method. The rule is the tool's (``judge_unknown_parameters``).
+    """
+    # rclpy keeps the overrides it resolved for this node (its name's and the /** sections) in
+    # this attribute; no public accessor exists in Jazzy.
+    overrides = getattr(node, '_parameter_overrides', None) or {}
+    undeclared = [name for name in overrides if not node.has_parameter(name)]
+    if not undeclared:
+        return
+    declared = node.list_parameters([], 0).names  # every declared name, rclpy's own included
+    blocks = (*config.source_names, *(o.name for o in config.outputs),
+              *(t.name for t in config.triggers))
+    refused, warned = judge_unknown_parameters(undeclared, declared, blocks)
+    if refused:
+        raise ConfigError(f'unknown parameter(s): {"; ".join(refused)}')
+    if warned:
+        node.get_logger().warning(unknown_parameters_warning(warned))
 
 
 def check_runtime_change(config: NodeConfig, name: str, value: Any) -> tuple[str, Any]:
