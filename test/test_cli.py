@@ -343,3 +343,26 @@ def test_play_loop_is_bounded(shared_data):
         capture_output=True, text=True, timeout=70)
     assert proc.returncode == 0, proc.stderr
     assert 'published 1036 messages on 2 topics in 2 pass(es)' in proc.stderr
+
+
+def test_config_file_judged_as_the_node_judges_it(shared_data, tmp_path):
+    """A misspelled key in a source's block and an integer double are refused, as by the node."""
+    head = ('pose_interp:\n  ros__parameters:\n    sources: [gt]\n    gt:\n'
+            '      topic: groundtruth\n')
+    cases = [('      methd: linear\n', "gt.methd (did you mean 'gt.method'?)"),
+             ('      window_s: 30\n', 'gt.window_s must be a double: write 30.0, not 30')]
+    for k, (line, expected) in enumerate(cases):
+        params = tmp_path / f'bad{k}.yaml'
+        params.write_text(head + line)
+        out = tmp_path / f'o{k}.txt'
+        proc = cli('interpolate', shared_data / EVO_BAG, '--config', params, '--rate', '2',
+                   '-o', out)
+        assert proc.returncode == 2 and expected in _one_error_line(proc), proc.stderr
+        assert not out.exists()
+    # outside the node's own blocks: a warning naming the nearest known name, and the run goes on
+    params = tmp_path / 'warn.yaml'
+    params.write_text(head.replace('    sources:', '    max_stampz: 5\n    sources:'))
+    proc = cli('interpolate', shared_data / EVO_BAG, '--config', params, '--rate', '2',
+               '-o', tmp_path / 'ok.txt')
+    assert proc.returncode in (0, 1), proc.stderr
+    assert "max_stampz (did you mean 'max_stamps'?)" in proc.stderr
