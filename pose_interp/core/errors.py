@@ -25,6 +25,10 @@ class InvalidPositionError(PoseInterpError, ValueError):
     """A position (or another real-valued sample) is NaN or infinite."""
 
 
+class InvalidCovarianceError(PoseInterpError, ValueError):
+    """A pose covariance is NaN, infinite, not symmetric or not positive semi-definite."""
+
+
 class NonMonotonicTimeError(PoseInterpError, ValueError):
     """Stamps are not strictly increasing where they must be."""
 

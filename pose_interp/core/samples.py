@@ -123,6 +123,7 @@ class SampleBuffer:
 
     def __init__(self, columns: dict, capacity: int = 0, min_capacity: int = 16) -> None:
         self._columns = dict(columns)
+        self._fills: dict = {}  # name -> fill of the columns added by add_column
         self._min_capacity = int(min_capacity)
         cap = max(self._min_capacity, int(capacity))
         self.arrays = {name: np.zeros((cap, *shape), dtype=dtype)
@@ -143,10 +144,25 @@ class SampleBuffer:
         """The held rows of one column (a view)."""
         return self.arrays[name][self.lo:self.hi]
 
+    def add_column(self, name: str, shape: tuple, dtype, fill) -> None:
+        """
+        A new column, its held rows (and the room after them) set to ``fill``.
+
+        For data that only some sources have (a covariance): a buffer pays for such a column
+        only from the first row that has it.
+        """
+        if name in self._columns:
+            return
+        self._columns[name] = (tuple(shape), dtype)
+        self._fills[name] = fill
+        self.arrays[name] = np.full((self._cap, *shape), fill, dtype=dtype)
+
     def _move(self, capacity: int) -> int:
         n = len(self)
         for name, (shape, dtype) in self._columns.items():
-            new = np.zeros((capacity, *shape), dtype=dtype)
+            fill = self._fills.get(name)
+            new = (np.zeros((capacity, *shape), dtype=dtype) if fill is None
+                   else np.full((capacity, *shape), fill, dtype=dtype))
             new[:n] = self.arrays[name][self.lo:self.hi]
             self.arrays[name] = new
         self._cap = capacity
@@ -296,6 +312,95 @@ def check_pose(p_xyz, q_xyzw, where: str) -> tuple[tuple, tuple]:
             f'q_xyzw{where} = {[qx, qy, qz, qw]} is not a unit quaternion (norm {norm:.6g}, '
             f'tolerance {so3.QUAT_NORM_TOLERANCE})')
     return (px, py, pz), (qx / norm, qy / norm, qz / norm, qw / norm)
+
+
+#: Reasons ``check_covariance`` gives for a covariance it does not keep (the store counts them).
+COVARIANCE_UNKNOWN = 'covariance_unknown'
+COVARIANCE_INVALID = 'covariance_invalid'
+COVARIANCE_REASONS = (COVARIANCE_UNKNOWN, COVARIANCE_INVALID)
+#: A covariance is symmetric when ``|C - C^T| <= this * max|C|`` elementwise (messages built by
+#: other software carry rounding; larger asymmetry is a bug at the sender).
+COVARIANCE_SYMMETRY_RTOL = 1e-6
+#: A covariance is positive semi-definite when its smallest eigenvalue is at least ``-this``
+#: times its largest (rounding of the eigenvalues of a singular PSD matrix).
+COVARIANCE_PSD_RTOL = 1e-9
+
+
+def covariance_problem(cov) -> tuple[str | None, str]:
+    """
+    Why a 6x6 covariance is not usable: ``(reason, detail)``, or ``(None, '')`` when it is.
+
+    The rules of ``check_covariance`` (which see), with a detail for messages.
+    """
+    c = cov
+    if c[0, 0] == -1.0:
+        # ROS's "ignore": the other entries mean nothing then, NaN included
+        return COVARIANCE_UNKNOWN, 'first element -1 (ROS: ignore this covariance)'
+    if not np.all(np.isfinite(c)):
+        return COVARIANCE_INVALID, 'NaN or inf entries'
+    scale = float(np.max(np.abs(c)))
+    if scale == 0.0:
+        return COVARIANCE_UNKNOWN, 'all zeros (ROS: unknown covariance)'
+    asym = float(np.max(np.abs(c - c.T)))
+    if asym > COVARIANCE_SYMMETRY_RTOL * scale:
+        return COVARIANCE_INVALID, f'not symmetric (max |C - C^T| = {asym:.3g})'
+    d = np.diagonal(c)
+    if np.count_nonzero(c) == np.count_nonzero(d):
+        # Diagonal (the common case): its eigenvalues are its diagonal, no decomposition.
+        low = float(d.min())
+        top = float(d.max())
+    else:
+        eig = np.linalg.eigvalsh(0.5 * (c + c.T))
+        low, top = float(eig[0]), float(eig[-1])
+    if low < -COVARIANCE_PSD_RTOL * max(top, 0.0) or top <= 0.0:
+        return COVARIANCE_INVALID, f'not positive semi-definite (smallest eigenvalue {low:.3g})'
+    return None, ''
+
+
+def check_covariance(cov, index=None) -> tuple[np.ndarray | None, str | None]:
+    """
+    Judge one pose covariance: the symmetrised 6x6, or None and why it cannot be used.
+
+    Parameters
+    ----------
+    cov : array_like of 36 numbers (row-major) or shape (6, 6), or None
+        ROS order ``[x, y, z, rot_x, rot_y, rot_z]`` (``pose_interp.core.covariance``).
+    index : int or str, optional
+        Names the sample in the ``ShapeError`` of a wrong shape.
+
+    Returns
+    -------
+    cov : numpy.ndarray, shape (6, 6), or None
+        ``(C + C^T) / 2`` when usable; None for no covariance (``cov`` None) or an unusable one.
+    reason : str or None
+        None when usable or not given; ``'covariance_unknown'`` for all zeros or a first
+        element of -1 (ROS's "unknown" and "ignore"); ``'covariance_invalid'`` for NaN or inf
+        entries, asymmetry beyond ``COVARIANCE_SYMMETRY_RTOL``, or a negative eigenvalue beyond
+        ``COVARIANCE_PSD_RTOL`` (or no positive one). The sample's pose is not at fault: keep
+        it without a covariance.
+
+    Raises
+    ------
+    ShapeError
+        If ``cov`` is neither 36 numbers nor 6x6.
+    """
+    if cov is None:
+        return None, None
+    try:
+        c = np.asarray(cov, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        where = '' if index is None else f'[{index}]'
+        raise ShapeError(f'covariance{where} must be 36 numbers or 6x6, got {cov!r}') from err
+    if c.shape != (6, 6):
+        if c.size != 36:
+            where = '' if index is None else f'[{index}]'
+            raise ShapeError(f'covariance{where} must be 36 numbers or 6x6, got shape '
+                             f'{c.shape}')
+        c = c.reshape(6, 6)
+    reason, _ = covariance_problem(c)
+    if reason is not None:
+        return None, reason
+    return 0.5 * (c + c.T), None
 
 
 def invalid_rows(p_xyz: np.ndarray, q_xyzw: np.ndarray) -> np.ndarray:

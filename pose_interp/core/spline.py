@@ -69,20 +69,27 @@ import math
 import numpy as np
 
 from pose_interp.core import so3
+from pose_interp.core.covariance import bracket_covariance, nan_covariances
 from pose_interp.core.errors import (
     ConfigError,
+    InvalidCovarianceError,
     InvalidPositionError,
     NonMonotonicTimeError,
     ShapeError,
 )
 from pose_interp.core.methods import DEFAULT_METHOD, segment_class
 from pose_interp.core.samples import (
+    COVARIANCE_INVALID,
+    COVARIANCE_PSD_RTOL,
+    COVARIANCE_SYMMETRY_RTOL,
     NS_PER_S,
     SINGLE_SAMPLE_RUN_DEFAULT,
     SINGLE_SAMPLE_RUN_POLICIES,
     SampleBuffer,
+    check_covariance,
     check_pose,
     check_shapes,
+    covariance_problem,
     spacing_threshold_ns,
 )
 from pose_interp.core.status import EXTRAPOLATED, IN_GAP, NO_DATA, OK, OUT_OF_RANGE
@@ -110,8 +117,13 @@ ORDERS = (0, 1, 2)
 BATCH_REBUILD_FRACTION = 0.25
 
 
-# The columns of a spline's sample buffer.
+# The columns of a spline's sample buffer; 'c' (covariances, (6, 6), NaN for none) is added
+# when the first covariance is given, so that a source without covariances pays nothing for it.
 _SAMPLE_COLUMNS = {'t': ((), np.int64), 'p': ((3,), np.float64), 'q': ((4,), np.float64)}
+_COV_COLUMN = ('c', (6, 6), np.float64, np.nan)
+# "No covariance" for one sample (copied into the buffer, never written).
+_NO_COV = np.full((6, 6), np.nan)
+_NO_COV.flags.writeable = False
 
 
 class _Run:
@@ -143,6 +155,11 @@ class PoseSpline:
     method : str
         An interpolation method (``pose_interp.core.methods.known_methods()``); default
         ``'spline'``.
+    covariance : array_like, shape (N, 6, 6) or (N, 36), optional
+        The samples' pose covariances in ROS order (``pose_interp.core.covariance``); an
+        all-NaN row: that sample has none; all zeros or a first element of -1 (ROS's
+        "unknown"/"ignore") count as none too. ``spline(t, with_covariance=True)`` answers with
+        covariances propagated from them (``Segment.covariance``).
     max_gap_s : float, optional
         Brackets longer than this are dropouts (see the module notes for the default).
     bridge_gap_s : float, optional
@@ -161,10 +178,14 @@ class PoseSpline:
         If a stamp is not greater than the previous one (names the index and both stamps).
     InvalidPositionError, InvalidQuaternionError, ShapeError, ConfigError
         On bad rows (named by index and value), shapes or options.
+    InvalidCovarianceError
+        For a covariance with NaN or inf entries (not all NaN), not symmetric or not positive
+        semi-definite (``samples.check_covariance``), named by index.
     """
 
     def __init__(self, t_ns=(), p_xyz=(), q_xyzw=(), method: str = DEFAULT_METHOD, *,
-                 max_gap_s: float | None = None, bridge_gap_s: float | None = None,
+                 covariance=None, max_gap_s: float | None = None,
+                 bridge_gap_s: float | None = None,
                  extrapolation: str = DEFAULT_EXTRAPOLATION,
                  max_extrapolation_s: float = DEFAULT_MAX_EXTRAPOLATION_S,
                  single_sample_runs: str = SINGLE_SAMPLE_RUN_DEFAULT, **method_options):
@@ -197,11 +218,17 @@ class PoseSpline:
         t, p, q = check_shapes(t_ns, p_xyz, q_xyzw)
         _check_increasing(t, 0)
         _check_positions(p, 0)
+        c = _covariance_rows(covariance, t.shape[0], 0)
         if q.shape[0]:
             q = so3.make_continuous(so3.normalize_xyzw(q))
         n = t.shape[0]
         self._buf = SampleBuffer(_SAMPLE_COLUMNS, capacity=2 * n)
-        self._buf.extend(t=t, p=p, q=q)
+        self._has_cov = False
+        if c is not None:
+            self._add_cov_column()
+            self._buf.extend(t=t, p=p, q=q, c=c)
+        else:
+            self._buf.extend(t=t, p=p, q=q)
         self._n_seen = n
         # The first stamps ever held (trims do not touch them): the default gap threshold's data.
         self._head_ns = [int(v) for v in t[:GAP_ESTIMATE_SAMPLES]]
@@ -228,6 +255,26 @@ class PoseSpline:
     @property
     def _q(self) -> np.ndarray:
         return self._buf.arrays['q']
+
+    @property
+    def _c(self) -> np.ndarray:
+        return self._buf.arrays['c']
+
+    def _add_cov_column(self) -> None:
+        self._buf.add_column(*_COV_COLUMN)
+        self._has_cov = True
+
+    @property
+    def has_covariance(self) -> bool:
+        """Whether a covariance was ever given (the buffer holds a covariance column)."""
+        return self._has_cov
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Covariances of the samples held, shape (N, 6, 6) (copy); NaN rows where none."""
+        if not self._has_cov:
+            return nan_covariances(self._hi - self._lo)
+        return self._c[self._lo:self._hi].copy()
 
     @property
     def _lo(self) -> int:
@@ -257,19 +304,24 @@ class PoseSpline:
         """Normalised, sign-continuous quaternions held, shape (N, 4) (copy)."""
         return self._q[self._lo:self._hi].copy()
 
-    def samples(self, start_ns: int | None = None, end_ns: int | None = None):
+    def samples(self, start_ns: int | None = None, end_ns: int | None = None, *,
+                with_covariance: bool = False):
         """
         Copies of the held samples ``(t_ns, p_xyz, q_xyzw)`` with ``start_ns <= t <= end_ns``.
 
         ``None`` leaves that side open. Quaternions are the normalised, sign-continuous ones the
-        curves use.
+        curves use. ``with_covariance``: a fourth item, their covariances ``(K, 6, 6)`` (NaN
+        where none), or None when the spline holds none.
         """
         t = self._t[self._lo:self._hi]
         i0 = 0 if start_ns is None else int(np.searchsorted(t, int(start_ns), side='left'))
         i1 = t.shape[0] if end_ns is None else int(np.searchsorted(t, int(end_ns),
                                                                     side='right'))
         lo, hi = self._lo + i0, self._lo + max(i0, i1)
-        return self._t[lo:hi].copy(), self._p[lo:hi].copy(), self._q[lo:hi].copy()
+        out = self._t[lo:hi].copy(), self._p[lo:hi].copy(), self._q[lo:hi].copy()
+        if with_covariance:
+            return (*out, self._c[lo:hi].copy() if self._has_cov else None)
+        return out
 
     @property
     def nbytes(self) -> int:
@@ -375,6 +427,10 @@ class PoseSpline:
 
     def _make_segment(self, lo: int, hi: int):
         t_s = self._seconds(self._t[lo:hi])
+        if self._segment_cls.uses_covariance:
+            cov = self._c[lo:hi].copy() if self._has_cov else None
+            return self._segment_cls(t_s, self._p[lo:hi].copy(), self._q[lo:hi].copy(),
+                                     covariance=cov, **self._method_options)
         return self._segment_cls(t_s, self._p[lo:hi].copy(), self._q[lo:hi].copy(),
                                  **self._method_options)
 
@@ -408,12 +464,13 @@ class PoseSpline:
 
     # ------------------------------------------------------------------ append / trim
 
-    def append(self, t_ns, p_xyz, q_xyzw) -> None:
+    def append(self, t_ns, p_xyz, q_xyzw, covariance=None) -> None:
         """
         Add newer samples, all later than the newest held.
 
-        One sample (``t_ns`` int, ``p`` (3,), ``q`` (4,)) or a batch (``(K,)``, ``(K, 3)``,
-        ``(K, 4)``).
+        One sample (``t_ns`` int, ``p`` (3,), ``q`` (4,), ``covariance`` (6, 6) or 36 numbers)
+        or a batch (``(K,)``, ``(K, 3)``, ``(K, 4)``, ``(K, 6, 6)``); ``covariance`` None: none
+        (as the constructor's).
 
         O(1) amortised per sample for every method (global methods re-solve a bounded window).
 
@@ -421,16 +478,19 @@ class PoseSpline:
         ------
         NonMonotonicTimeError
             If a stamp is not later than the previous one; nothing is added then.
+        InvalidCovarianceError
+            For a covariance the constructor refuses; nothing is added then.
         """
         # a plain int first: the node's per-sample path (np.ndim costs more than the check)
         if type(t_ns) is int or np.ndim(t_ns) == 0:
-            self._append_one(t_ns, p_xyz, q_xyzw)
+            self._append_one(t_ns, p_xyz, q_xyzw, covariance)
             return
         t, p, q = check_shapes(t_ns, p_xyz, q_xyzw)
         k = t.shape[0]
         if k == 0:
             return
         base = self._n_seen
+        c = _covariance_rows(covariance, k, base)
         if self._last_t is not None and int(t[0]) <= self._last_t:
             raise NonMonotonicTimeError(
                 f't_ns[{base}] = {int(t[0])} is not later than t_ns[{base - 1}] = '
@@ -441,12 +501,12 @@ class PoseSpline:
         last_run_len = (self._runs[-1].hi - self._runs[-1].lo) if self._runs else 0
         if k <= 2 or k < BATCH_REBUILD_FRACTION * last_run_len:
             for i in range(k):
-                self._append_one(int(t[i]), p[i], q[i])
+                self._append_one(int(t[i]), p[i], q[i], None if c is None else c[i])
             return
         if self._last_q is not None and float(np.dot(self._last_q, q[0])) < 0.0:
             q = -q
         q = so3.make_continuous(q)
-        self._store(t, p, q)
+        self._store(t, p, q, c)
         if self._update_gap() or not self._runs:
             self._rebuild()
         else:
@@ -460,9 +520,15 @@ class PoseSpline:
                 r.lo -= shift
                 r.hi -= shift
 
-    def _store(self, t, p, q) -> None:
+    def _store(self, t, p, q, c=None) -> None:
         k = t.shape[0]
-        self._shift_runs(self._buf.extend(t=t, p=p, q=q))
+        if c is not None and not self._has_cov:
+            self._add_cov_column()
+        if self._has_cov:
+            self._shift_runs(self._buf.extend(
+                t=t, p=p, q=q, c=nan_covariances(k) if c is None else c))
+        else:
+            self._shift_runs(self._buf.extend(t=t, p=p, q=q))
         self._n_seen += k
         if len(self._head_ns) < GAP_ESTIMATE_SAMPLES:
             self._head_ns.extend(int(v) for v in t[:GAP_ESTIMATE_SAMPLES - len(self._head_ns)])
@@ -471,18 +537,25 @@ class PoseSpline:
         self._last_t = int(t[-1])
         self._last_q = tuple(map(float, q[-1]))
 
-    def _append_one(self, t_ns, p_xyz, q_xyzw) -> None:
+    def _append_one(self, t_ns, p_xyz, q_xyzw, covariance=None) -> None:
         t = int(t_ns)
         idx = self._n_seen
         if self._last_t is not None and t <= self._last_t:
             raise NonMonotonicTimeError(
                 f't_ns[{idx}] = {t} is not later than t_ns[{idx - 1}] = {self._last_t}')
         (px, py, pz), (qx, qy, qz, qw) = check_pose(p_xyz, q_xyzw, f'[{idx}]')
+        c = None if covariance is None else _one_covariance(covariance, idx)
         lq = self._last_q
         if lq is not None and lq[0] * qx + lq[1] * qy + lq[2] * qz + lq[3] * qw < 0.0:
             qx, qy, qz, qw = -qx, -qy, -qz, -qw
         prev_t = self._last_t
-        self._shift_runs(self._buf.append(t=t, p=(px, py, pz), q=(qx, qy, qz, qw)))
+        if c is not None and not self._has_cov:
+            self._add_cov_column()
+        if self._has_cov:
+            self._shift_runs(self._buf.append(t=t, p=(px, py, pz), q=(qx, qy, qz, qw),
+                                              c=_NO_COV if c is None else c))
+        else:
+            self._shift_runs(self._buf.append(t=t, p=(px, py, pz), q=(qx, qy, qz, qw)))
         self._n_seen += 1
         if len(self._head_ns) < GAP_ESTIMATE_SAMPLES:
             self._head_ns.append(t)
@@ -504,7 +577,11 @@ class PoseSpline:
             last.seg = self._make_segment(last.lo, last.hi)
             self._sync_run_lists()
             return
-        last.seg.append((t - self._origin_ns) / NS_PER_S, (px, py, pz), (qx, qy, qz, qw))
+        if self._segment_cls.uses_covariance:
+            last.seg.append((t - self._origin_ns) / NS_PER_S, (px, py, pz), (qx, qy, qz, qw),
+                            covariance=c)
+        else:
+            last.seg.append((t - self._origin_ns) / NS_PER_S, (px, py, pz), (qx, qy, qz, qw))
         if self._live and self._live[-1] is last:
             self._run_end[-1] = t
         else:
@@ -590,7 +667,7 @@ class PoseSpline:
         return int(s[0]) if scalar else s
 
     def __call__(self, t_ns, order: int = 0, *, with_status: bool = False,
-                 frame: str = 'parent'):
+                 frame: str = 'parent', with_covariance: bool = False):
         """
         The one way to ask for poses or their derivatives (as scipy's ``RotationSpline``).
 
@@ -605,13 +682,22 @@ class PoseSpline:
             Also return the status code(s) as a third item.
         frame : {'parent', 'child'}
             Coordinates of the derivatives (orders 1 and 2).
+        with_covariance : bool
+            Order 0 only: also return the pose covariances (after the pose, before the status):
+            ``(6, 6)`` for a scalar stamp, ``(M, 6, 6)`` for an array, NaN where there is none
+            (no covariance held, or a stamp neither OK nor EXTRAPOLATED). Inside a run the
+            segment's ``Segment.covariance`` (first order through the bracket's two samples by
+            default); in a bridged bracket that of lerp + slerp between its two samples;
+            extrapolated, the covariance at the end sample (for ``'linear'`` extrapolation the
+            velocity's uncertainty is not added: it is a lower bound there).
 
         Returns
         -------
         tuple of numpy.ndarray
             Shapes ``(3,)``, ``(4,)`` (or ``(3,)``, ``(3,)``) for a scalar stamp, ``(M, 3)``,
-            ``(M, 4)`` for an array; then an int (scalar) or int8 ``(M,)`` status when asked.
-            Rows whose status is neither OK nor EXTRAPOLATED are NaN.
+            ``(M, 4)`` for an array; then the covariances when asked; then an int (scalar) or
+            int8 ``(M,)`` status when asked. Rows whose status is neither OK nor EXTRAPOLATED
+            are NaN.
 
         Notes
         -----
@@ -625,9 +711,15 @@ class PoseSpline:
             if type(t_ns) is int or np.ndim(t_ns) == 0:
                 p, q, s = self._pose_one(t_ns)
                 out = (np.array(p), np.array(q))
+                if with_covariance:
+                    out = (*out, self._covariance_at(np.array([int(t_ns)], dtype=np.int64))[0])
                 return (*out, s) if with_status else out
-            p, q, s = self._evaluate(_stamps(t_ns))
-            return (p, q, s) if with_status else (p, q)
+            t = _stamps(t_ns)
+            p, q, s = self._evaluate(t)
+            out = (p, q, self._covariance_at(t)) if with_covariance else (p, q)
+            return (*out, s) if with_status else out
+        if with_covariance:
+            raise ConfigError(f'with_covariance needs order=0 (poses), got order={order}')
         lin, ang, s = self._derivative(t_ns, frame, order)
         return (lin, ang, s) if with_status else (lin, ang)
 
@@ -693,6 +785,70 @@ class PoseSpline:
         if np.any(ext):
             self._extrapolate(t, ext, p, q)
         return p, q, status
+
+    def _segment_cov(self, run: _Run) -> np.ndarray | None:
+        """
+        The covariances of ``run.seg``'s samples, aligned with ``run.seg.t_s``, or None.
+
+        A segment may keep older samples than the spline after a trim (methods that need a few
+        for their window): those rows are NaN; one that kept fewer gets the newest rows.
+        """
+        if not self._has_cov:
+            return None
+        c = self._c[run.lo:run.hi]
+        n_seg = run.seg.t_s.shape[0]
+        n = c.shape[0]
+        if n_seg == n:
+            return c
+        if n_seg < n:
+            return c[n - n_seg:]
+        return np.concatenate([nan_covariances(n_seg - n), c])
+
+    def _covariance_at(self, t: np.ndarray) -> np.ndarray:
+        """Pose covariances ``(M, 6, 6)`` at int64 stamps (``__call__``'s with_covariance)."""
+        m = t.shape[0]
+        out = nan_covariances(m)
+        if not m or not (self._has_cov or self._segment_cls.uses_covariance):
+            return out
+        status, run = self._classify(t)
+        ok = status == OK
+        idx = np.flatnonzero(ok & (run >= 0))
+        if idx.size:
+            for j, g in self._run_groups(idx, run[idx]):
+                r = self._live[j]
+                if r.seg is None:
+                    if self._has_cov:
+                        out[g] = self._c[r.lo]
+                else:
+                    out[g] = r.seg.covariance(self._seconds(t[g]), self._segment_cov(r))
+        bridged = ok & (run <= -2)
+        if self._has_cov and np.any(bridged):
+            j = -run[bridged] - 2
+            a = np.array([self._live[k].hi - 1 for k in j.tolist()])
+            b = np.array([self._live[k + 1].lo for k in j.tolist()])
+            u = (t[bridged] - self._t[a]) / (self._t[b] - self._t[a])
+            out[bridged] = bracket_covariance(self._q[a], self._q[b], u, self._c[a], self._c[b])
+        ext = status == EXTRAPOLATED
+        for at_end in (False, True):
+            sel = ext & ((t > self._run_end[-1]) if at_end else (t < self._run_start[0]))
+            if not np.any(sel):
+                continue
+            r = self._live[-1] if at_end else self._live[0]
+            i = r.hi - 1 if at_end else r.lo
+            if r.seg is not None:
+                out[sel] = r.seg.covariance(self._seconds(self._t[i:i + 1]),
+                                            self._segment_cov(r))[0]
+            elif self._has_cov:
+                out[sel] = self._c[i]
+        return out
+
+    @staticmethod
+    def _run_groups(idx: np.ndarray, r: np.ndarray):
+        """``(run, indices)`` pairs of the stamps ``idx`` whose run indices are ``r``."""
+        by_run = np.argsort(r, kind='stable')
+        idx, r = idx[by_run], r[by_run]
+        cuts = np.flatnonzero(np.diff(r)) + 1
+        return [(int(rg[0]), g) for rg, g in zip(np.split(r, cuts), np.split(idx, cuts))]
 
     def _fill_bridges(self, t, mask, run, out_a, out_b, order: int):
         """Lerp + slerp (or its constant velocity, zero acceleration) in bridged brackets."""
@@ -861,6 +1017,60 @@ def _stamps(t_ns) -> np.ndarray:
     if t.size and not np.issubdtype(t.dtype, np.integer):
         raise ShapeError(f't_ns must be integer nanoseconds, got dtype {t.dtype}')
     return t.astype(np.int64, copy=False)
+
+
+def _one_covariance(covariance, idx: int) -> np.ndarray | None:
+    """One sample's covariance as a symmetric 6x6, or None (all NaN, or ROS's "unknown")."""
+    c = np.asarray(covariance, dtype=np.float64)
+    if c.size == 36 and np.all(np.isnan(c)):
+        return None
+    cov, reason = check_covariance(c, idx)
+    if reason == COVARIANCE_INVALID:
+        _, detail = covariance_problem(c.reshape(6, 6))
+        raise InvalidCovarianceError(f'covariance[{idx}] is not a covariance: {detail}')
+    return cov
+
+
+def _covariance_rows(covariance, n: int, base: int) -> np.ndarray | None:
+    """
+    ``(N, 6, 6)`` symmetric covariances (NaN rows: none), or None when no row has one.
+
+    All-NaN rows, all zeros and a first element of -1 are "none"; any other row that
+    ``check_covariance`` refuses raises ``InvalidCovarianceError`` naming it. Vectorised (a
+    batch of 10^5 rows costs one batched eigenvalue call).
+    """
+    if covariance is None:
+        return None
+    c = np.asarray(covariance, dtype=np.float64)
+    if c.shape == (n, 36):
+        c = c.reshape(n, 6, 6)
+    if c.shape != (n, 6, 6):
+        raise ShapeError(f'covariance must have shape ({n}, 6, 6) to match t_ns, got {c.shape}')
+    flat = c.reshape(n, 36)
+    given = ~np.all(np.isnan(flat), axis=1)
+    scale = np.max(np.abs(flat), axis=1)
+    unknown = given & ((c[:, 0, 0] == -1.0) | (scale == 0.0))
+    keep = given & ~unknown
+    if not np.any(keep):
+        return None
+    ck = c[keep]
+    with np.errstate(invalid='ignore'):
+        finite = np.all(np.isfinite(ck.reshape(-1, 36)), axis=1)
+        asym = np.max(np.abs(ck - np.swapaxes(ck, 1, 2)).reshape(-1, 36), axis=1)
+        sym = 0.5 * (ck + np.swapaxes(ck, 1, 2))
+        ok = finite & (asym <= COVARIANCE_SYMMETRY_RTOL * scale[keep])
+        eig = np.full((ck.shape[0], 6), np.nan)
+        if np.any(ok):
+            eig[ok] = np.linalg.eigvalsh(sym[ok])
+        ok &= (eig[:, 0] >= -COVARIANCE_PSD_RTOL * np.maximum(eig[:, -1], 0.0)) & (
+            eig[:, -1] > 0.0)
+    if not np.all(ok):
+        i = int(np.flatnonzero(keep)[np.flatnonzero(~ok)[0]])
+        _, detail = covariance_problem(c[i])
+        raise InvalidCovarianceError(f'covariance[{base + i}] is not a covariance: {detail}')
+    out = nan_covariances(n)
+    out[keep] = sym
+    return out
 
 
 def _check_increasing(t: np.ndarray, base: int) -> None:

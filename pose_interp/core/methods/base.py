@@ -15,6 +15,8 @@ import sys
 
 import numpy as np
 
+from pose_interp.core.covariance import bracket_covariance, nan_covariances
+
 
 def _held_bytes(value) -> int:
     if isinstance(value, np.ndarray):
@@ -60,6 +62,10 @@ class Segment:
     name = 'base'
     #: Whether the curve passes through every sample.
     interpolating = True
+    #: Whether the curve itself depends on the samples' covariances. When True, ``PoseSpline``
+    #: passes ``covariance=`` (the run's ``(N, 6, 6)`` array, or None when the spline holds
+    #: none) to ``__init__`` and ``covariance=`` (a ``(6, 6)`` array or None) to ``append``.
+    uses_covariance = False
 
     def __init__(self, t_s: np.ndarray, p_xyz: np.ndarray, q_xyzw: np.ndarray, **options):
         raise NotImplementedError
@@ -116,3 +122,40 @@ class Segment:
     def trim(self, before_s: float) -> None:
         """Drop what is no longer needed to evaluate at times ``>= before_s``."""
         raise NotImplementedError
+
+    def covariance(self, t_s: np.ndarray, sample_cov: np.ndarray | None) -> np.ndarray:
+        """
+        Pose covariances ``(M, 6, 6)`` at float times ``(M,)`` in the span.
+
+        Parameters
+        ----------
+        t_s : numpy.ndarray, shape (M,)
+        sample_cov : numpy.ndarray, shape (N, 6, 6), or None
+            The covariances of the segment's samples, row ``k`` that of ``self.t_s[k]`` (NaN
+            where a sample has none; ``PoseSpline`` pads with NaN the old samples a method keeps
+            after the spline trimmed them). None: the spline holds none.
+
+        Returns
+        -------
+        numpy.ndarray, shape (M, 6, 6)
+            NaN where there is none.
+
+        Notes
+        -----
+        The default is first-order propagation through the bracket's two samples as if the curve
+        were lerp + slerp between them (``pose_interp.core.covariance.bracket_covariance``, with
+        the bracket fraction and the curve's own rotations at the two samples): exact at a
+        sample's stamp (that sample's covariance) and, for ``linear``, the first-order
+        covariance of the curve. For the other methods it ignores the samples beyond the bracket
+        that shape the curve and any correlation between samples (docs/methods.md); methods
+        override it where they know better.
+        """
+        x = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        if sample_cov is None:
+            return nan_covariances(x.shape[0])
+        t = self.t_s
+        i = np.clip(np.searchsorted(t, x, side='right') - 1, 0, t.shape[0] - 2)
+        s = np.clip((x - t[i]) / (t[i + 1] - t[i]), 0.0, 1.0)
+        _, q_ends = self.evaluate(np.concatenate([t[i], t[i + 1]]))
+        m = x.shape[0]
+        return bracket_covariance(q_ends[:m], q_ends[m:], s, sample_cov[i], sample_cov[i + 1])

@@ -17,6 +17,7 @@ from bisect import bisect_right
 import numpy as np
 
 from pose_interp.core import so3
+from pose_interp.core.covariance import bracket_covariance, nan_covariances
 from pose_interp.core.errors import ConfigError, NotEnoughDataError
 from pose_interp.core.methods.base import Segment
 
@@ -118,6 +119,21 @@ class LinearSegment(Segment):
         t, p, q, h, rotvec = self._tables()
         i = self._bracket(t, np.asarray(t_s, dtype=np.float64))
         return (p[i + 1] - p[i]) / h[i][:, None], rotvec[i] / h[i][:, None]
+
+    def covariance(self, t_s, sample_cov):
+        """
+        The first-order covariance of lerp + slerp (``core.covariance.bracket_covariance``).
+
+        Exact to first order for this method with independent samples; a sample's own
+        covariance at its stamp.
+        """
+        x = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        if sample_cov is None:
+            return nan_covariances(x.shape[0])
+        t, _, q, h, _ = self._tables()
+        i = self._bracket(t, x)
+        s = np.clip((x - t[i]) / h[i], 0.0, 1.0)
+        return bracket_covariance(q[i], q[i + 1], s, sample_cov[i], sample_cov[i + 1])
 
     def acceleration(self, t_s):
         n = np.asarray(t_s).shape[0]
