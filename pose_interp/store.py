@@ -22,12 +22,18 @@ import numpy as np
 from pose_interp.config import VIEW_SOURCE_TYPES, SourceConfig
 from pose_interp.core import status as st
 from pose_interp.core.errors import (
+    InvalidCovarianceError,
     InvalidPositionError,
     InvalidQuaternionError,
     PoseInterpError,
     ShapeError,
 )
-from pose_interp.core.samples import NS_PER_S, check_pose
+from pose_interp.core.samples import (
+    COVARIANCE_INVALID,
+    COVARIANCE_UNKNOWN,
+    NS_PER_S,
+    check_pose,
+)
 import pose_interp.time_policy as tp
 
 # A step back larger than this may start a restart run (pose_interp.time_policy decides);
@@ -99,11 +105,13 @@ class QueryResult:
     """
     Poses at requested stamps with their statuses, as arrays and as rows.
 
-    ``p`` (M, 3), ``q`` (M, 4), ``status`` (M,) uint8, twists ``v``, ``w`` (M, 3) or None, and a
-    ``message`` (why stamps got no pose, or ``''``); :meth:`rows` gives the same values per
-    stamp as plain tuples. A result holds the form its path computed (arrays for many stamps,
-    rows for a few, see :meth:`SourceState.query`) and makes the other only when asked: a
-    service that turns each row into a message never builds arrays only to unpack them again.
+    ``p`` (M, 3), ``q`` (M, 4), ``status`` (M,) uint8, twists ``v``, ``w`` (M, 3) or None,
+    ``cov`` (M, 6, 6) pose covariances when asked (``with_covariance``; NaN where there is
+    none) or None, and a ``message`` (why stamps got no pose, or ``''``); :meth:`rows` gives the
+    same values per stamp as plain tuples. A result holds the form its path computed (arrays for
+    many stamps, rows for a few, see :meth:`SourceState.query`) and makes the other only when
+    asked: a service that turns each row into a message never builds arrays only to unpack them
+    again.
     """
 
     def __init__(self, p: np.ndarray, q: np.ndarray, status: np.ndarray,
@@ -113,6 +121,8 @@ class QueryResult:
         self._rows: list[tuple] | None = None
         self._with_twist = v is not None and w is not None
         self.message = message
+        #: pose covariances (M, 6, 6) in ROS order, NaN where none; None when not asked
+        self.cov: np.ndarray | None = None
 
     @classmethod
     def from_rows(cls, rows: list[tuple], message: str = '',
@@ -123,6 +133,7 @@ class QueryResult:
         result._rows = rows
         result._with_twist = with_twist
         result.message = message
+        result.cov = None
         return result
 
     p = _array_field(0, 'Positions (M, 3), NaN where the status gives no pose.')
@@ -192,6 +203,11 @@ class SourceState:
         self.policy = tp.StampPolicy()
         self._offset_ns = config.time_offset_ns
         self.drops: Counter[str] = Counter()
+        #: covariances not kept, by reason (``core.samples.COVARIANCE_REASONS``): their samples
+        #: were kept without one, so these are not drops
+        self.covariance_refused: Counter[str] = Counter()
+        # covariances of samples the stamp policy holds back, by stamp
+        self._held_cov: dict[int, Any] = {}
         self.received = 0
         #: steady-clock time of the last sample that reached :meth:`add` (held ones too)
         self.arrived_s = -math.inf
@@ -205,9 +221,10 @@ class SourceState:
         self._derived: dict[str, tuple[int, Any]] = {}  # method -> (version, spline)
         self._version = 0
 
-    def _new_spline(self, t_ns=(), p_xyz=(), q_xyzw=(), method: str | None = None):
+    def _new_spline(self, t_ns=(), p_xyz=(), q_xyzw=(), method: str | None = None,
+                    covariance=None):
         method = method or self.config.method
-        return _pose_spline_class()(t_ns, p_xyz, q_xyzw, method=method,
+        return _pose_spline_class()(t_ns, p_xyz, q_xyzw, method=method, covariance=covariance,
                                     **self.config.spline_options(method))
 
     # ----------------------------------------------------------------------------------------
@@ -215,7 +232,8 @@ class SourceState:
 
     def add(self, t_ns: int, p: tuple[float, float, float], q: tuple[float, float, float, float],
             frame_id: str | None = None, child_frame_id: str | None = None,
-            now_ns: int = 0, clock: Callable[[], int] | None = None) -> AddResult:
+            now_ns: int = 0, clock: Callable[[], int] | None = None,
+            covariance=None) -> AddResult:
         """
         Validate one sample and keep it, or say why not (:mod:`pose_interp.time_policy`).
 
@@ -235,6 +253,11 @@ class SourceState:
             ``clock``, a recent reading of it, no later than the clock now.
         clock : callable, optional
             Reads the clock afresh; asked only when the sample looks ahead of ``now_ns``.
+        covariance : 36 floats (row-major) or (6, 6), optional
+            The pose's covariance in ROS order, for the message types that carry one. Kept with
+            the sample; one the core cannot use (``core.samples.check_covariance``: all zeros
+            or -1 first, NaN, asymmetric, not PSD) is counted in ``covariance_refused`` by
+            reason and the sample is kept without it.
 
         Returns
         -------
@@ -270,25 +293,33 @@ class SourceState:
         step_ns = spline.span_ns // (n - 1) if n > 1 else 0
         verdict = self.policy.admit(t_ns, p, q, spline.end_ns, self.config.window_ns, now_ns,
                                     self.limits, step_ns, clock)
-        return self._apply(verdict, t_ns, p, q)
+        return self._apply(verdict, t_ns, p, q, covariance)
 
-    def _apply(self, verdict: tp.Verdict, t_ns: int, p, q) -> AddResult:
+    def _apply(self, verdict: tp.Verdict, t_ns: int, p, q, covariance=None) -> AddResult:
         """Carry out the stamp policy's verdict (:mod:`pose_interp.time_policy`)."""
         for reason, _ in verdict.late_drops:
             self.drops[reason] += 1
         action = verdict.action
         if action == tp.DROP:
+            self._forget_held_cov()
             return self._drop(verdict.reason, verdict.detail)
         if action == tp.HOLD:
+            if covariance is not None:
+                self._held_cov[t_ns] = covariance
+            self._forget_held_cov()
             return AddResult(False, held=True)
         if action in (tp.RESTART, tp.KEEP_ALL):
             last = self._spline.end_ns
+            covs = self._held_cov
+            self._held_cov = {}
+            if covariance is not None:
+                covs[t_ns] = covariance
             if action == tp.RESTART:
                 self.clear(forget_frames=False)
             kept = 0
             refused = None
             for t, pi, qi in verdict.samples:
-                drop = self._keep(t, pi, qi)
+                drop = self._keep(t, pi, qi, covs.get(t))
                 if drop is None:
                     kept += 1
                 else:
@@ -308,8 +339,14 @@ class SourceState:
                           else DROP_OUT_OF_ORDER)
                 return self._drop(reason, f'stamp t_ns={t_ns} is {(last - t_ns) / NS_PER_S:.6f}'
                                   f' s older than the newest ({last})')
-        refused = self._keep(t_ns, p, q)
+        self._forget_held_cov()
+        refused = self._keep(t_ns, p, q, covariance)
         return refused if refused is not None else AddResult(True)
+
+    def _forget_held_cov(self) -> None:
+        """Let go of held covariances once the policy holds no sample (given up or kept)."""
+        if self._held_cov and not self.policy.held:
+            self._held_cov.clear()
 
     def settle_held(self) -> int:
         """
@@ -323,18 +360,50 @@ class SourceState:
         verdict = self.policy.settle(self._spline.end_ns, self.config.window_ns)
         for reason, _ in verdict.late_drops:
             self.drops[reason] += 1
-        return sum(self._keep(t, p, q) is None for t, p, q in verdict.samples)
+        covs = self._held_cov
+        self._held_cov = {}
+        return sum(self._keep(t, p, q, covs.get(t)) is None for t, p, q in verdict.samples)
 
-    def _keep(self, t_ns: int, p, q) -> AddResult | None:
+    def _keep(self, t_ns: int, p, q, covariance=None) -> AddResult | None:
         """Append one checked sample to the store and trim the window; the drop if refused."""
         try:
-            self._spline.append(int(t_ns), p, q)
+            if covariance is None:
+                self._spline.append(int(t_ns), p, q)
+            else:
+                self._append_with_covariance(int(t_ns), p, q, covariance)
         except PoseInterpError as err:
             self.core_error = f'append: {err}'
             return self._drop(DROP_REJECTED_BY_CORE, f'the core refused t_ns={t_ns}: {err}')
         self._version += 1
         self._trim()
         return None
+
+    def _append_with_covariance(self, t_ns: int, p, q, covariance) -> None:
+        """
+        Append a sample with its covariance; one the core refuses is counted, the sample kept.
+
+        The core judges it (``check_covariance``, once); an unusable one raises before anything
+        is added, so the sample is then appended without it.
+        """
+        c = covariance
+        # all NaN is the core's "none" but a message's NaN entries, and all zeros or -1 first
+        # are ROS's "unknown": counted here, where the core would take them silently
+        if type(c) is not tuple:
+            c = tuple(np.asarray(c, dtype=np.float64).ravel().tolist())
+        if len(c) == 36 and (c[0] == -1.0 or not any(c)):
+            self.covariance_refused[COVARIANCE_UNKNOWN] += 1
+            self._spline.append(t_ns, p, q)
+            return
+        if len(c) == 36 and c[0] != c[0]:
+            self.covariance_refused[COVARIANCE_INVALID] += 1
+            self._spline.append(t_ns, p, q)
+            return
+        try:
+            self._spline.append(t_ns, p, q, c)
+        except (InvalidCovarianceError, ShapeError):
+            # raised before the core added anything (the pose was checked before)
+            self.covariance_refused[COVARIANCE_INVALID] += 1
+            self._spline.append(t_ns, p, q)
 
     def _bad_values(self, t_ns, p, q, what: str) -> AddResult | None:
         """The drop of a sample whose values the core would refuse (``samples.check_pose``)."""
@@ -408,9 +477,9 @@ class SourceState:
         shift_ns : int
             Added to every held stamp first (a changed time offset).
         """
-        t, p, q = self._spline.samples()
+        t, p, q, c = self._spline.samples(with_covariance=True)
         try:
-            self._spline = self._new_spline(t + shift_ns, p, q)
+            self._spline = self._new_spline(t + shift_ns, p, q, covariance=c)
             self.core_error = ''
         except PoseInterpError as err:
             if shift_ns:
@@ -436,6 +505,7 @@ class SourceState:
             self.parent_frame = self.config.parent_frame
             self.child_frame = self.config.child_frame
         self.policy.reset()
+        self._held_cov.clear()
         self._spline = self._new_spline()
         self._static = None
         self._derived.clear()
@@ -482,6 +552,15 @@ class SourceState:
         """Copies of the held samples ``(t_ns, p, q)`` (quaternions sign-continuous)."""
         return self._spline.samples()
 
+    @property
+    def has_covariance(self) -> bool:
+        """Whether the held samples came with covariances (some may have none: NaN rows)."""
+        return self._spline.has_covariance
+
+    def covariances(self) -> np.ndarray:
+        """Covariances of the held samples ``(N, 6, 6)`` (copy), NaN where a sample has none."""
+        return self._spline.covariance
+
     def samples_between(self, start_ns: int, end_ns: int):
         """Copies of the held samples with ``start_ns <= t <= end_ns``."""
         return self._spline.samples(start_ns, end_ns)
@@ -510,8 +589,8 @@ class SourceState:
             spline.trim(keep_from)
         except PoseInterpError as err:
             self.core_error = f'trim: {err}'
-            t, p, q = spline.samples(keep_from)
-            self._spline = self._new_spline(t, p, q)
+            t, p, q, c = spline.samples(keep_from, with_covariance=True)
+            self._spline = self._new_spline(t, p, q, covariance=c)
         self._derived.clear()
 
     def spline(self, method: str | None = None):
@@ -537,7 +616,8 @@ class SourceState:
         cached = self._derived.get(method)
         if cached is not None and cached[0] == self._version:
             return cached[1]
-        spline = self._new_spline(*self._spline.samples(), method=method)
+        t, p, q, c = self._spline.samples(with_covariance=True)
+        spline = self._new_spline(t, p, q, method=method, covariance=c)
         if len(self._derived) >= MAX_DERIVED_SPLINES:
             self._derived.clear()
         self._derived[method] = (self._version, spline)
@@ -548,9 +628,9 @@ class SourceState:
                 f'least {MIN_SPLINE_SAMPLES} are needed')
 
     def query(self, t_ns: np.ndarray, method: str | None = None,
-              with_twist: bool = False) -> QueryResult:
+              with_twist: bool = False, with_covariance: bool = False) -> QueryResult:
         """
-        Poses (and twists) at ``t_ns`` with their statuses.
+        Poses (and twists, covariances) at ``t_ns`` with their statuses.
 
         Rows whose status gives no pose are NaN, never invented.
 
@@ -559,11 +639,30 @@ class SourceState:
         t_ns : numpy.ndarray of int64, shape (M,)
         method : str or None
         with_twist : bool
+        with_covariance : bool
+            Also fill ``QueryResult.cov`` (M, 6, 6): the core's ``with_covariance`` answer, NaN
+            where there is none (a source without covariances, a static transform, no pose).
 
         Returns
         -------
         QueryResult
         """
+        result = self._query(t_ns, method, with_twist)
+        if with_covariance:
+            result.cov = self._covariance_at(np.asarray(t_ns, dtype=np.int64).reshape(-1),
+                                             method)
+        return result
+
+    def _covariance_at(self, t_ns: np.ndarray, method: str | None) -> np.ndarray:
+        if self.is_static:
+            return np.full((t_ns.shape[0], 6, 6), np.nan)
+        spline = self.spline(method)
+        if spline is None:
+            return np.full((t_ns.shape[0], 6, 6), np.nan)
+        return spline(t_ns, with_covariance=True)[2]
+
+    def _query(self, t_ns: np.ndarray, method: str | None = None,
+               with_twist: bool = False) -> QueryResult:
         t_ns = np.asarray(t_ns, dtype=np.int64).reshape(-1)
         m = t_ns.shape[0]
         if 0 < m <= SCALAR_PATH_MAX_STAMPS:
@@ -703,9 +802,10 @@ class SourceStore(Mapping[str, SourceState]):
 
     def add(self, name: str, t_ns: int, p, q, frame_id: str | None = None,
             child_frame_id: str | None = None, now_ns: int = 0,
-            clock: Callable[[], int] | None = None) -> AddResult:
+            clock: Callable[[], int] | None = None, covariance=None) -> AddResult:
         """:meth:`SourceState.add` on source ``name``, noting the time of a kept sample."""
-        result = self._states[name].add(t_ns, p, q, frame_id, child_frame_id, now_ns, clock)
+        result = self._states[name].add(t_ns, p, q, frame_id, child_frame_id, now_ns, clock,
+                                        covariance)
         if result.accepted:
             self._last_sample_s[name] = time.monotonic()
         return result
@@ -754,7 +854,7 @@ class SourceStore(Mapping[str, SourceState]):
                 state.limits = limits
 
     def query(self, name: str, t_ns, method: str | None = None,
-              with_twist: bool = False) -> QueryResult:
+              with_twist: bool = False, with_covariance: bool = False) -> QueryResult:
         """
         Poses of source ``name`` at ``t_ns``: :meth:`SourceState.query`, with the message.
 
@@ -771,9 +871,14 @@ class SourceStore(Mapping[str, SourceState]):
             ``FrameError`` (unknown or disconnected frames, two parents, a cycle).
         """
         state = self._states[name]
-        result = state.query(t_ns, method, with_twist)
-        if self.frames is not None and name in self.frames.views:
+        view = self.frames is not None and name in self.frames.views
+        if view:
+            result = state.query(t_ns, method, with_twist)
+            if with_covariance:
+                # TF carries no covariance, and chains do not compose covariances (yet)
+                result.cov = np.full((len(result), 6, 6), np.nan)
             return result  # a view's message names the edges that limited it
+        result = state.query(t_ns, method, with_twist, with_covariance)
         not_ok = result.not_ok()
         result.message = (status_message(state, not_ok, len(result), result.message)
                           if not_ok else '')

@@ -50,7 +50,7 @@ def taker():
     def callback(k):
         def take(msg, info):
             threads.add(threading.current_thread().name)
-            t_ns, p, q, frame, _ = read(msg)
+            t_ns, p, q, frame, *_ = read(msg)
             if p[0] == 13.0 and k == 0:
                 raise RuntimeError('sample 13 fails')
             got[k].append((t_ns, p[0], frame))

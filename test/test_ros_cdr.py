@@ -100,3 +100,28 @@ def test_a_tf_message_reads_as_its_transforms(count):
     if count:  # a cut message is read by rclpy, which refuses it
         with pytest.raises(Exception, match='deserialize'):
             cdr.read_tf_message(data[:-9])
+
+
+@pytest.mark.parametrize('type_name', ['PoseWithCovarianceStamped', 'Odometry'])
+def test_covariance_read_from_the_bytes(type_name):
+    """The 36 doubles after the pose, as rclpy serialized them; the twist's never leak in."""
+    rng = random.Random(f'cov-{type_name}')
+    _, object_reader = conv.MESSAGE_TYPES[type_name]
+    _, raw_reader = cdr.RAW_MESSAGE_TYPES[type_name]
+    for _ in range(200):
+        msg = random_message(type_name, rng)
+        cov = [rng.uniform(-1e3, 1e3) for _ in range(36)]
+        msg.pose.covariance = cov
+        if type_name == 'Odometry':
+            msg.twist.covariance = [99.0] * 36
+        data = serialize_message(msg)
+        sample = raw_reader(data)
+        assert sample[5] == tuple(cov)
+        assert sample == object_reader(msg)
+
+
+@pytest.mark.parametrize('type_name', ['PoseStamped', 'TransformStamped'])
+def test_types_without_covariance_read_none(type_name):
+    msg = random_message(type_name, random.Random(1))
+    _, raw_reader = cdr.RAW_MESSAGE_TYPES[type_name]
+    assert raw_reader(serialize_message(msg))[5] is None

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import math
+import operator
+from operator import itemgetter
 
 import numpy as np
 
@@ -326,35 +328,60 @@ COVARIANCE_SYMMETRY_RTOL = 1e-6
 COVARIANCE_PSD_RTOL = 1e-9
 
 
+# Row-major entries of a 6x6: above the diagonal, their mirrors below, the diagonal, and the
+# off-diagonal ones (itemgetters: the per-sample check stays in C loops).
+_UPPER_INDEX = tuple(6 * i + j for i in range(6) for j in range(i + 1, 6))
+_LOWER_INDEX = tuple(6 * j + i for i in range(6) for j in range(i + 1, 6))
+_UPPER = itemgetter(*_UPPER_INDEX)
+_LOWER = itemgetter(*_LOWER_INDEX)
+_DIAGONAL = itemgetter(*(7 * i for i in range(6)))
+_OFF_DIAGONAL = itemgetter(*(k for k in range(36) if k % 7))
+
+
 def covariance_problem(cov) -> tuple[str | None, str]:
     """
-    Why a 6x6 covariance is not usable: ``(reason, detail)``, or ``(None, '')`` when it is.
+    Why a covariance is not usable: ``(reason, detail)``, or ``(None, '')`` when it is.
 
-    The rules of ``check_covariance`` (which see), with a detail for messages.
+    ``cov``: 36 numbers, row-major (a tuple, a list or an array of any shape holding 36). The
+    rules of ``check_covariance`` (which see), with a detail for messages. Plain Python but for
+    the eigenvalues of a matrix that is not diagonal: the node judges every sample's covariance.
     """
-    c = cov
-    if c[0, 0] == -1.0:
+    c = cov.ravel().tolist() if isinstance(cov, np.ndarray) else cov
+    if c[0] == -1.0:
         # ROS's "ignore": the other entries mean nothing then, NaN included
         return COVARIANCE_UNKNOWN, 'first element -1 (ROS: ignore this covariance)'
-    if not np.all(np.isfinite(c)):
+    if not math.isfinite(sum(c)) and not all(map(math.isfinite, c)):
         return COVARIANCE_INVALID, 'NaN or inf entries'
-    scale = float(np.max(np.abs(c)))
-    if scale == 0.0:
+    if not any(c):
         return COVARIANCE_UNKNOWN, 'all zeros (ROS: unknown covariance)'
-    asym = float(np.max(np.abs(c - c.T)))
-    if asym > COVARIANCE_SYMMETRY_RTOL * scale:
-        return COVARIANCE_INVALID, f'not symmetric (max |C - C^T| = {asym:.3g})'
-    d = np.diagonal(c)
-    if np.count_nonzero(c) == np.count_nonzero(d):
-        # Diagonal (the common case): its eigenvalues are its diagonal, no decomposition.
-        low = float(d.min())
-        top = float(d.max())
-    else:
-        eig = np.linalg.eigvalsh(0.5 * (c + c.T))
+    upper, lower = _UPPER(c), _LOWER(c)
+    if upper != lower:
+        scale = max(map(abs, c))
+        asym = max(map(abs, map(operator.sub, upper, lower)))
+        if asym > COVARIANCE_SYMMETRY_RTOL * scale:
+            return COVARIANCE_INVALID, f'not symmetric (max |C - C^T| = {asym:.3g})'
+    if any(_OFF_DIAGONAL(c)):
+        m = np.array(c, dtype=np.float64).reshape(6, 6)
+        eig = np.linalg.eigvalsh(0.5 * (m + m.T))
         low, top = float(eig[0]), float(eig[-1])
+    else:
+        # diagonal (the common case): its eigenvalues are its diagonal
+        d = _DIAGONAL(c)
+        low, top = min(d), max(d)
     if low < -COVARIANCE_PSD_RTOL * max(top, 0.0) or top <= 0.0:
         return COVARIANCE_INVALID, f'not positive semi-definite (smallest eigenvalue {low:.3g})'
     return None, ''
+
+
+def symmetric_flat(c) -> tuple:
+    """36 numbers (row-major) made exactly symmetric, ``(C + C^T) / 2``, as a tuple of floats."""
+    upper, lower = _UPPER(c), _LOWER(c)
+    if upper == lower:
+        return c if type(c) is tuple else tuple(map(float, c))
+    out = list(map(float, c))
+    for a, b in zip(_UPPER_INDEX, _LOWER_INDEX):
+        out[a] = out[b] = 0.5 * (out[a] + out[b])
+    return tuple(out)
 
 
 def check_covariance(cov, index=None) -> tuple[np.ndarray | None, str | None]:
@@ -363,7 +390,7 @@ def check_covariance(cov, index=None) -> tuple[np.ndarray | None, str | None]:
 
     Parameters
     ----------
-    cov : array_like of 36 numbers (row-major) or shape (6, 6), or None
+    cov : 36 numbers (row-major: a tuple, a list, an array) or shape (6, 6), or None
         ROS order ``[x, y, z, rot_x, rot_y, rot_z]`` (``pose_interp.core.covariance``).
     index : int or str, optional
         Names the sample in the ``ShapeError`` of a wrong shape.
@@ -375,9 +402,9 @@ def check_covariance(cov, index=None) -> tuple[np.ndarray | None, str | None]:
     reason : str or None
         None when usable or not given; ``'covariance_unknown'`` for all zeros or a first
         element of -1 (ROS's "unknown" and "ignore"); ``'covariance_invalid'`` for NaN or inf
-        entries, asymmetry beyond ``COVARIANCE_SYMMETRY_RTOL``, or a negative eigenvalue beyond
-        ``COVARIANCE_PSD_RTOL`` (or no positive one). The sample's pose is not at fault: keep
-        it without a covariance.
+        entries, asymmetry beyond ``COVARIANCE_SYMMETRY_RTOL`` of the largest entry, or a
+        negative eigenvalue beyond ``COVARIANCE_PSD_RTOL`` of the largest (or no positive one).
+        The sample's pose is not at fault: keep it without a covariance.
 
     Raises
     ------
@@ -386,21 +413,29 @@ def check_covariance(cov, index=None) -> tuple[np.ndarray | None, str | None]:
     """
     if cov is None:
         return None, None
-    try:
-        c = np.asarray(cov, dtype=np.float64)
-    except (TypeError, ValueError) as err:
-        where = '' if index is None else f'[{index}]'
-        raise ShapeError(f'covariance{where} must be 36 numbers or 6x6, got {cov!r}') from err
-    if c.shape != (6, 6):
-        if c.size != 36:
+    if type(cov) is tuple and len(cov) == 36:
+        flat = cov  # a message's 36 doubles: no array until it is kept
+    else:
+        try:
+            arr = np.asarray(cov, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            where = '' if index is None else f'[{index}]'
+            raise ShapeError(f'covariance{where} must be 36 numbers or 6x6, got '
+                             f'{cov!r}') from err
+        if arr.size != 36 or arr.shape not in ((6, 6), (36,)):
             where = '' if index is None else f'[{index}]'
             raise ShapeError(f'covariance{where} must be 36 numbers or 6x6, got shape '
-                             f'{c.shape}')
-        c = c.reshape(6, 6)
-    reason, _ = covariance_problem(c)
+                             f'{arr.shape}')
+        flat = arr.ravel().tolist()
+    try:
+        reason, _ = covariance_problem(flat)
+    except TypeError as err:
+        where = '' if index is None else f'[{index}]'
+        raise ShapeError(f'covariance{where} must be 36 numbers, got {cov!r}') from err
     if reason is not None:
         return None, reason
-    return 0.5 * (c + c.T), None
+    m = np.array(flat, dtype=np.float64).reshape(6, 6)
+    return 0.5 * (m + m.T), None
 
 
 def invalid_rows(p_xyz: np.ndarray, q_xyzw: np.ndarray) -> np.ndarray:

@@ -86,11 +86,11 @@ from pose_interp.core.samples import (
     SINGLE_SAMPLE_RUN_DEFAULT,
     SINGLE_SAMPLE_RUN_POLICIES,
     SampleBuffer,
-    check_covariance,
     check_pose,
     check_shapes,
     covariance_problem,
     spacing_threshold_ns,
+    symmetric_flat,
 )
 from pose_interp.core.status import EXTRAPOLATED, IN_GAP, NO_DATA, OK, OUT_OF_RANGE
 
@@ -120,10 +120,10 @@ BATCH_REBUILD_FRACTION = 0.25
 # The columns of a spline's sample buffer; 'c' (covariances, (6, 6), NaN for none) is added
 # when the first covariance is given, so that a source without covariances pays nothing for it.
 _SAMPLE_COLUMNS = {'t': ((), np.int64), 'p': ((3,), np.float64), 'q': ((4,), np.float64)}
-_COV_COLUMN = ('c', (6, 6), np.float64, np.nan)
-# "No covariance" for one sample (copied into the buffer, never written).
-_NO_COV = np.full((6, 6), np.nan)
-_NO_COV.flags.writeable = False
+# Rows of 36 (row-major) in the buffer: a message's 36 doubles are stored without an array.
+_COV_COLUMN = ('c', (36,), np.float64, np.nan)
+# "No covariance" for one sample (copied into the buffer).
+_NO_COV = (math.nan,) * 36
 
 
 class _Run:
@@ -226,7 +226,7 @@ class PoseSpline:
         self._has_cov = False
         if c is not None:
             self._add_cov_column()
-            self._buf.extend(t=t, p=p, q=q, c=c)
+            self._buf.extend(t=t, p=p, q=q, c=c.reshape(-1, 36))
         else:
             self._buf.extend(t=t, p=p, q=q)
         self._n_seen = n
@@ -258,7 +258,8 @@ class PoseSpline:
 
     @property
     def _c(self) -> np.ndarray:
-        return self._buf.arrays['c']
+        """The covariance column as ``(capacity, 6, 6)`` (a view of its rows of 36)."""
+        return self._buf.arrays['c'].reshape(-1, 6, 6)
 
     def _add_cov_column(self) -> None:
         self._buf.add_column(*_COV_COLUMN)
@@ -526,7 +527,7 @@ class PoseSpline:
             self._add_cov_column()
         if self._has_cov:
             self._shift_runs(self._buf.extend(
-                t=t, p=p, q=q, c=nan_covariances(k) if c is None else c))
+                t=t, p=p, q=q, c=(nan_covariances(k) if c is None else c).reshape(k, 36)))
         else:
             self._shift_runs(self._buf.extend(t=t, p=p, q=q))
         self._n_seen += k
@@ -579,7 +580,7 @@ class PoseSpline:
             return
         if self._segment_cls.uses_covariance:
             last.seg.append((t - self._origin_ns) / NS_PER_S, (px, py, pz), (qx, qy, qz, qw),
-                            covariance=c)
+                            covariance=None if c is None else np.array(c).reshape(6, 6))
         else:
             last.seg.append((t - self._origin_ns) / NS_PER_S, (px, py, pz), (qx, qy, qz, qw))
         if self._live and self._live[-1] is last:
@@ -1019,16 +1020,33 @@ def _stamps(t_ns) -> np.ndarray:
     return t.astype(np.int64, copy=False)
 
 
-def _one_covariance(covariance, idx: int) -> np.ndarray | None:
-    """One sample's covariance as a symmetric 6x6, or None (all NaN, or ROS's "unknown")."""
-    c = np.asarray(covariance, dtype=np.float64)
-    if c.size == 36 and np.all(np.isnan(c)):
-        return None
-    cov, reason = check_covariance(c, idx)
+def _one_covariance(covariance, idx: int) -> tuple | None:
+    """
+    One sample's covariance as 36 numbers (row-major, symmetric), or None.
+
+    None for all NaN (none) and ROS's "unknown"; ``InvalidCovarianceError`` for a covariance
+    ``check_covariance`` refuses.
+    """
+    flat = covariance
+    if type(flat) is not tuple or len(flat) != 36:
+        try:
+            arr = np.asarray(covariance, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise ShapeError(f'covariance[{idx}] must be 36 numbers or 6x6, got '
+                             f'{covariance!r}') from err
+        if arr.shape not in ((6, 6), (36,)):
+            raise ShapeError(f'covariance[{idx}] must be 36 numbers or 6x6, got shape '
+                             f'{arr.shape}')
+        flat = tuple(arr.ravel().tolist())
+    if flat[0] != flat[0] and all(v != v for v in flat):
+        return None  # all NaN: none
+    try:
+        reason, detail = covariance_problem(flat)
+    except TypeError as err:
+        raise ShapeError(f'covariance[{idx}] must be 36 numbers, got {covariance!r}') from err
     if reason == COVARIANCE_INVALID:
-        _, detail = covariance_problem(c.reshape(6, 6))
         raise InvalidCovarianceError(f'covariance[{idx}] is not a covariance: {detail}')
-    return cov
+    return None if reason is not None else symmetric_flat(flat)
 
 
 def _covariance_rows(covariance, n: int, base: int) -> np.ndarray | None:

@@ -5,8 +5,10 @@ rclpy turns every message it takes into Python objects, field by field: for a ``
 that costs about as much as the rest of the node's work on the sample (benchmarks/bench_ingest.py
 measured 92 us a sample delivered against 49 us for the same subscription taking bytes). The
 node therefore subscribes to its pose sources with ``raw=True`` and reads the few fields it uses
-here: the stamp, ``frame_id``, the child frame where the type has one, and seven doubles; the
-same for each transform of a ``tf2_msgs/TFMessage`` on the TF topics.
+here: the stamp, ``frame_id``, the child frame where the type has one, seven doubles, and the
+36 doubles of the covariance that follow them in ``PoseWithCovarianceStamped`` and ``Odometry``
+(a fixed-size array: no length, aligned already); the same but the covariance for each transform
+of a ``tf2_msgs/TFMessage`` on the TF topics.
 
 The layouts are the OMG CDR (XCDR1) ones that the ROS 2 middlewares use: a 4-byte encapsulation
 header (``00 01``: little-endian, ``00 00``: big-endian), then the fields in order, each aligned
@@ -29,6 +31,7 @@ _ENDIAN = {b'\x00\x01': '<', b'\x00\x00': '>'}
 _STAMP = {e: struct.Struct(e + 'iII') for e in '<>'}  # sec, nanosec, len(frame_id)
 _UINT32 = {e: struct.Struct(e + 'I') for e in '<>'}
 _SEVEN = {e: struct.Struct(e + '7d') for e in '<>'}
+_COVARIANCE = {e: struct.Struct(e + '36d') for e in '<>'}
 _HEADER = 4
 _NS_PER_S = 1_000_000_000
 # what a buffer this module cannot read raises (KeyError: another encapsulation)
@@ -68,10 +71,17 @@ def _sample(buf: bytes, at: int, endian: str, child: bool):
 
 
 def _read(buf: bytes, child: bool):
-    return _sample(buf, _HEADER, _ENDIAN[buf[:2]], child)[0]
+    return (*_sample(buf, _HEADER, _ENDIAN[buf[:2]], child)[0], None)
 
 
-def raw_reader(msg_type: type, reader: Callable, child: bool) -> Callable:
+def _read_with_covariance(buf: bytes, child: bool):
+    endian = _ENDIAN[buf[:2]]
+    sample, at = _sample(buf, _HEADER, endian, child)
+    return (*sample, _COVARIANCE[endian].unpack_from(buf, at))
+
+
+def raw_reader(msg_type: type, reader: Callable, child: bool,
+               covariance: bool = False) -> Callable:
     """
     A reader of ``msg_type`` that takes the serialized bytes (or, as well, a message object).
 
@@ -83,17 +93,21 @@ def raw_reader(msg_type: type, reader: Callable, child: bool) -> Callable:
         The object reader of :mod:`pose_interp.ros.conversions` (``read_pose_stamped``...).
     child : bool
         The type has a ``child_frame_id`` string after its header (Odometry, TransformStamped).
+    covariance : bool
+        The pose is followed by its covariance (PoseWithCovarianceStamped, Odometry).
 
     Returns
     -------
     callable
-        ``msg -> (t_ns, p, q, frame_id, child_frame_id)``, as ``reader``.
+        ``msg -> (t_ns, p, q, frame_id, child_frame_id, covariance)``, as ``reader``.
     """
+    fast = _read_with_covariance if covariance else _read
+
     def read(msg):
         if not isinstance(msg, bytes):
             return reader(msg)
         try:
-            return _read(msg, child)
+            return fast(msg, child)
         except _CANNOT_READ:
             return reader(deserialize_message(msg, msg_type))
     return read
@@ -125,7 +139,8 @@ def read_tf_message(msg) -> list:
 
 #: ``type`` parameter -> (message class, reader of its serialized bytes), as
 #: ``conversions.MESSAGE_TYPES``; PoseWithCovarianceStamped and Odometry start their
-#: ``PoseWithCovariance`` with the pose, so the same seven doubles are read.
+#: ``PoseWithCovariance`` with the pose, so the same seven doubles are read, then 36.
 RAW_MESSAGE_TYPES: dict[str, tuple[type, Callable]] = {
-    name: (msg_type, raw_reader(msg_type, reader, name in ('Odometry', 'TransformStamped')))
+    name: (msg_type, raw_reader(msg_type, reader, name in ('Odometry', 'TransformStamped'),
+                                name in conv.COVARIANCE_TYPES))
     for name, (msg_type, reader) in conv.MESSAGE_TYPES.items()}

@@ -1,9 +1,11 @@
 """
 Messages to plain numbers and back, with stamps as integer nanoseconds.
 
-Readers take a message and return ``(t_ns, p, q, frame_id, child_frame_id)`` with ``p`` and
-``q`` as tuples of floats (x, y, z) and (x, y, z, w): the node's per-sample path stays free of
-numpy allocations. Writers build messages from arrays.
+Readers take a message and return ``(t_ns, p, q, frame_id, child_frame_id, covariance)`` with
+``p`` and ``q`` as tuples of floats (x, y, z) and (x, y, z, w), and ``covariance`` the 36 doubles
+of the pose's covariance (row-major, ROS order) for the types that carry one, else None: the
+node's per-sample path stays free of numpy allocations. (The transforms of a ``TFMessage`` are
+read without the last item: ``read_transform_stamped``.) Writers build messages from arrays.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from pose_interp.core.errors import ConfigError
 NS_PER_S = 1_000_000_000
 
 Sample = tuple[int, tuple[float, float, float], tuple[float, float, float, float], str,
-               'str | None']
+               'str | None', 'tuple[float, ...] | None']
 
 
 def stamp_to_ns(stamp) -> int:
@@ -109,21 +111,23 @@ def pose_tuple(pose: Pose):
 
 
 def read_pose_stamped(msg: PoseStamped) -> Sample:
-    """PoseStamped: no child frame."""
+    """PoseStamped: no child frame, no covariance."""
     p, q = pose_tuple(msg.pose)
-    return stamp_to_ns(msg.header.stamp), p, q, msg.header.frame_id, None
+    return stamp_to_ns(msg.header.stamp), p, q, msg.header.frame_id, None, None
 
 
 def read_pose_with_covariance_stamped(msg: PoseWithCovarianceStamped) -> Sample:
-    """PoseWithCovarianceStamped: no child frame; the covariance is not used."""
+    """PoseWithCovarianceStamped: no child frame; the pose's covariance (36 floats)."""
     p, q = pose_tuple(msg.pose.pose)
-    return stamp_to_ns(msg.header.stamp), p, q, msg.header.frame_id, None
+    return (stamp_to_ns(msg.header.stamp), p, q, msg.header.frame_id, None,
+            tuple(msg.pose.covariance.tolist()))
 
 
 def read_odometry(msg: Odometry) -> Sample:
-    """Odometry: the pose part, with ``child_frame_id``."""
+    """Odometry: the pose part, with ``child_frame_id`` and the pose's covariance."""
     p, q = pose_tuple(msg.pose.pose)
-    return stamp_to_ns(msg.header.stamp), p, q, msg.header.frame_id, msg.child_frame_id
+    return (stamp_to_ns(msg.header.stamp), p, q, msg.header.frame_id, msg.child_frame_id,
+            tuple(msg.pose.covariance.tolist()))
 
 
 def read_transform_stamped(msg: TransformStamped) -> Sample:
@@ -134,12 +138,19 @@ def read_transform_stamped(msg: TransformStamped) -> Sample:
             msg.header.frame_id, msg.child_frame_id)
 
 
+def read_transform_stamped_sample(msg: TransformStamped) -> Sample:
+    """TransformStamped as a source's sample: ``read_transform_stamped``, no covariance."""
+    return (*read_transform_stamped(msg), None)
+
+
 MESSAGE_TYPES: dict[str, tuple[type, Callable]] = {
     'PoseStamped': (PoseStamped, read_pose_stamped),
     'PoseWithCovarianceStamped': (PoseWithCovarianceStamped, read_pose_with_covariance_stamped),
     'Odometry': (Odometry, read_odometry),
-    'TransformStamped': (TransformStamped, read_transform_stamped),
+    'TransformStamped': (TransformStamped, read_transform_stamped_sample),
 }
+#: The types whose samples carry a pose covariance.
+COVARIANCE_TYPES = ('PoseWithCovarianceStamped', 'Odometry')
 
 
 def tf_message_type() -> type:

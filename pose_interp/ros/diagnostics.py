@@ -16,6 +16,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
+from pose_interp.core.samples import COVARIANCE_REASONS
 from pose_interp.frame_views import TfEdge
 from pose_interp.ros import conversions as conv
 from pose_interp.ros.callbacks import guarded
@@ -146,6 +147,9 @@ class Diagnostics:
             ('child_frame', state.child_frame),
             ('clears', str(state.clears)),
         ] + [(f'drops_{reason}', str(state.drops.get(reason, 0))) for reason in DROP_REASONS]
+        # covariances not kept (their samples were: not drops); a view holds none
+        refused = getattr(state, 'covariance_refused', {})
+        values += [(reason, str(refused.get(reason, 0))) for reason in COVARIANCE_REASONS]
         if view:
             values.append(('edges', state.edges_text()))
         return self._status(level, f'source {name}', text, values)

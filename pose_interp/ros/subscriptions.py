@@ -167,10 +167,11 @@ class SampleSubscriptions:
         what = f'source {name!r}'
 
         def read_and_add(msg, info) -> None:
-            t_ns, p, q, frame_id, child = reader(msg)  # outside the lock: no shared state
+            # outside the lock: no shared state; cov: 36 floats or None (PoseStamped, TF)
+            t_ns, p, q, frame_id, child, cov = reader(msg)
             with self._node.lock:
                 self._count_lost(what, counter, info, t_ns)
-                self._add(state, t_ns, p, q, frame_id, child)
+                self._add(state, t_ns, p, q, frame_id, child, cov)
         return guarded(self._node, f'{name}:error', f'{what}: sample refused',
                        read_and_add, locked=False)
 
@@ -211,11 +212,11 @@ class SampleSubscriptions:
             self._clock_read_at = mono
         return self._clock_read_ns
 
-    def _add(self, state: SourceState, t_ns: int, p, q, frame_id, child) -> None:
+    def _add(self, state: SourceState, t_ns: int, p, q, frame_id, child, cov=None) -> None:
         name = state.config.name
         # the ahead-of-clock check gets a recent reading and reads afresh before it drops
         result = self._store.add(name, t_ns, p, q, frame_id, child, self._recent_clock_ns(),
-                                 self._clock_ns)
+                                 self._clock_ns, cov)
         if not result.accepted:
             if not result.held:
                 self._report_drop(state, result)
