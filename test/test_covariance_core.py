@@ -425,3 +425,26 @@ def test_uses_covariance_hook(rng, monkeypatch):
     assert _RecordingSegment.appended[1] is None
     PoseSpline(t, p, q, method=_RecordingSegment.name)
     assert _RecordingSegment.built[-1] is None
+
+
+def test_one_and_batch_judge_alike_near_the_psd_bound(rng):
+    """check_covariance (the node's path) and PoseSpline's batch path agree, full matrices."""
+    from pose_interp.core.samples import COVARIANCE_PSD_RTOL
+    t, p, q = samples(rng, 2)
+    for k in range(40):
+        basis, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+        eig = np.abs(rng.normal(size=6)) * 1e-3
+        eig[:k % 3] = 0.0  # singular (some axes known exactly) ...
+        trace = eig.sum()
+        # ... or a smallest eigenvalue just inside or well outside the tolerance
+        eig[0] = -trace * COVARIANCE_PSD_RTOL * (0.01 if k % 2 else 100.0)
+        c = basis @ np.diag(eig) @ basis.T
+        c = 0.5 * (c + c.T)
+        one = check_covariance(c)[1]
+        try:
+            PoseSpline(t, p, q, method='linear', covariance=np.stack([c, np.eye(6)]))
+            batch = None
+        except InvalidCovarianceError:
+            batch = COVARIANCE_INVALID
+        assert one == batch, (k, eig)
+        assert (one is None) == bool(k % 2), (k, eig)

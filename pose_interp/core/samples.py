@@ -323,8 +323,9 @@ COVARIANCE_REASONS = (COVARIANCE_UNKNOWN, COVARIANCE_INVALID)
 #: A covariance is symmetric when ``|C - C^T| <= this * max|C|`` elementwise (messages built by
 #: other software carry rounding; larger asymmetry is a bug at the sender).
 COVARIANCE_SYMMETRY_RTOL = 1e-6
-#: A covariance is positive semi-definite when its smallest eigenvalue is at least ``-this``
-#: times its largest (rounding of the eigenvalues of a singular PSD matrix).
+#: A covariance is positive semi-definite when its trace is positive and its smallest eigenvalue
+#: greater than ``-this`` times its trace (rounding of a singular PSD matrix): when
+#: ``C + this * trace(C) * I`` has a Cholesky factor.
 COVARIANCE_PSD_RTOL = 1e-9
 
 
@@ -360,17 +361,44 @@ def covariance_problem(cov) -> tuple[str | None, str]:
         asym = max(map(abs, map(operator.sub, upper, lower)))
         if asym > COVARIANCE_SYMMETRY_RTOL * scale:
             return COVARIANCE_INVALID, f'not symmetric (max |C - C^T| = {asym:.3g})'
+    d = _DIAGONAL(c)
+    trace = sum(d)
     if any(_OFF_DIAGONAL(c)):
-        m = np.array(c, dtype=np.float64).reshape(6, 6)
-        eig = np.linalg.eigvalsh(0.5 * (m + m.T))
-        low, top = float(eig[0]), float(eig[-1])
+        psd = trace > 0.0 and _has_cholesky(c, COVARIANCE_PSD_RTOL * trace)
     else:
         # diagonal (the common case): its eigenvalues are its diagonal
-        d = _DIAGONAL(c)
-        low, top = min(d), max(d)
-    if low < -COVARIANCE_PSD_RTOL * max(top, 0.0) or top <= 0.0:
+        psd = trace > 0.0 and min(d) > -COVARIANCE_PSD_RTOL * trace
+    if not psd:
+        m = np.array(c, dtype=np.float64).reshape(6, 6)
+        low = float(np.linalg.eigvalsh(0.5 * (m + m.T))[0])
         return COVARIANCE_INVALID, f'not positive semi-definite (smallest eigenvalue {low:.3g})'
     return None, ''
+
+
+def _has_cholesky(c, shift: float) -> bool:
+    """
+    Whether ``C + shift I`` (36 numbers, symmetric) has a Cholesky factor: is positive definite.
+
+    Plain Python, about half the cost of numpy's eigenvalues for one 6x6 (the node's path).
+    """
+    lower = [0.0] * 36
+    for j in range(6):
+        rj = 6 * j
+        s = c[rj + j] + shift
+        for k in range(j):
+            v = lower[rj + k]
+            s -= v * v
+        if not s > 0.0:
+            return False
+        ljj = math.sqrt(s)
+        lower[rj + j] = ljj
+        for i in range(j + 1, 6):
+            ri = 6 * i
+            s = 0.5 * (c[ri + j] + c[rj + i])
+            for k in range(j):
+                s -= lower[ri + k] * lower[rj + k]
+            lower[ri + j] = s / ljj
+    return True
 
 
 def symmetric_flat(c) -> tuple:
@@ -402,8 +430,9 @@ def check_covariance(cov, index=None) -> tuple[np.ndarray | None, str | None]:
     reason : str or None
         None when usable or not given; ``'covariance_unknown'`` for all zeros or a first
         element of -1 (ROS's "unknown" and "ignore"); ``'covariance_invalid'`` for NaN or inf
-        entries, asymmetry beyond ``COVARIANCE_SYMMETRY_RTOL`` of the largest entry, or a
-        negative eigenvalue beyond ``COVARIANCE_PSD_RTOL`` of the largest (or no positive one).
+        entries, asymmetry beyond ``COVARIANCE_SYMMETRY_RTOL`` of the largest entry, or not
+        positive semi-definite (a trace that is not positive, or an eigenvalue below
+        ``-COVARIANCE_PSD_RTOL`` times the trace).
         The sample's pose is not at fault: keep it without a covariance.
 
     Raises

@@ -1080,8 +1080,8 @@ def _covariance_rows(covariance, n: int, base: int) -> np.ndarray | None:
         eig = np.full((ck.shape[0], 6), np.nan)
         if np.any(ok):
             eig[ok] = np.linalg.eigvalsh(sym[ok])
-        ok &= (eig[:, 0] >= -COVARIANCE_PSD_RTOL * np.maximum(eig[:, -1], 0.0)) & (
-            eig[:, -1] > 0.0)
+        trace = np.trace(ck, axis1=1, axis2=2)
+        ok &= (trace > 0.0) & (eig[:, 0] > -COVARIANCE_PSD_RTOL * trace)
     if not np.all(ok):
         i = int(np.flatnonzero(keep)[np.flatnonzero(~ok)[0]])
         _, detail = covariance_problem(c[i])
