@@ -49,16 +49,35 @@ def slerp_rotation_jacobian(q0_xyzw: np.ndarray, q1_xyzw: np.ndarray,
 
     ``(I - M)`` is the Jacobian in ``R0``'s (module notes). Shapes ``(M, 4)``, ``(M, 4)``,
     ``(M,)`` give ``(M, 3, 3)``.
+
+    Notes
+    -----
+    ``Jl(x) = I + a(|x|) hat(x) + b(|x|) hat(x)^2`` and ``Jl^-1(x) = I - hat(x) / 2 +
+    c(|x|) hat(x)^2`` (``so3._jacobian_coefficients``) are polynomials in ``K = hat(phi)``, and
+    ``K^3 = -theta^2 K``, so their product is ``I + u K + v K^2`` with two scalars per stamp;
+    and ``R0 hat(phi) R0^T = hat(R0 phi) = hat(psi)`` with ``psi = log(R1 R0^T)``. So
+    ``M = s (I + u hat(psi) + v hat(psi)^2)``: no 3x3 products, a few numpy calls per batch.
     """
     q0 = np.asarray(q0_xyzw, dtype=np.float64).reshape(-1, 4)
     q1 = np.asarray(q1_xyzw, dtype=np.float64).reshape(-1, 4)
     s = np.asarray(s, dtype=np.float64).reshape(-1)
-    phi = so3.log(so3.between(q0, q1))
-    # Jl(x) = Jr(x)^T and Jl^-1(x) = Jr^-1(x)^T.
-    jl_s = np.swapaxes(so3.right_jacobian(s[:, None] * phi), -1, -2)
-    jl_inv = np.swapaxes(so3.right_jacobian_inv(phi), -1, -2)
-    r0 = so3.matrix_from_xyzw_direct(q0)
-    return s[:, None, None] * (r0 @ jl_s @ jl_inv @ np.swapaxes(r0, -1, -2))
+    psi = so3.log(so3.compose(q1, so3.inverse(q0)))
+    theta = np.sqrt(np.einsum('ij,ij->i', psi, psi))
+    a, b, _ = so3._jacobian_coefficients(s * theta)
+    _, _, c = so3._jacobian_coefficients(theta)
+    alpha, beta, gamma, delta = a * s, b * s * s, -0.5, c
+    t2 = theta * theta
+    u = alpha + gamma - t2 * (alpha * delta + beta * gamma)
+    v = beta + delta + alpha * gamma - t2 * beta * delta
+    k = np.zeros((psi.shape[0], 3, 3))
+    x, y, z = psi[:, 0], psi[:, 1], psi[:, 2]
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -z, y, -x
+    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = z, -y, x
+    out = u[:, None, None] * k + v[:, None, None] * (k @ k)
+    out[:, 0, 0] += 1.0
+    out[:, 1, 1] += 1.0
+    out[:, 2, 2] += 1.0
+    return s[:, None, None] * out
 
 
 def bracket_jacobians(q0_xyzw, q1_xyzw, s) -> tuple[np.ndarray, np.ndarray]:
