@@ -448,3 +448,25 @@ def test_one_and_batch_judge_alike_near_the_psd_bound(rng):
             batch = COVARIANCE_INVALID
         assert one == batch, (k, eig)
         assert (one is None) == bool(k % 2), (k, eig)
+
+
+@pytest.mark.parametrize('method', INTERPOLATING + ('smoothing',))
+def test_scalar_stamp_equals_array_path(rng, method):
+    """A scalar stamp's covariance (the plain-Python path) is the array path's to rounding."""
+    t, p, q = samples(rng, 40)
+    c = random_cov(rng, 40)
+    c[17] = np.nan
+    spline = PoseSpline(t, p, q, method=method, covariance=c, extrapolation='hold')
+    stamps = np.concatenate([t[:-1] + rng.integers(1, STEP_NS, size=39), t[[0, 5, 39]],
+                             [t[0] - 1000, t[-1] + 1000, t[-1] + 10 * STEP_NS]])
+    _, _, many = spline(stamps, with_covariance=True)
+    for k, stamp in enumerate(stamps.tolist()):
+        _, _, one = spline(stamp, with_covariance=True)
+        np.testing.assert_allclose(one, many[k], rtol=1e-9, atol=1e-18, err_msg=str(k))
+    trimmed = PoseSpline(t, p, q, method=method, covariance=c)
+    trimmed.trim(int(t[20]) + 5)
+    stamps = t[21:-1] + STEP_NS // 3
+    _, _, many = trimmed(stamps, with_covariance=True)
+    for k, stamp in enumerate(stamps.tolist()):
+        np.testing.assert_allclose(trimmed(stamp, with_covariance=True)[2], many[k], rtol=1e-9,
+                                   atol=1e-18)

@@ -23,6 +23,8 @@ Lerp + slerp of a bracket
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from pose_interp.core import so3
@@ -129,3 +131,86 @@ def bracket_covariance(q0_xyzw, q1_xyzw, s, cov0, cov1) -> np.ndarray:
     out[at0] = c0[at0]
     out[at1] = c1[at1]
     return out
+
+
+def _coefficients_one(theta: float) -> tuple[float, float, float]:
+    """``so3._jacobian_coefficients`` for one angle, in plain Python."""
+    t2 = theta * theta
+    if theta < so3.JACOBIAN_SERIES_BELOW_RAD:
+        return 0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0, 1.0 / 12.0 + t2 / 720.0
+    sin, cos = math.sin(theta), math.cos(theta)
+    c = 1.0 / t2 - (1.0 + cos) / (2.0 * theta * sin) if sin != 0.0 else 1.0 / t2
+    return (1.0 - cos) / t2, (theta - sin) / (t2 * theta), c
+
+
+def _block(a: float, m, c, out) -> None:
+    """Add ``J C J^T`` for ``J = diag(a I3, M)`` to ``out`` (36 floats, row-major, from 36)."""
+    a2 = a * a
+    for i in (0, 1, 2, 6, 7, 8, 12, 13, 14):
+        out[i] += a2 * c[i]
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m
+    for i in range(3):
+        # position-rotation block: a C_pr M^T
+        r0, r1, r2 = c[6 * i + 3:6 * i + 6]
+        v0 = a * (r0 * m00 + r1 * m01 + r2 * m02)
+        v1 = a * (r0 * m10 + r1 * m11 + r2 * m12)
+        v2 = a * (r0 * m20 + r1 * m21 + r2 * m22)
+        out[6 * i + 3] += v0
+        out[6 * i + 4] += v1
+        out[6 * i + 5] += v2
+        out[18 + i] += v0
+        out[24 + i] += v1
+        out[30 + i] += v2
+    # rotation block: M C_rr M^T, through T = M C_rr
+    c33, c34, c35 = c[21:24]
+    c43, c44, c45 = c[27:30]
+    c53, c54, c55 = c[33:36]
+    for i, (x0, x1, x2) in enumerate(m):
+        t0 = x0 * c33 + x1 * c43 + x2 * c53
+        t1 = x0 * c34 + x1 * c44 + x2 * c54
+        t2 = x0 * c35 + x1 * c45 + x2 * c55
+        row = 21 + 6 * i
+        out[row] += t0 * m00 + t1 * m01 + t2 * m02
+        out[row + 1] += t0 * m10 + t1 * m11 + t2 * m12
+        out[row + 2] += t0 * m20 + t1 * m21 + t2 * m22
+
+
+def bracket_covariance_one(q0_xyzw, q1_xyzw, s: float, cov0, cov1) -> np.ndarray:
+    """
+    ``bracket_covariance`` at one fraction, in plain Python: ``(6, 6)``.
+
+    ``q0_xyzw``, ``q1_xyzw``: 4 floats; ``cov0``, ``cov1``: 36 floats (row-major) or 6x6
+    arrays. For a one-stamp query numpy's per-call overheads cost several times the arithmetic.
+    """
+    if s == 0.0 or s == 1.0:
+        return np.array(cov0 if s == 0.0 else cov1, dtype=np.float64).reshape(6, 6).copy()
+    c0 = cov0.ravel().tolist() if isinstance(cov0, np.ndarray) else list(cov0)
+    c1 = cov1.ravel().tolist() if isinstance(cov1, np.ndarray) else list(cov1)
+    x0, y0, z0, w0 = q0_xyzw
+    x, y, z, w = so3.compose_tuple(q1_xyzw, (-x0, -y0, -z0, w0))
+    if w < 0.0:
+        x, y, z, w = -x, -y, -z, -w
+    sn = math.sqrt(x * x + y * y + z * z)
+    theta = 2.0 * math.atan2(sn, w)
+    # angle / sin(angle / 2) with so3.log's series near zero
+    k = 2.0 / w * (1.0 + sn * sn / (3.0 * w * w)) if sn < 0.5 * so3.SMALL_ANGLE_RAD else (
+        theta / sn)
+    px, py, pz = x * k, y * k, z * k
+    a, b, _ = _coefficients_one(s * theta)
+    _, _, c = _coefficients_one(theta)
+    alpha, beta, gamma, delta = a * s, b * s * s, -0.5, c
+    t2 = theta * theta
+    u = alpha + gamma - t2 * (alpha * delta + beta * gamma)
+    v = beta + delta + alpha * gamma - t2 * beta * delta
+    # M = s (I + u K + v K^2), K^2 = psi psi^T - theta^2 I
+    diag = 1.0 - v * t2
+    m1 = ((s * (diag + v * px * px), s * (-u * pz + v * px * py), s * (u * py + v * px * pz)),
+          (s * (u * pz + v * py * px), s * (diag + v * py * py), s * (-u * px + v * py * pz)),
+          (s * (-u * py + v * pz * px), s * (u * px + v * pz * py), s * (diag + v * pz * pz)))
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = m1
+    m0 = ((1.0 - a00, -a01, -a02), (-a10, 1.0 - a11, -a12), (-a20, -a21, 1.0 - a22))
+    flat = [0.0] * 36
+    _block(1.0 - s, m0, c0, flat)
+    _block(s, m1, c1, flat)
+    out = np.array(flat).reshape(6, 6)
+    return 0.5 * (out + out.T)

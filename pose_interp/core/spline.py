@@ -713,7 +713,7 @@ class PoseSpline:
                 p, q, s = self._pose_one(t_ns)
                 out = (np.array(p), np.array(q))
                 if with_covariance:
-                    out = (*out, self._covariance_at(np.array([int(t_ns)], dtype=np.int64))[0])
+                    out = (*out, self._covariance_one(int(t_ns)))
                 return (*out, s) if with_status else out
             t = _stamps(t_ns)
             p, q, s = self._evaluate(t)
@@ -804,6 +804,20 @@ class PoseSpline:
         if n_seg < n:
             return c[n - n_seg:]
         return np.concatenate([nan_covariances(n_seg - n), c])
+
+    def _covariance_one(self, t: int) -> np.ndarray:
+        """The covariance at one stamp (6, 6): ``Segment.covariance_one`` inside a run."""
+        if not (self._has_cov or self._segment_cls.uses_covariance):
+            return nan_covariances(1)[0]
+        starts = self._run_start
+        if starts and starts[0] <= t <= self._run_end[-1]:
+            j = bisect_right(starts, t) - 1
+            if t <= self._run_end[j]:
+                run = self._live[j]
+                if run.seg is not None:
+                    return run.seg.covariance_one((t - self._origin_ns) / NS_PER_S,
+                                                  self._segment_cov(run))
+        return self._covariance_at(np.array([t], dtype=np.int64))[0]
 
     def _covariance_at(self, t: np.ndarray) -> np.ndarray:
         """Pose covariances ``(M, 6, 6)`` at int64 stamps (``__call__``'s with_covariance)."""

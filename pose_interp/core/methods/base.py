@@ -15,7 +15,11 @@ import sys
 
 import numpy as np
 
-from pose_interp.core.covariance import bracket_covariance, nan_covariances
+from pose_interp.core.covariance import (
+    bracket_covariance,
+    bracket_covariance_one,
+    nan_covariances,
+)
 
 
 def _held_bytes(value) -> int:
@@ -159,3 +163,26 @@ class Segment:
         _, q_ends = self.evaluate(np.concatenate([t[i], t[i + 1]]))
         m = x.shape[0]
         return bracket_covariance(q_ends[:m], q_ends[m:], s, sample_cov[i], sample_cov[i + 1])
+
+    def covariance_one(self, t_s: float, sample_cov: np.ndarray | None) -> np.ndarray:
+        """
+        ``covariance`` at one float time: ``(6, 6)``.
+
+        ``PoseSpline`` answers a scalar stamp through this. A method that overrides
+        ``covariance`` only gets it through ``covariance`` here; the default (the bracket
+        propagation) runs in plain Python (``core.covariance.bracket_covariance_one``) with the
+        curve's rotations at the bracket's ends from ``evaluate_one``.
+        """
+        if sample_cov is None:
+            return nan_covariances(1)[0]
+        if type(self).covariance is not Segment.covariance:
+            return self.covariance(np.array([t_s], dtype=np.float64), sample_cov)[0]
+        t = self.t_s
+        i = min(max(int(np.searchsorted(t, t_s, side='right')) - 1, 0), t.shape[0] - 2)
+        t0, t1 = float(t[i]), float(t[i + 1])
+        s = min(max((t_s - t0) / (t1 - t0), 0.0), 1.0)
+        if s == 0.0 or s == 1.0:
+            return sample_cov[i if s == 0.0 else i + 1].copy()
+        _, qa = self.evaluate_one(t0)
+        _, qb = self.evaluate_one(t1)
+        return bracket_covariance_one(qa, qb, s, sample_cov[i], sample_cov[i + 1])

@@ -17,7 +17,11 @@ from bisect import bisect_right
 import numpy as np
 
 from pose_interp.core import so3
-from pose_interp.core.covariance import bracket_covariance, nan_covariances
+from pose_interp.core.covariance import (
+    bracket_covariance,
+    bracket_covariance_one,
+    nan_covariances,
+)
 from pose_interp.core.errors import ConfigError, NotEnoughDataError
 from pose_interp.core.methods.base import Segment
 
@@ -134,6 +138,21 @@ class LinearSegment(Segment):
         i = self._bracket(t, x)
         s = np.clip((x - t[i]) / h[i], 0.0, 1.0)
         return bracket_covariance(q[i], q[i + 1], s, sample_cov[i], sample_cov[i + 1])
+
+    def covariance_one(self, t_s, sample_cov):
+        """``covariance`` at one time, in plain Python (the scalar path's samples)."""
+        if sample_cov is None:
+            return nan_covariances(1)[0]
+        t = self._t
+        i = bisect_right(t, t_s, self._lo) - 1
+        i = min(max(i, self._lo), len(t) - 2)
+        t0 = t[i]
+        s = min(max((t_s - t0) / (t[i + 1] - t0), 0.0), 1.0)
+        k = i - self._lo
+        if s == 0.0 or s == 1.0:
+            return sample_cov[k if s == 0.0 else k + 1].copy()
+        q = self._q[4 * i:4 * i + 8].tolist()
+        return bracket_covariance_one(q[:4], q[4:], s, sample_cov[k], sample_cov[k + 1])
 
     def acceleration(self, t_s):
         n = np.asarray(t_s).shape[0]
