@@ -659,6 +659,10 @@ class SourceState:
         spline = self.spline(method)
         if spline is None:
             return np.full((t_ns.shape[0], 6, 6), np.nan)
+        if t_ns.shape[0] <= SCALAR_PATH_MAX_STAMPS:
+            # the core's scalar path, as for the poses (a tenth of the array path's cost)
+            return np.array([spline(t, with_covariance=True)[2] for t in t_ns.tolist()]
+                            ).reshape(-1, 6, 6)
         return spline(t_ns, with_covariance=True)[2]
 
     def _query(self, t_ns: np.ndarray, method: str | None = None,
