@@ -130,17 +130,18 @@ def method_limits(method_draws: int) -> None:
 
 
 def _median_us(fn, repeats: int = 7, calls: int = 2000) -> float:
+    # CPU time of this process: the machine is shared, and waits for a core are not our cost
     runs = []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = time.process_time()
         for _ in range(calls):
             fn()
-        runs.append((time.perf_counter() - start) / calls * 1e6)
+        runs.append((time.process_time() - start) / calls * 1e6)
     return statistics.median(runs)
 
 
 def cost() -> None:
-    print('3. cost, us (median of 7 x 2000)')
+    print('3. cost, us of CPU time (median of 7 x 2000)')
     rng = np.random.default_rng(5)
     diag = tuple(np.diag([1e-4] * 3 + [1e-5] * 3).reshape(36).tolist())
     full = tuple(_cov(rng, 0.01, 0.01).reshape(36).tolist())
@@ -160,7 +161,10 @@ def cost() -> None:
         t_mid = int(1000.5 * STEP_NS)
         pose = _median_us(lambda: spline(t_mid))
         pose_cov = _median_us(lambda: spline(t_mid, with_covariance=True), calls=500)
-        print(f'   one pose ({method}): {pose:.2f}, with_covariance {pose_cov:.2f}')
+        stamps = np.arange(1, 1001, dtype=np.int64) * STEP_NS + STEP_NS // 3
+        many = _median_us(lambda: spline(stamps, with_covariance=True), 5, 10) / stamps.size
+        print(f'   one pose ({method}): {pose:.2f}, with_covariance {pose_cov:.2f}; '
+              f'1000 stamps with_covariance {many:.2f} a stamp')
 
 
 def main() -> int:

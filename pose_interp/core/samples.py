@@ -148,7 +148,7 @@ class SampleBuffer:
 
     def add_column(self, name: str, shape: tuple, dtype, fill) -> None:
         """
-        A new column, its held rows (and the room after them) set to ``fill``.
+        A new column, its held rows set to ``fill`` (the rows appended later must be given it).
 
         For data that only some sources have (a covariance): a buffer pays for such a column
         only from the first row that has it.
@@ -162,9 +162,10 @@ class SampleBuffer:
     def _move(self, capacity: int) -> int:
         n = len(self)
         for name, (shape, dtype) in self._columns.items():
-            fill = self._fills.get(name)
-            new = (np.zeros((capacity, *shape), dtype=dtype) if fill is None
-                   else np.full((capacity, *shape), fill, dtype=dtype))
+            # an added column's rows past the held ones are written before they are read (and
+            # filling them cost a 200 Hz source with covariances half its appends' time)
+            new = (np.zeros((capacity, *shape), dtype=dtype) if name not in self._fills
+                   else np.empty((capacity, *shape), dtype=dtype))
             new[:n] = self.arrays[name][self.lo:self.hi]
             self.arrays[name] = new
         self._cap = capacity
