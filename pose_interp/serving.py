@@ -62,7 +62,7 @@ class ClientGoneError(PoseInterpError):
 def query_in_chunks(store: SourceStore, lock, name: str, t_ns, method: str | None = None,
                     with_twist: bool = False, max_s: float = float('inf'),
                     client_gone: Callable[[], bool] | None = None,
-                    chunk: int = CHUNK_STAMPS) -> QueryResult:
+                    chunk: int = CHUNK_STAMPS, with_covariance: bool = False) -> QueryResult:
     """
     ``store.query(name, t_ns, ...)``, holding ``lock`` for at most ``chunk`` stamps at a time.
 
@@ -83,6 +83,8 @@ def query_in_chunks(store: SourceStore, lock, name: str, t_ns, method: str | Non
         True when the request's client has left; checked between chunks.
     chunk : int
         Stamps per hold of the lock.
+    with_covariance : bool
+        Also ``QueryResult.cov`` (M, 6, 6), NaN where none (:meth:`SourceStore.query`).
 
     Raises
     ------
@@ -94,7 +96,7 @@ def query_in_chunks(store: SourceStore, lock, name: str, t_ns, method: str | Non
     m = len(t_ns)
     if m <= chunk:
         with lock:
-            return store.query(name, t_ns, method, with_twist)
+            return store.query(name, t_ns, method, with_twist, with_covariance)
     stamps = np.asarray(t_ns, dtype=np.int64)
     start = time.monotonic()
     pacer = Pacer()
@@ -110,12 +112,15 @@ def query_in_chunks(store: SourceStore, lock, name: str, t_ns, method: str | Non
                 raise ClientGoneError(f'the client left after {i0} of {m} stamps')
             pacer.tick()
         with lock:
-            parts.append(store.query(name, stamps[i0:i0 + chunk], method, with_twist))
+            parts.append(store.query(name, stamps[i0:i0 + chunk], method, with_twist,
+                                     with_covariance))
     result = QueryResult(np.concatenate([r.p for r in parts]),
                          np.concatenate([r.q for r in parts]),
                          np.concatenate([r.status for r in parts]),
                          np.concatenate([r.v for r in parts]) if with_twist else None,
                          np.concatenate([r.w for r in parts]) if with_twist else None)
+    if with_covariance:
+        result.cov = np.concatenate([r.cov for r in parts])
     frames = store.frames
     if frames is not None and name in frames.views:
         # a view's message names the edges that limited it: the first chunk's that says so

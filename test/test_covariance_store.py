@@ -153,3 +153,21 @@ def test_store_query_with_covariance():
     result = store.query('a', t, with_covariance=True)
     np.testing.assert_allclose(result.cov, c, atol=1e-12)
     assert result.message == ''
+
+
+def test_query_in_chunks_with_covariance():
+    import threading
+
+    from pose_interp.serving import query_in_chunks
+    config = SourceConfig(name='a', topic='/a', type='PoseWithCovarianceStamped').validate()
+    store = SourceStore([config])
+    t, p, q = helix_samples(50, RATE_HZ)
+    c = covariances(50, np.random.default_rng(2))
+    for i in range(50):
+        store.add('a', int(t[i]), tuple(p[i]), tuple(q[i]), 'map', covariance=flat(c[i]))
+    lock = threading.Lock()
+    whole = query_in_chunks(store, lock, 'a', t, with_covariance=True)
+    chunked = query_in_chunks(store, lock, 'a', t, with_covariance=True, chunk=7)
+    np.testing.assert_allclose(chunked.cov, c, atol=1e-12)
+    np.testing.assert_array_equal(chunked.cov, whole.cov)
+    assert query_in_chunks(store, lock, 'a', t, chunk=7).cov is None
