@@ -7,7 +7,8 @@ What it offers, and where each part lives:
   nanosecond stamp from timestamped samples; appends and trims (the node's sample store).
 - the methods (``methods``): one ``Segment`` class per ``method=`` name, behind a registry.
 - ``samples``: validation, sorting and de-duplication of raw samples (``clean_samples``),
-  spacing thresholds, ``NS_PER_S``.
+  spacing thresholds, ``NS_PER_S``, the judge of a pose covariance (``check_covariance``).
+- ``covariance``: pose covariances through the interpolation (first order, lerp + slerp).
 - ``so3``: the rotation vocabulary (``exp``, ``log``, ``compose``, ``between``, ``slerp``, ...),
   on arrays and, for scalar paths, on plain tuples.
 - ``average_rotations`` / ``average_poses`` (``averaging``); ``evaluation``: accuracy studies.
@@ -24,6 +25,7 @@ import importlib
 from pose_interp.core.errors import (
     ConfigError,
     ConvergenceError,
+    InvalidCovarianceError,
     InvalidPositionError,
     InvalidQuaternionError,
     NonMonotonicTimeError,
@@ -48,14 +50,17 @@ _LAZY = {
     'average_rotations': 'averaging',
     'average_poses': 'averaging',
     'clean_samples': 'samples',
+    'check_covariance': 'samples',
     'known_methods': 'methods',
     'NS_PER_S': 'samples',
 }
 
 __all__ = [
-    'PoseSpline', 'average_rotations', 'average_poses', 'clean_samples', 'known_methods',
+    'PoseSpline', 'average_rotations', 'average_poses', 'clean_samples', 'check_covariance',
+    'known_methods',
     'NS_PER_S', 'OK', 'EXTRAPOLATED', 'OUT_OF_RANGE', 'IN_GAP', 'NO_DATA', 'STATUS_NAMES',
-    'status_name', 'PoseInterpError', 'ConfigError', 'ConvergenceError', 'InvalidPositionError',
+    'status_name', 'PoseInterpError', 'ConfigError', 'ConvergenceError', 'InvalidCovarianceError',
+    'InvalidPositionError',
     'InvalidQuaternionError', 'NonMonotonicTimeError', 'NotEnoughDataError', 'OutOfRangeError',
     'ShapeError',
 ]
