@@ -52,6 +52,14 @@ Extrapolation (``extrapolation``, ``max_extrapolation_s``)
     (``p + v dt``, ``q * exp(omega_body dt)``), zero acceleration. Both only within
     ``max_extrapolation_s`` (default ``DEFAULT_MAX_EXTRAPOLATION_S`` = 0.1 s) of the end sample.
 
+Covariances (``covariance=``, ``with_covariance=True``)
+    6x6 in ROS order, the error ``[p_true - p, log(R_true R^T)]`` (``pose_interp.core.
+    covariance``). Kept per sample (NaN: none) from the first one given; asked with
+    ``spline(t, with_covariance=True)``: inside a run the segment's ``Segment.covariance``
+    (first order through the bracket's two samples unless the method knows better), in a bridged
+    bracket lerp + slerp's, extrapolated the covariance at the end sample (``'linear'`` adds no
+    velocity uncertainty), NaN at stamps neither OK nor EXTRAPOLATED.
+
 Derivative frames (``frame=`` of ``velocity``/``acceleration``)
     For the pose ``q_parent_child``, ``p_parent_child``: ``'parent'`` (default) gives the linear
     velocity/acceleration of the child origin and the angular velocity/acceleration, all in parent
@@ -117,10 +125,11 @@ ORDERS = (0, 1, 2)
 BATCH_REBUILD_FRACTION = 0.25
 
 
-# The columns of a spline's sample buffer; 'c' (covariances, (6, 6), NaN for none) is added
-# when the first covariance is given, so that a source without covariances pays nothing for it.
+# The columns of a spline's sample buffer; 'c' (covariances, NaN for none) is added when the
+# first covariance is given, so that a source without covariances pays nothing for it.
 _SAMPLE_COLUMNS = {'t': ((), np.int64), 'p': ((3,), np.float64), 'q': ((4,), np.float64)}
-# Rows of 36 (row-major) in the buffer: a message's 36 doubles are stored without an array.
+# Rows of 36 (row-major; ``_c`` views them as 6x6): a message's 36 doubles are stored as they
+# come, without an array made for them.
 _COV_COLUMN = ('c', (36,), np.float64, np.nan)
 # "No covariance" for one sample (copied into the buffer).
 _NO_COV = (math.nan,) * 36
