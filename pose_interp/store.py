@@ -389,7 +389,10 @@ class SourceState:
         # all NaN is the core's "none" but a message's NaN entries, and all zeros or -1 first
         # are ROS's "unknown": counted here, where the core would take them silently
         if type(c) is not tuple:
-            c = tuple(np.asarray(c, dtype=np.float64).ravel().tolist())
+            try:
+                c = tuple(np.asarray(c, dtype=np.float64).ravel().tolist())
+            except (TypeError, ValueError):
+                c = ()  # not numbers: the core refuses it below
         if len(c) == 36 and (c[0] == -1.0 or not any(c)):
             self.covariance_refused[COVARIANCE_UNKNOWN] += 1
             self._spline.append(t_ns, p, q)

@@ -84,6 +84,8 @@ def test_samples_without_covariance_and_views_of_none_are_nan():
     (tuple(np.diag([1.0, 1, 1, 1, 1, -1.0]).reshape(36)), COVARIANCE_INVALID),
     (tuple((np.eye(6) + np.triu(np.ones((6, 6)), 1)).reshape(36)), COVARIANCE_INVALID),
     ((1.0, 2.0), COVARIANCE_INVALID),  # not 36 numbers
+    ('not numbers', COVARIANCE_INVALID),
+    (np.eye(6) * 1e-3 - 2e-3 * np.eye(6)[::-1], COVARIANCE_INVALID),  # an array, not PSD
 ])
 def test_bad_covariance_counted_sample_kept(bad, reason):
     state, t, p, q, c = fed(n=20)
