@@ -15,6 +15,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import math
+import operator
+from operator import itemgetter
 
 import numpy as np
 
@@ -123,6 +125,7 @@ class SampleBuffer:
 
     def __init__(self, columns: dict, capacity: int = 0, min_capacity: int = 16) -> None:
         self._columns = dict(columns)
+        self._fills: dict = {}  # name -> fill of the columns added by add_column
         self._min_capacity = int(min_capacity)
         cap = max(self._min_capacity, int(capacity))
         self.arrays = {name: np.zeros((cap, *shape), dtype=dtype)
@@ -143,10 +146,26 @@ class SampleBuffer:
         """The held rows of one column (a view)."""
         return self.arrays[name][self.lo:self.hi]
 
+    def add_column(self, name: str, shape: tuple, dtype, fill) -> None:
+        """
+        A new column, its held rows set to ``fill`` (the rows appended later must be given it).
+
+        For data that only some sources have (a covariance): a buffer pays for such a column
+        only from the first row that has it.
+        """
+        if name in self._columns:
+            return
+        self._columns[name] = (tuple(shape), dtype)
+        self._fills[name] = fill
+        self.arrays[name] = np.full((self._cap, *shape), fill, dtype=dtype)
+
     def _move(self, capacity: int) -> int:
         n = len(self)
         for name, (shape, dtype) in self._columns.items():
-            new = np.zeros((capacity, *shape), dtype=dtype)
+            # an added column's rows past the held ones are written before they are read (and
+            # filling them cost a 200 Hz source with covariances half its appends' time)
+            new = (np.zeros((capacity, *shape), dtype=dtype) if name not in self._fills
+                   else np.empty((capacity, *shape), dtype=dtype))
             new[:n] = self.arrays[name][self.lo:self.hi]
             self.arrays[name] = new
         self._cap = capacity
@@ -296,6 +315,157 @@ def check_pose(p_xyz, q_xyzw, where: str) -> tuple[tuple, tuple]:
             f'q_xyzw{where} = {[qx, qy, qz, qw]} is not a unit quaternion (norm {norm:.6g}, '
             f'tolerance {so3.QUAT_NORM_TOLERANCE})')
     return (px, py, pz), (qx / norm, qy / norm, qz / norm, qw / norm)
+
+
+#: Reasons ``check_covariance`` gives for a covariance it does not keep (the store counts them).
+COVARIANCE_UNKNOWN = 'covariance_unknown'
+COVARIANCE_INVALID = 'covariance_invalid'
+COVARIANCE_REASONS = (COVARIANCE_UNKNOWN, COVARIANCE_INVALID)
+#: A covariance is symmetric when ``|C - C^T| <= this * max|C|`` elementwise (messages built by
+#: other software carry rounding; larger asymmetry is a bug at the sender).
+COVARIANCE_SYMMETRY_RTOL = 1e-6
+#: A covariance is positive semi-definite when its trace is positive and its smallest eigenvalue
+#: greater than ``-this`` times its trace (rounding of a singular PSD matrix): when
+#: ``C + this * trace(C) * I`` has a Cholesky factor.
+COVARIANCE_PSD_RTOL = 1e-9
+
+
+# Row-major entries of a 6x6: above the diagonal, their mirrors below, the diagonal, and the
+# off-diagonal ones (itemgetters: the per-sample check stays in C loops).
+_UPPER_INDEX = tuple(6 * i + j for i in range(6) for j in range(i + 1, 6))
+_LOWER_INDEX = tuple(6 * j + i for i in range(6) for j in range(i + 1, 6))
+_UPPER = itemgetter(*_UPPER_INDEX)
+_LOWER = itemgetter(*_LOWER_INDEX)
+_DIAGONAL = itemgetter(*(7 * i for i in range(6)))
+_OFF_DIAGONAL = itemgetter(*(k for k in range(36) if k % 7))
+
+
+def covariance_problem(cov) -> tuple[str | None, str]:
+    """
+    Why a covariance is not usable: ``(reason, detail)``, or ``(None, '')`` when it is.
+
+    ``cov``: 36 numbers, row-major (a tuple, a list or an array of any shape holding 36). The
+    rules of ``check_covariance`` (which see), with a detail for messages. Plain Python but for
+    the eigenvalues of a matrix that is not diagonal: the node judges every sample's covariance.
+    """
+    c = cov.ravel().tolist() if isinstance(cov, np.ndarray) else cov
+    if c[0] == -1.0:
+        # ROS's "ignore": the other entries mean nothing then, NaN included
+        return COVARIANCE_UNKNOWN, 'first element -1 (ROS: ignore this covariance)'
+    if not math.isfinite(sum(c)) and not all(map(math.isfinite, c)):
+        return COVARIANCE_INVALID, 'NaN or inf entries'
+    if not any(c):
+        return COVARIANCE_UNKNOWN, 'all zeros (ROS: unknown covariance)'
+    upper, lower = _UPPER(c), _LOWER(c)
+    if upper != lower:
+        scale = max(map(abs, c))
+        asym = max(map(abs, map(operator.sub, upper, lower)))
+        if asym > COVARIANCE_SYMMETRY_RTOL * scale:
+            return COVARIANCE_INVALID, f'not symmetric (max |C - C^T| = {asym:.3g})'
+    d = _DIAGONAL(c)
+    trace = sum(d)
+    if any(_OFF_DIAGONAL(c)):
+        psd = trace > 0.0 and _has_cholesky(c, COVARIANCE_PSD_RTOL * trace)
+    else:
+        # diagonal (the common case): its eigenvalues are its diagonal
+        psd = trace > 0.0 and min(d) > -COVARIANCE_PSD_RTOL * trace
+    if not psd:
+        m = np.array(c, dtype=np.float64).reshape(6, 6)
+        low = float(np.linalg.eigvalsh(0.5 * (m + m.T))[0])
+        return COVARIANCE_INVALID, f'not positive semi-definite (smallest eigenvalue {low:.3g})'
+    return None, ''
+
+
+def _has_cholesky(c, shift: float) -> bool:
+    """
+    Whether ``C + shift I`` (36 numbers, symmetric) has a Cholesky factor: is positive definite.
+
+    Plain Python, about half the cost of numpy's eigenvalues for one 6x6 (the node's path).
+    """
+    lower = [0.0] * 36
+    for j in range(6):
+        rj = 6 * j
+        s = c[rj + j] + shift
+        for k in range(j):
+            v = lower[rj + k]
+            s -= v * v
+        if not s > 0.0:
+            return False
+        ljj = math.sqrt(s)
+        lower[rj + j] = ljj
+        for i in range(j + 1, 6):
+            ri = 6 * i
+            s = 0.5 * (c[ri + j] + c[rj + i])
+            for k in range(j):
+                s -= lower[ri + k] * lower[rj + k]
+            lower[ri + j] = s / ljj
+    return True
+
+
+def symmetric_flat(c) -> tuple:
+    """36 numbers (row-major) made exactly symmetric, ``(C + C^T) / 2``, as a tuple of floats."""
+    upper, lower = _UPPER(c), _LOWER(c)
+    if upper == lower:
+        return c if type(c) is tuple else tuple(map(float, c))
+    out = list(map(float, c))
+    for a, b in zip(_UPPER_INDEX, _LOWER_INDEX):
+        out[a] = out[b] = 0.5 * (out[a] + out[b])
+    return tuple(out)
+
+
+def check_covariance(cov, index=None) -> tuple[np.ndarray | None, str | None]:
+    """
+    Judge one pose covariance: the symmetrised 6x6, or None and why it cannot be used.
+
+    Parameters
+    ----------
+    cov : 36 numbers (row-major: a tuple, a list, an array) or shape (6, 6), or None
+        ROS order ``[x, y, z, rot_x, rot_y, rot_z]`` (``pose_interp.core.covariance``).
+    index : int or str, optional
+        Names the sample in the ``ShapeError`` of a wrong shape.
+
+    Returns
+    -------
+    cov : numpy.ndarray, shape (6, 6), or None
+        ``(C + C^T) / 2`` when usable; None for no covariance (``cov`` None) or an unusable one.
+    reason : str or None
+        None when usable or not given; ``'covariance_unknown'`` for all zeros or a first
+        element of -1 (ROS's "unknown" and "ignore"); ``'covariance_invalid'`` for NaN or inf
+        entries, asymmetry beyond ``COVARIANCE_SYMMETRY_RTOL`` of the largest entry, or not
+        positive semi-definite (a trace that is not positive, or an eigenvalue below
+        ``-COVARIANCE_PSD_RTOL`` times the trace).
+        The sample's pose is not at fault: keep it without a covariance.
+
+    Raises
+    ------
+    ShapeError
+        If ``cov`` is neither 36 numbers nor 6x6.
+    """
+    if cov is None:
+        return None, None
+    if type(cov) is tuple and len(cov) == 36:
+        flat = cov  # a message's 36 doubles: no array until it is kept
+    else:
+        try:
+            arr = np.asarray(cov, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            where = '' if index is None else f'[{index}]'
+            raise ShapeError(f'covariance{where} must be 36 numbers or 6x6, got '
+                             f'{cov!r}') from err
+        if arr.size != 36 or arr.shape not in ((6, 6), (36,)):
+            where = '' if index is None else f'[{index}]'
+            raise ShapeError(f'covariance{where} must be 36 numbers or 6x6, got shape '
+                             f'{arr.shape}')
+        flat = arr.ravel().tolist()
+    try:
+        reason, _ = covariance_problem(flat)
+    except TypeError as err:
+        where = '' if index is None else f'[{index}]'
+        raise ShapeError(f'covariance{where} must be 36 numbers, got {cov!r}') from err
+    if reason is not None:
+        return None, reason
+    m = np.array(flat, dtype=np.float64).reshape(6, 6)
+    return 0.5 * (m + m.T), None
 
 
 def invalid_rows(p_xyz: np.ndarray, q_xyzw: np.ndarray) -> np.ndarray:
