@@ -182,6 +182,10 @@ def _plan(args: argparse.Namespace, paths: list[Path]) -> list[dict]:
     """Per input, the options that differ from the shared ones (outputs), checked up front."""
     plans: list[dict] = [{} for _ in paths]
     if args.command == 'interpolate':
+        if getattr(args, 'covariance_out', None):
+            raise InputFileError(f'--covariance-out {args.covariance_out}: one file for '
+                                 f'{len(paths)} inputs; with several inputs each covariance '
+                                 'CSV goes beside its output (<name>.cov.csv)')
         out_dir = Path(args.output)
         suffix = '.mcap' if args.output_format == 'bag' else '.txt'
         for plan, out in zip(plans, plan_outputs(paths, out_dir, suffix, force=args.force)):

@@ -23,6 +23,7 @@ examples:
   pose-interp interpolate nav2.mcap --parent map --child base_footprint --rate 20 -o chain.txt \\
       --tf-edge-method 'map->odom:linear'
   pose-interp interpolate fleet/*.mcap --topic /odom --rate 100 -o poses/ --jobs 2
+  pose-interp interpolate amcl.mcap --topic /amcl_pose --rate 10 -o amcl.txt --covariance
 
 --parent A --child B on a bag follow the TF tree from A to B (/tf and /tf_static), through
 their common ancestor, as tf2's lookupTransform(A, B): the output is the pose of B in A.
@@ -35,6 +36,10 @@ Stamps that get no pose (out of range, in a gap) are left out of the output and 
 status on stderr. --rate is refused (exit 2) above 1e9 Hz or beyond 50,000,000 stamps.
 Several inputs (paths, globs, folders; a rosbag2 folder is one input) write one output each
 into -o DIR; --jobs N runs them on a local Dask cluster (docs/fleet.md).
+--covariance: each pose's 6x6 covariance, from a bag topic of PoseWithCovarianceStamped or
+Odometry (other inputs carry none: NaN). A bag output holds PoseWithCovarianceStamped (all zeros,
+ROS's "unknown", where there is none); a text output gets a CSV beside it, -o poses.txt ->
+poses.cov.csv (or --covariance-out FILE): stamp_s then the 36 values row-major, nan where none.
 exit status: 0 every stamp served (or, with --allow-partial, at least one),
              1 output written but some stamps not served,
              2 bad input or usage (nothing written); several inputs: the worst of theirs
@@ -47,6 +52,8 @@ MAX_RATE_STAMPS = 50_000_000
 #: --rate above this would make stamps closer than 1 ns (time is integer nanoseconds).
 MAX_RATE_HZ = 1e9
 OUTPUT_FORMATS = ('tum', 'bag')
+#: ``--covariance`` with a text output: ``poses.txt`` -> ``poses.cov.csv``.
+COVARIANCE_SUFFIX = '.cov.csv'
 DEFAULT_OUTPUT_TOPIC = '/pose_interp/pose'
 
 
@@ -76,6 +83,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument('--status-out', metavar='FILE',
                         help='also write every asked stamp with its status code and name '
                              '(``<seconds> <code> <NAME>`` a line), served or not')
+    parser.add_argument('--covariance', action='store_true',
+                        help="also each pose's covariance (bag output: PoseWithCovarianceStamped; "
+                             'text output: a CSV beside it, see --covariance-out)')
+    parser.add_argument('--covariance-out', metavar='FILE',
+                        help='text output with --covariance: the covariance CSV (default: the '
+                             'output with its suffix replaced by .cov.csv)')
     parser.add_argument('--force', action='store_true', help='overwrite existing outputs')
     parser.add_argument('--allow-partial', action='store_true',
                         help='exit 0 when at least one stamp was served (the status file and '
@@ -138,8 +151,36 @@ def query_stamps(args: argparse.Namespace, traj) -> np.ndarray:
     return bags.read_bag_stamps(args.input, args.stamps_topic)
 
 
-def evaluate(traj, source, t_query: np.ndarray, progress: common.Progress):
-    """Poses and statuses at ``t_query`` (a static transform holds at every stamp)."""
+def covariance_path(args: argparse.Namespace, out: Path, fmt: str) -> Path | None:
+    """
+    Where ``--covariance`` writes a text output's covariances (None: not asked, or a bag).
+
+    ``-o poses.txt`` -> ``poses.cov.csv`` beside it, unless ``--covariance-out FILE``.
+    """
+    explicit = getattr(args, 'covariance_out', None)
+    if explicit and not args.covariance:
+        args.covariance = True  # naming the file asks for it
+    if not getattr(args, 'covariance', False):
+        return None
+    if fmt == 'bag':
+        if explicit:
+            raise InputFileError(f'--covariance-out {explicit}: a bag output carries the '
+                                 'covariances in its PoseWithCovarianceStamped messages')
+        return None
+    if explicit:
+        return Path(explicit)
+    return out.with_name(out.stem + COVARIANCE_SUFFIX if out.suffix else out.name +
+                         COVARIANCE_SUFFIX)
+
+
+def evaluate(traj, source, t_query: np.ndarray, progress: common.Progress,
+             with_covariance: bool = False):
+    """
+    Poses and statuses at ``t_query`` (a static transform holds at every stamp).
+
+    With ``with_covariance`` also the covariances (M, 6, 6), NaN where there is none (the
+    input carries none, a static transform, a stamp without pose): ``(p, q, status, cov)``.
+    """
     from pose_interp.core.spline import PoseSpline
     from pose_interp.core.status import OK
 
@@ -147,18 +188,29 @@ def evaluate(traj, source, t_query: np.ndarray, progress: common.Progress):
     if traj.static:
         p = np.repeat(traj.p_xyz[-1:], n, axis=0)
         q = np.repeat(traj.q_xyzw[-1:], n, axis=0)
-        return p, q, np.full(n, OK, dtype=np.int8)
-    spline = PoseSpline(traj.t_ns, traj.p_xyz, traj.q_xyzw, method=source.method,
-                        **source.spline_options())
+        status = np.full(n, OK, dtype=np.int8)
+        return (p, q, status, np.full((n, 6, 6), np.nan)) if with_covariance else (p, q, status)
+    sample_cov = traj.covariance if with_covariance else None
+    if sample_cov is not None and np.isnan(sample_cov).all():
+        sample_cov = None  # no message had a usable one: the spline holds none
+    options = source.spline_options()
+    if sample_cov is not None:
+        options['covariance'] = sample_cov
+    spline = PoseSpline(traj.t_ns, traj.p_xyz, traj.q_xyzw, method=source.method, **options)
     p = np.empty((n, 3))
     q = np.empty((n, 4))
     status = np.empty(n, dtype=np.int8)
+    cov = np.empty((n, 6, 6)) if with_covariance else None
     for start in range(0, n, CHUNK_STAMPS):
         stop = min(start + CHUNK_STAMPS, n)
-        p[start:stop], q[start:stop], status[start:stop] = spline.evaluate_with_status(
-            t_query[start:stop])
+        if with_covariance:
+            p[start:stop], q[start:stop], cov[start:stop], status[start:stop] = spline(
+                t_query[start:stop], with_covariance=True, with_status=True)
+        else:
+            p[start:stop], q[start:stop], status[start:stop] = spline.evaluate_with_status(
+                t_query[start:stop])
         progress.update(stop)
-    return p, q, status
+    return (p, q, status, cov) if with_covariance else (p, q, status)
 
 
 def status_counts(status: np.ndarray) -> str:
@@ -181,15 +233,60 @@ def write_status(path: Path, t_ns: np.ndarray, status: np.ndarray, force: bool) 
     atomic_write_text(path, ['# t status name\n', *lines], force=force)
 
 
+def write_all(writes: list) -> None:
+    """
+    Run each ``(path, write)`` in turn; when one fails, remove what the earlier ones wrote.
+
+    Each writer is atomic on its own; this makes the set of outputs so (a pose file without
+    its covariance CSV or status file would look complete), then the error goes on.
+    """
+    import shutil
+
+    done: list[Path] = []
+    try:
+        for path, write in writes:
+            write()
+            done.append(path)
+    except BaseException:
+        for path in done:
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                path.unlink(missing_ok=True)
+        raise
+
+
+def _say_covariance_source(args: argparse.Namespace, traj, chain: bool) -> None:
+    """One line on stderr when the covariances asked for cannot all come from the input."""
+    if chain:
+        common.say(f'{args.input}: a TF chain carries no covariance: every covariance is NaN')
+        return
+    if traj.covariance is None:
+        common.say(f'{args.input}: the input carries no covariance '
+                   f'({traj.fmt or "no covariance type"}; '
+                   'PoseWithCovarianceStamped and Odometry do): every covariance is NaN')
+        return
+    dropped = traj.covariance_dropped
+    if dropped:
+        counts = ', '.join(f'{n} {reason}' for reason, n in sorted(dropped.items()))
+        common.say(f'{args.input}: covariances left out of {sum(dropped.values())} '
+                   f'messages ({counts}); their poses are kept')
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the command; returns the exit status."""
     from pose_interp.core.status import EXTRAPOLATED, OK
     from pose_interp.io import bags
-    from pose_interp.io.trajectory_files import write_tum
+    from pose_interp.io.trajectory_files import write_covariance_csv, write_tum
 
     out = Path(args.output)
     fmt = output_format(out, args.output_format)
-    for path in (out, Path(args.status_out) if args.status_out else None):
+    cov_out = covariance_path(args, out, fmt)
+    status_out = Path(args.status_out) if args.status_out else None
+    if cov_out is not None and cov_out.absolute() in {out.absolute(), status_out and
+                                                      status_out.absolute()}:
+        raise InputFileError(f'--covariance-out {cov_out}: the same file as another output')
+    for path in (out, status_out, cov_out):
         if path is not None and (path.exists() or path.is_symlink()) and not args.force:
             raise OutputExistsError(f'{path}: exists; pass --force to overwrite')
     source = common.source_config(args)
@@ -221,22 +318,38 @@ def run(args: argparse.Namespace) -> int:
     traj = chain if chain is not None else offset.apply_time_offset(args, common.load_poses(args))
     t_query = query_stamps(args, traj)
     progress = common.Progress(t_query.shape[0], 'interpolate', args=args)
+    cov = None
     if chain is not None:
         p, q, status = chain.evaluate(t_query, CHUNK_STAMPS, progress)
+        if args.covariance:  # a TF edge carries no covariance
+            cov = np.full((t_query.shape[0], 6, 6), np.nan)
+    elif args.covariance:
+        p, q, status, cov = evaluate(traj, source, t_query, progress, with_covariance=True)
     else:
         p, q, status = evaluate(traj, source, t_query, progress)
     progress.close()
+    if args.covariance:
+        _say_covariance_source(args, traj, chain is not None)
     if chain is not None and chain.limits_text():
         common.say(f'{chain.frame_id} -> {chain.child_frame_id}: stamps not OK by the edge '
                    f'that limited them: {chain.limits_text()}')
     served = (status == OK) | (status == EXTRAPOLATED)
+    writes = []
     if fmt == 'bag':
-        bags.write_pose_bag(out, t_query[served], p[served], q[served], topic=args.output_topic,
-                            frame_id=args.frame_id or traj.frame_id or 'map', force=args.force)
+        writes.append((out, lambda: bags.write_pose_bag(
+            out, t_query[served], p[served], q[served], topic=args.output_topic,
+            frame_id=args.frame_id or traj.frame_id or 'map', force=args.force,
+            covariance=None if cov is None else cov[served])))
     else:
-        write_tum(out, t_query[served], p[served], q[served], force=args.force)
-    if args.status_out:
-        write_status(Path(args.status_out), t_query, status, force=args.force)
+        writes.append((out, lambda: write_tum(out, t_query[served], p[served], q[served],
+                                              force=args.force)))
+    if cov_out is not None:
+        writes.append((cov_out, lambda: write_covariance_csv(cov_out, t_query[served],
+                                                             cov[served], force=args.force)))
+    if status_out is not None:
+        writes.append((status_out, lambda: write_status(status_out, t_query, status,
+                                                        force=args.force)))
+    write_all(writes)
     n_served = int(np.count_nonzero(served))
     common.say(f'{out}: {n_served} of {t_query.shape[0]} stamps served '
                f'({status_counts(status)}; {len(traj)} input poses, method {source.method})')

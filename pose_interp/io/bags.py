@@ -9,9 +9,11 @@ TransformStamped and tf2_msgs/TFMessage (one ``parent -> child`` edge, from ``/t
 static transform, ``/tf_static``). Stamps are the messages' header stamps as int nanoseconds
 (``sec * 10**9 + nanosec``), never bag receive times and never floats. Message definitions come
 from the bag where it has them (ROS 1 and MCAP do), else from ``Stores.ROS2_JAZZY`` (never
-``Stores.LATEST``, which now means a newer distribution).
+``Stores.LATEST``, which now means a newer distribution). PoseWithCovarianceStamped and Odometry
+also give each pose's covariance (``Trajectory.covariance``, NaN where a message's is not usable).
 
-Writing makes a rosbag2 bag of PoseStamped in MCAP storage, as a directory (``metadata.yaml`` and
+Writing makes a rosbag2 bag of PoseStamped (or, with covariances, PoseWithCovarianceStamped) in
+MCAP storage, as a directory (``metadata.yaml`` and
 the ``.mcap``) or, for a path ending in ``.mcap``, the bare file. The bag is written beside the
 target under a temporary name and renamed at the end, so an interrupted run never leaves a
 half-written output that looks complete.
@@ -43,6 +45,8 @@ ODOMETRY = 'nav_msgs/msg/Odometry'
 TRANSFORM_STAMPED = 'geometry_msgs/msg/TransformStamped'
 TF_MESSAGE = 'tf2_msgs/msg/TFMessage'
 POSE_TYPES = (POSE_STAMPED, POSE_COV_STAMPED, ODOMETRY, TRANSFORM_STAMPED, TF_MESSAGE)
+# The pose types that carry a 6x6 covariance beside the pose.
+COVARIANCE_TYPES = (POSE_COV_STAMPED, ODOMETRY)
 TF_TOPIC = '/tf'
 TF_STATIC_TOPIC = '/tf_static'
 # rosbag2 metadata version that Jazzy's rosbag2 reads and writes.
@@ -238,6 +242,7 @@ def read_bag_poses(path: str | os.PathLike[str], topic: str | None = None, *,
             return _read_tf(reader, path, info, topics, parent, child, skip_invalid, order)
         rows: list[tuple[float, ...]] = []
         stamps: list[int] = []
+        covs: list[np.ndarray] | None = [] if info.msgtype in COVARIANCE_TYPES else None
         frames: Counter[tuple[str, str]] = Counter()
         for con, _, raw in _messages(reader, [info.topic]):
             msg = reader.deserialize(raw, con.msgtype)
@@ -245,12 +250,14 @@ def read_bag_poses(path: str | os.PathLike[str], topic: str | None = None, *,
                 frame, kid, row = msg.header.frame_id, msg.child_frame_id, _transform_row(msg)
             else:
                 frame, kid, row = _pose_rows(info.msgtype, msg)
+            if covs is not None:
+                covs.append(np.asarray(msg.pose.covariance, dtype=np.float64))
             frames[(frame, kid)] += 1
             stamps.append(_stamp_ns(msg.header.stamp))
             rows.append(row)
         frame_id, child_frame_id = frames.most_common(1)[0][0] if frames else ('', '')
         return _to_trajectory(path, info, stamps, rows, skip_invalid, order,
-                              frame_id, child_frame_id, static=False)
+                              frame_id, child_frame_id, static=False, covs=covs)
 
 
 def _default_topic(path: Path, topics: Sequence[TopicInfo], parent: str | None,
@@ -320,7 +327,7 @@ def _read_tf(reader, path: Path, info: TopicInfo, topics: Sequence[TopicInfo],
 
 def _to_trajectory(path: Path, info: TopicInfo, stamps: list[int], rows: list[tuple[float, ...]],
                    skip_invalid: bool, order: str, frame_id: str, child_frame_id: str,
-                   static: bool) -> Trajectory:
+                   static: bool, covs: list[np.ndarray] | None = None) -> Trajectory:
     if not rows:
         raise TopicError(f'{path}: topic {info.topic!r} has no messages')
     values = np.array(rows, dtype=np.float64).reshape(-1, 7)
@@ -329,10 +336,33 @@ def _to_trajectory(path: Path, info: TopicInfo, stamps: list[int], rows: list[tu
     # Messages are numbered from 1 on the topic: '{bag} topic /pose message:2: ...'.
     checker = RowChecker(f'{path} topic {info.topic} message', skip_invalid)
     good = check_poses(numbers, p_xyz, q_xyzw, np.ones(len(rows), bool), checker)
+    covariance, reasons = (None, {}) if covs is None else usable_covariances(covs)
     return finish_rows(np.array(stamps, dtype=np.int64), p_xyz, q_xyzw, numbers, good, checker,
-                   order, f'{path}: topic {info.topic!r} has no valid poses', path=path,
-                   fmt=info.msgtype, topic=info.topic, frame_id=frame_id,
-                   child_frame_id=child_frame_id, static=static)
+                       order, f'{path}: topic {info.topic!r} has no valid poses', path=path,
+                       fmt=info.msgtype, topic=info.topic, frame_id=frame_id,
+                       child_frame_id=child_frame_id, static=static, covariance=covariance,
+                       covariance_dropped=reasons)
+
+
+def usable_covariances(covs: Sequence) -> tuple[np.ndarray, dict[str, int]]:
+    """
+    Messages' covariance fields (36 values each) as (N, 6, 6), NaN where one is not usable.
+
+    Each is judged by the core's one rule (``check_covariance``: all zeros or a -1 first element
+    mean none, NaN/inf, asymmetric or not positive semi-definite is invalid); the pose is kept
+    either way. Returns the array and the count of each reason a covariance was left out.
+    """
+    from pose_interp.core.samples import check_covariance
+
+    out = np.full((len(covs), 6, 6), np.nan)
+    reasons: Counter[str] = Counter()
+    for i, values in enumerate(covs):
+        cov, reason = check_covariance(np.asarray(values, dtype=np.float64).reshape(6, 6), i)
+        if cov is not None:
+            out[i] = cov
+        if reason is not None:
+            reasons[reason] += 1
+    return out, dict(reasons)
 
 
 def read_bag_stamps(path: str | os.PathLike[str], topic: str) -> np.ndarray:
@@ -521,11 +551,38 @@ def _pose_stamped_cdr(typestore, t_ns: np.ndarray, p_xyz: np.ndarray, q_xyzw: np
         yield bytes(typestore.serialize_cdr(msg, POSE_STAMPED))
 
 
+def _pose_cov_stamped_cdr(typestore, t_ns: np.ndarray, p_xyz: np.ndarray, q_xyzw: np.ndarray,
+                          cov: np.ndarray, frame_id: str) -> Iterator[bytes]:
+    cls = typestore.types
+    header_t = cls['std_msgs/msg/Header']
+    time_t = cls['builtin_interfaces/msg/Time']
+    msg_t = cls[POSE_COV_STAMPED]
+    with_cov_t = cls['geometry_msgs/msg/PoseWithCovariance']
+    pose_inner = cls['geometry_msgs/msg/Pose']
+    point_t = cls['geometry_msgs/msg/Point']
+    quat_t = cls['geometry_msgs/msg/Quaternion']
+    flat = cov.reshape(-1, 36)
+    # no covariance (NaN) is written as all zeros, ROS's "covariance unknown", which readers
+    # (this one too) take for none; a NaN would be read as invalid
+    unknown = np.isnan(flat).any(axis=1)
+    for i, (t, p, q) in enumerate(zip(t_ns.tolist(), p_xyz.tolist(), q_xyzw.tolist())):
+        sec, nanosec = divmod(t, NS_PER_S)
+        values = np.zeros(36) if unknown[i] else np.array(flat[i])
+        msg = msg_t(
+            header=header_t(stamp=time_t(sec=sec, nanosec=nanosec), frame_id=frame_id),
+            pose=with_cov_t(pose=pose_inner(position=point_t(x=p[0], y=p[1], z=p[2]),
+                                            orientation=quat_t(x=q[0], y=q[1], z=q[2], w=q[3])),
+                            covariance=values))
+        yield bytes(typestore.serialize_cdr(msg, POSE_COV_STAMPED))
+
+
 def write_pose_bag(path: str | os.PathLike[str], t_ns: np.ndarray, p_xyz: np.ndarray,
                    q_xyzw: np.ndarray, *, topic: str = '/pose', frame_id: str = 'map',
-                   force: bool = False) -> Path:
+                   force: bool = False, covariance: np.ndarray | None = None) -> Path:
     """
     Write poses as a rosbag2 (MCAP storage) bag of PoseStamped, atomically.
+
+    With ``covariance`` the messages are PoseWithCovarianceStamped instead.
 
     Parameters
     ----------
@@ -539,6 +596,8 @@ def write_pose_bag(path: str | os.PathLike[str], t_ns: np.ndarray, p_xyz: np.nda
     topic, frame_id : str
     force : bool
         Replace an existing output.
+    covariance : array_like, shape (N, 6, 6), optional
+        Each pose's covariance (ROS order); a NaN one is written as all zeros ("unknown").
 
     Returns
     -------
@@ -561,6 +620,14 @@ def write_pose_bag(path: str | os.PathLike[str], t_ns: np.ndarray, p_xyz: np.nda
     q = np.asarray(q_xyzw, dtype=np.float64).reshape(-1, 4)
     if t.ndim != 1 or p.shape[0] != t.shape[0] or q.shape[0] != t.shape[0]:
         raise ShapeError(f'stamps {t.shape}, positions {p.shape}, quaternions {q.shape} differ')
+    if covariance is not None:
+        cov = np.asarray(covariance, dtype=np.float64)
+        if cov.shape != (t.shape[0], 6, 6):
+            raise ShapeError(f'covariance must be ({t.shape[0]}, 6, 6), got {cov.shape}')
+        msgtype, payloads = POSE_COV_STAMPED, _pose_cov_stamped_cdr
+        extra = (cov,)
+    else:
+        msgtype, payloads, extra = POSE_STAMPED, _pose_stamped_cdr, ()
     store = _typestore()
     remove_stale_staging(path)
     staging = Path(tempfile.mkdtemp(prefix=staging_prefix(path), suffix=STAGING_SUFFIX,
@@ -569,8 +636,8 @@ def write_pose_bag(path: str | os.PathLike[str], t_ns: np.ndarray, p_xyz: np.nda
         bag_dir = staging / (path.stem if path.suffix == '.mcap' else path.name)
         with Writer(bag_dir, version=ROSBAG2_VERSION,
                     storage_plugin=StoragePlugin.MCAP) as writer:
-            con = writer.add_connection(topic, POSE_STAMPED, typestore=store)
-            for stamp, data in zip(t.tolist(), _pose_stamped_cdr(store, t, p, q, frame_id)):
+            con = writer.add_connection(topic, msgtype, typestore=store)
+            for stamp, data in zip(t.tolist(), payloads(store, t, p, q, *extra, frame_id)):
                 writer.write(con, stamp, data)
         if path.suffix == '.mcap':
             produced = next(bag_dir.glob('*.mcap'))

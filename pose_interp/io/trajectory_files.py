@@ -76,6 +76,12 @@ class Trajectory:
         For poses from a bag: the topic and the frames of its messages (empty for files).
     static : bool
         A static transform (from ``/tf_static``): one sample that holds at every time.
+    covariance : numpy.ndarray, float64, shape (N, 6, 6), or None
+        Each pose's covariance in ROS order (x, y, z, rotation about the parent frame's x, y,
+        z), NaN where a message had none usable; None when the input type carries none.
+    covariance_dropped : dict
+        Reason name (``'covariance_unknown'``, ``'covariance_invalid'``) -> messages whose
+        covariance was left out for it (their poses are kept).
     """
 
     t_ns: np.ndarray
@@ -90,6 +96,8 @@ class Trajectory:
     frame_id: str = ''
     child_frame_id: str = ''
     static: bool = False
+    covariance: np.ndarray | None = None
+    covariance_dropped: dict = dataclasses.field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.t_ns.shape[0])
@@ -290,13 +298,18 @@ def finish_rows(t_ns: np.ndarray, p_xyz: np.ndarray, q_xyzw: np.ndarray, numbers
     The good rows in the order asked for, as a :class:`Trajectory` (files and bags).
 
     ``empty`` is the message when no row is good; ``checker.source`` names the input in the
-    stamp-order messages; ``metadata`` (``path``, ``fmt``, ...) goes to the Trajectory as given.
+    stamp-order messages; ``metadata`` (``path``, ``fmt``, ...) goes to the Trajectory as given,
+    but for a ``covariance`` (N, 6, 6), which goes with its rows.
     """
+    covariance = metadata.pop('covariance', None)
     t_ns, p_xyz, q_xyzw, numbers = t_ns[good], p_xyz[good], q_xyzw[good], numbers[good]
     if t_ns.shape[0] == 0:
         raise InputFileError(empty)
-    t_ns, (p_xyz, q_xyzw), dropped, resorted = order_rows(
-        t_ns, [p_xyz, q_xyzw], numbers, order, checker.source)
+    carried = [p_xyz, q_xyzw] + ([] if covariance is None else [covariance[good]])
+    t_ns, carried, dropped, resorted = order_rows(t_ns, carried, numbers, order, checker.source)
+    p_xyz, q_xyzw = carried[:2]
+    if covariance is not None:
+        metadata['covariance'] = np.ascontiguousarray(carried[2], dtype=np.float64)
     return Trajectory(
         t_ns=np.ascontiguousarray(t_ns, dtype=np.int64),
         p_xyz=np.ascontiguousarray(p_xyz, dtype=np.float64),
@@ -682,5 +695,47 @@ def write_tum(path: str | os.PathLike[str], t_ns: np.ndarray, p_xyz: np.ndarray,
             stop = start + block
             lines = tum_lines(t[start:stop], p[start:stop], q[start:stop])
             yield '\n'.join(lines) + '\n'
+
+    return atomic_write_text(path, chunks(), force=force)
+
+
+#: Header of a covariance CSV: the stamp (seconds, 9 decimals) and the 36 values row-major,
+#: ``c<row><col>`` in ROS order (0-2 x y z, 3-5 rotation about the parent frame's x y z).
+COVARIANCE_CSV_HEADER = 'stamp_s,' + ','.join(f'c{i}{j}' for i in range(6) for j in range(6))
+
+
+def write_covariance_csv(path: str | os.PathLike[str], t_ns: np.ndarray, cov: np.ndarray,
+                         force: bool = False) -> Path:
+    """
+    Write one covariance a row (stamp, then 36 values row-major), atomically.
+
+    The stamps are written as :func:`write_tum` writes them (the rows of the two files join on
+    the text), values in shortest round-trip form, ``nan`` where a pose has no covariance.
+
+    Raises
+    ------
+    OutputExistsError
+        ``path`` exists and ``force`` is False.
+    ShapeError
+        ``cov`` is not (N, 6, 6) for N stamps.
+    """
+    t = np.asarray(t_ns)
+    c = np.asarray(cov, dtype=np.float64)
+    if t.ndim != 1 or not np.issubdtype(t.dtype, np.integer):
+        raise ShapeError(f't_ns must be a 1-D integer array, got {t.dtype} {t.shape}')
+    if c.shape != (t.shape[0], 6, 6):
+        raise ShapeError(f'cov must be ({t.shape[0]}, 6, 6), got {c.shape}')
+    block = 16384
+
+    def chunks():
+        yield COVARIANCE_CSV_HEADER + '\n'
+        for start in range(0, t.shape[0], block):
+            stop = start + block
+            whole, frac = np.divmod(np.abs(t[start:stop].astype(np.int64)), NS_PER_S)
+            sign = np.where(t[start:stop] < 0, '-', '')
+            rows = c[start:stop].reshape(-1, 36).tolist()
+            yield ''.join(f'{s}{w}.{f:09d},' + ','.join(map(repr, row)) + '\n'
+                          for s, w, f, row in zip(sign.tolist(), whole.tolist(), frac.tolist(),
+                                                  rows))
 
     return atomic_write_text(path, chunks(), force=force)
