@@ -93,6 +93,8 @@ pose_interp:
       twist_topic: ''
       publish_tf: false             # also broadcast on /tf as frame_id -> tf_child_frame
       tf_child_frame: ''
+      publish_covariance: false     # also PoseWithCovarianceStamped on covariance_topic
+      covariance_topic: ''          # '' : ~/pose_10hz/pose/with_covariance
 
     # A trigger output: the pose of 'pose' at the stamp of every CameraInfo.
     camera:
@@ -105,3 +107,5 @@ pose_interp:
       max_wait_s: 2.0               # dropped (and counted) when not servable after this long
       qos: best_effort
       qos_depth: 10
+      publish_covariance: false     # also PoseWithCovarianceStamped on covariance_topic
+      covariance_topic: ''          # '' : <output_topic>/with_covariance

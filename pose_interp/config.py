@@ -15,10 +15,11 @@ Parameter names (flat, as ROS sees them):
   ``N.knot_spacing_r_s``, ``N.knot_spacing_p_s``, ``N.order``, ``N.time_offset_s``.
 - ``outputs`` (string array) names the rate outputs; per output ``O``: ``O.source``,
   ``O.rate_hz``, ``O.delay_s``, ``O.topic``, ``O.frame_id``, ``O.method``, ``O.publish_twist``,
-  ``O.twist_topic``, ``O.publish_tf``, ``O.tf_child_frame``.
+  ``O.twist_topic``, ``O.publish_tf``, ``O.tf_child_frame``, ``O.publish_covariance``,
+  ``O.covariance_topic``.
 - ``triggers`` (string array) names the trigger outputs; per trigger ``T``: ``T.source``,
   ``T.topic``, ``T.type``, ``T.output_topic``, ``T.method``, ``T.queue_size``, ``T.max_wait_s``,
-  ``T.qos``, ``T.qos_depth``.
+  ``T.qos``, ``T.qos_depth``, ``T.publish_covariance``, ``T.covariance_topic``.
 - Node level: ``max_stamps``, ``diagnostics_rate_hz``, ``stale_after_s``, ``warn_throttle_s``,
   ``tf_method``, ``tf_edge_methods``.
 
@@ -327,6 +328,11 @@ class RateOutputConfig:
         Also broadcast the pose on ``/tf`` as ``frame_id`` -> ``tf_child_frame``.
     tf_child_frame : str
         Child frame of the broadcast; empty: the source's child frame, else ``<name>``.
+    publish_covariance : bool
+        Also publish the pose with its covariance as ``PoseWithCovarianceStamped`` (on
+        ``covariance_topic``, empty: ``<pose topic>/with_covariance``).
+    covariance_topic : str
+        See ``publish_covariance``.
     """
 
     name: str = field(metadata=_meta(KIND_STRING, 'output name', parameter=False))
@@ -348,6 +354,10 @@ class RateOutputConfig:
     publish_tf: bool = field(default=False, metadata=_meta(KIND_BOOL, 'also broadcast on /tf'))
     tf_child_frame: str = field(default='', metadata=_meta(
         KIND_STRING, "child frame of the broadcast (empty: the source's child frame)"))
+    publish_covariance: bool = field(default=False, metadata=_meta(
+        KIND_BOOL, 'also publish PoseWithCovarianceStamped'))
+    covariance_topic: str = field(default='', metadata=_meta(
+        KIND_STRING, 'PoseWithCovarianceStamped topic (empty: <pose topic>/with_covariance)'))
 
     @property
     def delay_ns(self) -> int:
@@ -358,7 +368,7 @@ class RateOutputConfig:
         """Check every field (and that ``source`` is configured); return ``self``."""
         _check_name(self.name, 'outputs')
         _validate_fields(self, self.name)
-        _check_topic_names(self, self.name, ('topic', 'twist_topic'))
+        _check_topic_names(self, self.name, ('topic', 'twist_topic', 'covariance_topic'))
         _check_source_ref(self.name, self.source, source_names)
         return self
 
@@ -388,6 +398,11 @@ class TriggerOutputConfig:
         A trigger not servable after this long (node clock) is dropped.
     qos, qos_depth : str, int
         Subscription QoS of the trigger topic.
+    publish_covariance : bool
+        Also publish the pose with its covariance as ``PoseWithCovarianceStamped`` (on
+        ``covariance_topic``, empty: ``<output topic>/with_covariance``).
+    covariance_topic : str
+        See ``publish_covariance``.
     """
 
     name: str = field(metadata=_meta(KIND_STRING, 'trigger name', parameter=False))
@@ -409,6 +424,10 @@ class TriggerOutputConfig:
     qos_depth: int = field(default=10, metadata=_meta(
         KIND_INTEGER, 'trigger subscription queue depth', min_value=1,
         max_value=MAX_QUEUE_DEPTH))
+    publish_covariance: bool = field(default=False, metadata=_meta(
+        KIND_BOOL, 'also publish PoseWithCovarianceStamped'))
+    covariance_topic: str = field(default='', metadata=_meta(
+        KIND_STRING, 'PoseWithCovarianceStamped topic (empty: <output topic>/with_covariance)'))
 
     def validate(self, source_names: Iterable[str] = ()) -> TriggerOutputConfig:
         """Check every field (and that ``source`` is configured); return ``self``."""
@@ -416,7 +435,7 @@ class TriggerOutputConfig:
         _validate_fields(self, self.name)
         if not self.topic:
             raise ConfigError(f"{self.name}.topic is required for a trigger (got '')")
-        _check_topic_names(self, self.name, ('topic', 'output_topic'))
+        _check_topic_names(self, self.name, ('topic', 'output_topic', 'covariance_topic'))
         _check_source_ref(self.name, self.source, source_names)
         return self
 

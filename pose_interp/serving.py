@@ -62,7 +62,7 @@ class ClientGoneError(PoseInterpError):
 def query_in_chunks(store: SourceStore, lock, name: str, t_ns, method: str | None = None,
                     with_twist: bool = False, max_s: float = float('inf'),
                     client_gone: Callable[[], bool] | None = None,
-                    chunk: int = CHUNK_STAMPS) -> QueryResult:
+                    chunk: int = CHUNK_STAMPS, with_covariance: bool = False) -> QueryResult:
     """
     ``store.query(name, t_ns, ...)``, holding ``lock`` for at most ``chunk`` stamps at a time.
 
@@ -83,6 +83,8 @@ def query_in_chunks(store: SourceStore, lock, name: str, t_ns, method: str | Non
         True when the request's client has left; checked between chunks.
     chunk : int
         Stamps per hold of the lock.
+    with_covariance : bool
+        Also the covariances (``QueryResult.cov``, (M, 6, 6), NaN where none).
 
     Raises
     ------
@@ -91,10 +93,12 @@ def query_in_chunks(store: SourceStore, lock, name: str, t_ns, method: str | Non
     KeyError, PoseInterpError
         As :meth:`SourceStore.query`.
     """
+    # asked by keyword only when wanted: a query without covariances is the one it always was
+    extra = {'with_covariance': True} if with_covariance else {}
     m = len(t_ns)
     if m <= chunk:
         with lock:
-            return store.query(name, t_ns, method, with_twist)
+            return store.query(name, t_ns, method, with_twist, **extra)
     stamps = np.asarray(t_ns, dtype=np.int64)
     start = time.monotonic()
     pacer = Pacer()
@@ -110,12 +114,14 @@ def query_in_chunks(store: SourceStore, lock, name: str, t_ns, method: str | Non
                 raise ClientGoneError(f'the client left after {i0} of {m} stamps')
             pacer.tick()
         with lock:
-            parts.append(store.query(name, stamps[i0:i0 + chunk], method, with_twist))
+            parts.append(store.query(name, stamps[i0:i0 + chunk], method, with_twist, **extra))
     result = QueryResult(np.concatenate([r.p for r in parts]),
                          np.concatenate([r.q for r in parts]),
                          np.concatenate([r.status for r in parts]),
                          np.concatenate([r.v for r in parts]) if with_twist else None,
                          np.concatenate([r.w for r in parts]) if with_twist else None)
+    if with_covariance:
+        result.cov = np.concatenate([r.cov for r in parts])
     frames = store.frames
     if frames is not None and name in frames.views:
         # a view's message names the edges that limited it: the first chunk's that says so

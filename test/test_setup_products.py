@@ -31,6 +31,7 @@ GET_POSE_REQUEST = {
     'stamps': 'sequence<builtin_interfaces/Time>',
     'method': 'string',
     'with_twist': 'boolean',
+    'with_covariance': 'boolean',
 }
 GET_POSE_RESPONSE = {
     'poses': 'sequence<geometry_msgs/PoseStamped>',
@@ -38,6 +39,7 @@ GET_POSE_RESPONSE = {
     'twists': 'sequence<geometry_msgs/Twist>',
     'success': 'boolean',
     'message': 'string',
+    'covariances': 'sequence<double>',
 }
 GET_POSE_CONSTANTS = {'OK': 0, 'EXTRAPOLATED': 1, 'OUT_OF_RANGE': 2, 'IN_GAP': 3, 'NO_DATA': 4}
 GET_AVERAGE_REQUEST = {
@@ -59,6 +61,7 @@ GET_POSES_REQUEST = {
     'stamps_ns': 'sequence<int64>',
     'method': 'string',
     'with_twist': 'boolean',
+    'with_covariance': 'boolean',
 }
 GET_POSES_RESPONSE = {
     'frame_id': 'string',
@@ -69,6 +72,7 @@ GET_POSES_RESPONSE = {
     'angular': 'sequence<double>',
     'success': 'boolean',
     'message': 'string',
+    'covariances': 'sequence<double>',
 }
 # Every rosdep key that issue 2 names for package.xml.
 REQUIRED_DEPENDENCIES = {

@@ -333,7 +333,11 @@ static int run_calls(
     fprintf(stderr, PROG ": out of memory for a request of %zu stamps\n", opt->stamps);
     goto done;
   }
-  /* method stays "" (the source's configured method) and with_twist false, from __init */
+  /* method stays "" (the source's configured method), from __init; __init leaves the bools as
+   * they were on the stack (rosidl's C __init sets primitives only when the .srv gives a
+   * default), so they are set here: a stray with_covariance asked the node for covariances */
+  request.with_twist = false;
+  request.with_covariance = false;
   for (size_t i = 0; i < opt->warmup + opt->calls; ++i) {
     bool timed = i >= opt->warmup;
     fill_stamps(&request.stamps, scratch_ns, opt, &rng);

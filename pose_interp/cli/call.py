@@ -30,12 +30,15 @@ examples:
   pose-interp call get_pose --source odom --at 1502792600.5 1502792600.6
   pose-interp call get_pose --source odom --at 1502792600500000000 --json
   pose-interp call get_poses --source odom --at 1502792600.5 1502792600.6 --twist
+  pose-interp call get_pose --source amcl --at 1502792600.5 --covariance --json
   pose-interp call get_average --source odom --at 1502792600.0 1502792601.0 --method l1
   pose-interp call reset
   ROS_DOMAIN_ID=7 pose-interp call get_pose --source pose --at 12.5 --node /robot1/pose_interp
 
 --at: a token with a decimal point or an exponent is seconds, a bare integer nanoseconds.
 get_average takes one stamp (fuse the sources there) or a window START END.
+--covariance: each pose's 6x6 covariance (x y z rot_x rot_y rot_z, row-major); JSON gives 36
+values a pose, null where the node has none (the source carries none, or no pose there).
 exit status: 0 answered (every stamp served), 1 answered but some stamps not served,
              2 bad arguments or the node refused the request (its message is printed),
              3 no node answers within --timeout (or it lacks the service)
@@ -83,6 +86,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help="interpolation or averaging method (default: the node's)")
     parser.add_argument('--twist', action='store_true',
                         help='get_pose, get_poses: also ask for velocities')
+    parser.add_argument('--covariance', action='store_true',
+                        help="get_pose, get_poses: also ask for each pose's covariance")
     parser.add_argument('--node', default=DEFAULT_NODE,
                         help=f'fully qualified node name (default {DEFAULT_NODE})')
     parser.add_argument('--timeout', type=float, default=DEFAULT_TIMEOUT_S, metavar='S',
@@ -123,6 +128,8 @@ def _check(args: argparse.Namespace) -> None:
                                  f'{len(args.at)} stamps')
     elif args.source or args.at:
         raise InputFileError('reset takes no --source or --at')
+    if args.covariance and op not in ('get_pose', 'get_poses'):
+        raise InputFileError(f'--covariance is for get_pose and get_poses, not {op}')
     _stamps(args)
 
 
@@ -206,7 +213,7 @@ def _get_pose_request(args: argparse.Namespace):
     from pose_interp.ros import conversions as conv
 
     request = GetPose.Request(source=args.source[0], method=args.method,
-                              with_twist=args.twist)
+                              with_twist=args.twist, with_covariance=args.covariance)
     request.stamps = [conv.ns_to_stamp(t) for t in _stamps(args)]
     return request
 
@@ -217,7 +224,7 @@ def _get_poses_request(args: argparse.Namespace):
     from pose_interp.ros import conversions as conv
 
     request = GetPoses.Request(source=args.source[0], method=args.method,
-                               with_twist=args.twist)
+                               with_twist=args.twist, with_covariance=args.covariance)
     request.stamps_ns = conv.int64_sequence(_stamps(args))
     return request
 
@@ -271,6 +278,7 @@ def _show_get_pose(args: argparse.Namespace, response) -> int:
     for row, twist in zip(rows, response.twists):
         row['linear_mps'] = [twist.linear.x, twist.linear.y, twist.linear.z]
         row['angular_radps'] = [twist.angular.x, twist.angular.y, twist.angular.z]
+    _add_covariances(args, rows, response)
     return _show_poses(args, rows, response.message)
 
 
@@ -289,7 +297,23 @@ def _show_get_poses(args: argparse.Namespace, response) -> int:
         w = conv.float64_rows(response.angular, 3).tolist()
         for row, vi, wi in zip(rows, v, w):
             row['linear_mps'], row['angular_radps'] = vi, wi
+    _add_covariances(args, rows, response)
     return _show_poses(args, rows, response.message)
+
+
+def _add_covariances(args: argparse.Namespace, rows: list[dict], response) -> None:
+    """``row['covariance']``: 36 floats, None for NaN (JSON has no NaN), or None for none."""
+    if not args.covariance:
+        return
+    from pose_interp.ros.client import covariance_rows
+
+    cov = covariance_rows(response.covariances)
+    if cov.shape[0] != len(rows):
+        raise InputFileError(f'{args.node}/{args.operation}: {cov.shape[0]} covariances for '
+                             f'{len(rows)} stamps; does the node know with_covariance?')
+    for row, c in zip(rows, cov.reshape(-1, 36).tolist()):
+        row['covariance'] = None if all(v != v for v in c) else [
+            None if v != v else v for v in c]
 
 
 def _show_poses(args: argparse.Namespace, rows: list[dict], message: str) -> int:
@@ -307,10 +331,26 @@ def _show_poses(args: argparse.Namespace, rows: list[dict], message: str) -> int
             qx, qy, qz, qw = row['orientation_xyzw']
             print(f'{row["stamp"]:<21} {row["status_name"]:<12} {x:>11.4f} {y:>11.4f} '
                   f'{z:>11.4f} {qx:>9.5f} {qy:>9.5f} {qz:>9.5f} {qw:>9.5f}')
+        if args.covariance:
+            _print_covariances(rows)
         if message:
             common.say(f'{args.node}/{args.operation}: {message}')
     served = all(r['status'] in (OK, EXTRAPOLATED) for r in rows)
     return common.EXIT_OK if served else common.EXIT_PARTIAL
+
+
+def _print_covariances(rows: list[dict]) -> None:
+    """Each pose's 6x6 covariance under the table, ``none`` where the node has none."""
+    print('covariance (x y z rot_x rot_y rot_z; m^2, m rad, rad^2):')
+    for row in rows:
+        cov = row['covariance']
+        if cov is None:
+            print(f'{row["stamp"]:<21} none')
+            continue
+        print(row['stamp'])
+        for i in range(6):
+            print('  ' + ' '.join('nan'.rjust(12) if v is None else f'{v:>12.5g}'
+                                  for v in cov[6 * i:6 * i + 6]))
 
 
 def _show_get_average(args: argparse.Namespace, response) -> int:

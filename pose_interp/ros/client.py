@@ -110,8 +110,9 @@ class PackedPoses(NamedTuple):
     ``p`` (M, 3), ``q`` (M, 4) (x, y, z, w), NaN where the status gives no pose; ``status``
     (M,) uint8 (``pose_interp.core.status``); ``v``, ``w`` (M, 3) in the parent frame
     (``response.frame_id``), or None without ``with_twist``; ``response`` the GetPoses
-    response itself (``success``, ``message``, ``frame_id``). A refused request
-    (``response.success`` false) has M = 0.
+    response itself (``success``, ``message``, ``frame_id``); ``cov`` (M, 6, 6) in ROS order
+    (x, y, z, rotation about the parent frame's x, y, z), NaN where none, or None without
+    ``with_covariance``. A refused request (``response.success`` false) has M = 0.
     """
 
     p: np.ndarray
@@ -120,6 +121,12 @@ class PackedPoses(NamedTuple):
     v: np.ndarray | None
     w: np.ndarray | None
     response: object
+    cov: np.ndarray | None = None
+
+
+def covariance_rows(values) -> np.ndarray:
+    """A response's ``covariances`` (36 per stamp) as a (M, 6, 6) array (a read-only view)."""
+    return conv.float64_rows(values, 36).reshape(-1, 6, 6)
 
 
 class PoseInterpClient:
@@ -163,9 +170,16 @@ class PoseInterpClient:
                  'the pose_interp services')
 
     def get_pose(self, source: str, t_ns: Iterable[int], method: str = '',
-                 with_twist: bool = False, timeout_s: float = 10.0):
-        """The raw GetPose response for ``t_ns``."""
-        request = GetPose.Request(source=source, method=method, with_twist=with_twist)
+                 with_twist: bool = False, timeout_s: float = 10.0,
+                 with_covariance: bool = False):
+        """
+        The raw GetPose response for ``t_ns``.
+
+        With ``with_covariance`` its ``covariances`` hold 36 values per stamp
+        (:func:`covariance_rows` makes them (M, 6, 6)).
+        """
+        request = GetPose.Request(source=source, method=method, with_twist=with_twist,
+                                  with_covariance=with_covariance)
         request.stamps = [conv.ns_to_stamp(int(t)) for t in t_ns]
         return self._call(self.get_pose_client, request, timeout_s)
 
@@ -179,7 +193,7 @@ class PoseInterpClient:
         return p, q, np.asarray(response.status, dtype=np.uint8), response
 
     def get_poses(self, source: str, t_ns, method: str = '', with_twist: bool = False,
-                  timeout_s: float = 10.0) -> PackedPoses:
+                  timeout_s: float = 10.0, with_covariance: bool = False) -> PackedPoses:
         """
         Poses at ``t_ns`` from the packed service ``get_poses``, as numpy arrays.
 
@@ -193,13 +207,16 @@ class PoseInterpClient:
         with_twist : bool
             Also the linear and angular velocities.
         timeout_s : float
+        with_covariance : bool
+            Also the covariances (``cov``).
 
         Returns
         -------
         PackedPoses
-            ``(p, q, status, v, w, response)``; check ``response.success``.
+            ``(p, q, status, v, w, response, cov)``; check ``response.success``.
         """
-        request = GetPoses.Request(source=source, method=method, with_twist=with_twist)
+        request = GetPoses.Request(source=source, method=method, with_twist=with_twist,
+                                   with_covariance=with_covariance)
         request.stamps_ns = conv.int64_sequence(t_ns)
         response = self._call(self.get_poses_client, request, timeout_s)
         status = conv.uint8_values(response.status)
@@ -207,8 +224,10 @@ class PoseInterpClient:
         if with_twist:
             v = conv.float64_rows(response.linear, 3)
             w = conv.float64_rows(response.angular, 3)
+        cov = covariance_rows(response.covariances) if with_covariance else None
         return PackedPoses(conv.float64_rows(response.positions, 3),
-                           conv.float64_rows(response.orientations, 4), status, v, w, response)
+                           conv.float64_rows(response.orientations, 4), status, v, w, response,
+                           cov)
 
     def get_average(self, sources: Sequence[str], start_ns: int, end_ns: int,
                     method: str = '', timeout_s: float = 10.0):

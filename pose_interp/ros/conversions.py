@@ -299,6 +299,20 @@ def transform_stamped(t_ns: int, parent: str, child: str, p, q) -> TransformStam
     return msg
 
 
+def covariance_field(cov) -> np.ndarray:
+    """
+    A (6, 6) covariance as a message's ``covariance`` field: 36 row-major values.
+
+    No covariance (NaN, as the store gives it) becomes all zeros, ROS's "covariance unknown"
+    (a consumer reading NaN as a variance would take it for a number; the node itself reads
+    all zeros back as no covariance).
+    """
+    values = np.asarray(cov, dtype=np.float64).reshape(36)
+    if np.isnan(values).any():
+        return np.zeros(36)
+    return values
+
+
 def pose_with_covariance_stamped(t_ns: int, frame_id: str, p, q,
                                  covariance) -> PoseWithCovarianceStamped:
     """A PoseWithCovarianceStamped; ``covariance`` (6, 6) in ROS order (x y z rx ry rz)."""

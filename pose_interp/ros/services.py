@@ -69,6 +69,12 @@ def _service(label: str, locked: bool = True):
     return decorate
 
 
+def _covariances(result) -> array.array:
+    """``result.cov`` (M, 6, 6) as GetPose's ``covariances``: 36 per stamp, row-major."""
+    cov = np.asarray(result.cov, dtype=np.float64)
+    return conv.float64_sequence(cov.reshape(len(result) * 36))
+
+
 class PoseServices:
     """
     ``get_pose``, ``get_poses``, ``get_average`` and ``reset`` over the store.
@@ -160,7 +166,8 @@ class PoseServices:
             result = query_in_chunks(self._store, self._node.lock, state.config.name, t_ns,
                                      request.method or None, request.with_twist,
                                      max_s=self._node.config.max_request_s,
-                                     client_gone=self._client_watch())
+                                     client_gone=self._client_watch(),
+                                     with_covariance=request.with_covariance)
         except PoseInterpError as err:
             raise _Refused(f'source {state.config.name!r}: {err}') from err
         return state, result
@@ -185,6 +192,8 @@ class PoseServices:
         response.status = array.array('B', [row[2] for row in rows])
         if request.with_twist:
             response.twists = [conv.twist(row[3], row[4]) for row in rows]
+        if request.with_covariance:
+            response.covariances = _covariances(result)
         response.success = True
         response.message = result.message
 
@@ -199,6 +208,8 @@ class PoseServices:
         if request.with_twist:
             response.linear = conv.float64_sequence(result.v)
             response.angular = conv.float64_sequence(result.w)
+        if request.with_covariance:
+            response.covariances = _covariances(result)
         response.success = True
         response.message = result.message
 

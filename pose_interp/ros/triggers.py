@@ -1,7 +1,8 @@
 """
 Trigger outputs: a pose at the stamp of every message on a topic (camera images, IMU, ...).
 
-A trigger's stamp is served as soon as its source covers it; until then it waits in a bounded
+A trigger's stamp is served as soon as its source covers it (a ``PoseStamped``, and with
+``publish_covariance`` also a ``PoseWithCovarianceStamped``); until then it waits in a bounded
 queue, at most ``max_wait_s``. Whatever cannot be served is dropped and counted by reason
 (``/diagnostics`` reports the counts).
 """
@@ -11,12 +12,13 @@ from __future__ import annotations
 from collections import Counter, deque
 import time
 
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 
 from pose_interp.config import TriggerOutputConfig
 from pose_interp.core import status as st
 from pose_interp.ros import conversions as conv
 from pose_interp.ros.callbacks import guarded
+from pose_interp.ros.outputs import covariance_topic
 from pose_interp.ros.qos import publisher_profile, qos_profile
 from pose_interp.store import SourceStore
 
@@ -36,9 +38,10 @@ def _trigger_types() -> dict[str, type]:
 class Trigger:
     """A trigger output's pending stamps and drop counts."""
 
-    def __init__(self, config: TriggerOutputConfig, publisher) -> None:
+    def __init__(self, config: TriggerOutputConfig, publisher, cov_publisher=None) -> None:
         self.config = config
         self.publisher = publisher
+        self.cov_publisher = cov_publisher
         self.pending: deque[tuple[int, float]] = deque()
         self.drops: Counter[str] = Counter()
         self.received = 0
@@ -67,9 +70,14 @@ class Triggers:
     def _add(self, config: TriggerOutputConfig) -> Trigger:
         node = self._node
         msg_type = _trigger_types()[config.type]
-        pub = node.create_publisher(PoseStamped, config.output_topic or f'~/{config.name}/pose',
-                                    publisher_profile())
-        trig = Trigger(config, pub)
+        pose_topic = config.output_topic or f'~/{config.name}/pose'
+        pub = node.create_publisher(PoseStamped, pose_topic, publisher_profile())
+        cov_pub = None
+        if config.publish_covariance:
+            cov_pub = node.create_publisher(
+                PoseWithCovarianceStamped, config.covariance_topic or covariance_topic(pose_topic),
+                publisher_profile())
+        trig = Trigger(config, pub, cov_pub)
         self._by_source[config.source].append(trig)
         self._subscriptions.append(node.create_subscription(
             msg_type, config.topic,
@@ -121,10 +129,14 @@ class Triggers:
         for t_ns, arrived in trig.pending:
             oldest = state.oldest_ns
             if state.covers(t_ns):
-                p, q, code, _, _ = self._store.query(name, [t_ns],
-                                                     trig.config.method or None).rows()[0]
+                extra = {'with_covariance': True} if trig.cov_publisher is not None else {}
+                result = self._store.query(name, [t_ns], trig.config.method or None, **extra)
+                p, q, code, _, _ = result.rows()[0]
                 if code in (st.OK, st.EXTRAPOLATED):
                     trig.publisher.publish(conv.pose_stamped(t_ns, state.parent_frame, p, q))
+                    if trig.cov_publisher is not None:
+                        trig.cov_publisher.publish(conv.pose_with_covariance_stamped(
+                            t_ns, state.parent_frame, p, q, conv.covariance_field(result.cov[0])))
                     trig.published += 1
                 else:
                     trig.drops[TRIGGER_DROP_NO_POSE] += 1
