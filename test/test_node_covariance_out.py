@@ -224,8 +224,11 @@ def test_call_covariance_against_the_node_process(tmp_path, rng):
                 run = call(op, '--source', 'amcl', '--at', *tokens, '--covariance', '--json',
                            '--timeout', CALL_TIMEOUT_S)
                 assert run.returncode == 1, run.stderr  # the last stamp is past the data
-                assert 'NaN' not in run.stdout  # JSON has no NaN: null
                 answers[op] = json.loads(run.stdout)
+                # JSON has no NaN: a covariance is null, or numbers (null for a NaN entry)
+                for row in answers[op]['poses']:
+                    assert row['covariance'] is None or all(
+                        v is None or np.isfinite(v) for v in row['covariance']), row
             plain = call('get_poses', '--source', 'pose', '--at', tokens[0], '--covariance',
                          '--json', '--timeout', CALL_TIMEOUT_S)
             table = call('get_pose', '--source', 'amcl', '--at', *tokens[:2], '--covariance',
