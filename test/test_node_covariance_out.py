@@ -254,3 +254,33 @@ def test_call_covariance_against_the_node_process(tmp_path, rng):
     np.testing.assert_allclose(first_row, cov[3][0], rtol=1e-4)
     assert refused.returncode == 2 and '--covariance is for get_pose and get_poses' in (
         refused.stderr)
+
+
+def test_node_and_offline_give_the_same_covariances(make_harness, rng, tmp_path):
+    """The node's get_poses and ``interpolate --covariance`` on a bag of the same samples."""
+    from test_cli_covariance import write_cov_bag
+
+    from pose_interp.io import bags
+
+    from helpers import write_stamps_file
+
+    h = make_harness(cov_params())
+    t, p, q = helix_samples(SAMPLES)
+    cov = sample_covariances(SAMPLES, rng)
+    feed_with_covariance(h, 'lin', '/cov_test/lin', t, p, q, cov)
+    feed_with_covariance(h, 'spl', '/cov_test/spl', t, p, q, cov)
+    bag = write_cov_bag(tmp_path / 'same', bags.POSE_COV_STAMPED, t, p, q, cov)
+    asked = np.sort(rng.integers(int(t[0]), int(t[-1]), 200))
+    at = write_stamps_file(tmp_path / 'at.txt', asked)
+    for source, method in (('lin', 'linear'), ('spl', 'spline')):
+        node = h.client.get_poses(source, asked, with_covariance=True)
+        assert np.all(node.status == st.OK), node.response.message
+        out = tmp_path / f'{source}.txt'
+        run = subprocess.run([str(cli_exe()), 'interpolate', str(bag), '--at', str(at), '-o',
+                              str(out), '--method', method, '--covariance'],
+                             capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
+        assert run.returncode == 0, run.stderr
+        rows = np.genfromtxt(tmp_path / f'{source}.cov.csv', delimiter=',', skip_header=1)
+        offline = rows[:, 1:].reshape(-1, 6, 6)
+        assert np.isfinite(offline).all()
+        np.testing.assert_allclose(node.cov, offline, rtol=0, atol=TOLERANCE, err_msg=source)
