@@ -84,7 +84,7 @@ def query_in_chunks(store: SourceStore, lock, name: str, t_ns, method: str | Non
     chunk : int
         Stamps per hold of the lock.
     with_covariance : bool
-        Also the covariances (``QueryResult.cov``, (M, 6, 6), NaN where none).
+        Also ``QueryResult.cov`` (M, 6, 6), NaN where none (:meth:`SourceStore.query`).
 
     Raises
     ------
@@ -93,12 +93,10 @@ def query_in_chunks(store: SourceStore, lock, name: str, t_ns, method: str | Non
     KeyError, PoseInterpError
         As :meth:`SourceStore.query`.
     """
-    # asked by keyword only when wanted: a query without covariances is the one it always was
-    extra = {'with_covariance': True} if with_covariance else {}
     m = len(t_ns)
     if m <= chunk:
         with lock:
-            return store.query(name, t_ns, method, with_twist, **extra)
+            return store.query(name, t_ns, method, with_twist, with_covariance)
     stamps = np.asarray(t_ns, dtype=np.int64)
     start = time.monotonic()
     pacer = Pacer()
@@ -114,7 +112,8 @@ def query_in_chunks(store: SourceStore, lock, name: str, t_ns, method: str | Non
                 raise ClientGoneError(f'the client left after {i0} of {m} stamps')
             pacer.tick()
         with lock:
-            parts.append(store.query(name, stamps[i0:i0 + chunk], method, with_twist, **extra))
+            parts.append(store.query(name, stamps[i0:i0 + chunk], method, with_twist,
+                                     with_covariance))
     result = QueryResult(np.concatenate([r.p for r in parts]),
                          np.concatenate([r.q for r in parts]),
                          np.concatenate([r.status for r in parts]),
