@@ -1,6 +1,7 @@
 """
-What ``with_covariance`` costs an answer: ``get_poses`` and ``get_pose`` in the node, with and
-without covariances, in one run.
+What ``with_covariance`` costs an answer: ``get_poses`` and ``get_pose``, with and without.
+
+Both services of the node, with and without covariances, in one run.
 
 A node in-process (real rclpy, no transport) holds one PoseWithCovarianceStamped source of
 1000 samples (10 s at 100 Hz, a helix, a distinct covariance each, the default method); the
