@@ -200,3 +200,27 @@ def test_a_failure_leaves_nothing_written(cov_bag, tmp_path):
               tmp_path / 'c.csv')
     assert run.returncode == 2 and 'PoseWithCovarianceStamped messages' in run.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ['amcl_bag', 'at.txt']
+
+
+def test_several_inputs_each_get_their_csv(tmp_path, rng):
+    t, p, q = helix_samples(SAMPLES)
+    inputs = tmp_path / 'in'
+    inputs.mkdir()
+    covs = {}
+    for name in ('one', 'two'):
+        covs[name] = sample_covariances(SAMPLES, rng)
+        write_cov_bag(inputs / name, bags.POSE_COV_STAMPED, t, p, q, covs[name])
+    at = write_stamps_file(tmp_path / 'at.txt', t[4:9])
+    out = tmp_path / 'out'
+    run = cli('interpolate', inputs / 'one', inputs / 'two', '--at', at, '-o', out,
+              '--method', 'linear', '--covariance')
+    assert run.returncode == 0, run.stderr
+    for name, cov in covs.items():
+        rows = np.genfromtxt(out / f'{name}.cov.csv', delimiter=',', skip_header=1)
+        np.testing.assert_allclose(rows[:, 1:].reshape(-1, 6, 6), cov[4:9], rtol=0,
+                                   atol=TOLERANCE)
+    # one --covariance-out for several inputs: refused before anything is written
+    run = cli('interpolate', inputs / 'one', inputs / 'two', '--at', at, '-o',
+              tmp_path / 'out2', '--covariance-out', tmp_path / 'c.csv')
+    assert run.returncode == 2 and 'one file for 2 inputs' in run.stderr
+    assert not (tmp_path / 'out2').exists() and not (tmp_path / 'c.csv').exists()
