@@ -37,9 +37,9 @@
   <exec_depend>python3-rosbags-pip</exec_depend>
   <!-- Progress bars of the offline tool (pose_interp.cli.progress). -->
   <exec_depend>python3-tqdm</exec_depend>
-  <!-- `pose-interp ... --jobs N` / `--scheduler` need dask and distributed, which have no rosdep
-       key: pip install dask distributed (without them, --jobs and --scheduler are refused with a
-       one-line error naming them; without either option the tool needs neither). -->
+  <!-- The offline tool's jobs and scheduler options (many inputs on a Dask cluster) need dask
+       and distributed, which have no rosdep key: pip install dask distributed. Without them
+       those options are refused with one line naming them; the rest of the tool needs neither. -->
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
 

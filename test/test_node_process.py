@@ -27,13 +27,14 @@ from pose_interp.core import status as st  # noqa: E402
 from pose_interp.demo import lerp_slerp  # noqa: E402
 from pose_interp.ros import conversions as conv  # noqa: E402
 from pose_interp.ros.client import PoseInterpClient, wait_for  # noqa: E402
-from pose_interp.ros.name_guard import REFUSE_WITHIN_S  # noqa: E402
 
 from helpers import client_node, start_node_process, stop_process, wait_until_held  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED_YAML = REPO / 'config' / 'pose_interp.yaml'
 START_TIMEOUT_S = 30.0
+# How long a node under another name is watched for a wrong refusal beside the first.
+OTHER_NAME_WATCH_S = 5.0
 # A liveness bound, not a speed claim (the issue's 2 s is measured by benchmarks/bench_node.py).
 STOP_TIMEOUT_S = 5.0
 BURST_REQUESTS = 40
@@ -229,7 +230,9 @@ def test_a_second_node_of_the_same_name_refuses_to_start_and_the_first_keeps_ser
         except subprocess.TimeoutExpired:
             second.kill()
             _, err2 = second.communicate(timeout=STOP_TIMEOUT_S)
-            pytest.fail(f'the second node of the same name kept running:\n{err2}')
+            _, _, err1 = stop(first)
+            pytest.fail(f'the second node of the same name kept running:\n{err2}\nthe first:\n'
+                        f'{err1}')
         assert second.returncode == 1, err2
         assert "another node named '/pose_interp' is already running" in err2
         assert 'Traceback' not in err2
@@ -238,7 +241,7 @@ def test_a_second_node_of_the_same_name_refuses_to_start_and_the_first_keeps_ser
     finally:
         code, _, err = stop(first)
     assert code == 0, err
-    assert "another node named '/pose_interp' started" in err   # the first one warned
+    assert "another node named '/pose_interp' started after this one" in err  # the elder warned
 
 
 def test_a_node_under_another_name_beside_it_starts(ros):
@@ -250,8 +253,8 @@ def test_a_node_under_another_name_beside_it_starts(ros):
         second = start_node_process(SHIPPED_YAML, '-r', '__node:=other_interp')
         PoseInterpClient(node, executor, node_name='/other_interp').wait_for_services(
             START_TIMEOUT_S)
-        # past the newcomer window, both still run: only a namesake is refused
-        deadline = time.monotonic() + REFUSE_WITHIN_S + 1.0  # no namesake: the window closes
+        # a while later both still run: only a namesake is refused
+        deadline = time.monotonic() + OTHER_NAME_WATCH_S
         while time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)
         assert second.poll() is None and first.poll() is None

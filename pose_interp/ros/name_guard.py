@@ -7,14 +7,12 @@ and OK once, the fed node answering once).
 
 The graph alone cannot tell a live namesake from a dead one: a node killed with SIGKILL stays
 in discovery until its lease runs out (about 20 s with Fast DDS), and a restarted node must not
-refuse to start because of its own ghost. So each node publishes a token (host, process id,
-start time) on the hidden, transient-local topic ``~/_instance`` and listens there: only a live
-process can deliver its token to a late subscriber. A node that hears another token within its
-first ``REFUSE_WITHIN_S`` (longer, up to ``REFUSE_WITHIN_MAX_S``, while the graph shows a token
-publisher it has not heard yet: discovery took over 2 s here under load) is the newcomer and
-stops with a configuration error (``main`` exits 1 with one line); after that window it only
-warns, throttled, since it is the one serving.
-Two nodes started within the same moment may both stop; the error says what to do.
+refuse to start because of its own ghost. So each node publishes a token (its start time, host
+and process id) on the hidden, transient-local topic ``~/_instance`` and listens there: only a
+live process can deliver its token to a late subscriber. Of two namesakes that hear each other,
+the one that started later stops with a configuration error (``main`` exits 1 with one line)
+and the elder, which is the one already serving, logs a warning. Both compare the same two
+tokens, so exactly one stops, whatever their clocks (equal start times: the larger token).
 """
 
 from __future__ import annotations
@@ -23,7 +21,6 @@ import os
 import socket
 import time
 
-from rclpy.clock import Clock, ClockType
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
@@ -31,14 +28,7 @@ from pose_interp.core.errors import ConfigError
 
 #: The hidden topic (relative to the node's name) on which namesakes hear each other.
 INSTANCE_TOPIC = '~/_instance'
-#: A node that hears another of its name this soon (s) after its start is the newcomer.
-REFUSE_WITHIN_S = 10.0
-#: While the graph shows another publisher of the token that has not been heard yet (a live
-#: namesake not yet matched, or a dead one's ghost), the window stays open up to this long (s).
-REFUSE_WITHIN_MAX_S = 20.0
-#: How often (s) the newcomer window is checked for closing.
-CHECK_PERIOD_S = 0.25
-#: The late warning is repeated at most this often (s).
+#: The elder's warning is repeated at most this often (s).
 WARN_EVERY_S = 30.0
 
 _INSTANCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -47,66 +37,58 @@ _INSTANCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 
 
 class DuplicateNodeNameError(ConfigError):
-    """Another live node of the same fully qualified name is running."""
+    """Another live node of the same fully qualified name started before this one."""
+
+
+def make_token(start_ns: int) -> str:
+    """``'<start_ns> <host> pid <pid>'``: sorts by start time first."""
+    return f'{start_ns:020d} {socket.gethostname()} pid {os.getpid()}'
+
+
+def started_before(token_a: str, token_b: str) -> bool:
+    """Whether the node of ``token_a`` is the elder of the two (ties: the smaller token)."""
+    return token_a < token_b
 
 
 class NameGuard:
     """
-    Refuse to be the second live node of a name; warn when a second one appears later.
+    Stop if a live namesake started earlier; warn (throttled) when a younger one appears.
 
     Parameters
     ----------
     node : rclpy.node.Node
-        Spun by an executor: the subscription and the timer run there (the timer on the steady
-        clock, so that simulated time without ``/clock`` does not keep the window open).
-    refuse_within_s : float
-        The newcomer window; ``0`` only warns.
+        Spun by an executor: the token subscription's callback raises
+        :class:`DuplicateNodeNameError` out of the spin (``main`` turns it into exit 1).
     """
 
-    def __init__(self, node, refuse_within_s: float = REFUSE_WITHIN_S) -> None:
+    def __init__(self, node) -> None:
         self._node = node
-        self._started = time.monotonic()
-        self._refuse_within_s = refuse_within_s
         self._warned_at: float | None = None
-        self.token = f'{socket.gethostname()} pid {os.getpid()} started {time.time_ns()}'
+        self.token = make_token(time.time_ns())
         #: Tokens of other live nodes of this name heard so far.
         self.others: set[str] = set()
         self._pub = node.create_publisher(String, INSTANCE_TOPIC, _INSTANCE_QOS)
         self._pub.publish(String(data=self.token))
         self._sub = node.create_subscription(String, INSTANCE_TOPIC, self._heard, _INSTANCE_QOS)
-        self._timer = node.create_timer(CHECK_PERIOD_S, self._close_window,
-                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self._window_open = refuse_within_s > 0
 
     @property
     def fq_name(self) -> str:
         return self._node.get_fully_qualified_name()
 
-    def _close_window(self) -> None:
-        age_s = time.monotonic() - self._started
-        if age_s < self._refuse_within_s:
-            return
-        # Discovery on a loaded machine took over 2 s here: a namesake in the graph that has
-        # not delivered its token yet keeps the window open, a ghost only until the cap.
-        unheard = self._node.count_publishers(self._pub.topic_name) > 1 + len(self.others)
-        if unheard and age_s < REFUSE_WITHIN_MAX_S:
-            return
-        self._window_open = False
-        self._node.destroy_timer(self._timer)
-
     def _heard(self, msg: String) -> None:
-        if msg.data == self.token:
+        other = msg.data
+        if other == self.token:
             return
-        self.others.add(msg.data)
-        if self._window_open:
+        self.others.add(other)
+        if started_before(other, self.token):
             raise DuplicateNodeNameError(
-                f'another node named {self.fq_name!r} is already running ({msg.data}); ROS 2 '
-                f'would let both answer ~/get_pose in turn. Stop it, or start this one under '
-                f'another name (--ros-args -r __node:=<name>) or namespace (-r __ns:=/<ns>)')
+                f'another node named {self.fq_name!r} is already running (started {other}); '
+                f'ROS 2 would let both answer ~/get_pose in turn. Stop it, or start this one '
+                f'under another name (--ros-args -r __node:=<name>) or namespace '
+                f'(-r __ns:=/<ns>)')
         now = time.monotonic()
         if self._warned_at is None or now - self._warned_at >= WARN_EVERY_S:
             self._warned_at = now
             self._node.get_logger().warning(
-                f'another node named {self.fq_name!r} started ({msg.data}): clients of '
-                f'~/get_pose may reach either node; it should stop by itself, if not rename '
-                f'one (-r __node:=<name>)')
+                f'another node named {self.fq_name!r} started after this one ({other}): it '
+                f'should stop by itself; if not, clients of ~/get_pose may reach either node')
