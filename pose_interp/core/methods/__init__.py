@@ -23,6 +23,7 @@ METHODS = {
     'kernel-quartic': 'kernel:KernelQuarticSegment',
     'smoothing': 'smoothing:SmoothingSegment',
     'se3': 'se3:SE3Segment',
+    'gp': 'gp:GPSegment',
 }
 
 #: The method used when none is given.

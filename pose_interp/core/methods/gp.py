@@ -1,0 +1,854 @@
+"""
+The ``gp`` method: a continuous-time Gaussian-process smoother on SO(3) x R^3.
+
+Model (Barfoot, Tong and Saerkkae 2014; Anderson and Barfoot 2015, "Full STEAM ahead")
+    A white-noise-on-acceleration prior (constant velocity between samples) with power spectral
+    densities ``qc_p`` (m^2/s^3) on the linear and ``qc_r`` (rad^2/s^3) on the angular
+    acceleration, and Gaussian measurement noise on every sample. The states are
+    ``(p_k, v_k)`` and ``(R_k, w_k)`` at the sample stamps (``w_k`` the angular velocity in the
+    parent frame). Positions are linear-Gaussian (a Kalman filter and an RTS smoother, exact).
+    Rotations use the local variables of Anderson and Barfoot: between states ``k`` and
+    ``k + 1``, ``xi(t) = Log(R(t) R_k^T)`` follows the constant-velocity prior with
+    ``xi(t_k) = 0``, ``xi'(t_k) = w_k``, ``xi(t_k+1) = Log(R_k+1 R_k^T)`` and
+    ``xi'(t_k+1) = J_l^-1(xi) w_k+1``; a sample's residual is ``Log(R_meas R^T)`` (a left
+    perturbation, as the covariance contract has it). Perturbations of the states are left ones,
+    ``R = exp(d) R_nominal``, so the posterior covariance is already in the contract's order and
+    convention. Position and rotation are independent in the model: the off-diagonal 3x3 blocks
+    of a sample covariance (position-rotation cross terms) are not used, and the posterior
+    covariance has zero cross blocks.
+
+Between states (any stamp, O(1))
+    The prior's interpolation between the two neighbouring posterior states: for this prior the
+    mean is the cubic Hermite curve of the two states' values and velocities (in ``p`` and in
+    ``xi``), and the covariance is ``[Lambda Psi] P_joint [Lambda Psi]^T + Q_interp`` with the
+    standard ``Lambda(tau)``, ``Psi(tau)`` of the constant-velocity prior (the rotation part
+    linearised with ``J ~ I`` over one bracket). Stamps outside the run get the prior's
+    extrapolation of the end state's covariance (``covariance`` only; poses outside are
+    ``PoseSpline``'s extrapolation policy).
+
+Batch: the MAP by Gauss-Newton
+    The exactly sparse (block-tridiagonal) problem is solved as an iterated Kalman smoother:
+    linearise about the current trajectory, forward filter, backward smoothing pass, update,
+    until the largest rotation step is below ``GN_STEP_TOLERANCE_RAD`` (at most
+    ``GN_MAX_ITERATIONS``).
+
+Online (``append``)
+    One extended Kalman filter step (O(1), the prediction is the linearisation point) and the
+    backward conditionals ``x_k | x_k+1`` it gives; the smoothed states of the newest
+    ``GP_LAG`` samples are recomputed lazily (by the first query that needs them, back only as
+    far as that query's bracket) from the newest filtered state, and every ``GP_FINAL_CHUNK``
+    appends the states older than ``GP_LAG`` samples are finalised. The tail (the last
+    ``GP_LAG`` states) is therefore exactly the RTS smoother of all the samples; a finalised
+    state misses the (geometrically decaying) pull of the samples more than ``GP_LAG`` newer
+    than it, and the rotations are linearised once (at the filter's prediction) where the batch
+    iterates. ``test/test_methods_gp.py`` measures both against the batch.
+
+Noise and prior density (``gp_noise``, ``gp_qc``)
+    Given: ``gp_noise=(sigma_p_m, sigma_r_rad)``, ``gp_qc=(qc_p, qc_r)``. A sample that carries
+    a covariance (``covariance=`` rows, ``(6, 6)`` in ROS order, NaN rows for none) uses its
+    position and rotation blocks; the others use ``gp_noise``. Not given: estimated per group by
+    generalised cross-validation (GCV) of the smoother itself: on a grid of
+    ``lambda = sigma^2 / qc`` (then refined) the smoother's ``n RSS / (n - tr H)^2`` is
+    minimised (``tr H`` from the smoothed variances), the noise is ``RSS / (n - tr H)`` and
+    ``qc = sigma^2 / lambda`` (with a sample's own covariances, ``sigma^2`` is their mean
+    variance). Rotations are estimated on their unwrapped rotation vectors
+    (``sum Log(R_k R_k-1^T)``). A predictive criterion, not the marginal likelihood: measured in
+    issue 18, the marginal likelihood's density gives 1.07-1.25x GCV's error.
+    Schedule: from all the samples while fewer than ``GP_ESTIMATE_FIRST`` (32) are held, then
+    from the first 32, 64, 128, ... up to ``GP_ESTIMATE_CAP`` (1024), and frozen after. Each
+    re-estimate re-runs the filter over the samples held (O(N), at doublings only, so O(1)
+    amortised); a spline built by appends and one built in one batch from the same samples
+    therefore use the same values. Below ``GP_ESTIMATE_MIN`` samples the provisional
+    ``GP_PROVISIONAL_NOISE`` / ``GP_PROVISIONAL_QC`` are used.
+"""
+
+from __future__ import annotations
+
+from bisect import bisect_right
+import math
+
+import numpy as np
+
+from pose_interp.core import so3
+from pose_interp.core.errors import ConfigError, ConvergenceError, NotEnoughDataError
+from pose_interp.core.methods.base import Segment
+
+#: Newest states re-smoothed lazily on query (their answers equal the RTS smoother's).
+GP_LAG = 64
+#: States older than ``GP_LAG`` are finalised in chunks of this many appends.
+GP_FINAL_CHUNK = 32
+#: Hyper-parameters are estimated from all samples below this count, then at its doublings.
+GP_ESTIMATE_FIRST = 32
+#: ... up to this many first samples, then frozen.
+GP_ESTIMATE_CAP = 1024
+#: Below this many samples the provisional values are used.
+GP_ESTIMATE_MIN = 8
+#: Provisional noise (m, rad) and densities (m^2/s^3, rad^2/s^3) below ``GP_ESTIMATE_MIN``.
+GP_PROVISIONAL_NOISE = (1e-3, 1e-3)
+GP_PROVISIONAL_QC = (1.0, 1.0)
+#: Floors of the estimated noise (m, rad): a noise-free source must not give 0 variances.
+GP_NOISE_FLOOR = (1e-7, 1e-7)
+#: GCV grid of log10(lambda / dt^3) (dt the median spacing): coarse, then refined around the
+#: best coarse point.
+GCV_COARSE = np.arange(-6.0, 10.01, 0.5)
+GCV_FINE = np.arange(-0.5, 0.501, 0.05)
+#: The diffuse velocity prior of the GCV's filter, as ``V0 dt^2`` over the noise variance.
+GCV_DIFFUSE = 1e4
+#: Gauss-Newton (iterated smoother) stopping rule and budget.
+GN_STEP_TOLERANCE_RAD = 1e-11
+GN_MAX_ITERATIONS = 30
+#: A last step above this (rad) is a failure (below it, rounding keeps steps from reaching the
+#: tolerance; ``gn_last_step_rad`` tells).
+GN_FAIL_RAD = 1e-8
+
+_I3 = np.eye(3)
+_I6 = np.eye(6)
+
+
+# --- small SO(3) helpers on arrays ----------------------------------------------------------
+def _jl_inv(xi):
+    return so3.right_jacobian_inv(-xi)
+
+
+def _d_jl_inv_w(xi, w):
+    """Derivative of ``J_l^-1(xi) w`` with respect to ``xi`` (the d c / d theta term dropped)."""
+    _, _, c = so3._jacobian_coefficients(np.linalg.norm(xi, axis=-1))
+    xw = np.einsum('...i,...i->...', xi, w)
+    outer = xi[..., :, None] * w[..., None, :] - 2.0 * w[..., :, None] * xi[..., None, :]
+    return 0.5 * so3.hat(w) + c[..., None, None] * (xw[..., None, None] * _I3 + outer)
+
+
+def _q2(h):
+    """The constant-velocity prior's covariance over ``h`` for unit density, ``(..., 2, 2)``."""
+    h = np.asarray(h, dtype=np.float64)
+    return np.stack([np.stack([h ** 3 / 3.0, h ** 2 / 2.0], -1),
+                     np.stack([h ** 2 / 2.0, h], -1)], -2)
+
+
+def _kron3(m2):
+    """``(..., 2, 2)`` -> ``(..., 6, 6)``: each entry times the 3x3 identity."""
+    return np.einsum('...ij,kl->...ikjl', m2, _I3).reshape(m2.shape[:-2] + (6, 6))
+
+
+def _rot_transition(q0, w0, q1, w1, h, qc):
+    """
+    Linearised rotation prior between nominal states 0 and 1 (arrays of ``n`` brackets).
+
+    With ``R = exp(d) R_nominal`` and ``w = w_nominal + dw`` the prior's residual is
+    ``e0 + A x0 + B x1`` (``x = [d, dw]``); returned in transition form
+    ``x1 = F x0 + u + noise(Qp)``.
+    """
+    xi = so3.log(so3.compose(q1, so3.inverse(q0)))
+    jli = _jl_inv(xi)
+    jri = so3.right_jacobian_inv(xi)
+    m = _d_jl_inv_w(xi, w1)
+    n = xi.shape[0]
+    e0 = np.concatenate([xi - h[:, None] * w0, np.einsum('nij,nj->ni', jli, w1) - w0], axis=1)
+    b = np.zeros((n, 6, 6))
+    b[:, :3, :3] = jli
+    b[:, 3:, :3] = m @ jli
+    b[:, 3:, 3:] = jli
+    a = np.zeros((n, 6, 6))
+    a[:, :3, :3] = -jri
+    a[:, :3, 3:] = -h[:, None, None] * _I3
+    a[:, 3:, :3] = -(m @ jri)
+    a[:, 3:, 3:] = -_I3
+    b_inv = np.linalg.inv(b)
+    f = -(b_inv @ a)
+    u = -np.einsum('nij,nj->ni', b_inv, e0)
+    qp = b_inv @ (qc * _kron3(_q2(h))) @ np.swapaxes(b_inv, -1, -2)
+    return f, u, qp
+
+
+def _pos_transition(h, qc):
+    n = h.shape[0]
+    f = np.tile(_I6, (n, 1, 1))
+    f[:, :3, 3:] = h[:, None, None] * _I3
+    return f, np.zeros((n, 6)), qc * _kron3(_q2(h))
+
+
+def _sym(m):
+    return 0.5 * (m + np.swapaxes(m, -1, -2))
+
+
+# --- the hyper-parameters --------------------------------------------------------------------
+def _check_pair(name: str, value):
+    """``None`` or an empty sequence (estimated), or two positive finite floats."""
+    if value is None:
+        return None
+    try:
+        arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f'{name}={value!r}: must be two positive numbers') from err
+    if arr.size == 0:
+        return None
+    if arr.size != 2 or not np.all(np.isfinite(arr)) or not np.all(arr > 0.0):
+        raise ConfigError(f'{name}={value!r}: must be two positive finite numbers '
+                          f'(position, rotation), or empty for estimated')
+    return float(arr[0]), float(arr[1])
+
+
+def estimate_count(n: int) -> int:
+    """How many first samples of ``n`` the hyper-parameters are estimated from (the schedule)."""
+    if n < GP_ESTIMATE_FIRST:
+        return n
+    m = GP_ESTIMATE_FIRST
+    while 2 * m <= min(n, GP_ESTIMATE_CAP):
+        m *= 2
+    return m
+
+
+def _gcv_pass(t, y, log_lam):
+    """
+    GCV of the constant-velocity smoother for each ``lambda`` (vectorised over groups and grid).
+
+    ``y`` is ``(g, n, 3)`` (groups, samples, axes; the axes share one covariance recursion),
+    ``log_lam`` ``(g, m)``. Unit noise variance, density ``1 / lambda``. Returns the GCV score,
+    the residual sum of squares and ``tr H`` (over the three axes), each ``(g, m)``.
+    """
+    n = t.shape[0]
+    qc = 10.0 ** (-log_lam)[..., None]                      # (g, m, 1)
+    dt = np.diff(t)
+    big = GCV_DIFFUSE / max(float(np.median(dt)), 1e-12) ** 2
+    shape = log_lam.shape
+    # Filtered mean (p, v per axis) and the shared 2x2 covariance (a, b; b, c).
+    mp = np.empty(shape + (n, 3))
+    mv = np.empty(shape + (n, 3))
+    fa = np.empty(shape + (n,))
+    fb = np.empty(shape + (n,))
+    fc = np.empty(shape + (n,))
+    pa = np.empty(shape + (n,))
+    pb = np.empty(shape + (n,))
+    pc = np.empty(shape + (n,))
+    # First sample: position measured (unit variance), velocity diffuse.
+    mp[..., 0, :] = y[:, None, 0, :]
+    mv[..., 0, :] = 0.0
+    fa[..., 0], fb[..., 0], fc[..., 0] = 1.0, 0.0, big
+    for k in range(1, n):
+        h = dt[k - 1]
+        q = qc[..., 0]
+        a0, b0, c0 = fa[..., k - 1], fb[..., k - 1], fc[..., k - 1]
+        a = a0 + 2.0 * h * b0 + h * h * c0 + q * h ** 3 / 3.0
+        b = b0 + h * c0 + q * h * h / 2.0
+        c = c0 + q * h
+        pa[..., k], pb[..., k], pc[..., k] = a, b, c
+        xp = mp[..., k - 1, :] + h * mv[..., k - 1, :]
+        xv = mv[..., k - 1, :]
+        s = a + 1.0
+        ka, kb = a / s, b / s
+        nu = y[:, None, k, :] - xp
+        mp[..., k, :] = xp + ka[..., None] * nu
+        mv[..., k, :] = xv + kb[..., None] * nu
+        fa[..., k] = a - ka * a
+        fb[..., k] = b - ka * b
+        fc[..., k] = c - kb * b
+    # Backward RTS pass: smoothed means and position variances.
+    sp = mp[..., n - 1, :].copy()
+    sv = mv[..., n - 1, :].copy()
+    sa, sb, sc = fa[..., n - 1].copy(), fb[..., n - 1].copy(), fc[..., n - 1].copy()
+    rss = np.sum((y[:, None, n - 1, :] - sp) ** 2, axis=-1)
+    tr = sa.copy()
+    for k in range(n - 2, -1, -1):
+        h = dt[k]
+        a0, b0, c0 = fa[..., k], fb[..., k], fc[..., k]
+        a1, b1, c1 = pa[..., k + 1], pb[..., k + 1], pc[..., k + 1]
+        # G = P F^T Pp^-1 with F = [[1, h], [0, 1]].
+        pf00, pf01 = a0 + h * b0, b0
+        pf10, pf11 = b0 + h * c0, c0
+        det = a1 * c1 - b1 * b1
+        i00, i01, i11 = c1 / det, -b1 / det, a1 / det
+        g00, g01 = pf00 * i00 + pf01 * i01, pf00 * i01 + pf01 * i11
+        g10, g11 = pf10 * i00 + pf11 * i01, pf10 * i01 + pf11 * i11
+        dp = sp - (mp[..., k, :] + h * mv[..., k, :])
+        dv = sv - mv[..., k, :]
+        sp = mp[..., k, :] + g00[..., None] * dp + g01[..., None] * dv
+        sv = mv[..., k, :] + g10[..., None] * dp + g11[..., None] * dv
+        # P_s = P + G (Ps_next - Pp) G^T, position entry only needs the full next matrix.
+        da, db, dc = sa - a1, sb - b1, sc - c1
+        na = a0 + g00 * (g00 * da + g01 * db) + g01 * (g00 * db + g01 * dc)
+        nb = b0 + g00 * (g10 * da + g11 * db) + g01 * (g10 * db + g11 * dc)
+        nc = c0 + g10 * (g10 * da + g11 * db) + g11 * (g10 * db + g11 * dc)
+        sa, sb, sc = na, nb, nc
+        rss += np.sum((y[:, None, k, :] - sp) ** 2, axis=-1)
+        tr += sa
+    tr3 = 3.0 * tr
+    dof = np.maximum(3.0 * n - tr3, 1e-9)
+    return 3.0 * n * rss / dof ** 2, rss, tr3
+
+
+def _gcv_choose(t, y):
+    """GCV's ``lambda`` and noise variance per group: ``y`` ``(g, n, 3)`` -> two ``(g,)``."""
+    g = y.shape[0]
+    dt3 = max(float(np.median(np.diff(t))), 1e-12) ** 3
+    base = math.log10(dt3)
+    coarse = np.broadcast_to(base + GCV_COARSE, (g, GCV_COARSE.size))
+    score, _, _ = _gcv_pass(t, y, coarse)
+    best = coarse[np.arange(g), np.argmin(score, axis=1)]
+    fine = best[:, None] + GCV_FINE[None, :]
+    score, rss, tr = _gcv_pass(t, y, fine)
+    j = np.argmin(score, axis=1)
+    idx = np.arange(g)
+    log_lam = fine[idx, j]
+    var = rss[idx, j] / np.maximum(3.0 * t.shape[0] - tr[idx, j], 1e-9)
+    return 10.0 ** log_lam, var
+
+
+def unwrapped_rotvecs(q_xyzw: np.ndarray) -> np.ndarray:
+    """Rotation vectors ``sum_k Log(R_k R_k-1^T)`` from 0: a locally linear view of a path."""
+    rel = so3.log(so3.compose(q_xyzw[1:], so3.inverse(q_xyzw[:-1])))
+    return np.concatenate([np.zeros((1, 3)), np.cumsum(rel, axis=0)])
+
+
+def choose_hyperparameters(t_s, p_xyz, q_xyzw, given_noise=None, given_qc=None,
+                           cov_var=(None, None)):
+    """
+    Noise variances and densities ``((r_p, r_r), (qc_p, qc_r))`` for the samples given.
+
+    ``given_noise`` / ``given_qc`` (pairs or None) win; what is missing is estimated by GCV
+    (module notes). ``cov_var`` are the mean variances of the samples' own covariances per group
+    (None where they carry none); they set the density's scale when given.
+    """
+    noise = None if given_noise is None else (given_noise[0] ** 2, given_noise[1] ** 2)
+    if noise is not None and given_qc is not None:
+        return noise, tuple(given_qc)
+    n = len(t_s)
+    if n < GP_ESTIMATE_MIN:
+        noise = noise or (GP_PROVISIONAL_NOISE[0] ** 2, GP_PROVISIONAL_NOISE[1] ** 2)
+        return noise, tuple(given_qc or GP_PROVISIONAL_QC)
+    y = np.stack([np.asarray(p_xyz, dtype=np.float64), unwrapped_rotvecs(q_xyzw)])
+    lam, var = _gcv_choose(np.asarray(t_s, dtype=np.float64), y)
+    floors = (GP_NOISE_FLOOR[0] ** 2, GP_NOISE_FLOOR[1] ** 2)
+    est_noise = tuple(max(float(v), f) for v, f in zip(var, floors))
+    if noise is None:
+        noise = est_noise
+    if given_qc is not None:
+        return noise, tuple(given_qc)
+    scale = [cov_var[i] if cov_var[i] is not None else noise[i] for i in range(2)]
+    return noise, (scale[0] / float(lam[0]), scale[1] / float(lam[1]))
+
+
+# --- storage ----------------------------------------------------------------------------------
+_FIELDS = {
+    't': (), 'zp': (3,), 'zq': (4,), 'rm': (2, 3, 3),
+    'ain_q': (4,), 'ain_w': (3,),          # anchor of x_k in the conditional of k - 1
+    'a_q': (4,), 'a_w': (3,),              # anchor of x_k in its own conditional
+    'c': (2, 6), 'g': (2, 6, 6), 'sc': (2, 6, 6),   # x_k | x_k+1
+    'sp': (6,), 'sq': (4,), 'sw': (3,), 'ps': (2, 6, 6), 'cs': (2, 6, 6),  # smoothed
+    'hc': (), 'cb': (2, 3, 3),             # the sample's own covariance blocks, if it has one
+}
+
+
+class _States:
+    """Per-state rows in growable arrays (amortised O(1) append and front drop)."""
+
+    def __init__(self, capacity: int = 64):
+        self.lo = 0
+        self.n = 0
+        self.a = {k: np.zeros((capacity,) + s) for k, s in _FIELDS.items()}
+
+    def __len__(self):
+        return self.n - self.lo
+
+    def grow(self, k: int = 1) -> tuple[int, int]:
+        """
+        Make room for ``k`` more rows: ``(first new row, shift)``.
+
+        ``shift`` is how many rows the absolute indices moved down (a compaction), else 0.
+        """
+        cap = next(iter(self.a.values())).shape[0]
+        shift = 0
+        if self.n + k > cap:
+            shift = self.lo
+            keep = self.n - self.lo
+            new_cap = max(64, 2 * (keep + k))
+            for key, arr in self.a.items():
+                fresh = np.zeros((new_cap,) + arr.shape[1:])
+                fresh[:keep] = arr[self.lo:self.n]
+                self.a[key] = fresh
+            self.n = keep
+            self.lo = 0
+        start = self.n
+        self.n += k
+        return start, shift
+
+
+class GPSegment(Segment):
+    """
+    Gaussian-process (constant-velocity prior) smoother on SO(3) x R^3 (module notes).
+
+    Parameters
+    ----------
+    t_s : numpy.ndarray, shape (N,)
+        Strictly increasing float seconds, ``N >= 2``.
+    p_xyz : numpy.ndarray, shape (N, 3)
+    q_xyzw : numpy.ndarray, shape (N, 4)
+        Unit, sign-continuous quaternions ``q_parent_child``.
+    covariance : numpy.ndarray, shape (N, 6, 6), optional
+        Per-sample covariances in ROS order (left perturbation); all-NaN rows for none.
+    gp_noise : (float, float), optional
+        Measurement noise ``(sigma_p_m, sigma_r_rad)`` of samples without a covariance.
+    gp_qc : (float, float), optional
+        Power spectral densities ``(qc_p, qc_r)`` (m^2/s^3, rad^2/s^3) of the prior.
+
+    Attributes
+    ----------
+    noise_var, qc : tuple of float
+        The values in use (position, rotation); ``n_estimated`` samples they came from.
+    """
+
+    name = 'gp'
+    interpolating = False
+    uses_covariance = True
+
+    def __init__(self, t_s, p_xyz, q_xyzw, covariance=None, **options):
+        unknown = sorted(set(options) - {'gp_noise', 'gp_qc'})
+        if unknown:
+            raise ConfigError(f'method gp takes the options gp_noise and gp_qc, got {unknown}')
+        self._given_noise = _check_pair('gp_noise', options.get('gp_noise'))
+        self._given_qc = _check_pair('gp_qc', options.get('gp_qc'))
+        t = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        if t.shape[0] < 2:
+            raise NotEnoughDataError(f'method gp needs at least 2 samples, got {t.shape[0]}')
+        p = np.asarray(p_xyz, dtype=np.float64).reshape(-1, 3)
+        q = np.asarray(q_xyzw, dtype=np.float64).reshape(-1, 4)
+        self._st = _States(max(64, 2 * t.shape[0]))
+        st = self._st
+        k0, _ = st.grow(t.shape[0])
+        st.a['t'][k0:st.n] = t
+        st.a['zp'][k0:st.n] = p
+        st.a['zq'][k0:st.n] = q
+        if covariance is not None:
+            cov = np.asarray(covariance, dtype=np.float64).reshape(-1, 6, 6)
+            for i in range(cov.shape[0]):
+                self._store_cov(k0 + i, cov[i])
+        self.n_estimated = 0
+        self._estimate_and_refilter()
+
+    # --- covariances of the samples -------------------------------------------------------------
+    def _store_cov(self, k: int, cov) -> None:
+        a = self._st.a
+        a['hc'][k] = 0.0
+        if cov is None:
+            return
+        cov = np.asarray(cov, dtype=np.float64).reshape(6, 6)
+        if np.all(np.isfinite(cov)):
+            a['hc'][k] = 1.0
+            a['cb'][k, 0] = cov[:3, :3]
+            a['cb'][k, 1] = cov[3:, 3:]
+
+    def _cov_means(self, lo: int, hi: int):
+        a = self._st.a
+        has = a['hc'][lo:hi] > 0.0
+        if not np.any(has):
+            return (None, None)
+        tr = np.trace(a['cb'][lo:hi][has], axis1=-2, axis2=-1) / 3.0     # (n, 2)
+        return (float(np.mean(tr[:, 0])), float(np.mean(tr[:, 1])))
+
+    def _fill_rm(self, lo: int, hi: int) -> None:
+        a = self._st.a
+        rm = a['rm']
+        rm[lo:hi, 0] = self.noise_var[0] * _I3
+        rm[lo:hi, 1] = self.noise_var[1] * _I3
+        has = a['hc'][lo:hi] > 0.0
+        if np.any(has):
+            rm[lo:hi][has] = a['cb'][lo:hi][has]
+
+    # --- estimation and full (re)solves ---------------------------------------------------------
+    def _estimate_and_refilter(self) -> None:
+        st = self._st
+        lo, n = st.lo, st.n
+        m = estimate_count(n - lo)
+        a = st.a
+        self.noise_var, self.qc = choose_hyperparameters(
+            a['t'][lo:lo + m], a['zp'][lo:lo + m], a['zq'][lo:lo + m],
+            self._given_noise, self._given_qc, self._cov_means(lo, lo + m))
+        self.n_estimated = m
+        self._fill_rm(lo, n)
+        self._solve_batch()
+
+    def _solve_batch(self) -> None:
+        """The MAP of all samples held: iterated smoother to convergence (module notes)."""
+        st = self._st
+        a = st.a
+        lo, n = st.lo, st.n
+        t = a['t'][lo:n]
+        h = np.diff(t)
+        # Initial nominal: the samples, velocities from neighbouring differences.
+        nom_q = a['zq'][lo:n].copy()
+        rel = so3.log(so3.compose(nom_q[1:], so3.inverse(nom_q[:-1]))) / h[:, None]
+        nom_w = np.concatenate([rel, rel[-1:]])
+        for it in range(GN_MAX_ITERATIONS):
+            dmax = self._linear_pass(nom_q, nom_w, h)
+            nom_q = a['sq'][lo:n].copy()
+            nom_w = a['sw'][lo:n].copy()
+            if dmax < GN_STEP_TOLERANCE_RAD:
+                break
+        self.gn_iterations, self.gn_last_step_rad = it + 1, dmax
+        if dmax > GN_FAIL_RAD:
+            raise ConvergenceError(
+                f'method gp: Gauss-Newton did not converge in {GN_MAX_ITERATIONS} iterations '
+                f'(last rotation step {dmax:.3g} rad)')
+        self._n_final = max(lo, n - GP_LAG)
+        self._valid_lo = lo
+
+    def _linear_pass(self, nom_q, nom_w, h) -> float:
+        """One Gauss-Newton step about the nominal rotations; positions are exact in one."""
+        st = self._st
+        a = st.a
+        lo, n = st.lo, st.n
+        fr, ur, qr = _rot_transition(nom_q[:-1], nom_w[:-1], nom_q[1:], nom_w[1:], h,
+                                     self.qc[1])
+        fp, up, qp = _pos_transition(h, self.qc[0])
+        f = np.stack([fp, fr], axis=1)          # (n-1, 2, 6, 6)
+        u = np.stack([up, ur], axis=1)
+        qq = np.stack([qp, qr], axis=1)
+        eps = so3.log(so3.compose(a['zq'][lo:n], so3.inverse(nom_q)))
+        hr = so3.right_jacobian_inv(eps)
+        a['ain_q'][lo:n] = nom_q
+        a['ain_w'][lo:n] = nom_w
+        a['a_q'][lo:n] = nom_q
+        a['a_w'][lo:n] = nom_w
+        m, p = self._init_pair(lo, f[0], u[0], qq[0], eps[0], hr[0], eps[1], hr[1])
+        for k in range(lo + 2, n):
+            i = k - lo
+            m, p = self._step(k, m, p, f[i - 1], u[i - 1], qq[i - 1], eps[i], hr[i])
+        self._newest = (m, p)
+        # Smoothed newest, then all the way back.
+        self._set_newest_smoothed(reanchor=False)
+        self._valid_lo = n - 1
+        self._n_final = lo
+        self._smooth_to(lo)
+        dq = so3.log(so3.compose(a['sq'][lo:n], so3.inverse(nom_q)))
+        return float(np.max(np.abs(dq))) if dq.size else 0.0
+
+    # --- the filter -----------------------------------------------------------------------------
+    def _meas(self, k, m_pred, p_pred, eps, hr):
+        """Measurement update of state ``k`` (both groups) from the predicted mean and cov."""
+        a = self._st.a
+        hh = np.zeros((2, 3, 3))
+        hh[0] = _I3
+        hh[1] = hr
+        nu = np.stack([a['zp'][k], eps]) - np.einsum('gij,gj->gi', hh, m_pred[:, :3])
+        ph = p_pred[:, :, :3] @ np.swapaxes(hh, -1, -2)          # (2, 6, 3)
+        s = hh @ ph[:, :3, :] + a['rm'][k]
+        kk = ph @ np.linalg.inv(s)
+        m = m_pred + np.einsum('gij,gj->gi', kk, nu)
+        p = _sym(p_pred - kk @ np.swapaxes(ph, -1, -2))
+        return m, p
+
+    def _init_pair(self, k0, f, u, qq, eps0, hr0, eps1, hr1):
+        """Exact diffuse-velocity start: the joint of states ``k0``, ``k0 + 1``."""
+        a = self._st.a
+        qi = np.linalg.inv(qq)
+        ft = np.swapaxes(f, -1, -2)
+        rin = np.linalg.inv(a['rm'][k0:k0 + 2])                  # (2 states, 2 groups, 3, 3)
+        hh0 = np.zeros((2, 3, 6))
+        hh0[0, :, :3] = _I3
+        hh0[1, :, :3] = hr0
+        hh1 = np.zeros((2, 3, 6))
+        hh1[0, :, :3] = _I3
+        hh1[1, :, :3] = hr1
+        y0 = np.stack([a['zp'][k0], eps0])
+        y1 = np.stack([a['zp'][k0 + 1], eps1])
+        h0t = np.swapaxes(hh0, -1, -2)
+        h1t = np.swapaxes(hh1, -1, -2)
+        l00 = ft @ qi @ f + h0t @ rin[0] @ hh0
+        l01 = -(ft @ qi)
+        l11 = qi + h1t @ rin[1] @ hh1
+        e0 = np.einsum('gij,gj->gi', h0t @ rin[0], y0) - np.einsum('gij,gj->gi', ft @ qi, u)
+        e1 = np.einsum('gij,gj->gi', qi, u) + np.einsum('gij,gj->gi', h1t @ rin[1], y1)
+        l00i = np.linalg.inv(l00)
+        a['sc'][k0] = _sym(l00i)
+        a['g'][k0] = -(l00i @ l01)
+        a['c'][k0] = np.einsum('gij,gj->gi', l00i, e0)
+        l10 = np.swapaxes(l01, -1, -2)
+        lm = l11 - l10 @ l00i @ l01
+        em = e1 - np.einsum('gij,gj->gi', l10 @ l00i, e0)
+        p1 = _sym(np.linalg.inv(lm))
+        return np.einsum('gij,gj->gi', p1, em), p1
+
+    def _step(self, k, m_prev, p_prev, f, u, qq, eps, hr):
+        """Predict state ``k`` from ``k - 1``, store the conditional of ``k - 1``, update."""
+        a = self._st.a
+        m_pred = np.einsum('gij,gj->gi', f, m_prev) + u
+        pf_t = p_prev @ np.swapaxes(f, -1, -2)
+        p_pred = _sym(f @ pf_t + qq)
+        g = pf_t @ np.linalg.inv(p_pred)
+        a['g'][k - 1] = g
+        a['c'][k - 1] = m_prev - np.einsum('gij,gj->gi', g, m_pred)
+        a['sc'][k - 1] = _sym(p_prev - g @ pf_t.swapaxes(-1, -2))
+        return self._meas(k, m_pred, p_pred, eps, hr)
+
+    def _set_newest_smoothed(self, reanchor: bool) -> None:
+        st = self._st
+        a = st.a
+        k = st.n - 1
+        m, p = self._newest
+        a['sp'][k] = m[0]
+        sq = so3.compose(so3.exp(m[1, :3]), a['a_q'][k])
+        sw = a['a_w'][k] + m[1, 3:]
+        a['sq'][k] = sq
+        a['sw'][k] = sw
+        a['ps'][k] = p
+        if reanchor:
+            a['a_q'][k] = sq
+            a['a_w'][k] = sw
+            m = m.copy()
+            m[1] = 0.0
+            self._newest = (m, p)
+
+    def _smooth_to(self, k: int) -> None:
+        """Make the smoothed states ``>= k`` current (from the newest filtered one back)."""
+        a = self._st.a
+        j = self._valid_lo
+        k = max(k, self._n_final)
+        while j > k:
+            j -= 1
+            d = np.empty((2, 6))
+            d[0] = a['sp'][j + 1]
+            d[1, :3] = so3.log(so3.compose(a['sq'][j + 1], so3.inverse(a['ain_q'][j + 1])))
+            d[1, 3:] = a['sw'][j + 1] - a['ain_w'][j + 1]
+            g = a['g'][j]
+            x = a['c'][j] + np.einsum('gij,gj->gi', g, d)
+            a['sp'][j] = x[0]
+            a['sq'][j] = so3.compose(so3.exp(x[1, :3]), a['a_q'][j])
+            a['sw'][j] = a['a_w'][j] + x[1, 3:]
+            cs = g @ a['ps'][j + 1]
+            a['cs'][j] = cs
+            a['ps'][j] = _sym(a['sc'][j] + cs @ np.swapaxes(g, -1, -2))
+        if j < self._valid_lo:
+            self._valid_lo = j
+
+    # --- Segment interface ----------------------------------------------------------------------
+    @property
+    def t_s(self) -> np.ndarray:
+        st = self._st
+        return st.a['t'][st.lo:st.n].copy()
+
+    def append(self, t_s, p_xyz, q_xyzw, covariance=None):
+        st = self._st
+        k, shift = st.grow(1)
+        # A compaction moved the rows: the indices kept outside the arrays move with them.
+        self._n_final -= shift
+        self._valid_lo -= shift
+        a = st.a
+        a['t'][k] = float(t_s)
+        a['zp'][k] = p_xyz
+        a['zq'][k] = q_xyzw
+        self._store_cov(k, covariance)
+        n_held = st.n - st.lo
+        if estimate_count(n_held) > self.n_estimated and (
+                self._given_noise is None or self._given_qc is None):
+            self._estimate_and_refilter()
+            return
+        self._fill_rm(k, k + 1)
+        h = a['t'][k] - a['t'][k - 1]
+        harr = np.array([h])
+        # Prediction of the nominal: constant velocity from the newest filtered state.
+        q0, w0 = a['a_q'][k - 1], a['a_w'][k - 1]
+        q1 = so3.compose(so3.exp(h * w0), q0)
+        w1 = w0
+        a['ain_q'][k] = q1
+        a['ain_w'][k] = w1
+        a['a_q'][k] = q1
+        a['a_w'][k] = w1
+        fr, ur, qr = _rot_transition(q0[None], w0[None], q1[None], w1[None], harr, self.qc[1])
+        fp, up, qp = _pos_transition(harr, self.qc[0])
+        f = np.stack([fp[0], fr[0]])
+        u = np.stack([up[0], ur[0]])
+        qq = np.stack([qp[0], qr[0]])
+        eps = so3.log(so3.compose(a['zq'][k], so3.inverse(q1)))
+        hr = so3.right_jacobian_inv(eps)
+        m_prev, p_prev = self._newest
+        self._newest = self._step(k, m_prev, p_prev, f, u, qq, eps, hr)
+        self._set_newest_smoothed(reanchor=True)
+        self._valid_lo = k
+        if k - self._n_final >= GP_LAG + GP_FINAL_CHUNK:
+            self._smooth_to(self._n_final)
+            self._n_final = k + 1 - GP_LAG
+
+    def trim(self, before_s):
+        st = self._st
+        t = st.a['t']
+        j = int(np.searchsorted(t[st.lo:st.n], before_s, side='right')) - 1 + st.lo
+        # Keep the bracket holding before_s, and everything not finalised.
+        j = min(max(j, st.lo), self._n_final - 1, st.n - 2)
+        if j > st.lo:
+            st.lo = j
+
+    # --- evaluation -----------------------------------------------------------------------------
+    def _brackets(self, x):
+        st = self._st
+        t = st.a['t'][st.lo:st.n]
+        i = np.clip(np.searchsorted(t, x, side='right') - 1, 0, t.shape[0] - 2) + st.lo
+        if i.size and int(i.max()) + 1 >= self._n_final:
+            self._smooth_to(max(int(i.min()), self._n_final))
+        return i
+
+    def _bracket_terms(self, i, x):
+        a = self._st.a
+        h = a['t'][i + 1] - a['t'][i]
+        s = (x - a['t'][i]) / h
+        q0 = a['sq'][i]
+        xi = so3.log(so3.compose(a['sq'][i + 1], so3.inverse(q0)))
+        d1 = np.einsum('nij,nj->ni', _jl_inv(xi), a['sw'][i + 1])
+        return h, s, q0, xi, d1
+
+    @staticmethod
+    def _hermite(s, h, n_der):
+        s2, s3 = s * s, s * s * s
+        if n_der == 0:
+            return (2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * h, -2 * s3 + 3 * s2, (s3 - s2) * h)
+        if n_der == 1:
+            return ((6 * s2 - 6 * s) / h, 3 * s2 - 4 * s + 1, (-6 * s2 + 6 * s) / h, 3 * s2 - 2 * s)
+        return ((12 * s - 6) / h ** 2, (6 * s - 4) / h, (-12 * s + 6) / h ** 2, (6 * s - 2) / h)
+
+    def _eval(self, t_s, n_der: int):
+        x = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        i = self._brackets(x)
+        a = self._st.a
+        h, s, q0, xi, d1 = self._bracket_terms(i, x)
+        sp0, sp1 = a['sp'][i], a['sp'][i + 1]
+        w0 = a['sw'][i]
+        out = []
+        for der in range(n_der + 1):
+            b0, b1, b2, b3 = (c[:, None] for c in self._hermite(s, h, der))
+            pos = b0 * sp0[:, :3] + b1 * sp0[:, 3:] + b2 * sp1[:, :3] + b3 * sp1[:, 3:]
+            rot = b1 * w0 + b2 * xi + b3 * d1
+            out.append((pos, rot))
+        xi_t = out[0][1]
+        q = so3.compose(so3.exp(xi_t), q0)
+        return out, q, xi_t
+
+    def evaluate(self, t_s):
+        out, q, _ = self._eval(t_s, 0)
+        return out[0][0], q
+
+    def _body(self, q, v):
+        return so3.rotate(so3.inverse(q), v)
+
+    def velocity(self, t_s):
+        out, q, xi_t = self._eval(t_s, 1)
+        # omega (parent) = J_l(xi) xi'; the segment reports it in the body frame.
+        jl = np.linalg.inv(_jl_inv(xi_t))
+        omega = np.einsum('nij,nj->ni', jl, out[1][1])
+        return out[1][0], self._body(q, omega)
+
+    def acceleration(self, t_s):
+        out, q, xi_t = self._eval(t_s, 2)
+        # alpha ~ J_l(xi) xi'' (the dJ/dt xi' term is second order and 0 about a fixed axis).
+        jl = np.linalg.inv(_jl_inv(xi_t))
+        alpha = np.einsum('nij,nj->ni', jl, out[2][1])
+        return out[2][0], self._body(q, alpha)
+
+    def evaluate_one(self, t_s: float):
+        """Scalar path in plain Python (same values as ``evaluate`` to rounding)."""
+        st = self._st
+        a = st.a
+        t = a['t']
+        lo, n = st.lo, st.n
+        i = bisect_right(t, t_s, lo, n) - 1
+        if i < lo:
+            i = lo
+        elif i > n - 2:
+            i = n - 2
+        if i + 1 >= self._n_final and i < self._valid_lo:
+            self._smooth_to(max(i, self._n_final))
+        t0 = float(t[i])
+        h = float(t[i + 1]) - t0
+        s = (t_s - t0) / h
+        s2 = s * s
+        s3 = s2 * s
+        b0, b1 = 2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * h
+        b2, b3 = -2 * s3 + 3 * s2, (s3 - s2) * h
+        p0 = a['sp'][i].tolist()
+        p1 = a['sp'][i + 1].tolist()
+        pos = tuple(b0 * p0[j] + b1 * p0[j + 3] + b2 * p1[j] + b3 * p1[j + 3] for j in range(3))
+        q0 = tuple(a['sq'][i].tolist())
+        x1, y1, z1, w1 = a['sq'][i + 1].tolist()
+        # xi = Log(q1 q0^-1), then J_l^-1(xi) w1, in plain floats.
+        x0, y0, z0, w0 = q0
+        rx = -w1 * x0 + x1 * w0 - y1 * z0 + z1 * y0
+        ry = -w1 * y0 + x1 * z0 + y1 * w0 - z1 * x0
+        rz = -w1 * z0 - x1 * y0 + y1 * x0 + z1 * w0
+        rw = w1 * w0 + x1 * x0 + y1 * y0 + z1 * z0
+        if rw < 0.0:
+            rx, ry, rz, rw = -rx, -ry, -rz, -rw
+        sn = math.sqrt(rx * rx + ry * ry + rz * rz)
+        ang = 2.0 * math.atan2(sn, rw)
+        k = ang / sn if sn > 1e-12 else 2.0 / rw
+        xx, xy, xz = rx * k, ry * k, rz * k
+        vx, vy, vz = a['sw'][i + 1].tolist()
+        # J_l^-1(xi) v = v - xi x v / 2 + c xi x (xi x v)
+        th2 = xx * xx + xy * xy + xz * xz
+        if ang < so3.JACOBIAN_SERIES_BELOW_RAD:
+            c = 1.0 / 12.0 + th2 / 720.0
+        else:
+            c = 1.0 / th2 - (1.0 + math.cos(ang)) / (2.0 * ang * math.sin(ang))
+        cx, cy, cz = xy * vz - xz * vy, xz * vx - xx * vz, xx * vy - xy * vx
+        ccx, ccy, ccz = xy * cz - xz * cy, xz * cx - xx * cz, xx * cy - xy * cx
+        dx, dy, dz = vx - 0.5 * cx + c * ccx, vy - 0.5 * cy + c * ccy, vz - 0.5 * cz + c * ccz
+        wx, wy, wz = a['sw'][i].tolist()
+        ex = b1 * wx + b2 * xx + b3 * dx
+        ey = b1 * wy + b2 * xy + b3 * dy
+        ez = b1 * wz + b2 * xz + b3 * dz
+        return pos, so3.compose_tuple(so3.exp_tuple(ex, ey, ez), q0)
+
+    # --- covariance -----------------------------------------------------------------------------
+    def covariance(self, t_s, sample_cov=None):
+        """
+        Posterior covariance ``(M, 6, 6)`` at float times (ROS order, left perturbation).
+
+        Inside the run: the GP interpolation of the two neighbouring states' posterior (their
+        marginals and cross-covariance); outside: the end state's covariance propagated by the
+        prior. ``sample_cov`` is not needed (the posterior is the method's own).
+        """
+        x = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        st = self._st
+        a = st.a
+        t0, t1 = a['t'][st.lo], a['t'][st.n - 1]
+        out = np.zeros((x.shape[0], 6, 6))
+        qc = np.array(self.qc)
+        inside = (x >= t0) & (x <= t1)
+        if np.any(inside):
+            xi = x[inside]
+            i = self._brackets(xi)
+            h = a['t'][i + 1] - a['t'][i]
+            tau = xi - a['t'][i]
+            qt = _q2(tau)                                           # (m, 2, 2)
+            phi_r = np.zeros((tau.shape[0], 2, 2))
+            phi_r[:, 0, 0] = phi_r[:, 1, 1] = 1.0
+            phi_r[:, 0, 1] = h - tau
+            psi = qt @ np.swapaxes(phi_r, -1, -2) @ np.linalg.inv(_q2(h))
+            phi_t = phi_r.copy()
+            phi_t[:, 0, 1] = tau
+            phi_h = phi_r.copy()
+            phi_h[:, 0, 1] = h
+            lam = phi_t - psi @ phi_h
+            q_int = qt - psi @ phi_r @ qt
+            # Row 0 of Lambda and Psi (the pose, not the velocity), times I3.
+            lp = np.concatenate([_kron3(lam)[:, :3], _kron3(psi)[:, :3]], axis=2)   # (m,3,12)
+            p0, p1, c01 = a['ps'][i], a['ps'][i + 1], a['cs'][i]
+            joint = np.zeros((xi.shape[0], 2, 12, 12))
+            joint[:, :, :6, :6] = p0
+            joint[:, :, 6:, 6:] = p1
+            joint[:, :, :6, 6:] = c01
+            joint[:, :, 6:, :6] = np.swapaxes(c01, -1, -2)
+            for g in range(2):
+                blk = lp @ joint[:, g] @ np.swapaxes(lp, -1, -2)
+                blk += qc[g] * q_int[:, 0, 0, None, None] * _I3
+                out[inside, 3 * g:3 * g + 3, 3 * g:3 * g + 3] = _sym(blk)
+        for side, mask in ((st.lo, x < t0), (st.n - 1, x > t1)):
+            if np.any(mask):
+                if side == st.n - 1:
+                    self._smooth_to(side)
+                else:
+                    self._brackets(np.array([t0]))
+                dt = x[mask] - a['t'][side]
+                phi = np.tile(_I6, (dt.shape[0], 1, 1))
+                phi[:, :3, 3:] = dt[:, None, None] * _I3
+                qd = _kron3(_q2(np.abs(dt)))
+                for g in range(2):
+                    blk = phi @ a['ps'][side, g] @ np.swapaxes(phi, -1, -2) + qc[g] * qd
+                    out[mask, 3 * g:3 * g + 3, 3 * g:3 * g + 3] = _sym(blk[:, :3, :3])
+        return out
