@@ -87,10 +87,11 @@ GP_ESTIMATE_MIN = 8
 GP_PROVISIONAL_NOISE = (1e-3, 1e-3)
 GP_PROVISIONAL_QC = (1.0, 1.0)
 #: Floors of the estimated noise (m, rad): a noise-free source must not give 0 variances.
-GP_NOISE_FLOOR = (1e-7, 1e-7)
+GP_NOISE_FLOOR = (1e-5, 1e-5)
 #: GCV grid of log10(lambda / dt^3) (dt the median spacing): coarse, then refined around the
-#: best coarse point.
-GCV_COARSE = np.arange(-6.0, 10.01, 0.5)
+#: best coarse point. The top (a straight line over about a hundred samples) keeps the
+#: filter well conditioned on noise-free input, where every lambda fits and GCV picks the top.
+GCV_COARSE = np.arange(-6.0, 5.01, 0.5)
 GCV_FINE = np.arange(-0.5, 0.501, 0.05)
 #: The diffuse velocity prior of the GCV's filter, as ``V0 dt^2`` over the noise variance.
 GCV_DIFFUSE = 1e4

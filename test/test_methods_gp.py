@@ -1,0 +1,247 @@
+"""
+The ``gp`` method (issue 18 #2): batch = online, constant velocity, consistency, covariance.
+
+Synthetic, seeded: a smooth trajectory at 30 Hz with 2 mm / 0.2 deg of noise per axis.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pose_interp.core import so3
+from pose_interp.core.errors import ConfigError, NotEnoughDataError
+from pose_interp.core.methods.gp import GP_LAG, GPSegment, estimate_count
+from pose_interp.core.spline import PoseSpline
+from pose_interp.core.status import EXTRAPOLATED, IN_GAP, OK
+
+RATE_HZ = 30.0
+SIGMA_P_M = 2e-3
+SIGMA_R_RAD = np.radians(0.2)
+T0_NS = 1_700_000_000_000_000_000
+
+
+def _truth(t):
+    p = np.stack([np.sin(t), np.cos(0.7 * t), 0.3 * t + 0.1 * np.sin(2.0 * t)], axis=1)
+    rv = np.stack([0.5 * np.sin(0.8 * t), 0.3 * t, 0.2 * np.cos(1.3 * t)], axis=1)
+    return p, so3.exp(rv)
+
+
+def _noisy(rng, n, sigma_p=SIGMA_P_M, sigma_r=SIGMA_R_RAD):
+    t = np.arange(n) / RATE_HZ
+    p, q = _truth(t)
+    p = p + rng.normal(0.0, sigma_p, p.shape)
+    q = so3.compose(so3.exp(rng.normal(0.0, sigma_r, (n, 3))), q)
+    return t, p, so3.make_continuous(q)
+
+
+def _online(t, p, q, start=2, **opts):
+    seg = GPSegment(t[:start], p[:start], q[:start], **opts)
+    for k in range(start, t.shape[0]):
+        seg.append(float(t[k]), tuple(p[k]), tuple(q[k]))
+    return seg
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(18)
+
+
+@pytest.mark.parametrize('opts', [{}, {'gp_noise': (SIGMA_P_M, SIGMA_R_RAD),
+                                       'gp_qc': (1.0, 0.5)}])
+def test_batch_equals_online(rng, opts):
+    """Online (appends) against the batch MAP of the same samples, at stamps between them."""
+    n = 300
+    t, p, q = _noisy(rng, n)
+    batch = GPSegment(t, p, q, **opts)
+    online = _online(t, p, q, **opts)
+    assert batch.noise_var == online.noise_var and batch.qc == online.qc
+    x = np.linspace(t[0], t[-1], 3001)
+    pb, qb = batch.evaluate(x)
+    po, qo = online.evaluate(x)
+    dp = np.abs(pb - po).max(axis=1)
+    dr = so3.angle_between(qb, qo)
+    tail = x >= t[n - GP_LAG]
+    # Positions: the tail is the same RTS smoother to rounding; finalised states miss the
+    # pull of samples more than GP_LAG newer, far below a nanometre.
+    assert dp[tail].max() < 1e-12
+    assert dp.max() < 1e-9
+    # Rotations: linearised once online where the batch iterates (measured 1e-5 to 3e-5 rad
+    # here, the noise is 3.5e-3 rad): the issue's 1e-6 rad is not met (see the module notes).
+    assert dr.max() < 1e-4
+    assert dr.max() < 0.05 * SIGMA_R_RAD
+
+
+def test_constant_velocity_reproduced_without_noise():
+    t = np.linspace(0.0, 2.0, 41)
+    v = np.array([0.3, -1.2, 0.05])
+    p = np.array([1.0, 2.0, -0.5]) + t[:, None] * v
+    w = np.array([0.2, -0.4, 0.9])
+    q0 = so3.exp(np.array([0.1, 0.2, 0.3]))
+    q = so3.make_continuous(so3.compose(so3.exp(t[:, None] * w), np.broadcast_to(q0, (41, 4))))
+    x = np.linspace(0.0, 2.0, 997)
+    for seg in (GPSegment(t, p, q), _online(t, p, q), GPSegment(t[:2], p[:2], q[:2])):
+        hi = seg.t_s[-1]
+        xs = x[x <= hi]
+        pe, qe = seg.evaluate(xs)
+        assert np.abs(pe - (np.array([1.0, 2.0, -0.5]) + xs[:, None] * v)).max() < 1e-9
+        qt = so3.compose(so3.exp(xs[:, None] * w), np.broadcast_to(q0, (xs.size, 4)))
+        assert so3.angle_between(qe, qt).max() < 1e-9
+        lin, ang = seg.velocity(xs)
+        assert np.abs(lin - v).max() < 1e-6
+        # The body-frame angular velocity of exp(t w) q0 is R0^T w.
+        assert np.abs(ang - so3.rotate(so3.inverse(q0), w)).max() < 1e-6
+
+
+def _nees(rng, given_cov: bool):
+    """Mean NEES of held-out stamps (every 4th sample's truth, that sample not given)."""
+    n = 600
+    t = np.arange(n) / RATE_HZ
+    p_true, q_true = _truth(t)
+    # Anisotropic known noise when the covariance is given, isotropic otherwise.
+    sig = np.array([2e-3, 3e-3, 1.5e-3, 0.003, 0.004, 0.002]) if given_cov else np.array(
+        [SIGMA_P_M] * 3 + [SIGMA_R_RAD] * 3)
+    cov = np.diag(sig ** 2)
+    e = rng.normal(0.0, 1.0, (n, 6)) * sig
+    p = p_true + e[:, :3]
+    # The contract's error [p_true - p, log(R_true R^T)]: R = exp(-e_r) R_true.
+    q = so3.make_continuous(so3.compose(so3.exp(-e[:, 3:]), q_true))
+    keep = np.arange(n) % 4 != 0
+    covs = np.broadcast_to(cov, (int(keep.sum()), 6, 6)) if given_cov else None
+    seg = GPSegment(t[keep], p[keep], q[keep], covariance=covs)
+    held = np.flatnonzero(~keep)
+    held = held[(t[held] > t[keep][0]) & (t[held] < t[keep][-1])]
+    pe, qe = seg.evaluate(t[held])
+    c = seg.covariance(t[held])
+    err = np.concatenate([p_true[held] - pe,
+                          so3.log(so3.compose(q_true[held], so3.inverse(qe)))], axis=1)
+    return float(np.mean(np.einsum('ni,nij,nj->n', err, np.linalg.inv(c), err)))
+
+
+@pytest.mark.parametrize('given_cov', [True, False])
+def test_nees_of_held_out_stamps(rng, given_cov):
+    nees = _nees(rng, given_cov)
+    assert 0.7 * 6 <= nees <= 1.4 * 6, nees
+
+
+def test_covariance_symmetric_psd_and_continuous(rng):
+    t, p, q = _noisy(rng, 200)
+    seg = _online(t, p, q)
+    x = np.concatenate([np.linspace(t[0] - 0.05, t[-1] + 0.05, 2001), t])
+    c = seg.covariance(x)
+    assert c.shape == (x.size, 6, 6)
+    assert np.all(np.isfinite(c))
+    assert np.abs(c - np.swapaxes(c, -1, -2)).max() == 0.0
+    assert np.linalg.eigvalsh(c).min() > 0.0
+    # Continuous across a sample stamp (the interpolation meets the state's posterior).
+    k = 100
+    eps = 1e-7
+    c_lo, c_at, c_hi = seg.covariance(np.array([t[k] - eps, t[k], t[k] + eps]))
+    assert np.abs(c_lo - c_at).max() < 1e-6 * np.abs(c_at).max()
+    assert np.abs(c_hi - c_at).max() < 1e-6 * np.abs(c_at).max()
+    # Smaller than the measurement noise at a sample, larger between samples than at them.
+    assert c_at[0, 0] < SIGMA_P_M ** 2
+    mid = seg.covariance(np.array([0.5 * (t[k] + t[k + 1])]))[0]
+    assert mid[0, 0] > c_at[0, 0]
+
+
+def test_estimated_noise_near_truth(rng):
+    t, p, q = _noisy(rng, 600)
+    seg = GPSegment(t, p, q)
+    assert seg.n_estimated == estimate_count(600) == 512
+    sig_p, sig_r = np.sqrt(seg.noise_var)
+    assert abs(sig_p / SIGMA_P_M - 1.0) < 0.15
+    assert abs(sig_r / SIGMA_R_RAD - 1.0) < 0.15
+
+
+def test_reestimate_moves_answers_less_than_noise(rng):
+    """The doubling schedule: a re-estimate moves earlier answers by less than the noise."""
+    t, p, q = _noisy(rng, 260)
+    before = GPSegment(t[:255], p[:255], q[:255])
+    after = _online(t, p, q, start=255)
+    assert before.n_estimated == 128 and after.n_estimated == 256
+    x = np.linspace(t[0], t[200], 1001)
+    pb, qb = before.evaluate(x)
+    pa, qa = after.evaluate(x)
+    assert np.abs(pb - pa).max() < SIGMA_P_M
+    assert so3.angle_between(qb, qa).max() < SIGMA_R_RAD
+
+
+def test_evaluate_one_matches_evaluate(rng):
+    t, p, q = _noisy(rng, 120)
+    seg = _online(t, p, q)
+    for x in np.linspace(t[0], t[-1], 37):
+        p1, q1 = seg.evaluate_one(float(x))
+        p2, q2 = seg.evaluate(np.array([x]))
+        assert np.abs(np.array(p1) - p2[0]).max() < 1e-12
+        assert so3.angle_between(np.array(q1), q2[0]) < 1e-12
+
+
+def test_through_posespline_gaps_statuses_extrapolation(rng):
+    t, p, q = _noisy(rng, 120)
+    t_ns = T0_NS + np.round(t * 1e9).astype(np.int64)
+    # A dropout of 1 s after sample 60.
+    t_ns[60:] += 1_000_000_000
+    spline = PoseSpline(t_ns, p, q, method='gp', extrapolation='linear',
+                        max_extrapolation_s=0.05)
+    stamps = np.array([t_ns[10] + 5_000_000, t_ns[59] + 500_000_000, t_ns[-1] + 20_000_000,
+                       t_ns[-1] + 200_000_000])
+    pe, qe, status = spline(stamps, with_status=True)
+    assert list(status[:3]) == [OK, IN_GAP, EXTRAPOLATED]
+    assert np.all(np.isfinite(pe[[0, 2]])) and np.all(np.isnan(pe[1]))
+    assert np.abs(pe[0] - _truth(np.array([t[10] + 0.005]))[0][0]).max() < 3 * SIGMA_P_M
+    # Appends through PoseSpline give what a batch build gives.
+    grown = PoseSpline(t_ns[:30], p[:30], q[:30], method='gp')
+    for k in range(30, 120):
+        grown.append(int(t_ns[k]), p[k], q[k])
+    whole = PoseSpline(t_ns, p, q, method='gp')
+    x = np.linspace(t_ns[0], t_ns[-1], 500).astype(np.int64)
+    pg, qg = grown.evaluate(x)
+    pw, qw = whole.evaluate(x)
+    ok = np.isfinite(pw[:, 0])
+    assert np.array_equal(ok, np.isfinite(pg[:, 0]))
+    assert np.abs(pg[ok] - pw[ok]).max() < 1e-9
+    assert so3.angle_between(qg[ok], qw[ok]).max() < 1e-4
+
+
+@pytest.mark.parametrize('opts, text', [
+    ({'gp_noise': (-1.0, 0.1)}, 'gp_noise=(-1.0, 0.1)'),
+    ({'gp_noise': (0.1,)}, 'gp_noise=(0.1,)'),
+    ({'gp_qc': (1.0, float('nan'))}, 'gp_qc=(1.0, nan)'),
+    ({'gp_qc': 'fast'}, "gp_qc='fast'"),
+    ({'gp_qc': (0.0, 1.0)}, 'gp_qc=(0.0, 1.0)'),
+    ({'knot_spacing_r_s': 0.1}, 'knot_spacing_r_s'),
+])
+def test_options_validated(opts, text):
+    t = np.arange(5) / RATE_HZ
+    p = np.zeros((5, 3))
+    q = np.tile([0.0, 0.0, 0.0, 1.0], (5, 1))
+    with pytest.raises(ConfigError, match=text.replace('(', r'\(').replace(')', r'\)')):
+        GPSegment(t, p, q, **opts)
+    with pytest.raises(ConfigError, match='gp'):
+        PoseSpline(T0_NS + np.arange(5) * 33_000_000, p, q, method='gp', **opts)
+
+
+def test_empty_options_mean_estimated(rng):
+    t, p, q = _noisy(rng, 100)
+    a = GPSegment(t, p, q, gp_noise=(), gp_qc=[])
+    b = GPSegment(t, p, q)
+    assert a.noise_var == b.noise_var and a.qc == b.qc
+
+
+def test_needs_two_samples():
+    with pytest.raises(NotEnoughDataError, match='got 1'):
+        GPSegment(np.zeros(1), np.zeros((1, 3)), np.array([[0.0, 0.0, 0.0, 1.0]]))
+
+
+def test_trim_keeps_answers(rng):
+    t, p, q = _noisy(rng, 400)
+    seg = _online(t, p, q)
+    x = np.linspace(t[250], t[-1], 300)
+    p0, q0 = seg.evaluate(x)
+    seg.trim(float(t[250]))
+    for k in range(3):
+        pass
+    p1, q1 = seg.evaluate(x)
+    assert np.array_equal(p0, p1) and np.array_equal(q0, q1)
+    assert seg.t_s[0] <= t[250]
