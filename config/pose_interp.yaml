@@ -59,6 +59,11 @@ pose_interp:
       method: smoothing
       knot_spacing_r_s: 0.0         # smoothing knot spacing for rotation (0.0: from the data)
       knot_spacing_p_s: 0.0         # smoothing knot spacing for position (0.0: from the data)
+      # method gp (a Gaussian-process smoother with a posterior covariance) takes two double
+      # arrays; left out (ROS parameter files cannot type an empty list), both are estimated
+      # from the data (GCV), and a sample's own covariance, when its message carries one, wins:
+      # gp_noise: [0.002, 0.0035]   # measurement noise [sigma_p_m, sigma_r_rad]
+      # gp_qc: [1.0, 0.5]           # prior densities [qc_p m^2/s^3, qc_r rad^2/s^3]
       qos: best_effort
 
     # The pose of child_frame in parent_frame through the /tf + /tf_static tree: any two

@@ -12,7 +12,8 @@ Parameter names (flat, as ROS sees them):
   ``N.parent_frame``, ``N.child_frame``, ``N.method``, ``N.window_s``, ``N.max_gap_s``,
   ``N.bridge_gap_s``,
   ``N.extrapolation``, ``N.max_extrapolation_s``, ``N.qos``, ``N.qos_depth``,
-  ``N.knot_spacing_r_s``, ``N.knot_spacing_p_s``, ``N.order``, ``N.time_offset_s``.
+  ``N.knot_spacing_r_s``, ``N.knot_spacing_p_s``, ``N.order``, ``N.time_offset_s``,
+  ``N.gp_noise``, ``N.gp_qc`` (double arrays: two values or empty).
 - ``outputs`` (string array) names the rate outputs; per output ``O``: ``O.source``,
   ``O.rate_hz``, ``O.delay_s``, ``O.topic``, ``O.frame_id``, ``O.method``, ``O.publish_twist``,
   ``O.twist_topic``, ``O.publish_tf``, ``O.tf_child_frame``.
@@ -65,6 +66,7 @@ KIND_DOUBLE = 'double'
 KIND_INTEGER = 'integer'
 KIND_BOOL = 'bool'
 KIND_STRING_ARRAY = 'string_array'
+KIND_DOUBLE_ARRAY = 'double_array'
 
 # Upper bounds that keep a typo from allocating the machine away.
 MAX_QUEUE_DEPTH = 100000
@@ -144,6 +146,9 @@ class SourceConfig:
         Knot spacings of the ``smoothing`` method; ``None``: chosen from the data.
     order : int
         Order of the ``cumulative`` method (3 to 5).
+    gp_noise, gp_qc : tuple of float
+        The ``gp`` method's measurement noise ``(sigma_p_m, sigma_r_rad)`` and prior densities
+        ``(qc_p, qc_r)``; empty: estimated from the data (``core/methods/gp.py``).
     time_offset_s : float
         Added to every sample's stamp to put it on the node's clock: the sample's stamp +
         ``time_offset_s`` = the node's time (the sign of ``pose-interp offset``'s
@@ -190,6 +195,12 @@ class SourceConfig:
         min_value=0.0, min_exclusive=True, optional=True))
     order: int = field(default=DEFAULT_CUMULATIVE_ORDER, metadata=_meta(
         KIND_INTEGER, 'cumulative: B-spline order', min_value=3, max_value=5))
+    gp_noise: tuple[float, ...] = field(default=(), metadata=_meta(
+        KIND_DOUBLE_ARRAY, 'gp: measurement noise [sigma_p_m, sigma_r_rad] of samples without '
+        'a covariance (empty: estimated)'))
+    gp_qc: tuple[float, ...] = field(default=(), metadata=_meta(
+        KIND_DOUBLE_ARRAY, 'gp: prior power spectral densities [qc_p m^2/s^3, qc_r rad^2/s^3] '
+        '(empty: estimated)'))
     time_offset_s: float = field(default=0.0, metadata=_meta(
         KIND_DOUBLE, "added to each sample's stamp: sample stamp + offset = the node's clock",
         min_value=-MAX_TIME_OFFSET_S, max_value=MAX_TIME_OFFSET_S))
@@ -295,6 +306,11 @@ def method_options(method: str, source: SourceConfig) -> dict[str, Any]:
             options['knot_spacing_p_s'] = source.knot_spacing_p_s
     elif method == 'cumulative':
         options['order'] = source.order
+    elif method == 'gp':
+        if source.gp_noise:
+            options['gp_noise'] = tuple(source.gp_noise)
+        if source.gp_qc:
+            options['gp_qc'] = tuple(source.gp_qc)
     return options
 
 
@@ -691,11 +707,26 @@ def check_value(spec: ParameterSpec, value: Any) -> Any:
         if isinstance(value, str) or not all(isinstance(v, str) for v in value):
             raise ConfigError(f'{spec.name} must be a list of strings, got {value!r}')
         return tuple(value)
+    elif kind == KIND_DOUBLE_ARRAY:
+        return _check_pair_value(spec.name, value)
     if spec.optional and value == 0.0:
         return None
     _check_range(spec.name, value, spec.choices, spec.min_value, spec.max_value,
                  spec.min_exclusive)
     return value
+
+
+def _check_pair_value(name: str, value: Any) -> tuple[float, ...]:
+    # The gp options: empty (estimated) or two positive finite numbers.
+    if isinstance(value, (str, bytes)) or not hasattr(value, '__len__'):
+        raise ConfigError(f'{name} must be a list of two positive numbers or empty, '
+                          f'got {value!r}')
+    items = list(value)
+    if len(items) not in (0, 2) or not all(
+            not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+            and v > 0.0 for v in items):
+        raise ConfigError(f'{name} must be two positive finite numbers or empty, got {value!r}')
+    return tuple(float(v) for v in items)
 
 
 def _check_range(name: str, value: Any, choices, min_value, max_value, min_exclusive) -> None:
@@ -819,6 +850,8 @@ def config_to_parameters(config: NodeConfig) -> dict[str, Any]:
         for item in group:
             for spec in spec_fn(item.name):
                 value = getattr(item, spec.field_name)
+                if spec.kind == KIND_DOUBLE_ARRAY:
+                    value = list(value)
                 params[spec.name] = 0.0 if value is None else value
     return params
 

@@ -240,8 +240,6 @@ def test_trim_keeps_answers(rng):
     x = np.linspace(t[250], t[-1], 300)
     p0, q0 = seg.evaluate(x)
     seg.trim(float(t[250]))
-    for k in range(3):
-        pass
     p1, q1 = seg.evaluate(x)
     assert np.array_equal(p0, p1) and np.array_equal(q0, q1)
     assert seg.t_s[0] <= t[250]

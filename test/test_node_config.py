@@ -37,7 +37,7 @@ def test_shipped_parameter_file_loads_and_covers_every_parameter():
     specs = (cfg.source_parameter_specs('pose') + cfg.output_parameter_specs('pose_10hz')
              + cfg.trigger_parameter_specs('camera'))
     missing = [s.name for s in specs if s.name not in flat and s.field_name not in
-               ('knot_spacing_r_s', 'knot_spacing_p_s', 'order')]
+               ('knot_spacing_r_s', 'knot_spacing_p_s', 'order', 'gp_noise', 'gp_qc')]
     assert not missing
     # and the values written equal the defaults, where the file says they are defaults
     for spec in cfg.source_parameter_specs('pose'):
@@ -175,3 +175,18 @@ def test_bridge_gap_reaches_the_spline_options_and_zero_means_automatic():
     assert source.spline_options()['bridge_gap_s'] == 0.25
     params['gt.bridge_gap_s'] = 0.0
     assert 'bridge_gap_s' not in cfg.config_from_parameters(params).source('gt').spline_options()
+
+
+def test_gp_options_from_parameters():
+    source = cfg.SourceConfig(name='g', topic='/g', method='gp', gp_noise=(0.002, 0.0035),
+                              gp_qc=[1.0, 0.5]).validate()
+    assert source.spline_options()['gp_noise'] == (0.002, 0.0035)
+    assert source.spline_options()['gp_qc'] == (1.0, 0.5)
+    estimated = cfg.SourceConfig(name='g', topic='/g', method='gp').validate()
+    assert 'gp_noise' not in estimated.spline_options()
+    params = cfg.config_to_parameters(cfg.NodeConfig(sources=(source,)).validate())
+    assert params['g.gp_noise'] == [0.002, 0.0035]
+    for bad in ([0.1], [-1.0, 2.0], 'x', [float('nan'), 1.0], [True, 1.0]):
+        params['g.gp_qc'] = bad
+        with pytest.raises(ConfigError, match='g.gp_qc'):
+            cfg.config_from_parameters(params)

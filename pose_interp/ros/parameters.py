@@ -27,6 +27,7 @@ from rclpy.parameter import Parameter
 from pose_interp.config import (
     KIND_BOOL,
     KIND_DOUBLE,
+    KIND_DOUBLE_ARRAY,
     KIND_INTEGER,
     KIND_STRING,
     KIND_STRING_ARRAY,
@@ -50,10 +51,12 @@ _TYPES = {
     KIND_INTEGER: ParameterType.PARAMETER_INTEGER,
     KIND_BOOL: ParameterType.PARAMETER_BOOL,
     KIND_STRING_ARRAY: ParameterType.PARAMETER_STRING_ARRAY,
+    KIND_DOUBLE_ARRAY: ParameterType.PARAMETER_DOUBLE_ARRAY,
 }
 _TYPE_NAMES = {
     KIND_STRING: 'a string', KIND_DOUBLE: 'a double (write 30.0, not 30)',
     KIND_INTEGER: 'an integer', KIND_BOOL: 'a bool', KIND_STRING_ARRAY: 'a string array',
+    KIND_DOUBLE_ARRAY: 'a double array',
 }
 
 # Fields that may change while the node runs; changing anything else needs a restart (it would
@@ -91,13 +94,15 @@ def descriptor(spec: ParameterSpec) -> ParameterDescriptor:
 def _declare(node, spec: ParameterSpec) -> Any:
     # An empty list would be declared as a byte array: declare string arrays by type.
     default = Parameter.Type.STRING_ARRAY if spec.kind == KIND_STRING_ARRAY else spec.default
+    if spec.kind == KIND_DOUBLE_ARRAY:
+        default = list(spec.default) if spec.default else Parameter.Type.DOUBLE_ARRAY
     try:
         param = node.declare_parameter(spec.name, default, descriptor(spec))
     except Exception as err:  # rclpy raises several unrelated exception types here
         raise ConfigError(f'parameter {spec.name!r} must be {_TYPE_NAMES[spec.kind]} within '
                           f'its range: {err}') from err
     value = param.value
-    if spec.kind == KIND_STRING_ARRAY:
+    if spec.kind in (KIND_STRING_ARRAY, KIND_DOUBLE_ARRAY):
         value = list(value) if value is not None else []
     return value
 

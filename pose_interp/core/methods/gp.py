@@ -106,6 +106,35 @@ _I3 = np.eye(3)
 _I6 = np.eye(6)
 
 
+def _conj(q):
+    return (-q[0], -q[1], -q[2], q[3])
+
+
+def _log_tuple(q):
+    """``so3.log`` of one xyzw 4-tuple in plain floats."""
+    x, y, z, w = q
+    if w < 0.0:
+        x, y, z, w = -x, -y, -z, -w
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 0.5 * so3.SMALL_ANGLE_RAD:
+        k = 2.0 / w * (1.0 + s * s / (3.0 * w * w))
+    else:
+        k = 2.0 * math.atan2(s, w) / s
+    return (x * k, y * k, z * k)
+
+
+def _jr_inv_matrix(x, y, z):
+    """``so3.right_jacobian_inv`` of one rotation vector, as a 3x3 array."""
+    th2 = x * x + y * y + z * z
+    th = math.sqrt(th2)
+    if th < so3.JACOBIAN_SERIES_BELOW_RAD:
+        c = 1.0 / 12.0 + th2 / 720.0
+    else:
+        c = 1.0 / th2 - (1.0 + math.cos(th)) / (2.0 * th * math.sin(th))
+    k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return _I3 + 0.5 * k + c * (k @ k)
+
+
 # --- small SO(3) helpers on arrays ----------------------------------------------------------
 def _jl_inv(xi):
     return so3.right_jacobian_inv(-xi)
@@ -423,6 +452,12 @@ class GPSegment(Segment):
             for i in range(cov.shape[0]):
                 self._store_cov(k0 + i, cov[i])
         self.n_estimated = 0
+        # Work arrays of the per-append prediction (their constant entries set once).
+        self._f_buf = np.tile(_I6, (2, 1, 1))
+        self._f_buf[1, 3:, :3] = 0.0
+        self._q_buf = np.zeros((2, 6, 6))
+        self._b_buf = np.zeros((6, 6))
+        self._qk_buf = np.zeros((6, 6))
         self._estimate_and_refilter()
 
     # --- covariances of the samples -------------------------------------------------------------
@@ -580,6 +615,53 @@ class GPSegment(Segment):
         a['sc'][k - 1] = _sym(p_prev - g @ pf_t.swapaxes(-1, -2))
         return self._meas(k, m_pred, p_pred, eps, hr)
 
+    def _ekf_transition(self, h, wx, wy, wz):
+        """
+        ``F`` and ``Q`` of both groups for a prediction along ``xi = h w`` (closed forms).
+
+        For the rotation ``F = [[R(xi), h J_l], [0, J_l (I - h M)]]`` and
+        ``Q' = B^-1 Q B^-T`` with ``B^-1 = [[J_l, 0], [-J_l M, J_l]]``, ``M`` the derivative of
+        ``J_l^-1(xi) w`` (``_rot_transition`` in general form; the same values here).
+        """
+        qc_p, qc_r = self.qc
+        f = self._f_buf
+        qq = self._q_buf
+        h2, h3 = h * h / 2.0, h * h * h / 3.0
+        f[0, :3, 3:] = h * _I3
+        qq[0, :3, :3] = qc_p * h3 * _I3
+        qq[0, :3, 3:] = qq[0, 3:, :3] = qc_p * h2 * _I3
+        qq[0, 3:, 3:] = qc_p * h * _I3
+        x, y, z = h * wx, h * wy, h * wz
+        th2 = x * x + y * y + z * z
+        th = math.sqrt(th2)
+        if th < so3.JACOBIAN_SERIES_BELOW_RAD:
+            ca, cb, cs, cc = 0.5 - th2 / 24.0, 1.0 / 6.0 - th2 / 120.0, 1.0 - th2 / 6.0, (
+                1.0 / 12.0 + th2 / 720.0)
+        else:
+            ca = (1.0 - math.cos(th)) / th2
+            cb = (th - math.sin(th)) / (th2 * th)
+            cs = math.sin(th) / th
+            cc = 1.0 / th2 - (1.0 + math.cos(th)) / (2.0 * th * math.sin(th))
+        kx = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+        k2 = kx @ kx
+        jl = _I3 + ca * kx + cb * k2
+        hw = np.array([[0.0, -wz, wy], [wz, 0.0, -wx], [-wy, wx, 0.0]])
+        ww = np.array([wx, wy, wz])
+        mm = 0.5 * hw + (cc * h) * ((wx * wx + wy * wy + wz * wz) * _I3 - np.outer(ww, ww))
+        jm = jl @ mm
+        f[1, :3, :3] = _I3 + cs * kx + ca * k2
+        f[1, :3, 3:] = h * jl
+        f[1, 3:, 3:] = jl - h * jm
+        binv = self._b_buf
+        binv[:3, :3] = binv[3:, 3:] = jl
+        binv[3:, :3] = -jm
+        qk = self._qk_buf
+        qk[:3, :3] = qc_r * h3 * _I3
+        qk[:3, 3:] = qk[3:, :3] = qc_r * h2 * _I3
+        qk[3:, 3:] = qc_r * h * _I3
+        qq[1] = binv @ qk @ binv.T
+        return f, qq
+
     def _set_newest_smoothed(self, reanchor: bool) -> None:
         st = self._st
         a = st.a
@@ -607,12 +689,14 @@ class GPSegment(Segment):
             j -= 1
             d = np.empty((2, 6))
             d[0] = a['sp'][j + 1]
-            d[1, :3] = so3.log(so3.compose(a['sq'][j + 1], so3.inverse(a['ain_q'][j + 1])))
+            d[1, :3] = _log_tuple(so3.compose_tuple(tuple(a['sq'][j + 1].tolist()),
+                                                    _conj(a['ain_q'][j + 1].tolist())))
             d[1, 3:] = a['sw'][j + 1] - a['ain_w'][j + 1]
             g = a['g'][j]
-            x = a['c'][j] + np.einsum('gij,gj->gi', g, d)
+            x = a['c'][j] + (g @ d[:, :, None])[:, :, 0]
             a['sp'][j] = x[0]
-            a['sq'][j] = so3.compose(so3.exp(x[1, :3]), a['a_q'][j])
+            a['sq'][j] = so3.compose_tuple(so3.exp_tuple(*x[1, :3].tolist()),
+                                           tuple(a['a_q'][j].tolist()))
             a['sw'][j] = a['a_w'][j] + x[1, 3:]
             cs = g @ a['ps'][j + 1]
             a['cs'][j] = cs
@@ -642,27 +726,39 @@ class GPSegment(Segment):
                 self._given_noise is None or self._given_qc is None):
             self._estimate_and_refilter()
             return
-        self._fill_rm(k, k + 1)
-        h = a['t'][k] - a['t'][k - 1]
-        harr = np.array([h])
-        # Prediction of the nominal: constant velocity from the newest filtered state.
-        q0, w0 = a['a_q'][k - 1], a['a_w'][k - 1]
-        q1 = so3.compose(so3.exp(h * w0), q0)
-        w1 = w0
+        rm = a['rm'][k]
+        if a['hc'][k] > 0.0:
+            rm[:] = a['cb'][k]
+        else:
+            rm[0] = self.noise_var[0] * _I3
+            rm[1] = self.noise_var[1] * _I3
+        h = float(a['t'][k] - a['t'][k - 1])
+        # Prediction of the nominal: constant velocity from the newest filtered state, so the
+        # prior's residual is 0 there and xi = h w is parallel to w (closed forms below).
+        q0 = tuple(a['a_q'][k - 1].tolist())
+        w = a['a_w'][k - 1]
+        wx, wy, wz = w.tolist()
+        q1 = so3.compose_tuple(so3.exp_tuple(h * wx, h * wy, h * wz), q0)
         a['ain_q'][k] = q1
-        a['ain_w'][k] = w1
+        a['ain_w'][k] = w
         a['a_q'][k] = q1
-        a['a_w'][k] = w1
-        fr, ur, qr = _rot_transition(q0[None], w0[None], q1[None], w1[None], harr, self.qc[1])
-        fp, up, qp = _pos_transition(harr, self.qc[0])
-        f = np.stack([fp[0], fr[0]])
-        u = np.stack([up[0], ur[0]])
-        qq = np.stack([qp[0], qr[0]])
-        eps = so3.log(so3.compose(a['zq'][k], so3.inverse(q1)))
-        hr = so3.right_jacobian_inv(eps)
+        a['a_w'][k] = w
+        f, qq = self._ekf_transition(h, wx, wy, wz)
+        eps = _log_tuple(so3.compose_tuple(tuple(a['zq'][k].tolist()), _conj(q1)))
+        hr = _jr_inv_matrix(*eps)
         m_prev, p_prev = self._newest
-        self._newest = self._step(k, m_prev, p_prev, f, u, qq, eps, hr)
-        self._set_newest_smoothed(reanchor=True)
+        self._newest = self._step(k, m_prev, p_prev, f, 0.0, qq, np.array(eps), hr)
+        m, p = self._newest
+        # The newest smoothed state is the filtered one; it becomes its own anchor.
+        a['sp'][k] = m[0]
+        sq = so3.compose_tuple(so3.exp_tuple(*m[1, :3].tolist()), q1)
+        a['sq'][k] = sq
+        a['a_q'][k] = sq
+        sw = w + m[1, 3:]
+        a['sw'][k] = sw
+        a['a_w'][k] = sw
+        a['ps'][k] = p
+        m[1] = 0.0
         self._valid_lo = k
         if k - self._n_final >= GP_LAG + GP_FINAL_CHUNK:
             self._smooth_to(self._n_final)
@@ -701,7 +797,8 @@ class GPSegment(Segment):
         if n_der == 0:
             return (2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * h, -2 * s3 + 3 * s2, (s3 - s2) * h)
         if n_der == 1:
-            return ((6 * s2 - 6 * s) / h, 3 * s2 - 4 * s + 1, (-6 * s2 + 6 * s) / h, 3 * s2 - 2 * s)
+            return ((6 * s2 - 6 * s) / h, 3 * s2 - 4 * s + 1, (6 * s - 6 * s2) / h,
+                    3 * s2 - 2 * s)
         return ((12 * s - 6) / h ** 2, (6 * s - 4) / h, (-12 * s + 6) / h ** 2, (6 * s - 2) / h)
 
     def _eval(self, t_s, n_der: int):
