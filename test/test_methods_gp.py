@@ -243,3 +243,35 @@ def test_trim_keeps_answers(rng):
     p1, q1 = seg.evaluate(x)
     assert np.array_equal(p0, p1) and np.array_equal(q0, q1)
     assert seg.t_s[0] <= t[250]
+
+
+def test_posespline_with_covariance(rng):
+    """Through the covariance contract: given covariances reach gp, its posterior comes out."""
+    t, p, q = _noisy(rng, 200)
+    t_ns = T0_NS + np.round(t * 1e9).astype(np.int64)
+    cov = np.broadcast_to(np.diag([SIGMA_P_M ** 2] * 3 + [SIGMA_R_RAD ** 2] * 3), (200, 6, 6))
+    given = PoseSpline(t_ns, p, q, method='gp', covariance=cov, extrapolation='hold')
+    bare = PoseSpline(t_ns, p, q, method='gp', extrapolation='hold')
+    stamps = np.array([t_ns[50], t_ns[50] + 10_000_000, t_ns[-1] + 10_000_000])
+    for spline in (given, bare):
+        _, _, c, status = spline(stamps, with_covariance=True, with_status=True)
+        assert c.shape == (3, 6, 6) and list(status) == [OK, OK, EXTRAPOLATED]
+        assert np.all(np.isfinite(c))
+        assert np.all(np.linalg.eigvalsh(c) > 0.0)
+        # Below the measurement noise at a sample (the smoother averages neighbours).
+        assert c[0, 0, 0] < SIGMA_P_M ** 2 and c[0, 3, 3] < SIGMA_R_RAD ** 2
+    _, _, c_one = given(int(stamps[1]), with_covariance=True)
+    assert c_one.shape == (6, 6)
+    # A sample's own covariance wins over the estimate: ten times the noise, wider posterior.
+    loose = PoseSpline(t_ns, p, q, method='gp', covariance=100.0 * cov)
+    _, _, c_loose = loose(stamps[:2], with_covariance=True)
+    _, _, c_given = given(stamps[:2], with_covariance=True)
+    assert np.all(np.diagonal(c_loose, axis1=1, axis2=2) > np.diagonal(c_given, axis1=1,
+                                                                        axis2=2))
+    # Appends with a covariance equal a batch build with it.
+    grown = PoseSpline(t_ns[:100], p[:100], q[:100], method='gp', covariance=cov[:100])
+    for k in range(100, 200):
+        grown.append(int(t_ns[k]), p[k], q[k], covariance=cov[k])
+    pg, _ = grown.evaluate(t_ns)
+    pw, _ = given.evaluate(t_ns)
+    assert np.abs(pg - pw).max() < 1e-9
