@@ -41,7 +41,14 @@ Online (``append``)
     ``GP_LAG`` states) is therefore exactly the RTS smoother of all the samples; a finalised
     state misses the (geometrically decaying) pull of the samples more than ``GP_LAG`` newer
     than it, and the rotations are linearised once (at the filter's prediction) where the batch
-    iterates. ``test/test_methods_gp.py`` measures both against the batch.
+    iterates. ``test/test_methods_gp.py`` measures both against the batch: positions equal to
+    rounding (0) on the last ``GP_LAG`` states and within 2e-10 m before them; rotations within
+    1.4e-5 to 3.2e-5 rad (the issue asks 1e-6: not met; 0.4-0.9 % of the 0.2 deg noise) on
+    synthetic 30 Hz data with 2 mm / 0.2 deg of noise. Costs (``benchmarks/bench_gp.py``, load
+    average 8 to 12 on 2 cores): an append's median about 110 us (``linear``'s 1.5 us in the
+    same run), one pose about 6.5 us once the bracket is smoothed; the first query after an
+    append smooths back to its bracket (about 20 us a state). A re-estimate (at 32, 64, ...,
+    1024 samples) re-solves the batch: O(N) once, seconds at 1024 samples under that load.
 
 Noise and prior density (``gp_noise``, ``gp_qc``)
     Given: ``gp_noise=(sigma_p_m, sigma_r_rad)``, ``gp_qc=(qc_p, qc_r)``. A sample that carries
