@@ -62,9 +62,10 @@ def test_batch_equals_online(rng, opts):
     dp = np.abs(pb - po).max(axis=1)
     dr = so3.angle_between(qb, qo)
     tail = x >= t[n - GP_LAG]
-    # Positions: the tail is the same RTS smoother to rounding; finalised states miss the
+    # Positions: the tail is the same smoother to rounding (the batch solves it banded, the
+    # appends by a filter and its backward pass); finalised states miss the
     # pull of samples more than GP_LAG newer, far below a nanometre.
-    assert dp[tail].max() < 1e-12
+    assert dp[tail].max() < 1e-11
     assert dp.max() < 1e-9
     # Rotations: linearised once online where the batch iterates (measured 1e-5 to 3e-5 rad
     # here, the noise is 3.5e-3 rad): the 1e-6 rad is not met (see the module notes).

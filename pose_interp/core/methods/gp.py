@@ -75,6 +75,7 @@ from bisect import bisect_right
 import math
 
 import numpy as np
+from scipy.linalg import solveh_banded
 
 from pose_interp.core import so3
 from pose_interp.core.errors import ConfigError, ConvergenceError, NotEnoughDataError
@@ -96,15 +97,19 @@ GP_PROVISIONAL_QC = (1.0, 1.0)
 #: Floors of the estimated noise (m, rad): a noise-free source must not give 0 variances.
 GP_NOISE_FLOOR = (1e-5, 1e-5)
 #: GCV grid of log10(lambda / dt^3) (dt the median spacing): coarse, then refined around the
-#: best coarse point. The top (a straight line over about a hundred samples) keeps the
-#: filter well conditioned on noise-free input, where every lambda fits and GCV picks the top.
-GCV_COARSE = np.arange(-6.0, 5.01, 0.5)
+#: best coarse point. The top (an equivalent kernel of about 13 samples, lambda^(1/4)) keeps the
+#: normal equations well conditioned on noise-free input, where every lambda fits and GCV picks
+#: the top (at 10^6 a noise-free straight line came out 1e-9 m off); a source standing still is
+#: smoothed no more than that. Chosen on the recordings: EuRoC 10^0.9 / 10^0.3 (trans / rot).
+GCV_COARSE = np.arange(-6.0, 4.51, 0.5)
 GCV_FINE = np.arange(-0.5, 0.501, 0.05)
 #: The diffuse velocity prior of the GCV's filter, as ``V0 dt^2`` over the noise variance.
 GCV_DIFFUSE = 1e4
 #: Gauss-Newton (iterated smoother) stopping rule and budget.
 GN_STEP_TOLERANCE_RAD = 1e-11
 GN_MAX_ITERATIONS = 30
+#: Refinement steps of the banded position solve (module notes of ``_information_pass``).
+POSITION_REFINEMENTS = 2
 #: A last step above this (rad) is a failure (below it, rounding keeps steps from reaching the
 #: tolerance; ``gn_last_step_rad`` tells).
 GN_FAIL_RAD = 1e-8
@@ -167,13 +172,12 @@ def _kron3(m2):
     return np.einsum('...ij,kl->...ikjl', m2, _I3).reshape(m2.shape[:-2] + (6, 6))
 
 
-def _rot_transition(q0, w0, q1, w1, h, qc):
+def _rot_factors(q0, w0, q1, w1, h):
     """
     Linearised rotation prior between nominal states 0 and 1 (arrays of ``n`` brackets).
 
     With ``R = exp(d) R_nominal`` and ``w = w_nominal + dw`` the prior's residual is
-    ``e0 + A x0 + B x1`` (``x = [d, dw]``); returned in transition form
-    ``x1 = F x0 + u + noise(Qp)``.
+    ``e0 + A x0 + B x1`` (``x = [d, dw]``): returns ``e0, A, B``.
     """
     xi = so3.log(so3.compose(q1, so3.inverse(q0)))
     jli = _jl_inv(xi)
@@ -190,6 +194,12 @@ def _rot_transition(q0, w0, q1, w1, h, qc):
     a[:, :3, 3:] = -h[:, None, None] * _I3
     a[:, 3:, :3] = -(m @ jri)
     a[:, 3:, 3:] = -_I3
+    return e0, a, b
+
+
+def _rot_transition(q0, w0, q1, w1, h, qc):
+    """``_rot_factors`` in transition form ``x1 = F x0 + u + noise(Qp)``."""
+    e0, a, b = _rot_factors(q0, w0, q1, w1, h)
     b_inv = np.linalg.inv(b)
     f = -(b_inv @ a)
     u = -np.einsum('nij,nj->ni', b_inv, e0)
@@ -206,6 +216,76 @@ def _pos_transition(h, qc):
 
 def _sym(m):
     return 0.5 * (m + np.swapaxes(m, -1, -2))
+
+
+# Positions in the banded (LAPACK upper) storage of the rotation normal equations: the 6x6
+# diagonal blocks' upper triangles and the blocks between neighbours (bandwidth 11).
+_BAND_U = 11
+_DR, _DC = np.triu_indices(6)
+_OR, _OC = np.meshgrid(np.arange(6), np.arange(6), indexing='ij')
+_OR, _OC = _OR.ravel(), _OC.ravel()
+
+
+def _normal_blocks(hm, wm, y, e0, fa, fb, qi):
+    """
+    Block-tridiagonal normal equations of one group about its nominal.
+
+    Measurements ``y_k = H_k x_k[:3] + noise(W_k^-1)``, priors ``e0 + A x_k + B x_k+1`` with
+    information ``qi``. Returns the diagonal blocks ``(N, 6, 6)``, the part of each diagonal
+    block that comes from the prior to the next state (``A^T Qi A``, ``(N-1, 6, 6)``), the blocks
+    between neighbours ``(N-1, 6, 6)`` and the right-hand side ``(N, 6)``.
+    """
+    n = hm.shape[0]
+    diag = np.zeros((n, 6, 6))
+    rhs = np.zeros((n, 6))
+    htw = np.swapaxes(hm, -1, -2) @ wm
+    diag[:, :3, :3] = htw @ hm
+    rhs[:, :3] = np.einsum('nij,nj->ni', htw, y)
+    at_qi = np.swapaxes(fa, -1, -2) @ qi
+    bt_qi = np.swapaxes(fb, -1, -2) @ qi
+    ahead = at_qi @ fa
+    diag[:-1] += ahead
+    diag[1:] += bt_qi @ fb
+    off = at_qi @ fb
+    if e0 is not None:
+        rhs[:-1] -= np.einsum('nij,nj->ni', at_qi, e0)
+        rhs[1:] -= np.einsum('nij,nj->ni', bt_qi, e0)
+    return diag, ahead, off, rhs
+
+
+def _banded_solve(diag, off, rhs):
+    """Solve the block-tridiagonal SPD system in one banded LAPACK call: ``(N, 6)``."""
+    n = diag.shape[0]
+    ab = np.zeros((_BAND_U + 1, 6 * n))
+    base = 6 * np.arange(n)[:, None]
+    ab[_BAND_U + _DR - _DC, base + _DC] = diag[:, _DR, _DC]
+    base = 6 * np.arange(n - 1)[:, None]
+    ab[_BAND_U + _OR - _OC - 6, base + 6 + _OC] = off[:, _OR, _OC]
+    return solveh_banded(ab, rhs.ravel()).reshape(n, 6)
+
+
+def _block_matvec(diag, off, x):
+    """The block-tridiagonal matrix times ``x`` ``(N, 6)``."""
+    y = np.einsum('nij,nj->ni', diag, x)
+    y[:-1] += np.einsum('nij,nj->ni', off, x[1:])
+    y[1:] += np.einsum('nji,nj->ni', off, x[:-1])
+    return y
+
+
+def _rotation_blocks(nom_q, nom_w, z_q, r_cov, h, qc):
+    e0, fa, fb = _rot_factors(nom_q[:-1], nom_w[:-1], nom_q[1:], nom_w[1:], h)
+    qi = np.linalg.inv(qc * _kron3(_q2(h)))
+    eps = so3.log(so3.compose(z_q, so3.inverse(nom_q)))
+    return _normal_blocks(so3.right_jacobian_inv(eps), np.linalg.inv(r_cov), eps, e0, fa, fb,
+                          qi)
+
+
+def _position_blocks(z_p, r_cov, h, qc):
+    n = z_p.shape[0]
+    f, _, qp = _pos_transition(h, qc)
+    hm = np.broadcast_to(_I3, (n, 3, 3))
+    eye = np.broadcast_to(_I6, (n - 1, 6, 6))
+    return _normal_blocks(hm, np.linalg.inv(r_cov), z_p, None, -f, eye, np.linalg.inv(qp))
 
 
 # --- the hyper-parameters --------------------------------------------------------------------
@@ -521,18 +601,70 @@ class GPSegment(Segment):
         rel = so3.log(so3.compose(nom_q[1:], so3.inverse(nom_q[:-1]))) / h[:, None]
         nom_w = np.concatenate([rel, rel[-1:]])
         for it in range(GN_MAX_ITERATIONS):
-            dmax = self._linear_pass(nom_q, nom_w, h)
-            nom_q = a['sq'][lo:n].copy()
-            nom_w = a['sw'][lo:n].copy()
+            diag, _, off, rhs = _rotation_blocks(nom_q, nom_w, a['zq'][lo:n], a['rm'][lo:n, 1],
+                                                 h, self.qc[1])
+            step = _banded_solve(diag, off, rhs)
+            nom_q = so3.compose(so3.exp(step[:, :3]), nom_q)
+            nom_w = nom_w + step[:, 3:]
+            dmax = float(np.max(np.abs(step[:, :3])))
             if dmax < GN_STEP_TOLERANCE_RAD:
                 break
         self.gn_iterations, self.gn_last_step_rad = it + 1, dmax
+        self._information_pass(nom_q, nom_w, h)
         if dmax > GN_FAIL_RAD:
             raise ConvergenceError(
                 f'method gp: Gauss-Newton did not converge in {GN_MAX_ITERATIONS} iterations '
                 f'(last rotation step {dmax:.3g} rad)')
         self._n_final = max(lo, n - GP_LAG)
         self._valid_lo = lo
+
+    def _information_pass(self, nom_q, nom_w, h) -> None:
+        """
+        At the MAP: the conditionals ``x_k | x_k+1``, the newest filtered state, the smoothed.
+
+        The forward block elimination of the normal equations is the information filter: its
+        Schur complement ``S_k`` is the information of ``x_k`` given the samples up to ``k``.
+        Positions are solved here (one banded solve, exact); rotations are about their
+        converged nominal, where the right-hand side is zero.
+        """
+        st = self._st
+        a = st.a
+        lo, n = st.lo, st.n
+        pd, pa, po, pr = _position_blocks(a['zp'][lo:n], a['rm'][lo:n, 0], h, self.qc[0])
+        nom_p = _banded_solve(pd, po, pr)
+        # Iterative refinement: the normal equations square the condition number (a noise-free
+        # straight line, where GCV picks the stiffest prior, lost 1e-9 m without it).
+        for _ in range(POSITION_REFINEMENTS):
+            nom_p = nom_p + _banded_solve(pd, po, pr - _block_matvec(pd, po, nom_p))
+        rd, ra, ro, _ = _rotation_blocks(nom_q, nom_w, a['zq'][lo:n], a['rm'][lo:n, 1], h,
+                                         self.qc[1])
+        diag = np.stack([pd, rd], axis=1)           # (N, 2, 6, 6)
+        ahead = np.stack([pa, ra], axis=1)
+        off = np.stack([po, ro], axis=1)
+        a['ain_q'][lo:n] = nom_q
+        a['ain_w'][lo:n] = nom_w
+        a['a_q'][lo:n] = nom_q
+        a['a_w'][lo:n] = nom_w
+        g_all, sc_all = a['g'], a['sc']
+        s_full = diag[0]
+        for i in range(n - 1):
+            s_inv = np.linalg.inv(s_full)
+            g = -(s_inv @ off[i])
+            g_all[lo + i] = g
+            sc_all[lo + i] = _sym(s_inv)
+            s_full = diag[i + 1] + np.swapaxes(off[i], -1, -2) @ g
+        c = np.zeros((n - 1, 2, 6))
+        # Absolute positions: x_k = c + G x_k+1 holds at the solution.
+        c[:, 0] = nom_p[:-1] - np.einsum('nij,nj->ni', g_all[lo:n - 1, 0], nom_p[1:])
+        a['c'][lo:n - 1] = c
+        m = np.zeros((2, 6))
+        m[0] = nom_p[-1]
+        self._newest = (m, _sym(np.linalg.inv(s_full)))
+        del ahead
+        self._set_newest_smoothed(reanchor=False)
+        self._valid_lo = n - 1
+        self._n_final = lo
+        self._smooth_to(lo)
 
     def _linear_pass(self, nom_q, nom_w, h) -> float:
         """One Gauss-Newton step about the nominal rotations; positions are exact in one."""
