@@ -73,6 +73,28 @@ def test_batch_equals_online(rng, opts):
     assert dr.max() < 0.05 * SIGMA_R_RAD
 
 
+@pytest.mark.parametrize('opts', [{}, {'gp_noise': (SIGMA_P_M, SIGMA_R_RAD),
+                                       'gp_qc': (1.0, 0.5)}])
+def test_batch_equals_online_relinearized(rng, opts):
+    """With gp_relinearize the unfinalised rotations are the window's Gauss-Newton solution."""
+    n = 300
+    t, p, q = _noisy(rng, n)
+    batch = GPSegment(t, p, q, **opts)
+    online = _online(t, p, q, gp_relinearize=True, **opts)
+    x = np.linspace(t[0], t[-1], 3001)
+    pb, qb = batch.evaluate(x)
+    po, qo = online.evaluate(x)
+    dr = so3.angle_between(qb, qo)
+    tail = x >= t[n - GP_LAG]
+    # Measured: 1e-12 rad with the given (rough) density; 2e-8 with the estimated one (the
+    # window's start carries the filter's once-linearised distribution).
+    assert dr[tail].max() < 1e-6
+    # Finalised states miss the samples more than GP_LAG newer: measured up to 1.3e-6 rad with
+    # the estimated density (its kernel is about 5 samples wide), 1e-12 with the given one.
+    assert dr.max() < 5e-6
+    assert np.abs(pb - po).max() < 1e-9
+
+
 def test_constant_velocity_reproduced_without_noise():
     t = np.linspace(0.0, 2.0, 41)
     v = np.array([0.3, -1.2, 0.05])
@@ -212,6 +234,7 @@ def test_through_posespline_gaps_statuses_extrapolation(rng):
     ({'gp_qc': 'fast'}, "gp_qc='fast'"),
     ({'gp_qc': (0.0, 1.0)}, 'gp_qc=(0.0, 1.0)'),
     ({'knot_spacing_r_s': 0.1}, 'knot_spacing_r_s'),
+    ({'gp_relinearize': 'yes'}, "gp_relinearize='yes'"),
 ])
 def test_options_validated(opts, text):
     t = np.arange(5) / RATE_HZ

@@ -27,28 +27,37 @@ Between states (any stamp, O(1))
     ``PoseSpline``'s extrapolation policy).
 
 Batch: the MAP by Gauss-Newton
-    The exactly sparse (block-tridiagonal) problem is solved as an iterated Kalman smoother:
-    linearise about the current trajectory, forward filter, backward smoothing pass, update,
-    until the largest rotation step is below ``GN_STEP_TOLERANCE_RAD`` (at most
-    ``GN_MAX_ITERATIONS``).
+    The exactly sparse problem: the normal equations of the rotations are block-tridiagonal
+    (6x6 blocks), assembled for all states at once and solved as one banded system per step
+    (``scipy.linalg.solveh_banded``) until the largest rotation step is below
+    ``GN_STEP_TOLERANCE_RAD`` (5 steps on the recordings); positions are one banded solve
+    (refined twice). One forward elimination at the solution (the information filter) then
+    gives the backward conditionals ``x_k | x_k+1``, the posterior covariances and the newest
+    filtered state that appends continue from. 2000 samples: 0.9 s, half of it GCV.
 
 Online (``append``)
-    One extended Kalman filter step (O(1), the prediction is the linearisation point) and the
-    backward conditionals ``x_k | x_k+1`` it gives; the smoothed states of the newest
-    ``GP_LAG`` samples are recomputed lazily (by the first query that needs them, back only as
-    far as that query's bracket) from the newest filtered state, and every ``GP_FINAL_CHUNK``
-    appends the states older than ``GP_LAG`` samples are finalised. The tail (the last
-    ``GP_LAG`` states) is therefore exactly the RTS smoother of all the samples; a finalised
-    state misses the (geometrically decaying) pull of the samples more than ``GP_LAG`` newer
-    than it, and the rotations are linearised once (at the filter's prediction) where the batch
-    iterates. ``test/test_methods_gp.py`` measures both against the batch: positions equal to
-    rounding (0) on the last ``GP_LAG`` states and within 2e-10 m before them; rotations within
-    1.4e-5 to 3.2e-5 rad (the issue asks 1e-6: not met; 0.4-0.9 % of the 0.2 deg noise) on
-    synthetic 30 Hz data with 2 mm / 0.2 deg of noise. Costs (``benchmarks/bench_gp.py``, load
-    average 8 to 12 on 2 cores): an append's median about 110 us (``linear``'s 1.5 us in the
-    same run), one pose about 6.5 us once the bracket is smoothed; the first query after an
-    append smooths back to its bracket (about 20 us a state). A re-estimate (at 32, 64, ...,
-    1024 samples) re-solves the batch: O(N) once, seconds at 1024 samples under that load.
+    One extended Kalman filter step (O(1), linearised at its own prediction) and the backward
+    conditional of the previous state it gives; the smoothed states of the newest ``GP_LAG``
+    (64) samples are recomputed lazily (by the first query that needs them, back only as far as
+    that query's bracket), and every ``GP_FINAL_CHUNK`` (32) appends the states older than
+    ``GP_LAG`` samples are finalised. Positions: the tail is the batch smoother to rounding
+    (measured 1e-13 m); a finalised state misses the pull of the samples more than ``GP_LAG``
+    newer (measured 2e-10 m). Rotations: linearised once where the batch iterates, which leaves
+    1.4e-5 to 3.2e-5 rad between the two (synthetic 30 Hz, 2 mm / 0.2 deg; 0.4-0.9 % of the
+    noise): the issue's 1e-6 rad is not met by this default.
+    ``gp_relinearize=True`` meets it on the tail: the rotations of the unfinalised states (and
+    ``GP_WINDOW_MARGIN`` before them) are re-solved by warm-started Gauss-Newton over that
+    window at the first query after an append, the window's first state carrying the filter's
+    distribution of it. Measured against the batch: 1e-12 rad (given density) and 2e-8 rad
+    (estimated) on the tail; finalised states then differ by the fixed lag's truncation, up to
+    1.3e-6 rad with the estimated density (its kernel is about 5 samples wide) and 1e-12 with
+    a rougher one. It costs about 3 Gauss-Newton steps over about 90 states per append.
+    Costs measured (``/tmp`` script beside ``benchmarks/bench_gp.py``, load average 11 on 2
+    cores, plain appends of 3-tuples as ``PoseSpline`` makes them, ``linear`` in the same run):
+    append median 106 us (linear 1.0 us); the four poses asked 0, 10, 30, 100 ms behind the
+    newest sample right after it 79 us (linear 9.8 us); one more pose 6.3 us (linear 2.6 us).
+    With ``gp_relinearize``: append 220 us, the four poses after it 29 ms. A re-estimate (at
+    32, 64, ..., 1024 samples) re-solves the batch once (O(N)).
 
 Noise and prior density (``gp_noise``, ``gp_qc``)
     Given: ``gp_noise=(sigma_p_m, sigma_r_rad)``, ``gp_qc=(qc_p, qc_r)``. A sample that carries
@@ -85,6 +94,11 @@ from pose_interp.core.methods.base import Segment
 GP_LAG = 64
 #: States older than ``GP_LAG`` are finalised in chunks of this many appends.
 GP_FINAL_CHUNK = 32
+#: The rotation window starts this many (finalised) states before the first unfinalised one,
+#: so that the filter's linearisation at its start has faded out where answers are given.
+GP_WINDOW_MARGIN = 16
+#: Stopping rule of the window's Gauss-Newton (warm-started: one or two steps).
+GN_WINDOW_TOLERANCE_RAD = 1e-10
 #: Hyper-parameters are estimated from all samples below this count, then at its doublings.
 GP_ESTIMATE_FIRST = 32
 #: ... up to this many first samples, then frozen.
@@ -233,7 +247,8 @@ def _normal_blocks(hm, wm, y, e0, fa, fb, qi):
     Measurements ``y_k = H_k x_k[:3] + noise(W_k^-1)``, priors ``e0 + A x_k + B x_k+1`` with
     information ``qi``. Returns the diagonal blocks ``(N, 6, 6)``, the part of each diagonal
     block that comes from the prior to the next state (``A^T Qi A``, ``(N-1, 6, 6)``), the blocks
-    between neighbours ``(N-1, 6, 6)`` and the right-hand side ``(N, 6)``.
+    between neighbours ``(N-1, 6, 6)``, the right-hand side ``(N, 6)`` and the part of it that
+    comes from the prior to the next state ``(N-1, 6)``.
     """
     n = hm.shape[0]
     diag = np.zeros((n, 6, 6))
@@ -247,10 +262,12 @@ def _normal_blocks(hm, wm, y, e0, fa, fb, qi):
     diag[:-1] += ahead
     diag[1:] += bt_qi @ fb
     off = at_qi @ fb
+    rhs_ahead = np.zeros((n - 1, 6))
     if e0 is not None:
-        rhs[:-1] -= np.einsum('nij,nj->ni', at_qi, e0)
+        rhs_ahead = -np.einsum('nij,nj->ni', at_qi, e0)
+        rhs[:-1] += rhs_ahead
         rhs[1:] -= np.einsum('nij,nj->ni', bt_qi, e0)
-    return diag, ahead, off, rhs
+    return diag, ahead, off, rhs, rhs_ahead
 
 
 def _banded_solve(diag, off, rhs):
@@ -272,12 +289,12 @@ def _block_matvec(diag, off, x):
     return y
 
 
-def _rotation_blocks(nom_q, nom_w, z_q, r_cov, h, qc):
+def _rotation_blocks(nom_q, nom_w, z_q, r_cov, h, qc, weights=None):
     e0, fa, fb = _rot_factors(nom_q[:-1], nom_w[:-1], nom_q[1:], nom_w[1:], h)
     qi = np.linalg.inv(qc * _kron3(_q2(h)))
     eps = so3.log(so3.compose(z_q, so3.inverse(nom_q)))
-    return _normal_blocks(so3.right_jacobian_inv(eps), np.linalg.inv(r_cov), eps, e0, fa, fb,
-                          qi)
+    wm = np.linalg.inv(r_cov) if weights is None else weights
+    return _normal_blocks(so3.right_jacobian_inv(eps), wm, eps, e0, fa, fb, qi)
 
 
 def _position_blocks(z_p, r_cov, h, qc):
@@ -452,6 +469,7 @@ _FIELDS = {
     'c': (2, 6), 'g': (2, 6, 6), 'sc': (2, 6, 6),   # x_k | x_k+1
     'sp': (6,), 'sq': (4,), 'sw': (3,), 'ps': (2, 6, 6), 'cs': (2, 6, 6),  # smoothed
     'hc': (), 'cb': (2, 3, 3),             # the sample's own covariance blocks, if it has one
+    'pf': (6, 6), 'fq': (4,), 'fw': (3,),  # filtered rotation (the window's prior)
 }
 
 
@@ -506,6 +524,9 @@ class GPSegment(Segment):
         Measurement noise ``(sigma_p_m, sigma_r_rad)`` of samples without a covariance.
     gp_qc : (float, float), optional
         Power spectral densities ``(qc_p, qc_r)`` (m^2/s^3, rad^2/s^3) of the prior.
+    gp_relinearize : bool
+        Re-solve the unfinalised rotations by Gauss-Newton online (module notes); default
+        False.
 
     Attributes
     ----------
@@ -518,9 +539,14 @@ class GPSegment(Segment):
     uses_covariance = True
 
     def __init__(self, t_s, p_xyz, q_xyzw, covariance=None, **options):
-        unknown = sorted(set(options) - {'gp_noise', 'gp_qc'})
+        unknown = sorted(set(options) - {'gp_noise', 'gp_qc', 'gp_relinearize'})
         if unknown:
-            raise ConfigError(f'method gp takes the options gp_noise and gp_qc, got {unknown}')
+            raise ConfigError(f'method gp takes the options gp_noise, gp_qc and gp_relinearize, '
+                              f'got {unknown}')
+        relin = options.get('gp_relinearize', False)
+        if not isinstance(relin, (bool, np.bool_)):
+            raise ConfigError(f'gp_relinearize={relin!r}: must be True or False')
+        self._relinearize = bool(relin)
         self._given_noise = _check_pair('gp_noise', options.get('gp_noise'))
         self._given_qc = _check_pair('gp_qc', options.get('gp_qc'))
         t = np.asarray(t_s, dtype=np.float64).reshape(-1)
@@ -601,8 +627,8 @@ class GPSegment(Segment):
         rel = so3.log(so3.compose(nom_q[1:], so3.inverse(nom_q[:-1]))) / h[:, None]
         nom_w = np.concatenate([rel, rel[-1:]])
         for it in range(GN_MAX_ITERATIONS):
-            diag, _, off, rhs = _rotation_blocks(nom_q, nom_w, a['zq'][lo:n], a['rm'][lo:n, 1],
-                                                 h, self.qc[1])
+            diag, _, off, rhs, _ = _rotation_blocks(nom_q, nom_w, a['zq'][lo:n],
+                                                    a['rm'][lo:n, 1], h, self.qc[1])
             step = _banded_solve(diag, off, rhs)
             nom_q = so3.compose(so3.exp(step[:, :3]), nom_q)
             nom_w = nom_w + step[:, 3:]
@@ -630,14 +656,14 @@ class GPSegment(Segment):
         st = self._st
         a = st.a
         lo, n = st.lo, st.n
-        pd, pa, po, pr = _position_blocks(a['zp'][lo:n], a['rm'][lo:n, 0], h, self.qc[0])
+        pd, pa, po, pr, _ = _position_blocks(a['zp'][lo:n], a['rm'][lo:n, 0], h, self.qc[0])
         nom_p = _banded_solve(pd, po, pr)
         # Iterative refinement: the normal equations square the condition number (a noise-free
         # straight line, where GCV picks the stiffest prior, lost 1e-9 m without it).
         for _ in range(POSITION_REFINEMENTS):
             nom_p = nom_p + _banded_solve(pd, po, pr - _block_matvec(pd, po, nom_p))
-        rd, ra, ro, _ = _rotation_blocks(nom_q, nom_w, a['zq'][lo:n], a['rm'][lo:n, 1], h,
-                                         self.qc[1])
+        rd, ra, ro, rr, r_ahead = _rotation_blocks(nom_q, nom_w, a['zq'][lo:n],
+                                                   a['rm'][lo:n, 1], h, self.qc[1])
         diag = np.stack([pd, rd], axis=1)           # (N, 2, 6, 6)
         ahead = np.stack([pa, ra], axis=1)
         off = np.stack([po, ro], axis=1)
@@ -645,13 +671,22 @@ class GPSegment(Segment):
         a['ain_w'][lo:n] = nom_w
         a['a_q'][lo:n] = nom_q
         a['a_w'][lo:n] = nom_w
-        g_all, sc_all = a['g'], a['sc']
+        g_all, sc_all, pf_all = a['g'], a['sc'], a['pf']
+        # The rotations' filtered means (the window's prior, _solve_window) from the
+        # eliminated right-hand side, which is ~0 at the solution once the next prior is in.
+        filt = np.zeros((n, 6))
+        y = rr[0]
         s_full = diag[0]
         for i in range(n - 1):
             s_inv = np.linalg.inv(s_full)
             g = -(s_inv @ off[i])
             g_all[lo + i] = g
             sc_all[lo + i] = _sym(s_inv)
+            if i:   # the first state's velocity has no information of its own (diffuse)
+                pf = np.linalg.inv(s_full[1] - ahead[i, 1])
+                pf_all[lo + i] = pf
+                filt[i] = pf @ (y - r_ahead[i])
+            y = rr[i + 1] + g[1].T @ y
             s_full = diag[i + 1] + np.swapaxes(off[i], -1, -2) @ g
         c = np.zeros((n - 1, 2, 6))
         # Absolute positions: x_k = c + G x_k+1 holds at the solution.
@@ -660,41 +695,18 @@ class GPSegment(Segment):
         m = np.zeros((2, 6))
         m[0] = nom_p[-1]
         self._newest = (m, _sym(np.linalg.inv(s_full)))
-        del ahead
+        pf_all[n - 1] = self._newest[1][1]
+        a['fq'][lo:n] = so3.compose(so3.exp(filt[:, :3]), nom_q)
+        a['fw'][lo:n] = nom_w + filt[:, 3:]
+        a['fq'][n - 1] = nom_q[-1]
+        a['fw'][n - 1] = nom_w[-1]
         self._set_newest_smoothed(reanchor=False)
+        a['sq'][lo:n] = nom_q
+        a['sw'][lo:n] = nom_w
+        self._win_n = n
         self._valid_lo = n - 1
         self._n_final = lo
         self._smooth_to(lo)
-
-    def _linear_pass(self, nom_q, nom_w, h) -> float:
-        """One Gauss-Newton step about the nominal rotations; positions are exact in one."""
-        st = self._st
-        a = st.a
-        lo, n = st.lo, st.n
-        fr, ur, qr = _rot_transition(nom_q[:-1], nom_w[:-1], nom_q[1:], nom_w[1:], h,
-                                     self.qc[1])
-        fp, up, qp = _pos_transition(h, self.qc[0])
-        f = np.stack([fp, fr], axis=1)          # (n-1, 2, 6, 6)
-        u = np.stack([up, ur], axis=1)
-        qq = np.stack([qp, qr], axis=1)
-        eps = so3.log(so3.compose(a['zq'][lo:n], so3.inverse(nom_q)))
-        hr = so3.right_jacobian_inv(eps)
-        a['ain_q'][lo:n] = nom_q
-        a['ain_w'][lo:n] = nom_w
-        a['a_q'][lo:n] = nom_q
-        a['a_w'][lo:n] = nom_w
-        m, p = self._init_pair(lo, f[0], u[0], qq[0], eps[0], hr[0], eps[1], hr[1])
-        for k in range(lo + 2, n):
-            i = k - lo
-            m, p = self._step(k, m, p, f[i - 1], u[i - 1], qq[i - 1], eps[i], hr[i])
-        self._newest = (m, p)
-        # Smoothed newest, then all the way back.
-        self._set_newest_smoothed(reanchor=False)
-        self._valid_lo = n - 1
-        self._n_final = lo
-        self._smooth_to(lo)
-        dq = so3.log(so3.compose(a['sq'][lo:n], so3.inverse(nom_q)))
-        return float(np.max(np.abs(dq))) if dq.size else 0.0
 
     # --- the filter -----------------------------------------------------------------------------
     def _meas(self, k, m_pred, p_pred, eps, hr):
@@ -710,37 +722,6 @@ class GPSegment(Segment):
         m = m_pred + np.einsum('gij,gj->gi', kk, nu)
         p = _sym(p_pred - kk @ np.swapaxes(ph, -1, -2))
         return m, p
-
-    def _init_pair(self, k0, f, u, qq, eps0, hr0, eps1, hr1):
-        """Exact diffuse-velocity start: the joint of states ``k0``, ``k0 + 1``."""
-        a = self._st.a
-        qi = np.linalg.inv(qq)
-        ft = np.swapaxes(f, -1, -2)
-        rin = np.linalg.inv(a['rm'][k0:k0 + 2])                  # (2 states, 2 groups, 3, 3)
-        hh0 = np.zeros((2, 3, 6))
-        hh0[0, :, :3] = _I3
-        hh0[1, :, :3] = hr0
-        hh1 = np.zeros((2, 3, 6))
-        hh1[0, :, :3] = _I3
-        hh1[1, :, :3] = hr1
-        y0 = np.stack([a['zp'][k0], eps0])
-        y1 = np.stack([a['zp'][k0 + 1], eps1])
-        h0t = np.swapaxes(hh0, -1, -2)
-        h1t = np.swapaxes(hh1, -1, -2)
-        l00 = ft @ qi @ f + h0t @ rin[0] @ hh0
-        l01 = -(ft @ qi)
-        l11 = qi + h1t @ rin[1] @ hh1
-        e0 = np.einsum('gij,gj->gi', h0t @ rin[0], y0) - np.einsum('gij,gj->gi', ft @ qi, u)
-        e1 = np.einsum('gij,gj->gi', qi, u) + np.einsum('gij,gj->gi', h1t @ rin[1], y1)
-        l00i = np.linalg.inv(l00)
-        a['sc'][k0] = _sym(l00i)
-        a['g'][k0] = -(l00i @ l01)
-        a['c'][k0] = np.einsum('gij,gj->gi', l00i, e0)
-        l10 = np.swapaxes(l01, -1, -2)
-        lm = l11 - l10 @ l00i @ l01
-        em = e1 - np.einsum('gij,gj->gi', l10 @ l00i, e0)
-        p1 = _sym(np.linalg.inv(lm))
-        return np.einsum('gij,gj->gi', p1, em), p1
 
     def _step(self, k, m_prev, p_prev, f, u, qq, eps, hr):
         """Predict state ``k`` from ``k - 1``, store the conditional of ``k - 1``, update."""
@@ -819,24 +800,76 @@ class GPSegment(Segment):
             m[1] = 0.0
             self._newest = (m, p)
 
+    def _solve_window(self) -> None:
+        """
+        The rotations of the unfinalised states by Gauss-Newton over a window (module notes).
+
+        The window holds the states from ``GP_WINDOW_MARGIN`` before the first unfinalised one
+        to the newest; its first state carries the filter's distribution of it (which holds
+        every older sample) instead of its own sample. Warm-started from the last solution.
+        """
+        if self._win_n == self._st.n:
+            return
+        st = self._st
+        a = st.a
+        n = st.n
+        w = max(st.lo, self._n_final - GP_WINDOW_MARGIN)
+        if n - w < 2:
+            self._win_n = n
+            return
+        nom_q = a['sq'][w:n].copy()
+        nom_w = a['sw'][w:n].copy()
+        h = np.diff(a['t'][w:n])
+        weights = np.linalg.inv(a['rm'][w:n, 1])
+        prior = w > st.lo
+        if prior:
+            weights[0] = 0.0
+            prior_info = np.linalg.inv(a['pf'][w])
+        for _ in range(GN_MAX_ITERATIONS):
+            diag, _, off, rhs, _ = _rotation_blocks(nom_q, nom_w, a['zq'][w:n], None, h,
+                                                    self.qc[1], weights)
+            if prior:
+                e0 = np.concatenate([so3.log(so3.compose(nom_q[0], so3.inverse(a['fq'][w]))),
+                                     nom_w[0] - a['fw'][w]])
+                jp = np.eye(6)
+                jp[:3, :3] = _jl_inv(e0[:3])
+                jt_i = jp.T @ prior_info
+                diag[0] += jt_i @ jp
+                rhs[0] -= jt_i @ e0
+            step = _banded_solve(diag, off, rhs)
+            nom_q = so3.compose(so3.exp(step[:, :3]), nom_q)
+            nom_w = nom_w + step[:, 3:]
+            if float(np.max(np.abs(step[:, :3]))) < GN_WINDOW_TOLERANCE_RAD:
+                break
+        f = self._n_final
+        a['sq'][f:n] = nom_q[f - w:]
+        a['sw'][f:n] = nom_w[f - w:]
+        self._win_n = n
+
     def _smooth_to(self, k: int) -> None:
         """Make the smoothed states ``>= k`` current (from the newest filtered one back)."""
+        if self._relinearize:
+            self._solve_window()
         a = self._st.a
         j = self._valid_lo
         k = max(k, self._n_final)
         while j > k:
             j -= 1
-            d = np.empty((2, 6))
-            d[0] = a['sp'][j + 1]
-            d[1, :3] = _log_tuple(so3.compose_tuple(tuple(a['sq'][j + 1].tolist()),
-                                                    _conj(a['ain_q'][j + 1].tolist())))
-            d[1, 3:] = a['sw'][j + 1] - a['ain_w'][j + 1]
             g = a['g'][j]
-            x = a['c'][j] + (g @ d[:, :, None])[:, :, 0]
-            a['sp'][j] = x[0]
-            a['sq'][j] = so3.compose_tuple(so3.exp_tuple(*x[1, :3].tolist()),
-                                           tuple(a['a_q'][j].tolist()))
-            a['sw'][j] = a['a_w'][j] + x[1, 3:]
+            if self._relinearize:
+                # Positions by the RTS recursion; rotation means come from the window solve.
+                a['sp'][j] = a['c'][j, 0] + g[0] @ a['sp'][j + 1]
+            else:
+                d = np.empty((2, 6))
+                d[0] = a['sp'][j + 1]
+                d[1, :3] = _log_tuple(so3.compose_tuple(tuple(a['sq'][j + 1].tolist()),
+                                                        _conj(a['ain_q'][j + 1].tolist())))
+                d[1, 3:] = a['sw'][j + 1] - a['ain_w'][j + 1]
+                x = a['c'][j] + (g @ d[:, :, None])[:, :, 0]
+                a['sp'][j] = x[0]
+                a['sq'][j] = so3.compose_tuple(so3.exp_tuple(*x[1, :3].tolist()),
+                                               tuple(a['a_q'][j].tolist()))
+                a['sw'][j] = a['a_w'][j] + x[1, 3:]
             cs = g @ a['ps'][j + 1]
             a['cs'][j] = cs
             a['ps'][j] = _sym(a['sc'][j] + cs @ np.swapaxes(g, -1, -2))
@@ -855,6 +888,7 @@ class GPSegment(Segment):
         # A compaction moved the rows: the indices kept outside the arrays move with them.
         self._n_final -= shift
         self._valid_lo -= shift
+        self._win_n -= shift
         a = st.a
         a['t'][k] = float(t_s)
         a['zp'][k] = p_xyz
@@ -897,11 +931,16 @@ class GPSegment(Segment):
         a['sw'][k] = sw
         a['a_w'][k] = sw
         a['ps'][k] = p
+        a['pf'][k] = p[1]
+        a['fq'][k] = sq
+        a['fw'][k] = sw
         m[1] = 0.0
         self._valid_lo = k
         if k - self._n_final >= GP_LAG + GP_FINAL_CHUNK:
             self._smooth_to(self._n_final)
             self._n_final = k + 1 - GP_LAG
+            # The window moves with the states it holds: solve it again before the next use.
+            self._win_n = -1
 
     def trim(self, before_s):
         st = self._st
