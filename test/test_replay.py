@@ -131,7 +131,8 @@ def offline(bag: Path, stamps: np.ndarray, tmp_path: Path, name: str, read_args:
     return read_tum(out, order='keep'), status
 
 
-def compare(client, source: str, stamps: np.ndarray, offline_traj, offline_status) -> int:
+def compare(client, source: str, stamps: np.ndarray, offline_traj, offline_status,
+            tolerance_m: float = POSE_TOLERANCE, tolerance_rad: float = POSE_TOLERANCE) -> int:
     p, q, status, response = client.get_pose_arrays(source, stamps)
     assert response.success or status.size, response.message
     np.testing.assert_array_equal(
@@ -143,9 +144,9 @@ def compare(client, source: str, stamps: np.ndarray, offline_traj, offline_statu
     p_off = np.full((stamps.size, 3), np.nan)
     q_off = np.full((stamps.size, 4), np.nan)
     p_off[served], q_off[served] = offline_traj.p_xyz, offline_traj.q_xyzw
-    assert np.abs(p[ok] - p_off[ok]).max() <= POSE_TOLERANCE
+    assert np.abs(p[ok] - p_off[ok]).max() <= tolerance_m
     angle = so3.angle_between(so3.normalize_xyzw(q[ok]), so3.normalize_xyzw(q_off[ok]))
-    assert angle.max() <= POSE_TOLERANCE
+    assert angle.max() <= tolerance_rad
     return int(ok.sum())
 
 
@@ -169,7 +170,7 @@ def failure_report(client, proc, player, end_ns: int) -> str:
 
 
 def run_case(shared_data, tmp_path, rng, client, bag_name, sources, topics, rate,
-             extra_play=()):
+             extra_play=(), tolerances=(POSE_TOLERANCE, POSE_TOLERANCE)):
     """``sources``: name -> (node fields, offline read args, bag read kwargs)."""
     bag = shared_data / bag_name
     params = write_params(tmp_path / 'params.yaml', {n: s[0] for n, s in sources.items()})
@@ -192,7 +193,7 @@ def run_case(shared_data, tmp_path, rng, client, bag_name, sources, topics, rate
         for name, (_, read_args, _) in sources.items():
             stamps = held_out_stamps(truth[name].t_ns, rng)
             off_traj, off_status = offline(bag, stamps, tmp_path, name, read_args)
-            compared[name] = compare(client, name, stamps, off_traj, off_status)
+            compared[name] = compare(client, name, stamps, off_traj, off_status, *tolerances)
             # Each case must compare many poses, and see something that is not OK too.
             assert compared[name] >= min(HELD_OUT, truth[name].t_ns.size - 1) // 2
             assert np.any(off_status != st.OK)
@@ -241,3 +242,21 @@ def test_replay_tf_bag(shared_data, tmp_path, rng, ros_client):
     }
     run_case(shared_data, tmp_path, rng, ros_client, 'evo_tf_bag/tf_example', sources,
              ['/tf', '/tf_static'], rate=5.0)
+
+
+# gp's contract (core/methods/gp.py): the node's appends equal the offline batch within 1e-9 m
+# in position; rotations are linearised once online where the batch iterates (measured 1e-5 to
+# 3e-5 rad on synthetic 30 Hz data with 0.2 deg noise, test/test_methods_gp.py).
+GP_TOLERANCE_M = 1e-9
+GP_TOLERANCE_RAD = 1e-4
+
+
+def test_replay_gp(shared_data, tmp_path, rng, ros_client):
+    sources = {
+        'orb_slam': ({'topic': 'orb_slam', 'type': 'PoseStamped', 'method': 'gp'},
+                     ['--topic', 'ORB-SLAM', '--method', 'gp'], {'topic': 'ORB-SLAM'}),
+    }
+    run_case(shared_data, tmp_path, rng, ros_client,
+             'evo_ros_example_bag/derived/ROS_example_mcap', sources, ['ORB-SLAM'],
+             rate=10.0, extra_play=['--remap', 'ORB-SLAM:=orb_slam'],
+             tolerances=(GP_TOLERANCE_M, GP_TOLERANCE_RAD))
