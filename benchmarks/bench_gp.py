@@ -9,6 +9,12 @@ over windows of 60 samples (``R_c`` the window's middle sample; a stamp is answe
 window whose middle third holds it). Also: the NEES of gp's posterior at the held-out stamps,
 and its per-append cost beside ``linear``'s (plain appends, as the node makes them).
 
+Live: the noisy samples appended one by one (as the node does); after each append (every
+``LIVE_STRIDE``-th from the 60th on) the pose is asked ``LIVE_LAGS_S`` behind the newest sample
+and scored against the ground truth there (the truth's own ``spline`` at 200 / 100 Hz). The
+causal anchor at the same moments: scipy's GCV smoothing spline per axis over the last 60
+samples (rotations on ``log(R_c^-1 R_k)``, ``R_c`` the window's middle sample).
+
     .venv/bin/python benchmarks/bench_gp.py [--data ../shared/data]
 """
 
@@ -32,6 +38,8 @@ RECORDINGS = (
 )
 WINDOW = 60
 SEED = 0
+LIVE_LAGS_S = (0.0, 0.01, 0.03, 0.1)
+LIVE_STRIDE = 3
 
 
 def load(path: Path):
@@ -119,27 +127,79 @@ def study(name, tr):
               f'noise estimated sigma_p {1e3 * np.sqrt(seg.noise_var[0]):.2f} mm, sigma_r '
               f'{np.degrees(np.sqrt(seg.noise_var[1])):.3f} deg, qc {seg.qc[0]:.3g} m^2/s^3, '
               f'{seg.qc[1]:.3g} rad^2/s^3')
+    live(name, tr, t[kept], pn, qn)
     return t[kept], pn, qn
 
 
-def append_cost(t_ns, p, q, n=600):
+def live(name, tr, t_ns, pn, qn):
+    truth = PoseSpline(tr.t_ns, tr.p_xyz, tr.q_xyzw, method='spline')
+    gp = PoseSpline(t_ns[:2], pn[:2], qn[:2], method='gp')
+    lin = PoseSpline(t_ns[:2], pn[:2], qn[:2], method='linear')
+    err = {m: {lag: ([], []) for lag in LIVE_LAGS_S} for m in ('linear', 'gp', 'anchor')}
+    tk = (t_ns - t_ns[0]) / 1e9
+    for k in range(2, t_ns.size):
+        gp.append(int(t_ns[k]), pn[k], qn[k])
+        lin.append(int(t_ns[k]), pn[k], qn[k])
+        if k < WINDOW or k % LIVE_STRIDE:
+            continue
+        s = k + 1 - WINDOW
+        rc = qn[s + WINDOW // 2]
+        y = so3.log(so3.compose(so3.inverse(rc)[None], qn[s:k + 1]))
+        fits_p = [make_smoothing_spline(tk[s:k + 1], pn[s:k + 1, a]) for a in range(3)]
+        fits_r = [make_smoothing_spline(tk[s:k + 1], y[:, a]) for a in range(3)]
+        for lag in LIVE_LAGS_S:
+            stamp = int(t_ns[k]) - int(round(lag * 1e9))
+            x = (stamp - t_ns[0]) / 1e9
+            pt, qt = truth(np.array([stamp]))
+            answers = {'linear': lin(np.array([stamp])), 'gp': gp(np.array([stamp])),
+                       'anchor': (np.array([[f(x) for f in fits_p]]),
+                                  so3.compose(rc[None], so3.exp(np.array([[f(x)
+                                                                          for f in fits_r]]))))}
+            for m, (pe, qe) in answers.items():
+                err[m][lag][0].append(float(np.linalg.norm(pe[0] - pt[0])))
+                err[m][lag][1].append(float(so3.angle_between(qe[0], qt[0])))
+    print(f'\n{name} live (every {LIVE_STRIDE}rd sample from the {WINDOW}th):\n')
+    print('| lag (ms) | linear trans (mm) | gp trans (mm) | anchor trans (mm) | gp / anchor '
+          '| linear rot (deg) | gp rot (deg) | anchor rot (deg) | gp / anchor | gp max rot '
+          '(deg) |')
+    print('|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|')
+    for lag in LIVE_LAGS_S:
+        tr_ = {m: rms(err[m][lag][0]) for m in err}
+        ro_ = {m: rms(err[m][lag][1]) for m in err}
+        print(f'| {1e3 * lag:.0f} | {1e3 * tr_["linear"]:.3f} | {1e3 * tr_["gp"]:.3f} '
+              f'| {1e3 * tr_["anchor"]:.3f} | {tr_["gp"] / tr_["anchor"]:.3f} '
+              f'| {np.degrees(ro_["linear"]):.4f} | {np.degrees(ro_["gp"]):.4f} '
+              f'| {np.degrees(ro_["anchor"]):.4f} | {ro_["gp"] / ro_["anchor"]:.3f} '
+              f'| {np.degrees(max(err["gp"][lag][1])):.3f} |')
+
+
+def append_cost(t_ns, p, q, n=400):
+    """Per append and per pose through ``PoseSpline``, plain appends as the node makes them."""
     out = {}
-    for method in ('linear', 'gp'):
-        sp = PoseSpline(t_ns[:1100], p[:1100], q[:1100], method=method)
-        ta, t1 = [], []
+    cases = (('linear', {}), ('gp', {}), ('gp relinearize', {'gp_relinearize': True}))
+    for label, opts in cases:
+        method = label.split()[0]
+        sp = PoseSpline(t_ns[:1100], p[:1100], q[:1100], method=method, **opts)
+        ta, t4, t1 = [], [], []
         for k in range(1100, 1100 + n):
             pk, qk = tuple(p[k].tolist()), tuple(q[k].tolist())
             s = time.perf_counter()
             sp.append(int(t_ns[k]), pk, qk)
             ta.append(time.perf_counter() - s)
             s = time.perf_counter()
-            sp(int(t_ns[k]) - 30_000_000)
+            for lag in LIVE_LAGS_S:
+                sp(int(t_ns[k]) - int(round(lag * 1e9)))
+            t4.append(time.perf_counter() - s)
+            s = time.perf_counter()
+            sp(int(t_ns[k]) - 50_000_000)
             t1.append(time.perf_counter() - s)
-        out[method] = (1e6 * np.median(ta), 1e6 * np.percentile(ta, 99), 1e6 * np.median(t1))
-    print('\n| method | append median (us) | append p99 (us) | one pose after it (us) |')
-    print('|---|---:|---:|---:|')
-    for m, (a, b, c) in out.items():
-        print(f'| {m} | {a:.1f} | {b:.1f} | {c:.1f} |')
+        out[label] = (1e6 * np.median(ta), 1e6 * np.percentile(ta, 99), 1e6 * np.median(t4),
+                      1e6 * np.median(t1))
+    print('\n| method | append median (us) | append p99 (us) | the 4 live poses after it (us) '
+          '| one more pose (us) |')
+    print('|---|---:|---:|---:|---:|')
+    for m, (a, b, c, d) in out.items():
+        print(f'| {m} | {a:.1f} | {b:.1f} | {c:.1f} | {d:.1f} |')
     print(f'load average: {open("/proc/loadavg").read().split()[:3]}')
 
 
@@ -147,8 +207,18 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--data', type=Path,
                         default=Path(__file__).resolve().parents[1] / '..' / 'shared' / 'data')
+    parser.add_argument('--cost-only', action='store_true',
+                        help='only the per-append and per-pose costs (EuRoC samples)')
     args = parser.parse_args(argv)
     print(f'load average: {open("/proc/loadavg").read().split()[:3]}')
+    if args.cost_only:
+        tr = load(args.data / RECORDINGS[0][1])
+        split = ev.decimation_split(tr.t_ns, rate_hz=ev.NOISY_RATE_HZ)
+        pn, qn = ev.add_pose_noise(tr.p_xyz[split.kept], tr.q_xyzw[split.kept],
+                                   ev.NOISY_SIGMA_P_M, ev.NOISY_SIGMA_R_RAD,
+                                   np.random.default_rng(SEED))
+        append_cost(tr.t_ns[split.kept], pn, so3.make_continuous(qn))
+        return 0
     first = None
     for name, rel in RECORDINGS:
         kept = study(name, load(args.data / rel))

@@ -52,11 +52,12 @@ Online (``append``)
     (estimated) on the tail; finalised states then differ by the fixed lag's truncation, up to
     1.3e-6 rad with the estimated density (its kernel is about 5 samples wide) and 1e-12 with
     a rougher one. It costs about 3 Gauss-Newton steps over about 90 states per append.
-    Costs measured (``/tmp`` script beside ``benchmarks/bench_gp.py``, load average 11 on 2
-    cores, plain appends of 3-tuples as ``PoseSpline`` makes them, ``linear`` in the same run):
-    append median 106 us (linear 1.0 us); the four poses asked 0, 10, 30, 100 ms behind the
-    newest sample right after it 79 us (linear 9.8 us); one more pose 6.3 us (linear 2.6 us).
-    With ``gp_relinearize``: append 220 us, the four poses after it 29 ms. A re-estimate (at
+    Costs (``benchmarks/bench_gp.py --cost-only``: through ``PoseSpline``, EuRoC's noisy 30 Hz
+    samples, ``linear`` in the same run, load average 13 on 2 cores): append median 123 us
+    (linear 4.1 us; the issue's target is 50 us: not met); the four poses asked 0, 10, 30 and
+    100 ms behind the newest sample right after it 91 us (linear 16 us); one more pose 8.3 us
+    (linear 4.0 us; target 5 us, the ratio 2.1x). With ``gp_relinearize``: append 322 us, the
+    four poses after it 49 ms. A re-estimate (at
     32, 64, ..., 1024 samples) re-solves the batch once (O(N)).
 
 Noise and prior density (``gp_noise``, ``gp_qc``)
