@@ -299,3 +299,12 @@ def test_posespline_with_covariance(rng):
     pg, _ = grown.evaluate(t_ns)
     pw, _ = given.evaluate(t_ns)
     assert np.abs(pg - pw).max() < 1e-9
+
+
+def test_nbytes_counts_the_state_arrays(rng):
+    t, p, q = _noisy(rng, 100)
+    seg = GPSegment(t, p, q)
+    # Capacity is twice the samples: at least the 415 floats a state holds, per sample.
+    assert seg.nbytes >= 100 * 415 * 8
+    small = GPSegment(t[:10], p[:10], q[:10])
+    assert small.nbytes < seg.nbytes

@@ -879,6 +879,13 @@ class GPSegment(Segment):
 
     # --- Segment interface ----------------------------------------------------------------------
     @property
+    def nbytes(self) -> int:
+        """Bytes of the per-state arrays (about 3.3 kB a state, capacity included) and buffers."""
+        held = sum(arr.nbytes for arr in self._st.a.values())
+        return held + sum(b.nbytes for b in (self._f_buf, self._q_buf, self._b_buf,
+                                              self._qk_buf))
+
+    @property
     def t_s(self) -> np.ndarray:
         st = self._st
         return st.a['t'][st.lo:st.n].copy()
