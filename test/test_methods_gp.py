@@ -308,3 +308,23 @@ def test_nbytes_counts_the_state_arrays(rng):
     assert seg.nbytes >= 100 * 415 * 8
     small = GPSegment(t[:10], p[:10], q[:10])
     assert small.nbytes < seg.nbytes
+
+
+def test_planar_covariance_with_zero_rows(rng):
+    """A localiser's 2D covariance (zero z, roll, pitch rows: PSD, not definite) is usable."""
+    t, p, q = _noisy(rng, 80)
+    cov = np.zeros((80, 6, 6))
+    cov[:, 0, 0] = cov[:, 1, 1] = SIGMA_P_M ** 2
+    cov[:, 0, 1] = cov[:, 1, 0] = 0.5 * SIGMA_P_M ** 2
+    cov[:, 5, 5] = SIGMA_R_RAD ** 2
+    seg = GPSegment(t, p, q, covariance=cov)
+    online = GPSegment(t[:40], p[:40], q[:40], covariance=cov[:40])
+    for k in range(40, 80):
+        online.append(float(t[k]), tuple(p[k]), tuple(q[k]), covariance=cov[k])
+    x = np.linspace(t[0], t[-1], 333)
+    c = seg.covariance(x)
+    assert np.all(np.isfinite(c)) and np.all(np.linalg.eigvalsh(c) > 0.0)
+    # The zero-variance axes follow the samples (to the floor), the others are smoothed.
+    pb, _ = seg.evaluate(t)
+    assert np.abs(pb[:, 2] - p[:, 2]).max() < 0.05 * SIGMA_P_M
+    assert np.abs(online.evaluate(x)[0] - seg.evaluate(x)[0]).max() < 1e-9

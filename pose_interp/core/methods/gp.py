@@ -583,8 +583,10 @@ class GPSegment(Segment):
         cov = np.asarray(cov, dtype=np.float64).reshape(6, 6)
         if np.all(np.isfinite(cov)):
             a['hc'][k] = 1.0
-            a['cb'][k, 0] = cov[:3, :3]
-            a['cb'][k, 1] = cov[3:, 3:]
+            # The noise floor's variance is added: a positive semi-definite covariance with a
+            # zero row (a planar localiser's z, roll and pitch) stays invertible.
+            a['cb'][k, 0] = cov[:3, :3] + GP_NOISE_FLOOR[0] ** 2 * _I3
+            a['cb'][k, 1] = cov[3:, 3:] + GP_NOISE_FLOOR[1] ** 2 * _I3
 
     def _cov_means(self, lo: int, hi: int):
         a = self._st.a
