@@ -1047,11 +1047,15 @@ class GPSegment(Segment):
         s3 = s2 * s
         b0, b1 = 2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * h
         b2, b3 = -2 * s3 + 3 * s2, (s3 - s2) * h
-        p0 = a['sp'][i].tolist()
-        p1 = a['sp'][i + 1].tolist()
-        pos = tuple(b0 * p0[j] + b1 * p0[j + 3] + b2 * p1[j] + b3 * p1[j + 3] for j in range(3))
-        q0 = tuple(a['sq'][i].tolist())
-        x1, y1, z1, w1 = a['sq'][i + 1].tolist()
+        # One slice per field (cheaper than indexing the rows one by one).
+        p0, p1 = a['sp'][i:i + 2].tolist()
+        pos = (b0 * p0[0] + b1 * p0[3] + b2 * p1[0] + b3 * p1[3],
+               b0 * p0[1] + b1 * p0[4] + b2 * p1[1] + b3 * p1[4],
+               b0 * p0[2] + b1 * p0[5] + b2 * p1[2] + b3 * p1[5])
+        qa, qb = a['sq'][i:i + 2].tolist()
+        q0 = tuple(qa)
+        x1, y1, z1, w1 = qb
+        (wx, wy, wz), (vx, vy, vz) = a['sw'][i:i + 2].tolist()
         # xi = Log(q1 q0^-1), then J_l^-1(xi) w1, in plain floats.
         x0, y0, z0, w0 = q0
         rx = -w1 * x0 + x1 * w0 - y1 * z0 + z1 * y0
@@ -1064,7 +1068,6 @@ class GPSegment(Segment):
         ang = 2.0 * math.atan2(sn, rw)
         k = ang / sn if sn > 1e-12 else 2.0 / rw
         xx, xy, xz = rx * k, ry * k, rz * k
-        vx, vy, vz = a['sw'][i + 1].tolist()
         # J_l^-1(xi) v = v - xi x v / 2 + c xi x (xi x v)
         th2 = xx * xx + xy * xy + xz * xz
         if ang < so3.JACOBIAN_SERIES_BELOW_RAD:
@@ -1074,7 +1077,6 @@ class GPSegment(Segment):
         cx, cy, cz = xy * vz - xz * vy, xz * vx - xx * vz, xx * vy - xy * vx
         ccx, ccy, ccz = xy * cz - xz * cy, xz * cx - xx * cz, xx * cy - xy * cx
         dx, dy, dz = vx - 0.5 * cx + c * ccx, vy - 0.5 * cy + c * ccy, vz - 0.5 * cz + c * ccz
-        wx, wy, wz = a['sw'][i].tolist()
         ex = b1 * wx + b2 * xx + b3 * dx
         ey = b1 * wy + b2 * xy + b3 * dy
         ez = b1 * wz + b2 * xz + b3 * dz
