@@ -28,6 +28,12 @@ SPLINE_EXTENSION = Extension(
     sources=['pose_interp/core/_ext/spline.c'],
     extra_compile_args=['-O2'],
 )
+# The gp method's per-append filter step (the numpy reference is in core/methods/gp.py).
+GP_EXTENSION = Extension(
+    'pose_interp.core._ext._gp',
+    sources=['pose_interp/core/_ext/gp.c'],
+    extra_compile_args=['-O2'],
+)
 
 
 setup(
@@ -35,7 +41,7 @@ setup(
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*', 'benchmarks', 'tools']),
     data_files=_data_files(),
-    ext_modules=[SPLINE_EXTENSION],
+    ext_modules=[SPLINE_EXTENSION, GP_EXTENSION],
     install_requires=['setuptools'],
     zip_safe=False,
     maintainer='pose_interp maintainers',

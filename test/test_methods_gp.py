@@ -328,3 +328,27 @@ def test_planar_covariance_with_zero_rows(rng):
     pb, _ = seg.evaluate(t)
     assert np.abs(pb[:, 2] - p[:, 2]).max() < 0.05 * SIGMA_P_M
     assert np.abs(online.evaluate(x)[0] - seg.evaluate(x)[0]).max() < 1e-9
+
+
+def test_compiled_step_equals_numpy_reference(rng):
+    """The compiled per-append step (_ext/gp.c) against its numpy reference, mixed covariances."""
+    n = 200
+    t = np.cumsum(rng.uniform(0.025, 0.04, n))
+    p, q = _truth(t)
+    p = p + rng.normal(0.0, SIGMA_P_M, p.shape)
+    q = so3.make_continuous(so3.compose(so3.exp(rng.normal(0.0, SIGMA_R_RAD, (n, 3))), q))
+    cov = np.broadcast_to(np.diag([4e-6, 9e-6, 1e-6, 1e-5, 2e-5, 1.2e-5]), (n, 6, 6)).copy()
+    cov[::3] = np.nan
+    segs = []
+    for compiled in (True, False):
+        seg = GPSegment(t[:2], p[:2], q[:2], covariance=cov[:2])
+        seg._compiled = compiled
+        for k in range(2, n):
+            seg.append(float(t[k]), tuple(p[k]), tuple(q[k]), covariance=cov[k])
+        segs.append(seg)
+    x = np.linspace(t[0], t[-1], 999)
+    (pa, qa), (pb, qb) = segs[0].evaluate(x), segs[1].evaluate(x)
+    assert np.abs(pa - pb).max() < 1e-12
+    assert so3.angle_between(qa, qb).max() < 1e-12
+    ca, cb = segs[0].covariance(x), segs[1].covariance(x)
+    assert np.abs(ca - cb).max() < 1e-12 * np.abs(cb).max()

@@ -91,6 +91,11 @@ from pose_interp.core import so3
 from pose_interp.core.errors import ConfigError, ConvergenceError, NotEnoughDataError
 from pose_interp.core.methods.base import Segment
 
+try:    # the compiled per-append step (setup.py builds it); the numpy reference otherwise
+    from pose_interp.core._ext import _gp as _gp_ext
+except ImportError:   # pragma: no cover - a source tree without the build
+    _gp_ext = None
+
 #: Newest states re-smoothed lazily on query (their answers equal the RTS smoother's).
 GP_LAG = 64
 #: States older than ``GP_LAG`` are finalised in chunks of this many appends.
@@ -548,6 +553,8 @@ class GPSegment(Segment):
         if not isinstance(relin, (bool, np.bool_)):
             raise ConfigError(f'gp_relinearize={relin!r}: must be True or False')
         self._relinearize = bool(relin)
+        # Whether appends take the compiled step (tests compare it with the numpy one).
+        self._compiled = True
         self._given_noise = _check_pair('gp_noise', options.get('gp_noise'))
         self._given_qc = _check_pair('gp_qc', options.get('gp_qc'))
         t = np.asarray(t_s, dtype=np.float64).reshape(-1)
@@ -916,6 +923,29 @@ class GPSegment(Segment):
             rm[0] = self.noise_var[0] * _I3
             rm[1] = self.noise_var[1] * _I3
         h = float(a['t'][k] - a['t'][k - 1])
+        if _gp_ext is not None and self._compiled:
+            m, p = self._newest
+            _gp_ext.ekf_step(h, self.qc[0], self.qc[1], a['a_q'][k - 1], a['a_w'][k - 1],
+                             a['zp'][k], a['zq'][k], rm, m, p, a['g'][k - 1], a['c'][k - 1],
+                             a['sc'][k - 1], a['ain_q'][k], a['sq'][k], a['sw'][k])
+            a['ain_w'][k] = a['a_w'][k - 1]
+            a['a_q'][k] = a['fq'][k] = a['sq'][k]
+            a['a_w'][k] = a['fw'][k] = a['sw'][k]
+            a['sp'][k] = m[0]
+            a['ps'][k] = p
+            a['pf'][k] = p[1]
+        else:
+            self._append_numpy(k, h)
+        self._valid_lo = k
+        if k - self._n_final >= GP_LAG + GP_FINAL_CHUNK:
+            self._smooth_to(self._n_final)
+            self._n_final = k + 1 - GP_LAG
+            # The window moves with the states it holds: solve it again before the next use.
+            self._win_n = -1
+
+    def _append_numpy(self, k: int, h: float) -> None:
+        """The filter step of ``append`` in numpy (the compiled ``_ext/gp.c``'s reference)."""
+        a = self._st.a
         # Prediction of the nominal: constant velocity from the newest filtered state, so the
         # prior's residual is 0 there and xi = h w is parallel to w (closed forms below).
         q0 = tuple(a['a_q'][k - 1].tolist())
@@ -945,12 +975,6 @@ class GPSegment(Segment):
         a['fq'][k] = sq
         a['fw'][k] = sw
         m[1] = 0.0
-        self._valid_lo = k
-        if k - self._n_final >= GP_LAG + GP_FINAL_CHUNK:
-            self._smooth_to(self._n_final)
-            self._n_final = k + 1 - GP_LAG
-            # The window moves with the states it holds: solve it again before the next use.
-            self._win_n = -1
 
     def trim(self, before_s):
         st = self._st

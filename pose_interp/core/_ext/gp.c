@@ -1,0 +1,386 @@
+/*
+ * The per-append step of the ``gp`` method (pose_interp/core/methods/gp.py documents the model
+ * and ``GPSegment._append_numpy`` is this step's numpy reference): one extended Kalman filter
+ * prediction along the newest filtered velocity, the backward conditional of the previous state,
+ * and the measurement update, for the position group (exact, linear) and the rotation group
+ * (left perturbations about the prediction). Only the C API of Python is used (the buffer
+ * protocol for arrays), so one build serves every numpy version.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+
+#include <math.h>
+#include <string.h>
+
+/* Below these the closed forms lose digits; the series are used (the same as so3.py). */
+#define SMALL_ANGLE_RAD 1e-6
+#define JACOBIAN_SERIES_BELOW_RAD 1e-4
+
+static void qmul(const double *a, const double *b, double *o)
+{
+    double ax = a[0], ay = a[1], az = a[2], aw = a[3];
+    double bx = b[0], by = b[1], bz = b[2], bw = b[3];
+    o[0] = aw * bx + ax * bw + ay * bz - az * by;
+    o[1] = aw * by - ax * bz + ay * bw + az * bx;
+    o[2] = aw * bz + ax * by - ay * bx + az * bw;
+    o[3] = aw * bw - ax * bx - ay * by - az * bz;
+}
+
+static void qexp(const double *v, double *q)
+{
+    double angle = sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+    double k = angle < SMALL_ANGLE_RAD ? 0.5 - angle * angle / 48.0 : sin(0.5 * angle) / angle;
+    q[0] = v[0] * k;
+    q[1] = v[1] * k;
+    q[2] = v[2] * k;
+    q[3] = cos(0.5 * angle);
+}
+
+static void qlog(const double *q, double *v)
+{
+    double x = q[0], y = q[1], z = q[2], w = q[3];
+    if (w < 0.0) {
+        x = -x; y = -y; z = -z; w = -w;
+    }
+    double s = sqrt(x * x + y * y + z * z);
+    double k = s < 0.5 * SMALL_ANGLE_RAD ? 2.0 / w * (1.0 + s * s / (3.0 * w * w))
+                                         : 2.0 * atan2(s, w) / s;
+    v[0] = x * k;
+    v[1] = y * k;
+    v[2] = z * k;
+}
+
+static void hat(const double *v, double *m)
+{
+    m[0] = 0.0;   m[1] = -v[2]; m[2] = v[1];
+    m[3] = v[2];  m[4] = 0.0;   m[5] = -v[0];
+    m[6] = -v[1]; m[7] = v[0];  m[8] = 0.0;
+}
+
+/* c = a b for row-major (r x k) times (k x cols). */
+static void matmul(const double *a, const double *b, double *c, int r, int k, int cols)
+{
+    for (int i = 0; i < r; i++)
+        for (int j = 0; j < cols; j++) {
+            double s = 0.0;
+            for (int l = 0; l < k; l++)
+                s += a[i * k + l] * b[l * cols + j];
+            c[i * cols + j] = s;
+        }
+}
+
+/* c = a b^T for (r x k) and (cols x k). */
+static void matmul_bt(const double *a, const double *b, double *c, int r, int k, int cols)
+{
+    for (int i = 0; i < r; i++)
+        for (int j = 0; j < cols; j++) {
+            double s = 0.0;
+            for (int l = 0; l < k; l++)
+                s += a[i * k + l] * b[j * k + l];
+            c[i * cols + j] = s;
+        }
+}
+
+/* Inverse of an n x n matrix (n <= 6) by Gauss-Jordan with partial pivoting; 0 if singular. */
+static int invert(const double *a, double *out, int n)
+{
+    double m[6][12];
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < n; j++) {
+            m[i][j] = a[i * n + j];
+            m[i][n + j] = (i == j) ? 1.0 : 0.0;
+        }
+    for (int c = 0; c < n; c++) {
+        int p = c;
+        for (int r = c + 1; r < n; r++)
+            if (fabs(m[r][c]) > fabs(m[p][c]))
+                p = r;
+        if (m[p][c] == 0.0)
+            return 0;
+        if (p != c)
+            for (int j = 0; j < 2 * n; j++) {
+                double t = m[c][j];
+                m[c][j] = m[p][j];
+                m[p][j] = t;
+            }
+        double d = 1.0 / m[c][c];
+        for (int j = 0; j < 2 * n; j++)
+            m[c][j] *= d;
+        for (int r = 0; r < n; r++) {
+            if (r == c || m[r][c] == 0.0)
+                continue;
+            double f = m[r][c];
+            for (int j = 0; j < 2 * n; j++)
+                m[r][j] -= f * m[c][j];
+        }
+    }
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < n; j++)
+            out[i * n + j] = m[i][n + j];
+    return 1;
+}
+
+static void sym(double *m, int n)
+{
+    for (int i = 0; i < n; i++)
+        for (int j = i + 1; j < n; j++) {
+            double v = 0.5 * (m[i * n + j] + m[j * n + i]);
+            m[i * n + j] = v;
+            m[j * n + i] = v;
+        }
+}
+
+/* Put a 3x3 block into a 6x6 matrix at block (bi, bj). */
+static void put3(double *m6, int bi, int bj, const double *b)
+{
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            m6[(3 * bi + i) * 6 + 3 * bj + j] = b[3 * i + j];
+}
+
+/*
+ * One group's predict, conditional and update (state [x(3), v(3)], measurement y = H x + n).
+ * m (6), p (36) in: the previous filtered state; out: the new filtered state.
+ */
+static int group_step(const double *f, const double *qq, const double *hm, const double *y,
+                      const double *r, double *m, double *p, double *g, double *c, double *sc)
+{
+    double m_pred[6], pft[36], p_pred[36], ip[36];
+    for (int i = 0; i < 6; i++) {
+        double s = 0.0;
+        for (int j = 0; j < 6; j++)
+            s += f[i * 6 + j] * m[j];
+        m_pred[i] = s;
+    }
+    matmul_bt(p, f, pft, 6, 6, 6);          /* P F^T */
+    matmul(f, pft, p_pred, 6, 6, 6);
+    for (int i = 0; i < 36; i++)
+        p_pred[i] += qq[i];
+    sym(p_pred, 6);
+    if (!invert(p_pred, ip, 6))
+        return 0;
+    matmul(pft, ip, g, 6, 6, 6);            /* G = P F^T Pp^-1 */
+    for (int i = 0; i < 6; i++) {
+        double s = 0.0;
+        for (int j = 0; j < 6; j++)
+            s += g[i * 6 + j] * m_pred[j];
+        c[i] = m[i] - s;
+    }
+    double gpt[36];
+    matmul_bt(g, pft, gpt, 6, 6, 6);        /* G (P F^T)^T */
+    for (int i = 0; i < 36; i++)
+        sc[i] = p[i] - gpt[i];
+    sym(sc, 6);
+    /* Update: PH = Pp[:, :3] H^T (6x3), S = H PH[:3] + R, K = PH S^-1. */
+    double ph[18], s3[9], is3[9], k[18], nu[3];
+    for (int i = 0; i < 6; i++)
+        for (int j = 0; j < 3; j++) {
+            double s = 0.0;
+            for (int l = 0; l < 3; l++)
+                s += p_pred[i * 6 + l] * hm[j * 3 + l];
+            ph[i * 3 + j] = s;
+        }
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) {
+            double s = 0.0;
+            for (int l = 0; l < 3; l++)
+                s += hm[i * 3 + l] * ph[l * 3 + j];
+            s3[i * 3 + j] = s + r[i * 3 + j];
+        }
+    if (!invert(s3, is3, 3))
+        return 0;
+    matmul(ph, is3, k, 6, 3, 3);
+    for (int i = 0; i < 3; i++) {
+        double s = 0.0;
+        for (int l = 0; l < 3; l++)
+            s += hm[i * 3 + l] * m_pred[l];
+        nu[i] = y[i] - s;
+    }
+    for (int i = 0; i < 6; i++) {
+        double s = 0.0;
+        for (int j = 0; j < 3; j++)
+            s += k[i * 3 + j] * nu[j];
+        m[i] = m_pred[i] + s;
+    }
+    double kph[36];
+    matmul_bt(k, ph, kph, 6, 3, 6);
+    for (int i = 0; i < 36; i++)
+        p[i] = p_pred[i] - kph[i];
+    sym(p, 6);
+    return 1;
+}
+
+static int get_doubles(PyObject *obj, Py_buffer *view, Py_ssize_t count, const char *what,
+                       int writable)
+{
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, view, flags) < 0)
+        return 0;
+    if (view->itemsize != 8 || view->format == NULL || strcmp(view->format, "d") != 0
+        || view->len != count * 8) {
+        PyErr_Format(PyExc_ValueError, "gp step: %s must be %zd contiguous doubles", what,
+                     count);
+        PyBuffer_Release(view);
+        return 0;
+    }
+    return 1;
+}
+
+/*
+ * ekf_step(h, qc_p, qc_r, q0, w0, zp, zq, rm, m, p, g, c, sc, q1, sq, sw)
+ * q0, w0: the newest filtered rotation and velocity (its anchor); zp, zq: the sample; rm (2, 3, 3)
+ * its measurement covariances; m (2, 6) and p (2, 6, 6): the newest filtered state, replaced by
+ * the new one (its rotation part 0, re-anchored); g, c, sc: the conditional of the previous
+ * state (written); q1: the prediction (written); sq, sw: the new filtered rotation (written).
+ */
+static PyObject *ekf_step(PyObject *self, PyObject *args)
+{
+    double h, qc_p, qc_r;
+    PyObject *obj[13];
+    if (!PyArg_ParseTuple(args, "dddOOOOOOOOOOOOO", &h, &qc_p, &qc_r, &obj[0], &obj[1],
+                          &obj[2], &obj[3], &obj[4], &obj[5], &obj[6], &obj[7], &obj[8],
+                          &obj[9], &obj[10], &obj[11], &obj[12]))
+        return NULL;
+    static const Py_ssize_t sizes[13] = {4, 3, 3, 4, 18, 12, 72, 72, 12, 72, 4, 4, 3};
+    static const int writable[13] = {0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1};
+    static const char *names[13] = {"q0", "w0", "zp", "zq", "rm", "m", "p", "g", "c", "sc",
+                                    "q1", "sq", "sw"};
+    Py_buffer v[13];
+    int got = 0;
+    for (; got < 13; got++)
+        if (!get_doubles(obj[got], &v[got], sizes[got], names[got], writable[got]))
+            break;
+    if (got < 13) {
+        for (int i = 0; i < got; i++)
+            PyBuffer_Release(&v[i]);
+        return NULL;
+    }
+    const double *q0 = v[0].buf, *w0 = v[1].buf, *zp = v[2].buf, *zq = v[3].buf;
+    const double *rm = v[4].buf;
+    double *m = v[5].buf, *p = v[6].buf, *g = v[7].buf, *c = v[8].buf, *sc = v[9].buf;
+    double *q1 = v[10].buf, *sq = v[11].buf, *sw = v[12].buf;
+
+    /* The prediction: constant velocity from the newest filtered state (xi = h w). */
+    double xi[3] = {h * w0[0], h * w0[1], h * w0[2]}, e[4];
+    qexp(xi, e);
+    qmul(e, q0, q1);
+    double h2 = h * h / 2.0, h3 = h * h * h / 3.0;
+    double f[2][36], qq[2][36];
+    memset(f, 0, sizeof f);
+    memset(qq, 0, sizeof qq);
+    for (int i = 0; i < 6; i++)
+        f[0][i * 6 + i] = 1.0;
+    for (int i = 0; i < 3; i++) {
+        f[0][i * 6 + 3 + i] = h;
+        qq[0][i * 6 + i] = qc_p * h3;
+        qq[0][i * 6 + 3 + i] = qq[0][(3 + i) * 6 + i] = qc_p * h2;
+        qq[0][(3 + i) * 6 + 3 + i] = qc_p * h;
+    }
+    /* Rotation: F = [[R(xi), h J_l], [0, J_l (I - h M)]], Q' = B^-1 Q B^-T (gp.py). */
+    double th2 = xi[0] * xi[0] + xi[1] * xi[1] + xi[2] * xi[2], th = sqrt(th2);
+    double ca, cb, cs, cc;
+    if (th < JACOBIAN_SERIES_BELOW_RAD) {
+        ca = 0.5 - th2 / 24.0;
+        cb = 1.0 / 6.0 - th2 / 120.0;
+        cs = 1.0 - th2 / 6.0;
+        cc = 1.0 / 12.0 + th2 / 720.0;
+    } else {
+        ca = (1.0 - cos(th)) / th2;
+        cb = (th - sin(th)) / (th2 * th);
+        cs = sin(th) / th;
+        cc = 1.0 / th2 - (1.0 + cos(th)) / (2.0 * th * sin(th));
+    }
+    double kx[9], k2[9], jl[9], rr[9], hw[9], mm[9], jm[9];
+    hat(xi, kx);
+    matmul(kx, kx, k2, 3, 3, 3);
+    hat(w0, hw);
+    double ww = w0[0] * w0[0] + w0[1] * w0[1] + w0[2] * w0[2];
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) {
+            double eye = (i == j) ? 1.0 : 0.0;
+            jl[i * 3 + j] = eye + ca * kx[i * 3 + j] + cb * k2[i * 3 + j];
+            rr[i * 3 + j] = eye + cs * kx[i * 3 + j] + ca * k2[i * 3 + j];
+            mm[i * 3 + j] = 0.5 * hw[i * 3 + j] + cc * h * (ww * eye - w0[i] * w0[j]);
+        }
+    matmul(jl, mm, jm, 3, 3, 3);
+    double blk[9], binv[36], qk[36], tmp[36];
+    put3(f[1], 0, 0, rr);
+    for (int i = 0; i < 9; i++)
+        blk[i] = h * jl[i];
+    put3(f[1], 0, 1, blk);
+    for (int i = 0; i < 9; i++)
+        blk[i] = jl[i] - h * jm[i];
+    put3(f[1], 1, 1, blk);
+    memset(binv, 0, sizeof binv);
+    put3(binv, 0, 0, jl);
+    put3(binv, 1, 1, jl);
+    for (int i = 0; i < 9; i++)
+        blk[i] = -jm[i];
+    put3(binv, 1, 0, blk);
+    memset(qk, 0, sizeof qk);
+    for (int i = 0; i < 3; i++) {
+        qk[i * 6 + i] = qc_r * h3;
+        qk[i * 6 + 3 + i] = qk[(3 + i) * 6 + i] = qc_r * h2;
+        qk[(3 + i) * 6 + 3 + i] = qc_r * h;
+    }
+    matmul(binv, qk, tmp, 6, 6, 6);
+    matmul_bt(tmp, binv, qq[1], 6, 6, 6);
+
+    /* Measurements: the position itself; the rotation's innovation Log(z R^T) with
+     * H = J_r^-1(eps). */
+    double hm[2][9], y[2][3], qc_[4], eps[3];
+    memset(hm[0], 0, sizeof hm[0]);
+    hm[0][0] = hm[0][4] = hm[0][8] = 1.0;
+    memcpy(y[0], zp, sizeof y[0]);
+    double q1c[4] = {-q1[0], -q1[1], -q1[2], q1[3]};
+    qmul(zq, q1c, qc_);
+    qlog(qc_, eps);
+    memcpy(y[1], eps, sizeof y[1]);
+    double e2 = eps[0] * eps[0] + eps[1] * eps[1] + eps[2] * eps[2], et = sqrt(e2), ce;
+    if (et < JACOBIAN_SERIES_BELOW_RAD)
+        ce = 1.0 / 12.0 + e2 / 720.0;
+    else
+        ce = 1.0 / e2 - (1.0 + cos(et)) / (2.0 * et * sin(et));
+    double ke[9], ke2[9];
+    hat(eps, ke);
+    matmul(ke, ke, ke2, 3, 3, 3);
+    for (int i = 0; i < 9; i++)
+        hm[1][i] = ((i % 4) == 0 ? 1.0 : 0.0) + 0.5 * ke[i] + ce * ke2[i];
+
+    int ok = 1;
+    for (int grp = 0; grp < 2 && ok; grp++)
+        ok = group_step(f[grp], qq[grp], hm[grp], y[grp], rm + 9 * grp, m + 6 * grp,
+                        p + 36 * grp, g + 36 * grp, c + 6 * grp, sc + 36 * grp);
+    if (ok) {
+        /* Re-anchor the rotation on its filtered estimate. */
+        double d[4];
+        qexp(m + 6, d);
+        qmul(d, q1, sq);
+        for (int i = 0; i < 3; i++)
+            sw[i] = w0[i] + m[9 + i];
+        for (int i = 0; i < 6; i++)
+            m[6 + i] = 0.0;
+    }
+    for (int i = 0; i < 13; i++)
+        PyBuffer_Release(&v[i]);
+    if (!ok) {
+        PyErr_SetString(PyExc_ArithmeticError, "gp step: a singular covariance");
+        return NULL;
+    }
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef methods[] = {
+    {"ekf_step", ekf_step, METH_VARARGS,
+     "One filter step of the gp method (see pose_interp/core/methods/gp.py)."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {
+    PyModuleDef_HEAD_INIT, "_gp", "Compiled per-append step of the gp method.", -1, methods,
+};
+
+PyMODINIT_FUNC PyInit__gp(void)
+{
+    return PyModule_Create(&module);
+}
