@@ -370,9 +370,111 @@ static PyObject *ekf_step(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* A whole-field buffer of rows of `row` doubles; its row count in *rows. */
+static int get_rows(PyObject *obj, Py_buffer *view, Py_ssize_t row, const char *what,
+                    Py_ssize_t *rows)
+{
+    if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0)
+        return 0;
+    if (view->itemsize != 8 || view->format == NULL || strcmp(view->format, "d") != 0
+        || view->len % (row * 8) != 0) {
+        PyErr_Format(PyExc_ValueError, "gp smooth: %s must be rows of %zd doubles", what, row);
+        PyBuffer_Release(view);
+        return 0;
+    }
+    *rows = view->len / (row * 8);
+    return 1;
+}
+
+/*
+ * smooth_range(lo, hi, rot_means, sp, sq, sw, ps, cs, g, c, sc, ain_q, ain_w, a_q, a_w)
+ * The backward pass from state hi (smoothed) down to lo: x_j = c_j + G_j d_j+1 with d the
+ * smoothed state j+1 relative to its prediction anchor (positions absolute), P_j = Sc_j +
+ * G_j P_j+1 G_j^T, cross C_j = G_j P_j+1. Whole field arrays (one row per state); rotation means
+ * are written only when rot_means is true (gp_relinearize takes them from its window).
+ */
+static PyObject *smooth_range(PyObject *self, PyObject *args)
+{
+    Py_ssize_t lo, hi;
+    int rot_means;
+    PyObject *obj[12];
+    if (!PyArg_ParseTuple(args, "nnpOOOOOOOOOOOO", &lo, &hi, &rot_means, &obj[0], &obj[1],
+                          &obj[2], &obj[3], &obj[4], &obj[5], &obj[6], &obj[7], &obj[8],
+                          &obj[9], &obj[10], &obj[11]))
+        return NULL;
+    static const Py_ssize_t row[12] = {6, 4, 3, 72, 72, 72, 12, 72, 4, 3, 4, 3};
+    static const char *names[12] = {"sp", "sq", "sw", "ps", "cs", "g", "c", "sc", "ain_q",
+                                    "ain_w", "a_q", "a_w"};
+    Py_buffer v[12];
+    Py_ssize_t rows = -1, n;
+    int got = 0;
+    for (; got < 12; got++) {
+        if (!get_rows(obj[got], &v[got], row[got], names[got], &n))
+            break;
+        if (rows < 0 || n < rows)
+            rows = n;
+    }
+    if (got < 12) {
+        for (int i = 0; i < got; i++)
+            PyBuffer_Release(&v[i]);
+        return NULL;
+    }
+    if (lo < 0 || hi >= rows || lo > hi) {
+        for (int i = 0; i < 12; i++)
+            PyBuffer_Release(&v[i]);
+        PyErr_Format(PyExc_IndexError, "gp smooth: range [%zd, %zd] outside %zd rows", lo, hi,
+                     rows);
+        return NULL;
+    }
+    double *sp = v[0].buf, *sq = v[1].buf, *sw = v[2].buf, *ps = v[3].buf, *cs = v[4].buf;
+    const double *g = v[5].buf, *c = v[6].buf, *sc = v[7].buf, *ain_q = v[8].buf;
+    const double *ain_w = v[9].buf, *a_q = v[10].buf, *a_w = v[11].buf;
+    for (Py_ssize_t j = hi - 1; j >= lo; j--) {
+        const Py_ssize_t n1 = j + 1;
+        double d[2][6], conj[4], rel[4];
+        memcpy(d[0], sp + 6 * n1, sizeof d[0]);
+        conj[0] = -ain_q[4 * n1]; conj[1] = -ain_q[4 * n1 + 1]; conj[2] = -ain_q[4 * n1 + 2];
+        conj[3] = ain_q[4 * n1 + 3];
+        qmul(sq + 4 * n1, conj, rel);
+        qlog(rel, d[1]);
+        for (int i = 0; i < 3; i++)
+            d[1][3 + i] = sw[3 * n1 + i] - ain_w[3 * n1 + i];
+        for (int grp = 0; grp < 2; grp++) {
+            const double *gg = g + 72 * j + 36 * grp;
+            double x[6];
+            for (int i = 0; i < 6; i++) {
+                double s2 = c[12 * j + 6 * grp + i];
+                for (int l = 0; l < 6; l++)
+                    s2 += gg[i * 6 + l] * d[grp][l];
+                x[i] = s2;
+            }
+            if (grp == 0) {
+                memcpy(sp + 6 * j, x, sizeof x);
+            } else if (rot_means) {
+                double e[4];
+                qexp(x, e);
+                qmul(e, a_q + 4 * j, sq + 4 * j);
+                for (int i = 0; i < 3; i++)
+                    sw[3 * j + i] = a_w[3 * j + i] + x[3 + i];
+            }
+            double *cc = cs + 72 * j + 36 * grp, *pj = ps + 72 * j + 36 * grp;
+            matmul(gg, ps + 72 * n1 + 36 * grp, cc, 6, 6, 6);
+            matmul_bt(cc, gg, pj, 6, 6, 6);
+            for (int i = 0; i < 36; i++)
+                pj[i] += sc[72 * j + 36 * grp + i];
+            sym(pj, 6);
+        }
+    }
+    for (int i = 0; i < 12; i++)
+        PyBuffer_Release(&v[i]);
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
     {"ekf_step", ekf_step, METH_VARARGS,
      "One filter step of the gp method (see pose_interp/core/methods/gp.py)."},
+    {"smooth_range", smooth_range, METH_VARARGS,
+     "The gp method's backward pass over a range of states (see gp.py)."},
     {NULL, NULL, 0, NULL},
 };
 

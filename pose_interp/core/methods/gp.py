@@ -863,6 +863,12 @@ class GPSegment(Segment):
         a = self._st.a
         j = self._valid_lo
         k = max(k, self._n_final)
+        if _gp_ext is not None and self._compiled and j > k:
+            _gp_ext.smooth_range(k, j, not self._relinearize, a['sp'], a['sq'], a['sw'],
+                                 a['ps'], a['cs'], a['g'], a['c'], a['sc'], a['ain_q'],
+                                 a['ain_w'], a['a_q'], a['a_w'])
+            self._valid_lo = k
+            return
         while j > k:
             j -= 1
             g = a['g'][j]
