@@ -151,6 +151,8 @@ def live(name, tr, t_ns, pn, qn):
             stamp = int(t_ns[k]) - int(round(lag * 1e9))
             x = (stamp - t_ns[0]) / 1e9
             pt, qt = truth(np.array([stamp]))
+            if not np.isfinite(pt[0, 0]):    # the truth has a gap there (TUM's dropouts)
+                continue
             answers = {'linear': lin(np.array([stamp])), 'gp': gp(np.array([stamp])),
                        'anchor': (np.array([[f(x) for f in fits_p]]),
                                   so3.compose(rc[None], so3.exp(np.array([[f(x)

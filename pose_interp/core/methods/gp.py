@@ -111,6 +111,10 @@ GP_ESTIMATE_FIRST = 32
 GP_ESTIMATE_CAP = 1024
 #: Below this many samples the provisional values are used.
 GP_ESTIMATE_MIN = 8
+#: Below this many samples the density's lambda is capped at ``GP_PROVISIONAL_LAMBDA`` dt^3
+#: (``choose_hyperparameters`` says why).
+GP_ESTIMATE_QC_MIN = 256
+GP_PROVISIONAL_LAMBDA = 1.0
 #: Provisional noise (m, rad) and densities (m^2/s^3, rad^2/s^3) below ``GP_ESTIMATE_MIN``.
 GP_PROVISIONAL_NOISE = (1e-3, 1e-3)
 GP_PROVISIONAL_QC = (1.0, 1.0)
@@ -464,6 +468,13 @@ def choose_hyperparameters(t_s, p_xyz, q_xyzw, given_noise=None, given_qc=None,
     if given_qc is not None:
         return noise, tuple(given_qc)
     scale = [cov_var[i] if cov_var[i] is not None else noise[i] for i in range(2)]
+    if n < GP_ESTIMATE_QC_MIN:
+        # Too few samples for the density: a short stretch (a robot standing at start) gives a
+        # far too stiff prior, and live answers lag badly when it moves (measured on EuRoC:
+        # 1e-6 m^2/s^3 from its first 64 samples, 0.014 from 1024). A rough provisional prior
+        # costs little live (it tends to lerp), so lambda is capped at GP_PROVISIONAL_LAMBDA.
+        cap = GP_PROVISIONAL_LAMBDA * max(float(np.median(np.diff(t_s))), 1e-12) ** 3
+        lam = np.minimum(lam, cap)
     return noise, (scale[0] / float(lam[0]), scale[1] / float(lam[1]))
 
 
