@@ -53,11 +53,13 @@ Online (``append``)
     1.3e-6 rad with the estimated density (its kernel is about 5 samples wide) and 1e-12 with
     a rougher one. It costs about 3 Gauss-Newton steps over about 90 states per append.
     Costs (``benchmarks/bench_gp.py --cost-only``: through ``PoseSpline``, EuRoC's noisy 30 Hz
-    samples, ``linear`` in the same run, load average 13 on 2 cores): append median 123 us
-    (linear 4.1 us; the issue's target is 50 us: not met); the four poses asked 0, 10, 30 and
-    100 ms behind the newest sample right after it 91 us (linear 16 us); one more pose 8.3 us
-    (linear 4.0 us; target 5 us, the ratio 2.1x). With ``gp_relinearize``: append 322 us, the
-    four poses after it 49 ms. A re-estimate (at
+    samples, ``linear`` in the same run, load average 10 to 13 on 2 cores): the filter step and
+    the backward pass are compiled (``core/_ext/gp.c``; ``_append_numpy`` and the numpy
+    branch of ``_smooth_to`` are their reference, equal to 1e-12 in the tests): append median
+    17 us (linear 4.3 us; numpy 123 us); the four poses asked 0, 10, 30 and 100 ms behind the
+    newest sample right after it 31 us (linear 17 us); one more pose 6.4 us (linear 4.1 us; the
+    issue's 5 us is met at lower load: 5.3 us beside linear's 2.6 us). With
+    ``gp_relinearize``: append 71 us, the four poses after it 10 ms. A re-estimate (at
     32, 64, ..., 1024 samples) re-solves the batch once (O(N)).
 
 Noise and prior density (``gp_noise``, ``gp_qc``)
@@ -76,7 +78,13 @@ Noise and prior density (``gp_noise``, ``gp_qc``)
     re-estimate re-runs the filter over the samples held (O(N), at doublings only, so O(1)
     amortised); a spline built by appends and one built in one batch from the same samples
     therefore use the same values. Below ``GP_ESTIMATE_MIN`` samples the provisional
-    ``GP_PROVISIONAL_NOISE`` / ``GP_PROVISIONAL_QC`` are used.
+    ``GP_PROVISIONAL_NOISE`` / ``GP_PROVISIONAL_QC`` are used; below ``GP_ESTIMATE_QC_MIN``
+    (256) the density's ``lambda`` is capped at ``GP_PROVISIONAL_LAMBDA`` dt^3 (a rough prior):
+    a short stretch, a robot standing at start, gives a far too stiff density (EuRoC's first 64
+    samples: 1e-6 m^2/s^3 against 0.014 from 1024) and the live answers lagged behind the motion
+    (2.1-2.6x the causal anchor in translation; 0.98-1.13x with the cap). The largest re-choice
+    is the cap's end at 256: measured, answers already given moved by 1.2 mm RMS (3D; the noise
+    is 3.5 mm) and 0.15 deg (noise 0.35 deg), at most 3.7 mm at the run's first sample.
 """
 
 from __future__ import annotations
