@@ -57,8 +57,8 @@ Online (``append``)
     the backward pass are compiled (``core/_ext/gp.c``; ``_append_numpy`` and the numpy
     branch of ``_smooth_to`` are their reference, equal to 1e-12 in the tests): append median
     17 us (linear 4.3 us; numpy 123 us); the four poses asked 0, 10, 30 and 100 ms behind the
-    newest sample right after it 31 us (linear 17 us); one more pose 6.4 us (linear 4.1 us; the
-    issue's 5 us is met at lower load: 5.3 us beside linear's 2.6 us). With
+    newest sample right after it 31 us (linear 17 us); one more pose 6.4 us (linear 4.1 us; at
+    load 11 5.3 us beside linear's 2.6 us: the issue's 5 us is not met under load). With
     ``gp_relinearize``: append 71 us, the four poses after it 10 ms. A re-estimate (at
     32, 64, ..., 1024 samples) re-solves the batch once (O(N)).
 
