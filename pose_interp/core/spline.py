@@ -52,6 +52,14 @@ Extrapolation (``extrapolation``, ``max_extrapolation_s``)
     (``p + v dt``, ``q * exp(omega_body dt)``), zero acceleration. Both only within
     ``max_extrapolation_s`` (default ``DEFAULT_MAX_EXTRAPOLATION_S`` = 0.1 s) of the end sample.
 
+Covariances (``covariance=``, ``with_covariance=True``)
+    6x6 in ROS order, the error ``[p_true - p, log(R_true R^T)]`` (``pose_interp.core.
+    covariance``). Kept per sample (NaN: none) from the first one given; asked with
+    ``spline(t, with_covariance=True)``: inside a run the segment's ``Segment.covariance``
+    (first order through the bracket's two samples unless the method knows better), in a bridged
+    bracket lerp + slerp's, extrapolated the covariance at the end sample (``'linear'`` adds no
+    velocity uncertainty), NaN at stamps neither OK nor EXTRAPOLATED.
+
 Derivative frames (``frame=`` of ``velocity``/``acceleration``)
     For the pose ``q_parent_child``, ``p_parent_child``: ``'parent'`` (default) gives the linear
     velocity/acceleration of the child origin and the angular velocity/acceleration, all in parent
@@ -117,10 +125,11 @@ ORDERS = (0, 1, 2)
 BATCH_REBUILD_FRACTION = 0.25
 
 
-# The columns of a spline's sample buffer; 'c' (covariances, (6, 6), NaN for none) is added
-# when the first covariance is given, so that a source without covariances pays nothing for it.
+# The columns of a spline's sample buffer; 'c' (covariances, NaN for none) is added when the
+# first covariance is given, so that a source without covariances pays nothing for it.
 _SAMPLE_COLUMNS = {'t': ((), np.int64), 'p': ((3,), np.float64), 'q': ((4,), np.float64)}
-# Rows of 36 (row-major) in the buffer: a message's 36 doubles are stored without an array.
+# Rows of 36 (row-major; ``_c`` views them as 6x6): a message's 36 doubles are stored as they
+# come, without an array made for them.
 _COV_COLUMN = ('c', (36,), np.float64, np.nan)
 # "No covariance" for one sample (copied into the buffer).
 _NO_COV = (math.nan,) * 36
@@ -713,7 +722,7 @@ class PoseSpline:
                 p, q, s = self._pose_one(t_ns)
                 out = (np.array(p), np.array(q))
                 if with_covariance:
-                    out = (*out, self._covariance_at(np.array([int(t_ns)], dtype=np.int64))[0])
+                    out = (*out, self._covariance_one(int(t_ns)))
                 return (*out, s) if with_status else out
             t = _stamps(t_ns)
             p, q, s = self._evaluate(t)
@@ -804,6 +813,20 @@ class PoseSpline:
         if n_seg < n:
             return c[n - n_seg:]
         return np.concatenate([nan_covariances(n_seg - n), c])
+
+    def _covariance_one(self, t: int) -> np.ndarray:
+        """The covariance at one stamp (6, 6): ``Segment.covariance_one`` inside a run."""
+        if not (self._has_cov or self._segment_cls.uses_covariance):
+            return nan_covariances(1)[0]
+        starts = self._run_start
+        if starts and starts[0] <= t <= self._run_end[-1]:
+            j = bisect_right(starts, t) - 1
+            if t <= self._run_end[j]:
+                run = self._live[j]
+                if run.seg is not None:
+                    return run.seg.covariance_one((t - self._origin_ns) / NS_PER_S,
+                                                  self._segment_cov(run))
+        return self._covariance_at(np.array([t], dtype=np.int64))[0]
 
     def _covariance_at(self, t: np.ndarray) -> np.ndarray:
         """Pose covariances ``(M, 6, 6)`` at int64 stamps (``__call__``'s with_covariance)."""
@@ -1080,8 +1103,8 @@ def _covariance_rows(covariance, n: int, base: int) -> np.ndarray | None:
         eig = np.full((ck.shape[0], 6), np.nan)
         if np.any(ok):
             eig[ok] = np.linalg.eigvalsh(sym[ok])
-        ok &= (eig[:, 0] >= -COVARIANCE_PSD_RTOL * np.maximum(eig[:, -1], 0.0)) & (
-            eig[:, -1] > 0.0)
+        trace = np.trace(ck, axis1=1, axis2=2)
+        ok &= (trace > 0.0) & (eig[:, 0] > -COVARIANCE_PSD_RTOL * trace)
     if not np.all(ok):
         i = int(np.flatnonzero(keep)[np.flatnonzero(~ok)[0]])
         _, detail = covariance_problem(c[i])
