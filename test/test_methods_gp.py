@@ -363,3 +363,15 @@ def test_compiled_step_equals_numpy_reference(rng):
     assert so3.angle_between(qa, qb).max() < 1e-12
     ca, cb = segs[0].covariance(x), segs[1].covariance(x)
     assert np.abs(ca - cb).max() < 1e-12 * np.abs(cb).max()
+
+
+def test_scalar_covariance_without_sample_covariances(rng):
+    """A scalar stamp's covariance is gp's posterior even when no sample carries one."""
+    t, p, q = _noisy(rng, 60)
+    t_ns = T0_NS + np.round(t * 1e9).astype(np.int64)
+    spline = PoseSpline(t_ns, p, q, method='gp')
+    stamp = int(t_ns[30]) + 7_000_000
+    _, _, c_one = spline(stamp, with_covariance=True)
+    _, _, c_arr = spline(np.array([stamp, stamp]), with_covariance=True)
+    assert np.all(np.isfinite(c_one))
+    assert np.abs(c_one - c_arr[0]).max() < 1e-15

@@ -1132,6 +1132,10 @@ class GPSegment(Segment):
         return pos, so3.compose_tuple(so3.exp_tuple(ex, ey, ez), q0)
 
     # --- covariance -----------------------------------------------------------------------------
+    def covariance_one(self, t_s: float, sample_cov=None) -> np.ndarray:
+        """``covariance`` at one float time, ``(6, 6)`` (the posterior needs no sample's)."""
+        return self.covariance(np.array([t_s], dtype=np.float64), sample_cov)[0]
+
     def covariance(self, t_s, sample_cov=None):
         """
         Posterior covariance ``(M, 6, 6)`` at float times (ROS order, left perturbation).
