@@ -28,8 +28,18 @@
 #define GN_MAX_ITERATIONS 30
 #define CHORD_MAX_RATIO 0.2
 #define CHORD_MAX_STEPS 12
+#define CHORD_NEWTON_RATIO 0.08
 #define WINDOW_FD_STEP_RAD (1.0 / 67108864.0) /* 2^-26 */
 #define WINDOW_FRESH_ROWS 3
+/* The batch Newton (where the chord stalls): at most this many steps; a step larger than
+ * NEWTON_CHECK_STEP_RAD must lower the largest residual, else it is halved (at most
+ * NEWTON_MAX_HALVINGS times), as the reference's Newton does. */
+#define NEWTON_MAX_STEPS 60
+#define NEWTON_CHECK_STEP_RAD 0.05
+#define NEWTON_MAX_HALVINGS 8
+/* Scalar band of the batch Jacobian: a row block touches column blocks r - 2 .. r + 2. */
+#define NEWTON_KL 8
+#define NEWTON_KU 8
 #define SMALL_ANGLE_RAD 1e-6
 #define COMPACT_MIN 256
 /* Room kept beyond the samples, as a divisor of them: capacity grows and shrinks by 1/SLACK_DIV
@@ -44,7 +54,8 @@
 #define TINY 1e-300
 
 /* Result codes of build and append (interpolating.py names them). */
-enum { DONE_WINDOW = 0, DONE_BATCH = 1, NEEDS_GN = 2, SINGULAR = 3, WINDOW_FAILED = 4 };
+enum { DONE_WINDOW = 0, DONE_BATCH = 1, NEEDS_GN = 2, SINGULAR = 3, WINDOW_FAILED = 4,
+       DONE_NEWTON = 5 };
 
 /* ------------------------------------------------------------------ scalar helpers */
 
@@ -329,6 +340,8 @@ typedef struct {
      * compacted away, vbase what the old schedule would have compacted away, vcap its
      * capacity; jb_lo_abs is jb_lo as an absolute row. */
     Py_ssize_t base, vbase, vcap, jb_lo_abs;
+    /* Batch solves that needed Newton (the chord stalled), and the Newton steps they took. */
+    long newton_solves, newton_steps;
 } State;
 
 static void state_free_arrays(State *s)
@@ -368,6 +381,228 @@ static Py_ssize_t work_size(Py_ssize_t w)
 }
 
 /* ------------------------------------------------------------------ batch solve */
+
+/* Residuals of every batch row at dr (rows as solve_batch orders them). */
+static void batch_residual(Py_ssize_t n, const Py_ssize_t *col, const Py_ssize_t *interval,
+                           const double *coef, const double *c4, const double *dq,
+                           const double *dr, double *res)
+{
+    for (Py_ssize_t rr = 0; rr < n + 1; rr++) {
+        double *o = res + 3 * rr;
+        Py_ssize_t i = interval[rr];
+        if (i >= 0) {
+            rel_residual(c4 + 4 * i, dr + 3 * i, dr + 3 * (i + 1), dr + 3 * (i + 2),
+                         dq + 4 * i, o);
+            continue;
+        }
+        o[0] = o[1] = o[2] = 0.0;
+        for (int k = 0; k < 4; k++) {
+            Py_ssize_t c = col[rr] + k;
+            double cf = coef[4 * rr + k];
+            if (c > n || cf == 0.0)
+                continue;
+            o[0] += cf * dr[3 * c];
+            o[1] += cf * dr[3 * c + 1];
+            o[2] += cf * dr[3 * c + 2];
+        }
+    }
+}
+
+static double max_abs(const double *x, Py_ssize_t m)
+{
+    double size = 0.0;
+    for (Py_ssize_t j = 0; j < m; j++) {
+        double a = fabs(x[j]);
+        if (!(a <= size))  /* NaN too */
+            size = isnan(a) ? INFINITY : a;
+    }
+    return size;
+}
+
+/* Below this angle (rad) the right Jacobian's coefficients are taken from their series. */
+#define JR_SERIES_RAD 1e-2
+
+/*
+ * The three Jacobian blocks of one relative row (rel_residual's), J[9 k + 3 a + b] = d out_a /
+ * d w_b of (wa, wb, wc)[k], in closed form: with x = D^-1 F1 F2 F3 F4, F_k = exp(c_k v_k), a
+ * change delta of v_k gives F_k exp(c_k Jr(c_k v_k) delta), i.e. x exp(zeta) with
+ * zeta = R(S_k)^T c_k Jr(c_k v_k) delta (S_k the factors after F_k), and the residual
+ * 2 sign(x_w) vec(x) moves by sign(x_w) (x_w I + [x_v]x) zeta. Jr is SO(3)'s right Jacobian,
+ * I - (1 - cos t)/t^2 [v]x + (t - sin t)/t^3 [v]x^2.
+ */
+static void rel_jacobian(const double *c4, const double *wa, const double *wb, const double *wc,
+                         const double *dinv, double *J)
+{
+    const double *v[4] = {wb, wa, wb, wc};
+    static const int slot[4] = {1, 0, 1, 2};
+    double f[4][4], cj[4][9];
+    for (int k = 0; k < 4; k++) {
+        double c = c4[k];
+        double px = c * v[k][0], py = c * v[k][1], pz = c * v[k][2];
+        double t2 = px * px + py * py + pz * pz, th = sqrt(t2);
+        double sh = sin(0.5 * th), ch = cos(0.5 * th);
+        double sc = sh / (th + TINY);
+        f[k][0] = px * sc; f[k][1] = py * sc; f[k][2] = pz * sc; f[k][3] = ch;
+        double a, b;
+        if (th < JR_SERIES_RAD) {
+            a = 0.5 - t2 / 24.0 + t2 * t2 / 720.0;
+            b = 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0;
+        } else {
+            a = 2.0 * sh * sh / t2;
+            b = (th - 2.0 * sh * ch) / (t2 * th);
+        }
+        /* c Jr = c (I - a H + b (p p^T - t2 I)), H = [p]x */
+        double d = 1.0 - b * t2;
+        double *m = cj[k];
+        m[0] = c * (d + b * px * px); m[1] = c * (a * pz + b * px * py);
+        m[2] = c * (-a * py + b * px * pz);
+        m[3] = c * (-a * pz + b * py * px); m[4] = c * (d + b * py * py);
+        m[5] = c * (a * px + b * py * pz);
+        m[6] = c * (a * py + b * pz * px); m[7] = c * (-a * px + b * pz * py);
+        m[8] = c * (d + b * pz * pz);
+    }
+    double x[4], y[4], s[4][4];
+    memcpy(x, dinv, sizeof x);
+    for (int k = 0; k < 4; k++) {
+        qmul(x, f[k], y);
+        memcpy(x, y, sizeof x);
+    }
+    /* suffixes S_3 = 1, S_2 = F4, S_1 = F3 F4, S_0 = F2 F3 F4 */
+    s[3][0] = s[3][1] = s[3][2] = 0.0; s[3][3] = 1.0;
+    for (int k = 2; k >= 0; k--)
+        qmul(f[k + 1], s[k + 1], s[k]);
+    double sg = x[3] < 0.0 ? -1.0 : 1.0;
+    double A[9] = {sg * x[3], -sg * x[2], sg * x[1],
+                   sg * x[2], sg * x[3], -sg * x[0],
+                   -sg * x[1], sg * x[0], sg * x[3]};
+    memset(J, 0, sizeof(double) * 27);
+    for (int k = 0; k < 4; k++) {
+        const double *q = s[k];
+        double qx = q[0], qy = q[1], qz = q[2], qw = q[3];
+        /* R(S)^T, row-major */
+        double rt[9] = {1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy + qz * qw),
+                        2.0 * (qx * qz - qy * qw),
+                        2.0 * (qx * qy - qz * qw), 1.0 - 2.0 * (qx * qx + qz * qz),
+                        2.0 * (qy * qz + qx * qw),
+                        2.0 * (qx * qz + qy * qw), 2.0 * (qy * qz - qx * qw),
+                        1.0 - 2.0 * (qx * qx + qy * qy)};
+        double ar[9];
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 3; j++)
+                ar[3 * i + j] = A[3 * i] * rt[j] + A[3 * i + 1] * rt[3 + j]
+                                + A[3 * i + 2] * rt[6 + j];
+        double *o = J + 9 * slot[k];
+        const double *m = cj[k];
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 3; j++)
+                o[3 * i + j] += ar[3 * i] * m[j] + ar[3 * i + 1] * m[3 + j]
+                                + ar[3 * i + 2] * m[6 + j];
+    }
+}
+
+/*
+ * Jacobian of every batch row at dr into the scalar band ab (3 (n + 1) rows, kl = ku = 8):
+ * the relative rows' blocks in closed form (rel_jacobian), the end rows' exactly.
+ */
+static void batch_jacobian(Py_ssize_t n, const Py_ssize_t *col, const Py_ssize_t *interval,
+                           const double *coef, const double *c4, const double *dq,
+                           const double *dr, double *ab)
+{
+    const int kl = NEWTON_KL, wd = 2 * NEWTON_KL + NEWTON_KU + 1;
+    memset(ab, 0, sizeof(double) * 3 * (n + 1) * wd);
+    for (Py_ssize_t rr = 0; rr < n + 1; rr++) {
+        Py_ssize_t i = interval[rr];
+        if (i < 0) {
+            for (int k = 0; k < 4; k++) {
+                Py_ssize_t c = col[rr] + k;
+                double cf = coef[4 * rr + k];
+                if (c > n || cf == 0.0)
+                    continue;
+                for (int x = 0; x < 3; x++)
+                    BAND(ab, wd, kl, 3 * rr + x, 3 * c + x) += cf;
+            }
+            continue;
+        }
+        double J[27];
+        rel_jacobian(c4 + 4 * i, dr + 3 * i, dr + 3 * (i + 1), dr + 3 * (i + 2), dq + 4 * i, J);
+        for (int kk = 0; kk < 3; kk++)
+            for (int a = 0; a < 3; a++)
+                for (int bb = 0; bb < 3; bb++)
+                    BAND(ab, wd, kl, 3 * rr + a, 3 * (i + kk) + bb) = J[9 * kk + 3 * a + bb];
+    }
+}
+
+/*
+ * Newton on the batch rotation rows from dr, where the chord on the linear factorisation
+ * stalled: a fresh forward-difference Jacobian (band LU), then chord steps on it while they
+ * contract by CHORD_MAX_RATIO, a fresh Jacobian where they do not; large steps are checked and
+ * halved as the reference's. Returns DONE_NEWTON, NEEDS_GN (no convergence or singular: dr
+ * unspecified) or -1 on allocation failure.
+ */
+static int newton_batch(Py_ssize_t n, const Py_ssize_t *col, const Py_ssize_t *interval,
+                        const double *coef, const double *c4, const double *dq, double *dr,
+                        long *steps_out)
+{
+    const Py_ssize_t m = 3 * (n + 1);
+    const int wd = 2 * NEWTON_KL + NEWTON_KU + 1;
+    double *ab = malloc(sizeof(double) * m * wd);
+    double *res = malloc(sizeof(double) * m);
+    double *step = malloc(sizeof(double) * m);
+    double *trial = malloc(sizeof(double) * m);
+    double *res_trial = malloc(sizeof(double) * m);
+    Py_ssize_t *piv = malloc(sizeof(Py_ssize_t) * m);
+    int code = NEEDS_GN;
+    long steps = 0;
+    if (!ab || !res || !step || !trial || !res_trial || !piv) {
+        PyErr_NoMemory();
+        code = -1;
+        goto done;
+    }
+    batch_residual(n, col, interval, coef, c4, dq, dr, res);
+    int fresh = 1;
+    double last = INFINITY;
+    for (int it = 0; it < NEWTON_MAX_STEPS; it++) {
+        if (fresh) {
+            batch_jacobian(n, col, interval, coef, c4, dq, dr, ab);
+            if (band_lu(ab, m, NEWTON_KL, NEWTON_KU, piv) != 0)
+                goto done;
+        }
+        memcpy(step, res, sizeof(double) * m);
+        band_solve(ab, m, NEWTON_KL, NEWTON_KU, piv, step, 1);
+        double size = max_abs(step, m);
+        if (!isfinite(size))
+            goto done;
+        if (!fresh && size > CHORD_MAX_RATIO * last && size > CHORD_REFRESH_MIN_RAD) {
+            fresh = 1;  /* the kept Jacobian is stale: take a fresh one here */
+            continue;
+        }
+        double before = max_abs(res, m);
+        double scale = 1.0;
+        for (int h = 0; h <= NEWTON_MAX_HALVINGS; h++) {
+            for (Py_ssize_t j = 0; j < m; j++)
+                trial[j] = dr[j] - scale * step[j];
+            batch_residual(n, col, interval, coef, c4, dq, trial, res_trial);
+            if (size * scale < NEWTON_CHECK_STEP_RAD || max_abs(res_trial, m) < before)
+                break;
+            scale *= 0.5;
+        }
+        memcpy(dr, trial, sizeof(double) * m);
+        memcpy(res, res_trial, sizeof(double) * m);
+        steps++;
+        if (size < GN_STEP_TOL_RAD || (last < INFINITY && size * size < GN_CHORD_STOP * last)) {
+            code = DONE_NEWTON;
+            break;
+        }
+        /* A halved step is no evidence of contraction: refresh after it. */
+        fresh = scale < 1.0;
+        last = size * scale;
+    }
+done:
+    *steps_out = steps;
+    free(ab); free(res); free(step); free(trial); free(res_trial); free(piv);
+    return code;
+}
+
 
 /*
  * Solve every difference of samples 0 .. n-1: translation and the rotation's linear start in
@@ -492,38 +727,10 @@ static int solve_batch(State *s, int chord_steps)
     double last = INFINITY;
     code = NEEDS_GN;
     for (int it = 0; it < chord_steps; it++) {
-        for (Py_ssize_t rr = 0; rr < nu; rr++) {
-            double *o = res + 3 * rr;
-            Py_ssize_t i = interval[rr];
-            if (i >= 0) {
-                rel_residual(c4 + 4 * i, dr + 3 * i, dr + 3 * (i + 1), dr + 3 * (i + 2),
-                             dq + 4 * i, o);
-            } else {
-                o[0] = o[1] = o[2] = 0.0;
-                for (int k = 0; k < 4; k++) {
-                    Py_ssize_t c = col[rr] + k;
-                    double cf = coef[4 * rr + k];
-                    if (c > n || cf == 0.0)
-                        continue;
-                    o[0] += cf * dr[3 * c];
-                    o[1] += cf * dr[3 * c + 1];
-                    o[2] += cf * dr[3 * c + 2];
-                }
-            }
-        }
+        batch_residual(n, col, interval, coef, c4, dq, dr, res);
         band_solve(ab, nu, kl, ku, piv, res, 3);
-        double size = 0.0;
-        int finite = 1;
-        for (Py_ssize_t j = 0; j < 3 * nu; j++) {
-            double a = fabs(res[j]);
-            if (!isfinite(a)) {
-                finite = 0;
-                break;
-            }
-            if (a > size)
-                size = a;
-        }
-        if (!finite || size > CHORD_MAX_RATIO * last)
+        double size = max_abs(res, 3 * nu);
+        if (!isfinite(size) || size > CHORD_MAX_RATIO * last)
             break;
         for (Py_ssize_t j = 0; j < 3 * nu; j++)
             dr[j] -= res[j];
@@ -531,10 +738,30 @@ static int solve_batch(State *s, int chord_steps)
             code = DONE_BATCH;
             break;
         }
+        /* A chord that contracts slowly (rough motion) is handed to Newton now: at this ratio
+         * its remaining steps cost more than a fresh Jacobian, its factorisation and the two
+         * or three steps Newton takes. */
+        int slow = last < INFINITY && size > CHORD_NEWTON_RATIO * last;
         last = size;
+        if (slow)
+            break;
     }
-    if (code == NEEDS_GN)
-        memcpy(dr, start, sizeof(double) * 3 * nu);
+    if (code == NEEDS_GN) {
+        /* The chord stalled or is slow (rough motion: the Jacobian at w = 0 is too far from the
+         * one at the solution): Newton from where it stopped, else from the linear start. */
+        long steps = 0;
+        s->newton_solves++;
+        code = last < INFINITY ? newton_batch(n, col, interval, coef, c4, dq, dr, &steps)
+                               : NEEDS_GN;
+        s->newton_steps += steps;
+        if (code == NEEDS_GN) {
+            memcpy(dr, start, sizeof(double) * 3 * nu);
+            code = newton_batch(n, col, interval, coef, c4, dq, dr, &steps);
+            s->newton_steps += steps;
+        }
+        if (code == NEEDS_GN)
+            memcpy(dr, start, sizeof(double) * 3 * nu);
+    }
 done:
     free(col); free(coef); free(ab); free(rhs); free(c4); free(dq); free(res); free(start);
     free(piv);
@@ -818,6 +1045,7 @@ static int State_init(State *self, PyObject *args, PyObject *kwds)
     self->jb_off = 0;
     reset_window(self);
     self->base = self->vbase = 0;
+    self->newton_solves = self->newton_steps = 0;
     self->vcap = n + n / 4 + 64;
     int ok = resize(self, n + n / SLACK_DIV + 64) == 0;
     if (ok) {
@@ -1224,6 +1452,10 @@ static PyObject *State_write_dr(State *self, PyObject *arg)
 
 static PyObject *State_get_n(State *self, void *Py_UNUSED(c)) { return PyLong_FromSsize_t(self->n); }
 static PyObject *State_get_lo(State *self, void *Py_UNUSED(c)) { return PyLong_FromSsize_t(self->lo); }
+static PyObject *State_get_newton(State *self, void *Py_UNUSED(c))
+{
+    return Py_BuildValue("(ll)", self->newton_solves, self->newton_steps);
+}
 static PyObject *State_get_nbytes(State *self, void *Py_UNUSED(c))
 {
     Py_ssize_t per = 8 * (1 + 3 + 4) * self->cap + 8 * 6 * (self->cap + 1);
@@ -1254,6 +1486,8 @@ static PyMethodDef State_methods[] = {
 static PyGetSetDef State_getset[] = {
     {"n", (getter)State_get_n, NULL, "samples stored", NULL},
     {"lo", (getter)State_get_lo, NULL, "first interval served", NULL},
+    {"newton", (getter)State_get_newton, NULL,
+     "(batch solves that needed Newton, Newton steps taken)", NULL},
     {"nbytes", (getter)State_get_nbytes, NULL, "bytes allocated", NULL},
     {"first_t", (getter)State_first_time, NULL, "stamp of the first served sample", NULL},
     {NULL, NULL, NULL, NULL, NULL},
@@ -1299,6 +1533,7 @@ PyMODINIT_FUNC PyInit__spline(void)
     PyModule_AddObject(m, "GN_MAX_ITERATIONS", PyLong_FromLong(GN_MAX_ITERATIONS));
     PyModule_AddObject(m, "CHORD_MAX_RATIO", PyFloat_FromDouble(CHORD_MAX_RATIO));
     PyModule_AddObject(m, "CHORD_MAX_STEPS", PyLong_FromLong(CHORD_MAX_STEPS));
+    PyModule_AddObject(m, "CHORD_NEWTON_RATIO", PyFloat_FromDouble(CHORD_NEWTON_RATIO));
     PyModule_AddObject(m, "WINDOW_FD_STEP_RAD", PyFloat_FromDouble(WINDOW_FD_STEP_RAD));
     PyModule_AddObject(m, "WINDOW_FRESH_ROWS", PyLong_FromLong(WINDOW_FRESH_ROWS));
     PyModule_AddObject(m, "COMPACT_MIN", PyLong_FromLong(COMPACT_MIN));
@@ -1307,5 +1542,9 @@ PyMODINIT_FUNC PyInit__spline(void)
     PyModule_AddObject(m, "DONE_BATCH", PyLong_FromLong(DONE_BATCH));
     PyModule_AddObject(m, "NEEDS_GN", PyLong_FromLong(NEEDS_GN));
     PyModule_AddObject(m, "SINGULAR", PyLong_FromLong(SINGULAR));
+    PyModule_AddObject(m, "DONE_NEWTON", PyLong_FromLong(DONE_NEWTON));
+    PyModule_AddObject(m, "NEWTON_MAX_STEPS", PyLong_FromLong(NEWTON_MAX_STEPS));
+    PyModule_AddObject(m, "NEWTON_CHECK_STEP_RAD", PyFloat_FromDouble(NEWTON_CHECK_STEP_RAD));
+    PyModule_AddObject(m, "NEWTON_MAX_HALVINGS", PyLong_FromLong(NEWTON_MAX_HALVINGS));
     return m;
 }

@@ -106,6 +106,13 @@ CHORD_MAX_RATIO = _spline.CHORD_MAX_RATIO
 CHORD_MAX_STEPS = _spline.CHORD_MAX_STEPS
 WINDOW_FD_STEP_RAD = _spline.WINDOW_FD_STEP_RAD
 WINDOW_FRESH_ROWS = _spline.WINDOW_FRESH_ROWS
+#: Where the batch chord stalls, Newton (fresh forward-difference Jacobians of the whole run,
+#: band LU) finishes it: at most ``NEWTON_MAX_STEPS`` steps; a step larger than
+#: ``NEWTON_CHECK_STEP_RAD`` (rad) must lower the largest residual, else it is halved (at most
+#: ``NEWTON_MAX_HALVINGS`` times), as the reference's Newton does.
+NEWTON_MAX_STEPS = _spline.NEWTON_MAX_STEPS
+NEWTON_CHECK_STEP_RAD = _spline.NEWTON_CHECK_STEP_RAD
+NEWTON_MAX_HALVINGS = _spline.NEWTON_MAX_HALVINGS
 #: ``trim`` compacts the state once the dead samples reach ``1 / SLACK_DIV`` of the held ones
 #: (and at least a quarter of ``COMPACT_MIN``), and its arrays grow and shrink by that fraction,
 #: so memory stays near ``1 + 1 / SLACK_DIV`` (1.06) times the 112 bytes a sample needs.
@@ -113,8 +120,7 @@ COMPACT_MIN = _spline.COMPACT_MIN
 SLACK_DIV = _spline.SLACK_DIV
 
 # Result codes of ``State.build`` and ``State.append``.
-_DONE_WINDOW, _DONE_BATCH, _NEEDS_GN, _SINGULAR = (
-    _spline.DONE_WINDOW, _spline.DONE_BATCH, _spline.NEEDS_GN, _spline.SINGULAR)
+_DONE_WINDOW, _NEEDS_GN, _SINGULAR = _spline.DONE_WINDOW, _spline.NEEDS_GN, _spline.SINGULAR
 
 
 class InterpolatingSplineSegment(Segment):
@@ -159,23 +165,20 @@ class InterpolatingSplineSegment(Segment):
         self._settle(self._state.build(chord_steps))
 
     def _settle(self, code: int) -> None:
-        """Finish a batch solve: Newton where the chord stalled, errors where it cannot."""
+        """Turn a batch solve's failure into an error naming it."""
         state = self._state
         if code == _SINGULAR:
             raise ConvergenceError(
                 f'spline linear system is singular (samples {state.n})')
-        if code != _NEEDS_GN:
-            return
-        # The reference (and scipy.sparse) is imported only here: node start-up does not pay it.
-        from pose_interp.core.methods.interpolating_reference import solve_rotation
-        n = state.n
-        t = np.empty(n)
-        q = np.empty((n, 4))
-        dr = np.empty((n + 1, 3))
-        state.read('t', 0, t)
-        state.read('q', 0, q)
-        state.read('dr', 0, dr)
-        state.write_dr(solve_rotation(t, q, dr))
+        if code == _NEEDS_GN:
+            raise ConvergenceError(
+                f'spline rotation solve: Newton did not converge in {NEWTON_MAX_STEPS} steps '
+                f'(samples {state.n})')
+
+    @property
+    def newton_solves(self) -> int:
+        """Batch solves (build or re-solve) whose chord stalled and that Newton finished."""
+        return self._state.newton[0]
 
     # ------------------------------------------------------------------ Segment API
 

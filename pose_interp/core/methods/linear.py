@@ -57,19 +57,53 @@ class LinearSegment(Segment):
         self._p = array('d', np.ascontiguousarray(p_xyz, dtype=np.float64).tobytes())
         self._q = array('d', np.ascontiguousarray(q_xyzw, dtype=np.float64).tobytes())
         self._lo = 0
-        self._arrays = None
+        # The vectorised path's tables (see _tables), rows _tab_lo .. _tab_lo + _tab_n of the
+        # columns, with room to grow.
+        self._tab = None
+        self._tab_lo = 0
+        self._tab_n = 0
 
-    # Bracket tables as arrays for the vectorised paths, rebuilt lazily after appends/trims.
     def _tables(self):
-        if self._arrays is None:
-            lo = self._lo
-            t = np.frombuffer(self._t, dtype=np.float64)[lo:].copy()
-            p = np.frombuffer(self._p, dtype=np.float64).reshape(-1, 3)[lo:].copy()
-            q = np.frombuffer(self._q, dtype=np.float64).reshape(-1, 4)[lo:].copy()
-            h = np.diff(t)
-            rotvec = so3.log(so3.between(q[:-1], q[1:]))
-            self._arrays = (t, p, q, h, rotvec)
-        return self._arrays
+        """
+        Bracket tables as numpy arrays for the vectorised paths: ``(t, p, q, h, rotvec)``.
+
+        Kept with room to grow and extended by the rows appended since the last query (their
+        brackets' ``h`` and ``rotvec`` computed by the same expressions as a full build, so the
+        same bits), so a query after an append costs O(1) amortised rather than a rebuild of
+        every held row; a trim only moves the first row served, a compaction rebuilds.
+        """
+        n = len(self._t)
+        if self._tab is None:
+            m = n - self._lo
+            cap = m + m // LIST_COMPACT_DIVISOR + 16
+            self._tab = (np.empty(cap), np.empty((cap, 3)), np.empty((cap, 4)),
+                         np.empty(cap), np.empty((cap, 3)))
+            self._tab_lo = self._lo
+            self._tab_n = 0
+        start = self._tab_lo + self._tab_n  # first column row not yet in the tables
+        if start < n:
+            k0 = self._tab_n
+            k1 = n - self._tab_lo
+            if k1 > self._tab[0].shape[0]:
+                cap = k1 + k1 // 2 + 16
+                grown = []
+                for a in self._tab:
+                    b = np.empty((cap,) + a.shape[1:])
+                    b[:k0] = a[:k0]
+                    grown.append(b)
+                self._tab = tuple(grown)
+            t, p, q, h, rotvec = self._tab
+            t[k0:k1] = np.frombuffer(self._t, dtype=np.float64)[start:n]
+            p[k0:k1] = np.frombuffer(self._p, dtype=np.float64).reshape(-1, 3)[start:n]
+            q[k0:k1] = np.frombuffer(self._q, dtype=np.float64).reshape(-1, 4)[start:n]
+            b0 = max(k0 - 1, 0)  # the bracket that ends at the first new row is new too
+            h[b0:k1 - 1] = t[b0 + 1:k1] - t[b0:k1 - 1]
+            rotvec[b0:k1 - 1] = so3.log(so3.between(q[b0:k1 - 1], q[b0 + 1:k1]))
+            self._tab_n = k1
+        off = self._lo - self._tab_lo
+        t, p, q, h, rotvec = self._tab
+        m = self._tab_n
+        return t[off:m], p[off:m], q[off:m], h[off:m - 1], rotvec[off:m - 1]
 
     @property
     def t_s(self) -> np.ndarray:
@@ -127,7 +161,6 @@ class LinearSegment(Segment):
         self._t.append(float(t_s))
         self._p.extend(map(float, p_xyz))
         self._q.extend(map(float, q_xyzw))
-        self._arrays = None
 
     def trim(self, before_s):
         # Keep the sample that opens the bracket holding before_s.
@@ -140,5 +173,5 @@ class LinearSegment(Segment):
             k = self._lo
             del self._t[:k], self._p[:3 * k], self._q[:4 * k]
             self._lo = 0
-        self._arrays = None
+            self._tab = None
 
