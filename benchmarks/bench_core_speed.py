@@ -9,7 +9,11 @@ Prints the issue's speed targets, each beside its anchor measured in the same ru
    rotation of 0.05 rad per 0.1 s step, stamps jittered +-5 ms, position steps of 2 cm), with
    the pose asked as a scalar and as a 1-element array; target median <= 50 us, flat, and the
    array query <= 2x the scalar one;
-2. building from 1e4 samples against scipy ``RotationSpline`` + ``CubicSpline`` (target >= 3x);
+2. building from 1e4 samples against scipy ``RotationSpline`` + ``CubicSpline`` (target >= 3x):
+   on EuRoC V1_02, on six seeds of two rough cases (``rough``: 0.05 rad per step exactly;
+   ``rough_axes``: 0.05 rad normal per axis per step, the issue's case where the chord stalls
+   on 4 of 6 seeds and Newton finishes), and on every shared recording at its own rate and
+   decimated to 10 Hz (``--recordings``, or ``--only-build`` for sections 2 only);
 3. batch evaluation of 2e5 stamps against the same pair (target >= 5x), on EuRoC V1_02;
 4. one pose at a scalar stamp (target <= 3 us);
 5. memory over a long feed: one source at 200 Hz through a 30 s window (the node's default),
@@ -74,12 +78,19 @@ def best(fn, repeats: int) -> float:
 
 
 def median_per_call(fn, calls: int) -> float:
+    return per_call(fn, calls)[0]
+
+
+def per_call(fn, calls: int) -> tuple[float, float, float]:
+    """Median, p99.9 and max of ``calls`` calls (us)."""
     out = []
     for _ in range(calls):
         t0 = time.perf_counter_ns()
         fn()
         out.append(time.perf_counter_ns() - t0)
-    return statistics.median(out) / 1e3  # us
+    out.sort()
+    tail = out[min(len(out) - 1, int(round(0.999 * (len(out) - 1))))]
+    return statistics.median(out) / 1e3, tail / 1e3, out[-1] / 1e3
 
 
 # The cycle's query: one pose this far behind the sample just appended (the newest bracket).
@@ -121,6 +132,25 @@ def rough(n: int, seed: int = 0):
     return t, p, q
 
 
+def rough_axes(n: int, seed: int = 0):
+    """
+    The issue's rough build case: 0.05 rad normal per axis per 0.1 s step (about 0.087 rad).
+
+    Stamps jittered +-5 ms and 2 cm position steps as ``rough``; on seeds 0, 1, 4 and 5 of
+    1e4 samples the batch chord contracts by about 0.13 a step (Newton finishes it).
+    """
+    rng = np.random.default_rng(seed)
+    t = (1_700_000_000 * NS + np.arange(n) * (NS // 10)
+         + rng.integers(-5_000_000, 5_000_001, n)).astype(np.int64)
+    steps = so3.exp(rng.normal(scale=0.05, size=(n, 3)))
+    q = np.empty((n, 4))
+    q[0] = (0.0, 0.0, 0.0, 1.0)
+    for i in range(1, n):
+        q[i] = so3.compose(q[i - 1], steps[i])
+    p = np.cumsum(rng.normal(scale=0.02 / np.sqrt(3.0), size=(n, 3)), axis=0)
+    return t, p, q
+
+
 def scipy_splines(t_ns, p, q):
     ts = (t_ns - t_ns[0]) / NS
     return RotationSpline(ts, Rotation.from_quat(q)), CubicSpline(ts, p)
@@ -137,23 +167,27 @@ def load(data: Path):
 
 
 HELD = (1_000, 20_000)
+CASES = ('smooth', 'rough', 'rough_axes')
+ROUGH_SEEDS = range(6)
+ROUGH_BUILD_SAMPLES = 10_000
 
 
 def measure(data: Path, quick: bool) -> dict:
     """Sections 1 to 4 on the tree in sys.path: our figures and scipy's, in one dict."""
     reps = 2 if quick else 5
     calls = 300 if quick else 2000
-    cycles = 200 if quick else 600
+    cycles = 200 if quick else 2000
     t, p, q, source = load(data)
     out = {'source': source}
-    for case in ('smooth', 'rough'):
+    for case in CASES:
         for held in HELD:
-            gen = synthetic if case == 'smooth' else rough
+            gen = {'smooth': synthetic, 'rough': rough, 'rough_axes': rough_axes}[case]
             ts_, ps_, qs_ = gen(held + cycles + 1)
             for query in ('scalar', 'array'):
                 s = PoseSpline(ts_[:held], ps_[:held], qs_[:held], method='spline')
-                out[f'cycle {case} {held} {query}'] = median_per_call(
-                    appender(s, ts_, ps_, qs_, held, query), cycles)
+                med, tail, worst = per_call(appender(s, ts_, ps_, qs_, held, query), cycles)
+                out[f'cycle {case} {held} {query}'] = med
+                out[f'cycle tail {case} {held} {query}'] = (tail, worst)
             out[f'rebuild scipy {case} {held}'] = best(
                 lambda: scipy_splines(ts_[:held + 1], ps_[:held + 1], qs_[:held + 1]),
                 max(2, reps // 2))
@@ -161,6 +195,7 @@ def measure(data: Path, quick: bool) -> dict:
     tb, pb, qb = t[:n_build], p[:n_build], q[:n_build]
     out['build'] = best(lambda: PoseSpline(tb, pb, qb, method='spline', max_gap_s=1.0), reps)
     out['build scipy'] = best(lambda: scipy_splines(tb, pb, qb), reps)
+    out.update(measure_rough_builds(reps))
     rng = np.random.default_rng(0)
     stamps = np.sort(rng.integers(int(t[0]), int(t[-1]), 200_000)).astype(np.int64)
     ours = PoseSpline(t, p, q, method='spline', max_gap_s=1.0)
@@ -178,6 +213,111 @@ def measure(data: Path, quick: bool) -> dict:
     out['velocity scipy'] = median_per_call(lambda: (rs(x1, 1), cs(x1, 1)), calls // 4)
     out.update(measure_memory(120.0 if quick else 600.0))
     return out
+
+
+def newton_solves(spline) -> int:
+    """Batch solves of a PoseSpline's segments that Newton finished (-1: not counted there)."""
+    counts = [getattr(r.seg, 'newton_solves', None) for r in spline._runs if r.seg is not None]
+    return -1 if any(c is None for c in counts) else int(sum(counts))
+
+
+def measure_rough_builds(reps: int) -> dict:
+    """Builds from 1e4 samples of both rough cases, six seeds each, beside scipy (best, s)."""
+    out = {}
+    for case, gen in (('rough', rough), ('rough_axes', rough_axes)):
+        for seed in ROUGH_SEEDS:
+            t, p, q = gen(ROUGH_BUILD_SAMPLES, seed)
+            q = so3.make_continuous(q)
+            key = f'rough build {case} {seed}'
+            out[key] = best(lambda: PoseSpline(t, p, q, method='spline'), reps)
+            out[key + ' scipy'] = best(lambda: scipy_splines(t, p, q), reps)
+            out[key + ' newton'] = newton_solves(PoseSpline(t, p, q, method='spline'))
+    return out
+
+
+def report_rough_builds(now: dict) -> None:
+    print(f'\n## 2b. build from {ROUGH_BUILD_SAMPLES} samples of rough motion, per seed (best, '
+          'ms; newton: batch solves Newton finished)')
+    print(f'{"case":>10} {"seed":>4} {"ours":>8} {"scipy":>8} {"scipy/ours":>10} {"newton":>6}')
+    worst = float('inf')
+    for case in ('rough', 'rough_axes'):
+        for seed in ROUGH_SEEDS:
+            key = f'rough build {case} {seed}'
+            if key not in now:
+                continue
+            ratio = now[key + ' scipy'] / now[key]
+            worst = min(worst, ratio)
+            print(f'{case:>10} {seed:4d} {now[key] * 1e3:8.2f} {now[key + " scipy"] * 1e3:8.2f} '
+                  f'{ratio:9.2f}x {now[key + " newton"]:6d}')
+    print(f'target: >= 3x scipy on every seed: worst {worst:.2f}x -> {verdict(worst >= 3.0)}')
+
+
+def recordings(data: Path):
+    """Every shared recording's poses: (name, t_ns, p, q), sign-continuous, sorted."""
+    import warnings
+
+    from pose_interp.io.bags import read_bag_poses
+    from pose_interp.io.trajectory_files import read_trajectory
+
+    files = [
+        ('euroc_v102 gt', lambda: read_trajectory(data / 'euroc_v102/V102_groundtruth.csv')),
+        ('euroc_v102 est', lambda: read_trajectory(data / 'euroc_v102/V102.txt')),
+        ('tum fr1xyz gt', lambda: read_trajectory(
+            data / 'tum_rgbd_fr1xyz_fr2desk/freiburg1_xyz-groundtruth.txt')),
+        ('tum fr1xyz slam', lambda: read_trajectory(
+            data / 'tum_rgbd_fr1xyz_fr2desk/freiburg1_xyz-rgbdslam.txt')),
+        ('tum fr2desk gt', lambda: read_trajectory(
+            data / 'tum_rgbd_fr1xyz_fr2desk/fr2_desk_groundtruth.txt')),
+        ('kitti_00', lambda: read_trajectory(data / 'kitti_00/KITTI_00_gt.txt', 'kitti',
+                                             data / 'kitti_00/KITTI_00_gt_times.txt')),
+        ('evo ros bag', lambda: read_bag_poses(data / 'evo_ros_example_bag/ROS_example.bag',
+                                               'groundtruth')),
+        ('evo ros mcap', lambda: read_bag_poses(
+            data / 'evo_ros_example_bag/derived/ROS_example_mcap', 'S-PTAM')),
+        ('evo tf bag', lambda: read_bag_poses(data / 'evo_tf_bag/tf_example', parent='odom',
+                                              child='base_footprint')),
+        ('nav2 mcap odom', lambda: read_bag_poses(
+            data / 'nav2_turtlebot_sim_mcap/nav2_turtlebot.mcap', '/odom')),
+    ]
+    for name, read in files:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter('ignore')
+                tr = read()
+        except Exception as err:  # a recording that cannot be read is named, not hidden
+            print(f'({name}: not read: {type(err).__name__}: {err})')
+            continue
+        q = so3.make_continuous(so3.normalize_xyzw(np.asarray(tr.q_xyzw)))
+        yield name, np.asarray(tr.t_ns, dtype=np.int64), np.asarray(tr.p_xyz), q
+
+
+def measure_recording_builds(data: Path, reps: int) -> list:
+    """Build of every shared recording at its own rate and at 10 Hz, beside scipy (best, s)."""
+    rows = []
+    for name, t, p, q in recordings(data):
+        step = max(1, int(round(0.1 * NS / float(np.median(np.diff(t))))))
+        for rate, sl in (('own', slice(None)), ('10 Hz', slice(None, None, step))):
+            tk, pk, qk = t[sl], p[sl], q[sl]
+            if tk.shape[0] < 4:
+                continue
+            ours = best(lambda: PoseSpline(tk, pk, qk, method='spline'), reps)
+            theirs = best(lambda: scipy_splines(tk, pk, qk), reps)
+            count = newton_solves(PoseSpline(tk, pk, qk, method='spline'))
+            rows.append((name, rate, int(tk.shape[0]), ours, theirs, count))
+    return rows
+
+
+def report_recording_builds(rows: list) -> None:
+    print('\n## 2c. build of every shared recording, own rate and decimated to 10 Hz (best, ms)')
+    print(f'{"recording":>16} {"rate":>6} {"samples":>7} {"ours":>8} {"scipy":>8} '
+          f'{"scipy/ours":>10} {"newton":>6}')
+    worst = float('inf')
+    for name, rate, n, ours, theirs, count in rows:
+        worst = min(worst, theirs / ours)
+        print(f'{name:>16} {rate:>6} {n:7d} {ours * 1e3:8.2f} {theirs * 1e3:8.2f} '
+              f'{theirs / ours:9.2f}x {count:6d}')
+    print(f'target: >= 3x scipy on every recording and rate: worst {worst:.2f}x -> '
+          f'{verdict(worst >= 3.0)}')
 
 
 def measure_before(ref: str, data: Path, quick: bool) -> dict | None:
@@ -263,17 +403,21 @@ def report(now: dict, before: dict | None, ref: str) -> None:
           % (*os.getloadavg(), os.cpu_count()))
     print('\n## 1. node cycle: append one sample, then one pose in the newest bracket '
           '(median us)')
-    print(f'{"case":>7} {"held":>6} {"query":>7} {"ours":>9} {label:>14} {"scipy rebuild":>14}')
+    print(f'{"case":>10} {"held":>6} {"query":>7} {"ours":>9} {"p99.9":>9} {"max":>9} '
+          f'{label:>14} {"scipy rebuild":>14}')
     worst = 0.0
     flat = True
     array_ratio = 0.0
-    for case in ('smooth', 'rough'):
+    for case in CASES:
+        if f'cycle {case} {HELD[0]} scalar' not in now:
+            continue
         for held in HELD:
             for query in ('scalar', 'array'):
                 key = f'cycle {case} {held} {query}'
                 rebuild = now[f'rebuild scipy {case} {held}'] * 1e6
-                print(f'{case:>7} {held:6d} {query:>7} {now[key]:9.1f} {was(key):>14} '
-                      f'{rebuild:12.0f} us')
+                tail, top = now.get(f'cycle tail {case} {held} {query}', (float('nan'),) * 2)
+                print(f'{case:>10} {held:6d} {query:>7} {now[key]:9.1f} {tail:9.1f} {top:9.0f} '
+                      f'{was(key):>14} {rebuild:12.0f} us')
                 if query == 'scalar':
                     worst = max(worst, now[key])
             array_ratio = max(array_ratio, *(
@@ -289,6 +433,7 @@ def report(now: dict, before: dict | None, ref: str) -> None:
     print(f'ours {now["build"] * 1e3:9.2f}   {label} {was("build", 1e3, "{:.2f}")}   scipy '
           f'RotationSpline + CubicSpline {now["build scipy"] * 1e3:9.2f}   scipy/ours '
           f'{ratio:.2f}x (target >= 3x) -> {verdict(ratio >= 3.0)}')
+    report_rough_builds(now)
     ratio = now['batch scipy'] / now['batch']
     print('\n## 3. batch evaluation of 200000 stamps (best, ms)')
     print(f'ours {now["batch"] * 1e3:9.2f}   {label} {was("batch", 1e3, "{:.2f}")}   scipy '
@@ -319,14 +464,28 @@ def main(argv=None) -> int:
     parser.add_argument('--quick', action='store_true', help='fewer repeats')
     parser.add_argument('--before', metavar='REF', default=None,
                         help='also measure this git revision (e.g. main) in the same run')
+    parser.add_argument('--recordings', action='store_true',
+                        help='also build every shared recording (own rate and 10 Hz)')
+    parser.add_argument('--only-build', action='store_true',
+                        help='only the build sections (2b, 2c): rough seeds and recordings')
     parser.add_argument('--json', action='store_true', help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.only_build:
+        reps = 2 if args.quick else 5
+        print('# pose_interp spline build vs scipy RotationSpline + CubicSpline, same run')
+        report_rough_builds(measure_rough_builds(reps))
+        report_recording_builds(measure_recording_builds(args.data, reps))
+        print('# load average at the end (1, 5, 15 min): %.2f %.2f %.2f on %d CPUs'
+              % (*os.getloadavg(), os.cpu_count()))
+        return 0
     if args.json:
         print(json.dumps(measure(args.data, args.quick)))
         return 0
     before = measure_before(args.before, args.data, args.quick) if args.before else None
     now = measure(args.data, args.quick)
     report(now, before, args.before or '')
+    if args.recordings:
+        report_recording_builds(measure_recording_builds(args.data, 2 if args.quick else 5))
     t, p, q, _ = load(args.data)
     reps = 2 if args.quick else 5
     calls = 300 if args.quick else 2000

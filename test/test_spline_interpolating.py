@@ -195,7 +195,7 @@ def test_scalar_path_after_appends_matches_array_path(rng):
 def test_batch_chord_steps_reach_the_gauss_newton_solution(rng):
     t, p, q = _run(rng, 300, rot_scale=0.05)
     fast = InterpolatingSplineSegment(t, p, q)
-    # No chord step allowed: the build hands the rotation to the reference's Newton solve.
+    # No chord step allowed: the build hands the rotation to the compiled Newton at once.
     exact = InterpolatingSplineSegment(t, p, q, _chord_steps=0)
     x = np.linspace(t[0], t[-1], 3000)
     assert np.max(so3.angle_between(fast.evaluate(x)[1], exact.evaluate(x)[1])) < 1e-10

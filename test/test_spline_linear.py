@@ -60,3 +60,51 @@ def test_linear_velocity_is_piecewise_constant(rng):
                                atol=1e-12)
     a, alpha = seg.acceleration(x)
     assert np.all(a == 0.0) and np.all(alpha == 0.0)
+
+
+def _linear_run(rng, n):
+    t = np.cumsum(rng.uniform(0.005, 0.02, n))
+    p = np.cumsum(rng.normal(scale=0.01, size=(n, 3)), axis=0)
+    q = so3.make_continuous(so3.exp(np.cumsum(rng.normal(scale=0.05, size=(n, 3)), axis=0)))
+    return t, p, q
+
+
+def test_query_after_an_append_computes_only_the_new_bracket(rng, monkeypatch):
+    t, p, q = _linear_run(rng, 1600)
+    seg = LinearSegment(t[:1500], p[:1500], q[:1500])
+    seg.evaluate(t[:3])
+    rows = []
+    real_log = so3.log
+
+    def counting_log(x):
+        rows.append(np.asarray(x).reshape(-1, 4).shape[0])
+        return real_log(x)
+
+    monkeypatch.setattr(so3, 'log', counting_log)
+    for i in range(1500, 1600):
+        seg.append(t[i], p[i], q[i])
+        seg.evaluate(np.array([t[i] - 0.001]))
+        if i % 10 == 0:
+            seg.trim(t[i - 1400])
+    # One relative rotation per append (rebuilding the tables took 1500 per query), bar the
+    # compactions' rebuilds.
+    assert sum(r == 1 for r in rows) >= 95
+    assert len(rows) <= 100
+
+
+def test_grown_tables_give_the_same_bits_as_a_fresh_build(rng):
+    t, p, q = _linear_run(rng, 3000)
+    seg = LinearSegment(t[:100], p[:100], q[:100])
+    x = None
+    for i in range(100, 3000):
+        seg.append(t[i], p[i], q[i])
+        if i % 7 == 0:
+            seg.evaluate(np.array([t[i] - 0.001]))
+        if i % 50 == 0:
+            seg.trim(t[i - 500])
+    held = seg.t_s
+    k0 = int(np.searchsorted(t, held[0]))
+    fresh = LinearSegment(t[k0:], p[k0:], q[k0:])
+    x = np.sort(rng.uniform(held[0], held[-1], 2000))
+    for a, b in zip(seg.evaluate(x) + seg.velocity(x), fresh.evaluate(x) + fresh.velocity(x)):
+        np.testing.assert_array_equal(a, b)

@@ -235,6 +235,82 @@ static int band_lu(double *ab, Py_ssize_t n, int kl, int ku, Py_ssize_t *piv)
     return 0;
 }
 
+/*
+ * band_lu for a sparse band: ext[r] is the last nonzero column of row r (updated as rows swap
+ * and fill), so eliminations stop there instead of at the band's edge; the entries beyond a
+ * row's extent must be zero. Same factors as band_lu up to the zeros it skips.
+ */
+static int band_lu_ext(double *ab, Py_ssize_t n, int kl, int ku, Py_ssize_t *piv,
+                       Py_ssize_t *ext)
+{
+    int wd = 2 * kl + ku + 1;
+    for (Py_ssize_t k = 0; k < n; k++) {
+        Py_ssize_t last = k + kl < n - 1 ? k + kl : n - 1;
+        Py_ssize_t p = k;
+        double best = fabs(BAND(ab, wd, kl, k, k));
+        for (Py_ssize_t r = k + 1; r <= last; r++) {
+            double v = fabs(BAND(ab, wd, kl, r, k));
+            if (v > best) {
+                best = v;
+                p = r;
+            }
+        }
+        piv[k] = p;
+        if (best == 0.0)
+            return (int)(k + 1);
+        if (p != k) {
+            Py_ssize_t cend = ext[k] > ext[p] ? ext[k] : ext[p];
+            for (Py_ssize_t c = k; c <= cend; c++) {
+                double tmp = BAND(ab, wd, kl, k, c);
+                BAND(ab, wd, kl, k, c) = BAND(ab, wd, kl, p, c);
+                BAND(ab, wd, kl, p, c) = tmp;
+            }
+            Py_ssize_t e = ext[k];
+            ext[k] = ext[p];
+            ext[p] = e;
+        }
+        Py_ssize_t cend = ext[k];
+        double inv = 1.0 / BAND(ab, wd, kl, k, k);
+        for (Py_ssize_t r = k + 1; r <= last; r++) {
+            double l = BAND(ab, wd, kl, r, k) * inv;
+            BAND(ab, wd, kl, r, k) = l;
+            if (l != 0.0) {
+                for (Py_ssize_t c = k + 1; c <= cend; c++)
+                    BAND(ab, wd, kl, r, c) -= l * BAND(ab, wd, kl, k, c);
+                if (ext[r] < cend)
+                    ext[r] = cend;
+            }
+        }
+    }
+    return 0;
+}
+
+/* band_solve of one right-hand side on band_lu_ext's factors (ext as it left them). */
+static void band_solve_ext(const double *ab, Py_ssize_t n, int kl, int ku, const Py_ssize_t *piv,
+                           const Py_ssize_t *ext, double *b)
+{
+    int wd = 2 * kl + ku + 1;
+    for (Py_ssize_t k = 0; k < n; k++) {
+        Py_ssize_t p = piv[k];
+        if (p != k) {
+            double tmp = b[k];
+            b[k] = b[p];
+            b[p] = tmp;
+        }
+        Py_ssize_t last = k + kl < n - 1 ? k + kl : n - 1;
+        double bk = b[k];
+        if (bk != 0.0)
+            for (Py_ssize_t r = k + 1; r <= last; r++)
+                b[r] -= BAND(ab, wd, kl, r, k) * bk;
+    }
+    for (Py_ssize_t k = n - 1; k >= 0; k--) {
+        double s = b[k];
+        for (Py_ssize_t c = k + 1; c <= ext[k]; c++)
+            s -= BAND(ab, wd, kl, k, c) * b[c];
+        b[k] = s / BAND(ab, wd, kl, k, k);
+    }
+}
+
 /* Solve in place for nrhs right-hand sides stored row by row (b[r * nrhs + j]). */
 static void band_solve(const double *ab, Py_ssize_t n, int kl, int ku, const Py_ssize_t *piv,
                        double *b, int nrhs)
@@ -506,12 +582,16 @@ static void rel_jacobian(const double *c4, const double *wa, const double *wb, c
  */
 static void batch_jacobian(Py_ssize_t n, const Py_ssize_t *col, const Py_ssize_t *interval,
                            const double *coef, const double *c4, const double *dq,
-                           const double *dr, double *ab)
+                           const double *dr, double *ab, Py_ssize_t *ext)
 {
     const int kl = NEWTON_KL, wd = 2 * NEWTON_KL + NEWTON_KU + 1;
     memset(ab, 0, sizeof(double) * 3 * (n + 1) * wd);
     for (Py_ssize_t rr = 0; rr < n + 1; rr++) {
         Py_ssize_t i = interval[rr];
+        Py_ssize_t e = 3 * (i >= 0 ? i + 2 : col[rr] + 3) + 2;
+        if (e > 3 * n + 2)
+            e = 3 * n + 2;
+        ext[3 * rr] = ext[3 * rr + 1] = ext[3 * rr + 2] = e;
         if (i < 0) {
             for (int k = 0; k < 4; k++) {
                 Py_ssize_t c = col[rr] + k;
@@ -550,7 +630,8 @@ static int newton_batch(Py_ssize_t n, const Py_ssize_t *col, const Py_ssize_t *i
     double *step = malloc(sizeof(double) * m);
     double *trial = malloc(sizeof(double) * m);
     double *res_trial = malloc(sizeof(double) * m);
-    Py_ssize_t *piv = malloc(sizeof(Py_ssize_t) * m);
+    Py_ssize_t *piv = malloc(sizeof(Py_ssize_t) * 2 * m);
+    Py_ssize_t *ext = piv + m;
     int code = NEEDS_GN;
     long steps = 0;
     if (!ab || !res || !step || !trial || !res_trial || !piv) {
@@ -563,12 +644,12 @@ static int newton_batch(Py_ssize_t n, const Py_ssize_t *col, const Py_ssize_t *i
     double last = INFINITY;
     for (int it = 0; it < NEWTON_MAX_STEPS; it++) {
         if (fresh) {
-            batch_jacobian(n, col, interval, coef, c4, dq, dr, ab);
-            if (band_lu(ab, m, NEWTON_KL, NEWTON_KU, piv) != 0)
+            batch_jacobian(n, col, interval, coef, c4, dq, dr, ab, ext);
+            if (band_lu_ext(ab, m, NEWTON_KL, NEWTON_KU, piv, ext) != 0)
                 goto done;
         }
         memcpy(step, res, sizeof(double) * m);
-        band_solve(ab, m, NEWTON_KL, NEWTON_KU, piv, step, 1);
+        band_solve_ext(ab, m, NEWTON_KL, NEWTON_KU, piv, ext, step);
         double size = max_abs(step, m);
         if (!isfinite(size))
             goto done;
