@@ -77,6 +77,25 @@ def best(fn, repeats: int) -> float:
     return min(out)
 
 
+def best_pair(ours, theirs, repeats: int) -> tuple[float, float, float, float]:
+    """
+    Best wall and best thread-CPU seconds of two callables, timed in turn (s).
+
+    Interleaved so that both see the same load; the thread's CPU time (``time.thread_time``)
+    does not count the time the process waits for a core, so its ratio survives a loaded
+    machine better than the wall one (it leaves out helper threads; scipy's build uses none).
+    """
+    wall = [float('inf')] * 2
+    cpu = [float('inf')] * 2
+    for _ in range(repeats):
+        for k, fn in enumerate((ours, theirs)):
+            w0, c0 = time.perf_counter(), time.thread_time()
+            fn()
+            cpu[k] = min(cpu[k], time.thread_time() - c0)
+            wall[k] = min(wall[k], time.perf_counter() - w0)
+    return wall[0], wall[1], cpu[0], cpu[1]
+
+
 def median_per_call(fn, calls: int) -> float:
     return per_call(fn, calls)[0]
 
@@ -229,27 +248,34 @@ def measure_rough_builds(reps: int) -> dict:
             t, p, q = gen(ROUGH_BUILD_SAMPLES, seed)
             q = so3.make_continuous(q)
             key = f'rough build {case} {seed}'
-            out[key] = best(lambda: PoseSpline(t, p, q, method='spline'), reps)
-            out[key + ' scipy'] = best(lambda: scipy_splines(t, p, q), reps)
+            out[key], out[key + ' scipy'], out[key + ' cpu'], out[key + ' scipy cpu'] = best_pair(
+                lambda: PoseSpline(t, p, q, method='spline'), lambda: scipy_splines(t, p, q),
+                reps)
             out[key + ' newton'] = newton_solves(PoseSpline(t, p, q, method='spline'))
     return out
 
 
 def report_rough_builds(now: dict) -> None:
-    print(f'\n## 2b. build from {ROUGH_BUILD_SAMPLES} samples of rough motion, per seed (best, '
-          'ms; newton: batch solves Newton finished)')
-    print(f'{"case":>10} {"seed":>4} {"ours":>8} {"scipy":>8} {"scipy/ours":>10} {"newton":>6}')
-    worst = float('inf')
+    print(f'\n## 2b. build from {ROUGH_BUILD_SAMPLES} samples of rough motion, per seed (best '
+          'wall ms; cpu: best thread CPU; newton: batch solves Newton finished)')
+    print(f'{"case":>10} {"seed":>4} {"ours":>8} {"scipy":>8} {"scipy/ours":>10} '
+          f'{"cpu ours":>8} {"cpu scipy":>9} {"cpu ratio":>9} {"newton":>6}')
+    worst = worst_cpu = float('inf')
     for case in ('rough', 'rough_axes'):
         for seed in ROUGH_SEEDS:
             key = f'rough build {case} {seed}'
             if key not in now:
                 continue
             ratio = now[key + ' scipy'] / now[key]
+            cpu_ratio = now[key + ' scipy cpu'] / now[key + ' cpu']
             worst = min(worst, ratio)
+            worst_cpu = min(worst_cpu, cpu_ratio)
             print(f'{case:>10} {seed:4d} {now[key] * 1e3:8.2f} {now[key + " scipy"] * 1e3:8.2f} '
-                  f'{ratio:9.2f}x {now[key + " newton"]:6d}')
-    print(f'target: >= 3x scipy on every seed: worst {worst:.2f}x -> {verdict(worst >= 3.0)}')
+                  f'{ratio:9.2f}x {now[key + " cpu"] * 1e3:8.2f} '
+                  f'{now[key + " scipy cpu"] * 1e3:9.2f} {cpu_ratio:8.2f}x '
+                  f'{now[key + " newton"]:6d}')
+    print(f'target: >= 3x scipy on every seed: worst {worst:.2f}x wall, {worst_cpu:.2f}x cpu -> '
+          f'{verdict(worst >= 3.0)}')
 
 
 def recordings(data: Path):
@@ -300,24 +326,26 @@ def measure_recording_builds(data: Path, reps: int) -> list:
             tk, pk, qk = t[sl], p[sl], q[sl]
             if tk.shape[0] < 4:
                 continue
-            ours = best(lambda: PoseSpline(tk, pk, qk, method='spline'), reps)
-            theirs = best(lambda: scipy_splines(tk, pk, qk), reps)
+            timed = best_pair(lambda: PoseSpline(tk, pk, qk, method='spline'),
+                              lambda: scipy_splines(tk, pk, qk), reps)
             count = newton_solves(PoseSpline(tk, pk, qk, method='spline'))
-            rows.append((name, rate, int(tk.shape[0]), ours, theirs, count))
+            rows.append((name, rate, int(tk.shape[0]), *timed, count))
     return rows
 
 
 def report_recording_builds(rows: list) -> None:
-    print('\n## 2c. build of every shared recording, own rate and decimated to 10 Hz (best, ms)')
+    print('\n## 2c. build of every shared recording, own rate and decimated to 10 Hz (best wall '
+          'ms; cpu: best thread CPU)')
     print(f'{"recording":>16} {"rate":>6} {"samples":>7} {"ours":>8} {"scipy":>8} '
-          f'{"scipy/ours":>10} {"newton":>6}')
-    worst = float('inf')
-    for name, rate, n, ours, theirs, count in rows:
+          f'{"scipy/ours":>10} {"cpu ratio":>9} {"newton":>6}')
+    worst = worst_cpu = float('inf')
+    for name, rate, n, ours, theirs, cpu_ours, cpu_theirs, count in rows:
         worst = min(worst, theirs / ours)
+        worst_cpu = min(worst_cpu, cpu_theirs / cpu_ours)
         print(f'{name:>16} {rate:>6} {n:7d} {ours * 1e3:8.2f} {theirs * 1e3:8.2f} '
-              f'{theirs / ours:9.2f}x {count:6d}')
-    print(f'target: >= 3x scipy on every recording and rate: worst {worst:.2f}x -> '
-          f'{verdict(worst >= 3.0)}')
+              f'{theirs / ours:9.2f}x {cpu_theirs / cpu_ours:8.2f}x {count:6d}')
+    print(f'target: >= 3x scipy on every recording and rate: worst {worst:.2f}x wall, '
+          f'{worst_cpu:.2f}x cpu -> {verdict(worst >= 3.0)}')
 
 
 def measure_before(ref: str, data: Path, quick: bool) -> dict | None:
@@ -471,7 +499,7 @@ def main(argv=None) -> int:
     parser.add_argument('--json', action='store_true', help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.only_build:
-        reps = 2 if args.quick else 5
+        reps = 3 if args.quick else 9
         print('# pose_interp spline build vs scipy RotationSpline + CubicSpline, same run')
         report_rough_builds(measure_rough_builds(reps))
         report_recording_builds(measure_recording_builds(args.data, reps))

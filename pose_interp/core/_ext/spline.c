@@ -6,7 +6,8 @@
  * differences (translation d_j, rotation w_j), 14 doubles per sample: the per-interval basis,
  * relative rotations and evaluation tables are recomputed from the knots when needed instead of
  * stored (they cost a few dozen flops; storing them cost 1.2 KB per interval). It builds (band LU
- * of the linear system, then chord steps on the rotation rows), appends (the window solve: forward
+ * of the linear system, then chord steps on the rotation rows, Newton where they are slow or
+ * stall), appends (the window solve: forward
  * difference Jacobian blocks, band LU, warm-started chord steps), trims and compacts, and
  * evaluates poses and derivatives. Only the C API of Python is used (the buffer protocol for
  * arrays), so one build serves every numpy version.
@@ -238,10 +239,11 @@ static int band_lu(double *ab, Py_ssize_t n, int kl, int ku, Py_ssize_t *piv)
 /*
  * band_lu for a sparse band: ext[r] is the last nonzero column of row r (updated as rows swap
  * and fill), so eliminations stop there instead of at the band's edge; the entries beyond a
- * row's extent must be zero. Same factors as band_lu up to the zeros it skips.
+ * row's extent must be zero. lext[k] is the last row with a nonzero multiplier of column k.
+ * Same factors as band_lu up to the zeros it skips.
  */
 static int band_lu_ext(double *ab, Py_ssize_t n, int kl, int ku, Py_ssize_t *piv,
-                       Py_ssize_t *ext)
+                       Py_ssize_t *ext, Py_ssize_t *lext)
 {
     int wd = 2 * kl + ku + 1;
     for (Py_ssize_t k = 0; k < n; k++) {
@@ -271,10 +273,12 @@ static int band_lu_ext(double *ab, Py_ssize_t n, int kl, int ku, Py_ssize_t *piv
         }
         Py_ssize_t cend = ext[k];
         double inv = 1.0 / BAND(ab, wd, kl, k, k);
+        lext[k] = k;
         for (Py_ssize_t r = k + 1; r <= last; r++) {
             double l = BAND(ab, wd, kl, r, k) * inv;
             BAND(ab, wd, kl, r, k) = l;
             if (l != 0.0) {
+                lext[k] = r;
                 for (Py_ssize_t c = k + 1; c <= cend; c++)
                     BAND(ab, wd, kl, r, c) -= l * BAND(ab, wd, kl, k, c);
                 if (ext[r] < cend)
@@ -287,7 +291,7 @@ static int band_lu_ext(double *ab, Py_ssize_t n, int kl, int ku, Py_ssize_t *piv
 
 /* band_solve of one right-hand side on band_lu_ext's factors (ext as it left them). */
 static void band_solve_ext(const double *ab, Py_ssize_t n, int kl, int ku, const Py_ssize_t *piv,
-                           const Py_ssize_t *ext, double *b)
+                           const Py_ssize_t *ext, const Py_ssize_t *lext, double *b)
 {
     int wd = 2 * kl + ku + 1;
     for (Py_ssize_t k = 0; k < n; k++) {
@@ -297,10 +301,9 @@ static void band_solve_ext(const double *ab, Py_ssize_t n, int kl, int ku, const
             b[k] = b[p];
             b[p] = tmp;
         }
-        Py_ssize_t last = k + kl < n - 1 ? k + kl : n - 1;
         double bk = b[k];
         if (bk != 0.0)
-            for (Py_ssize_t r = k + 1; r <= last; r++)
+            for (Py_ssize_t r = k + 1; r <= lext[k]; r++)
                 b[r] -= BAND(ab, wd, kl, r, k) * bk;
     }
     for (Py_ssize_t k = n - 1; k >= 0; k--) {
@@ -507,7 +510,7 @@ static double max_abs(const double *x, Py_ssize_t m)
  * I - (1 - cos t)/t^2 [v]x + (t - sin t)/t^3 [v]x^2.
  */
 static void rel_jacobian(const double *c4, const double *wa, const double *wb, const double *wc,
-                         const double *dinv, double *J)
+                         const double *dinv, double *J, double *out)
 {
     const double *v[4] = {wb, wa, wb, wc};
     static const int slot[4] = {1, 0, 1, 2};
@@ -548,6 +551,10 @@ static void rel_jacobian(const double *c4, const double *wa, const double *wb, c
     for (int k = 2; k >= 0; k--)
         qmul(f[k + 1], s[k + 1], s[k]);
     double sg = x[3] < 0.0 ? -1.0 : 1.0;
+    /* rel_residual's value, by the same operations in the same order (the same bits) */
+    out[0] = x[0] * (2.0 * sg);
+    out[1] = x[1] * (2.0 * sg);
+    out[2] = x[2] * (2.0 * sg);
     double A[9] = {sg * x[3], -sg * x[2], sg * x[1],
                    sg * x[2], sg * x[3], -sg * x[0],
                    -sg * x[1], sg * x[0], sg * x[3]};
@@ -577,15 +584,15 @@ static void rel_jacobian(const double *c4, const double *wa, const double *wb, c
 }
 
 /*
- * Jacobian of every batch row at dr into the scalar band ab (3 (n + 1) rows, kl = ku = 8):
- * the relative rows' blocks in closed form (rel_jacobian), the end rows' exactly.
+ * Jacobian of every batch row at dr into the scalar band ab (3 (n + 1) rows, kl = ku = 8,
+ * zero on entry): the relative rows' blocks in closed form (rel_jacobian), the end rows'
+ * exactly; with res, also every row's residual (batch_residual's bits).
  */
 static void batch_jacobian(Py_ssize_t n, const Py_ssize_t *col, const Py_ssize_t *interval,
                            const double *coef, const double *c4, const double *dq,
-                           const double *dr, double *ab, Py_ssize_t *ext)
+                           const double *dr, double *ab, Py_ssize_t *ext, double *res)
 {
     const int kl = NEWTON_KL, wd = 2 * NEWTON_KL + NEWTON_KU + 1;
-    memset(ab, 0, sizeof(double) * 3 * (n + 1) * wd);
     for (Py_ssize_t rr = 0; rr < n + 1; rr++) {
         Py_ssize_t i = interval[rr];
         Py_ssize_t e = 3 * (i >= 0 ? i + 2 : col[rr] + 3) + 2;
@@ -593,18 +600,25 @@ static void batch_jacobian(Py_ssize_t n, const Py_ssize_t *col, const Py_ssize_t
             e = 3 * n + 2;
         ext[3 * rr] = ext[3 * rr + 1] = ext[3 * rr + 2] = e;
         if (i < 0) {
+            double o[3] = {0.0, 0.0, 0.0};
             for (int k = 0; k < 4; k++) {
                 Py_ssize_t c = col[rr] + k;
                 double cf = coef[4 * rr + k];
                 if (c > n || cf == 0.0)
                     continue;
-                for (int x = 0; x < 3; x++)
+                for (int x = 0; x < 3; x++) {
                     BAND(ab, wd, kl, 3 * rr + x, 3 * c + x) += cf;
+                    o[x] += cf * dr[3 * c + x];
+                }
             }
+            if (res)
+                memcpy(res + 3 * rr, o, sizeof o);
             continue;
         }
-        double J[27];
-        rel_jacobian(c4 + 4 * i, dr + 3 * i, dr + 3 * (i + 1), dr + 3 * (i + 2), dq + 4 * i, J);
+        double J[27], o[3];
+        rel_jacobian(c4 + 4 * i, dr + 3 * i, dr + 3 * (i + 1), dr + 3 * (i + 2), dq + 4 * i, J, o);
+        if (res)
+            memcpy(res + 3 * rr, o, sizeof o);
         for (int kk = 0; kk < 3; kk++)
             for (int a = 0; a < 3; a++)
                 for (int bb = 0; bb < 3; bb++)
@@ -625,13 +639,13 @@ static int newton_batch(Py_ssize_t n, const Py_ssize_t *col, const Py_ssize_t *i
 {
     const Py_ssize_t m = 3 * (n + 1);
     const int wd = 2 * NEWTON_KL + NEWTON_KU + 1;
-    double *ab = malloc(sizeof(double) * m * wd);
+    double *ab = calloc((size_t)m * wd, sizeof(double));
     double *res = malloc(sizeof(double) * m);
     double *step = malloc(sizeof(double) * m);
     double *trial = malloc(sizeof(double) * m);
     double *res_trial = malloc(sizeof(double) * m);
-    Py_ssize_t *piv = malloc(sizeof(Py_ssize_t) * 2 * m);
-    Py_ssize_t *ext = piv + m;
+    Py_ssize_t *piv = malloc(sizeof(Py_ssize_t) * 3 * m);
+    Py_ssize_t *ext = piv + m, *lext = piv + 2 * m;
     int code = NEEDS_GN;
     long steps = 0;
     if (!ab || !res || !step || !trial || !res_trial || !piv) {
@@ -639,17 +653,20 @@ static int newton_batch(Py_ssize_t n, const Py_ssize_t *col, const Py_ssize_t *i
         code = -1;
         goto done;
     }
-    batch_residual(n, col, interval, coef, c4, dq, dr, res);
-    int fresh = 1;
+    int fresh = 1, first = 1;
     double last = INFINITY;
     for (int it = 0; it < NEWTON_MAX_STEPS; it++) {
         if (fresh) {
-            batch_jacobian(n, col, interval, coef, c4, dq, dr, ab, ext);
-            if (band_lu_ext(ab, m, NEWTON_KL, NEWTON_KU, piv, ext) != 0)
+            if (!first)
+                memset(ab, 0, sizeof(double) * m * wd);
+            /* the first Jacobian also gives the residual at the start */
+            batch_jacobian(n, col, interval, coef, c4, dq, dr, ab, ext, first ? res : NULL);
+            first = 0;
+            if (band_lu_ext(ab, m, NEWTON_KL, NEWTON_KU, piv, ext, lext) != 0)
                 goto done;
         }
         memcpy(step, res, sizeof(double) * m);
-        band_solve_ext(ab, m, NEWTON_KL, NEWTON_KU, piv, ext, step);
+        band_solve_ext(ab, m, NEWTON_KL, NEWTON_KU, piv, ext, lext, step);
         double size = max_abs(step, m);
         if (!isfinite(size))
             goto done;

@@ -31,10 +31,16 @@ Interpolation (the dual-knot prefilter, made nonlinear on SO(3))
     ``CubicSpline(bc_type='not-a-knot')``. Rotation starts from that linear solve on the
     relative rotation vectors (the Jacobian at ``w = 0``) and takes chord steps with the same
     band factorisation; they contract by about the rotation per interval (0.005 at 200 Hz, 0.05
-    at 20 Hz), so 3 to 5 steps on high-rate recordings. When a step shrinks by less than
-    ``CHORD_MAX_RATIO`` it falls back to the reference's Newton solve
-    (``interpolating_reference.solve_rotation``: steps checked and halved, converged to
-    rounding).
+    at 20 Hz), so 3 to 5 steps on high-rate recordings. Where a step shrinks by less than
+    ``CHORD_NEWTON_RATIO`` (0.08: rough motion, e.g. 0.09 rad between samples contracts by 0.13
+    a step and needed 14 steps), grows by more than ``CHORD_MAX_RATIO`` or the
+    ``CHORD_MAX_STEPS`` run out, the compiled Newton finishes the solve from where the chord
+    stopped: fresh Jacobians of every row in closed form (the SO(3) right Jacobian of each
+    factor, no finite differences), a band LU of the whole run (kl = ku = 8 on the scalar
+    unknowns), chord steps on that factorisation while they contract by ``CHORD_MAX_RATIO``,
+    large steps checked and halved as the reference's; two or three steps on the rough case.
+    The numpy reference (``interpolating_reference.solve_rotation``) is on no user path; the
+    tests hold the compiled Newton to it (``test/test_spline_newton.py``).
 
 Evaluation is anchored at the samples: interval ``i`` evaluates
 ``q_i exp(-a2 w_{i+2}) exp((Bt_{i+1} - a1) w_{i+1}) exp(Bt_{i+2} w_{i+2}) exp(Bt_{i+3} w_{i+3})``
@@ -93,8 +99,9 @@ APPEND_WINDOW = 20
 #: below ``GN_CHORD_STOP`` (rad); an append's chord step that shrinks by less than
 #: ``CHORD_REFRESH_RATIO`` takes a fresh Jacobian of every row; a window step larger than
 #: ``WINDOW_DIVERGED_RAD`` means the iteration left its basin (the append re-solves the run);
-#: the batch chord hands over to Newton after a step that shrinks by less than
-#: ``CHORD_MAX_RATIO`` or after ``CHORD_MAX_STEPS`` steps; ``WINDOW_FD_STEP_RAD`` is the forward
+#: the batch chord hands over to Newton after a step that grows by more than
+#: ``CHORD_MAX_RATIO`` of the previous one, shrinks by less than ``CHORD_NEWTON_RATIO``, or after
+#: ``CHORD_MAX_STEPS`` steps; ``WINDOW_FD_STEP_RAD`` is the forward
 #: difference step of the window's Jacobian (a power of two near sqrt(eps)); the last
 #: ``WINDOW_FRESH_ROWS`` rows of the window get fresh Jacobian blocks on every append.
 GN_STEP_TOL_RAD = _spline.GN_STEP_TOL_RAD
@@ -104,6 +111,7 @@ WINDOW_DIVERGED_RAD = _spline.WINDOW_DIVERGED_RAD
 GN_MAX_ITERATIONS = _spline.GN_MAX_ITERATIONS
 CHORD_MAX_RATIO = _spline.CHORD_MAX_RATIO
 CHORD_MAX_STEPS = _spline.CHORD_MAX_STEPS
+CHORD_NEWTON_RATIO = _spline.CHORD_NEWTON_RATIO
 WINDOW_FD_STEP_RAD = _spline.WINDOW_FD_STEP_RAD
 WINDOW_FRESH_ROWS = _spline.WINDOW_FRESH_ROWS
 #: Where the batch chord stalls, Newton (fresh forward-difference Jacobians of the whole run,

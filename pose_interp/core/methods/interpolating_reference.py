@@ -9,8 +9,8 @@ Newton's method with a finite-difference Jacobian, converged to rounding, and ev
 square system of the last ``window`` differences, the earlier ones fixed), which is what the
 compiled chord iteration approximates.
 
-``solve_rotation`` is also the compiled build's fallback where its chord steps stall (large
-rotations between samples).
+Nothing a user runs imports this module (``test/test_spline_newton.py`` builds rough motion with
+it unimportable): where the compiled chord stalls, the compiled Newton finishes the solve.
 """
 
 from __future__ import annotations
