@@ -100,16 +100,25 @@ def median_per_call(fn, calls: int) -> float:
     return per_call(fn, calls)[0]
 
 
-def per_call(fn, calls: int) -> tuple[float, float, float]:
-    """Median, p99.9 and max of ``calls`` calls (us)."""
-    out = []
+def per_call(fn, calls: int) -> tuple[float, float, float, float, float]:
+    """
+    Median, p99.9 and max wall time of ``calls`` calls, then p99.9 and max thread CPU (us).
+
+    On a shared machine the wall tail is the scheduler's (a time slice of another process);
+    the thread's CPU time is what the call itself cost.
+    """
+    wall, cpu = [], []
     for _ in range(calls):
+        c0 = time.thread_time_ns()
         t0 = time.perf_counter_ns()
         fn()
-        out.append(time.perf_counter_ns() - t0)
-    out.sort()
-    tail = out[min(len(out) - 1, int(round(0.999 * (len(out) - 1))))]
-    return statistics.median(out) / 1e3, tail / 1e3, out[-1] / 1e3
+        wall.append(time.perf_counter_ns() - t0)
+        cpu.append(time.thread_time_ns() - c0)
+    wall.sort()
+    cpu.sort()
+    k = min(calls - 1, int(round(0.999 * (calls - 1))))
+    return (statistics.median(wall) / 1e3, wall[k] / 1e3, wall[-1] / 1e3, cpu[k] / 1e3,
+            cpu[-1] / 1e3)
 
 
 # The cycle's query: one pose this far behind the sample just appended (the newest bracket).
@@ -198,18 +207,7 @@ def measure(data: Path, quick: bool) -> dict:
     cycles = 200 if quick else 2000
     t, p, q, source = load(data)
     out = {'source': source}
-    for case in CASES:
-        for held in HELD:
-            gen = {'smooth': synthetic, 'rough': rough, 'rough_axes': rough_axes}[case]
-            ts_, ps_, qs_ = gen(held + cycles + 1)
-            for query in ('scalar', 'array'):
-                s = PoseSpline(ts_[:held], ps_[:held], qs_[:held], method='spline')
-                med, tail, worst = per_call(appender(s, ts_, ps_, qs_, held, query), cycles)
-                out[f'cycle {case} {held} {query}'] = med
-                out[f'cycle tail {case} {held} {query}'] = (tail, worst)
-            out[f'rebuild scipy {case} {held}'] = best(
-                lambda: scipy_splines(ts_[:held + 1], ps_[:held + 1], qs_[:held + 1]),
-                max(2, reps // 2))
+    out.update(measure_cycles(cycles, max(2, reps // 2)))
     n_build = 10_000
     tb, pb, qb = t[:n_build], p[:n_build], q[:n_build]
     out['build'] = best(lambda: PoseSpline(tb, pb, qb, method='spline', max_gap_s=1.0), reps)
@@ -348,6 +346,40 @@ def report_recording_builds(rows: list) -> None:
           f'{worst_cpu:.2f}x cpu -> {verdict(worst >= 3.0)}')
 
 
+def measure_cycles(cycles: int, rebuild_reps: int = 2) -> dict:
+    """Section 1: the node's cycle on every case and held count, with scipy's rebuild."""
+    out = {}
+    for case in CASES:
+        for held in HELD:
+            gen = {'smooth': synthetic, 'rough': rough, 'rough_axes': rough_axes}[case]
+            ts_, ps_, qs_ = gen(held + cycles + 1)
+            for query in ('scalar', 'array'):
+                s = PoseSpline(ts_[:held], ps_[:held], qs_[:held], method='spline')
+                med, *tail = per_call(appender(s, ts_, ps_, qs_, held, query), cycles)
+                out[f'cycle {case} {held} {query}'] = med
+                out[f'cycle tail {case} {held} {query}'] = tail
+            out[f'rebuild scipy {case} {held}'] = best(
+                lambda: scipy_splines(ts_[:held + 1], ps_[:held + 1], qs_[:held + 1]),
+                rebuild_reps)
+    return out
+
+
+def report_cycles(now: dict) -> None:
+    """Section 1 alone (``--only-cycle``)."""
+    print('## 1. node cycle: append one sample, then one pose in the newest bracket '
+          '(median, p99.9 and max us wall; p99.9 and max of the thread CPU)')
+    print(f'{"case":>10} {"held":>6} {"query":>7} {"ours":>9} {"p99.9":>9} {"max":>9} '
+          f'{"cpu p99.9":>9} {"cpu max":>9} {"scipy rebuild":>14}')
+    for case in CASES:
+        for held in HELD:
+            for query in ('scalar', 'array'):
+                key = f'cycle {case} {held} {query}'
+                tail = now[f'cycle tail {case} {held} {query}']
+                print(f'{case:>10} {held:6d} {query:>7} {now[key]:9.1f} {tail[0]:9.1f} '
+                      f'{tail[1]:9.0f} {tail[2]:9.1f} {tail[3]:9.0f} '
+                      f'{now[f"rebuild scipy {case} {held}"] * 1e6:12.0f} us')
+
+
 def measure_before(ref: str, data: Path, quick: bool) -> dict | None:
     """``measure`` on revision ``ref`` of this repository, in a child process."""
     repo = Path(__file__).resolve().parents[1]
@@ -430,9 +462,9 @@ def report(now: dict, before: dict | None, ref: str) -> None:
     print('# load average at the end (1, 5, 15 min): %.2f %.2f %.2f on %d CPUs'
           % (*os.getloadavg(), os.cpu_count()))
     print('\n## 1. node cycle: append one sample, then one pose in the newest bracket '
-          '(median us)')
+          '(median, p99.9 and max us wall; p99.9 and max of the thread CPU)')
     print(f'{"case":>10} {"held":>6} {"query":>7} {"ours":>9} {"p99.9":>9} {"max":>9} '
-          f'{label:>14} {"scipy rebuild":>14}')
+          f'{"cpu p99.9":>9} {"cpu max":>9} {label:>14} {"scipy rebuild":>14}')
     worst = 0.0
     flat = True
     array_ratio = 0.0
@@ -443,9 +475,10 @@ def report(now: dict, before: dict | None, ref: str) -> None:
             for query in ('scalar', 'array'):
                 key = f'cycle {case} {held} {query}'
                 rebuild = now[f'rebuild scipy {case} {held}'] * 1e6
-                tail, top = now.get(f'cycle tail {case} {held} {query}', (float('nan'),) * 2)
-                print(f'{case:>10} {held:6d} {query:>7} {now[key]:9.1f} {tail:9.1f} {top:9.0f} '
-                      f'{was(key):>14} {rebuild:12.0f} us')
+                tail = now.get(f'cycle tail {case} {held} {query}', (float('nan'),) * 4)
+                print(f'{case:>10} {held:6d} {query:>7} {now[key]:9.1f} {tail[0]:9.1f} '
+                      f'{tail[1]:9.0f} {tail[2]:9.1f} {tail[3]:9.0f} {was(key):>14} '
+                      f'{rebuild:12.0f} us')
                 if query == 'scalar':
                     worst = max(worst, now[key])
             array_ratio = max(array_ratio, *(
@@ -496,8 +529,15 @@ def main(argv=None) -> int:
                         help='also build every shared recording (own rate and 10 Hz)')
     parser.add_argument('--only-build', action='store_true',
                         help='only the build sections (2b, 2c): rough seeds and recordings')
+    parser.add_argument('--only-cycle', action='store_true',
+                        help='only section 1 (the node cycle, with its tail)')
     parser.add_argument('--json', action='store_true', help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.only_cycle:
+        report_cycles(measure_cycles(200 if args.quick else 2000))
+        print('# load average at the end (1, 5, 15 min): %.2f %.2f %.2f on %d CPUs'
+              % (*os.getloadavg(), os.cpu_count()))
+        return 0
     if args.only_build:
         reps = 3 if args.quick else 9
         print('# pose_interp spline build vs scipy RotationSpline + CubicSpline, same run')
