@@ -70,7 +70,8 @@ class LinearSegment(Segment):
         Kept with room to grow and extended by the rows appended since the last query (their
         brackets' ``h`` and ``rotvec`` computed by the same expressions as a full build, so the
         same bits), so a query after an append costs O(1) amortised rather than a rebuild of
-        every held row; a trim only moves the first row served, a compaction rebuilds.
+        every held row; a trim only moves the first row served, a compaction rebuilds. Once
+        the vectorised path is used they hold 96 bytes per row (counted by ``nbytes``).
         """
         n = len(self._t)
         if self._tab is None:
@@ -85,7 +86,9 @@ class LinearSegment(Segment):
             k0 = self._tab_n
             k1 = n - self._tab_lo
             if k1 > self._tab[0].shape[0]:
-                cap = k1 + k1 // 2 + 16
+                # Grown by an eighth (as the columns' compaction): each row is copied about
+                # eight times over its life, and the tables hold at most ~1.25x their rows.
+                cap = k1 + k1 // LIST_COMPACT_DIVISOR + 16
                 grown = []
                 for a in self._tab:
                     b = np.empty((cap,) + a.shape[1:])
