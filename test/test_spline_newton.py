@@ -115,3 +115,12 @@ def test_appends_on_rough_motion_match_a_batch_build():
     assert batch.newton_solves == 1
     x = np.linspace(t[0], t[-1], 3000)
     assert np.max(so3.angle_between(seg.evaluate(x)[1], batch.evaluate(x)[1])) < 1e-9
+
+
+@pytest.mark.parametrize('n', [2, 3, 4, 5, 8, 23])
+def test_newton_on_few_samples_matches_the_reference(n):
+    # The band's edges (end rows of 4 blocks, a system smaller than the band) through Newton.
+    t, p, q = rough_axes(n, n, scale=0.2)
+    seg = InterpolatingSplineSegment(t, p, q, _chord_steps=0)
+    assert seg.newton_solves == 1
+    _agree(seg, ReferenceSpline(t, p, q), t)
