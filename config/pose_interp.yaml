@@ -76,10 +76,12 @@ pose_interp:
     # A chain of the configured sources' edges (each topic source with both frames set is the
     # edge parent_frame -> child_frame) and the TF edges: the camera in the map at any stamp.
     # No topic; it subscribes to /tf and /tf_static when the configured edges do not connect it.
+    # oakd_rgb_camera_frame is the nav2 recording's camera (../shared/data/nav2_turtlebot_sim_mcap:
+    # map -> odom -> base_link on /tf, then /tf_static up to the camera).
     camera_in_map:
       type: chain
       parent_frame: map
-      child_frame: camera_link
+      child_frame: oakd_rgb_camera_frame
 
     # A rate output: the source 'pose' at 10 Hz, 0.1 s behind its newest sample.
     pose_10hz:

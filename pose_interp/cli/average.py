@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 
 import numpy as np
@@ -81,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         'covariance': avg.covariance.tolist(),
     }
     if args.json:
-        print(json.dumps(record, indent=2))
+        print(common.json_text(record))
         return common.EXIT_OK
     p, q = avg.p_xyz, avg.q_xyzw
     print(f'samples:    {t.shape[0]} ({t[0]} .. {t[-1]} ns), method {avg.method}')

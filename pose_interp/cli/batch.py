@@ -24,6 +24,7 @@ import json
 import logging
 import os
 from pathlib import Path
+import signal
 import sys
 import threading
 import time
@@ -32,8 +33,8 @@ import traceback
 from pose_interp.cli import common
 from pose_interp.cli.progress import Progress
 from pose_interp.core.errors import PoseInterpError
-from pose_interp.io.errors import InputFileError
-from pose_interp.io.inputs import expand_inputs, plan_outputs
+from pose_interp.io.errors import InputFileError, OutputExistsError
+from pose_interp.io.inputs import expand_inputs, plan_outputs, same_path
 
 # An input that failed on a bug (an exception that is not a known error): sysexits' EX_SOFTWARE.
 EXIT_INTERNAL = 70
@@ -178,8 +179,12 @@ def _unit_args(args: argparse.Namespace, path: Path, absolute: bool) -> argparse
     return unit
 
 
-def _plan(args: argparse.Namespace, paths: list[Path]) -> list[dict]:
-    """Per input, the options that differ from the shared ones (outputs), checked up front."""
+def _plan(args: argparse.Namespace, paths: list[Path]) -> tuple[list[dict], list[Path]]:
+    """
+    Per input, the options that differ from the shared ones (outputs), checked up front.
+
+    Also the output folders it made (a batch that writes nothing removes them again).
+    """
     plans: list[dict] = [{} for _ in paths]
     if args.command == 'interpolate':
         out_dir = Path(args.output)
@@ -201,12 +206,29 @@ def _plan(args: argparse.Namespace, paths: list[Path]) -> list[dict]:
             plan['plot'] = str(out)
     else:
         folders = []
+    outputs = [Path(v) for plan in plans for v in plan.values()]
+    for i, out in enumerate(outputs):
+        for other in outputs[i + 1:]:
+            if same_path(out, other):
+                raise OutputExistsError(f'{out}: two outputs of this batch would be one file; '
+                                        f'give -o and --status-out different folders')
+    made = []
     for folder in folders:
+        # every missing level, deepest last: removed deepest first when nothing was written
+        missing = [f for f in (folder, *folder.parents) if not f.exists()][::-1]
         try:
             folder.mkdir(parents=True, exist_ok=True)
         except OSError as err:
             raise InputFileError(f'{folder}: cannot create the output folder: {err}') from err
-    return plans
+        made += missing
+    return plans, made
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    """Remove the folders this run made that are still empty (deepest first)."""
+    for folder in reversed(folders):
+        with contextlib.suppress(OSError):  # not empty, or gone: left as it is
+            folder.rmdir()
 
 
 def dispatch(args: argparse.Namespace) -> int:
@@ -219,7 +241,15 @@ def dispatch(args: argparse.Namespace) -> int:
         args.input = str(items[0])
         return args.run(args)
     paths = list(inputs.paths)
-    plans = _plan(args, paths)
+    plans, made = _plan(args, paths)
+    try:
+        return _dispatch_batch(args, paths, plans)
+    finally:
+        _remove_empty(made)
+
+
+def _dispatch_batch(args: argparse.Namespace, paths: list[Path], plans: list[dict]) -> int:
+    """The batch itself: one unit per input, run here or on Dask; the worst exit status."""
     scheduler = args.scheduler or os.environ.get(SCHEDULER_ENV) or None
     remote = scheduler is not None or args.jobs > 1
     units = []
@@ -267,6 +297,26 @@ def _execute(units: list, args: argparse.Namespace, scheduler: str | None) -> li
     return results
 
 
+@contextlib.contextmanager
+def _workers_ignore_ctrl_c():
+    """
+    Start worker processes with SIGINT ignored; this process keeps its own handler.
+
+    Ctrl-C reaches the terminal's whole process group: each worker printed its own
+    KeyboardInterrupt traceback (some 30 lines) before this process said "interrupted". An
+    ignored signal stays ignored in a child across exec, and Python installs no handler of its
+    own then; this process stops the workers when it ends (the cluster's context).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def _run_dask(units: list, jobs: int, scheduler: str | None, done) -> None:
     try:
         from distributed import Client, LocalCluster, as_completed
@@ -278,9 +328,10 @@ def _run_dask(units: list, jobs: int, scheduler: str | None, done) -> None:
             if scheduler is not None:
                 client = stack.enter_context(Client(scheduler, timeout=CONNECT_TIMEOUT_S))
             else:
-                cluster = stack.enter_context(LocalCluster(
-                    n_workers=jobs, threads_per_worker=1, processes=True, host='127.0.0.1',
-                    dashboard_address=None, silence_logs=logging.ERROR))
+                with _workers_ignore_ctrl_c():
+                    cluster = stack.enter_context(LocalCluster(
+                        n_workers=jobs, threads_per_worker=1, processes=True, host='127.0.0.1',
+                        dashboard_address=None, silence_logs=logging.ERROR))
                 client = stack.enter_context(Client(cluster))
         except (OSError, TimeoutError) as err:
             where = scheduler or f'a local cluster of {jobs} workers'
@@ -309,7 +360,7 @@ def _print_json(args: argparse.Namespace, results: list[UnitResult]) -> None:
             items.append(json.loads(r.stdout) if r.stdout.strip() else None)
         except json.JSONDecodeError:
             items.append(None)
-    print(json.dumps(items, indent=2))
+    print(common.json_text(items))
 
 
 def _summary(results: list[UnitResult], elapsed_s: float, where: str | None) -> None:

@@ -22,6 +22,7 @@ import time
 from typing import Callable
 
 from pose_interp.cli import common
+from pose_interp.io.at_units import AT_UNITS
 from pose_interp.io.errors import InputFileError
 
 HELP = "call a running node's services over DDS (get_pose, get_poses, get_average, reset)"
@@ -34,7 +35,11 @@ examples:
   pose-interp call reset
   ROS_DOMAIN_ID=7 pose-interp call get_pose --source pose --at 12.5 --node /robot1/pose_interp
 
---at: a token with a decimal point or an exponent is seconds, a bare integer nanoseconds.
+--at: the rule of interpolate --at: a token with a decimal point or an exponent is seconds, a
+bare integer nanoseconds, unless nanoseconds miss the source's data (every stamp OUT_OF_RANGE)
+while another unit fits it: then it refuses, naming the --at-unit {s,ms,us} to pass.
+get_pose and get_average send stamps as ROS Time: a negative stamp, or one past the int32
+seconds (2147483647 s), is refused (get_poses takes int64 nanoseconds).
 get_average takes one stamp (fuse the sources there) or a window START END.
 exit status: 0 answered (every stamp served), 1 answered but some stamps not served,
              2 bad arguments or the node refused the request (its message is printed),
@@ -79,6 +84,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         help='configured source name (get_average: one or more)')
     parser.add_argument('--at', nargs='+', metavar='STAMP', default=[],
                         help='stamps (get_average: one stamp, or START END)')
+    parser.add_argument('--at-unit', choices=AT_UNITS, default='auto',
+                        help='unit of the --at stamps (default auto: decimal text is seconds, '
+                             "integers nanoseconds unless that misses the source's data)")
     parser.add_argument('--method', default='',
                         help="interpolation or averaging method (default: the node's)")
     parser.add_argument('--twist', action='store_true',
@@ -94,15 +102,22 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def _stamps(args: argparse.Namespace) -> list[int]:
-    from pose_interp.io.stamps import ns_from_stamp_token
+    from pose_interp.io.at_units import stamps_from_tokens
 
-    out = []
-    for token in args.at:
-        try:
-            out.append(ns_from_stamp_token(token))
-        except ValueError as err:
-            raise InputFileError(f'--at {token!r}: {err}') from err
-    return out
+    return stamps_from_tokens(args.at, getattr(args, 'at_unit', 'auto'))
+
+
+def _check_sendable(args: argparse.Namespace) -> None:
+    """get_pose and get_average carry ROS Time: a stamp it cannot hold is refused, not wrapped."""
+    from pose_interp.ros.conversions import time_problem
+
+    if args.operation not in ('get_pose', 'get_average'):
+        return
+    for token, t in zip(args.at, _stamps(args)):
+        problem = time_problem(t)
+        if problem:
+            extra = ' (get_poses takes int64 nanoseconds)' if args.operation == 'get_pose' else ''
+            raise InputFileError(f'--at {token!r}: {problem}{extra}')
 
 
 def _check(args: argparse.Namespace) -> None:
@@ -136,6 +151,11 @@ def run(args: argparse.Namespace) -> int:
     """Run the command; returns the exit status."""
     _check(args)
     operation = OPERATIONS[args.operation]
+    try:
+        _check_sendable(args)
+    except ImportError as err:
+        raise InputFileError(f'call needs rclpy and pose_interp_interfaces ({err}); run make '
+                             f'setup') from err
     try:
         import rclpy
         from rclpy.context import Context
@@ -175,6 +195,13 @@ def run(args: argparse.Namespace) -> int:
             common.say(f'error: {args.node}/{operation.service} did not answer within '
                        f'{args.timeout} s')
             return EXIT_UNAVAILABLE
+        unit = _other_unit(args, client, response)
+        if unit is not None:
+            common.say(f'error: --at: its integer stamps read as nanoseconds ({args.at[0]} ns, '
+                       f'...) are nowhere near the data of {args.source[0]!r} (every one '
+                       f'OUT_OF_RANGE) but fit it as {unit}: pass --at-unit {unit} (or '
+                       f'--at-unit ns to keep nanoseconds)')
+            return common.EXIT_BAD_INPUT
         return operation.show(args, response)
     finally:
         if executor is not None:
@@ -182,6 +209,51 @@ def run(args: argparse.Namespace) -> int:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def _answer_statuses(args: argparse.Namespace, response) -> list[int] | None:
+    from pose_interp.ros import conversions as conv
+
+    if args.operation == 'get_pose' and response.success:
+        return [int(v) for v in response.status]
+    if args.operation == 'get_poses' and response.success:
+        return conv.uint8_values(response.status).tolist()
+    return None
+
+
+def _other_unit(args: argparse.Namespace, client, response) -> str | None:
+    """
+    ``--at-unit auto``'s rule (as ``interpolate --at``): the unit integer stamps fit, or None.
+
+    Asked only when every stamp came back OUT_OF_RANGE: the node then serves the stamps read
+    in each other unit (``get_poses``, which takes any int64 stamp) and a unit fits where at
+    least half of them are served.
+    """
+    import numpy as np
+
+    from pose_interp.core.status import EXTRAPOLATED, OK, OUT_OF_RANGE
+    from pose_interp.io.at_units import other_unit
+    from pose_interp.io.stamps import INT64_MAX, INT64_MIN
+    from pose_interp.ros.client import ServiceTimeoutError
+
+    if getattr(args, 'at_unit', 'auto') != 'auto':
+        return None
+    statuses = _answer_statuses(args, response)
+    if not statuses or any(s != OUT_OF_RANGE for s in statuses):
+        return None
+
+    def served(scaled_ns: np.ndarray) -> np.ndarray:
+        fits = (scaled_ns >= INT64_MIN) & (scaled_ns < INT64_MAX)
+        t = np.where(fits, scaled_ns, 0).astype(np.int64)
+        try:
+            answer = client.get_poses(args.source[0], t, timeout_s=args.timeout)
+        except ServiceTimeoutError:
+            return np.zeros(t.shape, dtype=bool)
+        if not answer.response.success:
+            return np.zeros(t.shape, dtype=bool)
+        return fits & ((answer.status == OK) | (answer.status == EXTRAPOLATED))
+
+    return other_unit(args.at, served)
 
 
 def _get_poses_client(client, args: argparse.Namespace):
@@ -207,7 +279,7 @@ def _get_pose_request(args: argparse.Namespace):
 
     request = GetPose.Request(source=args.source[0], method=args.method,
                               with_twist=args.twist)
-    request.stamps = [conv.ns_to_stamp(t) for t in _stamps(args)]
+    request.stamps = [conv.ns_to_request_stamp(t) for t in _stamps(args)]
     return request
 
 
@@ -229,8 +301,8 @@ def _get_average_request(args: argparse.Namespace):
 
     t = _stamps(args)
     request = GetAverage.Request(sources=list(args.source), method=args.method)
-    request.start = conv.ns_to_stamp(t[0])
-    request.end = conv.ns_to_stamp(t[-1])
+    request.start = conv.ns_to_request_stamp(t[0])
+    request.end = conv.ns_to_request_stamp(t[-1])
     return request
 
 
@@ -297,16 +369,22 @@ def _show_poses(args: argparse.Namespace, rows: list[dict], message: str) -> int
     from pose_interp.core.status import EXTRAPOLATED, OK
 
     if args.json:
-        print(json.dumps({'service': f'{args.node}/{args.operation}', 'source': args.source[0],
-                          'message': message, 'poses': rows}, indent=2))
+        print(common.json_text({'service': f'{args.node}/{args.operation}',
+                                'source': args.source[0], 'message': message, 'poses': rows}))
     else:
+        twist = args.twist
         print(f'{"stamp":<21} {"status":<12} {"x":>11} {"y":>11} {"z":>11} {"qx":>9} {"qy":>9} '
-              f'{"qz":>9} {"qw":>9}')
+              f'{"qz":>9} {"qw":>9}' + (f' {"vx":>9} {"vy":>9} {"vz":>9} {"wx":>9} {"wy":>9} '
+                                        f'{"wz":>9}' if twist else ''))
         for row in rows:
             x, y, z = row['position_m']
             qx, qy, qz, qw = row['orientation_xyzw']
+            tail = ''
+            if twist and 'linear_mps' in row:
+                tail = ''.join(f' {v:>9.4f}' for v in (*row['linear_mps'],
+                                                        *row['angular_radps']))
             print(f'{row["stamp"]:<21} {row["status_name"]:<12} {x:>11.4f} {y:>11.4f} '
-                  f'{z:>11.4f} {qx:>9.5f} {qy:>9.5f} {qz:>9.5f} {qw:>9.5f}')
+                  f'{z:>11.4f} {qx:>9.5f} {qy:>9.5f} {qz:>9.5f} {qw:>9.5f}{tail}')
         if message:
             common.say(f'{args.node}/{args.operation}: {message}')
     served = all(r['status'] in (OK, EXTRAPOLATED) for r in rows)
@@ -327,7 +405,7 @@ def _show_get_average(args: argparse.Namespace, response) -> int:
                    'outliers': int(response.outliers),
                    'covariance': [float(v) for v in response.pose.pose.covariance]})
     if args.json:
-        print(json.dumps(record, indent=2))
+        print(common.json_text(record))
         return common.EXIT_OK
     x, y, z = record['position_m']
     print(f'window:      {record["stamp"]} .. {record["end"]} s')

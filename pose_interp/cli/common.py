@@ -11,6 +11,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import json
+import math
 import sys
 import warnings
 
@@ -45,6 +47,26 @@ def one_line(err: BaseException) -> str:
         return f'{name.strip()}: {err.strerror or text}' if name else text
     return text
 
+
+
+def _finite_or_none(value):
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_or_none(v) for v in value]
+    return value
+
+
+def json_text(record) -> str:
+    """
+    ``record`` as indented JSON, a NaN or infinity as ``null``.
+
+    Bare ``NaN`` (what ``json.dumps`` writes by default, for a stamp without a pose) is no JSON:
+    strict parsers (``jq``, JavaScript) refuse the whole document.
+    """
+    return json.dumps(_finite_or_none(record), indent=2, allow_nan=False)
 
 
 def warn(message: str) -> None:

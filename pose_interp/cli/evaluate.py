@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 
@@ -73,14 +72,14 @@ def run(args: argparse.Namespace) -> int:
     bar.close()
     split = decimation_split(traj.t_ns, every=every, rate_hz=args.rate)
     if args.json:
-        print(json.dumps({
+        print(common.json_text({
             'input': str(args.input), 'every': split.every, 'kept': int(split.kept.size),
             'held_out': int(split.held_out.size), 'excluded': split.excluded,
             'results': [{
                 'method': r.method, 'rms_translation_m': r.rms_translation_m,
                 'max_translation_m': r.max_translation_m,
                 'rms_rotation_rad': r.rms_rotation_rad, 'max_rotation_rad': r.max_rotation_rad,
-                'evaluated': r.evaluated, 'missing': r.missing} for r in results]}, indent=2))
+                'evaluated': r.evaluated, 'missing': r.missing} for r in results]}))
     else:
         print(f'{args.input}: {len(traj)} poses, every {split.every}: {split.kept.size} kept, '
               f'{split.held_out.size} held out, {split.excluded} excluded (dropouts)')

@@ -10,7 +10,8 @@ import numpy as np
 from pose_interp.cli import batch, common, offset, progress, tf_chain
 from pose_interp.core.errors import ConfigError
 from pose_interp.io.at_units import AT_UNITS
-from pose_interp.io.errors import InputFileError, OutputExistsError
+from pose_interp.io.errors import InputFileError
+from pose_interp.io.inputs import check_outputs
 
 HELP = 'poses at given stamps (--at FILE, --rate HZ or --stamps-topic T)'
 EPILOG = """\
@@ -189,9 +190,11 @@ def run(args: argparse.Namespace) -> int:
 
     out = Path(args.output)
     fmt = output_format(out, args.output_format)
-    for path in (out, Path(args.status_out) if args.status_out else None):
-        if path is not None and (path.exists() or path.is_symlink()) and not args.force:
-            raise OutputExistsError(f'{path}: exists; pass --force to overwrite')
+    # Every output checked before any work: exit 2 leaves nothing written, whatever the flags.
+    check_outputs({'-o': out, '--status-out': args.status_out},
+                  {'INPUT': args.input, '--at': args.at, '--config': getattr(args, 'config', None),
+                   '--times': getattr(args, 'times', None),
+                   '--reference': getattr(args, 'reference', None)}, force=args.force)
     source = common.source_config(args)
     if getattr(args, 'config', None):
         # The parameter file names the topic and frames when the flags do not.
@@ -230,13 +233,21 @@ def run(args: argparse.Namespace) -> int:
         common.say(f'{chain.frame_id} -> {chain.child_frame_id}: stamps not OK by the edge '
                    f'that limited them: {chain.limits_text()}')
     served = (status == OK) | (status == EXTRAPOLATED)
-    if fmt == 'bag':
-        bags.write_pose_bag(out, t_query[served], p[served], q[served], topic=args.output_topic,
-                            frame_id=args.frame_id or traj.frame_id or 'map', force=args.force)
-    else:
-        write_tum(out, t_query[served], p[served], q[served], force=args.force)
     if args.status_out:
+        # the statuses first: a failure there leaves the poses unwritten (a status file alone
+        # does not look like the run's output)
         write_status(Path(args.status_out), t_query, status, force=args.force)
+    try:
+        if fmt == 'bag':
+            bags.write_pose_bag(out, t_query[served], p[served], q[served],
+                                topic=args.output_topic,
+                                frame_id=args.frame_id or traj.frame_id or 'map', force=args.force)
+        else:
+            write_tum(out, t_query[served], p[served], q[served], force=args.force)
+    except BaseException:
+        if args.status_out:
+            Path(args.status_out).unlink(missing_ok=True)
+        raise
     n_served = int(np.count_nonzero(served))
     common.say(f'{out}: {n_served} of {t_query.shape[0]} stamps served '
                f'({status_counts(status)}; {len(traj)} input poses, method {source.method})')

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 
 import numpy as np
@@ -99,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
     other = _load(args.other, topics[-1], args.skip_invalid)
     result = estimate(ref, other, args.max_offset, args.min_overlap)
     if args.json:
-        print(json.dumps({'ref': args.ref, 'other': args.other, **result.as_dict()}, indent=2))
+        print(common.json_text({'ref': args.ref, 'other': args.other, **result.as_dict()}))
     else:
         print(describe(result))
     return common.EXIT_OK
@@ -190,7 +189,7 @@ def evaluate_against_reference(args: argparse.Namespace, traj) -> int:
                'rms_translation_m': aligned.rms_m, 'max_translation_m': aligned.max_m,
                'matched': aligned.n_points, 'unmatched': int(np.count_nonzero(~ok))}
     if args.json:
-        print(json.dumps(summary, indent=2))
+        print(common.json_text(summary))
     else:
         print(f'{args.input} against {args.reference}: offset {offset:+.6f} s, align '
               f'{args.align} (scale {aligned.scale:.6f}): {aligned.n_points} matched, '

@@ -85,9 +85,34 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     return parser
 
 
-def message_class(msgtype: str):
-    """The Python class of ``pkg/msg/Name``; TopicError when its package is not installed."""
-    package, _, name = msgtype.split('/')
+def known_message_types() -> frozenset[str]:
+    """
+    The message types ``play`` may publish: those of the ROS 2 Jazzy message packages.
+
+    The rosbags typestore of Jazzy (``Stores.ROS2_JAZZY``) lists them; a bag names its types
+    itself, and importing whatever package it names would let a file choose the code that runs
+    (``this/msg/Foo`` would import the module ``this``).
+    """
+    from rosbags.typesys import Stores, get_typestore
+
+    return frozenset(get_typestore(Stores.ROS2_JAZZY).fielddefs)
+
+
+def message_class(msgtype: str, known: frozenset[str] | None = None):
+    """
+    The Python class of ``pkg/msg/Name``, for a type of ``known`` (default: Jazzy's) only.
+
+    Raises
+    ------
+    TopicError
+        The type is not a known message type (nothing is imported then), or its package is not
+        installed.
+    """
+    known = known_message_types() if known is None else known
+    package, sep, name = msgtype.partition('/msg/')
+    if msgtype not in known or not sep:
+        raise TopicError(f'message type {msgtype!r} is not a ROS 2 Jazzy message type; play '
+                         f'publishes only the types of the Jazzy message packages')
     try:
         return getattr(importlib.import_module(f'{package}.msg'), name)
     except (ImportError, AttributeError) as err:
@@ -137,9 +162,10 @@ def run(args: argparse.Namespace) -> int:
             chosen.append(name if name in present else alt)
         topics = [t for t in topics if t.topic in chosen]
     classes = {}
+    known = known_message_types()
     for info in topics:
         try:
-            classes[info.topic] = message_class(info.msgtype)
+            classes[info.topic] = message_class(info.msgtype, known)
         except TopicError as err:
             if args.topics:
                 raise

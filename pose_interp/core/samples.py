@@ -24,11 +24,19 @@ from pose_interp.core.errors import (
     InvalidPositionError,
     InvalidQuaternionError,
     NonMonotonicTimeError,
+    OutOfRangeError,
     ShapeError,
 )
 
 #: Nanoseconds per second: stamps are int nanoseconds at every boundary.
 NS_PER_S = 1_000_000_000
+#: The int64 nanosecond range every stamp lives in.
+INT64_MIN = -(2**63)
+INT64_MAX = 2**63 - 1
+#: The widest difference of two stamps the numerics take (2**62 ns, about 146 years): the
+#: samples of one spline, and how far it extrapolates, stay within it, so that every stamp
+#: difference it computes fits int64 with room for one more such span (a stamp sum never wraps).
+MAX_SPAN_NS = 2**62
 
 #: What ``clean_samples`` does with repeated stamps: keep the first occurrence, or raise.
 DUPLICATE_POLICIES = ('keep-first', 'error')
@@ -218,6 +226,37 @@ def check_shapes(t_ns, p_xyz, q_xyzw):
     if q.shape != (n, 4):
         raise ShapeError(f'q_xyzw must have shape ({n}, 4) to match t_ns, got {q.shape}')
     return t, p, q
+
+
+def stamp_distance_ns(a_ns, b_ns) -> np.ndarray:
+    """
+    ``|b - a|`` of int64 stamps, exact, as uint64: no int64 wrap even from -2**63 to 2**63 - 1.
+
+    ``b - a`` in int64 wraps once the stamps are more than 2**63 ns apart (a stamp near -8e18
+    against an epoch one): the wrapped value would look small and invent a pose.
+    """
+    a = np.asarray(a_ns, dtype=np.int64)
+    b = np.asarray(b_ns, dtype=np.int64)
+    # Two's complement: the uint64 difference of the larger and the smaller is the true one.
+    hi = np.maximum(a, b).astype(np.uint64)
+    lo = np.minimum(a, b).astype(np.uint64)
+    return hi - lo
+
+
+def check_span_ns(start_ns: int, end_ns: int, what: str) -> None:
+    """
+    Refuse stamps ``start_ns`` .. ``end_ns`` farther apart than ``MAX_SPAN_NS``.
+
+    Raises
+    ------
+    OutOfRangeError
+        Naming both stamps and ``what`` they are.
+    """
+    if int(end_ns) - int(start_ns) > MAX_SPAN_NS:
+        raise OutOfRangeError(
+            f'{what}: stamps {int(start_ns)} and {int(end_ns)} ns are more than {MAX_SPAN_NS} ns '
+            f'({MAX_SPAN_NS / NS_PER_S:.4g} s) apart; their differences would not fit int64 '
+            f'nanoseconds')
 
 
 def sorted_unique_index(t_ns) -> np.ndarray:

@@ -77,13 +77,16 @@ from pose_interp.core.errors import (
 )
 from pose_interp.core.methods import DEFAULT_METHOD, segment_class
 from pose_interp.core.samples import (
+    MAX_SPAN_NS,
     NS_PER_S,
     SINGLE_SAMPLE_RUN_DEFAULT,
     SINGLE_SAMPLE_RUN_POLICIES,
     SampleBuffer,
     check_pose,
     check_shapes,
+    check_span_ns,
     spacing_threshold_ns,
+    stamp_distance_ns,
 )
 from pose_interp.core.status import EXTRAPOLATED, IN_GAP, NO_DATA, OK, OUT_OF_RANGE
 
@@ -188,6 +191,10 @@ class PoseSpline:
         self._extrapolation = extrapolation
         max_extrap_s = _positive_float('max_extrapolation_s', max_extrapolation_s,
                                        allow_zero=True)
+        if max_extrap_s * NS_PER_S > MAX_SPAN_NS:
+            # beyond it, the extrapolated stamp's distance to the end sample would not fit int64
+            raise ConfigError(f'max_extrapolation_s must be at most {MAX_SPAN_NS / NS_PER_S:.6g} '
+                              f's (int64 nanoseconds), got {max_extrapolation_s!r}')
         self._max_extrap_ns = int(round(max_extrap_s * NS_PER_S))
         if single_sample_runs not in SINGLE_SAMPLE_RUN_POLICIES:
             raise ConfigError(f'single_sample_runs must be one of {SINGLE_SAMPLE_RUN_POLICIES}, '
@@ -196,6 +203,8 @@ class PoseSpline:
 
         t, p, q = check_shapes(t_ns, p_xyz, q_xyzw)
         _check_increasing(t, 0)
+        if t.shape[0]:
+            check_span_ns(t[0], t[-1], 'PoseSpline samples')
         _check_positions(p, 0)
         if q.shape[0]:
             q = so3.make_continuous(so3.normalize_xyzw(q))
@@ -436,6 +445,8 @@ class PoseSpline:
                 f't_ns[{base}] = {int(t[0])} is not later than t_ns[{base - 1}] = '
                 f'{self._last_t}')
         _check_increasing(t, base)
+        check_span_ns(self._origin_ns if self._origin_ns is not None else int(t[0]), int(t[-1]),
+                      f'PoseSpline.append t_ns[{base + k - 1}]')
         _check_positions(p, base)
         q = so3.normalize_xyzw(q, name='q_xyzw')
         last_run_len = (self._runs[-1].hi - self._runs[-1].lo) if self._runs else 0
@@ -477,6 +488,8 @@ class PoseSpline:
         if self._last_t is not None and t <= self._last_t:
             raise NonMonotonicTimeError(
                 f't_ns[{idx}] = {t} is not later than t_ns[{idx - 1}] = {self._last_t}')
+        if self._origin_ns is not None and t - self._origin_ns > MAX_SPAN_NS:
+            check_span_ns(self._origin_ns, t, f'PoseSpline.append t_ns[{idx}]')
         (px, py, pz), (qx, qy, qz, qw) = check_pose(p_xyz, q_xyzw, f'[{idx}]')
         lq = self._last_q
         if lq is not None and lq[0] * qx + lq[1] * qy + lq[2] * qz + lq[3] * qw < 0.0:
@@ -575,8 +588,11 @@ class PoseSpline:
         if self._extrapolation == 'none' or not self._live:
             return np.full(t.shape[0], OUT_OF_RANGE, dtype=np.int8)
         lo, hi = self._run_start[0], self._run_end[-1]
-        dist = np.where(t < lo, lo - t, t - hi)
-        return np.where(dist <= self._max_extrap_ns, EXTRAPOLATED, OUT_OF_RANGE).astype(np.int8)
+        # exact distances (uint64): ``lo - t`` in int64 wraps for a stamp near -8e18 and would
+        # call it near
+        dist = stamp_distance_ns(np.where(t < lo, lo, hi), t)
+        return np.where(dist <= np.uint64(self._max_extrap_ns), EXTRAPOLATED,
+                        OUT_OF_RANGE).astype(np.int8)
 
     def status(self, t_ns):
         """
@@ -866,7 +882,8 @@ def _stamps(t_ns) -> np.ndarray:
 def _check_increasing(t: np.ndarray, base: int) -> None:
     if t.shape[0] < 2:
         return
-    bad = np.flatnonzero(np.diff(t) <= 0)
+    # compared, not subtracted: np.diff wraps for stamps more than 2**63 ns apart
+    bad = np.flatnonzero(t[1:] <= t[:-1])
     if bad.size:
         i = int(bad[0]) + 1
         raise NonMonotonicTimeError(

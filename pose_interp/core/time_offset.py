@@ -47,6 +47,7 @@ from scipy.optimize import minimize_scalar
 
 from pose_interp.core import so3
 from pose_interp.core.errors import ConfigError, OffsetNotDeterminedError
+from pose_interp.core.samples import INT64_MAX, INT64_MIN
 
 NS_PER_S = 1_000_000_000
 DEFAULT_MAX_OFFSET_S = 0.5
@@ -138,7 +139,20 @@ def shift_stamps(t_ns, offset_s: float) -> np.ndarray:
     """
     if not (isinstance(offset_s, (int, float)) and math.isfinite(offset_s)):
         raise ConfigError(f'time offset must be a finite number of seconds, got {offset_s!r}')
-    return np.asarray(t_ns, dtype=np.int64) + np.int64(round(float(offset_s) * NS_PER_S))
+    t = np.asarray(t_ns, dtype=np.int64)
+    if abs(float(offset_s)) > (INT64_MAX - INT64_MIN) / NS_PER_S:
+        raise ConfigError(f'time offset {offset_s!r} s is outside the int64 nanosecond range')
+    offset_ns = round(float(offset_s) * NS_PER_S)
+    if t.size:
+        # checked in Python ints first: the int64 sum would wrap silently (or overflow)
+        lo, hi = int(t.min()) + offset_ns, int(t.max()) + offset_ns
+        if lo < INT64_MIN or hi > INT64_MAX:
+            raise ConfigError(f'time offset {offset_s!r} s takes the stamps '
+                              f'{int(t.min())} .. {int(t.max())} ns to {lo} .. {hi} ns, outside '
+                              f'the int64 nanosecond range')
+    elif not INT64_MIN <= offset_ns <= INT64_MAX:
+        raise ConfigError(f'time offset {offset_s!r} s is outside the int64 nanosecond range')
+    return t + np.int64(offset_ns)
 
 
 def _project(m: np.ndarray) -> np.ndarray:

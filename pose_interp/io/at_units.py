@@ -96,17 +96,64 @@ def read_at_file(path: str | os.PathLike[str], unit: str = 'auto',
     near = (t_ns >= start - margin) & (t_ns <= end + margin)
     if np.any(near):
         return t_ns
-    tokens = _first_tokens(path)
-    integer = np.array([_is_integer(tok) for _, tok in tokens], dtype=bool)
-    if integer.shape != t_ns.shape or not np.any(integer):
+    tokens = [tok for _, tok in _first_tokens(path)]
+    if len(tokens) != t_ns.shape[0]:
         return t_ns
-    values = t_ns[integer].astype(np.float64)
-    for name in ('s', 'ms', 'us'):
-        scaled = values * NS_PER_UNIT[name]
-        inside = (scaled >= start) & (scaled <= end)
-        if np.count_nonzero(inside) >= FIT_SHARE * values.size:
-            raise InputFileError(
-                f'{path}: its integer stamps read as nanoseconds ({tokens[0][1]} ns, ...) are '
-                f'nowhere near the input ({start} .. {end} ns) but fit it as {name}: pass '
-                f'--at-unit {name} (or --at-unit ns to keep nanoseconds)')
+    name = other_unit(tokens, lambda scaled: (scaled >= start) & (scaled <= end))
+    if name is not None:
+        raise InputFileError(
+            f'{path}: its integer stamps read as nanoseconds ({tokens[0]} ns, ...) are '
+            f'nowhere near the input ({start} .. {end} ns) but fit it as {name}: pass '
+            f'--at-unit {name} (or --at-unit ns to keep nanoseconds)')
     return t_ns
+
+
+def other_unit(tokens: list[str], fits) -> str | None:
+    """
+    The unit (``'s'``, ``'ms'``, ``'us'``) in which integer tokens fit, or None: the auto rule.
+
+    Called once the stamps read as nanoseconds fit nothing. ``fits(scaled_ns)`` tells, per
+    stamp (a float64 array of nanoseconds), whether it falls where the data is: inside an
+    input's range (``interpolate --at``), or served by the node (``call --at``). A unit fits
+    when at least ``FIT_SHARE`` of the integer tokens fit in it; the smallest unit is tried
+    first.
+    """
+    values = np.array([float(tok) for tok in tokens if _is_integer(tok)], dtype=np.float64)
+    if not values.size:
+        return None
+    for name in ('s', 'ms', 'us'):
+        inside = np.asarray(fits(values * NS_PER_UNIT[name]), dtype=bool)
+        if np.count_nonzero(inside) >= FIT_SHARE * values.size:
+            return name
+    return None
+
+
+def stamps_from_tokens(tokens: list[str], unit: str = 'auto') -> list[int]:
+    """
+    Stamps (int ns) of command-line tokens in ``unit``; ``auto`` reads them as ``--at`` files do.
+
+    Raises
+    ------
+    InputFileError
+        A token that is not a number in the unit (or a stamp), or outside int64 ns, named.
+    """
+    from pose_interp.io.stamps import ns_from_stamp_token
+
+    if unit not in AT_UNITS:
+        raise InputFileError(f'--at-unit must be one of {", ".join(AT_UNITS)}, got {unit!r}')
+    out = []
+    for token in tokens:
+        if unit == 'auto':
+            try:
+                out.append(ns_from_stamp_token(token))
+            except ValueError as err:
+                raise InputFileError(f'--at {token!r}: {err}') from err
+            continue
+        if _NUMBER_RE.fullmatch(token) is None:
+            raise InputFileError(f'--at {token!r}: not a number of {unit}')
+        ns = int((Decimal(token) * Decimal(NS_PER_UNIT[unit])).to_integral_value(
+            rounding=ROUND_HALF_EVEN))
+        if not INT64_MIN <= ns <= INT64_MAX:
+            raise InputFileError(f'--at {token!r} {unit} is outside the int64 nanosecond range')
+        out.append(ns)
+    return out

@@ -380,6 +380,18 @@ class TopicSummary:
     gaps: int
     max_gap_s: float | None
     edges: tuple[tuple[str, str, int], ...] = ()
+    #: The same from the messages' header stamps (a TF message: its latest transform's), the
+    #: times every other command works on; None for a type without a header.
+    header: HeaderStamps | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class HeaderStamps:
+    """First and last header stamp (ns, None without messages) and their :class:`StampStats`."""
+
+    first_ns: int | None
+    last_ns: int | None
+    stats: StampStats
 
 
 @dataclasses.dataclass(frozen=True)
@@ -408,34 +420,76 @@ def stamp_stats(t_ns: np.ndarray) -> StampStats:
     return StampStats((t.size - 1) / span if span > 0 else None, median, gaps, float(dt.max()))
 
 
-def bag_summary(path: str | os.PathLike[str]) -> tuple[int, int, list[TopicSummary]]:
+# A ROS 1 message with a header starts with uint32 seq, then the stamp as uint32 sec, nsec.
+_ROS1_HEADER = struct.Struct('<4xII')
+
+
+def _has_header(reader, msgtype: str) -> bool:
+    fields = reader.typestore.fielddefs.get(msgtype)
+    first = fields[1][0] if fields and fields[1] else None
+    return first is not None and first[0] == 'header'
+
+
+def _header_ns(reader, con, raw) -> int:
+    """The header stamp of one message, read from its bytes where the layout is known."""
+    if reader.is2 and con.ext.serialization_format == 'cdr' and len(raw) >= 12:
+        sec, nanosec = _CDR_HEADER.unpack_from(raw, 0)
+        return sec * NS_PER_S + nanosec
+    if not reader.is2 and len(raw) >= 12:
+        sec, nanosec = _ROS1_HEADER.unpack_from(raw, 0)
+        return sec * NS_PER_S + nanosec
+    return _stamp_ns(reader.deserialize(raw, con.msgtype).header.stamp)
+
+
+def bag_summary(path: str | os.PathLike[str]
+                ) -> tuple[int | None, int | None, list[TopicSummary]]:
     """
     Start, end (ns) and per-topic counts, rates and gaps of a bag; TF topics list their edges.
 
-    A gap is a step longer than ``GAP_FACTOR`` times the topic's median step.
+    Start and end are the bag's log (receive) times, None for a bag without messages. A topic
+    whose type has a header (and a TF topic) also gets the same figures from its header stamps
+    (``TopicSummary.header``). A gap is a step longer than ``GAP_FACTOR`` times the topic's
+    median step.
     """
     path = Path(path)
     with open_bag(path) as reader:
         topics = _topics(reader)
         times: dict[str, list[int]] = {t.topic: [] for t in topics}
+        headed = {t.topic for t in topics if t.msgtype != TF_MESSAGE and
+                  _has_header(reader, t.msgtype)}
+        stamps: dict[str, list[int]] = {t.topic: [] for t in topics
+                                        if t.topic in headed or t.msgtype == TF_MESSAGE}
         edges: dict[str, Counter[tuple[str, str]]] = {
             t.topic: Counter() for t in topics if t.msgtype == TF_MESSAGE}
         for con, t_log, raw in reader.messages():
             times[con.topic].append(t_log)
-            if con.topic in edges:
+            if con.topic in headed:
+                stamps[con.topic].append(_header_ns(reader, con, raw))
+            elif con.topic in edges:
                 msg = reader.deserialize(raw, con.msgtype)
                 for tf in msg.transforms:
                     edges[con.topic][(tf.header.frame_id, tf.child_frame_id)] += 1
-        start, end = reader.start_time, reader.end_time
+                if msg.transforms:
+                    stamps[con.topic].append(max(_stamp_ns(tf.header.stamp)
+                                                 for tf in msg.transforms))
+        count = sum(len(v) for v in times.values())
+        # rosbags gives an empty bag start 2**63 - 1 and end 0
+        start, end = (reader.start_time, reader.end_time) if count else (None, None)
     out = []
     for info in topics:
         t = np.sort(np.array(times[info.topic], dtype=np.int64))
         first = int(t[0]) if t.size else None
         last = int(t[-1]) if t.size else None
         stats = stamp_stats(t)
+        header = None
+        if info.topic in stamps:
+            h = np.sort(np.array(stamps[info.topic], dtype=np.int64))
+            header = HeaderStamps(int(h[0]) if h.size else None, int(h[-1]) if h.size else None,
+                                  stamp_stats(h))
         tf_edges = tuple((a, b, n) for (a, b), n in sorted(edges.get(info.topic, {}).items()))
         out.append(TopicSummary(info.topic, info.msgtype, info.count, first, last, stats.rate_hz,
-                                stats.median_dt_s, stats.gaps, stats.max_gap_s, tf_edges))
+                                stats.median_dt_s, stats.gaps, stats.max_gap_s, tf_edges,
+                                header))
     return start, end, out
 
 

@@ -132,4 +132,71 @@ def plan_outputs(inputs: Sequence[Path], folder: Path, suffix: str, *,
     if existing and not force:
         more = f' (and {len(existing) - 1} more)' if len(existing) > 1 else ''
         raise OutputExistsError(f'{existing[0]}: exists{more}; pass --force to overwrite')
+    for out in outputs:
+        for other in inputs:
+            if same_path(out, other):
+                raise OutputExistsError(f'{out}: is the input {other}; an input is never '
+                                        f'overwritten (choose another -o folder)')
     return outputs
+
+
+def same_path(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
+    """
+    Whether two paths name one file: the same resolved path, or the same file (a hard link).
+
+    Spelling is not enough: ``./a.txt``, ``a.txt`` and a symlink to it are one file.
+    """
+    a, b = Path(a), Path(b)
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+        return a.resolve() == b.resolve()
+    except OSError:
+        return a.absolute() == b.absolute()
+
+
+def check_outputs(outputs: dict[str, str | os.PathLike[str] | None],
+                  inputs: dict[str, str | os.PathLike[str] | None], *, force: bool,
+                  need_folder: bool = True) -> None:
+    """
+    Refuse, before any work, every output that would fail or do harm once written.
+
+    Parameters
+    ----------
+    outputs : dict
+        ``{'-o': path, '--status-out': path}``: the option names are put in the messages; a
+        None value is skipped.
+    inputs : dict
+        The files read (``{'INPUT': path, '--at': path}``), None skipped: an output that is one
+        of them is refused even with ``force`` (it would destroy what it is computed from).
+    force : bool
+        Existing outputs may be replaced.
+    need_folder : bool
+        The folder of each output must exist (a single output; a batch makes its folders).
+
+    Raises
+    ------
+    OutputExistsError
+        An output is an input, two outputs are one file, or one exists without ``force``.
+    InputFileError
+        An output's folder does not exist (or is not a folder).
+    """
+    named = [(flag, Path(path)) for flag, path in outputs.items() if path is not None]
+    read = [(flag, Path(path)) for flag, path in inputs.items() if path is not None]
+    for flag, out in named:
+        for in_flag, source in read:
+            if same_path(out, source):
+                raise OutputExistsError(f'{flag} {out}: is the input ({in_flag} {source}); an '
+                                        f'input is never overwritten, even with --force')
+    for i, (flag, out) in enumerate(named):
+        for other_flag, other in named[i + 1:]:
+            if same_path(out, other):
+                raise OutputExistsError(f'{flag} {out} and {other_flag} {other} are the same '
+                                        f'file; give them different paths')
+    for flag, out in named:
+        if need_folder:
+            folder = out.parent if str(out.parent) else Path('.')
+            if not folder.is_dir():
+                raise InputFileError(f'{flag} {out}: folder {folder} does not exist')
+        if (out.exists() or out.is_symlink()) and not force:
+            raise OutputExistsError(f'{out}: exists; pass --force to overwrite')

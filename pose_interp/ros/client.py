@@ -164,9 +164,18 @@ class PoseInterpClient:
 
     def get_pose(self, source: str, t_ns: Iterable[int], method: str = '',
                  with_twist: bool = False, timeout_s: float = 10.0):
-        """The raw GetPose response for ``t_ns``."""
+        """
+        The raw GetPose response for ``t_ns``.
+
+        Raises
+        ------
+        OutOfRangeError
+            A stamp that a ``builtin_interfaces/Time`` cannot carry (negative, or past its int32
+            seconds), before anything is sent: it would wrap to another stamp. ``get_poses``
+            takes int64 stamps.
+        """
         request = GetPose.Request(source=source, method=method, with_twist=with_twist)
-        request.stamps = [conv.ns_to_stamp(int(t)) for t in t_ns]
+        request.stamps = [conv.ns_to_request_stamp(int(t)) for t in t_ns]
         return self._call(self.get_pose_client, request, timeout_s)
 
     def get_pose_arrays(self, source: str, t_ns: Sequence[int], method: str = '',
@@ -214,8 +223,8 @@ class PoseInterpClient:
                     method: str = '', timeout_s: float = 10.0):
         """The raw GetAverage response."""
         request = GetAverage.Request(sources=list(sources), method=method)
-        request.start = conv.ns_to_stamp(start_ns)
-        request.end = conv.ns_to_stamp(end_ns)
+        request.start = conv.ns_to_request_stamp(start_ns)
+        request.end = conv.ns_to_request_stamp(end_ns)
         return self._call(self.get_average_client, request, timeout_s)
 
     def reset(self, timeout_s: float = 10.0):

@@ -26,7 +26,7 @@ from nav_msgs.msg import Odometry
 import numpy as np
 from std_msgs.msg import Header
 
-from pose_interp.core.errors import ConfigError
+from pose_interp.core.errors import ConfigError, OutOfRangeError
 
 NS_PER_S = 1_000_000_000
 
@@ -39,10 +39,70 @@ def stamp_to_ns(stamp) -> int:
     return stamp.sec * NS_PER_S + stamp.nanosec
 
 
+#: The stamps a ``builtin_interfaces/Time`` holds: int32 seconds (a larger ``sec`` wraps in the
+#: field). A request stamp must also not be negative: no ROS time is (rclcpp refuses one).
+MIN_TIME_NS = -(2**31) * NS_PER_S
+MAX_TIME_NS = (2**31 - 1) * NS_PER_S + NS_PER_S - 1
+
+
+def time_problem(t_ns: int, allow_negative: bool = False) -> str:
+    """Why ``t_ns`` cannot be sent as a ``builtin_interfaces/Time``, or ``''`` when it can."""
+    t = int(t_ns)
+    if (MIN_TIME_NS if allow_negative else 0) <= t <= MAX_TIME_NS:
+        return ''
+    from pose_interp.io.stamps import seconds_text_from_ns
+
+    if t > MAX_TIME_NS:
+        side = f'past {MAX_TIME_NS // NS_PER_S} s, the int32 seconds of the message'
+    else:
+        side = ('before the int32 seconds of the message' if t < MIN_TIME_NS
+                else 'negative, which no ROS time is')
+    return (f'stamp {seconds_text_from_ns(t)} s ({t} ns) cannot be sent as a ROS Time '
+            f'(builtin_interfaces/Time): {side}')
+
+
 def ns_to_stamp(t_ns: int) -> Time:
-    """Int nanoseconds to ``builtin_interfaces/Time`` (``nanosec`` in [0, 1e9))."""
+    """
+    Int nanoseconds to ``builtin_interfaces/Time`` (``nanosec`` in [0, 1e9)).
+
+    Raises
+    ------
+    OutOfRangeError
+        ``t_ns`` is outside the int32 seconds of the message: never wrapped.
+    """
+    problem = time_problem(t_ns, allow_negative=True)
+    if problem:
+        raise OutOfRangeError(problem)
     sec, nanosec = divmod(int(t_ns), NS_PER_S)
     return Time(sec=sec, nanosec=nanosec)
+
+
+def ns_to_request_stamp(t_ns: int) -> Time:
+    """
+    ``ns_to_stamp`` for a stamp a caller asks about: also refuses a negative one.
+
+    Raises
+    ------
+    OutOfRangeError
+        ``t_ns`` is negative or past the int32 seconds (``time_problem``), named.
+    """
+    problem = time_problem(t_ns)
+    if problem:
+        raise OutOfRangeError(problem)
+    return ns_to_stamp(t_ns)
+
+
+def negative_stamp_problem(stamps) -> str:
+    """
+    ``''``, or what is wrong with the first negative ``builtin_interfaces/Time`` of ``stamps``.
+
+    A received Time cannot be past the int32 seconds, but it can be negative, which is no ROS
+    time (a client that wrapped a stamp sends one).
+    """
+    for i, s in enumerate(stamps):
+        if s.sec < 0:
+            return f'stamps[{i}]: {time_problem(s.sec * NS_PER_S + s.nanosec)}'
+    return ''
 
 
 def stamps_to_ns(stamps) -> list[int]:

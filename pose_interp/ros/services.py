@@ -169,7 +169,10 @@ class PoseServices:
     def get_pose(self, request, response) -> None:
         """Poses (and twists) at the request's stamps, one status each."""
         stamps = request.stamps
-        state, result = self._query(request, conv.stamps_to_ns(stamps))
+        t_ns = conv.stamps_to_ns(stamps)
+        if t_ns and min(t_ns) < 0:  # no ROS time: a caller's wrapped stamp, refused by name
+            raise _Refused(conv.negative_stamp_problem(stamps))
+        state, result = self._query(request, t_ns)
         rows = result.rows()
         frame = state.parent_frame
         # the request's own stamps go into the answer as they are; built in chunks with a pause
@@ -214,6 +217,9 @@ class PoseServices:
         if method not in AVERAGE_METHODS:
             raise _Refused(f'unknown averaging method {request.method!r}; available: '
                            f'{", ".join(AVERAGE_METHODS)}')
+        problem = conv.negative_stamp_problem((request.start, request.end))
+        if problem:
+            raise _Refused(problem.replace('stamps[0]', 'start').replace('stamps[1]', 'end'))
         start_ns = conv.stamp_to_ns(request.start)
         end_ns = conv.stamp_to_ns(request.end)
         if end_ns < start_ns:
