@@ -53,6 +53,17 @@ def _one_error_line(proc: subprocess.CompletedProcess, code: int) -> str:
     return lines[0]
 
 
+def _strict_json(text: str):
+    """JSON as a strict parser reads it: a bare NaN or Infinity fails the test."""
+    def refuse(name):
+        raise AssertionError(f'not JSON: {name}')
+    return json.loads(text, parse_constant=refuse)
+
+
+def _nan(rows):
+    return np.array([[np.nan if v is None else v for v in row] for row in rows], dtype=float)
+
+
 def test_no_node_is_one_line_and_bounded():
     proc = call('get_pose', '--source', 'pose', '--at', '1.5', '--timeout', '1')
     line = _one_error_line(proc, 3)
@@ -66,6 +77,12 @@ def test_no_node_is_one_line_and_bounded():
     (('get_pose', '--source', 'pose', '--at', '1.5x'), "--at '1.5x'"),
     (('get_average', '--source', 'pose', '--at', '1', '2', '3'), 'START END'),
     (('reset', '--source', 'pose'), 'reset takes no'),
+    # past the int32 seconds of builtin_interfaces/Time: it wrapped to 1015.476 s and was OK
+    (('get_pose', '--source', 'pose', '--at', '4294968311.476'), 'cannot be sent as a ROS Time'),
+    (('get_pose', '--source', 'pose', '--at', '-1.5'), 'negative'),
+    (('get_average', '--source', 'pose', '--at', '1.0', '4294968311.476'),
+     "'4294968311.476': stamp 4294968311.476000000 s"),
+    (('get_pose', '--source', 'pose', '--at', '-3', '--at-unit', 's'), 'negative'),
 ])
 def test_bad_arguments_exit_2_before_any_wait(args, what):
     line = _one_error_line(call(*args), 2)
@@ -129,7 +146,7 @@ def test_get_poses_prints_what_get_pose_prints(fed_node):
         proc = call(op, '--source', 'pose', '--at', *tokens, '--twist', '--json', '--timeout',
                     CALL_TIMEOUT_S)
         assert proc.returncode == 1, proc.stderr  # the last stamp is past the data
-        answers[op] = json.loads(proc.stdout)
+        answers[op] = _strict_json(proc.stdout)
     packed, single = answers['get_poses'], answers['get_pose']
     assert packed['service'] == '/pose_interp/get_poses'
     assert packed['message'] == single['message'] and 'OUT_OF_RANGE: 1' in packed['message']
@@ -138,11 +155,13 @@ def test_get_poses_prints_what_get_pose_prints(fed_node):
     assert [r['status'] for r in packed['poses']] == direct.status.tolist()
     for key in ('stamp', 'status', 'status_name', 'frame_id'):
         assert [r[key] for r in packed['poses']] == [r[key] for r in single['poses']], key
+    # no pose past the data: null in the JSON (bare NaN is no JSON)
+    assert packed['poses'][-1]['position_m'] == [None, None, None]
     for key in ('position_m', 'orientation_xyzw', 'linear_mps', 'angular_radps'):
-        np.testing.assert_allclose([r[key] for r in packed['poses']],
-                                   [r[key] for r in single['poses']], rtol=0, atol=1e-12,
+        np.testing.assert_allclose(_nan([r[key] for r in packed['poses']]),
+                                   _nan([r[key] for r in single['poses']]), rtol=0, atol=1e-12,
                                    equal_nan=True)
-    np.testing.assert_array_equal([r['position_m'] for r in packed['poses']], direct.p)
+    np.testing.assert_array_equal(_nan([r['position_m'] for r in packed['poses']]), direct.p)
     table = call('get_poses', '--source', 'pose', '--at', tokens[0], '--timeout',
                  CALL_TIMEOUT_S)
     assert table.returncode == 0, table.stderr
@@ -172,3 +191,67 @@ def test_unknown_source_get_average_get_poses_and_reset(fed_node):
     reset = call('reset', '--timeout', CALL_TIMEOUT_S)
     assert reset.returncode == 0, reset.stderr
     assert client.get_pose('pose', [int(t_ns[5])]).status.tolist() == [st.NO_DATA]
+
+
+def test_client_refuses_a_stamp_time_cannot_carry(fed_node):
+    from pose_interp.core.errors import OutOfRangeError
+
+    t_ns, client = fed_node
+    wrapped = 4294968311476000000  # sent as sec=4294968311, it arrived as 1015.476 s, OK
+    for stamp in (wrapped, -1):
+        with pytest.raises(OutOfRangeError, match='cannot be sent as a ROS Time'):
+            client.get_pose('pose', [int(t_ns[3]), stamp])
+        with pytest.raises(OutOfRangeError, match='cannot be sent as a ROS Time'):
+            client.get_average(['pose'], int(t_ns[3]), stamp)
+    # get_poses carries int64: the same stamp is asked and is out of range
+    assert client.get_poses('pose', [wrapped]).status.tolist() == [st.OUT_OF_RANGE]
+
+
+def test_node_refuses_a_negative_time_stamp(fed_node):
+    from builtin_interfaces.msg import Time
+    from pose_interp_interfaces.srv import GetAverage, GetPose
+
+    from pose_interp.ros.client import call as call_service
+
+    t_ns, client = fed_node
+    request = GetPose.Request(source='pose')
+    request.stamps = [conv.ns_to_stamp(int(t_ns[3])), Time(sec=-1, nanosec=500_000_000)]
+    response = call_service(client.executor, client.get_pose_client, request)
+    assert not response.success
+    assert 'stamps[1]' in response.message and 'negative' in response.message
+    request = GetAverage.Request(sources=['pose'])
+    request.start = Time(sec=-5, nanosec=0)
+    request.end = conv.ns_to_stamp(int(t_ns[3]))
+    response = call_service(client.executor, client.get_average_client, request)
+    assert not response.success and response.message.startswith('start: stamp -5.0')
+
+
+def test_at_integer_seconds_follow_the_interpolate_rule(fed_node):
+    t_ns, client = fed_node
+    seconds = str(int(t_ns[25]) // 10**9)  # 1700000002: inside the data as seconds
+    for op in ('get_pose', 'get_poses'):
+        line = _one_error_line(call(op, '--source', 'pose', '--at', seconds, '--timeout',
+                                    CALL_TIMEOUT_S), 2)
+        assert 'fit it as s: pass --at-unit s' in line, line
+    proc = call('get_pose', '--source', 'pose', '--at', seconds, '--at-unit', 's', '--json',
+                '--timeout', CALL_TIMEOUT_S)
+    assert proc.returncode == 0, proc.stderr
+    assert _strict_json(proc.stdout)['poses'][0]['t_ns'] == int(seconds) * 10**9
+    # --at-unit ns keeps nanoseconds: answered, out of range, exit 1
+    proc = call('get_pose', '--source', 'pose', '--at', seconds, '--at-unit', 'ns',
+                '--timeout', CALL_TIMEOUT_S)
+    assert proc.returncode == 1 and 'OUT_OF_RANGE' in proc.stdout, proc.stderr
+
+
+def test_twist_table_without_json(fed_node):
+    t_ns, client = fed_node
+    stamp = int(t_ns[10]) + 30_000_000
+    proc = call('get_pose', '--source', 'pose', '--at', seconds_text_from_ns(stamp), '--twist',
+                '--timeout', CALL_TIMEOUT_S)
+    assert proc.returncode == 0, proc.stderr
+    header, row = proc.stdout.splitlines()[:2]
+    assert header.split()[-6:] == ['vx', 'vy', 'vz', 'wx', 'wy', 'wz']
+    response = client.get_pose('pose', [stamp], with_twist=True)
+    linear = response.twists[0].linear
+    assert [float(v) for v in row.split()[-6:-3]] == pytest.approx(
+        [linear.x, linear.y, linear.z], abs=1e-4)
