@@ -123,3 +123,50 @@ def test_spline_knot_defect_bound(step_rad):
         _, q_knot = seg.evaluate(t[1:-1])
         worst.append(float(np.max(so3.angle_between(q_left, q_knot))))
     assert max(worst) < SPLINE_KNOT_DEFECT_BOUND_RAD
+
+
+# ------------------------------------------------------------------ int64 stamp arithmetic
+
+FAR_STAMPS = [-8 * 10**18, -(2**63), 2**63 - 1, 8 * 10**18]
+
+
+@pytest.mark.parametrize('extrapolation', ['hold', 'linear'])
+def test_far_stamps_are_out_of_range_not_extrapolated(extrapolation):
+    from pose_interp.core.status import EXTRAPOLATED, OUT_OF_RANGE
+
+    t_ns = EPOCH_NS + np.arange(20) * 100_000_000
+    s = (t_ns - t_ns[0]) * 1e-9
+    p = P0 + s[:, None] * VELOCITY
+    q = Rotation.from_rotvec(s[:, None] * OMEGA).as_quat()
+    spline = PoseSpline(t_ns, p, q, method='linear', extrapolation=extrapolation,
+                        max_extrapolation_s=1.0)
+    # -8e18 - 1.7e18 wraps int64 to a small distance: it came back EXTRAPOLATED, x = 4.37e9 m
+    asked = np.array([*FAR_STAMPS, int(t_ns[-1]) + 500_000_000], dtype=np.int64)
+    p_out, q_out, status = spline.evaluate_with_status(asked)
+    assert status.tolist() == [OUT_OF_RANGE] * len(FAR_STAMPS) + [EXTRAPOLATED]
+    assert np.all(np.isnan(p_out[:-1])) and np.all(np.isfinite(p_out[-1]))
+    for stamp in FAR_STAMPS:
+        p_one, _, code = spline.pose_at(stamp)
+        assert code == OUT_OF_RANGE and all(np.isnan(p_one))
+        assert spline.status(stamp) == OUT_OF_RANGE
+
+
+def test_spans_that_would_wrap_are_refused():
+    from pose_interp.core.errors import ConfigError, OutOfRangeError
+    from pose_interp.core.time_offset import shift_stamps
+
+    p = np.zeros((2, 3))
+    q = np.tile([0.0, 0.0, 0.0, 1.0], (2, 1))
+    with pytest.raises(OutOfRangeError, match='-8000000000000000000 and 1700000000000000000'):
+        PoseSpline(np.array([-8 * 10**18, EPOCH_NS]), p, q, method='linear')
+    spline = PoseSpline(np.array([-8 * 10**18]), p[:1], q[:1], method='linear')
+    with pytest.raises(OutOfRangeError, match='more than'):
+        spline.append(EPOCH_NS, p[1], q[1])
+    assert len(spline) == 1
+    with pytest.raises(ConfigError, match='max_extrapolation_s must be at most'):
+        PoseSpline(np.array([0, 1]), p, q, max_extrapolation_s=1e10)
+    # --time-offset 8e9 wrapped the stamps silently; 1e10 and up raised OverflowError
+    for offset_s in (8e9, 1e10, -2e10, 1e300):
+        with pytest.raises(ConfigError, match='int64 nanosecond range'):
+            shift_stamps(np.array([EPOCH_NS, EPOCH_NS + 1]), offset_s)
+    assert shift_stamps(np.array([EPOCH_NS]), -1.5).tolist() == [EPOCH_NS - 1_500_000_000]
