@@ -7,6 +7,7 @@ info's rounding, evaluate's figure, progress bars.
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 import re
@@ -172,3 +173,96 @@ def test_progress_on_terminal_forced_and_quiet(shared_data, tmp_path):
                tmp_path / 'many', '--progress', '--allow-partial')
     assert many.returncode == 0, many.stderr
     assert 'interpolate: 100%' in many.stderr and '2/2' in many.stderr
+
+
+# ------------------------------------------------------------------ int64 stamps offline
+
+def _one_line_error(proc: subprocess.CompletedProcess) -> str:
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)
+    assert 'Traceback' not in proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, proc.stderr
+    return lines[0]
+
+
+def test_interpolate_far_stamp_is_not_extrapolated(shared_data, tmp_path):
+    src = read_trajectory(shared_data / FR1)
+    stamps = write_stamps_file(tmp_path / 'far.txt', [-8 * 10**18, src.t_ns[-1] + 50_000_000])
+    out = tmp_path / 'far_out.txt'
+    # it was "2 of 2 stamps served", exit 0, with a pose 4.37e9 m away
+    proc = cli('interpolate', shared_data / FR1, '--at', stamps, '--extrapolation', 'linear',
+               '--max-extrapolation', '1.0', '-o', out)
+    assert proc.returncode == 1, proc.stderr
+    assert '1 of 2 stamps served' in proc.stderr and 'OUT_OF_RANGE' in proc.stderr
+    assert read_tum(out).t_ns.tolist() == [int(src.t_ns[-1]) + 50_000_000]
+
+
+@pytest.mark.parametrize('offset_s', ['8e9', '1e10', '-1e19'])
+def test_time_offset_that_wraps_is_refused(shared_data, tmp_path, offset_s):
+    out = tmp_path / 'shifted.txt'
+    proc = cli('interpolate', shared_data / FR1, '--rate', '10', f'--time-offset={offset_s}',
+               '-o', out)
+    line = _one_line_error(proc)
+    assert 'int64 nanosecond range' in line, line
+    assert not out.exists()
+
+
+# ------------------------------------------------------------------ play: no module a bag names
+
+def test_play_never_imports_a_module_a_bag_names(tmp_path):
+    pytest.importorskip('rclpy', reason='play needs rclpy')
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+    from rosbags.typesys.msg import get_types_from_msg
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    store.register(get_types_from_msg('int32 data', 'this/msg/Foo'))
+    bag = tmp_path / 'this_bag'
+    with Writer(bag, version=8, storage_plugin=StoragePlugin.MCAP) as writer:
+        con = writer.add_connection('/foo', 'this/msg/Foo', typestore=store)
+        writer.write(con, 1, store.serialize_cdr(store.types['this/msg/Foo'](data=1),
+                                                 'this/msg/Foo'))
+    proc = subprocess.run(
+        ['timeout', '-k', '5', '60', str(cli_exe()), 'play', str(bag), '--topics', '/foo',
+         '--start-delay', '0', '--linger', '0'],
+        capture_output=True, text=True, timeout=70)
+    line = _one_line_error(proc)
+    assert "'this/msg/Foo' is not a ROS 2 Jazzy message type" in line, line
+    # importing the module 'this' prints the Zen of Python
+    assert 'Zen of Python' not in proc.stdout + proc.stderr
+
+
+# ------------------------------------------------------------------ info: header stamps
+
+NAV2 = 'nav2_turtlebot_sim_mcap/nav2_turtlebot.mcap'
+
+
+def test_info_shows_header_stamps_and_receive_times(shared_data):
+    proc = cli('info', shared_data / NAV2)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    odom = next(i for i, line in enumerate(lines) if line.startswith('/odom '))
+    header, receive = lines[odom].split(), lines[odom + 1].split()
+    # the poses are stamped 928.8 .. 1025.5 s; the bag received them at epoch times
+    assert header[3:6] == ['header', '928.800', '1025.496'], lines[odom]
+    assert header[-1] == '1.764' and receive[0] == 'receive' and receive[-1] == '2.157'
+    assert lines[1].startswith('stamps:') and '928.800' not in lines[1]  # /amcl_pose: 924.1
+    record = json.loads(cli('info', shared_data / NAV2, '--json').stdout)
+    odom_record = next(t for t in record['topics'] if t['topic'] == '/odom')
+    assert odom_record['header']['first_ns'] == 928_800_000_000
+    assert odom_record['first_ns'] > 10**18  # receive time, kept under its old name
+
+
+def test_info_on_an_empty_bag(tmp_path):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    bag = tmp_path / 'empty_bag'
+    with Writer(bag, version=8, storage_plugin=StoragePlugin.MCAP) as writer:
+        writer.add_connection('/odom', 'nav_msgs/msg/Odometry', typestore=store)
+    proc = cli('info', bag)
+    assert proc.returncode == 0, proc.stderr
+    assert 'duration: 0 s (no messages)' in proc.stdout and '-9223372036' not in proc.stdout
+    record = json.loads(cli('info', bag, '--json').stdout)
+    assert record['duration_s'] is None and record['start_ns'] is None

@@ -99,3 +99,100 @@ def test_sigkill_during_interpolate_leaves_nothing_after_the_next_run(shared_dat
     assert again.returncode == 0, again.stderr
     assert out.is_file()
     assert not _staging_entries(tmp_path, 'out.txt')
+
+
+# ------------------------------------------------------ outputs: exit 2, nothing written
+
+def _refused(proc: subprocess.CompletedProcess, *words: str) -> None:
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)
+    assert 'Traceback' not in proc.stderr
+    for word in words:
+        assert word in proc.stderr, proc.stderr
+
+
+def test_status_out_in_a_missing_folder_writes_nothing(shared_data, tmp_path):
+    out = tmp_path / 'poses.txt'
+    # it exited 2 but had written the poses
+    _refused(_cli('interpolate', shared_data / FR1, '--rate', '10', '-o', out, '--status-out',
+                  tmp_path / 'missing' / 'status.txt'), 'does not exist')
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize('force', [False, True])
+def test_status_out_equal_to_output_is_refused(shared_data, tmp_path, force):
+    out = tmp_path / 'poses.txt'
+    flags = ['--force'] if force else []
+    # it left the poses behind (exit 2); with --force it replaced them by the statuses (exit 0)
+    _refused(_cli('interpolate', shared_data / FR1, '--rate', '10', '-o', out, '--status-out',
+                  out, *flags), 'same file')
+    assert not out.exists()
+    out.write_text('# kept\n')
+    link = tmp_path / 'link.txt'
+    link.symlink_to(out)
+    _refused(_cli('interpolate', shared_data / FR1, '--rate', '10', '-o', out, '--status-out',
+                  link, '--force'), 'same file')
+    assert out.read_text() == '# kept\n'
+
+
+def test_an_input_is_never_overwritten(shared_data, tmp_path):
+    source = tmp_path / 'gt.txt'
+    source.write_bytes((shared_data / FR1).read_bytes())
+    before = source.read_bytes()
+    stamps = tmp_path / 'stamps.txt'
+    stamps.write_text('1305031102.160407\n')
+    for output, status in ((source, None), (tmp_path / '.' / 'gt.txt', None),
+                           (tmp_path / 'out.txt', stamps), (stamps, None)):
+        args = ['interpolate', source, '--at', stamps, '-o', output, '--force']
+        if status is not None:
+            args += ['--status-out', status]
+        _refused(_cli(*args), 'is the input', 'never overwritten')
+    assert source.read_bytes() == before
+    assert stamps.read_text() == '1305031102.160407\n'
+    assert not (tmp_path / 'out.txt').exists()
+    # a batch whose outputs would land on its inputs (same folder, same names)
+    folder = tmp_path / 'fleet'
+    folder.mkdir()
+    for name in ('a.txt', 'b.txt'):
+        (folder / name).write_bytes(before)
+    _refused(_cli('interpolate', folder / 'a.txt', folder / 'b.txt', '--rate', '10', '-o',
+                  folder, '--force'), 'is the input')
+    assert (folder / 'a.txt').read_bytes() == before == (folder / 'b.txt').read_bytes()
+
+
+def test_a_failed_batch_leaves_no_output_folder(tmp_path):
+    for name in ('a.txt', 'b.txt'):
+        (tmp_path / name).write_text('not a trajectory\n')
+    out = tmp_path / 'out' / 'poses'
+    proc = _cli('interpolate', tmp_path / 'a.txt', tmp_path / 'b.txt', '--rate', '10', '-o', out,
+                '--status-out', tmp_path / 'status')
+    assert proc.returncode == 2, proc.stderr
+    assert '2 failed' in proc.stderr
+    assert not (tmp_path / 'out').exists() and not (tmp_path / 'status').exists()
+
+
+def test_ctrl_c_with_jobs_prints_no_worker_traceback(shared_data, tmp_path):
+    pytest.importorskip('distributed', reason='--jobs needs dask and distributed')
+    inputs = []
+    for name in ('a.csv', 'b.csv'):
+        (tmp_path / name).write_bytes((shared_data / EUROC).read_bytes())
+        inputs.append(str(tmp_path / name))
+    out = tmp_path / 'out'
+    # A terminal's Ctrl-C: SIGINT to the whole process group, the workers included.
+    proc = subprocess.Popen([str(cli_exe()), 'interpolate', *inputs, '--rate', '100000', '-o',
+                             str(out), '--jobs', '2'], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + STAGING_WAIT_S
+        while proc.poll() is None and time.monotonic() < deadline and not (
+                out.is_dir() and any(_staging_entries(out, f'{n}.txt') for n in ('a', 'b'))):
+            time.sleep(0.05)
+        assert proc.poll() is None, proc.communicate()
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=RUN_TIMEOUT_S)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert 'interrupted' in err
+    assert 'Traceback' not in err and 'KeyboardInterrupt' not in err, err
