@@ -89,13 +89,13 @@ def test_bad_arguments_exit_2_before_any_wait(args, what):
     assert what in line
 
 
-@pytest.fixture
-def fed_node(tmp_path):
+@pytest.fixture(params=[''], ids=['none'])
+def fed_node(tmp_path, request):
     """The node as a process with one PoseStamped source fed a helix; yields (t_ns, client)."""
     params = tmp_path / 'call.yaml'
     params.write_text('pose_interp:\n  ros__parameters:\n    sources: [pose]\n'
                       '    pose:\n      topic: /call_test/pose\n      window_s: 1000.0\n'
-                      f'      qos_depth: {SAMPLES + 10}\n')
+                      f'      qos_depth: {SAMPLES + 10}\n{request.param}')
     proc = start_node_process(params)
     try:
         with client_node('pose_interp_call_test') as (node, executor):
@@ -255,3 +255,19 @@ def test_twist_table_without_json(fed_node):
     linear = response.twists[0].linear
     assert [float(v) for v in row.split()[-6:-3]] == pytest.approx(
         [linear.x, linear.y, linear.z], abs=1e-4)
+
+
+EXTRAPOLATING = '      extrapolation: {}\n      max_extrapolation_s: 1.0\n'
+
+
+@pytest.mark.parametrize('fed_node', [EXTRAPOLATING.format('hold'),
+                                      EXTRAPOLATING.format('linear')],
+                         ids=['hold', 'linear'], indirect=True)
+def test_node_get_poses_far_stamps_are_out_of_range(fed_node):
+    t_ns, client = fed_node
+    # -8e18 came back EXTRAPOLATED with a pose (linear: x = 4.37e9 m): the int64 distance wrapped
+    far = [-8 * 10**18, -(2**63), 2**63 - 1]
+    answer = client.get_poses('pose', [*far, int(t_ns[-1]) + 500_000_000])
+    assert answer.response.success, answer.response.message
+    assert answer.status.tolist() == [st.OUT_OF_RANGE] * 3 + [st.EXTRAPOLATED]
+    assert np.all(np.isnan(answer.p[:3])) and np.all(np.isfinite(answer.p[3]))
