@@ -170,22 +170,47 @@ def test_a_failed_batch_leaves_no_output_folder(tmp_path):
     assert not (tmp_path / 'out').exists() and not (tmp_path / 'status').exists()
 
 
+# A bare Python takes about 10 MB; one importing numpy and distributed soon passes this.
+IMPORTING_RSS_BYTES = 40 * 2**20
+
+
+def _spawned_workers(pid: int) -> list:
+    import psutil
+
+    try:
+        children = psutil.Process(pid).children(recursive=True)
+    except psutil.NoSuchProcess:
+        return []
+    found = []
+    for child in children:
+        try:
+            # a worker importing (numpy, distributed): past a bare interpreter's memory
+            if (any('spawn_main' in part for part in child.cmdline())
+                    and child.memory_info().rss > IMPORTING_RSS_BYTES):
+                found.append(child)
+        except psutil.Error:
+            continue
+    return found
+
+
 def test_ctrl_c_with_jobs_prints_no_worker_traceback(shared_data, tmp_path):
     pytest.importorskip('distributed', reason='--jobs needs dask and distributed')
+    pytest.importorskip('psutil', reason='the test finds the workers with psutil')
     inputs = []
     for name in ('a.csv', 'b.csv'):
         (tmp_path / name).write_bytes((shared_data / EUROC).read_bytes())
         inputs.append(str(tmp_path / name))
     out = tmp_path / 'out'
-    # A terminal's Ctrl-C: SIGINT to the whole process group, the workers included.
+    # A terminal's Ctrl-C: SIGINT to the whole process group, the workers included, while the
+    # workers start (they import for seconds): each printed a KeyboardInterrupt traceback.
     proc = subprocess.Popen([str(cli_exe()), 'interpolate', *inputs, '--rate', '100000', '-o',
                              str(out), '--jobs', '2'], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         deadline = time.monotonic() + STAGING_WAIT_S
-        while proc.poll() is None and time.monotonic() < deadline and not (
-                out.is_dir() and any(_staging_entries(out, f'{n}.txt') for n in ('a', 'b'))):
-            time.sleep(0.05)
+        while proc.poll() is None and time.monotonic() < deadline and not _spawned_workers(
+                proc.pid):
+            time.sleep(0.02)
         assert proc.poll() is None, proc.communicate()
         os.killpg(proc.pid, signal.SIGINT)
         _, err = proc.communicate(timeout=RUN_TIMEOUT_S)
@@ -194,5 +219,4 @@ def test_ctrl_c_with_jobs_prints_no_worker_traceback(shared_data, tmp_path):
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
     assert proc.returncode == 130, err
-    assert 'interrupted' in err
-    assert 'Traceback' not in err and 'KeyboardInterrupt' not in err, err
+    assert err.splitlines() == ['pose-interp: interrupted'], err

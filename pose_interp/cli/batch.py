@@ -24,6 +24,8 @@ import json
 import logging
 import os
 from pathlib import Path
+import shlex
+import shutil
 import signal
 import sys
 import threading
@@ -297,24 +299,68 @@ def _execute(units: list, args: argparse.Namespace, scheduler: str | None) -> li
     return results
 
 
+# The worker processes' interpreter, started with SIGINT ignored (see _workers_ignore_ctrl_c).
+_IGNORE_SIGINT_SH = '#!/bin/sh\ntrap \'\' INT\nexec {python} "$@"\n'
+
+
 @contextlib.contextmanager
 def _workers_ignore_ctrl_c():
     """
-    Start worker processes with SIGINT ignored; this process keeps its own handler.
+    Start the worker processes with SIGINT ignored; this process keeps its own Ctrl-C.
 
-    Ctrl-C reaches the terminal's whole process group: each worker printed its own
-    KeyboardInterrupt traceback (some 30 lines) before this process said "interrupted". An
-    ignored signal stays ignored in a child across exec, and Python installs no handler of its
-    own then; this process stops the workers when it ends (the cluster's context).
+    Ctrl-C reaches the terminal's whole process group: a worker still importing printed its own
+    KeyboardInterrupt traceback (30 to 100 lines before "interrupted"). A signal ignored at exec
+    stays ignored, and Python then installs no handler of its own; the spawn start method clears
+    a blocked mask, and ignoring it here would lose this process's Ctrl-C while the cluster
+    starts. So the workers' interpreter is a two-line shell script (``trap '' INT``, then exec
+    this Python) in a temporary folder, for the time the cluster starts. This process stops the
+    workers when it ends (the cluster's context).
+    """
+    import multiprocessing.spawn
+    import tempfile
+
+    folder = tempfile.mkdtemp(prefix='pose_interp_workers_')
+    script = Path(folder) / 'python'
+    try:
+        script.write_text(_IGNORE_SIGINT_SH.format(python=shlex.quote(sys.executable)))
+        script.chmod(0o700)
+        previous = multiprocessing.spawn.get_executable()
+        multiprocessing.spawn.set_executable(str(script))
+        try:
+            with _ctrl_c_deferred():
+                yield
+        finally:
+            multiprocessing.spawn.set_executable(previous)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def _ctrl_c_deferred():
+    """
+    A Ctrl-C in the block is raised (KeyboardInterrupt) when it ends, not in the middle.
+
+    Interrupted while its workers start, a LocalCluster cannot close cleanly: distributed
+    printed an AssertionError traceback (a worker still in ``Status.init``). Deferred, the
+    cluster is up and closes without a word; the wait is the cluster's start (a few seconds).
     """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    pressed = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: pressed.append(signum))
     try:
         yield
+    except Exception:
+        if pressed:
+            # a worker hit in its first instants (its shell not yet ignoring SIGINT) fails
+            # the start: the user's Ctrl-C is the news, not the cluster's error
+            raise KeyboardInterrupt from None
+        raise
     finally:
         signal.signal(signal.SIGINT, previous)
+    if pressed:
+        raise KeyboardInterrupt
 
 
 def _run_dask(units: list, jobs: int, scheduler: str | None, done) -> None:
