@@ -165,6 +165,9 @@ def test_spans_that_would_wrap_are_refused():
     assert len(spline) == 1
     with pytest.raises(ConfigError, match='max_extrapolation_s must be at most'):
         PoseSpline(np.array([0, 1]), p, q, max_extrapolation_s=1e10)
+    # a gap threshold beyond any span is no gap (1e300 s was an OverflowError traceback)
+    wide = PoseSpline(np.array([0, 10**9]), p, q, max_gap_s=1e300, bridge_gap_s=1e300)
+    assert wide.status(np.array([5 * 10**8])).tolist() == [0]
     # --time-offset 8e9 wrapped the stamps silently; 1e10 and up raised OverflowError
     for offset_s in (8e9, 1e10, -2e10, 1e300):
         with pytest.raises(ConfigError, match='int64 nanosecond range'):

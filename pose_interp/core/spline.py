@@ -177,11 +177,15 @@ class PoseSpline:
         self._max_gap_ns = None
         self._bridge_ns = None
         if max_gap_s is not None:
-            self._max_gap_ns = int(round(_positive_float('max_gap_s', max_gap_s) * NS_PER_S))
+            # no two samples are farther apart than MAX_SPAN_NS: a longer gap is the same as it
+            # (and 1e300 s would overflow the int)
+            self._max_gap_ns = int(min(round(_positive_float('max_gap_s', max_gap_s) * NS_PER_S,
+                                             0), MAX_SPAN_NS))
         if bridge_gap_s is not None:
             bridge = float(bridge_gap_s) if bridge_gap_s == math.inf else _positive_float(
                 'bridge_gap_s', bridge_gap_s)
-            self._bridge_ns = math.inf if bridge == math.inf else int(round(bridge * NS_PER_S))
+            self._bridge_ns = math.inf if bridge == math.inf else int(min(
+                round(bridge * NS_PER_S, 0), MAX_SPAN_NS))
         self._gap_explicit = max_gap_s is not None
         self._bridge_explicit = bridge_gap_s is not None
         self._gap_frozen = self._gap_explicit and self._bridge_explicit
