@@ -18,7 +18,7 @@ rclpy = pytest.importorskip('rclpy', reason='rclpy is not installed (run make se
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 
 from pose_interp.core import status as st  # noqa: E402
-from pose_interp.io.stamps import seconds_text_from_ns  # noqa: E402
+from pose_interp.io.stamps import NS_PER_S, seconds_text_from_ns  # noqa: E402
 from pose_interp.ros import conversions as conv  # noqa: E402
 from pose_interp.ros.client import PoseInterpClient, wait_for  # noqa: E402
 from pose_interp.ros.qos import publisher_profile  # noqa: E402
@@ -271,3 +271,36 @@ def test_node_get_poses_far_stamps_are_out_of_range(fed_node):
     assert answer.response.success, answer.response.message
     assert answer.status.tolist() == [st.OUT_OF_RANGE] * 3 + [st.EXTRAPOLATED]
     assert np.all(np.isnan(answer.p[:3])) and np.all(np.isfinite(answer.p[3]))
+
+
+def test_node_and_offline_l1_flag_the_same_outliers(fed_node, tmp_path):
+    from pose_interp.core import so3
+    from pose_interp.io.trajectory_files import write_tum
+
+    t_ns, client = fed_node
+    # after the helix, a body speeding up along x: about its median, the fast end's samples
+    # look like outliers (2 of 50 without the stamps, 0 about the motion)
+    s = np.arange(SAMPLES) * 0.1
+    t = int(t_ns[-1]) + NS_PER_S + (s * NS_PER_S).astype(np.int64)
+    p = np.stack([s**2, np.zeros_like(s), np.zeros_like(s)], axis=1)
+    q = so3.exp(np.stack([np.zeros_like(s), np.zeros_like(s), 0.5 * s], axis=1))
+    pub = client.node.create_publisher(PoseStamped, '/call_test/pose',
+                                       publisher_profile(SAMPLES + 10))
+    wait_for(client.executor, lambda: pub.get_subscription_count() > 0, START_TIMEOUT_S,
+             'the node to subscribe')
+    for k in range(SAMPLES):
+        pub.publish(conv.pose_stamped(int(t[k]), 'map', p[k], q[k]))
+    wait_until_held(client, 'pose', int(t[-1]), START_TIMEOUT_S)
+    trajectory = write_tum(tmp_path / 'speeding.txt', t, p, q)
+    node = client.get_average(['pose'], int(t[0]), int(t[-1]), method='l1')
+    assert node.success, node.message
+    proc = subprocess.run([str(cli_exe()), 'average', str(trajectory), '--start', str(t[0]),
+                           '--end', str(t[-1]), '--method', 'l1', '--json'], capture_output=True,
+                          text=True, timeout=RUN_TIMEOUT_S)
+    assert proc.returncode == 0, proc.stderr
+    offline = json.loads(proc.stdout)
+    assert offline['samples'] == SAMPLES
+    # one rule: the window's stamps go with its samples in the node too
+    assert (node.samples_used, node.outliers) == (offline['samples_used'], offline['outliers'])
+    position = node.pose.pose.pose.position
+    assert [position.x, position.y, position.z] == pytest.approx(offline['p_xyz'], abs=1e-6)

@@ -236,7 +236,7 @@ class PoseServices:
             raise _Refused('the sources have different parent frames: '
                            + ', '.join(f'{s.config.name}: {s.parent_frame!r}'
                                        for s in states))
-        ps, qs = [], []
+        ps, qs, ts = [], [], []
         for state in states:
             name = state.config.name
             if start_ns == end_ns:
@@ -252,19 +252,24 @@ class PoseServices:
                     skipped.append(f'{name}: {st.status_name(code)}')
             else:
                 try:
-                    _, p, q = state.samples_between(start_ns, end_ns)
+                    t, p, q = state.samples_between(start_ns, end_ns)
                 except PoseInterpError as err:
                     skipped.append(f'{name}: {err}')
                     continue
                 if len(p):
                     ps.append(p)
                     qs.append(q)
+                    ts.append(t)
                 else:
                     skipped.append(f'{name}: no samples in the window')
         if not ps:
             raise _Refused('nothing to average (' + '; '.join(skipped) + ')')
         try:
-            avg = average_poses(np.concatenate(ps), np.concatenate(qs), method=method)
+            # a window's stamps, as `pose-interp average` passes them: l1 then judges outliers
+            # about the motion (without them a moving body's samples far from the median were
+            # outliers: issue 19 saw 55 flagged where the offline tool flagged 11)
+            avg = average_poses(np.concatenate(ps), np.concatenate(qs), method=method,
+                                t_ns=np.concatenate(ts) if ts else None)
         except PoseInterpError as err:
             raise _Refused(f'averaging failed: {err}') from err
         t_mid = start_ns + (end_ns - start_ns) // 2
