@@ -266,3 +266,13 @@ def test_info_on_an_empty_bag(tmp_path):
     assert 'duration: 0 s (no messages)' in proc.stdout and '-9223372036' not in proc.stdout
     record = json.loads(cli('info', bag, '--json').stdout)
     assert record['duration_s'] is None and record['start_ns'] is None
+
+
+def test_info_reads_ros1_header_stamps_as_the_readers_do(shared_data):
+    from pose_interp.io import bags
+
+    record = json.loads(cli('info', shared_data / EVO_BAG, '--json').stdout)
+    topic = next(t for t in record['topics'] if t['topic'] == 'groundtruth')
+    stamps = np.sort(bags.read_bag_stamps(shared_data / EVO_BAG, 'groundtruth'))
+    assert (topic['header']['first_ns'], topic['header']['last_ns']) == (int(stamps[0]),
+                                                                          int(stamps[-1]))
