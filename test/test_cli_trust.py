@@ -220,3 +220,13 @@ def test_ctrl_c_with_jobs_prints_no_worker_traceback(shared_data, tmp_path):
             proc.wait()
     assert proc.returncode == 130, err
     assert err.splitlines() == ['pose-interp: interrupted'], err
+
+
+def test_evaluate_plot_never_overwrites_its_input(shared_data, tmp_path):
+    source = tmp_path / 'gt.txt'
+    source.write_bytes((shared_data / FR1).read_bytes())
+    before = source.read_bytes()
+    _refused(_cli('evaluate', source, '--plot', source, '--force'), 'is the input')
+    assert source.read_bytes() == before
+    _refused(_cli('evaluate', source, '--plot', tmp_path / 'missing' / 'plot.png'),
+             'does not exist')

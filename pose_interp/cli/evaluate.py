@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import argparse
 import math
-from pathlib import Path
 
 from pose_interp.cli import batch, common, offset, progress
-from pose_interp.io.errors import OutputExistsError
+from pose_interp.io.inputs import check_outputs
 
 HELP = 'decimate-and-reinterpolate study: errors per method beside lerp+slerp and scipy'
 EPILOG = """\
@@ -52,8 +51,11 @@ def run(args: argparse.Namespace) -> int:
     """Run the command; returns the exit status."""
     from pose_interp.core.evaluation import decimate_study, decimation_split
 
-    if args.plot and Path(args.plot).exists() and not args.force:
-        raise OutputExistsError(f'{args.plot}: exists; pass --force to overwrite')
+    if args.plot:
+        # the plot is checked before any work, as interpolate's outputs (never an input)
+        check_outputs({'--plot': args.plot},
+                      {'INPUT': args.input, '--times': getattr(args, 'times', None),
+                       '--reference': getattr(args, 'reference', None)}, force=args.force)
     offset.check_reference_options(args)
     traj = common.load_poses(args)
     if args.reference:
