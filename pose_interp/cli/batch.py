@@ -24,6 +24,9 @@ import json
 import logging
 import os
 from pathlib import Path
+import shlex
+import shutil
+import signal
 import sys
 import threading
 import time
@@ -32,8 +35,8 @@ import traceback
 from pose_interp.cli import common
 from pose_interp.cli.progress import Progress
 from pose_interp.core.errors import PoseInterpError
-from pose_interp.io.errors import InputFileError
-from pose_interp.io.inputs import expand_inputs, plan_outputs
+from pose_interp.io.errors import InputFileError, OutputExistsError
+from pose_interp.io.inputs import expand_inputs, plan_outputs, same_path
 
 # An input that failed on a bug (an exception that is not a known error): sysexits' EX_SOFTWARE.
 EXIT_INTERNAL = 70
@@ -178,8 +181,12 @@ def _unit_args(args: argparse.Namespace, path: Path, absolute: bool) -> argparse
     return unit
 
 
-def _plan(args: argparse.Namespace, paths: list[Path]) -> list[dict]:
-    """Per input, the options that differ from the shared ones (outputs), checked up front."""
+def _plan(args: argparse.Namespace, paths: list[Path]) -> tuple[list[dict], list[Path]]:
+    """
+    Per input, the options that differ from the shared ones (outputs), checked up front.
+
+    Also the output folders it made (a batch that writes nothing removes them again).
+    """
     plans: list[dict] = [{} for _ in paths]
     if args.command == 'interpolate':
         if getattr(args, 'covariance_out', None):
@@ -205,12 +212,29 @@ def _plan(args: argparse.Namespace, paths: list[Path]) -> list[dict]:
             plan['plot'] = str(out)
     else:
         folders = []
+    outputs = [Path(v) for plan in plans for v in plan.values()]
+    for i, out in enumerate(outputs):
+        for other in outputs[i + 1:]:
+            if same_path(out, other):
+                raise OutputExistsError(f'{out}: two outputs of this batch would be one file; '
+                                        f'give -o and --status-out different folders')
+    made = []
     for folder in folders:
+        # every missing level, deepest last: removed deepest first when nothing was written
+        missing = [f for f in (folder, *folder.parents) if not f.exists()][::-1]
         try:
             folder.mkdir(parents=True, exist_ok=True)
         except OSError as err:
             raise InputFileError(f'{folder}: cannot create the output folder: {err}') from err
-    return plans
+        made += missing
+    return plans, made
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    """Remove the folders this run made that are still empty (deepest first)."""
+    for folder in reversed(folders):
+        with contextlib.suppress(OSError):  # not empty, or gone: left as it is
+            folder.rmdir()
 
 
 def dispatch(args: argparse.Namespace) -> int:
@@ -223,7 +247,15 @@ def dispatch(args: argparse.Namespace) -> int:
         args.input = str(items[0])
         return args.run(args)
     paths = list(inputs.paths)
-    plans = _plan(args, paths)
+    plans, made = _plan(args, paths)
+    try:
+        return _dispatch_batch(args, paths, plans)
+    finally:
+        _remove_empty(made)
+
+
+def _dispatch_batch(args: argparse.Namespace, paths: list[Path], plans: list[dict]) -> int:
+    """The batch itself: one unit per input, run here or on Dask; the worst exit status."""
     scheduler = args.scheduler or os.environ.get(SCHEDULER_ENV) or None
     remote = scheduler is not None or args.jobs > 1
     units = []
@@ -271,6 +303,70 @@ def _execute(units: list, args: argparse.Namespace, scheduler: str | None) -> li
     return results
 
 
+# The worker processes' interpreter, started with SIGINT ignored (see _workers_ignore_ctrl_c).
+_IGNORE_SIGINT_SH = '#!/bin/sh\ntrap \'\' INT\nexec {python} "$@"\n'
+
+
+@contextlib.contextmanager
+def _workers_ignore_ctrl_c():
+    """
+    Start the worker processes with SIGINT ignored; this process keeps its own Ctrl-C.
+
+    Ctrl-C reaches the terminal's whole process group: a worker still importing printed its own
+    KeyboardInterrupt traceback (30 to 100 lines before "interrupted"). A signal ignored at exec
+    stays ignored, and Python then installs no handler of its own; the spawn start method clears
+    a blocked mask, and ignoring it here would lose this process's Ctrl-C while the cluster
+    starts. So the workers' interpreter is a two-line shell script (``trap '' INT``, then exec
+    this Python) in a temporary folder, for the time the cluster starts. This process stops the
+    workers when it ends (the cluster's context).
+    """
+    import multiprocessing.spawn
+    import tempfile
+
+    folder = tempfile.mkdtemp(prefix='pose_interp_workers_')
+    script = Path(folder) / 'python'
+    try:
+        script.write_text(_IGNORE_SIGINT_SH.format(python=shlex.quote(sys.executable)))
+        script.chmod(0o700)
+        previous = multiprocessing.spawn.get_executable()
+        multiprocessing.spawn.set_executable(str(script))
+        try:
+            with _ctrl_c_deferred():
+                yield
+        finally:
+            multiprocessing.spawn.set_executable(previous)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def _ctrl_c_deferred():
+    """
+    A Ctrl-C in the block is raised (KeyboardInterrupt) when it ends, not in the middle.
+
+    Interrupted while its workers start, a LocalCluster cannot close cleanly: distributed
+    printed an AssertionError traceback (a worker still in ``Status.init``). Deferred, the
+    cluster is up and closes without a word; the wait is the cluster's start (a few seconds).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pressed = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: pressed.append(signum))
+    try:
+        yield
+    except Exception:
+        if pressed:
+            # a worker hit in its first instants (its shell not yet ignoring SIGINT) fails
+            # the start: the user's Ctrl-C is the news, not the cluster's error
+            raise KeyboardInterrupt from None
+        raise
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if pressed:
+        raise KeyboardInterrupt
+
+
 def _run_dask(units: list, jobs: int, scheduler: str | None, done) -> None:
     try:
         from distributed import Client, LocalCluster, as_completed
@@ -282,9 +378,10 @@ def _run_dask(units: list, jobs: int, scheduler: str | None, done) -> None:
             if scheduler is not None:
                 client = stack.enter_context(Client(scheduler, timeout=CONNECT_TIMEOUT_S))
             else:
-                cluster = stack.enter_context(LocalCluster(
-                    n_workers=jobs, threads_per_worker=1, processes=True, host='127.0.0.1',
-                    dashboard_address=None, silence_logs=logging.ERROR))
+                with _workers_ignore_ctrl_c():
+                    cluster = stack.enter_context(LocalCluster(
+                        n_workers=jobs, threads_per_worker=1, processes=True, host='127.0.0.1',
+                        dashboard_address=None, silence_logs=logging.ERROR))
                 client = stack.enter_context(Client(cluster))
         except (OSError, TimeoutError) as err:
             where = scheduler or f'a local cluster of {jobs} workers'
@@ -313,7 +410,7 @@ def _print_json(args: argparse.Namespace, results: list[UnitResult]) -> None:
             items.append(json.loads(r.stdout) if r.stdout.strip() else None)
         except json.JSONDecodeError:
             items.append(None)
-    print(json.dumps(items, indent=2))
+    print(common.json_text(items))
 
 
 def _summary(results: list[UnitResult], elapsed_s: float, where: str | None) -> None:

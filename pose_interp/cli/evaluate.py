@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
-from pathlib import Path
 
 from pose_interp.cli import batch, common, offset, progress
-from pose_interp.io.errors import OutputExistsError
+from pose_interp.io.inputs import check_outputs
 
 HELP = 'decimate-and-reinterpolate study: errors per method beside lerp+slerp and scipy'
 EPILOG = """\
@@ -53,8 +51,11 @@ def run(args: argparse.Namespace) -> int:
     """Run the command; returns the exit status."""
     from pose_interp.core.evaluation import decimate_study, decimation_split
 
-    if args.plot and Path(args.plot).exists() and not args.force:
-        raise OutputExistsError(f'{args.plot}: exists; pass --force to overwrite')
+    if args.plot:
+        # the plot is checked before any work, as interpolate's outputs (never an input)
+        check_outputs({'--plot': args.plot},
+                      {'INPUT': args.input, '--times': getattr(args, 'times', None),
+                       '--reference': getattr(args, 'reference', None)}, force=args.force)
     offset.check_reference_options(args)
     traj = common.load_poses(args)
     if args.reference:
@@ -73,14 +74,14 @@ def run(args: argparse.Namespace) -> int:
     bar.close()
     split = decimation_split(traj.t_ns, every=every, rate_hz=args.rate)
     if args.json:
-        print(json.dumps({
+        print(common.json_text({
             'input': str(args.input), 'every': split.every, 'kept': int(split.kept.size),
             'held_out': int(split.held_out.size), 'excluded': split.excluded,
             'results': [{
                 'method': r.method, 'rms_translation_m': r.rms_translation_m,
                 'max_translation_m': r.max_translation_m,
                 'rms_rotation_rad': r.rms_rotation_rad, 'max_rotation_rad': r.max_rotation_rad,
-                'evaluated': r.evaluated, 'missing': r.missing} for r in results]}, indent=2))
+                'evaluated': r.evaluated, 'missing': r.missing} for r in results]}))
     else:
         print(f'{args.input}: {len(traj)} poses, every {split.every}: {split.kept.size} kept, '
               f'{split.held_out.size} held out, {split.excluded} excluded (dropouts)')

@@ -10,7 +10,8 @@ import numpy as np
 from pose_interp.cli import batch, common, offset, progress, tf_chain
 from pose_interp.core.errors import ConfigError
 from pose_interp.io.at_units import AT_UNITS
-from pose_interp.io.errors import InputFileError, OutputExistsError
+from pose_interp.io.errors import InputFileError
+from pose_interp.io.inputs import check_outputs
 
 HELP = 'poses at given stamps (--at FILE, --rate HZ or --stamps-topic T)'
 EPILOG = """\
@@ -283,12 +284,11 @@ def run(args: argparse.Namespace) -> int:
     fmt = output_format(out, args.output_format)
     cov_out = covariance_path(args, out, fmt)
     status_out = Path(args.status_out) if args.status_out else None
-    if cov_out is not None and cov_out.absolute() in {out.absolute(), status_out and
-                                                      status_out.absolute()}:
-        raise InputFileError(f'--covariance-out {cov_out}: the same file as another output')
-    for path in (out, status_out, cov_out):
-        if path is not None and (path.exists() or path.is_symlink()) and not args.force:
-            raise OutputExistsError(f'{path}: exists; pass --force to overwrite')
+    # Every output checked before any work: exit 2 leaves nothing written, whatever the flags.
+    check_outputs({'-o': out, '--status-out': args.status_out, '--covariance-out': cov_out},
+                  {'INPUT': args.input, '--at': args.at, '--config': getattr(args, 'config', None),
+                   '--times': getattr(args, 'times', None),
+                   '--reference': getattr(args, 'reference', None)}, force=args.force)
     source = common.source_config(args)
     if getattr(args, 'config', None):
         # The parameter file names the topic and frames when the flags do not.
