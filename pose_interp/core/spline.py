@@ -232,12 +232,18 @@ class PoseSpline:
             q = so3.make_continuous(so3.normalize_xyzw(q))
         n = t.shape[0]
         self._buf = SampleBuffer(_SAMPLE_COLUMNS, capacity=2 * n)
+        # A method that reads its samples in this buffer (``shares_samples``: ``spline``) holds
+        # no copy of them; the buffer then keeps the rows it still reads (``first_row``) before
+        # the first sample held, ``_first``.
+        self._shares = getattr(self._segment_cls, 'shares_samples', False)
         self._has_cov = False
         if c is not None:
             self._add_cov_column()
             self._buf.extend(t=t, p=p, q=q, c=c.reshape(-1, 36))
         else:
             self._buf.extend(t=t, p=p, q=q)
+        self._first = self._buf.lo
+        self._bound_p = self._buf.arrays['p']
         self._n_seen = n
         # The first stamps ever held (trims do not touch them): the default gap threshold's data.
         self._head_ns = [int(v) for v in t[:GAP_ESTIMATE_SAMPLES]]
@@ -288,7 +294,7 @@ class PoseSpline:
 
     @property
     def _lo(self) -> int:
-        return self._buf.lo
+        return self._first
 
     @property
     def _hi(self) -> int:
@@ -436,6 +442,9 @@ class PoseSpline:
         return (np.asarray(t_ns, dtype=np.int64) - self._origin_ns) / NS_PER_S
 
     def _make_segment(self, lo: int, hi: int):
+        if self._shares:
+            return self._segment_cls.on_samples(self._buf, lo, hi, self._origin_ns,
+                                                **self._method_options)
         t_s = self._seconds(self._t[lo:hi])
         if self._segment_cls.uses_covariance:
             cov = self._c[lo:hi].copy() if self._has_cov else None
@@ -524,11 +533,19 @@ class PoseSpline:
             self._rebuild(from_run=len(self._runs) - 1)
 
     def _shift_runs(self, shift: int) -> None:
-        """The buffer moved its rows ``shift`` to the front: move the runs' indices with them."""
-        if shift:
-            for r in self._runs:
-                r.lo -= shift
-                r.hi -= shift
+        """
+        After a store: if the buffer moved its rows (``shift`` to the front, into new arrays),
+        move the runs' indices with them and rebind the segments that read the buffer.
+        """
+        if self._buf.arrays['p'] is self._bound_p:
+            return
+        self._bound_p = self._buf.arrays['p']
+        self._first -= shift
+        for r in self._runs:
+            r.lo -= shift
+            r.hi -= shift
+            if self._shares and r.seg is not None:
+                r.seg.rebind(shift)
 
     def _store(self, t, p, q, c=None) -> None:
         k = t.shape[0]
@@ -621,7 +638,11 @@ class PoseSpline:
                     first.seg = None
                 elif first.seg is not None:
                     first.seg.trim((before - self._origin_ns) / NS_PER_S)
-        self._buf.drop_front(k - self._lo)
+        keep = k
+        if self._shares and self._runs and self._runs[0].seg is not None:
+            keep = min(k, self._runs[0].seg.first_row)
+        self._first = k
+        self._buf.drop_front(keep - self._buf.lo)
         self._sync_run_lists()
 
     # ------------------------------------------------------------------ queries

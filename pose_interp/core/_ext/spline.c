@@ -2,8 +2,10 @@
  * Compiled state and kernels of the ``spline`` method (pose_interp/core/methods/interpolating.py
  * documents the method; interpolating_reference.py is its plain numpy reference).
  *
- * One ``State`` holds a run's samples (stamps, positions, quaternions) and the solved
- * differences (translation d_j, rotation w_j), 14 doubles per sample: the per-interval basis,
+ * One ``State`` reads a run's samples (stamps, positions, quaternions) from arrays it does not
+ * own (the buffer ``PoseSpline`` keeps them in, bound with ``bind``: the samples are held once)
+ * and holds the solved differences (translation d_j, rotation w_j), 6 doubles per sample: the
+ * per-interval basis,
  * relative rotations and evaluation tables are recomputed from the knots when needed instead of
  * stored (they cost a few dozen flops; storing them cost 1.2 KB per interval). It builds (band LU
  * of the linear system, then chord steps on the rotation rows, Newton where they are slow or
@@ -123,15 +125,8 @@ static inline void cross(const double *a, const double *b, double *o)
  * Cumulative basis of interval i (knots t[0..n), the end knots clamped), closed form: b[4k + j]
  * is the u^j coefficient of Bt_{i+1+k} (see _basis_one's derivation in the reference).
  */
-static void basis_one(const double *t, Py_ssize_t n, Py_ssize_t i, double *b)
+static void basis_knots(const double *k, double *b)
 {
-    double k[6];
-    for (int j = 0; j < 6; j++) {
-        Py_ssize_t m = i - 2 + j;
-        if (m < 0) m = 0;
-        if (m > n - 1) m = n - 1;
-        k[j] = t[m];
-    }
     double h = k[3] - k[2];
     double d1 = k[2] - k[1];
     double a = 1.0 / (k[3] - k[1]);
@@ -148,6 +143,18 @@ static void basis_one(const double *t, Py_ssize_t n, Py_ssize_t i, double *b)
     b[7] = dd * h * n2;
     b[8] = 0.0; b[9] = 0.0; b[10] = 0.0;
     b[11] = r * h / (k[5] - k[2]);
+}
+
+static void basis_one(const double *t, Py_ssize_t n, Py_ssize_t i, double *b)
+{
+    double k[6];
+    for (int j = 0; j < 6; j++) {
+        Py_ssize_t m = i - 2 + j;
+        if (m < 0) m = 0;
+        if (m > n - 1) m = n - 1;
+        k[j] = t[m];
+    }
+    basis_knots(k, b);
 }
 
 /* Factor coefficients (-a2, e1 - a1, e2, e3) and linear coefficients (e1 - a1, e2 - a2, e3). */
@@ -399,11 +406,22 @@ static int dense_solve(double *a, Py_ssize_t n, double *b, int nrhs)
 
 typedef struct {
     PyObject_HEAD
-    Py_ssize_t cap;  /* rows allocated per sample array */
-    Py_ssize_t n;    /* samples stored */
+    Py_ssize_t cap;  /* rows allocated per difference array (plus one) */
+    Py_ssize_t n;    /* samples of the run (rows row0 .. row0 + n of the bound arrays) */
     Py_ssize_t lo;   /* first interval served (trim) */
     Py_ssize_t w;    /* append window (differences re-solved per append) */
-    double *t, *p, *q, *dp, *dr; /* cap, 3 cap, 4 cap, 3 (cap + 1), 3 (cap + 1) */
+    /* The samples, borrowed: views of the caller's stamp, position and quaternion columns
+     * (``bind``). Stamps are float seconds (tf) or int64 nanoseconds (tn) that are read as
+     * (tn - origin) / 1e9, the bits PoseSpline's own conversion gives. The pointers are at the
+     * run's sample 0 (row row0 of the columns); rows is the columns' length. */
+    Py_buffer vt, vp, vq;
+    int bound;
+    const double *tf;
+    const long long *tn;
+    long long origin;
+    const double *p, *q;
+    Py_ssize_t row0, rows;
+    double *dp, *dr; /* 3 (cap + 1) each */
     /* The append window: Jacobian blocks of the latest appends' rows (a ring indexed by
      * (interval + jb_off) % rw, intervals jb_lo .. jb_hi - 1), the previous correction. */
     double *jb;
@@ -423,27 +441,72 @@ typedef struct {
     long newton_solves, newton_steps;
 } State;
 
+static void release_views(State *s)
+{
+    if (s->bound) {
+        PyBuffer_Release(&s->vt);
+        PyBuffer_Release(&s->vp);
+        PyBuffer_Release(&s->vq);
+    }
+    s->bound = 0;
+    s->tf = NULL;
+    s->tn = NULL;
+    s->p = s->q = NULL;
+}
+
 static void state_free_arrays(State *s)
 {
-    free(s->t); free(s->p); free(s->q); free(s->dp); free(s->dr);
+    release_views(s);
+    free(s->dp); free(s->dr);
     free(s->jb); free(s->lastc); free(s->work); free(s->ipiv);
-    s->t = s->p = s->q = s->dp = s->dr = s->jb = s->lastc = s->work = NULL;
+    s->dp = s->dr = s->jb = s->lastc = s->work = NULL;
     s->ipiv = NULL;
+}
+
+/* Point at the run's sample 0 of the bound columns (after a bind or a compaction). */
+static void repoint(State *s)
+{
+    if (s->vt.itemsize == 8 && s->vt.format && s->vt.format[0] == 'd') {
+        s->tf = (const double *)s->vt.buf + s->row0;
+        s->tn = NULL;
+    } else {
+        s->tn = (const long long *)s->vt.buf + s->row0;
+        s->tf = NULL;
+    }
+    s->p = (const double *)s->vp.buf + 3 * s->row0;
+    s->q = (const double *)s->vq.buf + 4 * s->row0;
+}
+
+/* Stamp of sample i (float seconds from the origin). */
+static inline double knot(const State *s, Py_ssize_t i)
+{
+    return s->tf ? s->tf[i] : (double)(s->tn[i] - s->origin) / 1e9;
+}
+
+/* Cumulative basis of interval i of the state's run (basis_one on its stamps). */
+static void basis_at(const State *s, Py_ssize_t n, Py_ssize_t i, double *b)
+{
+    if (s->tf) {
+        basis_one(s->tf, n, i, b);
+        return;
+    }
+    double k[6];
+    for (int j = 0; j < 6; j++) {
+        Py_ssize_t m = i - 2 + j;
+        if (m < 0) m = 0;
+        if (m > n - 1) m = n - 1;
+        k[j] = knot(s, m);
+    }
+    basis_knots(k, b);
 }
 
 static int resize(State *s, Py_ssize_t cap)
 {
-    double *t = realloc(s->t, sizeof(double) * cap);
-    if (t) s->t = t;
-    double *p = realloc(s->p, sizeof(double) * 3 * cap);
-    if (p) s->p = p;
-    double *q = realloc(s->q, sizeof(double) * 4 * cap);
-    if (q) s->q = q;
     double *dp = realloc(s->dp, sizeof(double) * 3 * (cap + 1));
     if (dp) s->dp = dp;
     double *dr = realloc(s->dr, sizeof(double) * 3 * (cap + 1));
     if (dr) s->dr = dr;
-    if (!t || !p || !q || !dp || !dr) {
+    if (!dp || !dr) {
         PyErr_NoMemory();
         return -1;
     }
@@ -710,7 +773,13 @@ done:
 static int solve_batch(State *s, int chord_steps)
 {
     Py_ssize_t n = s->n, nu = n + 1;
-    const double *t = s->t, *p = s->p, *q = s->q;
+    const double *p = s->p, *q = s->q;
+    /* int64 stamps: their seconds once (the band rows read each knot several times) */
+    double *tsec = s->tf ? NULL : malloc(sizeof(double) * n);
+    if (tsec)
+        for (Py_ssize_t i = 0; i < n; i++)
+            tsec[i] = knot(s, i);
+    const double *t = s->tf ? s->tf : tsec;
     double *dp = s->dp, *dr = s->dr;
     const int kl = 2, ku = 2, wd = 2 * kl + ku + 1;
     Py_ssize_t nrel = n - 1;
@@ -725,7 +794,7 @@ static int solve_batch(State *s, int chord_steps)
     double *start = malloc(sizeof(double) * nu * 3);
     Py_ssize_t *piv = malloc(sizeof(Py_ssize_t) * nu);
     int code = DONE_BATCH;
-    if (!col || !coef || !ab || !rhs || !c4 || !dq || !res || !start || !piv) {
+    if (!col || !coef || !ab || !rhs || !c4 || !dq || !res || !start || !piv || !t) {
         PyErr_NoMemory();
         code = -1;
         goto done;
@@ -862,7 +931,7 @@ static int solve_batch(State *s, int chord_steps)
     }
 done:
     free(col); free(coef); free(ab); free(rhs); free(c4); free(dq); free(res); free(start);
-    free(piv);
+    free(piv); free(tsec);
     return code;
 }
 
@@ -894,11 +963,11 @@ static int solve_window(State *s, Py_ssize_t first, const double *end)
     double *mat = dq + 4 * w;
     double *rhs = mat + w * w;
     double *probed = rhs + 3 * w;
-    const double *t = s->t, *p = s->p, *q = s->q;
+    const double *p = s->p, *q = s->q;
     double *dp = s->dp, *dr = s->dr;
     double b[12];
     for (Py_ssize_t r = 0; r < w - 1; r++) {
-        basis_one(t, s->n, lo + r, b);
+        basis_at(s, s->n, lo + r, b);
         row_coefficients(b, c4 + 4 * r, lin + 3 * r);
         dinv_of(q, lo + r, dq + 4 * r);
     }
@@ -1054,16 +1123,17 @@ static int resolve_all(State *s, int chord_steps)
     return solve_batch(s, chord_steps);
 }
 
-/* Shift every array down so that KEEP_BEFORE samples precede the first served interval. */
+/* Shift the differences down so that KEEP_BEFORE samples precede the first served interval. */
 static int compact(State *s)
 {
     Py_ssize_t sh = s->lo - KEEP_BEFORE;
     if (sh <= 0)
         return 0;
     Py_ssize_t m = s->n - sh;
-    memmove(s->t, s->t + sh, sizeof(double) * m);
-    memmove(s->p, s->p + 3 * sh, sizeof(double) * 3 * m);
-    memmove(s->q, s->q + 4 * sh, sizeof(double) * 4 * m);
+    /* the samples are not ours: the run starts sh rows later in the bound columns (their owner
+     * may drop the rows before row0) */
+    s->row0 += sh;
+    repoint(s);
     memmove(s->dp, s->dp + 3 * sh, sizeof(double) * 3 * (m + 1));
     memmove(s->dr, s->dr + 3 * sh, sizeof(double) * 3 * (m + 1));
     /* The blocks the next windows read (their intervals are past lo) stay; jb_lo only has to
@@ -1106,36 +1176,92 @@ static int get_doubles(PyObject *obj, Py_buffer *view, Py_ssize_t count, const c
     return 0;
 }
 
+/* The format of an 8-byte buffer: 'd' (float64), 'i' (int64) or 0 (neither). */
+static char kind8(const Py_buffer *v)
+{
+    const char *f = v->format;
+    if (v->itemsize != 8 || !f)
+        return 0;
+    if (*f == '<' || *f == '=' || *f == '@')
+        f++;
+    if (!strcmp(f, "d"))
+        return 'd';
+    if (!strcmp(f, "l") || !strcmp(f, "q"))
+        return 'i';
+    return 0;
+}
+
+/*
+ * View the columns t (float64 seconds or int64 nanoseconds, (R,)), p (R, 3) and q (R, 4), the
+ * run's sample 0 at row row0: rows row0 .. row0 + n must exist. Views held before are released
+ * (their owner may free them).
+ */
+static int bind_views(State *s, PyObject *ot, PyObject *op, PyObject *oq, Py_ssize_t row0,
+                      Py_ssize_t n)
+{
+    Py_buffer vt, vp, vq;
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT;
+    if (PyObject_GetBuffer(ot, &vt, flags) < 0)
+        return -1;
+    if (PyObject_GetBuffer(op, &vp, flags) < 0) {
+        PyBuffer_Release(&vt);
+        return -1;
+    }
+    if (PyObject_GetBuffer(oq, &vq, flags) < 0) {
+        PyBuffer_Release(&vt);
+        PyBuffer_Release(&vp);
+        return -1;
+    }
+    Py_ssize_t rows = vt.len / 8;
+    const char *bad = NULL;
+    if (!kind8(&vt))
+        bad = "t must be a float64 or int64 buffer";
+    else if (kind8(&vp) != 'd' || kind8(&vq) != 'd')
+        bad = "p and q must be float64 buffers";
+    else if (vp.len != 24 * rows || vq.len != 32 * rows)
+        bad = "t, p and q must have the same rows (p 3 and q 4 values each)";
+    else if (row0 < 0 || n < 0 || row0 + n > rows)
+        bad = "the run's rows are outside the columns";
+    if (bad) {
+        PyErr_Format(PyExc_ValueError, "%s (rows %zd, run %zd..%zd)", bad, rows, row0, row0 + n);
+        PyBuffer_Release(&vt);
+        PyBuffer_Release(&vp);
+        PyBuffer_Release(&vq);
+        return -1;
+    }
+    release_views(s);
+    s->vt = vt;
+    s->vp = vp;
+    s->vq = vq;
+    s->bound = 1;
+    s->row0 = row0;
+    s->rows = rows;
+    repoint(s);
+    return 0;
+}
+
+/* State(t, p, q, row0, n, origin_ns, window): the run is rows row0 .. row0 + n of the columns. */
 static int State_init(State *self, PyObject *args, PyObject *kwds)
 {
     PyObject *ot, *op, *oq;
-    Py_ssize_t w;
-    static char *kwlist[] = {"t_s", "p_xyz", "q_xyzw", "window", NULL};
-    if (!PyArg_ParseTupleAndKeywords(args, kwds, "OOOn", kwlist, &ot, &op, &oq, &w))
+    Py_ssize_t w, row0, n;
+    long long origin;
+    static char *kwlist[] = {"t", "p_xyz", "q_xyzw", "row0", "n", "origin_ns", "window", NULL};
+    if (!PyArg_ParseTupleAndKeywords(args, kwds, "OOOnnLn", kwlist, &ot, &op, &oq, &row0, &n,
+                                     &origin, &w))
         return -1;
     if (w < 8) {
         PyErr_Format(PyExc_ValueError, "window must be >= 8, got %zd", w);
         return -1;
     }
-    Py_buffer bt, bp, bq;
-    if (get_doubles(ot, &bt, -1, "t_s", 0) < 0)
-        return -1;
-    Py_ssize_t n = bt.len / 8;
     if (n < 2) {
-        PyBuffer_Release(&bt);
         PyErr_Format(PyExc_ValueError, "at least 2 samples needed, got %zd", n);
         return -1;
     }
-    if (get_doubles(op, &bp, 3 * n, "p_xyz", 0) < 0) {
-        PyBuffer_Release(&bt);
-        return -1;
-    }
-    if (get_doubles(oq, &bq, 4 * n, "q_xyzw", 0) < 0) {
-        PyBuffer_Release(&bt);
-        PyBuffer_Release(&bp);
-        return -1;
-    }
     state_free_arrays(self);
+    if (bind_views(self, ot, op, oq, row0, n) < 0)
+        return -1;
+    self->origin = origin;
     self->w = w;
     self->n = n;
     self->lo = 0;
@@ -1155,15 +1281,19 @@ static int State_init(State *self, PyObject *args, PyObject *kwds)
         if (!ok)
             PyErr_NoMemory();
     }
-    if (ok) {
-        memcpy(self->t, bt.buf, 8 * n);
-        memcpy(self->p, bp.buf, 24 * n);
-        memcpy(self->q, bq.buf, 32 * n);
-    }
-    PyBuffer_Release(&bt);
-    PyBuffer_Release(&bp);
-    PyBuffer_Release(&bq);
     return ok ? 0 : -1;
+}
+
+/* bind(t, p, q, row0): the columns moved (the run's sample 0 is now at row0). */
+static PyObject *State_bind(State *self, PyObject *args)
+{
+    PyObject *ot, *op, *oq;
+    Py_ssize_t row0;
+    if (!PyArg_ParseTuple(args, "OOOn", &ot, &op, &oq, &row0))
+        return NULL;
+    if (bind_views(self, ot, op, oq, row0, self->n) < 0)
+        return NULL;
+    Py_RETURN_NONE;
 }
 
 static PyObject *State_build(State *self, PyObject *args)
@@ -1183,51 +1313,18 @@ static void State_dealloc(State *self)
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 
-static int read_vec(PyObject *obj, double *out, int k, const char *what)
+/*
+ * append() -> result code: the run takes the next row of the bound columns (the caller wrote it
+ * there, a later stamp, its quaternion sign-continuous).
+ */
+static PyObject *State_append(State *self, PyObject *Py_UNUSED(arg))
 {
-    Py_buffer v;
-    if (PyObject_CheckBuffer(obj) && PyObject_GetBuffer(obj, &v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) == 0) {
-        int good = v.itemsize == 8 && v.format && strcmp(v.format, "d") == 0 && v.len == 8 * k;
-        if (good)
-            memcpy(out, v.buf, 8 * k);
-        PyBuffer_Release(&v);
-        if (good)
-            return 0;
-    }
-    PyErr_Clear();
-    PyObject *seq = PySequence_Fast(obj, what);
-    if (!seq)
-        return -1;
-    if (PySequence_Fast_GET_SIZE(seq) != k) {
-        PyErr_Format(PyExc_ValueError, "%s must have %d values", what, k);
-        Py_DECREF(seq);
-        return -1;
-    }
-    for (int j = 0; j < k; j++) {
-        out[j] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, j));
-        if (out[j] == -1.0 && PyErr_Occurred()) {
-            Py_DECREF(seq);
-            return -1;
-        }
-    }
-    Py_DECREF(seq);
-    return 0;
-}
-
-/* append(t, p (3,), q (4,)) -> result code (the caller checked order and continuity). */
-static PyObject *State_append(State *self, PyObject *const *args, Py_ssize_t nargs)
-{
-    if (nargs != 3) {
-        PyErr_SetString(PyExc_TypeError, "append(t_s, p_xyz, q_xyzw)");
-        return NULL;
-    }
-    double ts = PyFloat_AsDouble(args[0]);
-    if (ts == -1.0 && PyErr_Occurred())
-        return NULL;
-    double pv[3], qv[4];
-    if (read_vec(args[1], pv, 3, "p_xyz") < 0 || read_vec(args[2], qv, 4, "q_xyzw") < 0)
-        return NULL;
     State *s = self;
+    if (s->row0 + s->n + 1 > s->rows) {
+        PyErr_Format(PyExc_ValueError, "append: row %zd is outside the bound columns (%zd rows)",
+                     s->row0 + s->n, s->rows);
+        return NULL;
+    }
     if (s->base + s->n + 1 - s->vbase > s->vcap) {
         Py_ssize_t vdead = s->base + s->lo - KEEP_BEFORE - s->vbase;
         if (vdead >= 16 && vdead >= (s->n - s->lo) / 8)
@@ -1245,18 +1342,14 @@ static PyObject *State_append(State *self, PyObject *const *args, Py_ssize_t nar
             return NULL;
     }
     Py_ssize_t n = s->n;
-    s->t[n] = ts;
-    memcpy(s->p + 3 * n, pv, sizeof pv);
-    memcpy(s->q + 4 * n, qv, sizeof qv);
     s->n = n = n + 1;
-    const double *t = s->t;
     /* Start the new translation difference from its neighbour and the rotation one where the
      * last relative row, linearised, puts it: a copy of its neighbour can sit in another basin. */
     for (int c = 0; c < 3; c++)
         s->dp[3 * n + c] = s->dp[3 * (n - 1) + c];
     double b[12], bl[12];
     Py_ssize_t i = n - 2;
-    basis_one(t, n, i, b);
+    basis_at(s, n, i, b);
     double a0 = b[0], a1 = b[4];
     double e0 = b[0] + b[1] + b[2] + b[3], e1 = b[4] + b[5] + b[6] + b[7];
     double e2 = b[8] + b[9] + b[10] + b[11];
@@ -1273,9 +1366,10 @@ static PyObject *State_append(State *self, PyObject *const *args, Py_ssize_t nar
         code = resolve_all(s, CHORD_MAX_STEPS);
     } else {
         /* The end row (not-a-knot at t_{n-2}) from the two newest bases. */
-        basis_one(t, n, n - 3, bl);
-        double hm = 0.5 * (t[n - 1] - t[n - 3]);
-        double sl = hm / (t[n - 2] - t[n - 3]), sr = hm / (t[n - 1] - t[n - 2]);
+        basis_at(s, n, n - 3, bl);
+        double t1 = knot(s, n - 1), t2 = knot(s, n - 2), t3 = knot(s, n - 3);
+        double hm = 0.5 * (t1 - t3);
+        double sl = hm / (t2 - t3), sr = hm / (t1 - t2);
         sl = sl * sl * sl;
         sr = sr * sr * sr;
         double end[4] = {-bl[3] * sl, b[3] * sr - bl[7] * sl, b[7] * sr - bl[11] * sl,
@@ -1295,7 +1389,7 @@ static inline Py_ssize_t find_interval(const State *s, double x)
     Py_ssize_t a = s->lo, b = s->n;
     while (a < b) {
         Py_ssize_t m = (a + b) >> 1;
-        if (x < s->t[m])
+        if (x < knot(s, m))
             b = m;
         else
             a = m + 1;
@@ -1308,16 +1402,17 @@ static inline Py_ssize_t find_interval(const State *s, double x)
 
 typedef struct {
     Py_ssize_t i;
-    double t0, h, ih, pc[12], rb[12], qb[4], dw[9];
+    double t0, t1, h, ih, pc[12], rb[12], qb[4], dw[9];
 } Interval;
 
 static void load_interval(const State *s, Py_ssize_t i, Interval *iv)
 {
     double b[12];
-    basis_one(s->t, s->n, i, b);
+    basis_at(s, s->n, i, b);
     iv->i = i;
-    iv->t0 = s->t[i];
-    iv->h = s->t[i + 1] - s->t[i];
+    iv->t0 = knot(s, i);
+    iv->t1 = knot(s, i + 1);
+    iv->h = iv->t1 - iv->t0;
     iv->ih = 1.0 / iv->h;
     const double *dp = s->dp + 3 * i;
     for (int j = 0; j < 4; j++)
@@ -1450,7 +1545,7 @@ static PyObject *State_evaluate(State *self, PyObject *const *args, Py_ssize_t n
             double xj = x[j];
             /* Sorted stamps stay in one interval for a while: test it before searching. */
             int inside = iv.i >= 0 && (xj >= iv.t0 || iv.i == self->lo)
-                         && (xj < self->t[iv.i + 1] || iv.i == self->n - 2);
+                         && (xj < iv.t1 || iv.i == self->n - 2);
             if (!inside) {
                 Py_ssize_t i = find_interval(self, xj);
                 if (i != iv.i)
@@ -1481,7 +1576,7 @@ static PyObject *State_trim(State *self, PyObject *arg)
     Py_ssize_t a = s->lo, b = s->n;
     while (a < b) {
         Py_ssize_t m = (a + b) >> 1;
-        if (before < s->t[m])
+        if (before < knot(s, m))
             b = m;
         else
             a = m + 1;
@@ -1509,10 +1604,10 @@ static PyObject *State_read(State *self, PyObject *args)
     PyObject *out;
     if (!PyArg_ParseTuple(args, "snO", &which, &start, &out))
         return NULL;
-    double *src;
+    const double *src;
     int width;
     Py_ssize_t rows;
-    if (!strcmp(which, "t")) { src = self->t; width = 1; rows = self->n; }
+    if (!strcmp(which, "t")) { src = NULL; width = 1; rows = self->n; }
     else if (!strcmp(which, "p")) { src = self->p; width = 3; rows = self->n; }
     else if (!strcmp(which, "q")) { src = self->q; width = 4; rows = self->n; }
     else if (!strcmp(which, "dp")) { src = self->dp; width = 3; rows = self->n + 1; }
@@ -1531,7 +1626,13 @@ static PyObject *State_read(State *self, PyObject *args)
                      start + count, which, rows);
         return NULL;
     }
-    memcpy(v.buf, src + width * start, v.len);
+    if (src) {
+        memcpy(v.buf, src + width * start, v.len);
+    } else {
+        double *o = v.buf;
+        for (Py_ssize_t j = 0; j < count; j++)
+            o[j] = knot(self, start + j);
+    }
     PyBuffer_Release(&v);
     Py_RETURN_NONE;
 }
@@ -1556,22 +1657,30 @@ static PyObject *State_get_newton(State *self, void *Py_UNUSED(c))
 }
 static PyObject *State_get_nbytes(State *self, void *Py_UNUSED(c))
 {
-    Py_ssize_t per = 8 * (1 + 3 + 4) * self->cap + 8 * 6 * (self->cap + 1);
+    /* the samples are the bound columns' (their owner counts them) */
+    Py_ssize_t per = 8 * 6 * (self->cap + 1);
     Py_ssize_t fixed = 8 * (27 * self->rw + 3 * self->w + work_size(self->w))
                        + sizeof(Py_ssize_t) * 3 * self->w + sizeof(State);
     return PyLong_FromSsize_t(per + fixed);
 }
 
+static PyObject *State_get_row0(State *self, void *Py_UNUSED(c))
+{
+    return PyLong_FromSsize_t(self->row0);
+}
+
 static PyObject *State_first_time(State *self, void *Py_UNUSED(c))
 {
-    return PyFloat_FromDouble(self->t[self->lo]);
+    return PyFloat_FromDouble(knot(self, self->lo));
 }
 
 static PyMethodDef State_methods[] = {
     {"build", (PyCFunction)State_build, METH_VARARGS,
      "build([chord_steps]): solve every difference; result code."},
-    {"append", (PyCFunction)(void (*)(void))State_append, METH_FASTCALL,
-     "append(t_s, p_xyz, q_xyzw) -> result code."},
+    {"append", (PyCFunction)State_append, METH_NOARGS,
+     "append() -> result code: the run takes the next row of the bound columns."},
+    {"bind", (PyCFunction)State_bind, METH_VARARGS,
+     "bind(t, p, q, row0): view moved columns (the run's sample 0 at row row0)."},
     {"one", (PyCFunction)State_one, METH_O, "one(t_s) -> ((x, y, z), (qx, qy, qz, qw))."},
     {"evaluate", (PyCFunction)(void (*)(void))State_evaluate, METH_FASTCALL,
      "evaluate(x, order, p, q, v, w, a, alpha): fill the outputs."},
@@ -1586,7 +1695,9 @@ static PyGetSetDef State_getset[] = {
     {"lo", (getter)State_get_lo, NULL, "first interval served", NULL},
     {"newton", (getter)State_get_newton, NULL,
      "(batch solves that needed Newton, Newton steps taken)", NULL},
-    {"nbytes", (getter)State_get_nbytes, NULL, "bytes allocated", NULL},
+    {"nbytes", (getter)State_get_nbytes, NULL, "bytes allocated (the samples not counted)", NULL},
+    {"row0", (getter)State_get_row0, NULL,
+     "row of the bound columns holding the run's sample 0 (rows before it are not read)", NULL},
     {"first_t", (getter)State_first_time, NULL, "stamp of the first served sample", NULL},
     {NULL, NULL, NULL, NULL, NULL},
 };
@@ -1596,7 +1707,8 @@ static PyTypeObject StateType = {
     .tp_name = "pose_interp.core._ext._spline.State",
     .tp_basicsize = sizeof(State),
     .tp_flags = Py_TPFLAGS_DEFAULT,
-    .tp_doc = "State(t_s, p_xyz, q_xyzw, window): one run of the spline method.",
+    .tp_doc = "State(t, p_xyz, q_xyzw, row0, n, origin_ns, window): one run of the spline "
+              "method, reading its samples from the columns given (rows row0 .. row0 + n).",
     .tp_new = PyType_GenericNew,
     .tp_init = (initproc)State_init,
     .tp_dealloc = (destructor)State_dealloc,

@@ -69,10 +69,13 @@ Appends
     by ``test/test_spline_interpolating.py``.
 
 Where the work is done
-    The state of a run (stamps, positions, quaternions and the solved differences: 14 doubles
-    per sample) and every hot path (build, append, trim, evaluation, derivatives) are the
-    compiled ``pose_interp.core._ext._spline.State`` (C, built by ``setup.py``; see
-    ``docs/speed.md`` for why C and how fast). The per-interval basis, relative rotations and
+    The state of a run (the solved differences: 6 doubles per sample) and every hot path (build,
+    append, trim, evaluation, derivatives) are the compiled ``pose_interp.core._ext._spline.
+    State`` (C, built by ``setup.py``; see ``docs/speed.md`` for why C and how fast). It reads
+    the samples from columns it does not own: inside a ``PoseSpline`` those of the spline's
+    ``SampleBuffer`` (``on_samples``: int64 stamps, read as the spline converts them, so each
+    sample is held once: 64 bytes of sample and 48 of differences), for a segment built from
+    arrays a buffer of its own. The per-interval basis, relative rotations and
     evaluation coefficients are recomputed from the knots when needed rather than stored, so
     memory follows the samples held. ``interpolating_reference`` is the plain numpy version of
     the same method that the tests hold the compiled one to.
@@ -90,6 +93,7 @@ import numpy as np
 from pose_interp.core._ext import _spline
 from pose_interp.core.errors import ConfigError, ConvergenceError, NotEnoughDataError
 from pose_interp.core.methods.base import Segment
+from pose_interp.core.samples import SampleBuffer
 
 #: Differences re-solved per append (the rest stay fixed); 20 matched batch builds to 5e-12.
 APPEND_WINDOW = 20
@@ -123,9 +127,13 @@ NEWTON_CHECK_STEP_RAD = _spline.NEWTON_CHECK_STEP_RAD
 NEWTON_MAX_HALVINGS = _spline.NEWTON_MAX_HALVINGS
 #: ``trim`` compacts the state once the dead samples reach ``1 / SLACK_DIV`` of the held ones
 #: (and at least a quarter of ``COMPACT_MIN``), and its arrays grow and shrink by that fraction,
-#: so memory stays near ``1 + 1 / SLACK_DIV`` (1.06) times the 112 bytes a sample needs.
+#: so memory stays near ``1 + 1 / SLACK_DIV`` (1.06) times the 48 bytes of a sample's
+#: differences (the samples themselves are the owner's columns').
 COMPACT_MIN = _spline.COMPACT_MIN
 SLACK_DIV = _spline.SLACK_DIV
+
+# The columns of a segment built from arrays (float seconds: what it is given).
+_OWN_COLUMNS = {'t': ((), np.float64), 'p': ((3,), np.float64), 'q': ((4,), np.float64)}
 
 # Result codes of ``State.build`` and ``State.append``.
 _DONE_WINDOW, _NEEDS_GN, _SINGULAR = _spline.DONE_WINDOW, _spline.NEEDS_GN, _spline.SINGULAR
@@ -154,8 +162,37 @@ class InterpolatingSplineSegment(Segment):
 
     name = 'spline'
     interpolating = True
+    #: ``PoseSpline`` builds it with ``on_samples`` (the run's rows of its own buffer), tells it
+    #: with ``rebind`` when that buffer moved its rows, and keeps the rows before ``first_row``.
+    shares_samples = True
 
     def __init__(self, t_s, p_xyz, q_xyzw, **options):
+        t = np.ascontiguousarray(t_s, dtype=np.float64)
+        n = t.shape[0]
+        if n < 2:
+            raise NotEnoughDataError(f'method spline needs at least 2 samples, got {n}')
+        buf = SampleBuffer(_OWN_COLUMNS, capacity=n + n // SLACK_DIV + 16)
+        buf.extend(t=t, p=p_xyz, q=q_xyzw)
+        self._own = True
+        self._start(buf, buf.lo, n, 0, options)
+
+    @classmethod
+    def on_samples(cls, buf: SampleBuffer, lo: int, hi: int, origin_ns: int, **options):
+        """
+        The segment of rows ``lo .. hi - 1`` of ``buf`` (a ``PoseSpline``'s: int64 ``'t'``).
+
+        It reads them there (stamps as ``(t - origin_ns) / 1e9``) and holds no copy: the buffer
+        must keep them (from ``first_row`` on) and ``rebind`` must follow its moves. ``append``
+        then takes the buffer's next row.
+        """
+        if hi - lo < 2:
+            raise NotEnoughDataError(f'method spline needs at least 2 samples, got {hi - lo}')
+        self = cls.__new__(cls)
+        self._own = False
+        self._start(buf, lo, hi - lo, int(origin_ns), options)
+        return self
+
+    def _start(self, buf, row0, n, origin_ns, options):
         window = options.pop('append_window', APPEND_WINDOW)
         chord_steps = options.pop('_chord_steps', CHORD_MAX_STEPS)
         if options:
@@ -163,14 +200,24 @@ class InterpolatingSplineSegment(Segment):
         if not isinstance(window, (int, np.integer)) or window < 8:
             raise ConfigError(f'append_window must be an int >= 8, got {window!r}')
         self._window = int(window)
-        t = np.ascontiguousarray(t_s, dtype=np.float64)
-        n = t.shape[0]
-        if n < 2:
-            raise NotEnoughDataError(f'method spline needs at least 2 samples, got {n}')
-        self._state = _spline.State(t, np.ascontiguousarray(p_xyz, dtype=np.float64),
-                                    np.ascontiguousarray(q_xyzw, dtype=np.float64), self._window)
+        self._buf = buf
+        a = buf.arrays
+        self._bound = a['p']
+        self._state = _spline.State(a['t'], a['p'], a['q'], row0, n, origin_ns, self._window)
         self.batch_resolves = 0
         self._settle(self._state.build(chord_steps))
+
+    @property
+    def first_row(self) -> int:
+        """The buffer row of the oldest sample the state still reads (older ones may go)."""
+        return self._state.row0
+
+    def rebind(self, shift: int) -> None:
+        """The buffer's rows moved ``shift`` rows to the front (into new arrays, maybe)."""
+        a = self._buf.arrays
+        if a['p'] is not self._bound:
+            self._state.bind(a['t'], a['p'], a['q'], self._state.row0 - shift)
+            self._bound = a['p']
 
     def _settle(self, code: int) -> None:
         """Turn a batch solve's failure into an error naming it."""
@@ -199,8 +246,14 @@ class InterpolatingSplineSegment(Segment):
 
     @property
     def nbytes(self) -> int:
-        """Bytes the compiled state holds (samples, differences, window scratch)."""
-        return self._state.nbytes
+        """
+        Bytes the compiled state holds (differences, window scratch).
+
+        With its own buffer (built from arrays) that buffer too; on a ``PoseSpline``'s the
+        samples are the spline's (it counts them).
+        """
+        own = sum(a.nbytes for a in self._buf.arrays.values()) if self._own else 0
+        return self._state.nbytes + own
 
     def _eval(self, t_s, order):
         x = np.ascontiguousarray(t_s, dtype=np.float64)
@@ -230,7 +283,10 @@ class InterpolatingSplineSegment(Segment):
         return self._state.one(t_s)
 
     def append(self, t_s, p_xyz, q_xyzw):
-        code = self._state.append(t_s, p_xyz, q_xyzw)
+        if self._own:
+            self.rebind(self._buf.append(t=t_s, p=p_xyz, q=q_xyzw))
+        # else: PoseSpline wrote the row into its buffer (and rebound us) before this call
+        code = self._state.append()
         if code != _DONE_WINDOW:
             if self._state.n > self._window + 2:
                 self.batch_resolves += 1
@@ -238,3 +294,6 @@ class InterpolatingSplineSegment(Segment):
 
     def trim(self, before_s):
         self._state.trim(before_s)
+        if self._own:
+            buf = self._buf
+            buf.drop_front(self._state.row0 - buf.lo)
