@@ -8,6 +8,8 @@ a time at ``--rate-hz`` through its window, for ``--feed-s`` of simulated time, 
 anchor in the same run, the bytes of the held samples themselves (64 per sample: stamp,
 position, quaternion), with their ratio; and the process's RSS growth per source. ``--sources``
 feeds several sources round robin (RSS is per process, so more sources make it readable).
+``--covariance`` gives every sample a covariance (36 doubles more: the anchor is then 352 bytes
+a sample).
 
 Usage: ``python3 benchmarks/bench_trust_memory.py [--rate-hz 1000] [--feed-s 300] ...``
 """
@@ -49,7 +51,12 @@ def main() -> None:
     parser.add_argument('--window-s', type=float, default=30.0)
     parser.add_argument('--sources', type=int, default=1)
     parser.add_argument('--method', default='spline')
+    parser.add_argument('--covariance', action='store_true',
+                        help='every sample with a (diagonal) covariance')
     args = parser.parse_args()
+    cov = tuple(np.diag([1e-4, 1e-4, 1e-4, 1e-5, 1e-5, 1e-5]).ravel().tolist()) \
+        if args.covariance else None
+    per_sample = BYTES_PER_SAMPLE + (36 * 8 if cov else 0)
     config = SourceConfig(name='a', topic='/a', window_s=args.window_s,
                           method=args.method).validate()
     states = [SourceState(config) for _ in range(args.sources)]
@@ -60,7 +67,8 @@ def main() -> None:
     rss0 = rss_bytes()
     wall0 = time.perf_counter()
     print(f'# {args.sources} source(s), {args.method}, {args.rate_hz:g} Hz, window '
-          f'{args.window_s:g} s, {args.feed_s:g} s fed; load average '
+          f'{args.window_s:g} s, {args.feed_s:g} s fed{", covariances" if cov else ""}; '
+          f'{per_sample} bytes a sample; load average '
           f'{" ".join(f"{x:.2f}" for x in os.getloadavg())}')
     print(f'{"fed_s":>7} {"held":>7} {"capacity":>8} {"bytes/src":>10} {"samples B":>10} '
           f'{"ratio":>6} {"buffer":>7} {"segment":>8} {"rss/src MiB":>11}')
@@ -71,15 +79,15 @@ def main() -> None:
         t = (T0_NS + k * step_ns).tolist()
         for i in range(len(t)):
             for state in states:
-                state.add(t[i], p[i], q[i], 'world')
+                state.add(t[i], p[i], q[i], 'world', covariance=cov)
             done = b0 + i + 1
             if done % every == 0:
                 state = states[0]
                 held = len(state)
-                samples_b = held * BYTES_PER_SAMPLE
+                samples_b = held * per_sample
                 total = state.nbytes
                 spline = state.spline()
-                buffer_b = spline.capacity * BYTES_PER_SAMPLE
+                buffer_b = spline.capacity * per_sample
                 ratio = total / samples_b
                 if done >= int(2 * args.window_s * args.rate_hz):
                     worst = max(worst, ratio)

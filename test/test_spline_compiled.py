@@ -136,8 +136,10 @@ def test_one_element_array_equals_scalar_path(rng):
 
 def test_memory_follows_the_samples_held_over_a_long_feed():
     # 200 Hz for 3 minutes through a 30 s window (the node's default), trimmed every 0.5 s as
-    # a source is: the compiled state stays near 1.06 x the bytes its samples need (14 doubles
-    # each) plus its fixed window scratch, and stops growing once the window is full.
+    # a source is: the segment (built from arrays, so holding its samples in a buffer of its
+    # own: 8 doubles each, and the compiled state's 6 of differences) stays near 1.06 x the
+    # bytes its samples need (14 doubles each) plus its fixed window scratch, and stops growing
+    # once the window is full.
     rate, window_s = 200, 30.0
     n_total = rate * 180
     s = np.arange(n_total) / rate
@@ -145,7 +147,7 @@ def test_memory_follows_the_samples_held_over_a_long_feed():
     q = so3.make_continuous(so3.exp(np.stack([0.4 * np.sin(0.5 * s), 0.3 * np.cos(0.4 * s),
                                               0.8 * s], axis=1)))
     seg = InterpolatingSplineSegment(s[:100], p[:100], q[:100])
-    fixed = seg.nbytes - 14 * 8 * (100 + 100 // SLACK_DIV + 64)
+    fixed = seg.nbytes - 6 * 8 * (100 + 100 // SLACK_DIV + 64 + 1) - 8 * 8 * seg._buf.capacity
     seen = []
     for i in range(100, n_total):
         seg.append(float(s[i]), p[i], q[i])
@@ -156,6 +158,8 @@ def test_memory_follows_the_samples_held_over_a_long_feed():
     late = seen[len(seen) // 2:]
     assert all(abs(n - held) <= APPEND_WINDOW + rate for _, n in late)
     worst = max(nbytes for nbytes, _ in late)
-    assert worst - fixed < 1.1 * 14 * 8 * held  # 1.04 measured (1.22 with a quarter of slack)
-    # Flat: the second half of the feed never holds more than the first half did.
-    assert worst <= max(nbytes for nbytes, _ in seen[:len(seen) // 2])
+    # 1.08 measured (1.04 when the state held its own copy, 1.22 with a quarter of slack)
+    assert worst - fixed < 1.1 * 14 * 8 * held
+    # Flat: the second half of the feed holds no more than the first half did (but for the
+    # few rows by which the buffer's capacity after a move follows the rows held then).
+    assert worst <= max(nbytes for nbytes, _ in seen[:len(seen) // 2]) + 8 * 8 * 16

@@ -1,7 +1,8 @@
 """
-The ``spline`` method reads its samples in ``PoseSpline``'s buffer (issue 19 #7): each sample is
-held once, the answers are those of a segment holding its own copy, and the buffer's moves and
-trims never leave the compiled state reading rows that are gone.
+The ``spline`` method reads its samples in ``PoseSpline``'s buffer (issue 19 #7).
+
+Each sample is held once, the answers are those of a segment holding its own copy, and the
+buffer's moves and trims never leave the compiled state reading rows that are gone.
 """
 
 from __future__ import annotations
@@ -57,8 +58,8 @@ def test_bytes_per_sample_stay_under_the_shared_ratio_over_a_long_sliding_window
 
 def test_shared_samples_answer_as_a_segment_with_its_own_copy():
     # The same appends and trims, through PoseSpline (samples in its buffer, int64 stamps) and
-    # through a segment built from arrays (its own float-seconds copy): the same curve to
-    # rounding, after many buffer moves and compactions of the state.
+    # through a segment built from arrays (its own float-seconds copy): the same bits, after
+    # many buffer moves and compactions of the state.
     rate_hz, n = 200.0, 6000
     t, p, q = motion(n, rate_hz)
     spline = PoseSpline(t[:50], p[:50], q[:50], max_gap_s=1.0, bridge_gap_s=1.0)
@@ -75,26 +76,25 @@ def test_shared_samples_answer_as_a_segment_with_its_own_copy():
             moved.append(weakref.ref(before))
         if i % 37 == 0:
             # every other trim close to the end: the state keeps its append window there
-            cut = i - (5 if i % 2 else 400)
+            cut = i - 5 if i % 2 else max(i - 400, 0)
             spline.trim(int(t[cut]))
             seg.trim(float(t_s[cut]))
         if i % 500 == 0 or i == n - 1:
             inside = spline.runs_ns[0]
-            x = np.linspace(inside[0], inside[1], 301).astype(np.int64)
+            x = inside[0] + np.arange(301, dtype=np.int64) * ((inside[1] - inside[0]) // 300)
             p1, q1, status = spline(x, with_status=True)
             assert np.all(status == 0)
             xs = (x - t[0]) / NS_PER_S
             keep = xs >= seg.t_s[seg.t_s.shape[0] - spline.n_samples]
             p2, q2 = seg.evaluate(xs[keep])
-            # PoseSpline's own arithmetic on the segment's output moves a few in 1e3 by an ulp
-            np.testing.assert_allclose(p1[keep], p2, rtol=0, atol=1e-15)
-            np.testing.assert_allclose(q1[keep], q2, rtol=0, atol=1e-15)
+            np.testing.assert_array_equal(p1[keep], p2)
+            np.testing.assert_array_equal(q1[keep], q2)
             for order in (1, 2):
                 lin, _ = spline(x[keep], order=order)
                 _, ang = spline(x[keep], order=order, frame='child')
                 d2 = (seg.velocity if order == 1 else seg.acceleration)(xs[keep])
-                np.testing.assert_allclose(lin, d2[0], rtol=1e-14, atol=1e-14)
-                np.testing.assert_allclose(ang, d2[1], rtol=1e-14, atol=1e-14)
+                np.testing.assert_array_equal(lin, d2[0])
+                np.testing.assert_array_equal(ang, d2[1])
     assert len(moved) > 5
     # every array the buffer left behind is freed: the compiled state let go of its views
     gc.collect()

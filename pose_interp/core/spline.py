@@ -534,8 +534,10 @@ class PoseSpline:
 
     def _shift_runs(self, shift: int) -> None:
         """
-        After a store: if the buffer moved its rows (``shift`` to the front, into new arrays),
-        move the runs' indices with them and rebind the segments that read the buffer.
+        Follow a move of the buffer's rows (after a store), if it made one.
+
+        The rows went ``shift`` to the front, into new arrays: the runs' indices move with them
+        and the segments that read the buffer are rebound.
         """
         if self._buf.arrays['p'] is self._bound_p:
             return
