@@ -463,10 +463,25 @@ static void state_free_arrays(State *s)
     s->ipiv = NULL;
 }
 
+/* The format of an 8-byte buffer: 'd' (float64), 'i' (int64) or 0 (neither). */
+static char kind8(const Py_buffer *v)
+{
+    const char *f = v->format;
+    if (v->itemsize != 8 || !f)
+        return 0;
+    if (*f == '<' || *f == '=' || *f == '@')
+        f++;
+    if (!strcmp(f, "d"))
+        return 'd';
+    if (!strcmp(f, "l") || !strcmp(f, "q"))
+        return 'i';
+    return 0;
+}
+
 /* Point at the run's sample 0 of the bound columns (after a bind or a compaction). */
 static void repoint(State *s)
 {
-    if (s->vt.itemsize == 8 && s->vt.format && s->vt.format[0] == 'd') {
+    if (kind8(&s->vt) == 'd') {
         s->tf = (const double *)s->vt.buf + s->row0;
         s->tn = NULL;
     } else {
@@ -518,8 +533,9 @@ static int resize(State *s, Py_ssize_t cap)
 #define W_BAND(w) (3 * (w) * (2 * WIN_KL + WIN_KU + 1))
 static Py_ssize_t work_size(Py_ssize_t w)
 {
-    /* band, res, start, c4, lin, dinv, dense mat, rhs, probe residuals */
-    return W_BAND(w) + 3 * w + 3 * w + 4 * w + 3 * w + 4 * w + w * w + 3 * w + 3 * 10 * w;
+    /* band, res, start, c4, lin, dinv, dense mat, rhs, probe residuals, the window's knots */
+    return W_BAND(w) + 3 * w + 3 * w + 4 * w + 3 * w + 4 * w + w * w + 3 * w + 3 * 10 * w
+           + w + 8;
 }
 
 /* ------------------------------------------------------------------ batch solve */
@@ -963,11 +979,24 @@ static int solve_window(State *s, Py_ssize_t first, const double *end)
     double *mat = dq + 4 * w;
     double *rhs = mat + w * w;
     double *probed = rhs + 3 * w;
+    double *tw = probed + 3 * 10 * w;
     const double *p = s->p, *q = s->q;
     double *dp = s->dp, *dr = s->dr;
     double b[12];
+    /* the knots the window's bases read (lo - 2 .. n - 1), each converted once */
+    Py_ssize_t m_lo = lo - 2 > 0 ? lo - 2 : 0;
+    for (Py_ssize_t m = m_lo; m < s->n; m++)
+        tw[m - m_lo] = knot(s, m);
     for (Py_ssize_t r = 0; r < w - 1; r++) {
-        basis_at(s, s->n, lo + r, b);
+        Py_ssize_t i = lo + r;
+        double k[6];
+        for (int j = 0; j < 6; j++) {
+            Py_ssize_t m = i - 2 + j;
+            if (m < 0) m = 0;
+            if (m > s->n - 1) m = s->n - 1;
+            k[j] = tw[m - m_lo];
+        }
+        basis_knots(k, b);
         row_coefficients(b, c4 + 4 * r, lin + 3 * r);
         dinv_of(q, lo + r, dq + 4 * r);
     }
@@ -1173,21 +1202,6 @@ static int get_doubles(PyObject *obj, Py_buffer *view, Py_ssize_t count, const c
         PyBuffer_Release(view);
         return -1;
     }
-    return 0;
-}
-
-/* The format of an 8-byte buffer: 'd' (float64), 'i' (int64) or 0 (neither). */
-static char kind8(const Py_buffer *v)
-{
-    const char *f = v->format;
-    if (v->itemsize != 8 || !f)
-        return 0;
-    if (*f == '<' || *f == '=' || *f == '@')
-        f++;
-    if (!strcmp(f, "d"))
-        return 'd';
-    if (!strcmp(f, "l") || !strcmp(f, "q"))
-        return 'i';
     return 0;
 }
 
