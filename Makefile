@@ -20,7 +20,7 @@ PROJECT_SRCS := setup.py setup.cfg package.xml resource/pose_interp \
 CORE_TESTS = $(wildcard test/test_so3.py test/test_spline*.py test/test_methods_*.py \
 	test/test_averaging.py test/test_core_purity.py test/test_averaging_moving.py \
 	test/test_numerics_bounds.py test/test_fuzz_core.py test/test_frames.py \
-	test/test_covariance_core.py)
+	test/test_covariance_core.py test/test_covariance_methods.py)
 
 TESTS ?= test
 PYTEST_ARGS ?= -q -rs

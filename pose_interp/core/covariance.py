@@ -214,3 +214,140 @@ def bracket_covariance_one(q0_xyzw, q1_xyzw, s: float, cov0, cov1) -> np.ndarray
     _block(s, m1, c1, flat)
     out = np.array(flat).reshape(6, 6)
     return 0.5 * (out + out.T)
+
+
+# ---------------------------------------------------------------- through a method's own weights
+#
+# The methods other than ``linear`` shape a bracket from more samples than its two: a window of
+# ``K`` samples per stamp. For independent samples the first-order covariance at ``t`` is
+# ``C(t) = sum_k J_k C_k J_k^T`` with ``J_k`` the 6x6 Jacobian of the pose at ``t`` in sample
+# ``k``'s left error. Split methods (positions a weighted sum ``p(t) = sum_k w_k(t) p_k``) have
+# ``J_k = diag(w_k I, W_k)``: the position weights exact, ``W_k`` the rotation's (no cross terms
+# between the position of one and the rotation of the other, so the cross blocks follow the
+# same rule: ``w_k C_pr,k W_k^T``).
+
+
+def window_covariance(jac: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """
+    ``sum_k J_k C_k J_k^T`` over a window: ``jac`` ``(M, K, 6, 6)``, ``cov`` ``(M, K, 6, 6)``.
+
+    A sample whose Jacobian is all zero does not count (its covariance may be NaN: none); one
+    that counts and has none makes the answer NaN. Symmetrised.
+    """
+    used = np.any(jac != 0.0, axis=(-1, -2))
+    c = np.where(used[..., None, None], cov, 0.0)
+    out = np.sum(jac @ c @ np.swapaxes(jac, -1, -2), axis=1)
+    return 0.5 * (out + np.swapaxes(out, -1, -2))
+
+
+def split_jacobians(w: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """``J_k = diag(w_k I, W_k)`` (M, K, 6, 6) from weights (M, K) and rotation blocks."""
+    m, k = w.shape
+    jac = np.zeros((m, k, 6, 6))
+    for a in range(3):
+        jac[:, :, a, a] = w
+    jac[:, :, 3:, 3:] = rot
+    return jac
+
+
+def cumulative_rotation_jacobians(q_c: np.ndarray, incr: np.ndarray, cum: np.ndarray,
+                                  valid: np.ndarray) -> np.ndarray:
+    """
+    Exact first-order Jacobians of the cumulative form on SO(3) in its controls' left errors.
+
+    Parameters
+    ----------
+    q_c : numpy.ndarray, shape (M, K + 1, 4)
+        The active controls ``R_0 .. R_K`` of each stamp (``R_0`` the base).
+    incr : numpy.ndarray, shape (M, K, 3)
+        ``w_j = log(R_j-1^T R_j)`` (zero where ``valid`` is False).
+    cum : numpy.ndarray, shape (M, K)
+        Cumulative weights ``c_j`` of ``w_1 .. w_K``.
+    valid : numpy.ndarray, shape (M, K)
+        Whether control ``j`` exists (a missing one has a zero increment whatever the samples).
+
+    Returns
+    -------
+    numpy.ndarray, shape (M, K + 1, 3, 3)
+        ``W_k`` with ``log(R'(t) R(t)^T) = sum_k W_k e_k`` for ``R_k' = Exp(e_k) R_k``.
+
+    Notes
+    -----
+    ``R(t) = R_0 A_1 .. A_K``, ``A_j = Exp(c_j w_j)``. In body errors ``R_k' = R_k Exp(f_k)``:
+    ``dw_j = Jr^-1(w_j) (f_j - D_j^T f_j-1)`` (``D_j = Exp(w_j)``), ``A_j' = A_j Exp(c_j
+    Jr(c_j w_j) dw_j)``, so the output's body error is ``Q_0^T f_0 + sum_j G_j (f_j - D_j^T
+    f_j-1)`` with ``Q_j = A_j+1 .. A_K`` and ``G_j = c_j Q_j^T Jr(c_j w_j) Jr^-1(w_j)``. Then
+    ``E_0 = Q_0^T - G_1 D_1^T``, ``E_j = G_j - G_j+1 D_j+1^T``, ``E_K = G_K`` and in the parent
+    frame ``W_k = R(t) E_k R_k^T``. ``sum_k W_k = I`` (a rotation of every sample rotates the
+    curve), which the tests check.
+    """
+    m, k = cum.shape
+    cw = cum[..., None] * incr
+    a = so3.matrix_from_xyzw(so3.exp(cw))
+    d = so3.matrix_from_xyzw(so3.exp(incr))
+    jr = so3.right_jacobian(cw) @ so3.right_jacobian_inv(incr)
+    g = np.empty((m, k, 3, 3))
+    q = np.broadcast_to(np.eye(3), (m, 3, 3)).copy()
+    for j in range(k - 1, -1, -1):
+        g[:, j] = (cum[:, j, None, None] * valid[:, j, None, None]) * (
+            np.swapaxes(q, -1, -2) @ jr[:, j])
+        q = a[:, j] @ q
+    dt = np.swapaxes(d, -1, -2)
+    e = np.empty((m, k + 1, 3, 3))
+    e[:, 0] = np.swapaxes(q, -1, -2) - g[:, 0] @ dt[:, 0]
+    e[:, 1:k] = g[:, :k - 1] - g[:, 1:] @ dt[:, 1:]
+    e[:, k] = g[:, k - 1]
+    r_c = so3.matrix_from_xyzw(q_c)
+    r_t = r_c[:, 0] @ q
+    return r_t[:, None] @ e @ np.swapaxes(r_c, -1, -2)
+
+
+def transported_rotation_jacobians(w: np.ndarray, q_samples: np.ndarray, q_curve: np.ndarray,
+                                   ref: np.ndarray) -> np.ndarray:
+    """
+    Rotation Jacobians from a method's position weights, transported between tangent spaces.
+
+    Parameters
+    ----------
+    w : numpy.ndarray, shape (M, K)
+        The position weights of the window's samples (they sum to one).
+    q_samples : numpy.ndarray, shape (M, K, 4)
+        The window's sample rotations.
+    q_curve : numpy.ndarray, shape (M, 4)
+        The curve's rotation at each stamp.
+    ref : numpy.ndarray, shape (M,)
+        The window column of the anchor sample (the bracket's first).
+
+    Returns
+    -------
+    numpy.ndarray, shape (M, K, 3, 3)
+
+    Notes
+    -----
+    For a rotation curve that is the SO(3) analogue of the position scheme written at an anchor
+    ``R_a``, ``R(t) = Exp(xi(t)) R_a`` with ``xi = sum_k w_k xi_k``, ``xi_k = Log(R_k R_a^T)``:
+    ``W_k = w_k Jl(xi) Jl^-1(xi_k)`` for ``k != a`` and ``W_a = I - sum_k!=a W_k`` (a common
+    rotation of every sample rotates the curve). ``xi`` is taken from the curve itself. For
+    lerp + slerp this is exact (``M(s)`` of the module notes); for the others it is exact at
+    first order in the rotation between samples and is measured against a Monte Carlo.
+    """
+    m, k = w.shape
+    rows = np.arange(m)
+    q_ref = q_samples[rows, ref]
+    xi_k = so3.log(so3.compose(q_samples, so3.inverse(q_ref)[:, None]))
+    xi = so3.log(so3.compose(q_curve, so3.inverse(q_ref)))
+    jl = so3.right_jacobian(-xi)
+    jl_inv_k = so3.right_jacobian_inv(-xi_k)
+    out = w[..., None, None] * (jl[:, None] @ jl_inv_k)
+    out[rows, ref] = 0.0
+    out[rows, ref] = np.eye(3) - np.sum(out, axis=1)
+    return out
+
+
+def at_sample_stamps(x: np.ndarray, t: np.ndarray, sample_cov: np.ndarray,
+                     out: np.ndarray) -> np.ndarray:
+    """Put each sample's covariance, as given, at the stamps that are its own (interpolating)."""
+    j = np.clip(np.searchsorted(t, x), 0, t.shape[0] - 1)
+    hit = t[j] == x
+    out[hit] = sample_cov[j[hit]]
+    return out

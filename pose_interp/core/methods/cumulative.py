@@ -40,6 +40,13 @@ from __future__ import annotations
 import numpy as np
 
 from pose_interp.core import so3
+from pose_interp.core.covariance import (
+    at_sample_stamps,
+    cumulative_rotation_jacobians,
+    nan_covariances,
+    split_jacobians,
+    window_covariance,
+)
 from pose_interp.core.errors import ConfigError, NonMonotonicTimeError, NotEnoughDataError
 from pose_interp.core.methods.base import Segment
 from pose_interp.core.methods.bspline_basis import basis_derivatives, cumulative_from_basis
@@ -240,6 +247,44 @@ class CumulativeFormSegment(Segment):
 
     def append(self, t_s, p_xyz, q_xyzw):
         self._store.append_after_last(self.name, t_s, p_xyz, q_xyzw)
+
+    def covariance(self, t_s, sample_cov):
+        """
+        First order through the method's own weights over its active controls.
+
+        ``sum_k J_k C_k J_k^T`` (``core.covariance``), exact Jacobians of the cumulative form
+        (no truncation: the controls outside the window have no influence).
+
+        Positions ``p(t) = sum_k B_k p_k`` (``B_k`` the basis weights: the differences of the
+        cumulative ones); rotations ``cumulative_rotation_jacobians``. An interpolating method
+        returns a sample's covariance as given at its stamp.
+        """
+        x = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        m = x.shape[0]
+        if sample_cov is None:
+            return nan_covariances(m)
+        st = self._store
+        n = len(st)
+        if n == 1:
+            return np.repeat(np.asarray(sample_cov[:1], dtype=np.float64), m, 0)
+        b, cum = self._window(x, 0)
+        cum = cum[0]
+        k = cum.shape[1]
+        idx = b[:, None] + np.arange(k + 1)[None, :]
+        valid = idx < n
+        idx = np.minimum(idx, n - 1)
+        incr = st.w[idx[:, 1:]] * valid[:, 1:, None]
+        w = np.empty((m, k + 1))
+        w[:, 0] = 1.0 - cum[:, 0]
+        w[:, 1:k] = cum[:, :k - 1] - cum[:, 1:]
+        w[:, k] = cum[:, k - 1]
+        rot = cumulative_rotation_jacobians(st.q[idx], incr, cum, valid[:, 1:])
+        jac = split_jacobians(w * valid, rot)
+        jac[~valid] = 0.0
+        out = window_covariance(jac, np.asarray(sample_cov, dtype=np.float64)[idx])
+        if self.interpolating:
+            at_sample_stamps(x, st.t, sample_cov, out)
+        return out
 
     #: Samples kept before the span of ``before_s`` on trim (subclasses widen it if needed).
     _trim_margin = 4

@@ -82,6 +82,14 @@ from __future__ import annotations
 import numpy as np
 
 from pose_interp.core._ext import _spline
+from pose_interp.core.covariance import (
+    at_sample_stamps,
+    has_covariance,
+    nan_covariances,
+    split_jacobians,
+    transported_rotation_jacobians,
+    window_covariance,
+)
 from pose_interp.core.errors import ConfigError, ConvergenceError, NotEnoughDataError
 from pose_interp.core.methods.base import Segment
 
@@ -111,6 +119,83 @@ WINDOW_FRESH_ROWS = _spline.WINDOW_FRESH_ROWS
 #: so memory stays near ``1 + 1 / SLACK_DIV`` (1.06) times the 112 bytes a sample needs.
 COMPACT_MIN = _spline.COMPACT_MIN
 SLACK_DIV = _spline.SLACK_DIV
+
+#: Samples on each side of a bracket whose weights ``covariance`` takes (a window of
+#: ``2 COVARIANCE_HALF_WINDOW``): a not-a-knot spline's weight of sample ``i + j`` in bracket
+#: ``[t_i, t_i+1]`` decays by ``2 - sqrt(3) = 0.27`` per sample, so the samples left out weigh
+#: below 0.27^6 = 4e-4 and change the variance by less than 1e-3 of it (measured: docs).
+COVARIANCE_HALF_WINDOW = 6
+#: A sample without a covariance inside the window is left out if its weight is below this
+#: (its share of the variance below 4e-4 of one sample's); a larger one makes the answer NaN.
+COVARIANCE_SKIP_WEIGHT = 0.02
+#: Brackets whose weight polynomials ``covariance`` keeps (least recently used dropped).
+COVARIANCE_CACHE = 256
+
+def not_a_knot_weights(tw: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """
+    The not-a-knot cubic spline's weights on interval ``j`` of windows of stamps ``tw``.
+
+    Parameters
+    ----------
+    tw : numpy.ndarray, shape (B, K)
+        Strictly increasing stamps per window, ``K >= 2``.
+    j : numpy.ndarray, shape (B,)
+        The interval ``[tw_j, tw_j+1]`` asked, per window.
+
+    Returns
+    -------
+    numpy.ndarray, shape (B, 4, K)
+        ``c`` with the weight of sample ``k`` at ``t`` ``sum_m c[m, k] (t - tw_j)^(3 - m)``.
+
+    Notes
+    -----
+    The slopes ``s`` at the knots solve, for the data ``y = I``, the C2 rows
+    ``h_k s_k-1 + 2 (h_k-1 + h_k) s_k + h_k-1 s_k+1 = 3 (h_k d_k-1 + h_k-1 d_k)`` (``d`` the
+    chord slopes) and the not-a-knot end rows (a third derivative without jump at the second
+    and the last-but-one knot), as scipy's ``CubicSpline``; ``K = 2`` is the chord and ``K = 3``
+    the parabola. One batched dense solve for all the windows.
+    """
+    b, k = tw.shape
+    rows = np.arange(b)
+    h = np.diff(tw, axis=1)
+    eye = np.eye(k)
+    d = (eye[None, 1:] - eye[None, :-1]) / h[:, :, None]  # chord slopes (B, K-1, K)
+    if k == 2:
+        s = np.broadcast_to(d[:, :1], (b, 2, 2))
+    elif k == 3:
+        # the parabola: s_0 = d_0 - h_0 c, s_1 = d_0 + h_0 c, s_2 = d_1 + h_1 c, c its curvature
+        c = (d[:, 1] - d[:, 0]) / (h[:, :1] + h[:, 1:])
+        s = np.stack([d[:, 0] - h[:, :1] * c, d[:, 0] + h[:, :1] * c, d[:, 1] + h[:, 1:] * c],
+                     axis=1)
+    else:
+        a = np.zeros((b, k, k))
+        r = np.zeros((b, k, k))
+        ix = np.arange(1, k - 1)
+        a[:, ix, ix - 1] = h[:, 1:]
+        a[:, ix, ix] = 2.0 * (h[:, :-1] + h[:, 1:])
+        a[:, ix, ix + 1] = h[:, :-1]
+        r[:, 1:-1] = 3.0 * (h[:, 1:, None] * d[:, :-1] + h[:, :-1, None] * d[:, 1:])
+        h0, h1 = h[:, 0], h[:, 1]
+        a[:, 0, 0] = h1
+        a[:, 0, 1] = h0 + h1
+        r[:, 0] = (((h0 + 2.0 * (h0 + h1)) * h1)[:, None] * d[:, 0]
+                   + (h0 * h0)[:, None] * d[:, 1]) / (h0 + h1)[:, None]
+        hn, hm = h[:, -1], h[:, -2]
+        a[:, -1, -1] = hm
+        a[:, -1, -2] = hn + hm
+        r[:, -1] = ((hn * hn)[:, None] * d[:, -2]
+                    + ((2.0 * (hn + hm) + hn) * hm)[:, None] * d[:, -1]) / (hn + hm)[:, None]
+        s = np.linalg.solve(a, r)
+    hj = h[rows, j][:, None]
+    s0, s1 = s[rows, j], s[rows, j + 1]
+    dj = d[rows, j]
+    out = np.empty((b, 4, k))
+    out[:, 3] = eye[j]
+    out[:, 2] = s0
+    out[:, 1] = (3.0 * dj - 2.0 * s0 - s1) / hj
+    out[:, 0] = (s0 + s1 - 2.0 * dj) / (hj * hj)
+    return out
+
 
 # Result codes of ``State.build`` and ``State.append``.
 _DONE_WINDOW, _DONE_BATCH, _NEEDS_GN, _SINGULAR = (
@@ -227,3 +312,74 @@ class InterpolatingSplineSegment(Segment):
 
     def trim(self, before_s):
         self._state.trim(before_s)
+
+    def _bracket_weights(self, t, brackets: np.ndarray, lo: np.ndarray,
+                         width: int) -> np.ndarray:
+        """
+        Weight polynomials ``(B, 4, width)`` of samples ``lo .. lo + width - 1`` on brackets.
+
+        ``w_k(t) = sum_m c[m, k] (t - t_i)^(3 - m)``: the not-a-knot cubic through the window's
+        stamps with the identity as data (the translation is linear in the samples,
+        ``p(t) = sum_k w_k(t) p_k``, and it is scipy's not-a-knot ``CubicSpline``). Cached per
+        window (its stamps never change), so a bracket asked again pays nothing.
+        """
+        cache = self.__dict__.setdefault('_cov_cache', {})
+        keys = [(float(t[a]), float(t[a + width - 1]), width, int(b) - int(a))
+                for a, b in zip(lo.tolist(), brackets.tolist())]
+        out = np.empty((len(keys), 4, width))
+        todo = []
+        for j, key in enumerate(keys):
+            coef = cache.get(key)
+            if coef is None:
+                todo.append(j)
+            else:
+                out[j] = coef
+        if todo:
+            rows = np.array(todo)
+            out[rows] = not_a_knot_weights(t[lo[rows, None] + np.arange(width)[None, :]],
+                                           brackets[rows] - lo[rows])
+            if len(todo) <= COVARIANCE_CACHE:
+                while len(cache) + len(todo) > COVARIANCE_CACHE:
+                    cache.pop(next(iter(cache)))
+                for j in todo:
+                    cache[keys[j]] = out[j]
+        return out
+
+    def covariance(self, t_s, sample_cov):
+        """
+        First order through the spline's own weights over a window of samples.
+
+        Positions: ``sum_k w_k^2``-type propagation with the exact weights of the window's
+        not-a-knot spline (``_bracket_weights``, ``COVARIANCE_HALF_WINDOW`` samples each side).
+        Rotations: the cumulative B-spline through the samples is the SO(3) analogue of that
+        spline, so the same weights transported between the samples' tangent spaces
+        (``core.covariance.transported_rotation_jacobians``, anchored at the bracket's first
+        sample). A sample's covariance as given at its stamp.
+        """
+        x = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        m = x.shape[0]
+        if sample_cov is None or m == 0:
+            return nan_covariances(m)
+        t = self.t_s
+        n = t.shape[0]
+        cov = np.asarray(sample_cov, dtype=np.float64)
+        i = np.clip(np.searchsorted(t, x, side='right') - 1, 0, n - 2)
+        half = COVARIANCE_HALF_WINDOW
+        width = min(2 * half, n)
+        lo = np.clip(i - half + 1, 0, n - width)
+        brackets, inverse = np.unique(i, return_inverse=True)
+        coef = self._bracket_weights(t, brackets, np.clip(brackets - half + 1, 0, n - width),
+                                     width)[inverse]
+        dx = (x - t[i])[:, None]
+        w = ((coef[:, 0] * dx + coef[:, 1]) * dx + coef[:, 2]) * dx + coef[:, 3]
+        idx = lo[:, None] + np.arange(width)[None, :]
+        first = int(lo.min())
+        q_s = np.empty((int(lo.max()) + width - first, 4))
+        self._state.read('q', self._state.lo + first, q_s)
+        _, q_curve = self.evaluate(x)
+        rot = transported_rotation_jacobians(w, q_s[idx - first], q_curve, i - lo)
+        jac = split_jacobians(w, rot)
+        skip = ~has_covariance(cov)[idx] & (np.abs(w) < COVARIANCE_SKIP_WEIGHT)
+        jac[skip] = 0.0
+        out = window_covariance(jac, cov[idx])
+        return at_sample_stamps(x, t, cov, out)

@@ -34,6 +34,7 @@ from __future__ import annotations
 import numpy as np
 
 from pose_interp.core import so3
+from pose_interp.core.covariance import at_sample_stamps, nan_covariances, window_covariance
 from pose_interp.core.errors import ConfigError
 from pose_interp.core.methods.cumulative import (
     CumulativeFormSegment,
@@ -41,6 +42,13 @@ from pose_interp.core.methods.cumulative import (
     check_option_keys,
 )
 from pose_interp.core.methods.kernel import KernelCubicSegment
+
+#: Step of the central differences of ``SE3Segment.covariance`` (m and rad): their truncation
+#: error is ~step^2 (1e-10 relative), their rounding ~1e-16 |p| / step.
+COVARIANCE_STEP = 1e-5
+
+#: Stamps per batch of ``SE3Segment.covariance`` (bounds its memory to ~30 MB).
+COVARIANCE_CHUNK = 2048
 
 #: Accepted values of the ``basis`` option.
 SE3_BASES = ('kernel-cubic', 'bspline')
@@ -115,6 +123,10 @@ class SE3Segment(CumulativeFormSegment):
     def _window(self, x, n_derivatives):
         return self._weights_from._window(x, n_derivatives)
 
+    def covariance(self, t_s, sample_cov):
+        """First order through the joint construction (``_se3_covariance``)."""
+        return _se3_covariance(self, t_s, sample_cov)
+
     def _eval(self, t_s, n_derivatives: int):
         x = np.asarray(t_s, dtype=np.float64).reshape(-1)
         st = self._store
@@ -161,3 +173,87 @@ class SE3Segment(CumulativeFormSegment):
         a = so3.rotate(q, so3.cross(zw, zv) + gv) if n_derivatives >= 2 else None
         return (p, q, v, zw if n_derivatives >= 1 else None, a,
                 gw if n_derivatives >= 2 else None)
+
+
+def _se3_pose(q_c, p_c, valid, w0):
+    """
+    The pose of the SE(3) cumulative form from its controls (``SE3Segment._eval``'s order 0).
+
+    ``q_c`` ``(M, K + 1, 4)``, ``p_c`` ``(M, K + 1, 3)``, ``valid`` ``(M, K, 1)``, ``w0``
+    ``(M, K)``: the same operations in the same order as ``_eval``, for the covariance's
+    perturbed controls.
+    """
+    rel_q = so3.between(q_c[:, :-1], q_c[:, 1:])
+    rel_t = so3.rotate(so3.inverse(q_c[:, :-1]), p_c[:, 1:] - p_c[:, :-1])
+    rho, phi = _se3_log(rel_q, rel_t)
+    rho = rho * valid
+    phi = phi * valid
+    q = q_c[:, 0].copy()
+    p = p_c[:, 0].copy()
+    for j in range(w0.shape[1]):
+        wj = w0[:, j, None]
+        qa, ta = _se3_exp(wj * rho[:, j], wj * phi[:, j])
+        p = p + so3.rotate(q, ta)
+        q = so3.compose(q, qa)
+    return p, q
+
+
+def _se3_jacobians(q_c, p_c, valid, w0):
+    """Central-difference Jacobians ``(M, K + 1, 6, 6)`` of the pose in the controls' errors."""
+    m, c = q_c.shape[:2]
+    k = c - 1
+    steps = np.concatenate([np.eye(6), -np.eye(6)]) * COVARIANCE_STEP
+    n_pert = c * 12
+    qb = np.repeat(q_c[None], n_pert, 0)
+    pb = np.repeat(p_c[None], n_pert, 0)
+    for kk in range(c):
+        for r in range(12):
+            row = kk * 12 + r
+            pb[row, :, kk] += steps[r, :3]
+            qb[row, :, kk] = so3.compose(so3.exp(np.broadcast_to(steps[r, 3:], (m, 3))),
+                                         q_c[:, kk])
+    vb = np.broadcast_to(valid[None, :, 1:, None], (n_pert, m, k, 1)).reshape(-1, k, 1)
+    wb = np.broadcast_to(w0[None], (n_pert, m, k)).reshape(-1, k)
+    p_out, q_out = _se3_pose(qb.reshape(-1, c, 4), pb.reshape(-1, c, 3), vb, wb)
+    p_out = p_out.reshape(c, 2, 6, m, 3)
+    q_out = q_out.reshape(c, 2, 6, m, 4)
+    dp = (p_out[:, 0] - p_out[:, 1]) / (2.0 * COVARIANCE_STEP)
+    dr = so3.log(so3.compose(q_out[:, 0], so3.inverse(q_out[:, 1]))) / (2.0 * COVARIANCE_STEP)
+    # (control, input coordinate, stamp, output) -> (stamp, control, output, input)
+    jac = np.concatenate([dp, dr], axis=-1).transpose(2, 0, 3, 1)
+    return np.where(valid[:, :, None, None], jac, 0.0)
+
+
+def _se3_covariance(self, t_s, sample_cov):
+    """
+    First order through the joint construction: a numerical Jacobian in every active control.
+
+    ``log(T_k-1^-1 T_k)`` couples each control's position with its rotation, so the Jacobian
+    of the pose at ``t`` in control ``k``'s left error ``[dp, dtheta]`` is a full 6x6; it is
+    taken by central differences (``COVARIANCE_STEP``) of the curve rebuilt locally from the
+    ``K + 1`` (4) active controls with one coordinate perturbed, all perturbations and stamps
+    in one vectorised evaluation: ``12 (K + 1)`` poses per stamp. Then ``sum_k J_k C_k J_k^T``.
+    """
+    x = np.asarray(t_s, dtype=np.float64).reshape(-1)
+    m = x.shape[0]
+    if sample_cov is None:
+        return nan_covariances(m)
+    st = self._store
+    n = len(st)
+    if n == 1 or m == 0:
+        return np.repeat(np.asarray(sample_cov[:1], dtype=np.float64), m, 0)
+    b, weights = self._window(x, 0)
+    k = weights.shape[2]
+    idx = b[:, None] + np.arange(k + 1)[None, :]
+    valid = idx < n
+    idx = np.minimum(idx, n - 1)
+    cov = np.asarray(sample_cov, dtype=np.float64)
+    out = np.empty((m, 6, 6))
+    # in chunks: the batch holds 48 perturbed windows a stamp
+    for a in range(0, m, COVARIANCE_CHUNK):
+        z = slice(a, a + COVARIANCE_CHUNK)
+        jac = _se3_jacobians(st.q[idx[z]], st.p[idx[z]], valid[z], weights[0][z])
+        out[z] = window_covariance(jac, cov[idx[z]])
+    if self.interpolating:
+        at_sample_stamps(x, st.t, sample_cov, out)
+    return out

@@ -33,6 +33,13 @@ from __future__ import annotations
 import numpy as np
 
 from pose_interp.core import so3
+from pose_interp.core.covariance import (
+    at_sample_stamps,
+    nan_covariances,
+    split_jacobians,
+    transported_rotation_jacobians,
+    window_covariance,
+)
 from pose_interp.core.errors import NotEnoughDataError
 from pose_interp.core.methods.base import Segment
 from pose_interp.core.methods.bspline_basis import cumulative_from_basis
@@ -222,6 +229,33 @@ class ShoemakeSegment(Segment):
 
     def acceleration(self, t_s):
         return self._at(t_s, 2)
+
+    def covariance(self, t_s, sample_cov):
+        """
+        First order through the method's weights over samples ``i-1 .. i+2``.
+
+        Positions: the cubic Hermite's weights (exact). Rotations: the Bezier of recursive
+        slerps is the SO(3) analogue of that Hermite, so the same weights, transported between
+        the samples' tangent spaces (``core.covariance.transported_rotation_jacobians``,
+        anchored at the bracket's first sample); docs/methods.md gives its Monte Carlo check.
+        A sample's covariance as given at its stamp.
+        """
+        x = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        m = x.shape[0]
+        if sample_cov is None:
+            return nan_covariances(m)
+        st = self._store
+        n = len(st)
+        if n == 1 or m == 0:
+            return np.repeat(np.asarray(sample_cov[:1], dtype=np.float64), m, 0)
+        i, w = hermite_weights(st.t, x, False, 0)
+        w = w[0]
+        idx = np.clip(i[:, None] - 1 + np.arange(4)[None, :], 0, n - 1)
+        _, q_curve = self.evaluate(x)
+        rot = transported_rotation_jacobians(w, st.q[idx], q_curve, np.ones(m, dtype=np.intp))
+        out = window_covariance(split_jacobians(w, rot),
+                                np.asarray(sample_cov, dtype=np.float64)[idx])
+        return at_sample_stamps(x, st.t, sample_cov, out)
 
     def append(self, t_s, p_xyz, q_xyzw):
         self._store.append_after_last(self.name, t_s, p_xyz, q_xyzw)

@@ -1,0 +1,158 @@
+"""
+The interpolating methods' covariances through their own weights, against a Monte Carlo.
+
+Every method but ``linear`` (exact with the bracket formula, ``test_covariance_core.py``),
+``smoothing`` and ``gp`` (their own) propagates the samples' covariances through its own weights
+over the samples that shape the bracket (``Segment.covariance`` overrides; docs/methods.md).
+Checked here: against 10 000 draws of every sample from its covariance, pushed through the
+method itself (rotations far from the identity, full 6x6 covariances, non-uniform stamps), every
+diagonal entry within 5 % and the Frobenius norm within 5 %; a sample's covariance as given at
+its stamp (1e-12); the Jacobians' structure (a common rotation of every sample rotates the
+curve); and a sample without a covariance where it counts gives NaN.
+
+The draws are vectorised: one segment over ``DRAWS`` copies of a periodic trajectory laid end to
+end in time, each copy perturbed by its own draw. The copies join smoothly (the trajectory is
+periodic over a copy), and the stamps asked are in the middle of each copy, ``N // 2`` samples
+from its ends: the local methods see none of the other copies there, and ``spline``'s weights
+of samples that far are below 0.27^12 (1e-7), so the spread of each copy's answer is that of a
+spline of its own samples (and ``spline``'s window of 12 samples is tested against the whole).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pose_interp.core import so3
+from pose_interp.core.covariance import cumulative_rotation_jacobians, has_covariance
+from pose_interp.core.methods import segment_class
+from pose_interp.core.spline import PoseSpline
+
+DRAWS = 10_000
+N = 24
+FRACTIONS = (0.1, 0.25, 0.5, 0.8)
+BOUND = 0.05
+CASES = [('spline', {}), ('shoemake', {}), ('kernel-cubic', {}), ('kernel-quartic', {}),
+         ('cumulative', {}), ('cumulative', {'order': 5}), ('se3', {}),
+         ('se3', {'basis': 'bspline'})]
+
+
+def _cov6(rng, sigma_p, sigma_r):
+    scale = np.array([sigma_p] * 3 + [sigma_r] * 3)
+    a = rng.normal(size=(6, 6))
+    corr = a @ a.T / 6.0 + 0.2 * np.eye(6)
+    return corr * np.outer(scale, scale)
+
+
+def _trajectory(seed=3):
+    """One copy: ``N`` jittered stamps over one period of a smooth motion, far from identity."""
+    rng = np.random.default_rng(seed)
+    dt = rng.uniform(0.08, 0.12, size=N)
+    t = np.concatenate([[0.0], np.cumsum(dt[:-1])])
+    period = float(np.sum(dt))
+    phase = 2.0 * np.pi * t / period
+    # about 0.2 rad between samples at most (rougher motion sends spline's build of the copies
+    # to its slow Newton fallback)
+    rv = np.array([1.0, -0.7, 0.4]) + np.stack(
+        [0.3 * np.sin(phase), 0.15 * (np.cos(2 * phase) - 1.0), 0.1 * np.sin(3 * phase + 0.3)],
+        axis=1)
+    q = so3.make_continuous(so3.exp(rv))
+    p = np.array([3.0, -2.0, 1.0]) + 0.4 * np.stack(
+        [np.cos(phase), np.sin(2 * phase), np.sin(phase + 1.0)], axis=1)
+    c = np.stack([_cov6(rng, rng.uniform(0.005, 0.02), rng.uniform(0.005, 0.02))
+                  for _ in range(N)])
+    return rng, t, period, p, q, c
+
+
+def _stamps(t):
+    mid = N // 2
+    return np.array([t[b] + f * (t[b + 1] - t[b]) for b in (mid - 1, mid) for f in FRACTIONS])
+
+
+def _monte_carlo(method, options):
+    rng, t, period, p, q, c = _trajectory()
+    x = _stamps(t)
+    # the formula, through the public API (int nanosecond stamps, one run of one copy)
+    t_ns = np.round(t * 1e9).astype(np.int64)
+    x_ns = np.round(x * 1e9).astype(np.int64)
+    spline = PoseSpline(t_ns, p, q, method=method, covariance=c, **options)
+    p_nom, q_nom, want = spline(x_ns, with_covariance=True)
+    # the draws: DRAWS perturbed copies end to end, one segment, evaluated at each copy's stamps
+    chol = np.linalg.cholesky(c)
+    d = np.einsum('kij,dkj->dki', chol, rng.normal(size=(DRAWS, N, 6)))
+    offsets = np.arange(DRAWS)[:, None] * period
+    tt = (offsets + t[None]).reshape(-1)
+    pp = (p[None] + d[:, :, :3]).reshape(-1, 3)
+    qq = so3.make_continuous(so3.compose(so3.exp(d[:, :, 3:]), q[None]).reshape(-1, 4))
+    seg = segment_class(method)(tt, pp, qq, **options)
+    pe, qe = seg.evaluate((offsets + ((x_ns * 1e-9) - 0.0)[None]).reshape(-1))
+    pe = pe.reshape(DRAWS, x.size, 3)
+    qe = qe.reshape(DRAWS, x.size, 4)
+    err = np.concatenate([pe - p_nom[None], so3.log(so3.compose(qe, so3.inverse(q_nom)[None]))],
+                         axis=-1)
+    return want, err
+
+
+@pytest.mark.parametrize('method,options', CASES, ids=[
+    f'{m}{"-" + "-".join(map(str, o.values())) if o else ""}' for m, o in CASES])
+def test_first_order_matches_monte_carlo(method, options):
+    want, err = _monte_carlo(method, options)
+    for j in range(want.shape[0]):
+        got = np.cov(err[:, j].T)
+        diag = np.abs(np.diag(got) / np.diag(want[j]) - 1.0)
+        fro = np.linalg.norm(got - want[j]) / np.linalg.norm(want[j])
+        assert diag.max() < BOUND, (method, j, diag)
+        assert fro < BOUND, (method, j, fro)
+
+
+@pytest.mark.parametrize('method', ['spline', 'shoemake', 'kernel-cubic', 'kernel-quartic',
+                                    'se3'])
+def test_sample_stamp_returns_the_sample_covariance(method):
+    _, t, _, p, q, c = _trajectory()
+    t_ns = np.round(t * 1e9).astype(np.int64)
+    spline = PoseSpline(t_ns, p, q, method=method, covariance=c)
+    *_, cov = spline(t_ns, with_covariance=True)
+    np.testing.assert_allclose(cov, c, rtol=0, atol=1e-12 * np.abs(c).max())
+    for k in (0, 5, N - 1):
+        np.testing.assert_allclose(spline(int(t_ns[k]), with_covariance=True)[2], c[k],
+                                   rtol=0, atol=1e-12 * np.abs(c).max())
+
+
+def test_cumulative_is_the_curves_covariance_at_a_sample_stamp():
+    # cumulative misses its inner samples: there the answer is the curve's, not the sample's
+    _, t, _, p, q, c = _trajectory()
+    t_ns = np.round(t * 1e9).astype(np.int64)
+    *_, cov = PoseSpline(t_ns, p, q, method='cumulative', covariance=c)(t_ns,
+                                                                         with_covariance=True)
+    np.testing.assert_allclose(cov[[0, -1]], c[[0, -1]], atol=1e-12 * np.abs(c).max())
+    inner = np.trace(cov[1:-1], axis1=1, axis2=2) / np.trace(c[1:-1], axis1=1, axis2=2)
+    assert np.all(inner < 0.9)
+
+
+def test_cumulative_form_jacobians_sum_to_identity():
+    # rotating every control by the same G rotates the curve by G: sum_k W_k = I
+    rng = np.random.default_rng(4)
+    m, k = 50, 3
+    q_c = so3.make_continuous(so3.exp(rng.normal(scale=1.0, size=(m * (k + 1), 3)))
+                              ).reshape(m, k + 1, 4)
+    q_c = np.stack([so3.make_continuous(row) for row in q_c])
+    incr = so3.log(so3.between(q_c[:, :-1], q_c[:, 1:]))
+    cum = rng.uniform(-0.2, 1.2, size=(m, k))
+    w = cumulative_rotation_jacobians(q_c, incr, cum, np.ones((m, k), dtype=bool))
+    np.testing.assert_allclose(np.sum(w, axis=1), np.broadcast_to(np.eye(3), (m, 3, 3)),
+                               atol=1e-12)
+
+
+@pytest.mark.parametrize('method', ['spline', 'kernel-cubic', 'cumulative', 'se3'])
+def test_a_sample_without_covariance_that_counts_gives_nan(method):
+    _, t, _, p, q, c = _trajectory()
+    c = c.copy()
+    c[12] = np.nan
+    t_ns = np.round(t * 1e9).astype(np.int64)
+    spline = PoseSpline(t_ns, p, q, method=method, covariance=c)
+    near = np.array([(t_ns[11] + t_ns[12]) // 2, (t_ns[12] + t_ns[13]) // 2])
+    far = np.array([(t_ns[1] + t_ns[2]) // 2, (t_ns[21] + t_ns[22]) // 2])
+    *_, cov_near = spline(near, with_covariance=True)
+    *_, cov_far = spline(far, with_covariance=True)
+    assert not np.any(has_covariance(cov_near))
+    assert np.all(has_covariance(cov_far)) and np.all(np.isfinite(cov_far))
