@@ -16,7 +16,12 @@ Prints, in one run:
    ``(1 - s)^2 + s^2``. Rotations: a Monte Carlo through the method itself (``--method-draws``
    splines built from perturbed samples), its rotation covariance against the bracket's;
 3. cost: one sample appended with a covariance against one without (the node's per-sample
-   path), a diagonal and a full covariance; one pose with and without ``with_covariance``.
+   path), a diagonal and a full covariance; one pose with and without ``with_covariance``;
+4. every method's own propagation (``Segment.covariance`` overrides) against a Monte Carlo of
+   ``--draws`` draws of all the samples through the method itself, before (the bracket formula,
+   the base class's) and after;
+5. the query cost per method: one pose, 1000 and 100 000 stamps, without a covariance, with the
+   bracket formula (before) and with the method's own (after), in the same run.
 
 Usage::
 
@@ -26,6 +31,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import statistics
 import time
@@ -33,6 +39,8 @@ import time
 import numpy as np
 
 from pose_interp.core import so3
+from pose_interp.core.methods import segment_class
+from pose_interp.core.methods.base import Segment
 from pose_interp.core.spline import PoseSpline
 
 METHODS = ('linear', 'spline', 'shoemake', 'cumulative', 'kernel-cubic', 'kernel-quartic', 'se3')
@@ -91,8 +99,10 @@ def linear_monte_carlo(draws: int) -> None:
 
 def method_limits(method_draws: int) -> None:
     print('2. the bracket propagation per method (21 samples, 10 Hz; bracket 10-11)')
-    print('   positions: exact sum w^2 / bracket (1-s)^2+s^2, at s = 0.25 and 0.5;'
-          f' rotations: Monte Carlo ({method_draws} draws, 0.02 rad per axis) trace ratio')
+    print('   positions: exact sum w^2 over the bracket (1-s)^2+s^2 (before) and over the'
+          " method's own formula (after), at s = 0.25 and 0.5;")
+    print(f'   rotations: Monte Carlo ({method_draws} draws, 0.02 rad per axis) trace over'
+          " the bracket formula's (before) and the method's own (after)")
     n = 21
     t = np.arange(n, dtype=np.int64) * STEP_NS
     rng = np.random.default_rng(11)
@@ -101,32 +111,115 @@ def method_limits(method_draws: int) -> None:
     p0 = np.cumsum(rng.normal(scale=0.05, size=(n, 3)), axis=0)
     sigma_r = 0.02
     c = np.tile(np.diag([1e-6] * 3 + [sigma_r ** 2] * 3), (n, 1, 1))
-    print('   method           pos s=0.25  pos s=0.5   rot s=0.25  rot s=0.5')
+    print('   method           pos s=0.25 before/after  pos s=0.5 before/after'
+          '   rot s=0.25 before/after  rot s=0.5 before/after')
     for method in METHODS:
+        tq = np.array([t[10] + STEP_NS // 4, t[10] + STEP_NS // 2])
+        nominal = PoseSpline(t, p0, q, method=method, covariance=c)
+        with _bracket_formula(method):
+            _, _, before = nominal(tq, with_covariance=True)
+        _, q_nom, after = nominal(tq, with_covariance=True)
         pos = []
-        for s in (0.25, 0.5):
-            tq = np.array([t[10] + int(s * STEP_NS)])
+        for j in range(2):
             w = np.empty(n)
             for k in range(n):
                 p = np.zeros((n, 3))
                 p[k, 0] = 1.0
                 w[k] = PoseSpline(t, p, np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)),
-                                  method=method)(tq)[0][0, 0]
-            pos.append(float(np.sum(w ** 2)) / ((1.0 - s) ** 2 + s ** 2))
-        rot = []
-        tq = np.array([t[10] + STEP_NS // 4, t[10] + STEP_NS // 2])
-        nominal = PoseSpline(t, p0, q, method=method, covariance=c)
-        _, q_nom, want = nominal(tq, with_covariance=True)
+                                  method=method)(tq[j:j + 1])[0][0, 0]
+            exact = float(np.sum(w ** 2)) * 1e-6
+            pos += [exact / before[j, 0, 0], exact / after[j, 0, 0]]
         err = np.empty((method_draws, 2, 3))
         for d in range(method_draws):
             e = rng.normal(scale=sigma_r, size=(n, 3))
             qd = so3.make_continuous(so3.compose(so3.exp(e), q))
             _, qk = PoseSpline(t, p0, qd, method=method)(tq)
             err[d] = so3.log(so3.compose(qk, so3.inverse(q_nom)))
+        rot = []
         for j in range(2):
-            got = np.cov(err[:, j].T)
-            rot.append(float(np.trace(got) / np.trace(want[j, 3:, 3:])))
-        print(f'   {method:15s}  {pos[0]:9.3f}  {pos[1]:9.3f}   {rot[0]:9.3f}  {rot[1]:9.3f}')
+            got = np.trace(np.cov(err[:, j].T))
+            rot += [got / np.trace(before[j, 3:, 3:]), got / np.trace(after[j, 3:, 3:])]
+        print(f'   {method:15s}  {pos[0]:10.3f} / {pos[1]:5.3f}    {pos[2]:10.3f} / {pos[3]:5.3f}'
+              f'    {rot[0]:10.3f} / {rot[1]:5.3f}    {rot[2]:10.3f} / {rot[3]:5.3f}')
+
+
+@contextlib.contextmanager
+def _bracket_formula(method):
+    """The code before: the method's covariance is the base class's bracket propagation."""
+    cls = segment_class(method)
+    own = cls.__dict__.get('covariance')
+    cls.covariance = Segment.covariance
+    try:
+        yield
+    finally:
+        if own is None:
+            del cls.covariance
+        else:
+            cls.covariance = own
+
+
+def _periodic(n, seed=3):
+    """A smooth periodic motion far from the identity, ``n`` jittered stamps over a period."""
+    rng = np.random.default_rng(seed)
+    dt = rng.uniform(0.08, 0.12, size=n)
+    t = np.concatenate([[0.0], np.cumsum(dt[:-1])])
+    period = float(np.sum(dt))
+    ph = 2.0 * np.pi * t / period
+    rv = np.array([1.0, -0.7, 0.4]) + np.stack(
+        [0.3 * np.sin(ph), 0.15 * (np.cos(2 * ph) - 1.0), 0.1 * np.sin(3 * ph + 0.3)], axis=1)
+    p = np.array([3.0, -2.0, 1.0]) + 0.4 * np.stack(
+        [np.cos(ph), np.sin(2 * ph), np.sin(ph + 1.0)], axis=1)
+    c = np.stack([_cov(rng, rng.uniform(0.005, 0.02), rng.uniform(0.005, 0.02))
+                  for _ in range(n)])
+    return rng, t, period, p, _q_of(rv), c
+
+
+def _q_of(rv):
+    return so3.make_continuous(so3.exp(rv))
+
+
+def methods_monte_carlo(draws: int) -> None:
+    n = 24
+    print(f'4. every method against a Monte Carlo of {draws} draws of all {n} samples (full 6x6'
+          ' covariances, 0.005-0.02 m and rad, rotations 1.3 rad from the identity, jittered'
+          ' 10 Hz stamps; the draws as copies of a periodic motion end to end, one build):')
+    print('   the largest relative error of a diagonal entry and the Frobenius one over 8 stamps'
+          ' in the middle brackets (s = 0.1, 0.25, 0.5, 0.8); before = the bracket formula')
+    print('   method                 before: diag  Frobenius   after: diag  Frobenius')
+    for method, options in (('spline', {}), ('shoemake', {}), ('kernel-cubic', {}),
+                            ('kernel-quartic', {}), ('cumulative', {}),
+                            ('cumulative', {'order': 5}), ('se3', {}),
+                            ('se3', {'basis': 'bspline'})):
+        rng, t, period, p, q, c = _periodic(n)
+        mid = n // 2
+        x = np.array([t[b] + f * (t[b + 1] - t[b]) for b in (mid - 1, mid) for f in FRACTIONS])
+        t_ns = np.round(t * 1e9).astype(np.int64)
+        x_ns = np.round(x * 1e9).astype(np.int64)
+        spline = PoseSpline(t_ns, p, q, method=method, covariance=c, **options)
+        with _bracket_formula(method):
+            _, _, before = spline(x_ns, with_covariance=True)
+        p_nom, q_nom, after = spline(x_ns, with_covariance=True)
+        chol = np.linalg.cholesky(c)
+        d = np.einsum('kij,dkj->dki', chol, rng.normal(size=(draws, n, 6)))
+        off = np.arange(draws)[:, None] * period
+        seg = segment_class(method)(
+            (off + t[None]).reshape(-1), (p[None] + d[:, :, :3]).reshape(-1, 3),
+            so3.make_continuous(so3.compose(so3.exp(d[:, :, 3:]), q[None]).reshape(-1, 4)),
+            **options)
+        pe, qe = seg.evaluate((off + x_ns[None] * 1e-9).reshape(-1))
+        err = np.concatenate(
+            [pe.reshape(draws, -1, 3) - p_nom[None],
+             so3.log(so3.compose(qe.reshape(draws, -1, 4), so3.inverse(q_nom)[None]))], axis=-1)
+        row = []
+        for want in (before, after):
+            dg = fro = 0.0
+            for j in range(x.size):
+                got = np.cov(err[:, j].T)
+                dg = max(dg, float(np.max(np.abs(np.diag(got) / np.diag(want[j]) - 1.0))))
+                fro = max(fro, _rel_fro(got, want[j]))
+            row += [dg, fro]
+        name = method + (f' {options}' if options else '')
+        print(f'   {name:24s} {row[0]:10.1%} {row[1]:10.1%}   {row[2]:10.1%} {row[3]:10.1%}')
 
 
 def _median_us(fn, repeats: int = 7, calls: int = 2000) -> float:
@@ -167,6 +260,41 @@ def cost() -> None:
               f'1000 stamps with_covariance {many:.2f} a stamp')
 
 
+def query_cost() -> None:
+    print('5. query cost per method, us of CPU time: 2000 samples at 10 Hz with full covariances;'
+          ' one pose (scalar stamp; median of 7 x 200), 1000 stamps (one per 2 brackets; median'
+          ' of 3) and 100 000 stamps (50 per bracket; one run) a stamp; no covariance, before'
+          " (the bracket formula) and after (the method's own)")
+    n = 2000
+    rng = np.random.default_rng(9)
+    t = np.arange(n, dtype=np.int64) * STEP_NS
+    ph = np.arange(n) * 0.05
+    q = so3.make_continuous(so3.exp(np.array([1.0, -0.7, 0.4]) + np.stack(
+        [0.5 * np.sin(ph), 0.3 * np.cos(0.7 * ph), 0.2 * np.sin(1.3 * ph)], axis=1)))
+    p = np.stack([np.cos(ph), np.sin(0.5 * ph), 0.1 * ph], axis=1)
+    c = np.stack([_cov(rng, 0.01, 0.01) for _ in range(n)])
+    one_t = int(1000.4 * STEP_NS)
+    many = np.arange(1, 1001, dtype=np.int64) * 2 * STEP_NS - STEP_NS // 3
+    lots = np.sort(rng.integers(0, int(t[-1]), size=100_000))
+    print('   method           one: none  before  after   1000: none  before  after'
+          '   100000: none  before  after')
+    for method in METHODS[1:]:
+        spline = PoseSpline(t, p, q, method=method, covariance=c)
+        row = [_median_us(lambda: spline(one_t), calls=200)]
+        with _bracket_formula(method):
+            row.append(_median_us(lambda: spline(one_t, with_covariance=True), calls=200))
+        row.append(_median_us(lambda: spline(one_t, with_covariance=True), calls=200))
+        for stamps, repeats in ((many, 3), (lots, 1)):
+            row.append(_median_us(lambda: spline(stamps), repeats, 1) / stamps.size)
+            with _bracket_formula(method):
+                row.append(_median_us(lambda: spline(stamps, with_covariance=True), repeats, 1)
+                           / stamps.size)
+            row.append(_median_us(lambda: spline(stamps, with_covariance=True), repeats, 1)
+                       / stamps.size)
+        print(f'   {method:15s}  {row[0]:8.1f} {row[1]:7.1f} {row[2]:6.1f}   {row[3]:8.2f}'
+              f' {row[4]:7.2f} {row[5]:6.2f}   {row[6]:10.2f} {row[7]:7.2f} {row[8]:6.2f}')
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--draws', type=int, default=10_000)
@@ -176,6 +304,8 @@ def main() -> int:
     linear_monte_carlo(args.draws)
     method_limits(args.method_draws)
     cost()
+    methods_monte_carlo(args.draws)
+    query_cost()
     print(f'load average {" ".join(map(str, os.getloadavg()))} at the end')
     return 0
 

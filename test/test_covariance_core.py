@@ -32,6 +32,9 @@ from pose_interp.core.status import EXTRAPOLATED, IN_GAP, NO_DATA, OK, OUT_OF_RA
 
 INTERPOLATING = ('linear', 'spline', 'shoemake', 'cumulative', 'kernel-cubic', 'kernel-quartic',
                  'se3')
+# The methods whose curve passes through every sample (cumulative approximates: at an inner
+# sample's stamp its covariance is the curve's, test_covariance_methods.py).
+THROUGH_SAMPLES = tuple(m for m in INTERPOLATING if m != 'cumulative')
 STEP_NS = 100_000_000
 # Monte Carlo: draws, and the agreement asked of the first-order covariance.
 MC_DRAWS = 10_000
@@ -217,7 +220,7 @@ def test_linear_monte_carlo_through_pose_spline(rng):
 
 # ---------------------------------------------------------------------------------- spline
 
-@pytest.mark.parametrize('method', INTERPOLATING)
+@pytest.mark.parametrize('method', THROUGH_SAMPLES)
 def test_interpolating_methods_give_sample_covariance_at_stamps(rng, method):
     t, p, q = samples(rng, 30)
     c = random_cov(rng, 30)
@@ -236,9 +239,12 @@ def test_interpolating_methods_give_sample_covariance_at_stamps(rng, method):
     assert np.min(np.linalg.eigvalsh(between)) > -1e-12
 
 
-@pytest.mark.parametrize('method', INTERPOLATING)
+@pytest.mark.parametrize('method', ('linear',))
 def test_bracket_propagation_between_samples(rng, method):
-    """Every interpolating method uses the bracket's lerp + slerp propagation by default."""
+    """
+    ``linear`` is the bracket's lerp + slerp propagation; the other methods propagate through
+    their own weights (``test_covariance_methods.py``).
+    """
     t, p, q = samples(rng, 12)
     c = random_cov(rng, 12)
     spline = PoseSpline(t, p, q, method=method, covariance=c)
@@ -340,7 +346,15 @@ def test_appends_equal_batch_and_trims_keep_covariance(rng, method):
     before = int(t[50]) + 1
     grown.trim(before)
     _, _, trimmed = grown(t[51:], with_covariance=True)
-    np.testing.assert_allclose(trimmed, c[51:], atol=1e-12)
+    if method == 'cumulative':
+        # its curve just after the trim still uses samples before it, whose covariances the
+        # spline dropped: NaN there (one stamp here); after that, the curve's (the batch's)
+        _, _, whole = batch(t[51:], with_covariance=True)
+        lead = int(np.argmax(np.all(np.isfinite(trimmed), axis=(1, 2))))
+        assert 1 <= lead <= 2 and np.all(np.isnan(trimmed[:lead]))
+        np.testing.assert_allclose(trimmed[lead:], whole[lead:], rtol=1e-6, atol=1e-14)
+    else:
+        np.testing.assert_allclose(trimmed, c[51:], atol=1e-12)
     _, _, mid = grown(stamps[-20:], with_covariance=True)
     np.testing.assert_allclose(mid, want[-20:], rtol=1e-6, atol=1e-14)
     t_held, _, _, c_held = grown.samples(with_covariance=True)

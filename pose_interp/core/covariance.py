@@ -240,6 +240,38 @@ def window_covariance(jac: np.ndarray, cov: np.ndarray) -> np.ndarray:
     return 0.5 * (out + np.swapaxes(out, -1, -2))
 
 
+#: Stamps per batch of the window propagation (bounds the work arrays to a few MB).
+CHUNK = 2048
+
+
+def chunked(m: int, fn) -> np.ndarray:
+    """``(m, 6, 6)`` filled by ``fn(slice)`` over batches of ``CHUNK`` stamps."""
+    out = np.empty((m, 6, 6))
+    for a in range(0, m, CHUNK):
+        z = slice(a, min(a + CHUNK, m))
+        out[z] = fn(z)
+    return out
+
+
+def split_window_covariance(w: np.ndarray, rot: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """
+    ``window_covariance`` for ``J_k = diag(w_k I, W_k)``, by blocks (a third of the work).
+
+    ``w`` ``(M, K)``, ``rot`` ``(M, K, 3, 3)``, ``cov`` ``(M, K, 6, 6)``: positions
+    ``sum w_k^2 C_pp,k``, cross ``sum w_k C_pr,k W_k^T``, rotations ``sum W_k C_rr,k W_k^T``.
+    """
+    used = (w != 0.0) | np.any(rot != 0.0, axis=(-1, -2))
+    c = np.where(used[..., None, None], cov, 0.0)
+    rot_t = np.swapaxes(rot, -1, -2)
+    out = np.empty((w.shape[0], 6, 6))
+    out[:, :3, :3] = np.einsum('mk,mkij->mij', w * w, c[:, :, :3, :3])
+    pr = np.einsum('mk,mkij->mij', w, c[:, :, :3, 3:] @ rot_t)
+    out[:, :3, 3:] = pr
+    out[:, 3:, :3] = np.swapaxes(pr, -1, -2)
+    out[:, 3:, 3:] = np.sum(rot @ c[:, :, 3:, 3:] @ rot_t, axis=1)
+    return 0.5 * (out + np.swapaxes(out, -1, -2))
+
+
 def split_jacobians(w: np.ndarray, rot: np.ndarray) -> np.ndarray:
     """``J_k = diag(w_k I, W_k)`` (M, K, 6, 6) from weights (M, K) and rotation blocks."""
     m, k = w.shape

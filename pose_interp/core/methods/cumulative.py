@@ -42,10 +42,10 @@ import numpy as np
 from pose_interp.core import so3
 from pose_interp.core.covariance import (
     at_sample_stamps,
+    chunked,
     cumulative_rotation_jacobians,
     nan_covariances,
-    split_jacobians,
-    window_covariance,
+    split_window_covariance,
 )
 from pose_interp.core.errors import ConfigError, NonMonotonicTimeError, NotEnoughDataError
 from pose_interp.core.methods.base import Segment
@@ -273,15 +273,20 @@ class CumulativeFormSegment(Segment):
         idx = b[:, None] + np.arange(k + 1)[None, :]
         valid = idx < n
         idx = np.minimum(idx, n - 1)
-        incr = st.w[idx[:, 1:]] * valid[:, 1:, None]
-        w = np.empty((m, k + 1))
-        w[:, 0] = 1.0 - cum[:, 0]
-        w[:, 1:k] = cum[:, :k - 1] - cum[:, 1:]
-        w[:, k] = cum[:, k - 1]
-        rot = cumulative_rotation_jacobians(st.q[idx], incr, cum, valid[:, 1:])
-        jac = split_jacobians(w * valid, rot)
-        jac[~valid] = 0.0
-        out = window_covariance(jac, np.asarray(sample_cov, dtype=np.float64)[idx])
+        cov = np.asarray(sample_cov, dtype=np.float64)
+
+        def part(z):
+            cz, vz, iz = cum[z], valid[z], idx[z]
+            w = np.empty((cz.shape[0], k + 1))
+            w[:, 0] = 1.0 - cz[:, 0]
+            w[:, 1:k] = cz[:, :k - 1] - cz[:, 1:]
+            w[:, k] = cz[:, k - 1]
+            incr = st.w[iz[:, 1:]] * vz[:, 1:, None]
+            rot = cumulative_rotation_jacobians(st.q[iz], incr, cz, vz[:, 1:])
+            rot[~vz] = 0.0
+            return split_window_covariance(w * vz, rot, cov[iz])
+
+        out = chunked(m, part)
         if self.interpolating:
             at_sample_stamps(x, st.t, sample_cov, out)
         return out

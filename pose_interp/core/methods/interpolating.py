@@ -84,11 +84,11 @@ import numpy as np
 from pose_interp.core._ext import _spline
 from pose_interp.core.covariance import (
     at_sample_stamps,
+    chunked,
     has_covariance,
     nan_covariances,
-    split_jacobians,
+    split_window_covariance,
     transported_rotation_jacobians,
-    window_covariance,
 )
 from pose_interp.core.errors import ConfigError, ConvergenceError, NotEnoughDataError
 from pose_interp.core.methods.base import Segment
@@ -369,17 +369,26 @@ class InterpolatingSplineSegment(Segment):
         lo = np.clip(i - half + 1, 0, n - width)
         brackets, inverse = np.unique(i, return_inverse=True)
         coef = self._bracket_weights(t, brackets, np.clip(brackets - half + 1, 0, n - width),
-                                     width)[inverse]
-        dx = (x - t[i])[:, None]
-        w = ((coef[:, 0] * dx + coef[:, 1]) * dx + coef[:, 2]) * dx + coef[:, 3]
-        idx = lo[:, None] + np.arange(width)[None, :]
+                                     width)
         first = int(lo.min())
         q_s = np.empty((int(lo.max()) + width - first, 4))
         self._state.read('q', self._state.lo + first, q_s)
-        _, q_curve = self.evaluate(x)
-        rot = transported_rotation_jacobians(w, q_s[idx - first], q_curve, i - lo)
-        jac = split_jacobians(w, rot)
-        skip = ~has_covariance(cov)[idx] & (np.abs(w) < COVARIANCE_SKIP_WEIGHT)
-        jac[skip] = 0.0
-        out = window_covariance(jac, cov[idx])
+        cols = np.arange(width)[None, :]
+
+        def part(z):
+            xz, iz, lz = x[z], i[z], lo[z]
+            cz = coef[inverse[z]]
+            dx = (xz - t[iz])[:, None]
+            w = ((cz[:, 0] * dx + cz[:, 1]) * dx + cz[:, 2]) * dx + cz[:, 3]
+            idx = lz[:, None] + cols
+            _, q_curve = self.evaluate(xz)
+            rot = transported_rotation_jacobians(w, q_s[idx - first], q_curve, iz - lz)
+            cw = cov[idx]
+            skip = ~has_covariance(cw.reshape(-1, 36)).reshape(w.shape) & (
+                np.abs(w) < COVARIANCE_SKIP_WEIGHT)
+            w = np.where(skip, 0.0, w)
+            rot[skip] = 0.0
+            return split_window_covariance(w, rot, cw)
+
+        out = chunked(m, part)
         return at_sample_stamps(x, t, cov, out)

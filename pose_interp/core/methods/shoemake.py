@@ -35,10 +35,10 @@ import numpy as np
 from pose_interp.core import so3
 from pose_interp.core.covariance import (
     at_sample_stamps,
+    chunked,
     nan_covariances,
-    split_jacobians,
+    split_window_covariance,
     transported_rotation_jacobians,
-    window_covariance,
 )
 from pose_interp.core.errors import NotEnoughDataError
 from pose_interp.core.methods.base import Segment
@@ -251,10 +251,15 @@ class ShoemakeSegment(Segment):
         i, w = hermite_weights(st.t, x, False, 0)
         w = w[0]
         idx = np.clip(i[:, None] - 1 + np.arange(4)[None, :], 0, n - 1)
-        _, q_curve = self.evaluate(x)
-        rot = transported_rotation_jacobians(w, st.q[idx], q_curve, np.ones(m, dtype=np.intp))
-        out = window_covariance(split_jacobians(w, rot),
-                                np.asarray(sample_cov, dtype=np.float64)[idx])
+        cov = np.asarray(sample_cov, dtype=np.float64)
+
+        def part(z):
+            _, q_curve = self.evaluate(x[z])
+            rot = transported_rotation_jacobians(w[z], st.q[idx[z]], q_curve,
+                                                 np.ones(q_curve.shape[0], dtype=np.intp))
+            return split_window_covariance(w[z], rot, cov[idx[z]])
+
+        out = chunked(m, part)
         return at_sample_stamps(x, st.t, sample_cov, out)
 
     def append(self, t_s, p_xyz, q_xyzw):
