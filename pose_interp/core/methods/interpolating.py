@@ -123,7 +123,8 @@ SLACK_DIV = _spline.SLACK_DIV
 #: Samples on each side of a bracket whose weights ``covariance`` takes (a window of
 #: ``2 COVARIANCE_HALF_WINDOW``): a not-a-knot spline's weight of sample ``i + j`` in bracket
 #: ``[t_i, t_i+1]`` decays by ``2 - sqrt(3) = 0.27`` per sample, so the samples left out weigh
-#: below 0.27^6 = 4e-4 and change the variance by less than 1e-3 of it (measured: docs).
+#: below 0.27^6 = 4e-4; measured against the whole run's weights the variance changes by 1.2e-4
+#: (uniform stamps) to 2.5e-4 (spacings jittered by 30 %) of itself (docs/methods.md).
 COVARIANCE_HALF_WINDOW = 6
 #: A sample without a covariance inside the window is left out if its weight is below this
 #: (its share of the variance below 4e-4 of one sample's); a larger one makes the answer NaN.
