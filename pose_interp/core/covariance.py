@@ -315,8 +315,8 @@ def cumulative_rotation_jacobians(q_c: np.ndarray, incr: np.ndarray, cum: np.nda
     """
     m, k = cum.shape
     cw = cum[..., None] * incr
-    a = so3.matrix_from_xyzw(so3.exp(cw))
-    d = so3.matrix_from_xyzw(so3.exp(incr))
+    a = so3.matrix_from_xyzw_direct(so3.exp(cw))
+    d = so3.matrix_from_xyzw_direct(so3.exp(incr))
     jr = so3.right_jacobian(cw) @ so3.right_jacobian_inv(incr)
     g = np.empty((m, k, 3, 3))
     q = np.broadcast_to(np.eye(3), (m, 3, 3)).copy()
@@ -329,7 +329,7 @@ def cumulative_rotation_jacobians(q_c: np.ndarray, incr: np.ndarray, cum: np.nda
     e[:, 0] = np.swapaxes(q, -1, -2) - g[:, 0] @ dt[:, 0]
     e[:, 1:k] = g[:, :k - 1] - g[:, 1:] @ dt[:, 1:]
     e[:, k] = g[:, k - 1]
-    r_c = so3.matrix_from_xyzw(q_c)
+    r_c = so3.matrix_from_xyzw_direct(q_c)
     r_t = r_c[:, 0] @ q
     return r_t[:, None] @ e @ np.swapaxes(r_c, -1, -2)
 
