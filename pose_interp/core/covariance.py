@@ -19,6 +19,14 @@ Lerp + slerp of a bracket
     samples ``C(s) = J0 C0 J0^T + J1 C1 J1^T`` with ``J0 = diag((1 - s) I, I - M)`` and
     ``J1 = diag(s I, M)``. ``M(0) = 0`` and ``M(1) = I``: at a sample's stamp the result is that
     sample's covariance (returned as given there, not recomputed).
+
+Through a method's own weights
+    The other methods shape a bracket from a window of samples: ``C(t) = sum_k J_k C_k J_k^T``
+    (``window_covariance``, ``split_window_covariance``), with exact position weights, exact
+    cumulative-form rotation Jacobians (``cumulative_rotation_jacobians``) or the position
+    weights transported between the samples' tangent spaces
+    (``transported_rotation_jacobians``); docs/methods.md has the formula per method and its
+    Monte Carlo check.
 """
 
 from __future__ import annotations

@@ -150,9 +150,11 @@ class Segment:
         were lerp + slerp between them (``pose_interp.core.covariance.bracket_covariance``, with
         the bracket fraction and the curve's own rotations at the two samples): exact at a
         sample's stamp (that sample's covariance) and, for ``linear``, the first-order
-        covariance of the curve. For the other methods it ignores the samples beyond the bracket
-        that shape the curve and any correlation between samples (docs/methods.md); methods
-        override it where they know better.
+        covariance of the curve. It ignores the samples beyond the bracket that shape a wider
+        curve (1.2-1.5x the variance between samples for the cubics, docs/methods.md), so every
+        other shipped method overrides it with its own weights (``spline``, ``shoemake``, the
+        cumulative form's ``kernel-*`` and ``cumulative``, ``se3``) or gives its own (``gp``'s
+        posterior, ``smoothing``'s fit where it has one); none models correlated samples.
         """
         x = np.asarray(t_s, dtype=np.float64).reshape(-1)
         if sample_cov is None:
