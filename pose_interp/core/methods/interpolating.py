@@ -343,7 +343,7 @@ class InterpolatingSplineSegment(Segment):
                 while len(cache) + len(todo) > COVARIANCE_CACHE:
                     cache.pop(next(iter(cache)))
                 for j in todo:
-                    cache[keys[j]] = out[j]
+                    cache[keys[j]] = out[j].copy()  # not a view pinning the batch
         return out
 
     def covariance(self, t_s, sample_cov):
