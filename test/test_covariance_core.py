@@ -241,10 +241,7 @@ def test_interpolating_methods_give_sample_covariance_at_stamps(rng, method):
 
 @pytest.mark.parametrize('method', ('linear',))
 def test_bracket_propagation_between_samples(rng, method):
-    """
-    ``linear`` is the bracket's lerp + slerp propagation; the other methods propagate through
-    their own weights (``test_covariance_methods.py``).
-    """
+    """``linear`` is the bracket's lerp + slerp propagation (the others: their own weights)."""
     t, p, q = samples(rng, 12)
     c = random_cov(rng, 12)
     spline = PoseSpline(t, p, q, method=method, covariance=c)

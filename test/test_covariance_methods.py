@@ -156,3 +156,24 @@ def test_a_sample_without_covariance_that_counts_gives_nan(method):
     *_, cov_far = spline(far, with_covariance=True)
     assert not np.any(has_covariance(cov_near))
     assert np.all(has_covariance(cov_far)) and np.all(np.isfinite(cov_far))
+
+
+@pytest.mark.parametrize('n', [2, 3, 4, 5, 8, 12])
+def test_spline_window_weights_are_the_splines_own(n):
+    # the direct not-a-knot weights equal the compiled spline's positions on impulse data
+    from pose_interp.core.methods.interpolating import not_a_knot_weights
+    rng = np.random.default_rng(n)
+    t = np.concatenate([[0.0], np.cumsum(rng.uniform(0.05, 0.15, size=n - 1))])
+    cls = segment_class('spline')
+    ident = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
+    for b in range(n - 1):
+        x = t[b] + np.array([0.0, 0.2, 0.5, 0.9]) * (t[b + 1] - t[b])
+        coef = not_a_knot_weights(t[None], np.array([b]))[0]
+        dx = (x - t[b])[:, None]
+        got = ((coef[0] * dx + coef[1]) * dx + coef[2]) * dx + coef[3]
+        want = np.empty_like(got)
+        for k in range(n):
+            p = np.zeros((n, 3))
+            p[k, 0] = 1.0
+            want[:, k] = cls(t, p, ident).evaluate(x)[0][:, 0]
+        np.testing.assert_allclose(got, want, atol=1e-12)
