@@ -177,3 +177,34 @@ def test_spline_window_weights_are_the_splines_own(n):
             p[k, 0] = 1.0
             want[:, k] = cls(t, p, ident).evaluate(x)[0][:, 0]
         np.testing.assert_allclose(got, want, atol=1e-12)
+
+
+@pytest.mark.parametrize('method,bound', [('spline', 0.01), ('shoemake', 0.005)])
+def test_transported_rotation_block_matches_numerical_jacobian(method, bound):
+    # the rotation block against the first-order truth: central differences of the method
+    # rebuilt over the whole run (no Monte Carlo noise), 0.19 rad between samples on average;
+    # the plain w_k I is 3.8 % off here (docs/methods.md)
+    rng = np.random.default_rng(3)
+    n = 24
+    t = np.cumsum(rng.uniform(0.08, 0.12, size=n))
+    t -= t[0]
+    q = so3.make_continuous(so3.exp(np.array([1.0, -0.7, 0.4])
+                                    + np.cumsum(rng.normal(scale=0.12, size=(n, 3)), axis=0)))
+    p = np.cumsum(rng.normal(scale=0.05, size=(n, 3)), axis=0)
+    c = np.stack([_cov6(rng, 0.01, rng.uniform(0.005, 0.03)) for _ in range(n)])
+    cls = segment_class(method)
+    x = np.array([t[b] + f * (t[b + 1] - t[b]) for b in (11, 12) for f in FRACTIONS])
+    jac = np.zeros((x.size, n, 3, 3))
+    h = 1e-6
+    for k in range(n):
+        for a in range(3):
+            out = []
+            for sign in (1.0, -1.0):
+                qq = q.copy()
+                qq[k] = so3.compose(so3.exp(sign * h * np.eye(3)[a]), q[k])
+                out.append(cls(t, p, so3.make_continuous(qq)).evaluate(x)[1])
+            jac[:, k, :, a] = so3.log(so3.compose(out[0], so3.inverse(out[1]))) / (2.0 * h)
+    want = np.einsum('mkij,kjl,mkhl->mih', jac, c[:, 3:, 3:], jac)
+    got = cls(t, p, q).covariance(x, c)[:, 3:, 3:]
+    for j in range(x.size):
+        assert np.linalg.norm(got[j] - want[j]) < bound * np.linalg.norm(want[j]), j
