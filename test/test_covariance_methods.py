@@ -208,3 +208,43 @@ def test_transported_rotation_block_matches_numerical_jacobian(method, bound):
     got = cls(t, p, q).covariance(x, c)[:, 3:, 3:]
     for j in range(x.size):
         assert np.linalg.norm(got[j] - want[j]) < bound * np.linalg.norm(want[j]), j
+
+
+@pytest.mark.parametrize('method,options', [('cumulative', {}), ('cumulative', {'order': 3}),
+                                            ('kernel-quartic', {})])
+def test_local_rebuild_near_the_ends_equals_the_exact_jacobians(method, options):
+    # the path a subclass with phantom controls past the ends takes there (a numerical
+    # Jacobian through rebuilds of the samples at the nearer end), forced on every stamp
+    _, t, _, p, q, c = _trajectory()
+    seg = segment_class(method)(t, p, q, **options)
+    x = np.array([t[b] + f * (t[b + 1] - t[b]) for b in (0, 1, 3, N - 4, N - 2)
+                  for f in (0.3, 0.7)])
+    want = seg.covariance(x, c)
+    seg._cov_rebuild_all = True
+    got = seg.covariance(x, c)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-7 * np.abs(want).max())
+
+
+def test_a_subclass_with_its_own_controls_is_checked_against_the_stored_samples():
+    # a cumulative whose _controls is its own: where they are the stored samples (here all of
+    # them, also after a trim), the analytic path and the same answer as the parent's
+    from pose_interp.core.methods.cumulative import CumulativeSegment
+
+    class OwnControls(CumulativeSegment):
+        def _controls(self, b, k):
+            return super()._controls(b, k)
+
+    _, t, _, p, q, c = _trajectory()
+    x = np.array([t[b] + 0.4 * (t[b + 1] - t[b]) for b in range(N - 1)])
+    for seg_a, seg_b in ((CumulativeSegment(t, p, q), OwnControls(t, p, q)),):
+        np.testing.assert_array_equal(OwnControls(t, p, q).covariance(x, c),
+                                      CumulativeSegment(t, p, q).covariance(x, c))
+        for seg in (seg_a, seg_b):
+            seg.trim(t[15])
+        kept = seg_a.t_s.shape[0]
+        assert kept < N
+        xs = x[x > t[16]]
+        want = seg_a.covariance(xs, c[N - kept:])
+        got = seg_b.covariance(xs, c[N - kept:])
+        assert np.all(np.isfinite(want))
+        np.testing.assert_array_equal(got, want)

@@ -46,6 +46,7 @@ from pose_interp.core.covariance import (
     cumulative_rotation_jacobians,
     nan_covariances,
     split_window_covariance,
+    window_covariance,
 )
 from pose_interp.core.errors import ConfigError, NonMonotonicTimeError, NotEnoughDataError
 from pose_interp.core.methods.base import Segment
@@ -286,9 +287,103 @@ class CumulativeFormSegment(Segment):
             rot[~vz] = 0.0
             return split_window_covariance(w * vz, rot, cov[iz])
 
-        out = chunked(m, part)
+        odd = np.zeros(m, dtype=bool)
+        if type(self)._controls is not CumulativeFormSegment._controls:
+            # A subclass with controls of its own (phantom controls past the ends, a window
+            # index counted from the first sample ever held): the analytic path holds where its
+            # controls are stored samples (checked, with either count of the index); the
+            # stamps near an end whose controls are not go through a local rebuild, any other
+            # gets NaN rather than a wrong answer.
+            idx, valid, odd = self._stored_controls(b, k)
+        if getattr(self, '_cov_rebuild_all', False):  # the tests of the rebuild path
+            odd = np.ones(m, dtype=bool)
+        fine = np.flatnonzero(~odd)
+        out = nan_covariances(m)
+        if fine.size:
+            cum, valid, idx = cum[fine], valid[fine], idx[fine]
+            out[fine] = chunked(fine.size, part)
+        width = min(self._cov_rebuild_samples, n) - 4
+        near = odd & ((x <= st.t[width]) | (x >= st.t[n - 1 - width]))
+        if np.any(near):
+            out[near] = self._rebuilt_covariance(x[near], cov)
         if self.interpolating:
             at_sample_stamps(x, st.t, sample_cov, out)
+        return out
+
+    def _stored_controls(self, b: np.ndarray, k: int):
+        """
+        Rows ``(M, K + 1)`` of each stamp's controls among the stored samples.
+
+        With their validity and the stamps whose controls are not stored samples (as the
+        subclass's ``_controls`` gives them, compared exactly).
+        """
+        st = self._store
+        n = len(st)
+        q_base, incr_q, p_base, incr_p = self._controls(b, k)
+        best = None
+        for start in (b, b - st.first):
+            rows = start[:, None] + np.arange(k + 1)[None, :]
+            valid = rows < n
+            inside = rows[:, 0] >= 0
+            idx = np.clip(rows, 0, n - 1)
+            pc = st.p[idx]
+            same = (inside & np.all(st.q[idx[:, 0]] == q_base, axis=1)
+                    & np.all(pc[:, 0] == p_base, axis=1)
+                    & np.all(st.w[idx[:, 1:]] * valid[:, 1:, None] == incr_q, axis=(1, 2))
+                    & np.all((pc[:, 1:] - pc[:, :-1]) * valid[:, 1:, None] == incr_p,
+                             axis=(1, 2)))
+            if best is None or np.sum(same) > np.sum(best[2]):
+                best = (idx, valid, same)
+        idx, valid, same = best
+        return idx, valid, ~same
+
+    #: Samples a local rebuild takes for ``_rebuilt_covariance`` (from the nearer end).
+    _cov_rebuild_samples = 16
+
+    def _rebuild_options(self) -> dict:
+        """The options that rebuild this segment's curve from its samples."""
+        return {}
+
+    def _rebuilt_covariance(self, x: np.ndarray, cov: np.ndarray) -> np.ndarray:
+        """
+        First order through a local rebuild: a numerical Jacobian near the run's ends.
+
+        For stamps whose active controls are not all stored samples: the curve is rebuilt from
+        the ``_cov_rebuild_samples`` samples at the nearer end (the ends' construction sees
+        only those) with each coordinate of each sample perturbed by +-1e-6 (central
+        differences), ``12 K`` rebuilds per call and end.
+        """
+        st = self._store
+        n = len(st)
+        width = min(self._cov_rebuild_samples, n)
+        out = np.empty((x.shape[0], 6, 6))
+        at_end = x > 0.5 * (st.t[0] + st.t[-1])
+        for end in (False, True):
+            sel = np.flatnonzero(at_end == end)
+            if not sel.size:
+                continue
+            lo = n - width if end else 0
+            t, p, q = st.t[lo:lo + width], st.p[lo:lo + width], st.q[lo:lo + width]
+            xs = x[sel]
+            _, q_nom = type(self)(t, p, q, **self._rebuild_options()).evaluate(xs)
+            jac = np.zeros((sel.size, width, 6, 6))
+            h = 1e-6
+            for j in range(width):
+                for a in range(6):
+                    res = []
+                    for sign in (h, -h):
+                        pp, qq = p.copy(), q.copy()
+                        if a < 3:
+                            pp[j, a] += sign
+                        else:
+                            qq[j] = so3.compose(so3.exp(sign * np.eye(3)[a - 3]), q[j])
+                            qq = so3.make_continuous(qq)
+                        res.append(type(self)(t, pp, qq, **self._rebuild_options()).evaluate(xs))
+                    jac[:, j, :3, a] = (res[0][0] - res[1][0]) / (2.0 * h)
+                    jac[:, j, 3:, a] = so3.log(so3.compose(res[0][1], so3.inverse(res[1][1]))
+                                               ) / (2.0 * h)
+            out[sel] = window_covariance(
+                jac, np.broadcast_to(cov[lo:lo + width], (sel.size, width, 6, 6)))
         return out
 
     #: Samples kept before the span of ``before_s`` on trim (subclasses widen it if needed).
@@ -340,6 +435,9 @@ class CumulativeSegment(CumulativeFormSegment):
         self._trim_margin = 2 * self.order + 1
         # The clamped start stays at the first stamp ever held (global index 0), also after trim.
         self._t_first = float(t[0])
+
+    def _rebuild_options(self) -> dict:
+        return {'order': self.order}
 
     def _knots(self, gidx: np.ndarray, degree: int) -> np.ndarray:
         """Knots ``tau`` at global indices ``gidx`` (clamped, interior de Boor averages)."""
