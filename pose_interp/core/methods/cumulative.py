@@ -341,8 +341,9 @@ class CumulativeFormSegment(Segment):
     _cov_rebuild_samples = 16
 
     def _rebuild_options(self) -> dict:
-        """The options that rebuild this segment's curve from its samples."""
-        return {}
+        """The options that rebuild this segment's curve from its samples (``order``)."""
+        order = getattr(self, 'order', None)
+        return {} if order is None else {'order': order}
 
     def _rebuilt_covariance(self, x: np.ndarray, cov: np.ndarray) -> np.ndarray:
         """
@@ -435,9 +436,6 @@ class CumulativeSegment(CumulativeFormSegment):
         self._trim_margin = 2 * self.order + 1
         # The clamped start stays at the first stamp ever held (global index 0), also after trim.
         self._t_first = float(t[0])
-
-    def _rebuild_options(self) -> dict:
-        return {'order': self.order}
 
     def _knots(self, gidx: np.ndarray, degree: int) -> np.ndarray:
         """Knots ``tau`` at global indices ``gidx`` (clamped, interior de Boor averages)."""
