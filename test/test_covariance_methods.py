@@ -119,14 +119,33 @@ def test_sample_stamp_returns_the_sample_covariance(method):
 
 
 def test_cumulative_is_the_curves_covariance_at_a_sample_stamp():
-    # cumulative misses its inner samples: there the answer is the curve's, not the sample's
+    # cumulative misses its inner samples: there the answer is the curve's, not the sample's;
+    # at the first and the last stamp the first-order truth (a numerical Jacobian through
+    # rebuilds of the whole run), whether the end conditions pass through the end samples or not
     _, t, _, p, q, c = _trajectory()
     t_ns = np.round(t * 1e9).astype(np.int64)
     *_, cov = PoseSpline(t_ns, p, q, method='cumulative', covariance=c)(t_ns,
                                                                          with_covariance=True)
-    np.testing.assert_allclose(cov[[0, -1]], c[[0, -1]], atol=1e-12 * np.abs(c).max())
     inner = np.trace(cov[1:-1], axis1=1, axis2=2) / np.trace(c[1:-1], axis1=1, axis2=2)
     assert np.all(inner < 0.9)
+    cls = segment_class('cumulative')
+    x = t[[0, -1]]
+    jac = np.zeros((2, N, 6, 6))
+    h = 1e-6
+    for k in range(N):
+        for a in range(6):
+            res = []
+            for sign in (h, -h):
+                pp, qq = p.copy(), q.copy()
+                if a < 3:
+                    pp[k, a] += sign
+                else:
+                    qq[k] = so3.compose(so3.exp(sign * np.eye(3)[a - 3]), q[k])
+                res.append(cls(t, pp, so3.make_continuous(qq)).evaluate(x))
+            jac[:, k, :3, a] = (res[0][0] - res[1][0]) / (2.0 * h)
+            jac[:, k, 3:, a] = so3.log(so3.compose(res[0][1], so3.inverse(res[1][1]))) / (2 * h)
+    want = np.einsum('mkij,kjl,mkhl->mih', jac, c, jac)
+    np.testing.assert_allclose(cov[[0, -1]], want, atol=1e-7 * np.abs(c).max())
 
 
 def test_cumulative_form_jacobians_sum_to_identity():
