@@ -33,6 +33,13 @@ from __future__ import annotations
 import numpy as np
 
 from pose_interp.core import so3
+from pose_interp.core.covariance import (
+    at_sample_stamps,
+    chunked,
+    nan_covariances,
+    split_window_covariance,
+    transported_rotation_jacobians,
+)
 from pose_interp.core.errors import NotEnoughDataError
 from pose_interp.core.methods.base import Segment
 from pose_interp.core.methods.bspline_basis import cumulative_from_basis
@@ -222,6 +229,38 @@ class ShoemakeSegment(Segment):
 
     def acceleration(self, t_s):
         return self._at(t_s, 2)
+
+    def covariance(self, t_s, sample_cov):
+        """
+        First order through the method's weights over samples ``i-1 .. i+2``.
+
+        Positions: the cubic Hermite's weights (exact). Rotations: the Bezier of recursive
+        slerps is the SO(3) analogue of that Hermite, so the same weights, transported between
+        the samples' tangent spaces (``core.covariance.transported_rotation_jacobians``,
+        anchored at the bracket's first sample); docs/methods.md gives its Monte Carlo check.
+        A sample's covariance as given at its stamp.
+        """
+        x = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        m = x.shape[0]
+        if sample_cov is None:
+            return nan_covariances(m)
+        st = self._store
+        n = len(st)
+        if n == 1 or m == 0:
+            return np.repeat(np.asarray(sample_cov[:1], dtype=np.float64), m, 0)
+        i, w = hermite_weights(st.t, x, False, 0)
+        w = w[0]
+        idx = np.clip(i[:, None] - 1 + np.arange(4)[None, :], 0, n - 1)
+        cov = np.asarray(sample_cov, dtype=np.float64)
+
+        def part(z):
+            _, q_curve = self.evaluate(x[z])
+            rot = transported_rotation_jacobians(w[z], st.q[idx[z]], q_curve,
+                                                 np.ones(q_curve.shape[0], dtype=np.intp))
+            return split_window_covariance(w[z], rot, cov[idx[z]])
+
+        out = chunked(m, part)
+        return at_sample_stamps(x, st.t, sample_cov, out)
 
     def append(self, t_s, p_xyz, q_xyzw):
         self._store.append_after_last(self.name, t_s, p_xyz, q_xyzw)
