@@ -1,7 +1,8 @@
 """
 ``smoothing``: least-squares splines for noisy sources.
 
-Spacings chosen by cross-validation, knots at stamps, online appends.
+Spacings from the sample interval, knots at stamps, online appends equal to the batch fit on
+the same knots, short runs.
 """
 
 from __future__ import annotations
@@ -44,8 +45,9 @@ def test_reduces_noise_with_self_chosen_spacings(rng):
     t, p, q = _noisy(rng)
     seg = SmoothingSegment(t, p, q)
     assert seg.spacings_chosen
-    assert seg.knot_spacing_r_s in seg.cv_scores['r']
-    assert seg.knot_spacing_p_s in seg.cv_scores['p']
+    expected = smoothing.SPACING_FACTOR * np.median(np.diff(t[:smoothing.SPACING_SAMPLES]))
+    assert seg.knot_spacing_r_s == pytest.approx(expected, rel=1e-12)
+    assert seg.knot_spacing_p_s == pytest.approx(expected, rel=1e-12)
     x = np.linspace(t[0], t[-1], 700)
     err_p, err_r = _errors(seg, x)
     pt, qt = _truth(t)
@@ -102,15 +104,95 @@ def test_spacings_are_chosen_once_enough_samples_arrived(rng):
     t, p, q = _noisy(rng, 6.0)
     seg = SmoothingSegment(t[:1], p[:1], q[:1])
     assert not seg.spacings_chosen
-    for k in range(1, smoothing.CV_MIN_SAMPLES - 1):
+    for k in range(1, smoothing.SPACING_SAMPLES - 1):
         seg.append(t[k], p[k], q[k])
     assert not seg.spacings_chosen
-    for k in range(smoothing.CV_MIN_SAMPLES - 1, t.shape[0]):
+    for k in range(smoothing.SPACING_SAMPLES - 1, t.shape[0]):
         seg.append(t[k], p[k], q[k])
     assert seg.spacings_chosen
+    # The knots are those of a batch build of the same samples.
+    batch = SmoothingSegment(t, p, q)
+    assert np.array_equal(seg._tau_r.a, batch._tau_r.a)
+    assert np.array_equal(seg._tau_p.a, batch._tau_p.a)
     x = np.linspace(t[0], t[-1], 400)
     err_p, err_r = _errors(seg, x)
     assert err_p < SIGMA_P_M and err_r < SIGMA_R_RAD
+
+
+def _batch_on_knots(seg, t, p, q):
+    """The batch fit of these samples on ``seg``'s knot vectors (a copy of ``seg`` refitted)."""
+    _, c_p = smoothing._fit_position(t, p, seg.knot_spacing_p_s, seg._lam_p, seg._tau_p.a.copy())
+    _, c_r = smoothing._fit_rotation(t, q, seg.knot_spacing_r_s, seg._lam_r, seg._tau_r.a.copy())
+    batch = SmoothingSegment.__new__(SmoothingSegment)
+    batch.__dict__.update(seg.__dict__)
+    batch._c_p = smoothing._Rows(c_p)
+    batch._c_r = smoothing._Rows(c_r)
+    batch._w_r = smoothing._Rows(smoothing._control_increments(c_r))
+    return batch
+
+
+def test_live_answers_equal_the_batch_fit_at_every_moment(rng):
+    # The contract: at any moment the answer at any served stamp (the newest bracket included)
+    # equals the batch fit of the samples held then, on the same knots, within 0.1 x noise.
+    t, p, q = _noisy(rng, 14.0)
+    seg = SmoothingSegment(t[:2], p[:2], q[:2])
+    moments = {40, 97, 151, 233, 302, t.shape[0] - 1}
+    checked = 0
+    for k in range(2, t.shape[0]):
+        seg.append(t[k], p[k], q[k])
+        if k not in moments:
+            continue
+        x = np.concatenate([np.linspace(t[0], t[k], 300), t[k - 3:k + 1]])
+        pl, ql = seg.evaluate(x)
+        pb, qb = _batch_on_knots(seg, t[:k + 1], p[:k + 1], q[:k + 1]).evaluate(x)
+        assert np.max(np.linalg.norm(pl - pb, axis=1)) < 0.1 * SIGMA_P_M, k
+        assert np.max(so3.angle_between(ql, qb)) < 0.1 * SIGMA_R_RAD, k
+        checked += 1
+    assert checked == len(moments)
+
+
+def test_a_standing_start_does_not_change_the_knots(rng):
+    # Standing still for 3 s, then moving: the spacing is that of the sample interval, so the
+    # knots (and the fit of the motion) are those of a run of the same rate without the stop.
+    t, p, q = _noisy(rng, 8.0)
+    still = t < 3.0
+    p[still] = p[still][0] + rng.normal(scale=SIGMA_P_M, size=p[still].shape)
+    q[still] = so3.compose(np.repeat(q[:1], still.sum(), 0),
+                           so3.exp(rng.normal(scale=SIGMA_R_RAD, size=(still.sum(), 3))))
+    q = so3.make_continuous(q)
+    seg = SmoothingSegment(t[:1], p[:1], q[:1])
+    for k in range(1, t.shape[0]):
+        seg.append(t[k], p[k], q[k])
+    moving = SmoothingSegment(t[~still], p[~still], q[~still])
+    assert seg.knot_spacing_p_s == pytest.approx(moving.knot_spacing_p_s, rel=1e-3)
+    # The knots fall on other stamps (they start at the first one), which moves the fit by a
+    # fraction of the noise; the start does not reach the motion.
+    x = np.linspace(4.0, t[-1], 300)
+    pa, qa = seg.evaluate(x)
+    pm, qm = moving.evaluate(x)
+    assert np.max(np.linalg.norm(pa - pm, axis=1)) < 0.5 * SIGMA_P_M
+    assert np.max(so3.angle_between(qa, qm)) < 0.5 * SIGMA_R_RAD
+
+
+@pytest.mark.parametrize('n', [2, 3, 4, 7, 40])
+@pytest.mark.parametrize('appended', [False, True])
+def test_constant_rate_rotation_from_two_samples_up(n, appended):
+    # Yaw 0 then 90 deg over 10 s: the midpoint is 45 deg, and every stamp on the turn is right.
+    t = np.linspace(0.0, 10.0, n)
+    rate = np.deg2rad(90.0) / 10.0
+    axis = np.array([0.3, -0.2, 0.9]) / np.linalg.norm([0.3, -0.2, 0.9])
+    q = so3.exp(rate * t[:, None] * axis)
+    p = np.zeros((n, 3))
+    if appended:
+        seg = SmoothingSegment(t[:1], p[:1], q[:1])
+        for k in range(1, n):
+            seg.append(t[k], p[k], q[k])
+    else:
+        seg = SmoothingSegment(t, p, q)
+    x = np.linspace(0.0, 10.0, 101)
+    _, qe = seg.evaluate(x)
+    assert np.max(so3.angle_between(qe, so3.exp(rate * x[:, None] * axis))) < 1e-9
+    assert np.linalg.norm(so3.log(qe[50:51])[0]) == pytest.approx(np.deg2rad(45.0), abs=1e-9)
 
 
 def test_cross_validation_prefers_long_spacing_on_slow_smooth_motion(rng):

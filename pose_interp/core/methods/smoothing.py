@@ -12,37 +12,40 @@ spacing (options ``knot_spacing_r_s`` and ``knot_spacing_p_s``, seconds):
   equations are solved as a banded system.
 - p(t): a cubic B-spline on R^3 by linear least squares (banded normal equations).
 
-Both add a weak penalty ``SMOOTHING_REGULARIZATION`` on second differences of the controls (of
-the rotation increments on SO(3)) so that a knot interval holding few samples stays determined.
-The differences are divided by the gaps between the controls' Greville abscissae (rates, not
-index differences), so a straight line, and a rotation at a constant rate about a fixed axis,
-cost nothing on the non-uniform greedy knots; the position solve is damped towards the samples'
-least-squares line, not towards their mean. Both curves are then reproduced to rounding (the
-test in ``test/test_numerics_bounds.py``, from two samples 100 ns apart up).
+Both add a penalty ``SMOOTHING_REGULARIZATION`` (times the samples per knot interval) on second
+differences of the controls (of the rotation increments on SO(3)): a P-spline, whose penalty
+makes the curve's ends go straight as a natural smoothing spline's do. Near zero (1e-6, before)
+the newest bracket was held by a few samples only and swung with their noise: live at 30 Hz with
+2 mm / 0.2 deg noise on EuRoC V1_02 the newest answer was 5-16 deg off. The differences are
+divided by the gaps between the controls' Greville abscissae (rates, not index differences), so
+a straight line, and a rotation at a constant rate about a fixed axis, cost nothing on the
+non-uniform greedy knots; the position solve is damped towards the samples' least-squares line.
+Both curves are then reproduced to rounding from two samples up (``test/test_numerics_bounds.py``,
+``test/test_methods_smoothing.py``).
 
 Knots are placed at sample stamps, greedily one spacing apart (the first at the first stamp, each
 next one at the first stamp at least one spacing after it): never inside a dropout (runs are split
 at gaps anyway, and within a run no knot falls inside a bracket). Beyond the first and the last
 knot the knot vector continues with the spacing (phantom knots), so the curve covers the run.
 
-Spacings chosen from the data: when a spacing is not given, each group picks its own from
-``SPACING_GRID_FACTORS`` times the median sample interval by 5-fold cross-validation on the
-samples (every fifth sample held out in turn, RMS held-out error; the grid is walked upwards and
-the walk stops ``CV_PATIENCE`` candidates past both groups' best). This needs
-``CV_MIN_SAMPLES`` samples; a segment built from fewer (a node that starts from one sample)
-uses ``DEFAULT_SPACING_FACTOR`` times the median interval until appends bring it to
-``CV_MIN_SAMPLES`` samples, then runs the cross-validation once and refits everything it holds
-(a one-time cost, O(N)). Explicit spacings override and are never changed.
+Spacings chosen from the data: when a spacing is not given, it is ``SPACING_FACTOR`` (3) times the
+median interval of the first ``SPACING_SAMPLES`` (32) samples, and never longer than the run. It
+is a function of the sampling only, not of the motion: a robot standing still at start does not
+change it, and a segment built by appends has the knots of a batch build of the same samples
+(until 32 samples have arrived every append refits the few it holds). ``choose_spacings`` (5-fold
+cross-validation over a grid) is kept as a tool; the defaults no longer use it: it chose spacings
+of up to 12 intervals, whose newest bracket the end of a curve cannot hold.
 
-Online update: ``append`` adds a knot when the new stamp is a spacing past the last one, then
-re-fits only the last ``SMOOTHING_WINDOW_CONTROLS`` controls of each group (earlier controls
-fixed) from the samples that touch them (about ``(SMOOTHING_WINDOW_CONTROLS + 3) * spacing *
-rate`` samples): the positions exactly (a small linear system), the rotations by
-``WINDOW_GN_STEPS`` Gauss-Newton steps warm-started from the previous solution (one new sample
-moves the optimum little). O(window) per append, independent of the number of samples held;
-measured about 3 to 5 ms per append in plain numpy. A spline built by appends therefore differs
-slightly from one fitted in one batch (the batch fit is global); the difference is far below the
-noise it removes.
+Online update: ``append`` adds a knot when the new stamp is a spacing past the last one (its
+control carried on at the last two controls' rate), then re-fits the last
+``SMOOTHING_WINDOW_CONTROLS`` controls of each group (earlier controls fixed) from the samples
+that touch them: the positions exactly (a small linear system), the rotations by Gauss-Newton
+warm-started from the previous solution until a step is below ``WINDOW_STEP_TOLERANCE_RAD``
+(usually one step). The answer at every stamp then equals the batch fit of the samples held, on
+the same knots, within 0.003 mm and 0.0003 deg on EuRoC V1_02 (0.1 x the noise is 0.2 mm and
+0.02 deg; ``test_live_answers_equal_the_batch_fit_at_every_moment``). O(window) per append,
+independent of the number of samples held, but plain numpy: milliseconds per append (see
+docs/methods.md for the figure).
 
 Derivatives are analytic (chain rule of the cumulative form; the B-spline's derivatives on
 R^3), continuous (C2) in both groups.
@@ -70,16 +73,20 @@ SPACING_GRID_FACTORS = (1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0)
 CV_PATIENCE = 2
 #: Folds of the cross-validation.
 CV_FOLDS = 5
-#: Samples needed before the spacings are chosen by cross-validation.
-CV_MIN_SAMPLES = 100
-#: Provisional spacing (times the median interval) while fewer samples are held.
-DEFAULT_SPACING_FACTOR = 4.0
+#: Knot spacing chosen from the data: this many median sample intervals.
+SPACING_FACTOR = 3.0
+#: The median interval is that of the first this many samples (then frozen).
+SPACING_SAMPLES = 32
 #: Controls re-fitted per append (per group); earlier ones stay fixed.
 SMOOTHING_WINDOW_CONTROLS = 8
-#: Gauss-Newton steps per append on the rotation window, warm-started from the last solution.
-WINDOW_GN_STEPS = 2
-#: Weight of the second-difference penalty on the controls, relative to one sample's residual.
-SMOOTHING_REGULARIZATION = 1e-6
+#: Gauss-Newton steps at most per append on the rotation window, warm-started.
+WINDOW_GN_STEPS = 8
+#: A window step below this (rad) ends the append's iterations: one step from the warm start
+#: is the usual case, and what remains after it is far below the contract's 0.1 x noise.
+WINDOW_STEP_TOLERANCE_RAD = 1e-3
+#: Weight of the second-difference penalty on the controls, relative to one sample's residual
+#: and multiplied by the samples per knot interval.
+SMOOTHING_REGULARIZATION = 1e-2
 #: Gauss-Newton: stop when the largest control update is below this (rad).
 GN_STEP_TOLERANCE_RAD = 1e-8
 #: Gauss-Newton: or stop when the cost no longer decreases by more than this fraction.
@@ -251,7 +258,8 @@ class _RotationFit:
         jac[:, :, 2] = reg_w * r1[:, :, None] * jr_inv[1:]
         return res, jac
 
-    def solve(self, tau, c, t_obs, q_obs, n_fixed: int = 0, max_steps: int | None = None):
+    def solve(self, tau, c, t_obs, q_obs, lam: float, n_fixed: int = 0,
+              max_steps: int | None = None, step_tol: float = GN_STEP_TOLERANCE_RAD):
         """
         Gauss-Newton on controls ``c[n_fixed:]`` (``c`` is updated in place).
 
@@ -262,7 +270,7 @@ class _RotationFit:
         n_ctrl = c.shape[0]
         base, basis = _basis(tau, t_obs, 0)
         cum = cumulative_from_basis(basis[0])[:, 1:]
-        reg_w = np.sqrt(SMOOTHING_REGULARIZATION * max(1, t_obs.shape[0]) / max(1, n_ctrl))
+        reg_w = np.sqrt(lam)
         n_reg = max(0, n_ctrl - 2)
         pen_base = np.arange(n_reg)
         rate = self.spacing / np.diff(_greville(tau))
@@ -314,7 +322,7 @@ class _RotationFit:
             grad[fixed_par] = 0.0
             step = -solveh_banded(ab, grad, check_finite=False)
             c[:] = so3.compose(c, so3.exp(step.reshape(n_ctrl, 3)))
-            if np.max(np.abs(step)) < GN_STEP_TOLERANCE_RAD:
+            if np.max(np.abs(step)) < step_tol:
                 return c
         if max_steps is not None:
             return c
@@ -325,15 +333,21 @@ class _RotationFit:
 
 
 def _initial_rotations(tau: np.ndarray, t: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Controls at their Greville abscissae, slerped from the samples (clamped to the range)."""
-    n_ctrl = _n_controls(tau)
-    greville = np.array([tau[j + 1:j + _DEGREE + 1].mean() for j in range(n_ctrl)])
-    x = np.clip(greville, t[0], t[-1])
+    """
+    Controls at their Greville abscissae, slerped from the samples.
+
+    Beyond the first and the last sample the end bracket's rate is carried on (not held): the
+    phantom controls of a short run then start on the constant-rate rotation, which costs
+    nothing, and Gauss-Newton has nothing to undo (held ends took two samples 90 deg apart to
+    a minimum 15 deg off the right side of the turn).
+    """
+    x = _greville(tau)
     if t.shape[0] == 1:
-        return np.repeat(q[:1], n_ctrl, 0)
+        return np.repeat(q[:1], x.shape[0], 0)
     i = np.clip(np.searchsorted(t, x, side='right') - 1, 0, t.shape[0] - 2)
     u = (x - t[i]) / (t[i + 1] - t[i])
-    return so3.make_continuous(so3.slerp(q[i], q[i + 1], u))
+    w = so3.log(so3.between(q[i], q[i + 1]))
+    return so3.make_continuous(so3.compose(q[i], so3.exp(u[:, None] * w)))
 
 
 def _greville(tau: np.ndarray) -> np.ndarray:
@@ -368,7 +382,7 @@ def _line_fit(t_obs: np.ndarray, p_obs: np.ndarray):
     return lambda t: a + (np.asarray(t)[..., None] - t0) * b
 
 
-def _solve_positions(tau, c, t_obs, p_obs, spacing: float, n_fixed: int = 0):
+def _solve_positions(tau, c, t_obs, p_obs, spacing: float, lam: float, n_fixed: int = 0):
     """Linear least squares for the position controls ``c[n_fixed:]``; returns all controls."""
     n_ctrl = c.shape[0]
     base, basis = _basis(tau, t_obs, 0)
@@ -384,7 +398,6 @@ def _solve_positions(tau, c, t_obs, p_obs, spacing: float, n_fixed: int = 0):
     rhs = np.zeros((n_ctrl, 3))
     np.add.at(rhs, base[:, None] + np.arange(4)[None, :], b[:, :, None] * p_obs[:, None, :])
     if n_ctrl >= 3:
-        lam = SMOOTHING_REGULARIZATION * max(1, t_obs.shape[0]) / max(1, n_ctrl)
         d2 = second_difference_rows(tau, spacing)
         # Only 3x3 blocks: pad into the 4-wide band at offsets j.
         _banded_add(ab[1:], np.arange(n_ctrl - 2), lam * d2[:, :, None] * d2[:, None, :])
@@ -420,17 +433,28 @@ def _check_spacing(name: str, value):
     return float(value)
 
 
-def _fit_rotation(t, q, spacing):
-    tau = _knot_vector(_knot_stamps(t, spacing), spacing)
+def penalty_weight(spacing: float, median_dt: float) -> float:
+    """Weight of one penalty row: ``SMOOTHING_REGULARIZATION`` times the samples per knot."""
+    return SMOOTHING_REGULARIZATION * max(1.0, spacing / median_dt)
+
+
+def _fit_rotation(t, q, spacing, lam=None, tau=None):
+    if tau is None:
+        tau = _knot_vector(_knot_stamps(t, spacing), spacing)
+    if lam is None:
+        lam = penalty_weight(spacing, _median_dt(t))
     c = _initial_rotations(tau, t, q)
-    _RotationFit(spacing).solve(tau, c, t, q)
+    _RotationFit(spacing).solve(tau, c, t, q, lam)
     return tau, c
 
 
-def _fit_position(t, p, spacing):
-    tau = _knot_vector(_knot_stamps(t, spacing), spacing)
+def _fit_position(t, p, spacing, lam=None, tau=None):
+    if tau is None:
+        tau = _knot_vector(_knot_stamps(t, spacing), spacing)
+    if lam is None:
+        lam = penalty_weight(spacing, _median_dt(t))
     c = np.zeros((_n_controls(tau), 3))
-    return tau, _solve_positions(tau, c, t, p, spacing)
+    return tau, _solve_positions(tau, c, t, p, spacing, lam)
 
 
 def _control_increments(c: np.ndarray) -> np.ndarray:
@@ -501,7 +525,7 @@ def choose_spacings(t_s, p_xyz, q_xyzw, grid=None):
 
 class SmoothingSegment(Segment):
     """
-    Least-squares cumulative cubic B-spline on SO(3) and cubic B-spline on R^3 (approximating).
+    Penalised least-squares cumulative cubic B-spline on SO(3) and cubic B-spline on R^3.
 
     Parameters
     ----------
@@ -511,14 +535,16 @@ class SmoothingSegment(Segment):
     q_xyzw : numpy.ndarray, shape (N, 4)
         Unit, sign-continuous quaternions.
     knot_spacing_r_s : float, optional
-        Knot spacing of the rotation spline (s). Default: chosen by cross-validation.
+        Knot spacing of the rotation spline (s). Default: ``SPACING_FACTOR`` times the median
+        interval of the first ``SPACING_SAMPLES`` samples.
     knot_spacing_p_s : float, optional
-        Knot spacing of the translation spline (s). Default: chosen by cross-validation.
+        Knot spacing of the translation spline (s). Default: as for rotation.
 
     Attributes
     ----------
     knot_spacing_r_s, knot_spacing_p_s : float
-        The spacings in use. ``spacings_chosen`` says whether the cross-validation has run.
+        The spacings in use. ``spacings_chosen`` says whether they are final (given, or
+        estimated from ``SPACING_SAMPLES`` samples).
     """
 
     name = 'smoothing'
@@ -539,29 +565,44 @@ class SmoothingSegment(Segment):
     def _refit_all(self) -> None:
         st = self._store
         t, p, q = st.t, st.p, st.q
-        need_cv = self._given_r is None or self._given_p is None
-        self.spacings_chosen = not need_cv
-        r_s, p_s = self._given_r, self._given_p
-        if need_cv and len(st) >= CV_MIN_SAMPLES:
-            cv_r, cv_p, self.cv_scores = choose_spacings(t, p, q)
-            r_s = cv_r if r_s is None else r_s
-            p_s = cv_p if p_s is None else p_s
-            self.spacings_chosen = True
-        default = DEFAULT_SPACING_FACTOR * _median_dt(t)
-        self.knot_spacing_r_s = r_s if r_s is not None else default
-        self.knot_spacing_p_s = p_s if p_s is not None else default
-        tau_r, c_r = _fit_rotation(t, q, self.knot_spacing_r_s)
-        tau_p, c_p = _fit_position(t, p, self.knot_spacing_p_s)
+        # The spacing and the penalty weight are functions of the first SPACING_SAMPLES
+        # samples only, so that a segment built by appends has the knots of a batch build.
+        head = t[:SPACING_SAMPLES]
+        self._dt = _median_dt(head)
+        estimated = SPACING_FACTOR * self._dt
+        if t.shape[0] > 1:
+            # Not longer than the run: on a run of two or three samples three intervals put
+            # the controls so far apart that a turn between them passed pi and wrapped (two
+            # samples 90 deg apart came out 15 deg the wrong way at the midpoint).
+            estimated = min(estimated, float(t[-1] - t[0]))
+        self.spacings_chosen = (len(st) >= SPACING_SAMPLES
+                                or (self._given_r is not None and self._given_p is not None))
+        self.knot_spacing_r_s = self._given_r if self._given_r is not None else estimated
+        self.knot_spacing_p_s = self._given_p if self._given_p is not None else estimated
+        self._lam_r = penalty_weight(self.knot_spacing_r_s, self._dt)
+        self._lam_p = penalty_weight(self.knot_spacing_p_s, self._dt)
+        tau_r, c_r = _fit_rotation(t, q, self.knot_spacing_r_s, self._lam_r)
+        tau_p, c_p = _fit_position(t, p, self.knot_spacing_p_s, self._lam_p)
         self._tau_r, self._c_r = _Rows(tau_r), _Rows(c_r)
         # The rotation controls' increments, kept in step with _c_r for evaluation.
         self._w_r = _Rows(_control_increments(c_r))
         self._tau_p, self._c_p = _Rows(tau_p), _Rows(c_p)
 
     @staticmethod
-    def _add_knot(tau: _Rows, ctrl: _Rows, t_new: float, spacing: float, init_row):
+    def _add_knot(tau: _Rows, ctrl: _Rows, t_new: float, spacing: float, rotation: bool):
+        # The new control starts where the last two controls' rate carries it (a constant rate
+        # is already the answer; a copy of the last control was a jump of one knot's rotation
+        # for the Gauss-Newton steps to undo).
+        c = ctrl.a
         tau.drop_back(_DEGREE)
         tau.extend(np.array([t_new + j * spacing for j in range(_DEGREE + 1)]))
-        ctrl.extend(np.asarray(init_row)[None])
+        if c.shape[0] < 2:
+            init = c[-1]
+        elif rotation:
+            init = so3.compose(c[-1:], so3.exp(_control_increments(c[-2:])))[0]
+        else:
+            init = 2.0 * c[-1] - c[-2]
+        ctrl.extend(np.asarray(init)[None])
 
     def _refit_window(self) -> None:
         st = self._store
@@ -570,10 +611,10 @@ class SmoothingSegment(Segment):
             tau_rows = self._tau_r if group == 'r' else self._tau_p
             c_rows = self._c_r if group == 'r' else self._c_p
             spacing = self.knot_spacing_r_s if group == 'r' else self.knot_spacing_p_s
+            lam = self._lam_r if group == 'r' else self._lam_p
             tau = tau_rows.a
             if t[-1] >= tau[-_DEGREE - 1] + spacing:
-                init = c_rows.a[-1]
-                self._add_knot(tau_rows, c_rows, float(t[-1]), spacing, init)
+                self._add_knot(tau_rows, c_rows, float(t[-1]), spacing, group == 'r')
                 tau = tau_rows.a
             c_all = c_rows.a
             n_ctrl = c_all.shape[0]
@@ -585,10 +626,11 @@ class SmoothingSegment(Segment):
             sub_tau = tau[j0:]
             sub_c = c_all[j0:].copy()
             if group == 'r':
-                _RotationFit(spacing).solve(sub_tau, sub_c, t[k0:], q[k0:], n_fixed,
-                                            max_steps=WINDOW_GN_STEPS)
+                _RotationFit(spacing).solve(sub_tau, sub_c, t[k0:], q[k0:], lam, n_fixed,
+                                            max_steps=WINDOW_GN_STEPS,
+                                            step_tol=WINDOW_STEP_TOLERANCE_RAD)
             else:
-                sub_c = _solve_positions(sub_tau, sub_c, t[k0:], p[k0:], spacing, n_fixed)
+                sub_c = _solve_positions(sub_tau, sub_c, t[k0:], p[k0:], spacing, lam, n_fixed)
             c_all[j0:] = sub_c
             if group == 'r':
                 # Increments from j0 - 1 on involve a rewritten (or new) control.
@@ -629,7 +671,9 @@ class SmoothingSegment(Segment):
 
     def append(self, t_s, p_xyz, q_xyzw):
         self._store.append_after_last(self.name, t_s, p_xyz, q_xyzw)
-        if not self.spacings_chosen and len(self._store) >= CV_MIN_SAMPLES:
+        if not self.spacings_chosen:
+            # Fewer than SPACING_SAMPLES samples: a batch fit is cheap and keeps the knots
+            # those of a batch build once the spacing is final.
             self._refit_all()
         else:
             self._refit_window()
