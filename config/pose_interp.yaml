@@ -52,7 +52,10 @@ pose_interp:
                                     # node's clock (pose-interp offset's offset_s, this source as
                                     # OTHER); changeable at run time, held samples move with it
 
-    # A nav_msgs/Odometry source, smoothed (noisy wheel odometry or SLAM).
+    # A nav_msgs/Odometry source, smoothed (noisy wheel odometry or SLAM). smoothing is right
+    # live: the answer at any stamp, the newest included, is the batch fit of the samples held
+    # (node = offline within 5e-6 m / 0.0005 deg on EuRoC with 2 mm / 0.2 deg noise); it costs
+    # milliseconds per sample in numpy, fine for odometry at tens of Hz (docs/methods.md).
     odom:
       topic: /odom
       type: Odometry
