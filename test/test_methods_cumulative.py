@@ -1,7 +1,9 @@
 """
 ``cumulative``: the Kim-Kim-Shin B-spline with the samples as control points.
 
-It approximates: these tests check that it misses the samples and what it keeps.
+It approximates: these tests check that it misses the samples and what it keeps. Its ends
+continue the first and the last interval with phantom controls (a constant velocity is one at
+the ends too; the clamped ends gave 2d/(d+1) times it).
 """
 
 from __future__ import annotations
@@ -42,13 +44,24 @@ def test_basis_matches_scipy_bspline_with_derivatives(degree, rng):
             assert np.max(np.abs(got - spline(x, nu=k))) < 1e-9 * (1 + np.max(np.abs(got)))
 
 
+def _extended(t, p, d):
+    """Stamps and controls with 2d phantoms on each side, continuing the end intervals."""
+    j = np.arange(1, 2 * d + 1)
+    t_ext = np.concatenate([t[0] - j[::-1] * (t[1] - t[0]), t, t[-1] + j * (t[-1] - t[-2])])
+    p_ext = np.concatenate([p[0] - j[::-1, None] * (p[1] - p[0]), p,
+                            p[-1] + j[:, None] * (p[-1] - p[-2])])
+    return t_ext, p_ext
+
+
 @pytest.mark.parametrize('order', [3, 4, 5])
-def test_positions_are_the_clamped_bspline_of_the_samples(order, rng):
+def test_positions_are_the_bspline_of_the_samples_and_phantoms(order, rng):
     t, p, q = _samples(rng)
     d = order - 1
-    averages = [t[j:j + d].mean() for j in range(1, t.shape[0] - d)]
-    tau = np.concatenate([[t[0]] * (d + 1), averages, [t[-1]] * (d + 1)])
-    ref = BSpline(tau, p, d)
+    t_ext, p_ext = _extended(t, p, d)
+    # Controls g = -d .. N-1+d (rows d .. N+3d-1 of the extension); knot g is de Boor's average
+    # of the stamps g-d .. g-1, for g = -d .. N+2d.
+    tau = np.array([t_ext[k:k + d].mean() for k in range(0, t.shape[0] + 3 * d + 1)])
+    ref = BSpline(tau, p_ext[d:t.shape[0] + 3 * d], d)
     seg = CumulativeSegment(t, p, q, order=order)
     x = np.linspace(t[0], t[-1], 400)
     pe, _ = seg.evaluate(x)
@@ -58,23 +71,40 @@ def test_positions_are_the_clamped_bspline_of_the_samples(order, rng):
 
 
 @pytest.mark.parametrize('order', [3, 4, 5])
-def test_approximates_misses_samples_but_keeps_ends_and_hull(order, rng):
+def test_approximates_misses_samples_and_keeps_the_hull(order, rng):
     t, p, q = _samples(rng)
     seg = CumulativeSegment(t, p, q, order=order)
     pe, qe = seg.evaluate(t)
-    assert np.max(np.abs(pe[[0, -1]] - p[[0, -1]])) < 1e-12
-    assert so3.angle_between(qe[-1], q[-1]) < 1e-9
     assert np.max(np.linalg.norm(pe[1:-1] - p[1:-1], axis=1)) > 1e-2
-    # Convex hull: each point of the curve is a convex combination of order samples, so it
-    # stays inside the bounding box of those samples.
+    # Convex hull: each point of the curve is a convex combination of order controls (the
+    # samples and, near the ends, the phantoms that continue the end intervals).
+    _, p_ext = _extended(t, p, order - 1)
     x = np.linspace(t[0], t[-1], 600)
     px, _ = seg.evaluate(x)
-    lo, hi = p.min(axis=0), p.max(axis=0)
+    lo, hi = p_ext.min(axis=0), p_ext.max(axis=0)
     assert np.all(px >= lo - 1e-12) and np.all(px <= hi + 1e-12)
     # On SO(3): never further from the nearest sample than the widest step between samples.
     _, qx = seg.evaluate(x)
     near = np.min(so3.angle_between(qx[:, None], q[None]), axis=1)
     assert np.max(near) < np.max(so3.angle_between(q[:-1], q[1:]))
+
+
+@pytest.mark.parametrize('order', [3, 4, 5])
+@pytest.mark.parametrize('n', [2, 3, 10, 60])
+def test_constant_velocity_at_the_ends_from_two_samples(order, n):
+    # Uniform samples of a constant velocity and a constant rate: the same at both ends as in
+    # the middle (within 1 %: the issue's bound; measured exact to rounding), batch and appended.
+    t = np.arange(n) * 0.01
+    v = np.array([3.0, -1.0, 0.5])
+    w = np.array([0.2, 0.5, -0.3])
+    p, q = t[:, None] * v, so3.exp(t[:, None] * w)
+    appended = CumulativeSegment(t[:1], p[:1], q[:1], order=order)
+    for k in range(1, n):
+        appended.append(t[k], p[k], q[k])
+    for seg in (CumulativeSegment(t, p, q, order=order), appended):
+        vel, omega = seg.velocity(np.array([t[0], t[-1]]))
+        assert np.allclose(vel, v, rtol=0.01) and np.allclose(omega, w, rtol=0.01)
+        assert np.allclose(vel, v, rtol=1e-9) and np.allclose(omega, w, rtol=1e-9)
 
 
 def test_order_means_degree_plus_one(rng):

@@ -74,32 +74,23 @@ def _cumulative_line(order: int, n: int = 100, dt: float = 0.01):
 
 @pytest.mark.parametrize('order', CUMULATIVE_ORDERS)
 def test_cumulative_end_velocity_bound(order):
-    # Documented behaviour (docs/trust.md): with the samples as control points of a clamped
-    # B-spline of degree d, the end velocity is 2d / (d + 1) times the true one on uniform
-    # samples (1.5 for the default cubic), and the middle is exact.
-    d = order - 1
+    # docs/trust.md: the ends continue the first and last interval with phantom controls, so on
+    # uniform samples the end velocity is the true one (clamped ends gave 2d / (d + 1) times it).
     t, seg = _cumulative_line(order)
     v, omega = seg.velocity(np.array([t[0], t[len(t) // 2], t[-1]]))
-    factor = 2.0 * d / (d + 1)
-    assert np.allclose(v[[0, 2]], factor * VELOCITY, rtol=1e-9)
-    assert np.allclose(v[1], VELOCITY, rtol=1e-9)
-    assert np.allclose(omega[[0, 2]], factor * OMEGA, rtol=1e-9)
+    assert np.allclose(v, VELOCITY, rtol=1e-9)
+    assert np.allclose(omega, OMEGA, rtol=1e-9)
 
 
 @pytest.mark.parametrize('order', CUMULATIVE_ORDERS)
 def test_cumulative_end_lag_bound(order):
-    # The position error on a straight line stays below 0.5 sample intervals of travel, and is
-    # confined to the first and last 2 d intervals; elsewhere it is exact.
-    d = order - 1
-    dt = 0.01
-    t, seg = _cumulative_line(order, dt=dt)
+    # A uniformly sampled straight line is reproduced everywhere, the ends included (the
+    # clamped ends ran ahead and lagged by up to half a sample interval of travel).
+    t, seg = _cumulative_line(order)
     x = np.linspace(t[0], t[-1], 2001)
     p, _ = seg.evaluate(x)
     err = np.linalg.norm(p - x[:, None] * VELOCITY, axis=1)
-    travel = np.linalg.norm(VELOCITY) * dt
-    assert np.max(err) < 0.5 * travel
-    middle = (x > t[0] + 2 * d * dt) & (x < t[-1] - 2 * d * dt)
-    assert np.max(err[middle]) < 1e-12
+    assert np.max(err) < 1e-12
 
 
 @pytest.mark.parametrize('step_rad', [0.003, 0.03, 0.1])

@@ -5,7 +5,9 @@ Each case starts ``pose_interp_node`` as a user does (``--params-file`` and
 ``-p use_sim_time:=true``), plays a shared bag into it with ``pose-interp play --clock``, asks
 ``get_pose`` at held-out stamps (between samples, in gaps, outside the data), and runs
 ``pose-interp interpolate --status-out`` on the same bag and stamps. Where both say OK the poses
-agree within 1e-9; the statuses agree at every stamp.
+agree within 1e-9 (``smoothing``: within its live-equals-batch contract, 1e-4 m and rad: the
+node refits a window per append, the tool fits the run at once on the same knots); the
+statuses agree at every stamp.
 
 Every process is bounded (``timeout`` on each run, kill on the way out) and talks only on
 loopback with the run's ROS_DOMAIN_ID (conftest sets both for the children).
@@ -61,6 +63,10 @@ PLAYER_QOS_DEPTH = 20000
 WINDOW_S = 86400.0
 # Held-out stamps per source (midpoints of sample brackets and a few outside/in-gap ones).
 HELD_OUT = 400
+# smoothing: node (appends, window refits) against offline (one batch fit on the same knots).
+# 0.1 x the benchmark's 2 mm / 0.2 deg noise is 2e-4 m and 3.5e-4 rad; measured on EuRoC at
+# 29 Hz with that noise: at most 4.4e-6 m and 8e-6 rad (docs/node.md).
+SMOOTHING_TOLERANCE = 1e-4
 
 
 def _yaml_value(value) -> str:
@@ -131,7 +137,8 @@ def offline(bag: Path, stamps: np.ndarray, tmp_path: Path, name: str, read_args:
     return read_tum(out, order='keep'), status
 
 
-def compare(client, source: str, stamps: np.ndarray, offline_traj, offline_status) -> int:
+def compare(client, source: str, stamps: np.ndarray, offline_traj, offline_status,
+            tolerance: float = POSE_TOLERANCE) -> int:
     p, q, status, response = client.get_pose_arrays(source, stamps)
     assert response.success or status.size, response.message
     np.testing.assert_array_equal(
@@ -143,9 +150,9 @@ def compare(client, source: str, stamps: np.ndarray, offline_traj, offline_statu
     p_off = np.full((stamps.size, 3), np.nan)
     q_off = np.full((stamps.size, 4), np.nan)
     p_off[served], q_off[served] = offline_traj.p_xyz, offline_traj.q_xyzw
-    assert np.abs(p[ok] - p_off[ok]).max() <= POSE_TOLERANCE
+    assert np.abs(p[ok] - p_off[ok]).max() <= tolerance
     angle = so3.angle_between(so3.normalize_xyzw(q[ok]), so3.normalize_xyzw(q_off[ok]))
-    assert angle.max() <= POSE_TOLERANCE
+    assert angle.max() <= tolerance
     return int(ok.sum())
 
 
@@ -169,7 +176,7 @@ def failure_report(client, proc, player, end_ns: int) -> str:
 
 
 def run_case(shared_data, tmp_path, rng, client, bag_name, sources, topics, rate,
-             extra_play=()):
+             extra_play=(), tolerance=POSE_TOLERANCE):
     """``sources``: name -> (node fields, offline read args, bag read kwargs)."""
     bag = shared_data / bag_name
     params = write_params(tmp_path / 'params.yaml', {n: s[0] for n, s in sources.items()})
@@ -192,7 +199,7 @@ def run_case(shared_data, tmp_path, rng, client, bag_name, sources, topics, rate
         for name, (_, read_args, _) in sources.items():
             stamps = held_out_stamps(truth[name].t_ns, rng)
             off_traj, off_status = offline(bag, stamps, tmp_path, name, read_args)
-            compared[name] = compare(client, name, stamps, off_traj, off_status)
+            compared[name] = compare(client, name, stamps, off_traj, off_status, tolerance)
             # Each case must compare many poses, and see something that is not OK too.
             assert compared[name] >= min(HELD_OUT, truth[name].t_ns.size - 1) // 2
             assert np.any(off_status != st.OK)
@@ -217,6 +224,18 @@ def test_replay_nav2_mcap(shared_data, tmp_path, rng, ros_client):
     run_case(shared_data, tmp_path, rng, ros_client,
              'nav2_turtlebot_sim_mcap/nav2_turtlebot.mcap', sources,
              ['/odom', '/amcl_pose', '/tf', '/tf_static'], rate=5.0)
+
+
+def test_replay_smoothing_odom(shared_data, tmp_path, rng, ros_client):
+    # The nav2 bag's /odom (2639 samples, 27 Hz) through smoothing: the node's answers, built
+    # sample by sample, are the offline batch fit's within smoothing's contract.
+    sources = {
+        'odom': ({'topic': '/odom', 'type': 'Odometry', 'method': 'smoothing'},
+                 ['--topic', '/odom', '--method', 'smoothing'], {'topic': '/odom'}),
+    }
+    run_case(shared_data, tmp_path, rng, ros_client,
+             'nav2_turtlebot_sim_mcap/nav2_turtlebot.mcap', sources, ['/odom'], rate=5.0,
+             tolerance=SMOOTHING_TOLERANCE)
 
 
 def test_replay_three_pose_sources(shared_data, tmp_path, rng, ros_client):

@@ -14,25 +14,25 @@ where ``b`` is the first control whose basis function is nonzero at ``t``. The d
 from the chain rule (``cumulative_rotation``); the curve is C^n where the ``B_k`` are.
 
 ``cumulative`` (this module's method) uses the samples themselves as control points of a
-clamped B-spline of order ``order`` (degree ``order - 1``): order 3 is quadratic (C1), order 4 is
-cubic (C2, the default), order 5 is quartic (C3). Interior knots are de Boor's averages of
-``order - 1`` consecutive stamps (Piegl and Tiller eq. 9.8), so each sample's basis function is
-centred near its own stamp; with ``order`` ending knots repeated at the first and last stamps the
-curve starts at the first sample and ends at the last. In between it *approximates*: it misses
-the samples (it stays inside their convex hull in R^3) and is shown to make the difference with
-interpolating methods visible. Runs shorter than ``order`` samples use degree ``N - 1``.
+B-spline of order ``order`` (degree ``order - 1``): order 3 is quadratic (C1), order 4 is cubic
+(C2, the default), order 5 is quartic (C3). Knots are de Boor's averages of ``order - 1``
+consecutive stamps (Piegl and Tiller eq. 9.8), so each sample's basis function is centred near
+its own stamp. It *approximates*: it misses the samples (it stays inside the convex hull of its
+controls in R^3) and is shown to make the difference with interpolating methods visible.
 
-End conditions (kept, bounded): a clamped B-spline whose controls are the samples starts with
-the velocity of its first control leg over the first knot span, which is shorter than the
-samples' spacing: on uniform samples the velocity at both ends is ``2 d / (d + 1)`` times the
-true one (d the degree: 4/3, 3/2, 8/5), and on a straight line the curve runs ahead of the line
-near the start and lags it near the end by less than half a sample interval of travel, within
-the first and last ``2 d`` intervals; elsewhere a uniformly sampled line is exact. The newest
-samples are therefore where ``cumulative`` is least accurate; ``spline`` has no such end
-effect. ``test/test_numerics_bounds.py`` checks these bounds.
+End conditions: beyond the first and the last sample the controls continue with phantoms that
+carry the first and the last interval on (stamps a step apart, positions on the end line,
+rotations at the end rate; the first two samples ever held are kept for the start, through
+trims). A constant velocity and a constant rate about a fixed axis are then reproduced at the
+ends as in the middle, from two samples up (exact to rounding on uniform samples; the clamped
+ends used before gave ``2 d / (d + 1)`` times the velocity, 1.5x for the cubic, and ran ahead of
+a line by up to half a sample interval). On uniform samples the curve still passes through the
+first and last sample of a line; on noisy samples the ends approximate as the middle does.
+``test/test_numerics_bounds.py`` and ``test/test_methods_cumulative.py`` check it.
 
 Append is O(1): the knots are computed from at most ``order`` stamps at evaluation time, so a
-new sample changes only the last ``order`` spans; trim drops samples no longer needed.
+new sample changes only the last ``order`` spans (and the phantoms after it); trim drops samples
+no longer needed.
 """
 
 from __future__ import annotations
@@ -288,25 +288,38 @@ class CumulativeSegment(CumulativeFormSegment):
             raise NotEnoughDataError('method cumulative needs at least 1 sample, got 0')
         self._store = SampleStore(t, p_xyz, q_xyzw)
         self._trim_margin = 2 * self.order + 1
-        # The clamped start stays at the first stamp ever held (global index 0), also after trim.
-        self._t_first = float(t[0])
+        # The first two samples ever held carry the phantom controls before the start (kept
+        # through trims; set once a second sample is there).
+        self._head = None
+        self._set_head()
 
-    def _knots(self, gidx: np.ndarray, degree: int) -> np.ndarray:
-        """Knots ``tau`` at global indices ``gidx`` (clamped, interior de Boor averages)."""
-        store = self._store
-        n_global = store.first + len(store)
-        t = store.t
-        interior = (gidx > degree) & (gidx < n_global)
-        start = np.clip(gidx - degree - store.first, 0, len(store) - 1)
-        cols = np.clip(start[..., None] + np.arange(degree)[None, :], 0, len(store) - 1)
-        avg = t[cols].mean(axis=-1)
-        out = np.where(interior, avg, np.where(gidx <= degree, self._t_first, t[-1]))
-        return out
+    def _set_head(self) -> None:
+        st = self._store
+        if self._head is None and st.first == 0 and len(st) >= 2:
+            self._head = (float(st.t[0]), float(st.t[1] - st.t[0]), st.p[0].copy(),
+                          st.p[1] - st.p[0], st.q[0].copy(), st.w[1].copy())
+
+    def append(self, t_s, p_xyz, q_xyzw):
+        self._store.append_after_last(self.name, t_s, p_xyz, q_xyzw)
+        self._set_head()
+
+    def _stamps(self, g: np.ndarray) -> np.ndarray:
+        """Stamps at global indices ``g``, phantoms continuing the end intervals beyond."""
+        st = self._store
+        last = st.first + len(st) - 1
+        t0, h0 = self._head[0], self._head[1]
+        out = st.t[np.clip(g - st.first, 0, len(st) - 1)]
+        out = np.where(g < 0, t0 + g * h0, out)
+        return np.where(g > last, st.t[-1] + (g - last) * (st.t[-1] - st.t[-2]), out)
+
+    def _knots(self, g: np.ndarray, degree: int) -> np.ndarray:
+        """Knot ``g``: de Boor's average of the stamps ``g - degree .. g - 1`` (phantoms too)."""
+        cols = g[..., None] - degree + np.arange(degree)
+        return self._stamps(cols).mean(axis=-1)
 
     def _window(self, x, n_derivatives):
         store = self._store
-        n_global = store.first + len(store)
-        degree = min(self.order - 1, n_global - 1)
+        degree = self.order - 1
         # Span s (global) with tau_s <= x < tau_s+1. For x in the sample bracket
         # [t_i, t_i+1) the averaging knots give tau_i+1 <= x < tau_i+d+1, so counting the
         # candidates tau_i+2 .. tau_i+d that are <= x finds s without touching the others.
@@ -315,10 +328,37 @@ class CumulativeSegment(CumulativeFormSegment):
         s = gi + 1
         for c in range(2, degree + 1):
             s = s + (self._knots(gi + c, degree) <= x)
-        s = np.clip(s, degree, n_global - 1)
         cols = s[:, None] - degree + 1 + np.arange(2 * degree)[None, :]
         local = self._knots(cols, degree)
         basis = basis_derivatives(local, x, degree, n_derivatives)
         cum = cumulative_from_basis(basis)[:, :, 1:]
-        b = s - degree - store.first
-        return b, cum
+        return s - degree, cum
+
+    def _controls(self, b: np.ndarray, k: int):
+        # b: global index of the first active control, negative before the start. Phantom
+        # controls continue the first and the last interval at their rate (positions on the
+        # line, rotations at the constant rate), so a constant velocity is one at the ends too.
+        st = self._store
+        last = st.first + len(st) - 1
+        _, _, p0, dp0, q0, w0 = self._head
+        g = b[:, None] + np.arange(k + 1)[None, :]
+        idx = np.clip(g - st.first, 0, len(st) - 1)
+        before, after = g < 0, g > last
+        p = st.p[idx]
+        p = np.where(before[..., None], p0 + g[..., None] * dp0, p)
+        dp_end = st.p[-1] - st.p[-2]
+        p = np.where(after[..., None], st.p[-1] + (g - last)[..., None] * dp_end, p)
+        w = st.w[idx]
+        w = np.where((g <= 0)[..., None], w0, w)
+        w = np.where(after[..., None], st.w[-1], w)
+        gb = g[:, 0]
+        q_base = st.q[idx[:, 0]]
+        lead = gb < 0
+        if np.any(lead):
+            q_base[lead] = so3.compose(np.repeat(q0[None], int(lead.sum()), 0),
+                                       so3.exp(gb[lead, None] * w0))
+        tail = gb > last
+        if np.any(tail):
+            q_base[tail] = so3.compose(np.repeat(st.q[-1:], int(tail.sum()), 0),
+                                       so3.exp((gb[tail] - last)[:, None] * st.w[-1]))
+        return q_base, w[:, 1:], p[:, 0], p[:, 1:] - p[:, :-1]
