@@ -209,3 +209,56 @@ def test_spacing_validation_names_the_value(bad, rng):
     t, p, q = _noisy(rng, 1.0)
     with pytest.raises(smoothing.ConfigError, match='knot_spacing_r_s'):
         SmoothingSegment(t, p, q, knot_spacing_r_s=bad)
+
+
+def test_covariance_of_the_fit_matches_a_monte_carlo(rng):
+    # Samples with a known, correlated 6x6 covariance (left perturbation, ROS order): the
+    # covariance smoothing gives at a stamp (between samples, at a sample, at the newest) is
+    # that of the batch fit's answers over 300 noisy draws (sampling error of a variance over
+    # 300 draws: about 8 %, so 30 % per entry and 15 % on each block's trace).
+    n = 60
+    t = np.arange(n) / 30.0
+    p_true = np.stack([np.sin(t), 0.5 * t, np.cos(2 * t)], 1)
+    q_true = so3.exp(np.stack([0.3 * np.sin(2 * t), 0.8 * t, 0.1 * t], 1))
+    chol = np.diag([2e-3, 3e-3, 1e-3, 3e-3, 2e-3, 4e-3])
+    chol[3, 0], chol[4, 1] = 1e-3, -1e-3
+    cov = np.repeat((chol @ chol.T)[None], n, 0)
+    stamps = np.array([0.55, 1.0 + 1.0 / 60.0, t[30], t[-1]])
+    seg = SmoothingSegment(t, p_true, q_true)
+    predicted = seg.covariance(stamps, cov)
+    p0, q0 = seg.evaluate(stamps)
+    errors = []
+    for _ in range(300):
+        e = rng.normal(size=(n, 6)) @ chol.T
+        draw = SmoothingSegment(t, p_true + e[:, :3], so3.compose(so3.exp(e[:, 3:]), q_true))
+        pe, qe = draw.evaluate(stamps)
+        errors.append(np.concatenate([pe - p0, so3.log(so3.compose(qe, so3.inverse(q0)))], 1))
+    errors = np.array(errors)
+    for j in range(stamps.shape[0]):
+        empirical = np.cov(errors[:, j].T)
+        ratio = np.diag(empirical) / np.diag(predicted[j])
+        assert np.all((ratio > 0.7) & (ratio < 1.3)), (stamps[j], ratio)
+        for block in (slice(0, 3), slice(3, 6)):
+            assert np.trace(empirical[block, block]) == pytest.approx(
+                np.trace(predicted[j][block, block]), rel=0.15)
+        # Smoothing: far below a sample's own covariance.
+        assert np.trace(predicted[j]) < 0.7 * np.trace(cov[0])
+    # A sample without covariance that shapes the stamp: none; far from the stamp: no matter.
+    cov[-1] = np.nan
+    assert np.all(np.isnan(seg.covariance(np.array([t[-2]]), cov)))
+    assert not np.any(np.isnan(seg.covariance(np.array([t[1]]), cov)))
+
+
+def test_covariance_through_pose_spline(rng):
+    t, p, q = _noisy(rng, 3.0)
+    t_ns = (t * 1e9).astype(np.int64) + 10**18
+    cov = np.repeat(np.diag([SIGMA_P_M ** 2] * 3 + [SIGMA_R_RAD ** 2] * 3)[None], t.shape[0], 0)
+    from pose_interp.core.spline import PoseSpline
+
+    spline = PoseSpline(t_ns, p, q, method='smoothing', covariance=cov)
+    stamps = t_ns[10:14] + 7_000_000
+    _, _, c = spline(stamps, with_covariance=True)
+    assert c.shape == (4, 6, 6) and np.all(np.isfinite(c))
+    np.testing.assert_allclose(c, np.transpose(c, (0, 2, 1)), atol=1e-18)
+    assert np.all(np.linalg.eigvalsh(c) > 0)
+    assert np.all(np.diagonal(c, axis1=1, axis2=2)[:, :3] < SIGMA_P_M ** 2)

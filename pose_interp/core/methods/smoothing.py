@@ -57,6 +57,7 @@ import numpy as np
 from scipy.linalg import solveh_banded
 
 from pose_interp.core import so3
+from pose_interp.core.covariance import nan_covariances
 from pose_interp.core.errors import (
     ConfigError,
     ConvergenceError,
@@ -87,6 +88,9 @@ WINDOW_STEP_TOLERANCE_RAD = 1e-3
 #: Weight of the second-difference penalty on the controls, relative to one sample's residual
 #: and multiplied by the samples per knot interval.
 SMOOTHING_REGULARIZATION = 1e-2
+#: Covariance: controls on each side of a stamp's span in the local fit it is computed from
+#: (the influence of a sample on the curve decays by about 3x per knot: 10 knots, 1e-5).
+COVARIANCE_MARGIN_CONTROLS = 10
 #: Gauss-Newton: stop when the largest control update is below this (rad).
 GN_STEP_TOLERANCE_RAD = 1e-8
 #: Gauss-Newton: or stop when the cost no longer decreases by more than this fraction.
@@ -638,6 +642,115 @@ class SmoothingSegment(Segment):
                 k = max(j0 - 1, 0)
                 w_rows.drop_back(len(w_rows) - k)
                 w_rows.extend(_control_increments(c_all[k:]))
+
+    # --- covariance ------------------------------------------------------------------------
+    def _window_of(self, tau_rows, c_rows, x: float):
+        """Controls ``[j0, j1)`` around the span of ``x`` and the window's knots and controls."""
+        tau, c = tau_rows.a, c_rows.a
+        n_ctrl = c.shape[0]
+        base = int(_spans(tau, np.array([x]))[0]) - _DEGREE
+        j0 = max(0, base - COVARIANCE_MARGIN_CONTROLS)
+        j1 = min(n_ctrl, base + _DEGREE + 1 + COVARIANCE_MARGIN_CONTROLS)
+        return j0, j1, tau[j0:j1 + _DEGREE], c[j0:j1]
+
+    def _samples_in(self, sub_tau, j0: int, n_all: int, n_sub: int):
+        """Sample rows ``[k0, k1)`` whose four controls all lie in the window."""
+        t = self._store.t
+        lo = -np.inf if j0 == 0 else sub_tau[_DEGREE]
+        hi = np.inf if j0 + n_sub == n_all else sub_tau[n_sub]
+        return int(np.searchsorted(t, lo, side='left')), int(np.searchsorted(t, hi, side='left'))
+
+    def _position_gains(self, x: float):
+        """``(K, 3, 3)`` gains of the samples ``[k0, k1)`` on p(x): ``dp(x) = sum_k L_k dp_k``."""
+        j0, j1, sub_tau, _ = self._window_of(self._tau_p, self._c_p, x)
+        n = j1 - j0
+        k0, k1 = self._samples_in(sub_tau, j0, len(self._c_p), n)
+        t = self._store.t[k0:k1]
+        base, basis = _basis(sub_tau, t, 0)
+        b = basis[0]
+        a = np.zeros((n, n))
+        idx = base[:, None] + np.arange(_DEGREE + 1)[None, :]
+        np.add.at(a, (idx[:, :, None], idx[:, None, :]), b[:, :, None] * b[:, None, :])
+        if n >= 3:
+            d2 = second_difference_rows(sub_tau, self.knot_spacing_p_s)
+            rows = np.arange(n - 2)[:, None] + np.arange(3)[None, :]
+            np.add.at(a, (rows[:, :, None], rows[:, None, :]),
+                      self._lam_p * d2[:, :, None] * d2[:, None, :])
+        a[np.diag_indices(n)] += LM_DAMPING * max(float(np.mean(np.diag(a))), 1e-12)
+        bx_base, bx = _basis(sub_tau, np.array([x]), 0)
+        row = np.zeros(n)
+        row[bx_base[0] + np.arange(_DEGREE + 1)] = bx[0][0]
+        # p(x) = row . A^-1 B^T y per axis: the gain of sample k is a scalar times I3.
+        g = np.linalg.solve(a, row)
+        gain = np.einsum('ki,ki->k', b, g[idx])
+        return k0, k1, gain[:, None, None] * np.eye(3)
+
+    def _rotation_gains(self, x: float):
+        """``(K, 3, 3)`` gains of the samples' left rotation errors on R(x)'s left error."""
+        j0, j1, sub_tau, sub_c = self._window_of(self._tau_r, self._c_r, x)
+        n = j1 - j0
+        k0, k1 = self._samples_in(sub_tau, j0, len(self._c_r), n)
+        st = self._store
+        t, q = st.t[k0:k1], st.q[k0:k1]
+        base, basis = _basis(sub_tau, t, 0)
+        cum = cumulative_from_basis(basis[0])[:, 1:]
+        incr_terms = _RotationFit._increment_terms(sub_c)
+        res, jac = _RotationFit._sample_terms(sub_c, base, cum, q, True, incr_terms)
+        jflat = jac.reshape(jac.shape[0], 3, 12)
+        cols = 3 * base[:, None] + np.arange(12)[None, :]
+        h = np.zeros((3 * n, 3 * n))
+        np.add.at(h, (cols[:, :, None], cols[:, None, :]),
+                  np.einsum('kai,kaj->kij', jflat, jflat))
+        if n >= 3:
+            rate = self.knot_spacing_r_s / np.diff(_greville(sub_tau))
+            _, jp = _RotationFit._penalty_terms(np.sqrt(self._lam_r), incr_terms, rate)
+            jp = jp[:, :, :3].reshape(jp.shape[0], 3, 9)
+            pc = 3 * np.arange(jp.shape[0])[:, None] + np.arange(9)[None, :]
+            np.add.at(h, (pc[:, :, None], pc[:, None, :]), np.einsum('kai,kaj->kij', jp, jp))
+        h[np.diag_indices(3 * n)] += LM_DAMPING * max(float(np.mean(np.diag(h))), 1e-12)
+        # The curve's body perturbation at x from the controls' (the sample Jacobian of a
+        # sample that sits on the curve, negated), and its rotation to the parent frame.
+        bx_base, bx = _basis(sub_tau, np.array([x]), 0)
+        cum_x = cumulative_from_basis(bx[0])[:, 1:]
+        r_x, _, _ = cumulative_rotation(
+            sub_c[bx_base], incr_terms[0][bx_base[:, None] + np.arange(_DEGREE)[None, :]],
+            cumulative_from_basis(bx)[:, :, 1:], 0)
+        _, jx = _RotationFit._sample_terms(sub_c, bx_base, cum_x, r_x, True, incr_terms)
+        gx = np.zeros((3, 3 * n))
+        gx[:, 3 * bx_base[0] + np.arange(12)] = -jx[0].reshape(3, 12)
+        gx = so3.matrix_from_xyzw(r_x)[0] @ gx
+        # A left error e_k of sample k moves its residual by J_r^-1(r_k) R_k^T e_k; the
+        # controls move by -H^-1 J^T dr (Gauss-Newton at its optimum).
+        m = so3.right_jacobian_inv(res) @ np.swapaxes(so3.matrix_from_xyzw(q), 1, 2)
+        sol = np.linalg.solve(h, gx.T).T  # gx H^-1, (3, 3n)
+        sol_k = sol[:, cols]  # (3, K, 12)
+        gain = -np.einsum('akj,kjb->kab', sol_k, np.einsum('kaj,kab->kjb', jflat, m))
+        return k0, k1, gain
+
+    def covariance(self, t_s, sample_cov):
+        """
+        Covariance of the fit: the samples' covariances through the fit's linear response.
+
+        The fit is a linear smoother in positions (``p(x) = sum_k g_k(x) p_k``) and, to first
+        order at its optimum, in the rotations' left errors; each sample's 6x6 covariance goes
+        through its two 3x3 gains (``sum_k L_k C_k L_k^T``, the samples independent). Computed on
+        the ``2 COVARIANCE_MARGIN_CONTROLS`` controls around the stamp's span. NaN where a
+        sample that shapes the stamp has no covariance.
+        """
+        x = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        out = nan_covariances(x.shape[0])
+        if sample_cov is None:
+            return out
+        cov = np.asarray(sample_cov, dtype=np.float64)
+        for j, xj in enumerate(x):
+            kp0, kp1, gp = self._position_gains(float(xj))
+            kr0, kr1, gr = self._rotation_gains(float(xj))
+            k0, k1 = min(kp0, kr0), max(kp1, kr1)
+            gains = np.zeros((k1 - k0, 6, 6))
+            gains[kp0 - k0:kp1 - k0, :3, :3] = gp
+            gains[kr0 - k0:kr1 - k0, 3:, 3:] = gr
+            out[j] = np.einsum('kab,kbc,kdc->ad', gains, cov[k0:k1], gains)
+        return out
 
     # --- Segment interface ---------------------------------------------------------------
     @property
