@@ -45,9 +45,10 @@ def test_reduces_noise_with_self_chosen_spacings(rng):
     t, p, q = _noisy(rng)
     seg = SmoothingSegment(t, p, q)
     assert seg.spacings_chosen
-    expected = smoothing.SPACING_FACTOR * np.median(np.diff(t[:smoothing.SPACING_SAMPLES]))
-    assert seg.knot_spacing_r_s == pytest.approx(expected, rel=1e-12)
-    assert seg.knot_spacing_p_s == pytest.approx(expected, rel=1e-12)
+    assert seg.knot_spacing_r_s in seg.cv_scores['r']
+    assert seg.knot_spacing_p_s in seg.cv_scores['p']
+    largest = max(smoothing.SPACING_GRID_FACTORS) * np.median(np.diff(t[:32]))
+    assert max(seg.knot_spacing_r_s, seg.knot_spacing_p_s) <= largest * (1 + 1e-12)
     x = np.linspace(t[0], t[-1], 700)
     err_p, err_r = _errors(seg, x)
     pt, qt = _truth(t)
@@ -104,10 +105,10 @@ def test_spacings_are_chosen_once_enough_samples_arrived(rng):
     t, p, q = _noisy(rng, 6.0)
     seg = SmoothingSegment(t[:1], p[:1], q[:1])
     assert not seg.spacings_chosen
-    for k in range(1, smoothing.SPACING_SAMPLES - 1):
+    for k in range(1, smoothing.CV_MIN_SAMPLES - 1):
         seg.append(t[k], p[k], q[k])
     assert not seg.spacings_chosen
-    for k in range(smoothing.SPACING_SAMPLES - 1, t.shape[0]):
+    for k in range(smoothing.CV_MIN_SAMPLES - 1, t.shape[0]):
         seg.append(t[k], p[k], q[k])
     assert seg.spacings_chosen
     # The knots are those of a batch build of the same samples.
@@ -151,27 +152,34 @@ def test_live_answers_equal_the_batch_fit_at_every_moment(rng):
     assert checked == len(moments)
 
 
-def test_a_standing_start_does_not_change_the_knots(rng):
-    # Standing still for 3 s, then moving: the spacing is that of the sample interval, so the
-    # knots (and the fit of the motion) are those of a run of the same rate without the stop.
+def test_a_standing_start_does_not_spoil_the_motion(rng):
+    # Standing still for 3 s, then moving. The cross-validation on the first samples sees the
+    # stop, where the longest spacing always wins; the grid is capped at the provisional
+    # spacing, so the motion after it is fitted about as well as without the stop, live.
     t, p, q = _noisy(rng, 8.0)
     still = t < 3.0
-    p[still] = p[still][0] + rng.normal(scale=SIGMA_P_M, size=p[still].shape)
-    q[still] = so3.compose(np.repeat(q[:1], still.sum(), 0),
+    # Standing where the motion starts (no jump; it starts with a step in velocity).
+    p_start, q_start = _truth(np.array([3.0]))
+    p[still] = p_start + rng.normal(scale=SIGMA_P_M, size=p[still].shape)
+    q[still] = so3.compose(np.repeat(q_start, still.sum(), 0),
                            so3.exp(rng.normal(scale=SIGMA_R_RAD, size=(still.sum(), 3))))
     q = so3.make_continuous(q)
     seg = SmoothingSegment(t[:1], p[:1], q[:1])
     for k in range(1, t.shape[0]):
         seg.append(t[k], p[k], q[k])
+    largest = max(smoothing.SPACING_GRID_FACTORS) * np.median(np.diff(t[:32]))
+    assert max(seg.knot_spacing_r_s, seg.knot_spacing_p_s) <= largest * (1 + 1e-12)
     moving = SmoothingSegment(t[~still], p[~still], q[~still])
-    assert seg.knot_spacing_p_s == pytest.approx(moving.knot_spacing_p_s, rel=1e-3)
-    # The knots fall on other stamps (they start at the first one), which moves the fit by a
-    # fraction of the noise; the start does not reach the motion.
     x = np.linspace(4.0, t[-1], 300)
-    pa, qa = seg.evaluate(x)
-    pm, qm = moving.evaluate(x)
-    assert np.max(np.linalg.norm(pa - pm, axis=1)) < 0.5 * SIGMA_P_M
-    assert np.max(so3.angle_between(qa, qm)) < 0.5 * SIGMA_R_RAD
+    pt, qt = _truth(x)
+    errors = []
+    for fit in (seg, moving):
+        pe, qe = fit.evaluate(x)
+        errors.append((np.sqrt(np.mean(np.sum((pe - pt) ** 2, 1))),
+                       np.sqrt(np.mean(so3.angle_between(qe, qt) ** 2))))
+    (p_still, r_still), (p_moving, r_moving) = errors
+    assert p_still < 1.25 * p_moving and r_still < 1.25 * r_moving
+    assert p_still < SIGMA_P_M and r_still < SIGMA_R_RAD
 
 
 @pytest.mark.parametrize('n', [2, 3, 4, 7, 40])

@@ -28,13 +28,17 @@ next one at the first stamp at least one spacing after it): never inside a dropo
 at gaps anyway, and within a run no knot falls inside a bracket). Beyond the first and the last
 knot the knot vector continues with the spacing (phantom knots), so the curve covers the run.
 
-Spacings chosen from the data: when a spacing is not given, it is ``SPACING_FACTOR`` (3) times the
-median interval of the first ``SPACING_SAMPLES`` (32) samples, and never longer than the run. It
-is a function of the sampling only, not of the motion: a robot standing still at start does not
-change it, and a segment built by appends has the knots of a batch build of the same samples
-(until 32 samples have arrived every append refits the few it holds). ``choose_spacings`` (5-fold
-cross-validation over a grid) is kept as a tool; the defaults no longer use it: it chose spacings
-of up to 12 intervals, whose newest bracket the end of a curve cannot hold.
+Spacings chosen from the data: when a spacing is not given, each group picks its own from
+``SPACING_GRID_FACTORS`` (1.5, 2, 3) times the median interval of the first ``SPACING_SAMPLES``
+(32) samples, by 5-fold cross-validation on the first ``CV_MIN_SAMPLES`` (100) samples; until
+then it is ``SPACING_FACTOR`` (3) intervals, never longer than the run. Both are functions of
+the first samples only, so a segment built by appends has the knots of a batch build of the
+same samples at every moment (up to 32 samples every append refits the few it holds; at 100 it
+refits once on the chosen knots, a one-time O(100) cost). The grid is capped at 3 intervals:
+the defaults chose up to 12 before, whose newest bracket the end of a curve cannot hold (the
+live defect), and a robot standing still at start, where the longest spacing always wins, can
+only choose the provisional one (on clean 10 Hz motion capture 3 intervals cost 5.4 mm / 0.98
+deg on EuRoC against 0.88 mm / 0.27 deg with the 1.5 the cross-validation picks).
 
 Online update: ``append`` adds a knot when the new stamp is a spacing past the last one (its
 control carried on at the last two controls' rate), then re-fits the last
@@ -68,13 +72,18 @@ from pose_interp.core.methods.bspline_basis import basis_derivatives, cumulative
 from pose_interp.core.methods.cumulative import SampleStore, check_option_keys, cumulative_rotation
 
 #: Candidate spacings for the cross-validation, as multiples of the median sample interval.
-SPACING_GRID_FACTORS = (1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0)
+#: Capped at the provisional factor: the end of a curve whose knots are farther apart cannot
+#: hold the newest bracket (up to 12 intervals, chosen before, put it 5-16 deg off live), and
+#: a stretch standing still, where the longest spacing always wins, can only choose that one.
+SPACING_GRID_FACTORS = (1.5, 2.0, 3.0)
 #: The search walks the grid upwards and stops once both groups' CV error has risen this many
 #: candidates in a row past their best (the error is unimodal in the spacing in practice).
 CV_PATIENCE = 2
 #: Folds of the cross-validation.
 CV_FOLDS = 5
-#: Knot spacing chosen from the data: this many median sample intervals.
+#: The spacings are chosen by cross-validation on the first this many samples (then frozen).
+CV_MIN_SAMPLES = 100
+#: Provisional knot spacing until then: this many median sample intervals.
 SPACING_FACTOR = 3.0
 #: The median interval is that of the first this many samples (then frozen).
 SPACING_SAMPLES = 32
@@ -569,20 +578,24 @@ class SmoothingSegment(Segment):
     def _refit_all(self) -> None:
         st = self._store
         t, p, q = st.t, st.p, st.q
-        # The spacing and the penalty weight are functions of the first SPACING_SAMPLES
+        # The spacing and the penalty weight are functions of the first CV_MIN_SAMPLES
         # samples only, so that a segment built by appends has the knots of a batch build.
         head = t[:SPACING_SAMPLES]
         self._dt = _median_dt(head)
-        estimated = SPACING_FACTOR * self._dt
+        estimated_r = estimated_p = SPACING_FACTOR * self._dt
         if t.shape[0] > 1:
             # Not longer than the run: on a run of two or three samples three intervals put
             # the controls so far apart that a turn between them passed pi and wrapped (two
             # samples 90 deg apart came out 15 deg the wrong way at the midpoint).
-            estimated = min(estimated, float(t[-1] - t[0]))
-        self.spacings_chosen = (len(st) >= SPACING_SAMPLES
-                                or (self._given_r is not None and self._given_p is not None))
-        self.knot_spacing_r_s = self._given_r if self._given_r is not None else estimated
-        self.knot_spacing_p_s = self._given_p if self._given_p is not None else estimated
+            estimated_r = estimated_p = min(estimated_r, float(t[-1] - t[0]))
+        need_cv = self._given_r is None or self._given_p is None
+        if need_cv and len(st) >= CV_MIN_SAMPLES:
+            n = CV_MIN_SAMPLES
+            grid = [f * self._dt for f in SPACING_GRID_FACTORS]
+            estimated_r, estimated_p, self.cv_scores = choose_spacings(t[:n], p[:n], q[:n], grid)
+        self.spacings_chosen = not need_cv or len(st) >= CV_MIN_SAMPLES
+        self.knot_spacing_r_s = self._given_r if self._given_r is not None else estimated_r
+        self.knot_spacing_p_s = self._given_p if self._given_p is not None else estimated_p
         self._lam_r = penalty_weight(self.knot_spacing_r_s, self._dt)
         self._lam_p = penalty_weight(self.knot_spacing_p_s, self._dt)
         tau_r, c_r = _fit_rotation(t, q, self.knot_spacing_r_s, self._lam_r)
@@ -784,9 +797,11 @@ class SmoothingSegment(Segment):
 
     def append(self, t_s, p_xyz, q_xyzw):
         self._store.append_after_last(self.name, t_s, p_xyz, q_xyzw)
-        if not self.spacings_chosen:
-            # Fewer than SPACING_SAMPLES samples: a batch fit is cheap and keeps the knots
-            # those of a batch build once the spacing is final.
+        n = len(self._store)
+        if not self.spacings_chosen and (n <= SPACING_SAMPLES or n >= CV_MIN_SAMPLES):
+            # Up to SPACING_SAMPLES samples the median interval still changes (a batch fit of
+            # so few is cheap); at CV_MIN_SAMPLES the spacings are chosen and everything held
+            # is refitted once on their knots: then a batch build has the same knots.
             self._refit_all()
         else:
             self._refit_window()
