@@ -14,8 +14,10 @@ Protocol (issue 18): a recording's ground truth decimated to about 30 Hz
   sample, ``make_smoothing_spline`` per axis over the last 60 samples (rotations in the tangent
   space at the window's middle sample), evaluated at the lag. Scored from the 60th sample on.
   Per-append cost: median over the run (load average printed beside it).
-- NEES: for methods whose ``PoseSpline`` answers ``with_covariance=True`` with a covariance
-  (none is given here, so only a method with its own, as ``gp``, can score).
+- NEES: each method built with the samples' true noise covariance (``covariance=``), asked
+  ``with_covariance=True`` at ``NEES_STAMPS`` held-out stamps (evenly picked): the mean of
+  ``e^T C^-1 e`` over them divided by 6 (1 is consistent; the error in the contract's order
+  ``[p_true - p, log(R_true R^T)]``).
 - Real estimates (fr1_xyz RGBD-SLAM ~30 Hz, the EuRoC 10 Hz estimate): relative pose error over
   0.1 s and 0.5 s against the ground truth, each method's curve through the estimate evaluated
   at the truth stamps, beside linear's.
@@ -52,6 +54,7 @@ LAGS_S = (0.0, 0.01, 0.03, 0.1)
 WINDOW = 60
 SEED = 0
 RPE_DELTAS_S = (0.1, 0.5)
+NEES_STAMPS = 300
 GCV = 'scipy GCV'
 
 
@@ -122,6 +125,31 @@ def offline(tr, split, t_ns, p, q, methods):
     t0 = t_ns[0]
     pe, qe = gcv_offline((t_ns - t0) / 1e9, p, q, (t_eval - t0) / 1e9)
     rows[GCV] = (rms(np.linalg.norm(pe - pt, axis=1)), rms(so3.angle_between(qe, qt)))
+    return rows
+
+
+def nees(tr, split, t_ns, p, q, methods):
+    """Mean NEES / 6 per method at NEES_STAMPS held-out stamps, the true noise as covariance."""
+    pick = np.linspace(0, split.held_out.shape[0] - 1, NEES_STAMPS).astype(int)
+    held = split.held_out[pick]
+    t_eval, pt, qt = tr.t_ns[held], tr.p_xyz[held], tr.q_xyzw[held]
+    var = [ev.NOISY_SIGMA_P_M ** 2] * 3 + [ev.NOISY_SIGMA_R_RAD ** 2] * 3
+    cov = np.repeat(np.diag(var)[None], t_ns.shape[0], 0)
+    rows = {}
+    for name in methods:
+        try:
+            spline = PoseSpline(t_ns, p, q, method=name, covariance=cov)
+            pe, qe, ce = spline(t_eval, with_covariance=True)
+        except Exception as err:  # noqa: BLE001
+            rows[name] = f'skipped: {type(err).__name__}: {err}'
+            continue
+        e = np.concatenate([pt - pe, so3.log(so3.compose(qt, so3.inverse(qe)))], 1)
+        ok = np.all(np.isfinite(ce), axis=(1, 2)) & np.all(np.isfinite(e), axis=1)
+        if not ok.any():
+            rows[name] = 'no covariance'
+            continue
+        value = np.einsum('ka,ka->k', e[ok], np.linalg.solve(ce[ok], e[ok][..., None])[..., 0])
+        rows[name] = float(np.mean(value)) / 6.0
     return rows
 
 
@@ -197,6 +225,8 @@ def main(argv=None) -> int:
     parser.add_argument('--data', type=Path, default=DEFAULT_DATA)
     parser.add_argument('--methods', default=','.join(known_methods()))
     parser.add_argument('--no-live', action='store_true')
+    parser.add_argument('--recordings', default=None,
+                        help='comma-separated titles (default: all), e.g. "TUM fr1_xyz"')
     args = parser.parse_args(argv)
     methods = [m for m in args.methods.split(',') if m]
     for m in methods:
@@ -205,6 +235,8 @@ def main(argv=None) -> int:
     methods = [m for m in methods if m in known_methods()]
     print(f'load average at start: {open("/proc/loadavg").read().split()[:3]}')
     for title, rel, est_rel in RECORDINGS:
+        if args.recordings and title not in args.recordings.split(','):
+            continue
         tr = load(args.data / rel)
         split, t_ns, p, q = noisy_samples(tr)
         print(f'\n## {title}: {t_ns.shape[0]} noisy samples at ~{ev.NOISY_RATE_HZ:g} Hz\n')
@@ -221,6 +253,12 @@ def main(argv=None) -> int:
             vs_lin = f'{row[1] / lin[1]:.2f}x' if isinstance(lin, tuple) else ''
             print(f'| {name} | {row[0] * 1e3:.3f} | {np.degrees(row[1]):.4f} | '
                   f'{row[0] / anc[0]:.3f}x | {row[1] / anc[1]:.3f}x | {vs_lin} |')
+        rows = nees(tr, split, t_ns, p, q, methods)
+        print(f'\n### NEES / 6 at {NEES_STAMPS} held-out stamps (true noise covariance given)\n')
+        print('| method | mean NEES / 6 |')
+        print('|---|---:|')
+        for name, row in rows.items():
+            print(f'| {name} | {row if isinstance(row, str) else f"{row:.2f}"} |')
         if not args.no_live:
             truth = PoseSpline(tr.t_ns, tr.p_xyz, tr.q_xyzw, method='linear')
             rows = live(truth, t_ns, p, q, methods)
