@@ -93,7 +93,7 @@ SMOOTHING_WINDOW_CONTROLS = 8
 WINDOW_GN_STEPS = 8
 #: A window step below this (rad) ends the append's iterations: one step from the warm start
 #: is the usual case, and what remains after it is far below the contract's 0.1 x noise.
-WINDOW_STEP_TOLERANCE_RAD = 1e-3
+WINDOW_STEP_TOLERANCE_RAD = 1e-2
 #: Weight of the second-difference penalty on the controls, relative to one sample's residual
 #: and multiplied by the samples per knot interval.
 SMOOTHING_REGULARIZATION = 1e-2
