@@ -7,9 +7,8 @@ spacing (options ``knot_spacing_r_s`` and ``knot_spacing_p_s``, seconds):
 - R(t): a cumulative cubic B-spline on SO(3) (Kim-Kim-Shin form) whose control rotations minimise
   ``sum_k |log(R(t_k)^-1 q_k)|^2`` by Gauss-Newton in the tangent space (right perturbations
   ``c_j exp(d_j)``, Levenberg-Marquardt damping). The Jacobian is banded (a sample sees four
-  controls); it is formed by central differences with the controls coloured four apart, which
-  costs 24 residual evaluations per iteration whatever the number of controls, and the normal
-  equations are solved as a banded system.
+  controls) and analytic (``_RotationFit``); the normal equations are solved as a banded
+  system.
 - p(t): a cubic B-spline on R^3 by linear least squares (banded normal equations).
 
 Both add a penalty ``SMOOTHING_REGULARIZATION`` (times the samples per knot interval) on second
