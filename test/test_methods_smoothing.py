@@ -1,7 +1,8 @@
 """
 ``smoothing``: least-squares splines for noisy sources.
 
-Spacings chosen by cross-validation, knots at stamps, online appends.
+Spacings from the sample interval, knots at stamps, online appends equal to the batch fit on
+the same knots, short runs.
 """
 
 from __future__ import annotations
@@ -46,6 +47,8 @@ def test_reduces_noise_with_self_chosen_spacings(rng):
     assert seg.spacings_chosen
     assert seg.knot_spacing_r_s in seg.cv_scores['r']
     assert seg.knot_spacing_p_s in seg.cv_scores['p']
+    largest = max(smoothing.SPACING_GRID_FACTORS) * np.median(np.diff(t[:32]))
+    assert max(seg.knot_spacing_r_s, seg.knot_spacing_p_s) <= largest * (1 + 1e-12)
     x = np.linspace(t[0], t[-1], 700)
     err_p, err_r = _errors(seg, x)
     pt, qt = _truth(t)
@@ -108,9 +111,96 @@ def test_spacings_are_chosen_once_enough_samples_arrived(rng):
     for k in range(smoothing.CV_MIN_SAMPLES - 1, t.shape[0]):
         seg.append(t[k], p[k], q[k])
     assert seg.spacings_chosen
+    # The knots are those of a batch build of the same samples.
+    batch = SmoothingSegment(t, p, q)
+    assert np.array_equal(seg._tau_r.a, batch._tau_r.a)
+    assert np.array_equal(seg._tau_p.a, batch._tau_p.a)
     x = np.linspace(t[0], t[-1], 400)
     err_p, err_r = _errors(seg, x)
     assert err_p < SIGMA_P_M and err_r < SIGMA_R_RAD
+
+
+def _batch_on_knots(seg, t, p, q):
+    """The batch fit of these samples on ``seg``'s knot vectors (a copy of ``seg`` refitted)."""
+    _, c_p = smoothing._fit_position(t, p, seg.knot_spacing_p_s, seg._lam_p, seg._tau_p.a.copy())
+    _, c_r = smoothing._fit_rotation(t, q, seg.knot_spacing_r_s, seg._lam_r, seg._tau_r.a.copy())
+    batch = SmoothingSegment.__new__(SmoothingSegment)
+    batch.__dict__.update(seg.__dict__)
+    batch._c_p = smoothing._Rows(c_p)
+    batch._c_r = smoothing._Rows(c_r)
+    batch._w_r = smoothing._Rows(smoothing._control_increments(c_r))
+    return batch
+
+
+def test_live_answers_equal_the_batch_fit_at_every_moment(rng):
+    # The contract: at any moment the answer at any served stamp (the newest bracket included)
+    # equals the batch fit of the samples held then, on the same knots, within 0.1 x noise.
+    t, p, q = _noisy(rng, 14.0)
+    seg = SmoothingSegment(t[:2], p[:2], q[:2])
+    moments = {40, 97, 151, 233, 302, t.shape[0] - 1}
+    checked = 0
+    for k in range(2, t.shape[0]):
+        seg.append(t[k], p[k], q[k])
+        if k not in moments:
+            continue
+        x = np.concatenate([np.linspace(t[0], t[k], 300), t[k - 3:k + 1]])
+        pl, ql = seg.evaluate(x)
+        pb, qb = _batch_on_knots(seg, t[:k + 1], p[:k + 1], q[:k + 1]).evaluate(x)
+        assert np.max(np.linalg.norm(pl - pb, axis=1)) < 0.1 * SIGMA_P_M, k
+        assert np.max(so3.angle_between(ql, qb)) < 0.1 * SIGMA_R_RAD, k
+        checked += 1
+    assert checked == len(moments)
+
+
+def test_a_standing_start_does_not_spoil_the_motion(rng):
+    # Standing still for 3 s, then moving. The cross-validation on the first samples sees the
+    # stop, where the longest spacing always wins; the grid is capped at the provisional
+    # spacing, so the motion after it is fitted about as well as without the stop, live.
+    t, p, q = _noisy(rng, 8.0)
+    still = t < 3.0
+    # Standing where the motion starts (no jump; it starts with a step in velocity).
+    p_start, q_start = _truth(np.array([3.0]))
+    p[still] = p_start + rng.normal(scale=SIGMA_P_M, size=p[still].shape)
+    q[still] = so3.compose(np.repeat(q_start, still.sum(), 0),
+                           so3.exp(rng.normal(scale=SIGMA_R_RAD, size=(still.sum(), 3))))
+    q = so3.make_continuous(q)
+    seg = SmoothingSegment(t[:1], p[:1], q[:1])
+    for k in range(1, t.shape[0]):
+        seg.append(t[k], p[k], q[k])
+    largest = max(smoothing.SPACING_GRID_FACTORS) * np.median(np.diff(t[:32]))
+    assert max(seg.knot_spacing_r_s, seg.knot_spacing_p_s) <= largest * (1 + 1e-12)
+    moving = SmoothingSegment(t[~still], p[~still], q[~still])
+    x = np.linspace(4.0, t[-1], 300)
+    pt, qt = _truth(x)
+    errors = []
+    for fit in (seg, moving):
+        pe, qe = fit.evaluate(x)
+        errors.append((np.sqrt(np.mean(np.sum((pe - pt) ** 2, 1))),
+                       np.sqrt(np.mean(so3.angle_between(qe, qt) ** 2))))
+    (p_still, r_still), (p_moving, r_moving) = errors
+    assert p_still < 1.25 * p_moving and r_still < 1.25 * r_moving
+    assert p_still < SIGMA_P_M and r_still < SIGMA_R_RAD
+
+
+@pytest.mark.parametrize('n', [2, 3, 4, 7, 40])
+@pytest.mark.parametrize('appended', [False, True])
+def test_constant_rate_rotation_from_two_samples_up(n, appended):
+    # Yaw 0 then 90 deg over 10 s: the midpoint is 45 deg, and every stamp on the turn is right.
+    t = np.linspace(0.0, 10.0, n)
+    rate = np.deg2rad(90.0) / 10.0
+    axis = np.array([0.3, -0.2, 0.9]) / np.linalg.norm([0.3, -0.2, 0.9])
+    q = so3.exp(rate * t[:, None] * axis)
+    p = np.zeros((n, 3))
+    if appended:
+        seg = SmoothingSegment(t[:1], p[:1], q[:1])
+        for k in range(1, n):
+            seg.append(t[k], p[k], q[k])
+    else:
+        seg = SmoothingSegment(t, p, q)
+    x = np.linspace(0.0, 10.0, 101)
+    _, qe = seg.evaluate(x)
+    assert np.max(so3.angle_between(qe, so3.exp(rate * x[:, None] * axis))) < 1e-9
+    assert np.linalg.norm(so3.log(qe[50:51])[0]) == pytest.approx(np.deg2rad(45.0), abs=1e-9)
 
 
 def test_cross_validation_prefers_long_spacing_on_slow_smooth_motion(rng):
@@ -127,3 +217,56 @@ def test_spacing_validation_names_the_value(bad, rng):
     t, p, q = _noisy(rng, 1.0)
     with pytest.raises(smoothing.ConfigError, match='knot_spacing_r_s'):
         SmoothingSegment(t, p, q, knot_spacing_r_s=bad)
+
+
+def test_covariance_of_the_fit_matches_a_monte_carlo(rng):
+    # Samples with a known, correlated 6x6 covariance (left perturbation, ROS order): the
+    # covariance smoothing gives at a stamp (between samples, at a sample, at the newest) is
+    # that of the batch fit's answers over 300 noisy draws (sampling error of a variance over
+    # 300 draws: about 8 %, so 30 % per entry and 15 % on each block's trace).
+    n = 60
+    t = np.arange(n) / 30.0
+    p_true = np.stack([np.sin(t), 0.5 * t, np.cos(2 * t)], 1)
+    q_true = so3.exp(np.stack([0.3 * np.sin(2 * t), 0.8 * t, 0.1 * t], 1))
+    chol = np.diag([2e-3, 3e-3, 1e-3, 3e-3, 2e-3, 4e-3])
+    chol[3, 0], chol[4, 1] = 1e-3, -1e-3
+    cov = np.repeat((chol @ chol.T)[None], n, 0)
+    stamps = np.array([0.55, 1.0 + 1.0 / 60.0, t[30], t[-1]])
+    seg = SmoothingSegment(t, p_true, q_true)
+    predicted = seg.covariance(stamps, cov)
+    p0, q0 = seg.evaluate(stamps)
+    errors = []
+    for _ in range(300):
+        e = rng.normal(size=(n, 6)) @ chol.T
+        draw = SmoothingSegment(t, p_true + e[:, :3], so3.compose(so3.exp(e[:, 3:]), q_true))
+        pe, qe = draw.evaluate(stamps)
+        errors.append(np.concatenate([pe - p0, so3.log(so3.compose(qe, so3.inverse(q0)))], 1))
+    errors = np.array(errors)
+    for j in range(stamps.shape[0]):
+        empirical = np.cov(errors[:, j].T)
+        ratio = np.diag(empirical) / np.diag(predicted[j])
+        assert np.all((ratio > 0.7) & (ratio < 1.3)), (stamps[j], ratio)
+        for block in (slice(0, 3), slice(3, 6)):
+            assert np.trace(empirical[block, block]) == pytest.approx(
+                np.trace(predicted[j][block, block]), rel=0.15)
+        # Smoothing: far below a sample's own covariance.
+        assert np.trace(predicted[j]) < 0.7 * np.trace(cov[0])
+    # A sample without covariance that shapes the stamp: none; far from the stamp: no matter.
+    cov[-1] = np.nan
+    assert np.all(np.isnan(seg.covariance(np.array([t[-2]]), cov)))
+    assert not np.any(np.isnan(seg.covariance(np.array([t[1]]), cov)))
+
+
+def test_covariance_through_pose_spline(rng):
+    t, p, q = _noisy(rng, 3.0)
+    t_ns = (t * 1e9).astype(np.int64) + 10**18
+    cov = np.repeat(np.diag([SIGMA_P_M ** 2] * 3 + [SIGMA_R_RAD ** 2] * 3)[None], t.shape[0], 0)
+    from pose_interp.core.spline import PoseSpline
+
+    spline = PoseSpline(t_ns, p, q, method='smoothing', covariance=cov)
+    stamps = t_ns[10:14] + 7_000_000
+    _, _, c = spline(stamps, with_covariance=True)
+    assert c.shape == (4, 6, 6) and np.all(np.isfinite(c))
+    np.testing.assert_allclose(c, np.transpose(c, (0, 2, 1)), atol=1e-18)
+    assert np.all(np.linalg.eigvalsh(c) > 0)
+    assert np.all(np.diagonal(c, axis1=1, axis2=2)[:, :3] < SIGMA_P_M ** 2)

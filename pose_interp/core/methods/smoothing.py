@@ -7,18 +7,20 @@ spacing (options ``knot_spacing_r_s`` and ``knot_spacing_p_s``, seconds):
 - R(t): a cumulative cubic B-spline on SO(3) (Kim-Kim-Shin form) whose control rotations minimise
   ``sum_k |log(R(t_k)^-1 q_k)|^2`` by Gauss-Newton in the tangent space (right perturbations
   ``c_j exp(d_j)``, Levenberg-Marquardt damping). The Jacobian is banded (a sample sees four
-  controls); it is formed by central differences with the controls coloured four apart, which
-  costs 24 residual evaluations per iteration whatever the number of controls, and the normal
-  equations are solved as a banded system.
+  controls) and analytic (``_RotationFit``); the normal equations are solved as a banded
+  system.
 - p(t): a cubic B-spline on R^3 by linear least squares (banded normal equations).
 
-Both add a weak penalty ``SMOOTHING_REGULARIZATION`` on second differences of the controls (of
-the rotation increments on SO(3)) so that a knot interval holding few samples stays determined.
-The differences are divided by the gaps between the controls' Greville abscissae (rates, not
-index differences), so a straight line, and a rotation at a constant rate about a fixed axis,
-cost nothing on the non-uniform greedy knots; the position solve is damped towards the samples'
-least-squares line, not towards their mean. Both curves are then reproduced to rounding (the
-test in ``test/test_numerics_bounds.py``, from two samples 100 ns apart up).
+Both add a penalty ``SMOOTHING_REGULARIZATION`` (times the samples per knot interval) on second
+differences of the controls (of the rotation increments on SO(3)): a P-spline, whose penalty
+makes the curve's ends go straight as a natural smoothing spline's do. Near zero (1e-6, before)
+the newest bracket was held by a few samples only and swung with their noise: live at 30 Hz with
+2 mm / 0.2 deg noise on EuRoC V1_02 the newest answer was 5-16 deg off. The differences are
+divided by the gaps between the controls' Greville abscissae (rates, not index differences), so
+a straight line, and a rotation at a constant rate about a fixed axis, cost nothing on the
+non-uniform greedy knots; the position solve is damped towards the samples' least-squares line.
+Both curves are then reproduced to rounding from two samples up (``test/test_numerics_bounds.py``,
+``test/test_methods_smoothing.py``).
 
 Knots are placed at sample stamps, greedily one spacing apart (the first at the first stamp, each
 next one at the first stamp at least one spacing after it): never inside a dropout (runs are split
@@ -26,23 +28,27 @@ at gaps anyway, and within a run no knot falls inside a bracket). Beyond the fir
 knot the knot vector continues with the spacing (phantom knots), so the curve covers the run.
 
 Spacings chosen from the data: when a spacing is not given, each group picks its own from
-``SPACING_GRID_FACTORS`` times the median sample interval by 5-fold cross-validation on the
-samples (every fifth sample held out in turn, RMS held-out error; the grid is walked upwards and
-the walk stops ``CV_PATIENCE`` candidates past both groups' best). This needs
-``CV_MIN_SAMPLES`` samples; a segment built from fewer (a node that starts from one sample)
-uses ``DEFAULT_SPACING_FACTOR`` times the median interval until appends bring it to
-``CV_MIN_SAMPLES`` samples, then runs the cross-validation once and refits everything it holds
-(a one-time cost, O(N)). Explicit spacings override and are never changed.
+``SPACING_GRID_FACTORS`` (1.5, 2, 3) times the median interval of the first ``SPACING_SAMPLES``
+(32) samples, by 5-fold cross-validation on the first ``CV_MIN_SAMPLES`` (100) samples; until
+then it is ``SPACING_FACTOR`` (3) intervals, never longer than the run. Both are functions of
+the first samples only, so a segment built by appends has the knots of a batch build of the
+same samples at every moment (up to 32 samples every append refits the few it holds; at 100 it
+refits once on the chosen knots, a one-time O(100) cost). The grid is capped at 3 intervals:
+the defaults chose up to 12 before, whose newest bracket the end of a curve cannot hold (the
+live defect), and a robot standing still at start, where the longest spacing always wins, can
+only choose the provisional one (on clean 10 Hz motion capture 3 intervals cost 5.4 mm / 0.98
+deg on EuRoC against 0.88 mm / 0.27 deg with the 1.5 the cross-validation picks).
 
-Online update: ``append`` adds a knot when the new stamp is a spacing past the last one, then
-re-fits only the last ``SMOOTHING_WINDOW_CONTROLS`` controls of each group (earlier controls
-fixed) from the samples that touch them (about ``(SMOOTHING_WINDOW_CONTROLS + 3) * spacing *
-rate`` samples): the positions exactly (a small linear system), the rotations by
-``WINDOW_GN_STEPS`` Gauss-Newton steps warm-started from the previous solution (one new sample
-moves the optimum little). O(window) per append, independent of the number of samples held;
-measured about 3 to 5 ms per append in plain numpy. A spline built by appends therefore differs
-slightly from one fitted in one batch (the batch fit is global); the difference is far below the
-noise it removes.
+Online update: ``append`` adds a knot when the new stamp is a spacing past the last one (its
+control carried on at the last two controls' rate), then re-fits the last
+``SMOOTHING_WINDOW_CONTROLS`` controls of each group (earlier controls fixed) from the samples
+that touch them: the positions exactly (a small linear system), the rotations by Gauss-Newton
+warm-started from the previous solution until a step is below ``WINDOW_STEP_TOLERANCE_RAD``
+(usually one step). The answer at every stamp then equals the batch fit of the samples held, on
+the same knots, within 0.003 mm and 0.0003 deg on EuRoC V1_02 (0.1 x the noise is 0.2 mm and
+0.02 deg; ``test_live_answers_equal_the_batch_fit_at_every_moment``). O(window) per append,
+independent of the number of samples held, but plain numpy: milliseconds per append (see
+docs/methods.md for the figure).
 
 Derivatives are analytic (chain rule of the cumulative form; the B-spline's derivatives on
 R^3), continuous (C2) in both groups.
@@ -54,6 +60,7 @@ import numpy as np
 from scipy.linalg import solveh_banded
 
 from pose_interp.core import so3
+from pose_interp.core.covariance import nan_covariances
 from pose_interp.core.errors import (
     ConfigError,
     ConvergenceError,
@@ -64,22 +71,34 @@ from pose_interp.core.methods.bspline_basis import basis_derivatives, cumulative
 from pose_interp.core.methods.cumulative import SampleStore, check_option_keys, cumulative_rotation
 
 #: Candidate spacings for the cross-validation, as multiples of the median sample interval.
-SPACING_GRID_FACTORS = (1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0)
+#: Capped at the provisional factor: the end of a curve whose knots are farther apart cannot
+#: hold the newest bracket (up to 12 intervals, chosen before, put it 5-16 deg off live), and
+#: a stretch standing still, where the longest spacing always wins, can only choose that one.
+SPACING_GRID_FACTORS = (1.5, 2.0, 3.0)
 #: The search walks the grid upwards and stops once both groups' CV error has risen this many
 #: candidates in a row past their best (the error is unimodal in the spacing in practice).
 CV_PATIENCE = 2
 #: Folds of the cross-validation.
 CV_FOLDS = 5
-#: Samples needed before the spacings are chosen by cross-validation.
+#: The spacings are chosen by cross-validation on the first this many samples (then frozen).
 CV_MIN_SAMPLES = 100
-#: Provisional spacing (times the median interval) while fewer samples are held.
-DEFAULT_SPACING_FACTOR = 4.0
+#: Provisional knot spacing until then: this many median sample intervals.
+SPACING_FACTOR = 3.0
+#: The median interval is that of the first this many samples (then frozen).
+SPACING_SAMPLES = 32
 #: Controls re-fitted per append (per group); earlier ones stay fixed.
 SMOOTHING_WINDOW_CONTROLS = 8
-#: Gauss-Newton steps per append on the rotation window, warm-started from the last solution.
-WINDOW_GN_STEPS = 2
-#: Weight of the second-difference penalty on the controls, relative to one sample's residual.
-SMOOTHING_REGULARIZATION = 1e-6
+#: Gauss-Newton steps at most per append on the rotation window, warm-started.
+WINDOW_GN_STEPS = 8
+#: A window step below this (rad) ends the append's iterations: one step from the warm start
+#: is the usual case, and what remains after it is far below the contract's 0.1 x noise.
+WINDOW_STEP_TOLERANCE_RAD = 1e-2
+#: Weight of the second-difference penalty on the controls, relative to one sample's residual
+#: and multiplied by the samples per knot interval.
+SMOOTHING_REGULARIZATION = 1e-2
+#: Covariance: controls on each side of a stamp's span in the local fit it is computed from
+#: (the influence of a sample on the curve decays by about 3x per knot: 10 knots, 1e-5).
+COVARIANCE_MARGIN_CONTROLS = 10
 #: Gauss-Newton: stop when the largest control update is below this (rad).
 GN_STEP_TOLERANCE_RAD = 1e-8
 #: Gauss-Newton: or stop when the cost no longer decreases by more than this fraction.
@@ -251,7 +270,8 @@ class _RotationFit:
         jac[:, :, 2] = reg_w * r1[:, :, None] * jr_inv[1:]
         return res, jac
 
-    def solve(self, tau, c, t_obs, q_obs, n_fixed: int = 0, max_steps: int | None = None):
+    def solve(self, tau, c, t_obs, q_obs, lam: float, n_fixed: int = 0,
+              max_steps: int | None = None, step_tol: float = GN_STEP_TOLERANCE_RAD):
         """
         Gauss-Newton on controls ``c[n_fixed:]`` (``c`` is updated in place).
 
@@ -262,7 +282,7 @@ class _RotationFit:
         n_ctrl = c.shape[0]
         base, basis = _basis(tau, t_obs, 0)
         cum = cumulative_from_basis(basis[0])[:, 1:]
-        reg_w = np.sqrt(SMOOTHING_REGULARIZATION * max(1, t_obs.shape[0]) / max(1, n_ctrl))
+        reg_w = np.sqrt(lam)
         n_reg = max(0, n_ctrl - 2)
         pen_base = np.arange(n_reg)
         rate = self.spacing / np.diff(_greville(tau))
@@ -314,7 +334,7 @@ class _RotationFit:
             grad[fixed_par] = 0.0
             step = -solveh_banded(ab, grad, check_finite=False)
             c[:] = so3.compose(c, so3.exp(step.reshape(n_ctrl, 3)))
-            if np.max(np.abs(step)) < GN_STEP_TOLERANCE_RAD:
+            if np.max(np.abs(step)) < step_tol:
                 return c
         if max_steps is not None:
             return c
@@ -325,15 +345,21 @@ class _RotationFit:
 
 
 def _initial_rotations(tau: np.ndarray, t: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Controls at their Greville abscissae, slerped from the samples (clamped to the range)."""
-    n_ctrl = _n_controls(tau)
-    greville = np.array([tau[j + 1:j + _DEGREE + 1].mean() for j in range(n_ctrl)])
-    x = np.clip(greville, t[0], t[-1])
+    """
+    Controls at their Greville abscissae, slerped from the samples.
+
+    Beyond the first and the last sample the end bracket's rate is carried on (not held): the
+    phantom controls of a short run then start on the constant-rate rotation, which costs
+    nothing, and Gauss-Newton has nothing to undo (held ends took two samples 90 deg apart to
+    a minimum 15 deg off the right side of the turn).
+    """
+    x = _greville(tau)
     if t.shape[0] == 1:
-        return np.repeat(q[:1], n_ctrl, 0)
+        return np.repeat(q[:1], x.shape[0], 0)
     i = np.clip(np.searchsorted(t, x, side='right') - 1, 0, t.shape[0] - 2)
     u = (x - t[i]) / (t[i + 1] - t[i])
-    return so3.make_continuous(so3.slerp(q[i], q[i + 1], u))
+    w = so3.log(so3.between(q[i], q[i + 1]))
+    return so3.make_continuous(so3.compose(q[i], so3.exp(u[:, None] * w)))
 
 
 def _greville(tau: np.ndarray) -> np.ndarray:
@@ -368,7 +394,7 @@ def _line_fit(t_obs: np.ndarray, p_obs: np.ndarray):
     return lambda t: a + (np.asarray(t)[..., None] - t0) * b
 
 
-def _solve_positions(tau, c, t_obs, p_obs, spacing: float, n_fixed: int = 0):
+def _solve_positions(tau, c, t_obs, p_obs, spacing: float, lam: float, n_fixed: int = 0):
     """Linear least squares for the position controls ``c[n_fixed:]``; returns all controls."""
     n_ctrl = c.shape[0]
     base, basis = _basis(tau, t_obs, 0)
@@ -384,7 +410,6 @@ def _solve_positions(tau, c, t_obs, p_obs, spacing: float, n_fixed: int = 0):
     rhs = np.zeros((n_ctrl, 3))
     np.add.at(rhs, base[:, None] + np.arange(4)[None, :], b[:, :, None] * p_obs[:, None, :])
     if n_ctrl >= 3:
-        lam = SMOOTHING_REGULARIZATION * max(1, t_obs.shape[0]) / max(1, n_ctrl)
         d2 = second_difference_rows(tau, spacing)
         # Only 3x3 blocks: pad into the 4-wide band at offsets j.
         _banded_add(ab[1:], np.arange(n_ctrl - 2), lam * d2[:, :, None] * d2[:, None, :])
@@ -420,17 +445,28 @@ def _check_spacing(name: str, value):
     return float(value)
 
 
-def _fit_rotation(t, q, spacing):
-    tau = _knot_vector(_knot_stamps(t, spacing), spacing)
+def penalty_weight(spacing: float, median_dt: float) -> float:
+    """Weight of one penalty row: ``SMOOTHING_REGULARIZATION`` times the samples per knot."""
+    return SMOOTHING_REGULARIZATION * max(1.0, spacing / median_dt)
+
+
+def _fit_rotation(t, q, spacing, lam=None, tau=None):
+    if tau is None:
+        tau = _knot_vector(_knot_stamps(t, spacing), spacing)
+    if lam is None:
+        lam = penalty_weight(spacing, _median_dt(t))
     c = _initial_rotations(tau, t, q)
-    _RotationFit(spacing).solve(tau, c, t, q)
+    _RotationFit(spacing).solve(tau, c, t, q, lam)
     return tau, c
 
 
-def _fit_position(t, p, spacing):
-    tau = _knot_vector(_knot_stamps(t, spacing), spacing)
+def _fit_position(t, p, spacing, lam=None, tau=None):
+    if tau is None:
+        tau = _knot_vector(_knot_stamps(t, spacing), spacing)
+    if lam is None:
+        lam = penalty_weight(spacing, _median_dt(t))
     c = np.zeros((_n_controls(tau), 3))
-    return tau, _solve_positions(tau, c, t, p, spacing)
+    return tau, _solve_positions(tau, c, t, p, spacing, lam)
 
 
 def _control_increments(c: np.ndarray) -> np.ndarray:
@@ -501,7 +537,7 @@ def choose_spacings(t_s, p_xyz, q_xyzw, grid=None):
 
 class SmoothingSegment(Segment):
     """
-    Least-squares cumulative cubic B-spline on SO(3) and cubic B-spline on R^3 (approximating).
+    Penalised least-squares cumulative cubic B-spline on SO(3) and cubic B-spline on R^3.
 
     Parameters
     ----------
@@ -511,14 +547,16 @@ class SmoothingSegment(Segment):
     q_xyzw : numpy.ndarray, shape (N, 4)
         Unit, sign-continuous quaternions.
     knot_spacing_r_s : float, optional
-        Knot spacing of the rotation spline (s). Default: chosen by cross-validation.
+        Knot spacing of the rotation spline (s). Default: ``SPACING_FACTOR`` times the median
+        interval of the first ``SPACING_SAMPLES`` samples.
     knot_spacing_p_s : float, optional
-        Knot spacing of the translation spline (s). Default: chosen by cross-validation.
+        Knot spacing of the translation spline (s). Default: as for rotation.
 
     Attributes
     ----------
     knot_spacing_r_s, knot_spacing_p_s : float
-        The spacings in use. ``spacings_chosen`` says whether the cross-validation has run.
+        The spacings in use. ``spacings_chosen`` says whether they are final (given, or
+        estimated from ``SPACING_SAMPLES`` samples).
     """
 
     name = 'smoothing'
@@ -539,29 +577,48 @@ class SmoothingSegment(Segment):
     def _refit_all(self) -> None:
         st = self._store
         t, p, q = st.t, st.p, st.q
+        # The spacing and the penalty weight are functions of the first CV_MIN_SAMPLES
+        # samples only, so that a segment built by appends has the knots of a batch build.
+        head = t[:SPACING_SAMPLES]
+        self._dt = _median_dt(head)
+        estimated_r = estimated_p = SPACING_FACTOR * self._dt
+        if t.shape[0] > 1:
+            # Not longer than the run: on a run of two or three samples three intervals put
+            # the controls so far apart that a turn between them passed pi and wrapped (two
+            # samples 90 deg apart came out 15 deg the wrong way at the midpoint).
+            estimated_r = estimated_p = min(estimated_r, float(t[-1] - t[0]))
         need_cv = self._given_r is None or self._given_p is None
-        self.spacings_chosen = not need_cv
-        r_s, p_s = self._given_r, self._given_p
         if need_cv and len(st) >= CV_MIN_SAMPLES:
-            cv_r, cv_p, self.cv_scores = choose_spacings(t, p, q)
-            r_s = cv_r if r_s is None else r_s
-            p_s = cv_p if p_s is None else p_s
-            self.spacings_chosen = True
-        default = DEFAULT_SPACING_FACTOR * _median_dt(t)
-        self.knot_spacing_r_s = r_s if r_s is not None else default
-        self.knot_spacing_p_s = p_s if p_s is not None else default
-        tau_r, c_r = _fit_rotation(t, q, self.knot_spacing_r_s)
-        tau_p, c_p = _fit_position(t, p, self.knot_spacing_p_s)
+            n = CV_MIN_SAMPLES
+            grid = [f * self._dt for f in SPACING_GRID_FACTORS]
+            estimated_r, estimated_p, self.cv_scores = choose_spacings(t[:n], p[:n], q[:n], grid)
+        self.spacings_chosen = not need_cv or len(st) >= CV_MIN_SAMPLES
+        self.knot_spacing_r_s = self._given_r if self._given_r is not None else estimated_r
+        self.knot_spacing_p_s = self._given_p if self._given_p is not None else estimated_p
+        self._lam_r = penalty_weight(self.knot_spacing_r_s, self._dt)
+        self._lam_p = penalty_weight(self.knot_spacing_p_s, self._dt)
+        tau_r, c_r = _fit_rotation(t, q, self.knot_spacing_r_s, self._lam_r)
+        tau_p, c_p = _fit_position(t, p, self.knot_spacing_p_s, self._lam_p)
         self._tau_r, self._c_r = _Rows(tau_r), _Rows(c_r)
         # The rotation controls' increments, kept in step with _c_r for evaluation.
         self._w_r = _Rows(_control_increments(c_r))
         self._tau_p, self._c_p = _Rows(tau_p), _Rows(c_p)
 
     @staticmethod
-    def _add_knot(tau: _Rows, ctrl: _Rows, t_new: float, spacing: float, init_row):
+    def _add_knot(tau: _Rows, ctrl: _Rows, t_new: float, spacing: float, rotation: bool):
+        # The new control starts where the last two controls' rate carries it (a constant rate
+        # is already the answer; a copy of the last control was a jump of one knot's rotation
+        # for the Gauss-Newton steps to undo).
+        c = ctrl.a
         tau.drop_back(_DEGREE)
         tau.extend(np.array([t_new + j * spacing for j in range(_DEGREE + 1)]))
-        ctrl.extend(np.asarray(init_row)[None])
+        if c.shape[0] < 2:
+            init = c[-1]
+        elif rotation:
+            init = so3.compose(c[-1:], so3.exp(_control_increments(c[-2:])))[0]
+        else:
+            init = 2.0 * c[-1] - c[-2]
+        ctrl.extend(np.asarray(init)[None])
 
     def _refit_window(self) -> None:
         st = self._store
@@ -570,10 +627,10 @@ class SmoothingSegment(Segment):
             tau_rows = self._tau_r if group == 'r' else self._tau_p
             c_rows = self._c_r if group == 'r' else self._c_p
             spacing = self.knot_spacing_r_s if group == 'r' else self.knot_spacing_p_s
+            lam = self._lam_r if group == 'r' else self._lam_p
             tau = tau_rows.a
             if t[-1] >= tau[-_DEGREE - 1] + spacing:
-                init = c_rows.a[-1]
-                self._add_knot(tau_rows, c_rows, float(t[-1]), spacing, init)
+                self._add_knot(tau_rows, c_rows, float(t[-1]), spacing, group == 'r')
                 tau = tau_rows.a
             c_all = c_rows.a
             n_ctrl = c_all.shape[0]
@@ -585,10 +642,11 @@ class SmoothingSegment(Segment):
             sub_tau = tau[j0:]
             sub_c = c_all[j0:].copy()
             if group == 'r':
-                _RotationFit(spacing).solve(sub_tau, sub_c, t[k0:], q[k0:], n_fixed,
-                                            max_steps=WINDOW_GN_STEPS)
+                _RotationFit(spacing).solve(sub_tau, sub_c, t[k0:], q[k0:], lam, n_fixed,
+                                            max_steps=WINDOW_GN_STEPS,
+                                            step_tol=WINDOW_STEP_TOLERANCE_RAD)
             else:
-                sub_c = _solve_positions(sub_tau, sub_c, t[k0:], p[k0:], spacing, n_fixed)
+                sub_c = _solve_positions(sub_tau, sub_c, t[k0:], p[k0:], spacing, lam, n_fixed)
             c_all[j0:] = sub_c
             if group == 'r':
                 # Increments from j0 - 1 on involve a rewritten (or new) control.
@@ -596,6 +654,115 @@ class SmoothingSegment(Segment):
                 k = max(j0 - 1, 0)
                 w_rows.drop_back(len(w_rows) - k)
                 w_rows.extend(_control_increments(c_all[k:]))
+
+    # --- covariance ------------------------------------------------------------------------
+    def _window_of(self, tau_rows, c_rows, x: float):
+        """Controls ``[j0, j1)`` around the span of ``x`` and the window's knots and controls."""
+        tau, c = tau_rows.a, c_rows.a
+        n_ctrl = c.shape[0]
+        base = int(_spans(tau, np.array([x]))[0]) - _DEGREE
+        j0 = max(0, base - COVARIANCE_MARGIN_CONTROLS)
+        j1 = min(n_ctrl, base + _DEGREE + 1 + COVARIANCE_MARGIN_CONTROLS)
+        return j0, j1, tau[j0:j1 + _DEGREE], c[j0:j1]
+
+    def _samples_in(self, sub_tau, j0: int, n_all: int, n_sub: int):
+        """Sample rows ``[k0, k1)`` whose four controls all lie in the window."""
+        t = self._store.t
+        lo = -np.inf if j0 == 0 else sub_tau[_DEGREE]
+        hi = np.inf if j0 + n_sub == n_all else sub_tau[n_sub]
+        return int(np.searchsorted(t, lo, side='left')), int(np.searchsorted(t, hi, side='left'))
+
+    def _position_gains(self, x: float):
+        """``(K, 3, 3)`` gains of the samples ``[k0, k1)`` on p(x): ``dp(x) = sum_k L_k dp_k``."""
+        j0, j1, sub_tau, _ = self._window_of(self._tau_p, self._c_p, x)
+        n = j1 - j0
+        k0, k1 = self._samples_in(sub_tau, j0, len(self._c_p), n)
+        t = self._store.t[k0:k1]
+        base, basis = _basis(sub_tau, t, 0)
+        b = basis[0]
+        a = np.zeros((n, n))
+        idx = base[:, None] + np.arange(_DEGREE + 1)[None, :]
+        np.add.at(a, (idx[:, :, None], idx[:, None, :]), b[:, :, None] * b[:, None, :])
+        if n >= 3:
+            d2 = second_difference_rows(sub_tau, self.knot_spacing_p_s)
+            rows = np.arange(n - 2)[:, None] + np.arange(3)[None, :]
+            np.add.at(a, (rows[:, :, None], rows[:, None, :]),
+                      self._lam_p * d2[:, :, None] * d2[:, None, :])
+        a[np.diag_indices(n)] += LM_DAMPING * max(float(np.mean(np.diag(a))), 1e-12)
+        bx_base, bx = _basis(sub_tau, np.array([x]), 0)
+        row = np.zeros(n)
+        row[bx_base[0] + np.arange(_DEGREE + 1)] = bx[0][0]
+        # p(x) = row . A^-1 B^T y per axis: the gain of sample k is a scalar times I3.
+        g = np.linalg.solve(a, row)
+        gain = np.einsum('ki,ki->k', b, g[idx])
+        return k0, k1, gain[:, None, None] * np.eye(3)
+
+    def _rotation_gains(self, x: float):
+        """``(K, 3, 3)`` gains of the samples' left rotation errors on R(x)'s left error."""
+        j0, j1, sub_tau, sub_c = self._window_of(self._tau_r, self._c_r, x)
+        n = j1 - j0
+        k0, k1 = self._samples_in(sub_tau, j0, len(self._c_r), n)
+        st = self._store
+        t, q = st.t[k0:k1], st.q[k0:k1]
+        base, basis = _basis(sub_tau, t, 0)
+        cum = cumulative_from_basis(basis[0])[:, 1:]
+        incr_terms = _RotationFit._increment_terms(sub_c)
+        res, jac = _RotationFit._sample_terms(sub_c, base, cum, q, True, incr_terms)
+        jflat = jac.reshape(jac.shape[0], 3, 12)
+        cols = 3 * base[:, None] + np.arange(12)[None, :]
+        h = np.zeros((3 * n, 3 * n))
+        np.add.at(h, (cols[:, :, None], cols[:, None, :]),
+                  np.einsum('kai,kaj->kij', jflat, jflat))
+        if n >= 3:
+            rate = self.knot_spacing_r_s / np.diff(_greville(sub_tau))
+            _, jp = _RotationFit._penalty_terms(np.sqrt(self._lam_r), incr_terms, rate)
+            jp = jp[:, :, :3].reshape(jp.shape[0], 3, 9)
+            pc = 3 * np.arange(jp.shape[0])[:, None] + np.arange(9)[None, :]
+            np.add.at(h, (pc[:, :, None], pc[:, None, :]), np.einsum('kai,kaj->kij', jp, jp))
+        h[np.diag_indices(3 * n)] += LM_DAMPING * max(float(np.mean(np.diag(h))), 1e-12)
+        # The curve's body perturbation at x from the controls' (the sample Jacobian of a
+        # sample that sits on the curve, negated), and its rotation to the parent frame.
+        bx_base, bx = _basis(sub_tau, np.array([x]), 0)
+        cum_x = cumulative_from_basis(bx[0])[:, 1:]
+        r_x, _, _ = cumulative_rotation(
+            sub_c[bx_base], incr_terms[0][bx_base[:, None] + np.arange(_DEGREE)[None, :]],
+            cumulative_from_basis(bx)[:, :, 1:], 0)
+        _, jx = _RotationFit._sample_terms(sub_c, bx_base, cum_x, r_x, True, incr_terms)
+        gx = np.zeros((3, 3 * n))
+        gx[:, 3 * bx_base[0] + np.arange(12)] = -jx[0].reshape(3, 12)
+        gx = so3.matrix_from_xyzw(r_x)[0] @ gx
+        # A left error e_k of sample k moves its residual by J_r^-1(r_k) R_k^T e_k; the
+        # controls move by -H^-1 J^T dr (Gauss-Newton at its optimum).
+        m = so3.right_jacobian_inv(res) @ np.swapaxes(so3.matrix_from_xyzw(q), 1, 2)
+        sol = np.linalg.solve(h, gx.T).T  # gx H^-1, (3, 3n)
+        sol_k = sol[:, cols]  # (3, K, 12)
+        gain = -np.einsum('akj,kjb->kab', sol_k, np.einsum('kaj,kab->kjb', jflat, m))
+        return k0, k1, gain
+
+    def covariance(self, t_s, sample_cov):
+        """
+        Covariance of the fit: the samples' covariances through the fit's linear response.
+
+        The fit is a linear smoother in positions (``p(x) = sum_k g_k(x) p_k``) and, to first
+        order at its optimum, in the rotations' left errors; each sample's 6x6 covariance goes
+        through its two 3x3 gains (``sum_k L_k C_k L_k^T``, the samples independent). Computed on
+        the ``2 COVARIANCE_MARGIN_CONTROLS`` controls around the stamp's span. NaN where a
+        sample that shapes the stamp has no covariance.
+        """
+        x = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        out = nan_covariances(x.shape[0])
+        if sample_cov is None:
+            return out
+        cov = np.asarray(sample_cov, dtype=np.float64)
+        for j, xj in enumerate(x):
+            kp0, kp1, gp = self._position_gains(float(xj))
+            kr0, kr1, gr = self._rotation_gains(float(xj))
+            k0, k1 = min(kp0, kr0), max(kp1, kr1)
+            gains = np.zeros((k1 - k0, 6, 6))
+            gains[kp0 - k0:kp1 - k0, :3, :3] = gp
+            gains[kr0 - k0:kr1 - k0, 3:, 3:] = gr
+            out[j] = np.einsum('kab,kbc,kdc->ad', gains, cov[k0:k1], gains)
+        return out
 
     # --- Segment interface ---------------------------------------------------------------
     @property
@@ -629,7 +796,11 @@ class SmoothingSegment(Segment):
 
     def append(self, t_s, p_xyz, q_xyzw):
         self._store.append_after_last(self.name, t_s, p_xyz, q_xyzw)
-        if not self.spacings_chosen and len(self._store) >= CV_MIN_SAMPLES:
+        n = len(self._store)
+        if not self.spacings_chosen and (n <= SPACING_SAMPLES or n >= CV_MIN_SAMPLES):
+            # Up to SPACING_SAMPLES samples the median interval still changes (a batch fit of
+            # so few is cheap); at CV_MIN_SAMPLES the spacings are chosen and everything held
+            # is refitted once on their knots: then a batch build has the same knots.
             self._refit_all()
         else:
             self._refit_window()
