@@ -9,7 +9,10 @@ The graph alone cannot tell a live namesake from a dead one: a node killed with 
 in discovery until its lease runs out (about 20 s with Fast DDS), and a restarted node must not
 refuse to start because of its own ghost. So each node publishes a token (its start time, host
 and process id) on the hidden, transient-local topic ``~/_instance`` and listens there: only a
-live process can deliver its token to a late subscriber. Of two namesakes that hear each other,
+live process can deliver its token to a late subscriber. The token is also published again every
+``REPEAT_S``: the transient-local copy alone was missed by a late subscriber in 2 of 5 runs here
+(the elder heard the newcomer within 20 ms, the newcomer never heard the elder's history). Of
+two namesakes that hear each other,
 the one that started later stops with a configuration error (``main`` exits 1 with one line)
 and the elder, which is the one already serving, logs a warning. Both compare the same two
 tokens, so exactly one stops, whatever their clocks (equal start times: the larger token).
@@ -21,6 +24,7 @@ import os
 import socket
 import time
 
+from rclpy.clock import Clock, ClockType
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
@@ -30,6 +34,8 @@ from pose_interp.core.errors import ConfigError
 INSTANCE_TOPIC = '~/_instance'
 #: The elder's warning is repeated at most this often (s).
 WARN_EVERY_S = 30.0
+#: The token is published again this often (s, steady clock): one 60-byte message a second.
+REPEAT_S = 1.0
 
 _INSTANCE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                            reliability=ReliabilityPolicy.RELIABLE,
@@ -70,6 +76,12 @@ class NameGuard:
         self._pub = node.create_publisher(String, INSTANCE_TOPIC, _INSTANCE_QOS)
         self._pub.publish(String(data=self.token))
         self._sub = node.create_subscription(String, INSTANCE_TOPIC, self._heard, _INSTANCE_QOS)
+        # Steady: on simulated time without /clock a ROS-time timer would never fire.
+        self._timer = node.create_timer(REPEAT_S, self._publish,
+                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _publish(self) -> None:
+        self._pub.publish(String(data=self.token))
 
     @property
     def fq_name(self) -> str:
