@@ -70,10 +70,14 @@ KIND_STRING_ARRAY = 'string_array'
 MAX_QUEUE_DEPTH = 100000
 MAX_WINDOW_S = 86400.0
 MAX_RATE_HZ = 10000.0
-MAX_STAMPS_LIMIT = 10_000_000
+# Hard limits of the parameters that bound a request (any participant can set parameters):
+# a 1M-stamp get_poses answers in about 1.5 s with 150 MiB in flight, while at 10M (the former
+# limit) one took 13.9 s and left the node at 1.3 GiB (issue 20).
+MAX_STAMPS_LIMIT = 1_000_000
 # A get_pose request is refused when its evaluation takes longer (seconds): the lock is let go
 # between chunks anyway, so this bounds the service thread's time, not the samples' wait.
 DEFAULT_MAX_REQUEST_S = 5.0
+MAX_REQUEST_S_LIMIT = 60.0
 # A source's time offset stays within this, so that shifted stamps still fit a ROS Time (int32
 # seconds) and int64 nanoseconds; it spans a boot clock against the epoch.
 MAX_TIME_OFFSET_S = 2.0e9
@@ -476,7 +480,7 @@ class NodeConfig:
         min_value=0.0, min_exclusive=True))
     max_request_s: float = field(default=DEFAULT_MAX_REQUEST_S, metadata=_meta(
         KIND_DOUBLE, 'refuse a get_pose request still unanswered after this many seconds',
-        min_value=0.0, min_exclusive=True))
+        min_value=0.0, min_exclusive=True, max_value=MAX_REQUEST_S_LIMIT))
     tf_method: str = field(default=DEFAULT_METHOD, metadata=_meta(
         KIND_STRING, 'interpolation method of the /tf edges', choices=METHODS))
     tf_edge_methods: tuple[str, ...] = field(default=(), metadata=_meta(

@@ -17,6 +17,21 @@ describe the same messages.
 
 The first message of a stream is its baseline: a subscriber that joins a publisher late cannot
 tell what it was never sent from what it lost, so nothing before it is counted.
+
+A message that arrived but could not be read (truncated, header only, a bad string length,
+garbage, a TFMessage without transforms) is ``malformed``: its sequence number is noted like any
+other, so it is never mistaken for a lost one (before, the gap it left was counted ``lost``, "the
+node or the network cannot keep up").
+
+The same counting, with ``origin=0``, gives the requests a service never took (DDS dropped them
+from a full request queue): a client's request numbers start at 1, so a stream's first number
+counts the ones before it too. There every stream is kept (up to ``MAX_STREAMS``, the least
+recently continued going first, never by idleness): a quiet client beside a busy one would
+otherwise start a new stream and have its whole history counted again. Then the total is exact
+whenever every client's newest request is taken and no more than ``MAX_STREAMS`` clients
+called: each number goes to the stream with the largest last number below it, which keeps one
+stream per client at or below that client's last number, so the sum of the streams' last
+numbers is the number of requests sent.
 """
 
 from __future__ import annotations
@@ -42,10 +57,13 @@ METHOD_RATE = 'rate_estimate'
 class LostCounter:
     """The lost samples of one source (``lost``), how they were counted (``method``)."""
 
-    def __init__(self) -> None:
+    def __init__(self, origin: int | None = None) -> None:
         self.lost = 0
         self.lost_event = 0
+        self.malformed = 0
         self.method = METHOD_NONE
+        # a new stream's number before its first (None: its first is the baseline)
+        self._origin = origin
         self._streams: list[list[int]] = []  # [last number, message index when continued]
         self._messages = 0
         self._last_t_ns: int | None = None
@@ -62,7 +80,7 @@ class LostCounter:
         """The publishers' streams told apart and still going."""
         return len(self._streams)
 
-    def on_message(self, info, t_ns: int) -> int:
+    def on_message(self, info, t_ns: int | None) -> int:
         """
         Note one message (its middleware ``info`` and stamp); return the samples found lost.
 
@@ -70,24 +88,40 @@ class LostCounter:
         ----------
         info : dict or None
             rclpy's message info (``publication_sequence_number``).
-        t_ns : int
-            The message's stamp, for the rate estimate.
+        t_ns : int or None
+            The message's stamp, for the rate estimate (None: a message without one).
         """
         self._messages += 1
         seq = info.get('publication_sequence_number') if isinstance(info, dict) else None
         if seq:
             found = self._on_sequence(int(seq))
             self.method = METHOD_INTERLEAVED if len(self._streams) > 1 else METHOD_SEQUENCE
-        else:
+        elif t_ns is not None:
             found = self._estimate(t_ns)
             self.method = METHOD_RATE
+        else:
+            found = 0
+        self.lost += found
+        return found
+
+    def on_malformed(self, info) -> int:
+        """Note a message that arrived but could not be read; return the samples found lost."""
+        self.malformed += 1
+        return self.on_message(info, None)
+
+    def on_number(self, seq: int) -> int:
+        """Note one sequence number (a request's); return how many were found missing."""
+        self._messages += 1
+        found = self._on_sequence(int(seq))
+        self.method = METHOD_INTERLEAVED if len(self._streams) > 1 else METHOD_SEQUENCE
         self.lost += found
         return found
 
     def _on_sequence(self, seq: int) -> int:
         now = self._messages
-        # a stream not continued for a while has ended (a publisher gone or restarted)
-        self._streams = [s for s in self._streams if now - s[1] <= STREAM_IDLE_MESSAGES]
+        if self._origin is None:
+            # a stream not continued for a while has ended (a publisher gone or restarted)
+            self._streams = [s for s in self._streams if now - s[1] <= STREAM_IDLE_MESSAGES]
         best = None
         for stream in self._streams:
             # the largest number below; of equal ones, the stream continued last
@@ -97,7 +131,7 @@ class LostCounter:
             self._streams.append([seq, now])
             if len(self._streams) > MAX_STREAMS:
                 self._streams.remove(min(self._streams, key=lambda s: s[1]))
-            return 0
+            return 0 if self._origin is None else max(seq - self._origin - 1, 0)
         found = seq - best[0] - 1
         best[0], best[1] = seq, now
         return found

@@ -13,7 +13,9 @@ header (``00 01``: little-endian, ``00 00``: big-endian), then the fields in ord
 to its own size counted from the end of that header; a string is a uint32 length (its NUL
 included) and the bytes. Anything else (another encapsulation, a truncated or malformed buffer)
 goes through ``rclpy.serialization.deserialize_message`` and the object reader, so a message this
-module cannot read is read the slow way, never wrongly or not at all.
+module cannot read is read the slow way, never wrongly or not at all. A buffer that neither can
+read (truncated, header only, a string length past the end, garbage) raises
+:class:`MalformedMessageError`, which the node counts as ``malformed``, not as lost.
 """
 
 from __future__ import annotations
@@ -33,6 +35,20 @@ _HEADER = 4
 _NS_PER_S = 1_000_000_000
 # what a buffer this module cannot read raises (KeyError: another encapsulation)
 _CANNOT_READ = (KeyError, IndexError, ValueError, struct.error)
+
+
+class MalformedMessageError(ValueError):
+    """Serialized bytes that are not a message of the subscribed type (no reader reads them)."""
+
+
+def _deserialize(buf: bytes, msg_type: type):
+    """``deserialize_message``, its refusal (rclpy's RMWError, a RuntimeError) as ours."""
+    try:
+        return deserialize_message(buf, msg_type)
+    except Exception as err:  # rclpy raises RMWError (a RuntimeError) for what it cannot read
+        raise MalformedMessageError(
+            f'{len(buf)} bytes that are not a {msg_type.__name__}: '
+            f'{str(err).splitlines()[0] if str(err) else type(err).__name__}') from err
 
 
 def _string(buf: bytes, at: int, size: int) -> str:
@@ -95,7 +111,7 @@ def raw_reader(msg_type: type, reader: Callable, child: bool) -> Callable:
         try:
             return _read(msg, child)
         except _CANNOT_READ:
-            return reader(deserialize_message(msg, msg_type))
+            return reader(_deserialize(msg, msg_type))
     return read
 
 
@@ -107,6 +123,11 @@ def read_tf_message(msg) -> list:
     -------
     list of tuple
         ``(t_ns, p, q, frame_id, child_frame_id)`` per transform, in the message's order.
+
+    Raises
+    ------
+    MalformedMessageError
+        Bytes that are not a TFMessage.
     """
     if not isinstance(msg, bytes):
         return [conv.read_transform_stamped(tf) for tf in msg.transforms]
@@ -120,7 +141,7 @@ def read_tf_message(msg) -> list:
             out.append(sample)
         return out
     except _CANNOT_READ:
-        return read_tf_message(deserialize_message(msg, conv.tf_message_type()))
+        return read_tf_message(_deserialize(msg, conv.tf_message_type()))
 
 
 #: ``type`` parameter -> (message class, reader of its serialized bytes), as

@@ -57,6 +57,7 @@ class Diagnostics:
         self._triggers = triggers
         self._lost = lost or {}
         self._lost_at_last = {name: 0 for name in store}
+        self._malformed_at_last = {name: 0 for name in store}
         self._outputs = outputs
         self._received_at_last = {name: 0 for name in store}
         self._drops_at_last = {name: 0 for name in store}
@@ -119,6 +120,12 @@ class Diagnostics:
             level = DiagnosticStatus.WARN
             text = f'{new_drops} sample(s) dropped since the last report'
         counter = self._lost.get(name)
+        malformed = counter.malformed if counter is not None else 0
+        new_malformed = malformed - self._malformed_at_last.get(name, 0)
+        self._malformed_at_last[name] = malformed
+        if new_malformed and level == DiagnosticStatus.OK:
+            level = DiagnosticStatus.WARN
+            text = f'{new_malformed} malformed message(s) dropped since the last report'
         lost = counter.lost if counter is not None else 0
         new_lost = lost - self._lost_at_last.get(name, 0)
         self._lost_at_last[name] = lost
@@ -146,6 +153,9 @@ class Diagnostics:
             ('child_frame', state.child_frame),
             ('clears', str(state.clears)),
         ] + [(f'drops_{reason}', str(state.drops.get(reason, 0))) for reason in DROP_REASONS]
+        # unreadable messages never reach the source: counted where they arrive (a TF or chain
+        # source shows its TF topic's)
+        values.append(('drops_malformed', str(malformed)))
         if view:
             values.append(('edges', state.edges_text()))
         return self._status(level, f'source {name}', text, values)

@@ -6,7 +6,10 @@ The node's services: ``~/get_pose``, ``~/get_poses``, ``~/get_average``, ``~/res
 
 A callback checks the request, asks the store and turns the answer into the response: a refused
 request is ``success = False`` with a message naming the value at fault, never an exception into
-the executor.
+the executor. Every request is bounded before it takes the lock: its stamps counted before they
+are built (:mod:`pose_interp.ros.request_size`, in the node's service loop), a ``get_average``'s
+sources merged and its samples counted, its averaging done outside the lock. Each service's
+answers and refusals are counted (:mod:`pose_interp.ros.requests`, in ``/diagnostics``).
 """
 
 from __future__ import annotations
@@ -14,8 +17,10 @@ from __future__ import annotations
 import array
 import contextlib
 import functools
+import time
 from typing import Callable
 
+from builtin_interfaces.msg import Time
 import numpy as np
 from pose_interp_interfaces.srv import GetAverage, GetPose, GetPoses
 from std_srvs.srv import Trigger
@@ -28,6 +33,8 @@ from pose_interp.core.averaging import average_poses
 from pose_interp.core.errors import PoseInterpError
 from pose_interp.ros import conversions as conv
 from pose_interp.ros.qos import service_profile
+from pose_interp.ros.request_size import StampsFirst, TakenStamps
+from pose_interp.ros.requests import ServiceCounts
 from pose_interp.serving import RESPONSE_CHUNK, Pacer, query_in_chunks
 from pose_interp.store import SourceState, SourceStore
 
@@ -41,6 +48,13 @@ class _Refused(Exception):
     """
 
 
+#: The services, by the short name that ``/diagnostics`` and the ledger use.
+SERVICE_NAMES = ('get_pose', 'get_poses', 'get_average', 'reset')
+#: A request with more stamps than this is large: the node's service loop serves it on a lane of
+#: its own (ros/service_loop.py), so that a one-stamp request never waits behind it.
+LARGE_REQUEST_STAMPS = RESPONSE_CHUNK
+
+
 def _service(label: str, locked: bool = True):
     """
     Make ``fill(self, request, response)`` a service callback that returns the response.
@@ -48,7 +62,7 @@ def _service(label: str, locked: bool = True):
     It runs under the node's lock (``locked=False``: ``fill`` takes it itself, for the parts of
     its work that touch the sources). ``_Refused`` becomes a failed response with its message; any
     other exception a failed response (``internal error:``) and a throttled warning, instead of
-    escaping into the executor.
+    escaping into the executor. The answer is counted in the service's ledger.
     """
     def decorate(fill):
         @functools.wraps(fill)
@@ -64,7 +78,8 @@ def _service(label: str, locked: bool = True):
                     response.success = False
                     response.message = f'internal error: {err!r}'
                     node.throttle.warn(f'{label}:error', f'{label} failed: {err!r}')
-                return response
+            self.ledger[label].on_answer(bool(response.success))
+            return response
         return callback
     return decorate
 
@@ -89,6 +104,40 @@ class PoseServices:
         self._node = node
         self._on_reset = on_reset
         self._client_count: Callable[[], int] | None = None
+        #: answered, refused and dropped requests per service (``/diagnostics`` shows them)
+        self.ledger: dict[str, ServiceCounts] = {name: ServiceCounts() for name in SERVICE_NAMES}
+
+    def take_type(self, name: str, srv_type):
+        """
+        What the service loop takes ``name``'s requests as.
+
+        The request class, or for ``get_pose`` a :class:`StampsFirst` that counts the stamps
+        before building them.
+        """
+        if name == 'get_pose':
+            view = StampsFirst.for_type(srv_type.Request, 'stamps',
+                                        lambda: self._node.config.max_stamps)
+            if view is not None:
+                return view
+        return srv_type.Request
+
+    @staticmethod
+    def is_large(name: str, request) -> bool:
+        """
+        Whether ``request`` is served on the service loop's lane for large requests.
+
+        Many stamps (over ``LARGE_REQUEST_STAMPS``), or a ``get_average`` over a window (its
+        samples are counted under the lock, then averaged).
+        """
+        if name == 'get_pose':
+            count = request.count if isinstance(request, TakenStamps) else len(request.stamps)
+            return count > LARGE_REQUEST_STAMPS
+        if name == 'get_poses':
+            return len(request.stamps_ns) > LARGE_REQUEST_STAMPS
+        if name == 'get_average':
+            return (request.start.sec, request.start.nanosec) != (request.end.sec,
+                                                                  request.end.nanosec)
+        return False
 
     def serve_on(self, host) -> None:
         """
@@ -152,8 +201,9 @@ class PoseServices:
                            f'{", ".join(METHODS)} (source {state.config.name!r} is '
                            f'configured with {state.config.method!r})')
         max_stamps = self._node.config.max_stamps
-        if len(t_ns) > max_stamps:
-            raise _Refused(f'{len(t_ns)} stamps requested; at most max_stamps='
+        if t_ns is None or len(t_ns) > max_stamps:
+            count = request.count if t_ns is None else len(t_ns)
+            raise _Refused(f'{count} stamps requested; at most max_stamps='
                            f'{max_stamps} per call')
         try:
             # no method asked: the source's own (a TF or chain source: each edge's own)
@@ -168,8 +218,14 @@ class PoseServices:
     @_service('get_pose', locked=False)
     def get_pose(self, request, response) -> None:
         """Poses (and twists) at the request's stamps, one status each."""
-        stamps = request.stamps
-        state, result = self._query(request, conv.stamps_to_ns(stamps))
+        if isinstance(request, TakenStamps):  # the service loop's: stamps as arrays, or None
+            t_ns = request.t_ns() if request.sec is not None else None
+            sec, nanosec = request.sec, request.nanosec
+            state, result = self._query(request, t_ns)
+            stamps = None
+        else:
+            stamps = request.stamps
+            state, result = self._query(request, conv.stamps_to_ns(stamps))
         rows = result.rows()
         frame = state.parent_frame
         # the request's own stamps go into the answer as they are; built in chunks with a pause
@@ -179,8 +235,14 @@ class PoseServices:
         for i0 in range(0, len(rows), RESPONSE_CHUNK):
             if i0:
                 pacer.tick()
-            poses += [conv.pose_stamped_row(stamps[i], frame, row[0], row[1])
-                      for i, row in enumerate(rows[i0:i0 + RESPONSE_CHUNK], i0)]
+            part = rows[i0:i0 + RESPONSE_CHUNK]
+            if stamps is None:
+                own = [Time(sec=s_, nanosec=n_) for s_, n_ in
+                       zip(sec[i0:i0 + len(part)].tolist(), nanosec[i0:i0 + len(part)].tolist())]
+            else:
+                own = stamps[i0:i0 + len(part)]
+            poses += [conv.pose_stamped_row(stamp, frame, row[0], row[1])
+                      for stamp, row in zip(own, part)]
         response.poses = poses
         response.status = array.array('B', [row[2] for row in rows])
         if request.with_twist:
@@ -202,14 +264,21 @@ class PoseServices:
         response.success = True
         response.message = result.message
 
-    @_service('get_average')
+    @_service('get_average', locked=False)
     def get_average(self, request, response) -> None:
-        """The average pose of sources at one stamp, or of their samples in a window."""
-        names = list(request.sources)
+        """
+        The average pose of sources at one stamp, or of their samples in a window.
+
+        Bounded before any work: a source named twice counts once (400 repeats of one source
+        were 400 copies of its samples: 10.6 s and 2.5 GiB), a window holding more than
+        ``max_stamps`` samples is refused, and so is one whose samples took longer than
+        ``max_request_s`` to gather. The node's lock is held while the samples are copied, one
+        source at a time, never while they are averaged.
+        """
+        names = list(dict.fromkeys(request.sources))  # repeats merged, first order kept
         if not names:
             raise _Refused('no sources given; configured: '
                            f'{self._store.names_text()}')
-        states = [self._source(name) for name in names]
         method = request.method or DEFAULT_AVERAGE_METHOD
         if method not in AVERAGE_METHODS:
             raise _Refused(f'unknown averaging method {request.method!r}; available: '
@@ -218,24 +287,34 @@ class PoseServices:
         end_ns = conv.stamp_to_ns(request.end)
         if end_ns < start_ns:
             raise _Refused(f'end ({end_ns} ns) is before start ({start_ns} ns)')
-        # a topic source without samples says so (a TF or chain source names its frames below)
-        views = self._store.frames.views if self._store.frames is not None else {}
-        empty = [s for s in states if len(s) == 0 and s.config.name not in views]
-        skipped = [f'{s.config.name}: no samples' for s in empty]
-        states = [s for s in states if s not in empty]
-        if not states:
-            raise _Refused('nothing to average (' + '; '.join(skipped) + ')')
-        frames = {s.parent_frame for s in states}
-        if len(frames) > 1:
-            raise _Refused('the sources have different parent frames: '
-                           + ', '.join(f'{s.config.name}: {s.parent_frame!r}'
-                                       for s in states))
+        config = self._node.config
+        began = time.monotonic()
+        with self._node.lock:
+            states = [self._source(name) for name in names]
+            # a topic source without samples says so (a TF or chain source names its frames)
+            views = self._store.frames.views if self._store.frames is not None else {}
+            empty = [s for s in states if len(s) == 0 and s.config.name not in views]
+            skipped = [f'{s.config.name}: no samples' for s in empty]
+            states = [s for s in states if s not in empty]
+            if not states:
+                raise _Refused('nothing to average (' + '; '.join(skipped) + ')')
+            frames = {s.parent_frame for s in states}
+            if len(frames) > 1:
+                raise _Refused('the sources have different parent frames: '
+                               + ', '.join(f'{s.config.name}: {s.parent_frame!r}'
+                                           for s in states))
         ps, qs = [], []
+        held = 0
         for state in states:
             name = state.config.name
+            elapsed = time.monotonic() - began
+            if elapsed > config.max_request_s:
+                raise _Refused(f'{len(states)} sources: {len(ps)} gathered in {elapsed:.3f} s, '
+                               f'more than max_request_s={config.max_request_s:g}')
             if start_ns == end_ns:
                 try:
-                    p, q, code, _, _ = self._store.query(name, [start_ns]).rows()[0]
+                    with self._node.lock:
+                        p, q, code, _, _ = self._store.query(name, [start_ns]).rows()[0]
                 except PoseInterpError as err:  # a chain that does not resolve, say
                     skipped.append(f'{name}: {err}')
                     continue
@@ -246,10 +325,16 @@ class PoseServices:
                     skipped.append(f'{name}: {st.status_name(code)}')
             else:
                 try:
-                    _, p, q = state.samples_between(start_ns, end_ns)
+                    with self._node.lock:
+                        _, p, q = state.samples_between(start_ns, end_ns)  # copies
                 except PoseInterpError as err:
                     skipped.append(f'{name}: {err}')
                     continue
+                held += len(p)
+                if held > config.max_stamps:
+                    raise _Refused(f'the window holds more than {config.max_stamps} samples '
+                                   f'(max_stamps) over {len(states)} source(s); ask for a '
+                                   f'shorter window')
                 if len(p):
                     ps.append(p)
                     qs.append(q)

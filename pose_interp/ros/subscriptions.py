@@ -21,7 +21,7 @@ from pose_interp.core.errors import FrameError
 from pose_interp.ros import conversions as conv
 from pose_interp.ros.accounting import LostCounter
 from pose_interp.ros.callbacks import guarded
-from pose_interp.ros.cdr import RAW_MESSAGE_TYPES, read_tf_message
+from pose_interp.ros.cdr import RAW_MESSAGE_TYPES, MalformedMessageError, read_tf_message
 from pose_interp.ros.qos import qos_profile, tf_profile, tf_static_profile
 from pose_interp.store import AddResult, SourceState, SourceStore
 from pose_interp.time_policy import SETTLE_AFTER_S
@@ -167,16 +167,36 @@ class SampleSubscriptions:
         what = f'source {name!r}'
 
         def read_and_add(msg, info) -> None:
-            t_ns, p, q, frame_id, child = reader(msg)  # outside the lock: no shared state
+            try:
+                t_ns, p, q, frame_id, child = reader(msg)  # outside the lock: no shared state
+            except MalformedMessageError as err:
+                self._count_malformed(what, counter, info, err)
+                return
             with self._node.lock:
                 self._count_lost(what, counter, info, t_ns)
                 self._add(state, t_ns, p, q, frame_id, child)
         return guarded(self._node, f'{name}:error', f'{what}: sample refused',
                        read_and_add, locked=False)
 
+    def _count_malformed(self, what: str, counter: LostCounter | None, info, err) -> None:
+        """A message that arrived unreadable: counted ``malformed`` (its number noted)."""
+        with self._node.lock:
+            if counter is not None:
+                counter.on_malformed(info)
+            self._node.throttle.warn(f'{what}:malformed', f'{what}: dropped a malformed '
+                                     f'message ({err})')
+
     def _on_tf(self, msg, static: bool, info=None, counter: LostCounter | None = None) -> None:
-        transforms = read_tf_message(msg)  # bytes (the subscription is raw) or a TFMessage
-        if counter is not None and transforms:
+        topic = 'TF static' if static else 'TF'
+        try:
+            transforms = read_tf_message(msg)  # bytes (the subscription is raw) or a TFMessage
+        except MalformedMessageError as err:
+            self._count_malformed(topic, counter, info, err)
+            return
+        if not transforms:  # nothing to read: not a lost message either
+            self._count_malformed(topic, counter, info, 'a TFMessage without transforms')
+            return
+        if counter is not None:
             self._count_lost('TF', counter, info, transforms[0][0])
         for t_ns, p, q, parent, child in transforms:
             try:

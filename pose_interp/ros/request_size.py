@@ -1,0 +1,191 @@
+"""
+A GetPose request's stamps read from its C message, counted before any Python object is built.
+
+rclpy takes a request in two steps: the middleware deserialises it into the C struct that
+rosidl generates, then the type's ``_CONVERT_TO_PY`` turns every field into Python objects. For
+a ``builtin_interfaces/Time[]`` of 1M stamps the second step is 1M ``Time`` objects: 2.7 s with
+the interpreter held and +136 MiB (issue 20) before the node could even see that the request
+was over ``max_stamps``. rmw has no serialized take for services, so the count cannot come from
+the bytes as the samples' does (:mod:`pose_interp.ros.cdr`); it comes from the C struct instead.
+
+:class:`StampsFirst` is what the service loop hands ``service_take_request`` in place of the
+request class: the same create and destroy functions, and a ``_CONVERT_TO_PY`` of its own that
+reads the stamps sequence's size, copies the stamps into one numpy array when they are within
+``max_stamps`` (never one object per stamp), and converts the rest of the request with the
+type's own function while that sequence shows as empty. The answer is a :class:`TakenStamps`.
+
+The struct layout is checked at start on a request built by the type's own functions (an
+offset of a sequence that holds a known count and known stamps); where it differs (another
+rosidl, another field order) ``StampsFirst.for_type`` gives None and the loop takes requests as
+rclpy does.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from typing import Callable
+
+import numpy as np
+
+_NS_PER_S = 1_000_000_000
+_CONVERT_TO_PY = ctypes.PYFUNCTYPE(ctypes.py_object, ctypes.c_void_p)
+_CONVERT_FROM_PY = ctypes.PYFUNCTYPE(ctypes.c_bool, ctypes.py_object, ctypes.c_void_p)
+_CREATE = ctypes.PYFUNCTYPE(ctypes.c_void_p)
+_DESTROY = ctypes.PYFUNCTYPE(None, ctypes.c_void_p)
+_capsule_pointer = ctypes.pythonapi.PyCapsule_GetPointer
+_capsule_pointer.restype = ctypes.c_void_p
+_capsule_pointer.argtypes = [ctypes.py_object, ctypes.c_char_p]
+_capsule_new = ctypes.pythonapi.PyCapsule_New
+_capsule_new.restype = ctypes.py_object
+_capsule_new.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_void_p]
+# rosidl_runtime_c sequences: {data pointer, size, capacity}; a Time is {int32 sec, uint32 ns}
+_SIZE_T = ctypes.sizeof(ctypes.c_size_t)
+_TIME = np.dtype([('sec', '<i4'), ('nanosec', '<u4')])
+# counts used by the layout check (any two distinct, small, non-zero sizes)
+_CHECK_COUNTS = (3, 7)
+# where the check looks for the sequence: GetPose.Request is two strings, the sequence and two
+# bools (about 80 bytes); a sequence header that starts here ends inside the struct
+_SCAN_BYTES = 64
+_FIRST_POINTER = 1 << 16
+
+
+class TakenStamps:
+    """
+    A request taken by :class:`StampsFirst`: its other fields, and its stamps as arrays.
+
+    Attributes
+    ----------
+    request : message
+        The request with an empty ``stamps`` (its other fields as rclpy converts them).
+    count : int
+        How many stamps the request holds.
+    sec, nanosec : numpy.ndarray or None
+        The stamps' fields (``int64``), or None when ``count`` was over the bound (never built).
+    """
+
+    __slots__ = ('request', 'count', 'sec', 'nanosec')
+
+    def __init__(self, request, count: int, sec, nanosec) -> None:
+        self.request = request
+        self.count = count
+        self.sec = sec
+        self.nanosec = nanosec
+
+    def t_ns(self) -> np.ndarray:
+        """The stamps in int nanoseconds (as ``conversions.stamps_to_ns``)."""
+        return self.sec * _NS_PER_S + self.nanosec
+
+    def __getattr__(self, name):
+        return getattr(self.request, name)
+
+
+def _function(metaclass, name: str, prototype):
+    return prototype(_capsule_pointer(getattr(metaclass, name), None))
+
+
+def _stamps_offset(metaclass, request_type: type, field: str) -> int | None:
+    """The byte offset of ``field``'s sequence in the C struct, checked on two requests."""
+    create = _function(metaclass, '_CREATE_ROS_MESSAGE', _CREATE)
+    destroy = _function(metaclass, '_DESTROY_ROS_MESSAGE', _DESTROY)
+    from_py = _function(metaclass, '_CONVERT_FROM_PY', _CONVERT_FROM_PY)
+    from builtin_interfaces.msg import Time
+    found = None
+    for count in _CHECK_COUNTS:
+        msg = request_type()
+        setattr(msg, field, [Time(sec=i + 11, nanosec=i + 5) for i in range(count)])
+        ptr = create()
+        if not ptr:
+            return None
+        try:
+            if not from_py(msg, ptr):
+                return None
+            # the sequence is where a pointer to exactly these stamps is followed by the count
+            offsets = []
+            for at in range(0, _SCAN_BYTES, _SIZE_T):
+                size = ctypes.c_size_t.from_address(ptr + at + _SIZE_T).value
+                data = ctypes.c_void_p.from_address(ptr + at).value
+                # a size followed by its capacity looks like a sequence at the size's offset:
+                # only a pointer (beyond the first pages, never mapped) is read through
+                if size != count or data is None or data < _FIRST_POINTER:
+                    continue
+                stamps = np.frombuffer((ctypes.c_char * (8 * count)).from_address(data),
+                                       dtype=_TIME)
+                if (stamps['sec'].tolist() == [i + 11 for i in range(count)]
+                        and stamps['nanosec'].tolist() == [i + 5 for i in range(count)]):
+                    offsets.append(at)
+            if len(offsets) != 1 or found not in (None, offsets[0]):
+                return None
+            found = offsets[0]
+        finally:
+            destroy(ptr)
+    return found
+
+
+class StampsFirst:
+    """
+    Stands for a request class in ``service_take_request``: reads the stamps' count first.
+
+    Parameters
+    ----------
+    request_type : type
+        The request class (GetPose.Request).
+    field : str
+        Its ``builtin_interfaces/Time[]`` field.
+    offset : int
+        That sequence's byte offset in the C struct (see :meth:`for_type`).
+    limit : callable
+        ``limit() -> int``: the most stamps a request may hold (``max_stamps``, read per take).
+    """
+
+    def __init__(self, request_type: type, field: str, offset: int,
+                 limit: Callable[[], int]) -> None:
+        metaclass = type(request_type)
+        real = _function(metaclass, '_CONVERT_TO_PY', _CONVERT_TO_PY)
+        size_at = offset + _SIZE_T
+
+        def convert(ptr):
+            try:
+                size_field = ctypes.c_size_t.from_address(ptr + size_at)
+                count = size_field.value
+                sec = nanosec = None
+                if count <= limit():
+                    data = ctypes.c_void_p.from_address(ptr + offset).value
+                    if count:
+                        raw = np.frombuffer((ctypes.c_char * (8 * count)).from_address(data),
+                                            dtype=_TIME)
+                        sec = raw['sec'].astype(np.int64)
+                        nanosec = raw['nanosec'].astype(np.int64)
+                    else:
+                        sec = nanosec = np.zeros(0, dtype=np.int64)
+                size_field.value = 0  # the rest converted as rclpy does, the stamps left out
+                try:
+                    rest = real(ptr)
+                finally:
+                    size_field.value = count  # the struct's own destroy frees its stamps
+                return TakenStamps(rest, count, sec, nanosec)
+            except Exception:  # never into C: the type's own conversion instead
+                return real(ptr)
+
+        self._convert = _CONVERT_TO_PY(convert)  # kept alive as long as the capsule is used
+        # what rclpy reads from ``type(obj)``: a class of this one object's own
+        self.__class__ = type('StampsFirstView', (StampsFirst,), {
+            '_CREATE_ROS_MESSAGE': metaclass._CREATE_ROS_MESSAGE,
+            '_DESTROY_ROS_MESSAGE': metaclass._DESTROY_ROS_MESSAGE,
+            '_CONVERT_TO_PY': _capsule_new(ctypes.cast(self._convert, ctypes.c_void_p),
+                                           None, None),
+        })
+
+    @classmethod
+    def for_type(cls, request_type: type, field: str, limit: Callable[[], int]
+                 ) -> StampsFirst | None:
+        """A view of ``request_type``, or None where its C layout is not the expected one."""
+        try:
+            metaclass = type(request_type)
+            if getattr(metaclass, '_CONVERT_TO_PY', None) is None:
+                request_type.__import_type_support__()
+            offset = _stamps_offset(metaclass, request_type, field)
+        except Exception:  # another rosidl: the loop takes requests as rclpy does
+            return None
+        if offset is None:
+            return None
+        return cls(request_type, field, offset, limit)
