@@ -27,6 +27,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
 
+from pose_interp.config import MAX_STAMPS_LIMIT  # noqa: E402
 from pose_interp.ros import conversions as conv  # noqa: E402
 from pose_interp.ros.client import wait_for  # noqa: E402
 
@@ -107,3 +108,45 @@ def test_malformed_messages_are_counted_malformed_not_lost(make_harness):
     values = status_values(got[-1], 'source a')
     assert values['drops_malformed'] == str(len(bad)) and values['lost'] == '0'
     assert status_values(got[-1], 'source tf')['drops_malformed'] == '3'
+
+
+# ---------------------------------------------------------------------------------------------
+# Parameters with hard limits (any participant can set them)
+
+
+@pytest.mark.parametrize('name, value', [('max_stamps', 10_000_000), ('max_request_s', 3600.0),
+                                         ('max_stamps', MAX_STAMPS_LIMIT + 1)])
+def test_a_resource_bound_over_its_hard_limit_is_refused(make_harness, name, value):
+    h = make_harness({'sources': ['a'], 'a.topic': '/req/limit', 'diagnostics_rate_hz': 0.0})
+    before = h.node.get_parameter(name).value
+    result = h.node.set_parameters([Parameter(name, value=value)])[0]
+    assert not result.successful
+    assert h.node.get_parameter(name).value == before
+    assert getattr(h.node.config, name) == before
+    desc = h.node.describe_parameter(name)
+    ranges = desc.integer_range or desc.floating_point_range
+    assert ranges and ranges[0].to_value < value  # the limit is in the descriptor, for clients
+
+
+# ---------------------------------------------------------------------------------------------
+# get_average bounded
+
+
+def test_get_average_with_400_repeats_is_merged_and_bounded(make_harness):
+    n = 3000
+    h = make_harness({'sources': ['s0', 's1'], 's0.topic': '/req/avg0', 's1.topic': '/req/avg1',
+                      's0.window_s': 600.0, 's0.qos_depth': 5000, 'diagnostics_rate_hz': 0.0})
+    t, p, q = helix_samples(n, rate_hz=100.0)
+    h.feed('s0', '/req/avg0', t, p, q)
+    for method in ('chordal', 'l1'):
+        start = time.perf_counter()
+        response = h.client.get_average(['s0'] * 400, int(t[0]), int(t[-1]), method=method)
+        took_s = time.perf_counter() - start
+        print(f'get_average s0 x 400 ({method}) over {n} samples: {took_s:.3f} s, '
+              f'samples_used {response.samples_used}, load {os.getloadavg()[0]:.2f}')
+        assert response.success, response.message
+        assert response.samples_used == n  # once per source, not 400 times
+    # a window over max_stamps samples is refused, naming the bound
+    assert h.node.set_parameters([Parameter('max_stamps', value=n - 1)])[0].successful
+    response = h.client.get_average(['s0'], int(t[0]), int(t[-1]))
+    assert not response.success and 'max_stamps' in response.message

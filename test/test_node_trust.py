@@ -215,7 +215,7 @@ def test_transforms_lost_on_tf_are_counted_for_every_source_on_it(make_harness):
 def test_samples_arriving_during_a_100k_stamp_request_are_all_kept(tmp_path):
     params = tmp_path / 'params.yaml'
     params.write_text(
-        'pose_interp:\n  ros__parameters:\n    sources: [a]\n    max_request_s: 300.0\n'
+        'pose_interp:\n  ros__parameters:\n    sources: [a]\n    max_request_s: 60.0\n'
         '    diagnostics_rate_hz: 2.0\n'
         '    a:\n      topic: /trust/ingest\n      method: spline\n      window_s: 600.0\n'
         '      qos_depth: 200\n')

@@ -7,6 +7,14 @@ method, samples, drops and the sources using it.
 
 A source's level follows its arrivals on the steady clock, so that a bag played without
 ``use_sim_time`` is not an error; the age of its newest stamp (node clock) is reported beside.
+
+Each service has a status too (``service get_pose``): its requests answered, refused (``busy``
+among them) and dropped by DDS before the node took them (ros/requests.py); WARN when any was
+refused busy or dropped since the last report.
+
+The reports run on the steady clock, not the node's: any participant can set ``use_sim_time``,
+and with no ``/clock`` the node's clock stands still (its timers with it). A ``clock`` status
+then says so (WARN, with a throttled log line), and the reports go on.
 """
 
 from __future__ import annotations
@@ -15,6 +23,7 @@ from collections import Counter
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
 
 from pose_interp.frame_views import TfEdge
 from pose_interp.ros import conversions as conv
@@ -29,6 +38,8 @@ ERROR_STALE_FACTOR = 10.0
 LOST_ERROR_FRACTION = 0.01
 # A rate output's ticks skipped for these reasons are reported even at 0 (statuses besides).
 OUTPUT_SKIP_REASONS = ('no_data', 'no_new_sample')
+# On simulated time, a node clock that has not moved for this long (steady s): no /clock.
+CLOCK_STILL_S = 2.0
 
 
 class Diagnostics:
@@ -62,11 +73,17 @@ class Diagnostics:
         self._received_at_last = {name: 0 for name in store}
         self._drops_at_last = {name: 0 for name in store}
         self._last_steady = time.monotonic()
+        #: the services' ledgers (``PoseServices.ledger``), set once the services exist
+        self.requests: dict = {}
+        self._requests_at_last: dict[str, dict[str, int]] = {}
+        self._clock_seen = (None, time.monotonic())  # (node clock ns, steady s when it moved)
         self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', publisher_profile())
         if node.config.diagnostics_rate_hz > 0.0:
+            # steady: a node on use_sim_time with no /clock still reports (and says why)
             node.create_timer(1.0 / node.config.diagnostics_rate_hz,
                               guarded(node, 'diagnostics:error', 'diagnostics failed',
-                                      self.publish))
+                                      self.publish),
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def publish(self) -> None:
         """One ``DiagnosticArray`` (call under the node's lock)."""
@@ -85,7 +102,44 @@ class Diagnostics:
             msg.status.append(self._trigger_status(trig))
         for out in self._outputs:
             msg.status.append(self._output_status(out))
+        for name, counts in self.requests.items():
+            msg.status.append(self._service_status(name, counts.snapshot()))
+        msg.status.append(self._clock_status(now_ns, now_steady))
         self._pub.publish(msg)
+
+    def _service_status(self, name: str, now: dict[str, int]) -> DiagnosticStatus:
+        last = self._requests_at_last.get(name, {})
+        self._requests_at_last[name] = now
+        busy = now['busy'] - last.get('busy', 0)
+        dropped = now['dropped'] - last.get('dropped', 0)
+        level = DiagnosticStatus.WARN if busy or dropped else DiagnosticStatus.OK
+        text = (f"{now['answered']} answered, {now['refused']} refused ({now['busy']} busy), "
+                f"{now['dropped']} dropped")
+        if busy or dropped:
+            text = (f'overloaded: {busy} refused busy and {dropped} dropped since the last '
+                    f'report; ' + text)
+        return self._status(level, f'service {name}', text,
+                            [(k, str(now[k])) for k in ('answered', 'refused', 'busy',
+                                                        'dropped', 'taken')])
+
+    def _clock_status(self, now_ns: int, now_steady: float) -> DiagnosticStatus:
+        node = self._node
+        sim = bool(node.get_parameter('use_sim_time').value)
+        last_ns, moved_at = self._clock_seen
+        if now_ns != last_ns:
+            self._clock_seen = (now_ns, now_steady)
+            moved_at = now_steady
+        still_s = now_steady - moved_at
+        level, text = DiagnosticStatus.OK, 'simulated time (/clock)' if sim else 'system time'
+        if sim and still_s > CLOCK_STILL_S:
+            level = DiagnosticStatus.WARN
+            text = (f'use_sim_time is set but the clock has not moved for {still_s:.1f} s (no '
+                    '/clock?): diagnostics go on on the steady clock; rate outputs and '
+                    "triggers' expiry wait for /clock")
+            node.throttle.warn('clock:still', text)
+        return self._status(level, 'clock', text, [
+            ('use_sim_time', str(sim).lower()), ('now_ns', str(now_ns)),
+            ('seconds_without_clock_change', f'{still_s:.3f}')])
 
     def _source_status(self, name: str, state: SourceState, elapsed_s: float,
                        now_ns: int) -> DiagnosticStatus:

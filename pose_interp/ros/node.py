@@ -102,6 +102,7 @@ class PoseInterpNode(Node):
         self.diagnostics = Diagnostics(self.sources, self, self.triggers, lost=self.inputs.lost,
                                        outputs=self.outputs.items)
         self.pose_services = PoseServices(self.sources, self, on_reset=self._on_reset)
+        self.diagnostics.requests = self.pose_services.ledger
         if own_services:
             self.pose_services.serve_on(self)
         self.runtime_parameters = RuntimeParameters(

@@ -18,8 +18,11 @@ an executor.
 
 from __future__ import annotations
 
+from collections import deque
 from contextlib import ExitStack
+import functools
 import threading
+import time
 
 import rclpy
 from rclpy.exceptions import InvalidHandle
@@ -30,8 +33,20 @@ try:  # the executor's own binding; absent or different in another rclpy, then n
 except ImportError:  # pragma: no cover - depends on the rclpy build
     _rclpy = None
 
+from pose_interp.ros.requests import BUSY
+
 #: Wake-up period (ns) when no request comes, to notice a shut-down context.
 IDLE_WAIT_NS = 100_000_000
+#: Requests taken from one service per wake-up, and served from the queue per wake-up.
+TAKES_PER_WAKE = 16
+#: Requests taken and not yet served: beyond, a new one is answered busy at once. Taking and
+#: refusing is cheaper than serving, so the middleware's own queue (qos.SERVICE_DEPTH) drains and
+#: drops nothing as long as the loop can at least take and refuse as fast as requests come.
+MAX_PENDING = 200
+#: Large requests on the lane: one served, one waiting.
+LARGE_LANE_DEPTH = 2
+#: How long a stop waits for the lane's request to end (s).
+LANE_JOIN_S = 2.0
 
 
 def available() -> bool:
@@ -79,50 +94,113 @@ class ServiceLoop(LeanLoop):
     response); an exception that still escapes one is reported by ``on_error`` and the loop
     goes on serving.
 
+    With ``services`` (the node's :class:`~pose_interp.ros.services.PoseServices`) the loop also
+    keeps overload in the open. It takes what the middleware holds (``TAKES_PER_WAKE`` per
+    service and wake-up, into a queue of its own), noting each request's sequence number in the
+    service's ledger, so that those DDS dropped from a full queue are counted; it answers
+    ``busy`` at once when its own queue is full (``MAX_PENDING``) and when a request waited
+    longer than ``max_request_s``. A large request (``services.is_large``) goes to a lane of its
+    own, a second thread: the one-stamp requests keep being served beside it, not behind it.
+    One large request is served there at a time and one more waits; any more are answered busy.
+
     Parameters
     ----------
     node : rclpy.node.Node
         A node that is in no executor.
     on_error : callable, optional
         Called with the service name and the exception.
+    services : PoseServices, optional
+        The ledger, the take types (stamps counted first) and what a large request is.
+    max_wait_s : callable, optional
+        ``max_wait_s() -> float``: how long a request may wait for its turn (``max_request_s``).
     """
+
+    def __init__(self, node, on_error=None, services=None, max_wait_s=None) -> None:
+        super().__init__(node, on_error)
+        self._services = services
+        self._max_wait_s = max_wait_s or (lambda: float('inf'))
+        self._pending: deque = deque()
+        self._lane = _LargeLane(self) if services is not None else None
 
     def spin(self) -> None:
         """Serve until ``shutdown`` or until the node's context is shut down."""
         context = self._node.context
         services = list(self._node.services)
+        short = {srv: srv.srv_name.rsplit('/', 1)[-1] for srv in services}
+        if self._services is not None:
+            takes = {srv: self._services.take_type(short[srv], srv.srv_type) for srv in services}
+        else:
+            takes = {srv: srv.srv_type.Request for srv in services}
         wait_set = new_wait_set(0, 1, len(services), 0, context)
-        while not self._stop.is_set() and context.ok():
-            try:
-                with ExitStack() as held:  # nothing is destroyed while the wait set holds it
-                    held.enter_context(context.handle)
-                    held.enter_context(self._guard.handle)
-                    wait_set.clear_entities()
-                    for srv in services:
-                        held.enter_context(srv.handle)
-                        wait_set.add_service(srv.handle)
-                    wait_set.add_guard_condition(self._guard.handle)
-                    wait_set.wait(IDLE_WAIT_NS)
-                    ready = wait_set.get_ready_entities('service')
-            except InvalidHandle:
-                return  # the node or the context went away
-            if self._stop.is_set():
-                return
-            for srv in services:
-                if srv.handle.pointer in ready:
-                    self._serve_one(srv)
-
-    def _serve_one(self, srv) -> None:
+        if self._lane is not None:
+            self._lane.start()
         try:
-            with srv.handle:
-                taken = srv.handle.service_take_request(srv.srv_type.Request)
-        except InvalidHandle:
-            return
-        if taken is None:
-            return
-        request, header = taken
-        if header is None:
-            return
+            while not self._stop.is_set() and context.ok():
+                try:
+                    with ExitStack() as held:  # nothing is destroyed while the wait set holds it
+                        held.enter_context(context.handle)
+                        held.enter_context(self._guard.handle)
+                        wait_set.clear_entities()
+                        for srv in services:
+                            held.enter_context(srv.handle)
+                            wait_set.add_service(srv.handle)
+                        wait_set.add_guard_condition(self._guard.handle)
+                        wait_set.wait(0 if self._pending else IDLE_WAIT_NS)
+                        ready = wait_set.get_ready_entities('service')
+                except InvalidHandle:
+                    return  # the node or the context went away
+                if self._stop.is_set():
+                    return
+                for srv in services:
+                    if srv.handle.pointer in ready:
+                        self._take(srv, short[srv], takes[srv])
+                self._serve_pending()
+        finally:
+            if self._lane is not None:
+                self._lane.stop()
+
+    def _take(self, srv, name: str, take_type) -> None:
+        """Take up to ``TAKES_PER_WAKE`` requests of ``srv`` into the queue."""
+        for _ in range(TAKES_PER_WAKE if self._services is not None else 1):
+            try:
+                with srv.handle:
+                    taken = srv.handle.service_take_request(take_type)
+            except InvalidHandle:
+                return
+            if taken is None:
+                return
+            request, header = taken
+            if header is None or request is None:
+                return
+            if self._services is None:
+                self._answer(srv, request, header)
+                continue
+            counts = self._services.ledger.get(name)
+            if counts is not None:
+                counts.on_taken(header.request_id.sequence_number)
+            if len(self._pending) >= MAX_PENDING:
+                self._busy(srv, name, header, f'{len(self._pending)} requests are waiting '
+                           'in the node; try again later')
+                continue
+            self._pending.append((time.monotonic(), srv, name, request, header))
+
+    def _serve_pending(self) -> None:
+        """Serve up to ``TAKES_PER_WAKE`` requests of the queue, oldest first."""
+        for _ in range(min(TAKES_PER_WAKE, len(self._pending))):
+            taken_at, srv, name, request, header = self._pending.popleft()
+            waited = time.monotonic() - taken_at
+            limit = self._max_wait_s()
+            if waited > limit:
+                self._busy(srv, name, header, f'waited {waited:.3f} s for its turn, more than '
+                           f'max_request_s={limit:g}; try again later')
+            elif self._lane is not None and self._services.is_large(name, request):
+                if not self._lane.offer(srv, request, header):
+                    self._busy(srv, name, header, 'a large request is being served and '
+                               'another waits; large requests are served one at a time')
+            else:
+                self._answer(srv, request, header)
+
+    def _answer(self, srv, request, header) -> None:
         try:
             response = srv.callback(request, srv.srv_type.Response())
             srv.send_response(response, header)
@@ -131,6 +209,69 @@ class ServiceLoop(LeanLoop):
         except Exception as err:  # a callback never takes the loop down
             if self._on_error is not None:
                 self._on_error(srv.srv_name, err)
+
+    def _busy(self, srv, name: str, header, why: str) -> None:
+        """Refuse a request the node cannot take in time: ``busy: <why>``."""
+        response = srv.srv_type.Response()
+        response.success = False
+        response.message = f'{BUSY}: {why}'
+        counts = self._services.ledger.get(name)
+        if counts is not None:
+            counts.on_answer(False, busy=True)
+        try:
+            srv.send_response(response, header)
+        except InvalidHandle:
+            return
+        except Exception as err:
+            if self._on_error is not None:
+                self._on_error(srv.srv_name, err)
+
+
+class _LargeLane:
+    """The service loop's second thread: its large requests, one at a time (one more waits)."""
+
+    def __init__(self, loop: ServiceLoop) -> None:
+        self._loop = loop
+        self._queue: deque = deque()
+        self._ready = threading.Condition()
+        self._running = False
+        self._stopped = False
+        self._thread = threading.Thread(target=self._run, name='pose_interp_large_requests',
+                                        daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def offer(self, srv, request, header) -> bool:
+        """Queue a large request; False when one is served and another already waits."""
+        with self._ready:
+            if len(self._queue) + int(self._running) >= LARGE_LANE_DEPTH:
+                return False
+            self._queue.append((srv, request, header))
+            self._ready.notify()
+            return True
+
+    def stop(self) -> None:
+        with self._ready:
+            self._stopped = True
+            self._ready.notify()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout=LANE_JOIN_S)
+
+    def _run(self) -> None:
+        while True:
+            with self._ready:
+                while not self._queue and not self._stopped:
+                    self._ready.wait()
+                if self._stopped:
+                    return
+                srv, request, header = self._queue.popleft()
+                self._running = True
+            try:
+                self._loop._answer(srv, request, header)
+            finally:
+                with self._ready:
+                    self._running = False
 
 
 class LoopThread:
@@ -194,7 +335,8 @@ class ServiceThread(LoopThread):
 
     That node holds only the services, so a request never waits in line behind the main node's
     subscriptions and timers, and :class:`ServiceLoop` serves it (an executor where the loop is
-    not available). Every service callback takes the node's lock.
+    not available). Every service callback takes the node's lock (for as long as it reads
+    the sources, not while it builds the answer).
 
     Parameters
     ----------
@@ -203,4 +345,6 @@ class ServiceThread(LoopThread):
     """
 
     def __init__(self, node) -> None:
-        super().__init__(node, 'services', node.serve_on, ServiceLoop)
+        super().__init__(node, 'services', node.serve_on, functools.partial(
+            ServiceLoop, services=node.pose_services,
+            max_wait_s=lambda: node.config.max_request_s))
