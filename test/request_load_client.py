@@ -16,10 +16,11 @@ import json
 import sys
 import time
 
-import rclpy
 from builtin_interfaces.msg import Time
 from pose_interp_interfaces.srv import GetPose
+import rclpy
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 NS_PER_S = 1_000_000_000
 # After the run: how long answers may still come (s), the pause before the last call (s).
@@ -32,7 +33,9 @@ def main(argv) -> int:
         int(argv[5])
     rclpy.init()
     node = rclpy.create_node(name)
-    client = node.create_client(GetPose, '/pose_interp/get_pose')
+    # deep enough for every answer: a response lost in this client's own queue is not the node's
+    client = node.create_client(GetPose, '/pose_interp/get_pose', qos_profile=QoSProfile(
+        depth=10000, reliability=ReliabilityPolicy.RELIABLE))
     if not client.wait_for_service(timeout_sec=30.0):
         print(json.dumps({'error': 'no service'}))
         return 1

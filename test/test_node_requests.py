@@ -12,7 +12,6 @@ thread matters: the request queue, the lane for large requests, the load of seve
 from __future__ import annotations
 
 import os
-import threading
 import time
 
 import numpy as np
@@ -22,8 +21,6 @@ rclpy = pytest.importorskip('rclpy', reason='rclpy is not installed (run make se
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
 
@@ -150,3 +147,211 @@ def test_get_average_with_400_repeats_is_merged_and_bounded(make_harness):
     assert h.node.set_parameters([Parameter('max_stamps', value=n - 1)])[0].successful
     response = h.client.get_average(['s0'], int(t[0]), int(t[-1]))
     assert not response.success and 'max_stamps' in response.message
+
+
+# ---------------------------------------------------------------------------------------------
+# The node as a process: overload, large requests, use_sim_time
+
+CLIENT_SCRIPT = os.path.join(os.path.dirname(__file__), 'request_load_client.py')
+
+
+def node_params(tmp_path, extra: str = '') -> 'os.PathLike':
+    params = tmp_path / 'params.yaml'
+    params.write_text(
+        'pose_interp:\n  ros__parameters:\n    sources: [a]\n    diagnostics_rate_hz: 2.0\n'
+        + extra +
+        '    a:\n      topic: /req/a\n      method: linear\n      window_s: 600.0\n'
+        '      qos_depth: 1000\n')
+    return params
+
+
+def feed_process(node, executor, client, n: int = 200) -> np.ndarray:
+    """Publish ``n`` samples at 10 Hz stamps to the node process; returns their stamps."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    pub = node.create_publisher(PoseStamped, '/req/a', QoSProfile(
+        depth=5000, reliability=ReliabilityPolicy.RELIABLE))
+    wait_for(executor, lambda: pub.get_subscription_count() > 0, SPIN_TIMEOUT_S,
+             'the node subscribed')
+    t, p, q = helix_samples(n)
+    for i in range(n):
+        pub.publish(conv.pose_stamped(int(t[i]), 'world', p[i], q[i]))
+    deadline = time.monotonic() + SPIN_TIMEOUT_S
+    while time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+        _, _, status, response = client.get_pose_arrays('a', [int(t[-1])])
+        if response.success and status[0] == 0:
+            return t
+    raise AssertionError('the node process did not take the samples')
+
+
+def service_report(node, executor, after_s: float) -> dict:
+    """``{status suffix: values}`` of the first /diagnostics report ``after_s`` from now."""
+    got: list = []
+    sub = node.create_subscription(DiagnosticArray, '/diagnostics', got.append, 10)
+    start = time.monotonic()
+    wait_for(executor, lambda: got and time.monotonic() - start > after_s, SPIN_TIMEOUT_S,
+             'a diagnostics report')
+    got.clear()
+    wait_for(executor, lambda: got, SPIN_TIMEOUT_S, 'a diagnostics report')
+    node.destroy_subscription(sub)
+    report = got[-1]
+    return {s.name.split(': ', 1)[-1]: {kv.key: kv.value for kv in s.values} | {
+        '_message': s.message, '_level': s.level} for s in report.status}
+
+
+def vm_kib(pid: int, key: str) -> int:
+    with open(f'/proc/{pid}/status') as f:
+        for line in f:
+            if line.startswith(key + ':'):
+                return int(line.split()[1])
+    raise AssertionError(f'no {key} in /proc/{pid}/status')
+
+
+def loadavg() -> str:
+    with open('/proc/loadavg') as f:
+        return ' '.join(f.read().split()[:3])
+
+
+def test_overload_every_request_is_answered_refused_or_counted_dropped(tmp_path):
+    """4 clients x 500 get_pose/s: answered + refused + dropped == sent, from /diagnostics."""
+    import json
+    import subprocess
+    import sys
+
+    from pose_interp.ros.client import PoseInterpClient
+
+    from helpers import client_node, start_node_process, stop_process
+    proc = start_node_process(node_params(tmp_path))
+    try:
+        with client_node('pose_interp_req_overload') as (node, executor):
+            client = PoseInterpClient(node, executor)
+            client.wait_for_services(SPIN_TIMEOUT_S)
+            t = feed_process(node, executor, client)
+            before = service_report(node, executor, 0.0)['service get_pose']
+            clients = [subprocess.Popen(
+                [sys.executable, CLIENT_SCRIPT, f'load_{i}', '500', '3', '1', str(int(t[50]))],
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                for i in range(4)]
+            outs = []
+            for c in clients:
+                out, err = c.communicate(timeout=120)
+                assert c.returncode == 0, err[-2000:]
+                outs.append(json.loads(out.strip().splitlines()[-1]))
+            after = service_report(node, executor, 0.6)['service get_pose']
+    finally:
+        stop_process(proc, 20.0)
+    sent = sum(o['sent'] for o in outs)
+    answered = int(after['answered']) - int(before['answered'])
+    refused = int(after['refused']) - int(before['refused'])
+    busy = int(after['busy']) - int(before['busy'])
+    dropped = int(after['dropped']) - int(before['dropped'])
+    print(f'4 x 500 get_pose/s for 3 s (load {loadavg()}): sent {sent}; node: answered '
+          f'{answered}, refused {refused} (busy {busy}), dropped {dropped}; clients: '
+          f'answered {sum(o["answered"] for o in outs)}, refused '
+          f'{sum(o["refused"] for o in outs)}, unanswered {sum(o["unanswered"] for o in outs)}')
+    # what the clients saw agrees with the node's counts, exactly for what the node answered
+    assert sum(o['answered'] for o in outs) == answered
+    assert sum(o['refused'] for o in outs) == refused
+    # every request is accounted for; the dropped count is an estimate with several clients
+    # (rclpy gives no client id: 4 interleaved number streams, see ros/accounting.py), within
+    # 1 % here (measured off by 0 to 8 of 4600-5300)
+    assert abs(answered + refused + dropped - sent) <= 0.01 * sent
+    assert abs(sum(o['unanswered'] for o in outs) - dropped) <= 0.01 * sent
+
+
+def test_a_request_over_max_stamps_is_refused_before_it_is_built(tmp_path):
+    from builtin_interfaces.msg import Time
+    from pose_interp_interfaces.srv import GetPose
+
+    from pose_interp.ros.client import PoseInterpClient
+
+    from helpers import client_node, start_node_process, stop_process
+    proc = start_node_process(node_params(tmp_path))
+    try:
+        with client_node('pose_interp_req_big') as (node, executor):
+            client = PoseInterpClient(node, executor)
+            client.wait_for_services(SPIN_TIMEOUT_S)
+            t = feed_process(node, executor, client, 20)
+            rss_before = vm_kib(proc.pid, 'VmRSS')
+            request = GetPose.Request(source='a', stamps=[
+                Time(sec=int(t[0]) // NS_PER_S, nanosec=i) for i in range(1_000_000)])
+            start = time.perf_counter()
+            response = client._call(client.get_pose_client, request, 60.0)
+            took_s = time.perf_counter() - start
+            rss_peak = vm_kib(proc.pid, 'VmHWM')
+            rss_after = vm_kib(proc.pid, 'VmRSS')
+    finally:
+        stop_process(proc, 20.0)
+    print(f'1M-stamp get_pose over max_stamps: refused in {took_s:.3f} s (client side, with '
+          f'DDS), node RSS {rss_before / 1024:.0f} MiB before, peak {rss_peak / 1024:.0f} MiB, '
+          f'{rss_after / 1024:.0f} MiB after (load {loadavg()})')
+    assert not response.success
+    assert '1000000 stamps requested; at most max_stamps=100000' in response.message
+    # the C message (8 bytes a stamp) and DDS's buffers, not 1M Python Time objects (136 MiB)
+    assert rss_peak - rss_before < 100 * 1024
+
+
+def test_a_one_stamp_caller_beside_a_100k_stamp_caller(tmp_path):
+    """Prints the one-stamp caller's p99 (target <= 10 ms); asserts only that it is served."""
+    import json
+    import subprocess
+    import sys
+
+    from pose_interp.ros.client import PoseInterpClient
+
+    from helpers import client_node, start_node_process, stop_process
+    proc = start_node_process(node_params(tmp_path))
+    try:
+        with client_node('pose_interp_req_small') as (node, executor):
+            client = PoseInterpClient(node, executor)
+            client.wait_for_services(SPIN_TIMEOUT_S)
+            t = feed_process(node, executor, client)
+            big = subprocess.Popen(
+                [sys.executable, CLIENT_SCRIPT, 'big', '0', '8', '100000', str(int(t[10]))],
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            time.sleep(2.0)  # the big caller has started its loop
+            rtt_ms = []
+            for _ in range(100):
+                start = time.perf_counter()
+                _, _, status, response = client.get_pose_arrays('a', [int(t[50])])
+                rtt_ms.append((time.perf_counter() - start) * 1e3)
+                assert response.success and status[0] == 0, response.message
+                time.sleep(0.05)  # 20 Hz
+            out, err = big.communicate(timeout=120)
+            assert big.returncode == 0, err[-2000:]
+            big_out = json.loads(out.strip().splitlines()[-1])
+    finally:
+        stop_process(proc, 20.0)
+    rtt_ms.sort()
+    print(f'one-stamp get_pose at 20 Hz beside back-to-back 100k-stamp get_pose '
+          f'(load {loadavg()}): p50 {rtt_ms[50]:.2f} ms, p99 {rtt_ms[98]:.2f} ms, max '
+          f'{rtt_ms[-1]:.2f} ms; big caller: {big_out}')
+    assert big_out['answered'] >= 1
+
+
+def test_use_sim_time_without_clock_keeps_diagnostics_and_clears_once(tmp_path):
+    from rcl_interfaces.srv import SetParameters
+
+    from pose_interp.ros.client import PoseInterpClient
+
+    from helpers import client_node, start_node_process, stop_process
+    proc = start_node_process(node_params(tmp_path))
+    try:
+        with client_node('pose_interp_req_sim') as (node, executor):
+            client = PoseInterpClient(node, executor)
+            client.wait_for_services(SPIN_TIMEOUT_S)
+            feed_process(node, executor, client, 20)
+            params = node.create_client(SetParameters, '/pose_interp/set_parameters')
+            assert params.wait_for_service(timeout_sec=SPIN_TIMEOUT_S)
+            future = params.call_async(SetParameters.Request(parameters=[
+                Parameter('use_sim_time', value=True).to_parameter_msg()]))
+            wait_for(executor, future.done, SPIN_TIMEOUT_S, 'set use_sim_time')
+            assert future.result().results[0].successful
+            # no /clock: the node's clock stands still; the reports go on and say so
+            report = service_report(node, executor, 3.0)
+    finally:
+        code, out, err, _ = stop_process(proc, 20.0)
+    clock = report['clock']
+    assert clock['use_sim_time'] == 'true' and 'no /clock' in clock['_message']
+    assert report['source a']['clears'] == '1'  # the switch of clock type, once
+    assert err.count('cleared every source') == 1, err[-3000:]

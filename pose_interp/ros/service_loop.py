@@ -37,8 +37,11 @@ from pose_interp.ros.requests import BUSY
 
 #: Wake-up period (ns) when no request comes, to notice a shut-down context.
 IDLE_WAIT_NS = 100_000_000
-#: Requests taken from one service per wake-up, and served from the queue per wake-up.
-TAKES_PER_WAKE = 16
+#: Requests taken from one service per wake-up (more than are served, so that under overload the
+#: node's queue fills and refuses, instead of the middleware's dropping in silence).
+TAKES_PER_WAKE = 64
+#: Requests served from the queue per wake-up, before the loop looks for new ones.
+SERVES_PER_WAKE = 8
 #: Requests taken and not yet served: beyond, a new one is answered busy at once. Taking and
 #: refusing is cheaper than serving, so the middleware's own queue (qos.SERVICE_DEPTH) drains and
 #: drops nothing as long as the loop can at least take and refuse as fast as requests come.
@@ -185,8 +188,8 @@ class ServiceLoop(LeanLoop):
             self._pending.append((time.monotonic(), srv, name, request, header))
 
     def _serve_pending(self) -> None:
-        """Serve up to ``TAKES_PER_WAKE`` requests of the queue, oldest first."""
-        for _ in range(min(TAKES_PER_WAKE, len(self._pending))):
+        """Serve up to ``SERVES_PER_WAKE`` requests of the queue, oldest first."""
+        for _ in range(min(SERVES_PER_WAKE, len(self._pending))):
             taken_at, srv, name, request, header = self._pending.popleft()
             waited = time.monotonic() - taken_at
             limit = self._max_wait_s()
