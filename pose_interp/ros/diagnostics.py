@@ -134,8 +134,8 @@ class Diagnostics:
         if sim and still_s > CLOCK_STILL_S:
             level = DiagnosticStatus.WARN
             text = (f'use_sim_time is set but the clock has not moved for {still_s:.1f} s (no '
-                    '/clock?): diagnostics go on on the steady clock; rate outputs and '
-                    "triggers' expiry wait for /clock")
+                    '/clock?): diagnostics go on on the steady clock; rate outputs wait for '
+                    '/clock')
             node.throttle.warn('clock:still', text)
         return self._status(level, 'clock', text, [
             ('use_sim_time', str(sim).lower()), ('now_ns', str(now_ns)),
