@@ -355,3 +355,42 @@ def test_use_sim_time_without_clock_keeps_diagnostics_and_clears_once(tmp_path):
     assert clock['use_sim_time'] == 'true' and 'no /clock' in clock['_message']
     assert report['source a']['clears'] == '1'  # the switch of clock type, once
     assert err.count('cleared every source') == 1, err[-3000:]
+
+
+def test_a_large_get_pose_answer_written_from_arrays_is_the_same_answer(tmp_path):
+    """Over 500 stamps the poses go from arrays into the C message: the same as get_poses."""
+    from builtin_interfaces.msg import Time
+    from pose_interp_interfaces.srv import GetPose
+
+    from pose_interp.ros.client import PoseInterpClient
+
+    from helpers import client_node, start_node_process, stop_process
+    proc = start_node_process(node_params(tmp_path))
+    try:
+        with client_node('pose_interp_req_fill') as (node, executor):
+            client = PoseInterpClient(node, executor)
+            client.wait_for_services(SPIN_TIMEOUT_S)
+            t = feed_process(node, executor, client, 50)
+            # inside, outside (NO_DATA-like statuses, NaN poses) and an odd nanosec
+            t_ns = np.linspace(int(t[0]) - NS_PER_S, int(t[-1]) + NS_PER_S, 1200).astype(
+                np.int64)
+            request = GetPose.Request(source='a', with_twist=True, stamps=[
+                Time(sec=int(x) // NS_PER_S, nanosec=int(x) % NS_PER_S) for x in t_ns])
+            response = client._call(client.get_pose_client, request, SPIN_TIMEOUT_S)
+            p, q, status, v, _, packed = client.get_poses('a', t_ns, with_twist=True)
+    finally:
+        stop_process(proc, 20.0)
+    assert response.success and packed.success, (response.message, packed.message)
+    assert len(response.poses) == len(t_ns) == len(response.twists)
+    assert [s for s in response.status] == status.tolist()
+    assert {pose.header.frame_id for pose in response.poses} == {'world'}
+    assert [(pose.header.stamp.sec, pose.header.stamp.nanosec) for pose in response.poses] == \
+        [(s.sec, s.nanosec) for s in request.stamps]
+    got_p = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
+                      for m in response.poses])
+    got_q = np.array([[m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
+                       m.pose.orientation.w] for m in response.poses])
+    assert np.array_equal(got_p, p, equal_nan=True) and np.array_equal(got_q, q, equal_nan=True)
+    assert np.isnan(p).any() and not np.isnan(p).all()  # both kinds of stamp were asked
+    assert np.array_equal(np.array([[tw.linear.x, tw.linear.y, tw.linear.z]
+                                    for tw in response.twists]), v, equal_nan=True)

@@ -206,7 +206,11 @@ class ServiceLoop(LeanLoop):
     def _answer(self, srv, request, header) -> None:
         try:
             response = srv.callback(request, srv.srv_type.Response())
-            srv.send_response(response, header)
+            if isinstance(response, srv.srv_type.Response):
+                srv.send_response(response, header)
+            else:  # a stand-in that writes itself into the C message (ros/response_fill.py)
+                with srv.handle:
+                    srv.handle.service_send_response(response, header.request_id)
         except InvalidHandle:
             return
         except Exception as err:  # a callback never takes the loop down

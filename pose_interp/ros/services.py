@@ -17,6 +17,7 @@ from __future__ import annotations
 import array
 import contextlib
 import functools
+import threading
 import time
 from typing import Callable
 
@@ -35,6 +36,7 @@ from pose_interp.ros import conversions as conv
 from pose_interp.ros.qos import service_profile
 from pose_interp.ros.request_size import StampsFirst, TakenStamps
 from pose_interp.ros.requests import ServiceCounts
+from pose_interp.ros.response_fill import PosesFill, PosesToFill
 from pose_interp.serving import RESPONSE_CHUNK, Pacer, query_in_chunks
 from pose_interp.store import SourceState, SourceStore
 
@@ -79,6 +81,10 @@ def _service(label: str, locked: bool = True):
                     response.message = f'internal error: {err!r}'
                     node.throttle.warn(f'{label}:error', f'{label} failed: {err!r}')
             self.ledger[label].on_answer(bool(response.success))
+            replacement = getattr(self._local, 'replacement', None)
+            if replacement is not None:  # a large answer written from arrays (PosesFill)
+                self._local.replacement = None
+                return replacement if response.success else response
             return response
         return callback
     return decorate
@@ -106,6 +112,10 @@ class PoseServices:
         self._client_count: Callable[[], int] | None = None
         #: answered, refused and dropped requests per service (``/diagnostics`` shows them)
         self.ledger: dict[str, ServiceCounts] = {name: ServiceCounts() for name in SERVICE_NAMES}
+        # get_pose's large answers written into the C message from arrays (the service loop's
+        # only: it sends what the callback returns); per thread, as the lane has its own
+        self._fill: PosesFill | None = None
+        self._local = threading.local()
 
     def take_type(self, name: str, srv_type):
         """
@@ -118,6 +128,7 @@ class PoseServices:
             view = StampsFirst.for_type(srv_type.Request, 'stamps',
                                         lambda: self._node.config.max_stamps)
             if view is not None:
+                self._fill = PosesFill.for_type(srv_type.Response)
                 return view
         return srv_type.Request
 
@@ -226,8 +237,18 @@ class PoseServices:
         else:
             stamps = request.stamps
             state, result = self._query(request, conv.stamps_to_ns(stamps))
-        rows = result.rows()
         frame = state.parent_frame
+        if stamps is None and self._fill is not None and len(sec) > LARGE_REQUEST_STAMPS:
+            # no PoseStamped objects: the poses go from the arrays into the C message, in
+            # chunks, when the loop sends the answer (ros/response_fill.py)
+            response.status = conv.uint8_sequence(result.status)
+            response.success = True
+            response.message = result.message
+            twist = (result.v, result.w) if request.with_twist else (None, None)
+            self._local.replacement = self._fill.wrap(PosesToFill(
+                response, sec, nanosec, frame, result.p, result.q, *twist))
+            return
+        rows = result.rows()
         # the request's own stamps go into the answer as they are; built in chunks with a pause
         # now and then, as the samples' thread needs the GIL too (see pose_interp.serving)
         poses = []
