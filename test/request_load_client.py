@@ -1,7 +1,8 @@
 """
 A GetPose client for the node's load tests: ``rate`` calls a second for ``seconds``, then one last.
 
-Run as a process of its own (``python request_load_client.py NAME RATE SECONDS STAMPS T_NS``),
+Run as a process of its own (``python request_load_client.py NAME RATE SECONDS STAMPS T_NS``;
+a NAME that starts with ``packed`` calls ``get_poses`` instead; RATE 0: back to back),
 so that several of them load the node as several robots' clients would. It does not wait for an
 answer before the next call (``call_async``). After the run it waits for the answers still due,
 then, after a pause, sends one last call and waits for it: the node then has each client's last
@@ -12,12 +13,13 @@ sequence number, which its count of dropped requests needs. Prints one JSON line
 
 from __future__ import annotations
 
+import array
 import json
 import sys
 import time
 
 from builtin_interfaces.msg import Time
-from pose_interp_interfaces.srv import GetPose
+from pose_interp_interfaces.srv import GetPose, GetPoses
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -34,15 +36,23 @@ def main(argv) -> int:
     rclpy.init()
     node = rclpy.create_node(name)
     # deep enough for every answer: a response lost in this client's own queue is not the node's
-    client = node.create_client(GetPose, '/pose_interp/get_pose', qos_profile=QoSProfile(
-        depth=10000, reliability=ReliabilityPolicy.RELIABLE))
+    packed = name.startswith('packed')  # the packed service (GetPoses) instead
+    srv_type = GetPoses if packed else GetPose
+    client = node.create_client(srv_type, '/pose_interp/get_poses' if packed else
+                                '/pose_interp/get_pose', qos_profile=QoSProfile(
+                                    depth=10000, reliability=ReliabilityPolicy.RELIABLE))
     if not client.wait_for_service(timeout_sec=30.0):
         print(json.dumps({'error': 'no service'}))
         return 1
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    request = GetPose.Request(source='a', stamps=[
-        Time(sec=(t_ns + i) // NS_PER_S, nanosec=(t_ns + i) % NS_PER_S) for i in range(stamps)])
+    if packed:
+        request = GetPoses.Request(source='a', stamps_ns=array.array(
+            'q', range(t_ns, t_ns + stamps)))
+    else:
+        request = GetPose.Request(source='a', stamps=[
+            Time(sec=(t_ns + i) // NS_PER_S, nanosec=(t_ns + i) % NS_PER_S)
+            for i in range(stamps)])
     calls = []  # (future, sent at)
     period = 1.0 / rate if rate > 0 else 0.0
     start = time.monotonic()

@@ -252,11 +252,10 @@ def test_overload_every_request_is_answered_refused_or_counted_dropped(tmp_path)
     # what the clients saw agrees with the node's counts, exactly for what the node answered
     assert sum(o['answered'] for o in outs) == answered
     assert sum(o['refused'] for o in outs) == refused
-    # every request is accounted for; the dropped count is an estimate with several clients
-    # (rclpy gives no client id: 4 interleaved number streams, see ros/accounting.py), within
-    # 1 % here (measured off by 0 to 8 of 4600-5300)
-    assert abs(answered + refused + dropped - sent) <= 0.01 * sent
-    assert abs(sum(o['unanswered'] for o in outs) - dropped) <= 0.01 * sent
+    # every request is accounted for: the node takes through librcl (ros/rcl_direct.py), which
+    # gives each request's client, so the dropped ones are counted per client, exactly
+    assert answered + refused + dropped == sent
+    assert sum(o['unanswered'] for o in outs) == dropped
 
 
 def test_a_request_over_max_stamps_is_refused_before_it_is_built(tmp_path):

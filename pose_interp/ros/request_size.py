@@ -166,6 +166,8 @@ class StampsFirst:
             except Exception:  # never into C: the type's own conversion instead
                 return real(ptr)
 
+        #: the same conversion, to call from Python (ros/rcl_direct.py takes that way)
+        self.convert_to_py = convert
         self._convert = _CONVERT_TO_PY(convert)  # kept alive as long as the capsule is used
         # what rclpy reads from ``type(obj)``: a class of this one object's own
         self.__class__ = type('StampsFirstView', (StampsFirst,), {

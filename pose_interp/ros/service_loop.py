@@ -33,6 +33,7 @@ try:  # the executor's own binding; absent or different in another rclpy, then n
 except ImportError:  # pragma: no cover - depends on the rclpy build
     _rclpy = None
 
+from pose_interp.ros.rcl_direct import DirectService
 from pose_interp.ros.requests import BUSY
 
 #: Wake-up period (ns) when no request comes, to notice a shut-down context.
@@ -124,6 +125,7 @@ class ServiceLoop(LeanLoop):
         self._max_wait_s = max_wait_s or (lambda: float('inf'))
         self._pending: deque = deque()
         self._lane = _LargeLane(self) if services is not None else None
+        self._direct: dict = {}
 
     def spin(self) -> None:
         """Serve until ``shutdown`` or until the node's context is shut down."""
@@ -134,6 +136,11 @@ class ServiceLoop(LeanLoop):
             takes = {srv: self._services.take_type(short[srv], srv.srv_type) for srv in services}
         else:
             takes = {srv: srv.srv_type.Request for srv in services}
+        # take and send through librcl where it can be loaded (the interpreter let go while rcl
+        # serializes and writes; the client's GUID with each request)
+        self._direct = {}
+        if self._services is not None:
+            self._direct = {srv: DirectService.for_service(srv, takes[srv]) for srv in services}
         wait_set = new_wait_set(0, 1, len(services), 0, context)
         if self._lane is not None:
             self._lane.start()
@@ -164,10 +171,14 @@ class ServiceLoop(LeanLoop):
 
     def _take(self, srv, name: str, take_type) -> None:
         """Take up to ``TAKES_PER_WAKE`` requests of ``srv`` into the queue."""
+        direct = self._direct.get(srv)
         for _ in range(TAKES_PER_WAKE if self._services is not None else 1):
             try:
-                with srv.handle:
-                    taken = srv.handle.service_take_request(take_type)
+                if direct is not None:
+                    taken = direct.take()
+                else:
+                    with srv.handle:
+                        taken = srv.handle.service_take_request(take_type)
             except InvalidHandle:
                 return
             if taken is None:
@@ -180,7 +191,8 @@ class ServiceLoop(LeanLoop):
                 continue
             counts = self._services.ledger.get(name)
             if counts is not None:
-                counts.on_taken(header.request_id.sequence_number)
+                counts.on_taken(header.request_id.sequence_number,
+                                header.client if direct is not None else None)
             if len(self._pending) >= MAX_PENDING:
                 self._busy(srv, name, header, f'{len(self._pending)} requests are waiting '
                            'in the node; try again later')
@@ -206,11 +218,7 @@ class ServiceLoop(LeanLoop):
     def _answer(self, srv, request, header) -> None:
         try:
             response = srv.callback(request, srv.srv_type.Response())
-            if isinstance(response, srv.srv_type.Response):
-                srv.send_response(response, header)
-            else:  # a stand-in that writes itself into the C message (ros/response_fill.py)
-                with srv.handle:
-                    srv.handle.service_send_response(response, header.request_id)
+            self._send(srv, response, header)
         except InvalidHandle:
             return
         except Exception as err:  # a callback never takes the loop down
@@ -226,12 +234,22 @@ class ServiceLoop(LeanLoop):
         if counts is not None:
             counts.on_answer(False, busy=True)
         try:
-            srv.send_response(response, header)
+            self._send(srv, response, header)
         except InvalidHandle:
             return
         except Exception as err:
             if self._on_error is not None:
                 self._on_error(srv.srv_name, err)
+
+    def _send(self, srv, response, header) -> None:
+        direct = self._direct.get(srv) if self._services is not None else None
+        if direct is not None:
+            direct.send(response, header)
+        elif isinstance(response, srv.srv_type.Response):
+            srv.send_response(response, header)
+        else:  # a stand-in that writes itself into the C message (ros/response_fill.py)
+            with srv.handle:
+                srv.handle.service_send_response(response, header.request_id)
 
 
 class _LargeLane:
