@@ -12,6 +12,7 @@ thread matters: the request queue, the lane for large requests, the load of seve
 from __future__ import annotations
 
 import os
+import threading
 import time
 
 import numpy as np
@@ -393,3 +394,71 @@ def test_a_large_get_pose_answer_written_from_arrays_is_the_same_answer(tmp_path
     assert np.isnan(p).any() and not np.isnan(p).all()  # both kinds of stamp were asked
     assert np.array_equal(np.array([[tw.linear.x, tw.linear.y, tw.linear.z]
                                     for tw in response.twists]), v, equal_nan=True)
+
+
+def test_get_average_with_400_repeats_loses_nothing_on_another_source(tmp_path):
+    """The node as a process: 400 x one source, l1, while another source streams at 200 Hz."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from pose_interp.ros.client import PoseInterpClient
+
+    from helpers import client_node, start_node_process, stop_process
+    params = tmp_path / 'params.yaml'
+    params.write_text(
+        'pose_interp:\n  ros__parameters:\n    sources: [a, s0]\n    diagnostics_rate_hz: 2.0\n'
+        '    a:\n      topic: /req/a\n      method: linear\n      window_s: 600.0\n'
+        '      qos_depth: 200\n'
+        '    s0:\n      topic: /req/s0\n      method: linear\n      window_s: 600.0\n'
+        '      qos_depth: 1000\n')
+    n = 10000
+    proc = start_node_process(params)
+    try:
+        with client_node('pose_interp_req_avg') as (node, executor):
+            client = PoseInterpClient(node, executor)
+            client.wait_for_services(SPIN_TIMEOUT_S)
+            qos = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+            pub_s0 = node.create_publisher(PoseStamped, '/req/s0', qos)
+            pub_a = node.create_publisher(PoseStamped, '/req/a', qos)
+            wait_for(executor, lambda: pub_s0.get_subscription_count() > 0 and
+                     pub_a.get_subscription_count() > 0, SPIN_TIMEOUT_S, 'the node subscribed')
+            t, p, q = helix_samples(n, rate_hz=100.0)
+            for i0 in range(0, n, 500):  # in bursts the node's 1000-deep queue holds
+                for i in range(i0, min(i0 + 500, n)):
+                    pub_s0.publish(conv.pose_stamped(int(t[i]), 'world', p[i], q[i]))
+                last = int(t[min(i0 + 499, n - 1)])
+                wait_for(executor, lambda last=last: client.get_pose_arrays(
+                    's0', [last])[2][0] == 0, SPIN_TIMEOUT_S, f'sample {i0 + 499} held')
+            ta, pa, qa = helix_samples(4000, rate_hz=200.0)
+            sent = [0]
+            done = threading.Event()
+
+            def stream_a():  # 200 Hz on the other source while get_average runs
+                for i in range(len(ta)):
+                    if done.is_set() and i > 400:
+                        break
+                    pub_a.publish(conv.pose_stamped(int(ta[i]), 'world', pa[i], qa[i]))
+                    sent[0] += 1
+                    time.sleep(0.005)
+            streamer = threading.Thread(target=stream_a)
+            streamer.start()
+            time.sleep(0.5)
+            took = []
+            for method in ('chordal', 'l1'):
+                start = time.perf_counter()
+                response = client.get_average(['s0'] * 400, int(t[0]), int(t[-1]),
+                                              method=method, timeout_s=60.0)
+                took.append(time.perf_counter() - start)
+                assert response.success, response.message
+                assert response.samples_used == n
+            done.set()
+            streamer.join()
+            report = service_report(node, executor, 1.0)
+            rss_peak = vm_kib(proc.pid, 'VmHWM')
+    finally:
+        stop_process(proc, 20.0)
+    a = report['source a']
+    print(f'get_average s0 x 400 over {n} samples (node process, load {loadavg()}): chordal '
+          f'{took[0]:.3f} s, l1 {took[1]:.3f} s; node RSS peak {rss_peak / 1024:.0f} MiB; '
+          f"source a: {sent[0]} sent, lost {a['lost']}, held {a['samples_held']}")
+    assert a['lost'] == '0'
+    assert int(a['samples_held']) == sent[0]

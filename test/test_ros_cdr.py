@@ -70,7 +70,11 @@ def test_a_buffer_it_cannot_read_goes_through_rclpy():
     _, read = cdr.RAW_MESSAGE_TYPES['PoseStamped']
 
     def slow(buf):
-        return conv.read_pose_stamped(deserialize_message(buf, PoseStamped))
+        try:
+            msg = deserialize_message(buf, PoseStamped)
+        except RuntimeError as err:  # what rclpy refuses, the node counts as malformed
+            raise cdr.MalformedMessageError(str(err)) from err
+        return conv.read_pose_stamped(msg)
     end = 4 + 12 + len(msg.header.frame_id.encode())  # the frame_id's NUL
     no_nul = bytearray(data)
     no_nul[end] = ord('x')
@@ -85,6 +89,7 @@ def test_a_buffer_it_cannot_read_goes_through_rclpy():
         assert _outcome(read, buf) == _outcome(slow, buf), name
     assert _outcome(read, data[:40]) is not None
     assert not isinstance(_outcome(read, data[:40]), tuple)  # an error, not a made-up pose
+    assert _outcome(read, data[:40]) is cdr.MalformedMessageError  # counted as malformed
 
 
 @pytest.mark.parametrize('count', [0, 1, 2, 7])
