@@ -42,7 +42,7 @@ IDLE_WAIT_NS = 100_000_000
 #: node's queue fills and refuses, instead of the middleware's dropping in silence).
 TAKES_PER_WAKE = 64
 #: Requests served from the queue per wake-up, before the loop looks for new ones.
-SERVES_PER_WAKE = 8
+SERVES_PER_WAKE = 32
 #: Requests taken and not yet served: beyond, a new one is answered busy at once. Taking and
 #: refusing is cheaper than serving, so the middleware's own queue (qos.SERVICE_DEPTH) drains and
 #: drops nothing as long as the loop can at least take and refuse as fast as requests come.
