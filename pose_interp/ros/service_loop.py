@@ -46,7 +46,11 @@ SERVES_PER_WAKE = 32
 #: Requests taken and not yet served: beyond, a new one is answered busy at once. Taking and
 #: refusing is cheaper than serving, so the middleware's own queue (qos.SERVICE_DEPTH) drains and
 #: drops nothing as long as the loop can at least take and refuse as fast as requests come.
-MAX_PENDING = 200
+MAX_PENDING = 64
+#: A request that waited this long (s) in that queue is answered busy (or ``max_request_s`` if
+#: shorter): under bench_load's (a) at load 15, a 200-deep queue kept 200 get_pose/s answered
+#: at p50 2.5 s (main's: 0.53 s, with half of them timed out instead).
+MAX_QUEUE_WAIT_S = 1.0
 #: Large requests on the lane: one served, one waiting.
 LARGE_LANE_DEPTH = 2
 #: How long a stop waits for the lane's request to end (s).
@@ -103,8 +107,9 @@ class ServiceLoop(LeanLoop):
     service and wake-up, into a queue of its own), noting each request's sequence number in the
     service's ledger, so that those DDS dropped from a full queue are counted; it answers
     ``busy`` at once when its own queue is full (``MAX_PENDING``) and when a request waited
-    longer than ``max_request_s``. A large request (``services.is_large``) goes to a lane of its
-    own, a second thread: the one-stamp requests keep being served beside it, not behind it.
+    longer than ``MAX_QUEUE_WAIT_S`` (or ``max_request_s`` if shorter). A large request
+    (``services.is_large``) goes to a lane of its own, a second thread: the one-stamp requests
+    keep being served beside it, not behind it.
     One large request is served there at a time and one more waits; any more are answered busy.
 
     Parameters
@@ -204,10 +209,10 @@ class ServiceLoop(LeanLoop):
         for _ in range(min(SERVES_PER_WAKE, len(self._pending))):
             taken_at, srv, name, request, header = self._pending.popleft()
             waited = time.monotonic() - taken_at
-            limit = self._max_wait_s()
+            limit = min(self._max_wait_s(), MAX_QUEUE_WAIT_S)
             if waited > limit:
                 self._busy(srv, name, header, f'waited {waited:.3f} s for its turn, more than '
-                           f'max_request_s={limit:g}; try again later')
+                           f'{limit:g} s; try again later')
             elif self._lane is not None and self._services.is_large(name, request):
                 if not self._lane.offer(srv, request, header):
                     self._busy(srv, name, header, 'a large request is being served and '
