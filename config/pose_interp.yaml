@@ -13,13 +13,13 @@ pose_interp:
     sources: [pose, odom, base, camera_in_map]  # names of the pose sources (a block each below)
     outputs: [pose_10hz]            # rate outputs (PoseStamped at a fixed rate)
     triggers: [camera]              # trigger outputs (the pose at each trigger message's stamp)
-    max_stamps: 100000              # largest number of stamps in one get_pose request
+    max_stamps: 100000              # largest number of stamps in one get_pose (at most 1000000)
     diagnostics_rate_hz: 1.0        # /diagnostics rate (0.0: off)
     stale_after_s: 1.0              # diagnostics WARN when the newest sample is older (x10: ERROR)
     warn_throttle_s: 5.0            # at most one warning of a kind per this many seconds
     max_ahead_s: 1.0                # drop samples stamped further ahead of the clock (0: off)
     max_position_m: 1.0e+8          # drop samples with a coordinate beyond this (m)
-    max_request_s: 5.0              # refuse a get_pose still being evaluated after this (s)
+    max_request_s: 5.0              # refuse a get_pose still being evaluated after this (s, <= 60)
     # TF edges (what TF and chain sources follow): each dynamic /tf edge is interpolated with
     # tf_method unless tf_edge_methods names it ('parent->child:method').
     tf_method: spline

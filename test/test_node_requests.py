@@ -55,6 +55,33 @@ def status_values(report: DiagnosticArray, suffix: str) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------
+# The counting, without ROS
+
+
+def test_dropped_requests_are_counted_per_client_from_their_numbers():
+    from pose_interp.ros.requests import ServiceCounts
+    counts = ServiceCounts()
+    for client, numbers in ((b'A' * 16, [1, 2, 5, 6]), (b'B' * 16, [3, 4, 9])):
+        for seq in numbers:
+            counts.on_taken(seq, client)
+    counts.on_answer(True)
+    counts.on_answer(False, busy=True)
+    # A: 3 and 4 missing; B: 1, 2 (before its first), 5 to 8
+    assert counts.snapshot() == {'answered': 1, 'refused': 1, 'busy': 1, 'dropped': 8,
+                                 'taken': 7}
+
+
+def test_a_malformed_message_leaves_no_gap_in_the_numbers():
+    from pose_interp.ros.accounting import LostCounter
+    counter = LostCounter()
+    counter.on_message({'publication_sequence_number': 1}, 10)
+    counter.on_malformed({'publication_sequence_number': 2})
+    counter.on_message({'publication_sequence_number': 3}, 30)
+    counter.on_message({'publication_sequence_number': 5}, 50)
+    assert (counter.malformed, counter.lost) == (1, 1)
+
+
+# ---------------------------------------------------------------------------------------------
 # Malformed messages
 
 
