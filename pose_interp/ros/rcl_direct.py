@@ -20,12 +20,12 @@ from __future__ import annotations
 
 import ctypes
 
-from pose_interp.ros.request_size import (
-    _CONVERT_FROM_PY,
-    _CONVERT_TO_PY,
-    _CREATE,
-    _DESTROY,
-    _function,
+from pose_interp.ros.rosidl_c import (
+    CONVERT_FROM_PY,
+    CONVERT_TO_PY,
+    CREATE,
+    DESTROY,
+    type_function,
 )
 
 _GID_STORAGE_SIZE = 16
@@ -88,12 +88,12 @@ class DirectService:
         self._srv = srv
         self._take_fn, self._send_fn = _rcl()
         request_meta = type(srv.srv_type.Request)
-        self._create_request = _function(request_meta, '_CREATE_ROS_MESSAGE', _CREATE)
-        self._destroy_request = _function(request_meta, '_DESTROY_ROS_MESSAGE', _DESTROY)
+        self._create_request = type_function(request_meta, '_CREATE_ROS_MESSAGE', CREATE)
+        self._destroy_request = type_function(request_meta, '_DESTROY_ROS_MESSAGE', DESTROY)
         self._to_py = to_py
         response_meta = type(srv.srv_type.Response)
-        self._create_response = _function(response_meta, '_CREATE_ROS_MESSAGE', _CREATE)
-        self._destroy_response = _function(response_meta, '_DESTROY_ROS_MESSAGE', _DESTROY)
+        self._create_response = type_function(response_meta, '_CREATE_ROS_MESSAGE', CREATE)
+        self._destroy_response = type_function(response_meta, '_DESTROY_ROS_MESSAGE', DESTROY)
         self._from_py: dict[type, object] = {}
 
     @classmethod
@@ -106,7 +106,7 @@ class DirectService:
                     t.__import_type_support__()
             to_py = getattr(take_type, 'convert_to_py', None)
             if to_py is None:
-                to_py = _function(type(request_type), '_CONVERT_TO_PY', _CONVERT_TO_PY)
+                to_py = type_function(type(request_type), '_CONVERT_TO_PY', CONVERT_TO_PY)
             return cls(srv, to_py)
         except (OSError, AttributeError, TypeError):
             return None
@@ -133,7 +133,7 @@ class DirectService:
         kind = type(response)
         from_py = self._from_py.get(kind)
         if from_py is None:
-            from_py = _function(kind, '_CONVERT_FROM_PY', _CONVERT_FROM_PY)
+            from_py = type_function(kind, '_CONVERT_FROM_PY', CONVERT_FROM_PY)
             self._from_py[kind] = from_py
         ptr = self._create_response()
         if not ptr:

@@ -27,26 +27,25 @@ from typing import Callable
 
 import numpy as np
 
+from pose_interp.ros.rosidl_c import (
+    CONVERT_FROM_PY,
+    CONVERT_TO_PY,
+    CREATE,
+    DESTROY,
+    FIRST_POINTER,
+    SIZE_T,
+    capsule,
+    type_function,
+)
+
 _NS_PER_S = 1_000_000_000
-_CONVERT_TO_PY = ctypes.PYFUNCTYPE(ctypes.py_object, ctypes.c_void_p)
-_CONVERT_FROM_PY = ctypes.PYFUNCTYPE(ctypes.c_bool, ctypes.py_object, ctypes.c_void_p)
-_CREATE = ctypes.PYFUNCTYPE(ctypes.c_void_p)
-_DESTROY = ctypes.PYFUNCTYPE(None, ctypes.c_void_p)
-_capsule_pointer = ctypes.pythonapi.PyCapsule_GetPointer
-_capsule_pointer.restype = ctypes.c_void_p
-_capsule_pointer.argtypes = [ctypes.py_object, ctypes.c_char_p]
-_capsule_new = ctypes.pythonapi.PyCapsule_New
-_capsule_new.restype = ctypes.py_object
-_capsule_new.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_void_p]
-# rosidl_runtime_c sequences: {data pointer, size, capacity}; a Time is {int32 sec, uint32 ns}
-_SIZE_T = ctypes.sizeof(ctypes.c_size_t)
+# a Time is {int32 sec, uint32 nanosec}
 _TIME = np.dtype([('sec', '<i4'), ('nanosec', '<u4')])
 # counts used by the layout check (any two distinct, small, non-zero sizes)
 _CHECK_COUNTS = (3, 7)
 # where the check looks for the sequence: GetPose.Request is two strings, the sequence and two
 # bools (about 80 bytes); a sequence header that starts here ends inside the struct
 _SCAN_BYTES = 64
-_FIRST_POINTER = 1 << 16
 
 
 class TakenStamps:
@@ -79,15 +78,11 @@ class TakenStamps:
         return getattr(self.request, name)
 
 
-def _function(metaclass, name: str, prototype):
-    return prototype(_capsule_pointer(getattr(metaclass, name), None))
-
-
 def _stamps_offset(metaclass, request_type: type, field: str) -> int | None:
     """The byte offset of ``field``'s sequence in the C struct, checked on two requests."""
-    create = _function(metaclass, '_CREATE_ROS_MESSAGE', _CREATE)
-    destroy = _function(metaclass, '_DESTROY_ROS_MESSAGE', _DESTROY)
-    from_py = _function(metaclass, '_CONVERT_FROM_PY', _CONVERT_FROM_PY)
+    create = type_function(metaclass, '_CREATE_ROS_MESSAGE', CREATE)
+    destroy = type_function(metaclass, '_DESTROY_ROS_MESSAGE', DESTROY)
+    from_py = type_function(metaclass, '_CONVERT_FROM_PY', CONVERT_FROM_PY)
     from builtin_interfaces.msg import Time
     found = None
     for count in _CHECK_COUNTS:
@@ -101,12 +96,12 @@ def _stamps_offset(metaclass, request_type: type, field: str) -> int | None:
                 return None
             # the sequence is where a pointer to exactly these stamps is followed by the count
             offsets = []
-            for at in range(0, _SCAN_BYTES, _SIZE_T):
-                size = ctypes.c_size_t.from_address(ptr + at + _SIZE_T).value
+            for at in range(0, _SCAN_BYTES, SIZE_T):
+                size = ctypes.c_size_t.from_address(ptr + at + SIZE_T).value
                 data = ctypes.c_void_p.from_address(ptr + at).value
                 # a size followed by its capacity looks like a sequence at the size's offset:
                 # only a pointer (beyond the first pages, never mapped) is read through
-                if size != count or data is None or data < _FIRST_POINTER:
+                if size != count or data is None or data < FIRST_POINTER:
                     continue
                 stamps = np.frombuffer((ctypes.c_char * (8 * count)).from_address(data),
                                        dtype=_TIME)
@@ -140,8 +135,8 @@ class StampsFirst:
     def __init__(self, request_type: type, field: str, offset: int,
                  limit: Callable[[], int]) -> None:
         metaclass = type(request_type)
-        real = _function(metaclass, '_CONVERT_TO_PY', _CONVERT_TO_PY)
-        size_at = offset + _SIZE_T
+        real = type_function(metaclass, '_CONVERT_TO_PY', CONVERT_TO_PY)
+        size_at = offset + SIZE_T
 
         def convert(ptr):
             try:
@@ -168,13 +163,12 @@ class StampsFirst:
 
         #: the same conversion, to call from Python (ros/rcl_direct.py takes that way)
         self.convert_to_py = convert
-        self._convert = _CONVERT_TO_PY(convert)  # kept alive as long as the capsule is used
+        self._convert = CONVERT_TO_PY(convert)  # kept alive as long as the capsule is used
         # what rclpy reads from ``type(obj)``: a class of this one object's own
         self.__class__ = type('StampsFirstView', (StampsFirst,), {
             '_CREATE_ROS_MESSAGE': metaclass._CREATE_ROS_MESSAGE,
             '_DESTROY_ROS_MESSAGE': metaclass._DESTROY_ROS_MESSAGE,
-            '_CONVERT_TO_PY': _capsule_new(ctypes.cast(self._convert, ctypes.c_void_p),
-                                           None, None),
+            '_CONVERT_TO_PY': capsule(self._convert),
         })
 
     @classmethod

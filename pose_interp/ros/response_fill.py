@@ -24,15 +24,15 @@ import time
 
 import numpy as np
 
-from pose_interp.ros.request_size import (
-    _CONVERT_FROM_PY,
-    _CONVERT_TO_PY,
-    _CREATE,
-    _DESTROY,
-    _FIRST_POINTER,
-    _SIZE_T,
-    _capsule_new,
-    _function,
+from pose_interp.ros.rosidl_c import (
+    CONVERT_FROM_PY,
+    CONVERT_TO_PY,
+    CREATE,
+    DESTROY,
+    FIRST_POINTER,
+    SIZE_T,
+    capsule,
+    type_function,
 )
 
 # the C structs, x86-64 and aarch64 alike (8-byte pointers and size_t)
@@ -112,7 +112,7 @@ class PosesFill:
     def __init__(self, response_type: type, poses_at: int, twists_at: int, seq: _Sequences
                  ) -> None:
         metaclass = type(response_type)
-        real = _function(metaclass, '_CONVERT_FROM_PY', _CONVERT_FROM_PY)
+        real = type_function(metaclass, '_CONVERT_FROM_PY', CONVERT_FROM_PY)
         self._real = real
         self._seq = seq
 
@@ -129,13 +129,12 @@ class PosesFill:
                 light.status = []
                 return bool(real(light, ptr))
 
-        self._convert = _CONVERT_FROM_PY(convert)
+        self._convert = CONVERT_FROM_PY(convert)
         self._view = type('PosesFillView', (PosesToFill,), {
             '__slots__': (),
             '_CREATE_ROS_MESSAGE': metaclass._CREATE_ROS_MESSAGE,
             '_DESTROY_ROS_MESSAGE': metaclass._DESTROY_ROS_MESSAGE,
-            '_CONVERT_FROM_PY': _capsule_new(ctypes.cast(self._convert, ctypes.c_void_p),
-                                             None, None),
+            '_CONVERT_FROM_PY': capsule(self._convert),
         })
 
     def wrap(self, answer: PosesToFill) -> PosesToFill:
@@ -196,10 +195,10 @@ class PosesFill:
         metaclass = type(response_type)
         if getattr(metaclass, '_CONVERT_TO_PY', None) is None:
             response_type.__import_type_support__()
-        create = _function(metaclass, '_CREATE_ROS_MESSAGE', _CREATE)
-        destroy = _function(metaclass, '_DESTROY_ROS_MESSAGE', _DESTROY)
-        real_from = _function(metaclass, '_CONVERT_FROM_PY', _CONVERT_FROM_PY)
-        to_py = _function(metaclass, '_CONVERT_TO_PY', _CONVERT_TO_PY)
+        create = type_function(metaclass, '_CREATE_ROS_MESSAGE', CREATE)
+        destroy = type_function(metaclass, '_DESTROY_ROS_MESSAGE', DESTROY)
+        real_from = type_function(metaclass, '_CONVERT_FROM_PY', CONVERT_FROM_PY)
+        to_py = type_function(metaclass, '_CONVERT_TO_PY', CONVERT_TO_PY)
         n = 3
         rng = np.random.default_rng(7)
         p, q = rng.normal(size=(n, 3)), rng.normal(size=(n, 4))
@@ -219,10 +218,10 @@ class PosesFill:
             if not real_from(full, ptr):
                 return None
             poses_at = twists_at = None
-            for at in range(0, _SCAN_BYTES, _SIZE_T):
-                size = ctypes.c_size_t.from_address(ptr + at + _SIZE_T).value
+            for at in range(0, _SCAN_BYTES, SIZE_T):
+                size = ctypes.c_size_t.from_address(ptr + at + SIZE_T).value
                 data = ctypes.c_void_p.from_address(ptr + at).value
-                if size != n or data is None or data < _FIRST_POINTER:
+                if size != n or data is None or data < FIRST_POINTER:
                     continue
                 if np.array_equal(_array(data, POSE_STAMPED, n)['p'], p):
                     poses_at = at
