@@ -25,6 +25,7 @@ from typing import Callable
 
 from rclpy.serialization import deserialize_message
 
+from pose_interp.core.errors import PoseInterpError
 from pose_interp.ros import conversions as conv
 
 _ENDIAN = {b'\x00\x01': '<', b'\x00\x00': '>'}
@@ -37,7 +38,7 @@ _NS_PER_S = 1_000_000_000
 _CANNOT_READ = (KeyError, IndexError, ValueError, struct.error)
 
 
-class MalformedMessageError(ValueError):
+class MalformedMessageError(PoseInterpError, ValueError):
     """Serialized bytes that are not a message of the subscribed type (no reader reads them)."""
 
 

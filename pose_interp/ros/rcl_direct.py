@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import ctypes
 
+from pose_interp.core.errors import PoseInterpError
 from pose_interp.ros.rosidl_c import (
     CONVERT_FROM_PY,
     CONVERT_TO_PY,
@@ -69,7 +70,7 @@ def _rcl():
     return _RCL
 
 
-class RclError(RuntimeError):
+class RclError(PoseInterpError, RuntimeError):
     """An rcl call that failed (its return code in the message)."""
 
 
