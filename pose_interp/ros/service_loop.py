@@ -47,9 +47,10 @@ SERVES_PER_WAKE = 32
 #: refusing is cheaper than serving, so the middleware's own queue (qos.SERVICE_DEPTH) drains and
 #: drops nothing as long as the loop can at least take and refuse as fast as requests come.
 MAX_PENDING = 64
-#: A request that waited this long (s) in that queue is answered busy (or ``max_request_s`` if
-#: shorter): under bench_load's (a) at load 15, a 200-deep queue kept 200 get_pose/s answered
-#: at p50 2.5 s (main's: 0.53 s, with half of them timed out instead).
+#: A request that waited this long (s) in that queue is answered busy: under bench_load's (a) at
+#: load 15, a 200-deep queue kept 200 get_pose/s answered at p50 2.5 s (main's: 0.53 s, with
+#: half of them timed out instead). Not max_request_s, which bounds the work once begun: set
+#: small (the catalogue's 1e-6), it would refuse every request that waited at all.
 MAX_QUEUE_WAIT_S = 1.0
 #: Large requests on the lane: one served, one waiting.
 LARGE_LANE_DEPTH = 2
@@ -107,7 +108,7 @@ class ServiceLoop(LeanLoop):
     service and wake-up, into a queue of its own), noting each request's sequence number in the
     service's ledger, so that those DDS dropped from a full queue are counted; it answers
     ``busy`` at once when its own queue is full (``MAX_PENDING``) and when a request waited
-    longer than ``MAX_QUEUE_WAIT_S`` (or ``max_request_s`` if shorter). A large request
+    longer than ``MAX_QUEUE_WAIT_S``. A large request
     (``services.is_large``) goes to a lane of its own, a second thread: the one-stamp requests
     keep being served beside it, not behind it.
     One large request is served there at a time and one more waits; any more are answered busy.
@@ -120,14 +121,11 @@ class ServiceLoop(LeanLoop):
         Called with the service name and the exception.
     services : PoseServices, optional
         The ledger, the take types (stamps counted first) and what a large request is.
-    max_wait_s : callable, optional
-        ``max_wait_s() -> float``: how long a request may wait for its turn (``max_request_s``).
     """
 
-    def __init__(self, node, on_error=None, services=None, max_wait_s=None) -> None:
+    def __init__(self, node, on_error=None, services=None) -> None:
         super().__init__(node, on_error)
         self._services = services
-        self._max_wait_s = max_wait_s or (lambda: float('inf'))
         self._pending: deque = deque()
         self._lane = _LargeLane(self) if services is not None else None
         self._direct: dict = {}
@@ -209,7 +207,7 @@ class ServiceLoop(LeanLoop):
         for _ in range(min(SERVES_PER_WAKE, len(self._pending))):
             taken_at, srv, name, request, header = self._pending.popleft()
             waited = time.monotonic() - taken_at
-            limit = min(self._max_wait_s(), MAX_QUEUE_WAIT_S)
+            limit = MAX_QUEUE_WAIT_S
             if waited > limit:
                 self._busy(srv, name, header, f'waited {waited:.3f} s for its turn, more than '
                            f'{limit:g} s; try again later')
@@ -376,5 +374,4 @@ class ServiceThread(LoopThread):
 
     def __init__(self, node) -> None:
         super().__init__(node, 'services', node.serve_on, functools.partial(
-            ServiceLoop, services=node.pose_services,
-            max_wait_s=lambda: node.config.max_request_s))
+            ServiceLoop, services=node.pose_services))

@@ -240,7 +240,8 @@ class PoseServices:
         frame = state.parent_frame
         if stamps is None and self._fill is not None and len(sec) > LARGE_REQUEST_STAMPS:
             # no PoseStamped objects: the poses go from the arrays into the C message, in
-            # chunks, when the loop sends the answer (ros/response_fill.py)
+            # chunks, when the loop sends the answer (ros/response_fill.py); every other field
+            # of the answer is set on ``response`` here, before the return
             response.status = conv.uint8_sequence(result.status)
             response.success = True
             response.message = result.message
