@@ -401,10 +401,12 @@ def test_a_large_get_pose_answer_written_from_arrays_is_the_same_answer(tmp_path
             # inside, outside (NO_DATA-like statuses, NaN poses) and an odd nanosec
             t_ns = np.linspace(int(t[0]) - NS_PER_S, int(t[-1]) + NS_PER_S, 1200).astype(
                 np.int64)
-            request = GetPose.Request(source='a', with_twist=True, stamps=[
+            request = GetPose.Request(source='a', with_twist=True, with_covariance=True, stamps=[
                 Time(sec=int(x) // NS_PER_S, nanosec=int(x) % NS_PER_S) for x in t_ns])
             response = client._call(client.get_pose_client, request, SPIN_TIMEOUT_S)
-            p, q, status, v, _, packed = client.get_poses('a', t_ns, with_twist=True)
+            packed_answer = client.get_poses('a', t_ns, with_twist=True, with_covariance=True)
+            p, q, status, v, packed = (packed_answer.p, packed_answer.q, packed_answer.status,
+                                       packed_answer.v, packed_answer.response)
     finally:
         stop_process(proc, 20.0)
     assert response.success and packed.success, (response.message, packed.message)
@@ -421,6 +423,9 @@ def test_a_large_get_pose_answer_written_from_arrays_is_the_same_answer(tmp_path
     assert np.isnan(p).any() and not np.isnan(p).all()  # both kinds of stamp were asked
     assert np.array_equal(np.array([[tw.linear.x, tw.linear.y, tw.linear.z]
                                     for tw in response.twists]), v, equal_nan=True)
+    assert len(response.covariances) == 36 * len(t_ns)  # set on the answer beside the fill
+    assert np.array_equal(np.asarray(response.covariances), np.asarray(packed.covariances),
+                          equal_nan=True)
 
 
 def test_get_average_with_400_repeats_loses_nothing_on_another_source(tmp_path):

@@ -25,6 +25,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 
+from pose_interp.core.samples import COVARIANCE_REASONS
 from pose_interp.frame_views import TfEdge
 from pose_interp.ros import conversions as conv
 from pose_interp.ros.callbacks import guarded
@@ -210,6 +211,9 @@ class Diagnostics:
         # unreadable messages never reach the source: counted where they arrive (a TF or chain
         # source shows its TF topic's)
         values.append(('drops_malformed', str(malformed)))
+        # covariances not kept (their samples were: not drops); a view holds none
+        refused = getattr(state, 'covariance_refused', {})
+        values += [(reason, str(refused.get(reason, 0))) for reason in COVARIANCE_REASONS]
         if view:
             values.append(('edges', state.edges_text()))
         return self._status(level, f'source {name}', text, values)
