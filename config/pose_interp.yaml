@@ -59,6 +59,11 @@ pose_interp:
       method: smoothing
       knot_spacing_r_s: 0.0         # smoothing knot spacing for rotation (0.0: from the data)
       knot_spacing_p_s: 0.0         # smoothing knot spacing for position (0.0: from the data)
+      # method gp (a Gaussian-process smoother with a posterior covariance) takes two double
+      # arrays; left out (ROS parameter files cannot type an empty list), both are estimated
+      # from the data (GCV), and a sample's own covariance, when its message carries one, wins:
+      # gp_noise: [0.002, 0.0035]   # measurement noise [sigma_p_m, sigma_r_rad]
+      # gp_qc: [1.0, 0.5]           # prior densities [qc_p m^2/s^3, qc_r rad^2/s^3]
       qos: best_effort
 
     # The pose of child_frame in parent_frame through the /tf + /tf_static tree: any two
@@ -76,10 +81,12 @@ pose_interp:
     # A chain of the configured sources' edges (each topic source with both frames set is the
     # edge parent_frame -> child_frame) and the TF edges: the camera in the map at any stamp.
     # No topic; it subscribes to /tf and /tf_static when the configured edges do not connect it.
+    # oakd_rgb_camera_frame is the nav2 recording's camera (../shared/data/nav2_turtlebot_sim_mcap:
+    # map -> odom -> base_link on /tf, then /tf_static up to the camera).
     camera_in_map:
       type: chain
       parent_frame: map
-      child_frame: camera_link
+      child_frame: oakd_rgb_camera_frame
 
     # A rate output: the source 'pose' at 10 Hz, 0.1 s behind its newest sample.
     pose_10hz:

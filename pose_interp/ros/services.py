@@ -239,11 +239,18 @@ class PoseServices:
         if isinstance(request, TakenStamps):  # the service loop's: stamps as arrays, or None
             t_ns = request.t_ns() if request.sec is not None else None
             sec, nanosec = request.sec, request.nanosec
+            if t_ns is not None and len(t_ns) and int(t_ns.min()) < 0:
+                # no ROS time: a caller's wrapped stamp, refused by name
+                raise _Refused(conv.negative_stamp_problem(
+                    [Time(sec=int(a), nanosec=int(b)) for a, b in zip(sec, nanosec)]))
             state, result = self._query(request, t_ns)
             stamps = None
         else:
             stamps = request.stamps
-            state, result = self._query(request, conv.stamps_to_ns(stamps))
+            t_ns = conv.stamps_to_ns(stamps)
+            if t_ns and min(t_ns) < 0:  # no ROS time: a caller's wrapped stamp, refused by name
+                raise _Refused(conv.negative_stamp_problem(stamps))
+            state, result = self._query(request, t_ns)
         frame = state.parent_frame
         if stamps is None and self._fill is not None and len(sec) > LARGE_REQUEST_STAMPS:
             # no PoseStamped objects: the poses go from the arrays into the C message, in
@@ -318,6 +325,9 @@ class PoseServices:
         if method not in AVERAGE_METHODS:
             raise _Refused(f'unknown averaging method {request.method!r}; available: '
                            f'{", ".join(AVERAGE_METHODS)}')
+        problem = conv.negative_stamp_problem((request.start, request.end))
+        if problem:
+            raise _Refused(problem.replace('stamps[0]', 'start').replace('stamps[1]', 'end'))
         start_ns = conv.stamp_to_ns(request.start)
         end_ns = conv.stamp_to_ns(request.end)
         if end_ns < start_ns:
@@ -338,7 +348,7 @@ class PoseServices:
                 raise _Refused('the sources have different parent frames: '
                                + ', '.join(f'{s.config.name}: {s.parent_frame!r}'
                                            for s in states))
-        ps, qs = [], []
+        ps, qs, ts = [], [], []
         held = 0
         for state in states:
             name = state.config.name
@@ -361,7 +371,7 @@ class PoseServices:
             else:
                 try:
                     with self._node.lock:
-                        _, p, q = state.samples_between(start_ns, end_ns)  # copies
+                        t, p, q = state.samples_between(start_ns, end_ns)  # copies
                 except PoseInterpError as err:
                     skipped.append(f'{name}: {err}')
                     continue
@@ -373,12 +383,17 @@ class PoseServices:
                 if len(p):
                     ps.append(p)
                     qs.append(q)
+                    ts.append(t)
                 else:
                     skipped.append(f'{name}: no samples in the window')
         if not ps:
             raise _Refused('nothing to average (' + '; '.join(skipped) + ')')
         try:
-            avg = average_poses(np.concatenate(ps), np.concatenate(qs), method=method)
+            # a window's stamps, as `pose-interp average` passes them: l1 then judges outliers
+            # about the motion (without them a moving body's samples far from the median were
+            # outliers: issue 19 saw 55 flagged where the offline tool flagged 11)
+            avg = average_poses(np.concatenate(ps), np.concatenate(qs), method=method,
+                                t_ns=np.concatenate(ts) if ts else None)
         except PoseInterpError as err:
             raise _Refused(f'averaging failed: {err}') from err
         t_mid = start_ns + (end_ns - start_ns) // 2
