@@ -20,7 +20,8 @@ Parameter names (flat, as ROS sees them):
   ``T.topic``, ``T.type``, ``T.output_topic``, ``T.method``, ``T.queue_size``, ``T.max_wait_s``,
   ``T.qos``, ``T.qos_depth``.
 - Node level: ``max_stamps``, ``diagnostics_rate_hz``, ``stale_after_s``, ``warn_throttle_s``,
-  ``tf_method``, ``tf_edge_methods``.
+  ``tf_method``, ``tf_edge_methods``, ``tf_max_frames``, ``tf_max_new_frames_per_message``,
+  ``tf_forget_after_s``.
 
 ROS parameters cannot hold ``None``: an optional float (``max_gap_s``, ``bridge_gap_s``, the
 knot spacings) is
@@ -71,6 +72,7 @@ MAX_QUEUE_DEPTH = 100000
 MAX_WINDOW_S = 86400.0
 MAX_RATE_HZ = 10000.0
 MAX_STAMPS_LIMIT = 10_000_000
+MAX_TF_FRAMES = 20000
 # A get_pose request is refused when its evaluation takes longer (seconds): the lock is let go
 # between chunks anyway, so this bounds the service thread's time, not the samples' wait.
 DEFAULT_MAX_REQUEST_S = 5.0
@@ -450,6 +452,10 @@ class NodeConfig:
     tf_edge_methods : tuple of str
         ``parent->child:method`` items, one edge each (``map->odom:linear``: a localiser's
         staircase, on which a spline overshoots).
+    tf_max_frames, tf_max_new_frames_per_message : int
+        The TF tree's budgets: frames in all, new frames per message.
+    tf_forget_after_s : float
+        An unused dynamic TF edge silent this long (steady s) is forgotten.
     """
 
     sources: tuple[SourceConfig, ...] = field(default=(), metadata=_meta(
@@ -481,6 +487,20 @@ class NodeConfig:
         KIND_STRING, 'interpolation method of the /tf edges', choices=METHODS))
     tf_edge_methods: tuple[str, ...] = field(default=(), metadata=_meta(
         KIND_STRING_ARRAY, "per-edge methods 'parent->child:method' (e.g. 'map->odom:linear')"))
+    # The TF tree's budgets (read at start only: a participant cannot raise them while the node
+    # runs). The defaults hold a large real robot; the upper limits keep one setting from
+    # letting the tree take the machine's memory (a frame costs about 1-2 KiB, docs/node.md).
+    tf_max_frames: int = field(default=1000, metadata=_meta(
+        KIND_INTEGER, 'frames the TF tree holds at most; transforms naming more are dropped '
+        "(counted as 'frame_budget')", min_value=2, max_value=MAX_TF_FRAMES))
+    tf_max_new_frames_per_message: int = field(default=500, metadata=_meta(
+        KIND_INTEGER, 'new frames one /tf or /tf_static message may add; its other new frames '
+        "are dropped (counted as 'message_frame_budget')", min_value=2,
+        max_value=MAX_TF_FRAMES))
+    tf_forget_after_s: float = field(default=60.0, metadata=_meta(
+        KIND_DOUBLE, 'a dynamic TF edge no source needs is forgotten after this many seconds '
+        'without a transform (steady clock)', min_value=0.0, min_exclusive=True,
+        max_value=MAX_WINDOW_S))
 
     def validate(self) -> NodeConfig:
         """Check every source, output and trigger, and that names are unique; return ``self``."""

@@ -35,7 +35,8 @@ Errors
 
 from __future__ import annotations
 
-from collections import Counter, deque
+from array import array
+from collections import ChainMap, Counter, OrderedDict
 from collections.abc import Iterable
 from dataclasses import replace
 import math
@@ -63,11 +64,104 @@ VIEW_TYPES = ('TF', 'chain')
 TF_PENDING_SAMPLES = 64
 DROP_ALSO_STATIC = 'also_static'
 DROP_TREE_CONFLICT = 'tree_conflict'
+# A transform whose edge would take the tree beyond tf_max_frames, or its message beyond
+# tf_max_new_frames_per_message.
+DROP_FRAME_BUDGET = 'frame_budget'
+DROP_MESSAGE_BUDGET = 'message_frame_budget'
+#: What the tree drops before an edge takes a transform (diagnostics lists them even at 0).
+TREE_DROP_REASONS = (DROP_TREE_CONFLICT, DROP_FRAME_BUDGET, DROP_MESSAGE_BUDGET, 'bad_transform')
+# The budgets' defaults: a large real robot (a humanoid's or a mobile manipulator's URDF, its
+# sensors, a few maps) names a few hundred frames, and its robot_state_publisher sends them all in
+# one /tf_static message.
+DEFAULT_TF_MAX_FRAMES = 1000
+DEFAULT_TF_MAX_NEW_FRAMES = 500
+# An unused dynamic edge silent this long is forgotten (steady s).
+DEFAULT_TF_FORGET_AFTER_S = 60.0
+# Changes of the TF tree waiting for the chains' graph beyond this: it starts afresh instead.
+CHANGES_MAX = 4 * DEFAULT_TF_MAX_FRAMES
+# Stale edges forgotten per sweep at most (a bounded step under the node's lock).
+FORGET_STEP = 256
 TF_TOPICS = ('/tf', '/tf_static')
+
+
+class TfLimits:
+    """
+    The TF tree's budgets and how long an unused edge is remembered (the node's ``tf_*``).
+
+    Attributes
+    ----------
+    max_frames : int
+        Frames the tree holds at most; a transform that would name more is dropped
+        (``DROP_FRAME_BUDGET``).
+    max_new_frames_per_message : int
+        New frames one ``/tf`` or ``/tf_static`` message may add; the rest of that message's
+        new frames are dropped (``DROP_MESSAGE_BUDGET``), its transforms of known edges kept.
+    forget_after_s : float
+        A dynamic edge that no source needs and that got no transform for this long (steady
+        clock) is forgotten, and so are the frames only it named.
+    """
+
+    __slots__ = ('max_frames', 'max_new_frames_per_message', 'forget_after_s')
+
+    def __init__(self, max_frames: int = DEFAULT_TF_MAX_FRAMES,
+                 max_new_frames_per_message: int = DEFAULT_TF_MAX_NEW_FRAMES,
+                 forget_after_s: float = DEFAULT_TF_FORGET_AFTER_S) -> None:
+        self.max_frames = int(max_frames)
+        self.max_new_frames_per_message = int(max_new_frames_per_message)
+        self.forget_after_s = float(forget_after_s)
+
+
+class TfBatch:
+    """What one ``/tf`` message has done so far: new frames (its budget), and shape changes."""
+
+    __slots__ = ('new_frames', 'changed', 'now_s')
+
+    def __init__(self) -> None:
+        self.new_frames = 0
+        self.changed = False
+        self.now_s = time.monotonic()
+
+
+class RefusedEdge:
+    """A refused edge as noted under a frame: why, how often, when last (steady s)."""
+
+    __slots__ = ('cls', 'text', 'count', 'last_s', 'blocking')
+
+    def __init__(self, cls: type, text: str, now_s: float, blocking: bool) -> None:
+        self.cls = cls
+        self.text = text
+        self.count = 0
+        self.last_s = now_s
+        # configured sources that disagree block the chains through the frame (the node does
+        # not choose between two settings of its own configuration); a /tf edge never does
+        self.blocking = blocking
+
+    def note(self, now_s: float) -> str:
+        """The text for an answer's message."""
+        times = f'{self.count} time{"s" if self.count != 1 else ""}'
+        return (f'{self.text} ({DROP_TREE_CONFLICT}, {times}, last {now_s - self.last_s:.1f} s '
+                f'ago; the answer uses the edges kept)')
+
+
+def _placeholder() -> PoseSpline:
+    """The spline with no sample that the graph holds for every dynamic edge nobody needs."""
+    global _PLACEHOLDER
+    if _PLACEHOLDER is None:
+        _PLACEHOLDER = PoseSpline((), (), ())
+    return _PLACEHOLDER
+
+
+_PLACEHOLDER: PoseSpline | None = None
 
 
 class TfEdge:
     """One edge of the TF tree: its kind, its samples once needed, what arrived and was dropped."""
+
+    # many edges may exist at once (a tree of hundreds of frames): no per-edge dict, and what
+    # an unused edge keeps stays small
+    __slots__ = ('parent', 'child', 'name', 'static', 'static_stamp_ns', 'state', '_pending_t',
+                 '_pending_v', 'in_graph', 'received', 'drops', 'last_sample_s', 'arrived_s',
+                 'users')
 
     def __init__(self, parent: str, child: str) -> None:
         self.parent = parent
@@ -76,19 +170,50 @@ class TfEdge:
         self.static = False
         self.static_stamp_ns: int | None = None
         self.state: SourceState | None = None
-        self.pending: deque = deque(maxlen=TF_PENDING_SAMPLES)
-        # What the graph holds for a dynamic edge nobody needs: a spline with no sample.
-        self.placeholder = PoseSpline((), (), ())
+        # the newest TF_PENDING_SAMPLES raw samples while no source needs the edge (flat arrays,
+        # trimmed in halves: O(1) amortised, a few bytes a sample)
+        self._pending_t = None
+        self._pending_v = None
         self.in_graph = None  # the spline the graph holds for it, once kept
         self.received = 0
         self.drops: Counter[str] = Counter()
         self.last_sample_s: float | None = None
+        self.arrived_s = 0.0
         self.users: list[str] = []
+
+    @property
+    def placeholder(self) -> PoseSpline:
+        return _placeholder()
 
     @property
     def curve(self):
         """The spline the graph should hold for this dynamic edge."""
-        return self.placeholder if self.state is None else self.state.curve
+        return _placeholder() if self.state is None else self.state.curve
+
+    def add_pending(self, t_ns: int, p, q) -> None:
+        """Keep a raw sample while no source needs the edge (the newest ones only)."""
+        if self._pending_t is None:
+            self._pending_t, self._pending_v = array('q'), array('d')
+        self._pending_t.append(t_ns)
+        self._pending_v.extend(p)
+        self._pending_v.extend(q)
+        n = len(self._pending_t)
+        if n >= 2 * TF_PENDING_SAMPLES:
+            del self._pending_t[:n - TF_PENDING_SAMPLES]
+            del self._pending_v[:7 * (n - TF_PENDING_SAMPLES)]
+
+    @property
+    def pending(self) -> list[tuple[int, tuple, tuple]]:
+        """The kept raw samples, oldest first: ``(t_ns, p, q)``."""
+        if self._pending_t is None:
+            return []
+        t, v = self._pending_t, self._pending_v
+        first = max(0, len(t) - TF_PENDING_SAMPLES)
+        return [(t[i], tuple(v[7 * i:7 * i + 3]), tuple(v[7 * i + 3:7 * i + 7]))
+                for i in range(first, len(t))]
+
+    def clear_pending(self) -> None:
+        self._pending_t = self._pending_v = None
 
     def describe(self) -> str:
         """``'map -> odom (linear, 120 samples)'`` or ``'... (static)'``."""
@@ -121,8 +246,14 @@ class ViewState:
     def is_chain(self) -> bool:
         return self.config.type == 'chain'
 
-    def _steps(self):
-        """The chain's steps in its graph (synced), or raise the FrameError that stops it."""
+    def _steps(self, notes: list | None = None):
+        """
+        The chain's steps in its graph (synced), or raise the FrameError that stops it.
+
+        An edge that ``/tf`` refused on the way (a second parent, a cycle) does not stop it:
+        the chain runs through the edges kept, and ``notes`` (a list) gets the refusals' texts
+        for the answer's message. Only two configured sources that disagree stop it.
+        """
         graph, refused = self._views.graph_for(self)
         try:
             steps = graph.chain(self.parent_frame, self.child_frame)
@@ -130,17 +261,25 @@ class ViewState:
             raise type(err)(f'{self.config.type} {self.parent_frame} -> {self.child_frame}: '
                             f'{err}' + self._views.notes(refused, (self.parent_frame,
                                                           self.child_frame))) from err
+        if not refused:
+            return graph, steps
+        now_s = time.monotonic()
+        seen = set()
         for step in steps:
             for frame in (step.edge.parent, step.edge.child):
                 entry = refused.get(frame)
                 # a second parent matters where the chain uses the frame's (kept) parent edge;
                 # a cycle wherever the chain touches one of its frames
-                if entry is not None and (entry[0] is not FrameParentConflictError
-                                          or frame == step.edge.child):
-                    cls, text = entry
-                    raise cls(f'{self.config.type} {self.parent_frame} -> {self.child_frame}: '
-                              f'{text}; the node does not choose, so no chain passes through '
-                              f'frame {frame!r}')
+                if entry is None or (entry.cls is FrameParentConflictError
+                                     and frame != step.edge.child):
+                    continue
+                if entry.blocking:
+                    raise entry.cls(f'{self.config.type} {self.parent_frame} -> '
+                                    f'{self.child_frame}: {entry.text}; the node does not '
+                                    f'choose, so no chain passes through frame {frame!r}')
+                if notes is not None and id(entry) not in seen:
+                    seen.add(id(entry))
+                    notes.append(entry.note(now_s))
         return graph, steps
 
     def _steps_or_none(self):
@@ -219,6 +358,8 @@ class ViewState:
     @property
     def drops(self) -> Counter:
         total: Counter[str] = Counter()
+        if self._views.uses_tf(self):
+            total.update(self._views.tf.drops)  # the tree's own: budgets, refused edges
         for part in self._parts():
             total.update(part.drops)
             if isinstance(part, TfEdge) and part.state is not None:
@@ -300,7 +441,8 @@ class ViewState:
         PoseInterpError
             The core refused to build an edge's spline for ``method``.
         """
-        graph, steps = self._steps()
+        notes: list[str] = []
+        graph, steps = self._steps(notes)
         if method:
             graph = self._views.graph_with_method(steps, method)
         t = np.asarray(t_ns, dtype=np.int64).reshape(-1)
@@ -309,11 +451,11 @@ class ViewState:
             rows = [graph.pose_at(self.parent_frame, self.child_frame, stamp)[:3] + (None, None)
                     for stamp in t.tolist()]
             if all(row[2] == st.OK for row in rows):
-                return QueryResult.from_rows(rows)
+                return QueryResult.from_rows(rows, '; '.join(notes))
         found = graph.lookup(self.parent_frame, self.child_frame, t, with_twist=with_twist)
         result = QueryResult(found.p_xyz, found.q_xyzw, found.status.astype(np.uint8),
                              found.v_xyz, found.omega_xyz)
-        result.message = found.summary()
+        result.message = '; '.join(filter(None, [found.summary(), *notes]))
         return result
 
     def samples_between(self, start_ns: int, end_ns: int):
@@ -340,12 +482,27 @@ class ViewState:
 class TfTree:
     """The edges of ``/tf`` and ``/tf_static``, as one ``FrameGraph``; see the module notes."""
 
-    def __init__(self, tf_method: str, edge_methods: dict[tuple[str, str], str]) -> None:
+    def __init__(self, tf_method: str, edge_methods: dict[tuple[str, str], str],
+                 limits: TfLimits | None = None) -> None:
         self.graph = FrameGraph()
         self.edges: dict[tuple[str, str], TfEdge] = {}
-        self.refused: dict[str, tuple[type, str]] = {}
+        self.refused: dict[str, RefusedEdge] = {}
         self.refused_count = 0
-        self._kept: list[TfEdge] = []  # the edges with samples, which ``sync`` looks after
+        #: transforms the tree dropped before any edge took them (a refused edge, a budget)
+        self.drops: Counter[str] = Counter()
+        #: the last of those drops, for diagnostics
+        self.last_drop = ''
+        #: dynamic edges forgotten since the start (stale, or freed by a reset)
+        self.forgotten = 0
+        self.limits = limits or TfLimits()
+        self._kept: dict[TfEdge, None] = {}  # the edges with samples, which ``sync`` looks after
+        # the dynamic edges nobody needs, least recently arrived first: the stale ones to forget
+        self._unused: OrderedDict[tuple[str, str], TfEdge] = OrderedDict()
+        #: children whose edge the graph changed since ``FrameViews`` last took them, and how
+        #: many edges were removed in all (a removal makes the chains' graph start afresh)
+        self.changes: list[str] = []
+        self.removed = 0
+        self.track_changes = True
         self.tf_method = tf_method
         self.edge_methods = edge_methods
 
@@ -358,10 +515,29 @@ class TfTree:
             if edge.state is not None and edge.in_graph is not edge.state.curve:
                 self.graph.set_dynamic(edge.parent, edge.child, edge.state.curve)
                 edge.in_graph = edge.state.curve
+                self._changed(edge.child)
 
-    def add(self, parent: str, child: str, t_ns: int, p, q, static: bool):
+    def _changed(self, child: str) -> None:
+        if not self.track_changes:
+            return
+        self.changes.append(child)
+        if len(self.changes) > CHANGES_MAX:
+            # nobody asked for the chains' graph for long: it starts afresh when asked
+            self.changes.clear()
+            self.removed += 1
+
+    def _drop(self, reason: str, text: str) -> AddResult:
+        self.drops[reason] += 1
+        self.last_drop = f'{reason}: {text}'
+        return AddResult(False, reason, detail=text)
+
+    def add(self, parent: str, child: str, t_ns: int, p, q, static: bool,
+            batch: TfBatch | None = None):
         """
         One transform from ``/tf`` (``static`` False) or ``/tf_static``.
+
+        O(1) for a known edge; a new edge costs O(1) too unless its child is already in the
+        tree (then a walk up the parent's ancestry checks for a cycle).
 
         Returns
         -------
@@ -373,33 +549,54 @@ class TfTree:
         key = (parent, child)
         edge = self.edges.get(key)
         changed = False
+        now_s = batch.now_s if batch is not None else time.monotonic()
         if edge is None:
+            graph = self.graph
+            new = (not graph.has_frame(parent)) + (not graph.has_frame(child))
+            if new:
+                limits = self.limits
+                name = edge_name(parent, child)
+                if batch is not None and (batch.new_frames + new
+                                          > limits.max_new_frames_per_message):
+                    return None, self._drop(DROP_MESSAGE_BUDGET, (
+                        f'the edge {name} would add {new} frame(s) beyond the '
+                        f'{limits.max_new_frames_per_message} new frames one message may add '
+                        f'(tf_max_new_frames_per_message)')), False
+                if graph.n_frames + new > limits.max_frames:
+                    return None, self._drop(DROP_FRAME_BUDGET, (
+                        f'the edge {name} would add {new} frame(s) to the '
+                        f'{graph.n_frames} the tree holds, beyond tf_max_frames = '
+                        f'{limits.max_frames}')), False
             edge = TfEdge(parent, child)
             try:
                 if static:
                     p_ok, q_ok = check_pose(p, q, f' on edge {edge.name}')
-                    self.graph.set_static(parent, child, p_ok, q_ok, stamp_ns=t_ns)
+                    graph.set_static(parent, child, p_ok, q_ok, stamp_ns=t_ns)
                 else:
-                    self.graph.set_dynamic(parent, child, edge.placeholder)
+                    graph.set_dynamic(parent, child, _placeholder())
             except FrameError as err:
                 self.refused_count += 1
                 if isinstance(err, FrameParentConflictError):
-                    text = (f'frame {child!r} has two parents on /tf: '
-                            f'{self.graph.parent_of(child)!r} (kept) and {parent!r} (the edge '
-                            f'{edge.name}, refused)')
+                    text = (f'/tf rejected the edge {edge.name}: frame {child!r} has two parents '
+                            f'on /tf: {graph.parent_of(child)!r} (kept) and {parent!r} '
+                            f'(refused)')
                 else:
-                    text = f'/tf refused the edge {edge.name}: {err}'
-                _remember(self.refused, self.graph, parent, child, err, text)
-                return None, AddResult(False, DROP_TREE_CONFLICT, detail=str(err)), False
+                    text = f'/tf rejected the edge {edge.name}: {err}'
+                _remember(self.refused, graph, parent, child, err, text, now_s, False)
+                return None, self._drop(DROP_TREE_CONFLICT, str(err)), False
             except PoseInterpError as err:
-                return None, AddResult(False, 'bad_transform', detail=str(err)), False
+                return None, self._drop('bad_transform', str(err)), False
+            if batch is not None:
+                batch.new_frames += new
             self.edges[key] = edge
+            self._changed(child)
             changed = True
             if static:
                 edge.static, edge.static_stamp_ns = True, int(t_ns)
                 edge.received += 1
                 return edge, AddResult(True), changed
         edge.received += 1
+        edge.arrived_s = now_s
         if static:
             if not edge.static:
                 # As offline (io.tf_tree): an edge seen on /tf is dynamic, whatever
@@ -415,15 +612,22 @@ class TfTree:
                 edge.drops['bad_transform'] += 1
                 return edge, AddResult(False, 'bad_transform', detail=str(err)), changed
             self.graph.set_static(parent, child, p_ok, q_ok, stamp_ns=t_ns)
+            self._changed(child)
             edge.static_stamp_ns = int(t_ns)
             return edge, AddResult(True), changed
         if edge.static:
             edge.static, edge.static_stamp_ns = False, None
-            self.graph.set_dynamic(parent, child, edge.placeholder)
+            self.graph.set_dynamic(parent, child, _placeholder())
+            self._changed(child)
             edge.in_graph = None
             changed = True
         if edge.state is None:
-            edge.pending.append((int(t_ns), tuple(p), tuple(q)))
+            unused = self._unused
+            if key in unused:
+                unused.move_to_end(key)
+            else:
+                unused[key] = edge
+            edge.add_pending(int(t_ns), p, q)
             return edge, AddResult(True), changed
         result = edge.state.add(t_ns, p, q)
         if result.accepted:
@@ -436,28 +640,90 @@ class TfTree:
         for t_ns, p, q in edge.pending:
             if edge.state.add(t_ns, p, q).accepted:
                 edge.last_sample_s = time.monotonic()
-        edge.pending.clear()
+        edge.clear_pending()
+        self._unused.pop((edge.parent, edge.child), None)
         self.graph.set_dynamic(edge.parent, edge.child, edge.state.curve)
+        self._changed(edge.child)
         edge.in_graph = edge.state.curve
-        self._kept.append(edge)
+        self._kept[edge] = None
 
     def release(self, edge: TfEdge) -> None:
         """Stop keeping ``edge``'s samples (no source needs it any more)."""
         edge.state = None
         edge.in_graph = None
-        self.graph.set_dynamic(edge.parent, edge.child, edge.placeholder)
-        self._kept.remove(edge)
+        self.graph.set_dynamic(edge.parent, edge.child, _placeholder())
+        self._changed(edge.child)
+        self._kept.pop(edge, None)
+        # forgotten counting from now: until now a source needed it
+        edge.arrived_s = time.monotonic()
+        self._unused[(edge.parent, edge.child)] = edge
+
+    def remove(self, edge: TfEdge) -> None:
+        """Forget ``edge``, and the frames only it named."""
+        key = (edge.parent, edge.child)
+        self.graph.remove_edge(edge.parent, edge.child)
+        del self.edges[key]
+        self._unused.pop(key, None)
+        self._kept.pop(edge, None)
+        for frame in key:
+            if frame in self.refused and not self.graph.has_frame(frame):
+                del self.refused[frame]
+        self.removed += 1
+        self.forgotten += 1
+
+    def forget_stale(self, now_s: float | None = None, max_edges: int = FORGET_STEP) -> int:
+        """
+        Forget up to ``max_edges`` dynamic edges unused and silent for ``forget_after_s``.
+
+        The unused edges are kept in order of their last transform, so the sweep looks at the
+        stale ones only: O(1) per edge forgotten. Refusal notes as old are dropped too.
+
+        Returns
+        -------
+        int
+            How many edges were forgotten.
+        """
+        now_s = time.monotonic() if now_s is None else now_s
+        limit = now_s - self.limits.forget_after_s
+        gone = 0
+        unused = self._unused
+        while unused and gone < max_edges:
+            key, edge = next(iter(unused.items()))
+            if edge.arrived_s > limit:
+                break
+            if edge.users or edge.state is not None:  # needed again: not stale (defensive)
+                del unused[key]
+                continue
+            self.remove(edge)
+            gone += 1
+        if self.refused:
+            for frame in [f for f, r in self.refused.items() if r.last_s <= limit]:
+                del self.refused[frame]
+        return gone
 
     def clear(self) -> None:
-        """Forget every dynamic edge's samples; static edges stay (as in tf2)."""
+        """
+        Forget every dynamic edge that no source needs, and the needed ones' samples.
+
+        Static edges stay (as in tf2: a latched ``/tf_static`` would not come again); so do the
+        dynamic edges a source needs, without samples (they are a handful, the chains').
+        """
+        for edge in list(self._unused.values()):
+            self.remove(edge)
         for edge in self.edges.values():
-            edge.pending.clear()
+            edge.clear_pending()
             if edge.state is not None:
                 edge.state.clear()
+        self.refused.clear()
+
+    @property
+    def n_unused(self) -> int:
+        """Dynamic edges that no source needs (they go when stale)."""
+        return len(self._unused)
 
 
 def _remember(refused: dict, graph: FrameGraph, parent: str, child: str, err: FrameError,
-              text: str) -> None:
+              text: str, now_s: float, blocking: bool) -> None:
     """Note a refused edge under the frames it concerns: the child, or every frame of a cycle."""
     frames = [child]
     if not isinstance(err, FrameParentConflictError) and parent in graph:
@@ -468,21 +734,30 @@ def _remember(refused: dict, graph: FrameGraph, parent: str, child: str, err: Fr
             if frame is None:
                 break
     for frame in frames:
-        refused.setdefault(frame, (type(err), text))
+        entry = refused.get(frame)
+        if entry is None or entry.text != text:
+            if entry is not None and entry.blocking and not blocking:
+                continue  # a configuration conflict stays the frame's note
+            entry = refused[frame] = RefusedEdge(type(err), text, now_s, blocking)
+        entry.count += 1
+        entry.last_s = now_s
 
 
 def _needed(graph: FrameGraph, a: str, b: str):
     """The chain's edges; when it does not resolve yet, the edges above either frame."""
     try:
-        return graph.edges_between(a, b)
+        # an unknown frame's error lists the tree's frames: not worth building here
+        if graph.has_frame(a) and graph.has_frame(b):
+            return graph.edges_between(a, b)
     except FrameError:
-        found = []
-        for frame in (a, b):
-            while frame in graph and graph.parent_of(frame) is not None:
-                parent = graph.parent_of(frame)
-                found.append(graph.edge(parent, frame))
-                frame = parent
-        return tuple(found)
+        pass
+    found = []
+    for frame in (a, b):
+        edge = graph.parent_edge(frame)
+        while edge is not None and len(found) <= len(graph):
+            found.append(edge)
+            edge = graph.parent_edge(edge.parent)
+    return tuple(found)
 
 
 class FrameViews:
@@ -498,12 +773,21 @@ class FrameViews:
     tf_method : str
     tf_edge_methods : iterable of str
         ``parent->child:method`` items.
+    tf_limits : TfLimits, optional
+        The tree's budgets and forgetting.
+
+    Costs
+        A transform costs O(1) (a new edge too, see ``TfTree.add``). What follows a change of
+        the tree's shape costs O(views x chain length), not O(frames): ``resolve`` looks at the
+        views' chains only, and the chains' graph takes the TF tree's changes one by one
+        (``TfTree.changes``), starting afresh only after edges were removed (stale edges, a
+        reset), which the sweeps bound.
     """
 
     def __init__(self, configs: Iterable[SourceConfig], states, tf_method: str,
-                 tf_edge_methods: Iterable[str] = ()) -> None:
+                 tf_edge_methods: Iterable[str] = (), tf_limits: TfLimits | None = None) -> None:
         configs = list(configs)
-        self.tf = TfTree(tf_method, parse_edge_methods(tf_edge_methods))
+        self.tf = TfTree(tf_method, parse_edge_methods(tf_edge_methods), tf_limits)
         self.views: dict[str, ViewState] = {c.name: ViewState(c, self) for c in configs
                                             if c.type in VIEW_TYPES}
         self.configured: list[tuple[SourceState, str, str]] = []
@@ -517,10 +801,12 @@ class FrameViews:
             else:
                 self.without_frames.append(c.name)
         self.configured_states = [s for s, _, _ in self.configured]
-        self._chain_key = None
         self._chain_graph: FrameGraph | None = None
-        self._chain_refused: dict[str, tuple[type, str]] = {}
-        self._state_of_spline: dict[int, SourceState] = {}
+        self._chain_refused: dict[str, RefusedEdge] = {}
+        self._chain_curves: list[int] = []
+        self._chain_removed = -1
+        self._chain_from_tf: set[str] = set()  # children whose chains' edge is the TF tree's
+        self._needed_keys: dict[tuple[str, str], list[ViewState]] = {}
         self.tf_topics: dict[str, int] = {}
         for view in self.views.values():
             if view.config.type == 'TF':
@@ -533,9 +819,16 @@ class FrameViews:
                 self.tf_topics[topic] = max(self.tf_topics.get(topic, 0), view.config.qos_depth)
         self._tf_views = [v for v in self.views.values() if v.config.type == 'TF'
                           or self._chain_needs_tf(v)]
+        self._tf_view_ids = {id(v) for v in self._tf_views}
         self._chain_views = [v for v in self.views.values() if v.is_chain]
+        self.tf.track_changes = bool(self._chain_views)  # only the chains' graph takes them
+        self._chain_given: dict[str, str] = {}
 
     # ---------------------------------------------------------------- graphs
+
+    def uses_tf(self, view: ViewState) -> bool:
+        """Whether ``view`` reads the TF tree (a TF source, or a chain that needs TF edges)."""
+        return id(view) in self._tf_view_ids
 
     def _chain_needs_tf(self, view: ViewState) -> bool:
         if view.config.type != 'chain':
@@ -549,8 +842,9 @@ class FrameViews:
 
     def _build_chain_graph(self, tf: bool = True):
         graph = FrameGraph()
-        refused: dict[str, tuple[type, str]] = {}
+        refused: dict[str, RefusedEdge] = {}
         given: dict[str, str] = {}
+        now_s = time.monotonic()
         for state, parent, child in self.configured:
             what = f'source {state.config.name!r} ({edge_name(parent, child)})'
             try:
@@ -562,45 +856,73 @@ class FrameViews:
                             f'({given[child]}) and {parent!r} ({what})')
                 else:
                     text = f'{what} is left out of the chains: {err}'
-                _remember(refused, graph, parent, child, err, text)
+                _remember(refused, graph, parent, child, err, text, now_s, True)
+        self._chain_from_tf = set()
         if tf:
+            self._chain_given = given
             for edge in self.tf.graph.edges:
-                have = graph.parent_of(edge.child) if edge.child in graph else None
-                if have == edge.parent:
-                    continue  # the configured source gives this edge: it wins over /tf
-                try:
-                    if edge.static:
-                        graph.set_static(edge.parent, edge.child, edge.p_xyz, edge.q_xyzw,
-                                         stamp_ns=edge.stamp_ns)
-                    else:
-                        graph.set_dynamic(edge.parent, edge.child, edge.spline)
-                except FrameError as err:
-                    if isinstance(err, FrameParentConflictError):
-                        text = (f'frame {edge.child!r} has two parents: '
-                                f'{graph.parent_of(edge.child)!r} '
-                                f'({given.get(edge.child, "/tf")}) and {edge.parent!r} (/tf)')
-                    else:
-                        text = f'the /tf edge {edge.name} is left out of the chains: {err}'
-                    _remember(refused, graph, edge.parent, edge.child, err, text)
-            for child, item in self.tf.refused.items():
-                refused.setdefault(child, item)
+                self._chain_take(graph, refused, edge, now_s)
         return graph, refused
+
+    def _chain_take(self, graph: FrameGraph, refused, edge, now_s: float) -> None:
+        """Put the TF tree's ``edge`` into the chains' graph unless a configured edge has it."""
+        have = graph.parent_edge(edge.child)
+        if have is not None and edge.child not in self._chain_from_tf:
+            if have.parent != edge.parent:
+                text = (f'frame {edge.child!r} has two parents: {have.parent!r} '
+                        f'({self._chain_given.get(edge.child, "/tf")}) and {edge.parent!r} '
+                        f'(/tf); the /tf edge {edge.name} is left out of the chains')
+                _remember(refused, graph, edge.parent, edge.child, FrameParentConflictError(text),
+                          text, now_s, False)
+            return  # the configured source gives this edge: it wins over /tf
+        try:
+            if edge.static:
+                graph.set_static(edge.parent, edge.child, edge.p_xyz, edge.q_xyzw,
+                                 stamp_ns=edge.stamp_ns)
+            else:
+                graph.set_dynamic(edge.parent, edge.child, edge.spline)
+            self._chain_from_tf.add(edge.child)
+        except FrameError as err:
+            text = f'the /tf edge {edge.name} is left out of the chains: {err}'
+            _remember(refused, graph, edge.parent, edge.child, err, text, now_s, False)
 
     def graph_for(self, view: ViewState):
         """``(graph, refused)`` for ``view``: the TF tree, or the chains' graph (synced)."""
         self.tf.sync()
         if view.config.type == 'TF':
             return self.tf.graph, self.tf.refused
-        key = (self.tf.graph.version,) + tuple(id(s.curve) for s in self.configured_states)
-        if key != self._chain_key:
+        return self._synced_chain_graph()
+
+    def _synced_chain_graph(self):
+        tf = self.tf
+        curves = [id(s.curve) for s in self.configured_states]
+        if self._chain_graph is None or tf.removed != self._chain_removed:
             self._chain_graph, self._chain_refused = self._build_chain_graph()
-            self._chain_key = key
-        return self._chain_graph, self._chain_refused
+            self._chain_removed = tf.removed
+            self._chain_curves = curves
+            tf.changes.clear()
+        else:
+            graph = self._chain_graph
+            if tf.changes:
+                now_s = time.monotonic()
+                for child in dict.fromkeys(tf.changes):  # each child once, in order
+                    edge = tf.graph.parent_edge(child)
+                    if edge is not None:
+                        self._chain_take(graph, self._chain_refused, edge, now_s)
+                tf.changes.clear()
+            if curves != self._chain_curves:  # a configured source cleared or rebuilt its spline
+                for (state, parent, child), old, new in zip(self.configured, self._chain_curves,
+                                                            curves):
+                    have = graph.parent_edge(child)
+                    if (old != new and have is not None and have.parent == parent
+                            and child not in self._chain_from_tf):
+                        graph.set_dynamic(parent, child, state.curve)
+                self._chain_curves = curves
+        return self._chain_graph, ChainMap(self._chain_refused, tf.refused)
 
     def graph_with_method(self, steps, method: str) -> FrameGraph:
         """A graph of just ``steps``' edges, each dynamic one interpolated with ``method``."""
-        owners = {id(e.state.curve): e.state for e in self.tf.edges.values()
-                  if e.state is not None}
+        owners = {id(e.state.curve): e.state for e in self.tf._kept if e.state is not None}
         owners.update({id(s.curve): s for s in self.configured_states})
         graph = FrameGraph()
         for step in steps:
@@ -616,7 +938,7 @@ class FrameViews:
 
     def notes(self, refused, frames) -> str:
         """What the answer about ``frames`` should add: refused edges, sources left out."""
-        extra = [refused[f][1] for f in frames if f in refused]
+        extra = [refused[f].text for f in frames if f in refused]
         if self.without_frames and any(v.is_chain for v in self.views.values()):
             extra.append('sources without parent_frame and child_frame join no chain: '
                          + ', '.join(self.without_frames))
@@ -624,21 +946,39 @@ class FrameViews:
 
     # ---------------------------------------------------------------- input
 
-    def add_tf(self, parent: str, child: str, t_ns: int, p, q, static: bool):
+    def tf_batch(self) -> TfBatch:
+        """A new message's count of new frames (its budget); pass it to each ``add_tf``."""
+        return TfBatch()
+
+    def add_tf(self, parent: str, child: str, t_ns: int, p, q, static: bool,
+               batch: TfBatch | None = None):
         """
         One transform of ``/tf`` or ``/tf_static``.
+
+        With ``batch`` (one per message, :meth:`tf_batch`), the message's new frames count
+        against ``tf_max_new_frames_per_message`` and the views are brought up to date by
+        :meth:`end_tf_step`, once per step of the message; without it, at once.
 
         Returns
         -------
         tuple of (TfEdge or None, AddResult, list of str)
             The edge, what became of the sample, and the views it changed (for the triggers).
         """
-        edge, result, changed = self.tf.add(parent, child, t_ns, p, q, static)
+        edge, result, changed = self.tf.add(parent, child, t_ns, p, q, static, batch)
         if changed:
-            self.resolve()
+            if batch is None:
+                self.resolve()
+            else:
+                batch.changed = True
         if edge is None or not result.accepted or (not edge.static and edge.state is None):
             return edge, result, []
         return edge, result, list(edge.users)
+
+    def end_tf_step(self, batch: TfBatch) -> None:
+        """After a step of a message's transforms: the views take the tree's new shape."""
+        if batch.changed:
+            batch.changed = False
+            self.resolve()
 
     def views_using_source(self, name: str) -> list[str]:
         """The chain views whose chain has source ``name`` as an edge (for the triggers)."""
@@ -647,7 +987,12 @@ class FrameViews:
                        for part in view._parts())]
 
     def resolve(self) -> None:
-        """Recompute which TF edges each view needs; start keeping the newly needed ones."""
+        """
+        Recompute which TF edges each view needs; start keeping the newly needed ones.
+
+        O(views x chain length): only the edges some view needed before or needs now are
+        looked at.
+        """
         self.tf.sync()
         users: dict[tuple[str, str], list[ViewState]] = {}
         for view in self._tf_views:
@@ -661,20 +1006,26 @@ class FrameViews:
                     keys.append(key)
                     users.setdefault(key, []).append(view)
             view.tf_needed = tuple(keys)
-        for key, edge in self.tf.edges.items():
-            edge.users = [v.config.name for v in users.get(key, ())]
+        edges = self.tf.edges
+        for key in self._needed_keys.keys() - users.keys():
+            edge = edges.get(key)
+            if edge is None:
+                continue
+            edge.users = []
+            if edge.state is not None:  # needed only while the tree was filling in
+                self.tf.release(edge)
+        for key, views in users.items():
+            edge = edges[key]
+            edge.users = [v.config.name for v in views]
             if edge.static:
                 continue
-            if key not in users:
-                if edge.state is not None:  # needed only while the tree was filling in
-                    self.tf.release(edge)
-                continue
-            config = self._edge_config(key, users[key])
+            config = self._edge_config(key, views)
             if edge.state is None:
                 self.tf.keep(edge, config)
             elif edge.state.config != config:  # its users changed as the tree filled in
                 edge.state.config = config
                 edge.state.rebuild()
+        self._needed_keys = users
 
     def _edge_config(self, key, users: list[ViewState]) -> SourceConfig:
         owner = users[0].config
@@ -684,24 +1035,35 @@ class FrameViews:
 
     def reconfigure(self) -> None:
         """A view's options changed: every kept edge takes its owners' options again."""
-        for key, edge in self.tf.edges.items():
-            users = [self.views[n] for n in edge.users if n in self.views]
-            if edge.state is None or not users:
+        for key, views in self._needed_keys.items():
+            edge = self.tf.edges.get(key)
+            users = [self.views[n] for n in edge.users if n in self.views] if edge else []
+            if edge is None or edge.state is None or not users:
                 continue
             edge.state.config = self._edge_config(key, users)
             edge.state.rebuild()
 
+    def forget_stale(self, now_s: float | None = None) -> int:
+        """Forget a bounded step of stale unused TF edges (call under the lock, periodically)."""
+        gone = self.tf.forget_stale(now_s)
+        if gone:
+            self.resolve()
+        return gone
+
     def clear(self) -> None:
-        """Forget every TF edge's samples (static edges stay)."""
+        """Forget every TF edge no source needs and the needed ones' samples (static stay)."""
         self.tf.clear()
+        self.resolve()
 
     def kept_edges(self) -> list[TfEdge]:
         """The TF edges some view needs, for diagnostics."""
-        return [e for e in self.tf.edges.values() if e.users]
+        edges = self.tf.edges
+        return [edges[key] for key in self._needed_keys if key in edges]
 
 
-def views_factory(tf_method: str = 'spline', tf_edge_methods: Iterable[str] = ()):
+def views_factory(tf_method: str = 'spline', tf_edge_methods: Iterable[str] = (),
+                  tf_limits: TfLimits | None = None):
     """The ``views`` argument of ``SourceStore``: ``FrameViews`` with these TF edge methods."""
     def make(configs, states) -> FrameViews:
-        return FrameViews(configs, states, tf_method, tf_edge_methods)
+        return FrameViews(configs, states, tf_method, tf_edge_methods, tf_limits)
     return make

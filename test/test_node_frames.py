@@ -9,8 +9,9 @@ TF chains and ``chain`` sources in the node, over real DDS.
   ``odom -> base_link``) and a static ``/tf_static`` ``base_link -> camera``, in-process: equal to
   the composition of the three answers asked one by one; with ``linear`` on every edge equal to
   a lerp + slerp composition written here; a rate output, a trigger and ``get_average`` on it.
-- The error cases (unknown and disconnected frames, two parents, a cycle) are service answers
-  naming the frames, and the node keeps serving.
+- The error cases (unknown and disconnected frames) are service answers naming the frames; an
+  edge /tf gives that the tree refuses (a second parent, a cycle) leaves the source answering
+  from the edges kept, its message naming the refused edge; the node keeps serving.
 """
 
 from __future__ import annotations
@@ -377,13 +378,18 @@ def test_frame_errors_are_answers_naming_the_frames_and_the_node_keeps_serving(m
     assert not success and "'nowhere'" in message and 'known frames' in message, message
     success, message = answer('apart')
     assert not success and "'a'" in message and "'d'" in message and "'c'" in message, message
+    # a refused /tf edge does not stop the source: the answer comes from the edges kept
+    # (a -> k, not other -> k; x -> y -> z without z -> x) and its message says what was refused
+    for name in ('twice', 'loop', 'inloop'):
+        _, _, status, response = h.client.get_pose_arrays(name, [t_mid])
+        assert response.success and status[0] == st.OK, (name, response.message)
     success, message = answer('twice')
-    assert not success and "'k'" in message and "'other'" in message and "'a'" in message, \
+    assert success and 'rejected the edge other -> k' in message and "'a' (kept)" in message, \
         message
     success, message = answer('loop')
-    assert not success and 'cycle' in message and 'x -> y -> z -> x' in message, message
+    assert success and 'cycle' in message and 'x -> y -> z -> x' in message, message
     success, message = answer('inloop')   # any frame of the cycle
-    assert not success and 'x -> y -> z -> x' in message, message
+    assert success and 'x -> y -> z -> x' in message, message
     # below the frame with two parents nothing is ambiguous: k -> kk answers
     _, _, status, response = h.client.get_pose_arrays('below', [t_mid])
     assert response.success and status[0] == st.OK, response.message

@@ -37,6 +37,7 @@ Velocities (``with_twist=True``)
 from __future__ import annotations
 
 import dataclasses
+import heapq
 import math
 
 import numpy as np
@@ -420,6 +421,10 @@ class FrameGraph:
     next lookup sees its appends and trims. Chains are resolved once per pair of frames and
     kept until an edge is set or removed (``version`` counts those changes).
 
+    Setting and removing an edge cost O(1) plus, where the child frame is already in the graph,
+    a walk up the parent's ancestry (the cycle check): a new frame can close no cycle, so a tree
+    that fills in with new frames, however many, costs O(1) per edge.
+
     Examples
     --------
     ::
@@ -432,7 +437,9 @@ class FrameGraph:
 
     def __init__(self) -> None:
         self._edges: dict[str, Edge] = {}          # child -> its edge
-        self._children: dict[str, list[str]] = {}  # parent -> children, insertion order
+        # parent -> its children (a dict as an ordered set: removing one is O(1))
+        self._children: dict[str, dict[str, None]] = {}
+        self._n_frames = 0
         self._version = 0
         self._chains: dict[tuple[str, str], tuple[ChainStep, ...]] = {}
 
@@ -467,11 +474,24 @@ class FrameGraph:
     def __len__(self) -> int:
         return len(self._edges)
 
+    @property
+    def n_frames(self) -> int:
+        """How many frames the edges name (``len(frames)``, kept as edges come and go)."""
+        return self._n_frames
+
+    def has_frame(self, name: str) -> bool:
+        """Whether ``name`` (a name as the tree keys it, no leading ``'/'``) is in an edge."""
+        return name in self._edges or name in self._children
+
     def parent_of(self, frame: str) -> str | None:
         """The frame's parent, or None for a root (``UnknownFrameError`` if unknown)."""
         frame = self._known(frame)
         edge = self._edges.get(frame)
         return None if edge is None else edge.parent
+
+    def parent_edge(self, frame: str) -> Edge | None:
+        """The edge into ``frame`` (its parent's), or None for a root or an unknown frame."""
+        return self._edges.get(frame)
 
     def children_of(self, frame: str) -> tuple[str, ...]:
         """The frame's children, in insertion order (``UnknownFrameError`` if unknown)."""
@@ -556,9 +576,13 @@ class FrameGraph:
         edge = self.edge(parent, child)
         del self._edges[edge.child]
         kids = self._children[edge.parent]
-        kids.remove(edge.child)
+        del kids[edge.child]
         if not kids:
             del self._children[edge.parent]
+            if edge.parent not in self._edges:
+                self._n_frames -= 1  # a root that lost its last child
+        if edge.child not in self._children:
+            self._n_frames -= 1  # a leaf
         self._changed()
         return edge
 
@@ -573,6 +597,8 @@ class FrameGraph:
                 f'edge {edge_name(parent, child)}: frame {child!r} already has the parent '
                 f'{old.parent!r} (edge {old.name}); a frame has one parent, so remove that '
                 f'edge first')
+        if old is None and child not in self._children:
+            return parent, child  # a frame new to the graph closes no cycle
         up = [parent]
         while up[-1] in self._edges:
             up.append(self._edges[up[-1]].parent)
@@ -584,7 +610,11 @@ class FrameGraph:
 
     def _insert(self, edge: Edge) -> None:
         if edge.child not in self._edges:
-            self._children.setdefault(edge.parent, []).append(edge.child)
+            if edge.child not in self._children:
+                self._n_frames += 1
+            if edge.parent not in self._edges and edge.parent not in self._children:
+                self._n_frames += 1
+            self._children.setdefault(edge.parent, {})[edge.child] = None
         self._edges[edge.child] = edge
         self._changed()
 
@@ -595,11 +625,13 @@ class FrameGraph:
     def _known(self, frame) -> str:
         name = frame_name(frame)
         if name not in self._edges and name not in self._children:
-            frames = self.frames
-            listed = ', '.join(frames[:LISTED_FRAMES])
-            extra = len(frames) - LISTED_FRAMES
+            # the first few names in order without sorting them all (a tree of many frames)
+            names = set(self._edges)
+            names.update(self._children)
+            listed = ', '.join(heapq.nsmallest(LISTED_FRAMES, names))
+            extra = len(names) - LISTED_FRAMES
             more = f' and {extra} more' if extra > 0 else ''
-            have = f'known frames: {listed}{more}' if frames else 'the tree has no edges'
+            have = f'known frames: {listed}{more}' if names else 'the tree has no edges'
             raise UnknownFrameError(f'frame {name!r} is in no edge of the tree; {have}')
         return name
 

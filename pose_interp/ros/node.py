@@ -37,7 +37,7 @@ from rclpy.node import Node
 
 from pose_interp.config import DEFAULT_NODE_NAME, NodeConfig
 from pose_interp.core.errors import ConfigError
-from pose_interp.frame_views import views_factory
+from pose_interp.frame_views import TfLimits, views_factory
 from pose_interp.ros.callbacks import Throttle
 from pose_interp.ros.diagnostics import Diagnostics
 from pose_interp.ros.outputs import RateOutputs
@@ -92,7 +92,9 @@ class PoseInterpNode(Node):
         self.config: NodeConfig = declare_parameters(self)
         self.throttle = Throttle(self.get_logger(), self.config.warn_throttle_s)
         self.sources = SourceStore(self.config.sources, views=views_factory(
-            self.config.tf_method, self.config.tf_edge_methods),
+            self.config.tf_method, self.config.tf_edge_methods, TfLimits(
+                self.config.tf_max_frames, self.config.tf_max_new_frames_per_message,
+                self.config.tf_forget_after_s)),
             limits=SampleLimits.of(self.config))
         self.triggers = Triggers(self.sources, self)
         self.inputs = SampleSubscriptions(self.sources, self,

@@ -37,6 +37,10 @@ SETTLE_CHECK_S = SETTLE_AFTER_S / 4
 # steps back: a step of more than CLOCK_JUMP_BACK_S clears the sources and the reading; a
 # smaller one within those 5 ms lets through a sample that far beyond max_ahead_s at most.
 CLOCK_REUSE_S = 0.005
+# Transforms of one /tf message taken under one hold of the node's lock (about 1-2 ms of work).
+TF_STEP = 64
+# How often stale TF edges are looked for (steady s); each look forgets a bounded step of them.
+TF_FORGET_CHECK_S = 1.0
 
 
 def clock_jump_text(clock_change, delta_ns: int) -> str:
@@ -99,6 +103,11 @@ class SampleSubscriptions:
             SETTLE_CHECK_S, guarded(node, 'settle:error', 'settling held samples failed',
                                     self._settle_quiet),
             clock=Clock(clock_type=ClockType.STEADY_TIME))
+        if store.frames is not None and store.frames.tf_topics:
+            self._forget_timer = node.create_timer(
+                TF_FORGET_CHECK_S, guarded(node, 'tf:forget:error', 'forgetting stale TF edges '
+                                           'failed', self._forget_stale),
+                clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._jump_handler = node.get_clock().create_jump_callback(
             JumpThreshold(min_forward=None, min_backward=Duration(seconds=-CLOCK_JUMP_BACK_S),
                           on_clock_change=True),
@@ -138,7 +147,8 @@ class SampleSubscriptions:
                 self._subscriptions.append(host.create_subscription(
                     tf_type, resolve(topic), guarded(node, 'tf:error', 'TF message refused',
                                                      lambda msg, info, s=static, c=counter:
-                                                     self._on_tf(msg, s, info, c)),
+                                                     self._on_tf(msg, s, info, c),
+                                                     locked=False),
                     profile, event_callbacks=self._lost_events(counter), raw=True))
 
     def _lost_events(self, counter: LostCounter | None) -> SubscriptionEventCallbacks:
@@ -175,30 +185,53 @@ class SampleSubscriptions:
                        read_and_add, locked=False)
 
     def _on_tf(self, msg, static: bool, info=None, counter: LostCounter | None = None) -> None:
+        # read outside the lock (no shared state), then taken in steps of TF_STEP transforms,
+        # letting go of the lock between them: a message of thousands of transforms never holds
+        # the samples or the services back for longer than one step
         transforms = read_tf_message(msg)  # bytes (the subscription is raw) or a TFMessage
-        if counter is not None and transforms:
-            self._count_lost('TF', counter, info, transforms[0][0])
-        for t_ns, p, q, parent, child in transforms:
-            try:
-                edge, result, views = self._frames.add_tf(parent, child, t_ns, p, q, static)
-            except FrameError as err:  # an empty frame name: this transform only
-                self._node.throttle.warn('tf:frame', f'TF transform refused: {err}')
-                continue
-            if result.held:  # the edge's stamp policy waits for the next transforms
-                continue
-            if not result.accepted:
-                what = edge.name if edge is not None else f'{parent} -> {child}'
-                self._node.throttle.warn(f'tf:{what}:{result.reason}',
-                                         f'TF edge {what}: dropped a transform '
-                                         f'({result.reason}): {result.detail}')
-                continue
-            if result.cleared:
-                self._node.get_logger().warning(
-                    f'TF edge {edge.name}: {result.detail}; cleared the edge '
-                    '(bag loop or simulation reset?)')
-            if self._on_sample is not None:
-                for name in views:
-                    self._on_sample(name, result.cleared)
+        batch = self._frames.tf_batch()
+        for start in range(0, len(transforms), TF_STEP):
+            if start:
+                time.sleep(0)  # the others' turn at the lock and the GIL
+            with self._node.lock:
+                if not start and counter is not None and transforms:
+                    self._count_lost('TF', counter, info, transforms[0][0])
+                for t_ns, p, q, parent, child in transforms[start:start + TF_STEP]:
+                    self._on_transform(t_ns, p, q, parent, child, static, batch)
+                self._frames.end_tf_step(batch)
+
+    def _on_transform(self, t_ns, p, q, parent, child, static, batch) -> None:
+        try:
+            edge, result, views = self._frames.add_tf(parent, child, t_ns, p, q, static,
+                                                      batch)
+        except FrameError as err:  # an empty frame name: this transform only
+            self._node.throttle.warn('tf:frame', f'TF transform refused: {err}')
+            return
+        if result.held:  # the edge's stamp policy waits for the next transforms
+            return
+        if not result.accepted:
+            what = edge.name if edge is not None else f'{parent} -> {child}'
+            # keyed by the reason only: frame names come from the network, and one key
+            # per name would grow the throttle without bound
+            self._node.throttle.warn(f'tf:{result.reason}',
+                                     f'TF edge {what}: dropped a transform '
+                                     f'({result.reason}): {result.detail}')
+            return
+        if result.cleared:
+            self._node.get_logger().warning(
+                f'TF edge {edge.name}: {result.detail}; cleared the edge '
+                '(bag loop or simulation reset?)')
+        if self._on_sample is not None:
+            for name in views:
+                self._on_sample(name, result.cleared)
+
+    def _forget_stale(self) -> None:
+        gone = self._frames.forget_stale()
+        if gone:
+            tree = self._frames.tf
+            self._node.get_logger().info(
+                f'TF: forgot {gone} edge(s) no source needs that got no transform for '
+                f'{tree.limits.forget_after_s:g} s ({tree.graph.n_frames} frames left)')
 
     def _clock_ns(self) -> int:
         return self._node.get_clock().now().nanoseconds
