@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 import dataclasses
+import functools
 import os
 from pathlib import Path
 import warnings
@@ -109,10 +110,14 @@ class TfTree:
             parents.setdefault(e.child, []).append(e.parent)
         return tuple((c, tuple(p)) for c, p in sorted(parents.items()) if len(p) > 1)
 
+    @functools.cached_property
+    def _by_key(self) -> dict[tuple[str, str], TfEdge]:
+        # ``graph`` asks for each needed edge: a scan each time was O(edges^2) for a whole tree
+        return {(e.parent, e.child): e for e in self.edges}
+
     def edge(self, parent: str, child: str) -> TfEdge | None:
         """The edge ``parent -> child``, or None."""
-        parent, child = parent.lstrip('/'), child.lstrip('/')
-        return next((e for e in self.edges if (e.parent, e.child) == (parent, child)), None)
+        return self._by_key.get((parent.lstrip('/'), child.lstrip('/')))
 
     def graph(self, method: str, spline_options=None, *,
               lookup: tuple[str, str] | None = None,

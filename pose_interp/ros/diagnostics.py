@@ -16,7 +16,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-from pose_interp.frame_views import TfEdge
+from pose_interp.frame_views import TREE_DROP_REASONS, TfEdge
 from pose_interp.ros import conversions as conv
 from pose_interp.ros.callbacks import guarded
 from pose_interp.ros.qos import publisher_profile
@@ -60,6 +60,7 @@ class Diagnostics:
         self._outputs = outputs
         self._received_at_last = {name: 0 for name in store}
         self._drops_at_last = {name: 0 for name in store}
+        self._tree_drops_at_last = 0
         self._last_steady = time.monotonic()
         self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', publisher_profile())
         if node.config.diagnostics_rate_hz > 0.0:
@@ -79,6 +80,8 @@ class Diagnostics:
             msg.status.append(self._source_status(name, state, elapsed, now_ns))
         for edge in self._store.frames.kept_edges():
             msg.status.append(self._edge_status(edge))
+        if self._store.frames.tf_topics:
+            msg.status.append(self._tree_status())
         self._triggers.serve_pending()
         for trig in self._triggers.items:
             msg.status.append(self._trigger_status(trig))
@@ -148,7 +151,36 @@ class Diagnostics:
         ] + [(f'drops_{reason}', str(state.drops.get(reason, 0))) for reason in DROP_REASONS]
         if view:
             values.append(('edges', state.edges_text()))
+            if self._store.frames.uses_tf(state):
+                # what the TF tree dropped before an edge took it (refused edges, budgets)
+                values += [(f'drops_{reason}', str(state.drops.get(reason, 0)))
+                           for reason in TREE_DROP_REASONS]
         return self._status(level, f'source {name}', text, values)
+
+    def _tree_status(self) -> DiagnosticStatus:
+        """The TF tree as a whole: its size against its budgets, what it dropped and forgot."""
+        tree = self._store.frames.tf
+        limits = tree.limits
+        drops = sum(tree.drops.values())
+        new_drops = drops - self._tree_drops_at_last
+        self._tree_drops_at_last = drops
+        level, text = DiagnosticStatus.OK, f'{tree.graph.n_frames} frames'
+        if new_drops:
+            level = DiagnosticStatus.WARN
+            text = f'{new_drops} transform(s) dropped since the last report: {tree.last_drop}'
+        values = [
+            ('frames', str(tree.graph.n_frames)),
+            ('max_frames', str(limits.max_frames)),
+            ('max_new_frames_per_message', str(limits.max_new_frames_per_message)),
+            ('edges', str(len(tree.edges))),
+            ('edges_static', str(sum(1 for e in tree.graph.edges if e.static))),
+            ('edges_unused', str(tree.n_unused)),
+            ('forget_after_s', f'{limits.forget_after_s:g}'),
+            ('forgotten', str(tree.forgotten)),
+            ('refused_edges', str(tree.refused_count)),
+            ('last_drop', tree.last_drop),
+        ] + [(f'drops_{reason}', str(tree.drops.get(reason, 0))) for reason in TREE_DROP_REASONS]
+        return self._status(level, 'tf tree', text, values)
 
     def _edge_status(self, edge: TfEdge) -> DiagnosticStatus:
         state = edge.state

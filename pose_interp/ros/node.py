@@ -42,7 +42,7 @@ from pose_interp.ros.callbacks import Throttle
 from pose_interp.ros.diagnostics import Diagnostics
 from pose_interp.ros.outputs import RateOutputs
 from pose_interp.ros.parameters import RuntimeParameters, declare_parameters
-from pose_interp.ros.sample_loop import SampleThread
+from pose_interp.ros.sample_loop import SampleThread, TfThread
 from pose_interp.ros.service_loop import ServiceThread
 from pose_interp.ros.services import PoseServices
 from pose_interp.ros.subscriptions import SampleSubscriptions
@@ -145,7 +145,7 @@ def main(args=None) -> int:
     except RuntimeError as err:  # rcl's RCLError for a command line it refuses: one line
         print(f'pose_interp_node: cannot start: {str(err).splitlines()[0]}', file=sys.stderr)
         return 1
-    node = services = samples = None
+    node = services = samples = tf = None
     try:
         node = PoseInterpNode(own_services=False, own_samples=False)
         # The services on a node of their own, served from their own thread by a wait set that
@@ -159,13 +159,19 @@ def main(args=None) -> int:
         else:
             # The same for the sources' subscriptions: a wake-up per sample costs only them,
             # not a rebuild of the executor's wait set from every entity of the node.
-            samples = SampleThread(node)
+            # /tf on a third: one message of thousands of transforms holds the samples back
+            # neither in the middleware's queue nor at the lock (test_node_tf_storm)
+            with_tf = bool(node.sources.frames.tf_topics)
+            samples = SampleThread(node, tf=False)
+            tf = TfThread(node) if with_tf else None
         # Everything made so far (imported modules, the node) lives as long as the process:
         # frozen, the collector's full passes skip it instead of landing inside whichever
         # service call triggers one (the get_pose tail that benchmarks/bench_node.py prints).
         gc.freeze()
         if samples is not None:
             samples.start()
+        if tf is not None:
+            tf.start()
         services.start()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -186,6 +192,8 @@ def main(args=None) -> int:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         if samples is not None:
             samples.stop()  # before the shutdown, as the services
+        if tf is not None:
+            tf.stop()
         if services is not None:
             services.stop()  # before the shutdown: an occasional abort otherwise
         if node is not None:

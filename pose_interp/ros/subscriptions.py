@@ -39,6 +39,8 @@ SETTLE_CHECK_S = SETTLE_AFTER_S / 4
 CLOCK_REUSE_S = 0.005
 # Transforms of one /tf message taken under one hold of the node's lock (about 1-2 ms of work).
 TF_STEP = 64
+# A message that adds this many new frames or more is reported (a warning, throttled).
+TF_STORM_FRAMES = 100
 # How often stale TF edges are looked for (steady s); each look forgets a bounded step of them.
 TF_FORGET_CHECK_S = 1.0
 
@@ -114,16 +116,18 @@ class SampleSubscriptions:
             post_callback=guarded(node, 'jump:error', 'clock jump handling failed',
                                   self._on_clock_jump))
 
-    def subscribe_on(self, host) -> None:
+    def subscribe_on(self, host, *, topics: bool = True, tf: bool = True) -> None:
         """
         Create the sources' subscriptions on ``host``, once.
 
-        ``host`` is this node or the node of :class:`~pose_interp.ros.sample_loop.SampleThread`.
-        Topics are resolved by this node, so its remappings and namespace hold on any host.
+        ``host`` is this node or the node of :class:`~pose_interp.ros.sample_loop.SampleThread`
+        (``topics`` and ``tf`` choose the pose topics' and the TF topics' subscriptions, which
+        ``main`` gives threads of their own). Topics are resolved by this node, so its
+        remappings and namespace hold on any host.
         """
         node = self._node
         resolve = (lambda topic: topic) if host is node else node.resolve_topic_name
-        for source in node.config.sources:
+        for source in node.config.sources if topics else ():
             if source.type in VIEW_SOURCE_TYPES:
                 continue
             state = self._store[source.name]
@@ -138,7 +142,7 @@ class SampleSubscriptions:
         # One subscription per TF topic, as deep as the deepest TF or chain source asks (a bag
         # played fast into a busy node must not lose transforms behind tf2's usual 100).
         tf_depths = self._store.frames.tf_topics
-        if tf_depths:
+        if tf_depths and tf:
             tf_type = conv.tf_message_type()
             for topic, depth in tf_depths.items():
                 static = topic.endswith('tf_static')
@@ -190,6 +194,7 @@ class SampleSubscriptions:
         # the samples or the services back for longer than one step
         transforms = read_tf_message(msg)  # bytes (the subscription is raw) or a TFMessage
         batch = self._frames.tf_batch()
+        began = time.monotonic()
         for start in range(0, len(transforms), TF_STEP):
             if start:
                 time.sleep(0)  # the others' turn at the lock and the GIL
@@ -199,6 +204,14 @@ class SampleSubscriptions:
                 for t_ns, p, q, parent, child in transforms[start:start + TF_STEP]:
                     self._on_transform(t_ns, p, q, parent, child, static, batch)
                 self._frames.end_tf_step(batch)
+        if batch.new_frames >= TF_STORM_FRAMES:
+            # a robot sends its frames once (robot_state_publisher's /tf_static): many new ones
+            # in one message later is unusual enough to say, with what it cost
+            self._node.throttle.warn('tf:storm', (
+                f'one {"/tf_static" if static else "/tf"} message of {len(transforms)} '
+                f'transforms added {batch.new_frames} new frames, taken in '
+                f'{(time.monotonic() - began) * 1e3:.1f} ms ({self._frames.tf.graph.n_frames} '
+                f'frames now; tf_max_frames = {self._frames.tf.limits.max_frames})'))
 
     def _on_transform(self, t_ns, p, q, parent, child, static, batch) -> None:
         try:
