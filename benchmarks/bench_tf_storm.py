@@ -12,14 +12,16 @@ and the in-process part are that venv's; options the older node lacks are left o
   makes;
 - storm: the node as a process (sources: an Odometry-like 200 Hz PoseStamped ``odom``,
   ``odom -> base_link``, and a chain ``cam`` ``odom -> camera`` through a static
-  ``base_link -> camera``), one message of N new frames published 2 s into the stream; the
+  ``base_link -> camera``), ``--storms`` messages of N new frames each (new names), 3 s apart
+  from 2 s into the stream; the
   samples of ``odom`` lost (published minus held, after the node drained), and the latency of
   one-stamp ``get_pose`` calls on ``cam`` made every 10 ms: in the first second from the storm
   on, and (the anchors) before the storm and after that second; with the budgets raised to take
   every frame, and (after issue 20) with the default budgets; the node's own "taken in" log line
   where it has one;
-- names: 6000 new names in 30 s (200 messages of 30), the node's RSS before, after, and after
-  ``/reset``, and the frames its tree holds.
+- names: 6000 new names in 30 s (200 messages of 30), the node's RSS before, after, after
+  ``/reset``, and after as many other names again (memory freed by the reset is reused), and
+  the frames its tree holds.
 
 Each figure comes with ``/proc/loadavg``: the machine is shared, compare within one run.
 """
@@ -47,6 +49,7 @@ T0_NS = 1_700_000_000 * NS
 SIZES = (500, 1000, 2000, 4000)
 STREAM_HZ = 200.0
 STORM_AT_S = 2.0
+STORM_EVERY_S = 3.0
 CALL_EVERY_S = 0.01
 NODE_EXE = Path(sys.executable).parent / 'pose_interp_node'
 PROCESS_TIMEOUT_S = 600
@@ -135,7 +138,9 @@ class Node:
 
 def node_params(budgets: tuple[int, int] | None, diagnostics_hz: float = 2.0) -> str:
     text = ('pose_interp:\n  ros__parameters:\n    sources: [odom, cam]\n'
-            f'    diagnostics_rate_hz: {diagnostics_hz}\n')
+            f'    diagnostics_rate_hz: {diagnostics_hz}\n'
+            # each storm's "taken in" line (3 s apart) gets through the throttle
+            '    warn_throttle_s: 1.0\n')
     if budgets is not None:
         text += (f'    tf_max_frames: {budgets[0]}\n'
                  f'    tf_max_new_frames_per_message: {budgets[1]}\n')
@@ -203,7 +208,7 @@ class Client:
         self.rclpy.try_shutdown(context=self.context)
 
 
-def storm_run(rclpy, n: int, budgets, stream_s: float) -> dict:
+def storm_run(rclpy, n: int, budgets, stream_s: float, storms: int) -> dict:
     from pose_interp.ros import conversions as conv
 
     node = Node(node_params(budgets))
@@ -211,9 +216,10 @@ def storm_run(rclpy, n: int, budgets, stream_s: float) -> dict:
     try:
         bench = Client(rclpy, f'bench_tf_storm_{n}')
         bench.static.publish(bench.tf_message(T0_NS, [('base_link', 'camera')]))
+        stream_s = max(stream_s, STORM_AT_S + STORM_EVERY_S * storms + 2.0)
         samples = int(stream_s * STREAM_HZ)
         t_ns = T0_NS + (np.arange(samples) * (NS / STREAM_HZ)).astype(np.int64)
-        storm_sent = [0.0]
+        sent: list[float] = []
 
         def stream():
             start = time.perf_counter()
@@ -225,16 +231,17 @@ def storm_run(rclpy, n: int, budgets, stream_s: float) -> dict:
                 bench.odom.publish(conv.pose_stamped(int(t_ns[i]), 'odom',
                                                      (0.01 * i, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)))
         thread = threading.Thread(target=stream)
-        storm = bench.tf_message(int(t_ns[0]), [('base_link', f'storm_{i}') for i in range(n)])
+        messages = [bench.tf_message(int(t_ns[0]), [('base_link', f'storm_{k}_{i}')
+                                                   for i in range(n)]) for k in range(storms)]
         t_ask = int(t_ns[50])
         thread.start()
         calls = []  # (start since the stream began, seconds, success)
         began = time.perf_counter()
         while thread.is_alive():
             now = time.perf_counter() - began
-            if not storm_sent[0] and now >= STORM_AT_S:
-                storm_sent[0] = now
-                bench.tf.publish(storm)
+            if len(sent) < storms and now >= STORM_AT_S + STORM_EVERY_S * len(sent):
+                sent.append(now)
+                bench.tf.publish(messages[len(sent) - 1])
             t0 = time.perf_counter()
             response = bench.client.get_pose('cam', [t_ask], timeout_s=600.0)
             calls.append((t0 - began, time.perf_counter() - t0, response.success))
@@ -250,12 +257,14 @@ def storm_run(rclpy, n: int, budgets, stream_s: float) -> dict:
         report = bench.report()
         source = report.get('source odom', {})
         tree = report.get('tf tree', {})
-        before = [c[1] for c in calls if 0.5 < c[0] < storm_sent[0]]
-        # the first second from the storm on (a call that waited behind it started there)
-        during = [c[1] for c in calls if storm_sent[0] <= c[0] < storm_sent[0] + 1.0]
-        after = [c[1] for c in calls if c[0] >= storm_sent[0] + 1.0]
-        taken = next((m.group(1) for line in node.lines
-                      for m in [re.search(r'taken in ([0-9.]+) ms', line)] if m), None)
+        first = sent[0] if sent else float('inf')
+        before = [c[1] for c in calls if 0.5 < c[0] < first]
+        # the first second from each storm on (a call that waited behind it started there)
+        during = [c[1] for c in calls if any(s <= c[0] < s + 1.0 for s in sent)]
+        after = [c[1] for c in calls if c[0] >= first
+                 and not any(s <= c[0] < s + 1.0 for s in sent)]
+        taken = ', '.join(m.group(1) for line in node.lines
+                          for m in [re.search(r'taken in ([0-9.]+) ms', line)] if m)
         return {
             'n': n, 'published': samples, 'held': int(source.get('samples_held', -1)),
             'lost_counted': source.get('lost', '?'), 'frames': tree.get('frames', '?'),
@@ -266,7 +275,7 @@ def storm_run(rclpy, n: int, budgets, stream_s: float) -> dict:
             'p99_ms': float(np.percentile(during, 99) * 1e3) if during else float('nan'),
             'max_ms': max(during) * 1e3 if during else float('nan'), 'calls': len(during),
             'after_p99_ms': float(np.percentile(after, 99) * 1e3) if after else float('nan'),
-            'failed': sum(1 for c in calls if not c[2] and c[0] >= storm_sent[0]),
+            'failed': sum(1 for c in calls if not c[2] and c[0] >= first),
             'taken_ms': taken, 'load': load(),
         }
     finally:
@@ -284,22 +293,28 @@ def names_run(rclpy, budgets, names: int, seconds: float) -> dict:
         rss_start = node.rss_mib()
         per_message = 30
         messages = names // per_message
-        start = time.perf_counter()
-        for k in range(messages):
-            due = start + k * seconds / messages
-            while time.perf_counter() < due:
-                bench.executor.spin_once(timeout_sec=0.005)
-            bench.tf.publish(bench.tf_message(T0_NS + k * NS // 10, [
-                ('base_link', f'name_{k}_{j}') for j in range(per_message)]))
-        time.sleep(2.0)
+
+        def publish_names(prefix: str) -> None:
+            start = time.perf_counter()
+            for k in range(messages):
+                due = start + k * seconds / messages
+                while time.perf_counter() < due:
+                    bench.executor.spin_once(timeout_sec=0.005)
+                bench.tf.publish(bench.tf_message(T0_NS + k * NS // 10, [
+                    ('base_link', f'{prefix}_{k}_{j}') for j in range(per_message)]))
+            time.sleep(2.0)
+        publish_names('name')
         tree = bench.report().get('tf tree', {})
         rss_after = node.rss_mib()
         ok = bench.client.reset().success
         time.sleep(2.0)
         rss_reset = node.rss_mib()
         tree_reset = bench.report().get('tf tree', {})
+        # as many other names again: freed memory is reused (RSS stays) or the tree leaks
+        publish_names('again')
+        rss_again = node.rss_mib()
         return {'rss_start': rss_start, 'rss_after': rss_after, 'rss_reset': rss_reset,
-                'reset_ok': ok, 'frames_after': tree.get('frames', '?'),
+                'rss_again': rss_again, 'reset_ok': ok, 'frames_after': tree.get('frames', '?'),
                 'frames_reset': tree_reset.get('frames', '?'), 'load': load()}
     finally:
         if bench is not None:
@@ -312,6 +327,8 @@ def main() -> int:
     parser.add_argument('--sizes', type=int, nargs='+', default=list(SIZES))
     parser.add_argument('--stream-s', type=float, default=8.0,
                         help='length of the 200 Hz stream around each storm (s)')
+    parser.add_argument('--storms', type=int, default=3,
+                        help=f'storms per node run, {STORM_EVERY_S:g} s apart (new names each)')
     parser.add_argument('--names', type=int, default=6000)
     parser.add_argument('--names-s', type=float, default=30.0)
     parser.add_argument('--skip', nargs='*', default=(), choices=('take', 'storm', 'names'))
@@ -337,15 +354,16 @@ def main() -> int:
             runs.append(('defaults', None))
         for label, bounds in runs:
             for n in args.sizes:
-                r = storm_run(rclpy, n, bounds, args.stream_s)
+                r = storm_run(rclpy, n, bounds, args.stream_s, args.storms)
                 taken = f', node: taken in {r["taken_ms"]} ms' if r['taken_ms'] else ''
-                print(f'storm ({label}): {n} new frames: odom lost {r["published"] - r["held"]} '
-                      f'of {r["published"]} (counted {r["lost_counted"]}); get_pose 1 stamp '
-                      f'in the 1 s from the storm on: {r["calls"]} calls, p50 {r["p50_ms"]:.1f} '
+                print(f'storm ({label}): {args.storms} x {n} new frames: odom lost '
+                      f'{r["published"] - r["held"]} of {r["published"]} (counted '
+                      f'{r["lost_counted"]}); get_pose 1 stamp '
+                      f'in the 1 s from each storm on: {r["calls"]} calls, p50 {r["p50_ms"]:.1f} '
                       f'ms, p99 {r["p99_ms"]:.1f} ms (target <= {TARGET_P99_MS:g}), max '
-                      f'{r["max_ms"]:.1f} ms; {r["failed"]} failed from the storm on; anchors: '
-                      f'p99 before the storm {r["anchor_p99_ms"]:.1f} ms, after its first '
-                      f'second {r["after_p99_ms"]:.1f} ms; tree {r["frames"]} frames, '
+                      f'{r["max_ms"]:.1f} ms; {r["failed"]} failed from the first on; anchors: '
+                      f'p99 before the first {r["anchor_p99_ms"]:.1f} ms, outside those seconds '
+                      f'{r["after_p99_ms"]:.1f} ms; tree {r["frames"]} frames, '
                       f'{r["dropped"]} dropped by the budgets{taken}; load {r["load"]}')
     if 'names' not in args.skip:
         runs = [('defaults', None)] + ([('raised', (RAISED, RAISED))] if budgets else [])
@@ -354,7 +372,8 @@ def main() -> int:
             print(f'names ({label}): {args.names} new names in {args.names_s:g} s: RSS '
                   f'{r["rss_start"]:.1f} -> {r["rss_after"]:.1f} MiB '
                   f'(+{r["rss_after"] - r["rss_start"]:.1f}), after /reset {r["rss_reset"]:.1f} '
-                  f'MiB; tree {r["frames_after"]} frames, {r["frames_reset"]} after /reset; '
+                  f'MiB, after as many other names again {r["rss_again"]:.1f} MiB; tree '
+                  f'{r["frames_after"]} frames, {r["frames_reset"]} after /reset; '
                   f'load {r["load"]}')
     return 0
 

@@ -29,6 +29,12 @@ pose_interp:
     # from lerp, 33 mm outside the bracket's two samples; docs/frames.md); linear never leaves
     # the bracket and is what tf2 gives.
     tf_edge_methods: ['map->odom:linear']
+    # The TF tree's budgets (read at start only; any participant can publish /tf): new frames
+    # beyond them are dropped and counted (diagnostics 'tf tree'). A large robot names a few
+    # hundred frames, sent in one /tf_static message.
+    tf_max_frames: 1000             # frames the tree holds at most (at most 20000)
+    tf_max_new_frames_per_message: 500  # new frames one message may add (at most 20000)
+    tf_forget_after_s: 60.0         # an unused dynamic /tf edge silent this long is forgotten
 
     # A geometry_msgs/PoseStamped source (motion capture, a SLAM pose, ...).
     pose:

@@ -37,8 +37,10 @@ SETTLE_CHECK_S = SETTLE_AFTER_S / 4
 # steps back: a step of more than CLOCK_JUMP_BACK_S clears the sources and the reading; a
 # smaller one within those 5 ms lets through a sample that far beyond max_ahead_s at most.
 CLOCK_REUSE_S = 0.005
-# Transforms of one /tf message taken under one hold of the node's lock (about 1-2 ms of work).
+# Transforms of one /tf message taken under one hold of the node's lock (about 1-2 ms of work),
+# and the pause between two steps, in which the other threads take the lock and the GIL.
 TF_STEP = 64
+TF_PAUSE_S = 0.0005
 # A message that adds this many new frames or more is reported (a warning, throttled).
 TF_STORM_FRAMES = 100
 # How often stale TF edges are looked for (steady s); each look forgets a bounded step of them.
@@ -197,7 +199,7 @@ class SampleSubscriptions:
         began = time.monotonic()
         for start in range(0, len(transforms), TF_STEP):
             if start:
-                time.sleep(0)  # the others' turn at the lock and the GIL
+                time.sleep(TF_PAUSE_S)  # the others' turn at the lock and the GIL
             with self._node.lock:
                 if not start and counter is not None and transforms:
                     self._count_lost('TF', counter, info, transforms[0][0])
