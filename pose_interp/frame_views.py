@@ -27,10 +27,20 @@ Edge methods and options
     options (gap, bridge, extrapolation) come from the first source in the configuration that
     needs the edge, the window is the longest of theirs.
 
+Budgets and forgetting (``TfLimits``)
+    Anyone can publish ``/tf``: a transform whose edge would take the tree beyond ``max_frames``
+    frames, or its message beyond ``max_new_frames_per_message`` new ones, is dropped and
+    counted (``DROP_FRAME_BUDGET``, ``DROP_MESSAGE_BUDGET``). A dynamic edge no source needs is
+    forgotten after ``forget_after_s`` without a transform (``FrameViews.forget_stale``), and
+    ``clear`` (reset, a clock jump) forgets every such edge at once; static edges stay.
+
 Errors
-    An edge that would give a frame a second parent, or close a cycle, is refused and remembered;
-    a view whose chain touches that frame answers with the error instead of choosing (the core's
-    ``FrameParentConflictError``, ``FrameCycleError``), and so do unknown and disconnected frames.
+    An edge that would give a frame a second parent, or close a cycle, is refused, counted
+    (``tree_conflict``) and noted under the frames it concerns: a view whose chain touches such a
+    frame answers from the edges kept, its message naming the refused edge. Only two configured
+    sources that disagree stop the chains through the frame (the node does not choose between
+    two settings of its own configuration: the core's ``FrameParentConflictError``,
+    ``FrameCycleError``); unknown and disconnected frames are errors too.
 """
 
 from __future__ import annotations

@@ -297,3 +297,26 @@ def test_a_refused_edge_leaves_the_source_answering_and_says_so(make_harness, ba
     _, _, status, response = h.client.get_pose_arrays('robot', [int(t_more[2]) + 1000])
     assert response.success and status[0] == st.OK and response.message == '', \
         response.message
+
+
+def test_the_budgets_have_upper_limits_and_cannot_be_raised_while_running(make_harness, context):
+    from rclpy.parameter import Parameter
+
+    from pose_interp.core.errors import ConfigError
+    from pose_interp.ros.node import PoseInterpNode
+
+    h = make_harness(tf_params())
+    limits = {d.name: d for d in h.node.describe_parameters(
+        ['tf_max_frames', 'tf_max_new_frames_per_message', 'tf_forget_after_s'])}
+    assert limits['tf_max_frames'].integer_range[0].to_value == 20000
+    assert limits['tf_max_new_frames_per_message'].integer_range[0].to_value == 20000
+    assert limits['tf_forget_after_s'].floating_point_range[0].to_value == 86400.0
+    assert h.node.get_parameter('tf_max_frames').value == 1000
+    assert h.node.get_parameter('tf_max_new_frames_per_message').value == 500
+    # read at start only: no participant raises them while the node runs
+    result = h.node.set_parameters([Parameter('tf_max_frames', value=20000)])[0]
+    assert not result.successful and 'tf_max_frames' in result.reason
+    assert h.node.sources.frames.tf.limits.max_frames == 1000
+    with pytest.raises(ConfigError, match='tf_max_frames'):
+        PoseInterpNode(context=context, parameter_overrides=[
+            Parameter(k, value=v) for k, v in tf_params(tf_max_frames=30000).items()])
