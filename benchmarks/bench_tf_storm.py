@@ -29,6 +29,7 @@ Each figure comes with ``/proc/loadavg``: the machine is shared, compare within 
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 from pathlib import Path
 import re
@@ -86,6 +87,7 @@ def take_seconds(n: int) -> float:
     views = FrameViews(configs, states, 'spline', **kwargs)
     views.add_tf('base_link', 'camera', T0_NS, (0.1, 0.0, 0.2), (0.0, 0.0, 0.0, 1.0), True)
     p, q = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)
+    gc.collect()  # the previous size's garbage is not this one's time
     start = time.perf_counter()
     if hasattr(views, 'tf_batch'):
         batch = views.tf_batch()

@@ -15,10 +15,11 @@ Parameter names (flat, as ROS sees them):
   ``N.knot_spacing_r_s``, ``N.knot_spacing_p_s``, ``N.order``, ``N.time_offset_s``.
 - ``outputs`` (string array) names the rate outputs; per output ``O``: ``O.source``,
   ``O.rate_hz``, ``O.delay_s``, ``O.topic``, ``O.frame_id``, ``O.method``, ``O.publish_twist``,
-  ``O.twist_topic``, ``O.publish_tf``, ``O.tf_child_frame``.
+  ``O.twist_topic``, ``O.publish_tf``, ``O.tf_child_frame``, ``O.publish_covariance``,
+  ``O.covariance_topic``.
 - ``triggers`` (string array) names the trigger outputs; per trigger ``T``: ``T.source``,
   ``T.topic``, ``T.type``, ``T.output_topic``, ``T.method``, ``T.queue_size``, ``T.max_wait_s``,
-  ``T.qos``, ``T.qos_depth``.
+  ``T.qos``, ``T.qos_depth``, ``T.publish_covariance``, ``T.covariance_topic``.
 - Node level: ``max_stamps``, ``diagnostics_rate_hz``, ``stale_after_s``, ``warn_throttle_s``,
   ``tf_method``, ``tf_edge_methods``, ``tf_max_frames``, ``tf_max_new_frames_per_message``,
   ``tf_forget_after_s``.
@@ -31,10 +32,11 @@ knot spacings) is
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields, replace
+import difflib
 import math
 from pathlib import Path
 import re
-from typing import Any, Iterable, Mapping
+from typing import Any, Callable, Iterable, Mapping
 
 from pose_interp.core.errors import ConfigError
 from pose_interp.core.frames import parse_edge_methods
@@ -329,6 +331,11 @@ class RateOutputConfig:
         Also broadcast the pose on ``/tf`` as ``frame_id`` -> ``tf_child_frame``.
     tf_child_frame : str
         Child frame of the broadcast; empty: the source's child frame, else ``<name>``.
+    publish_covariance : bool
+        Also publish the pose with its covariance as ``PoseWithCovarianceStamped`` (on
+        ``covariance_topic``, empty: ``<pose topic>/with_covariance``).
+    covariance_topic : str
+        See ``publish_covariance``.
     """
 
     name: str = field(metadata=_meta(KIND_STRING, 'output name', parameter=False))
@@ -350,6 +357,10 @@ class RateOutputConfig:
     publish_tf: bool = field(default=False, metadata=_meta(KIND_BOOL, 'also broadcast on /tf'))
     tf_child_frame: str = field(default='', metadata=_meta(
         KIND_STRING, "child frame of the broadcast (empty: the source's child frame)"))
+    publish_covariance: bool = field(default=False, metadata=_meta(
+        KIND_BOOL, 'also publish PoseWithCovarianceStamped'))
+    covariance_topic: str = field(default='', metadata=_meta(
+        KIND_STRING, 'PoseWithCovarianceStamped topic (empty: <pose topic>/with_covariance)'))
 
     @property
     def delay_ns(self) -> int:
@@ -360,7 +371,7 @@ class RateOutputConfig:
         """Check every field (and that ``source`` is configured); return ``self``."""
         _check_name(self.name, 'outputs')
         _validate_fields(self, self.name)
-        _check_topic_names(self, self.name, ('topic', 'twist_topic'))
+        _check_topic_names(self, self.name, ('topic', 'twist_topic', 'covariance_topic'))
         _check_source_ref(self.name, self.source, source_names)
         return self
 
@@ -390,6 +401,11 @@ class TriggerOutputConfig:
         A trigger not servable after this long (node clock) is dropped.
     qos, qos_depth : str, int
         Subscription QoS of the trigger topic.
+    publish_covariance : bool
+        Also publish the pose with its covariance as ``PoseWithCovarianceStamped`` (on
+        ``covariance_topic``, empty: ``<output topic>/with_covariance``).
+    covariance_topic : str
+        See ``publish_covariance``.
     """
 
     name: str = field(metadata=_meta(KIND_STRING, 'trigger name', parameter=False))
@@ -411,6 +427,10 @@ class TriggerOutputConfig:
     qos_depth: int = field(default=10, metadata=_meta(
         KIND_INTEGER, 'trigger subscription queue depth', min_value=1,
         max_value=MAX_QUEUE_DEPTH))
+    publish_covariance: bool = field(default=False, metadata=_meta(
+        KIND_BOOL, 'also publish PoseWithCovarianceStamped'))
+    covariance_topic: str = field(default='', metadata=_meta(
+        KIND_STRING, 'PoseWithCovarianceStamped topic (empty: <output topic>/with_covariance)'))
 
     def validate(self, source_names: Iterable[str] = ()) -> TriggerOutputConfig:
         """Check every field (and that ``source`` is configured); return ``self``."""
@@ -418,7 +438,7 @@ class TriggerOutputConfig:
         _validate_fields(self, self.name)
         if not self.topic:
             raise ConfigError(f"{self.name}.topic is required for a trigger (got '')")
-        _check_topic_names(self, self.name, ('topic', 'output_topic'))
+        _check_topic_names(self, self.name, ('topic', 'output_topic', 'covariance_topic'))
         _check_source_ref(self.name, self.source, source_names)
         return self
 
@@ -704,6 +724,11 @@ def check_value(spec: ParameterSpec, value: Any) -> Any:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f'{spec.name} must be a number, got {value!r} '
                               f'({type(value).__name__})')
+        if isinstance(value, int):
+            # rclpy refuses an integer for a double parameter (the node would not start), so a
+            # parameter file is judged the same way here: the tool and the node agree on it.
+            raise ConfigError(f'{spec.name} must be a double: write {float(value)!r}, not '
+                              f'{value!r} (the node refuses an integer for a double parameter)')
         value = float(value)
         if not math.isfinite(value):
             raise ConfigError(f'{spec.name} must be finite, got {value!r}')
@@ -763,6 +788,54 @@ def _check_source_ref(owner: str, source: str, source_names: Iterable[str]) -> N
                           f'configured: {", ".join(names) or "(none)"}')
 
 
+#: Parameters that rclpy or rcl may hold for any node; never judged as ours.
+ROS_OWN_PARAMETERS = frozenset({'use_sim_time', 'start_type_description_service'})
+#: Prefixes of parameters that ROS itself reads (QoS overrides of publishers and subscriptions).
+ROS_OWN_PREFIXES = ('qos_overrides.',)
+
+
+def nearest_parameter(name: str, known: Iterable[str]) -> str | None:
+    """The known parameter name closest to ``name`` (a likely misspelling of it), or None."""
+    matches = difflib.get_close_matches(name, sorted(known), n=1, cutoff=0.6)
+    return matches[0] if matches else None
+
+
+def judge_unknown_parameters(names: Iterable[str], known: Iterable[str],
+                             blocks: Iterable[str]) -> tuple[list[str], list[str]]:
+    """
+    The unknown parameter names among ``names``: which to refuse and which to warn about.
+
+    One rule for the node (its overrides, after declaring) and the tool (``--config``): a name
+    inside the block of a configured source, output or trigger (``odom.methd`` with ``odom``
+    configured) can only be meant for this node, so it is refused; any other unknown name may
+    belong to another node sharing the file's ``/**`` section, so it is only warned about.
+    ROS's own parameters (``use_sim_time``, ``qos_overrides.*``) are never judged.
+
+    Returns
+    -------
+    tuple of (list of str, list of str)
+        Refused and warned names, each as ``"key (did you mean 'nearest'?)"`` where a known name
+        is close.
+    """
+    known = set(known) | ROS_OWN_PARAMETERS
+    blocks = set(blocks)
+    refused: list[str] = []
+    warned: list[str] = []
+    for name in sorted(names):
+        if name in known or name.startswith(ROS_OWN_PREFIXES):
+            continue
+        near = nearest_parameter(name, known)
+        text = name if near is None else f'{name} (did you mean {near!r}?)'
+        (refused if name.partition('.')[0] in blocks else warned).append(text)
+    return refused, warned
+
+
+def unknown_parameters_warning(warned: list[str]) -> str:
+    """The one line a node or the tool prints for unknown names outside its own blocks."""
+    return (f'ignoring unknown parameter(s): {"; ".join(warned)} (not a parameter of '
+            'pose_interp; meant for another node?)')
+
+
 def _checked_values(specs: list[ParameterSpec], params: Mapping[str, Any]) -> dict[str, Any]:
     """Field name to checked value, for the specs that ``params`` sets."""
     return {spec.field_name: check_value(spec, params[spec.name])
@@ -773,15 +846,20 @@ def _build(cls: type, name: str, specs: list[ParameterSpec], params: Mapping[str
     return cls(name=name, **_checked_values(specs, params))
 
 
-def config_from_parameters(params: Mapping[str, Any]) -> NodeConfig:
+def config_from_parameters(params: Mapping[str, Any],
+                           warn: Callable[[str], None] | None = None) -> NodeConfig:
     """
     Build and validate a :class:`NodeConfig` from flat parameters (``'N.topic': '/x'``, ...).
 
     Parameters
     ----------
     params : mapping
-        Parameter name to value; missing names take their defaults. Names that belong to no
-        configured source, output or trigger are refused (a typo would otherwise be ignored).
+        Parameter name to value; missing names take their defaults. Unknown names are judged
+        by :func:`judge_unknown_parameters`, as the node judges its overrides: one inside a
+        configured source's, output's or trigger's block is refused, any other is passed to
+        ``warn`` (one line naming each key and the nearest known name).
+    warn : callable, optional
+        Takes the warning line; ``None`` drops it.
 
     Returns
     -------
@@ -798,13 +876,15 @@ def config_from_parameters(params: Mapping[str, Any]) -> NodeConfig:
     output_names = node_values.pop('outputs', ())
     trigger_names = node_values.pop('triggers', ())
     known = {s.name for s in parameter_specs(source_names, output_names, trigger_names)}
-    known.add('use_sim_time')
-    unknown = sorted(k for k in params if k not in known)
-    if unknown:
-        raise ConfigError(f'unknown parameter(s): {", ".join(unknown)} (configured sources: '
+    refused, warned = judge_unknown_parameters(
+        params, known, (*source_names, *output_names, *trigger_names))
+    if refused:
+        raise ConfigError(f'unknown parameter(s): {"; ".join(refused)} (configured sources: '
                           f'{", ".join(source_names) or "(none)"}; outputs: '
                           f'{", ".join(output_names) or "(none)"}; triggers: '
                           f'{", ".join(trigger_names) or "(none)"})')
+    if warned and warn is not None:
+        warn(unknown_parameters_warning(warned))
     for group, names in (('sources', source_names), ('outputs', output_names),
                          ('triggers', trigger_names)):
         for name in names:
@@ -859,7 +939,8 @@ def flatten_parameters(tree: Mapping[str, Any], prefix: str = '') -> dict[str, A
     return flat
 
 
-def load_parameter_file(path: str | Path, node_name: str = DEFAULT_NODE_NAME) -> NodeConfig:
+def load_parameter_file(path: str | Path, node_name: str = DEFAULT_NODE_NAME,
+                        warn: Callable[[str], None] | None = None) -> NodeConfig:
     """
     Read a ROS 2 parameter file (``<node>: ros__parameters: ...``) into a :class:`NodeConfig`.
 
@@ -870,6 +951,9 @@ def load_parameter_file(path: str | Path, node_name: str = DEFAULT_NODE_NAME) ->
         as ROS does for a node of that name.
     node_name : str
         Which node's section to read.
+    warn : callable, optional
+        Takes the line about unknown names outside the node's own blocks (see
+        :func:`config_from_parameters`).
 
     Raises
     ------
@@ -900,5 +984,5 @@ def load_parameter_file(path: str | Path, node_name: str = DEFAULT_NODE_NAME) ->
     if not found:
         raise ConfigError(f'parameter file {str(path)!r} has no section for node {node_name!r} '
                           f'(sections: {", ".join(map(str, tree)) or "(none)"})')
-    return config_from_parameters(params)
+    return config_from_parameters(params, warn)
 

@@ -15,6 +15,12 @@ import sys
 
 import numpy as np
 
+from pose_interp.core.covariance import (
+    bracket_covariance,
+    bracket_covariance_one,
+    nan_covariances,
+)
+
 
 def _held_bytes(value) -> int:
     if isinstance(value, np.ndarray):
@@ -60,6 +66,10 @@ class Segment:
     name = 'base'
     #: Whether the curve passes through every sample.
     interpolating = True
+    #: Whether the curve itself depends on the samples' covariances. When True, ``PoseSpline``
+    #: passes ``covariance=`` (the run's ``(N, 6, 6)`` array, or None when the spline holds
+    #: none) to ``__init__`` and ``covariance=`` (a ``(6, 6)`` array or None) to ``append``.
+    uses_covariance = False
 
     def __init__(self, t_s: np.ndarray, p_xyz: np.ndarray, q_xyzw: np.ndarray, **options):
         raise NotImplementedError
@@ -116,3 +126,63 @@ class Segment:
     def trim(self, before_s: float) -> None:
         """Drop what is no longer needed to evaluate at times ``>= before_s``."""
         raise NotImplementedError
+
+    def covariance(self, t_s: np.ndarray, sample_cov: np.ndarray | None) -> np.ndarray:
+        """
+        Pose covariances ``(M, 6, 6)`` at float times ``(M,)`` in the span.
+
+        Parameters
+        ----------
+        t_s : numpy.ndarray, shape (M,)
+        sample_cov : numpy.ndarray, shape (N, 6, 6), or None
+            The covariances of the segment's samples, row ``k`` that of ``self.t_s[k]`` (NaN
+            where a sample has none; ``PoseSpline`` pads with NaN the old samples a method keeps
+            after the spline trimmed them). None: the spline holds none.
+
+        Returns
+        -------
+        numpy.ndarray, shape (M, 6, 6)
+            NaN where there is none.
+
+        Notes
+        -----
+        The default is first-order propagation through the bracket's two samples as if the curve
+        were lerp + slerp between them (``pose_interp.core.covariance.bracket_covariance``, with
+        the bracket fraction and the curve's own rotations at the two samples): exact at a
+        sample's stamp (that sample's covariance) and, for ``linear``, the first-order
+        covariance of the curve. For the other methods it ignores the samples beyond the bracket
+        that shape the curve and any correlation between samples (docs/methods.md); methods
+        override it where they know better.
+        """
+        x = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        if sample_cov is None:
+            return nan_covariances(x.shape[0])
+        t = self.t_s
+        i = np.clip(np.searchsorted(t, x, side='right') - 1, 0, t.shape[0] - 2)
+        s = np.clip((x - t[i]) / (t[i + 1] - t[i]), 0.0, 1.0)
+        _, q_ends = self.evaluate(np.concatenate([t[i], t[i + 1]]))
+        m = x.shape[0]
+        return bracket_covariance(q_ends[:m], q_ends[m:], s, sample_cov[i], sample_cov[i + 1])
+
+    def covariance_one(self, t_s: float, sample_cov: np.ndarray | None) -> np.ndarray:
+        """
+        ``covariance`` at one float time: ``(6, 6)``.
+
+        ``PoseSpline`` answers a scalar stamp through this. A method that overrides
+        ``covariance`` only gets it through ``covariance`` here; the default (the bracket
+        propagation) runs in plain Python (``core.covariance.bracket_covariance_one``) with the
+        curve's rotations at the bracket's ends from ``evaluate_one``.
+        """
+        if sample_cov is None:
+            return nan_covariances(1)[0]
+        if type(self).covariance is not Segment.covariance:
+            return self.covariance(np.array([t_s], dtype=np.float64), sample_cov)[0]
+        t = self.t_s
+        i = min(max(int(np.searchsorted(t, t_s, side='right')) - 1, 0), t.shape[0] - 2)
+        t0, t1 = float(t[i]), float(t[i + 1])
+        s = min(max((t_s - t0) / (t1 - t0), 0.0), 1.0)
+        if s == 0.0 or s == 1.0:
+            return sample_cov[i if s == 0.0 else i + 1].copy()
+        _, qa = self.evaluate_one(t0)
+        _, qb = self.evaluate_one(t1)
+        return bracket_covariance_one(qa, qb, s, sample_cov[i], sample_cov[i + 1])
