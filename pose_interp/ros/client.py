@@ -177,10 +177,17 @@ class PoseInterpClient:
 
         With ``with_covariance`` its ``covariances`` hold 36 values per stamp
         (:func:`covariance_rows` makes them (M, 6, 6)).
+
+        Raises
+        ------
+        OutOfRangeError
+            A stamp that a ``builtin_interfaces/Time`` cannot carry (negative, or past its int32
+            seconds), before anything is sent: it would wrap to another stamp. ``get_poses``
+            takes int64 stamps.
         """
         request = GetPose.Request(source=source, method=method, with_twist=with_twist,
                                   with_covariance=with_covariance)
-        request.stamps = [conv.ns_to_stamp(int(t)) for t in t_ns]
+        request.stamps = [conv.ns_to_request_stamp(int(t)) for t in t_ns]
         return self._call(self.get_pose_client, request, timeout_s)
 
     def get_pose_arrays(self, source: str, t_ns: Sequence[int], method: str = '',
@@ -233,8 +240,8 @@ class PoseInterpClient:
                     method: str = '', timeout_s: float = 10.0):
         """The raw GetAverage response."""
         request = GetAverage.Request(sources=list(sources), method=method)
-        request.start = conv.ns_to_stamp(start_ns)
-        request.end = conv.ns_to_stamp(end_ns)
+        request.start = conv.ns_to_request_stamp(start_ns)
+        request.end = conv.ns_to_request_stamp(end_ns)
         return self._call(self.get_average_client, request, timeout_s)
 
     def reset(self, timeout_s: float = 10.0):

@@ -176,7 +176,10 @@ class PoseServices:
     def get_pose(self, request, response) -> None:
         """Poses (and twists) at the request's stamps, one status each."""
         stamps = request.stamps
-        state, result = self._query(request, conv.stamps_to_ns(stamps))
+        t_ns = conv.stamps_to_ns(stamps)
+        if t_ns and min(t_ns) < 0:  # no ROS time: a caller's wrapped stamp, refused by name
+            raise _Refused(conv.negative_stamp_problem(stamps))
+        state, result = self._query(request, t_ns)
         rows = result.rows()
         frame = state.parent_frame
         # the request's own stamps go into the answer as they are; built in chunks with a pause
@@ -225,6 +228,9 @@ class PoseServices:
         if method not in AVERAGE_METHODS:
             raise _Refused(f'unknown averaging method {request.method!r}; available: '
                            f'{", ".join(AVERAGE_METHODS)}')
+        problem = conv.negative_stamp_problem((request.start, request.end))
+        if problem:
+            raise _Refused(problem.replace('stamps[0]', 'start').replace('stamps[1]', 'end'))
         start_ns = conv.stamp_to_ns(request.start)
         end_ns = conv.stamp_to_ns(request.end)
         if end_ns < start_ns:
@@ -241,7 +247,7 @@ class PoseServices:
             raise _Refused('the sources have different parent frames: '
                            + ', '.join(f'{s.config.name}: {s.parent_frame!r}'
                                        for s in states))
-        ps, qs = [], []
+        ps, qs, ts = [], [], []
         for state in states:
             name = state.config.name
             if start_ns == end_ns:
@@ -257,19 +263,24 @@ class PoseServices:
                     skipped.append(f'{name}: {st.status_name(code)}')
             else:
                 try:
-                    _, p, q = state.samples_between(start_ns, end_ns)
+                    t, p, q = state.samples_between(start_ns, end_ns)
                 except PoseInterpError as err:
                     skipped.append(f'{name}: {err}')
                     continue
                 if len(p):
                     ps.append(p)
                     qs.append(q)
+                    ts.append(t)
                 else:
                     skipped.append(f'{name}: no samples in the window')
         if not ps:
             raise _Refused('nothing to average (' + '; '.join(skipped) + ')')
         try:
-            avg = average_poses(np.concatenate(ps), np.concatenate(qs), method=method)
+            # a window's stamps, as `pose-interp average` passes them: l1 then judges outliers
+            # about the motion (without them a moving body's samples far from the median were
+            # outliers: issue 19 saw 55 flagged where the offline tool flagged 11)
+            avg = average_poses(np.concatenate(ps), np.concatenate(qs), method=method,
+                                t_ns=np.concatenate(ts) if ts else None)
         except PoseInterpError as err:
             raise _Refused(f'averaging failed: {err}') from err
         t_mid = start_ns + (end_ns - start_ns) // 2

@@ -31,10 +31,16 @@ Interpolation (the dual-knot prefilter, made nonlinear on SO(3))
     ``CubicSpline(bc_type='not-a-knot')``. Rotation starts from that linear solve on the
     relative rotation vectors (the Jacobian at ``w = 0``) and takes chord steps with the same
     band factorisation; they contract by about the rotation per interval (0.005 at 200 Hz, 0.05
-    at 20 Hz), so 3 to 5 steps on high-rate recordings. When a step shrinks by less than
-    ``CHORD_MAX_RATIO`` it falls back to the reference's Newton solve
-    (``interpolating_reference.solve_rotation``: steps checked and halved, converged to
-    rounding).
+    at 20 Hz), so 3 to 5 steps on high-rate recordings. Where a step shrinks by less than
+    ``CHORD_NEWTON_RATIO`` (0.08: rough motion, e.g. 0.09 rad between samples contracts by 0.13
+    a step and needed 14 steps), grows by more than ``CHORD_MAX_RATIO`` or the
+    ``CHORD_MAX_STEPS`` run out, the compiled Newton finishes the solve from where the chord
+    stopped: fresh Jacobians of every row in closed form (the SO(3) right Jacobian of each
+    factor, no finite differences), a band LU of the whole run (kl = ku = 8 on the scalar
+    unknowns), chord steps on that factorisation while they contract by ``CHORD_MAX_RATIO``,
+    large steps checked and halved as the reference's; two or three steps on the rough case.
+    The numpy reference (``interpolating_reference.solve_rotation``) is on no user path; the
+    tests hold the compiled Newton to it (``test/test_spline_newton.py``).
 
 Evaluation is anchored at the samples: interval ``i`` evaluates
 ``q_i exp(-a2 w_{i+2}) exp((Bt_{i+1} - a1) w_{i+1}) exp(Bt_{i+2} w_{i+2}) exp(Bt_{i+3} w_{i+3})``
@@ -93,8 +99,9 @@ APPEND_WINDOW = 20
 #: below ``GN_CHORD_STOP`` (rad); an append's chord step that shrinks by less than
 #: ``CHORD_REFRESH_RATIO`` takes a fresh Jacobian of every row; a window step larger than
 #: ``WINDOW_DIVERGED_RAD`` means the iteration left its basin (the append re-solves the run);
-#: the batch chord hands over to Newton after a step that shrinks by less than
-#: ``CHORD_MAX_RATIO`` or after ``CHORD_MAX_STEPS`` steps; ``WINDOW_FD_STEP_RAD`` is the forward
+#: the batch chord hands over to Newton after a step that grows by more than
+#: ``CHORD_MAX_RATIO`` of the previous one, shrinks by less than ``CHORD_NEWTON_RATIO``, or after
+#: ``CHORD_MAX_STEPS`` steps; ``WINDOW_FD_STEP_RAD`` is the forward
 #: difference step of the window's Jacobian (a power of two near sqrt(eps)); the last
 #: ``WINDOW_FRESH_ROWS`` rows of the window get fresh Jacobian blocks on every append.
 GN_STEP_TOL_RAD = _spline.GN_STEP_TOL_RAD
@@ -104,8 +111,16 @@ WINDOW_DIVERGED_RAD = _spline.WINDOW_DIVERGED_RAD
 GN_MAX_ITERATIONS = _spline.GN_MAX_ITERATIONS
 CHORD_MAX_RATIO = _spline.CHORD_MAX_RATIO
 CHORD_MAX_STEPS = _spline.CHORD_MAX_STEPS
+CHORD_NEWTON_RATIO = _spline.CHORD_NEWTON_RATIO
 WINDOW_FD_STEP_RAD = _spline.WINDOW_FD_STEP_RAD
 WINDOW_FRESH_ROWS = _spline.WINDOW_FRESH_ROWS
+#: Where the batch chord stalls, Newton (fresh forward-difference Jacobians of the whole run,
+#: band LU) finishes it: at most ``NEWTON_MAX_STEPS`` steps; a step larger than
+#: ``NEWTON_CHECK_STEP_RAD`` (rad) must lower the largest residual, else it is halved (at most
+#: ``NEWTON_MAX_HALVINGS`` times), as the reference's Newton does.
+NEWTON_MAX_STEPS = _spline.NEWTON_MAX_STEPS
+NEWTON_CHECK_STEP_RAD = _spline.NEWTON_CHECK_STEP_RAD
+NEWTON_MAX_HALVINGS = _spline.NEWTON_MAX_HALVINGS
 #: ``trim`` compacts the state once the dead samples reach ``1 / SLACK_DIV`` of the held ones
 #: (and at least a quarter of ``COMPACT_MIN``), and its arrays grow and shrink by that fraction,
 #: so memory stays near ``1 + 1 / SLACK_DIV`` (1.06) times the 112 bytes a sample needs.
@@ -113,8 +128,7 @@ COMPACT_MIN = _spline.COMPACT_MIN
 SLACK_DIV = _spline.SLACK_DIV
 
 # Result codes of ``State.build`` and ``State.append``.
-_DONE_WINDOW, _DONE_BATCH, _NEEDS_GN, _SINGULAR = (
-    _spline.DONE_WINDOW, _spline.DONE_BATCH, _spline.NEEDS_GN, _spline.SINGULAR)
+_DONE_WINDOW, _NEEDS_GN, _SINGULAR = _spline.DONE_WINDOW, _spline.NEEDS_GN, _spline.SINGULAR
 
 
 class InterpolatingSplineSegment(Segment):
@@ -159,23 +173,20 @@ class InterpolatingSplineSegment(Segment):
         self._settle(self._state.build(chord_steps))
 
     def _settle(self, code: int) -> None:
-        """Finish a batch solve: Newton where the chord stalled, errors where it cannot."""
+        """Turn a batch solve's failure into an error naming it."""
         state = self._state
         if code == _SINGULAR:
             raise ConvergenceError(
                 f'spline linear system is singular (samples {state.n})')
-        if code != _NEEDS_GN:
-            return
-        # The reference (and scipy.sparse) is imported only here: node start-up does not pay it.
-        from pose_interp.core.methods.interpolating_reference import solve_rotation
-        n = state.n
-        t = np.empty(n)
-        q = np.empty((n, 4))
-        dr = np.empty((n + 1, 3))
-        state.read('t', 0, t)
-        state.read('q', 0, q)
-        state.read('dr', 0, dr)
-        state.write_dr(solve_rotation(t, q, dr))
+        if code == _NEEDS_GN:
+            raise ConvergenceError(
+                f'spline rotation solve: Newton did not converge in {NEWTON_MAX_STEPS} steps '
+                f'(samples {state.n})')
+
+    @property
+    def newton_solves(self) -> int:
+        """Batch solves (build or re-solve) whose chord stalled and that Newton finished."""
+        return self._state.newton[0]
 
     # ------------------------------------------------------------------ Segment API
 
