@@ -2,7 +2,7 @@
 Nothing one ``/tf`` message does stops the node (issue 20, items 1 and 2), over real DDS.
 
 - A storm: one message naming 4000 new frames, with a ``chain`` source configured, into the node
-  as a process (``/tf`` on a thread of its own, taken in steps under the lock): the 200 Hz pose
+  as a process (the message taken in steps that let go of the lock): the 200 Hz pose
   source beside it loses nothing, and one-stamp ``get_pose`` calls made meanwhile are answered
   (their latencies are printed, not asserted: the machine is shared).
 - The budgets: new frames beyond ``tf_max_new_frames_per_message`` and ``tf_max_frames`` are

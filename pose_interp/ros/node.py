@@ -43,7 +43,7 @@ from pose_interp.ros.diagnostics import Diagnostics
 from pose_interp.ros.name_guard import NameGuard
 from pose_interp.ros.outputs import RateOutputs
 from pose_interp.ros.parameters import RuntimeParameters, declare_parameters
-from pose_interp.ros.sample_loop import SampleThread, TfThread
+from pose_interp.ros.sample_loop import SampleThread
 from pose_interp.ros.service_loop import ServiceThread
 from pose_interp.ros.services import PoseServices
 from pose_interp.ros.subscriptions import SampleSubscriptions
@@ -146,7 +146,7 @@ def main(args=None) -> int:
     except RuntimeError as err:  # rcl's RCLError for a command line it refuses: one line
         print(f'pose_interp_node: cannot start: {str(err).splitlines()[0]}', file=sys.stderr)
         return 1
-    node = services = samples = tf = None
+    node = services = samples = None
     try:
         node = PoseInterpNode(own_services=False, own_samples=False)
         # A second node of this name would answer every other call (ros/name_guard.py).
@@ -162,19 +162,17 @@ def main(args=None) -> int:
         else:
             # The same for the sources' subscriptions: a wake-up per sample costs only them,
             # not a rebuild of the executor's wait set from every entity of the node.
-            # /tf on a third: one message of thousands of transforms holds the samples back
-            # neither in the middleware's queue nor at the lock (test_node_tf_storm)
-            with_tf = bool(node.sources.frames.tf_topics)
-            samples = SampleThread(node, tf=False)
-            tf = TfThread(node) if with_tf else None
+            # /tf with them: a message of thousands of transforms is taken in steps that let go
+            # of the lock (ros/subscriptions.py), and costs O(1) a transform. (On a thread and a
+            # host node of its own, a second node of the same name intermittently missed the
+            # first one's name-guard token and kept running: test_node_process.)
+            samples = SampleThread(node)
         # Everything made so far (imported modules, the node) lives as long as the process:
         # frozen, the collector's full passes skip it instead of landing inside whichever
         # service call triggers one (the get_pose tail that benchmarks/bench_node.py prints).
         gc.freeze()
         if samples is not None:
             samples.start()
-        if tf is not None:
-            tf.start()
         services.start()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -195,8 +193,6 @@ def main(args=None) -> int:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         if samples is not None:
             samples.stop()  # before the shutdown, as the services
-        if tf is not None:
-            tf.stop()
         if services is not None:
             services.stop()  # before the shutdown: an occasional abort otherwise
         if node is not None:

@@ -127,25 +127,5 @@ class SampleThread(LoopThread):
         subscriptions (their topics resolved, and so remapped, by ``node``).
     """
 
-    def __init__(self, node, *, tf: bool = True) -> None:
-        super().__init__(node, 'samples',
-                         lambda host: node.inputs.subscribe_on(host, tf=tf), SampleLoop)
-
-
-class TfThread(LoopThread):
-    """
-    The ``/tf`` and ``/tf_static`` subscriptions on a node and a thread of their own.
-
-    A message of thousands of transforms then keeps only this thread busy: the pose topics'
-    thread goes on taking samples, and the TF callback lets go of the node's lock between its
-    steps (:mod:`pose_interp.ros.subscriptions`), so the services answer meanwhile.
-
-    Parameters
-    ----------
-    node : PoseInterpNode
-        Created with ``own_samples=False``.
-    """
-
     def __init__(self, node) -> None:
-        super().__init__(node, 'tf', lambda host: node.inputs.subscribe_on(host, topics=False),
-                         SampleLoop)
+        super().__init__(node, 'samples', node.inputs.subscribe_on, SampleLoop)

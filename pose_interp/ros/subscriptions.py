@@ -118,18 +118,16 @@ class SampleSubscriptions:
             post_callback=guarded(node, 'jump:error', 'clock jump handling failed',
                                   self._on_clock_jump))
 
-    def subscribe_on(self, host, *, topics: bool = True, tf: bool = True) -> None:
+    def subscribe_on(self, host) -> None:
         """
         Create the sources' subscriptions on ``host``, once.
 
-        ``host`` is this node or the node of :class:`~pose_interp.ros.sample_loop.SampleThread`
-        (``topics`` and ``tf`` choose the pose topics' and the TF topics' subscriptions, which
-        ``main`` gives threads of their own). Topics are resolved by this node, so its
-        remappings and namespace hold on any host.
+        ``host`` is this node or the node of :class:`~pose_interp.ros.sample_loop.SampleThread`.
+        Topics are resolved by this node, so its remappings and namespace hold on any host.
         """
         node = self._node
         resolve = (lambda topic: topic) if host is node else node.resolve_topic_name
-        for source in node.config.sources if topics else ():
+        for source in node.config.sources:
             if source.type in VIEW_SOURCE_TYPES:
                 continue
             state = self._store[source.name]
@@ -144,7 +142,7 @@ class SampleSubscriptions:
         # One subscription per TF topic, as deep as the deepest TF or chain source asks (a bag
         # played fast into a busy node must not lose transforms behind tf2's usual 100).
         tf_depths = self._store.frames.tf_topics
-        if tf_depths and tf:
+        if tf_depths:
             tf_type = conv.tf_message_type()
             for topic, depth in tf_depths.items():
                 static = topic.endswith('tf_static')
