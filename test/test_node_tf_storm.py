@@ -1,7 +1,8 @@
 """
 Nothing one ``/tf`` message does stops the node (issue 20, items 1 and 2), over real DDS.
 
-- A storm: one message naming 4000 new frames, with a ``chain`` source configured, into the node
+- A storm: one message naming 4000 new frames (the default budgets), with a ``chain`` source
+  configured, into the node
   as a process (the message taken in steps that let go of the lock): the 200 Hz pose
   source beside it loses nothing, and one-stamp ``get_pose`` calls made meanwhile are answered
   (their latencies are printed, not asserted: the machine is shared).
@@ -43,6 +44,7 @@ from helpers import (  # noqa: E402
 )
 
 STORM_FRAMES = 4000
+DEFAULT_NEW_FRAMES = 500  # tf_max_new_frames_per_message
 STREAM_HZ = 200.0
 STREAM_SAMPLES = 1200  # 6 s at 200 Hz
 IDENTITY = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
@@ -72,10 +74,8 @@ def test_a_storm_of_4000_new_frames_loses_no_sample_of_another_source(tmp_path):
     params = tmp_path / 'params.yaml'
     params.write_text(
         'pose_interp:\n  ros__parameters:\n    sources: [odom, cam]\n'
+        # the default budgets, as shipped: 500 of the storm's frames are taken, the rest dropped
         '    diagnostics_rate_hz: 2.0\n'
-        # the budgets raised so that the whole storm is taken: the cost of taking it is the test
-        f'    tf_max_frames: {STORM_FRAMES + 100}\n'
-        f'    tf_max_new_frames_per_message: {STORM_FRAMES + 100}\n'
         '    odom:\n      topic: /storm/odom\n      method: linear\n      window_s: 600.0\n'
         '      parent_frame: odom\n      child_frame: base_link\n'
         '    cam:\n      type: chain\n      parent_frame: odom\n      child_frame: camera\n')
@@ -145,8 +145,9 @@ def test_a_storm_of_4000_new_frames_loses_no_sample_of_another_source(tmp_path):
             assert source['lost'] == '0', source
             assert source['samples_held'] == str(STREAM_SAMPLES), source
             assert sum(int(v) for k, v in source.items() if k.startswith('drops_')) == 0
-            # the storm was taken whole: base_link, camera and its 4000 frames
-            assert tree['frames'] == str(STORM_FRAMES + 2), tree
+            # base_link, camera and the 500 frames the message may add; the rest counted
+            assert tree['frames'] == str(DEFAULT_NEW_FRAMES + 2), tree
+            assert tree['drops_message_frame_budget'] == str(STORM_FRAMES - DEFAULT_NEW_FRAMES)
     finally:
         stop_process(proc, 20.0)
 
