@@ -37,7 +37,7 @@ from rclpy.node import Node
 
 from pose_interp.config import DEFAULT_NODE_NAME, NodeConfig
 from pose_interp.core.errors import ConfigError
-from pose_interp.frame_views import views_factory
+from pose_interp.frame_views import TfLimits, views_factory
 from pose_interp.ros.callbacks import Throttle
 from pose_interp.ros.diagnostics import Diagnostics
 from pose_interp.ros.name_guard import NameGuard
@@ -93,7 +93,9 @@ class PoseInterpNode(Node):
         self.config: NodeConfig = declare_parameters(self)
         self.throttle = Throttle(self.get_logger(), self.config.warn_throttle_s)
         self.sources = SourceStore(self.config.sources, views=views_factory(
-            self.config.tf_method, self.config.tf_edge_methods),
+            self.config.tf_method, self.config.tf_edge_methods, TfLimits(
+                self.config.tf_max_frames, self.config.tf_max_new_frames_per_message,
+                self.config.tf_forget_after_s)),
             limits=SampleLimits.of(self.config))
         self.triggers = Triggers(self.sources, self)
         self.inputs = SampleSubscriptions(self.sources, self,
@@ -161,6 +163,10 @@ def main(args=None) -> int:
         else:
             # The same for the sources' subscriptions: a wake-up per sample costs only them,
             # not a rebuild of the executor's wait set from every entity of the node.
+            # /tf with them: a message of thousands of transforms is taken in steps that let go
+            # of the lock (ros/subscriptions.py), and costs O(1) a transform. (On a thread and a
+            # host node of its own, a second node of the same name intermittently missed the
+            # first one's name-guard token and kept running: test_node_process.)
             samples = SampleThread(node)
         # Everything made so far (imported modules, the node) lives as long as the process:
         # frozen, the collector's full passes skip it instead of landing inside whichever
