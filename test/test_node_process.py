@@ -266,6 +266,19 @@ def test_a_node_under_another_name_beside_it_starts(ros):
     assert code == 0, err
 
 
+def _refused_at_start(proc: subprocess.Popen, what: str) -> str:
+    """Wait (bounded) for a node process that must stop by itself with exit 1; its stderr."""
+    try:
+        _, err = proc.communicate(timeout=START_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate(timeout=STOP_TIMEOUT_S)
+        pytest.fail(f'the node started with {what}:\n{err}')
+    assert proc.returncode == 1, err
+    assert 'Traceback' not in err
+    return err
+
+
 def _yaml_with(tmp_path: Path, old: str, new: str) -> Path:
     text = SHIPPED_YAML.read_text()
     assert old in text, old
@@ -279,15 +292,8 @@ def test_a_misspelled_key_in_a_sources_block_is_refused_by_node_and_tool_alike(t
     from pose_interp.core.errors import ConfigError
 
     params = _yaml_with(tmp_path, '      method: smoothing', '      methd: linear')
-    proc = start_node_process(params)
-    try:
-        _, err = proc.communicate(timeout=START_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        _, err = proc.communicate(timeout=STOP_TIMEOUT_S)
-        pytest.fail(f'the node started with odom.methd:\n{err}')
-    assert proc.returncode == 1, err
-    assert "odom.methd (did you mean 'odom.method'?)" in err and 'Traceback' not in err
+    err = _refused_at_start(start_node_process(params), 'odom.methd')
+    assert "odom.methd (did you mean 'odom.method'?)" in err
     with pytest.raises(ConfigError, match=r"odom\.methd \(did you mean 'odom\.method'\?\)"):
         load_parameter_file(params)
 
@@ -299,14 +305,8 @@ def test_an_integer_for_a_double_is_refused_by_node_and_tool_alike(tmp_path):
     text = SHIPPED_YAML.read_text()
     old = next(line for line in text.splitlines() if line.strip().startswith('window_s:'))
     params = _yaml_with(tmp_path, old, old.split(':')[0] + ': 30')
-    proc = start_node_process(params)
-    try:
-        _, err = proc.communicate(timeout=START_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        _, err = proc.communicate(timeout=STOP_TIMEOUT_S)
-        pytest.fail(f'the node started with an integer window_s:\n{err}')
-    assert proc.returncode == 1 and 'window_s' in err, err
+    err = _refused_at_start(start_node_process(params), 'an integer window_s')
+    assert 'window_s' in err
     with pytest.raises(ConfigError, match=r'window_s must be a double: write 30\.0, not 30'):
         load_parameter_file(params)
 
