@@ -391,3 +391,143 @@ def at_sample_stamps(x: np.ndarray, t: np.ndarray, sample_cov: np.ndarray,
     hit = t[j] == x
     out[hit] = sample_cov[j[hit]]
     return out
+
+
+# ------------------------------------------------------------------- one stamp, in plain Python
+#
+# A node answers one pose at a time (``PoseSpline.__call__`` with a scalar stamp goes through
+# ``Segment.covariance_one``): for a window of a dozen samples numpy's per-call overheads cost
+# ten times the arithmetic, so these are the window functions above for one stamp, in floats.
+# 3x3 matrices are row-major 9-tuples; covariances rows of 36 floats. They give the numpy
+# functions' values to rounding (``test/test_covariance_methods.py`` holds them to 1e-12).
+
+
+def _log_one(x: float, y: float, z: float, w: float) -> tuple[float, float, float]:
+    """``so3.log`` of one xyzw quaternion given as four floats."""
+    if w < 0.0:
+        x, y, z, w = -x, -y, -z, -w
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 0.5 * so3.SMALL_ANGLE_RAD:
+        k = 2.0 / w * (1.0 + s * s / (3.0 * w * w))
+    else:
+        k = 2.0 * math.atan2(s, w) / s
+    return x * k, y * k, z * k
+
+
+def transported_rotation_jacobians_one(w, q_samples, q_curve, ref: int) -> list:
+    """
+    ``transported_rotation_jacobians`` at one stamp: ``K`` row-major 9-tuples.
+
+    ``w``: ``K`` floats; ``q_samples``: ``K`` xyzw 4-sequences; ``q_curve``: 4 floats; ``ref``:
+    the anchor's index. ``W_k = w_k Jl(xi) Jl^-1(xi_k)`` in closed form (``Jl(x) = I + a K +
+    b K^2``, ``Jl^-1(x) = I - K / 2 + c K^2`` with ``K = hat(x)``, ``K^2`` from the vector's
+    products), ``W_ref = I - sum_k!=ref W_k``.
+    """
+    xr, yr, zr, wr = q_samples[ref]
+
+    def rel_log(q):
+        # log(q q_ref^-1): so3.compose with the conjugate, in its order of operations
+        x1, y1, z1, w1 = q
+        return _log_one(w1 * -xr + x1 * wr + y1 * -zr - z1 * -yr,
+                        w1 * -yr - x1 * -zr + y1 * wr + z1 * -xr,
+                        w1 * -zr + x1 * -yr - y1 * -xr + z1 * wr,
+                        w1 * wr - x1 * -xr - y1 * -yr - z1 * -zr)
+
+    x, y, z = rel_log(q_curve)
+    xx, yy, zz, xy, xz, yz = x * x, y * y, z * z, x * y, x * z, y * z
+    a, b, _ = _coefficients_one(math.sqrt(xx + yy + zz))
+    l00, l01, l02 = 1.0 - b * (yy + zz), -a * z + b * xy, a * y + b * xz
+    l10, l11, l12 = a * z + b * xy, 1.0 - b * (xx + zz), -a * x + b * yz
+    l20, l21, l22 = -a * y + b * xz, a * x + b * yz, 1.0 - b * (xx + yy)
+    out = []
+    s00 = s01 = s02 = s10 = s11 = s12 = s20 = s21 = s22 = 0.0
+    for k, (wk, q) in enumerate(zip(w, q_samples)):
+        if k == ref:
+            out.append(None)
+            continue
+        x, y, z = rel_log(q)
+        xx, yy, zz, xy, xz, yz = x * x, y * y, z * z, x * y, x * z, y * z
+        _, _, c = _coefficients_one(math.sqrt(xx + yy + zz))
+        g00, g01, g02 = 1.0 - c * (yy + zz), 0.5 * z + c * xy, -0.5 * y + c * xz
+        g10, g11, g12 = -0.5 * z + c * xy, 1.0 - c * (xx + zz), 0.5 * x + c * yz
+        g20, g21, g22 = 0.5 * y + c * xz, -0.5 * x + c * yz, 1.0 - c * (xx + yy)
+        m = (wk * (l00 * g00 + l01 * g10 + l02 * g20), wk * (l00 * g01 + l01 * g11 + l02 * g21),
+             wk * (l00 * g02 + l01 * g12 + l02 * g22),
+             wk * (l10 * g00 + l11 * g10 + l12 * g20), wk * (l10 * g01 + l11 * g11 + l12 * g21),
+             wk * (l10 * g02 + l11 * g12 + l12 * g22),
+             wk * (l20 * g00 + l21 * g10 + l22 * g20), wk * (l20 * g01 + l21 * g11 + l22 * g21),
+             wk * (l20 * g02 + l21 * g12 + l22 * g22))
+        s00 += m[0]
+        s01 += m[1]
+        s02 += m[2]
+        s10 += m[3]
+        s11 += m[4]
+        s12 += m[5]
+        s20 += m[6]
+        s21 += m[7]
+        s22 += m[8]
+        out.append(m)
+    out[ref] = (1.0 - s00, -s01, -s02, -s10, 1.0 - s11, -s12, -s20, -s21, 1.0 - s22)
+    return out
+
+
+def split_window_covariance_one(w, rot, cov) -> np.ndarray:
+    """
+    ``split_window_covariance`` at one stamp: ``(6, 6)``.
+
+    ``w``: ``K`` floats; ``rot``: ``K`` row-major 9-tuples, or None for a sample left out;
+    ``cov``: ``K`` rows of 36 floats. A sample whose weight and Jacobian are all zero does not
+    count (its covariance may be NaN); one that counts and has none makes the answer NaN.
+    """
+    p00 = p01 = p02 = p11 = p12 = p22 = 0.0
+    x00 = x01 = x02 = x10 = x11 = x12 = x20 = x21 = x22 = 0.0
+    r00 = r01 = r02 = r11 = r12 = r22 = 0.0
+    for wk, m, c in zip(w, rot, cov):
+        if m is None or (wk == 0.0 and not any(m)):
+            continue
+        m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
+        w2 = wk * wk
+        p00 += w2 * c[0]
+        p01 += w2 * c[1]
+        p02 += w2 * c[2]
+        p11 += w2 * c[7]
+        p12 += w2 * c[8]
+        p22 += w2 * c[14]
+        # cross block w C_pr W^T
+        a0, a1, a2 = c[3:6]
+        b0, b1, b2 = c[9:12]
+        e0, e1, e2 = c[15:18]
+        x00 += wk * (a0 * m00 + a1 * m01 + a2 * m02)
+        x01 += wk * (a0 * m10 + a1 * m11 + a2 * m12)
+        x02 += wk * (a0 * m20 + a1 * m21 + a2 * m22)
+        x10 += wk * (b0 * m00 + b1 * m01 + b2 * m02)
+        x11 += wk * (b0 * m10 + b1 * m11 + b2 * m12)
+        x12 += wk * (b0 * m20 + b1 * m21 + b2 * m22)
+        x20 += wk * (e0 * m00 + e1 * m01 + e2 * m02)
+        x21 += wk * (e0 * m10 + e1 * m11 + e2 * m12)
+        x22 += wk * (e0 * m20 + e1 * m21 + e2 * m22)
+        # rotation block W C_rr W^T through T = W C_rr
+        c33, c34, c35 = c[21:24]
+        c43, c44, c45 = c[27:30]
+        c53, c54, c55 = c[33:36]
+        t00 = m00 * c33 + m01 * c43 + m02 * c53
+        t01 = m00 * c34 + m01 * c44 + m02 * c54
+        t02 = m00 * c35 + m01 * c45 + m02 * c55
+        t10 = m10 * c33 + m11 * c43 + m12 * c53
+        t11 = m10 * c34 + m11 * c44 + m12 * c54
+        t12 = m10 * c35 + m11 * c45 + m12 * c55
+        t20 = m20 * c33 + m21 * c43 + m22 * c53
+        t21 = m20 * c34 + m21 * c44 + m22 * c54
+        t22 = m20 * c35 + m21 * c45 + m22 * c55
+        r00 += t00 * m00 + t01 * m01 + t02 * m02
+        r01 += t00 * m10 + t01 * m11 + t02 * m12
+        r02 += t00 * m20 + t01 * m21 + t02 * m22
+        r11 += t10 * m10 + t11 * m11 + t12 * m12
+        r12 += t10 * m20 + t11 * m21 + t12 * m22
+        r22 += t20 * m20 + t21 * m21 + t22 * m22
+    return np.array([[p00, p01, p02, x00, x01, x02],
+                     [p01, p11, p12, x10, x11, x12],
+                     [p02, p12, p22, x20, x21, x22],
+                     [x00, x10, x20, r00, r01, r02],
+                     [x01, x11, x21, r01, r11, r12],
+                     [x02, x12, x22, r02, r12, r22]])

@@ -88,6 +88,8 @@ Derivatives (chain rule of the cumulative form): ``v = dp/dt`` in the parent fra
 
 from __future__ import annotations
 
+from bisect import bisect_right
+
 import numpy as np
 
 from pose_interp.core._ext import _spline
@@ -97,7 +99,9 @@ from pose_interp.core.covariance import (
     has_covariance,
     nan_covariances,
     split_window_covariance,
+    split_window_covariance_one,
     transported_rotation_jacobians,
+    transported_rotation_jacobians_one,
 )
 from pose_interp.core.errors import ConfigError, ConvergenceError, NotEnoughDataError
 from pose_interp.core.methods.base import Segment
@@ -221,6 +225,81 @@ def not_a_knot_weights(tw: np.ndarray, j: np.ndarray) -> np.ndarray:
     return out
 
 
+
+def not_a_knot_weights_one(tw, j: int) -> list:
+    """
+    ``not_a_knot_weights`` of one window in plain floats: 4 lists of ``K`` coefficients.
+
+    ``tw``: ``K >= 2`` increasing floats; ``j``: the interval. The same rows as the batched
+    solve, but only the two slopes the interval needs: row ``r`` of ``S = A^-1 R`` is
+    ``y^T R`` with ``A^T y = e_r`` (``A`` tridiagonal, the not-a-knot rows included; ``R``
+    three entries a row), two O(K) solves on one elimination of ``A^T`` instead of a dense
+    solve for ``K`` right-hand sides.
+    """
+    k = len(tw)
+    h = [b - a for a, b in zip(tw, tw[1:])]
+    ih = [1.0 / v for v in h]
+    if k == 2:
+        s0 = s1 = [-ih[0], ih[0]]
+    elif k == 3:
+        h0, h1 = h
+        c0 = (0.0 - -ih[0]) / (h0 + h1)
+        c1 = (-ih[1] - ih[0]) / (h0 + h1)
+        c2 = (ih[1] - 0.0) / (h0 + h1)
+        rows = ([-ih[0] - h0 * c0, ih[0] - h0 * c1, 0.0 - h0 * c2],
+                [-ih[0] + h0 * c0, ih[0] + h0 * c1, 0.0 + h0 * c2],
+                [0.0 + h1 * c0, -ih[1] + h1 * c1, ih[1] + h1 * c2])
+        s0, s1 = rows[j], rows[j + 1]
+    else:
+        # R's rows as (first column, three values): the C2 rows 3 (h_m d_m-1 + h_m-1 d_m) and
+        # the not-a-knot end rows, with d_m = (e_m+1 - e_m) / h_m as the batched solve has it
+        h0, h1, hm, hn = h[0], h[1], h[-2], h[-1]
+        a0, b0, g0 = (h0 + 2.0 * (h0 + h1)) * h1, h0 * h0, h0 + h1
+        an, bn, gn = hn * hn, (2.0 * (hn + hm) + hn) * hm, hn + hm
+        r_rows = [(0, (a0 * -ih[0]) / g0, (a0 * ih[0] + b0 * -ih[1]) / g0, (b0 * ih[1]) / g0)]
+        for m in range(1, k - 1):
+            r_rows.append((m - 1, 3.0 * (h[m] * -ih[m - 1]),
+                           3.0 * (h[m] * ih[m - 1] + h[m - 1] * -ih[m]),
+                           3.0 * (h[m - 1] * ih[m])))
+        r_rows.append((k - 3, (an * -ih[-2]) / gn, (an * ih[-2] + bn * -ih[-1]) / gn,
+                       (bn * ih[-1]) / gn))
+        # A^T: sub[m] = A[m-1, m], diag[m] = A[m, m], sup[m] = A[m+1, m]
+        diag = [h1] + [2.0 * (h[m - 1] + h[m]) for m in range(1, k - 1)] + [hm]
+        sub = [0.0, h0 + h1] + [h[m - 2] for m in range(2, k)]
+        sup = [h[m + 1] for m in range(0, k - 2)] + [hn + hm, 0.0]
+        # elimination (Thomas): the pivots and the multipliers, once for both solves
+        piv = [diag[0]]
+        mul = [0.0]
+        for m in range(1, k):
+            f = sub[m] / piv[m - 1]
+            mul.append(f)
+            piv.append(diag[m] - f * sup[m - 1])
+        out_rows = []
+        for r in (j, j + 1):
+            z = [0.0] * k
+            z[r] = 1.0
+            for m in range(r + 1, k):
+                z[m] = -mul[m] * z[m - 1]
+            y = [0.0] * k
+            y[k - 1] = z[k - 1] / piv[k - 1]
+            for m in range(k - 2, -1, -1):
+                y[m] = (z[m] - sup[m] * y[m + 1]) / piv[m]
+            srow = [0.0] * k
+            for ym, (c, v0, v1, v2) in zip(y, r_rows):
+                srow[c] += ym * v0
+                srow[c + 1] += ym * v1
+                srow[c + 2] += ym * v2
+            out_rows.append(srow)
+        s0, s1 = out_rows
+    hj, ij = h[j], ih[j]
+    dj = [0.0] * k
+    dj[j], dj[j + 1] = -ij, ij
+    e = [0.0] * k
+    e[j] = 1.0
+    return [[(a + b - 2.0 * d) / (hj * hj) for a, b, d in zip(s0, s1, dj)],
+            [(3.0 * d - 2.0 * a - b) / hj for a, b, d in zip(s0, s1, dj)],
+            list(s0), e]
+
 # Result codes of ``State.build`` and ``State.append``.
 _DONE_WINDOW, _NEEDS_GN, _SINGULAR = _spline.DONE_WINDOW, _spline.NEEDS_GN, _spline.SINGULAR
 
@@ -287,6 +366,7 @@ class InterpolatingSplineSegment(Segment):
             raise ConfigError(f'append_window must be an int >= 8, got {window!r}')
         self._window = int(window)
         self._buf = buf
+        self._origin_ns = origin_ns
         a = buf.arrays
         self._bound = a['p']
         self._state = _spline.State(a['t'], a['p'], a['q'], row0, n, origin_ns, self._window)
@@ -415,6 +495,68 @@ class InterpolatingSplineSegment(Segment):
                 for j in todo:
                     cache[keys[j]] = out[j].copy()  # not a view pinning the batch
         return out
+
+    def _knot_floats(self, start: int, count: int) -> list:
+        """Knots ``start .. start + count - 1`` of the state as floats (what ``read`` gives)."""
+        out = np.empty(count)
+        self._state.read('t', start, out)
+        return out.tolist()
+
+    def _bracket_one(self, x: float) -> int:
+        """``searchsorted(t_s, x, 'right') - 1`` clipped to ``[0, n - 2]``, by bisection."""
+        state = self._state
+        lo, n, row0 = state.lo, state.n, state.row0
+        col = memoryview(self._buf.arrays['t'])
+        if self._own:
+            k = bisect_right(col, x, row0 + lo, row0 + n)
+        else:
+            origin = self._origin_ns
+            # the stamps as the state converts them (int64 ns from the origin, over 1e9)
+            k = bisect_right(col, x, row0 + lo, row0 + n, key=lambda v: (v - origin) / 1e9)
+        return min(max(k - row0 - lo - 1, 0), n - lo - 2)
+
+    def covariance_one(self, t_s, sample_cov):
+        """
+        ``covariance`` at one time, in plain Python: the same window, weights and Jacobians.
+
+        The window's weights come from the cache the array path fills (and fill it):
+        ``not_a_knot_weights_one`` on a miss (two O(K) tridiagonal solves); the transported
+        rotation Jacobians and the sum in floats (``core.covariance``'s ``*_one``).
+        """
+        if sample_cov is None:
+            return nan_covariances(1)[0]
+        x = float(t_s)
+        state = self._state
+        n = state.n - state.lo
+        i = self._bracket_one(x)
+        width = min(2 * COVARIANCE_HALF_WINDOW, n)
+        lo = min(max(i - COVARIANCE_HALF_WINDOW + 1, 0), n - width)
+        tw = self._knot_floats(state.lo + lo, width)
+        j = i - lo
+        t0 = tw[j]
+        if x == t0 or x == tw[j + 1]:
+            return np.array(sample_cov[i if x == t0 else i + 1], dtype=np.float64)
+        cache = self.__dict__.setdefault('_cov_cache', {})
+        key = (tw[0], tw[-1], width, j)
+        coef = cache.get(key)
+        if coef is None:
+            coef = not_a_knot_weights_one(tw, j)
+            if len(cache) >= COVARIANCE_CACHE:
+                cache.pop(next(iter(cache)))
+            cache[key] = coef
+        elif type(coef) is np.ndarray:
+            coef = coef.tolist()
+        dx = x - t0
+        w = [((c0 * dx + c1) * dx + c2) * dx + c3 for c0, c1, c2, c3 in zip(*coef)]
+        q_s = np.empty((width, 4))
+        state.read('q', state.lo + lo, q_s)
+        rot = transported_rotation_jacobians_one(w, q_s.tolist(), state.one(x)[1], j)
+        cw = np.asarray(sample_cov[lo:lo + width], dtype=np.float64).reshape(width, 36).tolist()
+        for k, (wk, c) in enumerate(zip(w, cw)):
+            # a sample without a covariance (all NaN) whose weight is small is left out
+            if c[0] != c[0] and abs(wk) < COVARIANCE_SKIP_WEIGHT and all(v != v for v in c):
+                rot[k] = None
+        return split_window_covariance_one(w, rot, cw)
 
     def covariance(self, t_s, sample_cov):
         """
