@@ -34,14 +34,20 @@ GP_EXTENSION = Extension(
     sources=['pose_interp/core/_ext/gp.c'],
     extra_compile_args=['-O2'],
 )
-
+# One stamp's covariance through a window of samples (the plain-Python reference is in
+# core/covariance.py, the *_one functions).
+COVARIANCE_EXTENSION = Extension(
+    'pose_interp.core._ext._covariance',
+    sources=['pose_interp/core/_ext/covariance.c'],
+    extra_compile_args=['-O2'],
+)
 
 setup(
     name=PACKAGE_NAME,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*', 'benchmarks', 'tools']),
     data_files=_data_files(),
-    ext_modules=[SPLINE_EXTENSION, GP_EXTENSION],
+    ext_modules=[SPLINE_EXTENSION, GP_EXTENSION, COVARIANCE_EXTENSION],
     install_requires=['setuptools'],
     zip_safe=False,
     maintainer='pose_interp maintainers',

@@ -267,3 +267,94 @@ def test_a_subclass_with_its_own_controls_is_checked_against_the_stored_samples(
         got = seg_b.covariance(xs, c[N - kept:])
         assert np.all(np.isfinite(want))
         np.testing.assert_array_equal(got, want)
+
+
+# ------------------------------------------------------------------ one stamp against the array
+#
+# A scalar stamp goes through ``Segment.covariance_one`` (``spline``: compiled, with its plain-
+# Python reference; ``linear``: plain Python; the others: their array path), an array through
+# ``Segment.covariance``: the same numbers to 1e-12 of the covariance's size, on random stamps,
+# the samples' own stamps, both ends of every run, bridged brackets and extrapolated stamps.
+
+SCALAR_METHODS = [('linear', {}), ('spline', {}), ('shoemake', {}), ('kernel-cubic', {}),
+                  ('kernel-quartic', {}), ('cumulative', {}), ('se3', {})]
+
+
+def _runs_with_a_gap(n=40, seed=11):
+    """``n`` samples at ~10 Hz with one gap of 2 s (two runs and a bridge), full covariances."""
+    rng = np.random.default_rng(seed)
+    dt = rng.uniform(0.08, 0.12, size=n - 1)
+    dt[n // 2] = 2.0
+    t = np.concatenate([[0.0], np.cumsum(dt)])
+    ph = 0.4 * t
+    rv = np.array([1.0, -0.7, 0.4]) + np.stack(
+        [0.5 * np.sin(ph), 0.3 * np.cos(1.3 * ph), 0.2 * np.sin(0.7 * ph)], axis=1)
+    p = np.stack([np.cos(ph), np.sin(2 * ph), 0.1 * t], axis=1)
+    c = np.stack([_cov6(rng, rng.uniform(0.005, 0.02), rng.uniform(0.005, 0.02))
+                  for _ in range(n)])
+    t_ns = 1_700_000_000_000_000_000 + np.round(t * 1e9).astype(np.int64)
+    return rng, t_ns, p, so3.make_continuous(so3.exp(rv)), c
+
+
+def _scalar_stamps(rng, t_ns):
+    inner = rng.integers(int(t_ns[0]), int(t_ns[-1]), size=60)
+    ends = np.array([t_ns[0], t_ns[-1], t_ns[19], t_ns[20], t_ns[21], t_ns[20] + 1,
+                     t_ns[21] - 1, t_ns[1] - 1, t_ns[-2] + 1])
+    bridge = np.linspace(int(t_ns[20]) + 1, int(t_ns[21]) - 1, 5).astype(np.int64)
+    past = np.array([t_ns[0] - 10_000_000, t_ns[-1] + 10_000_000])
+    return np.concatenate([inner, t_ns[::3], ends, bridge, past]).astype(np.int64)
+
+
+def _assert_scalar_equals_array(spline, stamps):
+    many = spline(stamps, with_covariance=True)[2]
+    assert np.isfinite(many).any()
+    for x, want in zip(stamps.tolist(), many):
+        got = spline(x, with_covariance=True)[2]
+        assert got.shape == (6, 6)
+        assert np.array_equal(np.isnan(got), np.isnan(want)), x
+        if np.isfinite(want).all():
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * np.abs(want).max())
+
+
+@pytest.mark.parametrize('method,options', SCALAR_METHODS)
+def test_one_stamp_equals_the_array_path(method, options):
+    rng, t_ns, p, q, c = _runs_with_a_gap()
+    spline = PoseSpline(t_ns, p, q, method=method, covariance=c, max_gap_s=0.5,
+                        extrapolation='hold', **options)
+    _assert_scalar_equals_array(spline, _scalar_stamps(rng, t_ns))
+
+
+@pytest.mark.parametrize('n', [2, 3, 4, 5, 11, 12, 13, 30])
+def test_spline_one_stamp_on_short_runs_and_after_appends_and_trims(n):
+    rng, t_ns, p, q, c = _runs_with_a_gap(n=max(n, 40))
+    t_ns, p, q, c = t_ns[:20][:n], p[:20][:n], q[:20][:n], c[:20][:n]
+    if n > 20:
+        _, t2, p2, q2, c2 = _runs_with_a_gap(n=2 * n)
+        t_ns, p, q, c = t2[:n], p2[:n], q2[:n], c2[:n]
+    k = max(2, n // 2)
+    spline = PoseSpline(t_ns[:k], p[:k], q[:k], method='spline', covariance=c[:k])
+    for j in range(k, n):
+        spline.append(int(t_ns[j]), p[j], q[j], c[j])
+    stamps = np.concatenate([rng.integers(int(t_ns[0]), int(t_ns[-1]), 30), t_ns])
+    _assert_scalar_equals_array(spline, stamps)
+    if n > 12:
+        spline.trim(int(t_ns[n // 3]))
+        _assert_scalar_equals_array(spline, np.sort(stamps[stamps >= t_ns[n // 3 + 1]]))
+
+
+def test_spline_compiled_one_stamp_is_its_plain_python_reference():
+    rng, t_ns, p, q, c = _runs_with_a_gap(n=40)
+    c[7] = np.nan  # a sample without a covariance: left out where it weighs little, else NaN
+    spline = PoseSpline(t_ns[:20], p[:20], q[:20], method='spline', covariance=c[:20])
+    seg = spline._live[0].seg
+    cov = spline._segment_cov(spline._live[0])
+    nan_seen = finite_seen = 0
+    for x in np.concatenate([rng.uniform(0.0, seg.t_s[-1], 200), seg.t_s]).tolist():
+        got = seg.covariance_one(x, cov)
+        want = seg.covariance_one_reference(x, cov)
+        assert np.array_equal(np.isnan(got), np.isnan(want))
+        if np.isfinite(want).all():
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-13 * np.abs(want).max())
+        nan_seen += np.isnan(got).all()
+        finite_seen += np.isfinite(got).all()
+    assert nan_seen and finite_seen

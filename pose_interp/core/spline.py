@@ -849,7 +849,8 @@ class PoseSpline:
         if not self._has_cov:
             return None
         c = self._c[run.lo:run.hi]
-        n_seg = run.seg.t_s.shape[0]
+        # the count without building t_s (``spline``'s reads every stamp: 6 us at 2000)
+        n_seg = run.seg.n_samples
         n = c.shape[0]
         if n_seg == n:
             return c

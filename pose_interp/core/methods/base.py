@@ -84,6 +84,11 @@ class Segment:
         raise NotImplementedError
 
     @property
+    def n_samples(self) -> int:
+        """Samples the segment holds: ``t_s.shape[0]`` (a method may count them cheaper)."""
+        return self.t_s.shape[0]
+
+    @property
     def nbytes(self) -> int:
         """
         Bytes the segment keeps: numpy and ``array`` arrays, lists of floats or float tuples.

@@ -88,11 +88,9 @@ Derivatives (chain rule of the cumulative form): ``v = dp/dt`` in the parent fra
 
 from __future__ import annotations
 
-from bisect import bisect_right
-
 import numpy as np
 
-from pose_interp.core._ext import _spline
+from pose_interp.core._ext import _covariance, _spline
 from pose_interp.core.covariance import (
     at_sample_stamps,
     chunked,
@@ -411,6 +409,10 @@ class InterpolatingSplineSegment(Segment):
         return out
 
     @property
+    def n_samples(self) -> int:
+        return self._state.n - self._state.lo
+
+    @property
     def nbytes(self) -> int:
         """
         Bytes the compiled state holds (differences, window scratch).
@@ -496,32 +498,21 @@ class InterpolatingSplineSegment(Segment):
                     cache[keys[j]] = out[j].copy()  # not a view pinning the batch
         return out
 
-    def _knot_floats(self, start: int, count: int) -> list:
-        """Knots ``start .. start + count - 1`` of the state as floats (what ``read`` gives)."""
-        out = np.empty(count)
-        self._state.read('t', start, out)
-        return out.tolist()
-
     def _bracket_one(self, x: float) -> int:
         """``searchsorted(t_s, x, 'right') - 1`` clipped to ``[0, n - 2]``, by bisection."""
         state = self._state
         lo, n, row0 = state.lo, state.n, state.row0
-        col = memoryview(self._buf.arrays['t'])
-        if self._own:
-            k = bisect_right(col, x, row0 + lo, row0 + n)
-        else:
-            origin = self._origin_ns
-            # the stamps as the state converts them (int64 ns from the origin, over 1e9)
-            k = bisect_right(col, x, row0 + lo, row0 + n, key=lambda v: (v - origin) / 1e9)
+        k = _covariance.bisect(self._buf.arrays['t'], x, row0 + lo, row0 + n, self._origin_ns)
         return min(max(k - row0 - lo - 1, 0), n - lo - 2)
 
     def covariance_one(self, t_s, sample_cov):
         """
-        ``covariance`` at one time, in plain Python: the same window, weights and Jacobians.
+        ``covariance`` at one time: the same window, weights and Jacobians, compiled.
 
-        The window's weights come from the cache the array path fills (and fill it):
-        ``not_a_knot_weights_one`` on a miss (two O(K) tridiagonal solves); the transported
-        rotation Jacobians and the sum in floats (``core.covariance``'s ``*_one``).
+        The window's weights come from the cache the array path fills (and fill it), solved
+        on a miss by two O(K) tridiagonal solves (``not_a_knot_weights_one``); the transported
+        rotation Jacobians and the sum by ``_ext/covariance.c`` (the plain-Python
+        ``core.covariance.*_one`` are its reference: 120-145 us a stamp, against 10-20 us).
         """
         if sample_cov is None:
             return nan_covariances(1)[0]
@@ -531,21 +522,47 @@ class InterpolatingSplineSegment(Segment):
         i = self._bracket_one(x)
         width = min(2 * COVARIANCE_HALF_WINDOW, n)
         lo = min(max(i - COVARIANCE_HALF_WINDOW + 1, 0), n - width)
-        tw = self._knot_floats(state.lo + lo, width)
+        tw = np.empty(width)
+        state.read('t', state.lo + lo, tw)
+        j = i - lo
+        t0, t1 = float(tw[j]), float(tw[j + 1])
+        if x == t0 or x == t1:
+            return np.array(sample_cov[i if x == t0 else i + 1], dtype=np.float64)
+        cache = self.__dict__.setdefault('_cov_cache', {})
+        key = (float(tw[0]), float(tw[-1]), width, j)
+        coef = cache.get(key)
+        if coef is None:
+            coef = np.empty((4, width))
+            _covariance.not_a_knot(tw, j, coef)
+            if len(cache) >= COVARIANCE_CACHE:
+                cache.pop(next(iter(cache)))
+            cache[key] = coef
+        q_s = np.empty((width, 4))
+        state.read('q', state.lo + lo, q_s)
+        out = np.empty((6, 6))
+        _covariance.transported(coef, x - t0, q_s, state.one(x)[1], j,
+                                np.ascontiguousarray(sample_cov[lo:lo + width], dtype=np.float64),
+                                COVARIANCE_SKIP_WEIGHT, out)
+        return out
+
+    def covariance_one_reference(self, t_s, sample_cov):
+        """``covariance_one`` in plain Python (what the compiled one is tested against)."""
+        if sample_cov is None:
+            return nan_covariances(1)[0]
+        x = float(t_s)
+        state = self._state
+        n = state.n - state.lo
+        i = self._bracket_one(x)
+        width = min(2 * COVARIANCE_HALF_WINDOW, n)
+        lo = min(max(i - COVARIANCE_HALF_WINDOW + 1, 0), n - width)
+        tw = np.empty(width)
+        state.read('t', state.lo + lo, tw)
+        tw = tw.tolist()
         j = i - lo
         t0 = tw[j]
         if x == t0 or x == tw[j + 1]:
             return np.array(sample_cov[i if x == t0 else i + 1], dtype=np.float64)
-        cache = self.__dict__.setdefault('_cov_cache', {})
-        key = (tw[0], tw[-1], width, j)
-        coef = cache.get(key)
-        if coef is None:
-            coef = not_a_knot_weights_one(tw, j)
-            if len(cache) >= COVARIANCE_CACHE:
-                cache.pop(next(iter(cache)))
-            cache[key] = coef
-        elif type(coef) is np.ndarray:
-            coef = coef.tolist()
+        coef = not_a_knot_weights_one(tw, j)
         dx = x - t0
         w = [((c0 * dx + c1) * dx + c2) * dx + c3 for c0, c1, c2, c3 in zip(*coef)]
         q_s = np.empty((width, 4))
