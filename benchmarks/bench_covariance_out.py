@@ -55,6 +55,7 @@ def main() -> None:
     from rclpy.parameter import Parameter
     from rclpy.serialization import serialize_message
 
+    from pose_interp.core.methods.base import Segment
     from pose_interp.ros import conversions as conv
     from pose_interp.ros.node import PoseInterpNode
 
@@ -82,7 +83,10 @@ def main() -> None:
                                           with_covariance=with_cov)
                 answer = services.get_poses(packed, GetPoses.Response())
                 if not answer.success:
-                    raise RuntimeError(answer.message)
+                    # refused (max_request_s on a loaded machine): say so, keep measuring
+                    print(f'{m} stamps, with_covariance={with_cov}: refused: {answer.message}')
+                    rows.append((m, with_cov, float('nan'), float('nan'), 0, float('nan')))
+                    continue
                 handling = median_ms(lambda: services.get_poses(packed, GetPoses.Response()),
                                      REPEATS[m])
                 out = median_ms(lambda: serialize_message(answer), max(3, REPEATS[m] // 10))
@@ -94,6 +98,22 @@ def main() -> None:
                     single_ms = median_ms(lambda: services.get_pose(one, GetPose.Response()),
                                           max(3, REPEATS[m] // 5))
                 rows.append((m, with_cov, handling, out, size, single_ms))
+        # the code before: a scalar stamp's covariance through the segment's array path
+        one = GetPose.Request(source='a', with_covariance=True)
+        one.stamps = [conv.ns_to_stamp(int(rng.integers(int(t_ns[0]), int(t_ns[-1]))))]
+        without = GetPose.Request(source='a', stamps=one.stamps)
+        after_ms = median_ms(lambda: services.get_pose(one, GetPose.Response()), 2000)
+        none_ms = median_ms(lambda: services.get_pose(without, GetPose.Response()), 2000)
+        cls = type(state.spline()._live[0].seg)
+        own = cls.__dict__.get('covariance_one')
+        cls.covariance_one = Segment.covariance_one
+        try:
+            before_ms = median_ms(lambda: services.get_pose(one, GetPose.Response()), 2000)
+        finally:
+            if own is None:
+                del cls.covariance_one
+            else:
+                cls.covariance_one = own
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
@@ -108,6 +128,8 @@ def main() -> None:
         single = f'{single_ms:>12.3f} {single_ratio:>8.2f}x' if single_ms == single_ms else ''
         print(f'{m:>7} {"yes" if with_cov else "no":>5} {handling:>13.3f} {ratio:>8.2f}x '
               f'{out:>13.3f} {size:>10} {single}')
+    print(f'one-stamp get_pose handling, ms: without covariance {none_ms:.4f}, with '
+          f'{after_ms:.4f}, with through the array path (before) {before_ms:.4f}')
     print(f'load average (1, 5, 15 min) at end {" ".join(map(str, os.getloadavg()))}')
 
 

@@ -663,10 +663,10 @@ class SourceState:
         if spline is None:
             return np.full((t_ns.shape[0], 6, 6), np.nan)
         if t_ns.shape[0] <= SCALAR_PATH_MAX_STAMPS:
-            # the core's scalar path, as for the poses (a tenth of the array path's cost)
-            return np.array([spline(t, with_covariance=True)[2] for t in t_ns.tolist()]
-                            ).reshape(-1, 6, 6)
-        return spline(t_ns, with_covariance=True)[2]
+            # the core's scalar path, as for the poses (the covariances alone: the poses are
+            # the query's already)
+            return np.array([spline.covariance_at(t) for t in t_ns.tolist()]).reshape(-1, 6, 6)
+        return spline.covariance_at(t_ns)
 
     def _query(self, t_ns: np.ndarray, method: str | None = None,
                with_twist: bool = False) -> QueryResult:

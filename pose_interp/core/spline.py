@@ -776,6 +776,18 @@ class PoseSpline:
         lin, ang, s = self._derivative(t_ns, frame, order)
         return (lin, ang, s) if with_status else (lin, ang)
 
+    def covariance_at(self, t_ns) -> np.ndarray:
+        """
+        The covariances alone: what ``spline(t_ns, with_covariance=True)`` adds to the poses.
+
+        ``(6, 6)`` for a scalar stamp (``Segment.covariance_one``), ``(M, 6, 6)`` for an array;
+        for a caller that has the poses already (the node's store), so that a pose is not
+        computed twice.
+        """
+        if type(t_ns) is int or np.ndim(t_ns) == 0:
+            return self._covariance_one(int(t_ns))
+        return self._covariance_at(_stamps(t_ns))
+
     def evaluate(self, t_ns):
         """
         Poses at int64 stamps: ``spline(t_ns)`` (see ``__call__``).
