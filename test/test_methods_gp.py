@@ -67,10 +67,10 @@ def test_batch_equals_online(rng, opts):
     # pull of samples more than GP_LAG newer, far below a nanometre.
     assert dp[tail].max() < 1e-11
     assert dp.max() < 1e-9
-    # Rotations: linearised once online where the batch iterates (measured 1e-5 to 3e-5 rad
-    # here, the noise is 3.5e-3 rad): the 1e-6 rad is not met (see the module notes).
-    assert dr.max() < 1e-4
-    assert dr.max() < 0.05 * SIGMA_R_RAD
+    # Rotations: the newest states are relinearised after each append (the iterated smoother,
+    # module notes): measured 3e-7 rad (estimated density) and 1e-8 (given) over the whole
+    # run, where the plain filter step was 1e-5 to 3e-5 off; the 1e-6 rad holds.
+    assert dr.max() < 1e-6
 
 
 @pytest.mark.parametrize('opts', [{}, {'gp_noise': (SIGMA_P_M, SIGMA_R_RAD),
@@ -235,7 +235,7 @@ def test_through_posespline_gaps_statuses_extrapolation(rng):
     ok = np.isfinite(pw[:, 0])
     assert np.array_equal(ok, np.isfinite(pg[:, 0]))
     assert np.abs(pg[ok] - pw[ok]).max() < 1e-9
-    assert so3.angle_between(qg[ok], qw[ok]).max() < 1e-4
+    assert so3.angle_between(qg[ok], qw[ok]).max() < 1e-6
 
 
 @pytest.mark.parametrize('opts, text', [
@@ -354,6 +354,9 @@ def test_compiled_step_equals_numpy_reference(rng):
     for compiled in (True, False):
         seg = GPSegment(t[:2], p[:2], q[:2], covariance=cov[:2])
         seg._compiled = compiled
+        # The filter step itself (the relinearisation passes after it are compiled only; the
+        # batch = online tests check them).
+        seg._relin_passes = 0
         for k in range(2, n):
             seg.append(float(t[k]), tuple(p[k]), tuple(q[k]), covariance=cov[k])
         segs.append(seg)

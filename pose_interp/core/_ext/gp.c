@@ -142,12 +142,13 @@ static void put3(double *m6, int bi, int bj, const double *b)
  * One group's predict, conditional and update (state [x(3), v(3)], measurement y = H x + n).
  * m (6), p (36) in: the previous filtered state; out: the new filtered state.
  */
-static int group_step(const double *f, const double *qq, const double *hm, const double *y,
-                      const double *r, double *m, double *p, double *g, double *c, double *sc)
+static int group_step(const double *f, const double *u, const double *qq, const double *hm,
+                      const double *y, const double *r, double *m, double *p, double *g,
+                      double *c, double *sc)
 {
     double m_pred[6], pft[36], p_pred[36], ip[36];
     for (int i = 0; i < 6; i++) {
-        double s = 0.0;
+        double s = u ? u[i] : 0.0;
         for (int j = 0; j < 6; j++)
             s += f[i * 6 + j] * m[j];
         m_pred[i] = s;
@@ -349,8 +350,8 @@ static PyObject *ekf_step(PyObject *self, PyObject *args)
 
     int ok = 1;
     for (int grp = 0; grp < 2 && ok; grp++)
-        ok = group_step(f[grp], qq[grp], hm[grp], y[grp], rm + 9 * grp, m + 6 * grp,
-                        p + 36 * grp, g + 36 * grp, c + 6 * grp, sc + 36 * grp);
+        ok = group_step(f[grp], NULL, qq[grp], hm[grp], y[grp], rm + 9 * grp,
+                        m + 6 * grp, p + 36 * grp, g + 36 * grp, c + 6 * grp, sc + 36 * grp);
     if (ok) {
         /* Re-anchor the rotation on its filtered estimate. */
         double d[4];
@@ -391,16 +392,17 @@ static int get_rows(PyObject *obj, Py_buffer *view, Py_ssize_t row, const char *
  * The backward pass from state hi (smoothed) down to lo: x_j = c_j + G_j d_j+1 with d the
  * smoothed state j+1 relative to its prediction anchor (positions absolute), P_j = Sc_j +
  * G_j P_j+1 G_j^T, cross C_j = G_j P_j+1. Whole field arrays (one row per state); rotation means
- * are written only when rot_means is true (gp_relinearize takes them from its window).
+ * are written only when rot_means is true (gp_relinearize takes them from its window); the
+ * covariances only when with_cov is true (the default; the relinearisation needs the means).
  */
 static PyObject *smooth_range(PyObject *self, PyObject *args)
 {
     Py_ssize_t lo, hi;
-    int rot_means;
+    int rot_means, with_cov = 1;
     PyObject *obj[12];
-    if (!PyArg_ParseTuple(args, "nnpOOOOOOOOOOOO", &lo, &hi, &rot_means, &obj[0], &obj[1],
+    if (!PyArg_ParseTuple(args, "nnpOOOOOOOOOOOO|p", &lo, &hi, &rot_means, &obj[0], &obj[1],
                           &obj[2], &obj[3], &obj[4], &obj[5], &obj[6], &obj[7], &obj[8],
-                          &obj[9], &obj[10], &obj[11]))
+                          &obj[9], &obj[10], &obj[11], &with_cov))
         return NULL;
     static const Py_ssize_t row[12] = {6, 4, 3, 72, 72, 72, 12, 72, 4, 3, 4, 3};
     static const char *names[12] = {"sp", "sq", "sw", "ps", "cs", "g", "c", "sc", "ain_q",
@@ -457,6 +459,8 @@ static PyObject *smooth_range(PyObject *self, PyObject *args)
                 for (int i = 0; i < 3; i++)
                     sw[3 * j + i] = a_w[3 * j + i] + x[3 + i];
             }
+            if (!with_cov)
+                continue;
             double *cc = cs + 72 * j + 36 * grp, *pj = ps + 72 * j + 36 * grp;
             matmul(gg, ps + 72 * n1 + 36 * grp, cc, 6, 6, 6);
             matmul_bt(cc, gg, pj, 6, 6, 6);
@@ -470,11 +474,266 @@ static PyObject *smooth_range(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* J_r^-1(x) = I + x^/2 + c x^x^ (sign -1: J_l^-1(x) = J_r^-1(-x)). */
+static void jr_inv(const double *x, double sign, double *out)
+{
+    double t2 = x[0] * x[0] + x[1] * x[1] + x[2] * x[2], t = sqrt(t2), c;
+    if (t < JACOBIAN_SERIES_BELOW_RAD)
+        c = 1.0 / 12.0 + t2 / 720.0;
+    else
+        c = 1.0 / t2 - (1.0 + cos(t)) / (2.0 * t * sin(t));
+    double k[9], k2[9];
+    hat(x, k);
+    matmul(k, k, k2, 3, 3, 3);
+    for (int i = 0; i < 9; i++)
+        out[i] = ((i % 4) == 0 ? 1.0 : 0.0) + sign * 0.5 * k[i] + c * k2[i];
+}
+
+/*
+ * The rotation prior between nominal states 0 and 1 in transition form (gp.py's
+ * _rot_factors / _rot_transition, the same Jacobians as the batch): x1 = F x0 + u + n(Qp).
+ */
+static int rot_transition(const double *q0, const double *w0, const double *q1,
+                          const double *w1, double h, double qc, double *f, double *u,
+                          double *qp)
+{
+    double q0c[4] = {-q0[0], -q0[1], -q0[2], q0[3]}, rel[4], xi[3];
+    qmul(q1, q0c, rel);
+    qlog(rel, xi);
+    double jli[9], jri[9], hw[9], mm[9];
+    jr_inv(xi, -1.0, jli);
+    jr_inv(xi, 1.0, jri);
+    double t2 = xi[0] * xi[0] + xi[1] * xi[1] + xi[2] * xi[2], t = sqrt(t2), c;
+    if (t < JACOBIAN_SERIES_BELOW_RAD)
+        c = 1.0 / 12.0 + t2 / 720.0;
+    else
+        c = 1.0 / t2 - (1.0 + cos(t)) / (2.0 * t * sin(t));
+    double xw = xi[0] * w1[0] + xi[1] * w1[1] + xi[2] * w1[2];
+    hat(w1, hw);
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            mm[i * 3 + j] = 0.5 * hw[i * 3 + j]
+                + c * ((i == j ? xw : 0.0) + xi[i] * w1[j] - 2.0 * w1[i] * xi[j]);
+    double e0[6], a[36], b[36], binv[36], blk[9];
+    double jw[3];
+    for (int i = 0; i < 3; i++) {
+        double s = 0.0;
+        for (int l = 0; l < 3; l++)
+            s += jli[i * 3 + l] * w1[l];
+        jw[i] = s;
+        e0[i] = xi[i] - h * w0[i];
+        e0[3 + i] = jw[i] - w0[i];
+    }
+    memset(a, 0, sizeof a);
+    memset(b, 0, sizeof b);
+    put3(b, 0, 0, jli);
+    put3(b, 1, 1, jli);
+    matmul(mm, jli, blk, 3, 3, 3);
+    put3(b, 1, 0, blk);
+    for (int i = 0; i < 9; i++)
+        blk[i] = -jri[i];
+    put3(a, 0, 0, blk);
+    matmul(mm, jri, blk, 3, 3, 3);
+    for (int i = 0; i < 9; i++)
+        blk[i] = -blk[i];
+    put3(a, 1, 0, blk);
+    for (int i = 0; i < 3; i++) {
+        a[i * 6 + 3 + i] = -h;
+        a[(3 + i) * 6 + 3 + i] = -1.0;
+    }
+    if (!invert(b, binv, 6))
+        return 0;
+    matmul(binv, a, f, 6, 6, 6);
+    for (int i = 0; i < 36; i++)
+        f[i] = -f[i];
+    for (int i = 0; i < 6; i++) {
+        double s = 0.0;
+        for (int l = 0; l < 6; l++)
+            s += binv[i * 6 + l] * e0[l];
+        u[i] = -s;
+    }
+    double qk[36], tmp[36], h2 = h * h / 2.0, h3 = h * h * h / 3.0;
+    memset(qk, 0, sizeof qk);
+    for (int i = 0; i < 3; i++) {
+        qk[i * 6 + i] = qc * h3;
+        qk[i * 6 + 3 + i] = qk[(3 + i) * 6 + i] = qc * h2;
+        qk[(3 + i) * 6 + 3 + i] = qc * h;
+    }
+    matmul(binv, qk, tmp, 6, 6, 6);
+    matmul_bt(tmp, binv, qp, 6, 6, 6);
+    return 1;
+}
+
+/*
+ * relin_range(lo, hi, passes, tol, qc_r, t, zq, rm, a_q, a_w, ain_q, ain_w, g, c, sc, pf, fq,
+ *             fw, sq, sw, m, p) -> the first state relinearised (hi if none)
+ * Up to `passes` passes of the iterated extended Kalman smoother over the rotations of the newest
+ * states. Each: the backward pass of the rotation means from hi - 1 down to lo, then the
+ * first state j in [lo, hi) whose smoothed rotation (sq, sw) moved from its
+ * linearisation point (a_q, a_w) by more than tol (rad; the velocity times the spacing) and all
+ * newer ones are relinearised at their smoothed values: the forward filter is re-run from the
+ * filtered distribution of state j - 1 (fq, fw, pf), rewriting the conditionals (g, c, sc, group
+ * 1), the anchors and the filtered rotations; m (2, 6), p (2, 6, 6) the newest filtered state
+ * (its rotation re-anchored: m[1] = 0). lo >= 1 (state lo - 1 must exist).
+ */
+static PyObject *relin_range(PyObject *self, PyObject *args)
+{
+    Py_ssize_t lo, hi;
+    int passes;
+    double tol, qc;
+    PyObject *obj[17];
+    if (!PyArg_ParseTuple(args, "nniddOOOOOOOOOOOOOOOOO", &lo, &hi, &passes, &tol, &qc, &obj[0],
+                          &obj[1], &obj[2], &obj[3], &obj[4], &obj[5], &obj[6], &obj[7],
+                          &obj[8], &obj[9], &obj[10], &obj[11], &obj[12], &obj[13], &obj[14],
+                          &obj[15], &obj[16]))
+        return NULL;
+    static const Py_ssize_t row[15] = {1, 4, 18, 4, 3, 4, 3, 72, 12, 72, 36, 4, 3, 4, 3};
+    static const char *names[17] = {"t", "zq", "rm", "a_q", "a_w", "ain_q", "ain_w", "g", "c",
+                                    "sc", "pf", "fq", "fw", "sq", "sw", "m", "p"};
+    Py_buffer v[17];
+    Py_ssize_t rows = -1, nr;
+    int got = 0;
+    for (; got < 15; got++) {
+        if (!get_rows(obj[got], &v[got], row[got], names[got], &nr))
+            break;
+        if (rows < 0 || nr < rows)
+            rows = nr;
+    }
+    if (got == 15) {
+        for (; got < 17; got++)
+            if (!get_doubles(obj[got], &v[got], got == 15 ? 12 : 72, names[got], 1))
+                break;
+    }
+    if (got < 17) {
+        for (int i = 0; i < got; i++)
+            PyBuffer_Release(&v[i]);
+        return NULL;
+    }
+    if (lo < 1 || hi > rows || lo > hi) {
+        for (int i = 0; i < 17; i++)
+            PyBuffer_Release(&v[i]);
+        PyErr_Format(PyExc_IndexError, "gp relin: range [%zd, %zd) outside %zd rows", lo, hi,
+                     rows);
+        return NULL;
+    }
+    const double *t = v[0].buf, *zq = v[1].buf, *rm = v[2].buf;
+    double *a_q = v[3].buf, *a_w = v[4].buf, *ain_q = v[5].buf, *ain_w = v[6].buf;
+    double *g = v[7].buf, *c = v[8].buf, *sc = v[9].buf, *pf = v[10].buf, *fq = v[11].buf;
+    double *fw = v[12].buf, *sq = v[13].buf, *sw = v[14].buf, *mnew = v[15].buf;
+    double *pnew = v[16].buf;
+    Py_ssize_t j0 = hi, first = hi;
+    int ok = 1;
+    for (int pass = 0; pass < passes && ok; pass++) {
+    /* The backward pass of the rotation means from the newest (smoothed = filtered) to lo. */
+    for (Py_ssize_t j = hi - 2; j >= lo; j--) {
+        const Py_ssize_t n1 = j + 1;
+        double d[6], cj[4], rel[4], x[6], e[4];
+        cj[0] = -ain_q[4 * n1]; cj[1] = -ain_q[4 * n1 + 1]; cj[2] = -ain_q[4 * n1 + 2];
+        cj[3] = ain_q[4 * n1 + 3];
+        qmul(sq + 4 * n1, cj, rel);
+        qlog(rel, d);
+        for (int i = 0; i < 3; i++)
+            d[3 + i] = sw[3 * n1 + i] - ain_w[3 * n1 + i];
+        const double *gg = g + 72 * j + 36;
+        for (int i = 0; i < 6; i++) {
+            double s2 = c[12 * j + 6 + i];
+            for (int l = 0; l < 6; l++)
+                s2 += gg[i * 6 + l] * d[l];
+            x[i] = s2;
+        }
+        qexp(x, e);
+        qmul(e, a_q + 4 * j, sq + 4 * j);
+        for (int i = 0; i < 3; i++)
+            sw[3 * j + i] = a_w[3 * j + i] + x[3 + i];
+    }
+    j0 = hi;
+    for (Py_ssize_t j = lo; j < hi; j++) {
+        double ac[4] = {-a_q[4 * j], -a_q[4 * j + 1], -a_q[4 * j + 2], a_q[4 * j + 3]};
+        double rel[4], d[3];
+        qmul(sq + 4 * j, ac, rel);
+        qlog(rel, d);
+        double dr = sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]), dw = 0.0;
+        for (int i = 0; i < 3; i++)
+            dw += (sw[3 * j + i] - a_w[3 * j + i]) * (sw[3 * j + i] - a_w[3 * j + i]);
+        dw = sqrt(dw) * (t[j] - t[j - 1]);
+        if (dr > tol || dw > tol) {
+            j0 = j;
+            break;
+        }
+    }
+    if (j0 < first)
+        first = j0;
+    if (j0 >= hi)
+        break;
+    double m[6], p[36];
+    for (Py_ssize_t j = j0; j < hi && ok; j++) {
+        const Py_ssize_t k = j - 1;
+        /* The filtered rotation of k about its own linearisation point. */
+        if (j == j0) {
+            double ac[4] = {-a_q[4 * k], -a_q[4 * k + 1], -a_q[4 * k + 2], a_q[4 * k + 3]};
+            double rel[4];
+            qmul(fq + 4 * k, ac, rel);
+            qlog(rel, m);
+            for (int i = 0; i < 3; i++)
+                m[3 + i] = fw[3 * k + i] - a_w[3 * k + i];
+            memcpy(p, pf + 36 * k, sizeof p);
+        }
+        double q1[4], w1[3];
+        memcpy(q1, sq + 4 * j, sizeof q1);
+        memcpy(w1, sw + 3 * j, sizeof w1);
+        double f[36], u[6], qp[36];
+        if (!rot_transition(a_q + 4 * k, a_w + 3 * k, q1, w1, t[j] - t[k], qc, f, u, qp)) {
+            ok = 0;
+            break;
+        }
+        memcpy(ain_q + 4 * j, q1, sizeof q1);
+        memcpy(ain_w + 3 * j, w1, sizeof w1);
+        memcpy(a_q + 4 * j, q1, sizeof q1);
+        memcpy(a_w + 3 * j, w1, sizeof w1);
+        double q1c[4] = {-q1[0], -q1[1], -q1[2], q1[3]}, rel[4], eps[3], hm[9];
+        qmul(zq + 4 * j, q1c, rel);
+        qlog(rel, eps);
+        jr_inv(eps, 1.0, hm);
+        ok = group_step(f, u, qp, hm, eps, rm + 18 * j + 9, m, p, g + 72 * k + 36,
+                        c + 12 * k + 6, sc + 72 * k + 36);
+        if (!ok)
+            break;
+        double e[4];
+        qexp(m, e);
+        qmul(e, q1, fq + 4 * j);
+        for (int i = 0; i < 3; i++)
+            fw[3 * j + i] = w1[i] + m[3 + i];
+        memcpy(pf + 36 * j, p, sizeof p);
+    }
+    if (ok) {
+        /* The newest: re-anchored on its filtered estimate (what the next append predicts
+         * from), and its smoothed state is the filtered one. */
+        const Py_ssize_t k = hi - 1;
+        memcpy(sq + 4 * k, fq + 4 * k, 4 * sizeof(double));
+        memcpy(sw + 3 * k, fw + 3 * k, 3 * sizeof(double));
+        memcpy(a_q + 4 * k, fq + 4 * k, 4 * sizeof(double));
+        memcpy(a_w + 3 * k, fw + 3 * k, 3 * sizeof(double));
+        for (int i = 0; i < 6; i++)
+            mnew[6 + i] = 0.0;
+        memcpy(pnew + 36, p, sizeof p);
+    }
+    }
+    for (int i = 0; i < 17; i++)
+        PyBuffer_Release(&v[i]);
+    if (!ok) {
+        PyErr_SetString(PyExc_ArithmeticError, "gp relin: a singular covariance");
+        return NULL;
+    }
+    return PyLong_FromSsize_t(first);
+}
+
 static PyMethodDef methods[] = {
     {"ekf_step", ekf_step, METH_VARARGS,
      "One filter step of the gp method (see pose_interp/core/methods/gp.py)."},
     {"smooth_range", smooth_range, METH_VARARGS,
      "The gp method's backward pass over a range of states (see gp.py)."},
+    {"relin_range", relin_range, METH_VARARGS,
+     "One relinearisation pass of the gp method's newest rotations (see gp.py)."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -37,14 +37,25 @@ Batch: the MAP by Gauss-Newton
 
 Online (``append``)
     One extended Kalman filter step (O(1), linearised at its own prediction) and the backward
-    conditional of the previous state it gives; the smoothed states of the newest ``GP_LAG``
+    conditional of the previous state it gives; then up to ``GP_RELIN_PASSES`` (2) passes of
+    the iterated extended Kalman smoother over the newest ``GP_RELIN_WINDOW`` (16) rotations
+    (compiled, ``relin_range`` in ``core/_ext/gp.c``): the rotation means are smoothed back,
+    and from the first state whose smoothed rotation moved from its linearisation point by
+    more than ``GP_RELIN_TOL_RAD`` (1e-5 rad) on, the filter is re-run linearised at the
+    smoothed values (the batch's own Jacobians), restarting from the filtered distribution of
+    the state before; older states keep their linearisation (its error is second order in the
+    drift, below 1e-9 rad). A run shorter than the window is re-solved whole. The smoothed
+    states of the newest ``GP_LAG``
     (64) samples are recomputed lazily (by the first query that needs them, back only as far as
     that query's bracket), and every ``GP_FINAL_CHUNK`` (32) appends the states older than
     ``GP_LAG`` samples are finalised. Positions: the tail is the batch smoother to rounding
     (measured 1e-13 m); a finalised state misses the pull of the samples more than ``GP_LAG``
-    newer (measured 2e-10 m). Rotations: linearised once where the batch iterates, which leaves
-    1.4e-5 to 3.2e-5 rad between the two (synthetic 30 Hz, 2 mm / 0.2 deg; 0.4-0.9 % of the
-    noise): the issue's 1e-6 rad is not met by this default.
+    newer (measured 2e-10 m). Rotations against the batch MAP of the same samples, at every
+    stamp of the run (synthetic 30 Hz, 2 mm / 0.2 deg, test_methods_gp): 3e-7 rad with the
+    estimated density, 1e-8 with a given one, and at most 2.4e-7 over 20 prefixes of a 400
+    sample run (the plain filter step, ``_relin_passes = 0``, was 1.4e-5 to 3.2e-5 off); of
+    1500 samples, 7.7e-7 at the states finalised by a batch build of 1100 (the fixed lag's
+    truncation). The numpy path (no build) has no relinearisation.
     ``gp_relinearize=True`` meets it on the tail: the rotations of the unfinalised states (and
     ``GP_WINDOW_MARGIN`` before them) are re-solved by warm-started Gauss-Newton over that
     window at the first query after an append, the window's first state carrying the filter's
@@ -113,6 +124,13 @@ GP_FINAL_CHUNK = 32
 GP_WINDOW_MARGIN = 16
 #: Stopping rule of the window's Gauss-Newton (warm-started: one or two steps).
 GN_WINDOW_TOLERANCE_RAD = 1e-10
+#: Online relinearisation (module notes): after each append the newest states whose smoothed
+#: rotation moved from its linearisation point by more than GP_RELIN_TOL_RAD are relinearised
+#: there (the iterated extended Kalman smoother), up to GP_RELIN_PASSES passes over at most the
+#: newest GP_RELIN_WINDOW states.
+GP_RELIN_WINDOW = 16
+GP_RELIN_PASSES = 2
+GP_RELIN_TOL_RAD = 1e-5
 #: Hyper-parameters are estimated from all samples below this count, then at its doublings.
 GP_ESTIMATE_FIRST = 32
 #: ... up to this many first samples, then frozen.
@@ -572,8 +590,10 @@ class GPSegment(Segment):
         if not isinstance(relin, (bool, np.bool_)):
             raise ConfigError(f'gp_relinearize={relin!r}: must be True or False')
         self._relinearize = bool(relin)
-        # Whether appends take the compiled step (tests compare it with the numpy one).
+        # Whether appends take the compiled step (tests compare it with the numpy one), and
+        # its relinearisation passes (compiled only; 0: the plain filter step).
         self._compiled = True
+        self._relin_passes = GP_RELIN_PASSES
         self._given_noise = _check_pair('gp_noise', options.get('gp_noise'))
         self._given_qc = _check_pair('gp_qc', options.get('gp_qc'))
         t = np.asarray(t_s, dtype=np.float64).reshape(-1)
@@ -959,6 +979,8 @@ class GPSegment(Segment):
             a['sp'][k] = m[0]
             a['ps'][k] = p
             a['pf'][k] = p[1]
+            if self._relin_passes and not self._relinearize:
+                self._relin(k)
         else:
             self._append_numpy(k, h)
         self._valid_lo = k
@@ -967,6 +989,23 @@ class GPSegment(Segment):
             self._n_final = k + 1 - GP_LAG
             # The window moves with the states it holds: solve it again before the next use.
             self._win_n = -1
+
+    def _relin(self, k: int) -> None:
+        """Relinearise the newest rotations at their smoothed values (module notes)."""
+        st = self._st
+        a = st.a
+        if k + 1 - GP_RELIN_WINDOW <= st.lo + 1:
+            # The run's first state has no filtered distribution to restart from (its velocity
+            # is diffuse): a short run is re-solved whole (below GP_ESTIMATE_FIRST samples an
+            # estimated source does so anyway, at every append).
+            self._solve_batch()
+            return
+        lo = max(self._n_final, k + 1 - GP_RELIN_WINDOW)
+        m, p = self._newest
+        _gp_ext.relin_range(lo, k + 1, self._relin_passes, GP_RELIN_TOL_RAD, self.qc[1], a['t'],
+                            a['zq'], a['rm'], a['a_q'], a['a_w'], a['ain_q'], a['ain_w'], a['g'],
+                            a['c'], a['sc'], a['pf'], a['fq'], a['fw'], a['sq'], a['sw'], m, p)
+        a['ps'][k] = p
 
     def _append_numpy(self, k: int, h: float) -> None:
         """The filter step of ``append`` in numpy (the compiled ``_ext/gp.c``'s reference)."""
