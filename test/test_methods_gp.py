@@ -204,11 +204,21 @@ def test_reestimate_moves_answers_less_than_noise(rng):
 def test_evaluate_one_matches_evaluate(rng):
     t, p, q = _noisy(rng, 120)
     seg = _online(t, p, q)
-    for x in np.linspace(t[0], t[-1], 37):
-        p1, q1 = seg.evaluate_one(float(x))
-        p2, q2 = seg.evaluate(np.array([x]))
-        assert np.abs(np.array(p1) - p2[0]).max() < 1e-12
-        assert so3.angle_between(np.array(q1), q2[0]) < 1e-12
+    xs = np.concatenate([np.linspace(t[0], t[-1], 37), [t[0] - 0.01, t[-1] + 0.01]])
+    for x in xs:
+        # The compiled path and the plain Python one, each against the vectorised evaluate.
+        for one in (seg.evaluate_one, seg._evaluate_one_py):
+            p1, q1 = one(float(x))
+            p2, q2 = seg.evaluate(np.array([x]))
+            assert np.abs(np.array(p1) - p2[0]).max() < 1e-12
+            assert so3.angle_between(np.array(q1), q2[0]) < 1e-12
+    # The first query after an append makes its bracket current first (lazy smoothing).
+    t2, p2_, q2_ = _noisy(rng, 130)
+    seg.append(float(t2[-1] + 10.0), tuple(p2_[-1]), tuple(q2_[-1]))
+    x = float(t[-5])
+    p1, q1 = seg.evaluate_one(x)
+    p2, q2 = seg.evaluate(np.array([x]))
+    assert np.abs(np.array(p1) - p2[0]).max() < 1e-12
 
 
 def test_through_posespline_gaps_statuses_extrapolation(rng):

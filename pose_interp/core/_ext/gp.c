@@ -514,53 +514,66 @@ static int rot_transition(const double *q0, const double *w0, const double *q1,
         for (int j = 0; j < 3; j++)
             mm[i * 3 + j] = 0.5 * hw[i * 3 + j]
                 + c * ((i == j ? xw : 0.0) + xi[i] * w1[j] - 2.0 * w1[i] * xi[j]);
-    double e0[6], a[36], b[36], binv[36], blk[9];
-    double jw[3];
+    /* B = [[J, 0], [M J, J]] (J = J_l^-1(xi)), so B^-1 = [[L, 0], [N, L]] with L = J_l(xi) and
+     * N = -L M; A = [[-J_r^-1, -h I], [-M J_r^-1, -I]] gives F = -B^-1 A = [[L J_r^-1, h L],
+     * [0, L (I - h M)]], u = -B^-1 e0 and Qp = B^-1 Q B^-T by 3x3 blocks. */
+    double ca, cb;
+    if (t < JACOBIAN_SERIES_BELOW_RAD) {
+        ca = 0.5 - t2 / 24.0;
+        cb = 1.0 / 6.0 - t2 / 120.0;
+    } else {
+        ca = (1.0 - cos(t)) / t2;
+        cb = (t - sin(t)) / (t2 * t);
+    }
+    double kx[9], k2[9], l[9], nn[9], blk[9], e0[6];
+    hat(xi, kx);
+    matmul(kx, kx, k2, 3, 3, 3);
+    for (int i = 0; i < 9; i++)
+        l[i] = ((i % 4) == 0 ? 1.0 : 0.0) + ca * kx[i] + cb * k2[i];
+    matmul(l, mm, nn, 3, 3, 3);
+    for (int i = 0; i < 9; i++)
+        nn[i] = -nn[i];
     for (int i = 0; i < 3; i++) {
         double s = 0.0;
-        for (int l = 0; l < 3; l++)
-            s += jli[i * 3 + l] * w1[l];
-        jw[i] = s;
+        for (int j = 0; j < 3; j++)
+            s += jli[i * 3 + j] * w1[j];
         e0[i] = xi[i] - h * w0[i];
-        e0[3 + i] = jw[i] - w0[i];
+        e0[3 + i] = s - w0[i];
     }
-    memset(a, 0, sizeof a);
-    memset(b, 0, sizeof b);
-    put3(b, 0, 0, jli);
-    put3(b, 1, 1, jli);
-    matmul(mm, jli, blk, 3, 3, 3);
-    put3(b, 1, 0, blk);
+    memset(f, 0, 36 * sizeof(double));
+    matmul(l, jri, blk, 3, 3, 3);
+    put3(f, 0, 0, blk);
     for (int i = 0; i < 9; i++)
-        blk[i] = -jri[i];
-    put3(a, 0, 0, blk);
-    matmul(mm, jri, blk, 3, 3, 3);
+        blk[i] = h * l[i];
+    put3(f, 0, 1, blk);
     for (int i = 0; i < 9; i++)
-        blk[i] = -blk[i];
-    put3(a, 1, 0, blk);
+        blk[i] = l[i] + h * nn[i];
+    put3(f, 1, 1, blk);
     for (int i = 0; i < 3; i++) {
-        a[i * 6 + 3 + i] = -h;
-        a[(3 + i) * 6 + 3 + i] = -1.0;
+        double s0 = 0.0, s1 = 0.0;
+        for (int j = 0; j < 3; j++) {
+            s0 += l[i * 3 + j] * e0[j];
+            s1 += nn[i * 3 + j] * e0[j] + l[i * 3 + j] * e0[3 + j];
+        }
+        u[i] = -s0;
+        u[3 + i] = -s1;
     }
-    if (!invert(b, binv, 6))
-        return 0;
-    matmul(binv, a, f, 6, 6, 6);
-    for (int i = 0; i < 36; i++)
-        f[i] = -f[i];
-    for (int i = 0; i < 6; i++) {
-        double s = 0.0;
-        for (int l = 0; l < 6; l++)
-            s += binv[i * 6 + l] * e0[l];
-        u[i] = -s;
-    }
-    double qk[36], tmp[36], h2 = h * h / 2.0, h3 = h * h * h / 3.0;
-    memset(qk, 0, sizeof qk);
-    for (int i = 0; i < 3; i++) {
-        qk[i * 6 + i] = qc * h3;
-        qk[i * 6 + 3 + i] = qk[(3 + i) * 6 + i] = qc * h2;
-        qk[(3 + i) * 6 + 3 + i] = qc * h;
-    }
-    matmul(binv, qk, tmp, 6, 6, 6);
-    matmul_bt(tmp, binv, qp, 6, 6, 6);
+    double h2 = h * h / 2.0, h3 = h * h * h / 3.0, ll[9], ln[9], nl[9], n2[9];
+    matmul_bt(l, l, ll, 3, 3, 3);
+    matmul_bt(l, nn, ln, 3, 3, 3);
+    matmul_bt(nn, l, nl, 3, 3, 3);
+    matmul_bt(nn, nn, n2, 3, 3, 3);
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) {
+            int r = 3 * i + j;
+            double q00 = h3 * ll[r], q01 = h3 * ln[r] + h2 * ll[r];
+            double q10 = h3 * nl[r] + h2 * ll[r];
+            double q11 = h3 * n2[r] + h2 * (nl[r] + ln[r]) + h * ll[r];
+            qp[i * 6 + j] = qc * q00;
+            qp[i * 6 + 3 + j] = qc * q01;
+            qp[(3 + i) * 6 + j] = qc * q10;
+            qp[(3 + i) * 6 + 3 + j] = qc * q11;
+        }
     return 1;
 }
 
@@ -727,11 +740,86 @@ static PyObject *relin_range(PyObject *self, PyObject *args)
     return PyLong_FromSsize_t(first);
 }
 
+/*
+ * eval_one(t_s, lo, n, t, sp, sq, sw) -> (bracket, (x, y, z), (qx, qy, qz, qw))
+ * One pose between the two smoothed states of the bracket of t_s (clamped to [lo, n - 2]): the
+ * cubic Hermite curve of the positions and velocities, and of xi = Log(R_1 R_0^T) with the end
+ * slopes w_0 and J_l^-1(xi) w_1 (GPSegment.evaluate_one's arithmetic, in C). The caller makes
+ * the bracket's states current first (it asks for the bracket alone when t_s is new).
+ */
+static PyObject *eval_one(PyObject *self, PyObject *args)
+{
+    double ts;
+    Py_ssize_t lo, n;
+    PyObject *obj[4];
+    if (!PyArg_ParseTuple(args, "dnnOOOO", &ts, &lo, &n, &obj[0], &obj[1], &obj[2], &obj[3]))
+        return NULL;
+    static const Py_ssize_t row[4] = {1, 6, 4, 3};
+    static const char *names[4] = {"t", "sp", "sq", "sw"};
+    Py_buffer v[4];
+    Py_ssize_t rows = -1, nr;
+    int got = 0;
+    for (; got < 4; got++) {
+        if (!get_rows(obj[got], &v[got], row[got], names[got], &nr))
+            break;
+        if (rows < 0 || nr < rows)
+            rows = nr;
+    }
+    if (got < 4 || lo < 0 || n > rows || n - lo < 2) {
+        for (int i = 0; i < got; i++)
+            PyBuffer_Release(&v[i]);
+        if (got == 4)
+            PyErr_Format(PyExc_IndexError, "gp eval: states [%zd, %zd) outside %zd rows", lo,
+                         n, rows);
+        return NULL;
+    }
+    const double *t = v[0].buf, *sp = v[1].buf, *sq = v[2].buf, *sw = v[3].buf;
+    /* bisect_right(t, ts, lo, n) - 1, clamped */
+    Py_ssize_t a = lo, b = n;
+    while (a < b) {
+        Py_ssize_t mid = (a + b) / 2;
+        if (ts < t[mid])
+            b = mid;
+        else
+            a = mid + 1;
+    }
+    Py_ssize_t i = a - 1;
+    if (i < lo)
+        i = lo;
+    else if (i > n - 2)
+        i = n - 2;
+    double t0 = t[i], h = t[i + 1] - t0, s = (ts - t0) / h, s2 = s * s, s3 = s2 * s;
+    double b0 = 2 * s3 - 3 * s2 + 1, b1 = (s3 - 2 * s2 + s) * h;
+    double b2 = -2 * s3 + 3 * s2, b3 = (s3 - s2) * h;
+    const double *p0 = sp + 6 * i, *p1 = sp + 6 * i + 6;
+    double pos[3];
+    for (int k = 0; k < 3; k++)
+        pos[k] = b0 * p0[k] + b1 * p0[3 + k] + b2 * p1[k] + b3 * p1[3 + k];
+    const double *q0 = sq + 4 * i, *q1 = sq + 4 * i + 4, *w0 = sw + 3 * i, *w1 = sw + 3 * i + 3;
+    double q0c[4] = {-q0[0], -q0[1], -q0[2], q0[3]}, rel[4], xi[3], jli[9], d[3], e[3], eq[4];
+    double out[4];
+    qmul(q1, q0c, rel);
+    qlog(rel, xi);
+    jr_inv(xi, -1.0, jli);
+    for (int k = 0; k < 3; k++)
+        d[k] = jli[3 * k] * w1[0] + jli[3 * k + 1] * w1[1] + jli[3 * k + 2] * w1[2];
+    for (int k = 0; k < 3; k++)
+        e[k] = b1 * w0[k] + b2 * xi[k] + b3 * d[k];
+    qexp(e, eq);
+    qmul(eq, q0, out);
+    for (int k = 0; k < 4; k++)
+        PyBuffer_Release(&v[k]);
+    return Py_BuildValue("n(ddd)(dddd)", i, pos[0], pos[1], pos[2], out[0], out[1], out[2],
+                         out[3]);
+}
+
 static PyMethodDef methods[] = {
     {"ekf_step", ekf_step, METH_VARARGS,
      "One filter step of the gp method (see pose_interp/core/methods/gp.py)."},
     {"smooth_range", smooth_range, METH_VARARGS,
      "The gp method's backward pass over a range of states (see gp.py)."},
+    {"eval_one", eval_one, METH_VARARGS,
+     "One pose of the gp method between its smoothed states (see gp.py)."},
     {"relin_range", relin_range, METH_VARARGS,
      "One relinearisation pass of the gp method's newest rotations (see gp.py)."},
     {NULL, NULL, 0, NULL},

@@ -37,14 +37,14 @@ Batch: the MAP by Gauss-Newton
 
 Online (``append``)
     One extended Kalman filter step (O(1), linearised at its own prediction) and the backward
-    conditional of the previous state it gives; then up to ``GP_RELIN_PASSES`` (2) passes of
+    conditional of the previous state it gives; then ``GP_RELIN_PASSES`` (1) pass of
     the iterated extended Kalman smoother over the newest ``GP_RELIN_WINDOW`` (16) rotations
     (compiled, ``relin_range`` in ``core/_ext/gp.c``): the rotation means are smoothed back,
     and from the first state whose smoothed rotation moved from its linearisation point by
-    more than ``GP_RELIN_TOL_RAD`` (1e-5 rad) on, the filter is re-run linearised at the
+    more than ``GP_RELIN_TOL_RAD`` (5e-5 rad) on, the filter is re-run linearised at the
     smoothed values (the batch's own Jacobians), restarting from the filtered distribution of
     the state before; older states keep their linearisation (its error is second order in the
-    drift, below 1e-9 rad). A run shorter than the window is re-solved whole. The smoothed
+    drift). A run shorter than the window is re-solved whole. The smoothed
     states of the newest ``GP_LAG``
     (64) samples are recomputed lazily (by the first query that needs them, back only as far as
     that query's bracket), and every ``GP_FINAL_CHUNK`` (32) appends the states older than
@@ -55,7 +55,8 @@ Online (``append``)
     estimated density, 1e-8 with a given one, and at most 2.4e-7 over 20 prefixes of a 400
     sample run (the plain filter step, ``_relin_passes = 0``, was 1.4e-5 to 3.2e-5 off); of
     1500 samples, 7.7e-7 at the states finalised by a batch build of 1100 (the fixed lag's
-    truncation). The numpy path (no build) has no relinearisation.
+    truncation). EuRoC's noisy 30 Hz samples 1100-1500 appended to a batch of 1100: 7.1e-8 rad
+    (the plain filter step 6.3e-5). The numpy path (no build) has no relinearisation.
     ``gp_relinearize=True`` meets it on the tail: the rotations of the unfinalised states (and
     ``GP_WINDOW_MARGIN`` before them) are re-solved by warm-started Gauss-Newton over that
     window at the first query after an append, the window's first state carrying the filter's
@@ -64,13 +65,16 @@ Online (``append``)
     1.3e-6 rad with the estimated density (its kernel is about 5 samples wide) and 1e-12 with
     a rougher one. It costs about 3 Gauss-Newton steps over about 90 states per append.
     Costs (``benchmarks/bench_gp.py --cost-only``: through ``PoseSpline``, EuRoC's noisy 30 Hz
-    samples, ``linear`` in the same run, load average 10 to 13 on 2 cores): the filter step and
-    the backward pass are compiled (``core/_ext/gp.c``; ``_append_numpy`` and the numpy
-    branch of ``_smooth_to`` are their reference, equal to 1e-12 in the tests): append median
-    17 us (linear 4.3 us; numpy 123 us); the four poses asked 0, 10, 30 and 100 ms behind the
-    newest sample right after it 31 us (linear 17 us); one more pose 6.4 us (linear 4.1 us; at
-    load 11 5.3 us beside linear's 2.6 us: the issue's 5 us is not met under load). With
-    ``gp_relinearize``: append 71 us, the four poses after it 10 ms. A re-estimate (at
+    samples, ``linear`` in the same run): the filter step, the relinearisation and the
+    backward pass are compiled (``core/_ext/gp.c``; ``_append_numpy`` and the numpy branch of
+    ``_smooth_to`` are the reference of the first and the last, equal to 1e-12 in the tests).
+    At load average 6.5 on 2 cores: append median 34 us (linear 4.5 us; the plain filter step
+    17-29 us before the relinearisation, 8 states relinearised per append on EuRoC (median)); the
+    four poses asked 0, 10, 30 and 100 ms behind the newest sample right after it 33 us
+    (linear 17 us); one more pose 6.8 us (linear 4.2 us; earlier, at load 11, 5.3 us beside
+    linear's 2.6 us: the issue's 5 us is not met under load). With ``gp_relinearize`` (now
+    redundant, kept for its window solve): append 67-96 us, the four poses after it 9-12 ms.
+    A re-estimate (at
     32, 64, ..., 1024 samples) re-solves the batch once (O(N)).
 
 Noise and prior density (``gp_noise``, ``gp_qc``)
@@ -126,11 +130,12 @@ GP_WINDOW_MARGIN = 16
 GN_WINDOW_TOLERANCE_RAD = 1e-10
 #: Online relinearisation (module notes): after each append the newest states whose smoothed
 #: rotation moved from its linearisation point by more than GP_RELIN_TOL_RAD are relinearised
-#: there (the iterated extended Kalman smoother), up to GP_RELIN_PASSES passes over at most the
+#: there (the iterated extended Kalman smoother), up to GP_RELIN_PASSES passes (one suffices:
+#: measured, a second finds nothing above the tolerance) over at most the
 #: newest GP_RELIN_WINDOW states.
 GP_RELIN_WINDOW = 16
-GP_RELIN_PASSES = 2
-GP_RELIN_TOL_RAD = 1e-5
+GP_RELIN_PASSES = 1
+GP_RELIN_TOL_RAD = 5e-5
 #: Hyper-parameters are estimated from all samples below this count, then at its doublings.
 GP_ESTIMATE_FIRST = 32
 #: ... up to this many first samples, then frozen.
@@ -1116,7 +1121,20 @@ class GPSegment(Segment):
         return out[2][0], self._body(q, alpha)
 
     def evaluate_one(self, t_s: float):
-        """Scalar path in plain Python (same values as ``evaluate`` to rounding)."""
+        """Scalar path (same values as ``evaluate`` to rounding): compiled, or plain Python."""
+        if _gp_ext is not None and self._compiled:
+            st = self._st
+            a = st.a
+            i, pos, q = _gp_ext.eval_one(t_s, st.lo, st.n, a['t'], a['sp'], a['sq'], a['sw'])
+            if i + 1 >= self._n_final and i < self._valid_lo:
+                # The bracket's states are not current yet (the first query after an append).
+                self._smooth_to(max(i, self._n_final))
+                _, pos, q = _gp_ext.eval_one(t_s, st.lo, st.n, a['t'], a['sp'], a['sq'],
+                                             a['sw'])
+            return pos, q
+        return self._evaluate_one_py(t_s)
+
+    def _evaluate_one_py(self, t_s: float):
         st = self._st
         a = st.a
         t = a['t']
