@@ -37,45 +37,45 @@ Batch: the MAP by Gauss-Newton
 
 Online (``append``)
     One extended Kalman filter step (O(1), linearised at its own prediction) and the backward
-    conditional of the previous state it gives; then ``GP_RELIN_PASSES`` (1) pass of
-    the iterated extended Kalman smoother over the newest ``GP_RELIN_WINDOW`` (16) rotations
+    conditional of the previous state it gives; then ``GP_RELIN_PASSES`` (1) pass of the
+    iterated extended Kalman smoother over the newest ``GP_RELIN_WINDOW`` (16) rotations
     (compiled, ``relin_range`` in ``core/_ext/gp.c``): the rotation means are smoothed back,
-    and from the first state whose smoothed rotation moved from its linearisation point by
-    more than ``GP_RELIN_TOL_RAD`` (5e-5 rad) on, the filter is re-run linearised at the
-    smoothed values (the batch's own Jacobians), restarting from the filtered distribution of
-    the state before; older states keep their linearisation (its error is second order in the
-    drift). A run shorter than the window is re-solved whole. The smoothed
-    states of the newest ``GP_LAG``
-    (64) samples are recomputed lazily (by the first query that needs them, back only as far as
-    that query's bracket), and every ``GP_FINAL_CHUNK`` (32) appends the states older than
-    ``GP_LAG`` samples are finalised. Positions: the tail is the batch smoother to rounding
-    (measured 1e-13 m); a finalised state misses the pull of the samples more than ``GP_LAG``
-    newer (measured 2e-10 m). Rotations against the batch MAP of the same samples, at every
-    stamp of the run (synthetic 30 Hz, 2 mm / 0.2 deg, test_methods_gp): 3e-7 rad with the
-    estimated density, 1e-8 with a given one, and at most 2.4e-7 over 20 prefixes of a 400
+    and from the first state whose smoothed rotation moved from its linearisation point by more
+    than ``GP_RELIN_TOL_RAD`` (5e-5 rad) on, the filter is re-run linearised at the smoothed
+    values (the batch's own Jacobians), restarting from the filtered distribution of the state
+    before; older states keep their linearisation (its error is second order in the drift). A
+    run shorter than the window is re-solved whole. The smoothed states of the newest
+    ``GP_LAG`` (64) samples are recomputed lazily (by the first query that needs them, back
+    only as far as that query's bracket), and every ``GP_FINAL_CHUNK`` (32) appends the states
+    older than ``GP_LAG`` samples are finalised. Positions: the tail is the batch smoother to
+    rounding (measured 1e-13 m); a finalised state misses the pull of the samples more than
+    ``GP_LAG`` newer (measured 2e-10 m). Rotations against the batch MAP of the same samples,
+    at every stamp of the run (synthetic 30 Hz, 2 mm / 0.2 deg, test_methods_gp): 3e-7 rad with
+    the estimated density, 1e-8 with a given one, and at most 2.4e-7 over 20 prefixes of a 400
     sample run (the plain filter step, ``_relin_passes = 0``, was 1.4e-5 to 3.2e-5 off); of
     1500 samples, 7.7e-7 at the states finalised by a batch build of 1100 (the fixed lag's
     truncation). EuRoC's noisy 30 Hz samples 1100-1500 appended to a batch of 1100: 7.1e-8 rad
     (the plain filter step 6.3e-5). The numpy path (no build) has no relinearisation.
-    ``gp_relinearize=True`` meets it on the tail: the rotations of the unfinalised states (and
-    ``GP_WINDOW_MARGIN`` before them) are re-solved by warm-started Gauss-Newton over that
-    window at the first query after an append, the window's first state carrying the filter's
-    distribution of it. Measured against the batch: 1e-12 rad (given density) and 2e-8 rad
-    (estimated) on the tail; finalised states then differ by the fixed lag's truncation, up to
-    1.3e-6 rad with the estimated density (its kernel is about 5 samples wide) and 1e-12 with
-    a rougher one. It costs about 3 Gauss-Newton steps over about 90 states per append.
+    The older option ``gp_relinearize=True`` (the relinearisation above is then off): the
+    rotations of the unfinalised states (and ``GP_WINDOW_MARGIN`` before them) are re-solved by
+    warm-started Gauss-Newton over that window at the first query after an append, the window's
+    first state carrying the filter's distribution of it. Measured against the batch: 1e-12 rad
+    (given density) and 2e-8 rad (estimated) on the tail; finalised states then differ by the
+    fixed lag's truncation, up to 1.3e-6 rad with the estimated density (its kernel is about 5
+    samples wide) and 1e-12 with a rougher one. It costs about 3 Gauss-Newton steps over about
+    90 states per append.
     Costs (``benchmarks/bench_gp.py --cost-only``: through ``PoseSpline``, EuRoC's noisy 30 Hz
-    samples, ``linear`` in the same run): the filter step, the relinearisation and the
-    backward pass are compiled (``core/_ext/gp.c``; ``_append_numpy`` and the numpy branch of
+    samples, ``linear`` in the same run): the filter step, the relinearisation and the backward
+    pass are compiled (``core/_ext/gp.c``; ``_append_numpy`` and the numpy branch of
     ``_smooth_to`` are the reference of the first and the last, equal to 1e-12 in the tests).
     At load average 6.5 on 2 cores: append median 34 us (linear 4.5 us; the plain filter step
-    17-29 us before the relinearisation, 8 states relinearised per append on EuRoC (median)); the
-    four poses asked 0, 10, 30 and 100 ms behind the newest sample right after it 33 us
-    (linear 17 us); one more pose 6.8 us (linear 4.2 us; earlier, at load 11, 5.3 us beside
-    linear's 2.6 us: the issue's 5 us is not met under load). With ``gp_relinearize`` (now
-    redundant, kept for its window solve): append 67-96 us, the four poses after it 9-12 ms.
-    A re-estimate (at
-    32, 64, ..., 1024 samples) re-solves the batch once (O(N)).
+    17-29 us before the relinearisation, 8 states relinearised per append on EuRoC (median));
+    the four poses asked 0, 10, 30 and 100 ms behind the newest sample right after it 33 us
+    (linear 17 us); one more pose 6.8 us (linear 4.2 us) before ``evaluate_one`` was compiled
+    (``eval_one``); compiled, at load 4.9: one pose 2.2 us through ``PoseSpline`` (linear 4.7
+    us), 0.87 us from the segment (its plain Python reference 5.4 us). With ``gp_relinearize``
+    (now redundant, kept for its window solve): append 67-96 us, the four poses after it 9-12
+    ms. A re-estimate (at 32, 64, ..., 1024 samples) re-solves the batch once (O(N)).
 
 Noise and prior density (``gp_noise``, ``gp_qc``)
     Given: ``gp_noise=(sigma_p_m, sigma_r_rad)``, ``gp_qc=(qc_p, qc_r)``. A sample that carries
