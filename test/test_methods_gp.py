@@ -67,10 +67,10 @@ def test_batch_equals_online(rng, opts):
     # pull of samples more than GP_LAG newer, far below a nanometre.
     assert dp[tail].max() < 1e-11
     assert dp.max() < 1e-9
-    # Rotations: linearised once online where the batch iterates (measured 1e-5 to 3e-5 rad
-    # here, the noise is 3.5e-3 rad): the 1e-6 rad is not met (see the module notes).
-    assert dr.max() < 1e-4
-    assert dr.max() < 0.05 * SIGMA_R_RAD
+    # Rotations: the newest states are relinearised after each append (the iterated smoother,
+    # module notes): measured 3e-7 rad (estimated density) and 1e-8 (given) over the whole
+    # run, where the plain filter step was 1e-5 to 3e-5 off; the 1e-6 rad holds.
+    assert dr.max() < 1e-6
 
 
 @pytest.mark.parametrize('opts', [{}, {'gp_noise': (SIGMA_P_M, SIGMA_R_RAD),
@@ -204,11 +204,21 @@ def test_reestimate_moves_answers_less_than_noise(rng):
 def test_evaluate_one_matches_evaluate(rng):
     t, p, q = _noisy(rng, 120)
     seg = _online(t, p, q)
-    for x in np.linspace(t[0], t[-1], 37):
-        p1, q1 = seg.evaluate_one(float(x))
-        p2, q2 = seg.evaluate(np.array([x]))
-        assert np.abs(np.array(p1) - p2[0]).max() < 1e-12
-        assert so3.angle_between(np.array(q1), q2[0]) < 1e-12
+    xs = np.concatenate([np.linspace(t[0], t[-1], 37), [t[0] - 0.01, t[-1] + 0.01]])
+    for x in xs:
+        # The compiled path and the plain Python one, each against the vectorised evaluate.
+        for one in (seg.evaluate_one, seg._evaluate_one_py):
+            p1, q1 = one(float(x))
+            p2, q2 = seg.evaluate(np.array([x]))
+            assert np.abs(np.array(p1) - p2[0]).max() < 1e-12
+            assert so3.angle_between(np.array(q1), q2[0]) < 1e-12
+    # The first query after an append makes its bracket current first (lazy smoothing).
+    t2, p2_, q2_ = _noisy(rng, 130)
+    seg.append(float(t2[-1] + 10.0), tuple(p2_[-1]), tuple(q2_[-1]))
+    x = float(t[-5])
+    p1, q1 = seg.evaluate_one(x)
+    p2, q2 = seg.evaluate(np.array([x]))
+    assert np.abs(np.array(p1) - p2[0]).max() < 1e-12
 
 
 def test_through_posespline_gaps_statuses_extrapolation(rng):
@@ -235,7 +245,7 @@ def test_through_posespline_gaps_statuses_extrapolation(rng):
     ok = np.isfinite(pw[:, 0])
     assert np.array_equal(ok, np.isfinite(pg[:, 0]))
     assert np.abs(pg[ok] - pw[ok]).max() < 1e-9
-    assert so3.angle_between(qg[ok], qw[ok]).max() < 1e-4
+    assert so3.angle_between(qg[ok], qw[ok]).max() < 1e-6
 
 
 @pytest.mark.parametrize('opts, text', [
@@ -354,6 +364,9 @@ def test_compiled_step_equals_numpy_reference(rng):
     for compiled in (True, False):
         seg = GPSegment(t[:2], p[:2], q[:2], covariance=cov[:2])
         seg._compiled = compiled
+        # The filter step itself (the relinearisation passes after it are compiled only; the
+        # batch = online tests check them).
+        seg._relin_passes = 0
         for k in range(2, n):
             seg.append(float(t[k]), tuple(p[k]), tuple(q[k]), covariance=cov[k])
         segs.append(seg)

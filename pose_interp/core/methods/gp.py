@@ -37,30 +37,45 @@ Batch: the MAP by Gauss-Newton
 
 Online (``append``)
     One extended Kalman filter step (O(1), linearised at its own prediction) and the backward
-    conditional of the previous state it gives; the smoothed states of the newest ``GP_LAG``
-    (64) samples are recomputed lazily (by the first query that needs them, back only as far as
-    that query's bracket), and every ``GP_FINAL_CHUNK`` (32) appends the states older than
-    ``GP_LAG`` samples are finalised. Positions: the tail is the batch smoother to rounding
-    (measured 1e-13 m); a finalised state misses the pull of the samples more than ``GP_LAG``
-    newer (measured 2e-10 m). Rotations: linearised once where the batch iterates, which leaves
-    1.4e-5 to 3.2e-5 rad between the two (synthetic 30 Hz, 2 mm / 0.2 deg; 0.4-0.9 % of the
-    noise): the issue's 1e-6 rad is not met by this default.
-    ``gp_relinearize=True`` meets it on the tail: the rotations of the unfinalised states (and
-    ``GP_WINDOW_MARGIN`` before them) are re-solved by warm-started Gauss-Newton over that
-    window at the first query after an append, the window's first state carrying the filter's
-    distribution of it. Measured against the batch: 1e-12 rad (given density) and 2e-8 rad
-    (estimated) on the tail; finalised states then differ by the fixed lag's truncation, up to
-    1.3e-6 rad with the estimated density (its kernel is about 5 samples wide) and 1e-12 with
-    a rougher one. It costs about 3 Gauss-Newton steps over about 90 states per append.
+    conditional of the previous state it gives; then ``GP_RELIN_PASSES`` (1) pass of the
+    iterated extended Kalman smoother over the newest ``GP_RELIN_WINDOW`` (16) rotations
+    (compiled, ``relin_range`` in ``core/_ext/gp.c``): the rotation means are smoothed back,
+    and from the first state whose smoothed rotation moved from its linearisation point by more
+    than ``GP_RELIN_TOL_RAD`` (5e-5 rad) on, the filter is re-run linearised at the smoothed
+    values (the batch's own Jacobians), restarting from the filtered distribution of the state
+    before; older states keep their linearisation (its error is second order in the drift). A
+    run shorter than the window is re-solved whole. The smoothed states of the newest
+    ``GP_LAG`` (64) samples are recomputed lazily (by the first query that needs them, back
+    only as far as that query's bracket), and every ``GP_FINAL_CHUNK`` (32) appends the states
+    older than ``GP_LAG`` samples are finalised. Positions: the tail is the batch smoother to
+    rounding (measured 1e-13 m); a finalised state misses the pull of the samples more than
+    ``GP_LAG`` newer (measured 2e-10 m). Rotations against the batch MAP of the same samples,
+    at every stamp of the run (synthetic 30 Hz, 2 mm / 0.2 deg, test_methods_gp): 3e-7 rad with
+    the estimated density, 1e-8 with a given one, and at most 2.4e-7 over 20 prefixes of a 400
+    sample run (the plain filter step, ``_relin_passes = 0``, was 1.4e-5 to 3.2e-5 off); of
+    1500 samples, 7.7e-7 at the states finalised by a batch build of 1100 (the fixed lag's
+    truncation). EuRoC's noisy 30 Hz samples 1100-1500 appended to a batch of 1100: 7.1e-8 rad
+    (the plain filter step 6.3e-5). The numpy path (no build) has no relinearisation.
+    The older option ``gp_relinearize=True`` (the relinearisation above is then off): the
+    rotations of the unfinalised states (and ``GP_WINDOW_MARGIN`` before them) are re-solved by
+    warm-started Gauss-Newton over that window at the first query after an append, the window's
+    first state carrying the filter's distribution of it. Measured against the batch: 1e-12 rad
+    (given density) and 2e-8 rad (estimated) on the tail; finalised states then differ by the
+    fixed lag's truncation, up to 1.3e-6 rad with the estimated density (its kernel is about 5
+    samples wide) and 1e-12 with a rougher one. It costs about 3 Gauss-Newton steps over about
+    90 states per append.
     Costs (``benchmarks/bench_gp.py --cost-only``: through ``PoseSpline``, EuRoC's noisy 30 Hz
-    samples, ``linear`` in the same run, load average 10 to 13 on 2 cores): the filter step and
-    the backward pass are compiled (``core/_ext/gp.c``; ``_append_numpy`` and the numpy
-    branch of ``_smooth_to`` are their reference, equal to 1e-12 in the tests): append median
-    17 us (linear 4.3 us; numpy 123 us); the four poses asked 0, 10, 30 and 100 ms behind the
-    newest sample right after it 31 us (linear 17 us); one more pose 6.4 us (linear 4.1 us; at
-    load 11 5.3 us beside linear's 2.6 us: the issue's 5 us is not met under load). With
-    ``gp_relinearize``: append 71 us, the four poses after it 10 ms. A re-estimate (at
-    32, 64, ..., 1024 samples) re-solves the batch once (O(N)).
+    samples, ``linear`` in the same run): the filter step, the relinearisation and the backward
+    pass are compiled (``core/_ext/gp.c``; ``_append_numpy`` and the numpy branch of
+    ``_smooth_to`` are the reference of the first and the last, equal to 1e-12 in the tests).
+    At load average 6.5 on 2 cores: append median 34 us (linear 4.5 us; the plain filter step
+    17-29 us before the relinearisation, 8 states relinearised per append on EuRoC (median));
+    the four poses asked 0, 10, 30 and 100 ms behind the newest sample right after it 33 us
+    (linear 17 us); one more pose 6.8 us (linear 4.2 us) before ``evaluate_one`` was compiled
+    (``eval_one``); compiled, at load 4.9: one pose 2.2 us through ``PoseSpline`` (linear 4.7
+    us), 0.87 us from the segment (its plain Python reference 5.4 us). With ``gp_relinearize``
+    (now redundant, kept for its window solve): append 67-96 us, the four poses after it 9-12
+    ms. A re-estimate (at 32, 64, ..., 1024 samples) re-solves the batch once (O(N)).
 
 Noise and prior density (``gp_noise``, ``gp_qc``)
     Given: ``gp_noise=(sigma_p_m, sigma_r_rad)``, ``gp_qc=(qc_p, qc_r)``. A sample that carries
@@ -113,6 +128,14 @@ GP_FINAL_CHUNK = 32
 GP_WINDOW_MARGIN = 16
 #: Stopping rule of the window's Gauss-Newton (warm-started: one or two steps).
 GN_WINDOW_TOLERANCE_RAD = 1e-10
+#: Online relinearisation (module notes): after each append the newest states whose smoothed
+#: rotation moved from its linearisation point by more than GP_RELIN_TOL_RAD are relinearised
+#: there (the iterated extended Kalman smoother), up to GP_RELIN_PASSES passes (one suffices:
+#: measured, a second finds nothing above the tolerance) over at most the
+#: newest GP_RELIN_WINDOW states.
+GP_RELIN_WINDOW = 16
+GP_RELIN_PASSES = 1
+GP_RELIN_TOL_RAD = 5e-5
 #: Hyper-parameters are estimated from all samples below this count, then at its doublings.
 GP_ESTIMATE_FIRST = 32
 #: ... up to this many first samples, then frozen.
@@ -572,8 +595,10 @@ class GPSegment(Segment):
         if not isinstance(relin, (bool, np.bool_)):
             raise ConfigError(f'gp_relinearize={relin!r}: must be True or False')
         self._relinearize = bool(relin)
-        # Whether appends take the compiled step (tests compare it with the numpy one).
+        # Whether appends take the compiled step (tests compare it with the numpy one), and
+        # its relinearisation passes (compiled only; 0: the plain filter step).
         self._compiled = True
+        self._relin_passes = GP_RELIN_PASSES
         self._given_noise = _check_pair('gp_noise', options.get('gp_noise'))
         self._given_qc = _check_pair('gp_qc', options.get('gp_qc'))
         t = np.asarray(t_s, dtype=np.float64).reshape(-1)
@@ -959,6 +984,8 @@ class GPSegment(Segment):
             a['sp'][k] = m[0]
             a['ps'][k] = p
             a['pf'][k] = p[1]
+            if self._relin_passes and not self._relinearize:
+                self._relin(k)
         else:
             self._append_numpy(k, h)
         self._valid_lo = k
@@ -967,6 +994,23 @@ class GPSegment(Segment):
             self._n_final = k + 1 - GP_LAG
             # The window moves with the states it holds: solve it again before the next use.
             self._win_n = -1
+
+    def _relin(self, k: int) -> None:
+        """Relinearise the newest rotations at their smoothed values (module notes)."""
+        st = self._st
+        a = st.a
+        if k + 1 - GP_RELIN_WINDOW <= st.lo + 1:
+            # The run's first state has no filtered distribution to restart from (its velocity
+            # is diffuse): a short run is re-solved whole (below GP_ESTIMATE_FIRST samples an
+            # estimated source does so anyway, at every append).
+            self._solve_batch()
+            return
+        lo = max(self._n_final, k + 1 - GP_RELIN_WINDOW)
+        m, p = self._newest
+        _gp_ext.relin_range(lo, k + 1, self._relin_passes, GP_RELIN_TOL_RAD, self.qc[1], a['t'],
+                            a['zq'], a['rm'], a['a_q'], a['a_w'], a['ain_q'], a['ain_w'], a['g'],
+                            a['c'], a['sc'], a['pf'], a['fq'], a['fw'], a['sq'], a['sw'], m, p)
+        a['ps'][k] = p
 
     def _append_numpy(self, k: int, h: float) -> None:
         """The filter step of ``append`` in numpy (the compiled ``_ext/gp.c``'s reference)."""
@@ -1077,7 +1121,20 @@ class GPSegment(Segment):
         return out[2][0], self._body(q, alpha)
 
     def evaluate_one(self, t_s: float):
-        """Scalar path in plain Python (same values as ``evaluate`` to rounding)."""
+        """Scalar path (same values as ``evaluate`` to rounding): compiled, or plain Python."""
+        if _gp_ext is not None and self._compiled:
+            st = self._st
+            a = st.a
+            i, pos, q = _gp_ext.eval_one(t_s, st.lo, st.n, a['t'], a['sp'], a['sq'], a['sw'])
+            if i + 1 >= self._n_final and i < self._valid_lo:
+                # The bracket's states are not current yet (the first query after an append).
+                self._smooth_to(max(i, self._n_final))
+                _, pos, q = _gp_ext.eval_one(t_s, st.lo, st.n, a['t'], a['sp'], a['sq'],
+                                             a['sw'])
+            return pos, q
+        return self._evaluate_one_py(t_s)
+
+    def _evaluate_one_py(self, t_s: float):
         st = self._st
         a = st.a
         t = a['t']
