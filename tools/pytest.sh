@@ -5,14 +5,15 @@
 #
 # pytest's exit code 5 (no tests collected) is reported and treated as success, so that a suite
 # whose files do not exist yet does not fail the build. The whole run is bounded by
-# $POSE_INTERP_TEST_TIMEOUT_S (default 1500 s: the suite takes 9 minutes on this 2-core machine
-# under a load average of 4) so that a hung ROS process cannot stall CI.
+# $POSE_INTERP_TEST_TIMEOUT_S (default 3600 s, under CI's 90 minutes: the suite grew to about
+# 1200 tests and took 44 minutes under a load average of 10 from other work, while a quiet run
+# takes a third of that) so that a hung ROS process cannot stall CI.
 set -uo pipefail
 
 python=${1:?usage: tools/pytest.sh PYTHON [pytest arguments...]}
 shift
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
-timeout_s=${POSE_INTERP_TEST_TIMEOUT_S:-1500}
+timeout_s=${POSE_INTERP_TEST_TIMEOUT_S:-3600}
 
 timeout -k 10 "$timeout_s" "$python" -m pytest "$@"
 rc=$?
