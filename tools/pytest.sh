@@ -6,8 +6,8 @@
 # pytest's exit code 5 (no tests collected) is reported and treated as success, so that a suite
 # whose files do not exist yet does not fail the build. The whole run is bounded by
 # $POSE_INTERP_TEST_TIMEOUT_S (default 3600 s, under CI's 90 minutes: the suite grew to about
-# 1200 tests and took 44 minutes under a load average of 10 from other work, while a quiet run
-# takes a third of that) so that a hung ROS process cannot stall CI.
+# 1200 tests, and under other work's load it ran past the former 1500 s) so that a hung ROS
+# process cannot stall CI.
 set -uo pipefail
 
 python=${1:?usage: tools/pytest.sh PYTHON [pytest arguments...]}
