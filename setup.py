@@ -34,6 +34,13 @@ GP_EXTENSION = Extension(
     sources=['pose_interp/core/_ext/gp.c'],
     extra_compile_args=['-O2'],
 )
+# The smoothing method's per-append window refit (the numpy reference is in
+# core/methods/smoothing.py).
+SMOOTHING_EXTENSION = Extension(
+    'pose_interp.core._ext._smoothing',
+    sources=['pose_interp/core/_ext/smoothing.c'],
+    extra_compile_args=['-O2'],
+)
 
 
 setup(
@@ -41,7 +48,7 @@ setup(
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*', 'benchmarks', 'tools']),
     data_files=_data_files(),
-    ext_modules=[SPLINE_EXTENSION, GP_EXTENSION],
+    ext_modules=[SPLINE_EXTENSION, GP_EXTENSION, SMOOTHING_EXTENSION],
     install_requires=['setuptools'],
     zip_safe=False,
     maintainer='pose_interp maintainers',

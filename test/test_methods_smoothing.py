@@ -270,3 +270,25 @@ def test_covariance_through_pose_spline(rng):
     np.testing.assert_allclose(c, np.transpose(c, (0, 2, 1)), atol=1e-18)
     assert np.all(np.linalg.eigvalsh(c) > 0)
     assert np.all(np.diagonal(c, axis1=1, axis2=2)[:, :3] < SIGMA_P_M ** 2)
+
+
+@pytest.mark.skipif(smoothing._smoothing_ext is None, reason='the compiled kernel is not built')
+def test_compiled_window_refit_equals_the_numpy_reference(rng, monkeypatch):
+    # The per-append window refit in C (core/_ext/smoothing.c) against its numpy reference:
+    # the same normal equations, solved dense there and banded here, so equal to rounding
+    # after hundreds of appends (the provisional spacing, the chosen one, knots added).
+    t, p, q = _noisy(rng, 12.0)
+    grown = {}
+    for compiled in (True, False):
+        monkeypatch.setattr(SmoothingSegment, 'compiled', compiled)
+        seg = SmoothingSegment(t[:2], p[:2], q[:2])
+        for k in range(2, t.shape[0]):
+            seg.append(t[k], p[k], q[k])
+        grown[compiled] = seg
+    assert grown[True].spacings_chosen
+    x = np.linspace(t[0], t[-1], 2000)
+    pc, qc = grown[True].evaluate(x)
+    pn, qn = grown[False].evaluate(x)
+    assert np.max(np.linalg.norm(pc - pn, axis=1)) < 1e-9
+    assert np.max(so3.angle_between(qc, qn)) < 1e-9
+    assert np.max(np.abs(grown[True]._w_r.a - grown[False]._w_r.a)) < 1e-9

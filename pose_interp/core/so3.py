@@ -325,6 +325,19 @@ def exp_tuple(x: float, y: float, z: float) -> tuple[float, float, float, float]
     return (x * k, y * k, z * k, math.cos(0.5 * angle))
 
 
+def log_tuple(q_xyzw) -> tuple[float, float, float]:
+    """``log`` of one unit xyzw 4-tuple: a rotation vector 3-tuple (the same branches)."""
+    x, y, z, w = q_xyzw
+    if w < 0.0:
+        x, y, z, w = -x, -y, -z, -w
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 0.5 * SMALL_ANGLE_RAD:
+        k = 2.0 / w * (1.0 + s * s / (3.0 * w * w))
+    else:
+        k = 2.0 * math.atan2(s, w) / s
+    return (x * k, y * k, z * k)
+
+
 def compose_tuple(q_a_b, q_b_c) -> tuple[float, float, float, float]:
     """``compose`` of two xyzw 4-tuples: ``q_a_c``."""
     x1, y1, z1, w1 = q_a_b

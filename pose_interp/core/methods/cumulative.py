@@ -117,7 +117,9 @@ class SampleStore:
         buf = self._buf
         q = np.asarray(q_xyzw, dtype=np.float64).reshape(4)
         if len(buf):
-            w = so3.log(so3.between(buf.arrays['q'][buf.hi - 1], q))
+            # In plain floats: numpy's per-call overheads were most of an append's cost.
+            x, y, z, qw = buf.arrays['q'][buf.hi - 1].tolist()
+            w = so3.log_tuple(so3.compose_tuple((-x, -y, -z, qw), q.tolist()))
         else:
             w = 0.0
         buf.append(t=float(t_s), p=np.asarray(p_xyz, dtype=np.float64).reshape(3), q=q, w=w)

@@ -70,6 +70,11 @@ from pose_interp.core.methods.base import Segment
 from pose_interp.core.methods.bspline_basis import basis_derivatives, cumulative_from_basis
 from pose_interp.core.methods.cumulative import SampleStore, check_option_keys, cumulative_rotation
 
+try:    # the compiled window refit (setup.py builds it); the numpy reference otherwise
+    from pose_interp.core._ext import _smoothing as _smoothing_ext
+except ImportError:   # pragma: no cover - a source tree without the build
+    _smoothing_ext = None
+
 #: Candidate spacings for the cross-validation, as multiples of the median sample interval.
 #: Capped at the provisional factor: the end of a curve whose knots are farther apart cannot
 #: hold the newest bracket (up to 12 intervals, chosen before, put it 5-16 deg off live), and
@@ -139,6 +144,11 @@ class _Rows:
             self._buf[:self._hi] = keep
         self._buf[self._hi:self._hi + n] = rows
         self._hi += n
+
+    def extend_empty(self, n: int) -> np.ndarray:
+        """Add ``n`` rows and return them (a writable view) for the caller to fill."""
+        self.extend(np.zeros((n,) + self._buf.shape[1:]))
+        return self._buf[self._hi - n:self._hi]
 
     def drop_back(self, n: int) -> None:
         self._hi -= n
@@ -561,6 +571,9 @@ class SmoothingSegment(Segment):
 
     name = 'smoothing'
     interpolating = False
+    #: Per-append window refit by the compiled kernel (``core/_ext/smoothing.c``) when built;
+    #: False: by the numpy reference (the tests compare the two).
+    compiled = True
 
     def __init__(self, t_s, p_xyz, q_xyzw, **options):
         check_option_keys(self.name, options, ('knot_spacing_r_s', 'knot_spacing_p_s'))
@@ -615,7 +628,11 @@ class SmoothingSegment(Segment):
         if c.shape[0] < 2:
             init = c[-1]
         elif rotation:
-            init = so3.compose(c[-1:], so3.exp(_control_increments(c[-2:])))[0]
+            # c_L exp(log(c_L-1^-1 c_L)) in plain floats (numpy's overheads cost more here).
+            x, y, z, w = c[-2].tolist()
+            last = c[-1].tolist()
+            init = so3.compose_tuple(last, so3.exp_tuple(
+                *so3.log_tuple(so3.compose_tuple((-x, -y, -z, w), last))))
         else:
             init = 2.0 * c[-1] - c[-2]
         ctrl.extend(np.asarray(init)[None])
@@ -623,6 +640,7 @@ class SmoothingSegment(Segment):
     def _refit_window(self) -> None:
         st = self._store
         t, p, q = st.t, st.p, st.q
+        compiled = _smoothing_ext is not None and self.compiled
         for group in ('r', 'p'):
             tau_rows = self._tau_r if group == 'r' else self._tau_p
             c_rows = self._c_r if group == 'r' else self._c_p
@@ -640,20 +658,34 @@ class SmoothingSegment(Segment):
             first_free = j0 + n_fixed
             k0 = int(np.searchsorted(t, tau[first_free], side='left'))
             sub_tau = tau[j0:]
-            sub_c = c_all[j0:].copy()
-            if group == 'r':
-                _RotationFit(spacing).solve(sub_tau, sub_c, t[k0:], q[k0:], lam, n_fixed,
-                                            max_steps=WINDOW_GN_STEPS,
-                                            step_tol=WINDOW_STEP_TOLERANCE_RAD)
+            if compiled and n_ctrl - j0 >= _DEGREE + 1:
+                # In place on the controls' own rows (C-contiguous views of their buffers).
+                if group == 'r':
+                    _smoothing_ext.rotation_window(sub_tau, c_all[j0:], t[k0:], q[k0:], lam,
+                                                   spacing, n_fixed, WINDOW_GN_STEPS,
+                                                   WINDOW_STEP_TOLERANCE_RAD)
+                else:
+                    _smoothing_ext.position_window(sub_tau, c_all[j0:], t[k0:], p[k0:], lam,
+                                                   spacing, n_fixed)
             else:
-                sub_c = _solve_positions(sub_tau, sub_c, t[k0:], p[k0:], spacing, lam, n_fixed)
-            c_all[j0:] = sub_c
+                sub_c = c_all[j0:].copy()
+                if group == 'r':
+                    _RotationFit(spacing).solve(sub_tau, sub_c, t[k0:], q[k0:], lam, n_fixed,
+                                                max_steps=WINDOW_GN_STEPS,
+                                                step_tol=WINDOW_STEP_TOLERANCE_RAD)
+                else:
+                    sub_c = _solve_positions(sub_tau, sub_c, t[k0:], p[k0:], spacing, lam,
+                                             n_fixed)
+                c_all[j0:] = sub_c
             if group == 'r':
                 # Increments from j0 - 1 on involve a rewritten (or new) control.
                 w_rows = self._w_r
                 k = max(j0 - 1, 0)
                 w_rows.drop_back(len(w_rows) - k)
-                w_rows.extend(_control_increments(c_all[k:]))
+                if compiled:
+                    _smoothing_ext.increments(c_all[k:], w_rows.extend_empty(len(c_all) - k - 1))
+                else:
+                    w_rows.extend(_control_increments(c_all[k:]))
 
     # --- covariance ------------------------------------------------------------------------
     def _window_of(self, tau_rows, c_rows, x: float):

@@ -1,0 +1,87 @@
+"""
+Per-append cost of ``smoothing`` (compiled window refit and its numpy reference) beside linear.
+
+Protocol: EuRoC V1_02 ground truth decimated to about 30 Hz with 2 mm / 0.2 deg of noise per
+axis (as ``bench_noisy.py``), appended one by one to a ``PoseSpline`` as the node does; the
+wall time of each ``append`` (``time.perf_counter``) and the process CPU time of each (their
+medians; the CPU time is less inflated by the other processes on a shared machine). Flatness:
+the median over each quarter of the run (samples held grow from 1 to N). The load average is
+printed beside the figures; the anchor is ``linear`` in the same run.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_smoothing_append.py [--data ../shared/data] [--repeat 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+import sys
+import time
+
+import numpy as np
+
+from pose_interp.core import so3
+from pose_interp.core.methods import smoothing
+from pose_interp.core.spline import PoseSpline
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_noisy import DEFAULT_DATA, RECORDINGS, load, noisy_samples  # noqa: E402
+
+
+def run(t_ns, p, q, method, compiled=True):
+    smoothing.SmoothingSegment.compiled = compiled
+    try:
+        spline = PoseSpline(t_ns[:1], p[:1], q[:1], method=method)
+        wall = np.empty(t_ns.shape[0] - 1)
+        cpu = np.empty_like(wall)
+        for k in range(1, t_ns.shape[0]):
+            c0 = time.process_time()
+            w0 = time.perf_counter()
+            spline.append(int(t_ns[k]), p[k], q[k])
+            wall[k - 1] = time.perf_counter() - w0
+            cpu[k - 1] = time.process_time() - c0
+    finally:
+        smoothing.SmoothingSegment.compiled = True
+    return spline, wall, cpu
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument('--data', type=Path, default=DEFAULT_DATA)
+    parser.add_argument('--repeat', type=int, default=1)
+    args = parser.parse_args(argv)
+    title, rel, _ = RECORDINGS[0]
+    tr = load(args.data / rel)
+    _, t_ns, p, q = noisy_samples(tr)
+    print(f'{title}: {t_ns.shape[0]} noisy samples; load average at start: '
+          f'{open("/proc/loadavg").read().split()[:3]}\n')
+    print('| method | wall median (us) | wall p99 (us) | wall max (us) | CPU median (us) '
+          '| wall median per quarter of the run (us) |')
+    print('|---|---:|---:|---:|---:|---|')
+    splines = {}
+    for _ in range(args.repeat):
+        for label, method, compiled in (('linear', 'linear', True),
+                                        ('smoothing (compiled)', 'smoothing', True),
+                                        ('smoothing (numpy reference)', 'smoothing', False)):
+            spline, wall, cpu = run(t_ns, p, q, method, compiled)
+            splines[label] = spline
+            quarters = ' / '.join(f'{np.median(x) * 1e6:.0f}' for x in np.array_split(wall, 4))
+            print(f'| {label} | {np.median(wall) * 1e6:.0f} | '
+                  f'{np.percentile(wall, 99) * 1e6:.0f} | {np.max(wall) * 1e6:.0f} | '
+                  f'{np.median(cpu) * 1e6:.0f} | {quarters} |')
+            sys.stdout.flush()
+    x = np.linspace(t_ns[0], t_ns[-1], 20000).astype(np.int64)
+    pc, qc = splines['smoothing (compiled)'](x)
+    pn, qn = splines['smoothing (numpy reference)'](x)
+
+    print(f'\ncompiled against numpy reference over the whole run: max |dp| '
+          f'{np.max(np.linalg.norm(pc - pn, axis=1)):.3g} m, max rotation '
+          f'{np.max(so3.angle_between(qc, qn)):.3g} rad')
+    print(f'load average at end: {open("/proc/loadavg").read().split()[:3]}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
