@@ -11,7 +11,8 @@ spacing (options ``knot_spacing_r_s`` and ``knot_spacing_p_s``, seconds):
   system.
 - p(t): a cubic B-spline on R^3 by linear least squares (banded normal equations).
 
-Both add a penalty ``SMOOTHING_REGULARIZATION`` (times the samples per knot interval) on second
+Both add a penalty ``SMOOTHING_REGULARIZATION`` (rotations, 0.01) and
+``SMOOTHING_REGULARIZATION_P`` (positions, 0.03), times the samples per knot interval, on second
 differences of the controls (of the rotation increments on SO(3)): a P-spline, whose penalty
 makes the curve's ends go straight as a natural smoothing spline's do. Near zero (1e-6, before)
 the newest bracket was held by a few samples only and swung with their noise: live at 30 Hz with
@@ -47,8 +48,20 @@ warm-started from the previous solution until a step is below ``WINDOW_STEP_TOLE
 (usually one step). The answer at every stamp then equals the batch fit of the samples held, on
 the same knots, within 0.003 mm and 0.0003 deg on EuRoC V1_02 (0.1 x the noise is 0.2 mm and
 0.02 deg; ``test_live_answers_equal_the_batch_fit_at_every_moment``). O(window) per append,
-independent of the number of samples held, but plain numpy: milliseconds per append (see
-docs/methods.md for the figure).
+independent of the number of samples held. The window refit is compiled (``core/_ext/
+smoothing.c``: the same normal equations solved dense, equal to this file's numpy reference to
+1e-15 over a run, ``test_compiled_window_refit_equals_the_numpy_reference``): about 80 us per
+append against 3-5 ms in numpy (``benchmarks/bench_smoothing_append.py``).
+
+The penalty weights are fixed, one per group. The best weight differs by source: offline on the
+30 Hz noisy recordings of ``bench_noisy.py`` (translation against scipy GCV) positions at 0.01
+gave EuRoC 1.058x / fr1_xyz 1.170x, 0.03 0.995x / 1.071x, 0.065 1.004x / 1.018x; but live at
+the newest sample EuRoC's translation went from 0.90x of the causal anchor (0.02) to 0.96x (0.03)
+and 1.17x (0.065), so 0.03. Rotations: 0.01 gives 0.997x / 1.082x, 0.03 1.088x / 1.016x, 0.1
+1.482x / 1.007x. Cross-validation on the first 100 samples cannot choose it: EuRoC starts slowly
+and its CV error falls monotonically up to a weight of 0.3 (which is 1.5x / 2.3x the anchors
+offline). Choosing it per source needs data from the motion (re-chosen at doublings, with a
+weight per penalty row so that a batch fit replays the schedule): not done.
 
 Derivatives are analytic (chain rule of the cumulative form; the B-spline's derivatives on
 R^3), continuous (C2) in both groups.
@@ -105,6 +118,8 @@ WINDOW_STEP_TOLERANCE_RAD = 0.1
 #: Weight of the second-difference penalty on the controls, relative to one sample's residual
 #: and multiplied by the samples per knot interval.
 SMOOTHING_REGULARIZATION = 1e-2
+#: The same for the positions.
+SMOOTHING_REGULARIZATION_P = 0.03
 #: Covariance: controls on each side of a stamp's span in the local fit it is computed from
 #: (the influence of a sample on the curve decays by about 3x per knot: 10 knots, 1e-5).
 COVARIANCE_MARGIN_CONTROLS = 10
@@ -459,9 +474,10 @@ def _check_spacing(name: str, value):
     return float(value)
 
 
-def penalty_weight(spacing: float, median_dt: float) -> float:
-    """Weight of one penalty row: ``SMOOTHING_REGULARIZATION`` times the samples per knot."""
-    return SMOOTHING_REGULARIZATION * max(1.0, spacing / median_dt)
+def penalty_weight(spacing: float, median_dt: float, group: str = 'r') -> float:
+    """Weight of one penalty row: the group's regularization times the samples per knot."""
+    reg = SMOOTHING_REGULARIZATION if group == 'r' else SMOOTHING_REGULARIZATION_P
+    return reg * max(1.0, spacing / median_dt)
 
 
 def _fit_rotation(t, q, spacing, lam=None, tau=None):
@@ -478,7 +494,7 @@ def _fit_position(t, p, spacing, lam=None, tau=None):
     if tau is None:
         tau = _knot_vector(_knot_stamps(t, spacing), spacing)
     if lam is None:
-        lam = penalty_weight(spacing, _median_dt(t))
+        lam = penalty_weight(spacing, _median_dt(t), 'p')
     c = np.zeros((_n_controls(tau), 3))
     return tau, _solve_positions(tau, c, t, p, spacing, lam)
 
@@ -613,7 +629,7 @@ class SmoothingSegment(Segment):
         self.knot_spacing_r_s = self._given_r if self._given_r is not None else estimated_r
         self.knot_spacing_p_s = self._given_p if self._given_p is not None else estimated_p
         self._lam_r = penalty_weight(self.knot_spacing_r_s, self._dt)
-        self._lam_p = penalty_weight(self.knot_spacing_p_s, self._dt)
+        self._lam_p = penalty_weight(self.knot_spacing_p_s, self._dt, 'p')
         tau_r, c_r = _fit_rotation(t, q, self.knot_spacing_r_s, self._lam_r)
         tau_p, c_p = _fit_position(t, p, self.knot_spacing_p_s, self._lam_p)
         self._tau_r, self._c_r = _Rows(tau_r), _Rows(c_r)
