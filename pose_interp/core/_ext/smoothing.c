@@ -98,6 +98,34 @@ static void jacobians(const double *v, double *jr, double *jr_inv)
     }
 }
 
+/*
+ * exp(v) and J_r(v) together: one sine and cosine of the half angle serve both (the full
+ * angle's by the double-angle formulas), as the per-sample terms need both of every increment.
+ */
+static void qexp_jr(const double *v, double *q, double *jr)
+{
+    double t = sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]), t2 = t * t, a, b;
+    double sh = sin(0.5 * t), ch = cos(0.5 * t);
+    double k = t < SMALL_ANGLE_RAD ? 0.5 - t2 / 48.0 : sh / t;
+    q[0] = v[0] * k;
+    q[1] = v[1] * k;
+    q[2] = v[2] * k;
+    q[3] = ch;
+    if (t < JACOBIAN_SERIES_BELOW_RAD) {
+        a = 0.5 - t2 / 24.0;
+        b = 1.0 / 6.0 - t2 / 120.0;
+    } else {
+        a = 2.0 * sh * sh / t2;            /* (1 - cos t) / t^2 */
+        b = (t - 2.0 * sh * ch) / (t2 * t);  /* (t - sin t) / t^3 */
+    }
+    double kk00 = -(v[1] * v[1] + v[2] * v[2]), kk11 = -(v[0] * v[0] + v[2] * v[2]);
+    double kk22 = -(v[0] * v[0] + v[1] * v[1]);
+    double xy = v[0] * v[1], xz = v[0] * v[2], yz = v[1] * v[2];
+    jr[0] = 1.0 + b * kk00;       jr[1] = a * v[2] + b * xy;  jr[2] = -a * v[1] + b * xz;
+    jr[3] = -a * v[2] + b * xy;   jr[4] = 1.0 + b * kk11;     jr[5] = a * v[0] + b * yz;
+    jr[6] = a * v[1] + b * xz;    jr[7] = -a * v[0] + b * yz; jr[8] = 1.0 + b * kk22;
+}
+
 /* J_l^-1(phi) = J_r^-1(-phi): J_r^-1(phi) with the sign of the hat(phi) term flipped. */
 static void jl_inv_from(const double *v, const double *jr_inv, double *jl_inv)
 {
@@ -328,11 +356,10 @@ static PyObject *rotation_window(PyObject *self, PyObject *args)
                 double sc[3];
                 for (int i = 0; i < 3; i++)
                     sc[i] = cu[j] * w[3 * (b0 + j) + i];
-                qexp(sc, a_q[j]);
+                qexp_jr(sc, a_q[j], jr_s[j]);
                 qmul(r, a_q[j], tmp);
                 memcpy(r, tmp, sizeof r);
                 qmatrix(a_q[j], a_m[j]);
-                jacobians(sc, jr_s[j], NULL);
             }
             double rel[4], res[3], jri_r[9], jli_r[9];
             qbetween(r, q + 4 * k, rel);

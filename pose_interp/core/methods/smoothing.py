@@ -109,12 +109,11 @@ SMOOTHING_WINDOW_CONTROLS = 8
 #: Gauss-Newton steps at most per append on the rotation window, warm-started.
 WINDOW_GN_STEPS = 8
 #: A window step below this (rad) ends the append's iterations: one step from the warm start
-#: is the usual case, and what remains after it is far below the contract's 0.1 x noise. At
-#: 1e-2 (before) the first step passed it on 94 % of the appends on EuRoC V1_02 (the newest
-#: control, that few samples hold, moves by more) and a second step was taken: it moved the
-#: live answers at the newest sample and 30 ms behind by 0.0015 deg at most (EuRoC) and
-#: 0.0005 deg (fr1_xyz), against 0.02 deg for 0.1 x the noise, at half the append's cost.
-WINDOW_STEP_TOLERANCE_RAD = 0.1
+#: is the usual case, and what remains after it is far below the contract's 0.1 x noise. (The
+#: first step passes it on 94 % of the appends on EuRoC V1_02, so most appends take two; at 0.1
+#: rad the live answers of the EuRoC 10 Hz estimate moved by up to 0.078 in a quaternion
+#: component against this, tools/check_identical.py: kept.)
+WINDOW_STEP_TOLERANCE_RAD = 1e-2
 #: Weight of the second-difference penalty on the controls, relative to one sample's residual
 #: and multiplied by the samples per knot interval.
 SMOOTHING_REGULARIZATION = 1e-2
