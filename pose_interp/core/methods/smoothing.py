@@ -50,8 +50,9 @@ the same knots, within 0.003 mm and 0.0003 deg on EuRoC V1_02 (0.1 x the noise i
 0.02 deg; ``test_live_answers_equal_the_batch_fit_at_every_moment``). O(window) per append,
 independent of the number of samples held. The window refit is compiled (``core/_ext/
 smoothing.c``: the same normal equations solved dense, equal to this file's numpy reference to
-1e-15 over a run, ``test_compiled_window_refit_equals_the_numpy_reference``): about 80 us per
-append against 3-5 ms in numpy (``benchmarks/bench_smoothing_append.py``).
+1e-15 over a run, ``test_compiled_window_refit_equals_the_numpy_reference``): 57 us median per
+append against 3.1 ms of CPU in numpy, ``linear`` 4 us in the same run (EuRoC V1_02 at 30 Hz,
+load 4.9; ``benchmarks/bench_smoothing_append.py``).
 
 The penalty weights are fixed, one per group. The best weight differs by source: offline on the
 30 Hz noisy recordings of ``bench_noisy.py`` (translation against scipy GCV) positions at 0.01
