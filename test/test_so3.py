@@ -243,3 +243,14 @@ def test_normalize_xyzw_errors_name_the_argument_and_shape():
     # Input errors are ValueErrors too.
     with pytest.raises(ValueError):
         so3.normalize_xyzw(np.array([np.nan, 0.0, 0.0, 1.0]))
+
+
+def test_log_tuple_equals_log(rng):
+    # The scalar log (SampleStore.append, smoothing's new knot) against the array one: random
+    # rotations, the series branch near the identity, angles near pi, and a negative w.
+    q = so3.exp(np.concatenate([rng.normal(size=(200, 3)),
+                                rng.normal(scale=1e-8, size=(20, 3)),
+                                np.array([[np.pi - 1e-9, 0.0, 0.0], [0.0, 0.0, 1e-3]])]))
+    q[::3] *= -1.0
+    for row in q:
+        assert np.allclose(so3.log_tuple(tuple(row.tolist())), so3.log(row), rtol=0, atol=1e-15)
