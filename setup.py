@@ -41,13 +41,21 @@ COVARIANCE_EXTENSION = Extension(
     sources=['pose_interp/core/_ext/covariance.c'],
     extra_compile_args=['-O2'],
 )
+# The smoothing method's per-append window refit (the numpy reference is in
+# core/methods/smoothing.py).
+SMOOTHING_EXTENSION = Extension(
+    'pose_interp.core._ext._smoothing',
+    sources=['pose_interp/core/_ext/smoothing.c'],
+    extra_compile_args=['-O2'],
+)
+
 
 setup(
     name=PACKAGE_NAME,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*', 'benchmarks', 'tools']),
     data_files=_data_files(),
-    ext_modules=[SPLINE_EXTENSION, GP_EXTENSION, COVARIANCE_EXTENSION],
+    ext_modules=[SPLINE_EXTENSION, GP_EXTENSION, COVARIANCE_EXTENSION, SMOOTHING_EXTENSION],
     install_requires=['setuptools'],
     zip_safe=False,
     maintainer='pose_interp maintainers',

@@ -11,7 +11,8 @@ spacing (options ``knot_spacing_r_s`` and ``knot_spacing_p_s``, seconds):
   system.
 - p(t): a cubic B-spline on R^3 by linear least squares (banded normal equations).
 
-Both add a penalty ``SMOOTHING_REGULARIZATION`` (times the samples per knot interval) on second
+Both add a penalty ``SMOOTHING_REGULARIZATION`` (rotations, 0.01) and
+``SMOOTHING_REGULARIZATION_P`` (positions, 0.03), times the samples per knot interval, on second
 differences of the controls (of the rotation increments on SO(3)): a P-spline, whose penalty
 makes the curve's ends go straight as a natural smoothing spline's do. Near zero (1e-6, before)
 the newest bracket was held by a few samples only and swung with their noise: live at 30 Hz with
@@ -47,8 +48,21 @@ warm-started from the previous solution until a step is below ``WINDOW_STEP_TOLE
 (usually one step). The answer at every stamp then equals the batch fit of the samples held, on
 the same knots, within 0.003 mm and 0.0003 deg on EuRoC V1_02 (0.1 x the noise is 0.2 mm and
 0.02 deg; ``test_live_answers_equal_the_batch_fit_at_every_moment``). O(window) per append,
-independent of the number of samples held, but plain numpy: milliseconds per append (see
-docs/methods.md for the figure).
+independent of the number of samples held. The window refit is compiled (``core/_ext/
+smoothing.c``: the same normal equations solved dense, equal to this file's numpy reference to
+1e-15 over a run, ``test_compiled_window_refit_equals_the_numpy_reference``): 57 us median per
+append against 3.1 ms of CPU in numpy, ``linear`` 4 us in the same run (EuRoC V1_02 at 30 Hz,
+load 4.9; ``benchmarks/bench_smoothing_append.py``).
+
+The penalty weights are fixed, one per group. The best weight differs by source: offline on the
+30 Hz noisy recordings of ``bench_noisy.py`` (translation against scipy GCV) positions at 0.01
+gave EuRoC 1.058x / fr1_xyz 1.170x, 0.03 0.995x / 1.071x, 0.065 1.004x / 1.018x; but live at
+the newest sample EuRoC's translation went from 0.90x of the causal anchor (0.02) to 0.96x (0.03)
+and 1.17x (0.065), so 0.03. Rotations: 0.01 gives 0.997x / 1.082x, 0.03 1.088x / 1.016x, 0.1
+1.482x / 1.007x. Cross-validation on the first 100 samples cannot choose it: EuRoC starts slowly
+and its CV error falls monotonically up to a weight of 0.3 (which is 1.5x / 2.3x the anchors
+offline). Choosing it per source needs data from the motion (re-chosen at doublings, with a
+weight per penalty row so that a batch fit replays the schedule): not done.
 
 Derivatives are analytic (chain rule of the cumulative form; the B-spline's derivatives on
 R^3), continuous (C2) in both groups.
@@ -69,6 +83,11 @@ from pose_interp.core.errors import (
 from pose_interp.core.methods.base import Segment
 from pose_interp.core.methods.bspline_basis import basis_derivatives, cumulative_from_basis
 from pose_interp.core.methods.cumulative import SampleStore, check_option_keys, cumulative_rotation
+
+try:    # the compiled window refit (setup.py builds it); the numpy reference otherwise
+    from pose_interp.core._ext import _smoothing as _smoothing_ext
+except ImportError:   # pragma: no cover - a source tree without the build
+    _smoothing_ext = None
 
 #: Candidate spacings for the cross-validation, as multiples of the median sample interval.
 #: Capped at the provisional factor: the end of a curve whose knots are farther apart cannot
@@ -91,11 +110,16 @@ SMOOTHING_WINDOW_CONTROLS = 8
 #: Gauss-Newton steps at most per append on the rotation window, warm-started.
 WINDOW_GN_STEPS = 8
 #: A window step below this (rad) ends the append's iterations: one step from the warm start
-#: is the usual case, and what remains after it is far below the contract's 0.1 x noise.
+#: is the usual case, and what remains after it is far below the contract's 0.1 x noise. (The
+#: first step passes it on 94 % of the appends on EuRoC V1_02, so most appends take two; at 0.1
+#: rad the live answers of the EuRoC 10 Hz estimate moved by up to 0.078 in a quaternion
+#: component against this, tools/check_identical.py: kept.)
 WINDOW_STEP_TOLERANCE_RAD = 1e-2
 #: Weight of the second-difference penalty on the controls, relative to one sample's residual
 #: and multiplied by the samples per knot interval.
 SMOOTHING_REGULARIZATION = 1e-2
+#: The same for the positions.
+SMOOTHING_REGULARIZATION_P = 0.03
 #: Covariance: controls on each side of a stamp's span in the local fit it is computed from
 #: (the influence of a sample on the curve decays by about 3x per knot: 10 knots, 1e-5).
 COVARIANCE_MARGIN_CONTROLS = 10
@@ -139,6 +163,11 @@ class _Rows:
             self._buf[:self._hi] = keep
         self._buf[self._hi:self._hi + n] = rows
         self._hi += n
+
+    def extend_empty(self, n: int) -> np.ndarray:
+        """Add ``n`` rows and return them (a writable view) for the caller to fill."""
+        self.extend(np.zeros((n,) + self._buf.shape[1:]))
+        return self._buf[self._hi - n:self._hi]
 
     def drop_back(self, n: int) -> None:
         self._hi -= n
@@ -445,9 +474,10 @@ def _check_spacing(name: str, value):
     return float(value)
 
 
-def penalty_weight(spacing: float, median_dt: float) -> float:
-    """Weight of one penalty row: ``SMOOTHING_REGULARIZATION`` times the samples per knot."""
-    return SMOOTHING_REGULARIZATION * max(1.0, spacing / median_dt)
+def penalty_weight(spacing: float, median_dt: float, group: str = 'r') -> float:
+    """Weight of one penalty row: the group's regularization times the samples per knot."""
+    reg = SMOOTHING_REGULARIZATION if group == 'r' else SMOOTHING_REGULARIZATION_P
+    return reg * max(1.0, spacing / median_dt)
 
 
 def _fit_rotation(t, q, spacing, lam=None, tau=None):
@@ -464,7 +494,7 @@ def _fit_position(t, p, spacing, lam=None, tau=None):
     if tau is None:
         tau = _knot_vector(_knot_stamps(t, spacing), spacing)
     if lam is None:
-        lam = penalty_weight(spacing, _median_dt(t))
+        lam = penalty_weight(spacing, _median_dt(t), 'p')
     c = np.zeros((_n_controls(tau), 3))
     return tau, _solve_positions(tau, c, t, p, spacing, lam)
 
@@ -561,6 +591,9 @@ class SmoothingSegment(Segment):
 
     name = 'smoothing'
     interpolating = False
+    #: Per-append window refit by the compiled kernel (``core/_ext/smoothing.c``) when built;
+    #: False: by the numpy reference (the tests compare the two).
+    compiled = True
 
     def __init__(self, t_s, p_xyz, q_xyzw, **options):
         check_option_keys(self.name, options, ('knot_spacing_r_s', 'knot_spacing_p_s'))
@@ -596,7 +629,7 @@ class SmoothingSegment(Segment):
         self.knot_spacing_r_s = self._given_r if self._given_r is not None else estimated_r
         self.knot_spacing_p_s = self._given_p if self._given_p is not None else estimated_p
         self._lam_r = penalty_weight(self.knot_spacing_r_s, self._dt)
-        self._lam_p = penalty_weight(self.knot_spacing_p_s, self._dt)
+        self._lam_p = penalty_weight(self.knot_spacing_p_s, self._dt, 'p')
         tau_r, c_r = _fit_rotation(t, q, self.knot_spacing_r_s, self._lam_r)
         tau_p, c_p = _fit_position(t, p, self.knot_spacing_p_s, self._lam_p)
         self._tau_r, self._c_r = _Rows(tau_r), _Rows(c_r)
@@ -615,7 +648,11 @@ class SmoothingSegment(Segment):
         if c.shape[0] < 2:
             init = c[-1]
         elif rotation:
-            init = so3.compose(c[-1:], so3.exp(_control_increments(c[-2:])))[0]
+            # c_L exp(log(c_L-1^-1 c_L)) in plain floats (numpy's overheads cost more here).
+            x, y, z, w = c[-2].tolist()
+            last = c[-1].tolist()
+            init = so3.compose_tuple(last, so3.exp_tuple(
+                *so3.log_tuple(so3.compose_tuple((-x, -y, -z, w), last))))
         else:
             init = 2.0 * c[-1] - c[-2]
         ctrl.extend(np.asarray(init)[None])
@@ -623,6 +660,7 @@ class SmoothingSegment(Segment):
     def _refit_window(self) -> None:
         st = self._store
         t, p, q = st.t, st.p, st.q
+        compiled = _smoothing_ext is not None and self.compiled
         for group in ('r', 'p'):
             tau_rows = self._tau_r if group == 'r' else self._tau_p
             c_rows = self._c_r if group == 'r' else self._c_p
@@ -640,20 +678,34 @@ class SmoothingSegment(Segment):
             first_free = j0 + n_fixed
             k0 = int(np.searchsorted(t, tau[first_free], side='left'))
             sub_tau = tau[j0:]
-            sub_c = c_all[j0:].copy()
-            if group == 'r':
-                _RotationFit(spacing).solve(sub_tau, sub_c, t[k0:], q[k0:], lam, n_fixed,
-                                            max_steps=WINDOW_GN_STEPS,
-                                            step_tol=WINDOW_STEP_TOLERANCE_RAD)
+            if compiled and n_ctrl - j0 >= _DEGREE + 1:
+                # In place on the controls' own rows (C-contiguous views of their buffers).
+                if group == 'r':
+                    _smoothing_ext.rotation_window(sub_tau, c_all[j0:], t[k0:], q[k0:], lam,
+                                                   spacing, n_fixed, WINDOW_GN_STEPS,
+                                                   WINDOW_STEP_TOLERANCE_RAD)
+                else:
+                    _smoothing_ext.position_window(sub_tau, c_all[j0:], t[k0:], p[k0:], lam,
+                                                   spacing, n_fixed)
             else:
-                sub_c = _solve_positions(sub_tau, sub_c, t[k0:], p[k0:], spacing, lam, n_fixed)
-            c_all[j0:] = sub_c
+                sub_c = c_all[j0:].copy()
+                if group == 'r':
+                    _RotationFit(spacing).solve(sub_tau, sub_c, t[k0:], q[k0:], lam, n_fixed,
+                                                max_steps=WINDOW_GN_STEPS,
+                                                step_tol=WINDOW_STEP_TOLERANCE_RAD)
+                else:
+                    sub_c = _solve_positions(sub_tau, sub_c, t[k0:], p[k0:], spacing, lam,
+                                             n_fixed)
+                c_all[j0:] = sub_c
             if group == 'r':
                 # Increments from j0 - 1 on involve a rewritten (or new) control.
                 w_rows = self._w_r
                 k = max(j0 - 1, 0)
                 w_rows.drop_back(len(w_rows) - k)
-                w_rows.extend(_control_increments(c_all[k:]))
+                if compiled:
+                    _smoothing_ext.increments(c_all[k:], w_rows.extend_empty(len(c_all) - k - 1))
+                else:
+                    w_rows.extend(_control_increments(c_all[k:]))
 
     # --- covariance ------------------------------------------------------------------------
     def _window_of(self, tau_rows, c_rows, x: float):
