@@ -123,6 +123,44 @@ class SE3Segment(CumulativeFormSegment):
     def _window(self, x, n_derivatives):
         return self._weights_from._window(x, n_derivatives)
 
+    def _controls(self, b, k):
+        # The weights' own controls: for 'bspline' those of cumulative, with its phantom
+        # controls past the ends (its window counts from the first sample ever held).
+        return self._weights_from._controls(b, k)
+
+    def append(self, t_s, p_xyz, q_xyzw):
+        # Through the weights' segment: cumulative notes its first two samples (the phantoms).
+        self._weights_from.append(t_s, p_xyz, q_xyzw)
+
+    def _rebuild_options(self) -> dict:
+        return {'basis': self.basis}
+
+    def _control_poses(self, b, k):
+        """
+        The active controls: poses ``(M, K + 1, 4)``, ``(M, K + 1, 3)``, validity ``(M, K, 1)``.
+
+        A control past the last stored one has no weight. ``kernel-cubic`` reads the stored
+        samples; ``bspline`` composes cumulative's controls (phantoms past the ends included,
+        all valid): reading the stored rows at cumulative's window index put the rotation
+        0.45 rad off its own B-spline once cumulative's ends gained phantoms (test_methods_se3).
+        """
+        st = self._store
+        n = len(st)
+        if self.basis != 'bspline':
+            idx = b[:, None] + np.arange(k + 1)[None, :]
+            valid = (idx < n)[:, 1:, None]
+            idx = np.minimum(idx, n - 1)
+            return st.q[idx], st.p[idx], valid
+        q_base, incr_q, p_base, incr_p = self._controls(b, k)
+        m = b.shape[0]
+        q_c = np.empty((m, k + 1, 4))
+        q_c[:, 0] = q_base
+        for j in range(k):
+            q_c[:, j + 1] = so3.compose(q_c[:, j], so3.exp(incr_q[:, j]))
+        p_c = np.concatenate([p_base[:, None], p_base[:, None] + np.cumsum(incr_p, axis=1)],
+                             axis=1)
+        return q_c, p_c, np.ones((m, k, 1), dtype=bool)
+
     def covariance(self, t_s, sample_cov):
         """First order through the joint construction (``_se3_covariance``)."""
         return _se3_covariance(self, t_s, sample_cov)
@@ -135,11 +173,7 @@ class SE3Segment(CumulativeFormSegment):
             return super()._eval(x, n_derivatives)
         b, weights = self._window(x, n_derivatives)
         k = weights.shape[2]
-        idx = b[:, None] + np.arange(k + 1)[None, :]
-        valid = (idx < n)[:, 1:, None]
-        idx = np.minimum(idx, n - 1)
-        q_c = st.q[idx]
-        p_c = st.p[idx]
+        q_c, p_c, valid = self._control_poses(b, k)
         rel_q = so3.between(q_c[:, :-1], q_c[:, 1:])
         rel_t = so3.rotate(so3.inverse(q_c[:, :-1]), p_c[:, 1:] - p_c[:, :-1])
         rho, phi = _se3_log(rel_q, rel_t)
@@ -244,16 +278,27 @@ def _se3_covariance(self, t_s, sample_cov):
         return np.repeat(np.asarray(sample_cov[:1], dtype=np.float64), m, 0)
     b, weights = self._window(x, 0)
     k = weights.shape[2]
-    idx = b[:, None] + np.arange(k + 1)[None, :]
-    valid = idx < n
-    idx = np.minimum(idx, n - 1)
     cov = np.asarray(sample_cov, dtype=np.float64)
-    out = np.empty((m, 6, 6))
+    if self.basis == 'bspline':
+        # cumulative's controls: the stored samples where they are, a local rebuild's
+        # numerical Jacobian near an end whose phantom controls are not samples
+        idx, valid, odd = self._stored_controls(b, k)
+    else:
+        idx = b[:, None] + np.arange(k + 1)[None, :]
+        valid = idx < n
+        idx = np.minimum(idx, n - 1)
+        odd = np.zeros(m, dtype=bool)
+    out = nan_covariances(m)
+    fine = np.flatnonzero(~odd)
     # in chunks: the batch holds 48 perturbed windows a stamp
-    for a in range(0, m, COVARIANCE_CHUNK):
-        z = slice(a, a + COVARIANCE_CHUNK)
+    for a in range(0, fine.size, COVARIANCE_CHUNK):
+        z = fine[a:a + COVARIANCE_CHUNK]
         jac = _se3_jacobians(st.q[idx[z]], st.p[idx[z]], valid[z], weights[0][z])
         out[z] = window_covariance(jac, cov[idx[z]])
+    width = min(self._cov_rebuild_samples, n) - 4
+    near = odd & ((x <= st.t[width]) | (x >= st.t[n - 1 - width]))
+    if np.any(near):
+        out[near] = self._rebuilt_covariance(x[near], cov)
     if self.interpolating:
         at_sample_stamps(x, st.t, sample_cov, out)
     return out
