@@ -36,8 +36,9 @@ PACE_SLEEP_S = 0.0005
 # At most this many samples per topic in one catch-up burst (a publisher that fell behind).
 MAX_BURST = 50
 EXIT_NO_MATCH = 3
-# bigcall spins this long after sending before it says '# sent'.
-BIGCALL_SPIN_S = 0.3
+# bigcall spins this long after sending before it says '# sent' (the node now takes and answers
+# a 100k-stamp get_pose within 0.3 s: the kill came after the answer and the marker never).
+BIGCALL_SPIN_S = 0.05
 # The anchor reports its counts at this rate.
 ANCHOR_REPORT_HZ = 1.0
 
