@@ -32,6 +32,7 @@ SPLINE_EXTENSION = Extension(
 GP_EXTENSION = Extension(
     'pose_interp.core._ext._gp',
     sources=['pose_interp/core/_ext/gp.c'],
+    depends=['pose_interp/core/_ext/quaternion.h'],
     extra_compile_args=['-O2'],
 )
 # One stamp's covariance through a window of samples (the plain-Python reference is in
@@ -46,6 +47,7 @@ COVARIANCE_EXTENSION = Extension(
 SMOOTHING_EXTENSION = Extension(
     'pose_interp.core._ext._smoothing',
     sources=['pose_interp/core/_ext/smoothing.c'],
+    depends=['pose_interp/core/_ext/quaternion.h'],
     extra_compile_args=['-O2'],
 )
 

@@ -178,7 +178,7 @@ case $step in
         # setup.py builds the C kernels; `pip install -e` (the project step) does the same for
         # .venv. Rebuilt only when a source is newer than the module it makes.
         stale=no
-        for src in "$root"/pose_interp/core/_ext/*.c "$root/setup.py"; do
+        for src in "$root"/pose_interp/core/_ext/*.[ch] "$root/setup.py"; do
             found=no
             for so in "$root"/pose_interp/core/_ext/_*.so; do
                 [ -e "$so" ] || continue

@@ -16,39 +16,7 @@
 #define SMALL_ANGLE_RAD 1e-6
 #define JACOBIAN_SERIES_BELOW_RAD 1e-4
 
-static void qmul(const double *a, const double *b, double *o)
-{
-    double ax = a[0], ay = a[1], az = a[2], aw = a[3];
-    double bx = b[0], by = b[1], bz = b[2], bw = b[3];
-    o[0] = aw * bx + ax * bw + ay * bz - az * by;
-    o[1] = aw * by - ax * bz + ay * bw + az * bx;
-    o[2] = aw * bz + ax * by - ay * bx + az * bw;
-    o[3] = aw * bw - ax * bx - ay * by - az * bz;
-}
-
-static void qexp(const double *v, double *q)
-{
-    double angle = sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
-    double k = angle < SMALL_ANGLE_RAD ? 0.5 - angle * angle / 48.0 : sin(0.5 * angle) / angle;
-    q[0] = v[0] * k;
-    q[1] = v[1] * k;
-    q[2] = v[2] * k;
-    q[3] = cos(0.5 * angle);
-}
-
-static void qlog(const double *q, double *v)
-{
-    double x = q[0], y = q[1], z = q[2], w = q[3];
-    if (w < 0.0) {
-        x = -x; y = -y; z = -z; w = -w;
-    }
-    double s = sqrt(x * x + y * y + z * z);
-    double k = s < 0.5 * SMALL_ANGLE_RAD ? 2.0 / w * (1.0 + s * s / (3.0 * w * w))
-                                         : 2.0 * atan2(s, w) / s;
-    v[0] = x * k;
-    v[1] = y * k;
-    v[2] = z * k;
-}
+#include "quaternion.h"
 
 static void hat(const double *v, double *m)
 {
