@@ -193,6 +193,10 @@ def node_params(tmp_path, extra: str = '') -> 'os.PathLike':
     return params
 
 
+# One poll of feed_process; a lost answer is asked again (SPIN_TIMEOUT_S bounds the whole).
+FEED_CALL_TIMEOUT_S = 3.0
+
+
 def feed_process(node, executor, client, n: int = 200) -> np.ndarray:
     """Publish ``n`` samples at 10 Hz stamps to the node process; returns their stamps."""
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -203,10 +207,17 @@ def feed_process(node, executor, client, n: int = 200) -> np.ndarray:
     t, p, q = helix_samples(n)
     for i in range(n):
         pub.publish(conv.pose_stamped(int(t[i]), 'world', p[i], q[i]))
+    from pose_interp.ros.client import ServiceTimeoutError
     deadline = time.monotonic() + SPIN_TIMEOUT_S
     while time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.05)
-        _, _, status, response = client.get_pose_arrays('a', [int(t[-1])])
+        try:
+            _, _, status, response = client.get_pose_arrays('a', [int(t[-1])],
+                                                            timeout_s=FEED_CALL_TIMEOUT_S)
+        except ServiceTimeoutError:
+            # a fresh client's first answer can be lost before DDS has matched its response
+            # reader (seen once in a clean-clone CI run): ask again, as a user would
+            continue
         if response.success and status[0] == 0:
             return t
     raise AssertionError('the node process did not take the samples')
