@@ -26,6 +26,7 @@ def _data_files():
 SPLINE_EXTENSION = Extension(
     'pose_interp.core._ext._spline',
     sources=['pose_interp/core/_ext/spline.c'],
+    depends=['pose_interp/core/_ext/buffers.h'],
     extra_compile_args=['-O2'],
 )
 # The gp method's per-append filter step (the numpy reference is in core/methods/gp.py).
@@ -40,6 +41,7 @@ GP_EXTENSION = Extension(
 COVARIANCE_EXTENSION = Extension(
     'pose_interp.core._ext._covariance',
     sources=['pose_interp/core/_ext/covariance.c'],
+    depends=['pose_interp/core/_ext/buffers.h', 'pose_interp/core/_ext/quaternion.h'],
     extra_compile_args=['-O2'],
 )
 # The smoothing method's per-append window refit (the numpy reference is in

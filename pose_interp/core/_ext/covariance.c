@@ -17,6 +17,8 @@
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+
+#include "buffers.h"
 #include <math.h>
 #include <string.h>
 
@@ -25,25 +27,7 @@
 #define JACOBIAN_SERIES_BELOW_RAD 1e-4
 #define MAX_WINDOW 64
 
-static int get_doubles(PyObject *obj, Py_buffer *view, Py_ssize_t count, const char *what,
-                       int writable)
-{
-    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
-    if (PyObject_GetBuffer(obj, view, flags) < 0)
-        return -1;
-    if (view->itemsize != 8 || !view->format || strcmp(view->format, "d") != 0) {
-        PyErr_Format(PyExc_TypeError, "%s must be a float64 buffer", what);
-        PyBuffer_Release(view);
-        return -1;
-    }
-    if (count >= 0 && view->len != (Py_ssize_t)(count * 8)) {
-        PyErr_Format(PyExc_ValueError, "%s must hold %zd float64 values, got %zd", what, count,
-                     view->len / 8);
-        PyBuffer_Release(view);
-        return -1;
-    }
-    return 0;
-}
+#include "quaternion.h"
 
 /* so3._jacobian_coefficients of one angle */
 static void coefficients(double theta, double *a, double *b, double *c)
@@ -64,21 +48,10 @@ static void coefficients(double theta, double *a, double *b, double *c)
 /* so3.log(q q_ref^-1) for xyzw quaternions */
 static void rel_log(const double *q, const double *r, double *v)
 {
-    double x1 = q[0], y1 = q[1], z1 = q[2], w1 = q[3];
-    double xr = r[0], yr = r[1], zr = r[2], wr = r[3];
-    double x = w1 * -xr + x1 * wr + y1 * -zr - z1 * -yr;
-    double y = w1 * -yr - x1 * -zr + y1 * wr + z1 * -xr;
-    double z = w1 * -zr + x1 * -yr - y1 * -xr + z1 * wr;
-    double w = w1 * wr - x1 * -xr - y1 * -yr - z1 * -zr;
-    if (w < 0.0) {
-        x = -x; y = -y; z = -z; w = -w;
-    }
-    double s = sqrt(x * x + y * y + z * z);
-    double k = s < 0.5 * SMALL_ANGLE_RAD ? 2.0 / w * (1.0 + s * s / (3.0 * w * w))
-                                         : 2.0 * atan2(s, w) / s;
-    v[0] = x * k;
-    v[1] = y * k;
-    v[2] = z * k;
+    double r_inv[4] = {-r[0], -r[1], -r[2], r[3]};
+    double d[4];
+    qmul(q, r_inv, d);
+    qlog(d, v);
 }
 
 static PyObject *py_transported(PyObject *self, PyObject *args)

@@ -17,6 +17,8 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 
+#include "buffers.h"
+
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -1184,26 +1186,6 @@ static int compact(State *s)
 }
 
 /* ------------------------------------------------------------------ Python API */
-
-static int get_doubles(PyObject *obj, Py_buffer *view, Py_ssize_t count, const char *what,
-                       int writable)
-{
-    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
-    if (PyObject_GetBuffer(obj, view, flags) < 0)
-        return -1;
-    if (view->itemsize != 8 || !view->format || strcmp(view->format, "d") != 0) {
-        PyErr_Format(PyExc_TypeError, "%s must be a float64 buffer", what);
-        PyBuffer_Release(view);
-        return -1;
-    }
-    if (count >= 0 && view->len != (Py_ssize_t)(count * 8)) {
-        PyErr_Format(PyExc_ValueError, "%s must hold %zd float64 values, got %zd", what, count,
-                     view->len / 8);
-        PyBuffer_Release(view);
-        return -1;
-    }
-    return 0;
-}
 
 /*
  * View the columns t (float64 seconds or int64 nanoseconds, (R,)), p (R, 3) and q (R, 4), the
