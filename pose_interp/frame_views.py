@@ -56,6 +56,7 @@ import numpy as np
 
 from pose_interp.config import SourceConfig
 from pose_interp.core import status as st
+from pose_interp.core.covariance import chain_covariance
 from pose_interp.core.errors import FrameError, FrameParentConflictError, PoseInterpError
 from pose_interp.core.frames import FrameGraph, edge_name, frame_name, parse_edge_methods
 from pose_interp.core.samples import NS_PER_S, check_pose
@@ -440,9 +441,14 @@ class ViewState:
 
     # ---------------------------------------------------------------- queries
 
-    def query(self, t_ns, method: str | None = None, with_twist: bool = False) -> QueryResult:
+    def query(self, t_ns, method: str | None = None, with_twist: bool = False,
+              with_covariance: bool = False) -> QueryResult:
         """
         The pose of ``child_frame`` in ``parent_frame`` at ``t_ns``, worst edge's status.
+
+        With ``with_covariance`` the result's ``cov`` is the chain's first-order covariance
+        (``core.covariance.chain_covariance``: the links that carry covariances composed, the
+        others exact; NaN where none does).
 
         Raises
         ------
@@ -456,16 +462,20 @@ class ViewState:
         if method:
             graph = self._views.graph_with_method(steps, method)
         t = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+        result = None
         if 0 < t.shape[0] <= SCALAR_PATH_MAX_STAMPS and not with_twist:
             # the plain-float path, as SourceState.query takes for a few stamps
             rows = [graph.pose_at(self.parent_frame, self.child_frame, stamp)[:3] + (None, None)
                     for stamp in t.tolist()]
             if all(row[2] == st.OK for row in rows):
-                return QueryResult.from_rows(rows, '; '.join(notes))
-        found = graph.lookup(self.parent_frame, self.child_frame, t, with_twist=with_twist)
-        result = QueryResult(found.p_xyz, found.q_xyzw, found.status.astype(np.uint8),
-                             found.v_xyz, found.omega_xyz)
-        result.message = '; '.join(filter(None, [found.summary(), *notes]))
+                result = QueryResult.from_rows(rows, '; '.join(notes))
+        if result is None:
+            found = graph.lookup(self.parent_frame, self.child_frame, t, with_twist=with_twist)
+            result = QueryResult(found.p_xyz, found.q_xyzw, found.status.astype(np.uint8),
+                                 found.v_xyz, found.omega_xyz)
+            result.message = '; '.join(filter(None, [found.summary(), *notes]))
+        if with_covariance:
+            result.cov = chain_covariance(graph.chain(self.parent_frame, self.child_frame), t)
         return result
 
     def samples_between(self, start_ns: int, end_ns: int):

@@ -880,11 +880,9 @@ class SourceStore(Mapping[str, SourceState]):
         state = self._states[name]
         view = self.frames is not None and name in self.frames.views
         if view:
-            result = state.query(t_ns, method, with_twist)
-            if with_covariance:
-                # TF carries no covariance, and chains do not compose covariances (yet)
-                result.cov = np.full((len(result), 6, 6), np.nan)
-            return result  # a view's message names the edges that limited it
+            # a view's message names the edges that limited it; a chain composes its links'
+            # covariances (TF carries none: NaN)
+            return state.query(t_ns, method, with_twist, with_covariance)
         result = state.query(t_ns, method, with_twist, with_covariance)
         not_ok = result.not_ok()
         result.message = (status_message(state, not_ok, len(result), result.message)

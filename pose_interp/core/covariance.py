@@ -290,6 +290,29 @@ def split_jacobians(w: np.ndarray, rot: np.ndarray) -> np.ndarray:
     return jac
 
 
+def propagate(seg, t_s, sample_cov, per_stamp) -> np.ndarray:
+    """
+    The frame of a window method's ``Segment.covariance``, shared by the methods.
+
+    NaN without sample covariances; one sample: its covariance everywhere; else
+    ``per_stamp(x, cov)`` (float times ``(M,)``, the samples' ``(N, 6, 6)``, contiguous) gives
+    the ``(M, 6, 6)``, and an interpolating method returns a sample's covariance as given at its
+    stamp. ``seg`` has ``_store`` (``cumulative.SampleStore``) and ``interpolating``.
+    """
+    x = np.ascontiguousarray(t_s, dtype=np.float64).reshape(-1)
+    m = x.shape[0]
+    if sample_cov is None:
+        return nan_covariances(m)
+    cov = np.ascontiguousarray(sample_cov, dtype=np.float64)
+    t = seg._store.t
+    if t.shape[0] == 1 or m == 0:
+        return np.repeat(cov[:1], m, 0)
+    out = per_stamp(x, cov)
+    if seg.interpolating:
+        at_sample_stamps(x, t, cov, out)
+    return out
+
+
 def cumulative_rotation_jacobians(q_c: np.ndarray, incr: np.ndarray, cum: np.ndarray,
                                   valid: np.ndarray) -> np.ndarray:
     """
@@ -531,3 +554,127 @@ def split_window_covariance_one(w, rot, cov) -> np.ndarray:
                      [x00, x10, x20, r00, r01, r02],
                      [x01, x11, x21, r01, r11, r12],
                      [x02, x12, x22, r02, r12, r22]])
+
+
+# ------------------------------------------------------------------- composition along a chain
+#
+# A chain composes poses ``X_a_c = X_a_b X_b_c`` (``p_a_c = p_a_b + R_a_b p_b_c``,
+# ``R_a_c = R_a_b R_b_c``). With the left errors of the convention (``p' = p + dp``,
+# ``R' = Exp(dth) R``):
+#   of the first factor: ``p_a_c' = p_a_c + dp - hat(R_a_b p_b_c) dth`` (to first order) and
+#     ``R_a_c' = Exp(dth) R_a_c``, so ``J_a = [[I, -hat(R_a_b p_b_c)], [0, I]]``;
+#   of the second: ``p_a_c' = p_a_c + R_a_b dp`` and ``R_a_b Exp(dth) R_b_c =
+#     Exp(R_a_b dth) R_a_c``, so ``J_b = diag(R_a_b, R_a_b)``.
+# Inverting ``X_b_a = X_a_b^-1`` (``p_b_a = -R^T p``, ``R_b_a = R^T``): ``R^T Exp(-dth) =
+# Exp(-R^T dth) R^T`` and ``-R^T Exp(-dth) (p + dp) = p_b_a - R^T dp - R^T hat(p) dth``, so
+# ``J = [[-R^T, -R^T hat(p)], [0, -R^T]]``. With independent factors
+# ``C_a_c = J_a C_a_b J_a^T + J_b C_b_c J_b^T``: first order, exact for the rotation block when
+# the errors are small against 1 rad (``test/test_covariance_chain.py``: a Monte Carlo).
+
+
+def _hat(v: np.ndarray) -> np.ndarray:
+    """``hat(v)`` ``(..., 3, 3)`` of vectors ``(..., 3)``."""
+    k = np.zeros(v.shape[:-1] + (3, 3))
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -z, y, -x
+    k[..., 1, 0], k[..., 2, 0], k[..., 2, 1] = z, -y, x
+    return k
+
+
+def _sandwich(j: np.ndarray, c: np.ndarray) -> np.ndarray:
+    return j @ c @ np.swapaxes(j, -1, -2)
+
+
+def compose_covariance(p_a_b, q_a_b, cov_a_b, p_b_c, cov_b_c) -> np.ndarray:
+    """
+    First-order covariance ``(M, 6, 6)`` of ``X_a_c = X_a_b X_b_c`` (independent factors).
+
+    Parameters
+    ----------
+    p_a_b, q_a_b : array_like, shape (M, 3), (M, 4)
+        The first factor's pose.
+    cov_a_b : array_like, shape (M, 6, 6), or None
+        Its covariance; None: exact (no error, contributes nothing).
+    p_b_c : array_like, shape (M, 3)
+        The second factor's position (its rotation does not enter).
+    cov_b_c : array_like, shape (M, 6, 6), or None
+        Its covariance; None: exact.
+
+    Returns
+    -------
+    numpy.ndarray, shape (M, 6, 6)
+        Symmetrised; zeros when both are None. NaN where a given covariance is NaN.
+    """
+    p_a_b = np.asarray(p_a_b, dtype=np.float64).reshape(-1, 3)
+    m = p_a_b.shape[0]
+    r = so3.matrix_from_xyzw_direct(np.asarray(q_a_b, dtype=np.float64).reshape(m, 4))
+    out = np.zeros((m, 6, 6))
+    if cov_a_b is not None:
+        ja = np.broadcast_to(np.eye(6), (m, 6, 6)).copy()
+        ja[:, :3, 3:] = -_hat(np.einsum('mij,mj->mi', r, np.asarray(p_b_c, dtype=np.float64)
+                                        .reshape(m, 3)))
+        out += _sandwich(ja, np.asarray(cov_a_b, dtype=np.float64).reshape(m, 6, 6))
+    if cov_b_c is not None:
+        jb = np.zeros((m, 6, 6))
+        jb[:, :3, :3] = r
+        jb[:, 3:, 3:] = r
+        out += _sandwich(jb, np.asarray(cov_b_c, dtype=np.float64).reshape(m, 6, 6))
+    return 0.5 * (out + np.swapaxes(out, -1, -2))
+
+
+def invert_covariance(p_a_b, q_a_b, cov_a_b) -> np.ndarray:
+    """First-order covariance ``(M, 6, 6)`` of ``X_b_a = X_a_b^-1`` (module notes)."""
+    p = np.asarray(p_a_b, dtype=np.float64).reshape(-1, 3)
+    m = p.shape[0]
+    rt = np.swapaxes(so3.matrix_from_xyzw_direct(
+        np.asarray(q_a_b, dtype=np.float64).reshape(m, 4)), -1, -2)
+    j = np.zeros((m, 6, 6))
+    j[:, :3, :3] = -rt
+    j[:, :3, 3:] = -rt @ _hat(p)
+    j[:, 3:, 3:] = -rt
+    out = _sandwich(j, np.asarray(cov_a_b, dtype=np.float64).reshape(m, 6, 6))
+    return 0.5 * (out + np.swapaxes(out, -1, -2))
+
+
+def chain_covariance(steps, t_ns: np.ndarray) -> np.ndarray:
+    """
+    First-order covariance ``(M, 6, 6)`` of a chain's pose at int64 stamps ``t_ns`` (M,).
+
+    ``steps``: a chain's steps (``core.frames.ChainStep``: ``edge`` and ``inverted``), in the
+    order ``FrameGraph.lookup`` composes them. A link carries a covariance when its edge is
+    dynamic and its spline was given covariances (``PoseSpline.has_covariance``); a static edge
+    or a spline without any (a TF edge) is exact and adds nothing; a link that carries
+    covariances but has none at a stamp (NaN) makes that stamp NaN, as the source itself
+    answers. Where no link carries any, or the chain has no pose, NaN.
+    """
+    t = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+    m = t.shape[0]
+    p = q = cov = None
+    carried = False
+    for step in steps:
+        edge = step.edge
+        c = None
+        if edge.static:
+            ps = np.broadcast_to(np.asarray(edge.p_xyz, dtype=np.float64), (m, 3))
+            qs = np.broadcast_to(np.asarray(edge.q_xyzw, dtype=np.float64), (m, 4))
+        else:
+            ps, qs = edge.spline(t)
+            if edge.spline.has_covariance:
+                c = edge.spline.covariance_at(t)
+                carried = True
+        if step.inverted:
+            if c is not None:
+                c = invert_covariance(ps, qs, c)
+            qi = so3.inverse(qs)
+            ps, qs = -so3.rotate(qi, ps), qi
+        if p is None:
+            p, q, cov = ps, qs, c
+            continue
+        cov = (None if cov is None and c is None
+               else compose_covariance(p, q, cov, ps, c))
+        p, q = p + so3.rotate(q, ps), so3.compose(q, qs)
+    if not carried or cov is None:
+        return nan_covariances(m)
+    out = np.array(cov, dtype=np.float64)
+    out[np.isnan(p).any(axis=1) | np.isnan(q).any(axis=1)] = np.nan
+    return out

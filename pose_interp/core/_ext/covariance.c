@@ -54,6 +54,151 @@ static void rel_log(const double *q, const double *r, double *v)
     qlog(d, v);
 }
 
+/* int64 buffer of `count` values (any length when < 0), or -1 with the exception set */
+static int get_int64s(PyObject *obj, Py_buffer *view, Py_ssize_t count, const char *what)
+{
+    if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0)
+        return -1;
+    if (view->itemsize != 8 || !view->format
+        || (strcmp(view->format, "q") != 0 && strcmp(view->format, "l") != 0)) {
+        PyErr_Format(PyExc_TypeError, "%s must be an int64 buffer", what);
+        PyBuffer_Release(view);
+        return -1;
+    }
+    if (count >= 0 && view->len != (Py_ssize_t)(count * 8)) {
+        PyErr_Format(PyExc_ValueError, "%s must hold %zd int64 values, got %zd", what, count,
+                     view->len / 8);
+        PyBuffer_Release(view);
+        return -1;
+    }
+    return 0;
+}
+
+static void split_sum(const double *w, double (*m)[9], Py_ssize_t k, const double *cov,
+                      const long long *rows, double skip, double *o);
+
+/*
+ * Jl^-1(xi_j) of the window's samples q (xyzw, 4 k) seen from the anchor ref: g[j] for j != ref
+ * (what depends on the window only, not on the stamp).
+ */
+static void window_inverse_jacobians(const double *q, Py_ssize_t k, Py_ssize_t ref,
+                                     double (*g)[9])
+{
+    const double *qr = q + 4 * ref;
+    for (Py_ssize_t j = 0; j < k; j++) {
+        if (j == ref)
+            continue;
+        double v[3], a, b, c;
+        rel_log(q + 4 * j, qr, v);
+        double x = v[0], y = v[1], z = v[2];
+        double xx = x * x, yy = y * y, zz = z * z, xy = x * y, xz = x * z, yz = y * z;
+        coefficients(sqrt(xx + yy + zz), &a, &b, &c);
+        double gj[9] = {1.0 - c * (yy + zz), 0.5 * z + c * xy, -0.5 * y + c * xz,
+                        -0.5 * z + c * xy, 1.0 - c * (xx + zz), 0.5 * x + c * yz,
+                        0.5 * y + c * xz, -0.5 * x + c * yz, 1.0 - c * (xx + yy)};
+        memcpy(g[j], gj, sizeof gj);
+    }
+}
+
+/*
+ * One stamp: the transported rotation Jacobians of the window's k samples q (xyzw, 4 k) with
+ * position weights w, anchored at sample ref, the curve's rotation qc, the window's g
+ * (window_inverse_jacobians); then the split sum over the samples' covariances cov (36 k) into
+ * o (36). No Python calls (runs without the GIL).
+ */
+static void window_covariance(const double *w, Py_ssize_t k, const double *q, const double *qc,
+                              Py_ssize_t ref, double (*g)[9], const double *cov, double skip,
+                              double *o)
+{
+    double m[MAX_WINDOW][9];
+    /* Jl(xi) of the curve's rotation from the anchor */
+    double v[3], a, b, c;
+    rel_log(qc, q + 4 * ref, v);
+    double x = v[0], y = v[1], z = v[2];
+    double xx = x * x, yy = y * y, zz = z * z, xy = x * y, xz = x * z, yz = y * z;
+    coefficients(sqrt(xx + yy + zz), &a, &b, &c);
+    double l[9] = {1.0 - b * (yy + zz), -a * z + b * xy, a * y + b * xz,
+                   a * z + b * xy, 1.0 - b * (xx + zz), -a * x + b * yz,
+                   -a * y + b * xz, a * x + b * yz, 1.0 - b * (xx + yy)};
+    double sum[9] = {0.0};
+    for (Py_ssize_t j = 0; j < k; j++) {
+        if (j == ref)
+            continue;
+        const double *gj = g[j];
+        for (int r = 0; r < 3; r++)
+            for (int s = 0; s < 3; s++) {
+                double e = w[j] * (l[3 * r] * gj[s] + l[3 * r + 1] * gj[3 + s]
+                                   + l[3 * r + 2] * gj[6 + s]);
+                m[j][3 * r + s] = e;
+                sum[3 * r + s] += e;
+            }
+    }
+    for (int e = 0; e < 9; e++)
+        m[ref][e] = (e % 4 == 0 ? 1.0 : 0.0) - sum[e];
+    split_sum(w, m, k, cov, NULL, skip, o);
+}
+
+/*
+ * sum_k J_k C_k J_k^T for J_k = diag(w_k I, W_k) (core.covariance.split_window_covariance_one):
+ * covariances at cov + 36 j, or at cov + 36 rows[j] when rows is not NULL. A sample whose weight
+ * and Jacobian are all zero does not count; nor one without a covariance (all NaN) whose weight
+ * is below skip in size.
+ */
+static void split_sum(const double *w, double (*m)[9], Py_ssize_t k, const double *cov,
+                      const long long *rows, double skip, double *o)
+{
+    int used[MAX_WINDOW];
+    for (Py_ssize_t j = 0; j < k; j++) {
+        const double *cj = cov + 36 * (rows ? rows[j] : j);
+        int none = 1;
+        for (int e = 0; e < 36 && none; e++)
+            none = isnan(cj[e]);
+        int zero = w[j] == 0.0;
+        for (int e = 0; e < 9 && zero; e++)
+            zero = m[j][e] == 0.0;
+        used[j] = !(none && fabs(w[j]) < skip) && !zero;
+    }
+    double p[6] = {0.0}, xs[9] = {0.0}, rr[6] = {0.0};
+    for (Py_ssize_t j = 0; j < k; j++) {
+        if (!used[j])
+            continue;
+        const double *cj = cov + 36 * (rows ? rows[j] : j), *mj = m[j];
+        double wj = w[j], w2 = wj * wj;
+        p[0] += w2 * cj[0];
+        p[1] += w2 * cj[1];
+        p[2] += w2 * cj[2];
+        p[3] += w2 * cj[7];
+        p[4] += w2 * cj[8];
+        p[5] += w2 * cj[14];
+        /* cross block w C_pr W^T */
+        for (int r = 0; r < 3; r++) {
+            const double *row = cj + 6 * r + 3;
+            for (int s = 0; s < 3; s++)
+                xs[3 * r + s] += wj * (row[0] * mj[3 * s] + row[1] * mj[3 * s + 1]
+                                       + row[2] * mj[3 * s + 2]);
+        }
+        /* rotation block W C_rr W^T through T = W C_rr */
+        double t[9];
+        for (int r = 0; r < 3; r++)
+            for (int s = 0; s < 3; s++)
+                t[3 * r + s] = mj[3 * r] * cj[21 + s] + mj[3 * r + 1] * cj[27 + s]
+                               + mj[3 * r + 2] * cj[33 + s];
+        static const int ur[6] = {0, 0, 0, 1, 1, 2}, us[6] = {0, 1, 2, 1, 2, 2};
+        for (int e = 0; e < 6; e++) {
+            const double *tr = t + 3 * ur[e], *ms = mj + 3 * us[e];
+            rr[e] += tr[0] * ms[0] + tr[1] * ms[1] + tr[2] * ms[2];
+        }
+    }
+    const double full[36] = {
+        p[0], p[1], p[2], xs[0], xs[1], xs[2],
+        p[1], p[3], p[4], xs[3], xs[4], xs[5],
+        p[2], p[4], p[5], xs[6], xs[7], xs[8],
+        xs[0], xs[3], xs[6], rr[0], rr[1], rr[2],
+        xs[1], xs[4], xs[7], rr[1], rr[3], rr[4],
+        xs[2], xs[5], xs[8], rr[2], rr[4], rr[5]};
+    memcpy(o, full, sizeof full);
+}
+
 static PyObject *py_transported(PyObject *self, PyObject *args)
 {
     PyObject *ow, *odx, *oq, *ocov, *oout;
@@ -89,93 +234,14 @@ static PyObject *py_transported(PyObject *self, PyObject *args)
     if (get_doubles(oout, &vo, 36, "out", 1) < 0)
         goto done;
     have_o = 1;
-    const double *wb = vw.buf, *q = vq.buf, *cov = vc.buf;
-    double w[MAX_WINDOW], m[MAX_WINDOW][9];
-    int used[MAX_WINDOW];
+    const double *wb = vw.buf;
+    double w[MAX_WINDOW];
     for (Py_ssize_t j = 0; j < k; j++)
         w[j] = poly ? ((wb[j] * dx + wb[k + j]) * dx + wb[2 * k + j]) * dx + wb[3 * k + j]
                     : wb[j];
-    /* Jl(xi) of the curve's rotation from the anchor */
-    const double *qr = q + 4 * ref;
-    double v[3], a, b, c;
-    rel_log(qc, qr, v);
-    double x = v[0], y = v[1], z = v[2];
-    double xx = x * x, yy = y * y, zz = z * z, xy = x * y, xz = x * z, yz = y * z;
-    coefficients(sqrt(xx + yy + zz), &a, &b, &c);
-    double l[9] = {1.0 - b * (yy + zz), -a * z + b * xy, a * y + b * xz,
-                   a * z + b * xy, 1.0 - b * (xx + zz), -a * x + b * yz,
-                   -a * y + b * xz, a * x + b * yz, 1.0 - b * (xx + yy)};
-    double sum[9] = {0.0};
-    for (Py_ssize_t j = 0; j < k; j++) {
-        if (j == ref)
-            continue;
-        rel_log(q + 4 * j, qr, v);
-        x = v[0]; y = v[1]; z = v[2];
-        xx = x * x; yy = y * y; zz = z * z; xy = x * y; xz = x * z; yz = y * z;
-        coefficients(sqrt(xx + yy + zz), &a, &b, &c);
-        double g[9] = {1.0 - c * (yy + zz), 0.5 * z + c * xy, -0.5 * y + c * xz,
-                       -0.5 * z + c * xy, 1.0 - c * (xx + zz), 0.5 * x + c * yz,
-                       0.5 * y + c * xz, -0.5 * x + c * yz, 1.0 - c * (xx + yy)};
-        for (int r = 0; r < 3; r++)
-            for (int s = 0; s < 3; s++) {
-                double e = w[j] * (l[3 * r] * g[s] + l[3 * r + 1] * g[3 + s]
-                                   + l[3 * r + 2] * g[6 + s]);
-                m[j][3 * r + s] = e;
-                sum[3 * r + s] += e;
-            }
-    }
-    for (int e = 0; e < 9; e++)
-        m[ref][e] = (e % 4 == 0 ? 1.0 : 0.0) - sum[e];
-    for (Py_ssize_t j = 0; j < k; j++) {
-        const double *cj = cov + 36 * j;
-        int none = 1;
-        for (int e = 0; e < 36 && none; e++)
-            none = isnan(cj[e]);
-        int zero = w[j] == 0.0;
-        for (int e = 0; e < 9 && zero; e++)
-            zero = m[j][e] == 0.0;
-        used[j] = !(none && fabs(w[j]) < skip) && !zero;
-    }
-    double p[6] = {0.0}, xs[9] = {0.0}, rr[6] = {0.0};
-    for (Py_ssize_t j = 0; j < k; j++) {
-        if (!used[j])
-            continue;
-        const double *cj = cov + 36 * j, *mj = m[j];
-        double wj = w[j], w2 = wj * wj;
-        p[0] += w2 * cj[0];
-        p[1] += w2 * cj[1];
-        p[2] += w2 * cj[2];
-        p[3] += w2 * cj[7];
-        p[4] += w2 * cj[8];
-        p[5] += w2 * cj[14];
-        /* cross block w C_pr W^T */
-        for (int r = 0; r < 3; r++) {
-            const double *row = cj + 6 * r + 3;
-            for (int s = 0; s < 3; s++)
-                xs[3 * r + s] += wj * (row[0] * mj[3 * s] + row[1] * mj[3 * s + 1]
-                                       + row[2] * mj[3 * s + 2]);
-        }
-        /* rotation block W C_rr W^T through T = W C_rr */
-        double t[9];
-        for (int r = 0; r < 3; r++)
-            for (int s = 0; s < 3; s++)
-                t[3 * r + s] = mj[3 * r] * cj[21 + s] + mj[3 * r + 1] * cj[27 + s]
-                               + mj[3 * r + 2] * cj[33 + s];
-        static const int ur[6] = {0, 0, 0, 1, 1, 2}, us[6] = {0, 1, 2, 1, 2, 2};
-        for (int e = 0; e < 6; e++) {
-            const double *tr = t + 3 * ur[e], *ms = mj + 3 * us[e];
-            rr[e] += tr[0] * ms[0] + tr[1] * ms[1] + tr[2] * ms[2];
-        }
-    }
-    double *o = vo.buf;
-    const double full[36] = {
-        p[0], p[1], p[2], xs[0], xs[1], xs[2],
-        p[1], p[3], p[4], xs[3], xs[4], xs[5],
-        p[2], p[4], p[5], xs[6], xs[7], xs[8],
-        xs[0], xs[3], xs[6], rr[0], rr[1], rr[2],
-        xs[1], xs[4], xs[7], rr[1], rr[3], rr[4],
-        xs[2], xs[5], xs[8], rr[2], rr[4], rr[5]};
-    memcpy(o, full, sizeof full);
+    double g[MAX_WINDOW][9];
+    window_inverse_jacobians(vq.buf, k, ref, g);
+    window_covariance(w, k, vq.buf, qc, ref, g, vc.buf, skip, vo.buf);
     result = Py_None;
     Py_INCREF(result);
 done:
@@ -189,28 +255,110 @@ done:
     return result;
 }
 
-static PyObject *py_not_a_knot(PyObject *self, PyObject *args)
+/*
+ * Many stamps of one run at once (the array path of spline's covariance): stamp s has the
+ * window of k samples from row lo[s] of q (N, 4) and cov (N, 36), its weights the (4, k)
+ * polynomials coef[which[s]] at dx[s], the anchor ref[s], the curve's rotation q_curve[s].
+ * A stamp with dx == 0 (the bracket's first sample's own stamp) gets that sample's covariance
+ * as given. The loop runs without the GIL (the node's other threads go on meanwhile).
+ */
+static PyObject *py_transported_many(PyObject *self, PyObject *args)
 {
-    PyObject *otw, *oout;
-    Py_ssize_t j;
-    if (!PyArg_ParseTuple(args, "OnO", &otw, &j, &oout))
+    PyObject *ocoef, *owhich, *odx, *oq, *olo, *oref, *oqc, *ocov, *oout;
+    Py_ssize_t k;
+    double skip;
+    if (!PyArg_ParseTuple(args, "OnOOOOOOOdO", &ocoef, &k, &owhich, &odx, &oq, &olo, &oref,
+                          &oqc, &ocov, &skip, &oout))
         return NULL;
-    Py_buffer vt, vo;
-    if (get_doubles(otw, &vt, -1, "tw", 0) < 0)
-        return NULL;
-    Py_ssize_t k = vt.len / 8;
-    if (k < 2 || k > MAX_WINDOW || j < 0 || j > k - 2) {
-        PyErr_Format(PyExc_ValueError, "a window of 2..%d stamps and an interval in it, "
-                     "got %zd, %zd", MAX_WINDOW, k, j);
-        PyBuffer_Release(&vt);
+    if (k < 1 || k > MAX_WINDOW) {
+        PyErr_Format(PyExc_ValueError, "a window of 1..%d samples, got %zd", MAX_WINDOW, k);
         return NULL;
     }
-    if (get_doubles(oout, &vo, 4 * k, "out", 1) < 0) {
-        PyBuffer_Release(&vt);
-        return NULL;
+    Py_buffer v[9];
+    int have = 0;
+    PyObject *result = NULL;
+    if (get_doubles(odx, &v[0], -1, "dx", 0) < 0)
+        goto done;
+    have = 1;
+    Py_ssize_t m = v[0].len / 8;
+    if (get_doubles(ocoef, &v[1], -1, "coef", 0) < 0)
+        goto done;
+    have = 2;
+    if (get_int64s(owhich, &v[2], m, "which") < 0)
+        goto done;
+    have = 3;
+    if (get_doubles(oq, &v[3], -1, "q", 0) < 0)
+        goto done;
+    have = 4;
+    if (get_int64s(olo, &v[4], m, "lo") < 0)
+        goto done;
+    have = 5;
+    if (get_int64s(oref, &v[5], m, "ref") < 0)
+        goto done;
+    have = 6;
+    if (get_doubles(oqc, &v[6], 4 * m, "q_curve", 0) < 0)
+        goto done;
+    have = 7;
+    if (get_doubles(ocov, &v[7], -1, "cov", 0) < 0)
+        goto done;
+    have = 8;
+    if (get_doubles(oout, &v[8], 36 * m, "out", 1) < 0)
+        goto done;
+    have = 9;
+    Py_ssize_t n = v[3].len / 32, n_coef = v[1].len / (32 * k);
+    if (v[3].len != n * 32 || v[7].len != n * 288 || v[1].len != n_coef * 32 * k) {
+        PyErr_Format(PyExc_ValueError, "q (N, 4), cov (N, 6, 6) and coef (B, 4, %zd) must "
+                     "match, got %zd, %zd and %zd values", k, v[3].len / 8, v[7].len / 8,
+                     v[1].len / 8);
+        goto done;
     }
-    const double *tw = vt.buf;
-    double *o = vo.buf;
+    const long long *which = v[2].buf, *lo = v[4].buf, *ref = v[5].buf;
+    for (Py_ssize_t s = 0; s < m; s++) {
+        if (which[s] < 0 || which[s] >= n_coef || lo[s] < 0 || lo[s] + k > n || ref[s] < 0
+            || ref[s] > k - 2) {
+            PyErr_Format(PyExc_ValueError, "stamp %zd: window %lld, rows %lld.. and anchor "
+                         "%lld out of range (%zd windows, %zd rows, width %zd)", s, which[s],
+                         lo[s], ref[s], n_coef, n, k);
+            goto done;
+        }
+    }
+    const double *coef = v[1].buf, *dx = v[0].buf, *q = v[3].buf,
+                 *qc = v[6].buf, *cov = v[7].buf;
+    double *out = v[8].buf;
+    Py_BEGIN_ALLOW_THREADS
+    /* the stamps come grouped by window: its Jl^-1 once per group */
+    double g[MAX_WINDOW][9];
+    long long last = -1;
+    for (Py_ssize_t s = 0; s < m; s++) {
+        double d = dx[s], *o = out + 36 * s;
+        const long long r = lo[s] + ref[s];
+        if (d == 0.0) {
+            memcpy(o, cov + 36 * r, 36 * sizeof(double));
+            continue;
+        }
+        const double *c = coef + 4 * k * which[s];
+        double w[MAX_WINDOW];
+        for (Py_ssize_t j = 0; j < k; j++)
+            w[j] = ((c[j] * d + c[k + j]) * d + c[2 * k + j]) * d + c[3 * k + j];
+        if (which[s] != last) {
+            window_inverse_jacobians(q + 4 * lo[s], k, ref[s], g);
+            last = which[s];
+        }
+        window_covariance(w, k, q + 4 * lo[s], qc + 4 * s, ref[s], g, cov + 36 * lo[s], skip,
+                          o);
+    }
+    Py_END_ALLOW_THREADS
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    for (int i = 0; i < have; i++)
+        PyBuffer_Release(&v[i]);
+    return result;
+}
+
+/* The (4, k) not-a-knot weight polynomials of the window tw (k stamps) on its interval j. */
+static void not_a_knot_window(const double *tw, Py_ssize_t k, Py_ssize_t j, double *o)
+{
     double h[MAX_WINDOW], ih[MAX_WINDOW], s0[MAX_WINDOW] = {0.0}, s1[MAX_WINDOW] = {0.0};
     for (Py_ssize_t m = 0; m < k - 1; m++) {
         h[m] = tw[m + 1] - tw[m];
@@ -295,9 +443,82 @@ static PyObject *py_not_a_knot(PyObject *self, PyObject *args)
         o[2 * k + m] = s0[m];
         o[3 * k + m] = m == j ? 1.0 : 0.0;
     }
+}
+
+static PyObject *py_not_a_knot(PyObject *self, PyObject *args)
+{
+    PyObject *otw, *oout;
+    Py_ssize_t j;
+    if (!PyArg_ParseTuple(args, "OnO", &otw, &j, &oout))
+        return NULL;
+    Py_buffer vt, vo;
+    if (get_doubles(otw, &vt, -1, "tw", 0) < 0)
+        return NULL;
+    Py_ssize_t k = vt.len / 8;
+    if (k < 2 || k > MAX_WINDOW || j < 0 || j > k - 2) {
+        PyErr_Format(PyExc_ValueError, "a window of 2..%d stamps and an interval in it, "
+                     "got %zd, %zd", MAX_WINDOW, k, j);
+        PyBuffer_Release(&vt);
+        return NULL;
+    }
+    if (get_doubles(oout, &vo, 4 * k, "out", 1) < 0) {
+        PyBuffer_Release(&vt);
+        return NULL;
+    }
+    not_a_knot_window(vt.buf, k, j, vo.buf);
     PyBuffer_Release(&vt);
     PyBuffer_Release(&vo);
     Py_RETURN_NONE;
+}
+
+/* not_a_knot of B windows of k stamps of t from rows lo[b], intervals j[b]; without the GIL */
+static PyObject *py_not_a_knot_many(PyObject *self, PyObject *args)
+{
+    PyObject *ot, *olo, *oj, *oout;
+    Py_ssize_t k;
+    if (!PyArg_ParseTuple(args, "OnOOO", &ot, &k, &olo, &oj, &oout))
+        return NULL;
+    Py_buffer v[4];
+    int have = 0;
+    PyObject *result = NULL;
+    if (get_int64s(olo, &v[0], -1, "lo") < 0)
+        goto done;
+    have = 1;
+    Py_ssize_t nb = v[0].len / 8;
+    if (get_int64s(oj, &v[1], nb, "j") < 0)
+        goto done;
+    have = 2;
+    if (get_doubles(ot, &v[2], -1, "t", 0) < 0)
+        goto done;
+    have = 3;
+    if (get_doubles(oout, &v[3], 4 * k * nb, "out", 1) < 0)
+        goto done;
+    have = 4;
+    Py_ssize_t n = v[2].len / 8;
+    const long long *lo = v[0].buf, *jj = v[1].buf;
+    if (k < 2 || k > MAX_WINDOW) {
+        PyErr_Format(PyExc_ValueError, "a window of 2..%d stamps, got %zd", MAX_WINDOW, k);
+        goto done;
+    }
+    for (Py_ssize_t b = 0; b < nb; b++) {
+        if (lo[b] < 0 || lo[b] + k > n || jj[b] < 0 || jj[b] > k - 2) {
+            PyErr_Format(PyExc_ValueError, "window %zd: rows %lld.. and interval %lld out of "
+                         "range (%zd stamps, width %zd)", b, lo[b], jj[b], n, k);
+            goto done;
+        }
+    }
+    const double *t = v[2].buf;
+    double *out = v[3].buf;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t b = 0; b < nb; b++)
+        not_a_knot_window(t + lo[b], k, jj[b], out + 4 * k * b);
+    Py_END_ALLOW_THREADS
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    for (int i = 0; i < have; i++)
+        PyBuffer_Release(&v[i]);
+    return result;
 }
 
 static PyObject *py_bisect(PyObject *self, PyObject *args)
@@ -333,9 +554,488 @@ static PyObject *py_bisect(PyObject *self, PyObject *args)
     return PyLong_FromSsize_t(lo);
 }
 
+
+/* ---------------------------------------------------------------- the cumulative form */
+
+/* 3x3 row-major helpers */
+static void mat_of(const double *q, double *r)
+{
+    double x = q[0], y = q[1], z = q[2], w = q[3];
+    double xx = x * x, yy = y * y, zz = z * z, xy = x * y, xz = x * z, yz = y * z;
+    double wx = w * x, wy = w * y, wz = w * z;
+    r[0] = 1.0 - 2.0 * (yy + zz); r[1] = 2.0 * (xy - wz); r[2] = 2.0 * (xz + wy);
+    r[3] = 2.0 * (xy + wz); r[4] = 1.0 - 2.0 * (xx + zz); r[5] = 2.0 * (yz - wx);
+    r[6] = 2.0 * (xz - wy); r[7] = 2.0 * (yz + wx); r[8] = 1.0 - 2.0 * (xx + yy);
+}
+
+/* o = a b (ta, tb: transpose a, b first); o must not alias a or b */
+static void mat_mul(const double *a, int ta, const double *b, int tb, double *o)
+{
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) {
+            double v = 0.0;
+            for (int l = 0; l < 3; l++)
+                v += (ta ? a[3 * l + i] : a[3 * i + l]) * (tb ? b[3 * j + l] : b[3 * l + j]);
+            o[3 * i + j] = v;
+        }
+}
+
+/* Jr(v) = I - a K + b K^2 (inverse: I + K / 2 + c K^2), K = hat(v) (so3.right_jacobian*) */
+static void right_jacobian(const double *v, int inverse, double *o)
+{
+    double x = v[0], y = v[1], z = v[2], a, b, c;
+    double xx = x * x, yy = y * y, zz = z * z;
+    coefficients(sqrt(xx + yy + zz), &a, &b, &c);
+    double k1 = inverse ? 0.5 : -a, k2 = inverse ? c : b;
+    double kk[9] = {-(yy + zz), x * y, x * z, x * y, -(xx + zz), y * z, x * z, y * z,
+                    -(xx + yy)};
+    double kh[9] = {0.0, -z, y, z, 0.0, -x, -y, x, 0.0};
+    for (int e = 0; e < 9; e++)
+        o[e] = (e % 4 == 0 ? 1.0 : 0.0) + k1 * kh[e] + k2 * kk[e];
+}
+
+/*
+ * One stamp of the cumulative form (core.covariance.cumulative_rotation_jacobians, then the split
+ * sum): controls rows[0..k] of q (N, 4), increments winc (N, 3) and cov (N, 36), valid[j]
+ * whether control j exists, cum the k cumulative weights.
+ */
+static void cumulative_one(const double *q, const double *winc, const double *cov,
+                           const long long *rows, const long long *valid, const double *cum,
+                           Py_ssize_t k, double *o)
+{
+    double a[MAX_WINDOW][9], d[MAX_WINDOW][9], jr[MAX_WINDOW][9], g[MAX_WINDOW][9];
+    double m[MAX_WINDOW][9], w[MAX_WINDOW];
+    for (Py_ssize_t j = 0; j < k; j++) {
+        double inc[3] = {0.0, 0.0, 0.0}, cw[3], qa[4], t1[9], t2[9];
+        if (valid[j + 1]) {
+            const double *src = winc + 3 * rows[j + 1];
+            inc[0] = src[0]; inc[1] = src[1]; inc[2] = src[2];
+        }
+        cw[0] = cum[j] * inc[0]; cw[1] = cum[j] * inc[1]; cw[2] = cum[j] * inc[2];
+        qexp(cw, qa);
+        mat_of(qa, a[j]);
+        qexp(inc, qa);
+        mat_of(qa, d[j]);
+        right_jacobian(cw, 0, t1);
+        right_jacobian(inc, 1, t2);
+        mat_mul(t1, 0, t2, 0, jr[j]);
+    }
+    double qm[9] = {1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0}, t[9];
+    for (Py_ssize_t j = k - 1; j >= 0; j--) {
+        double f = valid[j + 1] ? cum[j] : 0.0;
+        mat_mul(qm, 1, jr[j], 0, t);
+        for (int e = 0; e < 9; e++)
+            g[j][e] = f * t[e];
+        mat_mul(a[j], 0, qm, 0, t);
+        memcpy(qm, t, sizeof t);
+    }
+    /* e_0 = Q^T - G_1 D_1^T, e_j = G_j - G_j+1 D_j+1^T, e_k = G_k; W_j = R(t) e_j R_j^T */
+    double r0[9], rt[9], rj[9], e[9];
+    mat_of(q + 4 * rows[0], r0);
+    mat_mul(r0, 0, qm, 0, rt);
+    for (Py_ssize_t j = 0; j <= k; j++) {
+        if (!valid[j]) {
+            memset(m[j], 0, sizeof m[j]);
+            w[j] = 0.0;
+            continue;
+        }
+        if (j < k)
+            mat_mul(g[j], 0, d[j], 1, t);
+        for (int l = 0; l < 9; l++) {
+            double first = j == 0 ? qm[3 * (l % 3) + l / 3] : g[j - 1][l];
+            e[l] = first - (j < k ? t[l] : 0.0);
+        }
+        w[j] = j == 0 ? 1.0 - cum[0] : (j < k ? cum[j - 1] - cum[j] : cum[k - 1]);
+        mat_of(q + 4 * rows[j], rj);
+        mat_mul(rt, 0, e, 0, t);
+        mat_mul(t, 0, rj, 1, m[j]);
+    }
+    split_sum(w, m, k + 1, cov, rows, 0.0, o);
+}
+
+/*
+ * cumulative_many(q, winc, cov, rows, valid, cum, out): M stamps of the cumulative form, the
+ * controls of stamp s rows[s] (M, K + 1) with valid[s] (M, K + 1, int64), cumulative weights
+ * cum (M, K); out (M, 36). Without the GIL.
+ */
+static PyObject *py_cumulative_many(PyObject *self, PyObject *args)
+{
+    PyObject *oq, *ow, *oc, *orows, *ovalid, *ocum, *oout;
+    if (!PyArg_ParseTuple(args, "OOOOOOO", &oq, &ow, &oc, &orows, &ovalid, &ocum, &oout))
+        return NULL;
+    Py_buffer v[7];
+    int have = 0;
+    PyObject *result = NULL;
+    if (get_doubles(oq, &v[0], -1, "q", 0) < 0)
+        goto done;
+    have = 1;
+    Py_ssize_t n = v[0].len / 32;
+    if (get_doubles(ow, &v[1], 3 * n, "winc", 0) < 0)
+        goto done;
+    have = 2;
+    if (get_doubles(oc, &v[2], 36 * n, "cov", 0) < 0)
+        goto done;
+    have = 3;
+    if (get_doubles(oout, &v[3], -1, "out", 1) < 0)
+        goto done;
+    have = 4;
+    Py_ssize_t m = v[3].len / 288;
+    if (get_doubles(ocum, &v[4], -1, "cum", 0) < 0)
+        goto done;
+    have = 5;
+    Py_ssize_t k = m ? v[4].len / 8 / m : 0;
+    if (get_int64s(orows, &v[5], m * (k + 1), "rows") < 0)
+        goto done;
+    have = 6;
+    if (get_int64s(ovalid, &v[6], m * (k + 1), "valid") < 0)
+        goto done;
+    have = 7;
+    if (m && (k < 1 || k + 1 > MAX_WINDOW || v[4].len != m * k * 8 || v[3].len != m * 288)) {
+        PyErr_Format(PyExc_ValueError, "cum (M, K) with 1 <= K < %d and out (M, 6, 6), got "
+                     "%zd and %zd values", MAX_WINDOW, v[4].len / 8, v[3].len / 8);
+        goto done;
+    }
+    const long long *rows = v[5].buf, *valid = v[6].buf;
+    for (Py_ssize_t e = 0; e < m * (k + 1); e++) {
+        if (rows[e] < 0 || rows[e] >= n) {
+            PyErr_Format(PyExc_ValueError, "control row %lld out of range (%zd rows)", rows[e],
+                         n);
+            goto done;
+        }
+    }
+    const double *q = v[0].buf, *winc = v[1].buf, *cov = v[2].buf, *cum = v[4].buf;
+    double *out = v[3].buf;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t s = 0; s < m; s++)
+        cumulative_one(q, winc, cov, rows + s * (k + 1), valid + s * (k + 1), cum + s * k, k,
+                       out + 36 * s);
+    Py_END_ALLOW_THREADS
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    for (int i = 0; i < have; i++)
+        PyBuffer_Release(&v[i]);
+    return result;
+}
+
+
+/* ---------------------------------------------------------------- se3's joint construction */
+
+/* se3.py's series threshold of the V-matrix coefficients */
+#define SE3_SERIES_BELOW_RAD 1e-4
+
+static void cross3(const double *a, const double *b, double *o)
+{
+    o[0] = a[1] * b[2] - a[2] * b[1];
+    o[1] = a[2] * b[0] - a[0] * b[2];
+    o[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+/* R(q) v for a unit xyzw quaternion: v + 2 w (u x v) + 2 u x (u x v) */
+static void qrot(const double *q, const double *v, double *o)
+{
+    double t[3], u[3];
+    cross3(q, v, t);
+    t[0] *= 2.0; t[1] *= 2.0; t[2] *= 2.0;
+    cross3(q, t, u);
+    o[0] = v[0] + q[3] * t[0] + u[0];
+    o[1] = v[1] + q[3] * t[1] + u[1];
+    o[2] = v[2] + q[3] * t[2] + u[2];
+}
+
+/*
+ * se3._se3_pose for one stamp: the SE(3) cumulative form over k + 1 control poses (qc, pc),
+ * control j + 1 counted where valid[j + 1], cumulative weights w0 (k) -> (p, q).
+ */
+static void se3_pose(const double (*qc)[4], const double (*pc)[3], const long long *valid,
+                     const double *w0, Py_ssize_t k, double *p, double *q)
+{
+    memcpy(q, qc[0], 4 * sizeof(double));
+    memcpy(p, pc[0], 3 * sizeof(double));
+    for (Py_ssize_t j = 0; j < k; j++) {
+        if (!valid[j + 1])
+            continue;  /* a zero twist: the identity */
+        /* the twist log(T_j^-1 T_j+1) */
+        double inv[4] = {-qc[j][0], -qc[j][1], -qc[j][2], qc[j][3]}, rq[4], d[3], t[3];
+        qmul(inv, qc[j + 1], rq);
+        d[0] = pc[j + 1][0] - pc[j][0];
+        d[1] = pc[j + 1][1] - pc[j][1];
+        d[2] = pc[j + 1][2] - pc[j][2];
+        qrot(inv, d, t);
+        double phi[3], pxt[3], ppxt[3], rho[3];
+        qlog(rq, phi);
+        double th = sqrt(phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]);
+        double c = th < SE3_SERIES_BELOW_RAD ? 1.0 / 12.0 + th * th / 720.0
+                   : (1.0 - th * sin(th) / (2.0 * (1.0 - cos(th)))) / (th * th);
+        cross3(phi, t, pxt);
+        cross3(phi, pxt, ppxt);
+        for (int a = 0; a < 3; a++)
+            rho[a] = t[a] - 0.5 * pxt[a] + c * ppxt[a];
+        /* exp of the scaled twist */
+        double wr[3], wp[3], pxr[3], ppxr[3], ta[3], qa[4], r[3], qn[4];
+        for (int a = 0; a < 3; a++) {
+            wr[a] = w0[j] * rho[a];
+            wp[a] = w0[j] * phi[a];
+        }
+        double tw = sqrt(wp[0] * wp[0] + wp[1] * wp[1] + wp[2] * wp[2]);
+        double c1, c2;
+        if (tw < SE3_SERIES_BELOW_RAD) {
+            c1 = 0.5 - tw * tw / 24.0;
+            c2 = 1.0 / 6.0 - tw * tw / 120.0;
+        } else {
+            c1 = (1.0 - cos(tw)) / (tw * tw);
+            c2 = (tw - sin(tw)) / (tw * tw * tw);
+        }
+        cross3(wp, wr, pxr);
+        cross3(wp, pxr, ppxr);
+        for (int a = 0; a < 3; a++)
+            ta[a] = wr[a] + c1 * pxr[a] + c2 * ppxr[a];
+        qexp(wp, qa);
+        qrot(q, ta, r);
+        p[0] += r[0]; p[1] += r[1]; p[2] += r[2];
+        qmul(q, qa, qn);
+        memcpy(q, qn, sizeof qn);
+    }
+}
+
+/*
+ * One stamp of se3's covariance (se3._se3_jacobians, then sum_k J_k C_k J_k^T): central
+ * differences of step in each coordinate of each control's left error, the full 6x6 J_k.
+ */
+static void se3_one(const double *q, const double *p, const double *cov, const long long *rows,
+                    const long long *valid, const double *w0, Py_ssize_t k, double step,
+                    double *o)
+{
+    double qc[MAX_WINDOW][4], pc[MAX_WINDOW][3], jac[6][6], acc[36] = {0.0};
+    for (Py_ssize_t j = 0; j <= k; j++) {
+        memcpy(qc[j], q + 4 * rows[j], sizeof qc[j]);
+        memcpy(pc[j], p + 3 * rows[j], sizeof pc[j]);
+    }
+    for (Py_ssize_t kk = 0; kk <= k; kk++) {
+        if (!valid[kk])
+            continue;
+        const double *c = cov + 36 * rows[kk];
+        double q0[4], p0[3];
+        memcpy(q0, qc[kk], sizeof q0);
+        memcpy(p0, pc[kk], sizeof p0);
+        int nonzero = 0;
+        for (int r = 0; r < 6; r++) {
+            double pp[2][3], qq[2][4];
+            for (int sgn = 0; sgn < 2; sgn++) {
+                double h = sgn ? -step : step;
+                if (r < 3) {
+                    pc[kk][r] = p0[r] + h;
+                } else {
+                    double v[3] = {0.0, 0.0, 0.0}, e[4];
+                    v[r - 3] = h;
+                    qexp(v, e);
+                    qmul(e, q0, qc[kk]);
+                }
+                se3_pose((const double (*)[4])qc, (const double (*)[3])pc, valid, w0, k,
+                         pp[sgn], qq[sgn]);
+                memcpy(qc[kk], q0, sizeof q0);
+                memcpy(pc[kk], p0, sizeof p0);
+            }
+            double inv[4] = {-qq[1][0], -qq[1][1], -qq[1][2], qq[1][3]}, dq[4], dr[3];
+            qmul(qq[0], inv, dq);
+            qlog(dq, dr);
+            for (int a = 0; a < 3; a++) {
+                jac[a][r] = (pp[0][a] - pp[1][a]) / (2.0 * step);
+                jac[3 + a][r] = dr[a] / (2.0 * step);
+            }
+        }
+        for (int a = 0; a < 6 && !nonzero; a++)
+            for (int b = 0; b < 6 && !nonzero; b++)
+                nonzero = jac[a][b] != 0.0;
+        if (!nonzero)
+            continue;
+        double t[6][6];
+        for (int a = 0; a < 6; a++)
+            for (int b = 0; b < 6; b++) {
+                double v = 0.0;
+                for (int l = 0; l < 6; l++)
+                    v += jac[a][l] * c[6 * l + b];
+                t[a][b] = v;
+            }
+        for (int a = 0; a < 6; a++)
+            for (int b = 0; b < 6; b++) {
+                double v = 0.0;
+                for (int l = 0; l < 6; l++)
+                    v += t[a][l] * jac[b][l];
+                acc[6 * a + b] += v;
+            }
+    }
+    for (int a = 0; a < 6; a++)
+        for (int b = 0; b < 6; b++)
+            o[6 * a + b] = 0.5 * (acc[6 * a + b] + acc[6 * b + a]);
+}
+
+/*
+ * se3_many(q, p, cov, rows, valid, w0, step, out): M stamps of se3's covariance, the controls
+ * of stamp s the stored rows[s] (M, K + 1) of q (N, 4), p (N, 3), cov (N, 36), valid[s]
+ * (M, K + 1, int64), cumulative weights w0 (M, K); out (M, 36). Without the GIL.
+ */
+static PyObject *py_se3_many(PyObject *self, PyObject *args)
+{
+    PyObject *oq, *op, *oc, *orows, *ovalid, *ow, *oout;
+    double step;
+    if (!PyArg_ParseTuple(args, "OOOOOOdO", &oq, &op, &oc, &orows, &ovalid, &ow, &step, &oout))
+        return NULL;
+    Py_buffer v[7];
+    int have = 0;
+    PyObject *result = NULL;
+    if (get_doubles(oq, &v[0], -1, "q", 0) < 0)
+        goto done;
+    have = 1;
+    Py_ssize_t n = v[0].len / 32;
+    if (get_doubles(op, &v[1], 3 * n, "p", 0) < 0)
+        goto done;
+    have = 2;
+    if (get_doubles(oc, &v[2], 36 * n, "cov", 0) < 0)
+        goto done;
+    have = 3;
+    if (get_doubles(oout, &v[3], -1, "out", 1) < 0)
+        goto done;
+    have = 4;
+    Py_ssize_t m = v[3].len / 288;
+    if (get_doubles(ow, &v[4], -1, "w0", 0) < 0)
+        goto done;
+    have = 5;
+    Py_ssize_t k = m ? v[4].len / 8 / m : 0;
+    if (get_int64s(orows, &v[5], m * (k + 1), "rows") < 0)
+        goto done;
+    have = 6;
+    if (get_int64s(ovalid, &v[6], m * (k + 1), "valid") < 0)
+        goto done;
+    have = 7;
+    if (m && (k < 1 || k + 1 > MAX_WINDOW || v[4].len != m * k * 8 || v[3].len != m * 288
+              || !(step > 0.0))) {
+        PyErr_Format(PyExc_ValueError, "w0 (M, K) with 1 <= K < %d, out (M, 6, 6) and a "
+                     "positive step, got %zd and %zd values, step %g", MAX_WINDOW,
+                     v[4].len / 8, v[3].len / 8, step);
+        goto done;
+    }
+    const long long *rows = v[5].buf, *valid = v[6].buf;
+    for (Py_ssize_t e = 0; e < m * (k + 1); e++) {
+        if (rows[e] < 0 || rows[e] >= n) {
+            PyErr_Format(PyExc_ValueError, "control row %lld out of range (%zd rows)", rows[e],
+                         n);
+            goto done;
+        }
+    }
+    const double *q = v[0].buf, *p = v[1].buf, *cov = v[2].buf, *w0 = v[4].buf;
+    double *out = v[3].buf;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t s = 0; s < m; s++)
+        se3_one(q, p, cov, rows + s * (k + 1), valid + s * (k + 1), w0 + s * k, k, step,
+                out + 36 * s);
+    Py_END_ALLOW_THREADS
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    for (int i = 0; i < have; i++)
+        PyBuffer_Release(&v[i]);
+    return result;
+}
+
+
+/*
+ * transported_rows(w, rows, ref, q, q_curve, cov, skip, out): M stamps, stamp s's window the
+ * rows[s] (M, K) of q (N, 4) and cov (N, 36) with position weights w[s] (M, K), anchored at
+ * its column ref[s]; out (M, 36). For the methods whose windows are not runs of rows (shoemake,
+ * clipped at the ends). Without the GIL.
+ */
+static PyObject *py_transported_rows(PyObject *self, PyObject *args)
+{
+    PyObject *ow, *orows, *oref, *oq, *oqc, *ocov, *oout;
+    double skip;
+    if (!PyArg_ParseTuple(args, "OOOOOOdO", &ow, &orows, &oref, &oq, &oqc, &ocov, &skip, &oout))
+        return NULL;
+    Py_buffer v[7];
+    int have = 0;
+    PyObject *result = NULL;
+    if (get_int64s(oref, &v[0], -1, "ref") < 0)
+        goto done;
+    have = 1;
+    Py_ssize_t m = v[0].len / 8;
+    if (get_doubles(ow, &v[1], -1, "w", 0) < 0)
+        goto done;
+    have = 2;
+    Py_ssize_t k = m ? v[1].len / 8 / m : 1;
+    if (get_int64s(orows, &v[2], m * k, "rows") < 0)
+        goto done;
+    have = 3;
+    if (get_doubles(oq, &v[3], -1, "q", 0) < 0)
+        goto done;
+    have = 4;
+    Py_ssize_t n = v[3].len / 32;
+    if (get_doubles(oqc, &v[4], 4 * m, "q_curve", 0) < 0)
+        goto done;
+    have = 5;
+    if (get_doubles(ocov, &v[5], 36 * n, "cov", 0) < 0)
+        goto done;
+    have = 6;
+    if (get_doubles(oout, &v[6], 36 * m, "out", 1) < 0)
+        goto done;
+    have = 7;
+    const long long *rows = v[2].buf, *ref = v[0].buf;
+    if (k < 1 || k > MAX_WINDOW || v[1].len != m * k * 8) {
+        PyErr_Format(PyExc_ValueError, "w (M, K) with 1 <= K <= %d, got %zd values for %zd "
+                     "stamps", MAX_WINDOW, v[1].len / 8, m);
+        goto done;
+    }
+    for (Py_ssize_t s = 0; s < m; s++) {
+        if (ref[s] < 0 || ref[s] >= k) {
+            PyErr_Format(PyExc_ValueError, "stamp %zd: anchor %lld not in the window of %zd",
+                         s, ref[s], k);
+            goto done;
+        }
+        for (Py_ssize_t j = 0; j < k; j++)
+            if (rows[s * k + j] < 0 || rows[s * k + j] >= n) {
+                PyErr_Format(PyExc_ValueError, "stamp %zd: row %lld out of range (%zd rows)",
+                             s, rows[s * k + j], n);
+                goto done;
+            }
+    }
+    const double *w = v[1].buf, *q = v[3].buf, *qc = v[4].buf, *cov = v[5].buf;
+    double *out = v[6].buf;
+    Py_BEGIN_ALLOW_THREADS
+    double qw[MAX_WINDOW * 4], cw[MAX_WINDOW * 36], g[MAX_WINDOW][9];
+    for (Py_ssize_t s = 0; s < m; s++) {
+        const long long *r = rows + s * k;
+        for (Py_ssize_t j = 0; j < k; j++) {
+            memcpy(qw + 4 * j, q + 4 * r[j], 4 * sizeof(double));
+            memcpy(cw + 36 * j, cov + 36 * r[j], 36 * sizeof(double));
+        }
+        window_inverse_jacobians(qw, k, ref[s], g);
+        window_covariance(w + s * k, k, qw, qc + 4 * s, ref[s], g, cw, skip, out + 36 * s);
+    }
+    Py_END_ALLOW_THREADS
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    for (int i = 0; i < have; i++)
+        PyBuffer_Release(&v[i]);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"transported", py_transported, METH_VARARGS,
      "transported(w, dx, q, q_curve, ref, cov, skip_weight, out): one stamp's covariance."},
+    {"transported_many", py_transported_many, METH_VARARGS,
+     "transported_many(coef, k, which, dx, q, lo, ref, q_curve, cov, skip_weight, out): "
+     "many stamps' covariances (no GIL)."},
+    {"not_a_knot_many", py_not_a_knot_many, METH_VARARGS,
+     "not_a_knot_many(t, k, lo, j, out): the weight polynomials of many windows (no GIL)."},
+    {"cumulative_many", py_cumulative_many, METH_VARARGS,
+     "cumulative_many(q, winc, cov, rows, valid, cum, out): the cumulative form's covariances "
+     "(no GIL)."},
+    {"se3_many", py_se3_many, METH_VARARGS,
+     "se3_many(q, p, cov, rows, valid, w0, step, out): se3's covariances by central "
+     "differences (no GIL)."},
+    {"transported_rows", py_transported_rows, METH_VARARGS,
+     "transported_rows(w, rows, ref, q, q_curve, cov, skip_weight, out): covariances through "
+     "windows of any rows (no GIL)."},
     {"not_a_knot", py_not_a_knot, METH_VARARGS,
      "not_a_knot(tw, j, out): the (4, K) not-a-knot weight polynomials of one window."},
     {"bisect", py_bisect, METH_VARARGS,

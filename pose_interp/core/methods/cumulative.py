@@ -40,11 +40,12 @@ from __future__ import annotations
 import numpy as np
 
 from pose_interp.core import so3
+from pose_interp.core._ext import _covariance
 from pose_interp.core.covariance import (
-    at_sample_stamps,
     chunked,
     cumulative_rotation_jacobians,
     nan_covariances,
+    propagate,
     split_window_covariance,
     window_covariance,
 )
@@ -262,21 +263,61 @@ class CumulativeFormSegment(Segment):
         cumulative ones); rotations ``cumulative_rotation_jacobians``. An interpolating method
         returns a sample's covariance as given at its stamp.
         """
-        x = np.asarray(t_s, dtype=np.float64).reshape(-1)
-        m = x.shape[0]
-        if sample_cov is None:
-            return nan_covariances(m)
+        return propagate(self, t_s, sample_cov, self._covariance_at)
+
+    def _checks_controls(self) -> bool:
+        """Whether the controls may not be the stored samples (a subclass's own controls)."""
+        return type(self)._controls is not CumulativeFormSegment._controls
+
+    def _covariance_at(self, x: np.ndarray, cov: np.ndarray) -> np.ndarray:
         st = self._store
         n = len(st)
-        if n == 1:
-            return np.repeat(np.asarray(sample_cov[:1], dtype=np.float64), m, 0)
+        m = x.shape[0]
         b, cum = self._window(x, 0)
         cum = cum[0]
         k = cum.shape[1]
         idx = b[:, None] + np.arange(k + 1)[None, :]
         valid = idx < n
         idx = np.minimum(idx, n - 1)
-        cov = np.asarray(sample_cov, dtype=np.float64)
+        odd = np.zeros(m, dtype=bool)
+        if self._checks_controls():
+            # A subclass with controls of its own (phantom controls past the ends, a window
+            # index counted from the first sample ever held): the analytic path holds where its
+            # controls are stored samples (checked, with either count of the index); the
+            # stamps near an end whose controls are not go through a local rebuild, any other
+            # gets NaN rather than a wrong answer.
+            idx, valid, odd = self._stored_controls(b, k)
+        if getattr(self, '_cov_rebuild_all', False):  # the tests of the rebuild path
+            odd = np.ones(m, dtype=bool)
+        fine = np.flatnonzero(~odd)
+        out = nan_covariances(m)
+        if fine.size:
+            numpy = getattr(self, '_cov_numpy', False)  # the tests of the compiled path
+            part = self._controls_covariance_reference if numpy else self._controls_covariance
+            out[fine] = part(cum[fine], valid[fine], idx[fine], cov)
+        width = min(self._cov_rebuild_samples, n) - 4
+        near = odd & ((x <= st.t[width]) | (x >= st.t[n - 1 - width]))
+        if np.any(near):
+            out[near] = self._rebuilt_covariance(x[near], cov)
+        return out
+
+    def _controls_covariance(self, cum, valid, idx, cov) -> np.ndarray:
+        """
+        ``sum_k J_k C_k J_k^T`` over stored controls, compiled (``_ext/covariance.c``, no GIL).
+
+        ``cum`` ``(M, K)`` cumulative weights, ``valid`` ``(M, K + 1)`` whether each control
+        exists, ``idx`` ``(M, K + 1)`` their rows, ``cov`` ``(N, 6, 6)``.
+        """
+        st = self._store
+        out = np.empty((cum.shape[0], 6, 6))
+        _covariance.cumulative_many(st.q, st.w, cov, idx.astype(np.int64),
+                                    valid.astype(np.int64), np.ascontiguousarray(cum), out)
+        return out
+
+    def _controls_covariance_reference(self, cum, valid, idx, cov) -> np.ndarray:
+        """``_controls_covariance`` in numpy, as before it was compiled (the tests compare)."""
+        st = self._store
+        k = cum.shape[1]
 
         def part(z):
             cz, vz, iz = cum[z], valid[z], idx[z]
@@ -289,28 +330,7 @@ class CumulativeFormSegment(Segment):
             rot[~vz] = 0.0
             return split_window_covariance(w * vz, rot, cov[iz])
 
-        odd = np.zeros(m, dtype=bool)
-        if type(self)._controls is not CumulativeFormSegment._controls:
-            # A subclass with controls of its own (phantom controls past the ends, a window
-            # index counted from the first sample ever held): the analytic path holds where its
-            # controls are stored samples (checked, with either count of the index); the
-            # stamps near an end whose controls are not go through a local rebuild, any other
-            # gets NaN rather than a wrong answer.
-            idx, valid, odd = self._stored_controls(b, k)
-        if getattr(self, '_cov_rebuild_all', False):  # the tests of the rebuild path
-            odd = np.ones(m, dtype=bool)
-        fine = np.flatnonzero(~odd)
-        out = nan_covariances(m)
-        if fine.size:
-            cum, valid, idx = cum[fine], valid[fine], idx[fine]
-            out[fine] = chunked(fine.size, part)
-        width = min(self._cov_rebuild_samples, n) - 4
-        near = odd & ((x <= st.t[width]) | (x >= st.t[n - 1 - width]))
-        if np.any(near):
-            out[near] = self._rebuilt_covariance(x[near], cov)
-        if self.interpolating:
-            at_sample_stamps(x, st.t, sample_cov, out)
-        return out
+        return chunked(cum.shape[0], part)
 
     def _stored_controls(self, b: np.ndarray, k: int):
         """

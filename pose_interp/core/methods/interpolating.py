@@ -586,6 +586,40 @@ class InterpolatingSplineSegment(Segment):
         (``core.covariance.transported_rotation_jacobians``, anchored at the bracket's first
         sample). A sample's covariance as given at its stamp.
         """
+        x = np.ascontiguousarray(t_s, dtype=np.float64).reshape(-1)
+        m = x.shape[0]
+        if sample_cov is None or m == 0:
+            return nan_covariances(m)
+        t = self.t_s
+        n = t.shape[0]
+        cov = np.asarray(sample_cov, dtype=np.float64)
+        i = np.clip(np.searchsorted(t, x, side='right') - 1, 0, n - 2)
+        half = COVARIANCE_HALF_WINDOW
+        width = min(2 * half, n)
+        lo = np.clip(i - half + 1, 0, n - width)
+        # one weight solve per bracket asked (compiled, O(K) each), then every stamp in C
+        brackets, inverse = np.unique(i, return_inverse=True)
+        b_lo = np.clip(brackets - half + 1, 0, n - width)
+        coef = np.empty((brackets.shape[0], 4, width))
+        _covariance.not_a_knot_many(t, width, b_lo.astype(np.int64),
+                                    (brackets - b_lo).astype(np.int64), coef)
+        first = int(lo.min())
+        rows = int(lo.max()) + width - first
+        q_s = np.empty((rows, 4))
+        self._state.read('q', self._state.lo + first, q_s)
+        _, q_curve = self.evaluate(x)
+        out = np.empty((m, 6, 6))
+        _covariance.transported_many(
+            coef, width, inverse.astype(np.int64).reshape(-1), x - t[i], q_s,
+            (lo - first).astype(np.int64), (i - lo).astype(np.int64), q_curve,
+            np.ascontiguousarray(cov[first:first + rows]), COVARIANCE_SKIP_WEIGHT, out)
+        # the last sample's own stamp (the only one at a bracket's right end)
+        end = x == t[i + 1]
+        out[end] = cov[i[end] + 1]
+        return out
+
+    def covariance_reference(self, t_s, sample_cov):
+        """``covariance`` in numpy (what the compiled batch is tested against)."""
         x = np.asarray(t_s, dtype=np.float64).reshape(-1)
         m = x.shape[0]
         if sample_cov is None or m == 0:

@@ -34,7 +34,8 @@ from __future__ import annotations
 import numpy as np
 
 from pose_interp.core import so3
-from pose_interp.core.covariance import at_sample_stamps, nan_covariances, window_covariance
+from pose_interp.core._ext import _covariance
+from pose_interp.core.covariance import window_covariance
 from pose_interp.core.errors import ConfigError
 from pose_interp.core.methods.cumulative import (
     CumulativeFormSegment,
@@ -161,9 +162,37 @@ class SE3Segment(CumulativeFormSegment):
                              axis=1)
         return q_c, p_c, np.ones((m, k, 1), dtype=bool)
 
-    def covariance(self, t_s, sample_cov):
-        """First order through the joint construction (``_se3_covariance``)."""
-        return _se3_covariance(self, t_s, sample_cov)
+    def _checks_controls(self) -> bool:
+        # cumulative's controls (phantoms past the ends) for 'bspline'; the samples for kernel
+        return self.basis == 'bspline'
+
+    def _controls_covariance(self, cum, valid, idx, cov):
+        """
+        First order through the joint construction: a numerical Jacobian in every control.
+
+        ``log(T_k-1^-1 T_k)`` couples each control's position with its rotation, so the
+        Jacobian of the pose at ``t`` in control ``k``'s left error ``[dp, dtheta]`` is a full
+        6x6; it is taken by central differences (``COVARIANCE_STEP``) of the curve rebuilt
+        locally from the ``K + 1`` (4) active controls with one coordinate perturbed:
+        ``12 (K + 1)`` poses per stamp, compiled (``_ext/covariance.c``'s ``se3_many``, no GIL;
+        ``_controls_covariance_reference`` is the numpy it is held to). Then
+        ``sum_k J_k C_k J_k^T``.
+        """
+        st = self._store
+        out = np.empty((cum.shape[0], 6, 6))
+        _covariance.se3_many(st.q, st.p, cov, idx.astype(np.int64), valid.astype(np.int64),
+                             np.ascontiguousarray(cum), COVARIANCE_STEP, out)
+        return out
+
+    def _controls_covariance_reference(self, cum, valid, idx, cov):
+        st = self._store
+        out = np.empty((cum.shape[0], 6, 6))
+        # in chunks: the batch holds 48 perturbed windows a stamp
+        for a in range(0, cum.shape[0], COVARIANCE_CHUNK):
+            z = slice(a, a + COVARIANCE_CHUNK)
+            jac = _se3_jacobians(st.q[idx[z]], st.p[idx[z]], valid[z], cum[z])
+            out[z] = window_covariance(jac, cov[idx[z]])
+        return out
 
     def _eval(self, t_s, n_derivatives: int):
         x = np.asarray(t_s, dtype=np.float64).reshape(-1)
@@ -256,49 +285,3 @@ def _se3_jacobians(q_c, p_c, valid, w0):
     # (control, input coordinate, stamp, output) -> (stamp, control, output, input)
     jac = np.concatenate([dp, dr], axis=-1).transpose(2, 0, 3, 1)
     return np.where(valid[:, :, None, None], jac, 0.0)
-
-
-def _se3_covariance(self, t_s, sample_cov):
-    """
-    First order through the joint construction: a numerical Jacobian in every active control.
-
-    ``log(T_k-1^-1 T_k)`` couples each control's position with its rotation, so the Jacobian
-    of the pose at ``t`` in control ``k``'s left error ``[dp, dtheta]`` is a full 6x6; it is
-    taken by central differences (``COVARIANCE_STEP``) of the curve rebuilt locally from the
-    ``K + 1`` (4) active controls with one coordinate perturbed, all perturbations and stamps
-    in one vectorised evaluation: ``12 (K + 1)`` poses per stamp. Then ``sum_k J_k C_k J_k^T``.
-    """
-    x = np.asarray(t_s, dtype=np.float64).reshape(-1)
-    m = x.shape[0]
-    if sample_cov is None:
-        return nan_covariances(m)
-    st = self._store
-    n = len(st)
-    if n == 1 or m == 0:
-        return np.repeat(np.asarray(sample_cov[:1], dtype=np.float64), m, 0)
-    b, weights = self._window(x, 0)
-    k = weights.shape[2]
-    cov = np.asarray(sample_cov, dtype=np.float64)
-    if self.basis == 'bspline':
-        # cumulative's controls: the stored samples where they are, a local rebuild's
-        # numerical Jacobian near an end whose phantom controls are not samples
-        idx, valid, odd = self._stored_controls(b, k)
-    else:
-        idx = b[:, None] + np.arange(k + 1)[None, :]
-        valid = idx < n
-        idx = np.minimum(idx, n - 1)
-        odd = np.zeros(m, dtype=bool)
-    out = nan_covariances(m)
-    fine = np.flatnonzero(~odd)
-    # in chunks: the batch holds 48 perturbed windows a stamp
-    for a in range(0, fine.size, COVARIANCE_CHUNK):
-        z = fine[a:a + COVARIANCE_CHUNK]
-        jac = _se3_jacobians(st.q[idx[z]], st.p[idx[z]], valid[z], weights[0][z])
-        out[z] = window_covariance(jac, cov[idx[z]])
-    width = min(self._cov_rebuild_samples, n) - 4
-    near = odd & ((x <= st.t[width]) | (x >= st.t[n - 1 - width]))
-    if np.any(near):
-        out[near] = self._rebuilt_covariance(x[near], cov)
-    if self.interpolating:
-        at_sample_stamps(x, st.t, sample_cov, out)
-    return out

@@ -33,10 +33,9 @@ from __future__ import annotations
 import numpy as np
 
 from pose_interp.core import so3
+from pose_interp.core._ext import _covariance
 from pose_interp.core.covariance import (
-    at_sample_stamps,
-    chunked,
-    nan_covariances,
+    propagate,
     split_window_covariance,
     transported_rotation_jacobians,
 )
@@ -240,27 +239,33 @@ class ShoemakeSegment(Segment):
         anchored at the bracket's first sample); docs/methods.md gives its Monte Carlo check.
         A sample's covariance as given at its stamp.
         """
-        x = np.asarray(t_s, dtype=np.float64).reshape(-1)
-        m = x.shape[0]
-        if sample_cov is None:
-            return nan_covariances(m)
+        return propagate(self, t_s, sample_cov, self._covariance_at)
+
+    def _covariance_at(self, x, cov):
         st = self._store
-        n = len(st)
-        if n == 1 or m == 0:
-            return np.repeat(np.asarray(sample_cov[:1], dtype=np.float64), m, 0)
         i, w = hermite_weights(st.t, x, False, 0)
-        w = w[0]
-        idx = np.clip(i[:, None] - 1 + np.arange(4)[None, :], 0, n - 1)
-        cov = np.asarray(sample_cov, dtype=np.float64)
+        idx = np.clip(i[:, None] - 1 + np.arange(4)[None, :], 0, len(st) - 1)
+        _, q_curve = self.evaluate(x)
+        out = np.empty((x.shape[0], 6, 6))
+        # compiled (_ext/covariance.c, no GIL); _covariance_reference the numpy it is held to
+        _covariance.transported_rows(np.ascontiguousarray(w[0]), idx.astype(np.int64),
+                                     np.ones(x.shape[0], dtype=np.int64), st.q,
+                                     np.ascontiguousarray(q_curve), cov, 0.0, out)
+        return out
 
-        def part(z):
-            _, q_curve = self.evaluate(x[z])
-            rot = transported_rotation_jacobians(w[z], st.q[idx[z]], q_curve,
-                                                 np.ones(q_curve.shape[0], dtype=np.intp))
-            return split_window_covariance(w[z], rot, cov[idx[z]])
+    def _covariance_reference(self, t_s, sample_cov):
+        """``covariance`` in numpy, as before it was compiled (the tests compare them)."""
 
-        out = chunked(m, part)
-        return at_sample_stamps(x, st.t, sample_cov, out)
+        def at(x, cov):
+            st = self._store
+            i, w = hermite_weights(st.t, x, False, 0)
+            idx = np.clip(i[:, None] - 1 + np.arange(4)[None, :], 0, len(st) - 1)
+            _, q_curve = self.evaluate(x)
+            rot = transported_rotation_jacobians(w[0], st.q[idx], q_curve,
+                                                 np.ones(x.shape[0], dtype=np.intp))
+            return split_window_covariance(w[0], rot, cov[idx])
+
+        return propagate(self, t_s, sample_cov, at)
 
     def append(self, t_s, p_xyz, q_xyzw):
         self._store.append_after_last(self.name, t_s, p_xyz, q_xyzw)
