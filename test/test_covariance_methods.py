@@ -305,7 +305,7 @@ def _scalar_stamps(rng, t_ns):
     return np.concatenate([inner, t_ns[::3], ends, bridge, past]).astype(np.int64)
 
 
-def _assert_scalar_equals_array(spline, stamps):
+def _assert_scalar_equals_array(spline, stamps, rtol=1e-12):
     many = spline(stamps, with_covariance=True)[2]
     assert np.isfinite(many).any()
     for x, want in zip(stamps.tolist(), many):
@@ -313,7 +313,7 @@ def _assert_scalar_equals_array(spline, stamps):
         assert got.shape == (6, 6)
         assert np.array_equal(np.isnan(got), np.isnan(want)), x
         if np.isfinite(want).all():
-            np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * np.abs(want).max())
+            np.testing.assert_allclose(got, want, rtol=0, atol=rtol * np.abs(want).max())
 
 
 @pytest.mark.parametrize('method,options', SCALAR_METHODS)
@@ -321,7 +321,10 @@ def test_one_stamp_equals_the_array_path(method, options):
     rng, t_ns, p, q, c = _runs_with_a_gap()
     spline = PoseSpline(t_ns, p, q, method=method, covariance=c, max_gap_s=0.5,
                         extrapolation='hold', **options)
-    _assert_scalar_equals_array(spline, _scalar_stamps(rng, t_ns))
+    # se3's one stamp takes its weights in plain Python (rounding ~1e-16 apart from numpy's),
+    # which its central differences (step 1e-5) amplify to ~1e-11
+    _assert_scalar_equals_array(spline, _scalar_stamps(rng, t_ns),
+                                1e-9 if method == 'se3' else 1e-12)
 
 
 @pytest.mark.parametrize('n', [2, 3, 4, 5, 11, 12, 13, 30])

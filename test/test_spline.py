@@ -418,7 +418,7 @@ def test_segment_default_scalar_path_goes_through_evaluate(rng):
     from pose_interp.core.methods import segment_class
     from pose_interp.core.methods.base import Segment
 
-    cls = segment_class('shoemake')
+    cls = segment_class('cumulative')  # shoemake has had its own since its covariance did
     assert cls.evaluate_one is Segment.evaluate_one
     t, p, q = _samples(rng)
     seg = cls((t - t[0]) / 1e9, p, q)

@@ -38,6 +38,8 @@ from __future__ import annotations
 import numpy as np
 
 from pose_interp.core import so3
+from pose_interp.core._ext import _covariance
+from pose_interp.core.covariance import nan_covariances
 from pose_interp.core.errors import NotEnoughDataError
 from pose_interp.core.methods.bspline_basis import cumulative_from_basis
 from pose_interp.core.methods.cumulative import (
@@ -135,8 +137,8 @@ def hermite_weights(t: np.ndarray, x: np.ndarray, quartic: bool, n_derivatives: 
     return i, out
 
 
-def _weights_one(t, n, i, x, quartic):
-    """Scalar ``hermite_weights``: the four weights of samples ``i-1 .. i+2`` at ``x``."""
+def tangents_one(t, n, i):
+    """Scalar ``tangent_rows``: ``(m_i, m_i+1, h)``, 4-tuples over samples ``i-1 .. i+2``."""
     t0 = t[i]
     t1 = t[i + 1]
     h = t1 - t0
@@ -161,6 +163,13 @@ def _weights_one(t, n, i, x, quartic):
         m1 = tuple(2.0 * a - b for a, b in zip(slope, left))
     else:
         m1 = slope
+    return m0, m1, h
+
+
+def _weights_one(t, n, i, x, quartic):
+    """Scalar ``hermite_weights``: the four weights of samples ``i-1 .. i+2`` at ``x``."""
+    m0, m1, h = tangents_one(t, n, i)
+    t0 = t[i]
     u = (x - t0) / h
     u2 = u * u
     u3 = u2 * u
@@ -213,6 +222,51 @@ class _KernelSegment(CumulativeFormSegment):
             k = cum[j]
             q = so3.compose_tuple(q, so3.exp_tuple(k * wx, k * wy, k * wz))
         return (px, py, pz), q
+
+    def covariance_one(self, t_s: float, sample_cov):
+        """
+        ``covariance`` at one time: the window's weights in plain Python, the rest compiled.
+
+        The weights as ``evaluate_one`` takes them, the cumulative form's Jacobians and the sum
+        by ``_ext/covariance.c`` (``cumulative_many``, what the array path runs per stamp).
+        """
+        st = self._store
+        n = len(st)
+        if sample_cov is None or n == 1:
+            return (nan_covariances(1)[0] if sample_cov is None
+                    else np.array(sample_cov[0], dtype=np.float64))
+        x = float(t_s)
+        at, rows, valid, cum = self.window_one(x)
+        if at is not None:
+            return np.array(sample_cov[at], dtype=np.float64)
+        out = np.empty((1, 6, 6))
+        _covariance.cumulative_many(st.q, st.w, np.ascontiguousarray(sample_cov, np.float64),
+                                    rows, valid, cum, out)
+        return out[0]
+
+    def window_one(self, x: float):
+        """
+        ``_window`` at one time (``N >= 2``), in plain Python: ``(at, rows, valid, cum)``.
+
+        ``at``: the sample whose stamp ``x`` is (or None); ``rows`` ``(1, 4)`` the stored rows
+        of the window's controls (clipped), ``valid`` ``(1, 4)`` whether each exists (int64),
+        ``cum`` ``(1, 3)`` their cumulative weights, as ``evaluate_one`` takes them.
+        """
+        st = self._store
+        n = len(st)
+        t = st.t
+        i = min(max(int(np.searchsorted(t, x, side='right')) - 1, 0), n - 2)
+        if x == t[i] or x == t[i + 1]:
+            return (i if x == t[i] else i + 1), None, None, None
+        lo = max(i - 2, 0)
+        tt = t[lo:i + 3].tolist()
+        w = _weights_one(tt, min(n, lo + len(tt)) - lo, i - lo, x, self._quartic)
+        if i == 0:
+            w = w[1:] + [0.0]
+        rows = max(i - 1, 0) + np.arange(4, dtype=np.int64)
+        valid = (rows < n).astype(np.int64)
+        cum = np.array([[w[1] + w[2] + w[3], w[2] + w[3], w[3]]])
+        return None, np.minimum(rows, n - 1)[None], valid[None], cum
 
     def __init__(self, t_s, p_xyz, q_xyzw, **options):
         check_option_keys(self.name, options, ())

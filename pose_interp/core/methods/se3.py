@@ -166,6 +166,22 @@ class SE3Segment(CumulativeFormSegment):
         # cumulative's controls (phantoms past the ends) for 'bspline'; the samples for kernel
         return self.basis == 'bspline'
 
+    def covariance_one(self, t_s: float, sample_cov):
+        """
+        ``covariance`` at one time; with the ``kernel-cubic`` basis its window in plain Python.
+
+        (``KernelCubicSegment.window_one``), then ``se3_many`` on that one stamp; the
+        ``bspline`` basis (phantom controls at the ends) through the array path.
+        """
+        st = self._store
+        if self.basis != 'kernel-cubic' or sample_cov is None or len(st) == 1:
+            return super().covariance_one(t_s, sample_cov)
+        at, rows, valid, cum = self._weights_from.window_one(float(t_s))
+        if at is not None:
+            return np.array(sample_cov[at], dtype=np.float64)
+        return self._controls_covariance(cum, valid, rows,
+                                         np.ascontiguousarray(sample_cov, np.float64))[0]
+
     def _controls_covariance(self, cum, valid, idx, cov):
         """
         First order through the joint construction: a numerical Jacobian in every control.

@@ -35,6 +35,7 @@ import numpy as np
 from pose_interp.core import so3
 from pose_interp.core._ext import _covariance
 from pose_interp.core.covariance import (
+    nan_covariances,
     propagate,
     split_window_covariance,
     transported_rotation_jacobians,
@@ -43,7 +44,12 @@ from pose_interp.core.errors import NotEnoughDataError
 from pose_interp.core.methods.base import Segment
 from pose_interp.core.methods.bspline_basis import cumulative_from_basis
 from pose_interp.core.methods.cumulative import SampleStore, check_option_keys
-from pose_interp.core.methods.kernel import hermite_weights, tangent_rows
+from pose_interp.core.methods.kernel import (
+    _weights_one,
+    hermite_weights,
+    tangent_rows,
+    tangents_one,
+)
 
 # Below this angle (rad) the Jacobian coefficients and their slopes use their series.
 _SERIES_BELOW_RAD = 0.1
@@ -197,6 +203,75 @@ class ShoemakeSegment(Segment):
         c012 = _slerp_moving(*c01, *c12, u, du, order)
         c123 = _slerp_moving(*c12, *c23, u, du, order)
         return _slerp_moving(*c012, *c123, u, du, order)
+
+    def _bracket_one(self, x: float):
+        """One time's bracket ``i``, its rows ``i-1 .. i+2`` (clipped) and local stamps."""
+        st = self._store
+        n = len(st)
+        t = st.t
+        i = min(max(int(np.searchsorted(t, x, side='right')) - 1, 0), n - 2)
+        lo = max(i - 2, 0)
+        tt = t[lo:i + 3].tolist()
+        rows = [min(max(i - 1 + c, 0), n - 1) for c in range(4)]
+        return i, rows, tt, min(n, lo + len(tt)) - lo, i - lo
+
+    def evaluate_one(self, t_s: float):
+        """
+        Scalar fast path: ``(p (3-tuple), q (4-tuple))`` in plain Python, same values.
+
+        ``_rotation`` and ``_positions`` for one time, in the same order of operations.
+        """
+        st = self._store
+        if len(st) == 1:
+            return tuple(st.p[0].tolist()), tuple(st.q[0].tolist())
+        x = float(t_s)
+        i, rows, tt, n_local, j = self._bracket_one(x)
+        w = _weights_one(tt, n_local, j, x, False)
+        pp = st.p[rows].tolist()
+        p = tuple(sum(w[c] * pp[c][a] for c in range(4)) for a in range(3))
+        m_i, m_i1, h = tangents_one(tt, n_local, j)
+        n = len(st)
+        incr = st.w[[min(i + c, n - 1) for c in range(3)]].tolist()
+        tangent = []
+        for m in (m_i, m_i1):
+            tails = (m[1] + m[2] + m[3], m[2] + m[3], m[3])
+            tangent.append([sum(tails[c] * incr[c][a] for c in range(3)) for a in range(3)])
+        q0 = tuple(st.q[i].tolist())
+        q3 = tuple(st.q[i + 1].tolist())
+        k = h / 3.0
+        q1 = so3.compose_tuple(q0, so3.exp_tuple(*(v * k for v in tangent[0])))
+        q2 = so3.compose_tuple(q3, so3.exp_tuple(*(-v * k for v in tangent[1])))
+        u = (x - tt[j]) / h
+
+        def slerp(a, b):
+            ax, ay, az, aw = a
+            lx, ly, lz = so3.log_tuple(so3.compose_tuple((-ax, -ay, -az, aw), b))
+            return so3.compose_tuple(a, so3.exp_tuple(u * lx, u * ly, u * lz))
+
+        c12 = slerp(q1, q2)
+        return p, slerp(slerp(slerp(q0, q1), c12), slerp(c12, slerp(q2, q3)))
+
+    def covariance_one(self, t_s: float, sample_cov):
+        """
+        ``covariance`` at one time: weights and the curve's rotation in plain Python.
+
+        Then the transported Jacobians and the sum compiled (``_ext/covariance.c``, the same
+        function as ``spline``'s one stamp).
+        """
+        st = self._store
+        if sample_cov is None or len(st) == 1:
+            return (nan_covariances(1)[0] if sample_cov is None
+                    else np.array(sample_cov[0], dtype=np.float64))
+        x = float(t_s)
+        i, rows, tt, n_local, j = self._bracket_one(x)
+        if x == tt[j] or x == tt[j + 1]:
+            return np.array(sample_cov[i if x == tt[j] else i + 1], dtype=np.float64)
+        w = np.array(_weights_one(tt, n_local, j, x, False))
+        out = np.empty((6, 6))
+        _covariance.transported(w, None, st.q[rows], self.evaluate_one(x)[1], 1,
+                                np.ascontiguousarray(sample_cov[rows], dtype=np.float64), 0.0,
+                                out)
+        return out
 
     def _single(self, n_samples):
         st = self._store
