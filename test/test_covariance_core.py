@@ -473,7 +473,10 @@ def test_scalar_stamp_equals_array_path(rng, method):
     _, _, many = spline(stamps, with_covariance=True)
     for k, stamp in enumerate(stamps.tolist()):
         _, _, one = spline(stamp, with_covariance=True)
-        np.testing.assert_allclose(one, many[k], rtol=1e-9, atol=1e-18, err_msg=str(k))
+        # se3: central differences amplify the one-stamp weights' rounding (1e-16) to ~1e-11
+        # of the matrix's size, which the small entries show
+        atol = 1e-10 * np.nanmax(np.abs(many[k]), initial=0.0) if method == 'se3' else 1e-18
+        np.testing.assert_allclose(one, many[k], rtol=1e-9, atol=atol, err_msg=str(k))
     trimmed = PoseSpline(t, p, q, method=method, covariance=c)
     trimmed.trim(int(t[20]) + 5)
     stamps = t[21:-1] + STEP_NS // 3
