@@ -23,9 +23,14 @@ Prints, in one run:
 5. the query cost per method: one pose, 1000 and 100 000 stamps, without a covariance, with the
    bracket formula (before) and with the method's own (after), in the same run.
 
+With ``--before REF`` sections 3 and 5 run first on revision ``REF`` (extracted with
+``git archive`` and built, in a child process; ``benchmarks/_before.py``), then on this tree,
+in the same run.
+
 Usage::
 
     .venv/bin/python benchmarks/bench_covariance.py [--draws 10000] [--method-draws 400]
+        [--sections 1,2,3,4,5] [--before main]
 """
 
 from __future__ import annotations
@@ -34,14 +39,19 @@ import argparse
 import contextlib
 import os
 import statistics
+import sys
 import time
 
+from _before import bench_tree, extracted, run_child
 import numpy as np
 
-from pose_interp.core import so3
-from pose_interp.core.methods import segment_class
-from pose_interp.core.methods.base import Segment
-from pose_interp.core.spline import PoseSpline
+# the tree measured: this one, or --before's revision (in a child process)
+sys.path.insert(0, str(bench_tree()))
+
+from pose_interp.core import so3  # noqa: E402
+from pose_interp.core.methods import segment_class  # noqa: E402
+from pose_interp.core.methods.base import Segment  # noqa: E402
+from pose_interp.core.spline import PoseSpline  # noqa: E402
 
 METHODS = ('linear', 'spline', 'shoemake', 'cumulative', 'kernel-cubic', 'kernel-quartic', 'se3')
 STEP_NS = 100_000_000
@@ -299,13 +309,29 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--draws', type=int, default=10_000)
     parser.add_argument('--method-draws', type=int, default=400)
+    parser.add_argument('--sections', default='1,2,3,4,5',
+                        help='which sections to run (comma-separated numbers)')
+    parser.add_argument('--before', metavar='REF', default=None,
+                        help='also run sections 3 and 5 on revision REF (e.g. main) first, in a '
+                             'child process of the same run')
     args = parser.parse_args()
-    print(f'pose_interp covariance benchmark (load average {" ".join(map(str, os.getloadavg()))})')
-    linear_monte_carlo(args.draws)
-    method_limits(args.method_draws)
-    cost()
-    methods_monte_carlo(args.draws)
-    query_cost()
+    sections = {int(v) for v in args.sections.split(',') if v}
+    print(f'pose_interp covariance benchmark (load average {" ".join(map(str, os.getloadavg()))})'
+          f' on {os.path.dirname(os.path.dirname(os.path.dirname(so3.__file__)))}')
+    if args.before:
+        with extracted(args.before) as tree:
+            if tree is not None:
+                wanted = ','.join(str(v) for v in sorted(sections & {3, 5}))
+                out = run_child(__file__, ['--sections', wanted], tree)
+                if out is not None:
+                    print(f'--- before: {args.before} ---')
+                    print(out.rstrip())
+                    print('--- after: this tree ---')
+    for number, run in ((1, lambda: linear_monte_carlo(args.draws)),
+                        (2, lambda: method_limits(args.method_draws)), (3, cost),
+                        (4, lambda: methods_monte_carlo(args.draws)), (5, query_cost)):
+        if number in sections:
+            run()
     print(f'load average {" ".join(map(str, os.getloadavg()))} at the end')
     return 0
 

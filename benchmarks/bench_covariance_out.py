@@ -9,15 +9,26 @@ services' callbacks are timed directly (``PoseServices.get_poses``), then rclpy'
 of each answer, and its size. The anchor is the same request without covariances, in the same
 run: read the ratios (the machine is shared). Prints the load average at start and end.
 
+With ``--before REF`` revision ``REF`` (e.g. ``main``, extracted and built by
+``benchmarks/_before.py``) is measured first in a child process, then this tree: before and
+after in the same run.
+
 usage: .venv/bin/python tools/ros_env.py .venv/bin/python benchmarks/bench_covariance_out.py
+    [--before main]
 """
 
 from __future__ import annotations
 
+import argparse
 import os
+import sys
 import time
 
+from _before import bench_tree, extracted, run_child
 import numpy as np
+
+# the tree measured: this one, or --before's revision (in a child process)
+sys.path.insert(0, str(bench_tree()))
 
 NS_PER_S = 1_000_000_000
 T0_NS = 1_700_000_000 * NS_PER_S
@@ -61,8 +72,10 @@ def main() -> None:
 
     rng = np.random.default_rng(7)
     t_ns, p, q, cov = helix(SAMPLES, RATE_HZ, rng)
+    import pose_interp
+
     print(f'load average (1, 5, 15 min) at start {" ".join(map(str, os.getloadavg()))} '
-          f'({os.cpu_count()} cores)')
+          f'({os.cpu_count()} cores); pose_interp from {os.path.dirname(pose_interp.__file__)}')
     ctx = Context()
     rclpy.init(context=ctx)
     node = PoseInterpNode(context=ctx, parameter_overrides=[
@@ -133,5 +146,20 @@ def main() -> None:
     print(f'load average (1, 5, 15 min) at end {" ".join(map(str, os.getloadavg()))}')
 
 
-if __name__ == '__main__':
+def cli() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument('--before', metavar='REF', default=None,
+                        help='first measure revision REF (e.g. main) in a child process')
+    args = parser.parse_args()
+    if args.before:
+        with extracted(args.before) as tree:
+            out = run_child(__file__, [], tree) if tree is not None else None
+            if out is not None:
+                print(f'--- before: {args.before} ---')
+                print(out.rstrip())
+                print(f'--- after: {bench_tree()} ---')
     main()
+
+
+if __name__ == '__main__':
+    cli()

@@ -502,6 +502,78 @@ class CumulativeSegment(CumulativeFormSegment):
         cum = cumulative_from_basis(basis)[:, :, 1:]
         return s - degree, cum
 
+    def covariance_one(self, t_s: float, sample_cov):
+        """
+        ``covariance`` at one time: the window in plain Python where it can be.
+
+        Inside the run (controls that are stored samples) ``_window_one`` and the compiled sum;
+        near the ends (phantom controls) through the array path.
+        """
+        st = self._store
+        if sample_cov is None or len(st) < 2 or self._head is None:
+            return super().covariance_one(t_s, sample_cov)
+        x = float(t_s)
+        b, cum = self._window_one(x)
+        k = len(cum)
+        lo = b - st.first
+        if b < 0 or lo < 0 or lo + k > len(st) - 1:
+            return super().covariance_one(t_s, sample_cov)
+        out = np.empty((1, 6, 6))
+        _covariance.cumulative_many(st.q, st.w, np.ascontiguousarray(sample_cov, np.float64),
+                                    lo + np.arange(k + 1, dtype=np.int64)[None],
+                                    np.ones((1, k + 1), dtype=np.int64), np.array([cum]), out)
+        return out[0]
+
+    def _window_one(self, x: float) -> tuple[int, list]:
+        """``_window`` at one time, order 0, in plain Python (the same operations)."""
+        st = self._store
+        t = st.t
+        n = len(st)
+        degree = self.order - 1
+        first, last = st.first, st.first + n - 1
+        t0, h0 = self._head[0], self._head[1]
+        t_last, h_last = float(t[-1]), float(t[-1] - t[-2])
+
+        def stamp(g):
+            if g < 0:
+                return t0 + g * h0
+            if g > last:
+                return t_last + (g - last) * h_last
+            return float(t[min(max(g - first, 0), n - 1)])
+
+        def knot(g):
+            total = 0.0
+            for c in range(degree):
+                total += stamp(g - degree + c)
+            return total / degree
+
+        i = min(max(int(np.searchsorted(t, x, side='right')) - 1, 0), n - 1)
+        gi = i + first
+        s = gi + 1
+        for c in range(2, degree + 1):
+            s += knot(gi + c) <= x
+        kn = [knot(s - degree + 1 + j) for j in range(2 * degree)]
+        # Cox-de Boor (bspline_basis.basis_derivatives' values, in its order of operations)
+        left = [None] + [x - kn[degree - j] for j in range(1, degree + 1)]
+        right = [None] + [kn[degree - 1 + j] - x for j in range(1, degree + 1)]
+        ndu = [[0.0] * (degree + 1) for _ in range(degree + 1)]
+        ndu[0][0] = 1.0
+        for j in range(1, degree + 1):
+            saved = 0.0
+            for r in range(j):
+                ndu[j][r] = right[r + 1] + left[j - r]
+                temp = ndu[r][j - 1] / ndu[j][r] if ndu[j][r] != 0.0 else 0.0
+                ndu[r][j] = saved + right[r + 1] * temp
+                saved = left[j - r] * temp
+            ndu[j][j] = saved
+        basis = [ndu[j][degree] for j in range(degree + 1)]
+        cum = []
+        tail = 0.0
+        for j in range(degree, 0, -1):
+            tail += basis[j]
+            cum.append(tail)
+        return s - degree, cum[::-1]
+
     def _controls(self, b: np.ndarray, k: int):
         # b: global index of the first active control, negative before the start. Phantom
         # controls continue the first and the last interval at their rate (positions on the
