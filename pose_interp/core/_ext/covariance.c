@@ -744,53 +744,70 @@ static void qrot(const double *q, const double *v, double *o)
 }
 
 /*
+ * exp(w log(T_a^-1 T_b)) of two control poses (qa, pa), (qb, pb): se3._se3_log, scaled by the
+ * cumulative weight w, then se3._se3_exp -> (q, t).
+ */
+static void se3_step(const double *qa, const double *pa, const double *qb, const double *pb,
+                     double w, double *q, double *t_out)
+{
+    double inv[4] = {-qa[0], -qa[1], -qa[2], qa[3]}, rq[4], d[3], t[3];
+    qmul(inv, qb, rq);
+    d[0] = pb[0] - pa[0];
+    d[1] = pb[1] - pa[1];
+    d[2] = pb[2] - pa[2];
+    qrot(inv, d, t);
+    double phi[3], pxt[3], ppxt[3], rho[3];
+    qlog(rq, phi);
+    double th = sqrt(phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]);
+    double c = th < SE3_SERIES_BELOW_RAD ? 1.0 / 12.0 + th * th / 720.0
+               : (1.0 - th * sin(th) / (2.0 * (1.0 - cos(th)))) / (th * th);
+    cross3(phi, t, pxt);
+    cross3(phi, pxt, ppxt);
+    for (int a = 0; a < 3; a++)
+        rho[a] = t[a] - 0.5 * pxt[a] + c * ppxt[a];
+    double wr[3], wp[3], pxr[3], ppxr[3];
+    for (int a = 0; a < 3; a++) {
+        wr[a] = w * rho[a];
+        wp[a] = w * phi[a];
+    }
+    double tw = sqrt(wp[0] * wp[0] + wp[1] * wp[1] + wp[2] * wp[2]);
+    double c1, c2;
+    if (tw < SE3_SERIES_BELOW_RAD) {
+        c1 = 0.5 - tw * tw / 24.0;
+        c2 = 1.0 / 6.0 - tw * tw / 120.0;
+    } else {
+        c1 = (1.0 - cos(tw)) / (tw * tw);
+        c2 = (tw - sin(tw)) / (tw * tw * tw);
+    }
+    cross3(wp, wr, pxr);
+    cross3(wp, pxr, ppxr);
+    for (int a = 0; a < 3; a++)
+        t_out[a] = wr[a] + c1 * pxr[a] + c2 * ppxr[a];
+    qexp(wp, q);
+}
+
+/*
  * se3._se3_pose for one stamp: the SE(3) cumulative form over k + 1 control poses (qc, pc),
- * control j + 1 counted where valid[j + 1], cumulative weights w0 (k) -> (p, q).
+ * control j + 1 counted where valid[j + 1], cumulative weights w0 (k) -> (p, q). The steps
+ * exp(w0_j xi_j) are taken from steps_q / steps_t where fresh[j] is 0 (computed once for the
+ * unperturbed controls: a perturbed control changes only the two steps beside it).
  */
 static void se3_pose(const double (*qc)[4], const double (*pc)[3], const long long *valid,
-                     const double *w0, Py_ssize_t k, double *p, double *q)
+                     const double *w0, Py_ssize_t k, const double (*steps_q)[4],
+                     const double (*steps_t)[3], const int *fresh, double *p, double *q)
 {
     memcpy(q, qc[0], 4 * sizeof(double));
     memcpy(p, pc[0], 3 * sizeof(double));
     for (Py_ssize_t j = 0; j < k; j++) {
         if (!valid[j + 1])
             continue;  /* a zero twist: the identity */
-        /* the twist log(T_j^-1 T_j+1) */
-        double inv[4] = {-qc[j][0], -qc[j][1], -qc[j][2], qc[j][3]}, rq[4], d[3], t[3];
-        qmul(inv, qc[j + 1], rq);
-        d[0] = pc[j + 1][0] - pc[j][0];
-        d[1] = pc[j + 1][1] - pc[j][1];
-        d[2] = pc[j + 1][2] - pc[j][2];
-        qrot(inv, d, t);
-        double phi[3], pxt[3], ppxt[3], rho[3];
-        qlog(rq, phi);
-        double th = sqrt(phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]);
-        double c = th < SE3_SERIES_BELOW_RAD ? 1.0 / 12.0 + th * th / 720.0
-                   : (1.0 - th * sin(th) / (2.0 * (1.0 - cos(th)))) / (th * th);
-        cross3(phi, t, pxt);
-        cross3(phi, pxt, ppxt);
-        for (int a = 0; a < 3; a++)
-            rho[a] = t[a] - 0.5 * pxt[a] + c * ppxt[a];
-        /* exp of the scaled twist */
-        double wr[3], wp[3], pxr[3], ppxr[3], ta[3], qa[4], r[3], qn[4];
-        for (int a = 0; a < 3; a++) {
-            wr[a] = w0[j] * rho[a];
-            wp[a] = w0[j] * phi[a];
-        }
-        double tw = sqrt(wp[0] * wp[0] + wp[1] * wp[1] + wp[2] * wp[2]);
-        double c1, c2;
-        if (tw < SE3_SERIES_BELOW_RAD) {
-            c1 = 0.5 - tw * tw / 24.0;
-            c2 = 1.0 / 6.0 - tw * tw / 120.0;
+        double qa[4], ta[3], r[3], qn[4];
+        if (fresh[j]) {
+            se3_step(qc[j], pc[j], qc[j + 1], pc[j + 1], w0[j], qa, ta);
         } else {
-            c1 = (1.0 - cos(tw)) / (tw * tw);
-            c2 = (tw - sin(tw)) / (tw * tw * tw);
+            memcpy(qa, steps_q[j], sizeof qa);
+            memcpy(ta, steps_t[j], sizeof ta);
         }
-        cross3(wp, wr, pxr);
-        cross3(wp, pxr, ppxr);
-        for (int a = 0; a < 3; a++)
-            ta[a] = wr[a] + c1 * pxr[a] + c2 * ppxr[a];
-        qexp(wp, qa);
         qrot(q, ta, r);
         p[0] += r[0]; p[1] += r[1]; p[2] += r[2];
         qmul(q, qa, qn);
@@ -807,9 +824,16 @@ static void se3_one(const double *q, const double *p, const double *cov, const l
                     double *o)
 {
     double qc[MAX_WINDOW][4], pc[MAX_WINDOW][3], jac[6][6], acc[36] = {0.0};
+    double steps_q[MAX_WINDOW][4], steps_t[MAX_WINDOW][3];
+    int fresh[MAX_WINDOW];
     for (Py_ssize_t j = 0; j <= k; j++) {
         memcpy(qc[j], q + 4 * rows[j], sizeof qc[j]);
         memcpy(pc[j], p + 3 * rows[j], sizeof pc[j]);
+    }
+    for (Py_ssize_t j = 0; j < k; j++) {
+        fresh[j] = 0;
+        if (valid[j + 1])
+            se3_step(qc[j], pc[j], qc[j + 1], pc[j + 1], w0[j], steps_q[j], steps_t[j]);
     }
     for (Py_ssize_t kk = 0; kk <= k; kk++) {
         if (!valid[kk])
@@ -818,6 +842,11 @@ static void se3_one(const double *q, const double *p, const double *cov, const l
         double q0[4], p0[3];
         memcpy(q0, qc[kk], sizeof q0);
         memcpy(p0, pc[kk], sizeof p0);
+        /* the steps beside control kk see its perturbation */
+        if (kk > 0)
+            fresh[kk - 1] = 1;
+        if (kk < k)
+            fresh[kk] = 1;
         int nonzero = 0;
         for (int r = 0; r < 6; r++) {
             double pp[2][3], qq[2][4];
@@ -832,6 +861,7 @@ static void se3_one(const double *q, const double *p, const double *cov, const l
                     qmul(e, q0, qc[kk]);
                 }
                 se3_pose((const double (*)[4])qc, (const double (*)[3])pc, valid, w0, k,
+                         (const double (*)[4])steps_q, (const double (*)[3])steps_t, fresh,
                          pp[sgn], qq[sgn]);
                 memcpy(qc[kk], q0, sizeof q0);
                 memcpy(pc[kk], p0, sizeof p0);
@@ -844,6 +874,10 @@ static void se3_one(const double *q, const double *p, const double *cov, const l
                 jac[3 + a][r] = dr[a] / (2.0 * step);
             }
         }
+        if (kk > 0)
+            fresh[kk - 1] = 0;
+        if (kk < k)
+            fresh[kk] = 0;
         for (int a = 0; a < 6 && !nonzero; a++)
             for (int b = 0; b < 6 && !nonzero; b++)
                 nonzero = jac[a][b] != 0.0;
