@@ -19,6 +19,7 @@ import pytest
 from pose_interp.config import SourceConfig
 from pose_interp.core import so3
 from pose_interp.core.covariance import (
+    CHAIN_SCALAR_MAX_STAMPS,
     chain_covariance,
     compose_covariance,
     invert_covariance,
@@ -164,9 +165,16 @@ def test_chain_of_two_covariance_links_matches_monte_carlo():
     back = store.query('back', t, with_covariance=True)
     qi = so3.inverse(q)
     _assert_close(_spread(-so3.rotate(qi, p), qi, back.p[0], back.q[0]), back.cov[0])
-    # and the chain's array path (many stamps) gives the one-stamp answers
-    many = store.query('cam', _stamps(samples), with_covariance=True)
-    np.testing.assert_allclose(many.cov[3], chain.cov[0], rtol=1e-12, atol=1e-18)
+    # and the chain's array path (many stamps) gives the few-stamp (scalar) answers
+    few = _stamps(samples)
+    many_t = np.concatenate([few, few + 7_000_000, few + 9_000_000])
+    assert many_t.shape[0] > CHAIN_SCALAR_MAX_STAMPS >= few.shape[0]
+    many = store.query('cam', many_t, with_covariance=True)
+    np.testing.assert_allclose(many.cov[:few.shape[0]],
+                               store.query('cam', few, with_covariance=True).cov,
+                               rtol=1e-9, atol=1e-12 * np.abs(many.cov).max())
+    np.testing.assert_allclose(many.cov[3], chain.cov[0], rtol=1e-9,
+                               atol=1e-12 * np.abs(many.cov).max())
 
 
 def test_chain_without_covariances_stays_nan():

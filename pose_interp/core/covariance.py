@@ -636,6 +636,10 @@ def invert_covariance(p_a_b, q_a_b, cov_a_b) -> np.ndarray:
     return 0.5 * (out + np.swapaxes(out, -1, -2))
 
 
+#: Up to this many stamps ``chain_covariance`` takes them one by one (scalar paths).
+CHAIN_SCALAR_MAX_STAMPS = 8
+
+
 def chain_covariance(steps, t_ns: np.ndarray) -> np.ndarray:
     """
     First-order covariance ``(M, 6, 6)`` of a chain's pose at int64 stamps ``t_ns`` (M,).
@@ -649,6 +653,10 @@ def chain_covariance(steps, t_ns: np.ndarray) -> np.ndarray:
     """
     t = np.asarray(t_ns, dtype=np.int64).reshape(-1)
     m = t.shape[0]
+    if 0 < m <= CHAIN_SCALAR_MAX_STAMPS:
+        # stamp by stamp: the splines' scalar paths and 6x6 products cost less than numpy's
+        # batched calls here (the same formulas)
+        return np.stack([_chain_covariance_one(steps, int(x)) for x in t.tolist()])
     p = q = cov = None
     carried = False
     for step in steps:
@@ -678,3 +686,58 @@ def chain_covariance(steps, t_ns: np.ndarray) -> np.ndarray:
     out = np.array(cov, dtype=np.float64)
     out[np.isnan(p).any(axis=1) | np.isnan(q).any(axis=1)] = np.nan
     return out
+
+
+def _matrix_one(q) -> np.ndarray:
+    x, y, z, w = q
+    return np.array([[1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
+                     [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
+                     [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)]])
+
+
+def _hat_one(v) -> np.ndarray:
+    x, y, z = v
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def _chain_covariance_one(steps, t: int) -> np.ndarray:
+    """``chain_covariance`` at one stamp ``(6, 6)``: scalar poses, single 6x6 products."""
+    p = q = cov = None
+    carried = False
+    for step in steps:
+        edge = step.edge
+        c = None
+        if edge.static:
+            ps, qs = tuple(edge.p_xyz), tuple(edge.q_xyzw)
+        else:
+            ps, qs, _ = edge.spline.pose_at(t)
+            if edge.spline.has_covariance:
+                c = edge.spline.covariance_at(t)
+                carried = True
+        if step.inverted:
+            qi = (-qs[0], -qs[1], -qs[2], qs[3])
+            if c is not None:
+                rt = _matrix_one(qs).T
+                j = np.zeros((6, 6))
+                j[:3, :3] = j[3:, 3:] = -rt
+                j[:3, 3:] = -rt @ _hat_one(ps)
+                c = j @ c @ j.T
+            r = so3.rotate_tuple(qi, ps)
+            ps, qs = (-r[0], -r[1], -r[2]), qi
+        if p is None:
+            p, q, cov = ps, qs, c
+            continue
+        r_mat = _matrix_one(q)
+        if cov is not None:
+            ja = np.eye(6)
+            ja[:3, 3:] = -_hat_one(r_mat @ np.array(ps))
+            cov = ja @ cov @ ja.T
+        if c is not None:
+            jb = np.zeros((6, 6))
+            jb[:3, :3] = jb[3:, 3:] = r_mat
+            cov = jb @ c @ jb.T if cov is None else cov + jb @ c @ jb.T
+        r = so3.rotate_tuple(q, ps)
+        p, q = (p[0] + r[0], p[1] + r[1], p[2] + r[2]), so3.compose_tuple(q, qs)
+    if not carried or cov is None or any(v != v for v in p + q):
+        return nan_covariances(1)[0]
+    return 0.5 * (cov + cov.T)
