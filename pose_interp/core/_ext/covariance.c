@@ -1,17 +1,24 @@
 /*
- * One stamp's first-order covariance through a window of samples (pose_interp.core.covariance).
+ * First-order covariances through a window of samples (pose_interp.core.covariance), compiled.
  *
  * A node answers one pose at a time, and for a window of a dozen samples with full 6x6
  * covariances the plain-Python version (core.covariance.*_one, the reference the tests hold this
- * to) costs 120-145 us a stamp, the numpy one 0.6 ms: here the same arithmetic in C. Plain C on
- * the C API of Python (buffers, no numpy headers), no -ffast-math.
+ * to) costs 120-145 us a stamp, the numpy one 0.6 ms; an array of stamps paid 8-100 us a stamp
+ * in numpy. Here the same arithmetic in C, the loops over many stamps without the GIL. Plain C
+ * on the C API of Python (buffers, no numpy headers), no -ffast-math.
  *
- *   not_a_knot(tw, j, out): the not-a-knot weights of one window (not_a_knot_weights_one).
+ *   not_a_knot(tw, j, out): the not-a-knot weights of one window (not_a_knot_weights_one);
+ *       not_a_knot_many(t, k, lo, j, out) of many windows.
  *   transported(w, dx, q, q_curve, ref, cov, skip_weight, out): the transported rotation
  *       Jacobians and the split sum (transported_rotation_jacobians_one,
  *       split_window_covariance_one), the weights w given (dx None) or from the (4, K) weight
  *       polynomials w at dx; a sample without a covariance (all NaN) whose weight is below
- *       skip_weight in size is left out.
+ *       skip_weight in size is left out. transported_many(...) for the stamps of a run
+ *       (spline's array path), transported_rows(...) for windows of any rows (shoemake).
+ *   cumulative_many(q, winc, cov, rows, valid, cum, out): the cumulative form's exact
+ *       Jacobians (cumulative_rotation_jacobians) and the split sum, many stamps.
+ *   se3_many(q, p, cov, rows, valid, w0, step, out): se3's central-difference Jacobians
+ *       (se3._se3_jacobians) and the full sum, many stamps.
  *   bisect(col, x, lo, hi, origin_ns): bisect_right of x over rows lo .. hi of a float64
  *       seconds or int64 nanoseconds column (read as (t - origin_ns) / 1e9).
  */
