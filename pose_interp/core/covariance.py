@@ -660,16 +660,11 @@ def chain_covariance(steps, t_ns: np.ndarray) -> np.ndarray:
     p = q = cov = None
     carried = False
     for step in steps:
-        edge = step.edge
-        c = None
-        if edge.static:
-            ps = np.broadcast_to(np.asarray(edge.p_xyz, dtype=np.float64), (m, 3))
-            qs = np.broadcast_to(np.asarray(edge.q_xyzw, dtype=np.float64), (m, 4))
-        else:
-            ps, qs = edge.spline(t)
-            if edge.spline.has_covariance:
-                c = edge.spline.covariance_at(t)
-                carried = True
+        ps, qs, c = _link(step.edge, t)
+        carried = carried or c is not None
+        if step.edge.static:
+            ps = np.broadcast_to(np.asarray(ps, dtype=np.float64), (m, 3))
+            qs = np.broadcast_to(np.asarray(qs, dtype=np.float64), (m, 4))
         if step.inverted:
             if c is not None:
                 c = invert_covariance(ps, qs, c)
@@ -686,6 +681,20 @@ def chain_covariance(steps, t_ns: np.ndarray) -> np.ndarray:
     out = np.array(cov, dtype=np.float64)
     out[np.isnan(p).any(axis=1) | np.isnan(q).any(axis=1)] = np.nan
     return out
+
+
+def _link(edge, t):
+    """
+    One link's pose and covariance at int64 stamps ``t`` (M,) or one int stamp.
+
+    A static edge gives its transform (tuples) and None; a dynamic one its spline's poses (the
+    scalar path for an int) and covariances, None when the spline holds none (exact).
+    """
+    if edge.static:
+        return tuple(edge.p_xyz), tuple(edge.q_xyzw), None
+    spline = edge.spline
+    ps, qs = spline.pose_at(t)[:2] if isinstance(t, int) else spline(t)
+    return ps, qs, spline.covariance_at(t) if spline.has_covariance else None
 
 
 def _matrix_one(q) -> np.ndarray:
@@ -705,15 +714,8 @@ def _chain_covariance_one(steps, t: int) -> np.ndarray:
     p = q = cov = None
     carried = False
     for step in steps:
-        edge = step.edge
-        c = None
-        if edge.static:
-            ps, qs = tuple(edge.p_xyz), tuple(edge.q_xyzw)
-        else:
-            ps, qs, _ = edge.spline.pose_at(t)
-            if edge.spline.has_covariance:
-                c = edge.spline.covariance_at(t)
-                carried = True
+        ps, qs, c = _link(step.edge, t)
+        carried = carried or c is not None
         if step.inverted:
             qi = (-qs[0], -qs[1], -qs[2], qs[3])
             if c is not None:

@@ -81,6 +81,21 @@ static int get_int64s(PyObject *obj, Py_buffer *view, Py_ssize_t count, const ch
     return 0;
 }
 
+/*
+ * The next of a function's buffers: v[*have] from o ('d' float64, 'w' writable float64, 'q'
+ * int64; count values, any when < 0), *have counting those taken (to release), or -1 with the
+ * exception set.
+ */
+static int take(Py_buffer *v, int *have, PyObject *o, Py_ssize_t count, const char *what,
+                char kind)
+{
+    int r = kind == 'q' ? get_int64s(o, &v[*have], count, what)
+                        : get_doubles(o, &v[*have], count, what, kind == 'w');
+    if (r == 0)
+        (*have)++;
+    return r;
+}
+
 static void split_sum(const double *w, double (*m)[9], Py_ssize_t k, const double *cov,
                       const long long *rows, double skip, double *o);
 
@@ -284,34 +299,25 @@ static PyObject *py_transported_many(PyObject *self, PyObject *args)
     Py_buffer v[9];
     int have = 0;
     PyObject *result = NULL;
-    if (get_doubles(odx, &v[0], -1, "dx", 0) < 0)
+    if (take(v, &have, odx, -1, "dx", 'd') < 0)
         goto done;
-    have = 1;
     Py_ssize_t m = v[0].len / 8;
-    if (get_doubles(ocoef, &v[1], -1, "coef", 0) < 0)
+    if (take(v, &have, ocoef, -1, "coef", 'd') < 0)
         goto done;
-    have = 2;
-    if (get_int64s(owhich, &v[2], m, "which") < 0)
+    if (take(v, &have, owhich, m, "which", 'q') < 0)
         goto done;
-    have = 3;
-    if (get_doubles(oq, &v[3], -1, "q", 0) < 0)
+    if (take(v, &have, oq, -1, "q", 'd') < 0)
         goto done;
-    have = 4;
-    if (get_int64s(olo, &v[4], m, "lo") < 0)
+    if (take(v, &have, olo, m, "lo", 'q') < 0)
         goto done;
-    have = 5;
-    if (get_int64s(oref, &v[5], m, "ref") < 0)
+    if (take(v, &have, oref, m, "ref", 'q') < 0)
         goto done;
-    have = 6;
-    if (get_doubles(oqc, &v[6], 4 * m, "q_curve", 0) < 0)
+    if (take(v, &have, oqc, 4 * m, "q_curve", 'd') < 0)
         goto done;
-    have = 7;
-    if (get_doubles(ocov, &v[7], -1, "cov", 0) < 0)
+    if (take(v, &have, ocov, -1, "cov", 'd') < 0)
         goto done;
-    have = 8;
-    if (get_doubles(oout, &v[8], 36 * m, "out", 1) < 0)
+    if (take(v, &have, oout, 36 * m, "out", 'w') < 0)
         goto done;
-    have = 9;
     Py_ssize_t n = v[3].len / 32, n_coef = v[1].len / (32 * k);
     if (v[3].len != n * 32 || v[7].len != n * 288 || v[1].len != n_coef * 32 * k) {
         PyErr_Format(PyExc_ValueError, "q (N, 4), cov (N, 6, 6) and coef (B, 4, %zd) must "
@@ -488,19 +494,15 @@ static PyObject *py_not_a_knot_many(PyObject *self, PyObject *args)
     Py_buffer v[4];
     int have = 0;
     PyObject *result = NULL;
-    if (get_int64s(olo, &v[0], -1, "lo") < 0)
+    if (take(v, &have, olo, -1, "lo", 'q') < 0)
         goto done;
-    have = 1;
     Py_ssize_t nb = v[0].len / 8;
-    if (get_int64s(oj, &v[1], nb, "j") < 0)
+    if (take(v, &have, oj, nb, "j", 'q') < 0)
         goto done;
-    have = 2;
-    if (get_doubles(ot, &v[2], -1, "t", 0) < 0)
+    if (take(v, &have, ot, -1, "t", 'd') < 0)
         goto done;
-    have = 3;
-    if (get_doubles(oout, &v[3], 4 * k * nb, "out", 1) < 0)
+    if (take(v, &have, oout, 4 * k * nb, "out", 'w') < 0)
         goto done;
-    have = 4;
     Py_ssize_t n = v[2].len / 8;
     const long long *lo = v[0].buf, *jj = v[1].buf;
     if (k < 2 || k > MAX_WINDOW) {
@@ -661,70 +663,64 @@ static void cumulative_one(const double *q, const double *winc, const double *co
 }
 
 /*
- * cumulative_many(q, winc, cov, rows, valid, cum, out): M stamps of the cumulative form, the
- * controls of stamp s rows[s] (M, K + 1) with valid[s] (M, K + 1, int64), cumulative weights
- * cum (M, K); out (M, 36). Without the GIL.
+ * The arguments of cumulative_many and se3_many: the stored samples q (N, 4), a second column
+ * x (N, width: the increments or the positions) and cov (N, 36); per stamp s of M its controls'
+ * rows[s] (M, K + 1) and valid[s] (M, K + 1, int64), cumulative weights cum (M, K), out
+ * (M, 36). Checked (shapes, rows in range), or -1 with the exception set.
  */
-static PyObject *py_cumulative_many(PyObject *self, PyObject *args)
-{
-    PyObject *oq, *ow, *oc, *orows, *ovalid, *ocum, *oout;
-    if (!PyArg_ParseTuple(args, "OOOOOOO", &oq, &ow, &oc, &orows, &ovalid, &ocum, &oout))
-        return NULL;
+typedef struct {
     Py_buffer v[7];
-    int have = 0;
-    PyObject *result = NULL;
-    if (get_doubles(oq, &v[0], -1, "q", 0) < 0)
-        goto done;
-    have = 1;
-    Py_ssize_t n = v[0].len / 32;
-    if (get_doubles(ow, &v[1], 3 * n, "winc", 0) < 0)
-        goto done;
-    have = 2;
-    if (get_doubles(oc, &v[2], 36 * n, "cov", 0) < 0)
-        goto done;
-    have = 3;
-    if (get_doubles(oout, &v[3], -1, "out", 1) < 0)
-        goto done;
-    have = 4;
-    Py_ssize_t m = v[3].len / 288;
-    if (get_doubles(ocum, &v[4], -1, "cum", 0) < 0)
-        goto done;
-    have = 5;
-    Py_ssize_t k = m ? v[4].len / 8 / m : 0;
-    if (get_int64s(orows, &v[5], m * (k + 1), "rows") < 0)
-        goto done;
-    have = 6;
-    if (get_int64s(ovalid, &v[6], m * (k + 1), "valid") < 0)
-        goto done;
-    have = 7;
+    int have;
+    Py_ssize_t n, m, k;
+} Controls;
+
+static void release_controls(Controls *c)
+{
+    for (int i = 0; i < c->have; i++)
+        PyBuffer_Release(&c->v[i]);
+    c->have = 0;
+}
+
+static int get_controls(PyObject *const *o, Py_ssize_t width, const char *x_name, Controls *c)
+{
+    /* o: q, x, cov, rows, valid, cum, out */
+    Py_buffer *v = c->v;
+    c->have = 0;
+    if (take(v, &c->have, o[0], -1, "q", 'd') < 0)
+        return -1;
+    Py_ssize_t n = c->n = v[0].len / 32;
+    if (take(v, &c->have, o[1], width * n, x_name, 'd') < 0)
+        goto fail;
+    if (take(v, &c->have, o[2], 36 * n, "cov", 'd') < 0)
+        goto fail;
+    if (take(v, &c->have, o[6], -1, "out", 'w') < 0)
+        goto fail;
+    Py_ssize_t m = c->m = v[3].len / 288;
+    if (take(v, &c->have, o[5], -1, "cum", 'd') < 0)
+        goto fail;
+    Py_ssize_t k = c->k = m ? v[4].len / 8 / m : 0;
+    if (take(v, &c->have, o[3], m * (k + 1), "rows", 'q') < 0)
+        goto fail;
+    if (take(v, &c->have, o[4], m * (k + 1), "valid", 'q') < 0)
+        goto fail;
     if (m && (k < 1 || k + 1 > MAX_WINDOW || v[4].len != m * k * 8 || v[3].len != m * 288)) {
         PyErr_Format(PyExc_ValueError, "cum (M, K) with 1 <= K < %d and out (M, 6, 6), got "
                      "%zd and %zd values", MAX_WINDOW, v[4].len / 8, v[3].len / 8);
-        goto done;
+        goto fail;
     }
-    const long long *rows = v[5].buf, *valid = v[6].buf;
+    const long long *rows = v[5].buf;
     for (Py_ssize_t e = 0; e < m * (k + 1); e++) {
         if (rows[e] < 0 || rows[e] >= n) {
             PyErr_Format(PyExc_ValueError, "control row %lld out of range (%zd rows)", rows[e],
                          n);
-            goto done;
+            goto fail;
         }
     }
-    const double *q = v[0].buf, *winc = v[1].buf, *cov = v[2].buf, *cum = v[4].buf;
-    double *out = v[3].buf;
-    Py_BEGIN_ALLOW_THREADS
-    for (Py_ssize_t s = 0; s < m; s++)
-        cumulative_one(q, winc, cov, rows + s * (k + 1), valid + s * (k + 1), cum + s * k, k,
-                       out + 36 * s);
-    Py_END_ALLOW_THREADS
-    result = Py_None;
-    Py_INCREF(result);
-done:
-    for (int i = 0; i < have; i++)
-        PyBuffer_Release(&v[i]);
-    return result;
+    return 0;
+fail:
+    release_controls(c);
+    return -1;
 }
-
 
 /* ---------------------------------------------------------------- se3's joint construction */
 
@@ -912,73 +908,54 @@ static void se3_one(const double *q, const double *p, const double *cov, const l
 }
 
 /*
- * se3_many(q, p, cov, rows, valid, w0, step, out): M stamps of se3's covariance, the controls
- * of stamp s the stored rows[s] (M, K + 1) of q (N, 4), p (N, 3), cov (N, 36), valid[s]
- * (M, K + 1, int64), cumulative weights w0 (M, K); out (M, 36). Without the GIL.
+ * cumulative_many(q, winc, cov, rows, valid, cum, out): M stamps of the cumulative form, the
+ * controls of stamp s rows[s] (M, K + 1) with valid[s] (M, K + 1, int64), cumulative weights
+ * cum (M, K); winc (N, 3) the stored increments; out (M, 36).
+ * se3_many(q, p, cov, rows, valid, w0, step, out): the same for se3, p (N, 3) the positions,
+ * w0 its cumulative weights, step the central differences'. Both without the GIL.
  */
-static PyObject *py_se3_many(PyObject *self, PyObject *args)
+static PyObject *controls_many(PyObject *args, int se3)
 {
-    PyObject *oq, *op, *oc, *orows, *ovalid, *ow, *oout;
-    double step;
-    if (!PyArg_ParseTuple(args, "OOOOOOdO", &oq, &op, &oc, &orows, &ovalid, &ow, &step, &oout))
+    PyObject *o[7];
+    double step = 0.0;
+    if (se3 ? !PyArg_ParseTuple(args, "OOOOOOdO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5],
+                                &step, &o[6])
+            : !PyArg_ParseTuple(args, "OOOOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5],
+                                &o[6]))
         return NULL;
-    Py_buffer v[7];
-    int have = 0;
-    PyObject *result = NULL;
-    if (get_doubles(oq, &v[0], -1, "q", 0) < 0)
-        goto done;
-    have = 1;
-    Py_ssize_t n = v[0].len / 32;
-    if (get_doubles(op, &v[1], 3 * n, "p", 0) < 0)
-        goto done;
-    have = 2;
-    if (get_doubles(oc, &v[2], 36 * n, "cov", 0) < 0)
-        goto done;
-    have = 3;
-    if (get_doubles(oout, &v[3], -1, "out", 1) < 0)
-        goto done;
-    have = 4;
-    Py_ssize_t m = v[3].len / 288;
-    if (get_doubles(ow, &v[4], -1, "w0", 0) < 0)
-        goto done;
-    have = 5;
-    Py_ssize_t k = m ? v[4].len / 8 / m : 0;
-    if (get_int64s(orows, &v[5], m * (k + 1), "rows") < 0)
-        goto done;
-    have = 6;
-    if (get_int64s(ovalid, &v[6], m * (k + 1), "valid") < 0)
-        goto done;
-    have = 7;
-    if (m && (k < 1 || k + 1 > MAX_WINDOW || v[4].len != m * k * 8 || v[3].len != m * 288
-              || !(step > 0.0))) {
-        PyErr_Format(PyExc_ValueError, "w0 (M, K) with 1 <= K < %d, out (M, 6, 6) and a "
-                     "positive step, got %zd and %zd values, step %g", MAX_WINDOW,
-                     v[4].len / 8, v[3].len / 8, step);
-        goto done;
+    if (se3 && !(step > 0.0)) {
+        PyErr_Format(PyExc_ValueError, "step must be positive, got %g", step);
+        return NULL;
     }
-    const long long *rows = v[5].buf, *valid = v[6].buf;
-    for (Py_ssize_t e = 0; e < m * (k + 1); e++) {
-        if (rows[e] < 0 || rows[e] >= n) {
-            PyErr_Format(PyExc_ValueError, "control row %lld out of range (%zd rows)", rows[e],
-                         n);
-            goto done;
-        }
-    }
-    const double *q = v[0].buf, *p = v[1].buf, *cov = v[2].buf, *w0 = v[4].buf;
-    double *out = v[3].buf;
+    Controls c;
+    if (get_controls(o, 3, se3 ? "p" : "winc", &c) < 0)
+        return NULL;
+    const double *q = c.v[0].buf, *x = c.v[1].buf, *cov = c.v[2].buf, *cum = c.v[4].buf;
+    const long long *rows = c.v[5].buf, *valid = c.v[6].buf;
+    double *out = c.v[3].buf;
+    Py_ssize_t m = c.m, k = c.k;
     Py_BEGIN_ALLOW_THREADS
-    for (Py_ssize_t s = 0; s < m; s++)
-        se3_one(q, p, cov, rows + s * (k + 1), valid + s * (k + 1), w0 + s * k, k, step,
-                out + 36 * s);
+    for (Py_ssize_t s = 0; s < m; s++) {
+        const long long *r = rows + s * (k + 1), *ok = valid + s * (k + 1);
+        if (se3)
+            se3_one(q, x, cov, r, ok, cum + s * k, k, step, out + 36 * s);
+        else
+            cumulative_one(q, x, cov, r, ok, cum + s * k, k, out + 36 * s);
+    }
     Py_END_ALLOW_THREADS
-    result = Py_None;
-    Py_INCREF(result);
-done:
-    for (int i = 0; i < have; i++)
-        PyBuffer_Release(&v[i]);
-    return result;
+    release_controls(&c);
+    Py_RETURN_NONE;
 }
 
+static PyObject *py_cumulative_many(PyObject *self, PyObject *args)
+{
+    return controls_many(args, 0);
+}
+
+static PyObject *py_se3_many(PyObject *self, PyObject *args)
+{
+    return controls_many(args, 1);
+}
 
 /*
  * transported_rows(w, rows, ref, q, q_curve, cov, skip, out): M stamps, stamp s's window the
@@ -995,30 +972,23 @@ static PyObject *py_transported_rows(PyObject *self, PyObject *args)
     Py_buffer v[7];
     int have = 0;
     PyObject *result = NULL;
-    if (get_int64s(oref, &v[0], -1, "ref") < 0)
+    if (take(v, &have, oref, -1, "ref", 'q') < 0)
         goto done;
-    have = 1;
     Py_ssize_t m = v[0].len / 8;
-    if (get_doubles(ow, &v[1], -1, "w", 0) < 0)
+    if (take(v, &have, ow, -1, "w", 'd') < 0)
         goto done;
-    have = 2;
     Py_ssize_t k = m ? v[1].len / 8 / m : 1;
-    if (get_int64s(orows, &v[2], m * k, "rows") < 0)
+    if (take(v, &have, orows, m * k, "rows", 'q') < 0)
         goto done;
-    have = 3;
-    if (get_doubles(oq, &v[3], -1, "q", 0) < 0)
+    if (take(v, &have, oq, -1, "q", 'd') < 0)
         goto done;
-    have = 4;
     Py_ssize_t n = v[3].len / 32;
-    if (get_doubles(oqc, &v[4], 4 * m, "q_curve", 0) < 0)
+    if (take(v, &have, oqc, 4 * m, "q_curve", 'd') < 0)
         goto done;
-    have = 5;
-    if (get_doubles(ocov, &v[5], 36 * n, "cov", 0) < 0)
+    if (take(v, &have, ocov, 36 * n, "cov", 'd') < 0)
         goto done;
-    have = 6;
-    if (get_doubles(oout, &v[6], 36 * m, "out", 1) < 0)
+    if (take(v, &have, oout, 36 * m, "out", 'w') < 0)
         goto done;
-    have = 7;
     const long long *rows = v[2].buf, *ref = v[0].buf;
     if (k < 1 || k > MAX_WINDOW || v[1].len != m * k * 8) {
         PyErr_Format(PyExc_ValueError, "w (M, K) with 1 <= K <= %d, got %zd values for %zd "

@@ -590,23 +590,12 @@ class InterpolatingSplineSegment(Segment):
         m = x.shape[0]
         if sample_cov is None or m == 0:
             return nan_covariances(m)
-        t = self.t_s
-        n = t.shape[0]
-        cov = np.asarray(sample_cov, dtype=np.float64)
-        i = np.clip(np.searchsorted(t, x, side='right') - 1, 0, n - 2)
-        half = COVARIANCE_HALF_WINDOW
-        width = min(2 * half, n)
-        lo = np.clip(i - half + 1, 0, n - width)
+        t, cov, i, lo, width, brackets, inverse, b_lo, first, q_s = self._windows(x, sample_cov)
+        rows = q_s.shape[0]
         # one weight solve per bracket asked (compiled, O(K) each), then every stamp in C
-        brackets, inverse = np.unique(i, return_inverse=True)
-        b_lo = np.clip(brackets - half + 1, 0, n - width)
         coef = np.empty((brackets.shape[0], 4, width))
         _covariance.not_a_knot_many(t, width, b_lo.astype(np.int64),
                                     (brackets - b_lo).astype(np.int64), coef)
-        first = int(lo.min())
-        rows = int(lo.max()) + width - first
-        q_s = np.empty((rows, 4))
-        self._state.read('q', self._state.lo + first, q_s)
         _, q_curve = self.evaluate(x)
         out = np.empty((m, 6, 6))
         _covariance.transported_many(
@@ -618,12 +607,14 @@ class InterpolatingSplineSegment(Segment):
         out[end] = cov[i[end] + 1]
         return out
 
-    def covariance_reference(self, t_s, sample_cov):
-        """``covariance`` in numpy (what the compiled batch is tested against)."""
-        x = np.asarray(t_s, dtype=np.float64).reshape(-1)
-        m = x.shape[0]
-        if sample_cov is None or m == 0:
-            return nan_covariances(m)
+    def _windows(self, x, sample_cov):
+        """
+        Each stamp's window of samples: the stamps ``t``, ``cov``, bracket ``i``, first row ``lo``.
+
+        With the window's ``width``, the brackets asked (``brackets``, ``inverse``: each
+        stamp's), their windows' first rows ``b_lo``, and the rotations ``q_s`` of the rows
+        ``first ..`` that the windows span.
+        """
         t = self.t_s
         n = t.shape[0]
         cov = np.asarray(sample_cov, dtype=np.float64)
@@ -632,11 +623,20 @@ class InterpolatingSplineSegment(Segment):
         width = min(2 * half, n)
         lo = np.clip(i - half + 1, 0, n - width)
         brackets, inverse = np.unique(i, return_inverse=True)
-        coef = self._bracket_weights(t, brackets, np.clip(brackets - half + 1, 0, n - width),
-                                     width)
+        b_lo = np.clip(brackets - half + 1, 0, n - width)
         first = int(lo.min())
         q_s = np.empty((int(lo.max()) + width - first, 4))
         self._state.read('q', self._state.lo + first, q_s)
+        return t, cov, i, lo, width, brackets, inverse, b_lo, first, q_s
+
+    def covariance_reference(self, t_s, sample_cov):
+        """``covariance`` in numpy (what the compiled batch is tested against)."""
+        x = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        m = x.shape[0]
+        if sample_cov is None or m == 0:
+            return nan_covariances(m)
+        t, cov, i, lo, width, brackets, inverse, b_lo, first, q_s = self._windows(x, sample_cov)
+        coef = self._bracket_weights(t, brackets, b_lo, width)
         cols = np.arange(width)[None, :]
 
         def part(z):
