@@ -284,3 +284,45 @@ def test_node_and_offline_give_the_same_covariances(make_harness, rng, tmp_path)
         offline = rows[:, 1:].reshape(-1, 6, 6)
         assert np.isfinite(offline).all()
         np.testing.assert_allclose(node.cov, offline, rtol=0, atol=TOLERANCE, err_msg=source)
+
+
+def test_a_chain_composes_its_links_covariances(make_harness, rng):
+    # a chain map -> odom (PoseWithCovarianceStamped, with covariances) -> base_link
+    # (PoseStamped, none): its covariance is the first link's carried through the exact second
+    # one (core.covariance.compose_covariance, the Monte Carlo of test_covariance_chain.py);
+    # a chain over the second link alone has none (NaN)
+    from pose_interp.core.covariance import compose_covariance
+
+    h = make_harness({
+        'sources': ['loc', 'odo', 'cam', 'base'], 'diagnostics_rate_hz': 0.0,
+        'loc.topic': '/cov_chain/loc', 'loc.type': 'PoseWithCovarianceStamped',
+        'loc.parent_frame': 'map', 'loc.child_frame': 'odom', 'loc.window_s': 600.0,
+        'odo.topic': '/cov_chain/odo', 'odo.parent_frame': 'odom',
+        'odo.child_frame': 'base_link', 'odo.window_s': 600.0,
+        'cam.type': 'chain', 'cam.parent_frame': 'map', 'cam.child_frame': 'base_link',
+        'cam.window_s': 600.0,
+        'base.type': 'chain', 'base.parent_frame': 'odom', 'base.child_frame': 'base_link',
+        'base.window_s': 600.0})
+    t, p, q = helix_samples(SAMPLES)
+    cov = sample_covariances(SAMPLES, rng)
+    pub = h.publisher('/cov_chain/loc', PoseWithCovarianceStamped)
+    state = h.node.sources['loc']
+    for i in range(SAMPLES):
+        pub.publish(pose_cov_message(t[i], 'map', 0.3 * p[i], q[i], cov[i]))
+    wait_for(h.executor, lambda: state.received >= SAMPLES, SPIN_TIMEOUT_S, 'loc samples')
+    h.feed('odo', '/cov_chain/odo', t, p[::-1].copy(), q[::-1].copy(), frame_id='odom')
+    stamps = [int(v) for v in (t[:-1] + np.diff(t) // 3)[2:30]]
+    chain = h.client.get_poses('cam', stamps, with_covariance=True)
+    loc = h.client.get_poses('loc', stamps, with_covariance=True)
+    odo = h.client.get_poses('odo', stamps, with_covariance=True)
+    assert chain.response.success and np.all(chain.status == st.OK)
+    assert np.isfinite(chain.cov).all() and np.isnan(odo.cov).all()
+    want = compose_covariance(loc.p, loc.q, loc.cov, odo.p, None)
+    np.testing.assert_allclose(chain.cov, want, rtol=1e-9, atol=1e-12 * np.abs(want).max())
+    # the single-stamp service (the chain's scalar path) gives the same
+    single = covariance_rows(h.client.get_pose('cam', stamps[:3], with_covariance=True)
+                             .covariances)
+    np.testing.assert_allclose(single, chain.cov[:3], rtol=1e-9,
+                               atol=1e-12 * np.abs(want).max())
+    none = h.client.get_poses('base', stamps, with_covariance=True)
+    assert np.all(none.status == st.OK) and np.isnan(none.cov).all()
