@@ -505,6 +505,25 @@ class InterpolatingSplineSegment(Segment):
         k = _covariance.bisect(self._buf.arrays['t'], x, row0 + lo, row0 + n, self._origin_ns)
         return min(max(k - row0 - lo - 1, 0), n - lo - 2)
 
+    def _window_one(self, x: float):
+        """
+        One time's covariance window: ``(at, lo, width, tw, j)``.
+
+        ``at`` the sample whose stamp ``x`` is (None otherwise), the window's first row ``lo``,
+        its ``width`` and stamps ``tw``, the bracket's column ``j`` in it.
+        """
+        state = self._state
+        n = state.n - state.lo
+        i = self._bracket_one(x)
+        width = min(2 * COVARIANCE_HALF_WINDOW, n)
+        lo = min(max(i - COVARIANCE_HALF_WINDOW + 1, 0), n - width)
+        tw = np.empty(width)
+        state.read('t', state.lo + lo, tw)
+        j = i - lo
+        t0, t1 = float(tw[j]), float(tw[j + 1])
+        at = (i if x == t0 else i + 1) if x == t0 or x == t1 else None
+        return at, lo, width, tw, j
+
     def covariance_one(self, t_s, sample_cov):
         """
         ``covariance`` at one time: the same window, weights and Jacobians, compiled.
@@ -518,16 +537,10 @@ class InterpolatingSplineSegment(Segment):
             return nan_covariances(1)[0]
         x = float(t_s)
         state = self._state
-        n = state.n - state.lo
-        i = self._bracket_one(x)
-        width = min(2 * COVARIANCE_HALF_WINDOW, n)
-        lo = min(max(i - COVARIANCE_HALF_WINDOW + 1, 0), n - width)
-        tw = np.empty(width)
-        state.read('t', state.lo + lo, tw)
-        j = i - lo
-        t0, t1 = float(tw[j]), float(tw[j + 1])
-        if x == t0 or x == t1:
-            return np.array(sample_cov[i if x == t0 else i + 1], dtype=np.float64)
+        at, lo, width, tw, j = self._window_one(x)
+        if at is not None:
+            return np.array(sample_cov[at], dtype=np.float64)
+        t0 = float(tw[j])
         cache = self.__dict__.setdefault('_cov_cache', {})
         key = (float(tw[0]), float(tw[-1]), width, j)
         coef = cache.get(key)
@@ -551,17 +564,11 @@ class InterpolatingSplineSegment(Segment):
             return nan_covariances(1)[0]
         x = float(t_s)
         state = self._state
-        n = state.n - state.lo
-        i = self._bracket_one(x)
-        width = min(2 * COVARIANCE_HALF_WINDOW, n)
-        lo = min(max(i - COVARIANCE_HALF_WINDOW + 1, 0), n - width)
-        tw = np.empty(width)
-        state.read('t', state.lo + lo, tw)
+        at, lo, width, tw, j = self._window_one(x)
+        if at is not None:
+            return np.array(sample_cov[at], dtype=np.float64)
         tw = tw.tolist()
-        j = i - lo
         t0 = tw[j]
-        if x == t0 or x == tw[j + 1]:
-            return np.array(sample_cov[i if x == t0 else i + 1], dtype=np.float64)
         coef = not_a_knot_weights_one(tw, j)
         dx = x - t0
         w = [((c0 * dx + c1) * dx + c2) * dx + c3 for c0, c1, c2, c3 in zip(*coef)]
