@@ -157,15 +157,19 @@ def method_limits(method_draws: int) -> None:
 def _bracket_formula(method):
     """The code before: the method's covariance is the base class's bracket propagation."""
     cls = segment_class(method)
-    own = cls.__dict__.get('covariance')
-    cls.covariance = Segment.covariance
+    # the one-stamp path too (the methods that have their own would bypass the array one)
+    names = ('covariance', 'covariance_one')
+    own = {name: cls.__dict__.get(name) for name in names}
+    for name in names:
+        setattr(cls, name, getattr(Segment, name))
     try:
         yield
     finally:
-        if own is None:
-            del cls.covariance
-        else:
-            cls.covariance = own
+        for name in names:
+            if own[name] is None:
+                delattr(cls, name)
+            else:
+                setattr(cls, name, own[name])
 
 
 def _periodic(n, seed=3):
