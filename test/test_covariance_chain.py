@@ -194,3 +194,18 @@ def test_chain_covariance_is_nan_where_the_chain_has_no_pose():
     assert np.isnan(chain.p[1]).all() and np.isnan(chain.cov[1]).all()
     # the function alone, on an empty chain: NaN
     assert np.isnan(chain_covariance((), t)).all()
+
+
+def test_a_method_named_in_the_request_keeps_the_links_covariances():
+    # a request that names a method rebuilds every dynamic edge with it: the covariance
+    # link must keep its covariances (not be taken for an exact one)
+    store, samples = _store(loc_cov=True, odo_cov=False)
+    t = _stamps(samples)
+    t = np.concatenate([t, t + 5_000_000, t + 9_000_000])  # the array path too
+    chain = store.query('cam', t, method='linear', with_covariance=True)
+    loc = store.query('loc', t, method='linear', with_covariance=True)
+    p_rest = so3.rotate(so3.inverse(loc.q), chain.p - loc.p)
+    want = compose_covariance(loc.p, loc.q, loc.cov, p_rest, None)
+    np.testing.assert_allclose(chain.cov, want, rtol=1e-9, atol=1e-15)
+    # and it is linear's, not the default method's
+    assert not np.allclose(chain.cov, store.query('cam', t, with_covariance=True).cov)
