@@ -132,11 +132,7 @@ def test_bad_arguments_are_refused_naming_them():
                              np.ones((1, 4), dtype=np.int64), np.full((1, 3), 0.5), 1e-5, out)
 
 
-def test_a_batch_lets_other_threads_run():
-    # Another thread watches the output of a long compiled batch: it can see it half filled
-    # (the first stamp written, the last not yet) only if it runs while the loop does, which
-    # under the GIL it never could (the batch would hold it from start to end).
-    rng = np.random.default_rng(2)
+def _se3_batch(rng):
     t_ns, p, q, c = _run(rng, 400, 0.1)
     spline = PoseSpline(t_ns, p, q, method='se3', covariance=c)
     run = spline._live[0]
@@ -146,6 +142,44 @@ def test_a_batch_lets_other_threads_run():
     k = cum.shape[2]
     idx = np.minimum(b[:, None] + np.arange(k + 1)[None, :], len(seg._store) - 1)
     out = np.full((x.shape[0], 6, 6), np.nan)
+
+    def batch():
+        _covariance.se3_many(seg._store.q, seg._store.p,
+                             np.ascontiguousarray(spline._segment_cov(run)),
+                             idx.astype(np.int64), np.ones(idx.shape, dtype=np.int64),
+                             np.ascontiguousarray(cum[0]), 1e-5, out)
+    return batch, out
+
+
+def _spline_batch(rng):
+    # the default method's array path (InterpolatingSegment.covariance), its two C calls
+    t_ns, p, q, c = _run(rng, 2000, 0.1)
+    spline = PoseSpline(t_ns, p, q, method='spline', covariance=c)
+    run = spline._live[0]
+    seg = run.seg
+    x = spline._seconds(np.sort(rng.integers(int(t_ns[0]), int(t_ns[-1]), size=400_000)))
+    t, cov, i, lo, width, brackets, inverse, b_lo, first, q_s = seg._windows(
+        x, spline._segment_cov(run))
+    coef = np.empty((brackets.shape[0], 4, width))
+    _covariance.not_a_knot_many(t, width, b_lo.astype(np.int64),
+                                (brackets - b_lo).astype(np.int64), coef)
+    _, q_curve = seg.evaluate(x)
+    out = np.full((x.shape[0], 6, 6), np.nan)
+
+    def batch():
+        _covariance.transported_many(
+            coef, width, inverse.astype(np.int64).reshape(-1), x - t[i], q_s,
+            (lo - first).astype(np.int64), (i - lo).astype(np.int64), q_curve,
+            np.ascontiguousarray(cov[first:first + q_s.shape[0]]), 0.02, out)
+    return batch, out
+
+
+@pytest.mark.parametrize('make', [_se3_batch, _spline_batch], ids=['se3', 'spline'])
+def test_a_batch_lets_other_threads_run(make):
+    # Another thread watches the output of a long compiled batch: it can see it half filled
+    # (the first stamp written, the last not yet) only if it runs while the loop does, which
+    # under the GIL it never could (the batch would hold it from start to end).
+    batch, out = make(np.random.default_rng(2))
     seen = {'half': False, 'done': False}
 
     def watch():
@@ -155,10 +189,7 @@ def test_a_batch_lets_other_threads_run():
     thread = threading.Thread(target=watch)
     thread.start()
     try:
-        _covariance.se3_many(seg._store.q, seg._store.p,
-                             np.ascontiguousarray(spline._segment_cov(run)),
-                             idx.astype(np.int64), np.ones(idx.shape, dtype=np.int64),
-                             np.ascontiguousarray(cum[0]), 1e-5, out)
+        batch()
     finally:
         seen['done'] = True
         thread.join()
