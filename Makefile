@@ -14,7 +14,8 @@ IFACE_SRCS := $(wildcard interfaces/*/CMakeLists.txt interfaces/*/package.xml \
 	interfaces/*/srv/*.srv interfaces/*/msg/*.msg)
 IFACE_TOOLS := tools/setup.sh tools/build_interfaces.sh tools/cmake/strip_foreign_includes.cmake
 PROJECT_SRCS := setup.py setup.cfg package.xml resource/pose_interp \
-	$(wildcard config/*.yaml launch/*.py) $(wildcard pose_interp/core/_ext/*.[ch])
+	$(wildcard config/*.yaml launch/*.py) $(wildcard pose_interp/core/_ext/*.[ch]) \
+	$(wildcard pose_interp/ros/_ext/*.[ch])
 
 # The core tests (no rclpy) that also run under Ubuntu 24.04's numpy 1.26.4 / scipy 1.11.4.
 CORE_TESTS = $(wildcard test/test_so3.py test/test_spline*.py test/test_methods_*.py \

@@ -53,13 +53,21 @@ SMOOTHING_EXTENSION = Extension(
     extra_compile_args=['-O2'],
 )
 
+# A serialized TFMessage's transforms, read in bulk (the Python reader is in ros/cdr.py).
+TF_MESSAGE_EXTENSION = Extension(
+    'pose_interp.ros._ext._tfmessage',
+    sources=['pose_interp/ros/_ext/tfmessage.c'],
+    extra_compile_args=['-O2'],
+)
+
 
 setup(
     name=PACKAGE_NAME,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*', 'benchmarks', 'tools']),
     data_files=_data_files(),
-    ext_modules=[SPLINE_EXTENSION, GP_EXTENSION, COVARIANCE_EXTENSION, SMOOTHING_EXTENSION],
+    ext_modules=[SPLINE_EXTENSION, GP_EXTENSION, COVARIANCE_EXTENSION, SMOOTHING_EXTENSION,
+                 TF_MESSAGE_EXTENSION],
     install_requires=['setuptools'],
     zip_safe=False,
     maintainer='pose_interp maintainers',

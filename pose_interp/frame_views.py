@@ -92,6 +92,11 @@ CHANGES_MAX = 4 * DEFAULT_TF_MAX_FRAMES
 # Stale edges forgotten per sweep at most (a bounded step under the node's lock).
 FORGET_STEP = 256
 TF_TOPICS = ('/tf', '/tf_static')
+#: What a budget's drop within a message returns (one object per reason: the message's summary,
+#: ``TfBatch.first_drop`` and the counts, says the rest).
+BUDGET_DROPS = (DROP_MESSAGE_BUDGET, DROP_FRAME_BUDGET)
+_BUDGET_RESULTS = {reason: AddResult(False, reason, detail='the summary of its message says it')
+                   for reason in BUDGET_DROPS}
 
 
 class TfLimits:
@@ -122,14 +127,23 @@ class TfLimits:
 
 
 class TfBatch:
-    """What one ``/tf`` message has done so far: new frames (its budget), and shape changes."""
+    """
+    What one ``/tf`` message has done so far: new frames (its budget), and shape changes.
 
-    __slots__ = ('new_frames', 'changed', 'now_s')
+    ``budget_drops`` counts the message's transforms dropped by the budgets; ``first_drop`` is
+    the first one's text: the rest cost a counter each (no text, no result object), so the
+    thousands of new frames of a storm beyond the budget cost little, and the caller reports
+    them once for the whole message.
+    """
+
+    __slots__ = ('new_frames', 'changed', 'now_s', 'budget_drops', 'first_drop')
 
     def __init__(self) -> None:
         self.new_frames = 0
         self.changed = False
         self.now_s = time.monotonic()
+        self.budget_drops: Counter[str] = Counter()
+        self.first_drop = ''
 
 
 class RefusedEdge:
@@ -541,6 +555,16 @@ class TfTree:
         self.last_drop = f'{reason}: {text}'
         return AddResult(False, reason, detail=text)
 
+    def _budget_drop(self, reason: str, batch: TfBatch | None, text) -> AddResult:
+        """A budget's drop; within a message, only the first one's ``text()`` is built."""
+        if batch is None:
+            return self._drop(reason, text())
+        self.drops[reason] += 1
+        batch.budget_drops[reason] += 1
+        if not batch.first_drop:
+            batch.first_drop = self.last_drop = f'{reason}: {text()}'
+        return _BUDGET_RESULTS[reason]
+
     def add(self, parent: str, child: str, t_ns: int, p, q, static: bool,
             batch: TfBatch | None = None):
         """
@@ -565,16 +589,15 @@ class TfTree:
             new = (not graph.has_frame(parent)) + (not graph.has_frame(child))
             if new:
                 limits = self.limits
-                name = edge_name(parent, child)
                 if batch is not None and (batch.new_frames + new
                                           > limits.max_new_frames_per_message):
-                    return None, self._drop(DROP_MESSAGE_BUDGET, (
-                        f'the edge {name} would add {new} frame(s) beyond the '
-                        f'{limits.max_new_frames_per_message} new frames one message may add '
-                        f'(tf_max_new_frames_per_message)')), False
+                    return None, self._budget_drop(DROP_MESSAGE_BUDGET, batch, lambda: (
+                        f'the edge {edge_name(parent, child)} would add {new} frame(s) beyond '
+                        f'the {limits.max_new_frames_per_message} new frames one message may '
+                        f'add (tf_max_new_frames_per_message)')), False
                 if graph.n_frames + new > limits.max_frames:
-                    return None, self._drop(DROP_FRAME_BUDGET, (
-                        f'the edge {name} would add {new} frame(s) to the '
+                    return None, self._budget_drop(DROP_FRAME_BUDGET, batch, lambda: (
+                        f'the edge {edge_name(parent, child)} would add {new} frame(s) to the '
                         f'{graph.n_frames} the tree holds, beyond tf_max_frames = '
                         f'{limits.max_frames}')), False
             edge = TfEdge(parent, child)
@@ -989,6 +1012,20 @@ class FrameViews:
         if batch.changed:
             batch.changed = False
             self.resolve()
+
+    def end_tf_message(self, batch: TfBatch) -> str:
+        """
+        After a message's last step: its budget drops in one line ('' when none).
+
+        The tree's ``last_drop`` (diagnostics) becomes that line.
+        """
+        if not batch.budget_drops:
+            return ''
+        counts = ', '.join(f'{reason} {n}' for reason, n in batch.budget_drops.items())
+        text = (f'{sum(batch.budget_drops.values())} transform(s) of one message dropped '
+                f'({counts}); the first: {batch.first_drop}')
+        self.tf.last_drop = text
+        return text
 
     def views_using_source(self, name: str) -> list[str]:
         """The chain views whose chain has source ``name`` as an edge (for the triggers)."""

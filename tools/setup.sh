@@ -178,9 +178,10 @@ case $step in
         # setup.py builds the C kernels; `pip install -e` (the project step) does the same for
         # .venv. Rebuilt only when a source is newer than the module it makes.
         stale=no
-        for src in "$root"/pose_interp/core/_ext/*.[ch] "$root/setup.py"; do
+        for src in "$root"/pose_interp/core/_ext/*.[ch] "$root"/pose_interp/ros/_ext/*.[ch] \
+                "$root/setup.py"; do
             found=no
-            for so in "$root"/pose_interp/core/_ext/_*.so; do
+            for so in "$root"/pose_interp/core/_ext/_*.so "$root"/pose_interp/ros/_ext/_*.so; do
                 [ -e "$so" ] || continue
                 found=yes
                 [ "$src" -nt "$so" ] && stale=yes

@@ -29,6 +29,7 @@ from rclpy.serialization import deserialize_message
 
 from pose_interp.core.errors import PoseInterpError
 from pose_interp.ros import conversions as conv
+from pose_interp.ros._ext import _tfmessage
 
 _ENDIAN = {b'\x00\x01': '<', b'\x00\x00': '>'}
 _STAMP = {e: struct.Struct(e + 'iII') for e in '<>'}  # sec, nanosec, len(frame_id)
@@ -157,6 +158,59 @@ def read_tf_message(msg) -> list:
         return out
     except _CANNOT_READ:
         return read_tf_message(_deserialize(msg, conv.tf_message_type()))
+
+
+class TfMessageReader:
+    """
+    The transforms of one ``tf2_msgs/TFMessage``, handed out a step at a time.
+
+    A message can hold thousands of transforms (anyone may publish ``/tf``): the compiled
+    reader (``ros/_ext/tfmessage.c``) first checks the whole buffer, building nothing (about
+    20 us for 4000 transforms), then builds each step's tuples when asked, so no step holds the
+    GIL for long and a message is taken whole or not at all. Bytes it cannot read go through
+    :func:`read_tf_message` (rclpy), as every other type's do; a message object is read at
+    once.
+
+    Attributes
+    ----------
+    count : int
+        The message's transforms.
+
+    Raises
+    ------
+    MalformedMessageError
+        Bytes that are not a TFMessage (from the constructor: nothing was taken).
+    """
+
+    __slots__ = ('count', '_buf', '_at', '_list', '_done')
+
+    def __init__(self, msg) -> None:
+        self._buf = None
+        self._list: list = []
+        self._done = 0
+        if isinstance(msg, bytes):
+            try:
+                self.count = _tfmessage.count(msg)
+                self._buf, self._at = msg, _HEADER + 4
+                return
+            except ValueError:
+                pass
+        self._list = read_tf_message(msg)
+        self.count = len(self._list)
+
+    def take(self, k: int) -> list:
+        """The next ``k`` transforms (fewer at the end), as :func:`read_tf_message` gives them."""
+        if self._buf is not None:
+            out, self._at = _tfmessage.read(self._buf, self._at, min(k, self.count - self._done))
+        else:
+            out = self._list[self._done:self._done + k]
+        self._done += len(out)
+        return out
+
+    @property
+    def left(self) -> int:
+        """Transforms not taken yet."""
+        return self.count - self._done
 
 
 #: ``type`` parameter -> (message class, reader of its serialized bytes), as

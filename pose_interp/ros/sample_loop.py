@@ -16,6 +16,7 @@ uses the executor's own ``WaitSet`` binding; without it, :class:`SampleThread` u
 from __future__ import annotations
 
 from contextlib import ExitStack
+import functools
 import time
 
 from rclpy.event_handler import EventHandler
@@ -29,6 +30,11 @@ TAKES_PER_WAKE = 32
 #: of the loop's time when it was done on every wake-up (a py-spy profile under scenario (a)),
 #: and an event waits in the middleware until taken, so it is only seen up to this much later.
 EVENT_CHECK_S = IDLE_WAIT_NS / 1e9
+
+
+#: How long the loop waits between two steps of a TF message (ns): it lets go of the GIL, and
+#: a pose sample that arrives meanwhile is taken at once.
+TF_PAUSE_NS = 500_000
 
 
 class SampleLoop(LeanLoop):
@@ -45,9 +51,30 @@ class SampleLoop(LeanLoop):
         A node that is in no executor and holds only subscriptions (and their event handlers).
     on_error : callable, optional
         Called with the topic name and the exception.
+    inputs : SampleSubscriptions, optional
+        When given, a TF message is taken a step at a time between the loop's waits
+        (``inputs.tf_step``), the pose topics taken between the steps; while one is being
+        taken, the TF subscriptions stay out of the wait set (their messages wait in the
+        middleware's queue, in order).
     """
 
+    def __init__(self, node, on_error=None, inputs=None) -> None:
+        super().__init__(node, on_error)
+        self._inputs = inputs
+
     def spin(self) -> None:
+        """Take samples until ``shutdown`` or until the node's context is shut down."""
+        inputs = self._inputs
+        if inputs is not None:
+            inputs.defer_tf = True
+        try:
+            self._spin()
+        finally:
+            if inputs is not None:
+                inputs.defer_tf = False
+                inputs.drop_tf_jobs()
+
+    def _spin(self) -> None:
         """Take samples until ``shutdown`` or until the node's context is shut down."""
         context = self._node.context
         subs = list(self._node.subscriptions)
@@ -65,11 +92,15 @@ class SampleLoop(LeanLoop):
                     held.enter_context(event)
                 sub_handles = [sub.handle for sub in subs]
                 pointers = [(sub, handle.pointer) for sub, handle in zip(subs, sub_handles)]
+                inputs = self._inputs
+                tf_ids = {id(sub) for sub in inputs.tf_subscriptions} if inputs else set()
+                other_handles = [sub.handle for sub in subs if id(sub) not in tf_ids]
                 guard = self._guard.handle
                 events_due = 0.0
                 while not self._stop.is_set() and context.ok():
+                    busy = inputs is not None and inputs.tf_busy
                     wait_set.clear_entities()
-                    for handle in sub_handles:
+                    for handle in other_handles if busy else sub_handles:
                         wait_set.add_subscription(handle)
                     now = time.monotonic()
                     check_events = events and now >= events_due
@@ -78,7 +109,8 @@ class SampleLoop(LeanLoop):
                         for event in events:
                             event.add_to_wait_set(wait_set)
                     wait_set.add_guard_condition(guard)
-                    wait_set.wait(IDLE_WAIT_NS)  # EVENT_CHECK_S at most: events are not late
+                    # EVENT_CHECK_S at most: events are not late
+                    wait_set.wait(TF_PAUSE_NS if busy else IDLE_WAIT_NS)
                     if self._stop.is_set():
                         return
                     if check_events:
@@ -89,6 +121,8 @@ class SampleLoop(LeanLoop):
                     for sub, pointer in pointers:
                         if pointer in ready:
                             self._take(sub)
+                    if busy:
+                        inputs.tf_step()
         except InvalidHandle:
             return  # the node or the context went away
 
@@ -128,4 +162,5 @@ class SampleThread(LoopThread):
     """
 
     def __init__(self, node) -> None:
-        super().__init__(node, 'samples', node.inputs.subscribe_on, SampleLoop)
+        super().__init__(node, 'samples', node.inputs.subscribe_on,
+                         functools.partial(SampleLoop, inputs=node.inputs))

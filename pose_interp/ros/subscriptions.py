@@ -8,6 +8,7 @@ backward jump of the node's clock clears every source, as tf2 clears its buffer.
 
 from __future__ import annotations
 
+from collections import deque
 import math
 import time
 from typing import Callable
@@ -18,10 +19,11 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 
 from pose_interp.config import VIEW_SOURCE_TYPES
 from pose_interp.core.errors import FrameError
+from pose_interp.frame_views import BUDGET_DROPS
 from pose_interp.ros import conversions as conv
 from pose_interp.ros.accounting import LostCounter
 from pose_interp.ros.callbacks import guarded
-from pose_interp.ros.cdr import RAW_MESSAGE_TYPES, MalformedMessageError, read_tf_message
+from pose_interp.ros.cdr import RAW_MESSAGE_TYPES, MalformedMessageError, TfMessageReader
 from pose_interp.ros.qos import qos_profile, tf_profile, tf_static_profile
 from pose_interp.store import AddResult, SourceState, SourceStore
 from pose_interp.time_policy import SETTLE_AFTER_S
@@ -37,9 +39,16 @@ SETTLE_CHECK_S = SETTLE_AFTER_S / 4
 # steps back: a step of more than CLOCK_JUMP_BACK_S clears the sources and the reading; a
 # smaller one within those 5 ms lets through a sample that far beyond max_ahead_s at most.
 CLOCK_REUSE_S = 0.005
-# Transforms of one /tf message taken under one hold of the node's lock (about 1-2 ms of work),
-# and the pause between two steps, in which the other threads take the lock and the GIL.
-TF_STEP = 64
+# A step of a /tf message, taken under one hold of the node's lock: at most TF_STEP transforms
+# and about TF_STEP_S of work (checked after each TF_CHUNK transforms): a transform of a known
+# edge, or one the budgets drop, costs a few us, a new frame tens. Between two steps the
+# others take the lock and the GIL: the samples' loop waits TF_PAUSE_S on its wait set (the
+# pose topics taken meanwhile), or the thread sleeps that long. A service thread that asks for
+# the GIL during a step gets it at the step's end, not after the interpreter's 5 ms switch
+# interval.
+TF_STEP = 256
+TF_CHUNK = 16
+TF_STEP_S = 0.0005
 TF_PAUSE_S = 0.0005
 # A message that adds this many new frames or more is reported (a warning, throttled).
 TF_STORM_FRAMES = 100
@@ -59,6 +68,20 @@ def clock_jump_text(clock_change, delta_ns: int) -> str:
             int(ClockChange.ROS_TIME_ACTIVATED), int(ClockChange.ROS_TIME_DEACTIVATED)):
         return f'the clock changed type ({ClockChange(int(clock_change)).name}, jump {size})'
     return f'the clock jumped back ({size})'
+
+
+class _TfJob:
+    """A TF message being taken: its reader, its batch (budget), and how it arrived."""
+
+    __slots__ = ('reader', 'static', 'info', 'counter', 'batch', 'first')
+
+    def __init__(self, reader: TfMessageReader, static: bool, info, counter, batch) -> None:
+        self.reader = reader
+        self.static = static
+        self.info = info
+        self.counter = counter
+        self.batch = batch
+        self.first = True
 
 
 class SampleSubscriptions:
@@ -84,6 +107,12 @@ class SampleSubscriptions:
         self._on_sample = on_sample
         self._frames = store.frames
         self._subscriptions = []
+        #: the TF subscriptions (the samples' loop leaves them be while a message is taken)
+        self.tf_subscriptions = []
+        #: the TF messages being taken, oldest first, when ``defer_tf``
+        self._tf_jobs: deque[_TfJob] = deque()
+        #: set by the samples' loop, which runs the steps of a TF message between its takes
+        self.defer_tf = False
         self._clock_read_ns = 0
         self._clock_read_at = -math.inf
         #: the messages lost on each dynamic TF topic (see ros/accounting.py)
@@ -148,12 +177,13 @@ class SampleSubscriptions:
                 static = topic.endswith('tf_static')
                 profile = tf_static_profile() if static else tf_profile(depth)
                 counter = self.tf_lost.get(topic)
-                self._subscriptions.append(host.create_subscription(
+                self.tf_subscriptions.append(host.create_subscription(
                     tf_type, resolve(topic), guarded(node, 'tf:error', 'TF message refused',
                                                      lambda msg, info, s=static, c=counter:
                                                      self._on_tf(msg, s, info, c),
                                                      locked=False),
                     profile, event_callbacks=self._lost_events(counter), raw=True))
+                self._subscriptions.append(self.tf_subscriptions[-1])
 
     def _lost_events(self, counter: LostCounter | None) -> SubscriptionEventCallbacks:
         if counter is None:
@@ -202,37 +232,86 @@ class SampleSubscriptions:
                                      f'message ({err})')
 
     def _on_tf(self, msg, static: bool, info=None, counter: LostCounter | None = None) -> None:
-        # read outside the lock (no shared state), then taken in steps of TF_STEP transforms,
-        # letting go of the lock between them: a message of thousands of transforms never holds
-        # the samples or the services back for longer than one step
+        # checked whole first (a malformed message is taken not at all), then taken in steps
+        # that let go of the lock and the GIL between them: a message of thousands of
+        # transforms never holds the samples or the services back for longer than one step
         topic = 'TF static' if static else 'TF'
         try:
-            transforms = read_tf_message(msg)  # bytes (the subscription is raw) or a TFMessage
+            reader = TfMessageReader(msg)  # bytes (the subscription is raw) or a TFMessage
         except MalformedMessageError as err:
             self._count_malformed(topic, counter, info, err)
             return
-        if not transforms:  # nothing to read: not a lost message either
+        if not reader.count:  # nothing to read: not a lost message either
             self._count_malformed(topic, counter, info, 'a TFMessage without transforms')
             return
-        batch = self._frames.tf_batch()
-        began = time.monotonic()
-        for start in range(0, len(transforms), TF_STEP):
-            if start:
-                time.sleep(TF_PAUSE_S)  # the others' turn at the lock and the GIL
-            with self._node.lock:
-                if not start and counter is not None and transforms:
-                    self._count_lost('TF', counter, info, transforms[0][0])
-                for t_ns, p, q, parent, child in transforms[start:start + TF_STEP]:
-                    self._on_transform(t_ns, p, q, parent, child, static, batch)
+        job = _TfJob(reader, static, info, counter, self._frames.tf_batch())
+        if self.defer_tf:  # the samples' loop runs the steps between its takes
+            self._tf_jobs.append(job)
+            return
+        while self._tf_step(job):
+            time.sleep(TF_PAUSE_S)  # the others' turn at the lock and the GIL
+
+    @property
+    def tf_busy(self) -> bool:
+        """A TF message is being taken (the samples' loop then runs :meth:`tf_step`)."""
+        return bool(self._tf_jobs)
+
+    def tf_step(self) -> bool:
+        """
+        One step of the oldest TF message being taken; True while any is left.
+
+        The samples' loop calls it between its waits (``defer_tf``), so the pose topics are
+        taken between the steps of a storm, not after all of it; meanwhile it leaves the TF
+        subscriptions in the middleware's queue (their depth bounds what waits).
+        """
+        jobs = self._tf_jobs
+        if not jobs:
+            return False
+        try:
+            if not self._tf_step(jobs[0]):
+                jobs.popleft()
+        except Exception as err:  # as guarded(): the message is dropped, the node goes on
+            jobs.popleft()
+            self._node.throttle.warn('tf:error', f'TF message refused: {err!r}')
+        return bool(jobs)
+
+    def drop_tf_jobs(self) -> None:
+        """Forget the messages not taken yet (the samples' loop stops)."""
+        self._tf_jobs.clear()
+
+    def _tf_step(self, job: '_TfJob') -> bool:
+        """Up to ``TF_STEP`` transforms (or ``TF_STEP_S`` of work) of ``job``; True: more left."""
+        reader, batch = job.reader, job.batch
+        began = time.perf_counter()
+        with self._node.lock:
+            taken = 0
+            while reader.left and taken < TF_STEP:
+                chunk = reader.take(TF_CHUNK)
+                if job.first:
+                    job.first = False
+                    if job.counter is not None:
+                        self._count_lost('TF', job.counter, job.info, chunk[0][0])
+                for t_ns, p, q, parent, child in chunk:
+                    self._on_transform(t_ns, p, q, parent, child, job.static, batch)
                 self._frames.end_tf_step(batch)
+                taken += len(chunk)
+                if time.perf_counter() - began > TF_STEP_S:
+                    break
+            if reader.left:
+                return True
+            summary = self._frames.end_tf_message(batch)
+        name = '/tf_static' if job.static else '/tf'
+        if summary:
+            self._node.throttle.warn('tf:budget', f'{name}: {summary}')
         if batch.new_frames >= TF_STORM_FRAMES:
             # a robot sends its frames once (robot_state_publisher's /tf_static): many new ones
             # in one message later is unusual enough to say, with what it cost
             self._node.throttle.warn('tf:storm', (
-                f'one {"/tf_static" if static else "/tf"} message of {len(transforms)} '
-                f'transforms added {batch.new_frames} new frames, taken in '
-                f'{(time.monotonic() - began) * 1e3:.1f} ms ({self._frames.tf.graph.n_frames} '
-                f'frames now; tf_max_frames = {self._frames.tf.limits.max_frames})'))
+                f'one {name} message of {reader.count} transforms added {batch.new_frames} '
+                f'new frames, taken in {(time.monotonic() - batch.now_s) * 1e3:.1f} ms '
+                f'({self._frames.tf.graph.n_frames} frames now; tf_max_frames = '
+                f'{self._frames.tf.limits.max_frames})'))
+        return False
 
     def _on_transform(self, t_ns, p, q, parent, child, static, batch) -> None:
         try:
@@ -242,6 +321,8 @@ class SampleSubscriptions:
             self._node.throttle.warn('tf:frame', f'TF transform refused: {err}')
             return
         if result.held:  # the edge's stamp policy waits for the next transforms
+            return
+        if result.reason in BUDGET_DROPS:  # counted; the message's summary reports them
             return
         if not result.accepted:
             what = edge.name if edge is not None else f'{parent} -> {child}'
