@@ -839,6 +839,8 @@ class FrameViews:
         self._chain_curves: list[int] = []
         self._chain_removed = -1
         self._chain_from_tf: set[str] = set()  # children whose chains' edge is the TF tree's
+        # children whose TF edge the chains' graph left out (no chain reaches them yet)
+        self._chain_deferred: set[str] = set()
         self._needed_keys: dict[tuple[str, str], list[ViewState]] = {}
         self.tf_topics: dict[str, int] = {}
         for view in self.views.values():
@@ -854,6 +856,8 @@ class FrameViews:
                           or self._chain_needs_tf(v)]
         self._tf_view_ids = {id(v) for v in self._tf_views}
         self._chain_views = [v for v in self.views.values() if v.is_chain]
+        self._chain_frames = {f for v in self._chain_views for f in (v.parent_frame,
+                                                                     v.child_frame)}
         self.tf.track_changes = bool(self._chain_views)  # only the chains' graph takes them
         self._chain_given: dict[str, str] = {}
 
@@ -892,6 +896,7 @@ class FrameViews:
                 _remember(refused, graph, parent, child, err, text, now_s, True)
         self._chain_from_tf = set()
         if tf:
+            self._chain_deferred = set()
             self._chain_given = given
             for edge in self.tf.graph.edges:
                 self._chain_take(graph, refused, edge, now_s)
@@ -918,6 +923,28 @@ class FrameViews:
         except FrameError as err:
             text = f'the /tf edge {edge.name} is left out of the chains: {err}'
             _remember(refused, graph, edge.parent, edge.child, err, text, now_s, False)
+            return
+        # the edges above it that were left out while no chain could reach them come in now
+        deferred = self._chain_deferred
+        while edge.parent in deferred:
+            deferred.discard(edge.parent)
+            edge = self.tf.graph.parent_edge(edge.parent)
+            if edge is None:
+                return
+            self._chain_take(graph, refused, edge, now_s)
+
+    def _chain_defers(self, graph: FrameGraph, child: str) -> bool:
+        """
+        Whether the TF edge into ``child`` can wait outside the chains' graph.
+
+        A chain walks up from its two frames; a frame that no edge of the graph names yet is on
+        no such walk unless it is a chain's own frame. Its TF edge is taken when an edge from it
+        is (``_chain_take``): a storm of new leaf frames costs the chains' graph nothing.
+        """
+        if graph.has_frame(child) or child in self._chain_frames:
+            return False
+        self._chain_deferred.add(child)
+        return True
 
     def graph_for(self, view: ViewState):
         """``(graph, refused)`` for ``view``: the TF tree, or the chains' graph (synced)."""
@@ -940,7 +967,7 @@ class FrameViews:
                 now_s = time.monotonic()
                 for child in dict.fromkeys(tf.changes):  # each child once, in order
                     edge = tf.graph.parent_edge(child)
-                    if edge is not None:
+                    if edge is not None and not self._chain_defers(graph, child):
                         self._chain_take(graph, self._chain_refused, edge, now_s)
                 tf.changes.clear()
             if curves != self._chain_curves:  # a configured source cleared or rebuilt its spline

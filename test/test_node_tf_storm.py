@@ -321,3 +321,62 @@ def test_the_budgets_have_upper_limits_and_cannot_be_raised_while_running(make_h
     with pytest.raises(ConfigError, match='tf_max_frames'):
         PoseInterpNode(context=context, parameter_overrides=[
             Parameter(k, value=v) for k, v in tf_params(tf_max_frames=30000).items()])
+
+
+# ---------------------------------------------------------------------------------------------
+# In-process, no DDS: the chains' graph and the order in which a tree arrives
+
+def chain_views():
+    from pose_interp.config import SourceConfig
+    from pose_interp.frame_views import FrameViews, TfLimits
+    from pose_interp.store import SourceState
+
+    configs = [SourceConfig(name='odom', topic='/odom', type='PoseStamped', parent_frame='odom',
+                            child_frame='base_link', method='linear'),
+               SourceConfig(name='cam', type='chain', parent_frame='odom',
+                            child_frame='camera')]
+    state = SourceState(configs[0])
+    for k in range(5):
+        assert state.add(T0_NS + k * NS_PER_S, (float(k), 0.0, 0.0),
+                         (0.0, 0.0, 0.0, 1.0)).accepted
+    return FrameViews(configs, {'odom': state}, 'spline', tf_limits=TfLimits(5000, 5000))
+
+
+# base_link -> a -> b -> camera, static, each a different translation and rotation
+CHAIN_EDGES = {('base_link', 'a'): ((0.1, 0.0, 0.0), (0.0, 0.0, 0.38268343, 0.92387953)),
+               ('a', 'b'): ((0.0, 0.2, 0.0), (0.38268343, 0.0, 0.0, 0.92387953)),
+               ('b', 'camera'): ((0.0, 0.0, 0.3), (0.0, 0.38268343, 0.0, 0.92387953))}
+
+
+@pytest.mark.parametrize('order', [('base_link', 'a', 'b'), ('a', 'b', 'base_link'),
+                                   ('b', 'a', 'base_link'), ('a', 'base_link', 'b')])
+def test_a_chain_through_tf_resolves_whatever_order_its_edges_arrive_in(order):
+    """
+    The chains' graph leaves out a TF edge into a frame no chain reaches yet (a storm's leaves
+    cost it nothing) and takes it once an edge from that frame is taken: the chain is the same
+    whichever order the tree fills in, with a storm of leaves in between.
+    """
+    by_parent = {parent: (parent, child) for parent, child in CHAIN_EDGES}
+    answers = {}
+    for arrival in [('base_link', 'a', 'b'), order]:
+        views = chain_views()
+        batch = views.tf_batch()
+        for i, parent in enumerate(arrival):
+            key = by_parent[parent]
+            views.add_tf(*key, T0_NS, *CHAIN_EDGES[key], True, batch)
+            # leaves under every frame of the chain between its edges
+            for j in range(300):
+                views.add_tf(parent, f'leaf_{i}_{j}', T0_NS, (0.0, 0.0, 0.0),
+                             (0.0, 0.0, 0.0, 1.0), False, batch)
+            views.end_tf_step(batch)
+        result = views.views['cam'].query(np.array([T0_NS + 2 * NS_PER_S + 500_000_000]))
+        p, q, status, _, _ = result.rows()[0]
+        assert status == st.OK, result.message
+        answers[arrival] = (p, q)
+        graph, _ = views.graph_for(views.views['cam'])
+        assert [s.edge.child for s in graph.chain('odom', 'camera')] == [
+            'base_link', 'a', 'b', 'camera']
+    p_ref, q_ref = answers[('base_link', 'a', 'b')]
+    p, q = answers[order]
+    assert np.allclose(p, p_ref, atol=1e-12) and np.allclose(q, q_ref, atol=1e-12)
+    assert not np.allclose(p_ref, (2.5, 0.0, 0.0))  # the TF edges are in the answer
