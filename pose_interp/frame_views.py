@@ -184,7 +184,7 @@ class TfEdge:
     # many edges may exist at once (a tree of hundreds of frames): no per-edge dict, and what
     # an unused edge keeps stays small
     __slots__ = ('parent', 'child', 'name', 'static', 'static_stamp_ns', 'state', '_pending_t',
-                 '_pending_v', 'in_graph', 'received', 'drops', 'last_sample_s', 'arrived_s',
+                 '_pending_v', 'in_graph', 'received', '_drops', 'last_sample_s', 'arrived_s',
                  'users')
 
     def __init__(self, parent: str, child: str) -> None:
@@ -200,10 +200,20 @@ class TfEdge:
         self._pending_v = None
         self.in_graph = None  # the spline the graph holds for it, once kept
         self.received = 0
-        self.drops: Counter[str] = Counter()
+        # made when first needed, as ``users`` is a list only once a source needs the edge:
+        # each object the collector tracks per frame lengthens its full passes (a tree of
+        # thousands of frames after a storm: each pass a stall of milliseconds, GIL held)
+        self._drops: Counter[str] | None = None
         self.last_sample_s: float | None = None
         self.arrived_s = 0.0
-        self.users: list[str] = []
+        self.users: list[str] | tuple = ()
+
+    @property
+    def drops(self) -> Counter[str]:
+        """What the edge dropped, by reason."""
+        if self._drops is None:
+            self._drops = Counter()
+        return self._drops
 
     @property
     def placeholder(self) -> PoseSpline:
@@ -1085,7 +1095,7 @@ class FrameViews:
             edge = edges.get(key)
             if edge is None:
                 continue
-            edge.users = []
+            edge.users = ()
             if edge.state is not None:  # needed only while the tree was filling in
                 self.tf.release(edge)
         for key, views in users.items():
