@@ -352,9 +352,10 @@ CHAIN_EDGES = {('base_link', 'a'): ((0.1, 0.0, 0.0), (0.0, 0.0, 0.38268343, 0.92
                                    ('b', 'a', 'base_link'), ('a', 'base_link', 'b')])
 def test_a_chain_through_tf_resolves_whatever_order_its_edges_arrive_in(order):
     """
+    The chain is the same whichever order the tree fills in, leaves in between.
+
     The chains' graph leaves out a TF edge into a frame no chain reaches yet (a storm's leaves
-    cost it nothing) and takes it once an edge from that frame is taken: the chain is the same
-    whichever order the tree fills in, with a storm of leaves in between.
+    cost it nothing) and takes it once an edge from that frame is taken.
     """
     by_parent = {parent: (parent, child) for parent, child in CHAIN_EDGES}
     answers = {}

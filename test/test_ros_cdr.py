@@ -130,3 +130,89 @@ def test_types_without_covariance_read_none(type_name):
     msg = random_message(type_name, random.Random(1))
     _, raw_reader = cdr.RAW_MESSAGE_TYPES[type_name]
     assert raw_reader(serialize_message(msg))[5] is None
+
+
+def random_tf_message(count: int, rng: random.Random):
+    msg = conv.tf_message_type()()
+    msg.transforms = [random_message('TransformStamped', rng) for _ in range(count)]
+    if count > 2:  # names repeated from one transform to the next, as a storm's parent is
+        msg.transforms[2].header.frame_id = msg.transforms[1].header.frame_id
+    return msg
+
+
+def take_all(reader: cdr.TfMessageReader, step: int) -> list:
+    out = []
+    while reader.left:
+        out += reader.take(step)
+    return out
+
+
+@pytest.mark.parametrize('count', [1, 2, 7, 300])
+def test_the_compiled_tf_reader_reads_as_the_python_one(count):
+    """ros/_ext/tfmessage.c, taken a step at a time, gives what the struct reader gives."""
+    rng = random.Random(f'c-{count}')
+    for _ in range(20 if count < 300 else 3):
+        msg = random_tf_message(count, rng)
+        data = serialize_message(msg)
+        expected = [conv.read_transform_stamped(tf) for tf in msg.transforms]
+        assert cdr.read_tf_message(data) == expected  # the Python reader
+        assert cdr._tfmessage.count(data) == count  # the compiled one reads these bytes
+        for step in (1, 5, 16, count + 3):
+            reader = cdr.TfMessageReader(data)
+            assert reader.count == count
+            assert take_all(reader, step) == expected
+            assert reader.left == 0 and reader.take(4) == []
+        assert take_all(cdr.TfMessageReader(msg), 4) == expected  # an object too
+
+
+def big_endian_tf(transforms) -> bytes:
+    """A TFMessage in big-endian CDR, laid out by hand (rclpy writes little-endian only)."""
+    import struct
+    out = bytearray(b'\x00\x00\x00\x00') + struct.pack('>I', len(transforms))
+
+    def align(n):
+        while (len(out) - 4) % n:
+            out.append(0)
+    for sec, nanosec, parent, child, values in transforms:
+        align(4)
+        out += struct.pack('>iI', sec, nanosec)
+        for name in (parent, child):
+            align(4)
+            raw = name.encode() + b'\x00'
+            out += struct.pack('>I', len(raw)) + raw
+        align(8)
+        out += struct.pack('>7d', *values)
+    return bytes(out)
+
+
+def test_a_big_endian_tf_message_reads_the_same_in_both_readers():
+    rows = [(1_700_000_000, 5, 'odom', 'base_link', (1.0, 2.0, 3.0, 0.0, 0.0, 0.6, 0.8)),
+            (-3, 999_999_999, 'base_linké', 'cam', (-1.5, 0.0, 1e300, 1.0, 0.0, 0.0, 0.0))]
+    data = big_endian_tf(rows)
+    expected = [(sec * 1_000_000_000 + ns, v[:3], v[3:], a, b) for sec, ns, a, b, v in rows]
+    assert cdr.read_tf_message(data) == expected
+    assert cdr._tfmessage.count(data) == 2
+    assert cdr._tfmessage.read(data, 8, 5) == (expected, len(data))
+
+
+def test_a_tf_message_it_cannot_read_is_malformed_whole_or_read_by_rclpy():
+    """Every cut of a message, and a name that is not UTF-8: refused before any is taken."""
+    msg = random_tf_message(3, random.Random(3))
+    data = serialize_message(msg)
+    for cut in range(len(data)):
+        with pytest.raises(ValueError):
+            cdr._tfmessage.count(data[:cut])
+        with pytest.raises(cdr.MalformedMessageError):
+            cdr.TfMessageReader(data[:cut])
+    msg.transforms[1].child_frame_id = 'abc'
+    good = serialize_message(msg)
+    bad = good.replace(b'abc\x00', b'a\xffc\x00')
+    with pytest.raises(ValueError):
+        cdr._tfmessage.count(bad)
+    # the compiled reader gives it to rclpy, whose answer (a refusal, or its own reading) holds
+    assert _outcome(lambda b: take_all(cdr.TfMessageReader(b), 2), bad) == _outcome(
+        cdr.read_tf_message, bad)
+    # another encapsulation (XCDR2) goes the slow way too
+    assert _outcome(lambda b: take_all(cdr.TfMessageReader(b), 2), b'\x00\x07' + good[2:]) == \
+        _outcome(cdr.read_tf_message, b'\x00\x07' + good[2:])
+    assert cdr.TfMessageReader(serialize_message(conv.tf_message_type()())).count == 0
