@@ -539,6 +539,8 @@ class TfTree:
         self.track_changes = True
         self.tf_method = tf_method
         self.edge_methods = edge_methods
+        # made now, not inside the first /tf message's first step (it imports the methods)
+        _placeholder()
 
     def method_of(self, key: tuple[str, str]) -> str:
         return self.edge_methods.get(key, self.tf_method)

@@ -73,7 +73,8 @@ def clock_jump_text(clock_change, delta_ns: int) -> str:
 class _TfJob:
     """A TF message being taken: its reader, its batch (budget), and how it arrived."""
 
-    __slots__ = ('reader', 'static', 'info', 'counter', 'batch', 'first')
+    __slots__ = ('reader', 'static', 'info', 'counter', 'batch', 'first', 'steps', 'work_s',
+                 'longest_s')
 
     def __init__(self, reader: TfMessageReader, static: bool, info, counter, batch) -> None:
         self.reader = reader
@@ -82,6 +83,9 @@ class _TfJob:
         self.counter = counter
         self.batch = batch
         self.first = True
+        self.steps = 0
+        self.work_s = 0.0  # the steps' time under the lock
+        self.longest_s = 0.0
 
 
 class SampleSubscriptions:
@@ -297,9 +301,14 @@ class SampleSubscriptions:
                 taken += len(chunk)
                 if time.perf_counter() - began > TF_STEP_S:
                     break
-            if reader.left:
-                return True
-            summary = self._frames.end_tf_message(batch)
+            if not reader.left:
+                summary = self._frames.end_tf_message(batch)
+        spent = time.perf_counter() - began
+        job.steps += 1
+        job.work_s += spent
+        job.longest_s = max(job.longest_s, spent)
+        if reader.left:
+            return True
         name = '/tf_static' if job.static else '/tf'
         if summary:
             self._node.throttle.warn('tf:budget', f'{name}: {summary}')
@@ -309,8 +318,9 @@ class SampleSubscriptions:
             self._node.throttle.warn('tf:storm', (
                 f'one {name} message of {reader.count} transforms added {batch.new_frames} '
                 f'new frames, taken in {(time.monotonic() - batch.now_s) * 1e3:.1f} ms '
-                f'({self._frames.tf.graph.n_frames} frames now; tf_max_frames = '
-                f'{self._frames.tf.limits.max_frames})'))
+                f'({job.steps} steps, {job.work_s * 1e3:.1f} ms under the lock, the longest '
+                f'{job.longest_s * 1e3:.2f} ms; {self._frames.tf.graph.n_frames} frames now; '
+                f'tf_max_frames = {self._frames.tf.limits.max_frames})'))
         return False
 
     def _on_transform(self, t_ns, p, q, parent, child, static, batch) -> None:
