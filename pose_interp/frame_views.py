@@ -1046,6 +1046,53 @@ class FrameViews:
             return edge, result, []
         return edge, result, list(edge.users)
 
+    def add_tf_chunk(self, chunk, static: bool, batch: TfBatch) -> list:
+        """
+        ``add_tf`` for each transform of ``chunk``, in one call.
+
+        ``chunk`` holds transforms of one message as read, ``(t_ns, p, q, parent, child)``
+        each: a storm's thousands cost a loop, not three calls each.
+
+        Returns
+        -------
+        list of tuple
+            ``(parent, child, edge, result, views)`` for the transforms that need more than
+            their count: a drop to report, a cleared edge, views to wake; ``result`` is the
+            ``FrameError`` of a transform refused for its names. The budgets' drops (their
+            message's summary reports them) and what an edge no source needs takes are not
+            listed.
+        """
+        tf = self.tf
+        edges, unused = tf.edges, tf._unused
+        now_s = batch.now_s
+        out = []
+        for t_ns, p, q, parent, child in chunk:
+            key = (parent, child)
+            edge = edges.get(key)  # a name with a leading '/' takes the long way
+            if (edge is not None and edge.state is None and not static and not edge.static):
+                # the common case: a transform of a known dynamic edge that no source needs
+                edge.received += 1
+                edge.arrived_s = now_s
+                if key in unused:
+                    unused.move_to_end(key)
+                else:
+                    unused[key] = edge
+                edge.add_pending(t_ns, p, q)
+                continue
+            try:
+                edge, result, changed = tf.add(parent, child, t_ns, p, q, static, batch)
+            except FrameError as err:  # an empty frame name: this transform only
+                out.append((parent, child, None, err, None))
+                continue
+            if changed:
+                batch.changed = True
+            if result.accepted:
+                if (edge.static or edge.state is not None) and (edge.users or result.cleared):
+                    out.append((parent, child, edge, result, list(edge.users)))
+            elif not result.held and result.reason not in BUDGET_DROPS:
+                out.append((parent, child, edge, result, None))
+        return out
+
     def end_tf_step(self, batch: TfBatch) -> None:
         """After a step of a message's transforms: the views take the tree's new shape."""
         if batch.changed:

@@ -19,7 +19,6 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 
 from pose_interp.config import VIEW_SOURCE_TYPES
 from pose_interp.core.errors import FrameError
-from pose_interp.frame_views import BUDGET_DROPS
 from pose_interp.ros import conversions as conv
 from pose_interp.ros.accounting import LostCounter
 from pose_interp.ros.callbacks import guarded
@@ -295,8 +294,9 @@ class SampleSubscriptions:
                     job.first = False
                     if job.counter is not None:
                         self._count_lost('TF', job.counter, job.info, chunk[0][0])
-                for t_ns, p, q, parent, child in chunk:
-                    self._on_transform(t_ns, p, q, parent, child, job.static, batch)
+                for parent, child, edge, result, views in self._frames.add_tf_chunk(
+                        chunk, job.static, batch):
+                    self._tf_outcome(parent, child, edge, result, views)
                 self._frames.end_tf_step(batch)
                 taken += len(chunk)
                 if time.perf_counter() - began > TF_STEP_S:
@@ -323,16 +323,10 @@ class SampleSubscriptions:
                 f'tf_max_frames = {self._frames.tf.limits.max_frames})'))
         return False
 
-    def _on_transform(self, t_ns, p, q, parent, child, static, batch) -> None:
-        try:
-            edge, result, views = self._frames.add_tf(parent, child, t_ns, p, q, static,
-                                                      batch)
-        except FrameError as err:  # an empty frame name: this transform only
-            self._node.throttle.warn('tf:frame', f'TF transform refused: {err}')
-            return
-        if result.held:  # the edge's stamp policy waits for the next transforms
-            return
-        if result.reason in BUDGET_DROPS:  # counted; the message's summary reports them
+    def _tf_outcome(self, parent, child, edge, result, views) -> None:
+        """What a transform of a TF message did that needs saying (``add_tf_chunk``'s list)."""
+        if isinstance(result, FrameError):  # an empty frame name: this transform only
+            self._node.throttle.warn('tf:frame', f'TF transform refused: {result}')
             return
         if not result.accepted:
             what = edge.name if edge is not None else f'{parent} -> {child}'
