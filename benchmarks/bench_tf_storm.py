@@ -8,8 +8,10 @@ and the in-process part are that venv's; options the older node lacks are left o
 
 - take: the time the TF tree takes to take N new frames (500, 1000, 2000, 4000) in one message,
   in-process, with a ``chain`` source configured: the work the node does under its lock (before
-  issue 20 in one hold; after it in steps of 64 transforms), the same calls the TF callback
-  makes;
+  issue 20 in one hold; after it in steps of 64 transforms; since the compiled reader in chunks
+  of 16, ``FrameViews.add_tf_chunk``), the same calls the TF callback makes;
+- read: reading one serialized message of N transforms into the tuples the tree takes (the
+  struct reader of ros/cdr.py, or the compiled one where the checkout has it);
 - storm: the node as a process (sources: an Odometry-like 200 Hz PoseStamped ``odom``,
   ``odom -> base_link``, and a chain ``cam`` ``odom -> camera`` through a static
   ``base_link -> camera``), ``--storms`` messages of N new frames each (new names), 3 s apart
@@ -89,6 +91,14 @@ def take_seconds(n: int) -> float:
     p, q = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)
     gc.collect()  # the previous size's garbage is not this one's time
     start = time.perf_counter()
+    if hasattr(views, 'add_tf_chunk'):  # the TF callback's calls since the chunks
+        batch = views.tf_batch()
+        rows = [(T0_NS, p, q, 'base_link', f'storm_{i}') for i in range(n)]
+        for i in range(0, n, 16):
+            views.add_tf_chunk(rows[i:i + 16], False, batch)
+            views.end_tf_step(batch)
+        views.end_tf_message(batch)
+        return time.perf_counter() - start
     if hasattr(views, 'tf_batch'):
         batch = views.tf_batch()
         for i in range(n):
@@ -100,6 +110,28 @@ def take_seconds(n: int) -> float:
         for i in range(n):
             views.add_tf('base_link', f'storm_{i}', T0_NS, p, q, False)
     return time.perf_counter() - start
+
+
+def read_seconds(n: int) -> float:
+    """Reading one serialized message of ``n`` transforms into the tuples the tree takes."""
+    from rclpy.serialization import serialize_message
+
+    from pose_interp.ros import cdr
+    from pose_interp.ros import conversions as conv
+    data = serialize_message(conv.tf_message_type()(transforms=[
+        conv.transform_stamped(T0_NS, 'base_link', f'storm_{i}', (0.0, 0.0, 0.0),
+                               (0.0, 0.0, 0.0, 1.0)) for i in range(n)]))
+    best = float('inf')
+    for _ in range(3):
+        start = time.perf_counter()
+        if hasattr(cdr, 'TfMessageReader'):  # checked whole, then read a step at a time
+            reader = cdr.TfMessageReader(data)
+            while reader.left:
+                reader.take(16)
+        else:
+            cdr.read_tf_message(data)
+        best = min(best, time.perf_counter() - start)
+    return best
 
 
 # ---------------------------------------------------------------------------------------------
@@ -344,6 +376,9 @@ def main() -> int:
             seconds = take_seconds(n)
             print(f'take: {n} new frames in one message: {seconds * 1e3:.1f} ms '
                   f'({seconds / n * 1e6:.1f} us a frame); load {load()}')
+            seconds = read_seconds(n)
+            print(f'read: {n} transforms from the serialized message: {seconds * 1e3:.2f} ms '
+                  f'(best of 3; {seconds / n * 1e6:.2f} us a transform); load {load()}')
     if 'storm' in args.skip and 'names' in args.skip:
         return 0
     if not NODE_EXE.exists():
