@@ -501,7 +501,7 @@ def test_tf_sources_share_edges_diagnostics_name_them_and_reset_keeps_static(mak
     assert edges[('map', 'odom')].state.config.method == 'linear'
     assert edges[('map', 'odom')].state.curve.n_samples == 30   # the pending tail kept them
     assert edges[('base_link', 'wheel')].state is None
-    assert edges[('base_link', 'wheel')].users == []
+    assert not edges[('base_link', 'wheel')].users  # no source needs it
     t_mid = int(t_ns[10]) + 20_000_000
     _, _, status, response = h.client.get_pose_arrays('robot', [t_mid])
     assert response.success and status[0] == st.OK, response.message
