@@ -1064,11 +1064,29 @@ class FrameViews:
         """
         tf = self.tf
         edges, unused = tf.edges, tf._unused
+        graph, limits = tf.graph, tf.limits
+        has_frame = graph.has_frame
         now_s = batch.now_s
         out = []
         for t_ns, p, q, parent, child in chunk:
             key = (parent, child)
             edge = edges.get(key)  # a name with a leading '/' takes the long way
+            if edge is None and batch.first_drop and parent[:1] not in ('/', '') \
+                    and child[:1] not in ('/', ''):
+                # the budgets spent: a storm's further new frames are counted here, as
+                # TfTree.add would (the first drop's text is the message's already)
+                new = (not has_frame(parent)) + (not has_frame(child))
+                if new:
+                    if batch.new_frames + new > limits.max_new_frames_per_message:
+                        reason = DROP_MESSAGE_BUDGET
+                    elif graph.n_frames + new > limits.max_frames:
+                        reason = DROP_FRAME_BUDGET
+                    else:
+                        reason = ''
+                    if reason:
+                        tf.drops[reason] += 1
+                        batch.budget_drops[reason] += 1
+                        continue
             if (edge is not None and edge.state is None and not static and not edge.static):
                 # the common case: a transform of a known dynamic edge that no source needs
                 edge.received += 1

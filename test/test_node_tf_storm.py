@@ -381,3 +381,52 @@ def test_a_chain_through_tf_resolves_whatever_order_its_edges_arrive_in(order):
     p, q = answers[order]
     assert np.allclose(p, p_ref, atol=1e-12) and np.allclose(q, q_ref, atol=1e-12)
     assert not np.allclose(p_ref, (2.5, 0.0, 0.0))  # the TF edges are in the answer
+
+
+def test_a_chunk_takes_what_the_transforms_one_by_one_take():
+    """``add_tf_chunk`` (the TF callback's path) leaves the tree as ``add_tf`` does."""
+    import random
+
+    from pose_interp.config import SourceConfig
+    from pose_interp.core.errors import FrameError
+    from pose_interp.frame_views import FrameViews, TfLimits
+
+    rng = random.Random(20)
+    names = ['odom', 'base_link', '/base_link', 'camera', '', 'x', 'y'] + [
+        f'n{i}' for i in range(60)]
+    configs = [SourceConfig(name='robot', type='TF', parent_frame='odom',
+                            child_frame='base_link')]
+    one, chunked = (FrameViews(configs, {}, 'linear', tf_limits=TfLimits(40, 5))
+                    for _ in range(2))
+    for k in range(30):  # messages
+        static = rng.random() < 0.2
+        chunk = [(T0_NS + k * NS_PER_S, (rng.random(), 0.0, 0.0), (0.0, 0.0, 0.0, 1.0),
+                  rng.choice(names[:6]) if rng.random() < 0.5 else rng.choice(names),
+                  rng.choice(names)) for _ in range(rng.randint(1, 40))]
+        batch = one.tf_batch()
+        for i, (t_ns, p, q, parent, child) in enumerate(chunk):
+            try:
+                one.add_tf(parent, child, t_ns, p, q, static, batch)
+            except FrameError:
+                pass
+            if i % 16 == 15:
+                one.end_tf_step(batch)
+        one.end_tf_step(batch)
+        one.end_tf_message(batch)
+        batch = chunked.tf_batch()
+        for i in range(0, len(chunk), 16):
+            chunked.add_tf_chunk(chunk[i:i + 16], static, batch)
+            chunked.end_tf_step(batch)
+        chunked.end_tf_message(batch)
+        a, b = one.tf, chunked.tf
+        assert a.drops == b.drops and a.last_drop == b.last_drop, k
+        assert a.edges.keys() == b.edges.keys() and a.graph.n_frames == b.graph.n_frames, k
+        for key, edge in a.edges.items():
+            other = b.edges[key]
+            assert (edge.received, edge.static, edge.pending, edge.users) == (
+                other.received, other.static, other.pending, other.users), key
+            assert edge.drops == other.drops, key
+        assert a.refused.keys() == b.refused.keys() and list(a._unused) == list(b._unused)
+    drops = one.tf.drops  # every kind of drop happened, and a source's edges were kept
+    assert min(drops[r] for r in ('message_frame_budget', 'frame_budget', 'tree_conflict')) > 0
+    assert one.tf.graph.n_frames == 40 and one.tf._kept
