@@ -70,11 +70,15 @@ def percentile_ms(values_s, q: float) -> float:
 # The storm (the node as a process, as a user starts it)
 
 
-def test_a_storm_of_4000_new_frames_loses_no_sample_of_another_source(tmp_path):
+@pytest.mark.parametrize('raised', [False, True], ids=['default_budgets', 'budgets_raised'])
+def test_a_storm_of_4000_new_frames_loses_no_sample_of_another_source(tmp_path, raised):
     params = tmp_path / 'params.yaml'
     params.write_text(
         'pose_interp:\n  ros__parameters:\n    sources: [odom, cam]\n'
-        # the default budgets, as shipped: 500 of the storm's frames are taken, the rest dropped
+        # the default budgets, as shipped: 500 of the storm's frames are taken, the rest dropped;
+        # raised, all 4000 are taken (the pose topic is taken between the message's steps)
+        + ('    tf_max_frames: 20000\n    tf_max_new_frames_per_message: 20000\n' if raised
+           else '') +
         '    diagnostics_rate_hz: 2.0\n'
         '    odom:\n      topic: /storm/odom\n      method: linear\n      window_s: 600.0\n'
         '      parent_frame: odom\n      child_frame: base_link\n'
@@ -136,7 +140,8 @@ def test_a_storm_of_4000_new_frames_loses_no_sample_of_another_source(tmp_path):
             _, _, tree = report['tf tree']
             with open('/proc/loadavg') as f:
                 load = f.read().split()[:3]
-            print(f'\ntf storm: {STORM_FRAMES} new frames in one message; odom '
+            print(f'\ntf storm ({"budgets raised" if raised else "default budgets"}): '
+                  f'{STORM_FRAMES} new frames in one message; odom '
                   f'{source["samples_held"]} of {STREAM_SAMPLES} held, {source["lost"]} lost; '
                   f'get_pose one stamp during the storm: {len(latencies)} calls, p50 '
                   f'{percentile_ms(latencies, 50):.1f} ms, p99 {percentile_ms(latencies, 99):.1f} '
@@ -145,6 +150,10 @@ def test_a_storm_of_4000_new_frames_loses_no_sample_of_another_source(tmp_path):
             assert source['lost'] == '0', source
             assert source['samples_held'] == str(STREAM_SAMPLES), source
             assert sum(int(v) for k, v in source.items() if k.startswith('drops_')) == 0
+            if raised:  # every frame taken
+                assert tree['frames'] == str(STORM_FRAMES + 2), tree
+                assert tree['drops_message_frame_budget'] == '0', tree
+                return
             # base_link, camera and the 500 frames the message may add; the rest counted
             assert tree['frames'] == str(DEFAULT_NEW_FRAMES + 2), tree
             assert tree['drops_message_frame_budget'] == str(STORM_FRAMES - DEFAULT_NEW_FRAMES)
