@@ -297,10 +297,12 @@ class SampleSubscriptions:
                 for parent, child, edge, result, views in self._frames.add_tf_chunk(
                         chunk, job.static, batch):
                     self._tf_outcome(parent, child, edge, result, views)
-                self._frames.end_tf_step(batch)
                 taken += len(chunk)
                 if time.perf_counter() - began > TF_STEP_S:
                     break
+            # the views take the tree's new shape once a step (it costs O(views x chain
+            # length) and what changed)
+            self._frames.end_tf_step(batch)
             if not reader.left:
                 summary = self._frames.end_tf_message(batch)
         spent = time.perf_counter() - began
