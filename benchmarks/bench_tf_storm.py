@@ -297,8 +297,13 @@ def storm_run(rclpy, n: int, budgets, stream_s: float, storms: int) -> dict:
         during = [c[1] for c in calls if any(s <= c[0] < s + 1.0 for s in sent)]
         after = [c[1] for c in calls if c[0] >= first
                  and not any(s <= c[0] < s + 1.0 for s in sent)]
-        taken = ', '.join(m.group(1) for line in node.lines
-                          for m in [re.search(r'taken in ([0-9.]+) ms', line)] if m)
+        # "taken in W ms" (wall time in the node); since the steps between the samples also
+        # "(N steps, L ms under the lock, the longest S ms": shown as "W (L, S)"
+        found = [m for line in node.lines for m in [re.search(
+            r'taken in ([0-9.]+) ms(?: \((\d+) steps, ([0-9.]+) ms under the lock, the longest '
+            r'([0-9.]+) ms)?', line)] if m]
+        taken = ', '.join(m.group(1) + (f' ({m.group(3)}, {m.group(4)})' if m.group(2) else '')
+                          for m in found)
         return {
             'n': n, 'published': samples, 'held': int(source.get('samples_held', -1)),
             'lost_counted': source.get('lost', '?'), 'frames': tree.get('frames', '?'),
@@ -392,7 +397,9 @@ def main() -> int:
         for label, bounds in runs:
             for n in args.sizes:
                 r = storm_run(rclpy, n, bounds, args.stream_s, args.storms)
-                taken = f', node: taken in {r["taken_ms"]} ms' if r['taken_ms'] else ''
+                taken = (f', node: taken in {r["taken_ms"]} ms (wall; where given, in '
+                         f'parentheses: under the lock, the longest step)'
+                         if r['taken_ms'] else '')
                 print(f'storm ({label}): {args.storms} x {n} new frames: odom lost '
                       f'{r["published"] - r["held"]} of {r["published"]} (counted '
                       f'{r["lost_counted"]}); get_pose 1 stamp '
