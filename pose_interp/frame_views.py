@@ -1066,6 +1066,7 @@ class FrameViews:
         edges, unused = tf.edges, tf._unused
         graph, limits = tf.graph, tf.limits
         has_frame = graph.has_frame
+        placeholder = _placeholder()
         now_s = batch.now_s
         out = []
         for t_ns, p, q, parent, child in chunk:
@@ -1087,6 +1088,24 @@ class FrameViews:
                         tf.drops[reason] += 1
                         batch.budget_drops[reason] += 1
                         continue
+            if (edge is None and not static and parent[:1] not in ('/', '')
+                    and child[:1] not in ('/', '') and parent != child and has_frame(parent)
+                    and not has_frame(child)
+                    and batch.new_frames < limits.max_new_frames_per_message
+                    and graph.n_frames < limits.max_frames):
+                # a new leaf under a known frame within the budgets (a storm's frames):
+                # TfTree.add's work inline; a new frame closes no cycle and has no parent yet
+                edge = TfEdge(parent, child)
+                graph.add_leaf(parent, child, placeholder)
+                batch.new_frames += 1
+                edges[key] = edge
+                tf._changed(child)
+                batch.changed = True
+                edge.received = 1
+                edge.arrived_s = now_s
+                unused[key] = edge
+                edge.add_pending(int(t_ns), p, q)
+                continue
             if (edge is not None and edge.state is None and not static and not edge.static):
                 # the common case: a transform of a known dynamic edge that no source needs
                 edge.received += 1

@@ -164,6 +164,25 @@ def test_spline_appends_are_seen(rng):
     np.testing.assert_allclose(got.p_xyz[0], p[15], atol=1e-12)
 
 
+def test_a_leaf_added_without_checks_is_the_edge_set_dynamic_makes(rng):
+    t, p, q = _random_samples(rng, 20, S // 10)
+    spline = PoseSpline(t, p, q, method='linear')
+    checked, fast = FrameGraph(), FrameGraph()
+    for g in (checked, fast):
+        g.set_dynamic('map', 'odom', spline)
+    checked.set_dynamic('odom', 'base_link', spline)
+    fast.add_leaf('odom', 'base_link', spline)
+    for g in (checked, fast):
+        g.set_dynamic('base_link', 'camera', spline)  # the leaf takes a child of its own
+    assert fast.frames == checked.frames and fast.n_frames == checked.n_frames == 4
+    assert fast.parent_of('base_link') == 'odom' and fast.children_of('odom') == ('base_link',)
+    a, b = (g.lookup('map', 'camera', t[5:15]) for g in (checked, fast))
+    np.testing.assert_array_equal(a.p_xyz, b.p_xyz)
+    np.testing.assert_array_equal(a.status, b.status)
+    fast.remove_edge('odom', 'base_link')
+    assert fast.n_frames == 4 and 'base_link' in fast  # still the parent of camera
+
+
 def test_replace_and_remove_edges(rng):
     g = FrameGraph()
     g.set_static('a', 'b', (1.0, 0.0, 0.0), (0, 0, 0, 1))

@@ -571,6 +571,18 @@ class FrameGraph:
         self._insert(edge)
         return edge
 
+    def add_leaf(self, parent: str, child: str, spline: PoseSpline) -> Edge:
+        """
+        ``set_dynamic`` for a ``child`` new to the graph, its checks left to the caller.
+
+        For a tree that takes thousands of new frames at once (the node's TF tree in a storm):
+        the caller knows both names are keys as ``frame_name`` gives them, that ``child`` is in
+        no edge (so it closes no cycle and has no parent) and differs from ``parent``.
+        """
+        edge = Edge(parent, child, spline)
+        self._insert(edge)
+        return edge
+
     def remove_edge(self, parent: str, child: str) -> Edge:
         """Remove the edge ``parent -> child`` and return it (``UnknownFrameError`` if absent)."""
         edge = self.edge(parent, child)
