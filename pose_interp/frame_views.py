@@ -528,6 +528,9 @@ class TfTree:
         self.last_drop = ''
         #: dynamic edges forgotten since the start (stale, or freed by a reset)
         self.forgotten = 0
+        #: static edges (counted as they come: diagnostics asks twice a second, and a count
+        #: over the edges was O(frames) under the lock)
+        self.n_static = 0
         self.limits = limits or TfLimits()
         self._kept: dict[TfEdge, None] = {}  # the edges with samples, which ``sync`` looks after
         # the dynamic edges nobody needs, least recently arrived first: the stale ones to forget
@@ -638,6 +641,7 @@ class TfTree:
             changed = True
             if static:
                 edge.static, edge.static_stamp_ns = True, int(t_ns)
+                self.n_static += 1
                 edge.received += 1
                 return edge, AddResult(True), changed
         edge.received += 1
@@ -662,6 +666,7 @@ class TfTree:
             return edge, AddResult(True), changed
         if edge.static:
             edge.static, edge.static_stamp_ns = False, None
+            self.n_static -= 1
             self.graph.set_dynamic(parent, child, _placeholder())
             self._changed(child)
             edge.in_graph = None
@@ -708,6 +713,8 @@ class TfTree:
         key = (edge.parent, edge.child)
         self.graph.remove_edge(edge.parent, edge.child)
         del self.edges[key]
+        if edge.static:  # (the tree forgets dynamic edges only: defensive)
+            self.n_static -= 1
         self._unused.pop(key, None)
         self._kept.pop(edge, None)
         for frame in key:

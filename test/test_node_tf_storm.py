@@ -436,6 +436,7 @@ def test_a_chunk_takes_what_the_transforms_one_by_one_take():
                 other.received, other.static, other.pending, other.users), key
             assert edge.drops == other.drops, key
         assert a.refused.keys() == b.refused.keys() and list(a._unused) == list(b._unused)
+        assert a.n_static == b.n_static == sum(1 for e in a.graph.edges if e.static)
     drops = one.tf.drops  # every kind of drop happened, and a source's edges were kept
     assert min(drops[r] for r in ('message_frame_budget', 'frame_budget', 'tree_conflict')) > 0
     assert one.tf.graph.n_frames == 40 and one.tf._kept

@@ -241,7 +241,7 @@ class Diagnostics:
             ('max_frames', str(limits.max_frames)),
             ('max_new_frames_per_message', str(limits.max_new_frames_per_message)),
             ('edges', str(len(tree.edges))),
-            ('edges_static', str(sum(1 for e in tree.graph.edges if e.static))),
+            ('edges_static', str(tree.n_static)),
             ('edges_unused', str(tree.n_unused)),
             ('forget_after_s', f'{limits.forget_after_s:g}'),
             ('forgotten', str(tree.forgotten)),
