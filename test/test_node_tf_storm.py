@@ -440,3 +440,34 @@ def test_a_chunk_takes_what_the_transforms_one_by_one_take():
     drops = one.tf.drops  # every kind of drop happened, and a source's edges were kept
     assert min(drops[r] for r in ('message_frame_budget', 'frame_budget', 'tree_conflict')) > 0
     assert one.tf.graph.n_frames == 40 and one.tf._kept
+
+
+def test_a_step_takes_many_small_messages_and_a_large_one_a_step_at_a_time(make_harness,
+                                                                            monkeypatch):
+    """
+    The samples' loop's ``tf_step``: small messages at once, a storm in bounded steps.
+
+    The bounds made count-only here (``TF_STEP_S`` a minute): what a step takes is then
+    exact, not a matter of this machine's speed.
+    """
+    from rclpy.serialization import serialize_message
+
+    from pose_interp.ros import subscriptions
+
+    monkeypatch.setattr(subscriptions, 'TF_STEP_S', 60.0)
+    monkeypatch.setattr(subscriptions, 'TF_STEP', 16)
+    h = make_harness(tf_params())
+    inputs, tree = h.node.inputs, h.node.sources.frames.tf
+    monkeypatch.setattr(inputs, 'defer_tf', True)  # as the samples' loop sets it
+    for k in range(20):
+        inputs._on_tf(serialize_message(tf_message(T0_NS + k, [('odom', 'base_link')])), False)
+    assert inputs.tf_busy and ('odom', 'base_link') not in tree.edges  # nothing taken yet
+    assert not inputs.tf_step()  # the 20 in one step
+    assert tree.edges[('odom', 'base_link')].received == 20
+    inputs._on_tf(serialize_message(tf_message(T0_NS, [('base_link', f'f{i}')
+                                                       for i in range(400)])), False)
+    steps = 1
+    while inputs.tf_step():
+        steps += 1
+        assert 2 < tree.graph.n_frames < 402  # taken in part, between the steps
+    assert steps == 400 // 16 and tree.graph.n_frames == 402

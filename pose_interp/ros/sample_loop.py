@@ -121,8 +121,8 @@ class SampleLoop(LeanLoop):
                     for sub, pointer in pointers:
                         if pointer in ready:
                             self._take(sub)
-                    if busy:
-                        inputs.tf_step()
+                    if inputs is not None and inputs.tf_busy:
+                        inputs.tf_step()  # at once: a small message is taken in this step
         except InvalidHandle:
             return  # the node or the context went away
 

@@ -261,31 +261,44 @@ class SampleSubscriptions:
 
     def tf_step(self) -> bool:
         """
-        One step of the oldest TF message being taken; True while any is left.
+        A step of the TF messages being taken, oldest first; True while any is left.
 
-        The samples' loop calls it between its waits (``defer_tf``), so the pose topics are
-        taken between the steps of a storm, not after all of it; meanwhile it leaves the TF
-        subscriptions in the middleware's queue (their depth bounds what waits).
+        The samples' loop calls it after its takes (``defer_tf``): a step goes on to the next
+        message while its time lasts, so a stream of small messages is taken at once, as
+        before, and only a large one is spread over steps, the pose topics taken between them;
+        meanwhile the loop leaves the TF subscriptions in the middleware's queue (their depth
+        bounds what waits).
         """
         jobs = self._tf_jobs
-        if not jobs:
-            return False
-        try:
-            if not self._tf_step(jobs[0]):
+        began = time.perf_counter()
+        while jobs:
+            try:
+                more = self._tf_step(jobs[0], began)
+            except Exception as err:  # as guarded(): the message is dropped, the node goes on
                 jobs.popleft()
-        except Exception as err:  # as guarded(): the message is dropped, the node goes on
+                self._node.throttle.warn('tf:error', f'TF message refused: {err!r}')
+                continue
+            if more:  # the step's time is spent inside this message
+                break
             jobs.popleft()
-            self._node.throttle.warn('tf:error', f'TF message refused: {err!r}')
+            if time.perf_counter() - began > TF_STEP_S:
+                break
         return bool(jobs)
 
     def drop_tf_jobs(self) -> None:
         """Forget the messages not taken yet (the samples' loop stops)."""
         self._tf_jobs.clear()
 
-    def _tf_step(self, job: '_TfJob') -> bool:
-        """Up to ``TF_STEP`` transforms (or ``TF_STEP_S`` of work) of ``job``; True: more left."""
+    def _tf_step(self, job: '_TfJob', began: float | None = None) -> bool:
+        """
+        A step of ``job``: True while it has transforms left.
+
+        At most ``TF_STEP`` transforms, and none begun ``TF_STEP_S`` after ``began`` (the
+        step's start, which may be an earlier message's; now when None).
+        """
         reader, batch = job.reader, job.batch
-        began = time.perf_counter()
+        started = time.perf_counter()
+        began = started if began is None else began
         with self._node.lock:
             taken = 0
             while reader.left and taken < TF_STEP:
@@ -305,7 +318,7 @@ class SampleSubscriptions:
             self._frames.end_tf_step(batch)
             if not reader.left:
                 summary = self._frames.end_tf_message(batch)
-        spent = time.perf_counter() - began
+        spent = time.perf_counter() - started
         job.steps += 1
         job.work_s += spent
         job.longest_s = max(job.longest_s, spent)
