@@ -8,7 +8,8 @@ node therefore subscribes to its pose sources with ``raw=True`` and reads the fe
 here: the stamp, ``frame_id``, the child frame where the type has one, seven doubles, and the
 36 doubles of the covariance that follow them in ``PoseWithCovarianceStamped`` and ``Odometry``
 (a fixed-size array: no length, aligned already); the same but the covariance for each transform
-of a ``tf2_msgs/TFMessage`` on the TF topics.
+of a ``tf2_msgs/TFMessage`` on the TF topics, which the node reads with the compiled reader of
+``ros/_ext/tfmessage.c`` (:class:`TfMessageReader`; the struct reader here is its reference).
 
 The layouts are the OMG CDR (XCDR1) ones that the ROS 2 middlewares use: a 4-byte encapsulation
 header (``00 01``: little-endian, ``00 00``: big-endian), then the fields in order, each aligned
