@@ -8,8 +8,10 @@ and the in-process part are that venv's; options the older node lacks are left o
 
 - take: the time the TF tree takes to take N new frames (500, 1000, 2000, 4000) in one message,
   in-process, with a ``chain`` source configured: the work the node does under its lock (before
-  issue 20 in one hold; after it in steps of 64 transforms), the same calls the TF callback
-  makes;
+  issue 20 in one hold; after it in steps of 64 transforms; since the compiled reader in chunks
+  of 16, ``FrameViews.add_tf_chunk``), the same calls the TF callback makes;
+- read: reading one serialized message of N transforms into the tuples the tree takes (the
+  struct reader of ros/cdr.py, or the compiled one where the checkout has it);
 - storm: the node as a process (sources: an Odometry-like 200 Hz PoseStamped ``odom``,
   ``odom -> base_link``, and a chain ``cam`` ``odom -> camera`` through a static
   ``base_link -> camera``), ``--storms`` messages of N new frames each (new names), 3 s apart
@@ -89,6 +91,14 @@ def take_seconds(n: int) -> float:
     p, q = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)
     gc.collect()  # the previous size's garbage is not this one's time
     start = time.perf_counter()
+    if hasattr(views, 'add_tf_chunk'):  # the TF callback's calls since the chunks
+        batch = views.tf_batch()
+        rows = [(T0_NS, p, q, 'base_link', f'storm_{i}') for i in range(n)]
+        for i in range(0, n, 16):
+            views.add_tf_chunk(rows[i:i + 16], False, batch)
+            views.end_tf_step(batch)
+        views.end_tf_message(batch)
+        return time.perf_counter() - start
     if hasattr(views, 'tf_batch'):
         batch = views.tf_batch()
         for i in range(n):
@@ -100,6 +110,28 @@ def take_seconds(n: int) -> float:
         for i in range(n):
             views.add_tf('base_link', f'storm_{i}', T0_NS, p, q, False)
     return time.perf_counter() - start
+
+
+def read_seconds(n: int) -> float:
+    """Reading one serialized message of ``n`` transforms into the tuples the tree takes."""
+    from rclpy.serialization import serialize_message
+
+    from pose_interp.ros import cdr
+    from pose_interp.ros import conversions as conv
+    data = serialize_message(conv.tf_message_type()(transforms=[
+        conv.transform_stamped(T0_NS, 'base_link', f'storm_{i}', (0.0, 0.0, 0.0),
+                               (0.0, 0.0, 0.0, 1.0)) for i in range(n)]))
+    best = float('inf')
+    for _ in range(3):
+        start = time.perf_counter()
+        if hasattr(cdr, 'TfMessageReader'):  # checked whole, then read a step at a time
+            reader = cdr.TfMessageReader(data)
+            while reader.left:
+                reader.take(16)
+        else:
+            cdr.read_tf_message(data)
+        best = min(best, time.perf_counter() - start)
+    return best
 
 
 # ---------------------------------------------------------------------------------------------
@@ -265,8 +297,13 @@ def storm_run(rclpy, n: int, budgets, stream_s: float, storms: int) -> dict:
         during = [c[1] for c in calls if any(s <= c[0] < s + 1.0 for s in sent)]
         after = [c[1] for c in calls if c[0] >= first
                  and not any(s <= c[0] < s + 1.0 for s in sent)]
-        taken = ', '.join(m.group(1) for line in node.lines
-                          for m in [re.search(r'taken in ([0-9.]+) ms', line)] if m)
+        # "taken in W ms" (wall time in the node); since the steps between the samples also
+        # "(N steps, L ms under the lock, the longest S ms": shown as "W (L, S)"
+        found = [m for line in node.lines for m in [re.search(
+            r'taken in ([0-9.]+) ms(?: \((\d+) steps, ([0-9.]+) ms under the lock, the longest '
+            r'([0-9.]+) ms)?', line)] if m]
+        taken = ', '.join(m.group(1) + (f' ({m.group(3)}, {m.group(4)})' if m.group(2) else '')
+                          for m in found)
         return {
             'n': n, 'published': samples, 'held': int(source.get('samples_held', -1)),
             'lost_counted': source.get('lost', '?'), 'frames': tree.get('frames', '?'),
@@ -344,6 +381,9 @@ def main() -> int:
             seconds = take_seconds(n)
             print(f'take: {n} new frames in one message: {seconds * 1e3:.1f} ms '
                   f'({seconds / n * 1e6:.1f} us a frame); load {load()}')
+            seconds = read_seconds(n)
+            print(f'read: {n} transforms from the serialized message: {seconds * 1e3:.2f} ms '
+                  f'(best of 3; {seconds / n * 1e6:.2f} us a transform); load {load()}')
     if 'storm' in args.skip and 'names' in args.skip:
         return 0
     if not NODE_EXE.exists():
@@ -357,7 +397,9 @@ def main() -> int:
         for label, bounds in runs:
             for n in args.sizes:
                 r = storm_run(rclpy, n, bounds, args.stream_s, args.storms)
-                taken = f', node: taken in {r["taken_ms"]} ms' if r['taken_ms'] else ''
+                taken = (f', node: taken in {r["taken_ms"]} ms (wall; where given, in '
+                         f'parentheses: under the lock, the longest step)'
+                         if r['taken_ms'] else '')
                 print(f'storm ({label}): {args.storms} x {n} new frames: odom lost '
                       f'{r["published"] - r["held"]} of {r["published"]} (counted '
                       f'{r["lost_counted"]}); get_pose 1 stamp '

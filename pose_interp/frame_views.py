@@ -93,6 +93,11 @@ CHANGES_MAX = 4 * DEFAULT_TF_MAX_FRAMES
 # Stale edges forgotten per sweep at most (a bounded step under the node's lock).
 FORGET_STEP = 256
 TF_TOPICS = ('/tf', '/tf_static')
+#: What a budget's drop within a message returns (one object per reason: the message's summary,
+#: ``TfBatch.first_drop`` and the counts, says the rest).
+BUDGET_DROPS = (DROP_MESSAGE_BUDGET, DROP_FRAME_BUDGET)
+_BUDGET_RESULTS = {reason: AddResult(False, reason, detail='the summary of its message says it')
+                   for reason in BUDGET_DROPS}
 
 
 class TfLimits:
@@ -123,14 +128,23 @@ class TfLimits:
 
 
 class TfBatch:
-    """What one ``/tf`` message has done so far: new frames (its budget), and shape changes."""
+    """
+    What one ``/tf`` message has done so far: new frames (its budget), and shape changes.
 
-    __slots__ = ('new_frames', 'changed', 'now_s')
+    ``budget_drops`` counts the message's transforms dropped by the budgets; ``first_drop`` is
+    the first one's text: the rest cost a counter each (no text, no result object), so the
+    thousands of new frames of a storm beyond the budget cost little, and the caller reports
+    them once for the whole message.
+    """
+
+    __slots__ = ('new_frames', 'changed', 'now_s', 'budget_drops', 'first_drop')
 
     def __init__(self) -> None:
         self.new_frames = 0
         self.changed = False
         self.now_s = time.monotonic()
+        self.budget_drops: Counter[str] = Counter()
+        self.first_drop = ''
 
 
 class RefusedEdge:
@@ -171,7 +185,7 @@ class TfEdge:
     # many edges may exist at once (a tree of hundreds of frames): no per-edge dict, and what
     # an unused edge keeps stays small
     __slots__ = ('parent', 'child', 'name', 'static', 'static_stamp_ns', 'state', '_pending_t',
-                 '_pending_v', 'in_graph', 'received', 'drops', 'last_sample_s', 'arrived_s',
+                 '_pending_v', 'in_graph', 'received', '_drops', 'last_sample_s', 'arrived_s',
                  'users')
 
     def __init__(self, parent: str, child: str) -> None:
@@ -187,10 +201,20 @@ class TfEdge:
         self._pending_v = None
         self.in_graph = None  # the spline the graph holds for it, once kept
         self.received = 0
-        self.drops: Counter[str] = Counter()
+        # made when first needed, as ``users`` is a list only once a source needs the edge:
+        # each object the collector tracks per frame lengthens its full passes (a tree of
+        # thousands of frames after a storm: each pass a stall of milliseconds, GIL held)
+        self._drops: Counter[str] | None = None
         self.last_sample_s: float | None = None
         self.arrived_s = 0.0
-        self.users: list[str] = []
+        self.users: list[str] | tuple = ()
+
+    @property
+    def drops(self) -> Counter[str]:
+        """What the edge dropped, by reason."""
+        if self._drops is None:
+            self._drops = Counter()
+        return self._drops
 
     @property
     def placeholder(self) -> PoseSpline:
@@ -514,6 +538,9 @@ class TfTree:
         self.last_drop = ''
         #: dynamic edges forgotten since the start (stale, or freed by a reset)
         self.forgotten = 0
+        #: static edges (counted as they come: diagnostics asks twice a second, and a count
+        #: over the edges was O(frames) under the lock)
+        self.n_static = 0
         self.limits = limits or TfLimits()
         self._kept: dict[TfEdge, None] = {}  # the edges with samples, which ``sync`` looks after
         # the dynamic edges nobody needs, least recently arrived first: the stale ones to forget
@@ -525,6 +552,8 @@ class TfTree:
         self.track_changes = True
         self.tf_method = tf_method
         self.edge_methods = edge_methods
+        # made now, not inside the first /tf message's first step (it imports the methods)
+        _placeholder()
 
     def method_of(self, key: tuple[str, str]) -> str:
         return self.edge_methods.get(key, self.tf_method)
@@ -551,6 +580,16 @@ class TfTree:
         self.last_drop = f'{reason}: {text}'
         return AddResult(False, reason, detail=text)
 
+    def _budget_drop(self, reason: str, batch: TfBatch | None, text) -> AddResult:
+        """A budget's drop; within a message, only the first one's ``text()`` is built."""
+        if batch is None:
+            return self._drop(reason, text())
+        self.drops[reason] += 1
+        batch.budget_drops[reason] += 1
+        if not batch.first_drop:
+            batch.first_drop = self.last_drop = f'{reason}: {text()}'
+        return _BUDGET_RESULTS[reason]
+
     def add(self, parent: str, child: str, t_ns: int, p, q, static: bool,
             batch: TfBatch | None = None):
         """
@@ -575,16 +614,15 @@ class TfTree:
             new = (not graph.has_frame(parent)) + (not graph.has_frame(child))
             if new:
                 limits = self.limits
-                name = edge_name(parent, child)
                 if batch is not None and (batch.new_frames + new
                                           > limits.max_new_frames_per_message):
-                    return None, self._drop(DROP_MESSAGE_BUDGET, (
-                        f'the edge {name} would add {new} frame(s) beyond the '
-                        f'{limits.max_new_frames_per_message} new frames one message may add '
-                        f'(tf_max_new_frames_per_message)')), False
+                    return None, self._budget_drop(DROP_MESSAGE_BUDGET, batch, lambda: (
+                        f'the edge {edge_name(parent, child)} would add {new} frame(s) beyond '
+                        f'the {limits.max_new_frames_per_message} new frames one message may '
+                        f'add (tf_max_new_frames_per_message)')), False
                 if graph.n_frames + new > limits.max_frames:
-                    return None, self._drop(DROP_FRAME_BUDGET, (
-                        f'the edge {name} would add {new} frame(s) to the '
+                    return None, self._budget_drop(DROP_FRAME_BUDGET, batch, lambda: (
+                        f'the edge {edge_name(parent, child)} would add {new} frame(s) to the '
                         f'{graph.n_frames} the tree holds, beyond tf_max_frames = '
                         f'{limits.max_frames}')), False
             edge = TfEdge(parent, child)
@@ -613,6 +651,7 @@ class TfTree:
             changed = True
             if static:
                 edge.static, edge.static_stamp_ns = True, int(t_ns)
+                self.n_static += 1
                 edge.received += 1
                 return edge, AddResult(True), changed
         edge.received += 1
@@ -637,6 +676,7 @@ class TfTree:
             return edge, AddResult(True), changed
         if edge.static:
             edge.static, edge.static_stamp_ns = False, None
+            self.n_static -= 1
             self.graph.set_dynamic(parent, child, _placeholder())
             self._changed(child)
             edge.in_graph = None
@@ -683,6 +723,8 @@ class TfTree:
         key = (edge.parent, edge.child)
         self.graph.remove_edge(edge.parent, edge.child)
         del self.edges[key]
+        if edge.static:  # (the tree forgets dynamic edges only: defensive)
+            self.n_static -= 1
         self._unused.pop(key, None)
         self._kept.pop(edge, None)
         for frame in key:
@@ -826,6 +868,8 @@ class FrameViews:
         self._chain_curves: list[int] = []
         self._chain_removed = -1
         self._chain_from_tf: set[str] = set()  # children whose chains' edge is the TF tree's
+        # children whose TF edge the chains' graph left out (no chain reaches them yet)
+        self._chain_deferred: set[str] = set()
         self._needed_keys: dict[tuple[str, str], list[ViewState]] = {}
         self.tf_topics: dict[str, int] = {}
         for view in self.views.values():
@@ -841,6 +885,8 @@ class FrameViews:
                           or self._chain_needs_tf(v)]
         self._tf_view_ids = {id(v) for v in self._tf_views}
         self._chain_views = [v for v in self.views.values() if v.is_chain]
+        self._chain_frames = {f for v in self._chain_views for f in (v.parent_frame,
+                                                                     v.child_frame)}
         self.tf.track_changes = bool(self._chain_views)  # only the chains' graph takes them
         self._chain_given: dict[str, str] = {}
 
@@ -879,6 +925,7 @@ class FrameViews:
                 _remember(refused, graph, parent, child, err, text, now_s, True)
         self._chain_from_tf = set()
         if tf:
+            self._chain_deferred = set()
             self._chain_given = given
             for edge in self.tf.graph.edges:
                 self._chain_take(graph, refused, edge, now_s)
@@ -905,6 +952,28 @@ class FrameViews:
         except FrameError as err:
             text = f'the /tf edge {edge.name} is left out of the chains: {err}'
             _remember(refused, graph, edge.parent, edge.child, err, text, now_s, False)
+            return
+        # the edges above it that were left out while no chain could reach them come in now
+        deferred = self._chain_deferred
+        while edge.parent in deferred:
+            deferred.discard(edge.parent)
+            edge = self.tf.graph.parent_edge(edge.parent)
+            if edge is None:
+                return
+            self._chain_take(graph, refused, edge, now_s)
+
+    def _chain_defers(self, graph: FrameGraph, child: str) -> bool:
+        """
+        Whether the TF edge into ``child`` can wait outside the chains' graph.
+
+        A chain walks up from its two frames; a frame that no edge of the graph names yet is on
+        no such walk unless it is a chain's own frame. Its TF edge is taken when an edge from it
+        is (``_chain_take``): a storm of new leaf frames costs the chains' graph nothing.
+        """
+        if graph.has_frame(child) or child in self._chain_frames:
+            return False
+        self._chain_deferred.add(child)
+        return True
 
     def graph_for(self, view: ViewState):
         """``(graph, refused)`` for ``view``: the TF tree, or the chains' graph (synced)."""
@@ -927,7 +996,7 @@ class FrameViews:
                 now_s = time.monotonic()
                 for child in dict.fromkeys(tf.changes):  # each child once, in order
                     edge = tf.graph.parent_edge(child)
-                    if edge is not None:
+                    if edge is not None and not self._chain_defers(graph, child):
                         self._chain_take(graph, self._chain_refused, edge, now_s)
                 tf.changes.clear()
             if curves != self._chain_curves:  # a configured source cleared or rebuilt its spline
@@ -994,11 +1063,109 @@ class FrameViews:
             return edge, result, []
         return edge, result, list(edge.users)
 
+    def add_tf_chunk(self, chunk, static: bool, batch: TfBatch) -> list:
+        """
+        ``add_tf`` for each transform of ``chunk``, in one call.
+
+        ``chunk`` holds transforms of one message as read, ``(t_ns, p, q, parent, child)``
+        each: a storm's thousands cost a loop, not three calls each.
+
+        Returns
+        -------
+        list of tuple
+            ``(parent, child, edge, result, views)`` for the transforms that need more than
+            their count: a drop to report, a cleared edge, views to wake; ``result`` is the
+            ``FrameError`` of a transform refused for its names. The budgets' drops (their
+            message's summary reports them) and what an edge no source needs takes are not
+            listed.
+        """
+        tf = self.tf
+        edges, unused = tf.edges, tf._unused
+        graph, limits = tf.graph, tf.limits
+        has_frame = graph.has_frame
+        placeholder = _placeholder()
+        now_s = batch.now_s
+        out = []
+        for t_ns, p, q, parent, child in chunk:
+            key = (parent, child)
+            edge = edges.get(key)  # a name with a leading '/' takes the long way
+            if edge is None and batch.first_drop and parent[:1] not in ('/', '') \
+                    and child[:1] not in ('/', ''):
+                # the budgets spent: a storm's further new frames are counted here, as
+                # TfTree.add would (the first drop's text is the message's already)
+                new = (not has_frame(parent)) + (not has_frame(child))
+                if new:
+                    if batch.new_frames + new > limits.max_new_frames_per_message:
+                        reason = DROP_MESSAGE_BUDGET
+                    elif graph.n_frames + new > limits.max_frames:
+                        reason = DROP_FRAME_BUDGET
+                    else:
+                        reason = ''
+                    if reason:
+                        tf.drops[reason] += 1
+                        batch.budget_drops[reason] += 1
+                        continue
+            if (edge is None and not static and parent[:1] not in ('/', '')
+                    and child[:1] not in ('/', '') and parent != child and has_frame(parent)
+                    and not has_frame(child)
+                    and batch.new_frames < limits.max_new_frames_per_message
+                    and graph.n_frames < limits.max_frames):
+                # a new leaf under a known frame within the budgets (a storm's frames):
+                # TfTree.add's work inline; a new frame closes no cycle and has no parent yet
+                edge = TfEdge(parent, child)
+                graph.add_leaf(parent, child, placeholder)
+                batch.new_frames += 1
+                edges[key] = edge
+                tf._changed(child)
+                batch.changed = True
+                edge.received = 1
+                edge.arrived_s = now_s
+                unused[key] = edge
+                edge.add_pending(int(t_ns), p, q)
+                continue
+            if (edge is not None and edge.state is None and not static and not edge.static):
+                # the common case: a transform of a known dynamic edge that no source needs
+                edge.received += 1
+                edge.arrived_s = now_s
+                if key in unused:
+                    unused.move_to_end(key)
+                else:
+                    unused[key] = edge
+                edge.add_pending(t_ns, p, q)
+                continue
+            try:
+                edge, result, changed = tf.add(parent, child, t_ns, p, q, static, batch)
+            except FrameError as err:  # an empty frame name: this transform only
+                out.append((parent, child, None, err, None))
+                continue
+            if changed:
+                batch.changed = True
+            if result.accepted:
+                if (edge.static or edge.state is not None) and (edge.users or result.cleared):
+                    out.append((parent, child, edge, result, list(edge.users)))
+            elif not result.held and result.reason not in BUDGET_DROPS:
+                out.append((parent, child, edge, result, None))
+        return out
+
     def end_tf_step(self, batch: TfBatch) -> None:
         """After a step of a message's transforms: the views take the tree's new shape."""
         if batch.changed:
             batch.changed = False
             self.resolve()
+
+    def end_tf_message(self, batch: TfBatch) -> str:
+        """
+        After a message's last step: its budget drops in one line ('' when none).
+
+        The tree's ``last_drop`` (diagnostics) becomes that line.
+        """
+        if not batch.budget_drops:
+            return ''
+        counts = ', '.join(f'{reason} {n}' for reason, n in batch.budget_drops.items())
+        text = (f'{sum(batch.budget_drops.values())} transform(s) of one message dropped '
+                f'({counts}); the first: {batch.first_drop}')
+        self.tf.last_drop = text
+        return text
 
     def views_using_source(self, name: str) -> list[str]:
         """The chain views whose chain has source ``name`` as an edge (for the triggers)."""
@@ -1031,7 +1198,7 @@ class FrameViews:
             edge = edges.get(key)
             if edge is None:
                 continue
-            edge.users = []
+            edge.users = ()
             if edge.state is not None:  # needed only while the tree was filling in
                 self.tf.release(edge)
         for key, views in users.items():

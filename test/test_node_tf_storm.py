@@ -70,11 +70,15 @@ def percentile_ms(values_s, q: float) -> float:
 # The storm (the node as a process, as a user starts it)
 
 
-def test_a_storm_of_4000_new_frames_loses_no_sample_of_another_source(tmp_path):
+@pytest.mark.parametrize('raised', [False, True], ids=['default_budgets', 'budgets_raised'])
+def test_a_storm_of_4000_new_frames_loses_no_sample_of_another_source(tmp_path, raised):
     params = tmp_path / 'params.yaml'
     params.write_text(
         'pose_interp:\n  ros__parameters:\n    sources: [odom, cam]\n'
-        # the default budgets, as shipped: 500 of the storm's frames are taken, the rest dropped
+        # the default budgets, as shipped: 500 of the storm's frames are taken, the rest dropped;
+        # raised, all 4000 are taken (the pose topic is taken between the message's steps)
+        + ('    tf_max_frames: 20000\n    tf_max_new_frames_per_message: 20000\n' if raised
+           else '') +
         '    diagnostics_rate_hz: 2.0\n'
         '    odom:\n      topic: /storm/odom\n      method: linear\n      window_s: 600.0\n'
         '      parent_frame: odom\n      child_frame: base_link\n'
@@ -136,7 +140,8 @@ def test_a_storm_of_4000_new_frames_loses_no_sample_of_another_source(tmp_path):
             _, _, tree = report['tf tree']
             with open('/proc/loadavg') as f:
                 load = f.read().split()[:3]
-            print(f'\ntf storm: {STORM_FRAMES} new frames in one message; odom '
+            print(f'\ntf storm ({"budgets raised" if raised else "default budgets"}): '
+                  f'{STORM_FRAMES} new frames in one message; odom '
                   f'{source["samples_held"]} of {STREAM_SAMPLES} held, {source["lost"]} lost; '
                   f'get_pose one stamp during the storm: {len(latencies)} calls, p50 '
                   f'{percentile_ms(latencies, 50):.1f} ms, p99 {percentile_ms(latencies, 99):.1f} '
@@ -145,6 +150,10 @@ def test_a_storm_of_4000_new_frames_loses_no_sample_of_another_source(tmp_path):
             assert source['lost'] == '0', source
             assert source['samples_held'] == str(STREAM_SAMPLES), source
             assert sum(int(v) for k, v in source.items() if k.startswith('drops_')) == 0
+            if raised:  # every frame taken
+                assert tree['frames'] == str(STORM_FRAMES + 2), tree
+                assert tree['drops_message_frame_budget'] == '0', tree
+                return
             # base_link, camera and the 500 frames the message may add; the rest counted
             assert tree['frames'] == str(DEFAULT_NEW_FRAMES + 2), tree
             assert tree['drops_message_frame_budget'] == str(STORM_FRAMES - DEFAULT_NEW_FRAMES)
@@ -321,3 +330,144 @@ def test_the_budgets_have_upper_limits_and_cannot_be_raised_while_running(make_h
     with pytest.raises(ConfigError, match='tf_max_frames'):
         PoseInterpNode(context=context, parameter_overrides=[
             Parameter(k, value=v) for k, v in tf_params(tf_max_frames=30000).items()])
+
+
+# ---------------------------------------------------------------------------------------------
+# In-process, no DDS: the chains' graph and the order in which a tree arrives
+
+def chain_views():
+    from pose_interp.config import SourceConfig
+    from pose_interp.frame_views import FrameViews, TfLimits
+    from pose_interp.store import SourceState
+
+    configs = [SourceConfig(name='odom', topic='/odom', type='PoseStamped', parent_frame='odom',
+                            child_frame='base_link', method='linear'),
+               SourceConfig(name='cam', type='chain', parent_frame='odom',
+                            child_frame='camera')]
+    state = SourceState(configs[0])
+    for k in range(5):
+        assert state.add(T0_NS + k * NS_PER_S, (float(k), 0.0, 0.0),
+                         (0.0, 0.0, 0.0, 1.0)).accepted
+    return FrameViews(configs, {'odom': state}, 'spline', tf_limits=TfLimits(5000, 5000))
+
+
+# base_link -> a -> b -> camera, static, each a different translation and rotation
+CHAIN_EDGES = {('base_link', 'a'): ((0.1, 0.0, 0.0), (0.0, 0.0, 0.38268343, 0.92387953)),
+               ('a', 'b'): ((0.0, 0.2, 0.0), (0.38268343, 0.0, 0.0, 0.92387953)),
+               ('b', 'camera'): ((0.0, 0.0, 0.3), (0.0, 0.38268343, 0.0, 0.92387953))}
+
+
+@pytest.mark.parametrize('order', [('base_link', 'a', 'b'), ('a', 'b', 'base_link'),
+                                   ('b', 'a', 'base_link'), ('a', 'base_link', 'b')])
+def test_a_chain_through_tf_resolves_whatever_order_its_edges_arrive_in(order):
+    """
+    The chain is the same whichever order the tree fills in, leaves in between.
+
+    The chains' graph leaves out a TF edge into a frame no chain reaches yet (a storm's leaves
+    cost it nothing) and takes it once an edge from that frame is taken.
+    """
+    by_parent = {parent: (parent, child) for parent, child in CHAIN_EDGES}
+    answers = {}
+    for arrival in [('base_link', 'a', 'b'), order]:
+        views = chain_views()
+        batch = views.tf_batch()
+        for i, parent in enumerate(arrival):
+            key = by_parent[parent]
+            views.add_tf(*key, T0_NS, *CHAIN_EDGES[key], True, batch)
+            # leaves under every frame of the chain between its edges
+            for j in range(300):
+                views.add_tf(parent, f'leaf_{i}_{j}', T0_NS, (0.0, 0.0, 0.0),
+                             (0.0, 0.0, 0.0, 1.0), False, batch)
+            views.end_tf_step(batch)
+        result = views.views['cam'].query(np.array([T0_NS + 2 * NS_PER_S + 500_000_000]))
+        p, q, status, _, _ = result.rows()[0]
+        assert status == st.OK, result.message
+        answers[arrival] = (p, q)
+        graph, _ = views.graph_for(views.views['cam'])
+        assert [s.edge.child for s in graph.chain('odom', 'camera')] == [
+            'base_link', 'a', 'b', 'camera']
+    p_ref, q_ref = answers[('base_link', 'a', 'b')]
+    p, q = answers[order]
+    assert np.allclose(p, p_ref, atol=1e-12) and np.allclose(q, q_ref, atol=1e-12)
+    assert not np.allclose(p_ref, (2.5, 0.0, 0.0))  # the TF edges are in the answer
+
+
+def test_a_chunk_takes_what_the_transforms_one_by_one_take():
+    """``add_tf_chunk`` (the TF callback's path) leaves the tree as ``add_tf`` does."""
+    import random
+
+    from pose_interp.config import SourceConfig
+    from pose_interp.core.errors import FrameError
+    from pose_interp.frame_views import FrameViews, TfLimits
+
+    rng = random.Random(20)
+    names = ['odom', 'base_link', '/base_link', 'camera', '', 'x', 'y'] + [
+        f'n{i}' for i in range(60)]
+    configs = [SourceConfig(name='robot', type='TF', parent_frame='odom',
+                            child_frame='base_link')]
+    one, chunked = (FrameViews(configs, {}, 'linear', tf_limits=TfLimits(40, 5))
+                    for _ in range(2))
+    for k in range(30):  # messages
+        static = rng.random() < 0.2
+        chunk = [(T0_NS + k * NS_PER_S, (rng.random(), 0.0, 0.0), (0.0, 0.0, 0.0, 1.0),
+                  rng.choice(names[:6]) if rng.random() < 0.5 else rng.choice(names),
+                  rng.choice(names)) for _ in range(rng.randint(1, 40))]
+        batch = one.tf_batch()
+        for i, (t_ns, p, q, parent, child) in enumerate(chunk):
+            try:
+                one.add_tf(parent, child, t_ns, p, q, static, batch)
+            except FrameError:
+                pass
+            if i % 16 == 15:
+                one.end_tf_step(batch)
+        one.end_tf_step(batch)
+        one.end_tf_message(batch)
+        batch = chunked.tf_batch()
+        for i in range(0, len(chunk), 16):
+            chunked.add_tf_chunk(chunk[i:i + 16], static, batch)
+            chunked.end_tf_step(batch)
+        chunked.end_tf_message(batch)
+        a, b = one.tf, chunked.tf
+        assert a.drops == b.drops and a.last_drop == b.last_drop, k
+        assert a.edges.keys() == b.edges.keys() and a.graph.n_frames == b.graph.n_frames, k
+        for key, edge in a.edges.items():
+            other = b.edges[key]
+            assert (edge.received, edge.static, edge.pending, edge.users) == (
+                other.received, other.static, other.pending, other.users), key
+            assert edge.drops == other.drops, key
+        assert a.refused.keys() == b.refused.keys() and list(a._unused) == list(b._unused)
+        assert a.n_static == b.n_static == sum(1 for e in a.graph.edges if e.static)
+    drops = one.tf.drops  # every kind of drop happened, and a source's edges were kept
+    assert min(drops[r] for r in ('message_frame_budget', 'frame_budget', 'tree_conflict')) > 0
+    assert one.tf.graph.n_frames == 40 and one.tf._kept
+
+
+def test_a_step_takes_many_small_messages_and_a_large_one_a_step_at_a_time(make_harness,
+                                                                            monkeypatch):
+    """
+    The samples' loop's ``tf_step``: small messages at once, a storm in bounded steps.
+
+    The bounds made count-only here (``TF_STEP_S`` a minute): what a step takes is then
+    exact, not a matter of this machine's speed.
+    """
+    from rclpy.serialization import serialize_message
+
+    from pose_interp.ros import subscriptions
+
+    monkeypatch.setattr(subscriptions, 'TF_STEP_S', 60.0)
+    monkeypatch.setattr(subscriptions, 'TF_STEP', 16)
+    h = make_harness(tf_params())
+    inputs, tree = h.node.inputs, h.node.sources.frames.tf
+    monkeypatch.setattr(inputs, 'defer_tf', True)  # as the samples' loop sets it
+    for k in range(20):
+        inputs._on_tf(serialize_message(tf_message(T0_NS + k, [('odom', 'base_link')])), False)
+    assert inputs.tf_busy and ('odom', 'base_link') not in tree.edges  # nothing taken yet
+    assert not inputs.tf_step()  # the 20 in one step
+    assert tree.edges[('odom', 'base_link')].received == 20
+    inputs._on_tf(serialize_message(tf_message(T0_NS, [('base_link', f'f{i}')
+                                                       for i in range(400)])), False)
+    steps = 1
+    while inputs.tf_step():
+        steps += 1
+        assert 2 < tree.graph.n_frames < 402  # taken in part, between the steps
+    assert steps == 400 // 16 and tree.graph.n_frames == 402
