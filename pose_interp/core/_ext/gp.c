@@ -781,6 +781,72 @@ static PyObject *eval_one(PyObject *self, PyObject *args)
                          out[3]);
 }
 
+/*
+ * pos_refilter(lo, hi, t, zp, rm, qp, fpm, fpc, g, c, sc)
+ * The position filter re-run from the filtered state lo (fpm, fpc rows lo) to state hi - 1 with
+ * each interval's own density qp[k] (the interval ending at state k): the live density of the
+ * newest intervals (gp.py, "Noise and prior density"). Writes the filtered rows lo + 1 .. hi - 1
+ * and the position group's conditionals (g, c, sc) of states lo .. hi - 2. Whole field arrays.
+ */
+static PyObject *pos_refilter(PyObject *self, PyObject *args)
+{
+    Py_ssize_t lo, hi;
+    PyObject *obj[9];
+    if (!PyArg_ParseTuple(args, "nnOOOOOOOOO", &lo, &hi, &obj[0], &obj[1], &obj[2], &obj[3],
+                          &obj[4], &obj[5], &obj[6], &obj[7], &obj[8]))
+        return NULL;
+    static const Py_ssize_t row[9] = {1, 3, 18, 1, 6, 36, 72, 12, 72};
+    static const char *names[9] = {"t", "zp", "rm", "qp", "fpm", "fpc", "g", "c", "sc"};
+    Py_buffer v[9];
+    Py_ssize_t rows = -1, nr;
+    int got = 0;
+    for (; got < 9; got++) {
+        if (!get_rows(obj[got], &v[got], row[got], names[got], &nr))
+            break;
+        if (rows < 0 || nr < rows)
+            rows = nr;
+    }
+    if (got < 9 || lo < 0 || hi > rows || hi - lo < 1) {
+        for (int i = 0; i < got; i++)
+            PyBuffer_Release(&v[i]);
+        if (got == 9)
+            PyErr_Format(PyExc_IndexError, "gp refilter: states [%zd, %zd) outside %zd rows",
+                         lo, hi, rows);
+        return NULL;
+    }
+    const double *t = v[0].buf, *zp = v[1].buf, *rm = v[2].buf, *qp = v[3].buf;
+    double *fpm = v[4].buf, *fpc = v[5].buf, *g = v[6].buf, *c = v[7].buf, *sc = v[8].buf;
+    static const double hm[9] = {1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0};
+    double m[6], p[36];
+    memcpy(m, fpm + 6 * lo, sizeof m);
+    memcpy(p, fpc + 36 * lo, sizeof p);
+    int ok = 1;
+    for (Py_ssize_t k = lo + 1; k < hi && ok; k++) {
+        double h = t[k] - t[k - 1], q = qp[k], f[36], qq[36];
+        memset(f, 0, sizeof f);
+        memset(qq, 0, sizeof qq);
+        for (int i = 0; i < 6; i++)
+            f[i * 6 + i] = 1.0;
+        for (int i = 0; i < 3; i++) {
+            f[i * 6 + 3 + i] = h;
+            qq[i * 6 + i] = q * h * h * h / 3.0;
+            qq[i * 6 + 3 + i] = qq[(3 + i) * 6 + i] = q * h * h / 2.0;
+            qq[(3 + i) * 6 + 3 + i] = q * h;
+        }
+        ok = group_step(f, NULL, qq, hm, zp + 3 * k, rm + 18 * k, m, p, g + 72 * (k - 1),
+                        c + 12 * (k - 1), sc + 72 * (k - 1));
+        memcpy(fpm + 6 * k, m, sizeof m);
+        memcpy(fpc + 36 * k, p, sizeof p);
+    }
+    for (int i = 0; i < 9; i++)
+        PyBuffer_Release(&v[i]);
+    if (!ok) {
+        PyErr_SetString(PyExc_ArithmeticError, "gp refilter: a singular covariance");
+        return NULL;
+    }
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
     {"ekf_step", ekf_step, METH_VARARGS,
      "One filter step of the gp method (see pose_interp/core/methods/gp.py)."},
@@ -790,6 +856,8 @@ static PyMethodDef methods[] = {
      "One pose of the gp method between its smoothed states (see gp.py)."},
     {"relin_range", relin_range, METH_VARARGS,
      "One relinearisation pass of the gp method's newest rotations (see gp.py)."},
+    {"pos_refilter", pos_refilter, METH_VARARGS,
+     "The gp method's position filter re-run over its live intervals (see gp.py)."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -146,6 +146,17 @@ GP_ESTIMATE_MIN = 8
 #: (``choose_hyperparameters`` says why).
 GP_ESTIMATE_QC_MIN = 256
 GP_PROVISIONAL_LAMBDA = 1.0
+#: The newest this many intervals take the live position density (``choose_live_density``).
+GP_LIVE_INTERVALS = 8
+#: The live density's criterion: leave-one-out residuals of the fixed-lag answers this many
+#: samples behind the newest (module notes); the first samples of the stretch are skipped (the
+#: filter's diffuse start).
+GP_LIVE_CV_LAGS = (1, 2, 3)
+GP_LIVE_CV_SKIP = 8
+#: The live density is re-chosen every this many samples from the newest this many (below
+#: ``GP_ESTIMATE_FIRST`` samples: at every sample, from all).
+GP_LIVE_EVERY = 32
+GP_LIVE_WINDOW = 256
 #: Provisional noise (m, rad) and densities (m^2/s^3, rad^2/s^3) below ``GP_ESTIMATE_MIN``.
 GP_PROVISIONAL_NOISE = (1e-3, 1e-3)
 GP_PROVISIONAL_QC = (1.0, 1.0)
@@ -266,7 +277,8 @@ def _pos_transition(h, qc):
     n = h.shape[0]
     f = np.tile(_I6, (n, 1, 1))
     f[:, :3, 3:] = h[:, None, None] * _I3
-    return f, np.zeros((n, 6)), qc * _kron3(_q2(h))
+    # qc: one density, or one per interval ``(n,)`` (the live intervals have their own).
+    return f, np.zeros((n, 6)), np.reshape(qc, (-1, 1, 1)) * _kron3(_q2(h))
 
 
 def _sym(m):
@@ -509,6 +521,95 @@ def choose_hyperparameters(t_s, p_xyz, q_xyzw, given_noise=None, given_qc=None,
     return noise, (scale[0] / float(lam[0]), scale[1] / float(lam[1]))
 
 
+def _lag_cv_pass(t, y, log_lam):
+    """
+    Leave-one-out score of the fixed-lag answers for each ``lambda`` (positions, unit noise).
+
+    ``y`` is ``(n, 3)`` over the noise's standard deviation, ``log_lam`` ``(m,)``. At each
+    sample ``k`` the filter's answer at the samples ``k - l`` (``l`` in ``GP_LIVE_CV_LAGS``) is
+    smoothed back from ``k``; its leave-one-out residual is ``(y - x) / (1 - P)`` (``P`` the
+    answer's variance over the noise's, its leverage). Returns the sum of their squares ``(m,)``.
+    """
+    n = t.shape[0]
+    m = log_lam.shape[0]
+    qc = 10.0 ** (-log_lam)
+    dt = np.diff(t)
+    big = GCV_DIFFUSE / max(float(np.median(dt)), 1e-12) ** 2
+    deepest = max(GP_LIVE_CV_LAGS)
+    mp = np.empty((n, m, 3))
+    mv = np.empty((n, m, 3))
+    fa, fb, fc = np.empty((n, m)), np.empty((n, m)), np.empty((n, m))
+    pa, pb, pc = np.empty((n, m)), np.empty((n, m)), np.empty((n, m))
+    mp[0] = y[0]
+    mv[0] = 0.0
+    fa[0], fb[0], fc[0] = 1.0, 0.0, big
+    for k in range(1, n):
+        h = dt[k - 1]
+        a0, b0, c0 = fa[k - 1], fb[k - 1], fc[k - 1]
+        a = a0 + 2.0 * h * b0 + h * h * c0 + qc * h ** 3 / 3.0
+        b = b0 + h * c0 + qc * h * h / 2.0
+        c = c0 + qc * h
+        pa[k], pb[k], pc[k] = a, b, c
+        xp = mp[k - 1] + h * mv[k - 1]
+        nu = y[k] - xp
+        s = a + 1.0
+        ka, kb = a / s, b / s
+        mp[k] = xp + ka[:, None] * nu
+        mv[k] = mv[k - 1] + kb[:, None] * nu
+        fa[k], fb[k], fc[k] = a - ka * a, b - ka * b, c - kb * b
+    # The backward steps from every newest sample k at once (they are independent given the
+    # filter): after i steps the smoothed state of k - i given the samples up to k.
+    ks = np.arange(max(GP_LIVE_CV_SKIP, deepest), n)
+    sp, sv = mp[ks], mv[ks]
+    sa, sb, sc = fa[ks], fb[ks], fc[ks]
+    score = np.zeros(m)
+    for lag in range(1, deepest + 1):
+        j = ks - lag
+        hh = dt[j][:, None]
+        a0, b0, c0 = fa[j], fb[j], fc[j]
+        a1, b1, c1 = pa[j + 1], pb[j + 1], pc[j + 1]
+        pf00, pf01, pf10, pf11 = a0 + hh * b0, b0, b0 + hh * c0, c0
+        det = a1 * c1 - b1 * b1
+        i00, i01, i11 = c1 / det, -b1 / det, a1 / det
+        g00, g01 = pf00 * i00 + pf01 * i01, pf00 * i01 + pf01 * i11
+        g10, g11 = pf10 * i00 + pf11 * i01, pf10 * i01 + pf11 * i11
+        dp = sp - (mp[j] + hh[..., None] * mv[j])
+        dv = sv - mv[j]
+        sp = mp[j] + g00[..., None] * dp + g01[..., None] * dv
+        sv = mv[j] + g10[..., None] * dp + g11[..., None] * dv
+        da, db, dc = sa - a1, sb - b1, sc - c1
+        na = a0 + g00 * (g00 * da + g01 * db) + g01 * (g00 * db + g01 * dc)
+        nb = b0 + g00 * (g10 * da + g11 * db) + g01 * (g10 * db + g11 * dc)
+        nc = c0 + g10 * (g10 * da + g11 * db) + g11 * (g10 * db + g11 * dc)
+        sa, sb, sc = na, nb, nc
+        if lag in GP_LIVE_CV_LAGS:
+            res = (y[j][:, None, :] - sp) / np.maximum(1.0 - sa, 1e-9)[..., None]
+            score += np.sum(res * res, axis=(0, 2))
+    return score
+
+
+def choose_live_density(t_s, p_xyz, scale_p: float) -> float:
+    """
+    The live position density ``qc_p`` of the newest ``GP_LIVE_INTERVALS`` intervals.
+
+    ``lambda`` minimises the leave-one-out residuals of the fixed-lag answers 1 to 3 samples
+    behind the newest (``_lag_cv_pass``; the same grids as GCV) on the samples given over
+    ``sqrt(scale_p)`` (the noise variance, or the samples' own mean variance), and the density
+    is ``scale_p / lambda`` (module notes). Below ``GP_ESTIMATE_QC_MIN`` samples
+    ``lambda`` has the same cap as GCV's.
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    y = np.asarray(p_xyz, dtype=np.float64) / math.sqrt(scale_p)
+    base = math.log10(max(float(np.median(np.diff(t))), 1e-12) ** 3)
+    coarse = base + GCV_COARSE
+    best = coarse[int(np.argmin(_lag_cv_pass(t, y, coarse)))]
+    fine = best + GCV_FINE
+    lam = 10.0 ** float(fine[int(np.argmin(_lag_cv_pass(t, y, fine)))])
+    if t.shape[0] < GP_ESTIMATE_QC_MIN:
+        lam = min(lam, GP_PROVISIONAL_LAMBDA * max(float(np.median(np.diff(t))), 1e-12) ** 3)
+    return scale_p / lam
+
+
 # --- storage ----------------------------------------------------------------------------------
 _FIELDS = {
     't': (), 'zp': (3,), 'zq': (4,), 'rm': (2, 3, 3),
@@ -518,6 +619,8 @@ _FIELDS = {
     'sp': (6,), 'sq': (4,), 'sw': (3,), 'ps': (2, 6, 6), 'cs': (2, 6, 6),  # smoothed
     'hc': (), 'cb': (2, 3, 3),             # the sample's own covariance blocks, if it has one
     'pf': (6, 6), 'fq': (4,), 'fw': (3,),  # filtered rotation (the window's prior)
+    'qp': (),                              # position density of the interval ending here
+    'fpm': (6,), 'fpc': (6, 6),            # filtered position (the live intervals' restart)
 }
 
 
@@ -666,8 +769,22 @@ class GPSegment(Segment):
             a['t'][lo:lo + m], a['zp'][lo:lo + m], a['zq'][lo:lo + m],
             self._given_noise, self._given_qc, self._cov_means(lo, lo + m))
         self.n_estimated = m
+        self._choose_live()
         self._fill_rm(lo, n)
         self._solve_batch()
+
+    def _choose_live(self) -> None:
+        """The live position density from the newest samples at the last schedule point."""
+        st = self._st
+        a = st.a
+        n_held = st.n - st.lo
+        self.qc_live = self.qc[0]
+        end = n_held if n_held < GP_ESTIMATE_FIRST else n_held - n_held % GP_LIVE_EVERY
+        i0, i1 = st.lo + max(0, end - GP_LIVE_WINDOW), st.lo + end
+        if self._given_qc is None and i1 - i0 >= GP_ESTIMATE_MIN:
+            cov_p = self._cov_means(i0, i1)[0]
+            self.qc_live = choose_live_density(a['t'][i0:i1], a['zp'][i0:i1],
+                                               cov_p if cov_p is not None else self.noise_var[0])
 
     def _solve_batch(self) -> None:
         """The MAP of all samples held: iterated smoother to convergence (module notes)."""
@@ -676,6 +793,8 @@ class GPSegment(Segment):
         lo, n = st.lo, st.n
         t = a['t'][lo:n]
         h = np.diff(t)
+        a['qp'][lo:n] = self.qc[0]
+        a['qp'][max(lo + 1, n - GP_LIVE_INTERVALS):n] = self.qc_live
         # Initial nominal: the samples, velocities from neighbouring differences.
         nom_q = a['zq'][lo:n].copy()
         rel = so3.log(so3.compose(nom_q[1:], so3.inverse(nom_q[:-1]))) / h[:, None]
@@ -710,7 +829,8 @@ class GPSegment(Segment):
         st = self._st
         a = st.a
         lo, n = st.lo, st.n
-        pd, pa, po, pr, _ = _position_blocks(a['zp'][lo:n], a['rm'][lo:n, 0], h, self.qc[0])
+        pd, pa, po, pr, _ = _position_blocks(a['zp'][lo:n], a['rm'][lo:n, 0], h,
+                                             a['qp'][lo + 1:n])
         nom_p = _banded_solve(pd, po, pr)
         # Iterative refinement: the normal equations square the condition number (a noise-free
         # straight line, where GCV picks the stiffest prior, lost 1e-9 m without it).
@@ -730,7 +850,10 @@ class GPSegment(Segment):
         # eliminated right-hand side, which is ~0 at the solution once the next prior is in.
         filt = np.zeros((n, 6))
         y = rr[0]
+        y_p = pr[0]
         s_full = diag[0]
+        # The filtered positions where the live intervals' appends restart (append).
+        live_lo = max(1, n - GP_LIVE_INTERVALS - 2)
         for i in range(n - 1):
             s_inv = np.linalg.inv(s_full)
             g = -(s_inv @ off[i])
@@ -740,7 +863,12 @@ class GPSegment(Segment):
                 pf = np.linalg.inv(s_full[1] - ahead[i, 1])
                 pf_all[lo + i] = pf
                 filt[i] = pf @ (y - r_ahead[i])
+            if i >= live_lo:
+                fpc = _sym(np.linalg.inv(s_full[0] - ahead[i, 0]))
+                a['fpc'][lo + i] = fpc
+                a['fpm'][lo + i] = fpc @ y_p
             y = rr[i + 1] + g[1].T @ y
+            y_p = pr[i + 1] + g[0].T @ y_p
             s_full = diag[i + 1] + np.swapaxes(off[i], -1, -2) @ g
         c = np.zeros((n - 1, 2, 6))
         # Absolute positions: x_k = c + G x_k+1 holds at the solution.
@@ -750,6 +878,8 @@ class GPSegment(Segment):
         m[0] = nom_p[-1]
         self._newest = (m, _sym(np.linalg.inv(s_full)))
         pf_all[n - 1] = self._newest[1][1]
+        a['fpm'][n - 1] = m[0]
+        a['fpc'][n - 1] = self._newest[1][0]
         a['fq'][lo:n] = so3.compose(so3.exp(filt[:, :3]), nom_q)
         a['fw'][lo:n] = nom_w + filt[:, 3:]
         a['fq'][n - 1] = nom_q[-1]
@@ -797,7 +927,7 @@ class GPSegment(Segment):
         ``Q' = B^-1 Q B^-T`` with ``B^-1 = [[J_l, 0], [-J_l M, J_l]]``, ``M`` the derivative of
         ``J_l^-1(xi) w`` (``_rot_transition`` in general form; the same values here).
         """
-        qc_p, qc_r = self.qc
+        qc_p, qc_r = self.qc_live, self.qc[1]
         f = self._f_buf
         qq = self._q_buf
         h2, h3 = h * h / 2.0, h * h * h / 3.0
@@ -966,6 +1096,10 @@ class GPSegment(Segment):
                 self._given_noise is None or self._given_qc is None):
             self._estimate_and_refilter()
             return
+        if n_held % GP_LIVE_EVERY == 0 and self._given_qc is None:
+            # A new live density: the live intervals all take it (_live_refilter re-runs them).
+            self._choose_live()
+            a['qp'][max(st.lo + 1, k + 1 - GP_LIVE_INTERVALS):k] = self.qc_live
         rm = a['rm'][k]
         if a['hc'][k] > 0.0:
             rm[:] = a['cb'][k]
@@ -975,7 +1109,7 @@ class GPSegment(Segment):
         h = float(a['t'][k] - a['t'][k - 1])
         if _gp_ext is not None and self._compiled:
             m, p = self._newest
-            _gp_ext.ekf_step(h, self.qc[0], self.qc[1], a['a_q'][k - 1], a['a_w'][k - 1],
+            _gp_ext.ekf_step(h, self.qc_live, self.qc[1], a['a_q'][k - 1], a['a_w'][k - 1],
                              a['zp'][k], a['zq'][k], rm, m, p, a['g'][k - 1], a['c'][k - 1],
                              a['sc'][k - 1], a['ain_q'][k], a['sq'][k], a['sw'][k])
             a['ain_w'][k] = a['a_w'][k - 1]
@@ -984,16 +1118,81 @@ class GPSegment(Segment):
             a['sp'][k] = m[0]
             a['ps'][k] = p
             a['pf'][k] = p[1]
+            a['fpm'][k] = m[0]
+            a['fpc'][k] = p[0]
+            if not self._live_refilter(k):
+                return
             if self._relin_passes and not self._relinearize:
                 self._relin(k)
         else:
             self._append_numpy(k, h)
+            if not self._live_refilter(k):
+                return
         self._valid_lo = k
         if k - self._n_final >= GP_LAG + GP_FINAL_CHUNK:
             self._smooth_to(self._n_final)
             self._n_final = k + 1 - GP_LAG
             # The window moves with the states it holds: solve it again before the next use.
             self._win_n = -1
+
+    def _live_refilter(self, k: int) -> bool:
+        """
+        Move the live intervals on by one (module notes) and re-run the positions' filter.
+
+        The interval ``GP_LIVE_INTERVALS`` back from the newest state ``k`` takes the estimated
+        density, the newest the live one; the filter restarts from the filtered state before
+        the interval that changed. A run too short to hold that state is re-solved whole
+        (``False``: the append is complete).
+        """
+        st = self._st
+        a = st.a
+        a['qp'][k] = self.qc_live
+        j = k - GP_LIVE_INTERVALS
+        if j > st.lo:
+            a['qp'][j] = self.qc[0]
+        if self.qc_live == self.qc[0] and a['qp'][k - 1] == self.qc_live:
+            return True
+        start = j - 1
+        if start < st.lo + 1:
+            self._solve_batch()
+            return False
+        if _gp_ext is not None and self._compiled:
+            _gp_ext.pos_refilter(start, k + 1, a['t'], a['zp'], a['rm'], a['qp'], a['fpm'],
+                                 a['fpc'], a['g'], a['c'], a['sc'])
+        else:
+            self._pos_refilter_numpy(start, k + 1)
+        m, p = self._newest
+        m[0] = a['fpm'][k]
+        p[0] = a['fpc'][k]
+        a['sp'][k] = m[0]
+        a['ps'][k, 0] = p[0]
+        return True
+
+    def _pos_refilter_numpy(self, lo: int, hi: int) -> None:
+        """``pos_refilter`` of ``core/_ext/gp.c`` in numpy (its reference)."""
+        a = self._st.a
+        m = a['fpm'][lo].copy()
+        p = a['fpc'][lo].copy()
+        hm = np.zeros((3, 6))
+        hm[:, :3] = _I3
+        for k in range(lo + 1, hi):
+            h = float(a['t'][k] - a['t'][k - 1])
+            f = _I6.copy()
+            f[:3, 3:] = h * _I3
+            qq = a['qp'][k] * _kron3(_q2(h))
+            m_pred = f @ m
+            pf_t = p @ f.T
+            p_pred = _sym(f @ pf_t + qq)
+            g = pf_t @ np.linalg.inv(p_pred)
+            a['g'][k - 1, 0] = g
+            a['c'][k - 1, 0] = m - g @ m_pred
+            a['sc'][k - 1, 0] = _sym(p - g @ pf_t.T)
+            ph = p_pred @ hm.T
+            kk = ph @ np.linalg.inv(hm @ ph + a['rm'][k, 0])
+            m = m_pred + kk @ (a['zp'][k] - m_pred[:3])
+            p = _sym(p_pred - kk @ ph.T)
+            a['fpm'][k] = m
+            a['fpc'][k] = p
 
     def _relin(self, k: int) -> None:
         """Relinearise the newest rotations at their smoothed values (module notes)."""
@@ -1043,6 +1242,8 @@ class GPSegment(Segment):
         a['pf'][k] = p[1]
         a['fq'][k] = sq
         a['fw'][k] = sw
+        a['fpm'][k] = m[0]
+        a['fpc'][k] = p[0]
         m[1] = 0.0
 
     def trim(self, before_s):
@@ -1232,9 +1433,11 @@ class GPSegment(Segment):
             joint[:, :, 6:, 6:] = p1
             joint[:, :, :6, 6:] = c01
             joint[:, :, 6:, :6] = np.swapaxes(c01, -1, -2)
+            # The bracket's own position density (the live intervals have theirs).
+            qc_g = (a['qp'][i + 1][:, None, None], qc[1])
             for g in range(2):
                 blk = lp @ joint[:, g] @ np.swapaxes(lp, -1, -2)
-                blk += qc[g] * q_int[:, 0, 0, None, None] * _I3
+                blk += qc_g[g] * q_int[:, 0, 0, None, None] * _I3
                 out[inside, 3 * g:3 * g + 3, 3 * g:3 * g + 3] = _sym(blk)
         for side, mask in ((st.lo, x < t0), (st.n - 1, x > t1)):
             if np.any(mask):
@@ -1246,7 +1449,8 @@ class GPSegment(Segment):
                 phi = np.tile(_I6, (dt.shape[0], 1, 1))
                 phi[:, :3, 3:] = dt[:, None, None] * _I3
                 qd = _kron3(_q2(np.abs(dt)))
+                qc_g = (a['qp'][max(side, st.lo + 1)], qc[1])
                 for g in range(2):
-                    blk = phi @ a['ps'][side, g] @ np.swapaxes(phi, -1, -2) + qc[g] * qd
+                    blk = phi @ a['ps'][side, g] @ np.swapaxes(phi, -1, -2) + qc_g[g] * qd
                     out[mask, 3 * g:3 * g + 3, 3 * g:3 * g + 3] = _sym(blk[:, :3, :3])
         return out
