@@ -454,7 +454,12 @@ class PoseSpline:
     def _seconds(self, t_ns):
         return (np.asarray(t_ns, dtype=np.int64) - self._origin_ns) / NS_PER_S
 
-    def _make_segment(self, lo: int, hi: int):
+    def _make_segment(self, lo: int, hi: int, prev=None):
+        opts = self._method_options
+        if prev is not None and getattr(self._segment_cls, 'carries_estimates', False):
+            # A new run of the same source starts from the previous run's estimates (gp's noise
+            # and density; the method decides when its own take over).
+            opts = {**opts, 'carried': prev.carried()}
         if self._shares:
             return self._segment_cls.on_samples(self._buf, lo, hi, self._origin_ns,
                                                 **self._method_options)
@@ -462,7 +467,7 @@ class PoseSpline:
         if self._segment_cls.uses_covariance:
             cov = self._c[lo:hi].copy() if self._has_cov else None
             return self._segment_cls(t_s, self._p[lo:hi].copy(), self._q[lo:hi].copy(),
-                                     covariance=cov, **self._method_options)
+                                     covariance=cov, **opts)
         return self._segment_cls(t_s, self._p[lo:hi].copy(), self._q[lo:hi].copy(),
                                  **self._method_options)
 
@@ -484,7 +489,8 @@ class PoseSpline:
             bounds = [0, *cuts.tolist(), t.shape[0]]
             for a, b in zip(bounds[:-1], bounds[1:]):
                 lo, hi = start + a, start + b
-                self._runs.append(_Run(lo, hi, self._make_segment(lo, hi) if hi - lo >= 2
+                prev = self._runs[-1].seg if self._runs else None
+                self._runs.append(_Run(lo, hi, self._make_segment(lo, hi, prev) if hi - lo >= 2
                                        else None))
         self._sync_run_lists()
 
@@ -620,7 +626,8 @@ class PoseSpline:
             return
         last.hi = self._hi
         if last.seg is None:
-            last.seg = self._make_segment(last.lo, last.hi)
+            prev = self._runs[-2].seg if len(self._runs) > 1 else None
+            last.seg = self._make_segment(last.lo, last.hi, prev)
             self._sync_run_lists()
             return
         if self._segment_cls.uses_covariance:

@@ -146,8 +146,11 @@ GP_ESTIMATE_MIN = 8
 #: (``choose_hyperparameters`` says why).
 GP_ESTIMATE_QC_MIN = 256
 GP_PROVISIONAL_LAMBDA = 1.0
-#: The newest this many intervals take the live position density (``choose_live_density``).
+#: The newest intervals take the live position density (``choose_live_density``): at least
+#: GP_LIVE_INTERVALS of them; they turn to the estimated density GP_LIVE_CHUNK at a time
+#: (``live_start``), so that most appends are one plain filter step.
 GP_LIVE_INTERVALS = 8
+GP_LIVE_CHUNK = 8
 #: The live density's criterion: leave-one-out residuals of the fixed-lag answers this many
 #: samples behind the newest (module notes); the first samples of the stretch are skipped (the
 #: filter's diffuse start).
@@ -373,6 +376,11 @@ def _check_pair(name: str, value):
         raise ConfigError(f'{name}={value!r}: must be two positive finite numbers '
                           f'(position, rotation), or empty for estimated')
     return float(arr[0]), float(arr[1])
+
+
+def live_start(n: int) -> int:
+    """The first live interval (its end state, from the run's first) of ``n`` held states."""
+    return max(1, GP_LIVE_CHUNK * ((n - GP_LIVE_INTERVALS) // GP_LIVE_CHUNK))
 
 
 def estimate_count(n: int) -> int:
@@ -688,8 +696,11 @@ class GPSegment(Segment):
     name = 'gp'
     interpolating = False
     uses_covariance = True
+    carries_estimates = True
 
     def __init__(self, t_s, p_xyz, q_xyzw, covariance=None, **options):
+        # 'carried': the previous run's estimates (PoseSpline passes them; ``carried``).
+        self._carried = options.pop('carried', None)
         unknown = sorted(set(options) - {'gp_noise', 'gp_qc', 'gp_relinearize'})
         if unknown:
             raise ConfigError(f'method gp takes the options gp_noise, gp_qc and gp_relinearize, '
@@ -760,11 +771,40 @@ class GPSegment(Segment):
             rm[lo:hi][has] = a['cb'][lo:hi][has]
 
     # --- estimation and full (re)solves ---------------------------------------------------------
+    def carried(self) -> dict:
+        """The estimates in use, for the next run of the same source (``_inherits``)."""
+        n = self.n_estimated
+        if self._inherits():
+            n = max(n, self._carried['n'])
+        return {'noise_var': self.noise_var, 'qc': self.qc, 'qc_live': self.qc_live, 'n': n}
+
+    def _inherits(self, m: int | None = None) -> bool:
+        """
+        Whether the previous run's estimates are used (a run after a gap).
+
+        A run that follows a gap keeps them until it holds as many samples as they came from
+        (its own schedule then takes over).
+        """
+        if self._carried is None:
+            return False
+        st = self._st
+        return (estimate_count(st.n - st.lo) if m is None else m) < self._carried['n']
+
     def _estimate_and_refilter(self) -> None:
         st = self._st
         lo, n = st.lo, st.n
         m = estimate_count(n - lo)
         a = st.a
+        if self._inherits(m):
+            c = self._carried
+            self.noise_var = c['noise_var'] if self._given_noise is None else (
+                self._given_noise[0] ** 2, self._given_noise[1] ** 2)
+            self.qc = c['qc'] if self._given_qc is None else tuple(self._given_qc)
+            self.qc_live = c['qc_live'] if self._given_qc is None else self.qc[0]
+            self.n_estimated = m
+            self._fill_rm(lo, n)
+            self._solve_batch()
+            return
         self.noise_var, self.qc = choose_hyperparameters(
             a['t'][lo:lo + m], a['zp'][lo:lo + m], a['zq'][lo:lo + m],
             self._given_noise, self._given_qc, self._cov_means(lo, lo + m))
@@ -778,6 +818,9 @@ class GPSegment(Segment):
         st = self._st
         a = st.a
         n_held = st.n - st.lo
+        if self._inherits():
+            self.qc_live = self._carried['qc_live'] if self._given_qc is None else self.qc[0]
+            return
         self.qc_live = self.qc[0]
         end = n_held if n_held < GP_ESTIMATE_FIRST else n_held - n_held % GP_LIVE_EVERY
         i0, i1 = st.lo + max(0, end - GP_LIVE_WINDOW), st.lo + end
@@ -794,7 +837,7 @@ class GPSegment(Segment):
         t = a['t'][lo:n]
         h = np.diff(t)
         a['qp'][lo:n] = self.qc[0]
-        a['qp'][max(lo + 1, n - GP_LIVE_INTERVALS):n] = self.qc_live
+        a['qp'][lo + live_start(n - lo):n] = self.qc_live
         # Initial nominal: the samples, velocities from neighbouring differences.
         nom_q = a['zq'][lo:n].copy()
         rel = so3.log(so3.compose(nom_q[1:], so3.inverse(nom_q[:-1]))) / h[:, None]
@@ -853,7 +896,7 @@ class GPSegment(Segment):
         y_p = pr[0]
         s_full = diag[0]
         # The filtered positions where the live intervals' appends restart (append).
-        live_lo = max(1, n - GP_LIVE_INTERVALS - 2)
+        live_lo = max(1, live_start(n - lo) - 1)
         for i in range(n - 1):
             s_inv = np.linalg.inv(s_full)
             g = -(s_inv @ off[i])
@@ -1094,12 +1137,16 @@ class GPSegment(Segment):
         n_held = st.n - st.lo
         if estimate_count(n_held) > self.n_estimated and (
                 self._given_noise is None or self._given_qc is None):
-            self._estimate_and_refilter()
-            return
+            if self._inherits():
+                # The previous run's estimates stay (nothing to re-solve).
+                self.n_estimated = estimate_count(n_held)
+            else:
+                self._estimate_and_refilter()
+                return
         if n_held % GP_LIVE_EVERY == 0 and self._given_qc is None:
             # A new live density: the live intervals all take it (_live_refilter re-runs them).
             self._choose_live()
-            a['qp'][max(st.lo + 1, k + 1 - GP_LIVE_INTERVALS):k] = self.qc_live
+            a['qp'][st.lo + live_start(n_held):k] = self.qc_live
         rm = a['rm'][k]
         if a['hc'][k] > 0.0:
             rm[:] = a['cb'][k]
@@ -1137,22 +1184,23 @@ class GPSegment(Segment):
 
     def _live_refilter(self, k: int) -> bool:
         """
-        Move the live intervals on by one (module notes) and re-run the positions' filter.
+        Every ``GP_LIVE_CHUNK`` appends, end the oldest live intervals (module notes).
 
-        The interval ``GP_LIVE_INTERVALS`` back from the newest state ``k`` takes the estimated
-        density, the newest the live one; the filter restarts from the filtered state before
-        the interval that changed. A run too short to hold that state is re-solved whole
-        (``False``: the append is complete).
+        They take the estimated density and the positions' filter is re-run from the state
+        before them. A run too short to hold that state is re-solved whole (``False``: the
+        append is complete).
         """
         st = self._st
         a = st.a
         a['qp'][k] = self.qc_live
-        j = k - GP_LIVE_INTERVALS
-        if j > st.lo:
-            a['qp'][j] = self.qc[0]
-        if self.qc_live == self.qc[0] and a['qp'][k - 1] == self.qc_live:
+        n_held = k + 1 - st.lo
+        b_old, b_new = live_start(n_held - 1), live_start(n_held)
+        if b_new == b_old:
             return True
-        start = j - 1
+        a['qp'][st.lo + b_old:st.lo + b_new] = self.qc[0]
+        if self.qc_live == self.qc[0]:
+            return True
+        start = st.lo + b_old - 1
         if start < st.lo + 1:
             self._solve_batch()
             return False
