@@ -11,7 +11,13 @@ import pytest
 
 from pose_interp.core import so3
 from pose_interp.core.errors import ConfigError, NotEnoughDataError
-from pose_interp.core.methods.gp import GP_LAG, GPSegment, estimate_count
+from pose_interp.core.methods.gp import (
+    GP_LAG,
+    GP_LIVE_INTERVALS,
+    GPSegment,
+    estimate_count,
+    live_start,
+)
 from pose_interp.core.spline import PoseSpline
 from pose_interp.core.status import EXTRAPOLATED, IN_GAP, OK
 
@@ -388,3 +394,52 @@ def test_scalar_covariance_without_sample_covariances(rng):
     _, _, c_arr = spline(np.array([stamp, stamp]), with_covariance=True)
     assert np.all(np.isfinite(c_one))
     assert np.abs(c_one - c_arr[0]).max() < 1e-15
+
+
+def test_run_after_gap_carries_estimates(rng):
+    """A run after a dropout starts from the previous run's noise and densities (module notes)."""
+    t, p, q = _noisy(rng, 400)
+    t_ns = T0_NS + np.round(t * 1e9).astype(np.int64)
+    t_ns[300:] += 1_000_000_000
+    whole = PoseSpline(t_ns, p, q, method='gp')
+    first, second = (r.seg for r in whole._runs)
+    assert first.n_estimated == 256 and second.n_estimated == 64
+    # The second run (100 samples) keeps the first's values: fewer than the 256 they came from.
+    assert second.noise_var == first.noise_var and second.qc == first.qc
+    assert second.qc_live == first.qc_live
+    alone = GPSegment(second.t_s, p[300:], q[300:])
+    assert alone.qc != first.qc
+    grown = PoseSpline(t_ns[:2], p[:2], q[:2], method='gp')
+    for k in range(2, 400):
+        grown.append(int(t_ns[k]), p[k], q[k])
+    assert [r.seg.qc for r in grown._runs] == [first.qc, second.qc]
+    x = np.linspace(t_ns[0], t_ns[-1], 2000).astype(np.int64)
+    pg, qg = grown.evaluate(x)
+    pw, qw = whole.evaluate(x)
+    ok = np.isfinite(pw[:, 0])
+    assert np.abs(pg[ok] - pw[ok]).max() < 1e-9
+    assert so3.angle_between(qg[ok], qw[ok]).max() < 1e-6
+
+
+def test_live_intervals_have_their_density(rng):
+    """The newest intervals take the live density; ending them moves older answers little."""
+    t, p, q = _noisy(rng, 330)
+    seg = _online(t, p, q, start=300)
+    a = seg._st.a
+    n = seg._st.n
+    b = live_start(n - seg._st.lo)
+    assert n - b >= GP_LIVE_INTERVALS
+    assert np.all(a['qp'][b:n] == seg.qc_live) and np.all(a['qp'][1:b] == seg.qc[0])
+    assert seg.qc_live != seg.qc[0]
+    # The answer just given (the stamp between the two samples before the newest) before and
+    # after the next sample: it moves by less than the noise (measured: 2.8 mm at most, 1.7 mm
+    # RMS; the noise is 3.5 mm in 3D), the chunk ends and live re-choices included.
+    noise_p = np.sqrt(3.0) * SIGMA_P_M
+    given = GPSegment(t[:300], p[:300], q[:300])
+    moved = []
+    for k in range(300, 330):
+        x = 0.5 * (t[k - 1] + t[k - 2])
+        before = given.evaluate(np.array([x]))[0][0]
+        given.append(float(t[k]), tuple(p[k]), tuple(q[k]))
+        moved.append(np.linalg.norm(given.evaluate(np.array([x]))[0][0] - before))
+    assert max(moved) < noise_p
