@@ -11,6 +11,7 @@ import pytest
 
 from pose_interp.core import so3
 from pose_interp.core.errors import ConfigError, NotEnoughDataError
+from pose_interp.core.methods import gp as gp_module
 from pose_interp.core.methods.gp import (
     GP_LAG,
     GP_LIVE_INTERVALS,
@@ -443,3 +444,15 @@ def test_live_intervals_have_their_density(rng):
         given.append(float(t[k]), tuple(p[k]), tuple(q[k]))
         moved.append(np.linalg.norm(given.evaluate(np.array([x]))[0][0] - before))
     assert max(moved) < noise_p
+
+
+def test_lag_cv_compiled_equals_numpy_reference(rng):
+    t, p, _ = _noisy(rng, 200)
+    grid = np.log10((1.0 / RATE_HZ) ** 3) + np.arange(-4.0, 2.01, 0.5)
+    y = p / SIGMA_P_M
+    compiled = gp_module._lag_cv_pass(t, y, grid)
+    reference = gp_module._lag_cv_pass_numpy(t, y, grid)
+    assert np.abs(compiled - reference).max() <= 1e-12 * np.abs(reference).max()
+    # The criterion has an interior minimum on this grid (a rough and a stiff end both lose).
+    j = int(np.argmin(reference))
+    assert 0 < j < grid.size - 1

@@ -847,6 +847,120 @@ static PyObject *pos_refilter(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/*
+ * lag_cv(t, y, log_lam, score, first, deepest, mask, big)
+ * gp.py's _lag_cv_pass in C (its numpy reference): for each lambda the constant-velocity filter
+ * over y (n, 3; unit noise, density 10^-log_lam, diffuse velocity big), and from every newest
+ * sample k >= first the backward steps to k - deepest; the leave-one-out residuals of the lags
+ * whose bit is set in mask are summed into score (m).
+ */
+static PyObject *lag_cv(PyObject *self, PyObject *args)
+{
+    PyObject *obj[4];
+    Py_ssize_t first;
+    int deepest;
+    long mask;
+    double big;
+    if (!PyArg_ParseTuple(args, "OOOOnild", &obj[0], &obj[1], &obj[2], &obj[3], &first,
+                          &deepest, &mask, &big))
+        return NULL;
+    static const Py_ssize_t row[4] = {1, 3, 1, 1};
+    static const char *names[4] = {"t", "y", "log_lam", "score"};
+    Py_buffer v[4];
+    Py_ssize_t cnt[4];
+    int got = 0;
+    for (; got < 4; got++)
+        if (!get_rows(obj[got], &v[got], row[got], names[got], &cnt[got]))
+            break;
+    if (got < 4 || cnt[1] != cnt[0] || cnt[3] != cnt[2] || cnt[0] < 2 || deepest < 1
+        || first < deepest) {
+        for (int i = 0; i < got; i++)
+            PyBuffer_Release(&v[i]);
+        if (got == 4)
+            PyErr_SetString(PyExc_ValueError, "gp lag_cv: inconsistent sizes");
+        return NULL;
+    }
+    const Py_ssize_t n = cnt[0], m = cnt[2];
+    const double *t = v[0].buf, *y = v[1].buf, *ll = v[2].buf;
+    double *score = v[3].buf;
+    /* Per state: filtered p (3), v (3), covariance (a, b, c); predicted covariance (a, b, c). */
+    double *st = PyMem_Malloc(sizeof(double) * 12 * (size_t)n);
+    if (st == NULL) {
+        for (int i = 0; i < 4; i++)
+            PyBuffer_Release(&v[i]);
+        return PyErr_NoMemory();
+    }
+    for (Py_ssize_t g = 0; g < m; g++) {
+        const double qc = pow(10.0, -ll[g]);
+        double *s0 = st;
+        for (int i = 0; i < 3; i++) {
+            s0[i] = y[i];
+            s0[3 + i] = 0.0;
+        }
+        s0[6] = 1.0; s0[7] = 0.0; s0[8] = big;
+        double total = 0.0;
+        for (Py_ssize_t k = 1; k < n; k++) {
+            double *sp = st + 12 * (k - 1), *sk = st + 12 * k;
+            const double h = t[k] - t[k - 1];
+            const double a = sp[6] + 2.0 * h * sp[7] + h * h * sp[8] + qc * h * h * h / 3.0;
+            const double b = sp[7] + h * sp[8] + qc * h * h / 2.0;
+            const double c = sp[8] + qc * h;
+            sk[9] = a; sk[10] = b; sk[11] = c;
+            const double ka = a / (a + 1.0), kb = b / (a + 1.0);
+            for (int i = 0; i < 3; i++) {
+                const double xp = sp[i] + h * sp[3 + i], nu = y[3 * k + i] - xp;
+                sk[i] = xp + ka * nu;
+                sk[3 + i] = sp[3 + i] + kb * nu;
+            }
+            sk[6] = a - ka * a; sk[7] = b - ka * b; sk[8] = c - kb * b;
+            if (k < first)
+                continue;
+            double smp[3], smv[3], sa = sk[6], sb = sk[7], sc = sk[8];
+            for (int i = 0; i < 3; i++) {
+                smp[i] = sk[i];
+                smv[i] = sk[3 + i];
+            }
+            for (int lag = 1; lag <= deepest; lag++) {
+                const Py_ssize_t j = k - lag;
+                const double *fj = st + 12 * j, *pj = st + 12 * (j + 1);
+                const double hh = t[j + 1] - t[j];
+                const double a0 = fj[6], b0 = fj[7], c0 = fj[8];
+                const double a1 = pj[9], b1 = pj[10], c1 = pj[11];
+                const double pf00 = a0 + hh * b0, pf01 = b0, pf10 = b0 + hh * c0, pf11 = c0;
+                const double det = a1 * c1 - b1 * b1;
+                const double i00 = c1 / det, i01 = -b1 / det, i11 = a1 / det;
+                const double g00 = pf00 * i00 + pf01 * i01, g01 = pf00 * i01 + pf01 * i11;
+                const double g10 = pf10 * i00 + pf11 * i01, g11 = pf10 * i01 + pf11 * i11;
+                for (int i = 0; i < 3; i++) {
+                    const double dp = smp[i] - (fj[i] + hh * fj[3 + i]);
+                    const double dv = smv[i] - fj[3 + i];
+                    smp[i] = fj[i] + g00 * dp + g01 * dv;
+                    smv[i] = fj[3 + i] + g10 * dp + g11 * dv;
+                }
+                const double da = sa - a1, db = sb - b1, dc = sc - c1;
+                const double na = a0 + g00 * (g00 * da + g01 * db) + g01 * (g00 * db + g01 * dc);
+                const double nb = b0 + g00 * (g10 * da + g11 * db) + g01 * (g10 * db + g11 * dc);
+                const double nc = c0 + g10 * (g10 * da + g11 * db) + g11 * (g10 * db + g11 * dc);
+                sa = na; sb = nb; sc = nc;
+                if (mask & (1L << lag)) {
+                    double lev = 1.0 - sa;
+                    if (lev < 1e-9)
+                        lev = 1e-9;
+                    for (int i = 0; i < 3; i++) {
+                        const double r = (y[3 * j + i] - smp[i]) / lev;
+                        total += r * r;
+                    }
+                }
+            }
+        }
+        score[g] = total;
+    }
+    PyMem_Free(st);
+    for (int i = 0; i < 4; i++)
+        PyBuffer_Release(&v[i]);
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
     {"ekf_step", ekf_step, METH_VARARGS,
      "One filter step of the gp method (see pose_interp/core/methods/gp.py)."},
@@ -856,6 +970,8 @@ static PyMethodDef methods[] = {
      "One pose of the gp method between its smoothed states (see gp.py)."},
     {"relin_range", relin_range, METH_VARARGS,
      "One relinearisation pass of the gp method's newest rotations (see gp.py)."},
+    {"lag_cv", lag_cv, METH_VARARGS,
+     "The gp method's live-density criterion for a grid of lambdas (see gp.py)."},
     {"pos_refilter", pos_refilter, METH_VARARGS,
      "The gp method's position filter re-run over its live intervals (see gp.py)."},
     {NULL, NULL, 0, NULL},

@@ -558,7 +558,22 @@ def choose_hyperparameters(t_s, p_xyz, q_xyzw, given_noise=None, given_qc=None,
     return noise, (scale[0] / float(lam[0]), scale[1] / float(lam[1]))
 
 
-def _lag_cv_pass(t, y, log_lam):
+def _lag_cv_pass(t, y, log_lam, compiled: bool = True):
+    """``_lag_cv_pass_numpy``, compiled (``lag_cv`` in ``core/_ext/gp.c``) where built."""
+    if _gp_ext is None or not compiled:
+        return _lag_cv_pass_numpy(t, y, log_lam)
+    t = np.ascontiguousarray(t, dtype=np.float64)
+    y = np.ascontiguousarray(y, dtype=np.float64)
+    log_lam = np.ascontiguousarray(log_lam, dtype=np.float64)
+    score = np.zeros(log_lam.shape[0])
+    deepest = max(GP_LIVE_CV_LAGS)
+    mask = sum(1 << lag for lag in GP_LIVE_CV_LAGS)
+    big = GCV_DIFFUSE / max(float(np.median(np.diff(t))), 1e-12) ** 2
+    _gp_ext.lag_cv(t, y, log_lam, score, max(GP_LIVE_CV_SKIP, deepest), deepest, mask, big)
+    return score
+
+
+def _lag_cv_pass_numpy(t, y, log_lam):
     """
     Leave-one-out score of the fixed-lag answers for each ``lambda`` (positions, unit noise).
 
