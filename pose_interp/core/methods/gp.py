@@ -106,23 +106,24 @@ The live position density (``choose_live_density``)
     the newest ``GP_LIVE_INTERVALS`` (8) to 15 intervals (``live_start``: they end
     ``GP_LIVE_CHUNK`` (8) at a time) take ``qc_live``, the older ones ``qc_p``. The answers the
     node gives live (at the newest sample and 10, 30, 100 ms behind it at 30 Hz: 0 to 3 samples
-    back) lie on the newest intervals, where the posterior is a filter's, and GCV's density
-    (chosen for stamps between samples smoothed from both sides) is too stiff there: with one
-    density per run the live translation was 1.14 / 1.11 / 1.00 / 1.05x the causal anchor on
-    EuRoC and 1.05 / 1.03 / 1.08 / 1.15x on fr1_xyz. ``qc_live`` is chosen by the answers' own
-    predictive criterion: the leave-one-out residuals of the fixed-lag answers 1, 2 and 3
-    samples behind each newest sample (``_lag_cv_pass``; the newest sample's own leave-one-out
-    residual is the one-step prediction error, which asks for a far rougher prior: measured,
-    counting it gave EuRoC 1.07x at 100 ms). On the recordings it comes out 2.5x (EuRoC) and
-    1.8x (fr1_xyz) GCV's density. It is re-chosen every ``GP_LIVE_EVERY`` (32) samples from the
-    newest ``GP_LIVE_WINDOW`` (256), and then all live intervals take it (the positions' filter
-    is re-run from the state before them, ``pos_refilter`` in ``core/_ext/gp.c``). A model that
-    is a function of the samples held, so a batch build replays it and online == batch stays
-    exact (positions 1e-10 m, the finalised states; 3e-13 m on the tail). Offline the whole run
-    but its newest intervals keeps GCV's density (offline figures unchanged). Its cost: the
-    re-choice is a numpy pass over 256 samples every 32 appends (a p99 of 30 ms at load 7-8;
-    the median append is unchanged). An append moves the answer just given (between the two
-    samples before the newest) by 1.7 mm RMS, at most 2.8 mm (noise 3.5 mm in 3D).
+    back) lie on the newest intervals, where the posterior is a filter's, and GCV's density (chosen
+    for stamps between samples smoothed from both sides) is too stiff there: with one density per
+    run the live translation was 1.14 / 1.11 / 1.00 / 1.05x the causal anchor on EuRoC and 1.05 /
+    1.03 / 1.08 / 1.15x on fr1_xyz. ``qc_live`` is chosen by the answers' own predictive criterion:
+    the leave-one-out residuals of the fixed-lag answers 1, 2 and 3 samples behind each newest
+    sample (``_lag_cv_pass``; the newest sample's own leave-one-out residual is the one-step
+    prediction error, which asks for a far rougher prior: measured, counting it gave EuRoC 1.07x at
+    100 ms). On the recordings it comes out 2.5x (EuRoC) and 1.8x (fr1_xyz) GCV's density. It is
+    re-chosen every ``GP_LIVE_EVERY`` (32) samples from the newest ``GP_LIVE_WINDOW`` (256), and
+    then all live intervals take it (the positions' filter is re-run from the state before them,
+    ``pos_refilter`` in ``core/_ext/gp.c``). A model that is a function of the samples held, so a
+    batch build replays it and online == batch stays exact (positions 1e-10 m, the finalised
+    states; 3e-13 m on the tail). Offline the whole run but its newest intervals keeps GCV's
+    density (offline figures unchanged). Its cost (``bench_gp.py --cost-only``, load 1.9): append
+    median 33.1 us (30.0 before), p99 0.77 ms (0.07 before: the re-choice, compiled as ``lag_cv``,
+    about 1 ms every 32 appends; its numpy reference ``_lag_cv_pass_numpy`` took 47-62 ms). An
+    append moves the answer just given (between the two samples before the newest) by 1.7 mm RMS,
+    at most 2.8 mm (noise 3.5 mm in 3D).
 
 A run after a gap (``carried``)
     ``PoseSpline`` starts a new run of the same source (after a dropout) from the previous run's
