@@ -129,6 +129,23 @@ class DirectService:
         finally:
             self._destroy_request(ptr)
 
+    def discard(self) -> ServiceInfo | None:
+        """Take one request and drop it unconverted: its header, or None when none is held."""
+        info = ServiceInfo()
+        ptr = self._create_request()
+        if not ptr:
+            raise MemoryError('a request')
+        try:
+            with self._srv.handle:
+                ret = self._take_fn(self._srv.handle.pointer, ctypes.byref(info), ptr)
+            if ret == _RET_SERVICE_TAKE_FAILED:
+                return None
+            if ret != _RET_OK:
+                raise RclError(f'rcl_take_request_with_info returned {ret}')
+            return info
+        finally:
+            self._destroy_request(ptr)
+
     def send(self, response, info: ServiceInfo) -> None:
         """Send ``response`` (a message, or a stand-in with its own conversion) for ``info``."""
         kind = type(response)

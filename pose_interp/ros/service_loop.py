@@ -18,13 +18,14 @@ an executor.
 
 from __future__ import annotations
 
-from collections import deque
+from collections import OrderedDict, deque
 from contextlib import ExitStack
 import functools
 import threading
 import time
 
 import rclpy
+from rclpy.context import Context
 from rclpy.exceptions import InvalidHandle
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
@@ -33,8 +34,8 @@ try:  # the executor's own binding; absent or different in another rclpy, then n
 except ImportError:  # pragma: no cover - depends on the rclpy build
     _rclpy = None
 
-from pose_interp.ros.rcl_direct import DirectService
-from pose_interp.ros.requests import BUSY
+from pose_interp.ros.rcl_direct import DirectService, RclError
+from pose_interp.ros.requests import BUSY, MAX_CLIENTS
 
 #: Wake-up period (ns) when no request comes, to notice a shut-down context.
 IDLE_WAIT_NS = 100_000_000
@@ -56,6 +57,8 @@ MAX_QUEUE_WAIT_S = 1.0
 LARGE_LANE_DEPTH = 2
 #: How long a stop waits for the lane's request to end (s).
 LANE_JOIN_S = 2.0
+#: Requests taken and dropped from each second server (``LargeAnswers``) per wake-up.
+DRAIN_PER_WAKE = 256
 
 
 def available() -> bool:
@@ -129,6 +132,8 @@ class ServiceLoop(LeanLoop):
         self._pending: deque = deque()
         self._lane = _LargeLane(self) if services is not None else None
         self._direct: dict = {}
+        self._names: dict = {}
+        self._answers: LargeAnswers | None = None
 
     def spin(self) -> None:
         """Serve until ``shutdown`` or until the node's context is shut down."""
@@ -142,8 +147,12 @@ class ServiceLoop(LeanLoop):
         # take and send through librcl where it can be loaded (the interpreter let go while rcl
         # serializes and writes; the client's GUID with each request)
         self._direct = {}
+        self._names = short
         if self._services is not None:
             self._direct = {srv: DirectService.for_service(srv, takes[srv]) for srv in services}
+            second = getattr(self._services, 'answer_services', None)
+            if second and all(self._direct.values()):
+                self._answers = LargeAnswers(second)
         wait_set = new_wait_set(0, 1, len(services), 0, context)
         if self._lane is not None:
             self._lane.start()
@@ -168,6 +177,8 @@ class ServiceLoop(LeanLoop):
                     if srv.handle.pointer in ready:
                         self._take(srv, short[srv], takes[srv])
                 self._serve_pending()
+                if self._answers is not None:
+                    self._answers.drain()
         finally:
             if self._lane is not None:
                 self._lane.stop()
@@ -218,10 +229,10 @@ class ServiceLoop(LeanLoop):
             else:
                 self._answer(srv, request, header)
 
-    def _answer(self, srv, request, header) -> None:
+    def _answer(self, srv, request, header, large: bool = False) -> None:
         try:
             response = srv.callback(request, srv.srv_type.Response())
-            self._send(srv, response, header)
+            self._send(srv, response, header, large)
         except InvalidHandle:
             return
         except Exception as err:  # a callback never takes the loop down
@@ -244,8 +255,16 @@ class ServiceLoop(LeanLoop):
             if self._on_error is not None:
                 self._on_error(srv.srv_name, err)
 
-    def _send(self, srv, response, header) -> None:
+    def _send(self, srv, response, header, large: bool = False) -> None:
         direct = self._direct.get(srv) if self._services is not None else None
+        if large and direct is not None and self._answers is not None:
+            second = self._answers.sender(self._names[srv], header)
+            if second is not None:
+                try:
+                    second.send(response, header)
+                    return
+                except RclError:  # its writer not matched with the client yet: the service's
+                    pass
         if direct is not None:
             direct.send(response, header)
         elif isinstance(response, srv.srv_type.Response):
@@ -253,6 +272,67 @@ class ServiceLoop(LeanLoop):
         else:  # a stand-in that writes itself into the C message (ros/response_fill.py)
             with srv.handle:
                 srv.handle.service_send_response(response, header.request_id)
+
+
+class LargeAnswers:
+    """
+    The large answers' own response writers: a second server of ``get_pose`` and ``get_poses``.
+
+    Fast DDS (Jazzy's 2.14) sends every response of a service to every client of it, through
+    the service's one response writer, and each client's reader delivers that writer's samples
+    in order: a one-stamp answer written after a 100k-pose one (8 MB) reached its caller only
+    once the 8 MB had, and its write waited for the big one's (tens of ms; issue 20). A second
+    server of the same name has a writer of its own, so the lane's answers go out beside the
+    loop's instead of ahead of them; on a participant of its own (:class:`ServiceThread`), also
+    a shared-memory segment of its own. Its requests (every request reaches both servers) are
+    taken and dropped unconverted; rmw sends a response only to a client whose request that
+    server has taken (else it drops it, returning OK), so a large answer goes this way only for
+    a client seen here, else through the service's own writer, as before.
+
+    Parameters
+    ----------
+    services : dict
+        ``{short name: rclpy Service}``, the second servers (never spun).
+    """
+
+    def __init__(self, services: dict) -> None:
+        self._direct = {}
+        for name, srv in services.items():
+            direct = DirectService.for_service(srv, srv.srv_type.Request)
+            if direct is not None:
+                self._direct[name] = direct
+        self._seen: dict[str, OrderedDict] = {name: OrderedDict() for name in self._direct}
+        self._lock = threading.Lock()  # the loop and the lane both take from them
+
+    def drain(self) -> None:
+        """Take and drop what the second servers hold, noting each request's client."""
+        with self._lock:
+            for name, direct in self._direct.items():
+                seen = self._seen[name]
+                for _ in range(DRAIN_PER_WAKE):
+                    try:
+                        info = direct.discard()
+                    except (InvalidHandle, RclError):
+                        break
+                    if info is None:
+                        break
+                    client = info.client
+                    seen[client] = None
+                    seen.move_to_end(client)
+                    if len(seen) > MAX_CLIENTS:
+                        seen.popitem(last=False)
+
+    def sender(self, name: str, header) -> DirectService | None:
+        """The second server of ``name`` when it has seen ``header``'s client, else None."""
+        direct = self._direct.get(name)
+        client = getattr(header, 'client', None)
+        if direct is None or client is None:
+            return None
+        if client not in self._seen[name]:
+            self.drain()
+            if client not in self._seen[name]:
+                return None
+        return direct
 
 
 class _LargeLane:
@@ -296,7 +376,7 @@ class _LargeLane:
                 srv, request, header = self._queue.popleft()
                 self._running = True
             try:
-                self._loop._answer(srv, request, header)
+                self._loop._answer(srv, request, header, large=True)
             finally:
                 with self._ready:
                     self._running = False
@@ -373,5 +453,24 @@ class ServiceThread(LoopThread):
     """
 
     def __init__(self, node) -> None:
+        # the large answers' own writers (LargeAnswers), on a participant of their own (their
+        # own shared-memory segment: 5.6 MB answers filled the node's, so that one-stamp
+        # answers were dropped and sent again a heartbeat later, up to 3 s) and a node that is
+        # never spun
+        self._answers_context = Context()
+        rclpy.init(context=self._answers_context)
+        self._answers_host = rclpy.create_node(
+            f'{node.get_name()}_large_answers', namespace=node.get_namespace(),
+            context=self._answers_context, use_global_arguments=False,
+            start_parameter_services=False)
+        node.pose_services.serve_large_answers_on(self._answers_host)
         super().__init__(node, 'services', node.serve_on, functools.partial(
             ServiceLoop, services=node.pose_services))
+
+    def stop(self) -> None:
+        super().stop()
+        try:
+            self._answers_host.destroy_node()
+        except InvalidHandle:  # pragma: no cover - a context that a signal shut down
+            pass
+        rclpy.try_shutdown(context=self._answers_context)

@@ -90,6 +90,10 @@ def _service(label: str, locked: bool = True):
     return decorate
 
 
+def _never_called(request, response):  # pragma: no cover - the second servers are never spun
+    return response
+
+
 def _covariances(result) -> array.array:
     """``result.cov`` (M, 6, 6) as GetPose's ``covariances``: 36 per stamp, row-major."""
     cov = np.asarray(result.cov, dtype=np.float64)
@@ -122,6 +126,8 @@ class PoseServices:
         # only: it sends what the callback returns); per thread, as the lane has its own
         self._fill: PosesFill | None = None
         self._local = threading.local()
+        #: the second servers whose writers carry the large answers (ros/service_loop.py)
+        self.answer_services: dict = {}
 
     def take_type(self, name: str, srv_type):
         """
@@ -173,6 +179,21 @@ class PoseServices:
         host.create_service(GetAverage, f'{prefix}/get_average', self.get_average,
                             qos_profile=profile)
         host.create_service(Trigger, f'{prefix}/reset', self.reset, qos_profile=profile)
+
+    def serve_large_answers_on(self, host) -> None:
+        """
+        A second ``get_pose`` and ``get_poses`` server on ``host``, never spun.
+
+        Their response writers carry the large answers, so that a one-stamp answer does not go
+        out behind a 100k-pose one (:class:`pose_interp.ros.service_loop.LargeAnswers`).
+        """
+        name = self._node.get_fully_qualified_name()
+        profile = service_profile()
+        self.answer_services = {
+            'get_pose': host.create_service(GetPose, f'{name}/get_pose', _never_called,
+                                            qos_profile=profile),
+            'get_poses': host.create_service(GetPoses, f'{name}/get_poses', _never_called,
+                                             qos_profile=profile)}
 
     def _source(self, name: str) -> SourceState:
         state = self._store.get(name)
