@@ -15,6 +15,12 @@ process with one ``linear`` source of 200 samples (as
 (p50: mostly the client deserialising 100k ``PoseStamped``); the node's CPU time per big answer
 (user + system over the run / answers: the node's share of the big caller's round trip). The
 target is p99 <= 10 ms.
+
+``--gil``: in-process, no ROS: what a thread that takes the GIL back five times (five ctypes
+calls, as a one-stamp request's wake-up, takes and send do) and the store's lock waits, every
+20 ms, beside a thread that loops a 100k-stamp ``query_in_chunks`` and a fill of its rows in
+chunks of 2000 (one ctypes call a row, as ``response_fill`` writes frames), at several switch
+intervals (``sys.setswitchinterval``; the node sets ``service_loop.SWITCH_INTERVAL_S``).
 """
 
 from __future__ import annotations
@@ -65,11 +71,11 @@ def percentile(sorted_ms: list[float], frac: float) -> float:
 
 def run_one(checkout: Path, kind: str, calls: int, node_args: list[str], bare: bool = False
             ) -> dict:
+    from geometry_msgs.msg import PoseStamped
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from geometry_msgs.msg import PoseStamped
 
     from pose_interp.ros import conversions as conv
     from pose_interp.ros.client import PoseInterpClient, ServiceTimeoutError
@@ -120,6 +126,7 @@ def run_one(checkout: Path, kind: str, calls: int, node_args: list[str], bare: b
         small = client
         if bare:  # only a get_pose client: no other service's answers come to this process
             from pose_interp_interfaces.srv import GetPose
+
             from pose_interp.ros.qos import service_profile
             client.destroy()
             small = PoseInterpClient.__new__(PoseInterpClient)
@@ -161,6 +168,59 @@ def run_one(checkout: Path, kind: str, calls: int, node_args: list[str], bare: b
             'load': load()}
 
 
+def gil_waits(interval_s: float, calls: int = 150) -> list[float]:
+    """The waits (ms, sorted) of ``--gil`` at one switch interval."""
+    import ctypes
+    import threading
+
+    import numpy as np
+
+    from pose_interp.config import SourceConfig
+    from pose_interp.serving import query_in_chunks
+    from pose_interp.store import SourceStore
+
+    getpid = ctypes.CDLL(None).getpid  # a foreign call: ctypes lets the GIL go around it
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(interval_s)
+    store = SourceStore([SourceConfig(name='a', topic='/a', type='PoseStamped',
+                                      parent_frame='world', child_frame='b', method='linear',
+                                      window_s=600.0)])
+    for i in range(SAMPLES):
+        store.add('a', T0_NS + i * NS // 10, (0.01 * i, 0.0, 1.0), (0.0, 0.0, 0.0, 1.0))
+    lock = threading.Lock()
+    stamps = np.arange(T0_NS + NS, T0_NS + NS + BIG_STAMPS, dtype=np.int64)
+    stop = threading.Event()
+
+    def lane() -> None:
+        rows = np.zeros(BIG_STAMPS, dtype=[('p', '<f8', (3,)), ('q', '<f8', (4,))])
+        while not stop.is_set():
+            result = query_in_chunks(store, lock, 'a', stamps)
+            for i0 in range(0, BIG_STAMPS, 2000):
+                time.sleep(0.0005)
+                rows['p'][i0:i0 + 2000] = result.p[i0:i0 + 2000]
+                rows['q'][i0:i0 + 2000] = result.q[i0:i0 + 2000]
+                for _ in range(2000):
+                    getpid()
+
+    worker = threading.Thread(target=lane)
+    worker.start()
+    waits = []
+    try:
+        for _ in range(calls):
+            time.sleep(1.0 / CALL_HZ)
+            start = time.perf_counter()
+            for _ in range(5):
+                getpid()
+            with lock:
+                pass
+            waits.append((time.perf_counter() - start) * 1e3)
+    finally:
+        stop.set()
+        worker.join()
+        sys.setswitchinterval(old)
+    return sorted(waits)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--checkouts', nargs='+', type=Path, default=[REPO],
@@ -174,7 +234,17 @@ def main() -> int:
                         help='the one-stamp caller has a get_pose client only')
     parser.add_argument('--node-args', nargs='*', default=[],
                         help='more --ros-args for the node')
+    parser.add_argument('--gil', action='store_true',
+                        help='in-process: the GIL waits at several switch intervals, then stop')
     args = parser.parse_args()
+    if args.gil:
+        for interval in (0.005, 0.001, 0.0005, 0.0002, 0.005):
+            waits = gil_waits(interval)
+            print(f'switch interval {interval * 1e3:.1f} ms: five GIL takes and the lock beside '
+                  f'a 100k-stamp query and fill: p50 {waits[len(waits) // 2]:.2f} ms, p99 '
+                  f'{percentile(waits, 0.99):.2f} ms, max {waits[-1]:.2f} ms | load {load()}',
+                  flush=True)
+        return 0
     print(f'one-stamp get_pose at {CALL_HZ:g} Hz, {args.calls} calls, beside back-to-back '
           f'{BIG_STAMPS}-stamp calls; target p99 <= {TARGET_P99_MS:g} ms')
     for r in range(args.rounds):

@@ -163,3 +163,81 @@ def test_memory_follows_the_samples_held_over_a_long_feed():
     # Flat: the second half of the feed holds no more than the first half did (but for the
     # few rows by which the buffer's capacity after a move follows the rows held then).
     assert worst <= max(nbytes for nbytes, _ in seen[:len(seen) // 2]) + 8 * 8 * 16
+
+
+def test_a_long_evaluation_lets_the_other_threads_run(rng):
+    """
+    Over many stamps the kernel lets the GIL go: another thread runs while it evaluates.
+
+    (Issue 20: a 100k-stamp request kept a one-stamp one waiting.)
+
+    With a switch interval of 100 s the GIL passes only where its holder lets it go: the main
+    thread, woken by the worker's ``started``, runs inside the worker's first evaluation when
+    the kernel lets go, and only after the worker's last one (``finished`` set) when it does not.
+    """
+    import sys
+    import threading
+
+    t, p, q = rough_trajectory(rng, 300)
+    seg = InterpolatingSplineSegment(t, p, q)
+    x = np.ascontiguousarray(np.linspace(t[0], t[-1], 20000))
+    expected = seg.evaluate(x)
+    ran_inside: list[bool] = []
+    started, finished = threading.Event(), threading.Event()
+    results = []
+
+    def evaluate() -> None:
+        started.set()
+        for _ in range(2000):  # until the main thread has run (2000 calls: it never did)
+            results.append(seg.evaluate(x))
+            if ran_inside:
+                break
+        finished.set()
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(100.0)
+    try:
+        worker = threading.Thread(target=evaluate)
+        worker.start()
+        started.wait()
+        ran_inside.append(not finished.is_set())
+        worker.join()
+    finally:
+        sys.setswitchinterval(old)
+    assert ran_inside == [True], 'the evaluation kept the GIL to its end'
+    for got in results:  # and the answers are the same as with the GIL held
+        np.testing.assert_array_equal(got[0], expected[0])
+        np.testing.assert_array_equal(got[1], expected[1])
+
+
+def test_appends_from_another_thread_wait_for_a_long_evaluation(rng):
+    """
+    Appends made while the kernel evaluates without the GIL wait for it (the state's lock).
+
+    Nothing moves its arrays under it: the stamps before the append window keep their poses.
+    """
+    import threading
+
+    t, p, q = rough_trajectory(rng, 2400)
+    seg = InterpolatingSplineSegment(t[:400], p[:400], q[:400])
+    x = np.ascontiguousarray(np.linspace(t[0], t[200], 50000))
+    expected = seg.evaluate(x)
+    stop = threading.Event()
+    got = []
+
+    def evaluate() -> None:
+        while not stop.is_set():
+            got.append(seg.evaluate(x))
+
+    worker = threading.Thread(target=evaluate)
+    worker.start()
+    try:
+        for i in range(400, 2400):  # the buffers grow and compact meanwhile
+            seg.append(t[i], p[i], q[i])
+    finally:
+        stop.set()
+        worker.join()
+    assert got
+    for p_got, q_got in got:
+        np.testing.assert_allclose(p_got, expected[0], rtol=0, atol=POSE_TOL)
+        np.testing.assert_allclose(q_got, expected[1], rtol=0, atol=POSE_TOL)

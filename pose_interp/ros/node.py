@@ -44,7 +44,7 @@ from pose_interp.ros.name_guard import NameGuard
 from pose_interp.ros.outputs import RateOutputs
 from pose_interp.ros.parameters import RuntimeParameters, declare_parameters
 from pose_interp.ros.sample_loop import SampleThread
-from pose_interp.ros.service_loop import ServiceThread
+from pose_interp.ros.service_loop import SWITCH_INTERVAL_S, ServiceThread
 from pose_interp.ros.services import PoseServices
 from pose_interp.ros.subscriptions import SampleSubscriptions
 from pose_interp.ros.triggers import Triggers
@@ -155,6 +155,8 @@ def main(args=None) -> int:
         # The services on a node of their own, served from their own thread by a wait set that
         # holds only them: they answer without waiting behind the subscriptions and timers.
         services = ServiceThread(node)
+        # a one-stamp request takes the GIL back several times beside a large one's work
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
         if node.get_parameter('use_sim_time').value:
             # On simulated time the samples stay with /clock, on the executor: taken on a thread
             # of their own, a bag played at 50x got ahead of the clock the executor had read

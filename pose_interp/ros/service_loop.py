@@ -59,6 +59,14 @@ LARGE_LANE_DEPTH = 2
 LANE_JOIN_S = 2.0
 #: Requests taken and dropped from each second server (``LargeAnswers``) per wake-up.
 DRAIN_PER_WAKE = 256
+#: The node process's switch interval (s; Python's default 5 ms). A thread that wants the GIL
+#: while another computes in Python waits that long before the holder is made to let go; a
+#: one-stamp request takes it back five times or more (the wake-up, the takes, the lock, the
+#: send), so beside the lane's 100k-stamp work it waited up to 5 ms each time. In-process, five
+#: such takes beside a 100k-stamp query and fill in a loop, two runs: p99 4.3-12.5 ms at 5 ms,
+#: 0.36 ms at 0.5 ms (load 11); 1.9-2.7 ms at 5 ms, 0.72 ms at 0.5 ms (load 9); 0.2 ms was no
+#: better than 0.5 (``benchmarks/bench_big_caller.py --gil``).
+SWITCH_INTERVAL_S = 0.0005
 
 
 def available() -> bool:

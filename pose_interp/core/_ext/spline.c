@@ -441,7 +441,31 @@ typedef struct {
     Py_ssize_t base, vbase, vcap, jb_lo_abs;
     /* Batch solves that needed Newton (the chord stalled), and the Newton steps they took. */
     long newton_solves, newton_steps;
+    /* Held by an evaluation that runs with the GIL let go (EVAL_NOGIL_STAMPS or more stamps)
+     * and by every call that changes the state, so that none moves or frees the arrays under
+     * it; the calls that only read hold the GIL, which those that change it keep throughout. */
+    PyThread_type_lock lock;
 } State;
+
+/* Stamps from which evaluate() lets the GIL go: a 100k-stamp request's chunks of 2000 then
+ * leave the interpreter to the node's other threads (a one-stamp request, the samples). */
+#define EVAL_NOGIL_STAMPS 256
+
+/* Take the state's lock; while an evaluation holds it, wait with the GIL let go. */
+static void state_lock(State *s)
+{
+    if (s->lock && !PyThread_acquire_lock(s->lock, NOWAIT_LOCK)) {
+        Py_BEGIN_ALLOW_THREADS
+        PyThread_acquire_lock(s->lock, WAIT_LOCK);
+        Py_END_ALLOW_THREADS
+    }
+}
+
+static void state_unlock(State *s)
+{
+    if (s->lock)
+        PyThread_release_lock(s->lock);
+}
 
 static void release_views(State *s)
 {
@@ -1237,7 +1261,7 @@ static int bind_views(State *s, PyObject *ot, PyObject *op, PyObject *oq, Py_ssi
 }
 
 /* State(t, p, q, row0, n, origin_ns, window): the run is rows row0 .. row0 + n of the columns. */
-static int State_init(State *self, PyObject *args, PyObject *kwds)
+static int State_init_impl(State *self, PyObject *args, PyObject *kwds)
 {
     PyObject *ot, *op, *oq;
     Py_ssize_t w, row0, n;
@@ -1281,7 +1305,7 @@ static int State_init(State *self, PyObject *args, PyObject *kwds)
 }
 
 /* bind(t, p, q, row0): the columns moved (the run's sample 0 is now at row0). */
-static PyObject *State_bind(State *self, PyObject *args)
+static PyObject *State_bind_impl(State *self, PyObject *args)
 {
     PyObject *ot, *op, *oq;
     Py_ssize_t row0;
@@ -1292,7 +1316,7 @@ static PyObject *State_bind(State *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
-static PyObject *State_build(State *self, PyObject *args)
+static PyObject *State_build_impl(State *self, PyObject *args)
 {
     int steps = CHORD_MAX_STEPS;
     if (!PyArg_ParseTuple(args, "|i", &steps))
@@ -1306,6 +1330,8 @@ static PyObject *State_build(State *self, PyObject *args)
 static void State_dealloc(State *self)
 {
     state_free_arrays(self);
+    if (self->lock)
+        PyThread_free_lock(self->lock);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 
@@ -1313,7 +1339,7 @@ static void State_dealloc(State *self)
  * append() -> result code: the run takes the next row of the bound columns (the caller wrote it
  * there, a later stamp, its quaternion sign-continuous).
  */
-static PyObject *State_append(State *self, PyObject *Py_UNUSED(arg))
+static PyObject *State_append_impl(State *self)
 {
     State *s = self;
     if (s->row0 + s->n + 1 > s->rows) {
@@ -1536,7 +1562,13 @@ static PyObject *State_evaluate(State *self, PyObject *const *args, Py_ssize_t n
             o[k] = outs[k].buf;
         Interval iv;
         iv.i = -1;
-        /* The GIL stays held: an append from another thread may move the arrays. */
+        /* Many stamps: the GIL let go, the state's lock held (no append or trim moves the
+         * arrays meanwhile); the buffers stay held (no resize). The loop calls no Python. */
+        PyThreadState *released = NULL;
+        if (m >= EVAL_NOGIL_STAMPS && self->lock) {
+            state_lock(self);
+            released = PyEval_SaveThread();
+        }
         for (Py_ssize_t j = 0; j < m; j++) {
             double xj = x[j];
             /* Sorted stamps stay in one interval for a while: test it before searching. */
@@ -1551,6 +1583,10 @@ static PyObject *State_evaluate(State *self, PyObject *const *args, Py_ssize_t n
                     o[2] ? o[2] + 3 * j : NULL, o[3] ? o[3] + 3 * j : NULL,
                     o[4] ? o[4] + 3 * j : NULL, o[5] ? o[5] + 3 * j : NULL);
         }
+        if (released) {
+            PyEval_RestoreThread(released);
+            state_unlock(self);
+        }
     }
     Py_INCREF(Py_None);
     result = Py_None;
@@ -1563,7 +1599,7 @@ done:
 }
 
 /* trim(before_s): keep the bracket holding before_s and the append window's history. */
-static PyObject *State_trim(State *self, PyObject *arg)
+static PyObject *State_trim_impl(State *self, PyObject *arg)
 {
     double before = PyFloat_AsDouble(arg);
     if (before == -1.0 && PyErr_Occurred())
@@ -1634,7 +1670,7 @@ static PyObject *State_read(State *self, PyObject *args)
 }
 
 /* write_dr(values): set every rotation difference (n + 1 rows), e.g. from Gauss-Newton. */
-static PyObject *State_write_dr(State *self, PyObject *arg)
+static PyObject *State_write_dr_impl(State *self, PyObject *arg)
 {
     Py_buffer v;
     if (get_doubles(arg, &v, 3 * (self->n + 1), "dr", 0) < 0)
@@ -1643,6 +1679,41 @@ static PyObject *State_write_dr(State *self, PyObject *arg)
     PyBuffer_Release(&v);
     reset_window(self);
     Py_RETURN_NONE;
+}
+
+/* The calls that change the state, under its lock (see State.lock). */
+static int State_init(State *self, PyObject *args, PyObject *kwds)
+{
+    if (!self->lock && !(self->lock = PyThread_allocate_lock())) {
+        PyErr_NoMemory();
+        return -1;
+    }
+    state_lock(self);
+    int r = State_init_impl(self, args, kwds);
+    state_unlock(self);
+    return r;
+}
+
+#define LOCKED(name, arg_decl, arg)                 \
+    static PyObject *name(State *self, arg_decl)    \
+    {                                               \
+        state_lock(self);                           \
+        PyObject *r = name##_impl(self, arg);       \
+        state_unlock(self);                         \
+        return r;                                   \
+    }
+LOCKED(State_bind, PyObject *args, args)
+LOCKED(State_build, PyObject *args, args)
+LOCKED(State_trim, PyObject *arg, arg)
+LOCKED(State_write_dr, PyObject *arg, arg)
+#undef LOCKED
+
+static PyObject *State_append(State *self, PyObject *Py_UNUSED(arg))
+{
+    state_lock(self);
+    PyObject *r = State_append_impl(self);
+    state_unlock(self);
+    return r;
 }
 
 static PyObject *State_get_n(State *self, void *Py_UNUSED(c)) { return PyLong_FromSsize_t(self->n); }
