@@ -25,7 +25,6 @@ import threading
 import time
 
 import rclpy
-from rclpy.context import Context
 from rclpy.exceptions import InvalidHandle
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
@@ -57,8 +56,10 @@ MAX_QUEUE_WAIT_S = 1.0
 LARGE_LANE_DEPTH = 2
 #: How long a stop waits for the lane's request to end (s).
 LANE_JOIN_S = 2.0
-#: Requests taken and dropped from each second server (``LargeAnswers``) per wake-up.
+#: Requests taken and dropped from each second server (``LargeAnswers``) per drain, and how
+#: often the lane drains them when it has nothing to serve (s).
 DRAIN_PER_WAKE = 256
+DRAIN_EVERY_S = 0.05
 #: The node process's switch interval (s; Python's default 5 ms). A thread that wants the GIL
 #: while another computes in Python waits that long before the holder is made to let go; a
 #: one-stamp request takes it back five times or more (the wake-up, the takes, the lock, the
@@ -185,8 +186,6 @@ class ServiceLoop(LeanLoop):
                     if srv.handle.pointer in ready:
                         self._take(srv, short[srv], takes[srv])
                 self._serve_pending()
-                if self._answers is not None:
-                    self._answers.drain()
         finally:
             if self._lane is not None:
                 self._lane.stop()
@@ -291,8 +290,7 @@ class LargeAnswers:
     in order: a one-stamp answer written after a 100k-pose one (8 MB) reached its caller only
     once the 8 MB had, and its write waited for the big one's (tens of ms; issue 20). A second
     server of the same name has a writer of its own, so the lane's answers go out beside the
-    loop's instead of ahead of them; on a participant of its own (:class:`ServiceThread`), also
-    a shared-memory segment of its own. Its requests (every request reaches both servers) are
+    loop's instead of ahead of them. Its requests (every request reaches both servers) are
     taken and dropped unconverted; rmw sends a response only to a client whose request that
     server has taken (else it drops it, returning OK), so a large answer goes this way only for
     a client seen here, else through the service's own writer, as before.
@@ -376,11 +374,18 @@ class _LargeLane:
 
     def _run(self) -> None:
         while True:
+            answers = self._loop._answers
+            if answers is not None:
+                # the second servers' requests are dropped here, not on the loop (a 100k-stamp
+                # request's copy taken there would keep a one-stamp request waiting)
+                answers.drain()
             with self._ready:
-                while not self._queue and not self._stopped:
-                    self._ready.wait()
+                if not self._queue and not self._stopped:
+                    self._ready.wait(DRAIN_EVERY_S)
                 if self._stopped:
                     return
+                if not self._queue:
+                    continue
                 srv, request, header = self._queue.popleft()
                 self._running = True
             try:
@@ -461,24 +466,18 @@ class ServiceThread(LoopThread):
     """
 
     def __init__(self, node) -> None:
-        # the large answers' own writers (LargeAnswers), on a participant of their own (their
-        # own shared-memory segment: 5.6 MB answers filled the node's, so that one-stamp
-        # answers were dropped and sent again a heartbeat later, up to 3 s) and a node that is
-        # never spun
-        self._answers_context = Context()
-        rclpy.init(context=self._answers_context)
-        self._answers_host = rclpy.create_node(
-            f'{node.get_name()}_large_answers', namespace=node.get_namespace(),
-            context=self._answers_context, use_global_arguments=False,
-            start_parameter_services=False)
-        node.pose_services.serve_large_answers_on(self._answers_host)
         super().__init__(node, 'services', node.serve_on, functools.partial(
             ServiceLoop, services=node.pose_services))
+        # The large answers' own writers (LargeAnswers), on a node that is never spun, in the
+        # node's participant and made after the services: a client matches their request
+        # readers in the order they were announced, so it never has only the second one. (On
+        # a participant of its own, a fresh `pose-interp call` matched the second server
+        # first and its request was never answered: test_cli_call.)
+        self._answers_host = rclpy.create_node(
+            f'{node.get_name()}_large_answers', namespace=node.get_namespace(),
+            context=node.context, use_global_arguments=False, start_parameter_services=False)
+        node.pose_services.serve_large_answers_on(self._answers_host)
 
     def stop(self) -> None:
         super().stop()
-        try:
-            self._answers_host.destroy_node()
-        except InvalidHandle:  # pragma: no cover - a context that a signal shut down
-            pass
-        rclpy.try_shutdown(context=self._answers_context)
+        self._answers_host.destroy_node()
