@@ -11,10 +11,16 @@ stamps, back to back, from a process of its own: ``test/request_load_client.py``
 process with one ``linear`` source of 200 samples (as
 ``test_a_one_stamp_caller_beside_a_100k_stamp_caller``), 2 s after the big caller started:
 ``--calls`` one-stamp ``get_pose`` calls at 20 Hz from this process. Prints, with
-``/proc/loadavg``: the one-stamp round trips' p50, p99 and max; the big caller's round trips
+``/proc/loadavg``: the one-stamp round trips' p50, p99 and max (the caller, a
+``PoseInterpClient``, holds a ``get_pose`` client only; ``--all-clients``: one of every
+service, so that every big answer reaches it too); the big caller's round trips
 (p50: mostly the client deserialising 100k ``PoseStamped``); the node's CPU time per big answer
 (user + system over the run / answers: the node's share of the big caller's round trip). The
 target is p99 <= 10 ms.
+
+``--shm-segment-mb N``: every process of the run (node, clients) on a Fast DDS profile whose
+shared-memory transport has an N MiB segment (default 0.5 MiB), with UDPv4 on 127.0.0.1 beside
+it (``FASTRTPS_DEFAULT_PROFILES_FILE``; set before this process starts rclpy).
 
 ``--gil``: in-process, no ROS: what a thread that takes the GIL back five times (five ctypes
 calls, as a one-stamp request's wake-up, takes and send do) and the store's lock waits, every
@@ -69,8 +75,8 @@ def percentile(sorted_ms: list[float], frac: float) -> float:
     return sorted_ms[max(0, min(len(sorted_ms) - 1, math.ceil(frac * len(sorted_ms)) - 1))]
 
 
-def run_one(checkout: Path, kind: str, calls: int, node_args: list[str], bare: bool = False
-            ) -> dict:
+def run_one(checkout: Path, kind: str, calls: int, node_args: list[str],
+            all_clients: bool = False) -> dict:
     from geometry_msgs.msg import PoseStamped
     import rclpy
     from rclpy.context import Context
@@ -123,21 +129,12 @@ def run_one(checkout: Path, kind: str, calls: int, node_args: list[str], bare: b
                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
             time.sleep(2.0)
         rtt = []
-        small = client
-        if bare:  # only a get_pose client: no other service's answers come to this process
-            from pose_interp_interfaces.srv import GetPose
-
-            from pose_interp.ros.qos import service_profile
-            client.destroy()
-            small = PoseInterpClient.__new__(PoseInterpClient)
-            small.node, small.executor, small.direct = host, executor, False
-            small.get_pose_client = host.create_client(GetPose, '/pose_interp/get_pose',
-                                                       qos_profile=service_profile())
-            while not small.get_pose_client.service_is_ready():
-                executor.spin_once(timeout_sec=0.05)
+        if all_clients:  # a client of every service, as PoseInterpClient made before
+            for name in PoseInterpClient.SERVICES:
+                client._client(name)
         for _ in range(calls):
             start = time.perf_counter()
-            _, _, status, response = small.get_pose_arrays('a', [t[50]], timeout_s=30.0)
+            _, _, status, response = client.get_pose_arrays('a', [t[50]], timeout_s=30.0)
             rtt.append((time.perf_counter() - start) * 1e3)
             if not (response.success and status[0] == 0):
                 raise RuntimeError(response.message)
@@ -221,6 +218,33 @@ def gil_waits(interval_s: float, calls: int = 150) -> list[float]:
     return sorted(waits)
 
 
+SHM_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>shm</transport_id>
+      <type>SHM</type>
+      <segment_size>{segment}</segment_size>
+    </transport_descriptor>
+    <transport_descriptor>
+      <transport_id>udp_loopback</transport_id>
+      <type>UDPv4</type>
+      <interfaceWhiteList><address>127.0.0.1</address></interfaceWhiteList>
+    </transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="bench_big_caller" is_default_profile="true">
+    <rtps>
+      <userTransports>
+        <transport_id>shm</transport_id>
+        <transport_id>udp_loopback</transport_id>
+      </userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
+    </rtps>
+  </participant>
+</profiles>
+"""
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--checkouts', nargs='+', type=Path, default=[REPO],
@@ -230,13 +254,21 @@ def main() -> int:
     parser.add_argument('--kinds', nargs='+', default=['get_pose', 'get_poses'],
                         choices=['alone', 'get_pose', 'get_poses'],
                         help='the big caller (alone: none, the anchor)')
-    parser.add_argument('--bare', action='store_true',
-                        help='the one-stamp caller has a get_pose client only')
+    parser.add_argument('--all-clients', action='store_true',
+                        help='the one-stamp caller holds a client of every service (as '
+                        'PoseInterpClient did before issue 20), not of get_pose only')
     parser.add_argument('--node-args', nargs='*', default=[],
                         help='more --ros-args for the node')
     parser.add_argument('--gil', action='store_true',
                         help='in-process: the GIL waits at several switch intervals, then stop')
+    parser.add_argument('--shm-segment-mb', type=float, default=0.0,
+                        help='a Fast DDS profile with this shared-memory segment for every '
+                        'process of the run (0: Fast DDS defaults)')
     args = parser.parse_args()
+    if args.shm_segment_mb > 0:
+        profile = Path(tempfile.mkdtemp(prefix='bench_big_caller_dds_')) / 'profile.xml'
+        profile.write_text(SHM_PROFILE.format(segment=int(args.shm_segment_mb * 2 ** 20)))
+        os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
     if args.gil:
         for interval in (0.005, 0.001, 0.0005, 0.0002, 0.005):
             waits = gil_waits(interval)
@@ -246,12 +278,13 @@ def main() -> int:
                   flush=True)
         return 0
     print(f'one-stamp get_pose at {CALL_HZ:g} Hz, {args.calls} calls, beside back-to-back '
-          f'{BIG_STAMPS}-stamp calls; target p99 <= {TARGET_P99_MS:g} ms')
+          f'{BIG_STAMPS}-stamp calls; target p99 <= {TARGET_P99_MS:g} ms; shared-memory '
+          f'segment {args.shm_segment_mb or 0.5:g} MiB')
     for r in range(args.rounds):
         for kind in args.kinds:
             for checkout in args.checkouts:
                 res = run_one(checkout.resolve(), kind, args.calls, args.node_args,
-                              args.bare)
+                              args.all_clients)
                 big = res['big']
                 print(f'round {r + 1} | {kind:9} | {str(checkout):24} | p50 {res["p50_ms"]:7.2f} '
                       f'ms | p99 {res["p99_ms"]:7.2f} ms | max {res["max_ms"]:7.2f} ms | big: '

@@ -144,29 +144,55 @@ class PoseInterpClient:
         Wait with ``call_direct`` instead of spinning ``executor`` (faster; see its limits).
     """
 
+    #: The node's services and their types; a client of one is made when first used.
+    SERVICES = {'get_pose': GetPose, 'get_poses': GetPoses, 'get_average': GetAverage,
+                'reset': Trigger}
+
     def __init__(self, node, executor, node_name: str = '/pose_interp',
                  direct: bool = False) -> None:
         self.node = node
         self.executor = executor
         self.direct = direct
-        profile = service_profile()  # answers to many requests in flight are not dropped
-        self.get_pose_client = node.create_client(GetPose, f'{node_name}/get_pose',
-                                                  qos_profile=profile)
-        self.get_poses_client = node.create_client(GetPoses, f'{node_name}/get_poses',
-                                                   qos_profile=profile)
-        self.get_average_client = node.create_client(GetAverage, f'{node_name}/get_average',
-                                                     qos_profile=profile)
-        self.reset_client = node.create_client(Trigger, f'{node_name}/reset', qos_profile=profile)
+        self._node_name = node_name
+        self._made: dict = {}
+
+    def _client(self, name: str, timeout_s: float = 10.0):
+        """
+        The client of service ``name``, made (and matched) the first time it is asked for.
+
+        Only then: DDS sends every answer of a service to every client of it, whoever asked,
+        so a client held and never used still receives each 5.6 MB ``get_poses`` answer that
+        another caller gets; beside a 100k-stamp caller that cost a one-stamp ``get_pose``
+        caller answers delayed by up to seconds (issue 20, benchmarks/bench_big_caller.py).
+        """
+        client = self._made.get(name)
+        if client is None:
+            # answers to many requests in flight are not dropped
+            client = self.node.create_client(self.SERVICES[name], f'{self._node_name}/{name}',
+                                             qos_profile=service_profile())
+            self._made[name] = client
+            if self.node.count_services(f'{self._node_name}/{name}') > 0:
+                # the service is there: a request sent before this client matched it is lost.
+                # Matching is the middleware's: polled, not spun (another thread may spin)
+                deadline = time.monotonic() + timeout_s
+                while not client.service_is_ready() and time.monotonic() < deadline:
+                    time.sleep(SPIN_STEP_S)
+        return client
+
+    get_pose_client = property(lambda self: self._client('get_pose'))
+    get_poses_client = property(lambda self: self._client('get_poses'))
+    get_average_client = property(lambda self: self._client('get_average'))
+    reset_client = property(lambda self: self._client('reset'))
 
     @property
     def _clients(self) -> tuple:
-        return (self.get_pose_client, self.get_poses_client, self.get_average_client,
-                self.reset_client)
+        return tuple(self._made.values())
 
     def wait_for_services(self, timeout_s: float = 10.0) -> None:
-        """Spin until the four services are available."""
-        clients = self._clients
-        wait_for(self.executor, lambda: all(c.service_is_ready() for c in clients), timeout_s,
+        """Spin until the four services are available (seen in the graph; clients as made)."""
+        names = [f'{self._node_name}/{name}' for name in self.SERVICES]
+        wait_for(self.executor, lambda: all(self.node.count_services(n) > 0 for n in names)
+                 and all(c.service_is_ready() for c in self._made.values()), timeout_s,
                  'the pose_interp services')
 
     def get_pose(self, source: str, t_ns: Iterable[int], method: str = '',
@@ -254,7 +280,8 @@ class PoseInterpClient:
         return call(self.executor, client, request, timeout_s)
 
     def destroy(self) -> None:
-        """Destroy the four clients."""
+        """Destroy the clients made."""
         for c in self._clients:
             self.node.destroy_client(c)
+        self._made.clear()
 
