@@ -308,7 +308,7 @@ class LargeAnswers:
             if direct is not None:
                 self._direct[name] = direct
         self._seen: dict[str, OrderedDict] = {name: OrderedDict() for name in self._direct}
-        self._lock = threading.Lock()  # the loop and the lane both take from them
+        self._lock = threading.Lock()  # the lane drains when idle and before a send
 
     def drain(self) -> None:
         """Take and drop what the second servers hold, noting each request's client."""
@@ -318,8 +318,8 @@ class LargeAnswers:
                 for _ in range(DRAIN_PER_WAKE):
                     try:
                         info = direct.discard()
-                    except (InvalidHandle, RclError):
-                        break
+                    except Exception:  # best effort (a handle gone at a stop, say): the
+                        break          # large answers then go through the service's writer
                     if info is None:
                         break
                     client = info.client
