@@ -129,8 +129,12 @@ class DirectService:
         finally:
             self._destroy_request(ptr)
 
-    def discard(self) -> ServiceInfo | None:
-        """Take one request and drop it unconverted: its header, or None when none is held."""
+    def take_when(self, keep):
+        """
+        ``(request, ServiceInfo)``, the request converted only when ``keep(info)`` (else None).
+
+        None when the service holds no request.
+        """
         info = ServiceInfo()
         ptr = self._create_request()
         if not ptr:
@@ -142,7 +146,7 @@ class DirectService:
                 return None
             if ret != _RET_OK:
                 raise RclError(f'rcl_take_request_with_info returned {ret}')
-            return info
+            return (self._to_py(ptr) if keep(info) else None), info
         finally:
             self._destroy_request(ptr)
 
