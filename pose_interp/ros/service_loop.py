@@ -64,6 +64,9 @@ DRAIN_EVERY_S = 0.05
 #: A request that only the second server took (a new client matched it first) is served from
 #: that copy once the service's own server has not taken it for this long (s).
 ORPHAN_GRACE_S = 0.25
+#: How long such an answer is sent again while the second server's writer has not matched
+#: the new client (s).
+ORPHAN_SEND_S = 2.0
 #: Requests remembered as taken by the service's server, and as served from the copies.
 REMEMBERED = 4096
 #: The node process's switch interval (s; Python's default 5 ms). A thread that wants the GIL
@@ -318,7 +321,10 @@ class LargeAnswers:
     loop's instead of ahead of them. Its requests (every request reaches both servers) are
     taken and dropped unconverted; rmw sends a response only to a client whose request that
     server has taken (else it drops it, returning OK), so a large answer goes this way only for
-    a client seen here, else through the service's own writer, as before.
+    a client seen here, else through the service's own writer, as before. The second servers
+    are on a participant of their own (:class:`ServiceThread`), so a new client may match them
+    first: a request that only they took, from a client the first server has not seen, is
+    served from their copy after ``ORPHAN_GRACE_S`` unless the first takes it meanwhile.
 
     Parameters
     ----------
@@ -407,8 +413,20 @@ class LargeAnswers:
             self._loop.recover(self._first[name][0], name, request, info)
 
     def send_second(self, name: str, response, header) -> None:
-        """Send through the second server (the only one that took ``header``'s request)."""
-        self._direct[name].send(response, header)
+        """
+        Send through the second server (the only one that took ``header``'s request).
+
+        Its writer may not have matched the new client's reader yet (rmw waits 100 ms, then
+        gives up): asked again for up to ``ORPHAN_SEND_S``.
+        """
+        deadline = time.monotonic() + ORPHAN_SEND_S
+        while True:
+            try:
+                self._direct[name].send(response, header)
+                return
+            except RclError:
+                if time.monotonic() > deadline:
+                    raise
 
     def sender(self, name: str, header) -> DirectService | None:
         """The second server of ``name`` when it has seen ``header``'s client, else None."""
