@@ -129,12 +129,8 @@ class DirectService:
         finally:
             self._destroy_request(ptr)
 
-    def take_when(self, keep):
-        """
-        ``(request, ServiceInfo)``, the request converted only when ``keep(info)`` (else None).
-
-        None when the service holds no request.
-        """
+    def discard(self) -> ServiceInfo | None:
+        """Take one request and drop it unconverted: its header, or None when none is held."""
         info = ServiceInfo()
         ptr = self._create_request()
         if not ptr:
@@ -146,7 +142,7 @@ class DirectService:
                 return None
             if ret != _RET_OK:
                 raise RclError(f'rcl_take_request_with_info returned {ret}')
-            return (self._to_py(ptr) if keep(info) else None), info
+            return info
         finally:
             self._destroy_request(ptr)
 

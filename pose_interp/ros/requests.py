@@ -57,25 +57,6 @@ class ServiceCounts:
             if len(self._clients) > MAX_CLIENTS:
                 self._clients.popitem(last=False)
 
-    def knows(self, client: bytes) -> bool:
-        """Whether a request of ``client`` was taken (among the last ``MAX_CLIENTS``)."""
-        with self._lock:
-            return client in self._clients
-
-    def on_taken_late(self, sequence_number: int, client: bytes) -> None:
-        """
-        A request taken from elsewhere (the second server's copy) after later ones of its client.
-
-        A gap its number left in the client's numbers was counted dropped; it is not.
-        """
-        with self._lock:
-            last = self._clients.get(client)
-            if last is not None and 0 < sequence_number < last:
-                self.taken += 1
-                self._client_dropped = max(self._client_dropped - 1, 0)
-                return
-        self.on_taken(sequence_number, client)
-
     def on_answer(self, success: bool, busy: bool = False) -> None:
         """A response sent: answered (``success``) or refused (``busy`` when for lack of time)."""
         with self._lock:

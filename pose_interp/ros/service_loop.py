@@ -25,7 +25,6 @@ import threading
 import time
 
 import rclpy
-from rclpy.context import Context
 from rclpy.exceptions import InvalidHandle
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
@@ -35,7 +34,7 @@ except ImportError:  # pragma: no cover - depends on the rclpy build
     _rclpy = None
 
 from pose_interp.ros.rcl_direct import DirectService, RclError
-from pose_interp.ros.requests import BUSY
+from pose_interp.ros.requests import BUSY, MAX_CLIENTS
 
 #: Wake-up period (ns) when no request comes, to notice a shut-down context.
 IDLE_WAIT_NS = 100_000_000
@@ -61,14 +60,6 @@ LANE_JOIN_S = 2.0
 #: often the lane drains them when it has nothing to serve (s).
 DRAIN_PER_WAKE = 256
 DRAIN_EVERY_S = 0.05
-#: A request that only the second server took (a new client matched it first) is served from
-#: that copy once the service's own server has not taken it for this long (s).
-ORPHAN_GRACE_S = 0.25
-#: How long such an answer is sent again while the second server's writer has not matched
-#: the new client (s).
-ORPHAN_SEND_S = 2.0
-#: Requests remembered as taken by the service's server, and as served from the copies.
-REMEMBERED = 4096
 #: The node process's switch interval (s; Python's default 5 ms). A thread that wants the GIL
 #: while another computes in Python waits that long before the holder is made to let go; a
 #: one-stamp request takes it back five times or more (the wake-up, the takes, the lock, the
@@ -170,8 +161,7 @@ class ServiceLoop(LeanLoop):
             self._direct = {srv: DirectService.for_service(srv, takes[srv]) for srv in services}
             second = getattr(self._services, 'answer_services', None)
             if second and all(self._direct.values()):
-                self._answers = LargeAnswers(second, self, {
-                    short[srv]: (srv, takes[srv]) for srv in services})
+                self._answers = LargeAnswers(second)
         wait_set = new_wait_set(0, 1, len(services), 0, context)
         if self._lane is not None:
             self._lane.start()
@@ -220,9 +210,6 @@ class ServiceLoop(LeanLoop):
             if self._services is None:
                 self._answer(srv, request, header)
                 continue
-            if self._answers is not None and direct is not None and \
-                    self._answers.first_took(name, header):
-                continue  # already answered from the second server's copy
             counts = self._services.ledger.get(name)
             if counts is not None:
                 counts.on_taken(header.request_id.sequence_number,
@@ -248,18 +235,6 @@ class ServiceLoop(LeanLoop):
                                'another waits; large requests are served one at a time')
             else:
                 self._answer(srv, request, header)
-
-    def recover(self, srv, name: str, request, header) -> None:
-        """Queue a request that only the second server took (from the lane's thread)."""
-        header.second_only = True
-        counts = self._services.ledger.get(name)
-        if counts is not None:
-            counts.on_taken_late(header.request_id.sequence_number, header.client)
-        self._pending.append((time.monotonic(), srv, name, request, header))
-        try:
-            self._guard.trigger()
-        except InvalidHandle:
-            pass
 
     def _answer(self, srv, request, header, large: bool = False) -> None:
         try:
@@ -289,9 +264,6 @@ class ServiceLoop(LeanLoop):
 
     def _send(self, srv, response, header, large: bool = False) -> None:
         direct = self._direct.get(srv) if self._services is not None else None
-        if getattr(header, 'second_only', False):  # only the second server has this client
-            self._answers.send_second(self._names[srv], response, header)
-            return
         if large and direct is not None and self._answers is not None:
             second = self._answers.sender(self._names[srv], header)
             if second is not None:
@@ -321,10 +293,7 @@ class LargeAnswers:
     loop's instead of ahead of them. Its requests (every request reaches both servers) are
     taken and dropped unconverted; rmw sends a response only to a client whose request that
     server has taken (else it drops it, returning OK), so a large answer goes this way only for
-    a client seen here, else through the service's own writer, as before. The second servers
-    are on a participant of their own (:class:`ServiceThread`), so a new client may match them
-    first: a request that only they took, from a client the first server has not seen, is
-    served from their copy after ``ORPHAN_GRACE_S`` unless the first takes it meanwhile.
+    a client seen here, else through the service's own writer, as before.
 
     Parameters
     ----------
@@ -332,101 +301,32 @@ class LargeAnswers:
         ``{short name: rclpy Service}``, the second servers (never spun).
     """
 
-    def __init__(self, services: dict, loop: ServiceLoop, first: dict) -> None:
-        self._loop = loop
-        self._first = first  # short name: (the service's own server, its take type)
+    def __init__(self, services: dict) -> None:
         self._direct = {}
         for name, srv in services.items():
-            direct = DirectService.for_service(srv, first[name][1] if name in first else
-                                               srv.srv_type.Request)
+            direct = DirectService.for_service(srv, srv.srv_type.Request)
             if direct is not None:
                 self._direct[name] = direct
         self._seen: dict[str, OrderedDict] = {name: OrderedDict() for name in self._direct}
-        self._lock = threading.Lock()  # the lane drains; the loop notes what it took
-        self._took: OrderedDict = OrderedDict()  # (name, client, number): by the first server
-        self._served: OrderedDict = OrderedDict()  # the same, answered from the copy
-        self._orphans: OrderedDict = OrderedDict()  # the same: (taken at, request, header)
-
-    @staticmethod
-    def _key(name: str, header) -> tuple:
-        return name, header.client, header.request_id.sequence_number
-
-    @staticmethod
-    def _remember(held: OrderedDict, key, value=None) -> None:
-        held[key] = value
-        held.move_to_end(key)
-        while len(held) > REMEMBERED:
-            held.popitem(last=False)
-
-    def first_took(self, name: str, header) -> bool:
-        """
-        Note that the service's own server took this request.
-
-        True when it was already answered from the second server's copy (not to be answered
-        twice).
-        """
-        key = self._key(name, header)
-        with self._lock:
-            if key in self._served:
-                return True
-            self._orphans.pop(key, None)
-            self._remember(self._took, key)
-        return False
+        self._lock = threading.Lock()  # the lane drains when idle and before a send
 
     def drain(self) -> None:
-        """
-        Take what the second servers hold, noting each request's client.
-
-        The requests that only they took (a new client that matched them first) are served
-        from their copies once ``ORPHAN_GRACE_S`` passed.
-        """
+        """Take and drop what the second servers hold, noting each request's client."""
         with self._lock:
             for name, direct in self._direct.items():
                 seen = self._seen[name]
-                counts = self._loop._services.ledger.get(name)
-
-                def unknown(info, name=name, counts=counts) -> bool:
-                    key = self._key(name, info)
-                    return key not in self._took and counts is not None and \
-                        not counts.knows(info.client)
                 for _ in range(DRAIN_PER_WAKE):
                     try:
-                        taken = direct.take_when(unknown)
+                        info = direct.discard()
                     except Exception:  # best effort (a handle gone at a stop, say): the
                         break          # large answers then go through the service's writer
-                    if taken is None:
+                    if info is None:
                         break
-                    request, info = taken
-                    self._remember(seen, info.client)
-                    if request is not None:
-                        self._remember(self._orphans, self._key(name, info),
-                                       (time.monotonic(), request, info))
-            now = time.monotonic()
-            due = [key for key, (at, _, _) in self._orphans.items()
-                   if now - at > ORPHAN_GRACE_S]
-            ready = []
-            for key in due:
-                _, request, info = self._orphans.pop(key)
-                self._remember(self._served, key)
-                ready.append((key[0], request, info))
-        for name, request, info in ready:
-            self._loop.recover(self._first[name][0], name, request, info)
-
-    def send_second(self, name: str, response, header) -> None:
-        """
-        Send through the second server (the only one that took ``header``'s request).
-
-        Its writer may not have matched the new client's reader yet (rmw waits 100 ms, then
-        gives up): asked again for up to ``ORPHAN_SEND_S``.
-        """
-        deadline = time.monotonic() + ORPHAN_SEND_S
-        while True:
-            try:
-                self._direct[name].send(response, header)
-                return
-            except RclError:
-                if time.monotonic() > deadline:
-                    raise
+                    client = info.client
+                    seen[client] = None
+                    seen.move_to_end(client)
+                    if len(seen) > MAX_CLIENTS:
+                        seen.popitem(last=False)
 
     def sender(self, name: str, header) -> DirectService | None:
         """The second server of ``name`` when it has seen ``header``'s client, else None."""
@@ -568,23 +468,16 @@ class ServiceThread(LoopThread):
     def __init__(self, node) -> None:
         super().__init__(node, 'services', node.serve_on, functools.partial(
             ServiceLoop, services=node.pose_services))
-        # The large answers' own writers (LargeAnswers), on a node that is never spun and a
-        # participant of their own: their own shared-memory segment too (5.6-8 MB answers
-        # filled the node's, and a one-stamp answer lost there was sent again a heartbeat
-        # later, seconds). A new client may match the second server first: what only it took
-        # is served from its copy (LargeAnswers.drain).
-        self._answers_context = Context()
-        rclpy.init(context=self._answers_context)
+        # The large answers' own writers (LargeAnswers), on a node that is never spun, in the
+        # node's participant and made after the services: a client matches their request
+        # readers in the order they were announced, so it never has only the second one. (On
+        # a participant of its own, a fresh `pose-interp call` matched the second server
+        # first and its request was never answered: test_cli_call.)
         self._answers_host = rclpy.create_node(
             f'{node.get_name()}_large_answers', namespace=node.get_namespace(),
-            context=self._answers_context, use_global_arguments=False,
-            start_parameter_services=False)
+            context=node.context, use_global_arguments=False, start_parameter_services=False)
         node.pose_services.serve_large_answers_on(self._answers_host)
 
     def stop(self) -> None:
         super().stop()
-        try:
-            self._answers_host.destroy_node()
-        except InvalidHandle:  # pragma: no cover - a context that a signal shut down
-            pass
-        rclpy.try_shutdown(context=self._answers_context)
+        self._answers_host.destroy_node()
