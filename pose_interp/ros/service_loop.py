@@ -18,7 +18,7 @@ an executor.
 
 from __future__ import annotations
 
-from collections import deque
+from collections import OrderedDict, deque
 from contextlib import ExitStack
 import functools
 import threading
@@ -33,8 +33,8 @@ try:  # the executor's own binding; absent or different in another rclpy, then n
 except ImportError:  # pragma: no cover - depends on the rclpy build
     _rclpy = None
 
-from pose_interp.ros.rcl_direct import DirectService
-from pose_interp.ros.requests import BUSY
+from pose_interp.ros.rcl_direct import DirectService, RclError
+from pose_interp.ros.requests import BUSY, MAX_CLIENTS
 
 #: Wake-up period (ns) when no request comes, to notice a shut-down context.
 IDLE_WAIT_NS = 100_000_000
@@ -56,6 +56,18 @@ MAX_QUEUE_WAIT_S = 1.0
 LARGE_LANE_DEPTH = 2
 #: How long a stop waits for the lane's request to end (s).
 LANE_JOIN_S = 2.0
+#: Requests taken and dropped from each second server (``LargeAnswers``) per drain, and how
+#: often the lane drains them when it has nothing to serve (s).
+DRAIN_PER_WAKE = 256
+DRAIN_EVERY_S = 0.05
+#: The node process's switch interval (s; Python's default 5 ms). A thread that wants the GIL
+#: while another computes in Python waits that long before the holder is made to let go; a
+#: one-stamp request takes it back five times or more (the wake-up, the takes, the lock, the
+#: send), so beside the lane's 100k-stamp work it waited up to 5 ms each time. In-process, five
+#: such takes beside a 100k-stamp query and fill in a loop, two runs: p99 4.3-12.5 ms at 5 ms,
+#: 0.36 ms at 0.5 ms (load 11); 1.9-2.7 ms at 5 ms, 0.72 ms at 0.5 ms (load 9); 0.2 ms was no
+#: better than 0.5 (``benchmarks/bench_big_caller.py --gil``).
+SWITCH_INTERVAL_S = 0.0005
 
 
 def available() -> bool:
@@ -129,6 +141,8 @@ class ServiceLoop(LeanLoop):
         self._pending: deque = deque()
         self._lane = _LargeLane(self) if services is not None else None
         self._direct: dict = {}
+        self._names: dict = {}
+        self._answers: LargeAnswers | None = None
 
     def spin(self) -> None:
         """Serve until ``shutdown`` or until the node's context is shut down."""
@@ -142,8 +156,12 @@ class ServiceLoop(LeanLoop):
         # take and send through librcl where it can be loaded (the interpreter let go while rcl
         # serializes and writes; the client's GUID with each request)
         self._direct = {}
+        self._names = short
         if self._services is not None:
             self._direct = {srv: DirectService.for_service(srv, takes[srv]) for srv in services}
+            second = getattr(self._services, 'answer_services', None)
+            if second and all(self._direct.values()):
+                self._answers = LargeAnswers(second)
         wait_set = new_wait_set(0, 1, len(services), 0, context)
         if self._lane is not None:
             self._lane.start()
@@ -218,10 +236,10 @@ class ServiceLoop(LeanLoop):
             else:
                 self._answer(srv, request, header)
 
-    def _answer(self, srv, request, header) -> None:
+    def _answer(self, srv, request, header, large: bool = False) -> None:
         try:
             response = srv.callback(request, srv.srv_type.Response())
-            self._send(srv, response, header)
+            self._send(srv, response, header, large)
         except InvalidHandle:
             return
         except Exception as err:  # a callback never takes the loop down
@@ -244,8 +262,16 @@ class ServiceLoop(LeanLoop):
             if self._on_error is not None:
                 self._on_error(srv.srv_name, err)
 
-    def _send(self, srv, response, header) -> None:
+    def _send(self, srv, response, header, large: bool = False) -> None:
         direct = self._direct.get(srv) if self._services is not None else None
+        if large and direct is not None and self._answers is not None:
+            second = self._answers.sender(self._names[srv], header)
+            if second is not None:
+                try:
+                    second.send(response, header)
+                    return
+                except RclError:  # its writer not matched with the client yet: the service's
+                    pass
         if direct is not None:
             direct.send(response, header)
         elif isinstance(response, srv.srv_type.Response):
@@ -253,6 +279,66 @@ class ServiceLoop(LeanLoop):
         else:  # a stand-in that writes itself into the C message (ros/response_fill.py)
             with srv.handle:
                 srv.handle.service_send_response(response, header.request_id)
+
+
+class LargeAnswers:
+    """
+    The large answers' own response writers: a second server of ``get_pose`` and ``get_poses``.
+
+    Fast DDS (Jazzy's 2.14) sends every response of a service to every client of it, through
+    the service's one response writer, and each client's reader delivers that writer's samples
+    in order: a one-stamp answer written after a 100k-pose one (8 MB) reached its caller only
+    once the 8 MB had, and its write waited for the big one's (tens of ms; issue 20). A second
+    server of the same name has a writer of its own, so the lane's answers go out beside the
+    loop's instead of ahead of them. Its requests (every request reaches both servers) are
+    taken and dropped unconverted; rmw sends a response only to a client whose request that
+    server has taken (else it drops it, returning OK), so a large answer goes this way only for
+    a client seen here, else through the service's own writer, as before.
+
+    Parameters
+    ----------
+    services : dict
+        ``{short name: rclpy Service}``, the second servers (never spun).
+    """
+
+    def __init__(self, services: dict) -> None:
+        self._direct = {}
+        for name, srv in services.items():
+            direct = DirectService.for_service(srv, srv.srv_type.Request)
+            if direct is not None:
+                self._direct[name] = direct
+        self._seen: dict[str, OrderedDict] = {name: OrderedDict() for name in self._direct}
+        self._lock = threading.Lock()  # the lane drains when idle and before a send
+
+    def drain(self) -> None:
+        """Take and drop what the second servers hold, noting each request's client."""
+        with self._lock:
+            for name, direct in self._direct.items():
+                seen = self._seen[name]
+                for _ in range(DRAIN_PER_WAKE):
+                    try:
+                        info = direct.discard()
+                    except Exception:  # best effort (a handle gone at a stop, say): the
+                        break          # large answers then go through the service's writer
+                    if info is None:
+                        break
+                    client = info.client
+                    seen[client] = None
+                    seen.move_to_end(client)
+                    if len(seen) > MAX_CLIENTS:
+                        seen.popitem(last=False)
+
+    def sender(self, name: str, header) -> DirectService | None:
+        """The second server of ``name`` when it has seen ``header``'s client, else None."""
+        direct = self._direct.get(name)
+        client = getattr(header, 'client', None)
+        if direct is None or client is None:
+            return None
+        if client not in self._seen[name]:
+            self.drain()
+            if client not in self._seen[name]:
+                return None
+        return direct
 
 
 class _LargeLane:
@@ -288,15 +374,22 @@ class _LargeLane:
 
     def _run(self) -> None:
         while True:
+            answers = self._loop._answers
+            if answers is not None:
+                # the second servers' requests are dropped here, not on the loop (a 100k-stamp
+                # request's copy taken there would keep a one-stamp request waiting)
+                answers.drain()
             with self._ready:
-                while not self._queue and not self._stopped:
-                    self._ready.wait()
+                if not self._queue and not self._stopped:
+                    self._ready.wait(DRAIN_EVERY_S)
                 if self._stopped:
                     return
+                if not self._queue:
+                    continue
                 srv, request, header = self._queue.popleft()
                 self._running = True
             try:
-                self._loop._answer(srv, request, header)
+                self._loop._answer(srv, request, header, large=True)
             finally:
                 with self._ready:
                     self._running = False
@@ -375,3 +468,16 @@ class ServiceThread(LoopThread):
     def __init__(self, node) -> None:
         super().__init__(node, 'services', node.serve_on, functools.partial(
             ServiceLoop, services=node.pose_services))
+        # The large answers' own writers (LargeAnswers), on a node that is never spun, in the
+        # node's participant and made after the services: a client matches their request
+        # readers in the order they were announced, so it never has only the second one. (On
+        # a participant of its own, a fresh `pose-interp call` matched the second server
+        # first and its request was never answered: test_cli_call.)
+        self._answers_host = rclpy.create_node(
+            f'{node.get_name()}_large_answers', namespace=node.get_namespace(),
+            context=node.context, use_global_arguments=False, start_parameter_services=False)
+        node.pose_services.serve_large_answers_on(self._answers_host)
+
+    def stop(self) -> None:
+        super().stop()
+        self._answers_host.destroy_node()
