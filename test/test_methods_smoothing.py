@@ -122,8 +122,16 @@ def test_spacings_are_chosen_once_enough_samples_arrived(rng):
 
 def _batch_on_knots(seg, t, p, q):
     """The batch fit of these samples on ``seg``'s knot vectors (a copy of ``seg`` refitted)."""
-    _, c_p = smoothing._fit_position(t, p, seg.knot_spacing_p_s, seg._lam_p, seg._tau_p.a.copy())
-    _, c_r = smoothing._fit_rotation(t, q, seg.knot_spacing_r_s, seg._lam_r, seg._tau_r.a.copy())
+    # The penalty rows' weights as the batch build of these samples chooses them (the same
+    # causal schedule), not copied from the live segment.
+    ref = SmoothingSegment(t, p, q)
+    assert ref.penalty_choices == seg.penalty_choices
+    np.testing.assert_array_equal(ref._lamc_p.a, seg._lamc_p.a)
+    np.testing.assert_array_equal(ref._lamc_r.a, seg._lamc_r.a)
+    _, c_p = smoothing._fit_position(t, p, seg.knot_spacing_p_s, ref._lamc_p.a[2:],
+                                     seg._tau_p.a.copy())
+    _, c_r = smoothing._fit_rotation(t, q, seg.knot_spacing_r_s, ref._lamc_r.a[2:],
+                                     seg._tau_r.a.copy())
     batch = SmoothingSegment.__new__(SmoothingSegment)
     batch.__dict__.update(seg.__dict__)
     batch._c_p = smoothing._Rows(c_p)
@@ -153,10 +161,14 @@ def test_live_answers_equal_the_batch_fit_at_every_moment(rng):
 
 
 def test_a_standing_start_does_not_spoil_the_motion(rng):
-    # Standing still for 3 s, then moving. The cross-validation on the first samples sees the
-    # stop, where the longest spacing always wins; the grid is capped at the provisional
-    # spacing, so the motion after it is fitted about as well as without the stop, live.
-    t, p, q = _noisy(rng, 8.0)
+    # Standing still for 3 s, then moving for 13 s. The stop (and the step in velocity that
+    # ends it) is in the block the first penalty choice is made from (samples 64-127), and that
+    # weight holds for the rows created until the next choice (256 samples, 8.5 s); the rows
+    # after it take weights chosen from the motion alone, so from there on the motion is
+    # fitted as well as without the stop, live. (Inside the first block's reach, 4-8 s, the
+    # positions were 1.35-1.59x and the rotations 1.18-1.32x over three seeds: bounded below by
+    # the noise only.)
+    t, p, q = _noisy(rng, 16.0)
     still = t < 3.0
     # Standing where the motion starts (no jump; it starts with a step in velocity).
     p_start, q_start = _truth(np.array([3.0]))
@@ -169,21 +181,47 @@ def test_a_standing_start_does_not_spoil_the_motion(rng):
         seg.append(t[k], p[k], q[k])
     largest = max(smoothing.SPACING_GRID_FACTORS) * np.median(np.diff(t[:32]))
     assert max(seg.knot_spacing_r_s, seg.knot_spacing_p_s) <= largest * (1 + 1e-12)
+    assert [n for n, _, _ in seg.penalty_choices] == [128, 256]
     moving = SmoothingSegment(t[~still], p[~still], q[~still])
-    x = np.linspace(4.0, t[-1], 300)
-    pt, qt = _truth(x)
     errors = []
-    for fit in (seg, moving):
-        pe, qe = fit.evaluate(x)
-        errors.append((np.sqrt(np.mean(np.sum((pe - pt) ** 2, 1))),
-                       np.sqrt(np.mean(so3.angle_between(qe, qt) ** 2))))
-    (p_still, r_still), (p_moving, r_moving) = errors
-    # Positions: 0.99x with the positions' penalty weight at 0.01, 1.27x at 0.03 (the weight
-    # that puts the real recordings within 2 % of GCV offline): the stop makes the cross-
-    # validation choose 3 intervals, which this fast synthetic motion pays for under the larger
-    # weight. A weight chosen per source from moving data is what would remove it.
-    assert p_still < 1.3 * p_moving and r_still < 1.25 * r_moving
-    assert p_still < SIGMA_P_M and r_still < SIGMA_R_RAD
+    for lo in (4.0, t[256] + 1.0):
+        x = np.linspace(lo, t[-1] if lo > 4.0 else 8.0, 300)
+        pt, qt = _truth(x)
+        for fit in (seg, moving):
+            pe, qe = fit.evaluate(x)
+            errors.append((np.sqrt(np.mean(np.sum((pe - pt) ** 2, 1))),
+                           np.sqrt(np.mean(so3.angle_between(qe, qt) ** 2))))
+    (p_first, r_first), _, (p_still, r_still), (p_moving, r_moving) = errors
+    assert p_still < 1.25 * p_moving and r_still < 1.25 * r_moving
+    assert p_first < SIGMA_P_M and r_first < SIGMA_R_RAD
+
+
+def test_penalty_schedule_tiles_the_run():
+    points = [n for n in range(1, 2000) if smoothing.is_penalty_choice(n)]
+    assert points[:4] == [128, 256, 512, 768]
+    assert np.all(np.diff(points[2:]) == smoothing.PENALTY_BLOCK_MAX)
+    # Each choice sees the samples since the previous one (from sample 64 on): no overlap.
+    starts = [n - smoothing.penalty_block(n) for n in points]
+    assert starts[0] == 64 and starts[1:] == points[:-1]
+
+
+def test_penalty_weights_follow_the_motion(rng):
+    # The same path run through at two speeds, 2x and 8x (256 samples at 30 Hz, the same
+    # noise): GCV asks for a heavier penalty on the slower one in both groups.
+    t = np.arange(256) / RATE_HZ
+    chosen = []
+    for speed in (2.0, 8.0):
+        p, q = _truth(speed * t)
+        p = p + rng.normal(scale=SIGMA_P_M, size=p.shape)
+        q = so3.make_continuous(
+            so3.compose(q, so3.exp(rng.normal(scale=SIGMA_R_RAD, size=(t.shape[0], 3)))))
+        dt = 1.0 / RATE_HZ
+        reg_r, reg_p, scores = smoothing.choose_penalty(t, p, q, 1.5 * dt, 3 * dt, dt)
+        assert set(scores['r']) == set(smoothing.PENALTY_GRID)
+        assert scores['p'][reg_p] == min(scores['p'].values())
+        chosen.append((reg_r, reg_p))
+    (slow_r, slow_p), (fast_r, fast_p) = chosen
+    assert slow_r > 3 * fast_r and slow_p > 3 * fast_p
 
 
 @pytest.mark.parametrize('n', [2, 3, 4, 7, 40])

@@ -256,29 +256,32 @@ static void increment_terms(const double *c, Py_ssize_t n_ctrl, double *w, doubl
 /*
  * rotation_window(tau, c, t, q, lam, spacing, n_fixed, max_steps, step_tol) -> steps taken
  * Gauss-Newton on the controls c[n_fixed:] (updated in place) against the samples (t, q), with
- * the penalty on the rate differences of the increments; at most max_steps steps, ending early
- * as _RotationFit.solve does (cost no longer decreasing, or a step below step_tol).
+ * the penalty on the rate differences of the increments, row j (controls j, j+1, j+2) weighted
+ * by lam[j] (n_ctrl - 2 doubles); at most max_steps steps, ending early as _RotationFit.solve
+ * does (cost no longer decreasing, or a step below step_tol).
  */
 static PyObject *rotation_window(PyObject *self, PyObject *args)
 {
-    PyObject *obj[4];
-    double lam, spacing, step_tol;
+    PyObject *obj[5];
+    double spacing, step_tol;
     Py_ssize_t n_fixed;
     int max_steps;
-    if (!PyArg_ParseTuple(args, "OOOOddnid", &obj[0], &obj[1], &obj[2], &obj[3], &lam,
+    if (!PyArg_ParseTuple(args, "OOOOOdnid", &obj[0], &obj[1], &obj[2], &obj[3], &obj[4],
                           &spacing, &n_fixed, &max_steps, &step_tol))
         return NULL;
-    static const Py_ssize_t row[4] = {1, 4, 1, 4};
-    static const char *names[4] = {"tau", "c", "t", "q"};
-    Py_buffer v[4];
-    Py_ssize_t rows[4];
-    if (!get_all(obj, v, row, names, rows, 4))
+    static const Py_ssize_t row[5] = {1, 4, 1, 4, 1};
+    static const char *names[5] = {"tau", "c", "t", "q", "lam"};
+    Py_buffer v[5];
+    Py_ssize_t rows[5];
+    if (!get_all(obj, v, row, names, rows, 5))
         return NULL;
     const double *tau = v[0].buf, *t = v[2].buf, *q = v[3].buf;
     double *c = v[1].buf;
+    const double *lam = v[4].buf;
     Py_ssize_t n_tau = rows[0], n_ctrl = rows[1], m = rows[2];
-    if (n_tau != n_ctrl + 3 || rows[3] != m || n_ctrl < 4 || n_fixed < 0 || n_fixed > n_ctrl) {
-        release_all(v, 4);
+    if (n_tau != n_ctrl + 3 || rows[3] != m || n_ctrl < 4 || n_fixed < 0 || n_fixed > n_ctrl
+        || rows[4] != n_ctrl - 2) {
+        release_all(v, 5);
         PyErr_SetString(PyExc_ValueError, "smoothing window: inconsistent shapes");
         return NULL;
     }
@@ -289,14 +292,13 @@ static PyObject *rotation_window(PyObject *self, PyObject *args)
     if (!mem || !base) {
         free(mem);
         free(base);
-        release_all(v, 4);
+        release_all(v, 5);
         return PyErr_NoMemory();
     }
     double *h = mem, *grad = h + n_par * n_par, *step = grad + n_par, *cum = step + n_par;
     double *g = cum + 3 * m, *rate = g + n_ctrl, *w = rate + n_ctrl, *jri = w + 3 * n_ctrl;
     double *jli = jri + 9 * n_ctrl;
     double *cums = cum;   /* the cumulative weights 1..3 of each sample */
-    double reg_w = sqrt(lam);
     for (Py_ssize_t k = 0; k < m; k++) {
         double b[4];
         base[k] = span_base(tau, n_tau, n_ctrl, t[k]);
@@ -381,7 +383,7 @@ static PyObject *rotation_window(PyObject *self, PyObject *args)
             }
         }
         for (Py_ssize_t j = 0; j < n_reg; j++) {
-            double r0 = rate[j], r1 = rate[j + 1], res[3], jac[3][9];
+            double r0 = rate[j], r1 = rate[j + 1], reg_w = sqrt(lam[j]), res[3], jac[3][9];
             for (int i = 0; i < 3; i++)
                 res[i] = reg_w * (r1 * w[3 * (j + 1) + i] - r0 * w[3 * j + i]);
             const double *jl0 = jli + 9 * j, *jr0 = jri + 9 * j;
@@ -435,7 +437,7 @@ static PyObject *rotation_window(PyObject *self, PyObject *args)
         if (!cholesky_solve(h + off * n_par + off, n_par, step + off, n_free, 1)) {
             free(mem);
             free(base);
-            release_all(v, 4);
+            release_all(v, 5);
             PyErr_SetString(PyExc_ArithmeticError, "smoothing window: singular normal matrix");
             return NULL;
         }
@@ -455,40 +457,43 @@ static PyObject *rotation_window(PyObject *self, PyObject *args)
     }
     free(mem);
     free(base);
-    release_all(v, 4);
+    release_all(v, 5);
     return PyLong_FromLong(steps);
 }
 
 /*
  * position_window(tau, c, t, p, lam, spacing, n_fixed)
  * Linear least squares for the position controls c[n_fixed:] (c updated in place), as offsets
- * from the samples' least-squares line, with the penalty on second divided differences.
+ * from the samples' least-squares line, with the penalty on second divided differences, row j
+ * weighted by lam[j] (n - 2 doubles).
  */
 static PyObject *position_window(PyObject *self, PyObject *args)
 {
-    PyObject *obj[4];
-    double lam, spacing;
+    PyObject *obj[5];
+    double spacing;
     Py_ssize_t n_fixed;
-    if (!PyArg_ParseTuple(args, "OOOOddn", &obj[0], &obj[1], &obj[2], &obj[3], &lam, &spacing,
-                          &n_fixed))
+    if (!PyArg_ParseTuple(args, "OOOOOdn", &obj[0], &obj[1], &obj[2], &obj[3], &obj[4],
+                          &spacing, &n_fixed))
         return NULL;
-    static const Py_ssize_t row[4] = {1, 3, 1, 3};
-    static const char *names[4] = {"tau", "c", "t", "p"};
-    Py_buffer v[4];
-    Py_ssize_t rows[4];
-    if (!get_all(obj, v, row, names, rows, 4))
+    static const Py_ssize_t row[5] = {1, 3, 1, 3, 1};
+    static const char *names[5] = {"tau", "c", "t", "p", "lam"};
+    Py_buffer v[5];
+    Py_ssize_t rows[5];
+    if (!get_all(obj, v, row, names, rows, 5))
         return NULL;
+    const double *lam = v[4].buf;
     const double *tau = v[0].buf, *t = v[2].buf, *p = v[3].buf;
     double *c = v[1].buf;
     Py_ssize_t n_tau = rows[0], n = rows[1], m = rows[2];
-    if (n_tau != n + 3 || rows[3] != m || n < 4 || m < 1 || n_fixed < 0 || n_fixed > n) {
-        release_all(v, 4);
+    if (n_tau != n + 3 || rows[3] != m || n < 4 || m < 1 || n_fixed < 0 || n_fixed > n
+        || rows[4] != n - 2) {
+        release_all(v, 5);
         PyErr_SetString(PyExc_ValueError, "smoothing window: inconsistent shapes");
         return NULL;
     }
     double *mem = malloc(((size_t)n * n + 3 * n + 3 * n + n) * sizeof(double));
     if (!mem) {
-        release_all(v, 4);
+        release_all(v, 5);
         return PyErr_NoMemory();
     }
     double *a = mem, *rhs = a + n * n, *line = rhs + 3 * n, *g = line + 3 * n;
@@ -538,7 +543,7 @@ static PyObject *position_window(PyObject *self, PyObject *args)
         double d[3] = {spacing / h1, -spacing * (1.0 / h1 + 1.0 / h2), spacing / h2};
         for (int l = 0; l < 3; l++)
             for (int l2 = 0; l2 < 3; l2++)
-                a[(j + l) * n + j + l2] += lam * d[l] * d[l2];
+                a[(j + l) * n + j + l2] += lam[j] * d[l] * d[l2];
     }
     /* The fixed controls: their part moves to the right-hand side; their rows decouple. */
     for (Py_ssize_t i = 0; i < n; i++)
@@ -569,7 +574,7 @@ static PyObject *position_window(PyObject *self, PyObject *args)
         for (Py_ssize_t j = 0; j < 3 * n; j++)
             c[j] = rhs[j] + line[j];
     free(mem);
-    release_all(v, 4);
+    release_all(v, 5);
     if (!ok) {
         PyErr_SetString(PyExc_ArithmeticError, "smoothing window: singular normal matrix");
         return NULL;

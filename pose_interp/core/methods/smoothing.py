@@ -71,7 +71,7 @@ R^3), continuous (C2) in both groups.
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import solveh_banded
+from scipy.linalg import eigh, solveh_banded
 
 from pose_interp.core import so3
 from pose_interp.core.covariance import nan_covariances
@@ -94,6 +94,12 @@ except ImportError:   # pragma: no cover - a source tree without the build
 #: hold the newest bracket (up to 12 intervals, chosen before, put it 5-16 deg off live), and
 #: a stretch standing still, where the longest spacing always wins, can only choose that one.
 SPACING_GRID_FACTORS = (1.5, 2.0, 3.0)
+#: The rotation's candidates (the same cross-validation). With its penalty weight chosen from
+#: the data (``choose_penalty``) the penalty does the smoothing and the finest spacing comes
+#: closest to a smoothing spline, GCV's own model: offline on the 30 Hz noisy recordings
+#: rotation against scipy GCV is EuRoC 0.968x / fr1_xyz 1.014x at 1.5 intervals, 0.975x /
+#: 1.027x at 2, 0.998x / 1.068x at 3 (which the cross-validation chose on both).
+ROTATION_SPACING_FACTORS = (1.5,)
 #: The search walks the grid upwards and stops once both groups' CV error has risen this many
 #: candidates in a row past their best (the error is unimodal in the spacing in practice).
 CV_PATIENCE = 2
@@ -107,6 +113,9 @@ SPACING_FACTOR = 3.0
 SPACING_SAMPLES = 32
 #: Controls re-fitted per append (per group); earlier ones stay fixed.
 SMOOTHING_WINDOW_CONTROLS = 8
+#: The same for the rotations, whose knots are twice as dense (``ROTATION_SPACING_FACTORS``):
+#: the window covers about as many samples.
+SMOOTHING_WINDOW_CONTROLS_R = 16
 #: Gauss-Newton steps at most per append on the rotation window, warm-started.
 WINDOW_GN_STEPS = 8
 #: A window step below this (rad) ends the append's iterations: one step from the warm start
@@ -120,6 +129,18 @@ WINDOW_STEP_TOLERANCE_RAD = 1e-2
 SMOOTHING_REGULARIZATION = 1e-2
 #: The same for the positions.
 SMOOTHING_REGULARIZATION_P = 0.03
+#: The penalty weights are re-chosen from the data (``choose_penalty``: GCV) when the samples
+#: seen reach this count, and at each doubling of it up to ``2 * PENALTY_BLOCK_MAX``, then every
+#: ``PENALTY_BLOCK_MAX`` samples: each time from the newest ``min(n / 2, PENALTY_BLOCK_MAX)``
+#: samples (so the blocks tile the run from sample 64 on, and a start-up stretch only weighs on
+#: the first rows). A penalty row takes the weight in force when its knot is created and keeps
+#: it, so answers already given do not move and a batch fit replays the schedule exactly.
+PENALTY_FIRST_CHOICE = 128
+#: Largest block a penalty weight is chosen from (bounds the one-off cost at a choice).
+PENALTY_BLOCK_MAX = 256
+#: Candidate weights for the choice, relative like ``SMOOTHING_REGULARIZATION`` (0.002 to 0.8,
+#: five per decade).
+PENALTY_GRID = tuple(0.002 * 10.0 ** (k / 10.0) for k in range(37))
 #: Covariance: controls on each side of a stamp's span in the local fit it is computed from
 #: (the influence of a sample on the curve decays by about 3x per knot: 10 knots, 1e-5).
 COVARIANCE_MARGIN_CONTROLS = 10
@@ -290,19 +311,24 @@ class _RotationFit:
     def _penalty_terms(reg_w, incr_terms, rate):
         # rate[j] = spacing / (Greville gap of increment j): the penalty is on differences of
         # the angular rates, so a constant-rate rotation on non-uniform knots costs nothing.
+        # reg_w: the square root of each row's weight (a scalar or one per row).
         incr, jr_inv, jl_inv = incr_terms
         r0, r1 = rate[:-1, None], rate[1:, None]
-        res = reg_w * (r1 * incr[1:] - r0 * incr[:-1])
+        reg_w = np.broadcast_to(np.asarray(reg_w, dtype=np.float64), (incr.shape[0] - 1,))
+        res = reg_w[:, None] * (r1 * incr[1:] - r0 * incr[:-1])
         jac = np.zeros((res.shape[0], 3, 4, 3))
-        jac[:, :, 0] = reg_w * r0[:, :, None] * jl_inv[:-1]
-        jac[:, :, 1] = -reg_w * (r0[:, :, None] * jr_inv[:-1] + r1[:, :, None] * jl_inv[1:])
-        jac[:, :, 2] = reg_w * r1[:, :, None] * jr_inv[1:]
+        w3 = reg_w[:, None, None]
+        jac[:, :, 0] = w3 * r0[:, :, None] * jl_inv[:-1]
+        jac[:, :, 1] = -w3 * (r0[:, :, None] * jr_inv[:-1] + r1[:, :, None] * jl_inv[1:])
+        jac[:, :, 2] = w3 * r1[:, :, None] * jr_inv[1:]
         return res, jac
 
-    def solve(self, tau, c, t_obs, q_obs, lam: float, n_fixed: int = 0,
+    def solve(self, tau, c, t_obs, q_obs, lam, n_fixed: int = 0,
               max_steps: int | None = None, step_tol: float = GN_STEP_TOLERANCE_RAD):
         """
         Gauss-Newton on controls ``c[n_fixed:]`` (``c`` is updated in place).
+
+        ``lam`` is the penalty rows' weight: a scalar, or one per row (``n_ctrl - 2``).
 
         With ``max_steps`` it takes at most that many steps from the given controls (a warm
         start after one new sample) and returns; without it it iterates to convergence or raises
@@ -311,8 +337,8 @@ class _RotationFit:
         n_ctrl = c.shape[0]
         base, basis = _basis(tau, t_obs, 0)
         cum = cumulative_from_basis(basis[0])[:, 1:]
-        reg_w = np.sqrt(lam)
         n_reg = max(0, n_ctrl - 2)
+        reg_w = np.sqrt(np.broadcast_to(np.asarray(lam, dtype=np.float64), (n_reg,)))
         pen_base = np.arange(n_reg)
         rate = self.spacing / np.diff(_greville(tau))
         n_par = 3 * n_ctrl
@@ -423,8 +449,12 @@ def _line_fit(t_obs: np.ndarray, p_obs: np.ndarray):
     return lambda t: a + (np.asarray(t)[..., None] - t0) * b
 
 
-def _solve_positions(tau, c, t_obs, p_obs, spacing: float, lam: float, n_fixed: int = 0):
-    """Linear least squares for the position controls ``c[n_fixed:]``; returns all controls."""
+def _solve_positions(tau, c, t_obs, p_obs, spacing: float, lam, n_fixed: int = 0):
+    """
+    Linear least squares for the position controls ``c[n_fixed:]``; returns all controls.
+
+    ``lam``: the penalty rows' weight, a scalar or one per row (``n_ctrl - 2``).
+    """
     n_ctrl = c.shape[0]
     base, basis = _basis(tau, t_obs, 0)
     b = basis[0]
@@ -440,8 +470,10 @@ def _solve_positions(tau, c, t_obs, p_obs, spacing: float, lam: float, n_fixed: 
     np.add.at(rhs, base[:, None] + np.arange(4)[None, :], b[:, :, None] * p_obs[:, None, :])
     if n_ctrl >= 3:
         d2 = second_difference_rows(tau, spacing)
+        lam = np.broadcast_to(np.asarray(lam, dtype=np.float64), (n_ctrl - 2,))
         # Only 3x3 blocks: pad into the 4-wide band at offsets j.
-        _banded_add(ab[1:], np.arange(n_ctrl - 2), lam * d2[:, :, None] * d2[:, None, :])
+        _banded_add(ab[1:], np.arange(n_ctrl - 2),
+                    lam[:, None, None] * d2[:, :, None] * d2[:, None, :])
     free = np.arange(n_ctrl) >= n_fixed
     if n_fixed:
         # Move the fixed controls' contribution to the right-hand side, then decouple them.
@@ -480,6 +512,128 @@ def penalty_weight(spacing: float, median_dt: float, group: str = 'r') -> float:
     return reg * max(1.0, spacing / median_dt)
 
 
+def is_penalty_choice(n_seen: int) -> bool:
+    """Whether the penalty weights are re-chosen when the ``n_seen``-th sample arrives."""
+    n = PENALTY_FIRST_CHOICE
+    while n < 2 * PENALTY_BLOCK_MAX:
+        if n_seen == n:
+            return True
+        n *= 2
+    return n_seen >= n and (n_seen - n) % PENALTY_BLOCK_MAX == 0
+
+
+def penalty_block(n_seen: int) -> int:
+    """Samples (the newest) the choice at ``n_seen`` samples is made from."""
+    return min(n_seen // 2, PENALTY_BLOCK_MAX)
+
+
+def _gcv_scores(g, p_mat, rhs, rhs_pen, res0, lams, n_obs):
+    """
+    GCV ``n_obs RSS / (n_obs - tr H)^2`` of ``min |res0 + W x|^2 + lam |e0 + Jp x|^2`` per lam.
+
+    ``g = W^T W`` (damped), ``p_mat = Jp^T Jp``, ``rhs = -W^T res0``, ``rhs_pen = Jp^T e0``:
+    one generalised eigendecomposition ``p_mat v = s g v`` (``V^T g V = I``) serves every
+    candidate, as the normal matrix ``g + lam p_mat`` is ``V^-T (I + lam S) V^-1``; then
+    ``x = V c`` with ``c = (a - lam b) / (1 + lam s)`` and ``RSS = |res0|^2 - 2 a.c + |c|^2``.
+    ``rhs`` may have several columns (axes sharing the weight).
+    """
+    s_vals, basis = eigh(p_mat, g, check_finite=False)
+    s_vals = np.maximum(s_vals, 0.0)
+    a = basis.T @ rhs
+    b = basis.T @ rhs_pen
+    cols = rhs.shape[1] if rhs.ndim == 2 else 1
+    base_rss = float(np.sum(res0 * res0))
+    scores = []
+    for lam in lams:
+        shrink = 1.0 / (1.0 + lam * s_vals)
+        coef = (a - lam * b) * (shrink[:, None] if a.ndim == 2 else shrink)
+        rss = max(base_rss - 2.0 * float(np.sum(a * coef)) + float(np.sum(coef * coef)), 0.0)
+        dof = float(np.sum(shrink)) * cols
+        scores.append(n_obs * rss / max(n_obs - dof, 1.0) ** 2)
+    return scores
+
+
+def _design(tau, t):
+    """Dense basis matrix ``(m, n_ctrl)`` of the samples at ``t``."""
+    base, basis = _basis(tau, t, 0)
+    out = np.zeros((t.shape[0], _n_controls(tau)))
+    out[np.arange(t.shape[0])[:, None], base[:, None] + np.arange(_DEGREE + 1)[None, :]] = basis[0]
+    return out
+
+
+def _penalty_matrix(tau, spacing):
+    """Dense second-divided-difference rows ``(n_ctrl - 2, n_ctrl)``."""
+    n = _n_controls(tau)
+    d = np.zeros((n - 2, n))
+    d[np.arange(n - 2)[:, None], np.arange(n - 2)[:, None] + np.arange(3)[None, :]] = \
+        second_difference_rows(tau, spacing)
+    return d
+
+
+def choose_penalty(t_s, p_xyz, q_xyzw, spacing_r: float, spacing_p: float, median_dt: float):
+    """
+    Penalty weights (relative, as ``SMOOTHING_REGULARIZATION``) for R and p chosen by GCV.
+
+    Each group is fitted to the samples on their own greedy knots and scored by generalised
+    cross-validation over ``PENALTY_GRID`` (positions: the three axes share the weight; the
+    model is linear, so the score is exact. Rotations: the fit linearised at its optimum for
+    the default weight, one Gauss-Newton step from it per candidate; the residuals are 0.2 deg
+    there, so the linearisation is far more accurate than the grid is fine).
+
+    Returns
+    -------
+    (float, float, dict)
+        Weight for R, weight for p, and the GCV scores per candidate (``{'r': {...}, 'p': ...}``).
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    p = np.asarray(p_xyz, dtype=np.float64)
+    q = np.asarray(q_xyzw, dtype=np.float64)
+    m = t.shape[0]
+    scores = {}
+    # Positions: min |p - B c|^2 + lam |D c|^2 per axis.
+    tau = _knot_vector(_knot_stamps(t, spacing_p), spacing_p)
+    b_mat = _design(tau, t)
+    d_mat = _penalty_matrix(tau, spacing_p)
+    g = b_mat.T @ b_mat
+    g[np.diag_indices_from(g)] += LM_DAMPING * max(float(np.mean(np.diag(g))), 1e-12)
+    scale = max(1.0, spacing_p / median_dt)
+    lams = [reg * scale for reg in PENALTY_GRID]
+    sc = _gcv_scores(g, d_mat.T @ d_mat, b_mat.T @ p, np.zeros((g.shape[0], 3)), -p, lams, 3 * m)
+    scores['p'] = dict(zip(PENALTY_GRID, sc))
+    # Rotations: linearised at the fit with the default weight.
+    tau = _knot_vector(_knot_stamps(t, spacing_r), spacing_r)
+    lam0 = penalty_weight(spacing_r, median_dt)
+    c = _initial_rotations(tau, t, q)
+    _RotationFit(spacing_r).solve(tau, c, t, q, lam0)
+    n = c.shape[0]
+    base, basis = _basis(tau, t, 0)
+    cum = cumulative_from_basis(basis[0])[:, 1:]
+    incr_terms = _RotationFit._increment_terms(c)
+    res, jac = _RotationFit._sample_terms(c, base, cum, q, True, incr_terms)
+    j_mat = np.zeros((3 * m, 3 * n))
+    rows = 3 * np.arange(m)[:, None, None] + np.arange(3)[None, :, None]
+    cols = 3 * base[:, None, None] + np.arange(12)[None, None, :]
+    j_mat[rows, cols] = jac.reshape(m, 3, 12)
+    rate = spacing_r / np.diff(_greville(tau))
+    e0, jp = _RotationFit._penalty_terms(1.0, incr_terms, rate)
+    n_reg = e0.shape[0]
+    jp_mat = np.zeros((3 * n_reg, 3 * n))
+    rows = 3 * np.arange(n_reg)[:, None, None] + np.arange(3)[None, :, None]
+    cols = 3 * np.arange(n_reg)[:, None, None] + np.arange(9)[None, None, :]
+    jp_mat[rows, cols] = jp[:, :, :3].reshape(n_reg, 3, 9)
+    g = j_mat.T @ j_mat
+    g[np.diag_indices_from(g)] += LM_DAMPING * max(float(np.mean(np.diag(g))), 1e-12)
+    r0 = res.reshape(-1)
+    scale = max(1.0, spacing_r / median_dt)
+    lams = [reg * scale for reg in PENALTY_GRID]
+    sc = _gcv_scores(g, jp_mat.T @ jp_mat, -j_mat.T @ r0, jp_mat.T @ e0.reshape(-1), r0, lams,
+                     3 * m)
+    scores['r'] = dict(zip(PENALTY_GRID, sc))
+    best_r = min(scores['r'], key=scores['r'].get)
+    best_p = min(scores['p'], key=scores['p'].get)
+    return best_r, best_p, scores
+
+
 def _fit_rotation(t, q, spacing, lam=None, tau=None):
     if tau is None:
         tau = _knot_vector(_knot_stamps(t, spacing), spacing)
@@ -512,7 +666,7 @@ def _past_best(scores: dict) -> bool:
     return len(values) - 1 - best >= CV_PATIENCE
 
 
-def choose_spacings(t_s, p_xyz, q_xyzw, grid=None):
+def choose_spacings(t_s, p_xyz, q_xyzw, grid=None, grid_r=None):
     """
     Knot spacings for R and p chosen by ``CV_FOLDS``-fold cross-validation over a grid.
 
@@ -523,6 +677,8 @@ def choose_spacings(t_s, p_xyz, q_xyzw, grid=None):
     grid : sequence of float, optional
         Candidate spacings (s); default ``SPACING_GRID_FACTORS`` times the median interval,
         searched upwards until both errors have risen ``CV_PATIENCE`` times past their best.
+    grid_r : sequence of float, optional
+        The rotation's candidates when they differ (default: ``grid``).
 
     Returns
     -------
@@ -535,11 +691,14 @@ def choose_spacings(t_s, p_xyz, q_xyzw, grid=None):
     q = np.asarray(q_xyzw, dtype=np.float64)
     if grid is None:
         grid = [f * _median_dt(t) for f in SPACING_GRID_FACTORS]
+    grid_r = grid if grid_r is None else grid_r
     fold = np.arange(t.shape[0]) % CV_FOLDS
     scores = {'r': {}, 'p': {}}
-    for spacing in sorted(grid):
-        if all(_past_best(scores[g]) for g in ('r', 'p')):
-            break
+    for spacing in sorted(set(grid) | set(grid_r)):
+        todo_r = spacing in grid_r and not _past_best(scores['r'])
+        todo_p = spacing in grid and not _past_best(scores['p'])
+        if not (todo_r or todo_p):
+            continue
         err_r = []
         err_p = []
         for f in range(CV_FOLDS):
@@ -547,19 +706,25 @@ def choose_spacings(t_s, p_xyz, q_xyzw, grid=None):
             test = (fold == f) & (t > t[train][0]) & (t < t[train][-1])
             if not test.any():
                 continue
+            if todo_p:
+                tau_p, c_p = _fit_position(t[train], p[train], spacing)
+                base, basis = _basis(tau_p, t[test], 0)
+                pp = np.einsum('mk,mkc->mc', basis[0],
+                               c_p[base[:, None] + np.arange(4)[None, :]])
+                err_p.append(np.sum((pp - p[test]) ** 2, axis=1))
+            if not todo_r:
+                continue
             tau_r, c_r = _fit_rotation(t[train], q[train], spacing)
-            tau_p, c_p = _fit_position(t[train], p[train], spacing)
             base, basis = _basis(tau_r, t[test], 0)
             w_c = _control_increments(c_r)
             incr = w_c[base[:, None] + np.arange(_DEGREE)[None, :]]
             r, _, _ = cumulative_rotation(c_r[base], incr,
                                           cumulative_from_basis(basis)[:, :, 1:], 0)
             err_r.append(so3.angle_between(r, q[test]) ** 2)
-            base, basis = _basis(tau_p, t[test], 0)
-            pp = np.einsum('mk,mkc->mc', basis[0], c_p[base[:, None] + np.arange(4)[None, :]])
-            err_p.append(np.sum((pp - p[test]) ** 2, axis=1))
-        scores['r'][spacing] = float(np.sqrt(np.mean(np.concatenate(err_r))))
-        scores['p'][spacing] = float(np.sqrt(np.mean(np.concatenate(err_p))))
+        if todo_r:
+            scores['r'][spacing] = float(np.sqrt(np.mean(np.concatenate(err_r))))
+        if todo_p:
+            scores['p'][spacing] = float(np.sqrt(np.mean(np.concatenate(err_p))))
     best_r = min(scores['r'], key=scores['r'].get)
     best_p = min(scores['p'], key=scores['p'].get)
     return best_r, best_p, scores
@@ -604,6 +769,9 @@ class SmoothingSegment(Segment):
             raise NotEnoughDataError('method smoothing needs at least 1 sample, got 0')
         self._store = SampleStore(t, p_xyz, q_xyzw)
         self.cv_scores = None
+        #: The penalty choices made so far: ``(n_seen, reg_r, reg_p)`` (``choose_penalty``).
+        self.penalty_choices = []
+        self._n_seen = t.shape[0]
         self._refit_all()
 
     # --- fitting -------------------------------------------------------------------------
@@ -624,18 +792,62 @@ class SmoothingSegment(Segment):
         if need_cv and len(st) >= CV_MIN_SAMPLES:
             n = CV_MIN_SAMPLES
             grid = [f * self._dt for f in SPACING_GRID_FACTORS]
-            estimated_r, estimated_p, self.cv_scores = choose_spacings(t[:n], p[:n], q[:n], grid)
+            grid_r = [f * self._dt for f in ROTATION_SPACING_FACTORS]
+            estimated_r, estimated_p, self.cv_scores = choose_spacings(t[:n], p[:n], q[:n], grid,
+                                                                       grid_r)
         self.spacings_chosen = not need_cv or len(st) >= CV_MIN_SAMPLES
         self.knot_spacing_r_s = self._given_r if self._given_r is not None else estimated_r
         self.knot_spacing_p_s = self._given_p if self._given_p is not None else estimated_p
-        self._lam_r = penalty_weight(self.knot_spacing_r_s, self._dt)
-        self._lam_p = penalty_weight(self.knot_spacing_p_s, self._dt, 'p')
-        tau_r, c_r = _fit_rotation(t, q, self.knot_spacing_r_s, self._lam_r)
-        tau_p, c_p = _fit_position(t, p, self.knot_spacing_p_s, self._lam_p)
+        # The penalty schedule a segment grown by appends goes through (the choices not made
+        # yet: all of them in a batch build, none in the refits-all of append).
+        done = {n for n, _, _ in self.penalty_choices}
+        for n in range(PENALTY_FIRST_CHOICE, t.shape[0] + 1):
+            if is_penalty_choice(n) and n not in done:
+                self._choose_penalty(n, t[:n], p[:n], q[:n])
+        tau_r = _knot_vector(_knot_stamps(t, self.knot_spacing_r_s), self.knot_spacing_r_s)
+        tau_p = _knot_vector(_knot_stamps(t, self.knot_spacing_p_s), self.knot_spacing_p_s)
+        self._lamc_r = _Rows(self._control_weights(tau_r, t, 'r'))
+        self._lamc_p = _Rows(self._control_weights(tau_p, t, 'p'))
+        tau_r, c_r = _fit_rotation(t, q, self.knot_spacing_r_s, self._lamc_r.a[2:], tau_r)
+        tau_p, c_p = _fit_position(t, p, self.knot_spacing_p_s, self._lamc_p.a[2:], tau_p)
         self._tau_r, self._c_r = _Rows(tau_r), _Rows(c_r)
         # The rotation controls' increments, kept in step with _c_r for evaluation.
         self._w_r = _Rows(_control_increments(c_r))
         self._tau_p, self._c_p = _Rows(tau_p), _Rows(c_p)
+
+    def _choose_penalty(self, n_seen: int, t, p, q) -> None:
+        """Re-choose the weights from the newest samples of ``t, p, q`` (``n_seen`` seen)."""
+        k = penalty_block(n_seen)
+        reg_r, reg_p, _ = choose_penalty(t[-k:], p[-k:], q[-k:], self.knot_spacing_r_s,
+                                         self.knot_spacing_p_s, self._dt)
+        self.penalty_choices.append((n_seen, reg_r, reg_p))
+
+    def _weight_now(self, group: str, n_seen: int | None = None) -> float:
+        """The penalty row weight in force when the ``n_seen``-th sample arrives (default: now)."""
+        reg = SMOOTHING_REGULARIZATION if group == 'r' else SMOOTHING_REGULARIZATION_P
+        for i, (n, reg_r, reg_p) in enumerate(self.penalty_choices):
+            # The first choice also holds for the rows before it (refitted then, once).
+            if i > 0 and n_seen is not None and n > n_seen:
+                break
+            reg = reg_r if group == 'r' else reg_p
+        spacing = self.knot_spacing_r_s if group == 'r' else self.knot_spacing_p_s
+        return reg * max(1.0, spacing / self._dt)
+
+    def _control_weights(self, tau: np.ndarray, t: np.ndarray, group: str) -> np.ndarray:
+        """
+        Weight of the penalty row ending at each control (``[2:]`` are the rows' weights).
+
+        The first four controls come with the first knot; each later one with a knot at a
+        sample stamp, and takes the weight in force when that sample arrived (as in append).
+        """
+        real = tau[_DEGREE:-_DEGREE]
+        idx = np.searchsorted(t, real, side='left')
+        n_ctrl = _n_controls(tau)
+        out = np.empty(n_ctrl)
+        out[:_DEGREE + 1] = self._weight_now(group, 1)
+        for j in range(_DEGREE + 1, n_ctrl):
+            out[j] = self._weight_now(group, int(idx[j - _DEGREE]) + 1)
+        return out
 
     @staticmethod
     def _add_knot(tau: _Rows, ctrl: _Rows, t_new: float, spacing: float, rotation: bool):
@@ -665,19 +877,23 @@ class SmoothingSegment(Segment):
             tau_rows = self._tau_r if group == 'r' else self._tau_p
             c_rows = self._c_r if group == 'r' else self._c_p
             spacing = self.knot_spacing_r_s if group == 'r' else self.knot_spacing_p_s
-            lam = self._lam_r if group == 'r' else self._lam_p
+            lam_rows = self._lamc_r if group == 'r' else self._lamc_p
             tau = tau_rows.a
             if t[-1] >= tau[-_DEGREE - 1] + spacing:
                 self._add_knot(tau_rows, c_rows, float(t[-1]), spacing, group == 'r')
+                lam_rows.extend(np.array([self._weight_now(group)]))
                 tau = tau_rows.a
             c_all = c_rows.a
             n_ctrl = c_all.shape[0]
-            j0 = max(0, n_ctrl - SMOOTHING_WINDOW_CONTROLS - _N_CONTEXT)
-            n_fixed = (n_ctrl - SMOOTHING_WINDOW_CONTROLS - j0) if j0 > 0 else 0
+            window = SMOOTHING_WINDOW_CONTROLS_R if group == 'r' else SMOOTHING_WINDOW_CONTROLS
+            j0 = max(0, n_ctrl - window - _N_CONTEXT)
+            n_fixed = (n_ctrl - window - j0) if j0 > 0 else 0
             n_fixed = max(0, min(n_fixed, _N_CONTEXT))
             first_free = j0 + n_fixed
             k0 = int(np.searchsorted(t, tau[first_free], side='left'))
             sub_tau = tau[j0:]
+            # The window's penalty rows (controls j0 + i .. j0 + i + 2), each with its weight.
+            lam = lam_rows.a[j0 + 2:]
             if compiled and n_ctrl - j0 >= _DEGREE + 1:
                 # In place on the controls' own rows (C-contiguous views of their buffers).
                 if group == 'r':
@@ -738,8 +954,9 @@ class SmoothingSegment(Segment):
         if n >= 3:
             d2 = second_difference_rows(sub_tau, self.knot_spacing_p_s)
             rows = np.arange(n - 2)[:, None] + np.arange(3)[None, :]
+            lam = self._lamc_p.a[j0 + 2:j1][:, None, None]
             np.add.at(a, (rows[:, :, None], rows[:, None, :]),
-                      self._lam_p * d2[:, :, None] * d2[:, None, :])
+                      lam * d2[:, :, None] * d2[:, None, :])
         a[np.diag_indices(n)] += LM_DAMPING * max(float(np.mean(np.diag(a))), 1e-12)
         bx_base, bx = _basis(sub_tau, np.array([x]), 0)
         row = np.zeros(n)
@@ -767,7 +984,8 @@ class SmoothingSegment(Segment):
                   np.einsum('kai,kaj->kij', jflat, jflat))
         if n >= 3:
             rate = self.knot_spacing_r_s / np.diff(_greville(sub_tau))
-            _, jp = _RotationFit._penalty_terms(np.sqrt(self._lam_r), incr_terms, rate)
+            _, jp = _RotationFit._penalty_terms(np.sqrt(self._lamc_r.a[j0 + 2:j1]), incr_terms,
+                                                rate)
             jp = jp[:, :, :3].reshape(jp.shape[0], 3, 9)
             pc = 3 * np.arange(jp.shape[0])[:, None] + np.arange(9)[None, :]
             np.add.at(h, (pc[:, :, None], pc[:, None, :]), np.einsum('kai,kaj->kij', jp, jp))
@@ -849,6 +1067,15 @@ class SmoothingSegment(Segment):
     def append(self, t_s, p_xyz, q_xyzw):
         self._store.append_after_last(self.name, t_s, p_xyz, q_xyzw)
         n = len(self._store)
+        self._n_seen += 1
+        if is_penalty_choice(self._n_seen):
+            st = self._store
+            self._choose_penalty(self._n_seen, st.t, st.p, st.q)
+            if len(self.penalty_choices) == 1 and n == self._n_seen:
+                # The first choice holds for the rows before it too: everything held is
+                # refitted once on it (as at CV_MIN_SAMPLES), so a batch build agrees.
+                self._refit_all()
+                return
         if not self.spacings_chosen and (n <= SPACING_SAMPLES or n >= CV_MIN_SAMPLES):
             # Up to SPACING_SAMPLES samples the median interval still changes (a batch fit of
             # so few is cheap); at CV_MIN_SAMPLES the spacings are chosen and everything held
@@ -860,15 +1087,17 @@ class SmoothingSegment(Segment):
     def trim(self, before_s):
         st = self._store
         # Controls whose support ends before before_s are no longer needed.
-        for tau_rows, c_rows, w_rows in ((self._tau_r, self._c_r, self._w_r),
-                                         (self._tau_p, self._c_p, None)):
+        for tau_rows, c_rows, w_rows, lam_rows, window in (
+                (self._tau_r, self._c_r, self._w_r, self._lamc_r, SMOOTHING_WINDOW_CONTROLS_R),
+                (self._tau_p, self._c_p, None, self._lamc_p, SMOOTHING_WINDOW_CONTROLS)):
             tau = tau_rows.a
             s = int(_spans(tau, np.array([float(before_s)]))[0])
             # Keep the window and its context intact for later appends.
-            n_keep_from = min(s - _DEGREE, len(c_rows) - SMOOTHING_WINDOW_CONTROLS - _N_CONTEXT)
+            n_keep_from = min(s - _DEGREE, len(c_rows) - window - _N_CONTEXT)
             drop = max(0, n_keep_from)
             tau_rows.drop_front(drop)
             c_rows.drop_front(drop)
+            lam_rows.drop_front(drop)
             if w_rows is not None:
                 w_rows.drop_front(drop)
         first_tau = min(self._tau_r.a[0], self._tau_p.a[0])
