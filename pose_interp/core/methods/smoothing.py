@@ -11,8 +11,7 @@ spacing (options ``knot_spacing_r_s`` and ``knot_spacing_p_s``, seconds):
   system.
 - p(t): a cubic B-spline on R^3 by linear least squares (banded normal equations).
 
-Both add a penalty ``SMOOTHING_REGULARIZATION`` (rotations, 0.01) and
-``SMOOTHING_REGULARIZATION_P`` (positions, 0.03), times the samples per knot interval, on second
+Both add a penalty, weighted per row (below), times the samples per knot interval, on second
 differences of the controls (of the rotation increments on SO(3)): a P-spline, whose penalty
 makes the curve's ends go straight as a natural smoothing spline's do. Near zero (1e-6, before)
 the newest bracket was held by a few samples only and swung with their noise: live at 30 Hz with
@@ -28,9 +27,10 @@ next one at the first stamp at least one spacing after it): never inside a dropo
 at gaps anyway, and within a run no knot falls inside a bracket). Beyond the first and the last
 knot the knot vector continues with the spacing (phantom knots), so the curve covers the run.
 
-Spacings chosen from the data: when a spacing is not given, each group picks its own from
-``SPACING_GRID_FACTORS`` (1.5, 2, 3) times the median interval of the first ``SPACING_SAMPLES``
-(32) samples, by 5-fold cross-validation on the first ``CV_MIN_SAMPLES`` (100) samples; until
+Spacings chosen from the data: when a spacing is not given, positions pick theirs from
+``SPACING_GRID_FACTORS`` (1.5, 2, 3) and rotations from ``ROTATION_SPACING_FACTORS`` (1.5) times
+the median interval of the first ``SPACING_SAMPLES`` (32) samples, by 5-fold cross-validation on
+the first ``CV_MIN_SAMPLES`` (100) samples; until
 then it is ``SPACING_FACTOR`` (3) intervals, never longer than the run. Both are functions of
 the first samples only, so a segment built by appends has the knots of a batch build of the
 same samples at every moment (up to 32 samples every append refits the few it holds; at 100 it
@@ -46,23 +46,37 @@ control carried on at the last two controls' rate), then re-fits the last
 that touch them: the positions exactly (a small linear system), the rotations by Gauss-Newton
 warm-started from the previous solution until a step is below ``WINDOW_STEP_TOLERANCE_RAD``
 (usually one step). The answer at every stamp then equals the batch fit of the samples held, on
-the same knots, within 0.003 mm and 0.0003 deg on EuRoC V1_02 (0.1 x the noise is 0.2 mm and
-0.02 deg; ``test_live_answers_equal_the_batch_fit_at_every_moment``). O(window) per append,
+the same knots and penalty weights, within 0.1 x the noise (0.2 mm and 0.02 deg;
+``test_live_answers_equal_the_batch_fit_at_every_moment``; 1e-6 m on the nav2 sim's /odom,
+``test_replay_smoothing_odom``). O(window) per append,
 independent of the number of samples held. The window refit is compiled (``core/_ext/
 smoothing.c``: the same normal equations solved dense, equal to this file's numpy reference to
 1e-15 over a run, ``test_compiled_window_refit_equals_the_numpy_reference``): 57 us median per
 append against 3.1 ms of CPU in numpy, ``linear`` 4 us in the same run (EuRoC V1_02 at 30 Hz,
 load 4.9; ``benchmarks/bench_smoothing_append.py``).
 
-The penalty weights are fixed, one per group. The best weight differs by source: offline on the
-30 Hz noisy recordings of ``bench_noisy.py`` (translation against scipy GCV) positions at 0.01
-gave EuRoC 1.058x / fr1_xyz 1.170x, 0.03 0.995x / 1.071x, 0.065 1.004x / 1.018x; but live at
-the newest sample EuRoC's translation went from 0.90x of the causal anchor (0.02) to 0.96x (0.03)
-and 1.17x (0.065), so 0.03. Rotations: 0.01 gives 0.997x / 1.082x, 0.03 1.088x / 1.016x, 0.1
-1.482x / 1.007x. Cross-validation on the first 100 samples cannot choose it: EuRoC starts slowly
-and its CV error falls monotonically up to a weight of 0.3 (which is 1.5x / 2.3x the anchors
-offline). Choosing it per source needs data from the motion (re-chosen at doublings, with a
-weight per penalty row so that a batch fit replays the schedule): not done.
+Penalty weights chosen from the data, one per penalty row. Until ``PENALTY_FIRST_CHOICE`` (128)
+samples have arrived the rows weigh ``SMOOTHING_REGULARIZATION`` (rotations, 0.01) and
+``SMOOTHING_REGULARIZATION_P`` (positions, 0.03). At 128, 256 and 512 samples, then every
+``PENALTY_BLOCK_MAX`` (256), ``choose_penalty`` picks each group's weight on ``PENALTY_GRID``
+(0.002 to 8, ten per decade) by generalised cross-validation of the group's fit to the newest
+block of samples (``penalty_block``: those since the previous choice, from sample 64 on). A row
+takes the weight in force when its knot is created and keeps it, so a choice never moves an
+answer already given; the first choice also holds for the rows before it (everything held is
+refitted on it once, at 128 samples, as at ``CV_MIN_SAMPLES``). Every choice is a function of
+the samples up to its count, so a batch build replays the schedule exactly and a segment grown
+by appends still equals the batch fit of what it holds (``penalty_choices`` lists the choices).
+Why: the best fixed weight differs by source (offline against scipy GCV, positions 0.03 gave
+EuRoC V1_02 0.995x / fr1_xyz 1.071x, 0.065 1.004x / 1.018x; rotations 0.01 0.997x / 1.082x, 0.1
+1.48x / 1.007x), and cross-validation on the first 100 samples could not choose it (EuRoC starts
+slowly). GCV picks 0.02-0.13 for EuRoC's positions and 0.05-0.16 for fr1_xyz's, which is where
+their offline optima are; for the rotations at 3 intervals it picked 0.005 on both, right for
+EuRoC and 1.07x for fr1_xyz, hence the rotation's 1.5 intervals (with GCV's weights: EuRoC
+0.968x, fr1_xyz 1.014x). A choice costs one fit of the block and one generalised eigen-
+decomposition per group (about 0.1 s single-threaded for 256 samples; a multi-threaded BLAS on a
+loaded machine made it 0.7 s), once per 256 samples. A start-up stretch unlike the rest (a
+robot standing still, then starting with a step in velocity) weighs on the first choice only,
+i.e. on the rows until 256 samples (``test_a_standing_start_does_not_spoil_the_motion``).
 
 Derivatives are analytic (chain rule of the cumulative form; the B-spline's derivatives on
 R^3), continuous (C2) in both groups.
@@ -142,6 +156,10 @@ PENALTY_BLOCK_MAX = 256
 #: Candidate weights for the choice, relative like ``SMOOTHING_REGULARIZATION`` (0.002 to 0.8,
 #: five per decade).
 PENALTY_GRID = tuple(0.002 * 10.0 ** (k / 10.0) for k in range(37))
+#: Gauss-Newton steps at most, and the step that ends them (rad), for the rotation fit a
+#: penalty choice linearises at.
+CHOICE_GN_STEPS = 3
+CHOICE_STEP_TOLERANCE_RAD = 1e-4
 #: Covariance: controls on each side of a stamp's span in the local fit it is computed from
 #: (the influence of a sample on the curve decays by about 3x per knot: 10 knots, 1e-5).
 COVARIANCE_MARGIN_CONTROLS = 10
@@ -605,7 +623,10 @@ def choose_penalty(t_s, p_xyz, q_xyzw, spacing_r: float, spacing_p: float, media
     tau = _knot_vector(_knot_stamps(t, spacing_r), spacing_r)
     lam0 = penalty_weight(spacing_r, median_dt)
     c = _initial_rotations(tau, t, q)
-    _RotationFit(spacing_r).solve(tau, c, t, q, lam0)
+    # A few steps are enough: the scores come from the model linearised at c (exact for its
+    # linear part wherever c is), and the residuals there are of the noise's size.
+    _RotationFit(spacing_r).solve(tau, c, t, q, lam0, max_steps=CHOICE_GN_STEPS,
+                                  step_tol=CHOICE_STEP_TOLERANCE_RAD)
     n = c.shape[0]
     base, basis = _basis(tau, t, 0)
     cum = cumulative_from_basis(basis[0])[:, 1:]
