@@ -167,21 +167,26 @@ static void greville(const double *tau, Py_ssize_t n_ctrl, double *g)
 
 /*
  * Solve a x = b in place for SPD a (n x n, row-major with row stride lda, overwritten) and
- * nrhs columns of b; 0 when a is not positive definite.
+ * nrhs columns of b; 0 when a is not positive definite. a is banded: a[i][j] = 0 for
+ * |i - j| > bw, and so is its Cholesky factor, so the loops stay in the band (the sums are
+ * those of the dense loops without their zero terms). Only the lower triangle is read.
  */
-static int cholesky_solve(double *a, Py_ssize_t lda, double *b, Py_ssize_t n, int nrhs)
+static int cholesky_solve(double *a, Py_ssize_t lda, double *b, Py_ssize_t n, int nrhs,
+                          Py_ssize_t bw)
 {
     for (Py_ssize_t j = 0; j < n; j++) {
+        Py_ssize_t k0 = j > bw ? j - bw : 0;
         double d = a[j * lda + j];
-        for (Py_ssize_t k = 0; k < j; k++)
+        for (Py_ssize_t k = k0; k < j; k++)
             d -= a[j * lda + k] * a[j * lda + k];
         if (!(d > 0.0))
             return 0;
         d = sqrt(d);
         a[j * lda + j] = d;
-        for (Py_ssize_t i = j + 1; i < n; i++) {
+        Py_ssize_t i1 = j + bw + 1 < n ? j + bw + 1 : n;
+        for (Py_ssize_t i = j + 1; i < i1; i++) {
             double s = a[i * lda + j];
-            for (Py_ssize_t k = 0; k < j; k++)
+            for (Py_ssize_t k = i > bw ? i - bw : 0; k < j; k++)
                 s -= a[i * lda + k] * a[j * lda + k];
             a[i * lda + j] = s / d;
         }
@@ -189,13 +194,14 @@ static int cholesky_solve(double *a, Py_ssize_t lda, double *b, Py_ssize_t n, in
     for (int r = 0; r < nrhs; r++) {
         for (Py_ssize_t i = 0; i < n; i++) {
             double s = b[i * nrhs + r];
-            for (Py_ssize_t k = 0; k < i; k++)
+            for (Py_ssize_t k = i > bw ? i - bw : 0; k < i; k++)
                 s -= a[i * lda + k] * b[k * nrhs + r];
             b[i * nrhs + r] = s / a[i * lda + i];
         }
         for (Py_ssize_t i = n - 1; i >= 0; i--) {
             double s = b[i * nrhs + r];
-            for (Py_ssize_t k = i + 1; k < n; k++)
+            Py_ssize_t k1 = i + bw + 1 < n ? i + bw + 1 : n;
+            for (Py_ssize_t k = i + 1; k < k1; k++)
                 s -= a[k * lda + i] * b[k * nrhs + r];
             b[i * nrhs + r] = s / a[i * lda + i];
         }
@@ -434,7 +440,8 @@ static PyObject *rotation_window(PyObject *self, PyObject *args)
             for (Py_ssize_t j = off; j < i; j++)
                 h[i * n_par + j] = h[j * n_par + i];
         }
-        if (!cholesky_solve(h + off * n_par + off, n_par, step + off, n_free, 1)) {
+        /* A sample's rows touch four controls (12 parameters): half-bandwidth 11. */
+        if (!cholesky_solve(h + off * n_par + off, n_par, step + off, n_free, 1, 11)) {
             free(mem);
             free(base);
             release_all(v, 5);
@@ -569,7 +576,8 @@ static PyObject *position_window(PyObject *self, PyObject *args)
         scale = 1e-12;
     for (Py_ssize_t i = 0; i < n; i++)
         a[i * n + i] += LM_DAMPING * scale;
-    int ok = cholesky_solve(a, n, rhs, n, 3);
+    /* A sample's basis touches four controls: half-bandwidth 3. */
+    int ok = cholesky_solve(a, n, rhs, n, 3, 3);
     if (ok)
         for (Py_ssize_t j = 0; j < 3 * n; j++)
             c[j] = rhs[j] + line[j];

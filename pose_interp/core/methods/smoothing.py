@@ -125,12 +125,16 @@ CV_MIN_SAMPLES = 100
 SPACING_FACTOR = 3.0
 #: The median interval is that of the first this many samples (then frozen).
 SPACING_SAMPLES = 32
-#: Controls re-fitted per append (per group); earlier ones stay fixed. 16, not 8 as before the
+#: Position controls re-fitted per append; earlier ones stay fixed. 16, not 8 as before the
 #: weights were chosen from the data: a heavy weight (GCV chooses up to 8 on the nav2 sim's
 #: smooth /odom) carries a sample's influence further along the controls, and with 8 the node
-#: was 0.35 mm off the batch fit there (1e-6 m with 16); the rotation's knots are also twice as
-#: dense now (24 samples in its window at 1.5 intervals).
+#: was 0.35 mm off the batch fit there (4e-5 m with 12, 1e-6 m with 16; the position window
+#: is the cheap one).
 SMOOTHING_WINDOW_CONTROLS = 16
+#: Rotation controls re-fitted per append: 12 at 1.5 intervals (18 samples; 8 were 0.027 deg
+#: off the batch fit in ``test_live_answers_equal_the_batch_fit_at_every_moment``, 16 took the
+#: append's median from 68 to 112 us).
+SMOOTHING_WINDOW_CONTROLS_R = 12
 #: Gauss-Newton steps at most per append on the rotation window, warm-started.
 WINDOW_GN_STEPS = 8
 #: A window step below this (rad) ends the append's iterations: one step from the warm start
@@ -907,7 +911,7 @@ class SmoothingSegment(Segment):
                 tau = tau_rows.a
             c_all = c_rows.a
             n_ctrl = c_all.shape[0]
-            window = SMOOTHING_WINDOW_CONTROLS
+            window = SMOOTHING_WINDOW_CONTROLS_R if group == 'r' else SMOOTHING_WINDOW_CONTROLS
             j0 = max(0, n_ctrl - window - _N_CONTEXT)
             n_fixed = (n_ctrl - window - j0) if j0 > 0 else 0
             n_fixed = max(0, min(n_fixed, _N_CONTEXT))
@@ -1110,7 +1114,7 @@ class SmoothingSegment(Segment):
         st = self._store
         # Controls whose support ends before before_s are no longer needed.
         for tau_rows, c_rows, w_rows, lam_rows, window in (
-                (self._tau_r, self._c_r, self._w_r, self._lamc_r, SMOOTHING_WINDOW_CONTROLS),
+                (self._tau_r, self._c_r, self._w_r, self._lamc_r, SMOOTHING_WINDOW_CONTROLS_R),
                 (self._tau_p, self._c_p, None, self._lamc_p, SMOOTHING_WINDOW_CONTROLS)):
             tau = tau_rows.a
             s = int(_spans(tau, np.array([float(before_s)]))[0])
