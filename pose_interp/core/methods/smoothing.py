@@ -84,6 +84,8 @@ R^3), continuous (C2) in both groups.
 
 from __future__ import annotations
 
+import bisect
+
 import numpy as np
 from scipy.linalg import eigh, solveh_banded
 
@@ -850,11 +852,16 @@ class SmoothingSegment(Segment):
 
     def _weight_now(self, group: str, n_seen: int | None = None) -> float:
         """The penalty row weight in force when the ``n_seen``-th sample arrives (default: now)."""
-        reg = SMOOTHING_REGULARIZATION if group == 'r' else SMOOTHING_REGULARIZATION_P
-        for i, (n, reg_r, reg_p) in enumerate(self.penalty_choices):
-            # The first choice also holds for the rows before it (refitted then, once).
-            if i > 0 and n_seen is not None and n > n_seen:
-                break
+        choices = self.penalty_choices
+        if not choices:
+            reg = SMOOTHING_REGULARIZATION if group == 'r' else SMOOTHING_REGULARIZATION_P
+        else:
+            # The last choice made by then; the first also holds for the rows before it
+            # (refitted then, once). Counts are increasing: a bisection, so an append's cost
+            # does not grow with the choices made.
+            i = len(choices) if n_seen is None else bisect.bisect_right(
+                choices, n_seen, key=lambda c: c[0])
+            _, reg_r, reg_p = choices[max(i - 1, 0)]
             reg = reg_r if group == 'r' else reg_p
         spacing = self.knot_spacing_r_s if group == 'r' else self.knot_spacing_p_s
         return reg * max(1.0, spacing / self._dt)
