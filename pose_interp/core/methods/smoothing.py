@@ -42,18 +42,19 @@ deg on EuRoC against 0.88 mm / 0.27 deg with the 1.5 the cross-validation picks)
 
 Online update: ``append`` adds a knot when the new stamp is a spacing past the last one (its
 control carried on at the last two controls' rate), then re-fits the last
-``SMOOTHING_WINDOW_CONTROLS`` controls of each group (earlier controls fixed) from the samples
+``SMOOTHING_WINDOW_CONTROLS`` position and ``SMOOTHING_WINDOW_CONTROLS_R`` rotation controls
+(earlier controls fixed) from the samples
 that touch them: the positions exactly (a small linear system), the rotations by Gauss-Newton
 warm-started from the previous solution until a step is below ``WINDOW_STEP_TOLERANCE_RAD``
 (usually one step). The answer at every stamp then equals the batch fit of the samples held, on
 the same knots and penalty weights, within 0.1 x the noise (0.2 mm and 0.02 deg;
 ``test_live_answers_equal_the_batch_fit_at_every_moment``; 1e-6 m on the nav2 sim's /odom,
-``test_replay_smoothing_odom``). O(window) per append,
-independent of the number of samples held. The window refit is compiled (``core/_ext/
-smoothing.c``: the same normal equations solved dense, equal to this file's numpy reference to
-1e-15 over a run, ``test_compiled_window_refit_equals_the_numpy_reference``): 57 us median per
-append against 3.1 ms of CPU in numpy, ``linear`` 4 us in the same run (EuRoC V1_02 at 30 Hz,
-load 4.9; ``benchmarks/bench_smoothing_append.py``).
+``test_replay_smoothing_odom``). O(window) per append, independent of the number of samples
+held. The window refit is compiled (``core/_ext/smoothing.c``: the same normal equations solved
+by a banded Cholesky, equal to this file's numpy reference to 1e-15 over a run,
+``test_compiled_window_refit_equals_the_numpy_reference``): 63-92 us median per append against
+54-57 us for the 8-control windows before, ``linear`` 5 us (EuRoC V1_02 at 30 Hz, alternated
+runs at load 0.4-0.8; ``benchmarks/bench_smoothing_append.py``).
 
 Penalty weights chosen from the data, one per penalty row. Until ``PENALTY_FIRST_CHOICE`` (128)
 samples have arrived the rows weigh ``SMOOTHING_REGULARIZATION`` (rotations, 0.01) and
