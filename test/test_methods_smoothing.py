@@ -163,7 +163,8 @@ def test_live_answers_equal_the_batch_fit_at_every_moment(rng):
 def test_a_standing_start_does_not_spoil_the_motion(rng):
     # Standing still for 3 s, then moving for 13 s. The stop (and the step in velocity that
     # ends it) is in the block the first penalty choice is made from (samples 64-127), and that
-    # weight holds for the rows created until the next choice (256 samples, 8.5 s); the rows
+    # weight holds for the rows created until the next choice applies (256 + PENALTY_DELAY samples,
+    # 10.7 s); the rows
     # after it take weights chosen from the motion alone, so from there on the motion is
     # fitted as well as without the stop, live. (Inside the first block's reach, 4-8 s, the
     # positions were 1.35-1.59x and the rotations 1.18-1.32x over three seeds: bounded below by
@@ -181,10 +182,11 @@ def test_a_standing_start_does_not_spoil_the_motion(rng):
         seg.append(t[k], p[k], q[k])
     largest = max(smoothing.SPACING_GRID_FACTORS) * np.median(np.diff(t[:32]))
     assert max(seg.knot_spacing_r_s, seg.knot_spacing_p_s) <= largest * (1 + 1e-12)
-    assert [n for n, _, _ in seg.penalty_choices] == [128, 256]
+    delay = smoothing.PENALTY_DELAY
+    assert [n for n, _, _ in seg.penalty_choices] == [128, 256 + delay]
     moving = SmoothingSegment(t[~still], p[~still], q[~still])
     errors = []
-    for lo in (4.0, t[256] + 1.0):
+    for lo in (4.0, t[256 + delay] + 1.0):
         x = np.linspace(lo, t[-1] if lo > 4.0 else 8.0, 300)
         pt, qt = _truth(x)
         for fit in (seg, moving):

@@ -86,6 +86,8 @@ R^3), continuous (C2) in both groups.
 from __future__ import annotations
 
 import bisect
+from concurrent.futures import ThreadPoolExecutor
+import threading
 
 import numpy as np
 from scipy.linalg import eigh, solveh_banded
@@ -158,6 +160,19 @@ SMOOTHING_REGULARIZATION_P = 0.03
 #: the first rows). A penalty row takes the weight in force when its knot is created and keeps
 #: it, so answers already given do not move and a batch fit replays the schedule exactly.
 PENALTY_FIRST_CHOICE = 128
+#: Samples between the block a choice is made from and the sample whose arrival applies it,
+#: for every choice after the first (the first comes with a refit of everything held, once, at
+#: start-up, and holds at once). The choice (GCV over ``PENALTY_GRID``, 40-60 ms for 256
+#: samples on one core, 0.1-0.3 s with a loaded machine's threaded BLAS) runs on a worker
+#: thread meanwhile, so a steady source's append does not wait for it unless 64 samples come
+#: faster than that (1 kHz and up); a batch build applies each choice at the same sample, so
+#: appends still equal a batch fit.
+PENALTY_DELAY = 64
+
+
+def penalty_due(n_seen: int) -> int:
+    """The sample whose arrival applies the choice made at ``n_seen`` samples."""
+    return n_seen if n_seen == PENALTY_FIRST_CHOICE else n_seen + PENALTY_DELAY
 #: Largest block a penalty weight is chosen from (bounds the one-off cost at a choice).
 PENALTY_BLOCK_MAX = 256
 #: Candidate weights for the choice, relative like ``SMOOTHING_REGULARIZATION`` (0.002 to 0.8,
@@ -538,6 +553,20 @@ def penalty_weight(spacing: float, median_dt: float, group: str = 'r') -> float:
     return reg * max(1.0, spacing / median_dt)
 
 
+_CHOICE_POOL = None
+_CHOICE_POOL_LOCK = threading.Lock()
+
+
+def _choice_pool() -> ThreadPoolExecutor:
+    # One worker for every segment of the process: choices are rare (one per 256 samples a
+    # source) and a second one waiting behind the first still has PENALTY_DELAY samples' time.
+    global _CHOICE_POOL
+    with _CHOICE_POOL_LOCK:
+        if _CHOICE_POOL is None:
+            _CHOICE_POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix='smoothing-gcv')
+        return _CHOICE_POOL
+
+
 def is_penalty_choice(n_seen: int) -> bool:
     """Whether the penalty weights are re-chosen when the ``n_seen``-th sample arrives."""
     n = PENALTY_FIRST_CHOICE
@@ -800,6 +829,8 @@ class SmoothingSegment(Segment):
         self.cv_scores = None
         #: The penalty choices made so far: ``(n_seen, reg_r, reg_p)`` (``choose_penalty``).
         self.penalty_choices = []
+        #: Choices started and not due yet: ``(n_seen due, Future)``, oldest first.
+        self._pending_choices = []
         self._n_seen = t.shape[0]
         self._refit_all()
 
@@ -829,10 +860,12 @@ class SmoothingSegment(Segment):
         self.knot_spacing_p_s = self._given_p if self._given_p is not None else estimated_p
         # The penalty schedule a segment grown by appends goes through (the choices not made
         # yet: all of them in a batch build, none in the refits-all of append).
-        done = {n for n, _, _ in self.penalty_choices}
+        # A choice made from the first n samples holds from the penalty_due(n)-th on; one
+        # whose sample has not come yet is started on the worker, as append would have.
+        done = {n for n, _, _ in self.penalty_choices} | {n for n, _ in self._pending_choices}
         for n in range(PENALTY_FIRST_CHOICE, t.shape[0] + 1):
-            if is_penalty_choice(n) and n not in done:
-                self._choose_penalty(n, t[:n], p[:n], q[:n])
+            if is_penalty_choice(n) and penalty_due(n) not in done:
+                self._choose_penalty(n, t[:n], p[:n], q[:n], now=penalty_due(n) <= t.shape[0])
         tau_r = _knot_vector(_knot_stamps(t, self.knot_spacing_r_s), self.knot_spacing_r_s)
         tau_p = _knot_vector(_knot_stamps(t, self.knot_spacing_p_s), self.knot_spacing_p_s)
         self._lamc_r = _Rows(self._control_weights(tau_r, t, 'r'))
@@ -844,12 +877,32 @@ class SmoothingSegment(Segment):
         self._w_r = _Rows(_control_increments(c_r))
         self._tau_p, self._c_p = _Rows(tau_p), _Rows(c_p)
 
-    def _choose_penalty(self, n_seen: int, t, p, q) -> None:
-        """Re-choose the weights from the newest samples of ``t, p, q`` (``n_seen`` seen)."""
+    def _choose_penalty(self, n_seen: int, t, p, q, now: bool = True) -> None:
+        """
+        Re-choose the weights from the newest samples of ``t, p, q`` (``n_seen`` seen).
+
+        The choice holds from the ``penalty_due(n_seen)``-th sample on: made here when ``now``,
+        else started on the worker thread (``_apply_pending`` takes it then).
+        """
         k = penalty_block(n_seen)
-        reg_r, reg_p, _ = choose_penalty(t[-k:], p[-k:], q[-k:], self.knot_spacing_r_s,
-                                         self.knot_spacing_p_s, self._dt)
-        self.penalty_choices.append((n_seen, reg_r, reg_p))
+        args = (np.array(t[-k:]), np.array(p[-k:]), np.array(q[-k:]), self.knot_spacing_r_s,
+                self.knot_spacing_p_s, self._dt)
+        when = penalty_due(n_seen)
+        if now:
+            reg_r, reg_p, _ = choose_penalty(*args)
+            self.penalty_choices.append((when, reg_r, reg_p))
+        else:
+            self._pending_choices.append((when, _choice_pool().submit(choose_penalty, *args)))
+
+    def _apply_pending(self) -> bool:
+        """Take the choice due at this sample (waiting for the worker if need be)."""
+        pending = self._pending_choices
+        if not pending or pending[0][0] != self._n_seen:
+            return False
+        when, future = pending.pop(0)
+        reg_r, reg_p, _ = future.result()
+        self.penalty_choices.append((when, reg_r, reg_p))
+        return True
 
     def _weight_now(self, group: str, n_seen: int | None = None) -> float:
         """The penalty row weight in force when the ``n_seen``-th sample arrives (default: now)."""
@@ -1102,9 +1155,12 @@ class SmoothingSegment(Segment):
         self._store.append_after_last(self.name, t_s, p_xyz, q_xyzw)
         n = len(self._store)
         self._n_seen += 1
+        applied = False
         if is_penalty_choice(self._n_seen):
             st = self._store
-            self._choose_penalty(self._n_seen, st.t, st.p, st.q)
+            applied = penalty_due(self._n_seen) == self._n_seen
+            self._choose_penalty(self._n_seen, st.t, st.p, st.q, now=applied)
+        if self._apply_pending() or applied:
             if len(self.penalty_choices) == 1 and n == self._n_seen:
                 # The first choice holds for the rows before it too: everything held is
                 # refitted once on it (as at CV_MIN_SAMPLES), so a batch build agrees.
