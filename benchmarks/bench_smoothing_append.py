@@ -30,6 +30,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_noisy import DEFAULT_DATA, RECORDINGS, load, noisy_samples  # noqa: E402
 
 
+# The start-up refits (spacings at 100 samples, the first penalty choice at 128) are behind
+# this sample; from it on, the longest append is a steady source's worst pause.
+STEADY_FROM = 200
+
+
 def run(t_ns, p, q, method, compiled=True):
     smoothing.SmoothingSegment.compiled = compiled
     try:
@@ -57,9 +62,9 @@ def main(argv=None) -> int:
     _, t_ns, p, q = noisy_samples(tr)
     print(f'{title}: {t_ns.shape[0]} noisy samples; load average at start: '
           f'{open("/proc/loadavg").read().split()[:3]}\n')
-    print('| method | wall median (us) | wall p99 (us) | wall max (us) | CPU median (us) '
-          '| wall median per quarter of the run (us) |')
-    print('|---|---:|---:|---:|---:|---|')
+    print('| method | wall median (us) | wall p99 (us) | wall max (us) | wall max from sample '
+          f'{STEADY_FROM} on (ms) | CPU median (us) | wall median per quarter of the run (us) |')
+    print('|---|---:|---:|---:|---:|---:|---|')
     splines = {}
     for _ in range(args.repeat):
         for label, method, compiled in (('linear', 'linear', True),
@@ -70,6 +75,7 @@ def main(argv=None) -> int:
             quarters = ' / '.join(f'{np.median(x) * 1e6:.0f}' for x in np.array_split(wall, 4))
             print(f'| {label} | {np.median(wall) * 1e6:.0f} | '
                   f'{np.percentile(wall, 99) * 1e6:.0f} | {np.max(wall) * 1e6:.0f} | '
+                  f'{np.max(wall[STEADY_FROM:]) * 1e3:.1f} | '
                   f'{np.median(cpu) * 1e6:.0f} | {quarters} |')
             sys.stdout.flush()
     x = np.linspace(t_ns[0], t_ns[-1], 20000).astype(np.int64)
