@@ -167,21 +167,26 @@ static void greville(const double *tau, Py_ssize_t n_ctrl, double *g)
 
 /*
  * Solve a x = b in place for SPD a (n x n, row-major with row stride lda, overwritten) and
- * nrhs columns of b; 0 when a is not positive definite.
+ * nrhs columns of b; 0 when a is not positive definite. a is banded: a[i][j] = 0 for
+ * |i - j| > bw, and so is its Cholesky factor, so the loops stay in the band (the sums are
+ * those of the dense loops without their zero terms). Only the lower triangle is read.
  */
-static int cholesky_solve(double *a, Py_ssize_t lda, double *b, Py_ssize_t n, int nrhs)
+static int cholesky_solve(double *a, Py_ssize_t lda, double *b, Py_ssize_t n, int nrhs,
+                          Py_ssize_t bw)
 {
     for (Py_ssize_t j = 0; j < n; j++) {
+        Py_ssize_t k0 = j > bw ? j - bw : 0;
         double d = a[j * lda + j];
-        for (Py_ssize_t k = 0; k < j; k++)
+        for (Py_ssize_t k = k0; k < j; k++)
             d -= a[j * lda + k] * a[j * lda + k];
         if (!(d > 0.0))
             return 0;
         d = sqrt(d);
         a[j * lda + j] = d;
-        for (Py_ssize_t i = j + 1; i < n; i++) {
+        Py_ssize_t i1 = j + bw + 1 < n ? j + bw + 1 : n;
+        for (Py_ssize_t i = j + 1; i < i1; i++) {
             double s = a[i * lda + j];
-            for (Py_ssize_t k = 0; k < j; k++)
+            for (Py_ssize_t k = i > bw ? i - bw : 0; k < j; k++)
                 s -= a[i * lda + k] * a[j * lda + k];
             a[i * lda + j] = s / d;
         }
@@ -189,13 +194,14 @@ static int cholesky_solve(double *a, Py_ssize_t lda, double *b, Py_ssize_t n, in
     for (int r = 0; r < nrhs; r++) {
         for (Py_ssize_t i = 0; i < n; i++) {
             double s = b[i * nrhs + r];
-            for (Py_ssize_t k = 0; k < i; k++)
+            for (Py_ssize_t k = i > bw ? i - bw : 0; k < i; k++)
                 s -= a[i * lda + k] * b[k * nrhs + r];
             b[i * nrhs + r] = s / a[i * lda + i];
         }
         for (Py_ssize_t i = n - 1; i >= 0; i--) {
             double s = b[i * nrhs + r];
-            for (Py_ssize_t k = i + 1; k < n; k++)
+            Py_ssize_t k1 = i + bw + 1 < n ? i + bw + 1 : n;
+            for (Py_ssize_t k = i + 1; k < k1; k++)
                 s -= a[k * lda + i] * b[k * nrhs + r];
             b[i * nrhs + r] = s / a[i * lda + i];
         }
@@ -256,29 +262,32 @@ static void increment_terms(const double *c, Py_ssize_t n_ctrl, double *w, doubl
 /*
  * rotation_window(tau, c, t, q, lam, spacing, n_fixed, max_steps, step_tol) -> steps taken
  * Gauss-Newton on the controls c[n_fixed:] (updated in place) against the samples (t, q), with
- * the penalty on the rate differences of the increments; at most max_steps steps, ending early
- * as _RotationFit.solve does (cost no longer decreasing, or a step below step_tol).
+ * the penalty on the rate differences of the increments, row j (controls j, j+1, j+2) weighted
+ * by lam[j] (n_ctrl - 2 doubles); at most max_steps steps, ending early as _RotationFit.solve
+ * does (cost no longer decreasing, or a step below step_tol).
  */
 static PyObject *rotation_window(PyObject *self, PyObject *args)
 {
-    PyObject *obj[4];
-    double lam, spacing, step_tol;
+    PyObject *obj[5];
+    double spacing, step_tol;
     Py_ssize_t n_fixed;
     int max_steps;
-    if (!PyArg_ParseTuple(args, "OOOOddnid", &obj[0], &obj[1], &obj[2], &obj[3], &lam,
+    if (!PyArg_ParseTuple(args, "OOOOOdnid", &obj[0], &obj[1], &obj[2], &obj[3], &obj[4],
                           &spacing, &n_fixed, &max_steps, &step_tol))
         return NULL;
-    static const Py_ssize_t row[4] = {1, 4, 1, 4};
-    static const char *names[4] = {"tau", "c", "t", "q"};
-    Py_buffer v[4];
-    Py_ssize_t rows[4];
-    if (!get_all(obj, v, row, names, rows, 4))
+    static const Py_ssize_t row[5] = {1, 4, 1, 4, 1};
+    static const char *names[5] = {"tau", "c", "t", "q", "lam"};
+    Py_buffer v[5];
+    Py_ssize_t rows[5];
+    if (!get_all(obj, v, row, names, rows, 5))
         return NULL;
     const double *tau = v[0].buf, *t = v[2].buf, *q = v[3].buf;
     double *c = v[1].buf;
+    const double *lam = v[4].buf;
     Py_ssize_t n_tau = rows[0], n_ctrl = rows[1], m = rows[2];
-    if (n_tau != n_ctrl + 3 || rows[3] != m || n_ctrl < 4 || n_fixed < 0 || n_fixed > n_ctrl) {
-        release_all(v, 4);
+    if (n_tau != n_ctrl + 3 || rows[3] != m || n_ctrl < 4 || n_fixed < 0 || n_fixed > n_ctrl
+        || rows[4] != n_ctrl - 2) {
+        release_all(v, 5);
         PyErr_SetString(PyExc_ValueError, "smoothing window: inconsistent shapes");
         return NULL;
     }
@@ -289,14 +298,13 @@ static PyObject *rotation_window(PyObject *self, PyObject *args)
     if (!mem || !base) {
         free(mem);
         free(base);
-        release_all(v, 4);
+        release_all(v, 5);
         return PyErr_NoMemory();
     }
     double *h = mem, *grad = h + n_par * n_par, *step = grad + n_par, *cum = step + n_par;
     double *g = cum + 3 * m, *rate = g + n_ctrl, *w = rate + n_ctrl, *jri = w + 3 * n_ctrl;
     double *jli = jri + 9 * n_ctrl;
     double *cums = cum;   /* the cumulative weights 1..3 of each sample */
-    double reg_w = sqrt(lam);
     for (Py_ssize_t k = 0; k < m; k++) {
         double b[4];
         base[k] = span_base(tau, n_tau, n_ctrl, t[k]);
@@ -381,7 +389,7 @@ static PyObject *rotation_window(PyObject *self, PyObject *args)
             }
         }
         for (Py_ssize_t j = 0; j < n_reg; j++) {
-            double r0 = rate[j], r1 = rate[j + 1], res[3], jac[3][9];
+            double r0 = rate[j], r1 = rate[j + 1], reg_w = sqrt(lam[j]), res[3], jac[3][9];
             for (int i = 0; i < 3; i++)
                 res[i] = reg_w * (r1 * w[3 * (j + 1) + i] - r0 * w[3 * j + i]);
             const double *jl0 = jli + 9 * j, *jr0 = jri + 9 * j;
@@ -432,10 +440,11 @@ static PyObject *rotation_window(PyObject *self, PyObject *args)
             for (Py_ssize_t j = off; j < i; j++)
                 h[i * n_par + j] = h[j * n_par + i];
         }
-        if (!cholesky_solve(h + off * n_par + off, n_par, step + off, n_free, 1)) {
+        /* A sample's rows touch four controls (12 parameters): half-bandwidth 11. */
+        if (!cholesky_solve(h + off * n_par + off, n_par, step + off, n_free, 1, 11)) {
             free(mem);
             free(base);
-            release_all(v, 4);
+            release_all(v, 5);
             PyErr_SetString(PyExc_ArithmeticError, "smoothing window: singular normal matrix");
             return NULL;
         }
@@ -455,40 +464,43 @@ static PyObject *rotation_window(PyObject *self, PyObject *args)
     }
     free(mem);
     free(base);
-    release_all(v, 4);
+    release_all(v, 5);
     return PyLong_FromLong(steps);
 }
 
 /*
  * position_window(tau, c, t, p, lam, spacing, n_fixed)
  * Linear least squares for the position controls c[n_fixed:] (c updated in place), as offsets
- * from the samples' least-squares line, with the penalty on second divided differences.
+ * from the samples' least-squares line, with the penalty on second divided differences, row j
+ * weighted by lam[j] (n - 2 doubles).
  */
 static PyObject *position_window(PyObject *self, PyObject *args)
 {
-    PyObject *obj[4];
-    double lam, spacing;
+    PyObject *obj[5];
+    double spacing;
     Py_ssize_t n_fixed;
-    if (!PyArg_ParseTuple(args, "OOOOddn", &obj[0], &obj[1], &obj[2], &obj[3], &lam, &spacing,
-                          &n_fixed))
+    if (!PyArg_ParseTuple(args, "OOOOOdn", &obj[0], &obj[1], &obj[2], &obj[3], &obj[4],
+                          &spacing, &n_fixed))
         return NULL;
-    static const Py_ssize_t row[4] = {1, 3, 1, 3};
-    static const char *names[4] = {"tau", "c", "t", "p"};
-    Py_buffer v[4];
-    Py_ssize_t rows[4];
-    if (!get_all(obj, v, row, names, rows, 4))
+    static const Py_ssize_t row[5] = {1, 3, 1, 3, 1};
+    static const char *names[5] = {"tau", "c", "t", "p", "lam"};
+    Py_buffer v[5];
+    Py_ssize_t rows[5];
+    if (!get_all(obj, v, row, names, rows, 5))
         return NULL;
+    const double *lam = v[4].buf;
     const double *tau = v[0].buf, *t = v[2].buf, *p = v[3].buf;
     double *c = v[1].buf;
     Py_ssize_t n_tau = rows[0], n = rows[1], m = rows[2];
-    if (n_tau != n + 3 || rows[3] != m || n < 4 || m < 1 || n_fixed < 0 || n_fixed > n) {
-        release_all(v, 4);
+    if (n_tau != n + 3 || rows[3] != m || n < 4 || m < 1 || n_fixed < 0 || n_fixed > n
+        || rows[4] != n - 2) {
+        release_all(v, 5);
         PyErr_SetString(PyExc_ValueError, "smoothing window: inconsistent shapes");
         return NULL;
     }
     double *mem = malloc(((size_t)n * n + 3 * n + 3 * n + n) * sizeof(double));
     if (!mem) {
-        release_all(v, 4);
+        release_all(v, 5);
         return PyErr_NoMemory();
     }
     double *a = mem, *rhs = a + n * n, *line = rhs + 3 * n, *g = line + 3 * n;
@@ -538,7 +550,7 @@ static PyObject *position_window(PyObject *self, PyObject *args)
         double d[3] = {spacing / h1, -spacing * (1.0 / h1 + 1.0 / h2), spacing / h2};
         for (int l = 0; l < 3; l++)
             for (int l2 = 0; l2 < 3; l2++)
-                a[(j + l) * n + j + l2] += lam * d[l] * d[l2];
+                a[(j + l) * n + j + l2] += lam[j] * d[l] * d[l2];
     }
     /* The fixed controls: their part moves to the right-hand side; their rows decouple. */
     for (Py_ssize_t i = 0; i < n; i++)
@@ -564,12 +576,13 @@ static PyObject *position_window(PyObject *self, PyObject *args)
         scale = 1e-12;
     for (Py_ssize_t i = 0; i < n; i++)
         a[i * n + i] += LM_DAMPING * scale;
-    int ok = cholesky_solve(a, n, rhs, n, 3);
+    /* A sample's basis touches four controls: half-bandwidth 3. */
+    int ok = cholesky_solve(a, n, rhs, n, 3, 3);
     if (ok)
         for (Py_ssize_t j = 0; j < 3 * n; j++)
             c[j] = rhs[j] + line[j];
     free(mem);
-    release_all(v, 4);
+    release_all(v, 5);
     if (!ok) {
         PyErr_SetString(PyExc_ArithmeticError, "smoothing window: singular normal matrix");
         return NULL;
