@@ -55,7 +55,7 @@ SMOOTHING_EXTENSION = Extension(
 
 # A serialized TFMessage's transforms, read in bulk (the Python reader is in ros/cdr.py).
 TF_MESSAGE_EXTENSION = Extension(
-    'pose_interp.ros._ext._tfmessage',
+    'pose_interp.ros._ext.tfmessage',
     sources=['pose_interp/ros/_ext/tfmessage.c'],
     extra_compile_args=['-O2'],
 )

@@ -181,7 +181,7 @@ case $step in
         for src in "$root"/pose_interp/core/_ext/*.[ch] "$root"/pose_interp/ros/_ext/*.[ch] \
                 "$root/setup.py"; do
             found=no
-            for so in "$root"/pose_interp/core/_ext/_*.so "$root"/pose_interp/ros/_ext/_*.so; do
+            for so in "$root"/pose_interp/core/_ext/_*.so "$root"/pose_interp/ros/_ext/*.so; do
                 [ -e "$so" ] || continue
                 found=yes
                 [ "$src" -nt "$so" ] && stale=yes

@@ -30,7 +30,7 @@ from rclpy.serialization import deserialize_message
 
 from pose_interp.core.errors import PoseInterpError
 from pose_interp.ros import conversions as conv
-from pose_interp.ros._ext import _tfmessage
+from pose_interp.ros._ext import tfmessage as _tfmessage
 
 _ENDIAN = {b'\x00\x01': '<', b'\x00\x00': '>'}
 _STAMP = {e: struct.Struct(e + 'iII') for e in '<>'}  # sec, nanosec, len(frame_id)

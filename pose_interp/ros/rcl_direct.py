@@ -114,23 +114,13 @@ class DirectService:
 
     def take(self):
         """``(request, ServiceInfo)``, or None when the service holds no request."""
-        info = ServiceInfo()
-        ptr = self._create_request()
-        if not ptr:
-            raise MemoryError('a request')
-        try:
-            with self._srv.handle:
-                ret = self._take_fn(self._srv.handle.pointer, ctypes.byref(info), ptr)
-            if ret == _RET_SERVICE_TAKE_FAILED:
-                return None
-            if ret != _RET_OK:
-                raise RclError(f'rcl_take_request_with_info returned {ret}')
-            return self._to_py(ptr), info
-        finally:
-            self._destroy_request(ptr)
+        return self._take(convert=True)
 
     def discard(self) -> ServiceInfo | None:
         """Take one request and drop it unconverted: its header, or None when none is held."""
+        return self._take(convert=False)
+
+    def _take(self, convert: bool):
         info = ServiceInfo()
         ptr = self._create_request()
         if not ptr:
@@ -142,7 +132,7 @@ class DirectService:
                 return None
             if ret != _RET_OK:
                 raise RclError(f'rcl_take_request_with_info returned {ret}')
-            return info
+            return (self._to_py(ptr), info) if convert else info
         finally:
             self._destroy_request(ptr)
 

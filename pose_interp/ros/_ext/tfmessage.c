@@ -224,8 +224,8 @@ static PyMethodDef methods[] = {
 };
 
 static struct PyModuleDef module = {
-    PyModuleDef_HEAD_INIT, "_tfmessage",
+    PyModuleDef_HEAD_INIT, "tfmessage",
     "The transforms of a serialized TFMessage (see ros/cdr.py).", -1, methods,
 };
 
-PyMODINIT_FUNC PyInit__tfmessage(void) { return PyModule_Create(&module); }
+PyMODINIT_FUNC PyInit_tfmessage(void) { return PyModule_Create(&module); }
