@@ -336,3 +336,22 @@ def test_compiled_window_refit_equals_the_numpy_reference(rng, monkeypatch):
     assert np.max(np.linalg.norm(pc - pn, axis=1)) < 1e-9
     assert np.max(so3.angle_between(qc, qn)) < 1e-9
     assert np.max(np.abs(grown[True]._w_r.a - grown[False]._w_r.a)) < 1e-9
+
+
+def test_a_choice_pending_at_a_batch_build_is_applied_by_the_appends_as_in_a_batch(rng):
+    # Built from 300 samples: the choice made at 256 is due at 256 + PENALTY_DELAY, after the
+    # build's last sample, so it waits (not started until an append comes); the appends after
+    # it apply it at that sample, where a batch build of all the samples applies it too.
+    t, p, q = _noisy(rng, 14.0)
+    due = 256 + smoothing.PENALTY_DELAY
+    assert 300 < due < t.shape[0]
+    grown = SmoothingSegment(t[:300], p[:300], q[:300])
+    assert [c[0] for c in grown.penalty_choices] == [128]
+    assert [c[0] for c in grown._pending_choices] == [due]
+    for k in range(300, t.shape[0]):
+        grown.append(t[k], p[k], q[k])
+    batch = SmoothingSegment(t, p, q)
+    assert grown.penalty_choices == batch.penalty_choices
+    assert [c[0] for c in batch.penalty_choices] == [128, due]
+    np.testing.assert_array_equal(grown._lamc_p.a, batch._lamc_p.a)
+    np.testing.assert_array_equal(grown._lamc_r.a, batch._lamc_r.a)

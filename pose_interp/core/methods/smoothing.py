@@ -829,7 +829,8 @@ class SmoothingSegment(Segment):
         self.cv_scores = None
         #: The penalty choices made so far: ``(n_seen, reg_r, reg_p)`` (``choose_penalty``).
         self.penalty_choices = []
-        #: Choices started and not due yet: ``(n_seen due, Future)``, oldest first.
+        #: Choices not due yet, oldest first: ``[n_seen due, arguments, None]`` until started on
+        #: the worker, then ``[n_seen due, None, Future]``.
         self._pending_choices = []
         self._n_seen = t.shape[0]
         self._refit_all()
@@ -862,10 +863,11 @@ class SmoothingSegment(Segment):
         # yet: all of them in a batch build, none in the refits-all of append).
         # A choice made from the first n samples holds from the penalty_due(n)-th on; one
         # whose sample has not come yet is started on the worker, as append would have.
-        done = {n for n, _, _ in self.penalty_choices} | {n for n, _ in self._pending_choices}
+        done = {c[0] for c in self.penalty_choices} | {c[0] for c in self._pending_choices}
         for n in range(PENALTY_FIRST_CHOICE, t.shape[0] + 1):
             if is_penalty_choice(n) and penalty_due(n) not in done:
-                self._choose_penalty(n, t[:n], p[:n], q[:n], now=penalty_due(n) <= t.shape[0])
+                self._choose_penalty(n, t[:n], p[:n], q[:n], now=penalty_due(n) <= t.shape[0],
+                                     start=False)
         tau_r = _knot_vector(_knot_stamps(t, self.knot_spacing_r_s), self.knot_spacing_r_s)
         tau_p = _knot_vector(_knot_stamps(t, self.knot_spacing_p_s), self.knot_spacing_p_s)
         self._lamc_r = _Rows(self._control_weights(tau_r, t, 'r'))
@@ -877,12 +879,14 @@ class SmoothingSegment(Segment):
         self._w_r = _Rows(_control_increments(c_r))
         self._tau_p, self._c_p = _Rows(tau_p), _Rows(c_p)
 
-    def _choose_penalty(self, n_seen: int, t, p, q, now: bool = True) -> None:
+    def _choose_penalty(self, n_seen: int, t, p, q, now: bool = True, start: bool = True) -> None:
         """
         Re-choose the weights from the newest samples of ``t, p, q`` (``n_seen`` seen).
 
         The choice holds from the ``penalty_due(n_seen)``-th sample on: made here when ``now``,
-        else started on the worker thread (``_apply_pending`` takes it then).
+        else put on the worker thread (``_apply_pending`` takes it then): at once when
+        ``start``, else at the next append (a batch build that no append follows, as offline,
+        computes nothing it will not use).
         """
         k = penalty_block(n_seen)
         args = (np.array(t[-k:]), np.array(p[-k:]), np.array(q[-k:]), self.knot_spacing_r_s,
@@ -892,14 +896,23 @@ class SmoothingSegment(Segment):
             reg_r, reg_p, _ = choose_penalty(*args)
             self.penalty_choices.append((when, reg_r, reg_p))
         else:
-            self._pending_choices.append((when, _choice_pool().submit(choose_penalty, *args)))
+            self._pending_choices.append([when, args, None])
+            if start:
+                self._start_pending()
+
+    def _start_pending(self) -> None:
+        for entry in self._pending_choices:
+            if entry[2] is None:
+                entry[2] = _choice_pool().submit(choose_penalty, *entry[1])
+                entry[1] = None
 
     def _apply_pending(self) -> bool:
         """Take the choice due at this sample (waiting for the worker if need be)."""
         pending = self._pending_choices
         if not pending or pending[0][0] != self._n_seen:
             return False
-        when, future = pending.pop(0)
+        self._start_pending()
+        when, _, future = pending.pop(0)
         reg_r, reg_p, _ = future.result()
         self.penalty_choices.append((when, reg_r, reg_p))
         return True
@@ -1155,6 +1168,8 @@ class SmoothingSegment(Segment):
         self._store.append_after_last(self.name, t_s, p_xyz, q_xyzw)
         n = len(self._store)
         self._n_seen += 1
+        if self._pending_choices:
+            self._start_pending()
         applied = False
         if is_penalty_choice(self._n_seen):
             st = self._store
