@@ -26,7 +26,7 @@ def _data_files():
 SPLINE_EXTENSION = Extension(
     'pose_interp.core._ext._spline',
     sources=['pose_interp/core/_ext/spline.c'],
-    depends=['pose_interp/core/_ext/buffers.h'],
+    depends=['pose_interp/core/_ext/buffers.h', 'pose_interp/core/_ext/quaternion.h'],
     extra_compile_args=['-O2'],
 )
 # The gp method's per-append filter step (the numpy reference is in core/methods/gp.py).

@@ -46,6 +46,8 @@
 #define NEWTON_KL 8
 #define NEWTON_KU 8
 #define SMALL_ANGLE_RAD 1e-6
+/* qmul and qlog, shared with the other kernels (needs SMALL_ANGLE_RAD above). */
+#include "quaternion.h"
 #define COMPACT_MIN 256
 /* Room kept beyond the samples, as a divisor of them: capacity grows and shrinks by 1/SLACK_DIV
  * and trimmed rows are compacted away once they reach 1/SLACK_DIV of the held ones, so a sliding
@@ -64,16 +66,6 @@ enum { DONE_WINDOW = 0, DONE_BATCH = 1, NEEDS_GN = 2, SINGULAR = 3, WINDOW_FAILE
 
 /* ------------------------------------------------------------------ scalar helpers */
 
-static inline void qmul(const double *a, const double *b, double *o)
-{
-    double ax = a[0], ay = a[1], az = a[2], aw = a[3];
-    double bx = b[0], by = b[1], bz = b[2], bw = b[3];
-    o[0] = aw * bx + ax * bw + ay * bz - az * by;
-    o[1] = aw * by - ax * bz + ay * bw + az * bx;
-    o[2] = aw * bz + ax * by - ay * bx + az * bw;
-    o[3] = aw * bw - ax * bx - ay * by - az * bz;
-}
-
 /* exp of the rotation vector s * r: sin(t/2)/t has no cancellation; t = 0 needs only TINY. */
 static inline void qexp_scaled(double s, const double *r, double *o)
 {
@@ -85,23 +77,6 @@ static inline void qexp_scaled(double s, const double *r, double *o)
     o[1] = y * sc;
     o[2] = z * sc;
     o[3] = cos(half);
-}
-
-/* so3.log of one unit quaternion (series near the identity, atan2 elsewhere). */
-static inline void qlog(double x, double y, double z, double w, double *o)
-{
-    if (w < 0.0) {
-        x = -x; y = -y; z = -z; w = -w;
-    }
-    double s = sqrt(x * x + y * y + z * z);
-    double scale;
-    if (s < 0.5 * SMALL_ANGLE_RAD)
-        scale = 2.0 / w * (1.0 + s * s / (3.0 * w * w));
-    else
-        scale = 2.0 * atan2(s, w) / s;
-    o[0] = x * scale;
-    o[1] = y * scale;
-    o[2] = z * scale;
 }
 
 /* R(q)^T v for a unit quaternion q. */
@@ -916,7 +891,8 @@ static int solve_batch(State *s, int chord_steps)
             for (int c = 0; c < 3; c++)
                 x[c] = p[3 * (i + 1) + c] - p[3 * i + c];
             const double *d = dq + 4 * i;
-            qlog(-d[0], -d[1], -d[2], d[3], x + 3);
+            const double dc[4] = {-d[0], -d[1], -d[2], d[3]};
+            qlog(dc, x + 3);
         } else {
             memset(x, 0, sizeof(double) * 6);
         }
@@ -1377,7 +1353,8 @@ static PyObject *State_append_impl(State *self)
     double e2 = b[8] + b[9] + b[10] + b[11];
     double di[4], d[3];
     dinv_of(s->q, i, di);
-    qlog(-di[0], -di[1], -di[2], di[3], d);
+    const double dc[4] = {-di[0], -di[1], -di[2], di[3]};
+    qlog(dc, d);
     for (int c = 0; c < 3; c++) {
         double guess = d[c] - (e0 - a0) * s->dr[3 * i + c] - (e1 - a1) * s->dr[3 * (i + 1) + c];
         s->dr[3 * n + c] = e2 > 0.0 ? guess / e2 : s->dr[3 * (n - 1) + c];

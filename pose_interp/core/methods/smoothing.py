@@ -911,7 +911,6 @@ class SmoothingSegment(Segment):
         pending = self._pending_choices
         if not pending or pending[0][0] != self._n_seen:
             return False
-        self._start_pending()
         when, _, future = pending.pop(0)
         reg_r, reg_p, _ = future.result()
         self.penalty_choices.append((when, reg_r, reg_p))
